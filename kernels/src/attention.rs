@@ -1,0 +1,207 @@
+//! Multi-head attention with two key/value sources and an optional attention-mass probe.
+//!
+//! Shapes (d = head_dim, H = heads, Hkv = kv_heads, H % Hkv == 0):
+//!   q        (nq, H·d)    post-RoPE queries of the rows being computed (a subset of positions)
+//!   q_pos    (nq) i32     their sequence positions
+//!   k, v     (nf, Hkv·d)  fresh keys/values (post-RoPE keys) at positions kv_pos (nf) i32
+//!   base     optional KV base: k, v (nb_total, Hkv·d), `rows` (nb) i32 indices into the base buffer and
+//!            `pos` (nb) i32 the sequence positions those rows stand for. This is the splice of DESIGN §4:
+//!            a reuse serve attends over fresh K/V at Keep positions and the base's K/V at Skip positions.
+//!   out      (nq, H·d)
+//! The columns a query attends to are the fresh rows followed by the selected base rows. Bidirectional:
+//! every column; causal: the columns whose position ≤ the query's position. Scale 1/√d, softmax in f32.
+//! A query with no visible column gets a zero output.
+//!
+//! The probe returns, for chosen query rows (indices into q) and chosen key positions, the softmax
+//! probability averaged over heads: (n_rows, n_cols) f32. A key position with no column (a deleted token)
+//! gets 0. This is the raw material of the gate signals (DESIGN §5).
+
+use std::collections::HashMap;
+
+use rayon::prelude::*;
+
+use crate::error::{fmt_shape, KernelError, Result};
+use crate::tensor::Tensor;
+
+/// The KV base supplying extra columns.
+pub struct KvBase<'a> {
+    pub k: &'a Tensor,
+    pub v: &'a Tensor,
+    pub rows: &'a Tensor,
+    pub pos: &'a Tensor,
+}
+
+/// Which attention probabilities to return.
+pub struct AttnProbe<'a> {
+    /// (n_rows) i32: indices into the query rows.
+    pub query_rows: &'a Tensor,
+    /// (n_cols) i32: sequence positions of the keys.
+    pub key_pos: &'a Tensor,
+}
+
+pub struct AttnArgs<'a> {
+    pub q: &'a Tensor,
+    pub q_pos: &'a Tensor,
+    pub k: &'a Tensor,
+    pub v: &'a Tensor,
+    pub kv_pos: &'a Tensor,
+    pub base: Option<KvBase<'a>>,
+    pub heads: usize,
+    pub kv_heads: usize,
+    pub causal: bool,
+    pub probe: Option<AttnProbe<'a>>,
+}
+
+pub struct AttnOut {
+    /// (nq, H·d)
+    pub out: Tensor,
+    /// (n_rows, n_cols) head-averaged probabilities, when a probe was asked for.
+    pub probe: Option<Tensor>,
+}
+
+const OP: &str = "attention";
+
+fn check_index(arg: &'static str, idx: &[i32], len: usize) -> Result<()> {
+    for &i in idx {
+        if i < 0 || i as usize >= len {
+            return Err(KernelError::Index { op: OP, arg, index: i as i64, len });
+        }
+    }
+    Ok(())
+}
+
+pub fn attention(a: &AttnArgs<'_>) -> Result<AttnOut> {
+    let (nq, qc) = a.q.dims2(OP, "q")?;
+    let (nf, kc) = a.k.dims2(OP, "k")?;
+    if a.heads == 0 || a.kv_heads == 0 || a.heads % a.kv_heads != 0 || qc % a.heads != 0 {
+        return Err(KernelError::Invalid {
+            op: OP,
+            what: format!("q has {qc} columns; heads {} and kv_heads {} do not fit", a.heads, a.kv_heads),
+        });
+    }
+    let d = qc / a.heads;
+    if kc != a.kv_heads * d {
+        return Err(KernelError::Shape { op: OP, arg: "k", expected: format!("[_, {}]", a.kv_heads * d), found: fmt_shape(a.k.dims()) });
+    }
+    a.v.expect_dims(OP, "v", &[nf, kc])?;
+    a.q_pos.expect_dims(OP, "q_pos", &[nq])?;
+    a.kv_pos.expect_dims(OP, "kv_pos", &[nf])?;
+    let q = a.q.f32s(OP, "q")?;
+    let k = a.k.f32s(OP, "k")?;
+    let v = a.v.f32s(OP, "v")?;
+    let q_pos = a.q_pos.i32s(OP, "q_pos")?;
+
+    // Columns: (key row slice, value row slice, position).
+    let mut col_k: Vec<&[f32]> = Vec::with_capacity(nf);
+    let mut col_v: Vec<&[f32]> = Vec::with_capacity(nf);
+    let mut col_pos: Vec<i32> = a.kv_pos.i32s(OP, "kv_pos")?.to_vec();
+    for j in 0..nf {
+        col_k.push(&k[j * kc..(j + 1) * kc]);
+        col_v.push(&v[j * kc..(j + 1) * kc]);
+    }
+    if let Some(b) = &a.base {
+        let (nb_total, bc) = b.k.dims2(OP, "base.k")?;
+        if bc != kc {
+            return Err(KernelError::Shape { op: OP, arg: "base.k", expected: format!("[_, {kc}]"), found: fmt_shape(b.k.dims()) });
+        }
+        b.v.expect_dims(OP, "base.v", &[nb_total, kc])?;
+        let rows = b.rows.i32s(OP, "base.rows")?;
+        b.pos.expect_dims(OP, "base.pos", &[rows.len()])?;
+        check_index("base.rows", rows, nb_total)?;
+        let (bk, bv) = (b.k.f32s(OP, "base.k")?, b.v.f32s(OP, "base.v")?);
+        for (&r, &p) in rows.iter().zip(b.pos.i32s(OP, "base.pos")?) {
+            let r = r as usize;
+            col_k.push(&bk[r * kc..(r + 1) * kc]);
+            col_v.push(&bv[r * kc..(r + 1) * kc]);
+            col_pos.push(p);
+        }
+    }
+    let ncols = col_pos.len();
+
+    // Probe bookkeeping: which query rows are probed, and which column each probed position maps to.
+    let (probe_row_of, probe_cols, n_pr) = match &a.probe {
+        Some(p) => {
+            let rows = p.query_rows.i32s(OP, "probe.query_rows")?;
+            check_index("probe.query_rows", rows, nq)?;
+            let mut row_of = vec![None; nq];
+            for (i, &r) in rows.iter().enumerate() {
+                row_of[r as usize] = Some(i);
+            }
+            let mut first: HashMap<i32, usize> = HashMap::new();
+            for (c, &p) in col_pos.iter().enumerate() {
+                first.entry(p).or_insert(c);
+            }
+            let cols: Vec<Option<usize>> = p.key_pos.i32s(OP, "probe.key_pos")?.iter().map(|p| first.get(p).copied()).collect();
+            (row_of, cols, rows.len())
+        }
+        None => (vec![None; nq], Vec::new(), 0),
+    };
+    let n_pc = probe_cols.len();
+
+    let scale = 1.0 / (d as f32).sqrt();
+    let group = a.heads / a.kv_heads;
+    // Per query row: output row and (if probed) its head-averaged probe row.
+    let rows: Vec<(Vec<f32>, Option<Vec<f32>>)> = (0..nq)
+        .into_par_iter()
+        .map(|i| {
+            let mut out = vec![0.0f32; qc];
+            let mut probe = probe_row_of[i].map(|_| vec![0.0f32; n_pc]);
+            let mut s = vec![0.0f32; ncols];
+            for h in 0..a.heads {
+                let kh = h / group;
+                let qh = &q[i * qc + h * d..i * qc + (h + 1) * d];
+                let mut m = f32::NEG_INFINITY;
+                for c in 0..ncols {
+                    if a.causal && col_pos[c] > q_pos[i] {
+                        s[c] = f32::NEG_INFINITY;
+                        continue;
+                    }
+                    let kr = &col_k[c][kh * d..(kh + 1) * d];
+                    let dot: f32 = qh.iter().zip(kr).map(|(x, y)| x * y).sum();
+                    s[c] = dot * scale;
+                    m = m.max(s[c]);
+                }
+                if m == f32::NEG_INFINITY {
+                    continue; // nothing visible
+                }
+                let mut z = 0.0f32;
+                for x in s.iter_mut() {
+                    *x = if *x == f32::NEG_INFINITY { 0.0 } else { (*x - m).exp() };
+                    z += *x;
+                }
+                let o = &mut out[h * d..(h + 1) * d];
+                for c in 0..ncols {
+                    let p = s[c] / z;
+                    s[c] = p;
+                    if p != 0.0 {
+                        let vr = &col_v[c][kh * d..(kh + 1) * d];
+                        for (oo, vv) in o.iter_mut().zip(vr) {
+                            *oo += p * vv;
+                        }
+                    }
+                }
+                if let Some(pr) = probe.as_mut() {
+                    for (j, col) in probe_cols.iter().enumerate() {
+                        if let Some(c) = col {
+                            pr[j] += s[*c] / a.heads as f32;
+                        }
+                    }
+                }
+            }
+            (out, probe)
+        })
+        .collect();
+
+    let mut out = Vec::with_capacity(nq * qc);
+    let mut probe = vec![0.0f32; n_pr * n_pc];
+    for (i, (o, p)) in rows.into_iter().enumerate() {
+        out.extend_from_slice(&o);
+        if let (Some(p), Some(r)) = (p, probe_row_of[i]) {
+            probe[r * n_pc..(r + 1) * n_pc].copy_from_slice(&p);
+        }
+    }
+    Ok(AttnOut {
+        out: Tensor::from_f32(&[nq, qc], out)?,
+        probe: if a.probe.is_some() { Some(Tensor::from_f32(&[n_pr, n_pc], probe)?) } else { None },
+    })
+}
