@@ -1,1 +1,2 @@
-
+//! cleangate-service: the OpenVLA-OFT policy (model), token skipping (skip), the engine (sessions, streams,
+//! refresh), the iceoryx2 server (ipc), metrics, and the CLI's building blocks.
