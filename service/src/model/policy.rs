@@ -1,0 +1,368 @@
+//! `OftPolicy`: the loaded OpenVLA-OFT policy (immutable, `Send + Sync`) and its forward in stages:
+//! `embed` (views → preprocessing → DINOv2 ⊕ SigLIP → projector; proprio → projector; prompt → embeddings;
+//! the (L, H) input embeddings E) → `llm` (the decoder over a plan of rows) → `head` (MLPResNet) →
+//! un-normalisation. `infer` = embed → llm(dense) → head rows → head → un-normalise.
+
+use std::time::Instant;
+
+use cleangate_kernels::Tensor;
+
+use super::arch::{count_params, manifest, Arch, ParamCounts};
+use super::checkpoint::CheckpointDir;
+use super::config::{choose_unnorm_key, chunk_len_for_key, ImageNorm, StatsFile};
+use super::error::{InferError, LoadError};
+use super::head::ActionHead;
+use super::layout::TokenLayout;
+use super::llama::{Llama, LlmOutput, LlmPlan};
+use super::normalize::Normalizer;
+use super::ops::{concat_cols, concat_rows};
+use super::preprocess::{check_view, prepare_view, PreparedView};
+use super::projector::{ProprioProjector, VisionProjector};
+use super::synthetic::{preset, SyntheticSource};
+use super::tokenizer::{synthetic_tokenizer_json, PromptTokenizer};
+use super::vit::Vit;
+use super::weights::{LoadPhase, LoadProgress, Loader, WeightDType, WeightSource};
+use super::{LoadOptions, ModelSource, PolicyInput, PolicyOutput, StageTimings};
+
+/// What a loaded policy is (for `inspect`, the server's handshake and logs).
+#[derive(Debug, Clone)]
+pub struct PolicyInfo {
+    pub name: String,
+    pub chunk_len: usize,        // 8 (LIBERO)
+    pub action_dim: usize,       // 7
+    pub proprio_dim: usize,      // 8
+    pub num_views: usize,        // 2
+    pub image_size: usize,       // 224
+    pub patches_per_view: usize, // 256
+    pub hidden: usize,           // 4096
+    pub layers: usize,           // 32
+    pub heads: usize,            // 32
+    pub vocab: usize,            // 32064
+    pub unnorm_key: String,
+    pub center_crop: bool,
+    pub dtype: WeightDType,
+    pub arch: Arch,
+    pub params: ParamCounts,
+}
+
+impl PolicyInfo {
+    /// Action slots in the sequence = chunk · action_dim (56).
+    pub fn action_slots(&self) -> usize {
+        self.chunk_len * self.action_dim
+    }
+}
+
+/// The embedding stage's result: E plus the taps the gates and tests read.
+pub struct Embeddings {
+    pub e: Tensor, // (L, H) input embeddings
+    pub layout: TokenLayout,
+    pub input_ids: Vec<i32>,          // (1 + N): BOS, prompt, "▁"
+    pub views: Vec<PreparedView>,     // per view: 224 u8 image and both pixel tensors
+    pub dino_features: Vec<Tensor>,   // per view (256, Dd)
+    pub siglip_features: Vec<Tensor>, // per view (256, Ds)
+    pub projector_out: Tensor,        // (views·256, H)
+    pub proprio_token: Tensor,        // (1, H)
+}
+
+pub struct OftPolicy {
+    info: PolicyInfo,
+    image_norm: ImageNorm,
+    tokenizer: PromptTokenizer,
+    normalizer: Normalizer,
+    dino: Vit,
+    siglip: Vit,
+    projector: VisionProjector,
+    proprio: ProprioProjector,
+    llm: Llama,
+    action_head: ActionHead,
+}
+
+struct Parts {
+    dino: Vit,
+    siglip: Vit,
+    projector: VisionProjector,
+    llm: Llama,
+    action_head: ActionHead,
+    proprio: ProprioProjector,
+}
+
+fn load_parts(
+    src: &mut dyn WeightSource,
+    arch: &Arch,
+    dtype: WeightDType,
+    progress: &mut dyn FnMut(LoadProgress),
+) -> Result<Parts, LoadError> {
+    let mut l = Loader::new(src, dtype, manifest(arch), progress);
+    let parts = Parts {
+        dino: Vit::load(&mut l, &arch.dino)?,
+        siglip: Vit::load(&mut l, &arch.siglip)?,
+        projector: VisionProjector::load(&mut l)?,
+        llm: Llama::load(&mut l, &arch.llm)?,
+        action_head: ActionHead::load(&mut l, &arch.head)?,
+        proprio: ProprioProjector::load(&mut l)?,
+    };
+    l.finish();
+    Ok(parts)
+}
+
+fn normalizer(
+    stats: &StatsFile,
+    key: &str,
+    arch: &Arch,
+    file: &std::path::Path,
+) -> Result<Normalizer, LoadError> {
+    let s = stats.get(key).ok_or_else(|| LoadError::UnknownStatsKey {
+        file: file.to_path_buf(),
+        key: key.to_string(),
+        available: stats.keys().cloned().collect(),
+    })?;
+    Normalizer::new(
+        key,
+        &s.action,
+        s.proprio.as_ref(),
+        arch.head.action_dim,
+        arch.proprio_dim,
+    )
+    .map_err(|message| LoadError::Config {
+        file: file.to_path_buf(),
+        message,
+    })
+}
+
+impl OftPolicy {
+    pub fn load(
+        src: &ModelSource,
+        opts: &LoadOptions,
+        progress: &mut dyn FnMut(LoadProgress),
+    ) -> Result<OftPolicy, LoadError> {
+        progress(LoadProgress {
+            phase: LoadPhase::Metadata,
+            done: 0,
+            total: 0,
+            tensor: String::new(),
+        });
+        let (name, arch, image_norm, stats, stats_file, tokenizer, parts) = match src {
+            ModelSource::Dir(dir) => {
+                let mut ck = CheckpointDir::open(dir)?;
+                let arch = ck.arch.clone();
+                // Choose the key before reading gigabytes, so a bad key fails fast.
+                choose_unnorm_key(&ck.stats, opts.unnorm_key.as_deref(), &ck.stats_file)?;
+                let parts = load_parts(&mut ck, &arch, opts.dtype, progress)?;
+                (
+                    dir.display().to_string(),
+                    arch,
+                    ck.image_norm,
+                    ck.stats,
+                    ck.stats_file,
+                    ck.tokenizer,
+                    parts,
+                )
+            }
+            ModelSource::Synthetic(p) => {
+                let pr = preset(p)?;
+                let tok = PromptTokenizer::from_json(
+                    &synthetic_tokenizer_json(),
+                    pr.arch.llm.bos_id,
+                    pr.arch.llm.eos_id,
+                )?;
+                choose_unnorm_key(
+                    &pr.stats,
+                    opts.unnorm_key.as_deref(),
+                    "<synthetic>".as_ref(),
+                )?;
+                let parts = load_parts(
+                    &mut SyntheticSource { seed: pr.seed },
+                    &pr.arch,
+                    opts.dtype,
+                    progress,
+                )?;
+                (
+                    format!("synthetic:{}", pr.name),
+                    pr.arch,
+                    pr.image_norm,
+                    pr.stats,
+                    "<synthetic>".into(),
+                    tok,
+                    parts,
+                )
+            }
+        };
+        let key = choose_unnorm_key(&stats, opts.unnorm_key.as_deref(), &stats_file)?;
+        let chunk_len = match opts.chunk_len {
+            Some(c) => c,
+            None => {
+                chunk_len_for_key(&key).ok_or_else(|| LoadError::ChunkLen { key: key.clone() })?
+            }
+        };
+        let normalizer = normalizer(&stats, &key, &arch, &stats_file)?;
+        if arch.dino.patches() != arch.siglip.patches()
+            || arch.dino.spec.img_size != arch.siglip.spec.img_size
+        {
+            return Err(LoadError::Inconsistent {
+                message: "the two backbones see different patch grids".into(),
+            });
+        }
+        let info = PolicyInfo {
+            name,
+            chunk_len,
+            action_dim: arch.head.action_dim,
+            proprio_dim: arch.proprio_dim,
+            num_views: 2,
+            image_size: arch.dino.spec.img_size,
+            patches_per_view: arch.dino.patches(),
+            hidden: arch.llm.hidden,
+            layers: arch.llm.layers,
+            heads: arch.llm.heads,
+            vocab: arch.llm.vocab,
+            unnorm_key: key,
+            center_crop: opts.center_crop.unwrap_or(true),
+            dtype: opts.dtype,
+            params: count_params(&arch),
+            arch,
+        };
+        Ok(OftPolicy {
+            info,
+            image_norm,
+            tokenizer,
+            normalizer,
+            dino: parts.dino,
+            siglip: parts.siglip,
+            projector: parts.projector,
+            proprio: parts.proprio,
+            llm: parts.llm,
+            action_head: parts.action_head,
+        })
+    }
+
+    pub fn info(&self) -> &PolicyInfo {
+        &self.info
+    }
+
+    pub fn tokenizer(&self) -> &PromptTokenizer {
+        &self.tokenizer
+    }
+
+    /// The token layout for an instruction (no forward).
+    pub fn layout_for(&self, instruction: &str) -> Result<(Vec<i32>, TokenLayout), InferError> {
+        let ids = self.tokenizer.encode(instruction)?;
+        let layout = TokenLayout::new(
+            self.info.num_views,
+            self.info.patches_per_view,
+            ids.len() - 1,
+            self.info.action_slots(),
+        );
+        Ok((ids, layout))
+    }
+
+    fn check_input(&self, input: &PolicyInput<'_>) -> Result<(), InferError> {
+        if input.views.len() != self.info.num_views {
+            return Err(InferError::ViewCount {
+                expected: self.info.num_views,
+                found: input.views.len(),
+            });
+        }
+        for (i, v) in input.views.iter().enumerate() {
+            check_view(i, v)?;
+        }
+        if input.proprio.len() != self.info.proprio_dim {
+            return Err(InferError::ProprioLen {
+                expected: self.info.proprio_dim,
+                found: input.proprio.len(),
+            });
+        }
+        if let Some((index, &value)) = input
+            .proprio
+            .iter()
+            .enumerate()
+            .find(|(_, v)| !v.is_finite())
+        {
+            return Err(InferError::ProprioNonFinite { index, value });
+        }
+        Ok(())
+    }
+
+    /// Stage 1: everything before the decoder. Vision encoders always run dense.
+    pub fn embed(&self, input: &PolicyInput<'_>) -> Result<Embeddings, InferError> {
+        self.check_input(input)?;
+        let (input_ids, layout) = self.layout_for(input.instruction)?;
+        let size = self.info.image_size;
+        let mut views = Vec::with_capacity(input.views.len());
+        let (mut dino_features, mut siglip_features, mut fused) =
+            (Vec::new(), Vec::new(), Vec::new());
+        for (i, v) in input.views.iter().enumerate() {
+            let pv = prepare_view(i, v, size, self.info.center_crop, &self.image_norm)?;
+            let d = self.dino.forward(&pv.pixels_dino)?; // (256, Dd)
+            let s = self.siglip.forward(&pv.pixels_siglip)?; // (256, Ds)
+            fused.push(concat_cols(&[&d, &s])?); // (256, Dd+Ds): DINOv2 channels first
+            dino_features.push(d);
+            siglip_features.push(s);
+            views.push(pv);
+        }
+        let fused = concat_rows(&fused.iter().collect::<Vec<_>>())?; // (512, Dd+Ds): primary first
+        let projector_out = self.projector.forward(&fused)?; // (512, H)
+        let p = self.normalizer.proprio(input.proprio);
+        let proprio_token = self.proprio.forward(&Tensor::from_f32(&[1, p.len()], p)?)?; // (1, H)
+
+        let text = self.llm.embed_ids(&input_ids)?; // (1+N, H)
+        let h = self.info.hidden;
+        let mut e = Vec::with_capacity(layout.len * h);
+        let tf = text.f32s("embed", "text")?;
+        e.extend_from_slice(&tf[..h]); // BOS
+        e.extend_from_slice(projector_out.f32s("embed", "projector_out")?);
+        e.extend_from_slice(proprio_token.f32s("embed", "proprio_token")?);
+        e.extend_from_slice(&tf[h..]); // prompt tokens (N)
+        e.resize(e.len() + layout.action_slots.len() * h, 0.0); // zero-embedded action slots
+        let stop = self.llm.embed_ids(&[self.tokenizer.eos_id as i32])?;
+        e.extend_from_slice(stop.f32s("embed", "stop")?);
+        let e = Tensor::from_f32(&[layout.len, h], e)?;
+        Ok(Embeddings {
+            e,
+            layout,
+            input_ids,
+            views,
+            dino_features,
+            siglip_features,
+            projector_out,
+            proprio_token,
+        })
+    }
+
+    /// Stage 2: the decoder over the rows of `plan` (dense = `LlmPlan::dense(L)`).
+    pub fn llm(&self, emb: &Embeddings, plan: &LlmPlan) -> Result<LlmOutput, InferError> {
+        self.llm.forward(&emb.e, plan)
+    }
+
+    /// Stage 3: the action head on the head rows (chunk·A, H) → normalised actions (chunk·A), chunk-major.
+    pub fn head(&self, rows: &Tensor) -> Result<Vec<f32>, InferError> {
+        Ok(self.action_head.forward(rows)?.to_vec_f32()?)
+    }
+
+    /// Un-normalises actions with the policy's statistics (gripper passes through).
+    pub fn unnormalize(&self, normalized: &[f32]) -> Vec<f32> {
+        self.normalizer.unnormalize_actions(normalized)
+    }
+
+    /// One dense query.
+    pub fn infer(&self, input: &PolicyInput<'_>) -> Result<PolicyOutput, InferError> {
+        let t0 = Instant::now();
+        let emb = self.embed(input)?;
+        let t1 = Instant::now();
+        let out = self.llm(&emb, &LlmPlan::dense(emb.layout.len))?;
+        let rows = out.rows_at(emb.layout.head_rows.clone())?;
+        let t2 = Instant::now();
+        let normalized_actions = self.head(&rows)?;
+        let actions = self.unnormalize(&normalized_actions);
+        let t3 = Instant::now();
+        Ok(PolicyOutput {
+            actions,
+            normalized_actions,
+            prompt_tokens: emb.layout.prompt_tokens(),
+            input_ids: emb.input_ids,
+            timings: StageTimings {
+                vision: t1 - t0,
+                llm: t2 - t1,
+                head: t3 - t2,
+            },
+        })
+    }
+}

@@ -1,0 +1,77 @@
+//! View preprocessing (reference §1.1, §9): u8 RGB (H, W, 3) of any size → resize to 224×224
+//! (`image::resize_u8`; a 224 view is untouched) → optional TF centre crop of 0.9 area (`center_crop_tf`)
+//! → per-backbone normalisation into CHW f32 (DINOv2 constants, SigLIP constants).
+
+use cleangate_kernels::image::{center_crop_tf, normalize_u8, resize_u8};
+use cleangate_kernels::Tensor;
+
+use super::config::ImageNorm;
+use super::error::InferError;
+use super::ViewRef;
+
+/// Area of the centre crop box (side √0.9).
+pub const CENTER_CROP_AREA: f32 = 0.9;
+
+/// One view after preprocessing.
+pub struct PreparedView {
+    pub image: Tensor,         // u8 (224, 224, 3) after resize and the optional crop
+    pub pixels_dino: Tensor,   // f32 (3, 224, 224)
+    pub pixels_siglip: Tensor, // f32 (3, 224, 224)
+}
+
+/// Checks one view's header against its bytes.
+pub fn check_view(index: usize, v: &ViewRef<'_>) -> Result<(), InferError> {
+    if v.height == 0 || v.width == 0 {
+        return Err(InferError::View {
+            index,
+            message: format!("empty view {}x{}", v.height, v.width),
+        });
+    }
+    let want = v.height.checked_mul(v.width).and_then(|n| n.checked_mul(3));
+    if want != Some(v.data.len()) {
+        return Err(InferError::View {
+            index,
+            message: format!(
+                "data has {} bytes, a {}x{} RGB view needs {}",
+                v.data.len(),
+                v.height,
+                v.width,
+                v.height * v.width * 3
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// Preprocesses one (already checked) view to `size`×`size`.
+pub fn prepare_view(
+    index: usize,
+    v: &ViewRef<'_>,
+    size: usize,
+    center_crop: bool,
+    norm: &ImageNorm,
+) -> Result<PreparedView, InferError> {
+    check_view(index, v)?;
+    let view_err = |e: cleangate_kernels::KernelError| InferError::View {
+        index,
+        message: e.to_string(),
+    };
+    let img = Tensor::from_u8(&[v.height, v.width, 3], v.data.to_vec())?;
+    let img = if v.height == size && v.width == size {
+        img
+    } else {
+        resize_u8(&img, size, size).map_err(view_err)?
+    };
+    let img = if center_crop {
+        center_crop_tf(&img, CENTER_CROP_AREA).map_err(view_err)?
+    } else {
+        img
+    };
+    let pixels_dino = normalize_u8(&img, norm.mean[0], norm.std[0])?;
+    let pixels_siglip = normalize_u8(&img, norm.mean[1], norm.std[1])?;
+    Ok(PreparedView {
+        image: img,
+        pixels_dino,
+        pixels_siglip,
+    })
+}

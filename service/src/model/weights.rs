@@ -1,0 +1,190 @@
+//! Building layer weights from a `WeightSource` (a checkpoint directory or a synthetic generator), using the
+//! manifest for the expected shapes. Matrices (Linear weights, embeddings, patch kernels) are kept as
+//! `WeightDType` (f32 or bf16); vectors (biases, norms, LayerScale, tokens, pos_embed) are always f32.
+//! Every source hands out bf16 values: the weights the reference really computes with.
+
+use std::collections::HashMap;
+
+use cleangate_kernels::{matmul::matmul, norm::layernorm, KernelError, Tensor};
+use half::bf16;
+
+use super::arch::{FileKind, TensorSpec};
+use super::error::LoadError;
+
+/// How weight matrices are kept on the CPU.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WeightDType {
+    /// bf16 values widened to f32 (more memory, same numbers).
+    F32,
+    /// bf16 as stored.
+    Bf16,
+}
+
+impl std::str::FromStr for WeightDType {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "f32" => Ok(WeightDType::F32),
+            "bf16" => Ok(WeightDType::Bf16),
+            o => Err(format!("unknown dtype `{o}`: use f32 or bf16")),
+        }
+    }
+}
+
+/// Load phases reported through the progress callback.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LoadPhase {
+    /// Reading config, statistics, tokenizer and file headers.
+    Metadata,
+    /// Copying (or generating) tensors; `done`/`total` are bytes.
+    Tensors,
+    /// Everything is in memory.
+    Ready,
+}
+
+/// One progress report: `done` of `total` bytes in `phase`, the tensor being read.
+#[derive(Debug, Clone)]
+pub struct LoadProgress {
+    pub phase: LoadPhase,
+    pub done: u64,
+    pub total: u64,
+    pub tensor: String,
+}
+
+/// Where tensors come from. `take` returns the bf16 values after checking the shape.
+pub trait WeightSource {
+    fn take(&mut self, file: FileKind, name: &str, shape: &[usize])
+        -> Result<Vec<bf16>, LoadError>;
+}
+
+/// Hands out layer weights, reporting progress in bytes (2 per element).
+pub struct Loader<'a> {
+    src: &'a mut dyn WeightSource,
+    dtype: WeightDType,
+    specs: HashMap<String, TensorSpec>,
+    done: u64,
+    total: u64,
+    progress: &'a mut dyn FnMut(LoadProgress),
+}
+
+impl<'a> Loader<'a> {
+    pub fn new(
+        src: &'a mut dyn WeightSource,
+        dtype: WeightDType,
+        manifest: Vec<TensorSpec>,
+        progress: &'a mut dyn FnMut(LoadProgress),
+    ) -> Loader<'a> {
+        let total = manifest
+            .iter()
+            .filter(|t| t.used)
+            .map(|t| 2 * t.numel() as u64)
+            .sum();
+        let specs = manifest.into_iter().map(|t| (t.name.clone(), t)).collect();
+        Loader {
+            src,
+            dtype,
+            specs,
+            done: 0,
+            total,
+            progress,
+        }
+    }
+
+    fn raw(&mut self, name: &str) -> Result<(Vec<bf16>, Vec<usize>), LoadError> {
+        let spec = self
+            .specs
+            .get(name)
+            .ok_or_else(|| LoadError::Inconsistent {
+                message: format!("tensor `{name}` is not in the manifest"),
+            })?;
+        let (file, shape) = (spec.file, spec.shape.clone());
+        let v = self.src.take(file, name, &shape)?;
+        self.done += 2 * v.len() as u64;
+        (self.progress)(LoadProgress {
+            phase: LoadPhase::Tensors,
+            done: self.done,
+            total: self.total,
+            tensor: name.to_string(),
+        });
+        Ok((v, shape))
+    }
+
+    /// A matrix, flattened to 2-D as (shape[0], rest): Linear (out, in), embeddings, patch kernels.
+    pub fn matrix(&mut self, name: &str) -> Result<Tensor, LoadError> {
+        let (v, shape) = self.raw(name)?;
+        let rows = shape.first().copied().unwrap_or(1);
+        let cols = v.len().checked_div(rows).unwrap_or(0);
+        Ok(match self.dtype {
+            WeightDType::Bf16 => Tensor::from_bf16(&[rows, cols], v)?,
+            WeightDType::F32 => {
+                Tensor::from_f32(&[rows, cols], v.iter().map(|x| x.to_f32()).collect())?
+            }
+        })
+    }
+
+    /// A vector (any shape flattened to 1-D), f32.
+    pub fn vector(&mut self, name: &str) -> Result<Tensor, LoadError> {
+        let (v, _) = self.raw(name)?;
+        Ok(Tensor::from_f32(
+            &[v.len()],
+            v.iter().map(|x| x.to_f32()).collect(),
+        )?)
+    }
+
+    pub fn linear(&mut self, name: &str, bias: bool) -> Result<Linear, LoadError> {
+        let w = self.matrix(&format!("{name}.weight"))?;
+        let b = if bias {
+            Some(self.vector(&format!("{name}.bias"))?)
+        } else {
+            None
+        };
+        Ok(Linear { w, b })
+    }
+
+    pub fn layernorm(&mut self, name: &str, eps: f32) -> Result<LayerNorm, LoadError> {
+        Ok(LayerNorm {
+            w: self.vector(&format!("{name}.weight"))?,
+            b: self.vector(&format!("{name}.bias"))?,
+            eps,
+        })
+    }
+
+    pub fn finish(self) {
+        (self.progress)(LoadProgress {
+            phase: LoadPhase::Ready,
+            done: self.done,
+            total: self.total,
+            tensor: String::new(),
+        });
+    }
+}
+
+/// `y = x·Wᵀ + b`. w (out, in) f32|bf16, b (out) f32.
+pub struct Linear {
+    pub w: Tensor,
+    pub b: Option<Tensor>,
+}
+
+impl Linear {
+    /// x (t, in) → (t, out)
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor, KernelError> {
+        matmul(x, &self.w, self.b.as_ref())
+    }
+    pub fn out_dim(&self) -> usize {
+        self.w.dims()[0]
+    }
+}
+
+/// PyTorch `nn.LayerNorm` over the last dim.
+pub struct LayerNorm {
+    pub w: Tensor,
+    pub b: Tensor,
+    pub eps: f32,
+}
+
+impl LayerNorm {
+    /// x (t, d) → (t, d)
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor, KernelError> {
+        layernorm(x, &self.w, &self.b, self.eps)
+    }
+}
