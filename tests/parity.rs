@@ -180,7 +180,7 @@ fn parity_all_taps_and_actions_f32() {
         note("input_embeddings", whole("input_embeddings", &tv(&emb.e)));
 
         let out = policy
-            .llm(&emb, &LlmPlan::dense(emb.layout.len))
+            .llm(&emb, &LlmPlan::dense(emb.layout.len), None)
             .expect("llm");
         let rows = out
             .rows_at(emb.layout.head_rows.clone())

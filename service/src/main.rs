@@ -19,6 +19,15 @@ enum Command {
     Inspect(cli::inspect::Args),
     /// Run one query from image files and print the actions as JSON.
     Infer(cli::infer::Args),
+    /// Serve a policy over iceoryx2 shared memory to controller processes.
+    Serve(cli::serve::Args),
+    /// Start the service on synthetic:oft-tiny and a simulated controller process; print the latency table.
+    Demo(cli::demo::Args),
+    /// Print the wire layout (`--json`: every field's offset, size and type).
+    Schema(cli::schema::Args),
+    /// The simulated controller (spawned by `demo`).
+    #[command(hide = true)]
+    Controller(cli::controller::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -27,5 +36,9 @@ fn main() -> anyhow::Result<()> {
         Command::Selftest(a) => cli::selftest::run(a),
         Command::Inspect(a) => cli::inspect::run(a),
         Command::Infer(a) => cli::infer::run(a),
+        Command::Serve(a) => cli::serve::run(a),
+        Command::Demo(a) => cli::demo::run(a),
+        Command::Schema(a) => cli::schema::run(a),
+        Command::Controller(a) => cli::controller::run(a),
     }
 }

@@ -3,3 +3,7 @@
 pub mod infer;
 pub mod inspect;
 pub mod selftest;
+pub mod controller;
+pub mod demo;
+pub mod schema;
+pub mod serve;

@@ -10,7 +10,7 @@
 use std::ops::Range;
 
 use cleangate_kernels::activation::{add_inplace, swiglu};
-use cleangate_kernels::attention::{attention, AttnArgs};
+use cleangate_kernels::attention::{attention, AttnArgs, AttnProbe, KvBase as AttnBase};
 use cleangate_kernels::gather::{embedding, gather_rows};
 use cleangate_kernels::norm::rmsnorm;
 use cleangate_kernels::rope::rope_inplace;
@@ -18,7 +18,10 @@ use cleangate_kernels::{KernelError, Tensor};
 
 use super::arch::LlmArch;
 use super::error::{InferError, LoadError};
+use super::kv_base::{KvBase, KvRows};
 use super::weights::{Linear, Loader};
+use crate::skip::signals::{SignalAccumulator, SignalSpec};
+use crate::skip::{GateSignals, Mechanism, SkipSpan};
 
 struct Layer {
     input_norm: Tensor, // (H)
@@ -39,41 +42,75 @@ pub struct Llama {
     norm: Tensor, // (H)
 }
 
-/// Which rows the decoder computes: original positions, strictly ascending, within 0..L.
-#[derive(Debug, Clone, PartialEq, Eq)]
+/// What the decoder computes (DESIGN §4).
+///   rows       : positions computed from layer 0 (dense: all of 0..L), strictly ascending.
+///   skip       : from layer `from_layer` on, the `skipped` positions (Skip = S \ Keep, ascending, ⊆ rows)
+///                carry no hidden state. Reuse: their keys/values come from the KV base. Delete: they are
+///                gone (no K/V). Kept rows keep their original RoPE positions either way.
+///   signals    : probe the attention and fold it into gate signals (DESIGN §5).
+///   collect_kv : record the post-RoPE K/V of every computed position of this span at every layer (a dense
+///                pass builds the KV base from them; `--kv accumulated` writes a sparse serve's back).
+#[derive(Debug, Clone)]
 pub struct LlmPlan {
     pub rows: Vec<i32>,
+    pub skip: Option<SkipPlan>,
+    pub signals: Option<SignalSpec>,
+    pub collect_kv: Option<SkipSpan>,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SkipPlan {
+    pub mechanism: Mechanism,
+    pub from_layer: usize,
+    pub skipped: Vec<i32>,
 }
 
 impl LlmPlan {
     /// Every row of an L-token sequence.
     pub fn dense(len: usize) -> LlmPlan {
-        LlmPlan {
-            rows: (0..len as i32).collect(),
-        }
+        LlmPlan { rows: (0..len as i32).collect(), skip: None, signals: None, collect_kv: None }
     }
 
-    fn check(&self, len: usize) -> Result<(), InferError> {
-        for w in self.rows.windows(2) {
-            if w[0] >= w[1] {
+    fn check(&self, len: usize, layers: usize) -> Result<(), InferError> {
+        let ascending = |v: &[i32], what: &str| -> Result<(), InferError> {
+            for w in v.windows(2) {
+                if w[0] >= w[1] {
+                    return Err(InferError::Plan {
+                        message: format!("{what} must be strictly ascending ({} then {})", w[0], w[1]),
+                    });
+                }
+            }
+            Ok(())
+        };
+        ascending(&self.rows, "rows")?;
+        if let Some(&r) = self.rows.iter().find(|&&r| r < 0 || r as usize >= len) {
+            return Err(InferError::Plan { message: format!("row {r} is outside 0..{len}") });
+        }
+        if let Some(s) = &self.skip {
+            ascending(&s.skipped, "skipped positions")?;
+            if s.from_layer >= layers {
                 return Err(InferError::Plan {
-                    message: format!("rows must be strictly ascending ({} then {})", w[0], w[1]),
+                    message: format!("skipping from layer {} but the decoder has {layers} layers", s.from_layer),
                 });
             }
-        }
-        if let Some(&r) = self.rows.iter().find(|&&r| r < 0 || r as usize >= len) {
-            return Err(InferError::Plan {
-                message: format!("row {r} is outside 0..{len}"),
-            });
+            if let Some(p) = s.skipped.iter().find(|p| self.rows.binary_search(p).is_err()) {
+                return Err(InferError::Plan { message: format!("skipped position {p} is not a computed row") });
+            }
         }
         Ok(())
     }
 }
 
-/// The decoder's result: the final-RMSNorm hidden state of the computed rows.
+/// The decoder's result.
 pub struct LlmOutput {
-    pub positions: Vec<i32>, // (n)
-    pub hidden: Tensor,      // (n, H)
+    /// Positions of the rows that reached the last layer (n), ascending.
+    pub positions: Vec<i32>,
+    /// Their final-RMSNorm hidden state (n, H).
+    pub hidden: Tensor,
+    /// Gate signals, when the plan asked for them.
+    pub signals: Option<GateSignals>,
+    /// Post-RoPE K/V of the computed span positions, per layer, when the plan asked for them.
+    pub kv: Vec<KvRows>,
 }
 
 impl LlmOutput {
@@ -83,16 +120,17 @@ impl LlmOutput {
         for p in range {
             match self.positions.binary_search(&(p as i32)) {
                 Ok(i) => idx.push(i as i32),
-                Err(_) => {
-                    return Err(InferError::Plan {
-                        message: format!("position {p} was not computed"),
-                    })
-                }
+                Err(_) => return Err(InferError::Plan { message: format!("position {p} was not computed") }),
             }
         }
         let n = idx.len();
         Ok(gather_rows(&self.hidden, &Tensor::from_i32(&[n], idx)?)?)
     }
+}
+
+/// Indices (into `rows`) of the positions in `want`; positions not in `rows` are left out.
+fn indices_of(rows: &[i32], want: &[i32]) -> Vec<i32> {
+    want.iter().filter_map(|p| rows.binary_search(p).ok().map(|i| i as i32)).collect()
 }
 
 impl Llama {
@@ -127,42 +165,96 @@ impl Llama {
         embedding(&self.embed, &Tensor::from_i32(&[ids.len()], ids.to_vec())?)
     }
 
-    /// Runs the decoder over the input embeddings `e` (L, H) for the rows of `plan`.
-    pub fn forward(&self, e: &Tensor, plan: &LlmPlan) -> Result<LlmOutput, InferError> {
+    /// Runs the decoder over the input embeddings `e` (L, H) for `plan`. `base` must cover the skipped
+    /// positions under reuse.
+    pub fn forward(&self, e: &Tensor, plan: &LlmPlan, base: Option<&KvBase>) -> Result<LlmOutput, InferError> {
         let (len, _) = e.dims2("llm", "embeddings")?;
-        plan.check(len)?;
-        let n = plan.rows.len();
-        let pos = Tensor::from_i32(&[n], plan.rows.clone())?;
-        let mut x = gather_rows(e, &pos)?; // (n, H): hidden state of the computed rows only
         let a = &self.arch;
-        for layer in &self.layers {
+        plan.check(len, a.layers)?;
+        // Reuse: the base's rows for the skipped positions, as attention columns.
+        let splice = match &plan.skip {
+            Some(s) if s.mechanism == Mechanism::Reuse && !s.skipped.is_empty() => {
+                let b = base.ok_or_else(|| InferError::Plan { message: "reuse needs a KV base".into() })?;
+                let span = b.span.positions();
+                if let Some(p) = s.skipped.iter().find(|&&p| !span.contains(&(p as usize))) {
+                    return Err(InferError::Plan { message: format!("skipped position {p} is outside the KV base's span") });
+                }
+                if b.layers.len() != a.layers {
+                    return Err(InferError::Plan { message: format!("KV base has {} layers, the decoder {}", b.layers.len(), a.layers) });
+                }
+                let n = s.skipped.len();
+                let s_idx: Vec<i32> = s.skipped.iter().map(|&p| p - b.span.first as i32).collect();
+                Some((b, Tensor::from_i32(&[n], s_idx)?, Tensor::from_i32(&[n], s.skipped.clone())?))
+            }
+            _ => None,
+        };
+        let mut acc = plan.signals.clone().map(|spec| SignalAccumulator::new(spec, a.layers, plan.skip.is_none()));
+        let span_pos = match &plan.signals {
+            Some(spec) => {
+                let p: Vec<i32> = spec.span.positions().map(|p| p as i32).collect();
+                Some(Tensor::from_i32(&[p.len()], p)?)
+            }
+            None => None,
+        };
+        let mut rows = plan.rows.clone();
+        let mut x = gather_rows(e, &Tensor::from_i32(&[rows.len()], rows.clone())?)?; // (n, H): computed rows only
+        let mut pos = Tensor::from_i32(&[rows.len()], rows.clone())?;
+        let mut kv_rows = Vec::new();
+        for (l, layer) in self.layers.iter().enumerate() {
+            if let Some(s) = plan.skip.as_ref().filter(|s| s.from_layer == l && !s.skipped.is_empty()) {
+                // From here on the skipped rows carry no hidden state.
+                let keep: Vec<i32> = rows.iter().copied().filter(|p| s.skipped.binary_search(p).is_err()).collect();
+                let idx = indices_of(&rows, &keep);
+                x = gather_rows(&x, &Tensor::from_i32(&[idx.len()], idx)?)?;
+                rows = keep;
+                pos = Tensor::from_i32(&[rows.len()], rows.clone())?;
+            }
+            let spliced = splice.as_ref().filter(|_| plan.skip.as_ref().is_some_and(|s| l >= s.from_layer));
             let h = rmsnorm(&x, &layer.input_norm, a.rms_eps)?;
             let mut q = layer.q.forward(&h)?;
             let mut k = layer.k.forward(&h)?;
             let v = layer.v.forward(&h)?;
             rope_inplace(&mut q, &pos, a.heads, a.rope_theta)?;
             rope_inplace(&mut k, &pos, a.kv_heads, a.rope_theta)?;
+            let probe_rows = acc.as_ref().map(|acc| acc.probe_rows(l, &rows)).unwrap_or_default();
+            let probe_idx = indices_of(&rows, &probe_rows);
+            let probe_idx = Tensor::from_i32(&[probe_idx.len()], probe_idx)?;
             let att = attention(&AttnArgs {
                 q: &q,
                 q_pos: &pos,
                 k: &k,
                 v: &v,
                 kv_pos: &pos,
-                base: None,
+                base: spliced.map(|(b, s_idx, s_pos)| AttnBase { k: &b.layers[l].k, v: &b.layers[l].v, rows: s_idx, pos: s_pos }),
                 heads: a.heads,
                 kv_heads: a.kv_heads,
                 causal: false,
-                probe: None,
+                probe: match (&span_pos, probe_rows.is_empty()) {
+                    (Some(sp), false) => Some(AttnProbe { query_rows: &probe_idx, key_pos: sp }),
+                    _ => None,
+                },
             })?;
+            if let (Some(acc), Some(p)) = (acc.as_mut(), att.probe.as_ref()) {
+                acc.add(l, &probe_rows, p.f32s("llm", "probe")?);
+            }
+            if let Some(span) = &plan.collect_kv {
+                let r = span.positions();
+                let in_span: Vec<i32> = rows.iter().copied().filter(|&p| r.contains(&(p as usize))).collect();
+                let idx = Tensor::from_i32(&[in_span.len()], indices_of(&rows, &in_span))?;
+                let s_idx: Vec<i32> = in_span.iter().map(|&p| p - span.first as i32).collect();
+                kv_rows.push(KvRows {
+                    layer: l,
+                    s_idx: Tensor::from_i32(&[s_idx.len()], s_idx)?,
+                    k: gather_rows(&k, &idx)?,
+                    v: gather_rows(&v, &idx)?,
+                });
+            }
             add_inplace(&mut x, &layer.o.forward(&att.out)?)?;
             let h = rmsnorm(&x, &layer.post_norm, a.rms_eps)?;
             let g = swiglu(&layer.gate.forward(&h)?, &layer.up.forward(&h)?)?;
             add_inplace(&mut x, &layer.down.forward(&g)?)?;
         }
         let hidden = rmsnorm(&x, &self.norm, a.rms_eps)?;
-        Ok(LlmOutput {
-            positions: plan.rows.clone(),
-            hidden,
-        })
+        Ok(LlmOutput { positions: rows, hidden, signals: acc.map(|a| a.finish()), kv: kv_rows })
     }
 }

@@ -9,6 +9,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod error;
 pub mod head;
+pub mod kv_base;
 pub mod layout;
 pub mod llama;
 pub mod normalize;
@@ -30,7 +31,8 @@ use std::time::Duration;
 pub use arch::{count_params, Arch, ParamCounts};
 pub use error::{InferError, LoadError};
 pub use layout::TokenLayout;
-pub use llama::{LlmOutput, LlmPlan};
+pub use kv_base::{KvBase, KvRows, LayerKv};
+pub use llama::{LlmOutput, LlmPlan, SkipPlan};
 pub use policy::{Embeddings, OftPolicy, PolicyInfo};
 pub use weights::{LoadPhase, LoadProgress, WeightDType};
 

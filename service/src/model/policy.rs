@@ -13,6 +13,7 @@ use super::config::{choose_unnorm_key, chunk_len_for_key, ImageNorm, StatsFile};
 use super::error::{InferError, LoadError};
 use super::head::ActionHead;
 use super::layout::TokenLayout;
+use super::kv_base::KvBase;
 use super::llama::{Llama, LlmOutput, LlmPlan};
 use super::normalize::Normalizer;
 use super::ops::{concat_cols, concat_rows};
@@ -328,8 +329,8 @@ impl OftPolicy {
     }
 
     /// Stage 2: the decoder over the rows of `plan` (dense = `LlmPlan::dense(L)`).
-    pub fn llm(&self, emb: &Embeddings, plan: &LlmPlan) -> Result<LlmOutput, InferError> {
-        self.llm.forward(&emb.e, plan)
+    pub fn llm(&self, emb: &Embeddings, plan: &LlmPlan, base: Option<&KvBase>) -> Result<LlmOutput, InferError> {
+        self.llm.forward(&emb.e, plan, base)
     }
 
     /// Stage 3: the action head on the head rows (chunk·A, H) → normalised actions (chunk·A), chunk-major.
@@ -347,7 +348,7 @@ impl OftPolicy {
         let t0 = Instant::now();
         let emb = self.embed(input)?;
         let t1 = Instant::now();
-        let out = self.llm(&emb, &LlmPlan::dense(emb.layout.len))?;
+        let out = self.llm(&emb, &LlmPlan::dense(emb.layout.len), None)?;
         let rows = out.rows_at(emb.layout.head_rows.clone())?;
         let t2 = Instant::now();
         let normalized_actions = self.head(&rows)?;

@@ -113,7 +113,7 @@ pub fn preset(name: &str) -> Result<Preset, LoadError> {
                 projector_mid: 320,
                 llm: LlmArch {
                     hidden: 64,
-                    layers: 2,
+                    layers: 4,
                     heads: 4,
                     kv_heads: 4,
                     intermediate: 128,

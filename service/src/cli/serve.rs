@@ -1,0 +1,125 @@
+//! `cleangate serve`: the IPC server on one policy. The server answers at once (Health, `NotReady`)
+//! while the model loads on a background thread; Ctrl-C stops accepting, answers what is queued with
+//! `ShuttingDown`, finishes the serve in progress, flushes the metrics and removes the shared memory.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::Context;
+use cleangate_kernels::{Device, DeviceRequest};
+use cleangate_schema::service_name;
+use cleangate_service::engine::{Engine, ModelSlot};
+use cleangate_service::ipc::{self, ServerConfig, ServerReport, WaitMode};
+use cleangate_service::metrics::{Metrics, RunInfo};
+use cleangate_service::model::{LoadOptions, ModelSource, WeightDType};
+
+/// Options shared by `serve` and `demo`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ServeOpts {
+    /// A checkpoint directory or `synthetic:NAME` (oft-tiny, oft-7b).
+    #[arg(long, default_value = "synthetic:oft-tiny")]
+    pub model: String,
+    /// auto | cpu | cuda.
+    #[arg(long, default_value = "auto")]
+    pub device: DeviceRequest,
+    /// event: sleep in a WaitSet between requests; spin: busy-poll (one core).
+    #[arg(long, default_value = "event")]
+    pub wait: WaitMode,
+    /// Write the metrics JSON (DESIGN §7 keys) here at shutdown.
+    #[arg(long)]
+    pub metrics_out: Option<PathBuf>,
+    /// Seconds between status lines; 0 = quiet.
+    #[arg(long, default_value_t = 10)]
+    pub status_interval_s: u64,
+    /// Default actuation window W when a request carries 0.
+    #[arg(long, default_value_t = 400)]
+    pub actuation_ms: u64,
+    /// Service name; default `cleangate/<policy>/v<schema>`.
+    #[arg(long)]
+    pub service_name: Option<String>,
+    /// Weight storage: bf16 | f32.
+    #[arg(long, default_value = "bf16")]
+    pub dtype: WeightDType,
+    /// Queued requests beyond this are answered `Overloaded`.
+    #[arg(long, default_value_t = 16)]
+    pub max_queue: usize,
+    /// Test hook: wait this long before loading (to observe the Loading state).
+    #[arg(long, default_value_t = 0, hide = true)]
+    pub load_delay_ms: u64,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    #[command(flatten)]
+    pub opts: ServeOpts,
+}
+
+impl ServeOpts {
+    pub fn service(&self) -> String {
+        self.service_name.clone().unwrap_or_else(|| service_name(&self.model))
+    }
+
+    /// The device the policy runs on (the model's forward is the CPU reference until its CUDA path lands).
+    fn device_name(&self) -> String {
+        match Device::open(self.device) {
+            Ok(opened) => {
+                if let Some(reason) = opened.fallback_reason {
+                    eprintln!("cleangate: no usable CUDA device ({reason}); serving on the CPU");
+                } else if opened.device.is_cuda() {
+                    eprintln!(
+                        "cleangate: {} found; the policy's forward runs the CPU reference for now",
+                        opened.device.name()
+                    );
+                }
+                "cpu".to_string()
+            }
+            Err(e) => {
+                eprintln!("cleangate: --device {:?} unavailable ({e}); serving on the CPU", self.device);
+                "cpu".to_string()
+            }
+        }
+    }
+}
+
+/// Loads the model in the background and runs the server until `stop`; writes `--metrics-out`.
+pub fn run_server(opts: &ServeOpts, stop: &AtomicBool) -> anyhow::Result<(Metrics, ServerReport)> {
+    let device = opts.device_name();
+    let source = ModelSource::parse(&opts.model);
+    let load = LoadOptions { dtype: opts.dtype, ..LoadOptions::default() };
+    let slot = ModelSlot::spawn_load(source, load, Duration::from_millis(opts.load_delay_ms));
+    let engine = Engine::new(Arc::clone(&slot));
+    let mut metrics = Metrics::default();
+    let mut cfg = ServerConfig::new(&opts.service(), opts.wait);
+    cfg.status_interval = (opts.status_interval_s > 0).then(|| Duration::from_secs(opts.status_interval_s));
+    cfg.max_queue = opts.max_queue.max(1);
+    let report = ipc::run(&cfg, engine, &mut metrics, stop)?;
+    if let Some(path) = &opts.metrics_out {
+        let info = RunInfo {
+            policy: slot.policy().map(|p| p.info().name.clone()).unwrap_or_else(|| opts.model.clone()),
+            device,
+            preset: "dense".into(),
+            mechanism: "dense".into(),
+            provenance: "none".into(),
+            skip_ratio: 0.0,
+            skip_views: "primary".into(),
+            kept_tokens: slot.policy().map(|p| p.info().patches_per_view as u32).unwrap_or(0),
+        };
+        let text = serde_json::to_string_pretty(&metrics.to_json(&info))?;
+        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+        eprintln!("cleangate: metrics written to {}", path.display());
+    }
+    Ok((metrics, report))
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    // iceoryx2 logs only errors unless IOX2_LOG_LEVEL says otherwise (its "no config file" warning is noise).
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = Arc::clone(&stop);
+    ctrlc::set_handler(move || s.store(true, Ordering::Relaxed)).context("installing the Ctrl-C handler")?;
+    let (metrics, _) = run_server(&args.opts, &stop)?;
+    eprint!("{}", metrics.table());
+    Ok(())
+}

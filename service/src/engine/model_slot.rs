@@ -1,0 +1,134 @@
+//! `ModelSlot`: the policy being loaded on a background thread, and the health state the IPC server
+//! reports meanwhile (loading with progress → warming → ready, or failed with the load error).
+
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::{Duration, Instant};
+
+use cleangate_schema::HealthState;
+
+use crate::model::{LoadOptions, LoadPhase, ModelSource, OftPolicy, PolicyInput, ViewRef};
+
+pub struct ModelSlot {
+    state: AtomicU32,    // HealthState code
+    permille: AtomicU32, // load progress 0..=1000
+    policy: OnceLock<Arc<OftPolicy>>,
+    error: Mutex<Option<String>>,
+}
+
+impl ModelSlot {
+    fn new() -> ModelSlot {
+        ModelSlot {
+            state: AtomicU32::new(HealthState::Loading as u32),
+            permille: AtomicU32::new(0),
+            policy: OnceLock::new(),
+            error: Mutex::new(None),
+        }
+    }
+
+    pub fn state(&self) -> HealthState {
+        HealthState::from_code(self.state.load(Ordering::Acquire)).unwrap_or(HealthState::Failed)
+    }
+
+    pub fn permille(&self) -> u32 {
+        self.permille.load(Ordering::Relaxed)
+    }
+
+    /// The policy once Ready.
+    pub fn policy(&self) -> Option<&Arc<OftPolicy>> {
+        if self.state() == HealthState::Ready {
+            self.policy.get()
+        } else {
+            None
+        }
+    }
+
+    /// The load error once Failed.
+    pub fn error(&self) -> Option<String> {
+        self.error.lock().ok().and_then(|e| e.clone())
+    }
+
+    fn fail(&self, message: String) {
+        if let Ok(mut e) = self.error.lock() {
+            *e = Some(message);
+        }
+        self.state.store(HealthState::Failed as u32, Ordering::Release);
+    }
+
+    /// A slot that already holds `policy` (Ready); for callers that loaded it themselves.
+    pub fn ready(policy: Arc<OftPolicy>) -> Arc<ModelSlot> {
+        let slot = ModelSlot::new();
+        let _ = slot.policy.set(policy);
+        slot.permille.store(1000, Ordering::Relaxed);
+        slot.state.store(HealthState::Ready as u32, Ordering::Release);
+        Arc::new(slot)
+    }
+
+    /// Starts loading `source` on a new thread (progress on stderr), then one warm-up forward on black
+    /// frames; returns at once. `delay` postpones the load (a test hook for the Loading state).
+    pub fn spawn_load(source: ModelSource, options: LoadOptions, delay: Duration) -> Arc<ModelSlot> {
+        let slot = Arc::new(ModelSlot::new());
+        let worker = Arc::clone(&slot);
+        let spawned = std::thread::Builder::new().name("cleangate-load".into()).spawn(move || {
+            std::thread::sleep(delay);
+            load_and_warm(&worker, &source, &options);
+        });
+        if let Err(e) = spawned {
+            slot.fail(format!("cannot start the loader thread: {e}"));
+        }
+        slot
+    }
+}
+
+fn load_and_warm(slot: &ModelSlot, source: &ModelSource, options: &LoadOptions) {
+    let start = Instant::now();
+    let mut last_tenth = u64::MAX;
+    let mut progress = |p: crate::model::LoadProgress| {
+        let permille = match p.phase {
+            LoadPhase::Metadata => 0,
+            LoadPhase::Tensors if p.total > 0 => (p.done.saturating_mul(1000) / p.total).min(999),
+            LoadPhase::Tensors => 0,
+            LoadPhase::Ready => 1000,
+        };
+        slot.permille.store(permille as u32, Ordering::Relaxed);
+        if permille / 100 != last_tenth {
+            last_tenth = permille / 100;
+            eprintln!("cleangate: loading {source}: {}% ({:.1} s)", permille / 10, start.elapsed().as_secs_f64());
+        }
+    };
+    let policy = match OftPolicy::load(source, options, &mut progress) {
+        Ok(p) => Arc::new(p),
+        Err(e) => {
+            eprintln!("cleangate: loading {source} failed: {e}");
+            slot.fail(e.to_string());
+            return;
+        }
+    };
+    slot.permille.store(1000, Ordering::Relaxed);
+    slot.state.store(HealthState::Warming as u32, Ordering::Release);
+    let t = Instant::now();
+    if let Err(e) = warm_up(&policy) {
+        eprintln!("cleangate: warm-up forward failed: {e}");
+        slot.fail(format!("warm-up forward failed: {e}"));
+        return;
+    }
+    eprintln!(
+        "cleangate: {} ready (load {:.1} s, warm-up {:.0} ms)",
+        policy.info().name,
+        start.elapsed().as_secs_f64() - t.elapsed().as_secs_f64(),
+        t.elapsed().as_secs_f64() * 1e3
+    );
+    let _ = slot.policy.set(policy);
+    slot.state.store(HealthState::Ready as u32, Ordering::Release);
+}
+
+/// One forward on black frames and zero proprio: checks the model runs and pages its weights in.
+fn warm_up(policy: &OftPolicy) -> Result<(), crate::model::InferError> {
+    let info = policy.info();
+    let s = info.image_size;
+    let black = vec![0u8; s * s * 3];
+    let views: Vec<ViewRef<'_>> = (0..info.num_views).map(|_| ViewRef { height: s, width: s, data: &black }).collect();
+    let proprio = vec![0.0f32; info.proprio_dim];
+    policy.infer(&PolicyInput { views: &views, proprio: &proprio, instruction: "warm up" })?;
+    Ok(())
+}

@@ -1,0 +1,69 @@
+//! The KV base (DESIGN §4, §6): post-RoPE keys and values of the skippable span S at every decoder layer.
+//! A reuse serve splices them in as attention columns for the skipped positions. Written by a dense pass
+//! (the refresh, or a dense serve); under `--kv accumulated` each sparse serve also writes the rows it
+//! computed back into it in place.
+//!
+//! Shapes: per layer K and V (|S|, Hkv·d) f32 on the CPU. Row i stands for position `span.first + i`.
+//! Memory: layers × |S| × 2 × Hkv·d × 4 B on the CPU (OFT-7B primary: 32 × 256 × 2 × 4096 × 4 = 268 MB;
+//! bf16 on the GPU halves it).
+
+use cleangate_kernels::gather::scatter_rows;
+use cleangate_kernels::{KernelError, Tensor};
+
+use crate::skip::SkipSpan;
+
+/// K/V of one layer for all of S.
+pub struct LayerKv {
+    pub k: Tensor, // (|S|, Hkv·d)
+    pub v: Tensor, // (|S|, Hkv·d)
+}
+
+/// K/V rows a forward computed for some positions of S at one layer.
+pub struct KvRows {
+    pub layer: usize,
+    pub s_idx: Tensor, // (m) i32: indices into S
+    pub k: Tensor,     // (m, Hkv·d)
+    pub v: Tensor,     // (m, Hkv·d)
+}
+
+pub struct KvBase {
+    pub span: SkipSpan,
+    pub layers: Vec<LayerKv>,
+    /// The chunk whose frame produced this base (the version a response reports).
+    pub version: u64,
+}
+
+impl KvBase {
+    /// Builds a complete base from the rows of a forward that computed every position of S at every layer.
+    /// Returns `None` if some layer did not cover all of S (a sparse forward).
+    pub fn from_rows(span: SkipSpan, rows: Vec<KvRows>, layers: usize, version: u64) -> Option<KvBase> {
+        let mut out: Vec<Option<LayerKv>> = (0..layers).map(|_| None).collect();
+        for r in rows {
+            let idx = r.s_idx.i32s("kv_base", "s_idx").ok()?;
+            let full = idx.len() == span.len && idx.iter().enumerate().all(|(i, &s)| s as usize == i);
+            if !full || r.layer >= layers {
+                return None;
+            }
+            out[r.layer] = Some(LayerKv { k: r.k, v: r.v });
+        }
+        let layers: Option<Vec<LayerKv>> = out.into_iter().collect();
+        Some(KvBase { span, layers: layers?, version })
+    }
+
+    /// Writes computed rows into the base in place (`--kv accumulated`).
+    pub fn apply(&mut self, rows: &[KvRows]) -> Result<(), KernelError> {
+        for r in rows {
+            let Some(l) = self.layers.get_mut(r.layer) else {
+                return Err(KernelError::Invalid { op: "kv_base.apply", what: format!("layer {} out of range", r.layer) });
+            };
+            scatter_rows(&mut l.k, &r.k, &r.s_idx)?;
+            scatter_rows(&mut l.v, &r.v, &r.s_idx)?;
+        }
+        Ok(())
+    }
+
+    /// Bytes held (K and V of every layer).
+    pub fn bytes(&self) -> usize {
+        self.layers.iter().map(|l| (l.k.len() + l.v.len()) * l.k.dtype().size_bytes()).sum()
+    }
+}

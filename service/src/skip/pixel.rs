@@ -1,0 +1,59 @@
+//! The `pixel` signal (VLA-Cache's static-patch test, DESIGN §5): per 14×14 patch, the cosine similarity of
+//! the current preprocessed 224×224 view against the previous chunk's, computed on the u8 RGB values
+//! flattened to f32 (`a·b / (‖a‖‖b‖ + 1e-8)`). A live signal: it needs no attention.
+
+/// Per-patch cosine similarity of two (h, w, 3) u8 images; patches in raster order.
+/// Returns `None` if the shapes differ or `patch` does not divide them.
+pub fn patch_cosine(cur: &[u8], prev: &[u8], h: usize, w: usize, patch: usize) -> Option<Vec<f32>> {
+    if cur.len() != h * w * 3 || prev.len() != cur.len() || patch == 0 || h % patch != 0 || w % patch != 0 {
+        return None;
+    }
+    let (gh, gw) = (h / patch, w / patch);
+    let mut out = Vec::with_capacity(gh * gw);
+    for py in 0..gh {
+        for px in 0..gw {
+            let (mut ab, mut aa, mut bb) = (0.0f64, 0.0f64, 0.0f64);
+            for y in py * patch..(py + 1) * patch {
+                let row = (y * w + px * patch) * 3;
+                for i in row..row + patch * 3 {
+                    let (a, b) = (cur[i] as f64, prev[i] as f64);
+                    ab += a * b;
+                    aa += a * a;
+                    bb += b * b;
+                }
+            }
+            out.push((ab / (aa.sqrt() * bb.sqrt() + 1e-8)) as f32);
+        }
+    }
+    Some(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn identical_frames_are_static_and_changes_are_local() {
+        let (h, w) = (28, 28);
+        let a: Vec<u8> = (0..h * w * 3).map(|i| (i * 7 % 251) as u8 + 1).collect();
+        let mut b = a.clone();
+        let s = patch_cosine(&a, &b, h, w, 14).unwrap();
+        assert!(s.iter().all(|&c| (c - 1.0).abs() < 1e-6));
+        // change only patch (1, 0): rows 14..28, cols 0..14
+        for y in 14..28 {
+            for x in 0..14 {
+                let i = (y * w + x) * 3;
+                b[i] = 255 - b[i];
+            }
+        }
+        let s = patch_cosine(&a, &b, h, w, 14).unwrap();
+        assert!((s[0] - 1.0).abs() < 1e-6 && (s[1] - 1.0).abs() < 1e-6 && (s[3] - 1.0).abs() < 1e-6);
+        assert!(s[2] < 0.99);
+    }
+
+    #[test]
+    fn mismatched_shapes_are_refused() {
+        assert!(patch_cosine(&[0; 12], &[0; 9], 2, 2, 1).is_none());
+        assert!(patch_cosine(&[0; 27], &[0; 27], 3, 3, 2).is_none());
+    }
+}

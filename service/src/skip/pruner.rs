@@ -1,0 +1,172 @@
+//! VLA-Pruner's pieces (../shared/reference/baselines.md §2): the temporally smoothed action prior and the
+//! greedy max–min diversity filter (MMDP, as in DivPrune).
+//!
+//! Action prior: a history of the last `window` (3) action-attn vectors; guide = Σ wᵢ·histᵢ / Σ wᵢ. The
+//! paper decays toward the past (newest weight 1, then γ, γ², γ = 0.8). The released code applies the
+//! weights in the opposite order (newest 0.64); `PriorOrder::AsReleased` reproduces that.
+//! Until the history is full the prior is not used (the released code serves those queries dense).
+
+use std::collections::VecDeque;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PriorOrder {
+    /// Newest entry weighted 1, older ones γ, γ², ...
+    DecayTowardPast,
+    /// The released code's order: newest γ^(n−1), oldest 1.
+    AsReleased,
+}
+
+#[derive(Debug, Clone)]
+pub struct ActionPrior {
+    window: usize,
+    gamma: f32,
+    order: PriorOrder,
+    hist: VecDeque<Vec<f32>>,
+}
+
+impl ActionPrior {
+    pub fn new(window: usize, gamma: f32, order: PriorOrder) -> ActionPrior {
+        ActionPrior { window: window.max(1), gamma, order, hist: VecDeque::new() }
+    }
+
+    /// The published settings: window 3, γ = 0.8, decay toward the past.
+    pub fn published() -> ActionPrior {
+        ActionPrior::new(3, 0.8, PriorOrder::DecayTowardPast)
+    }
+
+    pub fn push(&mut self, action_attn: Vec<f32>) {
+        if self.hist.len() == self.window {
+            self.hist.pop_front();
+        }
+        self.hist.push_back(action_attn);
+    }
+
+    pub fn is_full(&self) -> bool {
+        self.hist.len() == self.window
+    }
+
+    pub fn clear(&mut self) {
+        self.hist.clear();
+    }
+
+    /// The smoothed guide, or `None` until the history is full.
+    pub fn guide(&self) -> Option<Vec<f32>> {
+        if !self.is_full() {
+            return None;
+        }
+        let n = self.hist.len();
+        let len = self.hist[0].len();
+        let mut out = vec![0.0f32; len];
+        let mut wsum = 0.0f32;
+        // age 0 = newest
+        for (age, h) in self.hist.iter().rev().enumerate() {
+            let w = match self.order {
+                PriorOrder::DecayTowardPast => self.gamma.powi(age as i32),
+                PriorOrder::AsReleased => self.gamma.powi((n - 1 - age) as i32),
+            };
+            wsum += w;
+            for (o, v) in out.iter_mut().zip(h) {
+                *o += w * v;
+            }
+        }
+        out.iter_mut().for_each(|o| *o /= wsum);
+        Some(out)
+    }
+}
+
+/// 1 − cosine similarity of rows i and j of `emb` (n, dim).
+fn cos_dist(emb: &[f32], dim: usize, i: usize, j: usize) -> f32 {
+    let (a, b) = (&emb[i * dim..(i + 1) * dim], &emb[j * dim..(j + 1) * dim]);
+    let (mut ab, mut aa, mut bb) = (0.0f64, 0.0f64, 0.0f64);
+    for (x, y) in a.iter().zip(b) {
+        ab += (*x as f64) * (*y as f64);
+        aa += (*x as f64) * (*x as f64);
+        bb += (*y as f64) * (*y as f64);
+    }
+    (1.0 - ab / (aa.sqrt() * bb.sqrt() + 1e-12)) as f32
+}
+
+/// Greedy max–min diversity: from `candidates` (indices into `emb` rows), pick `k`.
+/// First pick: the candidate whose nearest other candidate is farthest (argmax of the second-smallest
+/// distance in its column, the smallest being itself); then repeatedly the candidate farthest from the
+/// picked set (argmax of min distance). Ties go to the lower index. Returns the picks sorted ascending.
+pub fn max_min_diversity(emb: &[f32], dim: usize, candidates: &[usize], k: usize) -> Vec<usize> {
+    let n = candidates.len();
+    if k >= n {
+        let mut all = candidates.to_vec();
+        all.sort_unstable();
+        return all;
+    }
+    if k == 0 {
+        return Vec::new();
+    }
+    let d: Vec<Vec<f32>> = (0..n)
+        .map(|a| (0..n).map(|b| if a == b { 0.0 } else { cos_dist(emb, dim, candidates[a], candidates[b]) }).collect())
+        .collect();
+    let better = |v: f32, best: f32, j: usize, bj: usize| v > best || (v == best && candidates[j] < candidates[bj]);
+    // First pick.
+    let mut first = 0;
+    let mut first_v = f32::NEG_INFINITY;
+    for j in 0..n {
+        let nearest = (0..n).filter(|&i| i != j).map(|i| d[i][j]).fold(f32::INFINITY, f32::min);
+        if better(nearest, first_v, j, first) {
+            first = j;
+            first_v = nearest;
+        }
+    }
+    let mut picked = vec![first];
+    let mut min_d: Vec<f32> = (0..n).map(|j| d[first][j]).collect();
+    let mut taken = vec![false; n];
+    taken[first] = true;
+    while picked.len() < k {
+        let mut best = usize::MAX;
+        let mut best_v = f32::NEG_INFINITY;
+        for j in 0..n {
+            if !taken[j] && (best == usize::MAX || better(min_d[j], best_v, j, best)) {
+                best = j;
+                best_v = min_d[j];
+            }
+        }
+        taken[best] = true;
+        picked.push(best);
+        for j in 0..n {
+            min_d[j] = min_d[j].min(d[best][j]);
+        }
+    }
+    let mut out: Vec<usize> = picked.into_iter().map(|i| candidates[i]).collect();
+    out.sort_unstable();
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn prior_waits_for_a_full_history_and_weights_recent_more() {
+        let mut p = ActionPrior::published();
+        p.push(vec![1.0, 0.0]);
+        p.push(vec![1.0, 0.0]);
+        assert!(p.guide().is_none());
+        p.push(vec![0.0, 1.0]); // newest
+        let g = p.guide().unwrap();
+        // weights newest 1, then 0.8, 0.64: [ (0.8+0.64)/2.44, 1/2.44 ]
+        assert!((g[1] - 1.0 / 2.44).abs() < 1e-6 && (g[0] - 1.44 / 2.44).abs() < 1e-6);
+        let mut r = ActionPrior::new(3, 0.8, PriorOrder::AsReleased);
+        for v in [vec![1.0, 0.0], vec![1.0, 0.0], vec![0.0, 1.0]] {
+            r.push(v);
+        }
+        let g = r.guide().unwrap();
+        assert!((g[1] - 0.64 / 2.44).abs() < 1e-6);
+    }
+
+    #[test]
+    fn diversity_prefers_spread_out_rows() {
+        // Rows 0,1,2 nearly identical, row 3 orthogonal, row 4 opposite-ish.
+        let emb = [1.0, 0.0, 1.0, 0.01, 1.0, 0.02, 0.0, 1.0, -1.0, 0.1];
+        let picks = max_min_diversity(&emb, 2, &[0, 1, 2, 3, 4], 3);
+        assert!(picks.contains(&3) && picks.contains(&4));
+        assert_eq!(picks.len(), 3);
+        assert_eq!(max_min_diversity(&emb, 2, &[4, 2], 5), vec![2, 4]);
+    }
+}

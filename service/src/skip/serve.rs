@@ -1,0 +1,237 @@
+//! One chunk through a skipping policy (DESIGN §1 step 4, §5): embed → choose dense or sparse from the
+//! provenance → gate picks the kept patches from the active products → decoder (reuse | delete) → head.
+//! Afterwards the session's products are updated as the provenance says: `self` takes the sparse
+//! forward's own signals, `accumulated` writes the computed K/V rows back into the base, a dense serve
+//! seeds both. Whether a dense refresh pass should follow is returned (`wants_refresh`); the engine runs it
+//! (on the serve path, or off it on the refresh worker) with `refresh_products`.
+
+use std::time::Instant;
+
+use crate::model::kv_base::KvBase;
+use crate::model::policy::{Embeddings, OftPolicy};
+use crate::model::{InferError, PolicyInput, PolicyOutput, StageTimings};
+
+use super::config::SkipConfig;
+use super::gate::{select_kept, GateFamily, GateInputs};
+use super::pixel::patch_cosine;
+use super::plan::{dense_plan, signal_spec, span_for, sparse_plan};
+use super::provenance::{consistency, serve_kind, wants_refresh, KvProvenance, Provenance, ServeKind};
+use super::pruner::ActionPrior;
+use super::signals::GateSignals;
+use super::{Mechanism, SkipSpan};
+
+/// What the next serve reads: a gate signal and (under reuse) a KV base, with the chunk they came from.
+pub struct Products {
+    pub signals: GateSignals,
+    pub kv: Option<KvBase>,
+    /// The chunk index whose frame produced them.
+    pub version: u64,
+}
+
+/// Per-session skipping state (one controller, one episode). Reset clears it.
+pub struct SkipSession {
+    /// Index of the next chunk in this episode (0 = first).
+    pub chunk_index: u64,
+    pub active: Option<Products>,
+    pub prior: ActionPrior,
+    /// The previous chunk's preprocessed 224×224 views (for the pixel signal).
+    pub prev_views: Option<Vec<Vec<u8>>>,
+}
+
+impl Default for SkipSession {
+    fn default() -> Self {
+        SkipSession { chunk_index: 0, active: None, prior: ActionPrior::published(), prev_views: None }
+    }
+}
+
+impl SkipSession {
+    pub fn reset(&mut self) {
+        *self = SkipSession::default();
+    }
+
+    /// Installs new products (a swap, a dense serve, or the self-harvested update) and feeds the
+    /// VLA-Pruner action prior with their action-attn.
+    pub fn install(&mut self, p: Products) {
+        self.prior.push(p.signals.action_attn.clone());
+        self.active = Some(p);
+    }
+}
+
+/// The result of one chunk.
+pub struct ChunkOutput {
+    pub output: PolicyOutput,
+    pub kind: ServeKind,
+    /// Patches of S the decoder kept (|S| when dense).
+    pub kept_tokens: usize,
+    pub span_len: usize,
+    /// Version of the products this serve read (its own chunk index when it was dense).
+    pub version: u64,
+    /// Whether a dense refresh pass over `embeddings` should follow.
+    pub wants_refresh: bool,
+    /// SAFE-Pruner consistency of this serve (trigger provenance only).
+    pub consistency: Option<f32>,
+    /// This chunk's embeddings (the refresh pass reuses them: the vision encoders always run dense).
+    pub embeddings: Embeddings,
+}
+
+fn needs_signals_from_serve(p: &Provenance) -> bool {
+    !matches!(p, Provenance::Clean)
+}
+
+/// The dense pass over `emb` that yields fresh products (the refresh of DESIGN §6 step 2): signals for every
+/// patch and, under reuse, the KV base of S.
+pub fn refresh_products(policy: &OftPolicy, cfg: &SkipConfig, emb: &Embeddings, version: u64) -> Result<Products, InferError> {
+    let layers = policy.info().layers;
+    let span = span_for(&emb.layout, cfg.views);
+    let spec = signal_spec(&emb.layout, span, cfg.signal_layers(layers));
+    let collect = (cfg.mechanism == Mechanism::Reuse).then_some(span);
+    let out = policy.llm(emb, &dense_plan(&emb.layout, Some(spec), collect), None)?;
+    let signals = out.signals.unwrap_or_else(|| GateSignals::zeros(span.len, true));
+    let kv = match collect {
+        Some(span) => Some(KvBase::from_rows(span, out.kv, layers, version).ok_or_else(|| InferError::Plan {
+            message: "the refresh pass did not cover the whole span".into(),
+        })?),
+        None => None,
+    };
+    Ok(Products { signals, kv, version })
+}
+
+fn pixel_signal(emb: &Embeddings, prev: Option<&Vec<Vec<u8>>>, span: SkipSpan, per_view: usize, size: usize, patch: usize) -> Option<Vec<f32>> {
+    let prev = prev?;
+    let views = span.len / per_view.max(1);
+    let mut out = Vec::with_capacity(span.len);
+    for v in 0..views {
+        let cur = emb.views.get(v)?.image.u8s("pixel", "image").ok()?;
+        out.extend(patch_cosine(cur, prev.get(v)?, size, size, patch)?);
+    }
+    Some(out)
+}
+
+/// Serves one chunk with `cfg` and updates `state`. `version` of the returned chunk says which products
+/// were read.
+pub fn serve_chunk(policy: &OftPolicy, cfg: &SkipConfig, state: &mut SkipSession, input: &PolicyInput<'_>) -> Result<ChunkOutput, InferError> {
+    let info = policy.info();
+    let t0 = Instant::now();
+    let emb = policy.embed(input)?;
+    let t1 = Instant::now();
+    let span = span_for(&emb.layout, cfg.views);
+    let index = state.chunk_index;
+    let kind = match (cfg.mechanism, &state.active) {
+        (Mechanism::Dense, _) | (_, None) => ServeKind::Dense,
+        _ => serve_kind(&cfg.provenance, index),
+    };
+    let layers = info.layers;
+    let patch = (info.image_size as f64 / (info.patches_per_view as f64).sqrt()).round() as usize;
+    let pixel = pixel_signal(&emb, state.prev_views.as_ref(), span, info.patches_per_view, info.image_size, patch);
+    let (out, kept_tokens, version, consistency_score) = match kind {
+        ServeKind::Dense if cfg.mechanism == Mechanism::Dense => {
+            let out = policy.llm(&emb, &dense_plan(&emb.layout, None, None), None)?;
+            (out, span.len, index, None)
+        }
+        ServeKind::Dense => {
+            // Seeds (or, for anchors, re-seeds) the signals and the base on the critical path.
+            let spec = signal_spec(&emb.layout, span, cfg.signal_layers(layers));
+            let collect = (cfg.mechanism == Mechanism::Reuse).then_some(span);
+            let mut out = policy.llm(&emb, &dense_plan(&emb.layout, Some(spec), collect), None)?;
+            let signals = out.signals.take().unwrap_or_else(|| GateSignals::zeros(span.len, true));
+            let kv = match collect {
+                Some(s) => KvBase::from_rows(s, std::mem::take(&mut out.kv), layers, index),
+                None => None,
+            };
+            state.install(Products { signals, kv, version: index });
+            (out, span.len, index, None)
+        }
+        ServeKind::Sparse => {
+            let k = cfg.kept(span.len);
+            let Some(active) = state.active.as_ref() else {
+                return Err(InferError::Plan { message: "sparse serve without active products".into() });
+            };
+            let guide = state.prior.guide();
+            let proj = emb.projector_out.f32s("gate", "projector_out")?;
+            let h = info.hidden;
+            let s0 = span.first - emb.layout.visual().start;
+            let emb_s = &proj[s0 * h..(s0 + span.len) * h];
+            let kept = select_kept(
+                &cfg.gate,
+                &GateInputs {
+                    signals: &active.signals,
+                    pixel: pixel.as_deref(),
+                    prior_guide: guide.as_deref().filter(|_| matches!(cfg.gate, GateFamily::VlaPruner)),
+                    embeddings: Some((emb_s, h)),
+                    patches_per_view: info.patches_per_view,
+                },
+                k,
+            )
+            .map_err(|e| InferError::Plan { message: e.to_string() })?;
+            let want_signals = needs_signals_from_serve(&cfg.provenance);
+            let spec = want_signals.then(|| signal_spec(&emb.layout, span, cfg.signal_layers(layers)));
+            let accumulate = cfg.mechanism == Mechanism::Reuse && cfg.kv == KvProvenance::Accumulated;
+            let plan = sparse_plan(&emb.layout, span, &kept, cfg.mechanism, cfg.from_layer(), spec, accumulate.then_some(span));
+            let mut out = policy.llm(&emb, &plan, active.kv.as_ref())?;
+            let version = active.version;
+            let consistency_score = match (&cfg.provenance, out.signals.as_ref()) {
+                (Provenance::Trigger(_), Some(obs)) => Some(consistency(&active.signals.prefill, &obs.prefill, &kept)),
+                _ => None,
+            };
+            if accumulate {
+                if let Some(base) = state.active.as_mut().and_then(|a| a.kv.as_mut()) {
+                    base.apply(&out.kv)?;
+                }
+            }
+            if want_signals {
+                if let (Some(sig), Some(active)) = (out.signals.take(), state.active.take()) {
+                    // The self-harvested gate: the next serve reads what this sparse forward saw.
+                    state.install(Products { signals: sig, kv: active.kv, version: index });
+                }
+            }
+            (out, kept.len(), version, consistency_score)
+        }
+    };
+    let rows = out.rows_at(emb.layout.head_rows.clone())?;
+    let t2 = Instant::now();
+    let normalized_actions = policy.head(&rows)?;
+    let actions = policy.unnormalize(&normalized_actions);
+    let t3 = Instant::now();
+    let wants = cfg.mechanism != Mechanism::Dense
+        && wants_refresh(&cfg.provenance, cfg.kv, cfg.mechanism == Mechanism::Reuse, kind, consistency_score);
+    let mut prev = Vec::with_capacity(emb.views.len());
+    for v in &emb.views {
+        prev.push(v.image.u8s("pixel", "image")?.to_vec());
+    }
+    state.prev_views = Some(prev);
+    state.chunk_index += 1;
+    Ok(ChunkOutput {
+        output: PolicyOutput {
+            actions,
+            normalized_actions,
+            input_ids: emb.input_ids.clone(),
+            prompt_tokens: emb.layout.prompt_tokens(),
+            timings: StageTimings { vision: t1 - t0, llm: t2 - t1, head: t3 - t2 },
+        },
+        kind,
+        kept_tokens,
+        span_len: span.len,
+        version,
+        wants_refresh: wants,
+        consistency: consistency_score,
+        embeddings: emb,
+    })
+}
+
+/// Installs refresh products into the session (on the serve path in this form; the refresh engine swaps
+/// them in at the chunk boundary). Under accumulated KV the refresh provides signals only, and the base
+/// keeps accumulating.
+pub fn install_refresh(cfg: &SkipConfig, state: &mut SkipSession, fresh: Products) {
+    let keep_base = cfg.mechanism == Mechanism::Reuse && cfg.kv == KvProvenance::Accumulated;
+    let keep_gate = matches!(cfg.provenance, Provenance::SelfHarvested);
+    let (prev_signals, prev_kv) = match state.active.take() {
+        Some(p) => (Some(p.signals), p.kv),
+        None => (None, None),
+    };
+    let kv = if keep_base { prev_kv.or(fresh.kv) } else { fresh.kv };
+    match (keep_gate, prev_signals) {
+        // `self` gate with a fresh base: the refresh contributes the base only.
+        (true, Some(signals)) => state.active = Some(Products { signals, kv, version: fresh.version }),
+        _ => state.install(Products { signals: fresh.signals, kv, version: fresh.version }),
+    }
+}

@@ -1,0 +1,73 @@
+//! `cleangate demo` end to end (service in-process, controller as a child process) and
+//! `cleangate schema --json`.
+
+#[path = "ipc_common/mod.rs"]
+mod common;
+
+use std::process::Command;
+
+use common::*;
+
+#[test]
+fn demo_runs_the_chunks_prints_the_table_and_exits_zero() {
+    watchdog(900);
+    let metrics =
+        std::env::temp_dir().join(format!("cleangate-demo-test-{}.json", std::process::id()));
+    let out = Command::new(BIN)
+        .args([
+            "demo",
+            "--chunks",
+            "6",
+            "--episodes",
+            "2",
+            "--pace",
+            "asap",
+            "--status-interval-s",
+            "0",
+            "--device",
+            "cpu",
+        ])
+        .arg("--metrics-out")
+        .arg(&metrics)
+        .env("IOX2_LOG_LEVEL", "Error")
+        .output()
+        .expect("run demo");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "demo failed: {stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for row in [
+        "round_trip",
+        "queue",
+        "serve",
+        "vision",
+        "llm",
+        "head",
+        "p50",
+        "p95",
+        "p99",
+    ] {
+        assert!(stdout.contains(row), "no `{row}` in:\n{stdout}");
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&metrics).expect("metrics")).expect("json");
+    assert_eq!(json["chunks"], 6);
+    assert_eq!(json["serve_us"]["count"], 6);
+    assert_eq!(json["provenance"], "none");
+    let _ = std::fs::remove_file(&metrics);
+}
+
+#[test]
+fn schema_json_describes_the_wire_types() {
+    let out = Command::new(BIN)
+        .args(["schema", "--json"])
+        .output()
+        .expect("schema");
+    assert!(out.status.success());
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert_eq!(json["types"]["CleangateRequestHeader"]["size"], 768);
+    assert_eq!(json["types"]["CleangateResponse"]["size"], 2312);
+    assert_eq!(json["schema_version"], cleangate_schema::SCHEMA_VERSION);
+}
