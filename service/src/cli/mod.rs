@@ -7,3 +7,4 @@ pub mod controller;
 pub mod demo;
 pub mod schema;
 pub mod serve;
+pub mod skip_args;

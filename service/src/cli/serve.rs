@@ -45,6 +45,8 @@ pub struct ServeOpts {
     /// Queued requests beyond this are answered `Overloaded`.
     #[arg(long, default_value_t = 16)]
     pub max_queue: usize,
+    #[command(flatten)]
+    pub skip: super::skip_args::SkipArgs,
     /// Test hook: wait this long before loading (to observe the Loading state).
     #[arg(long, default_value_t = 0, hide = true)]
     pub load_delay_ms: u64,
@@ -89,8 +91,11 @@ pub fn run_server(opts: &ServeOpts, stop: &AtomicBool) -> anyhow::Result<(Metric
     let source = ModelSource::parse(&opts.model);
     let load = LoadOptions { dtype: opts.dtype, ..LoadOptions::default() };
     let slot = ModelSlot::spawn_load(source, load, Duration::from_millis(opts.load_delay_ms));
-    let engine = Engine::new(Arc::clone(&slot));
-    let mut metrics = Metrics::default();
+    let engine_cfg = opts.skip.engine_config(opts.actuation_ms).map_err(anyhow::Error::msg)?;
+    let skip = engine_cfg.skip.clone();
+    eprintln!("cleangate: mode {}", skip.describe());
+    let engine = Engine::with_config(Arc::clone(&slot), engine_cfg);
+    let mut metrics = Metrics::with_refresh(engine.refresh_stats());
     let mut cfg = ServerConfig::new(&opts.service(), opts.wait);
     cfg.status_interval = (opts.status_interval_s > 0).then(|| Duration::from_secs(opts.status_interval_s));
     cfg.max_queue = opts.max_queue.max(1);
@@ -99,12 +104,15 @@ pub fn run_server(opts: &ServeOpts, stop: &AtomicBool) -> anyhow::Result<(Metric
         let info = RunInfo {
             policy: slot.policy().map(|p| p.info().name.clone()).unwrap_or_else(|| opts.model.clone()),
             device,
-            preset: "dense".into(),
-            mechanism: "dense".into(),
-            provenance: "none".into(),
-            skip_ratio: 0.0,
-            skip_views: "primary".into(),
-            kept_tokens: slot.policy().map(|p| p.info().patches_per_view as u32).unwrap_or(0),
+            preset: opts.skip.preset_name(),
+            mechanism: skip.mechanism.name().into(),
+            provenance: if skip.mechanism == cleangate_service::skip::Mechanism::Dense { "none".into() } else { skip.provenance.name() },
+            skip_ratio: if skip.mechanism == cleangate_service::skip::Mechanism::Dense { 0.0 } else { skip.skip_ratio },
+            skip_views: skip.views.name().into(),
+            kept_tokens: slot
+                .policy()
+                .map(|p| skip.kept(p.info().patches_per_view * skip.views.views()) as u32)
+                .unwrap_or(0),
         };
         let text = serde_json::to_string_pretty(&metrics.to_json(&info))?;
         std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;

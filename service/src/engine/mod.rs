@@ -4,11 +4,12 @@
 //! the refresh worker and the active/shadow swap of issue 7 slot in at `serve`.
 
 mod model_slot;
+pub mod refresh;
 mod session;
 mod worker;
 
-use std::sync::Arc;
-use std::time::Instant;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use cleangate_schema::{
     Field, HealthState, Mechanism, Provenance, RequestError, Status, ValidatedRequest, MAX_ACTION_VALUES,
@@ -16,9 +17,58 @@ use cleangate_schema::{
 
 pub use model_slot::ModelSlot;
 pub use session::{ClientKey, Session, SessionTable};
+pub use refresh::{LateRefresh, RefreshOptions, RefreshStats, RefreshWorker};
 pub use worker::{Done, EngineWorker, PayloadRef};
 
 use crate::model::{PolicyInput, ViewRef};
+use crate::skip::serve::{install_refresh, refresh_products, serve_chunk};
+use crate::skip::SkipConfig;
+
+/// Where the dense refresh pass runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RefreshMode {
+    /// On the refresh worker, while the robot executes the chunk (the actuation-slack refresh; default).
+    OffPath,
+    /// Right after the serve, on the serve path (a baseline: the refresh's cost lands in serve latency).
+    OnPath,
+}
+
+impl std::str::FromStr for RefreshMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "off-path" => Ok(RefreshMode::OffPath),
+            "on-path" => Ok(RefreshMode::OnPath),
+            o => Err(format!("unknown refresh mode `{o}`: use off-path or on-path")),
+        }
+    }
+}
+
+/// How the engine serves: the skipping configuration and the refresh scheduling.
+#[derive(Debug, Clone)]
+pub struct EngineConfig {
+    pub skip: SkipConfig,
+    pub late: LateRefresh,
+    pub refresh: RefreshMode,
+    pub refresh_options: RefreshOptions,
+    /// Actuation window when a request carries 0.
+    pub default_window: Duration,
+    /// Longest a `--late-refresh wait` serve waits before it serves stale (and counts a late refresh).
+    pub wait_timeout: Duration,
+}
+
+impl Default for EngineConfig {
+    fn default() -> Self {
+        EngineConfig {
+            skip: SkipConfig::default(),
+            late: LateRefresh::Stale,
+            refresh: RefreshMode::OffPath,
+            refresh_options: RefreshOptions::default(),
+            default_window: Duration::from_millis(400),
+            wait_timeout: Duration::from_secs(10),
+        }
+    }
+}
 
 /// What one serve produced (the IPC layer turns it into a `Response`).
 #[derive(Debug, Clone)]
@@ -36,6 +86,10 @@ pub struct Served {
     pub vision_us: u32,
     pub llm_us: u32,
     pub head_us: u32,
+    /// Time this serve waited for the previous chunk's refresh (`--late-refresh wait`).
+    pub swap_wait_us: u32,
+    /// The previous chunk's refresh had not finished at this chunk boundary.
+    pub late_refresh: bool,
 }
 
 /// Why a valid-looking request was not served.
@@ -72,6 +126,11 @@ impl ServeError {
 pub struct Engine {
     slot: Arc<ModelSlot>,
     sessions: SessionTable,
+    cfg: EngineConfig,
+    refresh: Option<RefreshWorker>,
+    refresh_stats: Arc<Mutex<RefreshStats>>,
+    /// The skip config checked against the loaded decoder (once).
+    checked: Option<Result<(), String>>,
 }
 
 fn us(d: std::time::Duration) -> u32 {
@@ -79,8 +138,36 @@ fn us(d: std::time::Duration) -> u32 {
 }
 
 impl Engine {
+    /// A dense engine with the default configuration.
     pub fn new(slot: Arc<ModelSlot>) -> Engine {
-        Engine { slot, sessions: SessionTable::default() }
+        Engine::with_config(slot, EngineConfig::default())
+    }
+
+    /// An engine with `cfg`; starts the refresh worker when the configuration can ask for refreshes.
+    pub fn with_config(slot: Arc<ModelSlot>, cfg: EngineConfig) -> Engine {
+        let needs_worker = cfg.skip.mechanism != crate::skip::Mechanism::Dense && cfg.refresh == RefreshMode::OffPath;
+        let refresh = if needs_worker {
+            match RefreshWorker::spawn(cfg.skip.clone(), cfg.refresh_options) {
+                Ok(w) => Some(w),
+                Err(e) => {
+                    eprintln!("cleangate: cannot start the refresh worker ({e}); refreshing on the serve path");
+                    None
+                }
+            }
+        } else {
+            None
+        };
+        let refresh_stats = refresh.as_ref().map(|w| w.stats()).unwrap_or_default();
+        Engine { slot, sessions: SessionTable::default(), cfg, refresh, refresh_stats, checked: None }
+    }
+
+    pub fn config(&self) -> &EngineConfig {
+        &self.cfg
+    }
+
+    /// Refresh latency and deadline counters (shared with the metrics).
+    pub fn refresh_stats(&self) -> Arc<Mutex<RefreshStats>> {
+        Arc::clone(&self.refresh_stats)
     }
 
     pub fn slot(&self) -> &ModelSlot {
@@ -149,26 +236,104 @@ impl Engine {
         }
         let upload_us = us(upload_start.elapsed()); // CPU: no device copy; the views are read in place
 
+        if self.checked.is_none() {
+            self.checked = Some(self.cfg.skip.validate(info.layers));
+            if let Some(Err(e)) = &self.checked {
+                eprintln!("cleangate: the skip configuration does not fit this model: {e}");
+            }
+        }
+        if let Some(Err(e)) = &self.checked {
+            return Err(ServeError::LoadFailed(format!("skip configuration: {e}")));
+        }
+        let window = match req.actuation_window_us {
+            0 => self.cfg.default_window,
+            us => Duration::from_micros(us as u64),
+        };
+        let cfg = &self.cfg;
         let session = self.sessions.enter(client, req.episode_id, req.reset);
         let chunk_index = session.chunks.min(u32::MAX as u64) as u32;
+
+        // Chunk boundary (DESIGN §6 step 3): swap in the refresh of the previous chunk if it has finished.
+        let mut swap_wait = Duration::ZERO;
+        let mut late = false;
+        if let Some(v) = session.pending_refresh {
+            let mut finished = session.shadow.is_finished(v);
+            if !finished && cfg.late == LateRefresh::Wait {
+                let t = Instant::now();
+                finished = session.shadow.wait_finished(v, cfg.wait_timeout);
+                swap_wait = t.elapsed();
+                if let Some(w) = &self.refresh {
+                    w.record_wait(swap_wait);
+                }
+            }
+            if !finished {
+                late = true;
+                if let Some(w) = &self.refresh {
+                    w.count_late();
+                }
+            } else {
+                session.pending_refresh = None;
+            }
+            if let Some(p) = session.shadow.take() {
+                install_refresh(&cfg.skip, &mut session.skip, p);
+            }
+        }
+
         let input = PolicyInput { views: &views[..n], proprio: req.proprio, instruction: req.instruction };
-        let out = policy.infer(&input).map_err(|e| ServeError::Internal(e.to_string()))?;
+        let t = session.skip.chunk_index;
+        let out = serve_chunk(&policy, &cfg.skip, &mut session.skip, &input).map_err(|e| ServeError::Internal(e.to_string()))?;
         session.chunks += 1;
-        let skippable = info.patches_per_view as u32; // S = the primary camera's patches (`--skip-views primary`)
+        session.version = out.version;
+        let (kept, span, version) = (out.kept_tokens as u32, out.span_len as u32, out.version);
+        let timings = out.output.timings;
+        if out.wants_refresh {
+            let queued = match &self.refresh {
+                Some(w) => w.enqueue(&session.shadow, t, out.embeddings, Arc::clone(&policy), window),
+                None => {
+                    let p = refresh_products(&policy, &cfg.skip, &out.embeddings, t).map_err(|e| ServeError::Internal(e.to_string()))?;
+                    install_refresh(&cfg.skip, &mut session.skip, p);
+                    false
+                }
+            };
+            if queued {
+                session.pending_refresh = Some(t);
+            }
+        }
         Ok(Served {
-            actions: out.actions,
+            actions: out.output.actions,
             chunk_len: info.chunk_len as u32,
             action_dim: info.action_dim as u32,
-            version: session.version,
-            kept_tokens: skippable, // dense: every token kept
-            skippable_tokens: skippable,
-            mechanism: Mechanism::Dense,
-            provenance: Provenance::None,
+            version,
+            kept_tokens: kept,
+            skippable_tokens: span,
+            mechanism: wire_mechanism(cfg.skip.mechanism),
+            provenance: wire_provenance(&cfg.skip),
             chunk_index,
             upload_us,
-            vision_us: us(out.timings.vision),
-            llm_us: us(out.timings.llm),
-            head_us: us(out.timings.head),
+            vision_us: us(timings.vision),
+            llm_us: us(timings.llm),
+            head_us: us(timings.head),
+            swap_wait_us: us(swap_wait),
+            late_refresh: late,
         })
+    }
+}
+
+fn wire_mechanism(m: crate::skip::Mechanism) -> Mechanism {
+    match m {
+        crate::skip::Mechanism::Dense => Mechanism::Dense,
+        crate::skip::Mechanism::Reuse => Mechanism::Reuse,
+        crate::skip::Mechanism::Delete => Mechanism::Delete,
+    }
+}
+
+fn wire_provenance(c: &SkipConfig) -> Provenance {
+    use crate::skip::Provenance as P;
+    match (c.mechanism, c.provenance) {
+        (crate::skip::Mechanism::Dense, _) => Provenance::None,
+        (_, P::Clean) => Provenance::Clean,
+        (_, P::SelfHarvested) => Provenance::SelfHarvested,
+        (_, P::Anchor(_)) => Provenance::Anchor,
+        (_, P::Trigger(_)) => Provenance::Trigger,
     }
 }

@@ -3,13 +3,17 @@
 //! disconnects (or is reaped after a crash) loses its session. Issue 7 adds the active/shadow products here.
 
 use std::collections::HashMap;
+use std::sync::Arc;
 use std::time::Instant;
+
+use super::refresh::ShadowSlot;
+use crate::skip::serve::SkipSession;
 
 /// The key of a session: the client's system-wide unique id (`UniqueClientId::value()`).
 pub type ClientKey = u128;
 
-/// One controller's episode.
-#[derive(Debug)]
+/// One controller's episode: its skipping state (the **active** products), its **shadow** slot (written
+/// only by the refresh worker) and the refresh it is waiting for.
 pub struct Session {
     pub episode_id: u64,
     /// Chunks served in this episode.
@@ -18,12 +22,27 @@ pub struct Session {
     pub version: u64,
     pub started: Instant,
     pub last_seen: Instant,
+    pub skip: SkipSession,
+    pub shadow: Arc<ShadowSlot>,
+    /// The chunk whose refresh was queued last and has not been swapped in.
+    pub pending_refresh: Option<u64>,
 }
 
 impl Session {
     fn new(episode_id: u64) -> Session {
         let now = Instant::now();
-        Session { episode_id, chunks: 0, version: 0, started: now, last_seen: now }
+        Session {
+            episode_id,
+            chunks: 0,
+            version: 0,
+            started: now,
+            last_seen: now,
+            skip: SkipSession::default(),
+            // A new slot per episode: a refresh still queued for the old episode writes into the old slot,
+            // which nobody reads any more.
+            shadow: Arc::new(ShadowSlot::default()),
+            pending_refresh: None,
+        }
     }
 }
 

@@ -9,17 +9,24 @@
 //!   on the CPU: the model reads the views in place from the shared-memory sample.
 //! - `round_trip`: the controller's `send()` → response in hand, reported by the controller in its next
 //!   request (`prev_round_trip_us`), so the last request of each controller is not counted.
-//! - `refresh`: served → refreshed (empty until the refresh engine lands).
+//! - `refresh`: served(t) → refreshed(t): from the moment the refresh of chunk t is queued (right after
+//!   serve t) to the moment its products are stored in the shadow slot (refresh worker, `Instant`).
+//!   `refresh_overruns` counts refreshes longer than that request's actuation window W; `late_refreshes`
+//!   counts chunk boundaries at which the previous chunk's refresh had not finished; `swap_wait` is the
+//!   time a `--late-refresh wait` serve waited for it (included in `serve`).
 
 mod summary;
 
 use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
 
 use cleangate_schema::{ServerTimings, Status};
 use hdrhistogram::Histogram;
 use serde_json::{json, Value};
 
 pub use summary::Summary;
+
+use crate::engine::RefreshStats;
 
 /// Names of the histograms, in `Metrics::hists` order.
 const NAMES: [&str; 8] = [
@@ -59,6 +66,8 @@ pub struct Metrics {
     pub late_refreshes: u64,
     pub refresh_overruns: u64,
     pub kept_tokens: u32,
+    /// The refresh worker's latency and deadline counters, when there is one.
+    refresh: Option<Arc<Mutex<RefreshStats>>>,
 }
 
 fn hist() -> Histogram<u64> {
@@ -80,11 +89,28 @@ impl Default for Metrics {
             late_refreshes: 0,
             refresh_overruns: 0,
             kept_tokens: 0,
+            refresh: None,
         }
     }
 }
 
 impl Metrics {
+    /// Metrics that also report the refresh worker's counters.
+    pub fn with_refresh(stats: Arc<Mutex<RefreshStats>>) -> Metrics {
+        Metrics { refresh: Some(stats), ..Metrics::default() }
+    }
+
+    /// (refresh latency, swap wait, late, overruns, finished) from the refresh worker.
+    fn refresh_view(&self) -> (Summary, Summary, u64, u64, u64) {
+        match &self.refresh {
+            Some(r) => {
+                let r = r.lock().unwrap_or_else(|p| p.into_inner());
+                (Summary::of(&r.latency), Summary::of(&r.swap_wait), r.late, r.overruns, r.finished)
+            }
+            None => (Summary::default(), Summary::default(), self.late_refreshes, self.refresh_overruns, 0),
+        }
+    }
+
     /// One successful serve.
     pub fn record_serve(&mut self, t: &ServerTimings, kept_tokens: u32) {
         let values = [
@@ -124,6 +150,12 @@ impl Metrics {
     }
 
     pub fn summary(&self, name: &str) -> Summary {
+        if name == "refresh" && self.refresh.is_some() {
+            return self.refresh_view().0;
+        }
+        if name == "swap_wait" {
+            return self.refresh_view().1;
+        }
         NAMES
             .iter()
             .position(|n| *n == name)
@@ -134,7 +166,7 @@ impl Metrics {
     /// The periodic line (resets the window): chunks, serve and queue p50/p99 over the window, errors.
     pub fn status_line(&mut self, sessions: usize, clients: usize, state: &str) -> String {
         let (s, q) = (Summary::of(&self.window[0]), Summary::of(&self.window[1]));
-        let line = format!(
+        let mut line = format!(
             "cleangate: {state} sessions {sessions} clients {clients} chunks {} (+{}) serve p50 {:.1} p99 {:.1} ms queue p50 {:.1} p99 {:.1} ms errors {}",
             self.chunks,
             s.count,
@@ -144,6 +176,14 @@ impl Metrics {
             q.p99 as f64 / 1e3,
             self.errors_total()
         );
+        if self.refresh.is_some() {
+            let (r, _, late, over, done) = self.refresh_view();
+            line += &format!(
+                " refresh {done} p50 {:.1} p99 {:.1} ms late {late} overruns {over}",
+                r.p50 as f64 / 1e3,
+                r.p99 as f64 / 1e3
+            );
+        }
         self.window.iter_mut().for_each(|h| h.reset());
         line
     }
@@ -154,8 +194,9 @@ impl Metrics {
             "{:<11} {:>9} {:>9} {:>9} {:>9} {:>7}\n",
             "server us", "p50", "p95", "p99", "max", "n"
         );
-        for (i, name) in NAMES.iter().enumerate() {
-            let m = Summary::of(&self.hists[i]);
+        let names: Vec<&str> = NAMES.iter().copied().chain(self.refresh.is_some().then_some("swap_wait")).collect();
+        for name in names {
+            let m = self.summary(name);
             s += &format!(
                 "{:<11} {:>9} {:>9} {:>9} {:>9} {:>7}\n",
                 name, m.p50, m.p95, m.p99, m.max, m.count
@@ -167,7 +208,12 @@ impl Metrics {
             .filter(|(_, n)| **n > 0)
             .map(|(k, n)| format!("{k}={n}"))
             .collect();
-        s += &format!("chunks {}  errors [{}]\n", self.chunks, errors.join(" "));
+        let (_, _, late, over, done) = self.refresh_view();
+        s += &format!(
+            "chunks {}  refreshes {done}  late {late}  overruns {over}  errors [{}]\n",
+            self.chunks,
+            errors.join(" ")
+        );
         s
     }
 
@@ -189,8 +235,8 @@ impl Metrics {
             "round_trip_us": h("round_trip"),
             "refresh_us": h("refresh"),
             "stages_us": { "upload": h("upload"), "vision": h("vision"), "llm": h("llm"), "head": h("head") },
-            "late_refreshes": self.late_refreshes,
-            "refresh_overruns": self.refresh_overruns,
+            "late_refreshes": self.refresh_view().2,
+            "refresh_overruns": self.refresh_view().3,
             "errors": self.errors,
         })
     }

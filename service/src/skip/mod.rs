@@ -10,6 +10,7 @@ pub mod gate;
 pub mod pixel;
 pub mod plan;
 pub mod provenance;
+pub mod presets;
 pub mod pruner;
 pub mod serve;
 pub mod signals;
