@@ -102,7 +102,7 @@ impl SkipArgs {
             skip: self.skip_config()?,
             late: self.late_refresh,
             refresh: self.refresh,
-            refresh_options: RefreshOptions { jitter: Duration::from_millis(self.refresh_jitter_ms) },
+            refresh_options: RefreshOptions { delay: Duration::ZERO, jitter: Duration::from_millis(self.refresh_jitter_ms) },
             default_window: Duration::from_millis(actuation_ms.max(1)),
             ..EngineConfig::default()
         })

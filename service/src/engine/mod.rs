@@ -90,6 +90,10 @@ pub struct Served {
     pub swap_wait_us: u32,
     /// The previous chunk's refresh had not finished at this chunk boundary.
     pub late_refresh: bool,
+    /// Version of the KV base this serve read (reuse only; equals `version` unless `--kv accumulated`).
+    pub kv_version: Option<u64>,
+    /// Chunk index within the episode (0 = the dense first chunk).
+    pub episode_chunk: u64,
 }
 
 /// Why a valid-looking request was not served.
@@ -163,6 +167,12 @@ impl Engine {
 
     pub fn config(&self) -> &EngineConfig {
         &self.cfg
+    }
+
+    /// The version and gate signals a session's next serve would read (introspection for tests and tools).
+    pub fn active_signals(&self, client: ClientKey) -> Option<(u64, crate::skip::GateSignals)> {
+        let a = self.sessions.get(client)?.skip.active.as_ref()?;
+        Some((a.version, a.signals.clone()))
     }
 
     /// Refresh latency and deadline counters (shared with the metrics).
@@ -284,7 +294,7 @@ impl Engine {
         let out = serve_chunk(&policy, &cfg.skip, &mut session.skip, &input).map_err(|e| ServeError::Internal(e.to_string()))?;
         session.chunks += 1;
         session.version = out.version;
-        let (kept, span, version) = (out.kept_tokens as u32, out.span_len as u32, out.version);
+        let (kept, span, version, kv_version) = (out.kept_tokens as u32, out.span_len as u32, out.version, out.kv_version);
         let timings = out.output.timings;
         if out.wants_refresh {
             let queued = match &self.refresh {
@@ -315,6 +325,8 @@ impl Engine {
             head_us: us(timings.head),
             swap_wait_us: us(swap_wait),
             late_refresh: late,
+            kv_version,
+            episode_chunk: t,
         })
     }
 }

@@ -135,10 +135,12 @@ struct Job {
     window: Duration,
 }
 
-/// Test and benchmark knob: an extra delay before each refresh stores its result, uniform in
-/// [0, jitter] (deterministic sequence). Used to stress the swap protocol under random timing.
+/// Test and benchmark knob: an extra delay before each refresh stores its result: `delay` plus a
+/// uniform [0, jitter] (deterministic sequence). Used to stress the swap protocol under random timing and
+/// to make a refresh late on purpose. Zero in production.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct RefreshOptions {
+    pub delay: Duration,
     pub jitter: Duration,
 }
 
@@ -218,9 +220,9 @@ fn worker_loop(rx: Receiver<Job>, cfg: SkipConfig, opts: RefreshOptions, stats: 
         }
         let result = refresh_products(&job.policy, &cfg, &job.emb, job.version);
         drop(job.emb); // the action output and E_t are not needed any more
-        if !opts.jitter.is_zero() {
+        if !opts.jitter.is_zero() || !opts.delay.is_zero() {
             let j = next(&mut rng) % (opts.jitter.as_micros() as u64 + 1);
-            std::thread::sleep(Duration::from_micros(j));
+            std::thread::sleep(opts.delay + Duration::from_micros(j));
         }
         match result {
             Ok(products) => {

@@ -70,6 +70,8 @@ pub struct ChunkOutput {
     pub wants_refresh: bool,
     /// SAFE-Pruner consistency of this serve (trigger provenance only).
     pub consistency: Option<f32>,
+    /// Version of the KV base the serve read (sparse reuse only).
+    pub kv_version: Option<u64>,
     /// This chunk's embeddings (the refresh pass reuses them: the vision encoders always run dense).
     pub embeddings: Embeddings,
 }
@@ -123,6 +125,7 @@ pub fn serve_chunk(policy: &OftPolicy, cfg: &SkipConfig, state: &mut SkipSession
     let layers = info.layers;
     let patch = (info.image_size as f64 / (info.patches_per_view as f64).sqrt()).round() as usize;
     let pixel = pixel_signal(&emb, state.prev_views.as_ref(), span, info.patches_per_view, info.image_size, patch);
+    let mut kv_version = None;
     let (out, kept_tokens, version, consistency_score) = match kind {
         ServeKind::Dense if cfg.mechanism == Mechanism::Dense => {
             let out = policy.llm(&emb, &dense_plan(&emb.layout, None, None), None)?;
@@ -167,6 +170,9 @@ pub fn serve_chunk(policy: &OftPolicy, cfg: &SkipConfig, state: &mut SkipSession
             let spec = want_signals.then(|| signal_spec(&emb.layout, span, cfg.signal_layers(layers)));
             let accumulate = cfg.mechanism == Mechanism::Reuse && cfg.kv == KvProvenance::Accumulated;
             let plan = sparse_plan(&emb.layout, span, &kept, cfg.mechanism, cfg.from_layer(), spec, accumulate.then_some(span));
+            if cfg.mechanism == Mechanism::Reuse {
+                kv_version = active.kv.as_ref().map(|b| b.version);
+            }
             let mut out = policy.llm(&emb, &plan, active.kv.as_ref())?;
             let version = active.version;
             let consistency_score = match (&cfg.provenance, out.signals.as_ref()) {
@@ -214,6 +220,7 @@ pub fn serve_chunk(policy: &OftPolicy, cfg: &SkipConfig, state: &mut SkipSession
         version,
         wants_refresh: wants,
         consistency: consistency_score,
+        kv_version,
         embeddings: emb,
     })
 }
