@@ -97,7 +97,11 @@ def main():
     dev, dt = torch.device("cuda"), torch.bfloat16
     torch.manual_seed(0)
     t0 = time.time()
-    m = build(args, dev, dt)
+    # Build straight on the GPU in bf16 (a CPU fp32 init of 7.7 B parameters would take minutes).
+    torch.set_default_dtype(dt)
+    with torch.device(dev):
+        m = build(args, dev, dt)
+    torch.set_default_dtype(torch.float32)
     print(f"built modules in {time.time() - t0:.1f}s on {torch.cuda.get_device_name()}", flush=True)
     n = args.prompt_tokens
     L = 571 + n

@@ -24,10 +24,16 @@ fn map_inplace(op: &'static str, x: &mut Tensor, f: impl Fn(f32) -> f32 + Sync) 
 }
 
 pub fn gelu_inplace(x: &mut Tensor) -> Result<()> {
+    if x.device().is_cuda() {
+        return crate::cuda::ops::gelu_inplace(x);
+    }
     map_inplace("gelu", x, gelu_erf_scalar)
 }
 
 pub fn relu_inplace(x: &mut Tensor) -> Result<()> {
+    if x.device().is_cuda() {
+        return crate::cuda::ops::relu_inplace(x);
+    }
     map_inplace("relu", x, |v| if v > 0.0 { v } else if v.is_nan() { v } else { 0.0 })
 }
 
@@ -40,6 +46,9 @@ fn same_shape(op: &'static str, arg: &'static str, a: &Tensor, b: &Tensor) -> Re
 
 /// SwiGLU product `silu(gate) · up`, both (rows, m).
 pub fn swiglu(gate: &Tensor, up: &Tensor) -> Result<Tensor> {
+    if gate.device().is_cuda() {
+        return crate::cuda::ops::swiglu(gate, up);
+    }
     const OP: &str = "swiglu";
     same_shape(OP, "up", gate, up)?;
     let (g, u) = (gate.f32s(OP, "gate")?, up.f32s(OP, "up")?);
@@ -49,21 +58,27 @@ pub fn swiglu(gate: &Tensor, up: &Tensor) -> Result<Tensor> {
 
 /// Residual add `x += r`.
 pub fn add_inplace(x: &mut Tensor, r: &Tensor) -> Result<()> {
+    if x.device().is_cuda() {
+        return crate::cuda::ops::add_inplace(x, r);
+    }
     const OP: &str = "add";
     same_shape(OP, "r", x, r)?;
-    let rs = r.f32s(OP, "r")?.to_vec();
+    let rs = r.f32s(OP, "r")?;
     x.f32s_mut(OP, "x")?.par_iter_mut().zip(rs.par_iter()).for_each(|(a, b)| *a += b);
     Ok(())
 }
 
 /// LayerScale `x[r, c] *= gamma[c]` (DINOv2 `ls1`/`ls2`).
 pub fn layerscale_inplace(x: &mut Tensor, gamma: &Tensor) -> Result<()> {
+    if x.device().is_cuda() {
+        return crate::cuda::ops::layerscale_inplace(x, gamma);
+    }
     const OP: &str = "layerscale";
     let (_, cols) = x.dims2(OP, "x")?;
     gamma.expect_dims(OP, "gamma", &[cols])?;
-    let g = gamma.f32s(OP, "gamma")?.to_vec();
+    let g = gamma.f32s(OP, "gamma")?;
     x.f32s_mut(OP, "x")?.par_chunks_mut(cols.max(1)).for_each(|row| {
-        for (v, s) in row.iter_mut().zip(&g) {
+        for (v, s) in row.iter_mut().zip(g) {
             *v *= s;
         }
     });

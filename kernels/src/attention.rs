@@ -10,11 +10,13 @@
 //!   out      (nq, H·d)
 //! The columns a query attends to are the fresh rows followed by the selected base rows. Bidirectional:
 //! every column; causal: the columns whose position ≤ the query's position. Scale 1/√d, softmax in f32.
-//! A query with no visible column gets a zero output.
+//! A query with no visible column gets a zero output. Non-finite inputs propagate: a NaN score makes that
+//! (row, head) NaN, as PyTorch's softmax does; masking never hides it.
 //!
 //! The probe returns, for chosen query rows (indices into q) and chosen key positions, the softmax
 //! probability averaged over heads: (n_rows, n_cols) f32. A key position with no column (a deleted token)
-//! gets 0. This is the raw material of the gate signals (DESIGN §5).
+//! gets 0; a query row listed twice gets two identical probe rows. This is the raw material of the gate
+//! signals (DESIGN §5).
 
 use std::collections::HashMap;
 
@@ -71,9 +73,12 @@ fn check_index(arg: &'static str, idx: &[i32], len: usize) -> Result<()> {
 }
 
 pub fn attention(a: &AttnArgs<'_>) -> Result<AttnOut> {
+    if a.q.device().is_cuda() {
+        return crate::cuda::attention::attention(a);
+    }
     let (nq, qc) = a.q.dims2(OP, "q")?;
     let (nf, kc) = a.k.dims2(OP, "k")?;
-    if a.heads == 0 || a.kv_heads == 0 || a.heads % a.kv_heads != 0 || qc % a.heads != 0 {
+    if a.heads == 0 || a.kv_heads == 0 || a.heads % a.kv_heads != 0 || qc == 0 || qc % a.heads != 0 {
         return Err(KernelError::Invalid {
             op: OP,
             what: format!("q has {qc} columns; heads {} and kv_heads {} do not fit", a.heads, a.kv_heads),
@@ -119,23 +124,25 @@ pub fn attention(a: &AttnArgs<'_>) -> Result<AttnOut> {
     let ncols = col_pos.len();
 
     // Probe bookkeeping: which query rows are probed, and which column each probed position maps to.
-    let (probe_row_of, probe_cols, n_pr) = match &a.probe {
+    // `probed[i]`: query row i appears in probe.query_rows (possibly more than once).
+    let (probed, probe_list, probe_cols) = match &a.probe {
         Some(p) => {
             let rows = p.query_rows.i32s(OP, "probe.query_rows")?;
             check_index("probe.query_rows", rows, nq)?;
-            let mut row_of = vec![None; nq];
-            for (i, &r) in rows.iter().enumerate() {
-                row_of[r as usize] = Some(i);
+            let mut probed = vec![false; nq];
+            for &r in rows {
+                probed[r as usize] = true;
             }
             let mut first: HashMap<i32, usize> = HashMap::new();
             for (c, &p) in col_pos.iter().enumerate() {
                 first.entry(p).or_insert(c);
             }
             let cols: Vec<Option<usize>> = p.key_pos.i32s(OP, "probe.key_pos")?.iter().map(|p| first.get(p).copied()).collect();
-            (row_of, cols, rows.len())
+            (probed, rows.iter().map(|&r| r as usize).collect::<Vec<_>>(), cols)
         }
-        None => (vec![None; nq], Vec::new(), 0),
+        None => (vec![false; nq], Vec::new(), Vec::new()),
     };
+    let n_pr = probe_list.len();
     let n_pc = probe_cols.len();
 
     let scale = 1.0 / (d as f32).sqrt();
@@ -145,28 +152,32 @@ pub fn attention(a: &AttnArgs<'_>) -> Result<AttnOut> {
         .into_par_iter()
         .map(|i| {
             let mut out = vec![0.0f32; qc];
-            let mut probe = probe_row_of[i].map(|_| vec![0.0f32; n_pc]);
+            let mut probe = probed[i].then(|| vec![0.0f32; n_pc]);
             let mut s = vec![0.0f32; ncols];
+            // Visibility is kept apart from the scores, so a genuine −inf or NaN score is not mistaken for a
+            // masked column: non-finite inputs propagate (NaN out) instead of turning into a zero row.
+            let vis: Vec<bool> = col_pos.iter().map(|&p| !(a.causal && p > q_pos[i])).collect();
+            if !vis.iter().any(|&v| v) {
+                return (out, probe); // nothing visible: zero output, zero probe
+            }
             for h in 0..a.heads {
                 let kh = h / group;
                 let qh = &q[i * qc + h * d..i * qc + (h + 1) * d];
                 let mut m = f32::NEG_INFINITY;
                 for c in 0..ncols {
-                    if a.causal && col_pos[c] > q_pos[i] {
-                        s[c] = f32::NEG_INFINITY;
+                    if !vis[c] {
                         continue;
                     }
                     let kr = &col_k[c][kh * d..(kh + 1) * d];
                     let dot: f32 = qh.iter().zip(kr).map(|(x, y)| x * y).sum();
                     s[c] = dot * scale;
-                    m = m.max(s[c]);
-                }
-                if m == f32::NEG_INFINITY {
-                    continue; // nothing visible
+                    if !m.is_nan() && (s[c].is_nan() || s[c] > m) {
+                        m = s[c]; // NaN-propagating max
+                    }
                 }
                 let mut z = 0.0f32;
-                for x in s.iter_mut() {
-                    *x = if *x == f32::NEG_INFINITY { 0.0 } else { (*x - m).exp() };
+                for (x, &vc) in s.iter_mut().zip(&vis) {
+                    *x = if vc { (*x - m).exp() } else { 0.0 };
                     z += *x;
                 }
                 let o = &mut out[h * d..(h + 1) * d];
@@ -194,10 +205,12 @@ pub fn attention(a: &AttnArgs<'_>) -> Result<AttnOut> {
 
     let mut out = Vec::with_capacity(nq * qc);
     let mut probe = vec![0.0f32; n_pr * n_pc];
-    for (i, (o, p)) in rows.into_iter().enumerate() {
-        out.extend_from_slice(&o);
-        if let (Some(p), Some(r)) = (p, probe_row_of[i]) {
-            probe[r * n_pc..(r + 1) * n_pc].copy_from_slice(&p);
+    for (o, _) in &rows {
+        out.extend_from_slice(o);
+    }
+    for (r, &qi) in probe_list.iter().enumerate() {
+        if let Some(p) = &rows[qi].1 {
+            probe[r * n_pc..(r + 1) * n_pc].copy_from_slice(p);
         }
     }
     Ok(AttnOut {

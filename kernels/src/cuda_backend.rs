@@ -1,24 +1,48 @@
-//! The CUDA side of a `Device`: context, the serve stream, and the safe probe that opens it.
+//! The CUDA side of a `Device`: context, the serve and refresh streams, the loaded kernels and one cuBLASLt
+//! handle per stream, and the safe probe that opens it all.
 //!
 //! Event tracking is turned off right after the context is created (graph capture needs it off; we order
-//! streams with explicit events: ../shared/reference/cudarc.md §4).
+//! streams with explicit events: ../shared/reference/cudarc.md §4). With it off, the `SyncOnDrop` guards that
+//! cudarc returns with raw device pointers do nothing, which the launchers rely on.
+//!
+//! Streams (DESIGN §6): `stream` is the serve stream, created with the device's greatest priority; `refresh`
+//! is the refresh stream, at the least priority. Ops called through the tensor API run on `stream`.
+//! Kernels (NVRTC, disk-cached) and cuBLASLt handles are created on first use, or up front by `warm_up`.
 
 use std::panic::{self, AssertUnwindSafe};
 use std::sync::Arc;
 
 use cudarc::driver::{CudaContext, CudaStream};
+use parking_lot::Mutex;
 
+use crate::cuda::{Blas, Kernels};
 use crate::error::{KernelError, Result};
+
+/// Which of the backend's streams an operation is queued on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StreamRole {
+    /// The critical path: highest priority.
+    Serve,
+    /// The dense refresh pass of DESIGN §6: lowest priority.
+    Refresh,
+}
 
 /// One opened CUDA GPU.
 pub struct CudaBackend {
     pub ctx: Arc<CudaContext>,
-    /// The stream ops run on unless a caller passes another one.
+    /// The serve stream (greatest priority). Ops run here unless a caller passes another stream.
     pub stream: Arc<CudaStream>,
+    /// The refresh stream (least priority).
+    pub refresh: Arc<CudaStream>,
     pub ordinal: usize,
     pub name: String,
     /// Compute capability, (9, 0) on H100.
     pub cc: (i32, i32),
+    /// `cuCtxGetStreamPriorityRange`: (least, greatest); (0, -5) on H100.
+    pub priority_range: (i32, i32),
+    kernels: Mutex<Option<Arc<Kernels>>>,
+    serve_blas: Mutex<Option<Arc<Blas>>>,
+    refresh_blas: Mutex<Option<Arc<Blas>>>,
 }
 
 /// Runs `f` with the default panic hook swapped for a silent one, so a cudarc loader panic does not print.
@@ -28,6 +52,15 @@ fn quietly<T>(f: impl FnOnce() -> T) -> std::thread::Result<T> {
     let r = panic::catch_unwind(AssertUnwindSafe(f));
     panic::set_hook(hook);
     r
+}
+
+struct Opened {
+    ctx: Arc<CudaContext>,
+    stream: Arc<CudaStream>,
+    refresh: Arc<CudaStream>,
+    name: String,
+    cc: (i32, i32),
+    priority_range: (i32, i32),
 }
 
 impl CudaBackend {
@@ -40,17 +73,33 @@ impl CudaBackend {
                     .into(),
             });
         }
-        let opened = quietly(|| -> std::result::Result<CudaBackend, String> {
+        let opened = quietly(|| -> std::result::Result<Opened, String> {
             let ctx = CudaContext::new(ordinal).map_err(|e| format!("CUDA driver error: {e}"))?;
             // SAFETY: called before any stream or buffer exists on this context.
             unsafe { ctx.disable_event_tracking() };
             let name = ctx.name().map_err(|e| format!("cuDeviceGetName: {e}"))?;
             let cc = ctx.compute_capability().map_err(|e| format!("compute capability: {e}"))?;
-            let stream = ctx.new_stream().map_err(|e| format!("cuStreamCreate: {e}"))?;
-            Ok(CudaBackend { ctx, stream, ordinal, name, cc })
+            ctx.bind_to_thread().map_err(|e| format!("cuCtxSetCurrent: {e}"))?;
+            let priority_range = cudarc::driver::result::stream::get_priority_range()
+                .map_err(|e| format!("cuCtxGetStreamPriorityRange: {e}"))?;
+            let (least, greatest) = priority_range;
+            let stream = ctx.new_stream_with_priority(greatest).map_err(|e| format!("cuStreamCreate (serve): {e}"))?;
+            let refresh = ctx.new_stream_with_priority(least).map_err(|e| format!("cuStreamCreate (refresh): {e}"))?;
+            Ok(Opened { ctx, stream, refresh, name, cc, priority_range })
         });
         match opened {
-            Ok(Ok(b)) => Ok(b),
+            Ok(Ok(o)) => Ok(CudaBackend {
+                ctx: o.ctx,
+                stream: o.stream,
+                refresh: o.refresh,
+                ordinal,
+                name: o.name,
+                cc: o.cc,
+                priority_range: o.priority_range,
+                kernels: Mutex::new(None),
+                serve_blas: Mutex::new(None),
+                refresh_blas: Mutex::new(None),
+            }),
             Ok(Err(reason)) => Err(KernelError::CudaUnavailable { reason }),
             Err(_) => Err(KernelError::CudaUnavailable {
                 reason: "the CUDA driver library loaded but failed during initialisation (missing symbol?)".into(),
@@ -63,6 +112,52 @@ impl CudaBackend {
     }
 
     pub fn synchronize(&self) -> Result<()> {
-        self.stream.synchronize().map_err(|e| KernelError::Cuda { during: "stream synchronize", message: e.to_string() })
+        self.stream
+            .synchronize()
+            .map_err(|e| KernelError::Cuda { during: "stream synchronize", message: e.to_string() })?;
+        self.refresh
+            .synchronize()
+            .map_err(|e| KernelError::Cuda { during: "stream synchronize", message: e.to_string() })
+    }
+
+    /// The stream of `role`.
+    pub fn stream_of(&self, role: StreamRole) -> &Arc<CudaStream> {
+        match role {
+            StreamRole::Serve => &self.stream,
+            StreamRole::Refresh => &self.refresh,
+        }
+    }
+
+    /// The kernels, compiled (or read from the disk cache) and loaded on first use.
+    pub fn kernels(&self) -> Result<Arc<Kernels>> {
+        let mut slot = self.kernels.lock();
+        if let Some(k) = slot.as_ref() {
+            return Ok(k.clone());
+        }
+        let k = Arc::new(Kernels::load(&self.ctx, self.cc)?);
+        *slot = Some(k.clone());
+        Ok(k)
+    }
+
+    /// The cuBLASLt handle (with its own workspace) bound to the stream of `role`, created on first use.
+    pub fn blas(&self, role: StreamRole) -> Result<Arc<Blas>> {
+        let mut slot = match role {
+            StreamRole::Serve => self.serve_blas.lock(),
+            StreamRole::Refresh => self.refresh_blas.lock(),
+        };
+        if let Some(b) = slot.as_ref() {
+            return Ok(b.clone());
+        }
+        let b = Arc::new(Blas::new(self.stream_of(role).clone())?);
+        *slot = Some(b.clone());
+        Ok(b)
+    }
+
+    /// Start-up work done once, off the first request: compile/load the kernels and create both BLAS handles.
+    pub fn warm_up(&self) -> Result<()> {
+        self.kernels()?;
+        self.blas(StreamRole::Serve)?;
+        self.blas(StreamRole::Refresh)?;
+        Ok(())
     }
 }

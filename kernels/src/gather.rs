@@ -14,6 +14,9 @@ fn check(op: &'static str, arg: &'static str, idx: &[i32], len: usize) -> Result
 }
 
 pub fn gather_rows(x: &Tensor, idx: &Tensor) -> Result<Tensor> {
+    if x.device().is_cuda() {
+        return crate::cuda::ops::gather_rows(x, idx);
+    }
     const OP: &str = "gather_rows";
     let (n, c) = x.dims2(OP, "x")?;
     let ids = idx.i32s(OP, "idx")?;
@@ -27,6 +30,9 @@ pub fn gather_rows(x: &Tensor, idx: &Tensor) -> Result<Tensor> {
 }
 
 pub fn scatter_rows(dst: &mut Tensor, src: &Tensor, idx: &Tensor) -> Result<()> {
+    if dst.device().is_cuda() {
+        return crate::cuda::ops::scatter_rows(dst, src, idx);
+    }
     const OP: &str = "scatter_rows";
     let (n, c) = dst.dims2(OP, "dst")?;
     let ids = idx.i32s(OP, "idx")?.to_vec();
@@ -41,6 +47,9 @@ pub fn scatter_rows(dst: &mut Tensor, src: &Tensor, idx: &Tensor) -> Result<()> 
 }
 
 pub fn embedding(table: &Tensor, ids: &Tensor) -> Result<Tensor> {
+    if table.device().is_cuda() {
+        return crate::cuda::ops::embedding(table, ids);
+    }
     const OP: &str = "embedding";
     let (vocab, c) = table.dims2(OP, "table")?;
     let ids = ids.i32s(OP, "ids")?;

@@ -59,6 +59,15 @@ pub fn matmul_cpu(x: &[f32], w: WeightRef<'_>, bias: Option<&[f32]>, t: usize, k
     if t == 0 || n == 0 {
         return;
     }
+    if k == 0 {
+        // x has no columns, so x·Wᵀ is 0 and y is the bias broadcast (par_chunks of an empty x yields no rows).
+        for yr in y.chunks_mut(n) {
+            for (o, v) in yr.iter_mut().enumerate() {
+                *v = bias.map_or(0.0, |b| b[o]);
+            }
+        }
+        return;
+    }
     y.par_chunks_mut(n).zip(x.par_chunks(k.max(1))).for_each(|(yr, xr)| {
         for o in 0..n {
             let d = match &w {
@@ -72,6 +81,9 @@ pub fn matmul_cpu(x: &[f32], w: WeightRef<'_>, bias: Option<&[f32]>, t: usize, k
 
 /// `y = x·Wᵀ (+ bias)` into a preallocated `y` of shape (t, out).
 pub fn matmul_into(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, y: &mut Tensor) -> Result<()> {
+    if x.device().is_cuda() {
+        return crate::cuda::ops::matmul_into(x, w, bias, y);
+    }
     let (t, k) = x.dims2(OP, "x")?;
     let (n, kw) = w.dims2(OP, "w")?;
     if kw != k {
@@ -99,6 +111,9 @@ pub fn matmul_into(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, y: &mut Tensor
 
 /// `x·Wᵀ (+ bias)`, allocating the output.
 pub fn matmul(x: &Tensor, w: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
+    if x.device().is_cuda() {
+        return crate::cuda::ops::matmul(x, w, bias);
+    }
     let (t, _) = x.dims2(OP, "x")?;
     let (n, _) = w.dims2(OP, "w")?;
     let mut y = Tensor::zeros(&[t, n], crate::DType::F32, x.device())?;

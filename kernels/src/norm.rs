@@ -7,9 +7,12 @@
 use rayon::prelude::*;
 
 use crate::error::Result;
-use crate::tensor::{Tensor, ANY};
+use crate::tensor::Tensor;
 
 pub fn layernorm_cpu(x: &[f32], w: &[f32], b: &[f32], cols: usize, eps: f32, y: &mut [f32]) {
+    if cols == 0 {
+        return; // (rows, 0): nothing to normalise (and par_chunks(0) would panic)
+    }
     y.par_chunks_mut(cols).zip(x.par_chunks(cols)).for_each(|(yr, xr)| {
         let n = cols as f32;
         let mean = xr.iter().sum::<f32>() / n;
@@ -22,6 +25,9 @@ pub fn layernorm_cpu(x: &[f32], w: &[f32], b: &[f32], cols: usize, eps: f32, y: 
 }
 
 pub fn rmsnorm_cpu(x: &[f32], w: &[f32], cols: usize, eps: f32, y: &mut [f32]) {
+    if cols == 0 {
+        return;
+    }
     y.par_chunks_mut(cols).zip(x.par_chunks(cols)).for_each(|(yr, xr)| {
         let ms = xr.iter().map(|v| v * v).sum::<f32>() / cols as f32;
         let inv = 1.0 / (ms + eps).sqrt();
@@ -33,6 +39,9 @@ pub fn rmsnorm_cpu(x: &[f32], w: &[f32], cols: usize, eps: f32, y: &mut [f32]) {
 
 /// LayerNorm of x (rows, cols) with weight and bias (cols).
 pub fn layernorm(x: &Tensor, w: &Tensor, b: &Tensor, eps: f32) -> Result<Tensor> {
+    if x.device().is_cuda() {
+        return crate::cuda::ops::layernorm(x, w, b, eps);
+    }
     const OP: &str = "layernorm";
     let (rows, cols) = x.dims2(OP, "x")?;
     w.expect_dims(OP, "weight", &[cols])?;
@@ -45,10 +54,12 @@ pub fn layernorm(x: &Tensor, w: &Tensor, b: &Tensor, eps: f32) -> Result<Tensor>
 
 /// RMSNorm of x (rows, cols) with weight (cols).
 pub fn rmsnorm(x: &Tensor, w: &Tensor, eps: f32) -> Result<Tensor> {
+    if x.device().is_cuda() {
+        return crate::cuda::ops::rmsnorm(x, w, eps);
+    }
     const OP: &str = "rmsnorm";
     let (rows, cols) = x.dims2(OP, "x")?;
     w.expect_dims(OP, "weight", &[cols])?;
-    let _ = ANY;
     let mut y = Tensor::zeros(&[rows, cols], crate::DType::F32, x.device())?;
     rmsnorm_cpu(x.f32s(OP, "x")?, w.f32s(OP, "weight")?, cols, eps, y.f32s_mut(OP, "y")?);
     Ok(y)

@@ -7,6 +7,9 @@ use crate::matmul::matmul;
 use crate::tensor::Tensor;
 
 pub fn im2col(img: &Tensor, patch: usize) -> Result<Tensor> {
+    if img.device().is_cuda() {
+        return crate::cuda::ops::im2col(img, patch);
+    }
     const OP: &str = "im2col";
     let (c, h, w) = match img.dims()[..] {
         [c, h, w] => (c, h, w),

@@ -34,16 +34,19 @@ pub fn rope_cpu(x: &mut [f32], pos: &[i32], heads: usize, head_dim: usize, theta
 
 /// Applies RoPE in place to x (rows, heads·head_dim) with positions `pos` (rows) i32.
 pub fn rope_inplace(x: &mut Tensor, pos: &Tensor, heads: usize, theta: f32) -> Result<()> {
+    if x.device().is_cuda() {
+        return crate::cuda::ops::rope_inplace(x, pos, heads, theta);
+    }
     const OP: &str = "rope";
     let (rows, cols) = x.dims2(OP, "x")?;
-    if heads == 0 || cols % heads != 0 || (cols / heads) % 2 != 0 {
+    if heads == 0 || cols % heads != 0 || cols == 0 || (cols / heads) % 2 != 0 {
         return Err(KernelError::Invalid {
             op: OP,
-            what: format!("{cols} columns do not split into {heads} heads of even size"),
+            what: format!("{cols} columns do not split into {heads} heads of even, non-zero size"),
         });
     }
     pos.expect_dims(OP, "pos", &[rows])?;
-    let p = pos.i32s(OP, "pos")?.to_vec();
-    rope_cpu(x.f32s_mut(OP, "x")?, &p, heads, cols / heads, theta);
+    let p = pos.i32s(OP, "pos")?;
+    rope_cpu(x.f32s_mut(OP, "x")?, p, heads, cols / heads, theta);
     Ok(())
 }

@@ -25,6 +25,9 @@ pub fn topk_cpu(scores: &[f32], k: usize) -> Vec<i32> {
 
 /// Top-k of a (n) f32 score tensor; fails if k > n.
 pub fn topk(scores: &Tensor, k: usize) -> Result<Tensor> {
+    if scores.device().is_cuda() {
+        return crate::cuda::ops::topk(scores, k);
+    }
     const OP: &str = "topk";
     let s = scores.f32s(OP, "scores")?;
     if scores.dims().len() != 1 || k > s.len() {

@@ -1,0 +1,76 @@
+// norm.cu: RMSNorm, fused residual-add + RMSNorm, LayerNorm over the last dimension of (rows, cols).
+// Spec: kernels/src/norm.rs. One block per row; statistics in f32; T = float | bf16 activations, W = weight
+// type (float, or T). One rounding on store.
+
+// y = w * (x * 1/sqrt(mean(x²) + eps))
+template <typename T, typename W>
+__device__ void rmsnorm_k(const T* x, const W* w, T* y, int cols, float eps) {
+    __shared__ float sh[32];
+    const long long row = blockIdx.x;
+    const T* xr = x + row * cols;
+    T* yr = y + row * cols;
+    float ss = 0.0f;
+    for (int c = threadIdx.x; c < cols; c += blockDim.x) {
+        float v = to_f32(xr[c]);
+        ss += v * v;
+    }
+    ss = block_sum(ss, sh);
+    const float inv = 1.0f / sqrtf(ss / (float)cols + eps);
+    for (int c = threadIdx.x; c < cols; c += blockDim.x) yr[c] = from_f32<T>(to_f32(w[c]) * (to_f32(xr[c]) * inv));
+}
+
+// Fused residual add + RMSNorm: h = x + r is stored back into x (rounded to T), then y = rmsnorm(h) using
+// the rounded h, so the result equals add() followed by rmsnorm() exactly.
+template <typename T, typename W>
+__device__ void add_rmsnorm_k(T* x, const T* r, const W* w, T* y, int cols, float eps) {
+    __shared__ float sh[32];
+    const long long row = blockIdx.x;
+    T* xr = x + row * cols;
+    const T* rr = r + row * cols;
+    T* yr = y + row * cols;
+    float ss = 0.0f;
+    for (int c = threadIdx.x; c < cols; c += blockDim.x) {
+        T h = from_f32<T>(to_f32(xr[c]) + to_f32(rr[c]));
+        xr[c] = h;
+        float v = to_f32(h);
+        ss += v * v;
+    }
+    ss = block_sum(ss, sh);  // its barriers also order the stores to xr before the reads below
+    const float inv = 1.0f / sqrtf(ss / (float)cols + eps);
+    for (int c = threadIdx.x; c < cols; c += blockDim.x) yr[c] = from_f32<T>(to_f32(w[c]) * (to_f32(xr[c]) * inv));
+}
+
+// y = (x - mean) / sqrt(var + eps) * w + b, biased variance, two passes (as the CPU reference).
+template <typename T, typename W>
+__device__ void layernorm_k(const T* x, const W* w, const W* b, T* y, int cols, float eps) {
+    __shared__ float sh[32];
+    const long long row = blockIdx.x;
+    const T* xr = x + row * cols;
+    T* yr = y + row * cols;
+    float s = 0.0f;
+    for (int c = threadIdx.x; c < cols; c += blockDim.x) s += to_f32(xr[c]);
+    const float mean = block_sum(s, sh) / (float)cols;
+    float v2 = 0.0f;
+    for (int c = threadIdx.x; c < cols; c += blockDim.x) {
+        float d = to_f32(xr[c]) - mean;
+        v2 += d * d;
+    }
+    const float var = block_sum(v2, sh) / (float)cols;
+    const float inv = 1.0f / sqrtf(var + eps);
+    for (int c = threadIdx.x; c < cols; c += blockDim.x)
+        yr[c] = from_f32<T>((to_f32(xr[c]) - mean) * inv * to_f32(w[c]) + to_f32(b[c]));
+}
+
+#define NORMS(T, W, suffix)                                                                                     \
+    extern "C" __global__ void rmsnorm_##suffix(const T* x, const W* w, T* y, int cols, float eps) {             \
+        rmsnorm_k<T, W>(x, w, y, cols, eps);                                                                    \
+    }                                                                                                           \
+    extern "C" __global__ void add_rmsnorm_##suffix(T* x, const T* r, const W* w, T* y, int cols, float eps) {   \
+        add_rmsnorm_k<T, W>(x, r, w, y, cols, eps);                                                             \
+    }                                                                                                           \
+    extern "C" __global__ void layernorm_##suffix(const T* x, const W* w, const W* b, T* y, int cols, float eps) { \
+        layernorm_k<T, W>(x, w, b, y, cols, eps);                                                               \
+    }
+NORMS(float, float, f32)
+NORMS(bf16, bf16, bf16)
+NORMS(bf16, float, bf16_wf32)

@@ -1,0 +1,679 @@
+//! cuda_check: every op on random inputs on the CPU reference and on CUDA, in f32 and bf16; prints the max
+//! abs / rel error and the relative L2 error per op and exits non-zero on a mismatch. Also reports the NVRTC
+//! compile and cache-hit times, checks a CUDA-graph capture of a cuBLASLt GEMM + a kernel, and with
+//! `--bench` times the OFT LLM GEMM shapes (M = 605) in bf16 through `cuda::Blas`.
+//!
+//!   cargo build --release -p cleangate-kernels --examples
+//!   target/release/examples/cuda_check [--bench]      (on a GPU machine; exits 2 without CUDA)
+//!
+//! bf16 cases round the random inputs to bf16 first, so the CPU reference (f32 math) and the GPU (bf16
+//! storage, f32 math) see the same numbers; the remaining error is the output rounding and summation order.
+//! Pass: no element beyond abs_frac·max|ref| + rel·|ref| and ‖got − ref‖/‖ref‖ ≤ l2; NaN only where ref is NaN.
+
+use std::process::ExitCode;
+use std::time::Instant;
+
+use cleangate_kernels::attention::{attention, AttnArgs, AttnProbe, KvBase};
+use cleangate_kernels::cuda::attention::{self as cuda_attention, AttnKernel};
+use cleangate_kernels::cuda::blas::{Epilogue, GemmShape, GemmTypes};
+use cleangate_kernels::cuda::launch::{ptr, ptr_mut};
+use cleangate_kernels::cuda::nvrtc_cache::Compiler;
+use cleangate_kernels::cuda::{family_source, ops as cuda_ops, FAMILIES};
+use cleangate_kernels::cuda_backend::StreamRole;
+use cleangate_kernels::{activation, gather, image, matmul, norm, patch, rope, topk};
+use cleangate_kernels::{DType, Device, Result, Tensor};
+use half::bf16;
+
+// ---------------------------------------------------------------------------------------------------------
+// inputs
+
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    fn unit(&mut self) -> f32 {
+        (self.next() >> 40) as f32 / (1u64 << 24) as f32
+    }
+    fn normal(&mut self) -> f32 {
+        let (u1, u2) = ((self.unit() as f64).max(1e-12), self.unit() as f64);
+        ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()) as f32
+    }
+    fn vec(&mut self, n: usize, scale: f32) -> Vec<f32> {
+        (0..n).map(|_| self.normal() * scale).collect()
+    }
+    fn below(&mut self, n: usize) -> usize {
+        (self.next() % n as u64) as usize
+    }
+    fn idx(&mut self, m: usize, n: usize) -> Vec<i32> {
+        (0..m).map(|_| self.below(n) as i32).collect()
+    }
+}
+
+/// A float input on `dev`: for bf16 the values are rounded to bf16 first; the CPU always gets f32.
+fn mk(dev: &Device, dt: DType, dims: &[usize], v: &[f32]) -> Result<Tensor> {
+    let host = if dt == DType::Bf16 {
+        if dev.is_cpu() {
+            Tensor::from_f32(dims, v.iter().map(|&x| bf16::from_f32(x).to_f32()).collect())?
+        } else {
+            Tensor::from_bf16(dims, v.iter().map(|&x| bf16::from_f32(x)).collect())?
+        }
+    } else {
+        Tensor::from_f32(dims, v.to_vec())?
+    };
+    host.to_device(dev)
+}
+
+fn mk_i32(dev: &Device, v: Vec<i32>) -> Result<Tensor> {
+    Tensor::from_i32(&[v.len()], v)?.to_device(dev)
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// comparison
+
+#[derive(Clone, Copy)]
+struct Tol {
+    abs_frac: f32,
+    rel: f32,
+    l2: f64,
+}
+const F32_TOL: Tol = Tol { abs_frac: 2e-5, rel: 2e-4, l2: 2e-5 };
+const BF16_TOL: Tol = Tol { abs_frac: 1e-2, rel: 2e-2, l2: 1e-2 };
+
+struct Stat {
+    max_abs: f32,
+    max_rel: f32,
+    rel_l2: f64,
+    bad: usize,
+    first_bad: Option<(usize, f32, f32)>,
+}
+
+fn compare(got: &[f32], want: &[f32], tol: Tol) -> Stat {
+    let mut st = Stat { max_abs: 0.0, max_rel: 0.0, rel_l2: 0.0, bad: 0, first_bad: None };
+    if got.len() != want.len() {
+        st.bad = usize::MAX;
+        return st;
+    }
+    let scale = want.iter().filter(|v| v.is_finite()).fold(0.0f32, |m, v| m.max(v.abs())).max(1e-30);
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
+        let ok = if w.is_nan() || g.is_nan() {
+            w.is_nan() && g.is_nan()
+        } else if w.is_infinite() || g.is_infinite() {
+            g == w
+        } else {
+            let e = (g - w).abs();
+            st.max_abs = st.max_abs.max(e);
+            st.max_rel = st.max_rel.max(e / w.abs().max(1e-3 * scale));
+            num += (e as f64) * (e as f64);
+            den += (w as f64) * (w as f64);
+            e <= tol.abs_frac * scale + tol.rel * w.abs()
+        };
+        if !ok {
+            st.bad += 1;
+            st.first_bad.get_or_insert((i, g, w));
+        }
+    }
+    st.rel_l2 = if den > 0.0 { (num / den).sqrt() } else { num.sqrt() };
+    st
+}
+
+struct Report {
+    failures: usize,
+    rows: Vec<String>,
+}
+
+impl Report {
+    fn line(&mut self, name: &str, dt: &str, what: &str, st: &Stat, tol: Tol) {
+        let pass = st.bad == 0 && st.rel_l2 <= tol.l2;
+        if !pass {
+            self.failures += 1;
+        }
+        let mut s = format!(
+            "{:<26} {:<9} {:<6} max_abs {:>9.2e}  max_rel {:>9.2e}  rel_l2 {:>9.2e}  {}",
+            name,
+            dt,
+            what,
+            st.max_abs,
+            st.max_rel,
+            st.rel_l2,
+            if pass { "ok" } else { "MISMATCH" }
+        );
+        if let Some((i, g, w)) = st.first_bad {
+            s.push_str(&format!("  ({} bad; first [{i}] got {g:e} want {w:e})", st.bad));
+        }
+        println!("{s}");
+        self.rows.push(s);
+    }
+    fn error(&mut self, name: &str, dt: &str, e: &dyn std::fmt::Display) {
+        self.failures += 1;
+        let s = format!("{name:<26} {dt:<9} ERROR {e}");
+        println!("{s}");
+        self.rows.push(s);
+    }
+}
+
+type OpFn<'a> = dyn Fn(&Device, DType, &mut Rng) -> Result<Vec<Tensor>> + 'a;
+
+/// Runs `f` on the CPU (f32 math on the dtype-rounded inputs) and on `gpu` with `dt`, same seed, and
+/// compares every output. `tag` names the dtype combination in the report.
+fn case(rep: &mut Report, gpu: &Device, name: &str, dt: DType, tag: &str, f: &OpFn<'_>) {
+    let tol = if dt == DType::Bf16 { BF16_TOL } else { F32_TOL };
+    let want = f(&Device::Cpu, dt, &mut Rng(0xC1EA_0000 ^ name.len() as u64));
+    let got = f(gpu, dt, &mut Rng(0xC1EA_0000 ^ name.len() as u64));
+    match (want, got) {
+        (Ok(w), Ok(g)) => {
+            for (i, (w, g)) in w.iter().zip(&g).enumerate() {
+                match (w.to_vec_f32(), g.to_vec_f32()) {
+                    (Ok(wv), Ok(gv)) => rep.line(name, tag, &format!("out{i}"), &compare(&gv, &wv, tol), tol),
+                    (Err(e), _) | (_, Err(e)) => rep.error(name, tag, &e),
+                }
+            }
+        }
+        (Err(e), _) => rep.error(name, tag, &format!("cpu: {e}")),
+        (_, Err(e)) => rep.error(name, tag, &format!("cuda: {e}")),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// the op cases
+
+fn attention_case(
+    dev: &Device,
+    dt: DType,
+    r: &mut Rng,
+    (nq, nf, heads, kv_heads, d): (usize, usize, usize, usize, usize),
+    causal: bool,
+    base_rows: Option<(usize, usize)>,
+    probe: Option<(usize, usize)>,
+    kernel: AttnKernel,
+) -> Result<Vec<Tensor>> {
+    let q = mk(dev, dt, &[nq, heads * d], &r.vec(nq * heads * d, 1.0))?;
+    let k = mk(dev, dt, &[nf, kv_heads * d], &r.vec(nf * kv_heads * d, 1.0))?;
+    let v = mk(dev, dt, &[nf, kv_heads * d], &r.vec(nf * kv_heads * d, 1.0))?;
+    // Positions: fresh rows at shuffled even positions, base rows at odd positions (no collisions).
+    let mut kvp: Vec<i32> = (0..nf as i32).map(|i| 2 * i).collect();
+    for i in (1..kvp.len()).rev() {
+        let j = r.below(i + 1);
+        kvp.swap(i, j);
+    }
+    let qpos: Vec<i32> = (0..nq).map(|i| kvp[i % nf]).collect();
+    let (q_pos, kv_pos) = (mk_i32(dev, qpos)?, mk_i32(dev, kvp)?);
+    let base_t = match base_rows {
+        Some((total, nb)) => {
+            let bk = mk(dev, dt, &[total, kv_heads * d], &r.vec(total * kv_heads * d, 1.0))?;
+            let bv = mk(dev, dt, &[total, kv_heads * d], &r.vec(total * kv_heads * d, 1.0))?;
+            let rows = mk_i32(dev, r.idx(nb, total))?;
+            let pos = mk_i32(dev, (0..nb as i32).map(|i| 2 * i + 1).collect())?;
+            Some((bk, bv, rows, pos))
+        }
+        None => None,
+    };
+    let probe_t = match probe {
+        Some((n_pr, n_pc)) => {
+            let mut qr = r.idx(n_pr, nq);
+            if n_pr > 1 {
+                qr[n_pr - 1] = qr[0]; // a duplicate query row
+            }
+            let mut kp: Vec<i32> = (0..n_pc).map(|_| r.below(2 * nf + 8) as i32).collect();
+            kp[0] = -7; // a position with no column
+            Some((mk_i32(dev, qr)?, mk_i32(dev, kp)?))
+        }
+        None => None,
+    };
+    let a = AttnArgs {
+        q: &q,
+        q_pos: &q_pos,
+        k: &k,
+        v: &v,
+        kv_pos: &kv_pos,
+        base: base_t.as_ref().map(|(k, v, rows, pos)| KvBase { k, v, rows, pos }),
+        heads,
+        kv_heads,
+        causal,
+        probe: probe_t.as_ref().map(|(query_rows, key_pos)| AttnProbe { query_rows, key_pos }),
+    };
+    let o = if dev.is_cpu() { attention(&a)? } else { cuda_attention::attention_with(&a, kernel)? };
+    let mut outs = vec![o.out];
+    outs.extend(o.probe);
+    Ok(outs)
+}
+
+fn run_cases(rep: &mut Report, gpu: &Device) {
+    let both = [(DType::F32, "f32"), (DType::Bf16, "bf16")];
+    for (dt, tag) in both {
+        case(rep, gpu, "matmul+bias", dt, tag, &|dev, dt, r| {
+            let x = mk(dev, dt, &[77, 1031], &r.vec(77 * 1031, 1.0))?;
+            let w = mk(dev, dt, &[515, 1031], &r.vec(515 * 1031, 0.03))?;
+            let b = mk(dev, dt, &[515], &r.vec(515, 1.0))?;
+            Ok(vec![matmul::matmul(&x, &w, Some(&b))?])
+        });
+        case(rep, gpu, "matmul(no bias,t=1)", dt, tag, &|dev, dt, r| {
+            let x = mk(dev, dt, &[1, 4096], &r.vec(4096, 1.0))?;
+            let w = mk(dev, dt, &[129, 4096], &r.vec(129 * 4096, 0.02))?;
+            Ok(vec![matmul::matmul(&x, &w, None)?])
+        });
+        case(rep, gpu, "layernorm", dt, tag, &|dev, dt, r| {
+            let x = mk(dev, dt, &[33, 1031], &r.vec(33 * 1031, 2.0).iter().map(|v| v + 0.5).collect::<Vec<_>>())?;
+            let w = mk(dev, dt, &[1031], &r.vec(1031, 1.0))?;
+            let b = mk(dev, dt, &[1031], &r.vec(1031, 1.0))?;
+            Ok(vec![norm::layernorm(&x, &w, &b, 1e-6)?])
+        });
+        case(rep, gpu, "rmsnorm", dt, tag, &|dev, dt, r| {
+            let x = mk(dev, dt, &[33, 4096], &r.vec(33 * 4096, 1.0))?;
+            let w = mk(dev, dt, &[4096], &r.vec(4096, 1.0))?;
+            Ok(vec![norm::rmsnorm(&x, &w, 1e-5)?])
+        });
+        case(rep, gpu, "add_rmsnorm(fused)", dt, tag, &|dev, dt, r| {
+            let mut x = mk(dev, dt, &[19, 4096], &r.vec(19 * 4096, 1.0))?;
+            let res = mk(dev, dt, &[19, 4096], &r.vec(19 * 4096, 1.0))?;
+            let w = mk(dev, dt, &[4096], &r.vec(4096, 1.0))?;
+            let y = cleangate_kernels::cuda::add_rmsnorm(&mut x, &res, &w, 1e-5)?;
+            Ok(vec![y, x])
+        });
+        case(rep, gpu, "gelu(erf)", dt, tag, &|dev, dt, r| {
+            let mut v = r.vec(10_007, 3.0);
+            v[..4].copy_from_slice(&[f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -0.0]);
+            let mut x = mk(dev, dt, &[10_007], &v)?;
+            activation::gelu_inplace(&mut x)?;
+            Ok(vec![x])
+        });
+        case(rep, gpu, "relu", dt, tag, &|dev, dt, r| {
+            let mut v = r.vec(10_007, 3.0);
+            v[..4].copy_from_slice(&[f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -0.0]);
+            let mut x = mk(dev, dt, &[10_007], &v)?;
+            activation::relu_inplace(&mut x)?;
+            Ok(vec![x])
+        });
+        case(rep, gpu, "swiglu", dt, tag, &|dev, dt, r| {
+            let g = mk(dev, dt, &[13, 1101], &r.vec(13 * 1101, 3.0))?;
+            let u = mk(dev, dt, &[13, 1101], &r.vec(13 * 1101, 1.0))?;
+            Ok(vec![activation::swiglu(&g, &u)?])
+        });
+        case(rep, gpu, "add", dt, tag, &|dev, dt, r| {
+            let mut x = mk(dev, dt, &[7, 999], &r.vec(7 * 999, 1.0))?;
+            let y = mk(dev, dt, &[7, 999], &r.vec(7 * 999, 1.0))?;
+            activation::add_inplace(&mut x, &y)?;
+            Ok(vec![x])
+        });
+        case(rep, gpu, "layerscale", dt, tag, &|dev, dt, r| {
+            let mut x = mk(dev, dt, &[9, 1024], &r.vec(9 * 1024, 1.0))?;
+            let g = mk(dev, dt, &[1024], &r.vec(1024, 0.1))?;
+            activation::layerscale_inplace(&mut x, &g)?;
+            Ok(vec![x])
+        });
+        case(rep, gpu, "rope(pos up to 700)", dt, tag, &|dev, dt, r| {
+            let mut x = mk(dev, dt, &[29, 4 * 128], &r.vec(29 * 512, 1.0))?;
+            let pos = mk_i32(dev, r.idx(29, 700))?;
+            rope::rope_inplace(&mut x, &pos, 4, 10_000.0)?;
+            Ok(vec![x])
+        });
+        case(rep, gpu, "gather_rows", dt, tag, &|dev, dt, r| {
+            let x = mk(dev, dt, &[50, 333], &r.vec(50 * 333, 1.0))?;
+            let idx = mk_i32(dev, r.idx(71, 50))?;
+            Ok(vec![gather::gather_rows(&x, &idx)?])
+        });
+        case(rep, gpu, "scatter_rows(dups)", dt, tag, &|dev, dt, r| {
+            let mut d = mk(dev, dt, &[40, 257], &r.vec(40 * 257, 1.0))?;
+            let s = mk(dev, dt, &[30, 257], &r.vec(30 * 257, 1.0))?;
+            let idx = mk_i32(dev, r.idx(30, 40))?; // 30 draws from 40: duplicates likely
+            gather::scatter_rows(&mut d, &s, &idx)?;
+            Ok(vec![d])
+        });
+        case(rep, gpu, "embedding(f32 out)", dt, tag, &|dev, dt, r| {
+            let t = mk(dev, dt, &[1000, 256], &r.vec(1000 * 256, 1.0))?;
+            let ids = mk_i32(dev, r.idx(37, 1000))?;
+            Ok(vec![gather::embedding(&t, &ids)?])
+        });
+        case(rep, gpu, "im2col+patch_embed", dt, tag, &|dev, dt, r| {
+            let img = mk(dev, dt, &[3, 28, 42], &r.vec(3 * 28 * 42, 1.0))?;
+            let w = mk(dev, dt, &[64, 3 * 14 * 14], &r.vec(64 * 588, 0.05))?;
+            let b = mk(dev, dt, &[64], &r.vec(64, 1.0))?;
+            Ok(vec![patch::im2col(&img, 14)?, patch::patch_embed(&img, &w, Some(&b), 14)?])
+        });
+        case(rep, gpu, "normalize_u8", dt, tag, &|dev, dt, r| {
+            let px: Vec<u8> = (0..17 * 23 * 3).map(|_| (r.next() >> 56) as u8).collect();
+            let img = Tensor::from_u8(&[17, 23, 3], px)?.to_device(dev)?;
+            let (m, s) = ([0.485, 0.456, 0.406], [0.229, 0.224, 0.225]);
+            if dev.is_cpu() {
+                let out = image::normalize_u8(&img, m, s)?;
+                // The CPU reference is f32; round like the GPU's single store for the bf16 case.
+                if dt == DType::Bf16 {
+                    return Ok(vec![Tensor::from_f32(
+                        out.dims(),
+                        out.to_vec_f32()?.iter().map(|&v| bf16::from_f32(v).to_f32()).collect(),
+                    )?]);
+                }
+                return Ok(vec![out]);
+            }
+            Ok(vec![cuda_ops::normalize_hwc_u8(&img, &m, &s, dt)?])
+        });
+        case(rep, gpu, "topk(ties)", dt, tag, &|dev, dt, r| {
+            let v: Vec<f32> = (0..256).map(|_| (r.below(40) as f32) * 0.25).collect();
+            let s = mk(dev, dt, &[256], &v)?;
+            Ok(vec![topk::topk(&s, 26)?])
+        });
+        for (kern, kname) in [(AttnKernel::Simple, "simple"), (AttnKernel::Tiled, "tiled")] {
+            let nm = |base: &str| format!("attn[{kname}] {base}");
+            case(rep, gpu, &nm("bidir 61x8h d64"), dt, tag, &|dev, dt, r| {
+                attention_case(dev, dt, r, (61, 61, 8, 8, 64), false, None, None, kern)
+            });
+            case(rep, gpu, &nm("causal gqa+base+probe"), dt, tag, &|dev, dt, r| {
+                attention_case(dev, dt, r, (37, 40, 8, 2, 64), true, Some((100, 30)), Some((9, 50)), kern)
+            });
+            case(rep, gpu, &nm("d80 (tiled falls back)"), dt, tag, &|dev, dt, r| {
+                attention_case(dev, dt, r, (20, 23, 4, 4, 80), true, Some((10, 5)), Some((3, 7)), kern)
+            });
+            case(rep, gpu, &nm("OFT 605x32h d128+probe"), dt, tag, &|dev, dt, r| {
+                attention_case(dev, dt, r, (605, 605, 32, 32, 128), false, None, Some((56, 256)), kern)
+            });
+            case(rep, gpu, &nm("reuse 375+230 base"), dt, tag, &|dev, dt, r| {
+                attention_case(dev, dt, r, (375, 375, 32, 32, 128), false, Some((256, 230)), Some((56, 256)), kern)
+            });
+        }
+    }
+    case(rep, gpu, "rmsnorm(0 rows)+gelu(empty)", DType::F32, "f32", &|dev, dt, r| {
+        let x = mk(dev, dt, &[0, 64], &[])?;
+        let w = mk(dev, dt, &[64], &r.vec(64, 1.0))?;
+        let mut e = mk(dev, dt, &[0], &[])?;
+        activation::gelu_inplace(&mut e)?;
+        Ok(vec![norm::rmsnorm(&x, &w, 1e-5)?, e])
+    });
+    // bf16 activations with f32 weights, and f32 activations with bf16 weights (the CPU op's mixed case).
+    case(rep, gpu, "rmsnorm", DType::Bf16, "bf16/wf32", &|dev, dt, r| {
+        let x = mk(dev, dt, &[33, 4096], &r.vec(33 * 4096, 1.0))?;
+        let w = mk(dev, DType::F32, &[4096], &r.vec(4096, 1.0))?;
+        Ok(vec![norm::rmsnorm(&x, &w, 1e-5)?])
+    });
+    case(rep, gpu, "layernorm", DType::Bf16, "bf16/wf32", &|dev, dt, r| {
+        let x = mk(dev, dt, &[33, 1024], &r.vec(33 * 1024, 1.0))?;
+        let w = mk(dev, DType::F32, &[1024], &r.vec(1024, 1.0))?;
+        let b = mk(dev, DType::F32, &[1024], &r.vec(1024, 1.0))?;
+        Ok(vec![norm::layernorm(&x, &w, &b, 1e-6)?])
+    });
+    case(rep, gpu, "matmul x f32·W bf16", DType::F32, "f32/wbf16", &|dev, _dt, r| {
+        // x stays f32 (not bf16-exact): the CPU op widens W; so must the GPU.
+        let x = mk(dev, DType::F32, &[45, 768], &r.vec(45 * 768, 1.0))?;
+        let wv = r.vec(300 * 768, 0.04);
+        let w = Tensor::from_bf16(&[300, 768], wv.iter().map(|&v| bf16::from_f32(v)).collect())?.to_device(dev)?;
+        let b = mk(dev, DType::F32, &[300], &r.vec(300, 1.0))?;
+        Ok(vec![matmul::matmul(&x, &w, Some(&b))?])
+    });
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// NVRTC timings, graph capture, GEMM epilogue and benchmark
+
+fn nvrtc_timings(gpu: &Device) -> Result<()> {
+    let Device::Cuda(b) = gpu else { return Ok(()) };
+    let c = Compiler::new(b.cc)?;
+    println!(
+        "nvrtc {}.{}  arch {}  image {:?}  include {:?}  cache {:?}",
+        c.nvrtc_version.0, c.nvrtc_version.1, c.arch, c.kind, c.include_dir, c.cache_dir
+    );
+    let (mut cold, mut warm) = (0.0, 0.0);
+    for f in FAMILIES {
+        let src = family_source(f);
+        let (_, s1) = c.image(f.name, &src, true)?; // NVRTC compile (and cache write)
+        let (_, s2) = c.image(f.name, &src, false)?; // cache hit
+        println!(
+            "  {:<12} compile {:>8.1} ms   cache hit {:>6.2} ms (from cache: {})   {} bytes",
+            f.name, s1.ms, s2.ms, s2.from_cache, s1.bytes
+        );
+        cold += s1.ms;
+        warm += s2.ms;
+    }
+    let t = Instant::now();
+    let k = b.kernels()?;
+    println!(
+        "  total: compile {cold:.1} ms (serial), cache read {warm:.2} ms; backend kernels() (cache + module load) {:.1} ms",
+        t.elapsed().as_secs_f64() * 1e3
+    );
+    for s in &k.stats {
+        if !s.from_cache {
+            println!("  note: {} was not read from the cache at load", s.family);
+        }
+    }
+    Ok(())
+}
+
+fn gelu_epilogue_and_graph(rep: &mut Report, gpu: &Device) -> Result<()> {
+    let Device::Cuda(b) = gpu else { return Ok(()) };
+    let mut r = Rng(42);
+    let (t, k, n) = (64usize, 1024usize, 384usize);
+    let (xv, wv, bv) = (r.vec(t * k, 1.0), r.vec(n * k, 0.03), r.vec(n, 1.0));
+    let rb = |v: &[f32]| v.iter().map(|&x| bf16::from_f32(x).to_f32()).collect::<Vec<_>>();
+    let (xr, wr, br) = (rb(&xv), rb(&wv), rb(&bv));
+    let lin = matmul::matmul(
+        &Tensor::from_f32(&[t, k], xr)?,
+        &Tensor::from_f32(&[n, k], wr)?,
+        Some(&Tensor::from_f32(&[n], br)?),
+    )?
+    .to_vec_f32()?;
+    let want_tanh: Vec<f32> = lin.iter().map(|&v| cuda_ops::gelu_tanh(v)).collect();
+    let want_erf: Vec<f32> = lin.iter().map(|&v| activation::gelu_erf_scalar(v)).collect();
+    let x = mk(gpu, DType::Bf16, &[t, k], &xv)?;
+    let w = mk(gpu, DType::Bf16, &[n, k], &wv)?;
+    let bias = mk(gpu, DType::Bf16, &[n], &bv)?;
+    let mut y = Tensor::zeros(&[t, n], DType::Bf16, gpu)?;
+    cuda_ops::linear_into(&x, &w, Some(&bias), &mut y, Epilogue::BiasGeluTanh)?;
+    let got = y.to_vec_f32()?;
+    rep.line("gemm epilogue GELU", "bf16", "tanh", &compare(&got, &want_tanh, BF16_TOL), BF16_TOL);
+    let e = compare(&got, &want_erf, BF16_TOL);
+    println!("  (same output vs exact-erf GELU: max_abs {:.2e}, rel_l2 {:.2e}; informational)", e.max_abs, e.rel_l2);
+
+    // Graph capture: GEMM (cuBLASLt, user workspace) + rmsnorm kernel on the serve stream, replayed twice.
+    let s = &b.stream;
+    let blas = b.blas(StreamRole::Serve)?;
+    let kern = b.kernels()?;
+    let nw = mk(gpu, DType::Bf16, &[n], &r.vec(n, 1.0))?;
+    let mut y2 = Tensor::zeros(&[t, n], DType::Bf16, gpu)?;
+    let mut z = Tensor::zeros(&[t, n], DType::Bf16, gpu)?;
+    let (xp, wp, bp, yp) = (ptr(&x, s)?, ptr(&w, s)?, ptr(&bias, s)?, ptr_mut(&mut y2, s)?);
+    let shape = GemmShape { t, k, n };
+    // Warm the plan cache outside the capture (the heuristic query is host-side, but keep capture minimal).
+    // SAFETY: x, w, bias, y2 are live bf16 device tensors of t·k, n·k, n, t·n elements.
+    unsafe { blas.linear_raw(GemmTypes::Bf16, shape, Epilogue::Bias, xp, wp, bp, yp) }?;
+    cleangate_kernels::cuda::launch::rmsnorm(&kern, s, &y2, &nw, &mut z, 1e-5)?;
+    let want = z.to_vec_f32()?;
+    let mut z2 = Tensor::zeros(&[t, n], DType::Bf16, gpu)?;
+    let drv = |e: cudarc::driver::DriverError| cleangate_kernels::KernelError::Cuda {
+        during: "graph",
+        message: e.to_string(),
+    };
+    s.begin_capture(cudarc::driver::sys::CUstreamCaptureMode::CU_STREAM_CAPTURE_MODE_THREAD_LOCAL).map_err(drv)?;
+    // SAFETY: as above; nothing is allocated or copied inside the capture.
+    let cap = unsafe { blas.linear_raw(GemmTypes::Bf16, shape, Epilogue::Bias, xp, wp, bp, yp) }
+        .and_then(|_| cleangate_kernels::cuda::launch::rmsnorm(&kern, s, &y2, &nw, &mut z2, 1e-5));
+    let graph = s.end_capture(cudarc::driver::sys::CUgraphInstantiate_flags(0)).map_err(drv)?;
+    cap?;
+    let Some(graph) = graph else {
+        rep.error("graph capture", "bf16", &"end_capture returned no graph");
+        return Ok(());
+    };
+    graph.launch().map_err(drv)?;
+    graph.launch().map_err(drv)?;
+    s.synchronize().map_err(drv)?;
+    let got = z2.to_vec_f32()?;
+    rep.line(
+        "graph(cuBLASLt+rmsnorm)",
+        "bf16",
+        "replay",
+        &compare(&got, &want, Tol { abs_frac: 0.0, rel: 0.0, l2: 0.0 }),
+        Tol { abs_frac: 0.0, rel: 0.0, l2: 0.0 },
+    );
+    Ok(())
+}
+
+fn gemm_bench(gpu: &Device) -> Result<Vec<String>> {
+    let Device::Cuda(b) = gpu else {
+        return Ok(vec![]);
+    };
+    let s = &b.stream;
+    let blas = b.blas(StreamRole::Serve)?;
+    let drv = |e: cudarc::driver::DriverError| cleangate_kernels::KernelError::Cuda {
+        during: "bench",
+        message: e.to_string(),
+    };
+    let ev = |flags| b.ctx.new_event(Some(flags)).map_err(drv);
+    let t = 605usize;
+    let mut rows = Vec::new();
+    let mut r = Rng(7);
+    for (k, n, types, label) in [
+        (4096usize, 4096usize, GemmTypes::Bf16, "bf16 q/o-proj"),
+        (4096, 12288, GemmTypes::Bf16, "bf16 qkv fused"),
+        (4096, 22016, GemmTypes::Bf16, "bf16 gate+up fused"),
+        (11008, 4096, GemmTypes::Bf16, "bf16 down-proj"),
+        (4096, 4096, GemmTypes::F32, "f32 (no TF32) q/o"),
+    ] {
+        let dt = if types == GemmTypes::F32 { DType::F32 } else { DType::Bf16 };
+        let wbytes = n * k * dt.size_bytes();
+        let copies = (160usize << 20).div_ceil(wbytes).clamp(1, 4); // rotate W so it is not L2-resident
+        let x = mk(gpu, dt, &[t, k], &r.vec(t * k, 1.0))?;
+        let wsrc = r.vec(n * k, 0.02);
+        let ws: Vec<Tensor> = (0..copies).map(|_| mk(gpu, dt, &[n, k], &wsrc)).collect::<Result<_>>()?;
+        let mut y = Tensor::zeros(&[t, n], dt, gpu)?;
+        let xp = ptr(&x, s)?;
+        let wps: Vec<u64> = ws.iter().map(|w| ptr(w, s)).collect::<Result<_>>()?;
+        let yp = ptr_mut(&mut y, s)?;
+        let shape = GemmShape { t, k, n };
+        let t_plan = Instant::now();
+        // SAFETY: x (t·k), each W (n·k), y (t·n) are live device tensors of `dt`.
+        unsafe { blas.linear_raw(types, shape, Epilogue::None, xp, wps[0], 0, yp) }?;
+        let first_ms = t_plan.elapsed().as_secs_f64() * 1e3;
+        let t_cached = Instant::now();
+        unsafe { blas.linear_raw(types, shape, Epilogue::None, xp, wps[0], 0, yp) }?;
+        let cached_us = t_cached.elapsed().as_secs_f64() * 1e6;
+        for i in 0..10 {
+            unsafe { blas.linear_raw(types, shape, Epilogue::None, xp, wps[i % copies], 0, yp) }?;
+        }
+        let iters = 50;
+        let (e0, e1) = (
+            ev(cudarc::driver::sys::CUevent_flags::CU_EVENT_DEFAULT)?,
+            ev(cudarc::driver::sys::CUevent_flags::CU_EVENT_DEFAULT)?,
+        );
+        let mut times = Vec::with_capacity(iters);
+        for i in 0..iters {
+            e0.record(s).map_err(drv)?;
+            unsafe { blas.linear_raw(types, shape, Epilogue::None, xp, wps[i % copies], 0, yp) }?;
+            e1.record(s).map_err(drv)?;
+            times.push(e0.elapsed_ms(&e1).map_err(drv)? as f64);
+        }
+        times.sort_by(|a, b| a.total_cmp(b));
+        let med = times[iters / 2];
+        let tflops = 2.0 * (t * k * n) as f64 / (med * 1e-3) / 1e12;
+        let row = format!(
+            "gemm {label:<20} M={t} K={k:<5} N={n:<5}  median {med:>7.4} ms  min {:>7.4} ms  {tflops:>6.1} TFLOP/s  (W x{copies}; first call {first_ms:.2} ms, cached host {cached_us:.1} us)",
+            times[0]
+        );
+        println!("{row}");
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
+/// Times the attention kernels on the OFT shape (605 rows, 32 heads, d 128, bidirectional), bf16, no probe.
+fn attn_bench(gpu: &Device) -> Result<Vec<String>> {
+    let Device::Cuda(b) = gpu else { return Ok(vec![]) };
+    let s = &b.stream;
+    let kern = b.kernels()?;
+    let drv = |e: cudarc::driver::DriverError| cleangate_kernels::KernelError::Cuda {
+        during: "attn bench",
+        message: e.to_string(),
+    };
+    let mut r = Rng(99);
+    let (n, h, d) = (605usize, 32usize, 128usize);
+    let q = mk(gpu, DType::Bf16, &[n, h * d], &r.vec(n * h * d, 1.0))?;
+    let k = mk(gpu, DType::Bf16, &[n, h * d], &r.vec(n * h * d, 1.0))?;
+    let v = mk(gpu, DType::Bf16, &[n, h * d], &r.vec(n * h * d, 1.0))?;
+    let pos = mk_i32(gpu, (0..n as i32).collect())?;
+    let a = AttnArgs {
+        q: &q,
+        q_pos: &pos,
+        k: &k,
+        v: &v,
+        kv_pos: &pos,
+        base: None,
+        heads: h,
+        kv_heads: h,
+        causal: false,
+        probe: None,
+    };
+    let mut out = Tensor::zeros(&[n, h * d], DType::Bf16, gpu)?;
+    let flags = cudarc::driver::sys::CUevent_flags::CU_EVENT_DEFAULT;
+    let (e0, e1) = (b.ctx.new_event(Some(flags)).map_err(drv)?, b.ctx.new_event(Some(flags)).map_err(drv)?);
+    let mut rows = Vec::new();
+    for (kernel, name) in [(AttnKernel::Simple, "simple"), (AttnKernel::Tiled, "tiled")] {
+        for _ in 0..3 {
+            cuda_attention::launch_attention(&kern, s, &a, &mut out, None, kernel)?;
+        }
+        let mut times = Vec::new();
+        for _ in 0..20 {
+            e0.record(s).map_err(drv)?;
+            cuda_attention::launch_attention(&kern, s, &a, &mut out, None, kernel)?;
+            e1.record(s).map_err(drv)?;
+            times.push(e0.elapsed_ms(&e1).map_err(drv)? as f64);
+        }
+        times.sort_by(|x, y| x.total_cmp(y));
+        let flop = 4.0 * (n * n * h * d) as f64;
+        let row = format!(
+            "attention {name:<7} bf16 605x605 32h d128: median {:.4} ms ({:.1} TFLOP/s; x32 layers = {:.2} ms)",
+            times[10],
+            flop / (times[10] * 1e-3) / 1e12,
+            32.0 * times[10]
+        );
+        println!("{row}");
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
+fn main() -> ExitCode {
+    let bench = std::env::args().any(|a| a == "--bench");
+    let gpu = match Device::cuda(0) {
+        Ok(d) => d,
+        Err(e) => {
+            eprintln!("cuda_check: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    println!("device: {}", gpu.name());
+    let mut rep = Report { failures: 0, rows: Vec::new() };
+    if let Err(e) = nvrtc_timings(&gpu) {
+        rep.error("nvrtc", "-", &e);
+    }
+    let t = Instant::now();
+    run_cases(&mut rep, &gpu);
+    println!("op cases took {:.1} s", t.elapsed().as_secs_f64());
+    if let Err(e) = gelu_epilogue_and_graph(&mut rep, &gpu) {
+        rep.error("epilogue/graph", "bf16", &e);
+    }
+    let mut bench_rows = Vec::new();
+    if bench {
+        match gemm_bench(&gpu) {
+            Ok(r) => bench_rows = r,
+            Err(e) => rep.error("gemm bench", "-", &e),
+        }
+        match attn_bench(&gpu) {
+            Ok(r) => bench_rows.extend(r),
+            Err(e) => rep.error("attn bench", "-", &e),
+        }
+    }
+    println!("\n==== summary ({}) ====", gpu.name());
+    for r in rep.rows.iter().filter(|r| !r.contains(" ok")) {
+        println!("{r}");
+    }
+    for r in &bench_rows {
+        println!("{r}");
+    }
+    println!("{} checks, {} failures", rep.rows.len(), rep.failures);
+    if rep.failures == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    }
+}

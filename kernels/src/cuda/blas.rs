@@ -1,0 +1,348 @@
+//! cuBLASLt GEMMs for the linear layer `y = x·Wᵀ (+ bias)` in row-major, through cudarc's result layer.
+//!
+//! Row-major recipe (cuBLASLt is column-major): a row-major (t, k) x is a column-major (k, t) matrix, and a
+//! row-major (n, k) W is a column-major (k, n) matrix. So y (t, n) row-major = column-major (n, t)
+//! D = op(A)·B with A = W (k × n, ld k, transposed), B = x (k × t, ld k), D = y (n × t, ld n), m = n.
+//! The bias (n) is a per-row vector of D: `CUBLASLT_EPILOGUE_BIAS`.
+//!
+//! Types (`GemmTypes`): bf16 × bf16 → bf16, bf16 × bf16 → f32, and f32 × f32 → f32 in true f32
+//! (`CUBLAS_COMPUTE_32F`, no TF32). Accumulation and alpha/beta are f32 throughout. The bias has D's type.
+//!
+//! Per shape (types, t, k, n, epilogue, pointer alignments) the matmul descriptor, the three layouts and the
+//! heuristic's algorithm are cached, so an eager call costs one attribute write (the bias pointer) and the
+//! launch. The workspace (32 MiB on sm_90+, else 4 MiB) belongs to the handle, which belongs to one stream:
+//! cuBLASLt never allocates during a call, so a captured graph stays valid.
+//!
+//! The GELU epilogue is cuBLASLt's GELU, which is the tanh approximation (SigLIP's `gelu_pytorch_tanh`),
+//! not the exact-erf GELU of `activation::gelu_inplace`: use `Epilogue::BiasGeluTanh` only where the model
+//! asks for the tanh form. `cuda_check` compares it against both.
+
+use std::collections::HashMap;
+use std::ffi::c_void;
+use std::mem::size_of;
+use std::sync::Arc;
+
+use cudarc::cublaslt::result as lt;
+use cudarc::cublaslt::sys;
+use cudarc::driver::{CudaSlice, CudaStream, DevicePtr};
+use parking_lot::Mutex;
+
+use crate::error::{KernelError, Result};
+
+/// The fused epilogue applied to D.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Epilogue {
+    None,
+    /// `+ bias[n]`
+    Bias,
+    /// `gelu_tanh(D + bias[n])`
+    BiasGeluTanh,
+    /// `gelu_tanh(D)`
+    GeluTanh,
+}
+
+impl Epilogue {
+    pub fn has_bias(self) -> bool {
+        matches!(self, Epilogue::Bias | Epilogue::BiasGeluTanh)
+    }
+    fn raw(self) -> sys::cublasLtEpilogue_t {
+        match self {
+            Epilogue::None => sys::cublasLtEpilogue_t::CUBLASLT_EPILOGUE_DEFAULT,
+            Epilogue::Bias => sys::cublasLtEpilogue_t::CUBLASLT_EPILOGUE_BIAS,
+            Epilogue::BiasGeluTanh => sys::cublasLtEpilogue_t::CUBLASLT_EPILOGUE_GELU_BIAS,
+            Epilogue::GeluTanh => sys::cublasLtEpilogue_t::CUBLASLT_EPILOGUE_GELU,
+        }
+    }
+}
+
+/// (A = W, B = x) element type → (D = y, bias) element type.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum GemmTypes {
+    /// bf16 × bf16 → bf16 (the serve path).
+    Bf16,
+    /// bf16 × bf16 → f32 (logits, the action head, or f32 activations against bf16 weights).
+    Bf16ToF32,
+    /// f32 × f32 → f32, no TF32 (`--dtype f32`).
+    F32,
+}
+
+impl GemmTypes {
+    fn ab(self) -> sys::cudaDataType {
+        match self {
+            GemmTypes::Bf16 | GemmTypes::Bf16ToF32 => sys::cudaDataType_t::CUDA_R_16BF,
+            GemmTypes::F32 => sys::cudaDataType_t::CUDA_R_32F,
+        }
+    }
+    fn d(self) -> sys::cudaDataType {
+        match self {
+            GemmTypes::Bf16 => sys::cudaDataType_t::CUDA_R_16BF,
+            GemmTypes::Bf16ToF32 | GemmTypes::F32 => sys::cudaDataType_t::CUDA_R_32F,
+        }
+    }
+    /// Bytes of one A/B element and one D element.
+    pub fn sizes(self) -> (usize, usize) {
+        match self {
+            GemmTypes::Bf16 => (2, 2),
+            GemmTypes::Bf16ToF32 => (2, 4),
+            GemmTypes::F32 => (4, 4),
+        }
+    }
+}
+
+/// The shape of one linear layer call.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct GemmShape {
+    /// Rows of x (tokens).
+    pub t: usize,
+    /// Inner dimension (x columns, W columns).
+    pub k: usize,
+    /// Output features (W rows, y columns).
+    pub n: usize,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+struct PlanKey {
+    types: GemmTypes,
+    shape: GemmShape,
+    epilogue: Epilogue,
+    /// min(256, alignment) of the x, W, y and bias pointers: the heuristic's algorithm assumes them.
+    align: [u32; 4],
+}
+
+/// Cached descriptor, layouts and algorithm for one `PlanKey`.
+struct Plan {
+    desc: sys::cublasLtMatmulDesc_t,
+    a: sys::cublasLtMatrixLayout_t,
+    b: sys::cublasLtMatrixLayout_t,
+    d: sys::cublasLtMatrixLayout_t,
+    algo: sys::cublasLtMatmulAlgo_t,
+}
+
+impl Drop for Plan {
+    fn drop(&mut self) {
+        // SAFETY: each handle was created once by `Plan::new` and is destroyed once here.
+        unsafe {
+            let _ = lt::destroy_matrix_layout(self.a);
+            let _ = lt::destroy_matrix_layout(self.b);
+            let _ = lt::destroy_matrix_layout(self.d);
+            let _ = lt::destroy_matmul_desc(self.desc);
+        }
+    }
+}
+
+fn blas_err(during: &'static str) -> impl Fn(lt::CublasError) -> KernelError {
+    move |e| KernelError::Cuda { during, message: format!("{e:?}") }
+}
+
+fn align_of(ptr: u64) -> u32 {
+    if ptr == 0 {
+        256
+    } else {
+        (1u64 << ptr.trailing_zeros().min(8)) as u32
+    }
+}
+
+impl Plan {
+    /// # Safety
+    /// `handle` must be a live cuBLASLt handle.
+    unsafe fn new(handle: sys::cublasLtHandle_t, key: &PlanKey, workspace_bytes: usize) -> Result<Plan> {
+        let GemmShape { t, k, n } = key.shape;
+        let (t, k, n) = (t as u64, k as u64, n as u64);
+        let desc =
+            lt::create_matmul_desc(sys::cublasComputeType_t::CUBLAS_COMPUTE_32F, sys::cudaDataType_t::CUDA_R_32F)
+                .map_err(blas_err("cublasLtMatmulDescCreate"))?;
+        // Build the plan progressively so Drop cleans up whatever was created if a later step fails.
+        let mut plan = Plan {
+            desc,
+            a: std::ptr::null_mut(),
+            b: std::ptr::null_mut(),
+            d: std::ptr::null_mut(),
+            algo: sys::cublasLtMatmulAlgo_t { data: [0; 8] },
+        };
+        let set = |attr: sys::cublasLtMatmulDescAttributes_t, v: *const c_void, sz: usize| {
+            lt::set_matmul_desc_attribute(desc, attr, v, sz).map_err(blas_err("cublasLtMatmulDescSetAttribute"))
+        };
+        let op_t = cudarc::cublas::sys::cublasOperation_t::CUBLAS_OP_T;
+        let op_n = cudarc::cublas::sys::cublasOperation_t::CUBLAS_OP_N;
+        set(
+            sys::cublasLtMatmulDescAttributes_t::CUBLASLT_MATMUL_DESC_TRANSA,
+            &op_t as *const _ as *const c_void,
+            size_of::<cudarc::cublas::sys::cublasOperation_t>(),
+        )?;
+        set(
+            sys::cublasLtMatmulDescAttributes_t::CUBLASLT_MATMUL_DESC_TRANSB,
+            &op_n as *const _ as *const c_void,
+            size_of::<cudarc::cublas::sys::cublasOperation_t>(),
+        )?;
+        let epi = key.epilogue.raw();
+        set(
+            sys::cublasLtMatmulDescAttributes_t::CUBLASLT_MATMUL_DESC_EPILOGUE,
+            &epi as *const _ as *const c_void,
+            size_of::<sys::cublasLtEpilogue_t>(),
+        )?;
+        plan.a =
+            lt::create_matrix_layout(key.types.ab(), k, n, k as i64).map_err(blas_err("cublasLtMatrixLayoutCreate"))?;
+        plan.b =
+            lt::create_matrix_layout(key.types.ab(), k, t, k as i64).map_err(blas_err("cublasLtMatrixLayoutCreate"))?;
+        plan.d =
+            lt::create_matrix_layout(key.types.d(), n, t, n as i64).map_err(blas_err("cublasLtMatrixLayoutCreate"))?;
+
+        let pref = lt::create_matmul_pref().map_err(blas_err("cublasLtMatmulPreferenceCreate"))?;
+        let heur = (|| {
+            let setp = |attr: sys::cublasLtMatmulPreferenceAttributes_t, v: *const c_void, sz: usize| {
+                lt::set_matmul_pref_attribute(pref, attr, v, sz)
+                    .map_err(blas_err("cublasLtMatmulPreferenceSetAttribute"))
+            };
+            let ws = workspace_bytes as u64;
+            setp(
+                sys::cublasLtMatmulPreferenceAttributes_t::CUBLASLT_MATMUL_PREF_MAX_WORKSPACE_BYTES,
+                &ws as *const _ as *const c_void,
+                size_of::<u64>(),
+            )?;
+            let attrs = [
+                sys::cublasLtMatmulPreferenceAttributes_t::CUBLASLT_MATMUL_PREF_MIN_ALIGNMENT_B_BYTES, // x
+                sys::cublasLtMatmulPreferenceAttributes_t::CUBLASLT_MATMUL_PREF_MIN_ALIGNMENT_A_BYTES, // W
+                sys::cublasLtMatmulPreferenceAttributes_t::CUBLASLT_MATMUL_PREF_MIN_ALIGNMENT_D_BYTES, // y
+            ];
+            for (attr, &al) in attrs.iter().zip(&key.align[..3]) {
+                setp(*attr, &al as *const u32 as *const c_void, size_of::<u32>())?;
+            }
+            setp(
+                sys::cublasLtMatmulPreferenceAttributes_t::CUBLASLT_MATMUL_PREF_MIN_ALIGNMENT_C_BYTES,
+                &key.align[2] as *const u32 as *const c_void,
+                size_of::<u32>(),
+            )?;
+            lt::get_matmul_algo_heuristic(handle, desc, plan.a, plan.b, plan.d, plan.d, pref)
+                .map_err(blas_err("cublasLtMatmulAlgoGetHeuristic"))
+        })();
+        let _ = lt::destroy_matmul_pref(pref);
+        plan.algo = heur?.algo;
+        Ok(plan)
+    }
+}
+
+struct Inner {
+    handle: sys::cublasLtHandle_t,
+    plans: HashMap<PlanKey, Plan>,
+}
+
+// SAFETY: the raw cuBLASLt handles are only used while holding the Mutex around `Inner`.
+unsafe impl Send for Inner {}
+
+impl Drop for Inner {
+    fn drop(&mut self) {
+        self.plans.clear();
+        // SAFETY: created once in Blas::new, destroyed once here after its plans.
+        unsafe {
+            let _ = lt::destroy_handle(self.handle);
+        }
+    }
+}
+
+/// A cuBLASLt handle bound to one stream, its workspace, and the per-shape plan cache.
+pub struct Blas {
+    stream: Arc<CudaStream>,
+    workspace: CudaSlice<u8>,
+    inner: Mutex<Inner>,
+}
+
+impl Blas {
+    /// Probes cuBLASLt (never panics when it is missing), creates the handle and allocates the workspace.
+    pub fn new(stream: Arc<CudaStream>) -> Result<Blas> {
+        // SAFETY: is_culib_present only dlopens candidate names and drops the handle.
+        if !unsafe { sys::is_culib_present() } {
+            return Err(KernelError::CudaUnavailable {
+                reason: "libcublasLt.so could not be loaded (install the CUDA toolkit's cuBLAS, or add its lib dir \
+                         to LD_LIBRARY_PATH)"
+                    .into(),
+            });
+        }
+        let major = stream
+            .context()
+            .attribute(cudarc::driver::sys::CUdevice_attribute::CU_DEVICE_ATTRIBUTE_COMPUTE_CAPABILITY_MAJOR)
+            .map_err(|e| KernelError::Cuda { during: "cuDeviceGetAttribute", message: e.to_string() })?;
+        let bytes = if major >= 9 { 32 << 20 } else { 4 << 20 };
+        let workspace = stream
+            .alloc_zeros::<u8>(bytes)
+            .map_err(|e| KernelError::Cuda { during: "cuBLASLt workspace alloc", message: e.to_string() })?;
+        let handle = lt::create_handle().map_err(blas_err("cublasLtCreate"))?;
+        Ok(Blas { stream, workspace, inner: Mutex::new(Inner { handle, plans: HashMap::new() }) })
+    }
+
+    pub fn stream(&self) -> &Arc<CudaStream> {
+        &self.stream
+    }
+
+    /// Number of cached plans (shapes seen so far).
+    pub fn cached_plans(&self) -> usize {
+        self.inner.lock().plans.len()
+    }
+
+    /// `y (t, n) = x (t, k) · W (n, k)ᵀ (+ bias (n))`, queued on this handle's stream.
+    ///
+    /// # Safety
+    /// `x`, `w`, `y` (and `bias` when the epilogue has one) must be device pointers of this context, valid
+    /// until the GEMM has run on this handle's stream, holding t·k, n·k, t·n (and n) elements of the types
+    /// `types` names; `y` must not overlap the inputs. t, k, n > 0.
+    pub unsafe fn linear_raw(
+        &self,
+        types: GemmTypes,
+        shape: GemmShape,
+        epilogue: Epilogue,
+        x: u64,
+        w: u64,
+        bias: u64,
+        y: u64,
+    ) -> Result<()> {
+        if shape.t == 0 || shape.k == 0 || shape.n == 0 {
+            return Err(KernelError::Invalid { op: "gemm", what: format!("empty GEMM {shape:?} reached cuBLASLt") });
+        }
+        if epilogue.has_bias() != (bias != 0) {
+            return Err(KernelError::Invalid {
+                op: "gemm",
+                what: format!("epilogue {epilogue:?} with bias pointer {bias:#x}"),
+            });
+        }
+        let key = PlanKey { types, shape, epilogue, align: [align_of(x), align_of(w), align_of(y), align_of(bias)] };
+        let mut inner = self.inner.lock();
+        let handle = inner.handle;
+        if !inner.plans.contains_key(&key) {
+            let plan = Plan::new(handle, &key, self.workspace.len())?;
+            inner.plans.insert(key, plan);
+        }
+        let plan = inner
+            .plans
+            .get(&key)
+            .ok_or_else(|| KernelError::Cuda { during: "cuBLASLt plan cache", message: "plan vanished".into() })?;
+        if epilogue.has_bias() {
+            lt::set_matmul_desc_attribute(
+                plan.desc,
+                sys::cublasLtMatmulDescAttributes_t::CUBLASLT_MATMUL_DESC_BIAS_POINTER,
+                &bias as *const u64 as *const c_void,
+                size_of::<u64>(),
+            )
+            .map_err(blas_err("cublasLtMatmulDescSetAttribute(bias)"))?;
+        }
+        let (alpha, beta) = (1.0f32, 0.0f32);
+        let (ws, _ws_guard) = self.workspace.device_ptr(&self.stream);
+        lt::matmul(
+            handle,
+            plan.desc,
+            &alpha as *const f32 as *const c_void,
+            &beta as *const f32 as *const c_void,
+            w as *const c_void,
+            plan.a,
+            x as *const c_void,
+            plan.b,
+            y as *const c_void,
+            plan.d,
+            y as *mut c_void,
+            plan.d,
+            &plan.algo,
+            ws as *mut c_void,
+            self.workspace.len(),
+            self.stream.cu_stream() as *mut _,
+        )
+        .map_err(blas_err("cublasLtMatmul"))
+    }
+}

@@ -1,0 +1,191 @@
+//! The CUDA side of the op set: the embedded kernel sources, their NVRTC build and module load
+//! (`nvrtc_cache`), cuBLASLt GEMMs (`blas`), the per-op launchers (`launch`, `attention`) and the tensor-level
+//! entry points that the op functions dispatch to (`ops`).
+//!
+//! Nothing here is reached without a `Device::Cuda`, which only exists after the probe in `cuda_backend`
+//! succeeded; CPU-only builds and tests never call into cudarc from this module.
+//!
+//! Dtypes: activations are f32 or bf16 (`<op>_f32`, `<op>_bf16` kernels); small per-channel parameters
+//! (norm weights, biases, LayerScale gammas) are f32 or the activation dtype (`<op>_bf16_wf32` for bf16
+//! activations with f32 weights). Math is f32; a bf16 result is rounded once, when stored.
+//!
+//! Top-k stays on the CPU: `ops::topk` copies the scores back, runs `topk::topk_cpu` and uploads the kept
+//! positions (k ≤ 512 of 512 scores; the copy is a few µs and happens once per chunk).
+
+pub mod attention;
+pub mod blas;
+pub mod fused;
+pub mod launch;
+pub mod nvrtc_cache;
+pub mod ops;
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use cudarc::driver::{CudaContext, CudaFunction};
+use cudarc::nvrtc::Ptx;
+
+use crate::error::{KernelError, Result};
+use nvrtc_cache::{CompileStats, Compiler, ImageKind};
+
+pub use blas::{Blas, Epilogue};
+pub use fused::add_rmsnorm;
+
+const COMMON: &str = include_str!("../../cuda/common.cuh");
+
+/// One kernel family: a `.cu` file and the `extern "C"` functions it must export.
+pub struct Family {
+    pub name: &'static str,
+    pub src: &'static str,
+    pub functions: &'static [&'static str],
+}
+
+/// Every family, embedded in the binary.
+pub const FAMILIES: &[Family] = &[
+    Family {
+        name: "elementwise",
+        src: include_str!("../../cuda/elementwise.cu"),
+        functions: &[
+            "gelu_f32",
+            "gelu_bf16",
+            "relu_f32",
+            "relu_bf16",
+            "swiglu_f32",
+            "swiglu_bf16",
+            "add_f32",
+            "add_bf16",
+            "layerscale_f32",
+            "layerscale_bf16",
+            "layerscale_bf16_wf32",
+            "cast_f32_bf16",
+            "cast_bf16_f32",
+        ],
+    },
+    Family {
+        name: "norm",
+        src: include_str!("../../cuda/norm.cu"),
+        functions: &[
+            "rmsnorm_f32",
+            "rmsnorm_bf16",
+            "rmsnorm_bf16_wf32",
+            "add_rmsnorm_f32",
+            "add_rmsnorm_bf16",
+            "add_rmsnorm_bf16_wf32",
+            "layernorm_f32",
+            "layernorm_bf16",
+            "layernorm_bf16_wf32",
+        ],
+    },
+    Family { name: "rope", src: include_str!("../../cuda/rope.cu"), functions: &["rope_f32", "rope_bf16"] },
+    Family {
+        name: "gather",
+        src: include_str!("../../cuda/gather.cu"),
+        functions: &[
+            "gather_rows_f32_f32",
+            "gather_rows_bf16_bf16",
+            "gather_rows_bf16_f32",
+            "gather_rows_f32_bf16",
+            "scatter_rows_f32",
+            "scatter_rows_bf16",
+        ],
+    },
+    Family {
+        name: "image",
+        src: include_str!("../../cuda/image.cu"),
+        functions: &["im2col_f32", "im2col_bf16", "normalize_hwc_u8_f32", "normalize_hwc_u8_bf16"],
+    },
+    Family {
+        name: "attention",
+        src: include_str!("../../cuda/attention.cu"),
+        functions: &[
+            "attention_simple_f32",
+            "attention_simple_bf16",
+            "attention_tiled_f32",
+            "attention_tiled_bf16",
+            "attn_probe_maps",
+            "attn_probe_reduce",
+        ],
+    },
+];
+
+/// The full source NVRTC compiles for a family: the common helpers, then the family file.
+pub fn family_source(f: &Family) -> String {
+    format!("// ---- common.cuh ----\n{COMMON}\n// ---- {}.cu ----\n{}", f.name, f.src)
+}
+
+/// All kernels, loaded into one context.
+pub struct Kernels {
+    funcs: HashMap<&'static str, CudaFunction>,
+    /// One entry per family, in `FAMILIES` order.
+    pub stats: Vec<CompileStats>,
+    pub compiler: Compiler,
+}
+
+fn drv(during: &'static str) -> impl Fn(cudarc::driver::DriverError) -> KernelError {
+    move |e| KernelError::Cuda { during, message: e.to_string() }
+}
+
+impl Kernels {
+    /// Compiles (or reads from the disk cache) and loads every family for compute capability `cc`.
+    /// Families compile in parallel; a cache entry whose module fails to load is recompiled.
+    pub fn load(ctx: &Arc<CudaContext>, cc: (i32, i32)) -> Result<Kernels> {
+        let compiler = Compiler::new(cc)?;
+        let sources: Vec<String> = FAMILIES.iter().map(family_source).collect();
+        let images = std::thread::scope(|s| {
+            let handles: Vec<_> = FAMILIES
+                .iter()
+                .zip(&sources)
+                .map(|(f, src)| {
+                    let c = &compiler;
+                    s.spawn(move || c.image(f.name, src, false))
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join().unwrap_or_else(|_| {
+                        Err(KernelError::Cuda { during: "nvrtc compile", message: "compile thread panicked".into() })
+                    })
+                })
+                .collect::<Vec<_>>()
+        });
+        let mut funcs = HashMap::new();
+        let mut stats = Vec::new();
+        for ((family, src), image) in FAMILIES.iter().zip(&sources).zip(images) {
+            let (img, st) = image?;
+            let module = match ctx.load_module(to_ptx(img)) {
+                Ok(m) => m,
+                Err(_) if st.from_cache => {
+                    // A stale or damaged entry that passed the header check: rebuild it, never fatal.
+                    nvrtc_cache::evict(&compiler, family.name, src);
+                    let (img, _) = compiler.image(family.name, src, true)?;
+                    ctx.load_module(to_ptx(img)).map_err(drv("cuModuleLoadData"))?
+                }
+                Err(e) => return Err(drv("cuModuleLoadData")(e)),
+            };
+            for &name in family.functions {
+                let f = module.load_function(name).map_err(|e| KernelError::Cuda {
+                    during: "cuModuleGetFunction",
+                    message: format!("{name} in {}.cu: {e}", family.name),
+                })?;
+                funcs.insert(name, f);
+            }
+            stats.push(st);
+        }
+        Ok(Kernels { funcs, stats, compiler })
+    }
+
+    /// The loaded function `name` (`<op>_<dtype>`).
+    pub fn func(&self, name: &str) -> Result<&CudaFunction> {
+        self.funcs
+            .get(name)
+            .ok_or_else(|| KernelError::Cuda { during: "kernel lookup", message: format!("no kernel named {name}") })
+    }
+}
+
+fn to_ptx(img: nvrtc_cache::Image) -> Ptx {
+    match img.kind {
+        ImageKind::Cubin => Ptx::from_binary(img.bytes),
+        ImageKind::Ptx => Ptx::from_src(String::from_utf8_lossy(&img.bytes).into_owned()),
+    }
+}

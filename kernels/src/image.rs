@@ -1,0 +1,263 @@
+//! Image preprocessing on u8 HWC RGB frames: antialiased bilinear resize (PIL's algorithm, to the bit),
+//! per-channel normalisation into the CHW f32 layout the patch embedding reads, and TensorFlow's
+//! `crop_and_resize` centre crop used by the OpenVLA-OFT LIBERO eval (reference/openvla_oft.md §1.1).
+//!
+//!   resize_u8(img u8 (H, W, 3), out_h, out_w)            -> u8 (out_h, out_w, 3)
+//!   normalize_u8(img u8 (H, W, 3), mean [3], std [3])     -> f32 (3, H, W)
+//!   center_crop_tf(img u8 (H, W, 3), area)                -> u8 (H, W, 3)
+//!
+//! Golden values from Pillow and TensorFlow live in `kernels/golden/image_golden.rs`, made by
+//! `kernels/golden/make_image_golden.py`.
+
+use rayon::prelude::*;
+
+use crate::error::{fmt_shape, KernelError, Result};
+use crate::tensor::Tensor;
+
+/// Checks a u8 (H, W, 3) image and returns (H, W) and its bytes.
+fn hwc3<'a>(op: &'static str, img: &'a Tensor) -> Result<(usize, usize, &'a [u8])> {
+    let (h, w) = match img.dims()[..] {
+        [h, w, 3] => (h, w),
+        _ => {
+            return Err(KernelError::Shape {
+                op,
+                arg: "img",
+                expected: "[H, W, 3]".into(),
+                found: fmt_shape(img.dims()),
+            })
+        }
+    };
+    let px = img.u8s(op, "img")?;
+    Ok((h, w, px))
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// resize: Pillow's `ImagingResample` with the BILINEAR (triangle) filter, 8-bit path.
+
+/// Fixed-point bits of Pillow's 8-bit resampler (`PRECISION_BITS = 32 − 8 − 2`).
+const PRECISION_BITS: u32 = 22;
+
+/// Taps of one output sample along one axis: first input index and the fixed-point weights.
+struct Taps {
+    start: usize,
+    k: Vec<i64>,
+}
+
+/// Pillow's `precompute_coeffs` + `normalize_coeffs_8bpc` for the triangle filter (support 1):
+///   scale = in/out, fs = max(scale, 1), support = fs, center = (i + 0.5)·scale,
+///   taps x ∈ [trunc(center − support + 0.5), trunc(center + support + 0.5)) ∩ [0, in),
+///   w(x) = max(0, 1 − |(x − center + 0.5)/fs|), normalised to sum 1 (f64), then round(w·2²²) to integers.
+/// When downscaling (scale > 1) the triangle is stretched by the scale factor: that is the antialiasing.
+fn precompute_taps(in_size: usize, out_size: usize) -> Vec<Taps> {
+    let scale = in_size as f64 / out_size as f64;
+    let fs = scale.max(1.0);
+    let support = fs;
+    (0..out_size)
+        .map(|i| {
+            let center = (i as f64 + 0.5) * scale;
+            // `as i64` truncates toward zero like C's (int) cast.
+            let xmin = ((center - support + 0.5) as i64).max(0) as usize;
+            let xmax = ((center + support + 0.5) as i64).min(in_size as i64).max(xmin as i64) as usize;
+            let w: Vec<f64> = (xmin..xmax)
+                .map(|x| {
+                    let t = ((x as f64 - center + 0.5) / fs).abs();
+                    if t < 1.0 {
+                        1.0 - t
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            let ww: f64 = w.iter().sum();
+            let one = (1u64 << PRECISION_BITS) as f64;
+            let k = w
+                .iter()
+                .map(|&v| {
+                    let v = if ww != 0.0 { v / ww } else { v };
+                    if v < 0.0 {
+                        (-0.5 + v * one) as i64
+                    } else {
+                        (0.5 + v * one) as i64
+                    }
+                })
+                .collect();
+            Taps { start: xmin, k }
+        })
+        .collect()
+}
+
+/// Pillow's `clip8`: fixed-point accumulator → u8.
+#[inline]
+fn clip8(acc: i64) -> u8 {
+    if acc >= (1i64 << PRECISION_BITS << 8) {
+        255
+    } else if acc <= 0 {
+        0
+    } else {
+        (acc >> PRECISION_BITS) as u8
+    }
+}
+
+/// Resizes a u8 (H, W, 3) RGB image to (out_h, out_w, 3): bilinear, antialiased when downscaling, exactly
+/// as Pillow's `Image.resize((out_w, out_h), Image.BILINEAR)` on an RGB image (horizontal pass first into
+/// a u8 intermediate, then vertical; integer accumulation with 22 fractional bits, round half up). A pass
+/// whose size does not change is skipped, so the same size is an exact copy.
+pub fn resize_u8(img: &Tensor, out_h: usize, out_w: usize) -> Result<Tensor> {
+    const OP: &str = "resize_u8";
+    let (h, w, src) = hwc3(OP, img)?;
+    if h == 0 || w == 0 || out_h == 0 || out_w == 0 {
+        return Err(KernelError::Invalid { op: OP, what: format!("cannot resize a {h}x{w} image to {out_h}x{out_w}") });
+    }
+    // Horizontal pass: (h, w, 3) -> (h, out_w, 3).
+    let horiz: Vec<u8> = if out_w == w {
+        src.to_vec()
+    } else {
+        let taps = precompute_taps(w, out_w);
+        let mut tmp = vec![0u8; h * out_w * 3];
+        tmp.par_chunks_mut(out_w * 3).zip(src.par_chunks(w * 3)).for_each(|(orow, irow)| {
+            for (ox, t) in taps.iter().enumerate() {
+                for c in 0..3 {
+                    let mut acc = 1i64 << (PRECISION_BITS - 1);
+                    for (j, &k) in t.k.iter().enumerate() {
+                        acc += irow[(t.start + j) * 3 + c] as i64 * k;
+                    }
+                    orow[ox * 3 + c] = clip8(acc);
+                }
+            }
+        });
+        tmp
+    };
+    // Vertical pass: (h, out_w, 3) -> (out_h, out_w, 3).
+    let out: Vec<u8> = if out_h == h {
+        horiz
+    } else {
+        let taps = precompute_taps(h, out_h);
+        let row = out_w * 3;
+        let mut out = vec![0u8; out_h * row];
+        out.par_chunks_mut(row).zip(taps.par_iter()).for_each(|(orow, t)| {
+            for (i, o) in orow.iter_mut().enumerate() {
+                let mut acc = 1i64 << (PRECISION_BITS - 1);
+                for (j, &k) in t.k.iter().enumerate() {
+                    acc += horiz[(t.start + j) * row + i] as i64 * k;
+                }
+                *o = clip8(acc);
+            }
+        });
+        out
+    };
+    Tensor::from_u8(&[out_h, out_w, 3], out)
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// normalize
+
+/// `out[c, y, x] = (img[y, x, c] / 255 − mean[c]) / std[c]` in f32, exactly torchvision's
+/// `normalize(to_tensor(img), mean, std)`: u8 (H, W, 3) HWC → f32 (3, H, W) CHW. NaN/inf cannot come from
+/// u8 input; a non-finite or zero `std` or a non-finite `mean` is rejected.
+pub fn normalize_u8(img: &Tensor, mean: [f32; 3], std: [f32; 3]) -> Result<Tensor> {
+    if img.device().is_cuda() {
+        return crate::cuda::ops::normalize_u8(img, mean, std);
+    }
+    const OP: &str = "normalize_u8";
+    let (h, w, src) = hwc3(OP, img)?;
+    if mean.iter().any(|m| !m.is_finite()) || std.iter().any(|s| !s.is_finite() || *s == 0.0) {
+        return Err(KernelError::Invalid {
+            op: OP,
+            what: format!("mean {mean:?} / std {std:?} must be finite, std non-zero"),
+        });
+    }
+    let plane = h * w;
+    let mut out = vec![0.0f32; 3 * plane];
+    // One chunk per (channel, image row): (3·H) chunks of W.
+    out.par_chunks_mut(w.max(1)).enumerate().for_each(|(ci, orow)| {
+        let (c, y) = (ci / h.max(1), ci % h.max(1));
+        for (x, o) in orow.iter_mut().enumerate() {
+            *o = (src[(y * w + x) * 3 + c] as f32 / 255.0 - mean[c]) / std[c];
+        }
+    });
+    Tensor::from_f32(&[3, h, w], out)
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// center crop, TensorFlow's way
+
+/// The centred box TensorFlow builds for `area`, computed in f32 as the OFT eval does:
+/// side = clip(√area, 0, 1), y1 = x1 = (1 − side)/2, y2 = x2 = y1 + side (= 1 − y1 for area 0.9).
+/// Returns [y1, x1, y2, x2] in normalised coordinates.
+pub fn tf_center_box(area: f32) -> [f32; 4] {
+    let side = area.sqrt().clamp(0.0, 1.0);
+    let off = (1.0 - side) / 2.0;
+    [off, off, off + side, off + side]
+}
+
+/// TensorFlow's sample coordinate along one axis (`crop_and_resize_op.cc`), all in f32:
+///   scale = (b2 − b1)·(size − 1)/(crop − 1)                     (crop > 1)
+///   in(i) = b1·(size − 1) + i·scale                              (crop > 1)
+///   in(i) = 0.5·(b1 + b2)·(size − 1)                             (crop = 1)
+/// Returns, per output index, None when in(i) falls outside [0, size − 1] (TF extrapolates with 0), or
+/// (floor index, ceil index, lerp = in − floor).
+fn tf_axis(b1: f32, b2: f32, size: usize, crop: usize) -> Vec<Option<(usize, usize, f32)>> {
+    let last = (size - 1) as f32;
+    let scale = if crop > 1 { (b2 - b1) * last / (crop - 1) as f32 } else { 0.0 };
+    (0..crop)
+        .map(|i| {
+            let v = if crop > 1 { b1 * last + i as f32 * scale } else { (0.5 * (b1 + b2) as f64 * last as f64) as f32 };
+            if !(0.0..=last).contains(&v) {
+                return None;
+            }
+            let lo = v.floor();
+            Some((lo as usize, v.ceil() as usize, v - lo))
+        })
+        .collect()
+}
+
+/// Reproduces the OFT LIBERO eval's centre crop on a u8 (H, W, 3) image (output the same size):
+///
+/// 1. f = u8 · (1/255) in f32 (`tf.image.convert_image_dtype`);
+/// 2. `tf.image.crop_and_resize(f, box, crop = (H, W), method = "bilinear")` with box = `tf_center_box(area)`
+///    = [y1, x1, y2, x2], y1 = x1 = (1 − √area)/2, y2 = x2 = y1 + √area; per output row y (crop height H > 1),
+///    in f32 and in TF's operation order (a sample outside [0, H − 1] would take TF's extrapolation value 0;
+///    a box inside [0, 1] never does):
+/// 3. clip to [0, 1], then `convert_image_dtype(..., uint8, saturate=True)`: trunc(clamp(v·255.5, 0, 255)).
+///
+/// ```text
+/// in_y   = y1·(H − 1) + y·[(y2 − y1)·(H − 1)/(H − 1)]      (crop height 1: in_y = 0.5·(y1 + y2)·(H − 1))
+/// t = floor(in_y), b = ceil(in_y), ly = in_y − t          (same for x: l, r, lx)
+/// top    = f[t, l] + (f[t, r] − f[t, l])·lx
+/// bottom = f[b, l] + (f[b, r] − f[b, l])·lx
+/// out    = top + (bottom − top)·ly
+/// ```
+///
+/// `area` must be in (0, 1]; 1 is an identity.
+pub fn center_crop_tf(img: &Tensor, area: f32) -> Result<Tensor> {
+    const OP: &str = "center_crop_tf";
+    let (h, w, src) = hwc3(OP, img)?;
+    if !(area > 0.0 && area <= 1.0) {
+        return Err(KernelError::Invalid { op: OP, what: format!("area {area} must be in (0, 1]") });
+    }
+    if h == 0 || w == 0 {
+        return Err(KernelError::Invalid { op: OP, what: format!("cannot crop a {h}x{w} image") });
+    }
+    let [y1, x1, y2, x2] = tf_center_box(area);
+    let (ys, xs) = (tf_axis(y1, y2, h, h), tf_axis(x1, x2, w, w));
+    let inv255 = (1.0f64 / 255.0) as f32;
+    let f = |y: usize, x: usize, c: usize| src[(y * w + x) * 3 + c] as f32 * inv255;
+    let mut out = vec![0u8; h * w * 3];
+    out.par_chunks_mut(w * 3).zip(ys.par_iter()).for_each(|(orow, sy)| {
+        for (x, sx) in xs.iter().enumerate() {
+            for c in 0..3 {
+                let v = match (sy, sx) {
+                    (Some((t, b, ly)), Some((l, r, lx))) => {
+                        let top = f(*t, *l, c) + (f(*t, *r, c) - f(*t, *l, c)) * lx;
+                        let bottom = f(*b, *l, c) + (f(*b, *r, c) - f(*b, *l, c)) * lx;
+                        top + (bottom - top) * ly
+                    }
+                    _ => 0.0,
+                };
+                let v = v.clamp(0.0, 1.0);
+                orow[x * 3 + c] = (v * 255.5).clamp(0.0, 255.0) as u8;
+            }
+        }
+    });
+    Tensor::from_u8(&[h, w, 3], out)
+}
