@@ -29,10 +29,7 @@ fn four_concurrent_controllers_keep_their_own_sessions() {
                 for t in 0..6u64 {
                     if id == 1 && t == 3 {
                         // Controller 1 sends garbage, then resets its episode.
-                        let bad = RequestHeader {
-                            magic: 1,
-                            ..RequestHeader::default()
-                        };
+                        let bad = RequestHeader { magic: 1, ..RequestHeader::default() };
                         let r = c.send_raw(&bad, &[]).expect("bad request answered");
                         assert_eq!(r.status(), Some(Status::BadMagic));
                     }
@@ -48,20 +45,13 @@ fn four_concurrent_controllers_keep_their_own_sessions() {
         .collect();
     for h in handles {
         let (id, indices) = h.join().expect("controller thread");
-        let expected: Vec<u32> = if id == 1 {
-            vec![0, 1, 2, 0, 1, 2]
-        } else {
-            vec![0, 1, 2, 3, 4, 5]
-        };
+        let expected: Vec<u32> = if id == 1 { vec![0, 1, 2, 0, 1, 2] } else { vec![0, 1, 2, 3, 4, 5] };
         assert_eq!(indices, expected, "controller {id}");
     }
     // The four sessions are gone once their clients disconnected (the probe never inferred).
     let start = std::time::Instant::now();
     while probe.health().expect("health").sessions != 0 {
-        assert!(
-            start.elapsed() < std::time::Duration::from_secs(60),
-            "sessions never reclaimed"
-        );
+        assert!(start.elapsed() < std::time::Duration::from_secs(60), "sessions never reclaimed");
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
 }

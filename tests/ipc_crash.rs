@@ -12,17 +12,7 @@ use common::*;
 
 fn spawn_controller(service: &str) -> std::process::Child {
     Command::new(BIN)
-        .args([
-            "controller",
-            "--service",
-            service,
-            "--chunks",
-            "100000",
-            "--pace",
-            "asap",
-            "--timeout-ms",
-            "60000",
-        ])
+        .args(["controller", "--service", service, "--chunks", "100000", "--pace", "asap", "--timeout-ms", "60000"])
         .env("IOX2_LOG_LEVEL", "Error")
         .stdout(Stdio::null())
         .stderr(Stdio::null())
@@ -44,10 +34,7 @@ fn sigkilled_controller_is_reclaimed_while_others_keep_being_served() {
     infer_ok(&mut me, 7, true, 0);
     let start = Instant::now();
     while me.health().expect("health").sessions < 3 {
-        assert!(
-            start.elapsed() < Duration::from_secs(120),
-            "controllers never started serving"
-        );
+        assert!(start.elapsed() < Duration::from_secs(120), "controllers never started serving");
         std::thread::sleep(Duration::from_millis(20));
     }
     let before = me.health().expect("health");
@@ -61,10 +48,7 @@ fn sigkilled_controller_is_reclaimed_while_others_keep_being_served() {
         let chunk = infer_ok(&mut me, 7, false, t);
         assert_eq!(chunk.response.chunk_index as u64, t);
     }
-    assert!(
-        survivor.try_wait().expect("survivor").is_none(),
-        "the survivor died too"
-    );
+    assert!(survivor.try_wait().expect("survivor").is_none(), "the survivor died too");
 
     // The dead controller's session and client slot are reclaimed.
     let start = Instant::now();
@@ -73,10 +57,7 @@ fn sigkilled_controller_is_reclaimed_while_others_keep_being_served() {
         if h.sessions == 2 && h.clients == before.clients - 1 {
             break;
         }
-        assert!(
-            start.elapsed() < Duration::from_secs(120),
-            "never reclaimed: {h:?}"
-        );
+        assert!(start.elapsed() < Duration::from_secs(120), "never reclaimed: {h:?}");
         std::thread::sleep(Duration::from_millis(50));
     }
     survivor.kill().expect("kill survivor");

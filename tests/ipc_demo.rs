@@ -11,8 +11,7 @@ use common::*;
 #[test]
 fn demo_runs_the_chunks_prints_the_table_and_exits_zero() {
     watchdog(900);
-    let metrics =
-        std::env::temp_dir().join(format!("cleangate-demo-test-{}.json", std::process::id()));
+    let metrics = std::env::temp_dir().join(format!("cleangate-demo-test-{}.json", std::process::id()));
     let out = Command::new(BIN)
         .args([
             "demo",
@@ -33,22 +32,8 @@ fn demo_runs_the_chunks_prints_the_table_and_exits_zero() {
         .output()
         .expect("run demo");
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "demo failed: {stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    for row in [
-        "round_trip",
-        "queue",
-        "serve",
-        "vision",
-        "llm",
-        "head",
-        "p50",
-        "p95",
-        "p99",
-    ] {
+    assert!(out.status.success(), "demo failed: {stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    for row in ["round_trip", "queue", "serve", "vision", "llm", "head", "p50", "p95", "p99"] {
         assert!(stdout.contains(row), "no `{row}` in:\n{stdout}");
     }
     let json: serde_json::Value =
@@ -61,10 +46,7 @@ fn demo_runs_the_chunks_prints_the_table_and_exits_zero() {
 
 #[test]
 fn schema_json_describes_the_wire_types() {
-    let out = Command::new(BIN)
-        .args(["schema", "--json"])
-        .output()
-        .expect("schema");
+    let out = Command::new(BIN).args(["schema", "--json"]).output().expect("schema");
     assert!(out.status.success());
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
     assert_eq!(json["types"]["CleangateRequestHeader"]["size"], 768);

@@ -46,20 +46,14 @@ fn server_killed_mid_request_gives_a_typed_error_then_reconnect_works() {
     let mut c = c.reconnect().expect("reconnect");
     wait_for(&mut c, HealthState::Ready);
     let chunk = infer_ok(&mut c, 1, true, 3);
-    assert_eq!(
-        chunk.response.chunk_index, 0,
-        "a new server starts a new session"
-    );
+    assert_eq!(chunk.response.chunk_index, 0, "a new server starts a new session");
 }
 
 #[test]
 fn connect_without_a_server_times_out_with_not_found() {
     watchdog(300);
     let service = unique_service("absent");
-    let opts = cleangate_client::ClientOptions {
-        connect_timeout: Duration::from_millis(300),
-        ..options(300)
-    };
+    let opts = cleangate_client::ClientOptions { connect_timeout: Duration::from_millis(300), ..options(300) };
     match Client::connect(&service, opts) {
         Err(ClientError::NotFound { .. }) => {}
         Err(e) => panic!("expected NotFound, got {e}"),

@@ -28,12 +28,8 @@ fn sigint_answers_queued_requests_flushes_metrics_and_removes_shared_memory() {
     watchdog(900);
     let before = shm_files();
     let service = unique_service("shutdown");
-    let metrics =
-        std::env::temp_dir().join(format!("cleangate-shutdown-{}.json", std::process::id()));
-    let mut server = ServerProc::start(
-        &service,
-        &["--metrics-out", metrics.to_str().expect("utf-8 path")],
-    );
+    let metrics = std::env::temp_dir().join(format!("cleangate-shutdown-{}.json", std::process::id()));
+    let mut server = ServerProc::start(&service, &["--metrics-out", metrics.to_str().expect("utf-8 path")]);
     let mut probe = connect(&service);
     wait_for(&mut probe, HealthState::Ready);
     infer_ok(&mut probe, 1, true, 0);
@@ -44,16 +40,12 @@ fn sigint_answers_queued_requests_flushes_metrics_and_removes_shared_memory() {
         .map(|i| {
             let (service, barrier) = (service.clone(), barrier.clone());
             std::thread::spawn(move || {
-                let mut c =
-                    cleangate_client::Client::connect(&service, options(5_000)).expect("connect");
+                let mut c = cleangate_client::Client::connect(&service, options(5_000)).expect("connect");
                 let f = good_frame(&c, 1, true, i);
                 barrier.wait();
                 match c.infer(f) {
                     Ok(_) => "ok",
-                    Err(ClientError::Rejected {
-                        status: Status::ShuttingDown,
-                        ..
-                    }) => "shutting_down",
+                    Err(ClientError::Rejected { status: Status::ShuttingDown, .. }) => "shutting_down",
                     Err(ClientError::ServiceGone { .. }) => "gone",
                     Err(e) => panic!("unexpected {e}"),
                 }
@@ -63,27 +55,17 @@ fn sigint_answers_queued_requests_flushes_metrics_and_removes_shared_memory() {
     barrier.wait();
     std::thread::sleep(Duration::from_millis(30));
     assert_eq!(server.stop(), Some(0), "serve must exit 0 on SIGINT");
-    let outcomes: Vec<&str> = handles
-        .into_iter()
-        .map(|h| h.join().expect("thread"))
-        .collect();
+    let outcomes: Vec<&str> = handles.into_iter().map(|h| h.join().expect("thread")).collect();
     assert!(outcomes.contains(&"shutting_down"), "{outcomes:?}");
 
     let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&metrics).expect("metrics file"))
-            .expect("json");
+        serde_json::from_str(&std::fs::read_to_string(&metrics).expect("metrics file")).expect("json");
     assert!(json["chunks"].as_u64().unwrap_or(0) >= 1, "{json}");
-    assert!(
-        json["errors"]["shutting_down"].as_u64().unwrap_or(0) >= 1,
-        "{json}"
-    );
+    assert!(json["errors"]["shutting_down"].as_u64().unwrap_or(0) >= 1, "{json}");
     assert_eq!(json["mechanism"], "dense");
     let _ = std::fs::remove_file(&metrics);
 
     // Everything this test created is gone (the clients dropped with their threads).
     let leftover: Vec<String> = shm_files().difference(&before).cloned().collect();
-    assert!(
-        leftover.is_empty(),
-        "shared memory left behind: {leftover:?}"
-    );
+    assert!(leftover.is_empty(), "shared memory left behind: {leftover:?}");
 }

@@ -8,8 +8,7 @@
 use std::path::{Path, PathBuf};
 
 use cleangate_service::model::{
-    InferError, LlmPlan, LoadError, LoadOptions, ModelSource, OftPolicy, PolicyInput, ViewRef,
-    WeightDType,
+    InferError, LlmPlan, LoadError, LoadOptions, ModelSource, OftPolicy, PolicyInput, ViewRef, WeightDType,
 };
 use safetensors::{Dtype, SafeTensors};
 
@@ -35,8 +34,7 @@ struct Case {
 }
 
 fn cases() -> Vec<Case> {
-    let text = std::fs::read_to_string(fixtures().join("oft_tiny_cases.json"))
-        .expect("oft_tiny_cases.json");
+    let text = std::fs::read_to_string(fixtures().join("oft_tiny_cases.json")).expect("oft_tiny_cases.json");
     serde_json::from_str(&text).expect("cases JSON")
 }
 
@@ -46,10 +44,7 @@ struct Expected {
 
 impl Expected {
     fn open() -> Expected {
-        Expected {
-            bytes: std::fs::read(fixtures().join("oft_tiny_expected.safetensors"))
-                .expect("expected file"),
-        }
+        Expected { bytes: std::fs::read(fixtures().join("oft_tiny_expected.safetensors")).expect("expected file") }
     }
     fn st(&self) -> SafeTensors<'_> {
         SafeTensors::deserialize(&self.bytes).expect("expected safetensors")
@@ -58,11 +53,7 @@ impl Expected {
         let st = self.st();
         let v = st.tensor(key).unwrap_or_else(|e| panic!("{key}: {e}"));
         assert_eq!(v.dtype(), Dtype::F32, "{key}");
-        let d = v
-            .data()
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
+        let d = v.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
         (v.shape().to_vec(), d)
     }
     fn u8(&self, key: &str) -> (Vec<usize>, Vec<u8>) {
@@ -109,23 +100,11 @@ fn parity_all_taps_and_actions_f32() {
         let (vshape, views) = exp.u8(&format!("case{i}.views"));
         let (h, w) = (vshape[1], vshape[2]);
         let n = h * w * 3;
-        let refs: Vec<ViewRef<'_>> = (0..vshape[0])
-            .map(|v| ViewRef {
-                height: h,
-                width: w,
-                data: &views[v * n..(v + 1) * n],
-            })
-            .collect();
+        let refs: Vec<ViewRef<'_>> =
+            (0..vshape[0]).map(|v| ViewRef { height: h, width: w, data: &views[v * n..(v + 1) * n] }).collect();
         let (_, proprio) = exp.f32(&format!("case{i}.proprio"));
-        assert_eq!(
-            proprio, c.proprio,
-            "case{i}: proprio in JSON and safetensors"
-        );
-        let input = PolicyInput {
-            views: &refs,
-            proprio: &proprio,
-            instruction: &c.instruction,
-        };
+        assert_eq!(proprio, c.proprio, "case{i}: proprio in JSON and safetensors");
+        let input = PolicyInput { views: &refs, proprio: &proprio, instruction: &c.instruction };
 
         let emb = policy.embed(&input).expect("embed");
         assert_eq!(emb.input_ids, c.input_ids, "case{i}: input_ids");
@@ -144,47 +123,21 @@ fn parity_all_taps_and_actions_f32() {
             rel_l2(&got, &want)
         };
         let tv = |t: &cleangate_kernels::Tensor| t.to_vec_f32().expect("host");
-        note(
-            "pixels_dino",
-            per_view("pixels_dino", &|v| tv(&emb.views[v].pixels_dino)),
-        );
-        note(
-            "pixels_siglip",
-            per_view("pixels_siglip", &|v| tv(&emb.views[v].pixels_siglip)),
-        );
-        note(
-            "dino_features",
-            per_view("dino_features", &|v| tv(&emb.dino_features[v])),
-        );
-        note(
-            "siglip_features",
-            per_view("siglip_features", &|v| tv(&emb.siglip_features[v])),
-        );
+        note("pixels_dino", per_view("pixels_dino", &|v| tv(&emb.views[v].pixels_dino)));
+        note("pixels_siglip", per_view("pixels_siglip", &|v| tv(&emb.views[v].pixels_siglip)));
+        note("dino_features", per_view("dino_features", &|v| tv(&emb.dino_features[v])));
+        note("siglip_features", per_view("siglip_features", &|v| tv(&emb.siglip_features[v])));
         let whole = |name: &str, got: &[f32]| {
             let (shape, want) = exp.f32(&format!("case{i}.{name}"));
-            assert_eq!(
-                shape.iter().product::<usize>(),
-                got.len(),
-                "case{i}.{name}: size"
-            );
+            assert_eq!(shape.iter().product::<usize>(), got.len(), "case{i}.{name}: size");
             rel_l2(got, &want)
         };
-        note(
-            "projector_out",
-            whole("projector_out", &tv(&emb.projector_out)),
-        );
-        note(
-            "proprio_token",
-            whole("proprio_token", &tv(&emb.proprio_token)),
-        );
+        note("projector_out", whole("projector_out", &tv(&emb.projector_out)));
+        note("proprio_token", whole("proprio_token", &tv(&emb.proprio_token)));
         note("input_embeddings", whole("input_embeddings", &tv(&emb.e)));
 
-        let out = policy
-            .llm(&emb, &LlmPlan::dense(emb.layout.len), None)
-            .expect("llm");
-        let rows = out
-            .rows_at(emb.layout.head_rows.clone())
-            .expect("head rows");
+        let out = policy.llm(&emb, &LlmPlan::dense(emb.layout.len), None).expect("llm");
+        let rows = out.rows_at(emb.layout.head_rows.clone()).expect("head rows");
         note("final_hidden", whole("final_hidden", &tv(&rows)));
         let na = policy.head(&rows).expect("head");
         note("normalized_actions", whole("normalized_actions", &na));
@@ -211,21 +164,10 @@ fn parity_bf16_weights_match_f32() {
     let exp = Expected::open();
     let (vshape, views) = exp.u8("case0.views");
     let n = vshape[1] * vshape[2] * 3;
-    let refs: Vec<ViewRef<'_>> = (0..2)
-        .map(|v| ViewRef {
-            height: vshape[1],
-            width: vshape[2],
-            data: &views[v * n..(v + 1) * n],
-        })
-        .collect();
-    let input = PolicyInput {
-        views: &refs,
-        proprio: &c.proprio,
-        instruction: &c.instruction,
-    };
-    let f = load(&c.unnorm_key, c.center_crop)
-        .infer(&input)
-        .expect("f32");
+    let refs: Vec<ViewRef<'_>> =
+        (0..2).map(|v| ViewRef { height: vshape[1], width: vshape[2], data: &views[v * n..(v + 1) * n] }).collect();
+    let input = PolicyInput { views: &refs, proprio: &c.proprio, instruction: &c.instruction };
+    let f = load(&c.unnorm_key, c.center_crop).infer(&input).expect("f32");
     let opts = LoadOptions {
         dtype: WeightDType::Bf16,
         center_crop: Some(c.center_crop),
@@ -244,12 +186,7 @@ fn parity_bf16_weights_match_f32() {
 fn parity_cli_infer_prints_expected_actions() {
     let exp = Expected::open();
     for (i, c) in cases().iter().enumerate() {
-        let proprio = c
-            .proprio
-            .iter()
-            .map(|p| format!("{p:e}"))
-            .collect::<Vec<_>>()
-            .join(",");
+        let proprio = c.proprio.iter().map(|p| format!("{p:e}")).collect::<Vec<_>>().join(",");
         let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_cleangate"));
         cmd.arg("infer").arg("--model").arg(fixture_dir());
         for p in &c.view_pngs {
@@ -265,28 +202,16 @@ fn parity_cli_infer_prints_expected_actions() {
             "--dtype",
             "f32",
         ]);
-        cmd.arg(if c.center_crop {
-            "--center-crop"
-        } else {
-            "--no-center-crop"
-        });
+        cmd.arg(if c.center_crop { "--center-crop" } else { "--no-center-crop" });
         let out = cmd.output().expect("run cleangate");
-        assert!(
-            out.status.success(),
-            "case{i}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        assert!(out.status.success(), "case{i}: {}", String::from_utf8_lossy(&out.stderr));
         let j: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
         let got: Vec<f32> = j["actions"]
             .as_array()
             .expect("actions")
             .iter()
             .flat_map(|r| {
-                r.as_array()
-                    .expect("row")
-                    .iter()
-                    .map(|x| x.as_f64().expect("num") as f32)
-                    .collect::<Vec<_>>()
+                r.as_array().expect("row").iter().map(|x| x.as_f64().expect("num") as f32).collect::<Vec<_>>()
             })
             .collect();
         let (_, want) = exp.f32(&format!("case{i}.actions"));
@@ -302,8 +227,7 @@ struct TempCopy(PathBuf);
 
 impl TempCopy {
     fn new(tag: &str) -> TempCopy {
-        let dst =
-            std::env::temp_dir().join(format!("cleangate-parity-{tag}-{}", std::process::id()));
+        let dst = std::env::temp_dir().join(format!("cleangate-parity-{tag}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dst);
         std::fs::create_dir_all(&dst).expect("mkdir");
         for e in std::fs::read_dir(fixture_dir()).expect("fixture dir") {
@@ -334,11 +258,7 @@ fn edit_header(file: &Path, key: &str, edit: impl Fn(&mut serde_json::Value)) {
     let bytes = std::fs::read(file).expect("read shard");
     let n = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes")) as usize;
     let mut header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).expect("header");
-    edit(
-        header
-            .get_mut(key)
-            .unwrap_or_else(|| panic!("{key} not in {}", file.display())),
-    );
+    edit(header.get_mut(key).unwrap_or_else(|| panic!("{key} not in {}", file.display())));
     let mut h = serde_json::to_vec(&header).expect("json");
     while h.len() % 8 != 0 {
         h.push(b' ');
@@ -368,31 +288,15 @@ fn parity_loader_error_missing_shard() {
 #[test]
 fn parity_loader_error_wrong_shape() {
     let t = TempCopy::new("shape");
-    edit_header(&t.0.join(SHARD1), GATE, |v| {
-        v["shape"] = serde_json::json!([64, 128])
-    });
+    edit_header(&t.0.join(SHARD1), GATE, |v| v["shape"] = serde_json::json!([64, 128]));
     match t.load(Some(KEY)) {
         Err(e @ LoadError::Shape { .. }) => {
-            let LoadError::Shape {
-                ref file,
-                ref key,
-                ref expected,
-                ref found,
-            } = e
-            else {
-                unreachable!()
-            };
+            let LoadError::Shape { ref file, ref key, ref expected, ref found } = e else { unreachable!() };
             assert_eq!(key, GATE);
             assert!(file.ends_with(SHARD1));
-            assert_eq!(
-                (expected.as_slice(), found.as_slice()),
-                (&[128usize, 64][..], &[64usize, 128][..])
-            );
+            assert_eq!((expected.as_slice(), found.as_slice()), (&[128usize, 64][..], &[64usize, 128][..]));
             let msg = e.to_string();
-            assert!(
-                msg.contains(GATE) && msg.contains("[64, 128]") && msg.contains("[128, 64]"),
-                "{msg}"
-            );
+            assert!(msg.contains(GATE) && msg.contains("[64, 128]") && msg.contains("[128, 64]"), "{msg}");
         }
         other => panic!("expected Shape, got {:?}", other.err()),
     }
@@ -401,13 +305,9 @@ fn parity_loader_error_wrong_shape() {
 #[test]
 fn parity_loader_error_wrong_dtype() {
     let t = TempCopy::new("dtype");
-    edit_header(&t.0.join(SHARD1), GATE, |v| {
-        v["dtype"] = serde_json::json!("F16")
-    });
+    edit_header(&t.0.join(SHARD1), GATE, |v| v["dtype"] = serde_json::json!("F16"));
     match t.load(Some(KEY)) {
-        Err(LoadError::DType {
-            key, found, file, ..
-        }) => {
+        Err(LoadError::DType { key, found, file, .. }) => {
             assert_eq!(key, GATE);
             assert_eq!(found, "F16");
             assert!(file.ends_with(SHARD1));
@@ -441,10 +341,7 @@ fn parity_loader_error_unknown_stats_key() {
         other => panic!("expected UnknownStatsKey, got {:?}", other.err()),
     }
     // Two datasets and no key: the reference refuses to guess.
-    assert!(matches!(
-        t.load(None),
-        Err(LoadError::AmbiguousStatsKey { .. })
-    ));
+    assert!(matches!(t.load(None), Err(LoadError::AmbiguousStatsKey { .. })));
     // `libero_spatial` resolves to `libero_spatial_no_noops`, as in the eval.
     let p = t.load(Some("libero_spatial")).expect("suffix rule");
     assert_eq!(p.info().unnorm_key, KEY);
@@ -456,54 +353,18 @@ fn parity_loader_error_unknown_stats_key() {
 fn parity_bad_input_is_a_typed_error() {
     let policy = load(KEY, true);
     let img = vec![0u8; 224 * 224 * 3];
-    let v = ViewRef {
-        height: 224,
-        width: 224,
-        data: &img,
-    };
+    let v = ViewRef { height: 224, width: 224, data: &img };
     let p = [0.0f32; 8];
-    let run = |views: &[ViewRef<'_>], proprio: &[f32]| {
-        policy.infer(&PolicyInput {
-            views,
-            proprio,
-            instruction: "go",
-        })
-    };
-    assert!(matches!(
-        run(&[v], &p),
-        Err(InferError::ViewCount {
-            expected: 2,
-            found: 1
-        })
-    ));
-    let short = ViewRef {
-        height: 224,
-        width: 224,
-        data: &img[..100],
-    };
-    assert!(matches!(
-        run(&[v, short], &p),
-        Err(InferError::View { index: 1, .. })
-    ));
-    assert!(matches!(
-        run(&[v, v], &p[..7]),
-        Err(InferError::ProprioLen {
-            expected: 8,
-            found: 7
-        })
-    ));
+    let run = |views: &[ViewRef<'_>], proprio: &[f32]| policy.infer(&PolicyInput { views, proprio, instruction: "go" });
+    assert!(matches!(run(&[v], &p), Err(InferError::ViewCount { expected: 2, found: 1 })));
+    let short = ViewRef { height: 224, width: 224, data: &img[..100] };
+    assert!(matches!(run(&[v, short], &p), Err(InferError::View { index: 1, .. })));
+    assert!(matches!(run(&[v, v], &p[..7]), Err(InferError::ProprioLen { expected: 8, found: 7 })));
     let mut nan = p;
     nan[3] = f32::NAN;
-    assert!(matches!(
-        run(&[v, v], &nan),
-        Err(InferError::ProprioNonFinite { index: 3, .. })
-    ));
+    assert!(matches!(run(&[v, v], &nan), Err(InferError::ProprioNonFinite { index: 3, .. })));
     // Any view size is resized to 224.
     let big = vec![7u8; 256 * 300 * 3];
-    let b = ViewRef {
-        height: 256,
-        width: 300,
-        data: &big,
-    };
+    let b = ViewRef { height: 256, width: 300, data: &big };
     assert!(run(&[b, v], &p).is_ok());
 }

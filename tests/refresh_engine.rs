@@ -26,7 +26,8 @@ struct Req {
 
 fn request(ep: u64, t: u64, reset: bool) -> Req {
     let (views, proprio) = common::frame(ep, t);
-    let mut h = RequestHeader { kind: RequestKind::Infer as u32, sequence: t, episode_id: ep, ..RequestHeader::default() };
+    let mut h =
+        RequestHeader { kind: RequestKind::Infer as u32, sequence: t, episode_id: ep, ..RequestHeader::default() };
     if reset {
         h.flags |= REQUEST_FLAG_RESET;
     }
@@ -45,7 +46,8 @@ fn serve(engine: &mut Engine, client: u128, r: &Req) -> Served {
 }
 
 fn engine(preset_name: &str, late: LateRefresh, opts: RefreshOptions) -> Engine {
-    let cfg = EngineConfig { skip: preset(preset_name).unwrap(), late, refresh_options: opts, ..EngineConfig::default() };
+    let cfg =
+        EngineConfig { skip: preset(preset_name).unwrap(), late, refresh_options: opts, ..EngineConfig::default() };
     Engine::with_config(ModelSlot::ready(common::tiny()), cfg)
 }
 
@@ -107,7 +109,11 @@ fn swapped_in_products_equal_a_dense_pass_over_their_frame() {
     let v = validate(&r.header, r.payload.len()).unwrap();
     let views: Vec<_> = v
         .split_views(&r.payload)
-        .map(|(sh, d)| cleangate_service::model::ViewRef { height: sh.height as usize, width: sh.width as usize, data: d })
+        .map(|(sh, d)| cleangate_service::model::ViewRef {
+            height: sh.height as usize,
+            width: sh.width as usize,
+            data: d,
+        })
         .collect();
     let input = cleangate_service::model::PolicyInput { views: &views, proprio: v.proprio, instruction: v.instruction };
     let emb = p.embed(&input).unwrap();
@@ -119,10 +125,18 @@ fn swapped_in_products_equal_a_dense_pass_over_their_frame() {
     let v2 = validate(&r2.header, r2.payload.len()).unwrap();
     let views2: Vec<_> = v2
         .split_views(&r2.payload)
-        .map(|(sh, d)| cleangate_service::model::ViewRef { height: sh.height as usize, width: sh.width as usize, data: d })
+        .map(|(sh, d)| cleangate_service::model::ViewRef {
+            height: sh.height as usize,
+            width: sh.width as usize,
+            data: d,
+        })
         .collect();
     let emb2 = p
-        .embed(&cleangate_service::model::PolicyInput { views: &views2, proprio: v2.proprio, instruction: v2.instruction })
+        .embed(&cleangate_service::model::PolicyInput {
+            views: &views2,
+            proprio: v2.proprio,
+            instruction: v2.instruction,
+        })
         .unwrap();
     assert_ne!(active, refresh_products(&p, &cfg, &emb2, 2).unwrap().signals);
 }

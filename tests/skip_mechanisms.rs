@@ -73,7 +73,11 @@ fn zero_skip_ratio_is_exactly_dense_for_both_mechanisms() {
         let plan = sparse_plan(&emb.layout, span, &all, m, from, None, None);
         let out = p.llm(&emb, &plan, Some(&base)).unwrap();
         assert_eq!(out.positions, dense.positions, "{m:?}");
-        assert_eq!(out.hidden.to_vec_f32().unwrap(), dense.hidden.to_vec_f32().unwrap(), "{m:?} from {from} is not bitwise dense");
+        assert_eq!(
+            out.hidden.to_vec_f32().unwrap(),
+            dense.hidden.to_vec_f32().unwrap(),
+            "{m:?} from {from} is not bitwise dense"
+        );
     }
 }
 
@@ -121,7 +125,8 @@ fn deletion_keeps_original_positions() {
     let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Delete, 0, None, None);
     let deleted = p.llm(&emb, &plan, None).unwrap();
     // Same rows, explicitly at their original positions, computed as a plain subset: identical.
-    let subset = p.llm(&emb, &LlmPlan { rows: deleted.positions.clone(), ..LlmPlan::dense(emb.layout.len) }, None).unwrap();
+    let subset =
+        p.llm(&emb, &LlmPlan { rows: deleted.positions.clone(), ..LlmPlan::dense(emb.layout.len) }, None).unwrap();
     assert_eq!(deleted.hidden.to_vec_f32().unwrap(), subset.hidden.to_vec_f32().unwrap());
     // Renumbered: the same rows packed to positions 0..n. RoPE is relative, so the gap matters.
     let n = deleted.positions.len();

@@ -86,7 +86,12 @@ pub fn attention(a: &AttnArgs<'_>) -> Result<AttnOut> {
     }
     let d = qc / a.heads;
     if kc != a.kv_heads * d {
-        return Err(KernelError::Shape { op: OP, arg: "k", expected: format!("[_, {}]", a.kv_heads * d), found: fmt_shape(a.k.dims()) });
+        return Err(KernelError::Shape {
+            op: OP,
+            arg: "k",
+            expected: format!("[_, {}]", a.kv_heads * d),
+            found: fmt_shape(a.k.dims()),
+        });
     }
     a.v.expect_dims(OP, "v", &[nf, kc])?;
     a.q_pos.expect_dims(OP, "q_pos", &[nq])?;
@@ -107,7 +112,12 @@ pub fn attention(a: &AttnArgs<'_>) -> Result<AttnOut> {
     if let Some(b) = &a.base {
         let (nb_total, bc) = b.k.dims2(OP, "base.k")?;
         if bc != kc {
-            return Err(KernelError::Shape { op: OP, arg: "base.k", expected: format!("[_, {kc}]"), found: fmt_shape(b.k.dims()) });
+            return Err(KernelError::Shape {
+                op: OP,
+                arg: "base.k",
+                expected: format!("[_, {kc}]"),
+                found: fmt_shape(b.k.dims()),
+            });
         }
         b.v.expect_dims(OP, "base.v", &[nb_total, kc])?;
         let rows = b.rows.i32s(OP, "base.rows")?;
@@ -137,7 +147,8 @@ pub fn attention(a: &AttnArgs<'_>) -> Result<AttnOut> {
             for (c, &p) in col_pos.iter().enumerate() {
                 first.entry(p).or_insert(c);
             }
-            let cols: Vec<Option<usize>> = p.key_pos.i32s(OP, "probe.key_pos")?.iter().map(|p| first.get(p).copied()).collect();
+            let cols: Vec<Option<usize>> =
+                p.key_pos.i32s(OP, "probe.key_pos")?.iter().map(|p| first.get(p).copied()).collect();
             (probed, rows.iter().map(|&r| r as usize).collect::<Vec<_>>(), cols)
         }
         None => (vec![false; nq], Vec::new(), Vec::new()),

@@ -13,7 +13,14 @@ pub fn im2col(img: &Tensor, patch: usize) -> Result<Tensor> {
     const OP: &str = "im2col";
     let (c, h, w) = match img.dims()[..] {
         [c, h, w] => (c, h, w),
-        _ => return Err(KernelError::Shape { op: OP, arg: "img", expected: "[C, H, W]".into(), found: format!("{:?}", img.dims()) }),
+        _ => {
+            return Err(KernelError::Shape {
+                op: OP,
+                arg: "img",
+                expected: "[C, H, W]".into(),
+                found: format!("{:?}", img.dims()),
+            })
+        }
     };
     if patch == 0 || h % patch != 0 || w % patch != 0 {
         return Err(KernelError::Invalid { op: OP, what: format!("patch {patch} does not divide the {h}x{w} image") });

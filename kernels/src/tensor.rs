@@ -279,8 +279,7 @@ impl Tensor {
 
     /// Checks this tensor's shape; `want` uses `usize::MAX` for "any".
     pub fn expect_dims(&self, op: &'static str, arg: &'static str, want: &[usize]) -> Result<()> {
-        let ok = want.len() == self.dims.len()
-            && want.iter().zip(&self.dims).all(|(&w, &d)| w == usize::MAX || w == d);
+        let ok = want.len() == self.dims.len() && want.iter().zip(&self.dims).all(|(&w, &d)| w == usize::MAX || w == d);
         if ok {
             Ok(())
         } else {

@@ -5,7 +5,11 @@ use clap::{Parser, Subcommand};
 mod cli;
 
 #[derive(Parser)]
-#[command(name = "cleangate", version, about = "Serve VLA robot policies with visual-token skipping and an off-path dense refresh")]
+#[command(
+    name = "cleangate",
+    version,
+    about = "Serve VLA robot policies with visual-token skipping and an off-path dense refresh"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -10,7 +10,9 @@ pub fn tiny() -> Arc<OftPolicy> {
     static P: OnceLock<Arc<OftPolicy>> = OnceLock::new();
     Arc::clone(P.get_or_init(|| {
         let opts = LoadOptions { dtype: WeightDType::F32, ..LoadOptions::default() };
-        Arc::new(OftPolicy::load(&ModelSource::parse("synthetic:oft-tiny"), &opts, &mut |_| {}).expect("oft-tiny loads"))
+        Arc::new(
+            OftPolicy::load(&ModelSource::parse("synthetic:oft-tiny"), &opts, &mut |_| {}).expect("oft-tiny loads"),
+        )
     }))
 }
 

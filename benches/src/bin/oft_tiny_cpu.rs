@@ -8,9 +8,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Parser;
-use cleangate_service::model::{
-    LoadOptions, ModelSource, OftPolicy, PolicyInput, ViewRef, WeightDType,
-};
+use cleangate_service::model::{LoadOptions, ModelSource, OftPolicy, PolicyInput, ViewRef, WeightDType};
 
 #[derive(Parser)]
 struct Args {
@@ -71,37 +69,14 @@ fn view(h: usize, w: usize, seed: u8) -> Vec<u8> {
 fn main() -> anyhow::Result<()> {
     let a = Args::parse();
     let src = ModelSource::parse(&a.model);
-    let opts = LoadOptions {
-        dtype: a.dtype,
-        center_crop: None,
-        unnorm_key: a.unnorm_key.clone(),
-        chunk_len: None,
-    };
+    let opts = LoadOptions { dtype: a.dtype, center_crop: None, unnorm_key: a.unnorm_key.clone(), chunk_len: None };
     let t = std::time::Instant::now();
-    let policy =
-        OftPolicy::load(&src, &opts, &mut |_| {}).with_context(|| format!("loading {src}"))?;
+    let policy = OftPolicy::load(&src, &opts, &mut |_| {}).with_context(|| format!("loading {src}"))?;
     let load = t.elapsed();
     let (p, wv) = (view(224, 224, 0), view(224, 224, 0x5a));
-    let views = [
-        ViewRef {
-            height: 224,
-            width: 224,
-            data: &p,
-        },
-        ViewRef {
-            height: 224,
-            width: 224,
-            data: &wv,
-        },
-    ];
-    let proprio: Vec<f32> = (0..policy.info().proprio_dim)
-        .map(|i| 0.1 * i as f32 - 0.3)
-        .collect();
-    let input = PolicyInput {
-        views: &views,
-        proprio: &proprio,
-        instruction: "put the black bowl on the plate",
-    };
+    let views = [ViewRef { height: 224, width: 224, data: &p }, ViewRef { height: 224, width: 224, data: &wv }];
+    let proprio: Vec<f32> = (0..policy.info().proprio_dim).map(|i| 0.1 * i as f32 - 0.3).collect();
+    let input = PolicyInput { views: &views, proprio: &proprio, instruction: "put the black bowl on the plate" };
     for _ in 0..a.warmup {
         policy.infer(&input)?;
     }

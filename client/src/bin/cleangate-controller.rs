@@ -9,10 +9,7 @@ use clap::Parser;
 use cleangate_client::controller::ControllerArgs;
 
 #[derive(Parser)]
-#[command(
-    name = "cleangate-controller",
-    about = "Simulated controller for a cleangate service"
-)]
+#[command(name = "cleangate-controller", about = "Simulated controller for a cleangate service")]
 struct Cli {
     #[command(flatten)]
     args: ControllerArgs,

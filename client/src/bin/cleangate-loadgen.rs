@@ -9,10 +9,7 @@ use clap::Parser;
 use cleangate_client::controller::{self, ControllerArgs};
 
 #[derive(Parser)]
-#[command(
-    name = "cleangate-loadgen",
-    about = "Several simulated controllers against one cleangate service"
-)]
+#[command(name = "cleangate-loadgen", about = "Several simulated controllers against one cleangate service")]
 struct Cli {
     /// Controllers running at once.
     #[arg(long, default_value_t = 4)]
@@ -43,9 +40,7 @@ fn main() -> anyhow::Result<()> {
     );
     let mut failed = false;
     for (i, h) in handles.into_iter().enumerate() {
-        let r = h
-            .join()
-            .map_err(|_| anyhow::anyhow!("controller {i} panicked"))??;
+        let r = h.join().map_err(|_| anyhow::anyhow!("controller {i} panicked"))??;
         let (rtt, serve, queue) = (r.summary(0), r.summary(2), r.summary(1));
         let errors: u64 = r.errors.values().sum();
         failed |= errors > 0 || r.chunks_ok == 0;

@@ -35,15 +35,11 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let stop = Arc::new(AtomicBool::new(false));
     let s = Arc::clone(&stop);
-    ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
-        .context("installing the Ctrl-C handler")?;
+    ctrlc::set_handler(move || s.store(true, Ordering::Relaxed)).context("installing the Ctrl-C handler")?;
     if args.serve.service_name.is_none() {
         // A name of its own, so a demo never joins (or disturbs) a `cleangate serve` already running.
         let slug = policy_slug(&args.serve.model);
-        args.serve.service_name = Some(format!(
-            "cleangate/{slug}-demo-{}/v{SCHEMA_VERSION}",
-            std::process::id()
-        ));
+        args.serve.service_name = Some(format!("cleangate/{slug}-demo-{}/v{SCHEMA_VERSION}", std::process::id()));
     }
     let service = args.serve.service();
 
@@ -55,23 +51,12 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
         .spawn(move || run_server(&opts, &ss))
         .context("starting the server thread")?;
 
-    let report_path =
-        std::env::temp_dir().join(format!("cleangate-demo-{}.json", std::process::id()));
+    let report_path = std::env::temp_dir().join(format!("cleangate-demo-{}.json", std::process::id()));
     let exe = std::env::current_exe().context("locating this executable")?;
     let mut child = Command::new(exe)
         .args(["controller", "--service", &service])
-        .args([
-            "--chunks",
-            &args.chunks.to_string(),
-            "--episodes",
-            &args.episodes.to_string(),
-        ])
-        .args([
-            "--actuation-ms",
-            &args.serve.actuation_ms.to_string(),
-            "--pace",
-            &args.pace,
-        ])
+        .args(["--chunks", &args.chunks.to_string(), "--episodes", &args.episodes.to_string()])
+        .args(["--actuation-ms", &args.serve.actuation_ms.to_string(), "--pace", &args.pace])
         .args(["--wait", &args.client_wait])
         .arg("--json-out")
         .arg(&report_path)
@@ -95,11 +80,12 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
         std::thread::sleep(Duration::from_millis(20));
     };
     server_stop.store(true, Ordering::Relaxed);
-    let served = server
-        .join()
-        .map_err(|_| anyhow::anyhow!("the server thread panicked"))??;
+    let served = server.join().map_err(|_| anyhow::anyhow!("the server thread panicked"))??;
     let (metrics, report) = served;
-    print!("\nserver ({service}; queue/serve/stages measured by the service, round_trip reported by the controller)\n{}", metrics.table());
+    print!(
+        "\nserver ({service}; queue/serve/stages measured by the service, round_trip reported by the controller)\n{}",
+        metrics.table()
+    );
     println!(
         "requests {} served {} rejected {} sessions reclaimed {}",
         report.received, report.served, report.rejected, report.reclaimed_sessions

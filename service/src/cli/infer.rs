@@ -5,9 +5,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 use cleangate_kernels::{Device, DeviceRequest};
-use cleangate_service::model::{
-    LoadOptions, LoadPhase, ModelSource, OftPolicy, PolicyInput, ViewRef, WeightDType,
-};
+use cleangate_service::model::{LoadOptions, LoadPhase, ModelSource, OftPolicy, PolicyInput, ViewRef, WeightDType};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -47,37 +45,21 @@ pub fn read_png_rgb(path: &Path) -> anyhow::Result<(usize, usize, Vec<u8>)> {
     let f = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
     let mut dec = png::Decoder::new(std::io::BufReader::new(f));
     dec.set_transformations(png::Transformations::IDENTITY);
-    let mut reader = dec
-        .read_info()
-        .with_context(|| format!("{}: not a readable PNG", path.display()))?;
+    let mut reader = dec.read_info().with_context(|| format!("{}: not a readable PNG", path.display()))?;
     let mut buf = vec![0u8; reader.output_buffer_size()];
-    let info = reader
-        .next_frame(&mut buf)
-        .with_context(|| format!("{}: decoding", path.display()))?;
+    let info = reader.next_frame(&mut buf).with_context(|| format!("{}: decoding", path.display()))?;
     let (w, h) = (info.width as usize, info.height as usize);
     let data = &buf[..info.buffer_size()];
     let rgb = match (info.color_type, info.bit_depth) {
         (png::ColorType::Rgb, png::BitDepth::Eight) => data.to_vec(),
-        (png::ColorType::Rgba, png::BitDepth::Eight) => data
-            .chunks_exact(4)
-            .flat_map(|p| [p[0], p[1], p[2]])
-            .collect(),
-        (c, d) => bail!(
-            "{}: PNG is {c:?} {d:?}; only 8-bit RGB or RGBA is supported",
-            path.display()
-        ),
+        (png::ColorType::Rgba, png::BitDepth::Eight) => data.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect(),
+        (c, d) => bail!("{}: PNG is {c:?} {d:?}; only 8-bit RGB or RGBA is supported", path.display()),
     };
     Ok((h, w, rgb))
 }
 
 fn parse_proprio(s: &str) -> anyhow::Result<Vec<f32>> {
-    s.split(',')
-        .map(|x| {
-            x.trim()
-                .parse::<f32>()
-                .with_context(|| format!("--proprio: `{x}` is not a number"))
-        })
-        .collect()
+    s.split(',').map(|x| x.trim().parse::<f32>().with_context(|| format!("--proprio: `{x}` is not a number"))).collect()
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -89,9 +71,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 (Device::Cuda(_), DeviceRequest::Cuda) => {
                     bail!("--device cuda: a GPU is available, but the CUDA forward is not implemented yet; use --device cpu or auto")
                 }
-                (Device::Cuda(_), _) => eprintln!(
-                    "note: the CUDA forward is not implemented yet; running on the CPU reference"
-                ),
+                (Device::Cuda(_), _) => {
+                    eprintln!("note: the CUDA forward is not implemented yet; running on the CPU reference")
+                }
                 (Device::Cpu, _) => eprintln!(
                     "note: CUDA unavailable ({}); running on the CPU reference",
                     o.fallback_reason.unwrap_or_default()
@@ -100,11 +82,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         },
     }
     let proprio = parse_proprio(&args.proprio)?;
-    let views: Vec<(usize, usize, Vec<u8>)> = args
-        .views
-        .iter()
-        .map(|p| read_png_rgb(p))
-        .collect::<anyhow::Result<_>>()?;
+    let views: Vec<(usize, usize, Vec<u8>)> =
+        args.views.iter().map(|p| read_png_rgb(p)).collect::<anyhow::Result<_>>()?;
     let opts = LoadOptions {
         dtype: args.dtype,
         center_crop: if args.center_crop {
@@ -130,22 +109,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     })
     .with_context(|| format!("loading {src}"))?;
-    let refs: Vec<ViewRef<'_>> = views
-        .iter()
-        .map(|(h, w, d)| ViewRef {
-            height: *h,
-            width: *w,
-            data: d,
-        })
-        .collect();
-    let out = policy.infer(&PolicyInput {
-        views: &refs,
-        proprio: &proprio,
-        instruction: &args.instruction,
-    })?;
+    let refs: Vec<ViewRef<'_>> = views.iter().map(|(h, w, d)| ViewRef { height: *h, width: *w, data: d }).collect();
+    let out = policy.infer(&PolicyInput { views: &refs, proprio: &proprio, instruction: &args.instruction })?;
     let info = policy.info();
-    let chunked =
-        |v: &[f32]| -> Vec<Vec<f32>> { v.chunks(info.action_dim).map(|c| c.to_vec()).collect() };
+    let chunked = |v: &[f32]| -> Vec<Vec<f32>> { v.chunks(info.action_dim).map(|c| c.to_vec()).collect() };
     let json = serde_json::json!({
         "model": info.name,
         "unnorm_key": info.unnorm_key,

@@ -14,10 +14,7 @@ pub struct Args {
     /// A checkpoint directory or `synthetic:NAME` (oft-7b, oft-tiny).
     pub model: String,
     /// Instruction used to show the token layout.
-    #[arg(
-        long,
-        default_value = "pick up the black bowl between the plate and the ramekin and place it on the plate"
-    )]
+    #[arg(long, default_value = "pick up the black bowl between the plate and the ramekin and place it on the plate")]
     pub instruction: String,
     /// Dataset statistics key (for the chunk length); default: the only one, else the first.
     #[arg(long)]
@@ -58,27 +55,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let src = ModelSource::parse(&args.model);
     let (arch, tok, keys): (Arch, PromptTokenizer, Vec<String>) = match &src {
         ModelSource::Dir(dir) => {
-            let ck =
-                CheckpointDir::open(dir).with_context(|| format!("reading {}", dir.display()))?;
+            let ck = CheckpointDir::open(dir).with_context(|| format!("reading {}", dir.display()))?;
             let key = choose_unnorm_key(&ck.stats, args.unnorm_key.as_deref(), &ck.stats_file)
-                .or_else(|_| {
-                    ck.stats
-                        .keys()
-                        .next()
-                        .cloned()
-                        .context("dataset_statistics.json is empty")
-                })?;
+                .or_else(|_| ck.stats.keys().next().cloned().context("dataset_statistics.json is empty"))?;
             let mut keys: Vec<String> = ck.stats.keys().filter(|k| **k != key).cloned().collect();
             keys.insert(0, key);
             (ck.arch.clone(), ck.tokenizer, keys)
         }
         ModelSource::Synthetic(name) => {
             let p = preset(name)?;
-            let tok = PromptTokenizer::from_json(
-                &synthetic_tokenizer_json(),
-                p.arch.llm.bos_id,
-                p.arch.llm.eos_id,
-            )?;
+            let tok = PromptTokenizer::from_json(&synthetic_tokenizer_json(), p.arch.llm.bos_id, p.arch.llm.eos_id)?;
             (p.arch, tok, p.stats.keys().cloned().collect())
         }
     };
@@ -88,13 +74,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     println!("architecture: OpenVLA-OFT (DINOv2 ⊕ SigLIP → fused GELU MLP projector → Llama, bidirectional) + MLPResNet L1 head");
     println!("  {}", vit_line(&arch.dino));
     println!("  {}", vit_line(&arch.siglip));
-    println!(
-        "  projector: {} → {} GELU → {} GELU → {}",
-        arch.vision_dim(),
-        arch.projector_mid,
-        l.hidden,
-        l.hidden
-    );
+    println!("  projector: {} → {} GELU → {} GELU → {}", arch.vision_dim(), arch.projector_mid, l.hidden, l.hidden);
     println!(
         "  llm: hidden {} layers {} heads {} kv_heads {} head_dim {} intermediate {} vocab {} rms_eps {:e} rope_theta {}{}",
         l.hidden,
@@ -117,42 +97,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         arch.head.blocks,
         arch.head.action_dim
     );
-    println!(
-        "  proprio projector: {} → {} GELU → {}",
-        arch.proprio_dim, l.hidden, l.hidden
-    );
+    println!("  proprio projector: {} → {} GELU → {}", arch.proprio_dim, l.hidden, l.hidden);
     println!("parameters:");
     println!("  DINOv2              {}", millions(c.dino));
     println!("  SigLIP              {}", millions(c.siglip));
     println!("  projector           {}", millions(c.projector));
     println!("  LLM                 {}", millions(c.llm));
-    println!(
-        "  VLA total           {}   ({:.1} GB in bf16)",
-        millions(c.vla()),
-        c.vla() as f64 * 2.0 / 1e9
-    );
+    println!("  VLA total           {}   ({:.1} GB in bf16)", millions(c.vla()), c.vla() as f64 * 2.0 / 1e9);
     println!("  action head         {}", millions(c.action_head));
     println!("  proprio projector   {}", millions(c.proprio));
-    println!(
-        "  all                 {}   (kept by the forward: {})",
-        millions(c.total()),
-        millions(c.used).trim()
-    );
+    println!("  all                 {}   (kept by the forward: {})", millions(c.total()), millions(c.used).trim());
     let key = keys.first().cloned().unwrap_or_default();
     let chunk = chunk_len_for_key(&key).unwrap_or(8);
     println!("statistics: {keys:?} (chunk length {chunk} from `{key}`)");
     let ids = tok.encode(&args.instruction)?;
-    let layout = TokenLayout::new(
-        2,
-        arch.dino.patches(),
-        ids.len() - 1,
-        chunk * arch.head.action_dim,
-    );
-    println!(
-        "token layout for {:?} (N = {}):",
-        args.instruction,
-        layout.prompt_tokens()
-    );
+    let layout = TokenLayout::new(2, arch.dino.patches(), ids.len() - 1, chunk * arch.head.action_dim);
+    println!("token layout for {:?} (N = {}):", args.instruction, layout.prompt_tokens());
     print!("{}", layout.describe());
     println!("  input_ids {ids:?}");
     Ok(())

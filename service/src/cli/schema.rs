@@ -16,11 +16,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&layout)?);
         return Ok(());
     }
-    println!(
-        "schema v{}  service {}",
-        layout["schema_version"],
-        layout["service_name_format"].as_str().unwrap_or("")
-    );
+    println!("schema v{}  service {}", layout["schema_version"], layout["service_name_format"].as_str().unwrap_or(""));
     if let Some(types) = layout["types"].as_object() {
         for (name, t) in types {
             println!("{name:<24} size {:>5}  align {}", t["size"], t["align"]);

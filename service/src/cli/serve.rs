@@ -106,7 +106,11 @@ pub fn run_server(opts: &ServeOpts, stop: &AtomicBool) -> anyhow::Result<(Metric
             device,
             preset: opts.skip.preset_name(),
             mechanism: skip.mechanism.name().into(),
-            provenance: if skip.mechanism == cleangate_service::skip::Mechanism::Dense { "none".into() } else { skip.provenance.name() },
+            provenance: if skip.mechanism == cleangate_service::skip::Mechanism::Dense {
+                "none".into()
+            } else {
+                skip.provenance.name()
+            },
             skip_ratio: if skip.mechanism == cleangate_service::skip::Mechanism::Dense { 0.0 } else { skip.skip_ratio },
             skip_views: skip.views.name().into(),
             kept_tokens: slot

@@ -5,7 +5,9 @@ use std::time::Duration;
 
 use cleangate_service::engine::{EngineConfig, LateRefresh, RefreshMode, RefreshOptions};
 use cleangate_service::skip::presets::{preset, PRESETS};
-use cleangate_service::skip::{parse_skip_ratio, GateFamily, KvProvenance, Mechanism, Provenance, SkipConfig, SkipViews};
+use cleangate_service::skip::{
+    parse_skip_ratio, GateFamily, KvProvenance, Mechanism, Provenance, SkipConfig, SkipViews,
+};
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct SkipArgs {
@@ -102,7 +104,10 @@ impl SkipArgs {
             skip: self.skip_config()?,
             late: self.late_refresh,
             refresh: self.refresh,
-            refresh_options: RefreshOptions { delay: Duration::ZERO, jitter: Duration::from_millis(self.refresh_jitter_ms) },
+            refresh_options: RefreshOptions {
+                delay: Duration::ZERO,
+                jitter: Duration::from_millis(self.refresh_jitter_ms),
+            },
             default_window: Duration::from_millis(actuation_ms.max(1)),
             ..EngineConfig::default()
         })

@@ -16,8 +16,8 @@ use cleangate_schema::{
 };
 
 pub use model_slot::ModelSlot;
-pub use session::{ClientKey, Session, SessionTable};
 pub use refresh::{LateRefresh, RefreshOptions, RefreshStats, RefreshWorker};
+pub use session::{ClientKey, Session, SessionTable};
 pub use worker::{Done, EngineWorker, PayloadRef};
 
 use crate::model::{PolicyInput, ViewRef};
@@ -291,16 +291,19 @@ impl Engine {
 
         let input = PolicyInput { views: &views[..n], proprio: req.proprio, instruction: req.instruction };
         let t = session.skip.chunk_index;
-        let out = serve_chunk(&policy, &cfg.skip, &mut session.skip, &input).map_err(|e| ServeError::Internal(e.to_string()))?;
+        let out = serve_chunk(&policy, &cfg.skip, &mut session.skip, &input)
+            .map_err(|e| ServeError::Internal(e.to_string()))?;
         session.chunks += 1;
         session.version = out.version;
-        let (kept, span, version, kv_version) = (out.kept_tokens as u32, out.span_len as u32, out.version, out.kv_version);
+        let (kept, span, version, kv_version) =
+            (out.kept_tokens as u32, out.span_len as u32, out.version, out.kv_version);
         let timings = out.output.timings;
         if out.wants_refresh {
             let queued = match &self.refresh {
                 Some(w) => w.enqueue(&session.shadow, t, out.embeddings, Arc::clone(&policy), window),
                 None => {
-                    let p = refresh_products(&policy, &cfg.skip, &out.embeddings, t).map_err(|e| ServeError::Internal(e.to_string()))?;
+                    let p = refresh_products(&policy, &cfg.skip, &out.embeddings, t)
+                        .map_err(|e| ServeError::Internal(e.to_string()))?;
                     install_refresh(&cfg.skip, &mut session.skip, p);
                     false
                 }

@@ -155,8 +155,9 @@ impl RefreshWorker {
         let (tx, rx) = channel::<Job>();
         let stats = Arc::new(Mutex::new(RefreshStats::default()));
         let st = Arc::clone(&stats);
-        let thread =
-            std::thread::Builder::new().name("cleangate-refresh".into()).spawn(move || worker_loop(rx, cfg, opts, &st))?;
+        let thread = std::thread::Builder::new()
+            .name("cleangate-refresh".into())
+            .spawn(move || worker_loop(rx, cfg, opts, &st))?;
         Ok(RefreshWorker { jobs: Some(tx), stats, thread: Some(thread) })
     }
 

@@ -29,16 +29,7 @@ pub use summary::Summary;
 use crate::engine::RefreshStats;
 
 /// Names of the histograms, in `Metrics::hists` order.
-const NAMES: [&str; 8] = [
-    "serve",
-    "queue",
-    "round_trip",
-    "refresh",
-    "upload",
-    "vision",
-    "llm",
-    "head",
-];
+const NAMES: [&str; 8] = ["serve", "queue", "round_trip", "refresh", "upload", "vision", "llm", "head"];
 const SERVE: usize = 0;
 const QUEUE: usize = 1;
 const ROUND_TRIP: usize = 2;
@@ -80,11 +71,7 @@ impl Default for Metrics {
         Metrics {
             hists: std::array::from_fn(|_| hist()),
             window: std::array::from_fn(|_| hist()),
-            errors: Status::ALL
-                .iter()
-                .filter(|s| **s != Status::Ok)
-                .map(|s| (s.name(), 0))
-                .collect(),
+            errors: Status::ALL.iter().filter(|s| **s != Status::Ok).map(|s| (s.name(), 0)).collect(),
             chunks: 0,
             late_refreshes: 0,
             refresh_overruns: 0,
@@ -113,14 +100,7 @@ impl Metrics {
 
     /// One successful serve.
     pub fn record_serve(&mut self, t: &ServerTimings, kept_tokens: u32) {
-        let values = [
-            t.serve_us,
-            t.queue_us,
-            t.upload_us,
-            t.vision_us,
-            t.llm_us,
-            t.head_us,
-        ];
+        let values = [t.serve_us, t.queue_us, t.upload_us, t.vision_us, t.llm_us, t.head_us];
         let slots = [SERVE, QUEUE, UPLOAD, UPLOAD + 1, UPLOAD + 2, UPLOAD + 3];
         for (slot, v) in slots.into_iter().zip(values) {
             self.hists[slot].saturating_record(v.max(1) as u64);
@@ -156,11 +136,7 @@ impl Metrics {
         if name == "swap_wait" {
             return self.refresh_view().1;
         }
-        NAMES
-            .iter()
-            .position(|n| *n == name)
-            .map(|i| Summary::of(&self.hists[i]))
-            .unwrap_or_default()
+        NAMES.iter().position(|n| *n == name).map(|i| Summary::of(&self.hists[i])).unwrap_or_default()
     }
 
     /// The periodic line (resets the window): chunks, serve and queue p50/p99 over the window, errors.
@@ -190,24 +166,14 @@ impl Metrics {
 
     /// The shutdown table: p50/p95/p99/max per histogram.
     pub fn table(&self) -> String {
-        let mut s = format!(
-            "{:<11} {:>9} {:>9} {:>9} {:>9} {:>7}\n",
-            "server us", "p50", "p95", "p99", "max", "n"
-        );
+        let mut s = format!("{:<11} {:>9} {:>9} {:>9} {:>9} {:>7}\n", "server us", "p50", "p95", "p99", "max", "n");
         let names: Vec<&str> = NAMES.iter().copied().chain(self.refresh.is_some().then_some("swap_wait")).collect();
         for name in names {
             let m = self.summary(name);
-            s += &format!(
-                "{:<11} {:>9} {:>9} {:>9} {:>9} {:>7}\n",
-                name, m.p50, m.p95, m.p99, m.max, m.count
-            );
+            s += &format!("{:<11} {:>9} {:>9} {:>9} {:>9} {:>7}\n", name, m.p50, m.p95, m.p99, m.max, m.count);
         }
-        let errors: Vec<String> = self
-            .errors
-            .iter()
-            .filter(|(_, n)| **n > 0)
-            .map(|(k, n)| format!("{k}={n}"))
-            .collect();
+        let errors: Vec<String> =
+            self.errors.iter().filter(|(_, n)| **n > 0).map(|(k, n)| format!("{k}={n}")).collect();
         let (_, _, late, over, done) = self.refresh_view();
         s += &format!(
             "chunks {}  refreshes {done}  late {late}  overruns {over}  errors [{}]\n",
@@ -273,12 +239,7 @@ mod tests {
             kept_tokens: 0,
         };
         let j = m.to_json(&info);
-        let keys: Vec<&str> = j
-            .as_object()
-            .expect("object")
-            .keys()
-            .map(|k| k.as_str())
-            .collect();
+        let keys: Vec<&str> = j.as_object().expect("object").keys().map(|k| k.as_str()).collect();
         for k in [
             "policy",
             "device",
@@ -303,12 +264,7 @@ mod tests {
         assert_eq!(keys.len(), 17);
         assert_eq!(j["serve_us"]["count"], 1);
         assert_eq!(j["errors"]["bad_magic"], 1);
-        assert_eq!(
-            j["stages_us"]["llm"]["p50"]
-                .as_u64()
-                .map(|v| (499..=501).contains(&v)),
-            Some(true)
-        );
+        assert_eq!(j["stages_us"]["llm"]["p50"].as_u64().map(|v| (499..=501).contains(&v)), Some(true));
         assert_eq!(j["round_trip_us"]["count"], 1);
     }
 }

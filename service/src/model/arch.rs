@@ -10,8 +10,8 @@ use super::config::{BackboneKind, BackboneSpec};
 #[derive(Debug, Clone, PartialEq)]
 pub struct VitArch {
     pub spec: BackboneSpec,
-    pub depth: usize, // blocks in the checkpoint (24 / 27); the tap is after block depth-2
-    pub has_attn_pool: bool, // SigLIP MAP head present (unused)
+    pub depth: usize,         // blocks in the checkpoint (24 / 27); the tap is after block depth-2
+    pub has_attn_pool: bool,  // SigLIP MAP head present (unused)
     pub has_final_norm: bool, // `norm.*` present (unused)
 }
 
@@ -127,13 +127,7 @@ struct Builder {
 
 impl Builder {
     fn t(&mut self, name: String, shape: &[usize]) {
-        self.out.push(TensorSpec {
-            name,
-            shape: shape.to_vec(),
-            part: self.part,
-            file: self.file,
-            used: self.used,
-        });
+        self.out.push(TensorSpec { name, shape: shape.to_vec(), part: self.part, file: self.file, used: self.used });
     }
     fn linear(&mut self, name: &str, out: usize, inp: usize, bias: bool) {
         self.t(format!("{name}.weight"), &[out, inp]);
@@ -157,10 +151,7 @@ fn vit_tensors(b: &mut Builder, v: &VitArch) {
         }
     }
     b.t(format!("{p}.pos_embed"), &[1, v.patches(), d]);
-    b.t(
-        format!("{p}.patch_embed.proj.weight"),
-        &[d, 3, s.patch_size, s.patch_size],
-    );
+    b.t(format!("{p}.patch_embed.proj.weight"), &[d, 3, s.patch_size, s.patch_size]);
     b.t(format!("{p}.patch_embed.proj.bias"), &[d]);
     for i in 0..v.depth {
         b.used = i + 1 < v.depth;
@@ -196,12 +187,7 @@ fn vit_tensors(b: &mut Builder, v: &VitArch) {
 
 /// Every tensor of the checkpoint, in a stable order (VLA safetensors, then action head, then proprio).
 pub fn manifest(a: &Arch) -> Vec<TensorSpec> {
-    let mut b = Builder {
-        out: Vec::new(),
-        part: Part::Dino,
-        file: FileKind::Vla,
-        used: true,
-    };
+    let mut b = Builder { out: Vec::new(), part: Part::Dino, file: FileKind::Vla, used: true };
     vit_tensors(&mut b, &a.dino);
     b.part = Part::Siglip;
     vit_tensors(&mut b, &a.siglip);
@@ -215,29 +201,16 @@ pub fn manifest(a: &Arch) -> Vec<TensorSpec> {
     b.part = Part::Llm;
     let l = &a.llm;
     let kv = l.kv_heads * l.head_dim();
-    b.t(
-        "language_model.model.embed_tokens.weight".into(),
-        &[l.vocab, l.hidden],
-    );
+    b.t("language_model.model.embed_tokens.weight".into(), &[l.vocab, l.hidden]);
     for i in 0..l.layers {
         let p = format!("language_model.model.layers.{i}");
         b.linear(&format!("{p}.self_attn.q_proj"), l.hidden, l.hidden, false);
         b.linear(&format!("{p}.self_attn.k_proj"), kv, l.hidden, false);
         b.linear(&format!("{p}.self_attn.v_proj"), kv, l.hidden, false);
         b.linear(&format!("{p}.self_attn.o_proj"), l.hidden, l.hidden, false);
-        b.linear(
-            &format!("{p}.mlp.gate_proj"),
-            l.intermediate,
-            l.hidden,
-            false,
-        );
+        b.linear(&format!("{p}.mlp.gate_proj"), l.intermediate, l.hidden, false);
         b.linear(&format!("{p}.mlp.up_proj"), l.intermediate, l.hidden, false);
-        b.linear(
-            &format!("{p}.mlp.down_proj"),
-            l.hidden,
-            l.intermediate,
-            false,
-        );
+        b.linear(&format!("{p}.mlp.down_proj"), l.hidden, l.intermediate, false);
         b.t(format!("{p}.input_layernorm.weight"), &[l.hidden]);
         b.t(format!("{p}.post_attention_layernorm.weight"), &[l.hidden]);
     }
@@ -256,12 +229,7 @@ pub fn manifest(a: &Arch) -> Vec<TensorSpec> {
     b.linear("model.fc1", h.hidden, hin, true);
     for i in 0..h.blocks {
         b.layernorm(&format!("model.mlp_resnet_blocks.{i}.ffn.0"), h.hidden);
-        b.linear(
-            &format!("model.mlp_resnet_blocks.{i}.ffn.1"),
-            h.hidden,
-            h.hidden,
-            true,
-        );
+        b.linear(&format!("model.mlp_resnet_blocks.{i}.ffn.1"), h.hidden, h.hidden, true);
     }
     b.layernorm("model.layer_norm2", h.hidden);
     b.linear("model.fc2", h.action_dim, h.hidden, true);

@@ -71,21 +71,15 @@ fn count_blocks<'a>(keys: impl Iterator<Item = &'a str>, prefix: &str) -> usize 
 fn shape_of(pt: &TorchPt, key: &str) -> Result<Vec<usize>, LoadError> {
     pt.shape(key)
         .map(|s| s.to_vec())
-        .ok_or_else(|| LoadError::MissingTensor {
-            file: pt.path().to_path_buf(),
-            key: key.to_string(),
-        })
+        .ok_or_else(|| LoadError::MissingTensor { file: pt.path().to_path_buf(), key: key.to_string() })
 }
 
 fn dims2(file: &Path, key: &str, s: &[usize]) -> Result<(usize, usize), LoadError> {
     match s {
         [a, b] => Ok((*a, *b)),
-        _ => Err(LoadError::Shape {
-            file: file.to_path_buf(),
-            key: key.into(),
-            expected: vec![0, 0],
-            found: s.to_vec(),
-        }),
+        _ => {
+            Err(LoadError::Shape { file: file.to_path_buf(), key: key.into(), expected: vec![0, 0], found: s.to_vec() })
+        }
     }
 }
 
@@ -95,18 +89,12 @@ impl CheckpointDir {
         let cfg: OpenVlaConfig = read_json(&cfg_path, "config.json")?;
         let [dspec, sspec] = cfg.backbones(&cfg_path)?;
         let pp_path = dir.join("preprocessor_config.json");
-        let image_norm = read_json::<PreprocessorConfig>(&pp_path, "preprocessor_config.json")?
-            .image_norm(&pp_path)?;
+        let image_norm = read_json::<PreprocessorConfig>(&pp_path, "preprocessor_config.json")?.image_norm(&pp_path)?;
 
         let st = SafetensorsDir::open(dir)?;
         let keys = || st.entries().keys().map(String::as_str);
         let vit = |spec: super::config::BackboneSpec| {
-            let mut v = VitArch {
-                spec,
-                depth: 0,
-                has_attn_pool: false,
-                has_final_norm: false,
-            };
+            let mut v = VitArch { spec, depth: 0, has_attn_pool: false, has_final_norm: false };
             let p = v.prefix().to_string();
             v.depth = count_blocks(keys(), &format!("{p}.blocks"));
             v.has_attn_pool = st.entries().contains_key(&format!("{p}.attn_pool.latent"));
@@ -128,12 +116,7 @@ impl CheckpointDir {
         let fc1 = "projector.fc1.weight";
         let projector_mid = match st.entries().get(fc1) {
             Some(e) => dims2(&st.file_of(fc1), fc1, &e.shape)?.0,
-            None => {
-                return Err(LoadError::MissingTensor {
-                    file: st.file_of(fc1),
-                    key: fc1.into(),
-                })
-            }
+            None => return Err(LoadError::MissingTensor { file: st.file_of(fc1), key: fc1.into() }),
         };
         let t = &cfg.text_config;
         if t.hidden_act != "silu" || t.rope_scaling.is_some() {
@@ -180,16 +163,8 @@ impl CheckpointDir {
         let head = TorchPt::open(&find_pt(dir, "action_head")?)?;
         let proprio = TorchPt::open(&find_pt(dir, "proprio_projector")?)?;
         let (hp, pp) = (head.path().to_path_buf(), proprio.path().to_path_buf());
-        let (action_dim, head_hidden) = dims2(
-            &hp,
-            "model.fc2.weight",
-            &shape_of(&head, "model.fc2.weight")?,
-        )?;
-        let (_, head_in) = dims2(
-            &hp,
-            "model.fc1.weight",
-            &shape_of(&head, "model.fc1.weight")?,
-        )?;
+        let (action_dim, head_hidden) = dims2(&hp, "model.fc2.weight", &shape_of(&head, "model.fc2.weight")?)?;
+        let (_, head_in) = dims2(&hp, "model.fc1.weight", &shape_of(&head, "model.fc1.weight")?)?;
         if llm.hidden == 0 || head_in % llm.hidden != 0 || head_in / llm.hidden != action_dim {
             return Err(LoadError::Inconsistent {
                 message: format!(
@@ -206,49 +181,24 @@ impl CheckpointDir {
             siglip,
             projector_mid,
             llm,
-            head: HeadArch {
-                action_dim,
-                hidden: head_hidden,
-                blocks,
-                input_rows: action_dim,
-            },
+            head: HeadArch { action_dim, hidden: head_hidden, blocks, input_rows: action_dim },
             proprio_dim,
         };
 
         let stats_file = dir.join("dataset_statistics.json");
         let stats: StatsFile = read_json(&stats_file, "dataset_statistics.json")?;
-        let tokenizer = PromptTokenizer::from_file(
-            &dir.join("tokenizer.json"),
-            arch.llm.bos_id,
-            arch.llm.eos_id,
-        )?;
-        Ok(CheckpointDir {
-            dir: dir.to_path_buf(),
-            arch,
-            image_norm,
-            stats,
-            stats_file,
-            tokenizer,
-            st,
-            head,
-            proprio,
-        })
+        let tokenizer = PromptTokenizer::from_file(&dir.join("tokenizer.json"), arch.llm.bos_id, arch.llm.eos_id)?;
+        Ok(CheckpointDir { dir: dir.to_path_buf(), arch, image_norm, stats, stats_file, tokenizer, st, head, proprio })
     }
 
     /// Bytes of the tensors the forward will read (for progress).
     pub fn safetensors_bytes(&self) -> u64 {
-        self.st
-            .bytes_of(self.st.entries().keys().map(String::as_str))
+        self.st.bytes_of(self.st.entries().keys().map(String::as_str))
     }
 }
 
 impl WeightSource for CheckpointDir {
-    fn take(
-        &mut self,
-        file: FileKind,
-        name: &str,
-        shape: &[usize],
-    ) -> Result<Vec<bf16>, LoadError> {
+    fn take(&mut self, file: FileKind, name: &str, shape: &[usize]) -> Result<Vec<bf16>, LoadError> {
         match file {
             FileKind::Vla => self.st.take(name, shape),
             FileKind::ActionHead => self.head.take(name, shape),

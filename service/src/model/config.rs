@@ -32,19 +32,19 @@ pub struct OpenVlaConfig {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(default)]
 pub struct TextConfig {
-    pub vocab_size: usize,        // 32064 for OpenVLA (32000 + <PAD>, padded to 64)
-    pub hidden_size: usize,       // 4096
-    pub intermediate_size: usize, // 11008
-    pub num_hidden_layers: usize, // 32
-    pub num_attention_heads: usize, // 32
-    pub num_key_value_heads: Option<usize>, // None = num_attention_heads
-    pub hidden_act: String,       // "silu"
-    pub rms_norm_eps: f64,        // 1e-6 (LlamaConfig default, not Llama-2's 1e-5)
-    pub rope_theta: f64,          // 10000
-    pub max_position_embeddings: usize, // 2048
-    pub tie_word_embeddings: bool, // false
-    pub bos_token_id: u32,        // 1
-    pub eos_token_id: u32,        // 2
+    pub vocab_size: usize,                       // 32064 for OpenVLA (32000 + <PAD>, padded to 64)
+    pub hidden_size: usize,                      // 4096
+    pub intermediate_size: usize,                // 11008
+    pub num_hidden_layers: usize,                // 32
+    pub num_attention_heads: usize,              // 32
+    pub num_key_value_heads: Option<usize>,      // None = num_attention_heads
+    pub hidden_act: String,                      // "silu"
+    pub rms_norm_eps: f64,                       // 1e-6 (LlamaConfig default, not Llama-2's 1e-5)
+    pub rope_theta: f64,                         // 10000
+    pub max_position_embeddings: usize,          // 2048
+    pub tie_word_embeddings: bool,               // false
+    pub bos_token_id: u32,                       // 1
+    pub eos_token_id: u32,                       // 2
     pub rope_scaling: Option<serde_json::Value>, // None
 }
 
@@ -130,26 +130,17 @@ impl OpenVlaConfig {
     pub fn backbones(&self, file: &Path) -> Result<[BackboneSpec; 2], LoadError> {
         if let Some(list) = &self.cleangate_vision_backbones {
             let find = |k: BackboneKind| list.iter().find(|b| b.name == k).cloned();
-            return match (
-                find(BackboneKind::Dinov2),
-                find(BackboneKind::Siglip),
-                list.len(),
-            ) {
+            return match (find(BackboneKind::Dinov2), find(BackboneKind::Siglip), list.len()) {
                 (Some(d), Some(s), 2) => Ok([d, s]),
                 _ => Err(LoadError::Config {
                     file: file.to_path_buf(),
-                    message:
-                        "cleangate_vision_backbones must list exactly one `dinov2` and one `siglip`"
-                            .into(),
+                    message: "cleangate_vision_backbones must list exactly one `dinov2` and one `siglip`".into(),
                 }),
             };
         }
         match self.vision_backbone_id.as_str() {
             "dinosiglip-vit-so-224px" => Ok(published_backbones()),
-            id => Err(LoadError::UnknownBackbone {
-                file: file.to_path_buf(),
-                id: id.to_string(),
-            }),
+            id => Err(LoadError::UnknownBackbone { file: file.to_path_buf(), id: id.to_string() }),
         }
     }
 }
@@ -193,26 +184,17 @@ impl ImageNorm {
 impl PreprocessorConfig {
     /// `tvf_normalize_params` when present, else `means`/`stds`.
     pub fn image_norm(&self, file: &Path) -> Result<ImageNorm, LoadError> {
-        let bad = |m: &str| LoadError::Config {
-            file: file.to_path_buf(),
-            message: m.to_string(),
-        };
+        let bad = |m: &str| LoadError::Config { file: file.to_path_buf(), message: m.to_string() };
         if let Some(p) = &self.tvf_normalize_params {
             if p.len() != 2 {
-                return Err(bad(
-                    "tvf_normalize_params must have 2 entries (DINOv2, SigLIP)",
-                ));
+                return Err(bad("tvf_normalize_params must have 2 entries (DINOv2, SigLIP)"));
             }
-            return Ok(ImageNorm {
-                mean: [p[0].mean, p[1].mean],
-                std: [p[0].std, p[1].std],
-            });
+            return Ok(ImageNorm { mean: [p[0].mean, p[1].mean], std: [p[0].std, p[1].std] });
         }
         match (&self.means, &self.stds) {
-            (Some(m), Some(s)) if m.len() == 2 && s.len() == 2 => Ok(ImageNorm {
-                mean: [m[0], m[1]],
-                std: [s[0], s[1]],
-            }),
+            (Some(m), Some(s)) if m.len() == 2 && s.len() == 2 => {
+                Ok(ImageNorm { mean: [m[0], m[1]], std: [s[0], s[1]] })
+            }
             _ => Err(bad("needs tvf_normalize_params or two means and stds")),
         }
     }
@@ -240,25 +222,16 @@ pub type StatsFile = BTreeMap<String, DatasetStats>;
 
 /// Picks the un-normalisation key as the reference does: the given key, else `<key>_no_noops`; with no key,
 /// the only dataset (several → error naming them).
-pub fn choose_unnorm_key(
-    stats: &StatsFile,
-    key: Option<&str>,
-    file: &Path,
-) -> Result<String, LoadError> {
+pub fn choose_unnorm_key(stats: &StatsFile, key: Option<&str>, file: &Path) -> Result<String, LoadError> {
     let available = || stats.keys().cloned().collect::<Vec<_>>();
     match key {
         Some(k) if stats.contains_key(k) => Ok(k.to_string()),
         Some(k) if stats.contains_key(&format!("{k}_no_noops")) => Ok(format!("{k}_no_noops")),
-        Some(k) => Err(LoadError::UnknownStatsKey {
-            file: file.to_path_buf(),
-            key: k.to_string(),
-            available: available(),
-        }),
+        Some(k) => {
+            Err(LoadError::UnknownStatsKey { file: file.to_path_buf(), key: k.to_string(), available: available() })
+        }
         None if stats.len() == 1 => Ok(available().remove(0)),
-        None => Err(LoadError::AmbiguousStatsKey {
-            file: file.to_path_buf(),
-            available: available(),
-        }),
+        None => Err(LoadError::AmbiguousStatsKey { file: file.to_path_buf(), available: available() }),
     }
 }
 
@@ -277,19 +250,13 @@ pub fn chunk_len_for_key(key: &str) -> Option<usize> {
 }
 
 /// Reads and parses one JSON file into `T`.
-pub fn read_json<T: serde::de::DeserializeOwned>(
-    file: &Path,
-    what: &'static str,
-) -> Result<T, LoadError> {
+pub fn read_json<T: serde::de::DeserializeOwned>(file: &Path, what: &'static str) -> Result<T, LoadError> {
     let text = std::fs::read_to_string(file).map_err(|e| LoadError::Io {
         file: file.to_path_buf(),
         what,
         message: e.to_string(),
     })?;
-    serde_json::from_str(&text).map_err(|e| LoadError::Json {
-        file: file.to_path_buf(),
-        message: e.to_string(),
-    })
+    serde_json::from_str(&text).map_err(|e| LoadError::Json { file: file.to_path_buf(), message: e.to_string() })
 }
 
 /// `dir/name` as a `PathBuf`.

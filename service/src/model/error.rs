@@ -11,11 +11,7 @@ use cleangate_kernels::KernelError;
 pub enum LoadError {
     /// A required file is absent (or unreadable).
     #[error("{file}: cannot read {what}: {message}")]
-    Io {
-        file: PathBuf,
-        what: &'static str,
-        message: String,
-    },
+    Io { file: PathBuf, what: &'static str, message: String },
     /// A JSON file does not parse or lacks a field.
     #[error("{file}: invalid JSON: {message}")]
     Json { file: PathBuf, message: String },
@@ -27,30 +23,16 @@ pub enum LoadError {
     UnknownBackbone { file: PathBuf, id: String },
     /// The safetensors index names a shard that is not in the directory.
     #[error("{index}: shard {shard} (holding `{key}`) is missing")]
-    MissingShard {
-        index: PathBuf,
-        shard: PathBuf,
-        key: String,
-    },
+    MissingShard { index: PathBuf, shard: PathBuf, key: String },
     /// A tensor the forward needs is not in the checkpoint.
     #[error("{file}: tensor `{key}` is missing")]
     MissingTensor { file: PathBuf, key: String },
     /// A tensor has another shape than the config implies.
     #[error("{file}: tensor `{key}` has shape {found:?}, expected {expected:?}")]
-    Shape {
-        file: PathBuf,
-        key: String,
-        expected: Vec<usize>,
-        found: Vec<usize>,
-    },
+    Shape { file: PathBuf, key: String, expected: Vec<usize>, found: Vec<usize> },
     /// A tensor has an element type this loader does not read.
     #[error("{file}: tensor `{key}` has dtype {found}, expected {expected}")]
-    DType {
-        file: PathBuf,
-        key: String,
-        expected: &'static str,
-        found: String,
-    },
+    DType { file: PathBuf, key: String, expected: &'static str, found: String },
     /// A safetensors shard is corrupt or truncated.
     #[error("{file}: corrupt safetensors file: {message}")]
     Safetensors { file: PathBuf, message: String },
@@ -59,19 +41,10 @@ pub enum LoadError {
     TorchPt { file: PathBuf, message: String },
     /// The requested un-normalisation key is not in the dataset statistics.
     #[error("{file}: un-normalisation key `{key}` not found (available: {available:?})")]
-    UnknownStatsKey {
-        file: PathBuf,
-        key: String,
-        available: Vec<String>,
-    },
+    UnknownStatsKey { file: PathBuf, key: String, available: Vec<String> },
     /// Several datasets are in the statistics and none was chosen.
-    #[error(
-        "{file}: the statistics hold several datasets {available:?}; choose one with --unnorm-key"
-    )]
-    AmbiguousStatsKey {
-        file: PathBuf,
-        available: Vec<String>,
-    },
+    #[error("{file}: the statistics hold several datasets {available:?}; choose one with --unnorm-key")]
+    AmbiguousStatsKey { file: PathBuf, available: Vec<String> },
     /// The chunk length cannot be read off the un-normalisation key's platform.
     #[error("cannot tell the chunk length from un-normalisation key `{key}` (libero → 8, aloha → 25, bridge → 5); pass chunk_len")]
     ChunkLen { key: String },

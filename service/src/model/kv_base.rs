@@ -54,7 +54,10 @@ impl KvBase {
     pub fn apply(&mut self, rows: &[KvRows]) -> Result<(), KernelError> {
         for r in rows {
             let Some(l) = self.layers.get_mut(r.layer) else {
-                return Err(KernelError::Invalid { op: "kv_base.apply", what: format!("layer {} out of range", r.layer) });
+                return Err(KernelError::Invalid {
+                    op: "kv_base.apply",
+                    what: format!("layer {} out of range", r.layer),
+                });
             };
             scatter_rows(&mut l.k, &r.k, &r.s_idx)?;
             scatter_rows(&mut l.v, &r.v, &r.s_idx)?;

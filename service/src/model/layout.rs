@@ -29,30 +29,14 @@ pub struct TokenLayout {
 
 impl TokenLayout {
     /// `patches` per view, `views` views, `prompt_tokens` = N, `action_slots` = chunk · action_dim.
-    pub fn new(
-        views: usize,
-        patches: usize,
-        prompt_tokens: usize,
-        action_slots: usize,
-    ) -> TokenLayout {
-        let v: Vec<Range<usize>> = (0..views)
-            .map(|i| 1 + i * patches..1 + (i + 1) * patches)
-            .collect();
+    pub fn new(views: usize, patches: usize, prompt_tokens: usize, action_slots: usize) -> TokenLayout {
+        let v: Vec<Range<usize>> = (0..views).map(|i| 1 + i * patches..1 + (i + 1) * patches).collect();
         let proprio = 1 + views * patches;
         let prompt = proprio + 1..proprio + 1 + prompt_tokens;
         let action_slots_r = prompt.end..prompt.end + action_slots;
         let stop = action_slots_r.end;
         let head_rows = prompt.end - 1..prompt.end - 1 + action_slots;
-        TokenLayout {
-            len: stop + 1,
-            bos: 0,
-            views: v,
-            proprio,
-            prompt,
-            action_slots: action_slots_r,
-            stop,
-            head_rows,
-        }
+        TokenLayout { len: stop + 1, bos: 0, views: v, proprio, prompt, action_slots: action_slots_r, stop, head_rows }
     }
 
     /// The visual span V (all views' patches).
@@ -83,11 +67,7 @@ impl TokenLayout {
         }
         s.push_str(&format!("  {:<22} {}\n", "proprio", self.proprio));
         s.push_str(&format!("  {:<22} {}\n", "prompt (N)", r(&self.prompt)));
-        s.push_str(&format!(
-            "  {:<22} {}\n",
-            "action slots",
-            r(&self.action_slots)
-        ));
+        s.push_str(&format!("  {:<22} {}\n", "action slots", r(&self.action_slots)));
         s.push_str(&format!("  {:<22} {}\n", "</s>", self.stop));
         s.push_str(&format!("  {:<22} {}\n", "head rows", r(&self.head_rows)));
         s.push_str(&format!("  {:<22} {}\n", "L", self.len));

@@ -152,12 +152,7 @@ impl Llama {
             });
         }
         let norm = l.vector("language_model.model.norm.weight")?;
-        Ok(Llama {
-            arch: arch.clone(),
-            embed,
-            layers,
-            norm,
-        })
+        Ok(Llama { arch: arch.clone(), embed, layers, norm })
     }
 
     /// Token embeddings: ids (n) → (n, H).
@@ -177,10 +172,14 @@ impl Llama {
                 let b = base.ok_or_else(|| InferError::Plan { message: "reuse needs a KV base".into() })?;
                 let span = b.span.positions();
                 if let Some(p) = s.skipped.iter().find(|&&p| !span.contains(&(p as usize))) {
-                    return Err(InferError::Plan { message: format!("skipped position {p} is outside the KV base's span") });
+                    return Err(InferError::Plan {
+                        message: format!("skipped position {p} is outside the KV base's span"),
+                    });
                 }
                 if b.layers.len() != a.layers {
-                    return Err(InferError::Plan { message: format!("KV base has {} layers, the decoder {}", b.layers.len(), a.layers) });
+                    return Err(InferError::Plan {
+                        message: format!("KV base has {} layers, the decoder {}", b.layers.len(), a.layers),
+                    });
                 }
                 let n = s.skipped.len();
                 let s_idx: Vec<i32> = s.skipped.iter().map(|&p| p - b.span.first as i32).collect();
@@ -225,7 +224,12 @@ impl Llama {
                 k: &k,
                 v: &v,
                 kv_pos: &pos,
-                base: spliced.map(|(b, s_idx, s_pos)| AttnBase { k: &b.layers[l].k, v: &b.layers[l].v, rows: s_idx, pos: s_pos }),
+                base: spliced.map(|(b, s_idx, s_pos)| AttnBase {
+                    k: &b.layers[l].k,
+                    v: &b.layers[l].v,
+                    rows: s_idx,
+                    pos: s_pos,
+                }),
                 heads: a.heads,
                 kv_heads: a.kv_heads,
                 causal: false,

@@ -30,8 +30,8 @@ use std::time::Duration;
 
 pub use arch::{count_params, Arch, ParamCounts};
 pub use error::{InferError, LoadError};
-pub use layout::TokenLayout;
 pub use kv_base::{KvBase, KvRows, LayerKv};
+pub use layout::TokenLayout;
 pub use llama::{LlmOutput, LlmPlan, SkipPlan};
 pub use policy::{Embeddings, OftPolicy, PolicyInfo};
 pub use weights::{LoadPhase, LoadProgress, WeightDType};
@@ -77,12 +77,7 @@ pub struct LoadOptions {
 
 impl Default for LoadOptions {
     fn default() -> Self {
-        LoadOptions {
-            dtype: WeightDType::Bf16,
-            center_crop: None,
-            unnorm_key: None,
-            chunk_len: None,
-        }
+        LoadOptions { dtype: WeightDType::Bf16, center_crop: None, unnorm_key: None, chunk_len: None }
     }
 }
 
@@ -140,10 +135,7 @@ mod tests {
 
     #[test]
     fn source_parse() {
-        assert_eq!(
-            ModelSource::parse("synthetic:oft-tiny"),
-            ModelSource::Synthetic("oft-tiny".into())
-        );
+        assert_eq!(ModelSource::parse("synthetic:oft-tiny"), ModelSource::Synthetic("oft-tiny".into()));
         assert_eq!(ModelSource::parse("/a/b"), ModelSource::Dir("/a/b".into()));
     }
 }

@@ -34,10 +34,7 @@ impl Normalizer {
         };
         check("action.q01", action.q01.len(), action_dim)?;
         check("action.q99", action.q99.len(), action_dim)?;
-        let action_mask = action
-            .mask
-            .clone()
-            .unwrap_or_else(|| vec![true; action_dim]);
+        let action_mask = action.mask.clone().unwrap_or_else(|| vec![true; action_dim]);
         check("action.mask", action_mask.len(), action_dim)?;
         let p = proprio.ok_or_else(|| format!("`{key}` has no proprio statistics"))?;
         check("proprio.q01", p.q01.len(), proprio_dim)?;
@@ -61,11 +58,7 @@ impl Normalizer {
             .enumerate()
             .map(|(i, &v)| {
                 let (lo, hi) = (self.proprio_q01[i], self.proprio_q99[i]);
-                let n = if self.proprio_mask[i] {
-                    2.0 * (v - lo) / (hi - lo + 1e-8) - 1.0
-                } else {
-                    v
-                };
+                let n = if self.proprio_mask[i] { 2.0 * (v - lo) / (hi - lo + 1e-8) - 1.0 } else { v };
                 n.clamp(-1.0, 1.0)
             })
             .collect()

@@ -89,10 +89,7 @@ pub fn concat_rows(parts: &[&Tensor]) -> Result<Tensor, KernelError> {
 pub fn rows(x: &Tensor, a: usize, b: usize) -> Result<Tensor, KernelError> {
     let (t, c) = x.dims2(OP, "x")?;
     if a > b || b > t {
-        return Err(KernelError::Invalid {
-            op: OP,
-            what: format!("rows {a}..{b} of a {t}-row tensor"),
-        });
+        return Err(KernelError::Invalid { op: OP, what: format!("rows {a}..{b} of a {t}-row tensor") });
     }
     Tensor::from_f32(&[b - a, c], x.f32s(OP, "x")?[a * c..b * c].to_vec())
 }

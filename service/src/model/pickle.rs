@@ -49,10 +49,7 @@ struct Reader<'a> {
 impl<'a> Reader<'a> {
     fn take(&mut self, n: usize) -> Result<&'a [u8], String> {
         if self.p + n > self.b.len() {
-            return Err(format!(
-                "pickle truncated at byte {} (needs {n} more)",
-                self.p
-            ));
+            return Err(format!("pickle truncated at byte {} (needs {n} more)", self.p));
         }
         let s = &self.b[self.p..self.p + n];
         self.p += n;
@@ -88,8 +85,7 @@ impl<'a> Reader<'a> {
         Ok(s)
     }
     fn utf8(&mut self, n: usize) -> Result<String, String> {
-        String::from_utf8(self.take(n)?.to_vec())
-            .map_err(|e| format!("bad UTF-8 in pickle string: {e}"))
+        String::from_utf8(self.take(n)?.to_vec()).map_err(|e| format!("bad UTF-8 in pickle string: {e}"))
     }
 }
 
@@ -119,11 +115,7 @@ fn persistent_load(pid: Value) -> Result<Value, String> {
                 Value::Int(i) => i.to_string(),
                 k => return Err(format!("storage key {k:?}")),
             };
-            Ok(Value::Storage(StorageRef {
-                dtype: dtype.clone(),
-                key,
-                numel: as_usize(numel, "storage numel")?,
-            }))
+            Ok(Value::Storage(StorageRef { dtype: dtype.clone(), key, numel: as_usize(numel, "storage numel")? }))
         }
         _ => Err(format!("unsupported persistent id {t:?}")),
     }
@@ -138,11 +130,7 @@ fn reduce(func: Value, args: Value) -> Result<Value, String> {
         Value::Global(m, n) if m == "torch._utils" && n == "_rebuild_tensor_v2" => {
             let storage = match args_v.first() {
                 Some(Value::Storage(s)) => s.clone(),
-                other => {
-                    return Err(format!(
-                        "_rebuild_tensor_v2: first argument is {other:?}, not a storage"
-                    ))
-                }
+                other => return Err(format!("_rebuild_tensor_v2: first argument is {other:?}, not a storage")),
             };
             if args_v.len() < 4 {
                 return Err("_rebuild_tensor_v2: too few arguments".into());
@@ -154,15 +142,11 @@ fn reduce(func: Value, args: Value) -> Result<Value, String> {
                 stride: as_usizes(&args_v[3], "stride")?,
             }))
         }
-        Value::Global(m, n) if m == "torch._utils" && n == "_rebuild_parameter" => {
-            match args_v.into_iter().next() {
-                Some(t @ Value::Tensor(_)) => Ok(t),
-                other => Err(format!("_rebuild_parameter of {other:?}")),
-            }
-        }
-        Value::Global(m, n) if m == "collections" && n == "OrderedDict" => {
-            Ok(Value::Dict(Vec::new()))
-        }
+        Value::Global(m, n) if m == "torch._utils" && n == "_rebuild_parameter" => match args_v.into_iter().next() {
+            Some(t @ Value::Tensor(_)) => Ok(t),
+            other => Err(format!("_rebuild_parameter of {other:?}")),
+        },
+        Value::Global(m, n) if m == "collections" && n == "OrderedDict" => Ok(Value::Dict(Vec::new())),
         _ => Ok(Value::Object(Box::new(Value::Tuple(vec![func, args])))),
     }
 }
@@ -174,10 +158,7 @@ pub fn unpickle(bytes: &[u8]) -> Result<Value, String> {
     let mut memo: HashMap<usize, Value> = HashMap::new();
     let pop = |s: &mut Vec<Value>| s.pop().ok_or_else(|| "pickle stack underflow".to_string());
     let pop_mark = |s: &mut Vec<Value>| -> Result<Vec<Value>, String> {
-        let m = s
-            .iter()
-            .rposition(|v| *v == Value::Mark)
-            .ok_or("pickle: no MARK on the stack")?;
+        let m = s.iter().rposition(|v| *v == Value::Mark).ok_or("pickle: no MARK on the stack")?;
         let items = s.split_off(m + 1);
         s.pop();
         Ok(items)
@@ -203,9 +184,7 @@ pub fn unpickle(bytes: &[u8]) -> Result<Value, String> {
             b'M' => stack.push(Value::Int(r.u16()? as i64)),
             b'J' => {
                 let s = r.take(4)?;
-                stack.push(Value::Int(
-                    i32::from_le_bytes([s[0], s[1], s[2], s[3]]) as i64
-                ));
+                stack.push(Value::Int(i32::from_le_bytes([s[0], s[1], s[2], s[3]]) as i64));
             }
             0x8a => {
                 // LONG1: n-byte little-endian two's complement
@@ -368,13 +347,7 @@ pub fn unpickle(bytes: &[u8]) -> Result<Value, String> {
             }
             b'r' => {
                 let i = r.u32()?;
-                memo.insert(
-                    i,
-                    stack
-                        .last()
-                        .cloned()
-                        .ok_or("LONG_BINPUT on an empty stack")?,
-                );
+                memo.insert(i, stack.last().cloned().ok_or("LONG_BINPUT on an empty stack")?);
             }
             0x94 => {
                 let i = memo.len();
@@ -382,19 +355,11 @@ pub fn unpickle(bytes: &[u8]) -> Result<Value, String> {
             }
             b'h' => {
                 let i = r.u8()? as usize;
-                stack.push(
-                    memo.get(&i)
-                        .cloned()
-                        .ok_or_else(|| format!("BINGET of unknown memo {i}"))?,
-                );
+                stack.push(memo.get(&i).cloned().ok_or_else(|| format!("BINGET of unknown memo {i}"))?);
             }
             b'j' => {
                 let i = r.u32()?;
-                stack.push(
-                    memo.get(&i)
-                        .cloned()
-                        .ok_or_else(|| format!("LONG_BINGET of unknown memo {i}"))?,
-                );
+                stack.push(memo.get(&i).cloned().ok_or_else(|| format!("LONG_BINGET of unknown memo {i}"))?);
             }
             b'0' => {
                 pop(&mut stack)?;
@@ -406,12 +371,7 @@ pub fn unpickle(bytes: &[u8]) -> Result<Value, String> {
                 let v = stack.last().cloned().ok_or("DUP on an empty stack")?;
                 stack.push(v);
             }
-            other => {
-                return Err(format!(
-                    "unsupported pickle opcode 0x{other:02x} at byte {}",
-                    r.p - 1
-                ))
-            }
+            other => return Err(format!("unsupported pickle opcode 0x{other:02x} at byte {}", r.p - 1)),
         }
     }
 }

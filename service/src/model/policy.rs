@@ -12,8 +12,8 @@ use super::checkpoint::CheckpointDir;
 use super::config::{choose_unnorm_key, chunk_len_for_key, ImageNorm, StatsFile};
 use super::error::{InferError, LoadError};
 use super::head::ActionHead;
-use super::layout::TokenLayout;
 use super::kv_base::KvBase;
+use super::layout::TokenLayout;
 use super::llama::{Llama, LlmOutput, LlmPlan};
 use super::normalize::Normalizer;
 use super::ops::{concat_cols, concat_rows};
@@ -106,28 +106,14 @@ fn load_parts(
     Ok(parts)
 }
 
-fn normalizer(
-    stats: &StatsFile,
-    key: &str,
-    arch: &Arch,
-    file: &std::path::Path,
-) -> Result<Normalizer, LoadError> {
+fn normalizer(stats: &StatsFile, key: &str, arch: &Arch, file: &std::path::Path) -> Result<Normalizer, LoadError> {
     let s = stats.get(key).ok_or_else(|| LoadError::UnknownStatsKey {
         file: file.to_path_buf(),
         key: key.to_string(),
         available: stats.keys().cloned().collect(),
     })?;
-    Normalizer::new(
-        key,
-        &s.action,
-        s.proprio.as_ref(),
-        arch.head.action_dim,
-        arch.proprio_dim,
-    )
-    .map_err(|message| LoadError::Config {
-        file: file.to_path_buf(),
-        message,
-    })
+    Normalizer::new(key, &s.action, s.proprio.as_ref(), arch.head.action_dim, arch.proprio_dim)
+        .map_err(|message| LoadError::Config { file: file.to_path_buf(), message })
 }
 
 impl OftPolicy {
@@ -136,12 +122,7 @@ impl OftPolicy {
         opts: &LoadOptions,
         progress: &mut dyn FnMut(LoadProgress),
     ) -> Result<OftPolicy, LoadError> {
-        progress(LoadProgress {
-            phase: LoadPhase::Metadata,
-            done: 0,
-            total: 0,
-            tensor: String::new(),
-        });
+        progress(LoadProgress { phase: LoadPhase::Metadata, done: 0, total: 0, tensor: String::new() });
         let (name, arch, image_norm, stats, stats_file, tokenizer, parts) = match src {
             ModelSource::Dir(dir) => {
                 let mut ck = CheckpointDir::open(dir)?;
@@ -149,59 +130,25 @@ impl OftPolicy {
                 // Choose the key before reading gigabytes, so a bad key fails fast.
                 choose_unnorm_key(&ck.stats, opts.unnorm_key.as_deref(), &ck.stats_file)?;
                 let parts = load_parts(&mut ck, &arch, opts.dtype, progress)?;
-                (
-                    dir.display().to_string(),
-                    arch,
-                    ck.image_norm,
-                    ck.stats,
-                    ck.stats_file,
-                    ck.tokenizer,
-                    parts,
-                )
+                (dir.display().to_string(), arch, ck.image_norm, ck.stats, ck.stats_file, ck.tokenizer, parts)
             }
             ModelSource::Synthetic(p) => {
                 let pr = preset(p)?;
-                let tok = PromptTokenizer::from_json(
-                    &synthetic_tokenizer_json(),
-                    pr.arch.llm.bos_id,
-                    pr.arch.llm.eos_id,
-                )?;
-                choose_unnorm_key(
-                    &pr.stats,
-                    opts.unnorm_key.as_deref(),
-                    "<synthetic>".as_ref(),
-                )?;
-                let parts = load_parts(
-                    &mut SyntheticSource { seed: pr.seed },
-                    &pr.arch,
-                    opts.dtype,
-                    progress,
-                )?;
-                (
-                    format!("synthetic:{}", pr.name),
-                    pr.arch,
-                    pr.image_norm,
-                    pr.stats,
-                    "<synthetic>".into(),
-                    tok,
-                    parts,
-                )
+                let tok =
+                    PromptTokenizer::from_json(&synthetic_tokenizer_json(), pr.arch.llm.bos_id, pr.arch.llm.eos_id)?;
+                choose_unnorm_key(&pr.stats, opts.unnorm_key.as_deref(), "<synthetic>".as_ref())?;
+                let parts = load_parts(&mut SyntheticSource { seed: pr.seed }, &pr.arch, opts.dtype, progress)?;
+                (format!("synthetic:{}", pr.name), pr.arch, pr.image_norm, pr.stats, "<synthetic>".into(), tok, parts)
             }
         };
         let key = choose_unnorm_key(&stats, opts.unnorm_key.as_deref(), &stats_file)?;
         let chunk_len = match opts.chunk_len {
             Some(c) => c,
-            None => {
-                chunk_len_for_key(&key).ok_or_else(|| LoadError::ChunkLen { key: key.clone() })?
-            }
+            None => chunk_len_for_key(&key).ok_or_else(|| LoadError::ChunkLen { key: key.clone() })?,
         };
         let normalizer = normalizer(&stats, &key, &arch, &stats_file)?;
-        if arch.dino.patches() != arch.siglip.patches()
-            || arch.dino.spec.img_size != arch.siglip.spec.img_size
-        {
-            return Err(LoadError::Inconsistent {
-                message: "the two backbones see different patch grids".into(),
-            });
+        if arch.dino.patches() != arch.siglip.patches() || arch.dino.spec.img_size != arch.siglip.spec.img_size {
+            return Err(LoadError::Inconsistent { message: "the two backbones see different patch grids".into() });
         }
         let info = PolicyInfo {
             name,
@@ -246,37 +193,22 @@ impl OftPolicy {
     /// The token layout for an instruction (no forward).
     pub fn layout_for(&self, instruction: &str) -> Result<(Vec<i32>, TokenLayout), InferError> {
         let ids = self.tokenizer.encode(instruction)?;
-        let layout = TokenLayout::new(
-            self.info.num_views,
-            self.info.patches_per_view,
-            ids.len() - 1,
-            self.info.action_slots(),
-        );
+        let layout =
+            TokenLayout::new(self.info.num_views, self.info.patches_per_view, ids.len() - 1, self.info.action_slots());
         Ok((ids, layout))
     }
 
     fn check_input(&self, input: &PolicyInput<'_>) -> Result<(), InferError> {
         if input.views.len() != self.info.num_views {
-            return Err(InferError::ViewCount {
-                expected: self.info.num_views,
-                found: input.views.len(),
-            });
+            return Err(InferError::ViewCount { expected: self.info.num_views, found: input.views.len() });
         }
         for (i, v) in input.views.iter().enumerate() {
             check_view(i, v)?;
         }
         if input.proprio.len() != self.info.proprio_dim {
-            return Err(InferError::ProprioLen {
-                expected: self.info.proprio_dim,
-                found: input.proprio.len(),
-            });
+            return Err(InferError::ProprioLen { expected: self.info.proprio_dim, found: input.proprio.len() });
         }
-        if let Some((index, &value)) = input
-            .proprio
-            .iter()
-            .enumerate()
-            .find(|(_, v)| !v.is_finite())
-        {
+        if let Some((index, &value)) = input.proprio.iter().enumerate().find(|(_, v)| !v.is_finite()) {
             return Err(InferError::ProprioNonFinite { index, value });
         }
         Ok(())
@@ -288,8 +220,7 @@ impl OftPolicy {
         let (input_ids, layout) = self.layout_for(input.instruction)?;
         let size = self.info.image_size;
         let mut views = Vec::with_capacity(input.views.len());
-        let (mut dino_features, mut siglip_features, mut fused) =
-            (Vec::new(), Vec::new(), Vec::new());
+        let (mut dino_features, mut siglip_features, mut fused) = (Vec::new(), Vec::new(), Vec::new());
         for (i, v) in input.views.iter().enumerate() {
             let pv = prepare_view(i, v, size, self.info.center_crop, &self.image_norm)?;
             let d = self.dino.forward(&pv.pixels_dino)?; // (256, Dd)
@@ -316,16 +247,7 @@ impl OftPolicy {
         let stop = self.llm.embed_ids(&[self.tokenizer.eos_id as i32])?;
         e.extend_from_slice(stop.f32s("embed", "stop")?);
         let e = Tensor::from_f32(&[layout.len, h], e)?;
-        Ok(Embeddings {
-            e,
-            layout,
-            input_ids,
-            views,
-            dino_features,
-            siglip_features,
-            projector_out,
-            proprio_token,
-        })
+        Ok(Embeddings { e, layout, input_ids, views, dino_features, siglip_features, projector_out, proprio_token })
     }
 
     /// Stage 2: the decoder over the rows of `plan` (dense = `LlmPlan::dense(L)`).
@@ -359,11 +281,7 @@ impl OftPolicy {
             normalized_actions,
             prompt_tokens: emb.layout.prompt_tokens(),
             input_ids: emb.input_ids,
-            timings: StageTimings {
-                vision: t1 - t0,
-                llm: t2 - t1,
-                head: t3 - t2,
-            },
+            timings: StageTimings { vision: t1 - t0, llm: t2 - t1, head: t3 - t2 },
         })
     }
 }

@@ -22,10 +22,7 @@ pub struct PreparedView {
 /// Checks one view's header against its bytes.
 pub fn check_view(index: usize, v: &ViewRef<'_>) -> Result<(), InferError> {
     if v.height == 0 || v.width == 0 {
-        return Err(InferError::View {
-            index,
-            message: format!("empty view {}x{}", v.height, v.width),
-        });
+        return Err(InferError::View { index, message: format!("empty view {}x{}", v.height, v.width) });
     }
     let want = v.height.checked_mul(v.width).and_then(|n| n.checked_mul(3));
     if want != Some(v.data.len()) {
@@ -52,26 +49,11 @@ pub fn prepare_view(
     norm: &ImageNorm,
 ) -> Result<PreparedView, InferError> {
     check_view(index, v)?;
-    let view_err = |e: cleangate_kernels::KernelError| InferError::View {
-        index,
-        message: e.to_string(),
-    };
+    let view_err = |e: cleangate_kernels::KernelError| InferError::View { index, message: e.to_string() };
     let img = Tensor::from_u8(&[v.height, v.width, 3], v.data.to_vec())?;
-    let img = if v.height == size && v.width == size {
-        img
-    } else {
-        resize_u8(&img, size, size).map_err(view_err)?
-    };
-    let img = if center_crop {
-        center_crop_tf(&img, CENTER_CROP_AREA).map_err(view_err)?
-    } else {
-        img
-    };
+    let img = if v.height == size && v.width == size { img } else { resize_u8(&img, size, size).map_err(view_err)? };
+    let img = if center_crop { center_crop_tf(&img, CENTER_CROP_AREA).map_err(view_err)? } else { img };
     let pixels_dino = normalize_u8(&img, norm.mean[0], norm.std[0])?;
     let pixels_siglip = normalize_u8(&img, norm.mean[1], norm.std[1])?;
-    Ok(PreparedView {
-        image: img,
-        pixels_dino,
-        pixels_siglip,
-    })
+    Ok(PreparedView { image: img, pixels_dino, pixels_siglip })
 }

@@ -42,10 +42,7 @@ pub struct ProprioProjector {
 
 impl ProprioProjector {
     pub fn load(l: &mut Loader<'_>) -> Result<ProprioProjector, LoadError> {
-        Ok(ProprioProjector {
-            fc1: l.linear("fc1", true)?,
-            fc2: l.linear("fc2", true)?,
-        })
+        Ok(ProprioProjector { fc1: l.linear("fc1", true)?, fc2: l.linear("fc2", true)? })
     }
 
     /// normalised proprio (1, P) → token (1, H)

@@ -62,11 +62,7 @@ impl SafetensorsDir {
                     None => {
                         let p = dir.join(shard);
                         if !p.is_file() {
-                            return Err(LoadError::MissingShard {
-                                index: index_path,
-                                shard: p,
-                                key: key.clone(),
-                            });
+                            return Err(LoadError::MissingShard { index: index_path, shard: p, key: key.clone() });
                         }
                         shard_names.push(shard.clone());
                         shard_names.len() - 1
@@ -82,18 +78,12 @@ impl SafetensorsDir {
         for (i, name) in shard_names.iter().enumerate() {
             let path = dir.join(name);
             let map = map_file(&path)?;
-            let st = SafeTensors::deserialize(&map).map_err(|e| LoadError::Safetensors {
-                file: path.clone(),
-                message: e.to_string(),
-            })?;
+            let st = SafeTensors::deserialize(&map)
+                .map_err(|e| LoadError::Safetensors { file: path.clone(), message: e.to_string() })?;
             for (key, view) in st.iter() {
                 entries.insert(
                     key.to_string(),
-                    TensorEntry {
-                        shard: i,
-                        dtype: view.dtype(),
-                        shape: view.shape().to_vec(),
-                    },
+                    TensorEntry { shard: i, dtype: view.dtype(), shape: view.shape().to_vec() },
                 );
             }
             shards.push((path, map));
@@ -102,12 +92,7 @@ impl SafetensorsDir {
         for (key, i) in key_shard {
             match entries.get(&key) {
                 Some(e) if e.shard == i => {}
-                _ => {
-                    return Err(LoadError::MissingTensor {
-                        file: shards[i].0.clone(),
-                        key,
-                    })
-                }
+                _ => return Err(LoadError::MissingTensor { file: shards[i].0.clone(), key }),
             }
         }
         Ok(SafetensorsDir { shards, entries })
@@ -130,10 +115,7 @@ impl SafetensorsDir {
         let e = self
             .entries
             .get(key)
-            .ok_or_else(|| LoadError::MissingTensor {
-                file: self.file_of(key),
-                key: key.to_string(),
-            })?;
+            .ok_or_else(|| LoadError::MissingTensor { file: self.file_of(key), key: key.to_string() })?;
         let (path, map) = &self.shards[e.shard];
         if e.shape != shape {
             return Err(LoadError::Shape {
@@ -143,20 +125,16 @@ impl SafetensorsDir {
                 found: e.shape.clone(),
             });
         }
-        let st = SafeTensors::deserialize(map).map_err(|err| LoadError::Safetensors {
-            file: path.clone(),
-            message: err.to_string(),
-        })?;
-        let view = st.tensor(key).map_err(|err| LoadError::Safetensors {
-            file: path.clone(),
-            message: format!("{key}: {err}"),
-        })?;
+        let st = SafeTensors::deserialize(map)
+            .map_err(|err| LoadError::Safetensors { file: path.clone(), message: err.to_string() })?;
+        let view = st
+            .tensor(key)
+            .map_err(|err| LoadError::Safetensors { file: path.clone(), message: format!("{key}: {err}") })?;
         let bytes = view.data();
         match view.dtype() {
-            Dtype::BF16 => Ok(bytes
-                .chunks_exact(2)
-                .map(|b| bf16::from_bits(u16::from_le_bytes([b[0], b[1]])))
-                .collect()),
+            Dtype::BF16 => {
+                Ok(bytes.chunks_exact(2).map(|b| bf16::from_bits(u16::from_le_bytes([b[0], b[1]]))).collect())
+            }
             Dtype::F32 => Ok(bytes
                 .chunks_exact(4)
                 .map(|b| bf16::from_f32(f32::from_le_bytes([b[0], b[1], b[2], b[3]])))

@@ -11,9 +11,7 @@ use half::bf16;
 use rayon::prelude::*;
 
 use super::arch::{Arch, FileKind, HeadArch, LlmArch, VitArch};
-use super::config::{
-    published_backbones, BackboneKind, BackboneSpec, DatasetStats, ImageNorm, StatBlock, StatsFile,
-};
+use super::config::{published_backbones, BackboneKind, BackboneSpec, DatasetStats, ImageNorm, StatBlock, StatsFile};
 use super::error::LoadError;
 use super::weights::WeightSource;
 
@@ -28,12 +26,7 @@ pub struct Preset {
 
 fn vit(spec: BackboneSpec, depth: usize) -> VitArch {
     let siglip = spec.name == BackboneKind::Siglip;
-    VitArch {
-        spec,
-        depth,
-        has_attn_pool: siglip,
-        has_final_norm: true,
-    }
+    VitArch { spec, depth, has_attn_pool: siglip, has_final_norm: true }
 }
 
 fn stats(action_dim: usize, proprio_dim: usize) -> StatsFile {
@@ -45,13 +38,7 @@ fn stats(action_dim: usize, proprio_dim: usize) -> StatsFile {
     let mut action = q(action_dim, -0.9, 0.9);
     action.mask = Some((0..action_dim).map(|i| i + 1 < action_dim).collect()); // gripper passes through
     let mut m = StatsFile::new();
-    m.insert(
-        "libero_spatial_no_noops".into(),
-        DatasetStats {
-            action,
-            proprio: Some(q(proprio_dim, -1.0, 1.0)),
-        },
-    );
+    m.insert("libero_spatial_no_noops".into(), DatasetStats { action, proprio: Some(q(proprio_dim, -1.0, 1.0)) });
     m
 }
 
@@ -77,12 +64,7 @@ pub fn preset(name: &str) -> Result<Preset, LoadError> {
                     eos_id: 2,
                     has_lm_head: true,
                 },
-                head: HeadArch {
-                    action_dim: 7,
-                    hidden: 4096,
-                    blocks: 2,
-                    input_rows: 7,
-                },
+                head: HeadArch { action_dim: 7, hidden: 4096, blocks: 2, input_rows: 7 },
                 proprio_dim: 8,
             }
         }
@@ -124,12 +106,7 @@ pub fn preset(name: &str) -> Result<Preset, LoadError> {
                     eos_id: 2,
                     has_lm_head: true,
                 },
-                head: HeadArch {
-                    action_dim: 7,
-                    hidden: 64,
-                    blocks: 2,
-                    input_rows: 7,
-                },
+                head: HeadArch { action_dim: 7, hidden: 64, blocks: 2, input_rows: 7 },
                 proprio_dim: 8,
             }
         }
@@ -140,13 +117,7 @@ pub fn preset(name: &str) -> Result<Preset, LoadError> {
         _ => 0x0071_1e57,
     };
     let stats = stats(arch.head.action_dim, arch.proprio_dim);
-    Ok(Preset {
-        name: name.to_string(),
-        arch,
-        image_norm: ImageNorm::published(),
-        stats,
-        seed,
-    })
+    Ok(Preset { name: name.to_string(), arch, image_norm: ImageNorm::published(), stats, seed })
 }
 
 fn splitmix(mut z: u64) -> u64 {
@@ -157,9 +128,7 @@ fn splitmix(mut z: u64) -> u64 {
 }
 
 fn fnv1a(s: &str) -> u64 {
-    s.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-        (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
-    })
+    s.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3))
 }
 
 /// (centre, half-width) of the uniform distribution for a tensor.
@@ -191,26 +160,19 @@ pub struct SyntheticSource {
 const BLOCK: usize = 1 << 16;
 
 impl WeightSource for SyntheticSource {
-    fn take(
-        &mut self,
-        _file: FileKind,
-        name: &str,
-        shape: &[usize],
-    ) -> Result<Vec<bf16>, LoadError> {
+    fn take(&mut self, _file: FileKind, name: &str, shape: &[usize]) -> Result<Vec<bf16>, LoadError> {
         let n: usize = shape.iter().product();
         let (c, w) = distribution(name, shape);
         let base = splitmix(self.seed ^ fnv1a(name));
         let mut out = vec![bf16::ZERO; n];
-        out.par_chunks_mut(BLOCK)
-            .enumerate()
-            .for_each(|(b, chunk)| {
-                let mut s = splitmix(base ^ (b as u64).wrapping_mul(0xA24B_AED4_963E_E407));
-                for v in chunk.iter_mut() {
-                    s = splitmix(s);
-                    let u = (s >> 40) as f32 / (1u64 << 24) as f32; // [0, 1)
-                    *v = bf16::from_f32(c + w * (2.0 * u - 1.0));
-                }
-            });
+        out.par_chunks_mut(BLOCK).enumerate().for_each(|(b, chunk)| {
+            let mut s = splitmix(base ^ (b as u64).wrapping_mul(0xA24B_AED4_963E_E407));
+            for v in chunk.iter_mut() {
+                s = splitmix(s);
+                let u = (s >> 40) as f32 / (1u64 << 24) as f32; // [0, 1)
+                *v = bf16::from_f32(c + w * (2.0 * u - 1.0));
+            }
+        });
         Ok(out)
     }
 }
@@ -220,62 +182,31 @@ mod tests {
     use crate::model::{LoadOptions, ModelSource, OftPolicy, PolicyInput, ViewRef, WeightDType};
 
     fn tiny(dtype: WeightDType) -> OftPolicy {
-        let opts = LoadOptions {
-            dtype,
-            ..LoadOptions::default()
-        };
-        OftPolicy::load(
-            &ModelSource::Synthetic("oft-tiny".into()),
-            &opts,
-            &mut |_| {},
-        )
-        .expect("oft-tiny")
+        let opts = LoadOptions { dtype, ..LoadOptions::default() };
+        OftPolicy::load(&ModelSource::Synthetic("oft-tiny".into()), &opts, &mut |_| {}).expect("oft-tiny")
     }
 
     #[test]
     fn oft_tiny_runs_with_the_real_layout_and_is_deterministic() {
         let p = tiny(WeightDType::Bf16);
         let info = p.info();
-        assert_eq!(
-            (
-                info.chunk_len,
-                info.action_dim,
-                info.proprio_dim,
-                info.patches_per_view
-            ),
-            (8, 7, 8, 256)
-        );
+        assert_eq!((info.chunk_len, info.action_dim, info.proprio_dim, info.patches_per_view), (8, 7, 8, 256));
         let img: Vec<u8> = (0..224 * 224 * 3).map(|i| (i * 7 % 251) as u8).collect();
-        let v = ViewRef {
-            height: 224,
-            width: 224,
-            data: &img,
-        };
+        let v = ViewRef { height: 224, width: 224, data: &img };
         let proprio = [0.1f32; 8];
-        let input = PolicyInput {
-            views: &[v, v],
-            proprio: &proprio,
-            instruction: "pick up the black bowl",
-        };
+        let input = PolicyInput { views: &[v, v], proprio: &proprio, instruction: "pick up the black bowl" };
         let a = p.infer(&input).expect("infer");
         assert_eq!(a.actions.len(), 56);
         assert!(a.actions.iter().all(|x| x.is_finite()));
         let (_, layout) = p.layout_for(input.instruction).expect("layout");
         assert_eq!(layout.len, 571 + a.prompt_tokens);
         let b = tiny(WeightDType::F32).infer(&input).expect("infer f32");
-        assert_eq!(
-            a.normalized_actions, b.normalized_actions,
-            "same seed, same bf16 values, same numbers"
-        );
+        assert_eq!(a.normalized_actions, b.normalized_actions, "same seed, same bf16 values, same numbers");
     }
 
     #[test]
     fn unknown_preset_is_an_error() {
-        let r = OftPolicy::load(
-            &ModelSource::Synthetic("oft-13b".into()),
-            &LoadOptions::default(),
-            &mut |_| {},
-        );
+        let r = OftPolicy::load(&ModelSource::Synthetic("oft-13b".into()), &LoadOptions::default(), &mut |_| {});
         assert!(matches!(r, Err(crate::model::LoadError::UnknownPreset(_))));
     }
 }

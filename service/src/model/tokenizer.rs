@@ -23,51 +23,31 @@ pub struct PromptTokenizer {
 pub const MAX_INSTRUCTION_CHARS: usize = 1024;
 
 pub fn prompt_text(instruction: &str) -> String {
-    format!(
-        "In: What action should the robot take to {}?\nOut:",
-        instruction.to_lowercase()
-    )
+    format!("In: What action should the robot take to {}?\nOut:", instruction.to_lowercase())
 }
 
 impl PromptTokenizer {
     pub fn from_file(path: &Path, bos_id: u32, eos_id: u32) -> Result<PromptTokenizer, LoadError> {
-        let tok = Tokenizer::from_file(path).map_err(|e| LoadError::Tokenizer {
-            file: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
+        let tok = Tokenizer::from_file(path)
+            .map_err(|e| LoadError::Tokenizer { file: path.to_path_buf(), message: e.to_string() })?;
         PromptTokenizer::new(tok, bos_id, eos_id, path)
     }
 
     /// From a tokenizer.json text (synthetic presets).
     pub fn from_json(json: &str, bos_id: u32, eos_id: u32) -> Result<PromptTokenizer, LoadError> {
-        let tok = Tokenizer::from_str(json).map_err(|e| LoadError::Tokenizer {
-            file: "<synthetic>".into(),
-            message: e.to_string(),
-        })?;
+        let tok = Tokenizer::from_str(json)
+            .map_err(|e| LoadError::Tokenizer { file: "<synthetic>".into(), message: e.to_string() })?;
         PromptTokenizer::new(tok, bos_id, eos_id, Path::new("<synthetic>"))
     }
 
-    fn new(
-        tok: Tokenizer,
-        bos_id: u32,
-        eos_id: u32,
-        path: &Path,
-    ) -> Result<PromptTokenizer, LoadError> {
-        let space_id = tok
-            .token_to_id("\u{2581}")
-            .ok_or_else(|| LoadError::Tokenizer {
-                file: path.to_path_buf(),
-                message: "the vocabulary has no \"\u{2581}\" token (needed for the 29871 rule)"
-                    .into(),
-            })?;
+    fn new(tok: Tokenizer, bos_id: u32, eos_id: u32, path: &Path) -> Result<PromptTokenizer, LoadError> {
+        let space_id = tok.token_to_id("\u{2581}").ok_or_else(|| LoadError::Tokenizer {
+            file: path.to_path_buf(),
+            message: "the vocabulary has no \"\u{2581}\" token (needed for the 29871 rule)".into(),
+        })?;
         let bos_id = tok.token_to_id("<s>").unwrap_or(bos_id);
         let eos_id = tok.token_to_id("</s>").unwrap_or(eos_id);
-        Ok(PromptTokenizer {
-            tok,
-            bos_id,
-            eos_id,
-            space_id,
-        })
+        Ok(PromptTokenizer { tok, bos_id, eos_id, space_id })
     }
 
     pub fn vocab_size(&self) -> usize {
@@ -77,16 +57,12 @@ impl PromptTokenizer {
     /// Token ids of the prompt: BOS first, "▁" last. (1 + N) ids.
     pub fn encode(&self, instruction: &str) -> Result<Vec<i32>, InferError> {
         if instruction.chars().count() > MAX_INSTRUCTION_CHARS {
-            return Err(InferError::Instruction {
-                message: format!("longer than {MAX_INSTRUCTION_CHARS} characters"),
-            });
+            return Err(InferError::Instruction { message: format!("longer than {MAX_INSTRUCTION_CHARS} characters") });
         }
         let enc = self
             .tok
             .encode(prompt_text(instruction), true)
-            .map_err(|e| InferError::Instruction {
-                message: format!("tokenizer failed: {e}"),
-            })?;
+            .map_err(|e| InferError::Instruction { message: format!("tokenizer failed: {e}") })?;
         let mut ids: Vec<u32> = enc.get_ids().to_vec();
         if ids.first() != Some(&self.bos_id) {
             ids.insert(0, self.bos_id);
@@ -96,9 +72,7 @@ impl PromptTokenizer {
         }
         ids.into_iter()
             .map(|i| {
-                i32::try_from(i).map_err(|_| InferError::Instruction {
-                    message: format!("token id {i} overflows i32"),
-                })
+                i32::try_from(i).map_err(|_| InferError::Instruction { message: format!("token id {i} overflows i32") })
             })
             .collect()
     }
@@ -189,10 +163,7 @@ const SYNTHETIC_WORDS: &[&str] = &[
 /// `Prepend("▁")` + `Replace(" ", "▁")`, BOS template, `<unk>` for unknown characters.
 /// Ids: 0 `<unk>`, 1 `<s>`, 2 `</s>`, 3 "▁", then characters, then merged pieces.
 pub fn synthetic_tokenizer_json() -> String {
-    let mut tokens: Vec<String> = ["<unk>", "<s>", "</s>", "\u{2581}"]
-        .iter()
-        .map(|t| t.to_string())
-        .collect();
+    let mut tokens: Vec<String> = ["<unk>", "<s>", "</s>", "\u{2581}"].iter().map(|t| t.to_string()).collect();
     tokens.extend((0x21u8..0x7f).map(|b| char::from(b).to_string()));
     tokens.push("\n".into());
     let mut merges: Vec<String> = Vec::new();
@@ -209,11 +180,8 @@ pub fn synthetic_tokenizer_json() -> String {
             }
         }
     }
-    let vocab: serde_json::Map<String, serde_json::Value> = tokens
-        .iter()
-        .enumerate()
-        .map(|(i, t)| (t.clone(), serde_json::json!(i)))
-        .collect();
+    let vocab: serde_json::Map<String, serde_json::Value> =
+        tokens.iter().enumerate().map(|(i, t)| (t.clone(), serde_json::json!(i))).collect();
     serde_json::json!({
         "version": "1.0",
         "truncation": null,
@@ -249,7 +217,9 @@ mod tests {
     fn synthetic_tokenizer_gives_a_libero_like_n() {
         let t = PromptTokenizer::from_json(&synthetic_tokenizer_json(), 1, 2).expect("tokenizer");
         assert!(t.vocab_size() <= 1024, "{}", t.vocab_size());
-        let ids = t.encode("pick up the black bowl between the plate and the ramekin and place it on the plate").expect("ids");
+        let ids = t
+            .encode("pick up the black bowl between the plate and the ramekin and place it on the plate")
+            .expect("ids");
         assert_eq!(ids[0], 1);
         assert_eq!(*ids.last().expect("last") as u32, t.space_id);
         let n = ids.len() - 1;
@@ -260,9 +230,6 @@ mod tests {
 
     #[test]
     fn prompt_lowercases_the_instruction() {
-        assert_eq!(
-            prompt_text("Pick Up"),
-            "In: What action should the robot take to pick up?\nOut:"
-        );
+        assert_eq!(prompt_text("Pick Up"), "In: What action should the robot take to pick up?\nOut:");
     }
 }

@@ -38,29 +38,24 @@ fn dtype_name(storage: &str) -> String {
 impl TorchPt {
     /// Opens and unpickles `path`. A truncated or corrupt file is a `TorchPt` error naming it.
     pub fn open(path: &Path) -> Result<TorchPt, LoadError> {
-        let err = |m: String| LoadError::TorchPt {
-            file: path.to_path_buf(),
-            message: m,
-        };
+        let err = |m: String| LoadError::TorchPt { file: path.to_path_buf(), message: m };
         let f = File::open(path).map_err(|e| LoadError::Io {
             file: path.to_path_buf(),
             what: "PyTorch checkpoint",
             message: e.to_string(),
         })?;
-        let mut zip = zip::ZipArchive::new(f)
-            .map_err(|e| err(format!("not a readable zip ({e}); is the file truncated?")))?;
+        let mut zip =
+            zip::ZipArchive::new(f).map_err(|e| err(format!("not a readable zip ({e}); is the file truncated?")))?;
         let pkl_name = (0..zip.len())
             .filter_map(|i| zip.name_for_index(i).map(str::to_string))
             .find(|n| n.ends_with("/data.pkl") || n == "data.pkl")
-            .ok_or_else(|| err("no data.pkl in the archive (legacy non-zip torch.save files are not supported)".into()))?;
-        let archive = pkl_name
-            .trim_end_matches("data.pkl")
-            .trim_end_matches('/')
-            .to_string();
+            .ok_or_else(|| {
+                err("no data.pkl in the archive (legacy non-zip torch.save files are not supported)".into())
+            })?;
+        let archive = pkl_name.trim_end_matches("data.pkl").trim_end_matches('/').to_string();
         if let Ok(mut bo) = zip.by_name(&format!("{archive}/byteorder")) {
             let mut s = String::new();
-            bo.read_to_string(&mut s)
-                .map_err(|e| err(format!("byteorder: {e}")))?;
+            bo.read_to_string(&mut s).map_err(|e| err(format!("byteorder: {e}")))?;
             if s.trim() != "little" {
                 return Err(err(format!("byte order `{}` is not supported", s.trim())));
             }
@@ -73,12 +68,7 @@ impl TorchPt {
         let root = unpickle(&pkl).map_err(|m| err(format!("{pkl_name}: {m}")))?;
         let items = match root {
             Value::Dict(items) => items,
-            other => {
-                return Err(err(format!(
-                    "top-level object is not a state dict: {:.80}",
-                    format!("{other:?}")
-                )))
-            }
+            other => return Err(err(format!("top-level object is not a state dict: {:.80}", format!("{other:?}")))),
         };
         let mut tensors = HashMap::new();
         for (k, v) in items {
@@ -88,12 +78,7 @@ impl TorchPt {
             let name = k.strip_prefix("module.").unwrap_or(&k).to_string();
             tensors.insert(name, t);
         }
-        Ok(TorchPt {
-            path: path.to_path_buf(),
-            archive,
-            tensors,
-            zip,
-        })
+        Ok(TorchPt { path: path.to_path_buf(), archive, tensors, zip })
     }
 
     pub fn path(&self) -> &Path {
@@ -102,9 +87,7 @@ impl TorchPt {
 
     /// Tensor names (prefix stripped) and shapes.
     pub fn shapes(&self) -> impl Iterator<Item = (&str, &[usize])> {
-        self.tensors
-            .iter()
-            .map(|(k, t)| (k.as_str(), t.size.as_slice()))
+        self.tensors.iter().map(|(k, t)| (k.as_str(), t.size.as_slice()))
     }
 
     pub fn shape(&self, key: &str) -> Option<&[usize]> {
@@ -113,9 +96,9 @@ impl TorchPt {
 
     /// Bytes of the named tensors' data.
     pub fn bytes_of(&self, key: &str) -> u64 {
-        self.tensors.get(key).map_or(0, |t| {
-            (t.size.iter().product::<usize>() * elem_size(&t.storage.dtype).unwrap_or(0)) as u64
-        })
+        self.tensors
+            .get(key)
+            .map_or(0, |t| (t.size.iter().product::<usize>() * elem_size(&t.storage.dtype).unwrap_or(0)) as u64)
     }
 
     /// Reads tensor `key` as bf16 (bf16 copied; f32/f16/f64 rounded to bf16, as the eval casts the module),
@@ -126,17 +109,9 @@ impl TorchPt {
             .tensors
             .get(key)
             .cloned()
-            .ok_or_else(|| LoadError::MissingTensor {
-                file: file.clone(),
-                key: key.to_string(),
-            })?;
+            .ok_or_else(|| LoadError::MissingTensor { file: file.clone(), key: key.to_string() })?;
         if t.size != shape {
-            return Err(LoadError::Shape {
-                file,
-                key: key.into(),
-                expected: shape.to_vec(),
-                found: t.size,
-            });
+            return Err(LoadError::Shape { file, key: key.into(), expected: shape.to_vec(), found: t.size });
         }
         let sd = t.storage.dtype.as_str();
         let esz = match (sd, elem_size(sd)) {
@@ -150,10 +125,7 @@ impl TorchPt {
                 })
             }
         };
-        let err = |m: String| LoadError::TorchPt {
-            file: file.clone(),
-            message: format!("tensor `{key}`: {m}"),
-        };
+        let err = |m: String| LoadError::TorchPt { file: file.clone(), message: format!("tensor `{key}`: {m}") };
         // Contiguity: stride must be the row-major stride (dims of size 1 may carry any stride).
         let mut want = 1usize;
         for (d, (&n, &s)) in t.size.iter().zip(&t.stride).enumerate().rev() {
@@ -181,25 +153,20 @@ impl TorchPt {
             .map_err(|e| err(format!("storage {entry}: {e} (truncated file?)")))?;
         let (a, b) = (t.offset * esz, (t.offset + numel) * esz);
         if raw.len() < b {
-            return Err(err(format!(
-                "storage {entry} has {} bytes, needs {b}",
-                raw.len()
-            )));
+            return Err(err(format!("storage {entry} has {} bytes, needs {b}", raw.len())));
         }
         let bytes = &raw[a..b];
         Ok(match sd {
-            "BFloat16Storage" => bytes
-                .chunks_exact(2)
-                .map(|c| bf16::from_bits(u16::from_le_bytes([c[0], c[1]])))
-                .collect(),
+            "BFloat16Storage" => {
+                bytes.chunks_exact(2).map(|c| bf16::from_bits(u16::from_le_bytes([c[0], c[1]]))).collect()
+            }
             "HalfStorage" => bytes
                 .chunks_exact(2)
                 .map(|c| bf16::from_f32(f16::from_bits(u16::from_le_bytes([c[0], c[1]])).to_f32()))
                 .collect(),
-            "FloatStorage" => bytes
-                .chunks_exact(4)
-                .map(|c| bf16::from_f32(f32::from_le_bytes([c[0], c[1], c[2], c[3]])))
-                .collect(),
+            "FloatStorage" => {
+                bytes.chunks_exact(4).map(|c| bf16::from_f32(f32::from_le_bytes([c[0], c[1], c[2], c[3]]))).collect()
+            }
             _ => bytes
                 .chunks_exact(8)
                 .map(|c| {

@@ -43,9 +43,7 @@ impl Vit {
         let prefix = if arch.spec.num_prefix_tokens > 0 {
             let cls = l.vector(&format!("{p}.cls_token"))?.reshape(&[1, d])?;
             if arch.spec.num_prefix_tokens > 1 {
-                let reg = l
-                    .vector(&format!("{p}.reg_token"))?
-                    .reshape(&[arch.spec.num_prefix_tokens - 1, d])?;
+                let reg = l.vector(&format!("{p}.reg_token"))?.reshape(&[arch.spec.num_prefix_tokens - 1, d])?;
                 Some(concat_rows(&[&cls, &reg])?)
             } else {
                 Some(cls)
@@ -53,9 +51,7 @@ impl Vit {
         } else {
             None
         };
-        let pos = l
-            .vector(&format!("{p}.pos_embed"))?
-            .reshape(&[arch.patches(), d])?;
+        let pos = l.vector(&format!("{p}.pos_embed"))?.reshape(&[arch.patches(), d])?;
         let patch_w = l.matrix(&format!("{p}.patch_embed.proj.weight"))?;
         let patch_b = l.vector(&format!("{p}.patch_embed.proj.bias"))?;
         let mut blocks = Vec::with_capacity(arch.used_blocks());
@@ -66,39 +62,19 @@ impl Vit {
                 norm1: l.layernorm(&format!("{q}.norm1"), VIT_LN_EPS)?,
                 qkv: l.linear(&format!("{q}.attn.qkv"), true)?,
                 proj: l.linear(&format!("{q}.attn.proj"), true)?,
-                ls1: if ls {
-                    Some(l.vector(&format!("{q}.ls1.scale_factor"))?)
-                } else {
-                    None
-                },
+                ls1: if ls { Some(l.vector(&format!("{q}.ls1.scale_factor"))?) } else { None },
                 norm2: l.layernorm(&format!("{q}.norm2"), VIT_LN_EPS)?,
                 fc1: l.linear(&format!("{q}.mlp.fc1"), true)?,
                 fc2: l.linear(&format!("{q}.mlp.fc2"), true)?,
-                ls2: if ls {
-                    Some(l.vector(&format!("{q}.ls2.scale_factor"))?)
-                } else {
-                    None
-                },
+                ls2: if ls { Some(l.vector(&format!("{q}.ls2.scale_factor"))?) } else { None },
             });
         }
-        Ok(Vit {
-            arch: arch.clone(),
-            patch_w,
-            patch_b,
-            pos,
-            prefix,
-            blocks,
-        })
+        Ok(Vit { arch: arch.clone(), patch_w, patch_b, pos, prefix, blocks })
     }
 
     /// pixels (3, 224, 224) f32 normalised → features (256, D) after block depth−2.
     pub fn forward(&self, pixels: &Tensor) -> Result<Tensor, KernelError> {
-        let mut x = patch_embed(
-            pixels,
-            &self.patch_w,
-            Some(&self.patch_b),
-            self.arch.spec.patch_size,
-        )?; // (256, D)
+        let mut x = patch_embed(pixels, &self.patch_w, Some(&self.patch_b), self.arch.spec.patch_size)?; // (256, D)
         add_inplace(&mut x, &self.pos)?;
         let np = self.prefix.as_ref().map_or(0, |p| p.dims()[0]);
         if let Some(p) = &self.prefix {

@@ -53,8 +53,7 @@ pub struct LoadProgress {
 
 /// Where tensors come from. `take` returns the bf16 values after checking the shape.
 pub trait WeightSource {
-    fn take(&mut self, file: FileKind, name: &str, shape: &[usize])
-        -> Result<Vec<bf16>, LoadError>;
+    fn take(&mut self, file: FileKind, name: &str, shape: &[usize]) -> Result<Vec<bf16>, LoadError>;
 }
 
 /// Hands out layer weights, reporting progress in bytes (2 per element).
@@ -74,29 +73,16 @@ impl<'a> Loader<'a> {
         manifest: Vec<TensorSpec>,
         progress: &'a mut dyn FnMut(LoadProgress),
     ) -> Loader<'a> {
-        let total = manifest
-            .iter()
-            .filter(|t| t.used)
-            .map(|t| 2 * t.numel() as u64)
-            .sum();
+        let total = manifest.iter().filter(|t| t.used).map(|t| 2 * t.numel() as u64).sum();
         let specs = manifest.into_iter().map(|t| (t.name.clone(), t)).collect();
-        Loader {
-            src,
-            dtype,
-            specs,
-            done: 0,
-            total,
-            progress,
-        }
+        Loader { src, dtype, specs, done: 0, total, progress }
     }
 
     fn raw(&mut self, name: &str) -> Result<(Vec<bf16>, Vec<usize>), LoadError> {
         let spec = self
             .specs
             .get(name)
-            .ok_or_else(|| LoadError::Inconsistent {
-                message: format!("tensor `{name}` is not in the manifest"),
-            })?;
+            .ok_or_else(|| LoadError::Inconsistent { message: format!("tensor `{name}` is not in the manifest") })?;
         let (file, shape) = (spec.file, spec.shape.clone());
         let v = self.src.take(file, name, &shape)?;
         self.done += 2 * v.len() as u64;
@@ -116,37 +102,24 @@ impl<'a> Loader<'a> {
         let cols = v.len().checked_div(rows).unwrap_or(0);
         Ok(match self.dtype {
             WeightDType::Bf16 => Tensor::from_bf16(&[rows, cols], v)?,
-            WeightDType::F32 => {
-                Tensor::from_f32(&[rows, cols], v.iter().map(|x| x.to_f32()).collect())?
-            }
+            WeightDType::F32 => Tensor::from_f32(&[rows, cols], v.iter().map(|x| x.to_f32()).collect())?,
         })
     }
 
     /// A vector (any shape flattened to 1-D), f32.
     pub fn vector(&mut self, name: &str) -> Result<Tensor, LoadError> {
         let (v, _) = self.raw(name)?;
-        Ok(Tensor::from_f32(
-            &[v.len()],
-            v.iter().map(|x| x.to_f32()).collect(),
-        )?)
+        Ok(Tensor::from_f32(&[v.len()], v.iter().map(|x| x.to_f32()).collect())?)
     }
 
     pub fn linear(&mut self, name: &str, bias: bool) -> Result<Linear, LoadError> {
         let w = self.matrix(&format!("{name}.weight"))?;
-        let b = if bias {
-            Some(self.vector(&format!("{name}.bias"))?)
-        } else {
-            None
-        };
+        let b = if bias { Some(self.vector(&format!("{name}.bias"))?) } else { None };
         Ok(Linear { w, b })
     }
 
     pub fn layernorm(&mut self, name: &str, eps: f32) -> Result<LayerNorm, LoadError> {
-        Ok(LayerNorm {
-            w: self.vector(&format!("{name}.weight"))?,
-            b: self.vector(&format!("{name}.bias"))?,
-            eps,
-        })
+        Ok(LayerNorm { w: self.vector(&format!("{name}.weight"))?, b: self.vector(&format!("{name}.bias"))?, eps })
     }
 
     pub fn finish(self) {

@@ -75,7 +75,10 @@ impl SkipConfig {
             ));
         }
         let l = self.signal_layers(n_layers);
-        if l.text >= n_layers || l.prefill >= n_layers || l.action.as_ref().is_some_and(|v| v.iter().any(|&x| x >= n_layers)) {
+        if l.text >= n_layers
+            || l.prefill >= n_layers
+            || l.action.as_ref().is_some_and(|v| v.iter().any(|&x| x >= n_layers))
+        {
             return Err(format!("a signal layer is outside the decoder's {n_layers} layers"));
         }
         Ok(())

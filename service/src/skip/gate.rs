@@ -96,8 +96,7 @@ pub fn select_kept(family: &GateFamily, inp: &GateInputs<'_>, k: usize) -> Resul
             let text = &inp.signals.text_attn;
             check("vla-cache", "text-attn", text, n)?;
             let reusable = vla_cache_reusable(p, text, inp.pixel, inp.patches_per_view, n)?;
-            let score: Vec<f32> =
-                text.iter().zip(&reusable).map(|(&t, &r)| if r { t } else { t + 2.0 }).collect();
+            let score: Vec<f32> = text.iter().zip(&reusable).map(|(&t, &r)| if r { t } else { t + 2.0 }).collect();
             Ok(as_usize(topk_cpu(&score, k)))
         }
         GateFamily::VlaPruner => {
@@ -173,7 +172,8 @@ mod tests {
         let p = VlaCacheParams { static_threshold: 0.996, static_top: 150, task_top: 1 };
         let s = sig(vec![0.0; 6], vec![0.1, 0.2, 0.9, 0.3, 0.0, 0.05], vec![0.0; 6]);
         let pix = [1.0, 0.999, 1.0, 0.997, 0.5, 0.2];
-        let inp = GateInputs { signals: &s, pixel: Some(&pix), prior_guide: None, embeddings: None, patches_per_view: 6 };
+        let inp =
+            GateInputs { signals: &s, pixel: Some(&pix), prior_guide: None, embeddings: None, patches_per_view: 6 };
         let fam = GateFamily::VlaCache(p);
         // reusable = {0,1,3}; non-reusable {2,4,5} rank first, by text-attn: 2 (0.9), 5 (0.05), 4 (0.0)
         assert_eq!(select_kept(&fam, &inp, 3).unwrap(), vec![2, 4, 5]);
@@ -189,7 +189,13 @@ mod tests {
         let prior = [0.0, 0.0, 0.1, 0.7, 0.9];
         // rows 0 and 1 identical, 3 identical to 0, 4 orthogonal: the most spread pair is one of {0,1,3} with 4.
         let emb = [1.0, 0.0, 1.0, 0.0, 0.5, 0.5, 1.0, 0.0, 0.0, 1.0];
-        let inp = GateInputs { signals: &s, pixel: None, prior_guide: Some(&prior), embeddings: Some((&emb, 2)), patches_per_view: 5 };
+        let inp = GateInputs {
+            signals: &s,
+            pixel: None,
+            prior_guide: Some(&prior),
+            embeddings: Some((&emb, 2)),
+            patches_per_view: 5,
+        };
         let kept = select_kept(&GateFamily::VlaPruner, &inp, 2).unwrap();
         assert_eq!(kept.len(), 2);
         assert!(kept.contains(&4), "{kept:?}");

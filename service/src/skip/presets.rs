@@ -35,8 +35,13 @@ pub fn preset(name: &str) -> Result<SkipConfig, String> {
         shallow_recompute: s,
         ..base.clone()
     };
-    let delete =
-        |gate, provenance, p| SkipConfig { mechanism: Mechanism::Delete, gate, provenance, prune_layer: p, ..base.clone() };
+    let delete = |gate, provenance, p| SkipConfig {
+        mechanism: Mechanism::Delete,
+        gate,
+        provenance,
+        prune_layer: p,
+        ..base.clone()
+    };
     let vc = GateFamily::VlaCache(VlaCacheParams::default());
     Ok(match name {
         "dense" => base.clone(),

@@ -82,7 +82,12 @@ fn needs_signals_from_serve(p: &Provenance) -> bool {
 
 /// The dense pass over `emb` that yields fresh products (the refresh of DESIGN §6 step 2): signals for every
 /// patch and, under reuse, the KV base of S.
-pub fn refresh_products(policy: &OftPolicy, cfg: &SkipConfig, emb: &Embeddings, version: u64) -> Result<Products, InferError> {
+pub fn refresh_products(
+    policy: &OftPolicy,
+    cfg: &SkipConfig,
+    emb: &Embeddings,
+    version: u64,
+) -> Result<Products, InferError> {
     let layers = policy.info().layers;
     let span = span_for(&emb.layout, cfg.views);
     let spec = signal_spec(&emb.layout, span, cfg.signal_layers(layers));
@@ -90,15 +95,23 @@ pub fn refresh_products(policy: &OftPolicy, cfg: &SkipConfig, emb: &Embeddings, 
     let out = policy.llm(emb, &dense_plan(&emb.layout, Some(spec), collect), None)?;
     let signals = out.signals.unwrap_or_else(|| GateSignals::zeros(span.len, true));
     let kv = match collect {
-        Some(span) => Some(KvBase::from_rows(span, out.kv, layers, version).ok_or_else(|| InferError::Plan {
-            message: "the refresh pass did not cover the whole span".into(),
-        })?),
+        Some(span) => Some(
+            KvBase::from_rows(span, out.kv, layers, version)
+                .ok_or_else(|| InferError::Plan { message: "the refresh pass did not cover the whole span".into() })?,
+        ),
         None => None,
     };
     Ok(Products { signals, kv, version })
 }
 
-fn pixel_signal(emb: &Embeddings, prev: Option<&Vec<Vec<u8>>>, span: SkipSpan, per_view: usize, size: usize, patch: usize) -> Option<Vec<f32>> {
+fn pixel_signal(
+    emb: &Embeddings,
+    prev: Option<&Vec<Vec<u8>>>,
+    span: SkipSpan,
+    per_view: usize,
+    size: usize,
+    patch: usize,
+) -> Option<Vec<f32>> {
     let prev = prev?;
     let views = span.len / per_view.max(1);
     let mut out = Vec::with_capacity(span.len);
@@ -111,7 +124,12 @@ fn pixel_signal(emb: &Embeddings, prev: Option<&Vec<Vec<u8>>>, span: SkipSpan, p
 
 /// Serves one chunk with `cfg` and updates `state`. `version` of the returned chunk says which products
 /// were read.
-pub fn serve_chunk(policy: &OftPolicy, cfg: &SkipConfig, state: &mut SkipSession, input: &PolicyInput<'_>) -> Result<ChunkOutput, InferError> {
+pub fn serve_chunk(
+    policy: &OftPolicy,
+    cfg: &SkipConfig,
+    state: &mut SkipSession,
+    input: &PolicyInput<'_>,
+) -> Result<ChunkOutput, InferError> {
     let info = policy.info();
     let t0 = Instant::now();
     let emb = policy.embed(input)?;
@@ -169,7 +187,15 @@ pub fn serve_chunk(policy: &OftPolicy, cfg: &SkipConfig, state: &mut SkipSession
             let want_signals = needs_signals_from_serve(&cfg.provenance);
             let spec = want_signals.then(|| signal_spec(&emb.layout, span, cfg.signal_layers(layers)));
             let accumulate = cfg.mechanism == Mechanism::Reuse && cfg.kv == KvProvenance::Accumulated;
-            let plan = sparse_plan(&emb.layout, span, &kept, cfg.mechanism, cfg.from_layer(), spec, accumulate.then_some(span));
+            let plan = sparse_plan(
+                &emb.layout,
+                span,
+                &kept,
+                cfg.mechanism,
+                cfg.from_layer(),
+                spec,
+                accumulate.then_some(span),
+            );
             if cfg.mechanism == Mechanism::Reuse {
                 kv_version = active.kv.as_ref().map(|b| b.version);
             }
