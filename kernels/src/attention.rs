@@ -180,7 +180,7 @@ pub fn attention(a: &AttnArgs<'_>) -> Result<AttnOut> {
                         continue;
                     }
                     let kr = &col_k[c][kh * d..(kh + 1) * d];
-                    let dot: f32 = qh.iter().zip(kr).map(|(x, y)| x * y).sum();
+                    let dot = crate::matmul::dot_f32(qh, kr);
                     s[c] = dot * scale;
                     if !m.is_nan() && (s[c].is_nan() || s[c] > m) {
                         m = s[c]; // NaN-propagating max
