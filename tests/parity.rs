@@ -14,8 +14,13 @@ use safetensors::{Dtype, SafeTensors};
 
 const TOL: f64 = 1e-4;
 
+/// The fixtures folder: `CLEANGATE_FIXTURES` when set (a GPU machine running a binary built elsewhere),
+/// else the source tree's.
 fn fixtures() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures")
+    match std::env::var_os("CLEANGATE_FIXTURES") {
+        Some(p) => PathBuf::from(p),
+        None => Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures"),
+    }
 }
 
 fn fixture_dir() -> PathBuf {
@@ -80,6 +85,7 @@ fn load(key: &str, center_crop: bool) -> OftPolicy {
         center_crop: Some(center_crop),
         unnorm_key: Some(key.into()),
         chunk_len: None,
+        ..LoadOptions::default()
     };
     OftPolicy::load(&ModelSource::Dir(fixture_dir()), &opts, &mut |_| {}).expect("load fixture")
 }
@@ -87,6 +93,47 @@ fn load(key: &str, center_crop: bool) -> OftPolicy {
 /// Runs every case through the stages and checks each tap. Prints the max rel L2 per tap.
 #[test]
 fn parity_all_taps_and_actions_f32() {
+    check_all_taps("cpu f32", TOL, &|c| load(&c.unnorm_key, c.center_crop));
+}
+
+/// `CLEANGATE_CUDA_TESTS=1`: the CUDA device, else None (the test is skipped with a note).
+fn cuda_device(test: &str) -> Option<cleangate_kernels::Device> {
+    if !std::env::var("CLEANGATE_CUDA_TESTS").is_ok_and(|v| v == "1") {
+        eprintln!("note: {test} skipped (set CLEANGATE_CUDA_TESTS=1 on a machine with a GPU)");
+        return None;
+    }
+    Some(cleangate_kernels::Device::cuda(0).unwrap_or_else(|e| panic!("CLEANGATE_CUDA_TESTS=1 but no GPU: {e}")))
+}
+
+fn load_cuda(c: &Case, dev: &cleangate_kernels::Device, act: cleangate_kernels::DType) -> OftPolicy {
+    let opts = LoadOptions {
+        dtype: WeightDType::F32,
+        center_crop: Some(c.center_crop),
+        unnorm_key: Some(c.unnorm_key.clone()),
+        device: dev.clone(),
+        cuda_dtype: act,
+        ..LoadOptions::default()
+    };
+    let p = OftPolicy::load(&ModelSource::Dir(fixture_dir()), &opts, &mut |_| {}).expect("load fixture on CUDA");
+    assert!(p.info().device.starts_with("cuda"), "policy device {}", p.info().device);
+    p
+}
+
+/// The fixture on CUDA with f32 activations and weights (true f32 GEMMs): ≤ 1e-4 rel L2 at every tap.
+#[test]
+fn parity_cuda_f32() {
+    let Some(dev) = cuda_device("parity_cuda_f32") else { return };
+    check_all_taps("cuda f32", TOL, &|c| load_cuda(c, &dev, cleangate_kernels::DType::F32));
+}
+
+/// The fixture on CUDA in bf16 (weights and activations): ≤ 3e-2 rel L2 at every tap.
+#[test]
+fn parity_cuda_bf16() {
+    let Some(dev) = cuda_device("parity_cuda_bf16") else { return };
+    check_all_taps("cuda bf16", 3e-2, &|c| load_cuda(c, &dev, cleangate_kernels::DType::Bf16));
+}
+
+fn check_all_taps(label: &str, tol: f64, load: &dyn Fn(&Case) -> OftPolicy) {
     let exp = Expected::open();
     let cases = cases();
     assert!(cases.len() >= 3);
@@ -96,7 +143,8 @@ fn parity_all_taps_and_actions_f32() {
         None => worst.push((name, e)),
     };
     for (i, c) in cases.iter().enumerate() {
-        let policy = load(&c.unnorm_key, c.center_crop);
+        let policy = load(c);
+        let on_cpu = policy.info().device == "cpu";
         let (vshape, views) = exp.u8(&format!("case{i}.views"));
         let (h, w) = (vshape[1], vshape[2]);
         let n = h * w * 3;
@@ -145,15 +193,20 @@ fn parity_all_taps_and_actions_f32() {
 
         // The one-call API gives the same numbers as the stages.
         let full = policy.infer(&input).expect("infer");
-        assert_eq!(full.normalized_actions, na, "case{i}: infer vs stages");
+        if on_cpu {
+            assert_eq!(full.normalized_actions, na, "case{i}: infer vs stages");
+        } else {
+            let d = rel_l2(&full.normalized_actions, &na);
+            assert!(d <= 1e-5, "case{i}: infer vs stages differ by rel L2 {d:.3e}");
+        }
         assert_eq!(full.input_ids, c.input_ids);
         assert_eq!(full.prompt_tokens, c.prompt_tokens);
     }
     for (name, e) in &worst {
-        println!("parity max rel L2 {name:<20} {e:.3e}");
+        println!("parity [{label}] max rel L2 {name:<20} {e:.3e}");
     }
     for (name, e) in &worst {
-        assert!(*e <= TOL, "{name}: rel L2 {e:.3e} > {TOL:e}");
+        assert!(*e <= tol, "[{label}] {name}: rel L2 {e:.3e} > {tol:e}");
     }
 }
 
@@ -173,6 +226,7 @@ fn parity_bf16_weights_match_f32() {
         center_crop: Some(c.center_crop),
         unnorm_key: Some(c.unnorm_key.clone()),
         chunk_len: None,
+        ..LoadOptions::default()
     };
     let b = OftPolicy::load(&ModelSource::Dir(fixture_dir()), &opts, &mut |_| {})
         .expect("bf16")
@@ -242,6 +296,7 @@ impl TempCopy {
             center_crop: None,
             unnorm_key: key.map(String::from),
             chunk_len: None,
+            ..LoadOptions::default()
         };
         OftPolicy::load(&ModelSource::Dir(self.0.clone()), &opts, &mut |_| {})
     }

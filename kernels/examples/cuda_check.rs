@@ -89,11 +89,12 @@ struct Stat {
     max_rel: f32,
     rel_l2: f64,
     bad: usize,
-    first_bad: Option<(usize, f32, f32)>,
+    /// The first few mismatches: (flat index, got, want).
+    first_bad: Vec<(usize, f32, f32)>,
 }
 
 fn compare(got: &[f32], want: &[f32], tol: Tol) -> Stat {
-    let mut st = Stat { max_abs: 0.0, max_rel: 0.0, rel_l2: 0.0, bad: 0, first_bad: None };
+    let mut st = Stat { max_abs: 0.0, max_rel: 0.0, rel_l2: 0.0, bad: 0, first_bad: Vec::new() };
     if got.len() != want.len() {
         st.bad = usize::MAX;
         return st;
@@ -115,7 +116,9 @@ fn compare(got: &[f32], want: &[f32], tol: Tol) -> Stat {
         };
         if !ok {
             st.bad += 1;
-            st.first_bad.get_or_insert((i, g, w));
+            if st.first_bad.len() < 5 {
+                st.first_bad.push((i, g, w));
+            }
         }
     }
     st.rel_l2 = if den > 0.0 { (num / den).sqrt() } else { num.sqrt() };
@@ -143,8 +146,10 @@ impl Report {
             st.rel_l2,
             if pass { "ok" } else { "MISMATCH" }
         );
-        if let Some((i, g, w)) = st.first_bad {
-            s.push_str(&format!("  ({} bad; first [{i}] got {g:e} want {w:e})", st.bad));
+        if !st.first_bad.is_empty() {
+            let first: Vec<String> =
+                st.first_bad.iter().map(|(i, g, w)| format!("[{i}] got {g:e} want {w:e}")).collect();
+            s.push_str(&format!("  ({} bad; first {})", st.bad, first.join(", ")));
         }
         println!("{s}");
         self.rows.push(s);
@@ -237,6 +242,19 @@ fn attention_case(
         causal,
         probe: probe_t.as_ref().map(|(query_rows, key_pos)| AttnProbe { query_rows, key_pos }),
     };
+    if let (Device::Cuda(b), AttnKernel::Flash, DType::Bf16) = (dev, kernel, dt) {
+        let kern = b.kernels()?;
+        let got = cuda_attention::resolve_kernel(&kern, &a, &b.stream, kernel);
+        if got != AttnKernel::Flash {
+            return Err(cleangate_kernels::KernelError::Invalid {
+                op: "cuda_check",
+                what: format!(
+                    "the flash kernel was asked for but {got:?} would run (d {d}; family errors: {:?})",
+                    kern.optional_errors
+                ),
+            });
+        }
+    }
     let o = if dev.is_cpu() { attention(&a)? } else { cuda_attention::attention_with(&a, kernel)? };
     let mut outs = vec![o.out];
     outs.extend(o.probe);
@@ -376,6 +394,7 @@ fn run_cases(rep: &mut Report, gpu: &Device) {
             });
         }
     }
+    flash_cases(rep, gpu);
     case(rep, gpu, "rmsnorm(0 rows)+gelu(empty)", DType::F32, "f32", &|dev, dt, r| {
         let x = mk(dev, dt, &[0, 64], &[])?;
         let w = mk(dev, dt, &[64], &r.vec(64, 1.0))?;
@@ -403,6 +422,37 @@ fn run_cases(rep: &mut Report, gpu: &Device) {
         let b = mk(dev, DType::F32, &[300], &r.vec(300, 1.0))?;
         Ok(vec![matmul::matmul(&x, &w, Some(&b))?])
     });
+}
+
+/// The flash kernel (bf16 only) against the CPU op: odd lengths, every compiled head dim, causal, GQA, subset
+/// query rows with a KV-base splice (the reuse shapes), and the probe.
+fn flash_cases(rep: &mut Report, gpu: &Device) {
+    let fl = AttnKernel::Flash;
+    // (name, (nq, nf, heads, kv_heads, d), causal, base (total, nb), probe (rows, cols))
+    type Shape = (usize, usize, usize, usize, usize);
+    let cases: &[(&str, Shape, bool, Option<(usize, usize)>, Option<(usize, usize)>)] = &[
+        ("L1 d128", (1, 1, 4, 4, 128), false, None, None),
+        ("L17 d128+probe", (17, 17, 4, 4, 128), false, None, Some((5, 20))),
+        ("L17 causal d64", (17, 17, 4, 2, 64), true, None, None),
+        ("dinov2 261x16h d64", (261, 261, 16, 16, 64), false, None, None),
+        ("siglip 256x16h d72", (256, 256, 16, 16, 72), false, None, None),
+        ("tiny 37x4h d16", (37, 37, 4, 4, 16), false, None, Some((7, 40))),
+        ("tiny 37x3h d24", (37, 37, 3, 3, 24), true, Some((20, 9)), Some((7, 40))),
+        ("d32 causal base", (45, 50, 4, 4, 32), true, Some((30, 11)), Some((6, 30))),
+        ("d80 causal base", (20, 23, 4, 4, 80), true, Some((10, 5)), Some((3, 7))),
+        ("OFT 605x32h d128", (605, 605, 32, 32, 128), false, None, None),
+        ("OFT 605 +probe 56x256", (605, 605, 32, 32, 128), false, None, Some((56, 256))),
+        ("OFT 605 causal", (605, 605, 32, 32, 128), true, None, Some((56, 256))),
+        ("reuse 375+230 base", (375, 375, 32, 32, 128), false, Some((256, 230)), Some((56, 256))),
+        ("reuse 145+460 base", (145, 145, 32, 32, 128), false, Some((512, 460)), Some((56, 256))),
+        ("gqa 1000x8h/2 d128 causal", (1000, 1000, 8, 2, 128), true, Some((64, 40)), Some((90, 300))),
+        ("L1000 bidir d64", (1000, 1000, 8, 8, 64), false, None, None),
+    ];
+    for &(name, shape, causal, base, probe) in cases {
+        case(rep, gpu, &format!("attn[flash] {name}"), DType::Bf16, "bf16", &|dev, dt, r| {
+            attention_case(dev, dt, r, shape, causal, base, probe, fl)
+        });
+    }
 }
 
 // ---------------------------------------------------------------------------------------------------------
@@ -437,6 +487,9 @@ fn nvrtc_timings(gpu: &Device) -> Result<()> {
         if !s.from_cache {
             println!("  note: {} was not read from the cache at load", s.family);
         }
+    }
+    for (family, e) in &k.optional_errors {
+        println!("  OPTIONAL FAMILY FAILED: {family}: {e}");
     }
     Ok(())
 }
@@ -576,7 +629,9 @@ fn gemm_bench(gpu: &Device) -> Result<Vec<String>> {
     Ok(rows)
 }
 
-/// Times the attention kernels on the OFT shape (605 rows, 32 heads, d 128, bidirectional), bf16, no probe.
+/// Times the attention kernels on the OFT shape (605 rows, 32 heads, d 128, bidirectional), bf16, no probe
+/// (simple, tiled, flash), then flash with the probe and on the reuse shapes. Median of 50 event-timed
+/// launches after 5 warm-up launches.
 fn attn_bench(gpu: &Device) -> Result<Vec<String>> {
     let Device::Cuda(b) = gpu else { return Ok(vec![]) };
     let s = &b.stream;
@@ -585,49 +640,99 @@ fn attn_bench(gpu: &Device) -> Result<Vec<String>> {
         during: "attn bench",
         message: e.to_string(),
     };
-    let mut r = Rng(99);
-    let (n, h, d) = (605usize, 32usize, 128usize);
-    let q = mk(gpu, DType::Bf16, &[n, h * d], &r.vec(n * h * d, 1.0))?;
-    let k = mk(gpu, DType::Bf16, &[n, h * d], &r.vec(n * h * d, 1.0))?;
-    let v = mk(gpu, DType::Bf16, &[n, h * d], &r.vec(n * h * d, 1.0))?;
-    let pos = mk_i32(gpu, (0..n as i32).collect())?;
-    let a = AttnArgs {
-        q: &q,
-        q_pos: &pos,
-        k: &k,
-        v: &v,
-        kv_pos: &pos,
-        base: None,
-        heads: h,
-        kv_heads: h,
-        causal: false,
-        probe: None,
-    };
-    let mut out = Tensor::zeros(&[n, h * d], DType::Bf16, gpu)?;
     let flags = cudarc::driver::sys::CUevent_flags::CU_EVENT_DEFAULT;
     let (e0, e1) = (b.ctx.new_event(Some(flags)).map_err(drv)?, b.ctx.new_event(Some(flags)).map_err(drv)?);
-    let mut rows = Vec::new();
-    for (kernel, name) in [(AttnKernel::Simple, "simple"), (AttnKernel::Tiled, "tiled")] {
-        for _ in 0..3 {
-            cuda_attention::launch_attention(&kern, s, &a, &mut out, None, kernel)?;
+    let time = |f: &mut dyn FnMut() -> Result<()>| -> Result<(f64, f64)> {
+        for _ in 0..5 {
+            f()?;
         }
         let mut times = Vec::new();
-        for _ in 0..20 {
+        for _ in 0..50 {
             e0.record(s).map_err(drv)?;
-            cuda_attention::launch_attention(&kern, s, &a, &mut out, None, kernel)?;
+            f()?;
             e1.record(s).map_err(drv)?;
             times.push(e0.elapsed_ms(&e1).map_err(drv)? as f64);
         }
         times.sort_by(|x, y| x.total_cmp(y));
-        let flop = 4.0 * (n * n * h * d) as f64;
-        let row = format!(
-            "attention {name:<7} bf16 605x605 32h d128: median {:.4} ms ({:.1} TFLOP/s; x32 layers = {:.2} ms)",
-            times[10],
-            flop / (times[10] * 1e-3) / 1e12,
-            32.0 * times[10]
-        );
-        println!("{row}");
-        rows.push(row);
+        Ok((times[25], times[0]))
+    };
+    let mut r = Rng(99);
+    let (h, d) = (32usize, 128usize);
+    let mut rows = Vec::new();
+    // (label, nq = fresh rows, base rows, probe)
+    for (label, nq, nb, probe) in [
+        ("605x605", 605usize, 0usize, false),
+        ("605x605+probe", 605, 0, true),
+        ("375+230 base", 375, 230, false),
+        ("145+460 base", 145, 460, false),
+    ] {
+        let q = mk(gpu, DType::Bf16, &[nq, h * d], &r.vec(nq * h * d, 1.0))?;
+        let k = mk(gpu, DType::Bf16, &[nq, h * d], &r.vec(nq * h * d, 1.0))?;
+        let v = mk(gpu, DType::Bf16, &[nq, h * d], &r.vec(nq * h * d, 1.0))?;
+        let pos = mk_i32(gpu, (0..nq as i32).collect())?;
+        let bk = mk(gpu, DType::Bf16, &[nb.max(1), h * d], &r.vec(nb.max(1) * h * d, 1.0))?;
+        let bv = mk(gpu, DType::Bf16, &[nb.max(1), h * d], &r.vec(nb.max(1) * h * d, 1.0))?;
+        let brows = mk_i32(gpu, (0..nb as i32).collect())?;
+        let bpos = mk_i32(gpu, (nq as i32..(nq + nb) as i32).collect())?;
+        let a = AttnArgs {
+            q: &q,
+            q_pos: &pos,
+            k: &k,
+            v: &v,
+            kv_pos: &pos,
+            base: (nb > 0).then(|| KvBase { k: &bk, v: &bv, rows: &brows, pos: &bpos }),
+            heads: h,
+            kv_heads: h,
+            causal: false,
+            probe: None,
+        };
+        let ncols = nq + nb;
+        let flop = 4.0 * (nq * ncols * h * d) as f64;
+        let mut out = Tensor::zeros(&[nq, h * d], DType::Bf16, gpu)?;
+        let kernels: &[(AttnKernel, &str)] = if label == "605x605" {
+            &[(AttnKernel::Simple, "simple"), (AttnKernel::Tiled, "tiled"), (AttnKernel::Flash, "flash")]
+        } else {
+            &[(AttnKernel::Flash, "flash")]
+        };
+        for &(kernel, name) in kernels {
+            let resolved = cuda_attention::resolve_kernel(&kern, &a, s, kernel);
+            let (med, min) = if probe {
+                let (n_pr, n_pc) = (56usize, 256usize);
+                let qr = mk_i32(gpu, (0..n_pr as i32).map(|i| 549 + i).collect())?;
+                let kp = mk_i32(gpu, (0..n_pc as i32).map(|i| 1 + i).collect())?;
+                let mut row_of = Tensor::zeros(&[nq], DType::I32, gpu)?;
+                let mut cols = Tensor::zeros(&[n_pc], DType::I32, gpu)?;
+                let mut sm = Tensor::zeros(&[nq * h], DType::F32, gpu)?;
+                let mut sl = Tensor::zeros(&[nq * h], DType::F32, gpu)?;
+                let mut scratch = Tensor::zeros(&[n_pr * h * n_pc], DType::F32, gpu)?;
+                let mut pout = Tensor::zeros(&[n_pr, n_pc], DType::F32, gpu)?;
+                time(&mut || {
+                    let bufs = cleangate_kernels::cuda::attention_flash::FlashProbeBufs {
+                        query_rows: &qr,
+                        key_pos: &kp,
+                        row_of: &mut row_of,
+                        cols: &mut cols,
+                        stat_m: &mut sm,
+                        stat_l: &mut sl,
+                        scratch: &mut scratch,
+                        out: &mut pout,
+                    };
+                    cleangate_kernels::cuda::attention_flash::launch_attention_flash(&kern, s, &a, &mut out, Some(bufs))
+                })?
+            } else {
+                time(&mut || cuda_attention::launch_attention(&kern, s, &a, &mut out, None, kernel))?
+            };
+            let row = format!(
+                "attention {name:<6} bf16 {label:<14} 32h d128 (ran {resolved:?}): median {:.4} ms  min {:.4} ms  \
+                 ({:.1} TFLOP/s; x32 layers = {:.2} ms)",
+                med,
+                min,
+                flop / (med * 1e-3) / 1e12,
+                32.0 * med
+            );
+            println!("{row}");
+            rows.push(row);
+        }
     }
     Ok(rows)
 }

@@ -12,6 +12,7 @@
 pub mod activation;
 pub mod attention;
 pub mod checks;
+pub mod copy;
 pub mod cuda;
 pub mod cuda_backend;
 pub mod device;

@@ -115,6 +115,9 @@ impl Tensor {
             Device::Cuda(b) => {
                 let s = &b.stream;
                 let e = cuda_err("alloc_zeros");
+                // The driver refuses 0-byte allocations: an empty tensor holds one unused element (every
+                // launcher returns before touching an empty tensor; `to_host_storage` never reads it).
+                let n = n.max(1);
                 let storage = match dtype {
                     DType::F32 => CudaStorage::F32(s.alloc_zeros::<f32>(n).map_err(e)?),
                     DType::Bf16 => CudaStorage::Bf16(s.alloc_zeros::<bf16>(n).map_err(e)?),
@@ -171,6 +174,9 @@ impl Tensor {
 
     /// Copies this tensor to `device` (host → GPU, GPU → host, or a clone on the same side).
     pub fn to_device(&self, device: &Device) -> Result<Tensor> {
+        if self.is_empty() && device.is_cuda() {
+            return Tensor::zeros(&self.dims, self.dtype(), device);
+        }
         let host = self.to_host_storage()?;
         match device {
             Device::Cpu => Tensor::from_host(&self.dims, host),
@@ -192,6 +198,12 @@ impl Tensor {
     pub fn to_host_storage(&self) -> Result<HostStorage> {
         match &self.storage {
             Storage::Host(h) => Ok(h.clone()),
+            Storage::Cuda(_) if self.is_empty() => Ok(match self.dtype() {
+                DType::F32 => HostStorage::F32(Vec::new()),
+                DType::Bf16 => HostStorage::Bf16(Vec::new()),
+                DType::I32 => HostStorage::I32(Vec::new()),
+                DType::U8 => HostStorage::U8(Vec::new()),
+            }),
             Storage::Cuda(c) => {
                 let b = self.device.cuda_backend("to_host")?;
                 let s = &b.stream;

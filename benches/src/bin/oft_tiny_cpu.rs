@@ -69,7 +69,13 @@ fn view(h: usize, w: usize, seed: u8) -> Vec<u8> {
 fn main() -> anyhow::Result<()> {
     let a = Args::parse();
     let src = ModelSource::parse(&a.model);
-    let opts = LoadOptions { dtype: a.dtype, center_crop: None, unnorm_key: a.unnorm_key.clone(), chunk_len: None };
+    let opts = LoadOptions {
+        dtype: a.dtype,
+        center_crop: None,
+        unnorm_key: a.unnorm_key.clone(),
+        chunk_len: None,
+        ..LoadOptions::default()
+    };
     let t = std::time::Instant::now();
     let policy = OftPolicy::load(&src, &opts, &mut |_| {}).with_context(|| format!("loading {src}"))?;
     let load = t.elapsed();

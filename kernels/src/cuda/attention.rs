@@ -5,6 +5,11 @@
 //!   1. `attn_probe_maps` (when probed): row_of (nq) and probe_cols (n_pc), see the .cu header;
 //!   2. `attention_simple_<dtype>`: grid (nq, heads), 128 threads, scores in dynamic shared memory;
 //!   3. `attn_probe_reduce`: the head average, heads summed in order.
+//!
+//! With `AttnKernel::Tiled` or `Flash` (see `resolve_kernel`) the outputs come from `attention_tiled_<dtype>`
+//! or the tensor-core `attention_flash_bf16_d<DP>` (`attention_flash.rs`), and the simple kernel runs over the
+//! probed rows only. The tensor API's flash path takes the probe from the flash probe kernel instead.
+//!
 //! The launcher (`launch_attention`) takes every buffer from the caller and never allocates, so a model can
 //! capture it in a graph with fixed buffers.
 
@@ -12,6 +17,7 @@ use cudarc::driver::sys::{CUdevice_attribute, CUfunction_attribute};
 use cudarc::driver::{CudaStream, LaunchConfig, PushKernelArg};
 
 use crate::attention::{AttnArgs, AttnOut};
+use crate::cuda::attention_flash;
 use crate::cuda::launch::{act_suffix, drv, ensure, ptr, ptr_mut};
 use crate::cuda::ops::{backend_of, same_device};
 use crate::cuda::Kernels;
@@ -26,8 +32,9 @@ const TILED_ROWS: usize = 16;
 /// Key columns per shared-memory tile of `attention_tiled` (TK in attention.cu).
 const TILED_COLS: usize = 32;
 
-/// Which attention kernel computes the outputs. The probe always comes from `attention_simple` (over the
-/// probed rows only when the outputs come from the tiled kernel).
+/// Which attention kernel computes the outputs. The probe comes from `attention_simple` (over the probed
+/// rows only when the outputs come from another kernel), except on the tensor API's flash path, which uses
+/// the flash probe kernel (`attention_flash::launch_attention_flash`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum AttnKernel {
     /// One block per (query row, head); any head_dim. The reference implementation on the GPU.
@@ -35,15 +42,33 @@ pub enum AttnKernel {
     /// K/V tiles in shared memory, 16 query rows per block; head_dim a multiple of 32, at most 128
     /// (falls back to `Simple` otherwise).
     Tiled,
+    /// The tensor-core flash kernel (attention_flash.cu): bf16 only, head_dim a multiple of 8 rounding up to
+    /// one of `attention_flash::FLASH_HEAD_DIMS`; falls back to `Tiled` (then `Simple`) otherwise.
+    Flash,
+    /// `Flash` where it applies (bf16, supported head_dim), else `Simple`.
+    Auto,
 }
 
 impl AttnKernel {
-    /// The kernel the tensor API uses: `CLEANGATE_ATTN_KERNEL=tiled|simple`, default simple.
+    /// The kernel the tensor API uses: `CLEANGATE_ATTN_KERNEL=simple|tiled|flash`, default `Auto`.
     pub fn from_env() -> AttnKernel {
         match std::env::var("CLEANGATE_ATTN_KERNEL").as_deref() {
             Ok("tiled") => AttnKernel::Tiled,
-            _ => AttnKernel::Simple,
+            Ok("simple") => AttnKernel::Simple,
+            Ok("flash") => AttnKernel::Flash,
+            _ => AttnKernel::Auto,
         }
+    }
+}
+
+/// The kernel that actually computes the outputs of `a` when `kernel` is asked for: Flash, Tiled or Simple.
+pub fn resolve_kernel(k: &Kernels, a: &AttnArgs<'_>, s: &CudaStream, kernel: AttnKernel) -> AttnKernel {
+    let d = a.q.dims().get(1).copied().unwrap_or(0) / a.heads.max(1);
+    let tiled_ok = d > 0 && d % 32 == 0 && d <= 128;
+    match kernel {
+        AttnKernel::Flash | AttnKernel::Auto if attention_flash::flash_supported(k, a, s) => AttnKernel::Flash,
+        AttnKernel::Flash | AttnKernel::Tiled if tiled_ok => AttnKernel::Tiled,
+        _ => AttnKernel::Simple,
     }
 }
 
@@ -140,31 +165,15 @@ pub fn launch_attention(
         p_scratch = ptr_mut(p.scratch, s)?;
         let p_out = ptr_mut(p.out, s)?;
         reduce = Some((qr, p_out));
-        let maps = k.func("attn_probe_maps")?;
         let kvp = ptr(a.kv_pos, s)?;
-        let (npr32, nq32, npc32, nf32, nb32) = (n_pr as i32, nq as i32, n_pc as i32, nf as i32, nb as i32);
-        let cfg = LaunchConfig { grid_dim: (1, 1, 1), block_dim: (256, 1, 1), shared_mem_bytes: 0 };
-        // SAFETY: query_rows (n_pr), row_of (nq), key_pos/cols (n_pc), kv_pos (nf), base pos (nb) are live
-        // i32 device buffers of those lengths (checked above); the kernel bounds-checks query_rows.
-        unsafe {
-            s.launch_builder(maps)
-                .arg(&qr)
-                .arg(&npr32)
-                .arg(&nq32)
-                .arg(&p_row_of)
-                .arg(&kp)
-                .arg(&npc32)
-                .arg(&kvp)
-                .arg(&nf32)
-                .arg(&bpos)
-                .arg(&nb32)
-                .arg(&p_cols)
-                .launch(cfg)
-        }
-        .map_err(drv("launch attn_probe_maps"))?;
+        launch_probe_maps(k, s, qr, n_pr, nq, p_row_of, kp, n_pc, kvp, nf, bpos, nb, p_cols)?;
     }
 
-    let tiled = kernel == AttnKernel::Tiled && d > 0 && d % 32 == 0 && d <= 128;
+    let chosen = resolve_kernel(k, a, s, kernel);
+    if chosen == AttnKernel::Flash {
+        attention_flash::launch_flash(k, s, a, out, None)?;
+    }
+    let tiled = chosen == AttnKernel::Tiled;
     let (qp, qpos, kp, vp, kvp) = (ptr(a.q, s)?, ptr(a.q_pos, s)?, ptr(a.k, s)?, ptr(a.v, s)?, ptr(a.kv_pos, s)?);
     let op = ptr_mut(out, s)?;
     let (nq32, nf32, nb32, nbt32) = (nq as i32, nf as i32, nb as i32, nb_total as i32);
@@ -206,9 +215,9 @@ pub fn launch_attention(
         }
         .map_err(drv("launch attention_tiled"))?;
     }
-    // The simple kernel: every row (outputs and probe), or, after the tiled kernel, the probed rows only
-    // (row_list = probe.query_rows, out = null).
-    let (rows_grid, row_list, out_ptr) = match (tiled, reduce) {
+    // The simple kernel: every row (outputs and probe), or, after the tiled or flash kernel, the probed rows
+    // only (row_list = probe.query_rows, out = null).
+    let (rows_grid, row_list, out_ptr) = match (chosen != AttnKernel::Simple, reduce) {
         (false, _) => (nq, 0u64, op),
         (true, Some((qr, _))) => (n_pr, qr, 0u64),
         (true, None) => (0, 0, 0),
@@ -254,28 +263,90 @@ pub fn launch_attention(
     }
 
     if let Some((qr, p_out)) = reduce {
-        let n = n_pr * n_pc;
-        if n > 0 {
-            let red = k.func("attn_probe_reduce")?;
-            let (npr32, h32, npc32, nq32) = (n_pr as i32, a.heads as i32, n_pc as i32, nq as i32);
-            let blocks = n.div_ceil(256).min(4096) as u32;
-            let cfg = LaunchConfig { grid_dim: (blocks, 1, 1), block_dim: (256, 1, 1), shared_mem_bytes: 0 };
-            // SAFETY: scratch (n_pr·heads·n_pc f32), query_rows (n_pr), row_of (nq), out (n_pr·n_pc f32).
-            unsafe {
-                s.launch_builder(red)
-                    .arg(&p_scratch)
-                    .arg(&qr)
-                    .arg(&p_row_of)
-                    .arg(&p_out)
-                    .arg(&npr32)
-                    .arg(&h32)
-                    .arg(&npc32)
-                    .arg(&nq32)
-                    .launch(cfg)
-            }
-            .map_err(drv("launch attn_probe_reduce"))?;
-        }
+        launch_probe_reduce(k, s, p_scratch, qr, p_row_of, p_out, n_pr, a.heads, n_pc, nq)?;
     }
+    Ok(())
+}
+
+/// Queues `attn_probe_maps`: row_of (nq) and cols (n_pc) from query_rows (n_pr), key_pos (n_pc), kv_pos (nf)
+/// and the base positions (nb). Arguments are device addresses of i32 buffers of those lengths.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn launch_probe_maps(
+    k: &Kernels,
+    s: &CudaStream,
+    query_rows: u64,
+    n_pr: usize,
+    nq: usize,
+    row_of: u64,
+    key_pos: u64,
+    n_pc: usize,
+    kv_pos: u64,
+    nf: usize,
+    b_pos: u64,
+    nb: usize,
+    cols: u64,
+) -> Result<()> {
+    let maps = k.func("attn_probe_maps")?;
+    let (npr32, nq32, npc32, nf32, nb32) = (n_pr as i32, nq as i32, n_pc as i32, nf as i32, nb as i32);
+    let cfg = LaunchConfig { grid_dim: (1, 1, 1), block_dim: (256, 1, 1), shared_mem_bytes: 0 };
+    // SAFETY: query_rows (n_pr), row_of (nq), key_pos/cols (n_pc), kv_pos (nf), base pos (nb) are live
+    // i32 device buffers of those lengths (checked by the callers); the kernel bounds-checks query_rows.
+    unsafe {
+        s.launch_builder(maps)
+            .arg(&query_rows)
+            .arg(&npr32)
+            .arg(&nq32)
+            .arg(&row_of)
+            .arg(&key_pos)
+            .arg(&npc32)
+            .arg(&kv_pos)
+            .arg(&nf32)
+            .arg(&b_pos)
+            .arg(&nb32)
+            .arg(&cols)
+            .launch(cfg)
+    }
+    .map_err(drv("launch attn_probe_maps"))?;
+    Ok(())
+}
+
+/// Queues `attn_probe_reduce`: out (n_pr, n_pc) = the head average of scratch (n_pr·heads·n_pc f32).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn launch_probe_reduce(
+    k: &Kernels,
+    s: &CudaStream,
+    scratch: u64,
+    query_rows: u64,
+    row_of: u64,
+    out: u64,
+    n_pr: usize,
+    heads: usize,
+    n_pc: usize,
+    nq: usize,
+) -> Result<()> {
+    let n = n_pr * n_pc;
+    if n == 0 {
+        return Ok(());
+    }
+    let red = k.func("attn_probe_reduce")?;
+    let (npr32, h32, npc32, nq32) = (n_pr as i32, heads as i32, n_pc as i32, nq as i32);
+    let blocks = n.div_ceil(256).min(4096) as u32;
+    let cfg = LaunchConfig { grid_dim: (blocks, 1, 1), block_dim: (256, 1, 1), shared_mem_bytes: 0 };
+    // SAFETY: scratch (n_pr·heads·n_pc f32), query_rows (n_pr), row_of (nq), out (n_pr·n_pc f32), checked
+    // by the callers.
+    unsafe {
+        s.launch_builder(red)
+            .arg(&scratch)
+            .arg(&query_rows)
+            .arg(&row_of)
+            .arg(&out)
+            .arg(&npr32)
+            .arg(&h32)
+            .arg(&npc32)
+            .arg(&nq32)
+            .launch(cfg)
+    }
+    .map_err(drv("launch attn_probe_reduce"))?;
     Ok(())
 }
 
@@ -307,7 +378,8 @@ pub fn attention(a: &AttnArgs<'_>) -> Result<AttnOut> {
     attention_with(a, AttnKernel::from_env())
 }
 
-/// The tensor-level CUDA attention with an explicit output kernel.
+/// The tensor-level CUDA attention with an explicit output kernel. On the flash path (see `resolve_kernel`)
+/// the probe comes from the flash probe kernel, elsewhere from `attention_simple` over the probed rows.
 pub fn attention_with(a: &AttnArgs<'_>, kernel: AttnKernel) -> Result<AttnOut> {
     let (nq, qc) = a.q.dims2(OP, "q")?;
     let (nf, kc) = a.k.dims2(OP, "k")?;
@@ -381,6 +453,23 @@ pub fn attention_with(a: &AttnArgs<'_>, kernel: AttnKernel) -> Result<AttnOut> {
             let mut cols = Tensor::zeros(&[n_pc], DType::I32, dev)?;
             let mut scratch = Tensor::zeros(&[n_pr * a.heads * n_pc], DType::F32, dev)?;
             let mut pout = Tensor::zeros(&[n_pr, n_pc], DType::F32, dev)?;
+            if resolve_kernel(&kernels, a, &b.stream, kernel) == AttnKernel::Flash {
+                // The flash path: row statistics from the main kernel, QKᵀ recomputed for the probed rows only.
+                let mut stat_m = Tensor::zeros(&[nq * a.heads], DType::F32, dev)?;
+                let mut stat_l = Tensor::zeros(&[nq * a.heads], DType::F32, dev)?;
+                let bufs = attention_flash::FlashProbeBufs {
+                    query_rows: p.query_rows,
+                    key_pos: p.key_pos,
+                    row_of: &mut row_of,
+                    cols: &mut cols,
+                    stat_m: &mut stat_m,
+                    stat_l: &mut stat_l,
+                    scratch: &mut scratch,
+                    out: &mut pout,
+                };
+                attention_flash::launch_attention_flash(&kernels, &b.stream, a, &mut out, Some(bufs))?;
+                return Ok(AttnOut { out, probe: Some(pout) });
+            }
             let bufs = ProbeBufs {
                 query_rows: p.query_rows,
                 key_pos: p.key_pos,

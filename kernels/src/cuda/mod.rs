@@ -13,6 +13,7 @@
 //! positions (k ≤ 512 of 512 scores; the copy is a few µs and happens once per chunk).
 
 pub mod attention;
+pub mod attention_flash;
 pub mod blas;
 pub mod fused;
 pub mod launch;
@@ -95,6 +96,11 @@ pub const FAMILIES: &[Family] = &[
         functions: &["im2col_f32", "im2col_bf16", "normalize_hwc_u8_f32", "normalize_hwc_u8_bf16"],
     },
     Family {
+        name: "copy",
+        src: include_str!("../../cuda/copy.cu"),
+        functions: &["copy2d_f32", "copy2d_bf16", "copy2d_i32", "copy2d_u8"],
+    },
+    Family {
         name: "attention",
         src: include_str!("../../cuda/attention.cu"),
         functions: &[
@@ -106,6 +112,17 @@ pub const FAMILIES: &[Family] = &[
             "attn_probe_reduce",
         ],
     },
+    Family { name: "attention_flash", src: include_str!("../../cuda/attention_flash.cu"), functions: FLASH_FUNCTIONS },
+];
+
+/// The entry points of attention_flash.cu (one per padded head dim, see `attention_flash::FLASH_HEAD_DIMS`).
+const FLASH_FUNCTIONS: &[&str] = &[
+    "attention_flash_bf16_d16",
+    "attention_flash_bf16_d32",
+    "attention_flash_bf16_d64",
+    "attention_flash_bf16_d80",
+    "attention_flash_bf16_d128",
+    "attn_flash_probe_bf16",
 ];
 
 /// The full source NVRTC compiles for a family: the common helpers, then the family file.
@@ -116,9 +133,47 @@ pub fn family_source(f: &Family) -> String {
 /// All kernels, loaded into one context.
 pub struct Kernels {
     funcs: HashMap<&'static str, CudaFunction>,
-    /// One entry per family, in `FAMILIES` order.
+    /// One entry per loaded family, in `FAMILIES` order (a failed optional family has none).
     pub stats: Vec<CompileStats>,
     pub compiler: Compiler,
+    /// Families of `OPTIONAL_FAMILIES` that failed to build or load (name, error); their ops fall back.
+    pub optional_errors: Vec<(&'static str, String)>,
+}
+
+/// Families whose build or load failure is not fatal: their functions are missing and their users fall back
+/// to other kernels (the flash attention falls back to the SIMT attention kernels).
+pub const OPTIONAL_FAMILIES: &[&str] = &["attention_flash"];
+
+type FamilyImage = Result<(nvrtc_cache::Image, CompileStats)>;
+
+/// Loads one compiled family into `ctx`: its functions and how it was obtained.
+fn load_family(
+    ctx: &Arc<CudaContext>,
+    compiler: &Compiler,
+    family: &Family,
+    src: &str,
+    image: FamilyImage,
+) -> Result<(Vec<(&'static str, CudaFunction)>, CompileStats)> {
+    let (img, st) = image?;
+    let module = match ctx.load_module(to_ptx(img)) {
+        Ok(m) => m,
+        Err(_) if st.from_cache => {
+            // A stale or damaged entry that passed the header check: rebuild it, never fatal.
+            nvrtc_cache::evict(compiler, family.name, src);
+            let (img, _) = compiler.image(family.name, src, true)?;
+            ctx.load_module(to_ptx(img)).map_err(drv("cuModuleLoadData"))?
+        }
+        Err(e) => return Err(drv("cuModuleLoadData")(e)),
+    };
+    let mut funcs = Vec::new();
+    for &name in family.functions {
+        let f = module.load_function(name).map_err(|e| KernelError::Cuda {
+            during: "cuModuleGetFunction",
+            message: format!("{name} in {}.cu: {e}", family.name),
+        })?;
+        funcs.push((name, f));
+    }
+    Ok((funcs, st))
 }
 
 fn drv(during: &'static str) -> impl Fn(cudarc::driver::DriverError) -> KernelError {
@@ -151,28 +206,20 @@ impl Kernels {
         });
         let mut funcs = HashMap::new();
         let mut stats = Vec::new();
+        let mut optional_errors = Vec::new();
         for ((family, src), image) in FAMILIES.iter().zip(&sources).zip(images) {
-            let (img, st) = image?;
-            let module = match ctx.load_module(to_ptx(img)) {
-                Ok(m) => m,
-                Err(_) if st.from_cache => {
-                    // A stale or damaged entry that passed the header check: rebuild it, never fatal.
-                    nvrtc_cache::evict(&compiler, family.name, src);
-                    let (img, _) = compiler.image(family.name, src, true)?;
-                    ctx.load_module(to_ptx(img)).map_err(drv("cuModuleLoadData"))?
+            match load_family(ctx, &compiler, family, src, image) {
+                Ok((fs, st)) => {
+                    funcs.extend(fs);
+                    stats.push(st);
                 }
-                Err(e) => return Err(drv("cuModuleLoadData")(e)),
-            };
-            for &name in family.functions {
-                let f = module.load_function(name).map_err(|e| KernelError::Cuda {
-                    during: "cuModuleGetFunction",
-                    message: format!("{name} in {}.cu: {e}", family.name),
-                })?;
-                funcs.insert(name, f);
+                Err(e) if OPTIONAL_FAMILIES.contains(&family.name) => {
+                    optional_errors.push((family.name, e.to_string()))
+                }
+                Err(e) => return Err(e),
             }
-            stats.push(st);
         }
-        Ok(Kernels { funcs, stats, compiler })
+        Ok(Kernels { funcs, stats, compiler, optional_errors })
     }
 
     /// The loaded function `name` (`<op>_<dtype>`).

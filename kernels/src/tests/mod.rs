@@ -10,6 +10,7 @@ use crate::testutil::{on_device, test_devices, Comparison};
 
 mod activation;
 mod attention;
+mod copy;
 mod gather;
 mod image;
 mod matmul;

@@ -1,10 +1,10 @@
-//! `cleangate infer`: one query from PNG files on the CPU reference; prints JSON with `actions`
+//! `cleangate infer`: one query from PNG files on the CPU reference or a GPU (`--device`); prints JSON with `actions`
 //! (chunk × dim, un-normalised), `normalized_actions`, `input_ids` and `prompt_tokens`.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
-use cleangate_kernels::{Device, DeviceRequest};
+use cleangate_kernels::{DType, Device, DeviceRequest};
 use cleangate_service::model::{LoadOptions, LoadPhase, ModelSource, OftPolicy, PolicyInput, ViewRef, WeightDType};
 
 #[derive(clap::Args)]
@@ -26,7 +26,8 @@ pub struct Args {
     /// Skip the centre crop.
     #[arg(long)]
     pub no_center_crop: bool,
-    /// How weights are kept on the CPU: f32 or bf16.
+    /// Precision: on the CPU how weights are kept (f32 or bf16; activations are f32); on CUDA the weight and
+    /// activation dtype (bf16: bf16 GEMMs with f32 accumulation; f32: true f32 GEMMs).
     #[arg(long, default_value = "bf16")]
     pub dtype: WeightDType,
     /// auto, cpu or cuda.
@@ -63,24 +64,18 @@ fn parse_proprio(s: &str) -> anyhow::Result<Vec<f32>> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    match args.device {
-        DeviceRequest::Cpu => {}
+    let device = match args.device {
+        DeviceRequest::Cpu => Device::Cpu,
         req => match Device::open(req) {
             Err(e) => bail!("--device cuda: {e}"),
-            Ok(o) => match (&o.device, req) {
-                (Device::Cuda(_), DeviceRequest::Cuda) => {
-                    bail!("--device cuda: a GPU is available, but the CUDA forward is not implemented yet; use --device cpu or auto")
+            Ok(o) => {
+                if let Some(reason) = o.fallback_reason {
+                    eprintln!("note: CUDA unavailable ({reason}); running on the CPU reference");
                 }
-                (Device::Cuda(_), _) => {
-                    eprintln!("note: the CUDA forward is not implemented yet; running on the CPU reference")
-                }
-                (Device::Cpu, _) => eprintln!(
-                    "note: CUDA unavailable ({}); running on the CPU reference",
-                    o.fallback_reason.unwrap_or_default()
-                ),
-            },
+                o.device
+            }
         },
-    }
+    };
     let proprio = parse_proprio(&args.proprio)?;
     let views: Vec<(usize, usize, Vec<u8>)> =
         args.views.iter().map(|p| read_png_rgb(p)).collect::<anyhow::Result<_>>()?;
@@ -95,6 +90,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         },
         unnorm_key: args.unnorm_key.clone(),
         chunk_len: args.chunk_len,
+        cuda_dtype: cuda_dtype(args.dtype),
+        device,
     };
     let src = ModelSource::parse(&args.model);
     let mut last_pct = u64::MAX;
@@ -115,6 +112,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let chunked = |v: &[f32]| -> Vec<Vec<f32>> { v.chunks(info.action_dim).map(|c| c.to_vec()).collect() };
     let json = serde_json::json!({
         "model": info.name,
+        "device": info.device,
+        "activations": info.activations.name(),
         "unnorm_key": info.unnorm_key,
         "center_crop": info.center_crop,
         "actions": chunked(&out.actions),
@@ -129,4 +128,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     });
     println!("{}", serde_json::to_string_pretty(&json)?);
     Ok(())
+}
+
+/// The CUDA activation dtype `--dtype` stands for.
+pub fn cuda_dtype(d: WeightDType) -> DType {
+    match d {
+        WeightDType::F32 => DType::F32,
+        WeightDType::Bf16 => DType::Bf16,
+    }
 }

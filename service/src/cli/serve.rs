@@ -39,7 +39,7 @@ pub struct ServeOpts {
     /// Service name; default `cleangate/<policy>/v<schema>`.
     #[arg(long)]
     pub service_name: Option<String>,
-    /// Weight storage: bf16 | f32.
+    /// Precision: bf16 | f32 (CPU: weight storage, f32 activations; CUDA: weights and activations).
     #[arg(long, default_value = "bf16")]
     pub dtype: WeightDType,
     /// Queued requests beyond this are answered `Overloaded`.
@@ -63,33 +63,30 @@ impl ServeOpts {
         self.service_name.clone().unwrap_or_else(|| service_name(&self.model))
     }
 
-    /// The device the policy runs on (the model's forward is the CPU reference until its CUDA path lands).
-    fn device_name(&self) -> String {
-        match Device::open(self.device) {
-            Ok(opened) => {
-                if let Some(reason) = opened.fallback_reason {
-                    eprintln!("cleangate: no usable CUDA device ({reason}); serving on the CPU");
-                } else if opened.device.is_cuda() {
-                    eprintln!(
-                        "cleangate: {} found; the policy's forward runs the CPU reference for now",
-                        opened.device.name()
-                    );
-                }
-                "cpu".to_string()
-            }
-            Err(e) => {
-                eprintln!("cleangate: --device {:?} unavailable ({e}); serving on the CPU", self.device);
-                "cpu".to_string()
-            }
+    /// Opens the device the policy runs on. `auto` without a usable GPU falls back to the CPU with one line;
+    /// `cuda` without one is an error (the caller exits with it).
+    fn open_device(&self) -> anyhow::Result<Device> {
+        let opened = Device::open(self.device).map_err(|e| anyhow::anyhow!("--device cuda: {e}"))?;
+        if let Some(reason) = opened.fallback_reason {
+            eprintln!("cleangate: no usable CUDA device ({reason}); serving on the CPU");
+        } else if opened.device.is_cuda() {
+            eprintln!("cleangate: serving on {}", opened.device.name());
         }
+        Ok(opened.device)
     }
 }
 
 /// Loads the model in the background and runs the server until `stop`; writes `--metrics-out`.
 pub fn run_server(opts: &ServeOpts, stop: &AtomicBool) -> anyhow::Result<(Metrics, ServerReport)> {
-    let device = opts.device_name();
+    let dev = opts.open_device()?;
+    let device = dev.name();
     let source = ModelSource::parse(&opts.model);
-    let load = LoadOptions { dtype: opts.dtype, ..LoadOptions::default() };
+    let load = LoadOptions {
+        dtype: opts.dtype,
+        cuda_dtype: super::infer::cuda_dtype(opts.dtype),
+        device: dev,
+        ..LoadOptions::default()
+    };
     let slot = ModelSlot::spawn_load(source, load, Duration::from_millis(opts.load_delay_ms));
     let engine_cfg = opts.skip.engine_config(opts.actuation_ms).map_err(anyhow::Error::msg)?;
     let skip = engine_cfg.skip.clone();

@@ -113,8 +113,9 @@ fn load_and_warm(slot: &ModelSlot, source: &ModelSource, options: &LoadOptions) 
         return;
     }
     eprintln!(
-        "cleangate: {} ready (load {:.1} s, warm-up {:.0} ms)",
+        "cleangate: {} ready on {} (load {:.1} s, warm-up {:.0} ms)",
         policy.info().name,
+        policy.info().device,
         start.elapsed().as_secs_f64() - t.elapsed().as_secs_f64(),
         t.elapsed().as_secs_f64() * 1e3
     );

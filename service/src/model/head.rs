@@ -3,6 +3,7 @@
 //! → blocks: x += ReLU(Linear(LayerNorm(x))) → LayerNorm2 → fc2 → (chunk, A) normalised actions.
 
 use cleangate_kernels::activation::{add_inplace, relu_inplace};
+use cleangate_kernels::copy::duplicate;
 use cleangate_kernels::{KernelError, Tensor};
 
 use super::arch::HeadArch;
@@ -56,7 +57,8 @@ impl ActionHead {
                 what: format!("{n} rows do not split into steps of {a}"),
             });
         }
-        let x = Tensor::from_f32(&[n / a, a * h], rows.f32s("action_head", "rows")?.to_vec())?;
+        // Row-major (chunk·A, H) is (chunk, A·H) in memory: a same-device copy, re-labelled.
+        let x = duplicate(rows)?.reshape(&[n / a, a * h])?;
         let x = self.norm1.forward(&x)?;
         let mut x = self.fc1.forward(&x)?;
         relu_inplace(&mut x)?;

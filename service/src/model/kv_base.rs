@@ -3,7 +3,8 @@
 //! (the refresh, or a dense serve); under `--kv accumulated` each sparse serve also writes the rows it
 //! computed back into it in place.
 //!
-//! Shapes: per layer K and V (|S|, Hkv·d) f32 on the CPU. Row i stands for position `span.first + i`.
+//! Shapes: per layer K and V (|S|, Hkv·d) f32 on the CPU, the activation dtype on CUDA (the tensors live
+//! where the forward that produced them ran). Row i stands for position `span.first + i`.
 //! Memory: layers × |S| × 2 × Hkv·d × 4 B on the CPU (OFT-7B primary: 32 × 256 × 2 × 4096 × 4 = 268 MB;
 //! bf16 on the GPU halves it).
 
@@ -39,7 +40,10 @@ impl KvBase {
     pub fn from_rows(span: SkipSpan, rows: Vec<KvRows>, layers: usize, version: u64) -> Option<KvBase> {
         let mut out: Vec<Option<LayerKv>> = (0..layers).map(|_| None).collect();
         for r in rows {
-            let idx = r.s_idx.i32s("kv_base", "s_idx").ok()?;
+            let idx = match r.s_idx.to_host_storage().ok()? {
+                cleangate_kernels::HostStorage::I32(v) => v,
+                _ => return None,
+            };
             let full = idx.len() == span.len && idx.iter().enumerate().all(|(i, &s)| s as usize == i);
             if !full || r.layer >= layers {
                 return None;

@@ -11,14 +11,16 @@ use std::ops::Range;
 
 use cleangate_kernels::activation::{add_inplace, swiglu};
 use cleangate_kernels::attention::{attention, AttnArgs, AttnProbe, KvBase as AttnBase};
+use cleangate_kernels::copy::cast;
 use cleangate_kernels::gather::{embedding, gather_rows};
 use cleangate_kernels::norm::rmsnorm;
 use cleangate_kernels::rope::rope_inplace;
-use cleangate_kernels::{KernelError, Tensor};
+use cleangate_kernels::{DType, KernelError, Tensor};
 
 use super::arch::LlmArch;
 use super::error::{InferError, LoadError};
 use super::kv_base::{KvBase, KvRows};
+use super::ops::i32_on;
 use super::weights::{Linear, Loader};
 use crate::skip::signals::{SignalAccumulator, SignalSpec};
 use crate::skip::{GateSignals, Mechanism, SkipSpan};
@@ -123,8 +125,7 @@ impl LlmOutput {
                 Err(_) => return Err(InferError::Plan { message: format!("position {p} was not computed") }),
             }
         }
-        let n = idx.len();
-        Ok(gather_rows(&self.hidden, &Tensor::from_i32(&[n], idx)?)?)
+        Ok(gather_rows(&self.hidden, &i32_on(idx, self.hidden.device())?)?)
     }
 }
 
@@ -155,9 +156,19 @@ impl Llama {
         Ok(Llama { arch: arch.clone(), embed, layers, norm })
     }
 
-    /// Token embeddings: ids (n) → (n, H).
+    /// Token embeddings: ids (n) → (n, H) on the table's device, in the activation dtype `act`.
+    pub fn embed_ids_as(&self, ids: &[i32], act: DType) -> Result<Tensor, KernelError> {
+        let e = embedding(&self.embed, &i32_on(ids.to_vec(), self.embed.device())?)?;
+        if e.dtype() == act {
+            Ok(e)
+        } else {
+            cast(&e, act)
+        }
+    }
+
+    /// Token embeddings: ids (n) → (n, H) f32 (on the table's device).
     pub fn embed_ids(&self, ids: &[i32]) -> Result<Tensor, KernelError> {
-        embedding(&self.embed, &Tensor::from_i32(&[ids.len()], ids.to_vec())?)
+        self.embed_ids_as(ids, DType::F32)
     }
 
     /// Runs the decoder over the input embeddings `e` (L, H) for `plan`. `base` must cover the skipped
@@ -165,6 +176,14 @@ impl Llama {
     pub fn forward(&self, e: &Tensor, plan: &LlmPlan, base: Option<&KvBase>) -> Result<LlmOutput, InferError> {
         let (len, _) = e.dims2("llm", "embeddings")?;
         let a = &self.arch;
+        let dev = e.device();
+        if dev != self.norm.device() {
+            return Err(InferError::Kernel(KernelError::DeviceMismatch {
+                op: "llm",
+                a: e.device().name(),
+                b: self.norm.device().name(),
+            }));
+        }
         plan.check(len, a.layers)?;
         // Reuse: the base's rows for the skipped positions, as attention columns.
         let splice = match &plan.skip {
@@ -183,7 +202,19 @@ impl Llama {
                 }
                 let n = s.skipped.len();
                 let s_idx: Vec<i32> = s.skipped.iter().map(|&p| p - b.span.first as i32).collect();
-                Some((b, Tensor::from_i32(&[n], s_idx)?, Tensor::from_i32(&[n], s.skipped.clone())?))
+                debug_assert_eq!(s_idx.len(), n);
+                if let Some(l0) = b.layers.first() {
+                    if l0.k.device() != dev {
+                        return Err(InferError::Plan {
+                            message: format!(
+                                "the KV base is on {}, the decoder on {}",
+                                l0.k.device().name(),
+                                dev.name()
+                            ),
+                        });
+                    }
+                }
+                Some((b, i32_on(s_idx, dev)?, i32_on(s.skipped.clone(), dev)?))
             }
             _ => None,
         };
@@ -191,22 +222,22 @@ impl Llama {
         let span_pos = match &plan.signals {
             Some(spec) => {
                 let p: Vec<i32> = spec.span.positions().map(|p| p as i32).collect();
-                Some(Tensor::from_i32(&[p.len()], p)?)
+                Some(i32_on(p, dev)?)
             }
             None => None,
         };
         let mut rows = plan.rows.clone();
-        let mut x = gather_rows(e, &Tensor::from_i32(&[rows.len()], rows.clone())?)?; // (n, H): computed rows only
-        let mut pos = Tensor::from_i32(&[rows.len()], rows.clone())?;
+        let mut x = gather_rows(e, &i32_on(rows.clone(), dev)?)?; // (n, H): computed rows only
+        let mut pos = i32_on(rows.clone(), dev)?;
         let mut kv_rows = Vec::new();
         for (l, layer) in self.layers.iter().enumerate() {
             if let Some(s) = plan.skip.as_ref().filter(|s| s.from_layer == l && !s.skipped.is_empty()) {
                 // From here on the skipped rows carry no hidden state.
                 let keep: Vec<i32> = rows.iter().copied().filter(|p| s.skipped.binary_search(p).is_err()).collect();
                 let idx = indices_of(&rows, &keep);
-                x = gather_rows(&x, &Tensor::from_i32(&[idx.len()], idx)?)?;
+                x = gather_rows(&x, &i32_on(idx, dev)?)?;
                 rows = keep;
-                pos = Tensor::from_i32(&[rows.len()], rows.clone())?;
+                pos = i32_on(rows.clone(), dev)?;
             }
             let spliced = splice.as_ref().filter(|_| plan.skip.as_ref().is_some_and(|s| l >= s.from_layer));
             let h = rmsnorm(&x, &layer.input_norm, a.rms_eps)?;
@@ -216,8 +247,11 @@ impl Llama {
             rope_inplace(&mut q, &pos, a.heads, a.rope_theta)?;
             rope_inplace(&mut k, &pos, a.kv_heads, a.rope_theta)?;
             let probe_rows = acc.as_ref().map(|acc| acc.probe_rows(l, &rows)).unwrap_or_default();
-            let probe_idx = indices_of(&rows, &probe_rows);
-            let probe_idx = Tensor::from_i32(&[probe_idx.len()], probe_idx)?;
+            // Only uploaded when this layer probes (no per-layer copy on a plain dense pass).
+            let probe_idx = match (&span_pos, probe_rows.is_empty()) {
+                (Some(_), false) => Some(i32_on(indices_of(&rows, &probe_rows), dev)?),
+                _ => None,
+            };
             let att = attention(&AttnArgs {
                 q: &q,
                 q_pos: &pos,
@@ -233,22 +267,23 @@ impl Llama {
                 heads: a.heads,
                 kv_heads: a.kv_heads,
                 causal: false,
-                probe: match (&span_pos, probe_rows.is_empty()) {
-                    (Some(sp), false) => Some(AttnProbe { query_rows: &probe_idx, key_pos: sp }),
+                probe: match (&span_pos, &probe_idx) {
+                    (Some(sp), Some(pi)) => Some(AttnProbe { query_rows: pi, key_pos: sp }),
                     _ => None,
                 },
             })?;
             if let (Some(acc), Some(p)) = (acc.as_mut(), att.probe.as_ref()) {
-                acc.add(l, &probe_rows, p.f32s("llm", "probe")?);
+                // The probe rows come back to the host (n_rows × |S| f32: small).
+                acc.add(l, &probe_rows, &p.to_vec_f32()?);
             }
             if let Some(span) = &plan.collect_kv {
                 let r = span.positions();
                 let in_span: Vec<i32> = rows.iter().copied().filter(|&p| r.contains(&(p as usize))).collect();
-                let idx = Tensor::from_i32(&[in_span.len()], indices_of(&rows, &in_span))?;
+                let idx = i32_on(indices_of(&rows, &in_span), dev)?;
                 let s_idx: Vec<i32> = in_span.iter().map(|&p| p - span.first as i32).collect();
                 kv_rows.push(KvRows {
                     layer: l,
-                    s_idx: Tensor::from_i32(&[s_idx.len()], s_idx)?,
+                    s_idx: i32_on(s_idx, dev)?,
                     k: gather_rows(&k, &idx)?,
                     v: gather_rows(&v, &idx)?,
                 });

@@ -1,4 +1,4 @@
-//! The OpenVLA-OFT policy on the CPU reference: checkpoint loading (config, sharded safetensors, PyTorch
+//! The OpenVLA-OFT policy on the CPU reference or a CUDA device (`LoadOptions::device`): checkpoint loading (config, sharded safetensors, PyTorch
 //! `.pt` side files, statistics, tokenizer), synthetic presets, and the forward in stages
 //! (`embed` → `llm` → `head`). Spec: ../shared/reference/openvla_oft.md; layout: DESIGN §3.
 //!
@@ -27,6 +27,8 @@ pub mod weights;
 
 use std::path::PathBuf;
 use std::time::Duration;
+
+use cleangate_kernels::{DType, Device};
 
 pub use arch::{count_params, Arch, ParamCounts};
 pub use error::{InferError, LoadError};
@@ -67,6 +69,12 @@ impl std::fmt::Display for ModelSource {
 pub struct LoadOptions {
     /// How weight matrices are kept on the CPU.
     pub dtype: WeightDType,
+    /// Where the forward runs: the CPU reference (default) or a CUDA device. Weights are uploaded once, at
+    /// load.
+    pub device: Device,
+    /// The activation dtype on CUDA: bf16 (default; bf16 weight matrices and GEMMs with f32 accumulation)
+    /// or f32 (f32 weights, true f32 GEMMs, no TF32). The CPU reference always computes in f32.
+    pub cuda_dtype: DType,
     /// The 0.9-area centre crop; None = the checkpoint default (on for OFT checkpoints).
     pub center_crop: Option<bool>,
     /// Dataset statistics key; None = the only one (several → error).
@@ -77,7 +85,14 @@ pub struct LoadOptions {
 
 impl Default for LoadOptions {
     fn default() -> Self {
-        LoadOptions { dtype: WeightDType::Bf16, center_crop: None, unnorm_key: None, chunk_len: None }
+        LoadOptions {
+            dtype: WeightDType::Bf16,
+            device: Device::Cpu,
+            cuda_dtype: DType::Bf16,
+            center_crop: None,
+            unnorm_key: None,
+            chunk_len: None,
+        }
     }
 }
 

@@ -1,100 +1,46 @@
-//! Small host-side tensor helpers the model files share (column split/concat, row ranges, position lists).
-//! They copy; the heavy lifting stays in the kernel ops.
+//! Small tensor helpers the model files share (column split/concat, row ranges, index lists). They run as
+//! kernel ops (`cleangate_kernels::copy`) on the tensors' own device, so the same model code serves the CPU
+//! reference and CUDA; index lists are built on the host and uploaded as i32 tensors.
 
-use cleangate_kernels::{KernelError, Tensor};
-
-const OP: &str = "model::ops";
+use cleangate_kernels::{copy, Device, KernelError, Tensor};
 
 /// Splits x (t, Σw) into column blocks of widths `w`: [(t, w0), (t, w1), ...].
 pub fn split_cols(x: &Tensor, widths: &[usize]) -> Result<Vec<Tensor>, KernelError> {
-    let (t, c) = x.dims2(OP, "x")?;
-    if widths.iter().sum::<usize>() != c {
-        return Err(KernelError::Shape {
-            op: OP,
-            arg: "x",
-            expected: format!("[_, {}]", widths.iter().sum::<usize>()),
-            found: format!("{:?}", x.dims()),
-        });
-    }
-    let xs = x.f32s(OP, "x")?;
-    let mut out = Vec::with_capacity(widths.len());
-    let mut start = 0;
-    for &w in widths {
-        let mut v = Vec::with_capacity(t * w);
-        for r in 0..t {
-            v.extend_from_slice(&xs[r * c + start..r * c + start + w]);
-        }
-        out.push(Tensor::from_f32(&[t, w], v)?);
-        start += w;
-    }
-    Ok(out)
+    copy::split_cols(x, widths)
 }
 
-/// Concatenates (t, wi) blocks along columns → (t, Σwi).
+/// Concatenates (t, wi) blocks along columns → (t, Σwi). No parts: an empty (0, 0) f32 host tensor.
 pub fn concat_cols(parts: &[&Tensor]) -> Result<Tensor, KernelError> {
-    let t = match parts.first() {
-        Some(p) => p.dims2(OP, "parts")?.0,
-        None => return Tensor::from_f32(&[0, 0], Vec::new()),
-    };
-    let mut widths = Vec::new();
-    let mut slices = Vec::new();
-    for p in parts {
-        let (pt, w) = p.dims2(OP, "parts")?;
-        if pt != t {
-            return Err(KernelError::Shape {
-                op: OP,
-                arg: "parts",
-                expected: format!("[{t}, _]"),
-                found: format!("{:?}", p.dims()),
-            });
-        }
-        widths.push(w);
-        slices.push(p.f32s(OP, "parts")?);
+    if parts.is_empty() {
+        return Tensor::from_f32(&[0, 0], Vec::new());
     }
-    let c: usize = widths.iter().sum();
-    let mut v = Vec::with_capacity(t * c);
-    for r in 0..t {
-        for (s, &w) in slices.iter().zip(&widths) {
-            v.extend_from_slice(&s[r * w..(r + 1) * w]);
-        }
-    }
-    Tensor::from_f32(&[t, c], v)
+    copy::concat_cols(parts)
 }
 
-/// Concatenates (ti, c) blocks along rows → (Σti, c).
+/// Concatenates (ti, c) blocks along rows → (Σti, c). No parts: an empty (0, 0) f32 host tensor.
 pub fn concat_rows(parts: &[&Tensor]) -> Result<Tensor, KernelError> {
-    let c = match parts.first() {
-        Some(p) => p.dims2(OP, "parts")?.1,
-        None => return Tensor::from_f32(&[0, 0], Vec::new()),
-    };
-    let mut v = Vec::new();
-    let mut t = 0;
-    for p in parts {
-        let (pt, pc) = p.dims2(OP, "parts")?;
-        if pc != c {
-            return Err(KernelError::Shape {
-                op: OP,
-                arg: "parts",
-                expected: format!("[_, {c}]"),
-                found: format!("{:?}", p.dims()),
-            });
-        }
-        v.extend_from_slice(p.f32s(OP, "parts")?);
-        t += pt;
+    if parts.is_empty() {
+        return Tensor::from_f32(&[0, 0], Vec::new());
     }
-    Tensor::from_f32(&[t, c], v)
+    copy::concat_rows(parts)
 }
 
 /// Rows [a, b) of x (t, c) → (b − a, c).
 pub fn rows(x: &Tensor, a: usize, b: usize) -> Result<Tensor, KernelError> {
-    let (t, c) = x.dims2(OP, "x")?;
-    if a > b || b > t {
-        return Err(KernelError::Invalid { op: OP, what: format!("rows {a}..{b} of a {t}-row tensor") });
-    }
-    Tensor::from_f32(&[b - a, c], x.f32s(OP, "x")?[a * c..b * c].to_vec())
+    copy::slice_rows(x, a, b)
 }
 
-/// Positions 0..n as an (n) i32 tensor.
+/// Positions 0..n as an (n) i32 tensor on the CPU.
 pub fn arange(n: usize) -> Result<Tensor, KernelError> {
     Tensor::from_i32(&[n], (0..n as i32).collect())
+}
+
+/// An (n) i32 index list on `device` (no copy on the CPU).
+pub fn i32_on(v: Vec<i32>, device: &Device) -> Result<Tensor, KernelError> {
+    let t = Tensor::from_i32(&[v.len()], v)?;
+    if device.is_cpu() {
+        Ok(t)
+    } else {
+        t.to_device(device)
+    }
 }

@@ -5,7 +5,8 @@
 
 use std::time::Instant;
 
-use cleangate_kernels::Tensor;
+use cleangate_kernels::copy::{cast, copy_block};
+use cleangate_kernels::{DType, Device, Tensor};
 
 use super::arch::{count_params, manifest, Arch, ParamCounts};
 use super::checkpoint::CheckpointDir;
@@ -17,7 +18,7 @@ use super::layout::TokenLayout;
 use super::llama::{Llama, LlmOutput, LlmPlan};
 use super::normalize::Normalizer;
 use super::ops::{concat_cols, concat_rows};
-use super::preprocess::{check_view, prepare_view, PreparedView};
+use super::preprocess::{check_view, prepare_view_on, PreparedView};
 use super::projector::{ProprioProjector, VisionProjector};
 use super::synthetic::{preset, SyntheticSource};
 use super::tokenizer::{synthetic_tokenizer_json, PromptTokenizer};
@@ -42,6 +43,10 @@ pub struct PolicyInfo {
     pub unnorm_key: String,
     pub center_crop: bool,
     pub dtype: WeightDType,
+    /// Where the forward runs: `cpu` or `cuda:0 (NVIDIA H100 80GB HBM3, sm_90)`.
+    pub device: String,
+    /// The activation dtype (f32 on the CPU; bf16 or f32 on CUDA).
+    pub activations: DType,
     pub arch: Arch,
     pub params: ParamCounts,
 }
@@ -67,6 +72,8 @@ pub struct Embeddings {
 
 pub struct OftPolicy {
     info: PolicyInfo,
+    device: Device,
+    act: DType,
     image_norm: ImageNorm,
     tokenizer: PromptTokenizer,
     normalizer: Normalizer,
@@ -91,9 +98,11 @@ fn load_parts(
     src: &mut dyn WeightSource,
     arch: &Arch,
     dtype: WeightDType,
+    device: &Device,
+    act: DType,
     progress: &mut dyn FnMut(LoadProgress),
 ) -> Result<Parts, LoadError> {
-    let mut l = Loader::new(src, dtype, manifest(arch), progress);
+    let mut l = Loader::new(src, dtype, manifest(arch), progress).on_device(device, act);
     let parts = Parts {
         dino: Vit::load(&mut l, &arch.dino)?,
         siglip: Vit::load(&mut l, &arch.siglip)?,
@@ -123,13 +132,27 @@ impl OftPolicy {
         progress: &mut dyn FnMut(LoadProgress),
     ) -> Result<OftPolicy, LoadError> {
         progress(LoadProgress { phase: LoadPhase::Metadata, done: 0, total: 0, tensor: String::new() });
+        let device = opts.device.clone();
+        let act = match (&device, opts.cuda_dtype) {
+            (Device::Cpu, _) => DType::F32,
+            (Device::Cuda(_), d @ (DType::F32 | DType::Bf16)) => d,
+            (Device::Cuda(_), d) => {
+                return Err(LoadError::Inconsistent {
+                    message: format!("activation dtype {d} on CUDA: use bf16 or f32"),
+                })
+            }
+        };
+        if let Device::Cuda(b) = &device {
+            // Compile/load the kernels and create the BLAS handles before reading gigabytes.
+            b.warm_up()?;
+        }
         let (name, arch, image_norm, stats, stats_file, tokenizer, parts) = match src {
             ModelSource::Dir(dir) => {
                 let mut ck = CheckpointDir::open(dir)?;
                 let arch = ck.arch.clone();
                 // Choose the key before reading gigabytes, so a bad key fails fast.
                 choose_unnorm_key(&ck.stats, opts.unnorm_key.as_deref(), &ck.stats_file)?;
-                let parts = load_parts(&mut ck, &arch, opts.dtype, progress)?;
+                let parts = load_parts(&mut ck, &arch, opts.dtype, &device, act, progress)?;
                 (dir.display().to_string(), arch, ck.image_norm, ck.stats, ck.stats_file, ck.tokenizer, parts)
             }
             ModelSource::Synthetic(p) => {
@@ -137,7 +160,8 @@ impl OftPolicy {
                 let tok =
                     PromptTokenizer::from_json(&synthetic_tokenizer_json(), pr.arch.llm.bos_id, pr.arch.llm.eos_id)?;
                 choose_unnorm_key(&pr.stats, opts.unnorm_key.as_deref(), "<synthetic>".as_ref())?;
-                let parts = load_parts(&mut SyntheticSource { seed: pr.seed }, &pr.arch, opts.dtype, progress)?;
+                let parts =
+                    load_parts(&mut SyntheticSource { seed: pr.seed }, &pr.arch, opts.dtype, &device, act, progress)?;
                 (format!("synthetic:{}", pr.name), pr.arch, pr.image_norm, pr.stats, "<synthetic>".into(), tok, parts)
             }
         };
@@ -165,11 +189,15 @@ impl OftPolicy {
             unnorm_key: key,
             center_crop: opts.center_crop.unwrap_or(true),
             dtype: opts.dtype,
+            device: device.name(),
+            activations: act,
             params: count_params(&arch),
             arch,
         };
         Ok(OftPolicy {
             info,
+            device,
+            act,
             image_norm,
             tokenizer,
             normalizer,
@@ -214,15 +242,27 @@ impl OftPolicy {
         Ok(())
     }
 
-    /// Stage 1: everything before the decoder. Vision encoders always run dense.
+    /// The device the forward runs on.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// The activation dtype (f32 on the CPU).
+    pub fn activations(&self) -> DType {
+        self.act
+    }
+
+    /// Stage 1: everything before the decoder. Vision encoders always run dense. Every tensor of the result
+    /// lives on the policy's device (except the u8 view images, kept on the host for the pixel gates).
     pub fn embed(&self, input: &PolicyInput<'_>) -> Result<Embeddings, InferError> {
         self.check_input(input)?;
         let (input_ids, layout) = self.layout_for(input.instruction)?;
         let size = self.info.image_size;
+        let dev = &self.device;
         let mut views = Vec::with_capacity(input.views.len());
         let (mut dino_features, mut siglip_features, mut fused) = (Vec::new(), Vec::new(), Vec::new());
         for (i, v) in input.views.iter().enumerate() {
-            let pv = prepare_view(i, v, size, self.info.center_crop, &self.image_norm)?;
+            let pv = prepare_view_on(i, v, size, self.info.center_crop, &self.image_norm, dev, self.act)?;
             let d = self.dino.forward(&pv.pixels_dino)?; // (256, Dd)
             let s = self.siglip.forward(&pv.pixels_siglip)?; // (256, Ds)
             fused.push(concat_cols(&[&d, &s])?); // (256, Dd+Ds): DINOv2 channels first
@@ -233,20 +273,32 @@ impl OftPolicy {
         let fused = concat_rows(&fused.iter().collect::<Vec<_>>())?; // (512, Dd+Ds): primary first
         let projector_out = self.projector.forward(&fused)?; // (512, H)
         let p = self.normalizer.proprio(input.proprio);
-        let proprio_token = self.proprio.forward(&Tensor::from_f32(&[1, p.len()], p)?)?; // (1, H)
+        let p = Tensor::from_f32(&[1, p.len()], p)?;
+        let p = if dev.is_cpu() { p } else { cast(&p.to_device(dev)?, self.act)? };
+        let proprio_token = self.proprio.forward(&p)?; // (1, H)
 
-        let text = self.llm.embed_ids(&input_ids)?; // (1+N, H)
+        let text = self.llm.embed_ids_as(&input_ids, self.act)?; // (1+N, H)
+        let stop = self.llm.embed_ids_as(&[self.tokenizer.eos_id as i32], self.act)?; // (1, H)
         let h = self.info.hidden;
-        let mut e = Vec::with_capacity(layout.len * h);
-        let tf = text.f32s("embed", "text")?;
-        e.extend_from_slice(&tf[..h]); // BOS
-        e.extend_from_slice(projector_out.f32s("embed", "projector_out")?);
-        e.extend_from_slice(proprio_token.f32s("embed", "proprio_token")?);
-        e.extend_from_slice(&tf[h..]); // prompt tokens (N)
-        e.resize(e.len() + layout.action_slots.len() * h, 0.0); // zero-embedded action slots
-        let stop = self.llm.embed_ids(&[self.tokenizer.eos_id as i32])?;
-        e.extend_from_slice(stop.f32s("embed", "stop")?);
-        let e = Tensor::from_f32(&[layout.len, h], e)?;
+        let n_text = text.dims()[0];
+        let n_vis = projector_out.dims()[0];
+        // E: zero rows (the action slots stay zero), then each block copied into place.
+        let mut e = Tensor::zeros(&[layout.len, h], self.act, dev)?;
+        let mut r = 0;
+        copy_block(&mut e, (r, 0), &text, (0, 0), (1, h))?; // BOS
+        r += 1;
+        copy_block(&mut e, (r, 0), &projector_out, (0, 0), (n_vis, h))?;
+        r += n_vis;
+        copy_block(&mut e, (r, 0), &proprio_token, (0, 0), (1, h))?;
+        r += 1;
+        copy_block(&mut e, (r, 0), &text, (1, 0), (n_text - 1, h))?; // prompt tokens (N)
+        r += n_text - 1 + layout.action_slots.len(); // zero-embedded action slots
+        if r + 1 != layout.len {
+            return Err(InferError::Plan {
+                message: format!("embedding rows {} do not fill the layout's {}", r + 1, layout.len),
+            });
+        }
+        copy_block(&mut e, (r, 0), &stop, (0, 0), (1, h))?;
         Ok(Embeddings { e, layout, input_ids, views, dino_features, siglip_features, projector_out, proprio_token })
     }
 
@@ -269,9 +321,11 @@ impl OftPolicy {
     pub fn infer(&self, input: &PolicyInput<'_>) -> Result<PolicyOutput, InferError> {
         let t0 = Instant::now();
         let emb = self.embed(input)?;
+        self.device.synchronize()?; // the stage clocks read finished work (no-op on the CPU)
         let t1 = Instant::now();
         let out = self.llm(&emb, &LlmPlan::dense(emb.layout.len), None)?;
         let rows = out.rows_at(emb.layout.head_rows.clone())?;
+        self.device.synchronize()?;
         let t2 = Instant::now();
         let normalized_actions = self.head(&rows)?;
         let actions = self.unnormalize(&normalized_actions);

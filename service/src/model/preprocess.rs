@@ -2,8 +2,9 @@
 //! (`image::resize_u8`; a 224 view is untouched) → optional TF centre crop of 0.9 area (`center_crop_tf`)
 //! → per-backbone normalisation into CHW f32 (DINOv2 constants, SigLIP constants).
 
+use cleangate_kernels::copy::cast;
 use cleangate_kernels::image::{center_crop_tf, normalize_u8, resize_u8};
-use cleangate_kernels::Tensor;
+use cleangate_kernels::{DType, Device, Tensor};
 
 use super::config::ImageNorm;
 use super::error::InferError;
@@ -14,9 +15,9 @@ pub const CENTER_CROP_AREA: f32 = 0.9;
 
 /// One view after preprocessing.
 pub struct PreparedView {
-    pub image: Tensor,         // u8 (224, 224, 3) after resize and the optional crop
-    pub pixels_dino: Tensor,   // f32 (3, 224, 224)
-    pub pixels_siglip: Tensor, // f32 (3, 224, 224)
+    pub image: Tensor,         // u8 (224, 224, 3) after resize and the optional crop, on the host
+    pub pixels_dino: Tensor,   // (3, 224, 224): f32 on the CPU, the activation dtype on CUDA
+    pub pixels_siglip: Tensor, // (3, 224, 224)
 }
 
 /// Checks one view's header against its bytes.
@@ -40,7 +41,7 @@ pub fn check_view(index: usize, v: &ViewRef<'_>) -> Result<(), InferError> {
     Ok(())
 }
 
-/// Preprocesses one (already checked) view to `size`×`size`.
+/// Preprocesses one (already checked) view to `size`×`size` on the CPU (f32 pixels).
 pub fn prepare_view(
     index: usize,
     v: &ViewRef<'_>,
@@ -48,12 +49,39 @@ pub fn prepare_view(
     center_crop: bool,
     norm: &ImageNorm,
 ) -> Result<PreparedView, InferError> {
+    prepare_view_on(index, v, size, center_crop, norm, &Device::Cpu, DType::F32)
+}
+
+/// Preprocesses one view: resize and crop of the u8 image on the host (the u8 view is the one upload),
+/// then normalisation on `device` into pixels of dtype `act` (f32 on the CPU).
+pub fn prepare_view_on(
+    index: usize,
+    v: &ViewRef<'_>,
+    size: usize,
+    center_crop: bool,
+    norm: &ImageNorm,
+    device: &Device,
+    act: DType,
+) -> Result<PreparedView, InferError> {
     check_view(index, v)?;
     let view_err = |e: cleangate_kernels::KernelError| InferError::View { index, message: e.to_string() };
     let img = Tensor::from_u8(&[v.height, v.width, 3], v.data.to_vec())?;
     let img = if v.height == size && v.width == size { img } else { resize_u8(&img, size, size).map_err(view_err)? };
     let img = if center_crop { center_crop_tf(&img, CENTER_CROP_AREA).map_err(view_err)? } else { img };
-    let pixels_dino = normalize_u8(&img, norm.mean[0], norm.std[0])?;
-    let pixels_siglip = normalize_u8(&img, norm.mean[1], norm.std[1])?;
+    if device.is_cpu() {
+        let pixels_dino = normalize_u8(&img, norm.mean[0], norm.std[0])?;
+        let pixels_siglip = normalize_u8(&img, norm.mean[1], norm.std[1])?;
+        return Ok(PreparedView { image: img, pixels_dino, pixels_siglip });
+    }
+    let on_dev = img.to_device(device)?;
+    let to_act = |t: Tensor| -> Result<Tensor, InferError> {
+        if t.dtype() == act {
+            Ok(t)
+        } else {
+            Ok(cast(&t, act)?)
+        }
+    };
+    let pixels_dino = to_act(normalize_u8(&on_dev, norm.mean[0], norm.std[0])?)?;
+    let pixels_siglip = to_act(normalize_u8(&on_dev, norm.mean[1], norm.std[1])?)?;
     Ok(PreparedView { image: img, pixels_dino, pixels_siglip })
 }

@@ -11,7 +11,7 @@ use cleangate_kernels::{KernelError, Tensor};
 
 use super::arch::VitArch;
 use super::error::LoadError;
-use super::ops::{arange, concat_rows, rows, split_cols};
+use super::ops::{concat_rows, i32_on, rows, split_cols};
 use super::weights::{LayerNorm, Linear, Loader};
 
 const VIT_LN_EPS: f32 = 1e-6;
@@ -41,9 +41,9 @@ impl Vit {
         let p = arch.prefix();
         let d = arch.spec.embed_dim;
         let prefix = if arch.spec.num_prefix_tokens > 0 {
-            let cls = l.vector(&format!("{p}.cls_token"))?.reshape(&[1, d])?;
+            let cls = l.act_vector(&format!("{p}.cls_token"))?.reshape(&[1, d])?;
             if arch.spec.num_prefix_tokens > 1 {
-                let reg = l.vector(&format!("{p}.reg_token"))?.reshape(&[arch.spec.num_prefix_tokens - 1, d])?;
+                let reg = l.act_vector(&format!("{p}.reg_token"))?.reshape(&[arch.spec.num_prefix_tokens - 1, d])?;
                 Some(concat_rows(&[&cls, &reg])?)
             } else {
                 Some(cls)
@@ -51,9 +51,9 @@ impl Vit {
         } else {
             None
         };
-        let pos = l.vector(&format!("{p}.pos_embed"))?.reshape(&[arch.patches(), d])?;
+        let pos = l.act_vector(&format!("{p}.pos_embed"))?.reshape(&[arch.patches(), d])?;
         let patch_w = l.matrix(&format!("{p}.patch_embed.proj.weight"))?;
-        let patch_b = l.vector(&format!("{p}.patch_embed.proj.bias"))?;
+        let patch_b = l.act_vector(&format!("{p}.patch_embed.proj.bias"))?;
         let mut blocks = Vec::with_capacity(arch.used_blocks());
         for i in 0..arch.used_blocks() {
             let q = format!("{p}.blocks.{i}");
@@ -72,7 +72,8 @@ impl Vit {
         Ok(Vit { arch: arch.clone(), patch_w, patch_b, pos, prefix, blocks })
     }
 
-    /// pixels (3, 224, 224) f32 normalised → features (256, D) after block depth−2.
+    /// pixels (3, 224, 224) normalised (f32 on the CPU; the activation dtype on CUDA) → features (256, D)
+    /// after block depth−2, on the pixels' device.
     pub fn forward(&self, pixels: &Tensor) -> Result<Tensor, KernelError> {
         let mut x = patch_embed(pixels, &self.patch_w, Some(&self.patch_b), self.arch.spec.patch_size)?; // (256, D)
         add_inplace(&mut x, &self.pos)?;
@@ -81,7 +82,7 @@ impl Vit {
             x = concat_rows(&[p, &x])?; // (np + 256, D)
         }
         let n = x.dims()[0];
-        let pos = arange(n)?;
+        let pos = i32_on((0..n as i32).collect(), x.device())?;
         let d = self.arch.spec.embed_dim;
         for b in &self.blocks {
             let h = b.norm1.forward(&x)?;

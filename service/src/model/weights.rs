@@ -5,7 +5,7 @@
 
 use std::collections::HashMap;
 
-use cleangate_kernels::{matmul::matmul, norm::layernorm, KernelError, Tensor};
+use cleangate_kernels::{matmul::matmul, norm::layernorm, DType, Device, KernelError, Tensor};
 use half::bf16;
 
 use super::arch::{FileKind, TensorSpec};
@@ -64,6 +64,9 @@ pub struct Loader<'a> {
     done: u64,
     total: u64,
     progress: &'a mut dyn FnMut(LoadProgress),
+    /// Where tensors go (uploaded once, as each is read) and the activation dtype there.
+    device: Device,
+    act: DType,
 }
 
 impl<'a> Loader<'a> {
@@ -75,7 +78,26 @@ impl<'a> Loader<'a> {
     ) -> Loader<'a> {
         let total = manifest.iter().filter(|t| t.used).map(|t| 2 * t.numel() as u64).sum();
         let specs = manifest.into_iter().map(|t| (t.name.clone(), t)).collect();
-        Loader { src, dtype, specs, done: 0, total, progress }
+        Loader { src, dtype, specs, done: 0, total, progress, device: Device::Cpu, act: DType::F32 }
+    }
+
+    /// Puts every tensor on `device` as it is read. On CUDA, matrices are kept in the activation dtype `act`
+    /// (bf16: bf16 GEMMs; f32: true f32 GEMMs), `vector`s stay f32 (norm weights, LayerScale: the CUDA norm
+    /// and LayerScale kernels take f32 weights with bf16 activations) and `act_vector`s (biases, position
+    /// embeddings, prefix tokens: added to activations) are in `act`. On the CPU nothing changes: matrices
+    /// as `WeightDType`, vectors f32 (`act` must be f32 there).
+    pub fn on_device(mut self, device: &Device, act: DType) -> Loader<'a> {
+        self.device = device.clone();
+        self.act = if device.is_cuda() { act } else { DType::F32 };
+        self
+    }
+
+    fn place(&self, t: Tensor, dtype: DType) -> Result<Tensor, LoadError> {
+        if self.device.is_cpu() {
+            return Ok(t);
+        }
+        let t = if t.dtype() == dtype { t } else { t.to_dtype(dtype)? };
+        Ok(t.to_device(&self.device)?)
     }
 
     fn raw(&mut self, name: &str) -> Result<(Vec<bf16>, Vec<usize>), LoadError> {
@@ -100,21 +122,39 @@ impl<'a> Loader<'a> {
         let (v, shape) = self.raw(name)?;
         let rows = shape.first().copied().unwrap_or(1);
         let cols = v.len().checked_div(rows).unwrap_or(0);
+        if self.device.is_cuda() {
+            let t = Tensor::from_bf16(&[rows, cols], v)?;
+            return self.place(t, self.act);
+        }
         Ok(match self.dtype {
             WeightDType::Bf16 => Tensor::from_bf16(&[rows, cols], v)?,
             WeightDType::F32 => Tensor::from_f32(&[rows, cols], v.iter().map(|x| x.to_f32()).collect())?,
         })
     }
 
-    /// A vector (any shape flattened to 1-D), f32.
+    /// A vector (any shape flattened to 1-D), f32 (also on CUDA: norm weights, LayerScale gammas).
     pub fn vector(&mut self, name: &str) -> Result<Tensor, LoadError> {
         let (v, _) = self.raw(name)?;
-        Ok(Tensor::from_f32(&[v.len()], v.iter().map(|x| x.to_f32()).collect())?)
+        let t = Tensor::from_f32(&[v.len()], v.iter().map(|x| x.to_f32()).collect())?;
+        self.place(t, DType::F32)
+    }
+
+    /// A vector that is added to activations (biases, position embeddings, prefix tokens): f32 on the CPU,
+    /// the activation dtype on CUDA.
+    pub fn act_vector(&mut self, name: &str) -> Result<Tensor, LoadError> {
+        let (v, _) = self.raw(name)?;
+        let t = Tensor::from_f32(&[v.len()], v.iter().map(|x| x.to_f32()).collect())?;
+        self.place(t, self.act)
+    }
+
+    /// The activation dtype tensors are computed in (f32 on the CPU).
+    pub fn act_dtype(&self) -> DType {
+        self.act
     }
 
     pub fn linear(&mut self, name: &str, bias: bool) -> Result<Linear, LoadError> {
         let w = self.matrix(&format!("{name}.weight"))?;
-        let b = if bias { Some(self.vector(&format!("{name}.bias"))?) } else { None };
+        let b = if bias { Some(self.act_vector(&format!("{name}.bias"))?) } else { None };
         Ok(Linear { w, b })
     }
 

@@ -168,10 +168,11 @@ pub fn serve_chunk(
                 return Err(InferError::Plan { message: "sparse serve without active products".into() });
             };
             let guide = state.prior.guide();
-            let proj = emb.projector_out.f32s("gate", "projector_out")?;
+            // The gates read the span's visual embeddings on the host (on a GPU: only the span's rows come back).
             let h = info.hidden;
             let s0 = span.first - emb.layout.visual().start;
-            let emb_s = &proj[s0 * h..(s0 + span.len) * h];
+            let proj = cleangate_kernels::copy::slice_rows(&emb.projector_out, s0, s0 + span.len)?.to_vec_f32()?;
+            let emb_s = &proj[..];
             let kept = select_kept(
                 &cfg.gate,
                 &GateInputs {

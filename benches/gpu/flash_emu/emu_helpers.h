@@ -1,0 +1,76 @@
+// host emulation of the PTX helpers (synchronous cp.async; warp collectives through exchange + barriers)
+void warp_exchange_begin();
+void warp_exchange_end();
+struct LaneBox { unsigned u[12]; float f[12]; };
+LaneBox* warp_box();  // this warp's 32 boxes
+inline unsigned fl_smem_addr(const void* p) { return (unsigned)((const unsigned char*)p - fl_smem); }
+struct EmuCp { unsigned dst; const void* src; };
+extern thread_local std::vector<EmuCp> emu_pending;
+extern bool emu_lazy;
+inline void fl_cp16(unsigned dst, const void* src) {
+    if (((unsigned long long)src) % 16 || dst % 16) { printf("cp.async misaligned\n"); abort(); }
+    if (emu_lazy) emu_pending.push_back({dst, src}); else memcpy(fl_smem + dst, src, 16);
+}
+inline void fl_commit() {}
+inline void fl_wait1() { printf("wait1 unused\n"); abort(); }
+inline void fl_wait0() { for (auto& c : emu_pending) memcpy(fl_smem + c.dst, c.src, 16); emu_pending.clear(); }
+inline unsigned short emu_ld16(unsigned a) { unsigned short v; memcpy(&v, fl_smem + a, 2); return v; }
+inline void emu_ldm(unsigned addr, unsigned* r, bool trans) {
+    int lane = threadIdx.x & 31, g = lane >> 2, t = lane & 3;
+    LaneBox* b = warp_box();
+    b[lane].u[0] = addr;
+    warp_exchange_begin();
+    if (addr % 16 != 0) { printf("ldmatrix misaligned\n"); abort(); }
+    for (int i = 0; i < 4; ++i) {
+        unsigned lo, hi;
+        if (!trans) {
+            unsigned ra = b[8 * i + g].u[0];
+            lo = emu_ld16(ra + 4 * t); hi = emu_ld16(ra + 4 * t + 2);
+        } else {
+            lo = emu_ld16(b[8 * i + 2 * t].u[0] + 2 * g);
+            hi = emu_ld16(b[8 * i + 2 * t + 1].u[0] + 2 * g);
+        }
+        r[i] = lo | (hi << 16);
+    }
+    warp_exchange_end();
+}
+inline void fl_ldm_x4(unsigned addr, unsigned& r0, unsigned& r1, unsigned& r2, unsigned& r3) {
+    unsigned r[4]; emu_ldm(addr, r, false); r0 = r[0]; r1 = r[1]; r2 = r[2]; r3 = r[3];
+}
+inline void fl_ldm_x4_t(unsigned addr, unsigned& r0, unsigned& r1, unsigned& r2, unsigned& r3) {
+    unsigned r[4]; emu_ldm(addr, r, true); r0 = r[0]; r1 = r[1]; r2 = r[2]; r3 = r[3];
+}
+inline float emu_bf(unsigned v, int hi) { return __uint_as_float((hi ? (v >> 16) : (v & 0xffff)) << 16); }
+inline void fl_mma(float* c, unsigned a0, unsigned a1, unsigned a2, unsigned a3, unsigned b0, unsigned b1) {
+    int lane = threadIdx.x & 31, g = lane >> 2, t = lane & 3;
+    LaneBox* bx = warp_box();
+    unsigned* u = bx[lane].u;
+    u[0] = a0; u[1] = a1; u[2] = a2; u[3] = a3; u[4] = b0; u[5] = b1;
+    warp_exchange_begin();
+    float A[16][16], B[16][8];
+    for (int l = 0; l < 32; ++l) {
+        int gg = l >> 2, tt = l & 3;
+        unsigned* w = bx[l].u;
+        for (int e = 0; e < 2; ++e) {
+            A[gg][2 * tt + e] = emu_bf(w[0], e);
+            A[gg + 8][2 * tt + e] = emu_bf(w[1], e);
+            A[gg][2 * tt + 8 + e] = emu_bf(w[2], e);
+            A[gg + 8][2 * tt + 8 + e] = emu_bf(w[3], e);
+            B[2 * tt + e][gg] = emu_bf(w[4], e);
+            B[2 * tt + 8 + e][gg] = emu_bf(w[5], e);
+        }
+    }
+    int rows[4] = {g, g, g + 8, g + 8}, cols[4] = {2 * t, 2 * t + 1, 2 * t, 2 * t + 1};
+    float out[4];
+    for (int q = 0; q < 4; ++q) {
+        float acc = c[q];
+        for (int k = 0; k < 16; ++k) acc += A[rows[q]][k] * B[k][cols[q]];
+        out[q] = acc;
+    }
+    warp_exchange_end();
+    for (int q = 0; q < 4; ++q) c[q] = out[q];
+}
+unsigned emu_pack(float lo, float hi);
+inline unsigned fl_pack_bf16(float lo, float hi) { return emu_pack(lo, hi); }
+inline float fl_ex2(float x) { return exp2f(x); }
+inline void fl_zero16(void* dst) { memset(dst, 0, 16); }

@@ -1,0 +1,168 @@
+// Emulator driver: runs attention_flash_bf16_d* and attn_flash_probe_bf16 on random cases vs a double reference.
+#include "fl_host.cpp"
+#include <random>
+#include <cstdlib>
+#include <functional>
+alignas(16) unsigned char fl_smem[200000];
+thread_local dim3 threadIdx;
+thread_local std::vector<EmuCp> emu_pending;
+bool emu_lazy = false;
+dim3 blockIdx, blockDim;
+static std::barrier<>* cta_bar;
+static std::barrier<>* warp_bar[4];
+static LaneBox boxes[4][32];
+LaneBox* warp_box() { return boxes[threadIdx.x >> 5]; }
+void warp_exchange_begin() { warp_bar[threadIdx.x >> 5]->arrive_and_wait(); }
+void warp_exchange_end() { warp_bar[threadIdx.x >> 5]->arrive_and_wait(); }
+void __syncthreads() { cta_bar->arrive_and_wait(); }
+float __shfl_xor_sync(unsigned, float v, int o) {
+    int lane = threadIdx.x & 31; LaneBox* b = warp_box(); b[lane].f[0] = v; warp_exchange_begin();
+    float r = b[lane ^ o].f[0]; warp_exchange_end(); return r;
+}
+int __shfl_xor_sync(unsigned, int v, int o) {
+    int lane = threadIdx.x & 31; LaneBox* b = warp_box(); b[lane].u[0] = (unsigned)v; warp_exchange_begin();
+    int r = (int)b[lane ^ o].u[0]; warp_exchange_end(); return r;
+}
+unsigned emu_pack(float lo, float hi) { return (unsigned)from_f32<bf16>(lo).bits | ((unsigned)from_f32<bf16>(hi).bits << 16); }
+
+static void launch(int gx, int gy, const std::function<void()>& body) {
+    blockDim.x = 128;
+    for (int y = 0; y < gy; ++y)
+        for (int x = 0; x < gx; ++x) {
+            blockIdx.x = x; blockIdx.y = y;
+            memset(fl_smem, 0xAB, sizeof(fl_smem));  // garbage: unset smem must never be read
+            std::vector<std::thread> th;
+            for (int t = 0; t < 128; ++t) th.emplace_back([t, &body] { threadIdx.x = t; body(); });
+            for (auto& t : th) t.join();
+        }
+}
+static float bfr(float x) { return to_f32(from_f32<bf16>(x)); }
+
+typedef void (*FlashFn)(const bf16*, const int*, const bf16*, const bf16*, const int*, const bf16*, const bf16*,
+                        const int*, const int*, bf16*, float*, float*, int, int, int, int, int, int, int, int, float);
+
+int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal, int nbt, int nb, int npr, int npc,
+        unsigned seed, bool special = false) {
+    int dp = (d + 15) / 16 * 16;
+    FlashFn fn = dp == 16 ? attention_flash_bf16_d16 : dp == 32 ? attention_flash_bf16_d32 : dp == 64 ? attention_flash_bf16_d64
+               : dp == 80 ? attention_flash_bf16_d80 : attention_flash_bf16_d128;
+    std::mt19937 rng(seed);
+    std::normal_distribution<float> nd(0.f, 1.f);
+    long long qc = (long long)heads * d, kc = (long long)kvh * d;
+    auto mkv = [&](size_t n) { std::vector<bf16> v(n); for (auto& x : v) x = from_f32<bf16>(nd(rng)); return v; };
+    auto q = mkv(nq * qc), k = mkv(nf * kc), v = mkv(nf * kc), bk = mkv(std::max(nbt, 1) * kc), bv = mkv(std::max(nbt, 1) * kc);
+    std::vector<int> kvp(nf), qpos(nq), brows(std::max(nb, 1)), bpos(std::max(nb, 1));
+    for (int i = 0; i < nf; ++i) kvp[i] = 2 * i;
+    for (int i = nf - 1; i > 0; --i) std::swap(kvp[i], kvp[rng() % (i + 1)]);
+    for (int i = 0; i < nq; ++i) qpos[i] = kvp[i % nf];
+    for (int i = 0; i < nb; ++i) { brows[i] = rng() % nbt; bpos[i] = 2 * i + 1; }
+    if (special && nq > 3) {
+        // row 0 sees nothing (position below every column), row 1's query has a NaN
+        qpos[0] = -100;
+        q[1 * qc + 0] = from_f32<bf16>(NAN);
+    }
+    int ncols = nf + nb;
+    std::vector<bf16> out(nq * qc);
+    std::vector<float> sm(nq * heads), sl(nq * heads);
+    float sc2 = 1.4426950408889634f / sqrtf((float)d);
+    launch((nq + 63) / 64, heads, [&] {
+        fn(q.data(), qpos.data(), k.data(), v.data(), kvp.data(), bk.data(), bv.data(), brows.data(), bpos.data(),
+           out.data(), sm.data(), sl.data(), nq, nf, nb, nbt, heads, kvh, d, causal, sc2);
+    });
+    // reference (double)
+    std::vector<double> ref(nq * qc, 0.0), P((size_t)nq * heads * ncols, 0.0);
+    std::vector<int> anyv(nq, 0);
+    int grp = heads / kvh;
+    for (int i = 0; i < nq; ++i)
+        for (int h = 0; h < heads; ++h) {
+            int kh = h / grp;
+            std::vector<double> s(ncols); std::vector<int> vis(ncols);
+            double m = -INFINITY; int any = 0;
+            for (int c = 0; c < ncols; ++c) {
+                const bf16* kr = c < nf ? &k[c * kc] : &bk[brows[c - nf] * kc];
+                int pos = c < nf ? kvp[c] : bpos[c - nf];
+                vis[c] = !(causal && pos > qpos[i]);
+                if (!vis[c]) continue;
+                any = 1;
+                double dot = 0; for (int e = 0; e < d; ++e) dot += (double)to_f32(q[i * qc + h * d + e]) * to_f32(kr[kh * d + e]);
+                s[c] = dot / sqrt((double)d);
+                if (std::isnan(s[c]) || s[c] > m) m = std::isnan(m) ? m : s[c];
+            }
+            anyv[i] = any;
+            if (!any) continue;
+            double z = 0; for (int c = 0; c < ncols; ++c) if (vis[c]) { s[c] = exp(s[c] - m); z += s[c]; } else s[c] = 0;
+            for (int c = 0; c < ncols; ++c) {
+                double p = s[c] / z; P[((size_t)i * heads + h) * ncols + c] = p;
+                const bf16* vr = c < nf ? &v[c * kc] : &bv[brows[c - nf] * kc];
+                if (p != 0) for (int e = 0; e < d; ++e) ref[i * qc + h * d + e] += p * to_f32(vr[kh * d + e]);
+                else if (std::isnan(p)) for (int e = 0; e < d; ++e) ref[i * qc + h * d + e] = NAN;
+            }
+        }
+    double num = 0, den = 0; int bad = 0, shown = 0;
+    for (size_t x = 0; x < out.size(); ++x) {
+        double g = to_f32(out[x]), w = ref[x];
+        if (std::isnan(w) || std::isnan(g)) { if (std::isnan(w) != std::isnan(g)) { if (shown++ < 5) printf("  nan mismatch [%zu] got %g want %g\n", x, g, w); ++bad; } continue; }
+        num += (g - w) * (g - w); den += w * w;
+        if (fabs(g - w) > 0.02 + 0.02 * fabs(w)) { if (shown++ < 5) printf("  [%zu] (row %lld col %lld) got %g want %g\n", x, (long long)(x / qc), (long long)(x % qc), g, w); ++bad; }
+    }
+    double l2 = sqrt(num / std::max(den, 1e-30));
+    // probe
+    double pl2 = 0; int pbad = 0;
+    if (npr > 0) {
+        std::vector<int> qr(npr), kp(npc), pcols(npc);
+        for (int r = 0; r < npr; ++r) qr[r] = rng() % nq;
+        if (npr > 1) qr[npr - 1] = qr[0];
+        if (special && npr > 2) { qr[1] = 0; qr[2] = 1; }
+        for (int j = 0; j < npc; ++j) kp[j] = rng() % (2 * nf + 8);
+        kp[0] = -7;
+        for (int j = 0; j < npc; ++j) {
+            pcols[j] = -1;
+            for (int c = 0; c < nf && pcols[j] < 0; ++c) if (kvp[c] == kp[j]) pcols[j] = c;
+            for (int c = 0; c < nb && pcols[j] < 0; ++c) if (bpos[c] == kp[j]) pcols[j] = nf + c;
+        }
+        std::vector<float> scratch((size_t)npr * heads * npc, -123.f);
+        launch((npr + 7) / 8, heads, [&] {
+            attn_flash_probe_bf16(q.data(), qpos.data(), k.data(), kvp.data(), bk.data(), brows.data(), bpos.data(), qr.data(),
+                                  pcols.data(), sm.data(), sl.data(), scratch.data(), nq, npr, npc, nf, nb, nbt, heads, kvh, d,
+                                  causal, sc2);
+        });
+        double pn = 0, pd = 0;
+        for (int r = 0; r < npr; ++r)
+            for (int j = 0; j < npc; ++j) {
+                double g = 0, w = 0; bool gn = false;
+                for (int h = 0; h < heads; ++h) {
+                    float x = scratch[((size_t)r * heads + h) * npc + j];
+                    if (x == -123.f) { printf("  probe slot unwritten r %d h %d j %d\n", r, h, j); ++pbad; }
+                    g += x / heads;
+                    int c = pcols[j];
+                    if (c >= 0 && anyv[qr[r]]) w += P[((size_t)qr[r] * heads + h) * ncols + c] / heads;
+                }
+                if (std::isnan(g) || std::isnan(w)) { if (std::isnan(g) != std::isnan(w)) { if (pbad++ < 5) printf("  probe nan mismatch r %d j %d got %g want %g\n", r, j, g, w); } continue; }
+                pn += (g - w) * (g - w); pd += w * w;
+                if (fabs(g - w) > 1e-3 + 0.02 * fabs(w)) { if (pbad++ < 5) printf("  probe r %d j %d got %g want %g\n", r, j, g, w); }
+            }
+        pl2 = sqrt(pn / std::max(pd, 1e-30));
+    }
+    printf("%-28s rel_l2 %.3e bad %d | probe rel_l2 %.3e bad %d  %s\n", name, l2, bad, pl2, pbad,
+           (bad == 0 && l2 < 1e-2 && pbad == 0 && pl2 < 1e-2) ? "ok" : "MISMATCH");
+    return bad + pbad + (l2 >= 1e-2) + (pl2 >= 1e-2);
+}
+
+int main() {
+    cta_bar = new std::barrier<>(128);
+    for (int w = 0; w < 4; ++w) warp_bar[w] = new std::barrier<>(32);
+    emu_lazy = getenv("EMU_LAZY") != nullptr;
+    int f = 0;
+    f += run("L1 d128", 1, 1, 2, 2, 128, false, 0, 0, 1, 5, 1);
+    f += run("L17 d128 probe", 17, 17, 2, 2, 128, false, 0, 0, 5, 20, 2);
+    f += run("L70 causal gqa d64", 70, 70, 4, 2, 64, true, 0, 0, 9, 50, 3);
+    f += run("d16 base probe", 37, 37, 2, 2, 16, false, 20, 9, 7, 40, 4);
+    f += run("d24 causal base", 37, 37, 3, 3, 24, true, 20, 9, 7, 40, 5);
+    f += run("d72 130 rows", 130, 130, 2, 2, 72, false, 0, 0, 3, 17, 6);
+    f += run("d128 subset+base", 70, 80, 2, 2, 128, false, 100, 60, 10, 60, 7);
+    f += run("d128 130x200+base 4 tiles", 130, 200, 2, 1, 128, true, 90, 77, 12, 90, 9);
+    f += run("d64 special bidir", 70, 70, 2, 2, 64, false, 0, 0, 6, 30, 10, true);
+    f += run("d32 special", 20, 23, 2, 2, 32, true, 10, 5, 6, 30, 8, true);
+    printf("%s\n", f ? "FAILURES" : "ALL OK");
+    return f != 0;
+}

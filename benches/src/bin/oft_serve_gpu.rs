@@ -1,0 +1,208 @@
+//! Benchmark: the dense OpenVLA-OFT serve on a CUDA device (default `synthetic:oft-7b`, bf16 weights and
+//! activations): 2 views (224×224), a 34-token prompt. Loads (weights uploaded once), warms up, then N timed
+//! runs of embed (preprocessing + both ViTs + projectors + E) → LLM (dense) → action head + un-normalise.
+//! The device is synchronised before every clock read, so each stage's time is its finished GPU work.
+//! Prints p50/p95/p99 of vision, llm, head and total, and achieved TFLOP/s (8.85 TFLOP per query, DESIGN
+//! §10) against the measured bf16 GEMM ceiling (778 TFLOP/s).
+//!
+//!   oft_serve_gpu [--runs 50] [--warmup 5] [--dtype bf16|f32] [--model synthetic:oft-7b] [--device cuda]
+
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use clap::Parser;
+use cleangate_kernels::{DType, Device, DeviceRequest};
+use cleangate_service::model::{LlmPlan, LoadOptions, LoadPhase, ModelSource, OftPolicy, PolicyInput, ViewRef};
+
+/// FLOP of one dense OFT-7B query (2 views, N = 34): DESIGN §10.
+const QUERY_TFLOP: f64 = 8.85;
+/// Measured cuBLASLt bf16 GEMM ceiling on the H100 (DESIGN §10).
+const CEILING_TFLOPS: f64 = 778.0;
+/// The benchmark's prompt: 34 tokens after BOS with the synthetic tokenizer (checked at start).
+const PROMPT_TOKENS: usize = 34;
+
+#[derive(Parser)]
+struct Args {
+    #[arg(long, default_value_t = 50)]
+    runs: usize,
+    #[arg(long, default_value_t = 5)]
+    warmup: usize,
+    /// Weights and activations on CUDA: bf16 (bf16 GEMMs, f32 accumulation) or f32 (true f32).
+    #[arg(long, default_value = "bf16")]
+    dtype: String,
+    /// Model source (a synthetic preset or a checkpoint directory).
+    #[arg(long, default_value = "synthetic:oft-7b")]
+    model: String,
+    /// cuda (default; fails without a GPU), auto or cpu.
+    #[arg(long, default_value = "cuda")]
+    device: DeviceRequest,
+    #[arg(long)]
+    unnorm_key: Option<String>,
+}
+
+fn pct(sorted: &[Duration], p: f64) -> f64 {
+    let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
+    sorted[i.min(sorted.len() - 1)].as_secs_f64() * 1e3
+}
+
+fn report(name: &str, mut v: Vec<Duration>) -> f64 {
+    v.sort();
+    let p50 = pct(&v, 0.5);
+    println!(
+        "  {name:<7} p50 {:>9.3} ms  p95 {:>9.3} ms  p99 {:>9.3} ms  max {:>9.3} ms",
+        p50,
+        pct(&v, 0.95),
+        pct(&v, 0.99),
+        pct(&v, 1.0)
+    );
+    p50
+}
+
+/// A deterministic textured view (gradient + checker) of h × w.
+fn view(h: usize, w: usize, seed: u8) -> Vec<u8> {
+    let mut d = Vec::with_capacity(h * w * 3);
+    for y in 0..h {
+        for x in 0..w {
+            let c = if (x / 7 + y / 7) % 2 == 0 { 40 } else { 0 };
+            d.push((x * 255 / w) as u8 ^ seed);
+            d.push((y * 255 / h) as u8 + c);
+            d.push(((x + y) % 256) as u8);
+        }
+    }
+    d
+}
+
+/// An instruction of exactly `n` prompt tokens (after BOS) for this policy's tokenizer, if one is found.
+fn instruction_of(policy: &OftPolicy, n: usize) -> anyhow::Result<String> {
+    let words = ["put", "the", "black", "bowl", "on", "plate", "pick", "up", "red", "mug", "and", "place", "it"];
+    let mut s = String::new();
+    for i in 0..4 * n {
+        if i > 0 {
+            s.push(' ');
+        }
+        s.push_str(words[i % words.len()]);
+        let (_, layout) = policy.layout_for(&s)?;
+        if layout.prompt_tokens() == n {
+            return Ok(s);
+        }
+        if layout.prompt_tokens() > n {
+            break;
+        }
+    }
+    anyhow::bail!("no instruction of exactly {n} prompt tokens found")
+}
+
+fn main() -> anyhow::Result<()> {
+    let a = Args::parse();
+    let act = match a.dtype.as_str() {
+        "bf16" => DType::Bf16,
+        "f32" => DType::F32,
+        o => anyhow::bail!("--dtype {o}: use bf16 or f32"),
+    };
+    let opened = Device::open(a.device).context("--device")?;
+    if let Some(r) = &opened.fallback_reason {
+        eprintln!("oft_serve_gpu: no usable CUDA device ({r}); running on the CPU");
+    }
+    let device = opened.device;
+    let src = ModelSource::parse(&a.model);
+    let opts = LoadOptions {
+        dtype: if act == DType::F32 {
+            cleangate_service::model::WeightDType::F32
+        } else {
+            cleangate_service::model::WeightDType::Bf16
+        },
+        device: device.clone(),
+        cuda_dtype: act,
+        unnorm_key: a.unnorm_key.clone(),
+        ..LoadOptions::default()
+    };
+    let t = Instant::now();
+    let mut last_tenth = u64::MAX;
+    let policy = OftPolicy::load(&src, &opts, &mut |p| {
+        if p.phase == LoadPhase::Tensors && p.total > 0 {
+            let tenth = p.done * 10 / p.total;
+            if tenth != last_tenth {
+                eprintln!(
+                    "oft_serve_gpu: loading {src}: {:>3}% of {:.2} GB ({:.1} s)",
+                    tenth * 10,
+                    p.total as f64 / 1e9,
+                    t.elapsed().as_secs_f64()
+                );
+                last_tenth = tenth;
+            }
+        }
+    })
+    .with_context(|| format!("loading {src} on {}", device.name()))?;
+    device.synchronize()?;
+    let load = t.elapsed();
+    let info = policy.info().clone();
+    let instruction = instruction_of(&policy, PROMPT_TOKENS)?;
+    let (p, wv) = (view(224, 224, 0), view(224, 224, 0x5a));
+    let views = [ViewRef { height: 224, width: 224, data: &p }, ViewRef { height: 224, width: 224, data: &wv }];
+    let proprio: Vec<f32> = (0..info.proprio_dim).map(|i| 0.1 * i as f32 - 0.3).collect();
+    let input = PolicyInput { views: &views, proprio: &proprio, instruction: &instruction };
+
+    let run = || -> anyhow::Result<[Duration; 3]> {
+        device.synchronize()?;
+        let t0 = Instant::now();
+        let emb = policy.embed(&input)?;
+        device.synchronize()?;
+        let t1 = Instant::now();
+        let out = policy.llm(&emb, &LlmPlan::dense(emb.layout.len), None)?;
+        let rows = out.rows_at(emb.layout.head_rows.clone())?;
+        device.synchronize()?;
+        let t2 = Instant::now();
+        let na = policy.head(&rows)?; // copies the actions back (synchronises)
+        let actions = policy.unnormalize(&na);
+        device.synchronize()?;
+        let t3 = Instant::now();
+        anyhow::ensure!(actions.iter().all(|v| v.is_finite()), "non-finite actions: {actions:?}");
+        Ok([t1 - t0, t2 - t1, t3 - t2])
+    };
+    let tw = Instant::now();
+    for _ in 0..a.warmup {
+        run()?;
+    }
+    let warm = tw.elapsed();
+    let (mut vis, mut llm, mut head, mut total) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..a.runs.max(1) {
+        let [v, l, h] = run()?;
+        vis.push(v);
+        llm.push(l);
+        head.push(h);
+        total.push(v + l + h);
+    }
+    let (_, layout) = policy.layout_for(&instruction)?;
+    println!(
+        "oft_serve_gpu: {} on {} ({} activations, weights {:?})",
+        info.name, info.device, info.activations, info.dtype
+    );
+    println!(
+        "  L = {} tokens (N = {}), 2 views, chunk {} × {}, load {:.1} s, {} warm-up ({:.1} s), {} runs",
+        layout.len,
+        layout.prompt_tokens(),
+        info.chunk_len,
+        info.action_dim,
+        load.as_secs_f64(),
+        a.warmup,
+        warm.as_secs_f64(),
+        a.runs.max(1)
+    );
+    report("vision", vis);
+    report("llm", llm);
+    report("head", head);
+    let p50 = report("total", total);
+    let a7b = info.hidden == 4096 && info.layers == 32 && layout.len == 605;
+    if !a7b {
+        println!("  (no TFLOP/s: the {QUERY_TFLOP} TFLOP/query figure is for the OFT-7B shape, L = 605)");
+        return Ok(());
+    }
+    let tflops = QUERY_TFLOP / (p50 / 1e3);
+    println!(
+        "  achieved {tflops:.1} TFLOP/s at p50 ({QUERY_TFLOP} TFLOP/query) = {:.1}% of the {CEILING_TFLOPS} TFLOP/s GEMM \
+         ceiling (floor ≈ {:.1} ms)",
+        100.0 * tflops / CEILING_TFLOPS,
+        QUERY_TFLOP / CEILING_TFLOPS * 1e3
+    );
+    Ok(())
+}

@@ -1,0 +1,474 @@
+// attention_flash.cu: flash-style tensor-core attention (bf16 Q/K/V, f32 softmax and accumulation, bf16
+// output) with the KV-base splice, and the probe kernel that recomputes QKᵀ for the probed rows from the
+// row statistics the main kernel saves. Spec: kernels/src/attention.rs; launcher:
+// kernels/src/cuda/attention_flash.rs. Needs sm_80+ (mma.sync m16n8k16 bf16, ldmatrix, cp.async).
+//
+// attention_flash_bf16_d<DP>: DP = head_dim rounded up to 16 (DP ∈ {16, 32, 64, 80, 128}; d itself is a
+// multiple of 8 with DP - 16 < d ≤ DP; the columns d..DP are zero-filled in shared memory).
+//   grid (⌈nq/64⌉, heads), 128 threads = 4 warps; warp w owns query rows 16w..16w+15 of the CTA's 64.
+//   Columns (fresh rows then the base rows selected by b_rows) go through shared memory in tiles of 64,
+//   gathered by cp.async (16 bytes) straight from the fresh or base K/V rows, double-buffered (the copy of
+//   tile t+1 is issued after the barrier that opens tile t, and overlaps tile t's math). Shared memory:
+//   2×K + 2×V tiles of 64×(DP+8) bf16 (rows padded by 16 bytes: conflict-free ldmatrix; the Q tile aliases
+//   K buffer 1 until its fragments are in registers) + 2×64 positions + 2×64 column-valid flags;
+//   DP = 128: 70656 bytes (the launcher raises the dynamic limit), DP = 64: 37888.
+//   S = Q·Kᵀ and O += P·V with mma.sync.m16n8k16 (bf16 in, f32 accumulate); Q fragments stay in registers;
+//   K via ldmatrix, V via ldmatrix.trans; P is rounded to bf16 for the P·V product (the normaliser l is
+//   summed from the f32 probabilities). Online softmax in the log2 domain (scores × scale·log2 e, ex2).
+//   Semantics (CPU op): masked columns (causal by position; missing/invalid columns) never contribute; a
+//   NaN score makes the row-head NaN; a row-head whose visible scores are all −inf is NaN; no visible
+//   column gives zeros. Known difference: a non-finite V value at a visible column whose probability is
+//   exactly 0, or at a causally masked column, gives NaN here (0·inf in the tensor core), where the CPU op
+//   skips that column.
+//   stat_m / stat_l (optional, nq×heads f32 each): the row-head's running max m (log2 domain) and the sum
+//   l of ex2(s − m); l = −1 when no column is visible. attn_flash_probe_bf16 reads them.
+//
+// attn_flash_probe_bf16: grid (⌈n_pr/8⌉, heads), 128 threads; d ≤ 128. For probe row r (query row
+// query_rows[r]) and probe column j (column probe_cols[j], from attn_probe_maps in attention.cu) it writes
+// scratch[(r·heads + h)·n_pc + j] = ex2(s − m)/l, or 0 where there is no such column / it is masked /
+// nothing is visible, or NaN where the row-head's normaliser is NaN (the CPU op's rule). attn_probe_reduce
+// (attention.cu) then averages the heads.
+
+#define FL_BM 64
+#define FL_BN 64
+#define FL_THREADS 128
+
+__device__ __forceinline__ unsigned fl_smem_addr(const void* p) {
+    unsigned r;
+    asm("{\n\t.reg .u64 fl_t;\n\tcvta.to.shared.u64 fl_t, %1;\n\tcvt.u32.u64 %0, fl_t;\n\t}\n"
+                 : "=r"(r)
+                 : "l"(p));
+    return r;
+}
+
+__device__ __forceinline__ void fl_cp16(unsigned dst, const void* src) {
+    asm volatile("cp.async.cg.shared.global [%0], [%1], 16;\n" ::"r"(dst), "l"(src) : "memory");
+}
+__device__ __forceinline__ void fl_commit() { asm volatile("cp.async.commit_group;\n" ::: "memory"); }
+__device__ __forceinline__ void fl_wait1() { asm volatile("cp.async.wait_group 1;\n" ::: "memory"); }
+__device__ __forceinline__ void fl_wait0() { asm volatile("cp.async.wait_group 0;\n" ::: "memory"); }
+
+__device__ __forceinline__ void fl_ldm_x4(unsigned addr, unsigned& r0, unsigned& r1, unsigned& r2, unsigned& r3) {
+    asm volatile("ldmatrix.sync.aligned.m8n8.x4.shared.b16 {%0, %1, %2, %3}, [%4];\n"
+                 : "=r"(r0), "=r"(r1), "=r"(r2), "=r"(r3)
+                 : "r"(addr)
+                 : "memory");
+}
+__device__ __forceinline__ void fl_ldm_x4_t(unsigned addr, unsigned& r0, unsigned& r1, unsigned& r2, unsigned& r3) {
+    asm volatile("ldmatrix.sync.aligned.m8n8.x4.trans.shared.b16 {%0, %1, %2, %3}, [%4];\n"
+                 : "=r"(r0), "=r"(r1), "=r"(r2), "=r"(r3)
+                 : "r"(addr)
+                 : "memory");
+}
+
+// c (16×8 f32) += a (16×16 bf16, row) · b (16×8 bf16, col).
+__device__ __forceinline__ void fl_mma(float* c, unsigned a0, unsigned a1, unsigned a2, unsigned a3, unsigned b0,
+                                       unsigned b1) {
+    asm volatile(
+        "mma.sync.aligned.m16n8k16.row.col.f32.bf16.bf16.f32 {%0, %1, %2, %3}, {%4, %5, %6, %7}, {%8, %9}, "
+        "{%0, %1, %2, %3};\n"
+        : "+f"(c[0]), "+f"(c[1]), "+f"(c[2]), "+f"(c[3])
+        : "r"(a0), "r"(a1), "r"(a2), "r"(a3), "r"(b0), "r"(b1));
+}
+
+// Two floats to bf16x2 (round to nearest even), lo in the low half.
+__device__ __forceinline__ unsigned fl_pack_bf16(float lo, float hi) {
+    unsigned r;
+    asm("cvt.rn.bf16x2.f32 %0, %1, %2;\n" : "=r"(r) : "f"(hi), "f"(lo));
+    return r;
+}
+
+__device__ __forceinline__ float fl_ex2(float x) {
+    float y;
+    asm("ex2.approx.ftz.f32 %0, %1;\n" : "=f"(y) : "f"(x));
+    return y;
+}
+
+__device__ __forceinline__ void fl_zero16(void* dst) {
+    unsigned* z = (unsigned*)dst;
+    z[0] = 0u;
+    z[1] = 0u;
+    z[2] = 0u;
+    z[3] = 0u;
+}
+
+// Queues the cp.async copies of key/value columns c0..c0+63 into one tile buffer (Ks, Vs: 64×(DP+8) bf16)
+// and writes their positions and valid flags. Missing columns, invalid base rows and the padding dims
+// d..DP are zero-filled with plain stores.
+template <int DP>
+__device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,
+                                             const bf16* bv, const int* b_rows, const int* b_pos, int c0, int nf,
+                                             int ncols, int nb_total, long long kc, int koff, int d, bf16* Ks,
+                                             bf16* Vs, int* cpos, int* cok, int tid) {
+    constexpr int CH = DP / 8, SROW = DP + 8;
+    for (int idx = tid; idx < FL_BN * CH; idx += FL_THREADS) {
+        const int r = idx / CH, ch = idx - (idx / CH) * CH;
+        const int c = c0 + r;
+        const bf16* ks = nullptr;
+        const bf16* vs = nullptr;
+        if (ch * 8 < d) {
+            if (c < nf) {
+                ks = k + (long long)c * kc + koff + ch * 8;
+                vs = v + (long long)c * kc + koff + ch * 8;
+            } else if (c < ncols) {
+                const int br = b_rows[c - nf];
+                if (br >= 0 && br < nb_total) {
+                    ks = bk + (long long)br * kc + koff + ch * 8;
+                    vs = bv + (long long)br * kc + koff + ch * 8;
+                }
+            }
+        }
+        bf16* kd = Ks + r * SROW + ch * 8;
+        bf16* vd = Vs + r * SROW + ch * 8;
+        if (ks != nullptr) {
+            fl_cp16(fl_smem_addr(kd), ks);
+            fl_cp16(fl_smem_addr(vd), vs);
+        } else {
+            fl_zero16(kd);
+            fl_zero16(vd);
+        }
+    }
+    if (tid < FL_BN) {
+        const int c = c0 + tid;
+        int ok = 0, pos = 0;
+        if (c < nf) {
+            ok = 1;
+            pos = kv_pos[c];
+        } else if (c < ncols) {
+            const int br = b_rows[c - nf];
+            ok = (br >= 0 && br < nb_total) ? 1 : 0;
+            pos = b_pos[c - nf];
+        }
+        cpos[tid] = pos;
+        cok[tid] = ok;
+    }
+}
+
+template <int DP>
+__device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_pos, const bf16* k, const bf16* v,
+                                                  const int* kv_pos, const bf16* bk, const bf16* bv,
+                                                  const int* b_rows, const int* b_pos, bf16* out, float* stat_m,
+                                                  float* stat_l, int nq, int nf, int nb, int nb_total, int heads,
+                                                  int kv_heads, int d, int causal, float scale_log2) {
+    constexpr int SROW = DP + 8;   // padded row (bf16 elements)
+    constexpr int CH = DP / 8;     // 16-byte chunks per row
+    constexpr int KS = DP / 16;    // k-steps of Q·Kᵀ
+    constexpr int NT = DP / 8;     // n-tiles of the output
+    constexpr int NS = FL_BN / 8;  // n-tiles of the score tile
+    extern __shared__ __align__(16) unsigned char fl_smem[];
+    bf16* Ks0 = (bf16*)fl_smem;          // [2][FL_BN][SROW]
+    bf16* Vs0 = Ks0 + 2 * FL_BN * SROW;  // [2][FL_BN][SROW]
+    bf16* Qs = Ks0 + FL_BN * SROW;       // the Q tile aliases K buffer 1 until its fragments are in registers
+    int* cpos0 = (int*)(Vs0 + 2 * FL_BN * SROW);  // [2][FL_BN]
+    int* cok0 = cpos0 + 2 * FL_BN;                // [2][FL_BN]
+
+    const int h = blockIdx.y, q0 = blockIdx.x * FL_BM;
+    const int tid = threadIdx.x, lane = tid & 31, warp = tid >> 5;
+    const int g = lane >> 2, t4 = lane & 3;
+    const int kh = h / (heads / kv_heads);
+    const long long qc = (long long)heads * d, kc = (long long)kv_heads * d;
+    const int koff = kh * d;
+    const int ncols = nf + nb;
+    const int ntiles = (ncols + FL_BN - 1) / FL_BN;
+    const float NEG_INF = CG_NEG_INF;
+
+    // Q tile (rows past nq and dims past d are zeros), in the same cp.async group as the first K/V tile.
+    for (int idx = tid; idx < FL_BM * CH; idx += FL_THREADS) {
+        const int r = idx / CH, ch = idx - (idx / CH) * CH;
+        const int i = q0 + r;
+        bf16* dst = Qs + r * SROW + ch * 8;
+        if (i < nq && ch * 8 < d) fl_cp16(fl_smem_addr(dst), q + (long long)i * qc + (long long)h * d + ch * 8);
+        else fl_zero16(dst);
+    }
+    if (ntiles > 0)
+        fl_load_tile<DP>(k, v, kv_pos, bk, bv, b_rows, b_pos, 0, nf, ncols, nb_total, kc, koff, d, Ks0, Vs0, cpos0,
+                         cok0, tid);
+    fl_commit();
+
+    const int r0 = warp * 16 + g, r1 = r0 + 8;  // this thread's two rows in the CTA tile
+    const int i0 = q0 + r0, i1 = q0 + r1;
+    const int qp0 = i0 < nq ? q_pos[i0] : 0, qp1 = i1 < nq ? q_pos[i1] : 0;
+    float m0 = NEG_INF, m1 = NEG_INF, l0 = 0.0f, l1 = 0.0f;  // l: this thread's partial sums
+    int vis0 = 0, vis1 = 0;
+    float o[NT][4];
+#pragma unroll
+    for (int j = 0; j < NT; ++j) {
+        o[j][0] = 0.0f;
+        o[j][1] = 0.0f;
+        o[j][2] = 0.0f;
+        o[j][3] = 0.0f;
+    }
+    unsigned qf[KS][4];
+#pragma unroll
+    for (int kk = 0; kk < KS; ++kk) {
+        qf[kk][0] = 0u;
+        qf[kk][1] = 0u;
+        qf[kk][2] = 0u;
+        qf[kk][3] = 0u;
+    }
+    const int mat = lane >> 3, mrow = lane & 7;  // ldmatrix: which 8×8 matrix / row this lane addresses
+
+    for (int tile = 0; tile < ntiles; ++tile) {
+        const int buf = tile & 1;
+        fl_wait0();       // the only outstanding group: this tile (and Q, on the first pass)
+        __syncthreads();  // ... has landed for every thread; every warp is done with the previous tile
+        if (tile == 0) {
+#pragma unroll
+            for (int kk = 0; kk < KS; ++kk) {
+                // a0: rows 0-7 / k 0-7, a1: rows 8-15 / k 0-7, a2: rows 0-7 / k 8-15, a3: rows 8-15 / k 8-15
+                const int row = warp * 16 + mrow + (mat & 1) * 8, col = kk * 16 + (mat >> 1) * 8;
+                fl_ldm_x4(fl_smem_addr(Qs + row * SROW + col), qf[kk][0], qf[kk][1], qf[kk][2], qf[kk][3]);
+            }
+            __syncthreads();  // Q (K buffer 1) is read before the prefetch below overwrites it
+        }
+        // Prefetch the next tile into the other buffer (its last readers finished before the barrier above),
+        // overlapping this tile's math.
+        if (tile + 1 < ntiles) {
+            fl_load_tile<DP>(k, v, kv_pos, bk, bv, b_rows, b_pos, (tile + 1) * FL_BN, nf, ncols, nb_total, kc, koff,
+                             d, Ks0 + (buf ^ 1) * FL_BN * SROW, Vs0 + (buf ^ 1) * FL_BN * SROW,
+                             cpos0 + (buf ^ 1) * FL_BN, cok0 + (buf ^ 1) * FL_BN, tid);
+            fl_commit();
+        }
+        // Shared-window byte addresses of this tile's K and V buffers (ldmatrix operands).
+        const unsigned kb_s = fl_smem_addr(Ks0) + buf * (FL_BN * SROW * 2);
+        const unsigned vb_s = fl_smem_addr(Vs0) + buf * (FL_BN * SROW * 2);
+        const int* cp = cpos0 + buf * FL_BN;
+        const int* co = cok0 + buf * FL_BN;
+
+        // S = Q·Kᵀ for this warp's 16 rows × 64 columns.
+        float s[NS][4];
+#pragma unroll
+        for (int n = 0; n < NS; ++n) {
+            s[n][0] = 0.0f;
+            s[n][1] = 0.0f;
+            s[n][2] = 0.0f;
+            s[n][3] = 0.0f;
+        }
+#pragma unroll
+        for (int kk = 0; kk < KS; ++kk) {
+#pragma unroll
+            for (int np = 0; np < NS / 2; ++np) {
+                // b0/b1 of n-tile 2np (key rows 0-7: k 0-7 / 8-15), then of n-tile 2np+1 (key rows 8-15)
+                const int row = np * 16 + mrow + (mat >> 1) * 8, col = kk * 16 + (mat & 1) * 8;
+                unsigned b0, b1, b2, b3;
+                fl_ldm_x4(kb_s + (row * SROW + col) * 2, b0, b1, b2, b3);
+                fl_mma(s[2 * np], qf[kk][0], qf[kk][1], qf[kk][2], qf[kk][3], b0, b1);
+                fl_mma(s[2 * np + 1], qf[kk][0], qf[kk][1], qf[kk][2], qf[kk][3], b2, b3);
+            }
+        }
+
+        // Mask, scale to the log2 domain, row max over the quad (the 4 lanes sharing a row). fmaxf skips
+        // NaN: a NaN score still makes its p (and so l and O) NaN.
+        float mx0 = NEG_INF, mx1 = NEG_INF;
+        if (!causal && (tile + 1) * FL_BN <= nf) {  // block-uniform: 64 fresh columns, all visible
+            vis0 = 1;
+            vis1 = 1;
+#pragma unroll
+            for (int n = 0; n < NS; ++n) {
+#pragma unroll
+                for (int e = 0; e < 2; ++e) {
+                    s[n][e] *= scale_log2;
+                    s[n][2 + e] *= scale_log2;
+                    mx0 = fmaxf(mx0, s[n][e]);
+                    mx1 = fmaxf(mx1, s[n][2 + e]);
+                }
+            }
+        } else {
+#pragma unroll
+            for (int n = 0; n < NS; ++n) {
+#pragma unroll
+                for (int e = 0; e < 2; ++e) {
+                    const int cc = n * 8 + 2 * t4 + e;
+                    const int ok = co[cc], pos = cp[cc];
+                    const int v0 = ok && !(causal && pos > qp0);
+                    const int v1 = ok && !(causal && pos > qp1);
+                    vis0 |= v0;
+                    vis1 |= v1;
+                    s[n][e] = v0 ? s[n][e] * scale_log2 : NEG_INF;
+                    s[n][2 + e] = v1 ? s[n][2 + e] * scale_log2 : NEG_INF;
+                    mx0 = fmaxf(mx0, s[n][e]);
+                    mx1 = fmaxf(mx1, s[n][2 + e]);
+                }
+            }
+        }
+        mx0 = fmaxf(mx0, __shfl_xor_sync(0xffffffffu, mx0, 1));
+        mx0 = fmaxf(mx0, __shfl_xor_sync(0xffffffffu, mx0, 2));
+        mx1 = fmaxf(mx1, __shfl_xor_sync(0xffffffffu, mx1, 1));
+        mx1 = fmaxf(mx1, __shfl_xor_sync(0xffffffffu, mx1, 2));
+        const float mn0 = fmaxf(m0, mx0), mn1 = fmaxf(m1, mx1);
+        // Nothing finite seen yet: subtract 0 so that exp2 of the -inf entries is 0, not NaN.
+        const float mu0 = mn0 == NEG_INF ? 0.0f : mn0, mu1 = mn1 == NEG_INF ? 0.0f : mn1;
+        const float al0 = fl_ex2(m0 - mu0), al1 = fl_ex2(m1 - mu1);
+        float rs0 = 0.0f, rs1 = 0.0f;
+#pragma unroll
+        for (int n = 0; n < NS; ++n) {
+            s[n][0] = fl_ex2(s[n][0] - mu0);
+            s[n][1] = fl_ex2(s[n][1] - mu0);
+            s[n][2] = fl_ex2(s[n][2] - mu1);
+            s[n][3] = fl_ex2(s[n][3] - mu1);
+            rs0 += s[n][0] + s[n][1];
+            rs1 += s[n][2] + s[n][3];
+        }
+        l0 = l0 * al0 + rs0;
+        l1 = l1 * al1 + rs1;
+        m0 = mn0;
+        m1 = mn1;
+#pragma unroll
+        for (int j = 0; j < NT; ++j) {
+            o[j][0] *= al0;
+            o[j][1] *= al0;
+            o[j][2] *= al1;
+            o[j][3] *= al1;
+        }
+
+        // O += P·V: P's accumulator layout is the A-fragment layout of the next mma (two n-tiles per k-step).
+#pragma unroll
+        for (int kk = 0; kk < FL_BN / 16; ++kk) {
+            const unsigned a0 = fl_pack_bf16(s[2 * kk][0], s[2 * kk][1]);
+            const unsigned a1 = fl_pack_bf16(s[2 * kk][2], s[2 * kk][3]);
+            const unsigned a2 = fl_pack_bf16(s[2 * kk + 1][0], s[2 * kk + 1][1]);
+            const unsigned a3 = fl_pack_bf16(s[2 * kk + 1][2], s[2 * kk + 1][3]);
+#pragma unroll
+            for (int np = 0; np < NT / 2; ++np) {
+                // transposed: b0/b1 of dims 16np..+7 (key rows 0-7 / 8-15), then of dims 16np+8..+15
+                const int row = kk * 16 + mrow + (mat & 1) * 8, col = np * 16 + (mat >> 1) * 8;
+                unsigned b0, b1, b2, b3;
+                fl_ldm_x4_t(vb_s + (row * SROW + col) * 2, b0, b1, b2, b3);
+                fl_mma(o[2 * np], a0, a1, a2, a3, b0, b1);
+                fl_mma(o[2 * np + 1], a0, a1, a2, a3, b2, b3);
+            }
+        }
+    }
+    fl_wait0();  // no copy may still be in flight at exit (ntiles = 0: the Q tile)
+
+    l0 += __shfl_xor_sync(0xffffffffu, l0, 1);
+    l0 += __shfl_xor_sync(0xffffffffu, l0, 2);
+    l1 += __shfl_xor_sync(0xffffffffu, l1, 1);
+    l1 += __shfl_xor_sync(0xffffffffu, l1, 2);
+    vis0 |= __shfl_xor_sync(0xffffffffu, vis0, 1);
+    vis0 |= __shfl_xor_sync(0xffffffffu, vis0, 2);
+    vis1 |= __shfl_xor_sync(0xffffffffu, vis1, 1);
+    vis1 |= __shfl_xor_sync(0xffffffffu, vis1, 2);
+
+    const float nan = __uint_as_float(0x7fc00000u);
+#pragma unroll
+    for (int hh = 0; hh < 2; ++hh) {
+        const int i = hh == 0 ? i0 : i1;
+        if (i >= nq) continue;
+        const int vis = hh == 0 ? vis0 : vis1;
+        const float m = hh == 0 ? m0 : m1, l = hh == 0 ? l0 : l1;
+        const float inv = 1.0f / l;
+        bf16* orow = out + (long long)i * qc + (long long)h * d;
+#pragma unroll
+        for (int j = 0; j < NT; ++j) {
+            const int col = j * 8 + 2 * t4;
+            if (col >= d) continue;  // d is a multiple of 8: col + 1 < d as well
+            float x0, x1;
+            if (!vis) {
+                x0 = 0.0f;
+                x1 = 0.0f;
+            } else if (m == NEG_INF) {  // every visible score was -inf
+                x0 = nan;
+                x1 = nan;
+            } else {
+                x0 = o[j][2 * hh] * inv;
+                x1 = o[j][2 * hh + 1] * inv;
+            }
+            const bf16 y0 = from_f32<bf16>(x0), y1 = from_f32<bf16>(x1);
+            *(unsigned*)(orow + col) = (unsigned)y0.bits | ((unsigned)y1.bits << 16);
+        }
+        if (stat_m != nullptr && t4 == 0) {
+            stat_m[(long long)i * heads + h] = m;
+            stat_l[(long long)i * heads + h] = vis ? l : -1.0f;
+        }
+    }
+}
+
+#define ATTN_FLASH(DP)                                                                                         \
+    extern "C" __global__ void __launch_bounds__(FL_THREADS) attention_flash_bf16_d##DP(                      \
+        const bf16* q, const int* q_pos, const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,       \
+        const bf16* bv, const int* b_rows, const int* b_pos, bf16* out, float* stat_m, float* stat_l, int nq,  \
+        int nf, int nb, int nb_total, int heads, int kv_heads, int d, int causal, float scale_log2) {          \
+        attention_flash_k<DP>(q, q_pos, k, v, kv_pos, bk, bv, b_rows, b_pos, out, stat_m, stat_l, nq, nf, nb,  \
+                              nb_total, heads, kv_heads, d, causal, scale_log2);                               \
+    }
+ATTN_FLASH(16)
+ATTN_FLASH(32)
+ATTN_FLASH(64)
+ATTN_FLASH(80)
+ATTN_FLASH(128)
+
+// ---------------------------------------------------------------------------------------------------------
+// The probe: recomputes the probed rows' scores against the probed columns only (f32 math on the bf16
+// inputs) and normalises them with the main kernel's saved (m, l).
+#define FLP_ROWS 8
+#define FLP_DMAX 128
+extern "C" __global__ void attn_flash_probe_bf16(const bf16* q, const int* q_pos, const bf16* k, const int* kv_pos,
+                                                 const bf16* bk, const int* b_rows, const int* b_pos,
+                                                 const int* query_rows, const int* probe_cols, const float* stat_m,
+                                                 const float* stat_l, float* scratch, int nq, int n_pr, int n_pc,
+                                                 int nf, int nb, int nb_total, int heads, int kv_heads, int d,
+                                                 int causal, float scale_log2) {
+    __shared__ float qs[FLP_ROWS][FLP_DMAX];
+    __shared__ int qi_s[FLP_ROWS];
+    const int h = blockIdx.y, rbase = blockIdx.x * FLP_ROWS;
+    const int tid = threadIdx.x, lane = tid & 31, warp = tid >> 5, nw = blockDim.x >> 5;
+    const int kh = h / (heads / kv_heads);
+    const long long qc = (long long)heads * d, kc = (long long)kv_heads * d;
+    for (int t = tid; t < FLP_ROWS * FLP_DMAX; t += blockDim.x) {
+        const int rr = t / FLP_DMAX, e = t - (t / FLP_DMAX) * FLP_DMAX;
+        const int r = rbase + rr;
+        const int qi = r < n_pr ? query_rows[r] : -1;
+        const bool ok = qi >= 0 && qi < nq && e < d;
+        qs[rr][e] = ok ? to_f32(q[(long long)qi * qc + (long long)h * d + e]) : 0.0f;
+    }
+    if (tid < FLP_ROWS) {
+        const int r = rbase + tid;
+        const int qi = r < n_pr ? query_rows[r] : -1;
+        qi_s[tid] = (qi >= 0 && qi < nq) ? qi : -1;
+    }
+    __syncthreads();
+    const float nan = __uint_as_float(0x7fc00000u);
+    const float inf = __uint_as_float(0x7f800000u);
+    for (int j = warp; j < n_pc; j += nw) {
+        const int col = probe_cols[j];
+        const bf16* kr = nullptr;
+        int pos = 0;
+        if (col >= 0 && col < nf) {
+            kr = k + (long long)col * kc + (long long)kh * d;
+            pos = kv_pos[col];
+        } else if (col >= nf && col < nf + nb) {
+            const int br = b_rows[col - nf];
+            if (br >= 0 && br < nb_total) kr = bk + (long long)br * kc + (long long)kh * d;
+            pos = b_pos[col - nf];
+        }
+        float kv[FLP_DMAX / 32];
+#pragma unroll
+        for (int e = 0; e < FLP_DMAX / 32; ++e) {
+            const int idx = lane + 32 * e;
+            kv[e] = (kr != nullptr && idx < d) ? to_f32(kr[idx]) : 0.0f;
+        }
+        for (int rr = 0; rr < FLP_ROWS; ++rr) {
+            const int r = rbase + rr;
+            if (r >= n_pr) break;  // uniform across the warp
+            float dot = 0.0f;
+#pragma unroll
+            for (int e = 0; e < FLP_DMAX / 32; ++e) dot += qs[rr][lane + 32 * e] * kv[e];
+            dot = warp_sum(dot);
+            if (lane == 0) {
+                const int qi = qi_s[rr];
+                float p = 0.0f;
+                if (qi >= 0 && col >= 0) {
+                    const float m = stat_m[(long long)qi * heads + h], l = stat_l[(long long)qi * heads + h];
+                    if (l < 0.0f) p = 0.0f;  // nothing visible
+                    else if (l != l || m != m || m == inf || m == -inf) p = nan;  // the CPU's z is NaN
+                    else if (kr == nullptr || (causal && pos > q_pos[qi])) p = 0.0f;
+                    else p = fl_ex2(dot * scale_log2 - m) / l;
+                }
+                scratch[((long long)r * heads + h) * n_pc + j] = p;
+            }
+        }
+    }
+}
+#undef FLP_ROWS
+#undef FLP_DMAX

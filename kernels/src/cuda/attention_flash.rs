@@ -1,0 +1,326 @@
+//! The launcher of the flash-style tensor-core attention in `cuda/attention_flash.cu` (bf16 only).
+//!
+//! `launch_flash` queues `attention_flash_bf16_d<DP>` (DP = head_dim rounded up to 16, one of
+//! `FLASH_HEAD_DIMS`; grid (⌈nq/64⌉, heads), 128 threads, `flash_smem_bytes(DP)` of dynamic shared memory)
+//! and optionally saves the row-head softmax statistics (m, l). `launch_attention_flash` adds the probe:
+//! `attn_probe_maps` (attention.cu), the flash kernel with statistics, `attn_flash_probe_bf16` (recomputes
+//! QKᵀ for the probed rows × probed columns only) and `attn_probe_reduce` (attention.cu, the head average).
+//! Like `launch_attention`, nothing here allocates or copies to the host, so both can be graph-captured.
+//!
+//! Requirements (checked; `KernelError::Invalid` otherwise, see `flash_supported` for a non-failing test):
+//! bf16 q/k/v (and base k/v), head_dim a multiple of 8 with its 16-rounding in `FLASH_HEAD_DIMS`, q/k/v/base
+//! device addresses 16-byte aligned (cp.async), heads ≤ 65535. Base row indices are bounds-checked in the
+//! kernel (an invalid row is no column), but the tensor API validates them first, as the CPU op does.
+
+use cudarc::driver::sys::{CUdevice_attribute, CUfunction_attribute};
+use cudarc::driver::{CudaStream, LaunchConfig, PushKernelArg};
+
+use crate::attention::AttnArgs;
+use crate::cuda::attention::{launch_probe_maps, launch_probe_reduce};
+use crate::cuda::launch::{drv, ensure, ptr, ptr_mut};
+use crate::cuda::Kernels;
+use crate::dtype::DType;
+use crate::error::{KernelError, Result};
+use crate::tensor::Tensor;
+
+const OP: &str = "attention_flash";
+/// Query rows per block (FL_BM).
+pub const FLASH_ROWS: usize = 64;
+/// Key columns per shared-memory tile (FL_BN).
+pub const FLASH_COLS: usize = 64;
+const THREADS: u32 = 128;
+/// The padded head dims with a compiled kernel (`attention_flash_bf16_d<DP>`).
+pub const FLASH_HEAD_DIMS: [usize; 5] = [16, 32, 64, 80, 128];
+/// Probed rows per block of `attn_flash_probe_bf16` (FLP_ROWS) and its largest head dim (FLP_DMAX).
+const PROBE_ROWS: usize = 8;
+const PROBE_DMAX: usize = 128;
+
+/// The compiled padded head dim for head_dim `d`, if any.
+pub fn flash_padded_dim(d: usize) -> Option<usize> {
+    if d == 0 || d % 8 != 0 {
+        return None;
+    }
+    let dp = d.div_ceil(16) * 16;
+    FLASH_HEAD_DIMS.contains(&dp).then_some(dp)
+}
+
+/// Dynamic shared memory of one block: 2 K + 2 V tiles of 64 × (DP + 8) bf16 (the Q tile aliases K buffer
+/// 1, so FLASH_ROWS must not exceed FLASH_COLS), 2 × 64 positions and 2 × 64 column flags (i32).
+pub fn flash_smem_bytes(dp: usize) -> usize {
+    const _: () = assert!(FLASH_ROWS <= FLASH_COLS);
+    4 * FLASH_COLS * (dp + 8) * 2 + 4 * FLASH_COLS * 4
+}
+
+fn aligned(t: &Tensor, s: &CudaStream) -> bool {
+    ptr(t, s).map(|p| p % 16 == 0).unwrap_or(false)
+}
+
+/// Whether the flash kernel can compute `a` (its family loaded, dtypes, head dim, alignment); the dispatch
+/// falls back to the SIMT kernels otherwise.
+pub fn flash_supported(k: &Kernels, a: &AttnArgs<'_>, s: &CudaStream) -> bool {
+    let (Ok((_, qc)), Ok((_, kc))) = (a.q.dims2(OP, "q"), a.k.dims2(OP, "k")) else {
+        return false;
+    };
+    if a.heads == 0 || a.kv_heads == 0 || a.heads % a.kv_heads != 0 || qc % a.heads != 0 || a.heads > 65535 {
+        return false;
+    }
+    let d = qc / a.heads;
+    let Some(dp) = flash_padded_dim(d) else {
+        return false;
+    };
+    if kc != a.kv_heads * d || k.func(&format!("attention_flash_bf16_d{dp}")).is_err() {
+        return false;
+    }
+    let bf = |t: &Tensor| t.dtype() == DType::Bf16;
+    let mut ok = bf(a.q) && bf(a.k) && bf(a.v) && aligned(a.q, s) && aligned(a.k, s) && aligned(a.v, s);
+    if let Some(b) = &a.base {
+        ok = ok && bf(b.k) && bf(b.v) && aligned(b.k, s) && aligned(b.v, s);
+    }
+    ok
+}
+
+/// Caller-owned row-head statistics of the flash kernel: (nq · heads) f32 each.
+pub struct FlashStats<'a> {
+    pub m: &'a mut Tensor,
+    pub l: &'a mut Tensor,
+}
+
+struct Common {
+    nq: usize,
+    nf: usize,
+    nb: usize,
+    nb_total: usize,
+    d: usize,
+    dp: usize,
+    qp: u64,
+    qpos: u64,
+    kp: u64,
+    vp: u64,
+    kvp: u64,
+    bk: u64,
+    bv: u64,
+    brows: u64,
+    bpos: u64,
+}
+
+fn common(a: &AttnArgs<'_>, s: &CudaStream) -> Result<Common> {
+    let (nq, qc) = a.q.dims2(OP, "q")?;
+    let (nf, kc) = a.k.dims2(OP, "k")?;
+    ensure!(a.heads > 0 && a.kv_heads > 0 && a.heads % a.kv_heads == 0 && qc % a.heads == 0, OP, "heads");
+    ensure!(a.heads <= 65535, OP, "{} heads exceed the grid limit", a.heads);
+    let d = qc / a.heads;
+    let Some(dp) = flash_padded_dim(d) else {
+        return Err(KernelError::Invalid {
+            op: OP,
+            what: format!(
+                "head_dim {d} has no flash kernel (supported: multiples of 8 rounding to {FLASH_HEAD_DIMS:?})"
+            ),
+        });
+    };
+    ensure!(kc == a.kv_heads * d && a.v.dims() == a.k.dims(), OP, "k/v shapes");
+    ensure!(
+        a.q.dtype() == DType::Bf16 && a.k.dtype() == DType::Bf16 && a.v.dtype() == DType::Bf16,
+        OP,
+        "q, k, v must be bf16"
+    );
+    ensure!(a.q_pos.len() == nq && a.kv_pos.len() == nf, OP, "position lengths");
+    ensure!(a.q_pos.dtype() == DType::I32 && a.kv_pos.dtype() == DType::I32, OP, "positions must be i32");
+    ensure!(nq <= i32::MAX as usize && nf <= i32::MAX as usize, OP, "too many rows");
+    let (qp, qpos, kp, vp, kvp) = (ptr(a.q, s)?, ptr(a.q_pos, s)?, ptr(a.k, s)?, ptr(a.v, s)?, ptr(a.kv_pos, s)?);
+    ensure!(qp % 16 == 0 && kp % 16 == 0 && vp % 16 == 0, OP, "q/k/v device addresses must be 16-byte aligned");
+    let (mut bk, mut bv, mut brows, mut bpos, mut nb, mut nb_total) = (0u64, 0u64, 0u64, 0u64, 0usize, 0usize);
+    if let Some(b) = &a.base {
+        let (nbt, bc) = b.k.dims2(OP, "base.k")?;
+        ensure!(bc == kc && b.v.dims() == b.k.dims(), OP, "base k/v shapes");
+        ensure!(b.k.dtype() == DType::Bf16 && b.v.dtype() == DType::Bf16, OP, "base k/v must be bf16");
+        ensure!(
+            b.rows.dtype() == DType::I32 && b.pos.dtype() == DType::I32 && b.rows.len() == b.pos.len(),
+            OP,
+            "base rows/pos"
+        );
+        ensure!(nbt <= i32::MAX as usize, OP, "base too large");
+        (bk, bv, brows, bpos) = (ptr(b.k, s)?, ptr(b.v, s)?, ptr(b.rows, s)?, ptr(b.pos, s)?);
+        ensure!(bk % 16 == 0 && bv % 16 == 0, OP, "base k/v device addresses must be 16-byte aligned");
+        nb = b.rows.len();
+        nb_total = nbt;
+    }
+    ensure!(nf + nb <= i32::MAX as usize, OP, "too many key columns");
+    Ok(Common { nq, nf, nb, nb_total, d, dp, qp, qpos, kp, vp, kvp, bk, bv, brows, bpos })
+}
+
+/// log2(e) / √d: the kernels score in the log2 domain.
+fn scale_log2(d: usize) -> f32 {
+    std::f32::consts::LOG2_E / (d as f32).sqrt()
+}
+
+/// Queues the flash attention of `a` into `out` (nq, heads·d) bf16, saving the row-head statistics into
+/// `stats` when given. `a.probe` is ignored.
+pub fn launch_flash(
+    k: &Kernels,
+    s: &CudaStream,
+    a: &AttnArgs<'_>,
+    out: &mut Tensor,
+    stats: Option<FlashStats<'_>>,
+) -> Result<()> {
+    let c = common(a, s)?;
+    let qc = a.heads * c.d;
+    ensure!(out.dims() == [c.nq, qc] && out.dtype() == DType::Bf16, OP, "out must be [{}, {qc}] bf16", c.nq);
+    let (mut sm, mut sl) = (0u64, 0u64);
+    if let Some(st) = stats {
+        let n = c.nq * a.heads;
+        ensure!(
+            st.m.len() == n && st.l.len() == n && st.m.dtype() == DType::F32 && st.l.dtype() == DType::F32,
+            OP,
+            "stats must be {n} f32 each"
+        );
+        sm = ptr_mut(st.m, s)?;
+        sl = ptr_mut(st.l, s)?;
+    }
+    if c.nq == 0 {
+        return Ok(());
+    }
+    let op = ptr_mut(out, s)?;
+    let f = k.func(&format!("attention_flash_bf16_d{}", c.dp))?;
+    let smem = flash_smem_bytes(c.dp);
+    if smem > 48 * 1024 {
+        let optin = s
+            .context()
+            .attribute(CUdevice_attribute::CU_DEVICE_ATTRIBUTE_MAX_SHARED_MEMORY_PER_BLOCK_OPTIN)
+            .map_err(drv("cuDeviceGetAttribute"))? as usize;
+        ensure!(smem <= optin, OP, "the d{} kernel needs {smem} bytes of shared memory; this GPU allows {optin}", c.dp);
+        f.set_attribute(CUfunction_attribute::CU_FUNC_ATTRIBUTE_MAX_DYNAMIC_SHARED_SIZE_BYTES, smem as i32)
+            .map_err(drv("cuFuncSetAttribute"))?;
+    }
+    let cfg = LaunchConfig {
+        grid_dim: (c.nq.div_ceil(FLASH_ROWS) as u32, a.heads as u32, 1),
+        block_dim: (THREADS, 1, 1),
+        shared_mem_bytes: smem as u32,
+    };
+    let (nq32, nf32, nb32, nbt32) = (c.nq as i32, c.nf as i32, c.nb as i32, c.nb_total as i32);
+    let (h32, kvh32, d32, causal) = (a.heads as i32, a.kv_heads as i32, c.d as i32, a.causal as i32);
+    let sc = scale_log2(c.d);
+    // SAFETY: q (nq·heads·d), k/v (nf·kv_heads·d), base k/v (nb_total·kv_heads·d), rows/pos (nb), positions
+    // (nq, nf), out (nq·heads·d) and stats (nq·heads, or null) are live device buffers of these sizes and
+    // dtypes (checked above); q/k/v/base addresses are 16-byte aligned and d % 8 == 0, so every 16-byte
+    // cp.async source is aligned; the kernel bounds-checks query rows, key columns and base row indices and
+    // uses exactly flash_smem_bytes(DP) of dynamic shared memory, within the limit set above.
+    unsafe {
+        s.launch_builder(f)
+            .arg(&c.qp)
+            .arg(&c.qpos)
+            .arg(&c.kp)
+            .arg(&c.vp)
+            .arg(&c.kvp)
+            .arg(&c.bk)
+            .arg(&c.bv)
+            .arg(&c.brows)
+            .arg(&c.bpos)
+            .arg(&op)
+            .arg(&sm)
+            .arg(&sl)
+            .arg(&nq32)
+            .arg(&nf32)
+            .arg(&nb32)
+            .arg(&nbt32)
+            .arg(&h32)
+            .arg(&kvh32)
+            .arg(&d32)
+            .arg(&causal)
+            .arg(&sc)
+            .launch(cfg)
+    }
+    .map_err(drv("launch attention_flash"))?;
+    Ok(())
+}
+
+/// Caller-owned probe buffers for `launch_attention_flash`.
+pub struct FlashProbeBufs<'a> {
+    /// (n_pr) i32: indices into the query rows.
+    pub query_rows: &'a Tensor,
+    /// (n_pc) i32: key positions.
+    pub key_pos: &'a Tensor,
+    /// (nq) i32 scratch.
+    pub row_of: &'a mut Tensor,
+    /// (n_pc) i32 scratch.
+    pub cols: &'a mut Tensor,
+    /// (nq · heads) f32 scratch each: the flash kernel's row-head statistics.
+    pub stat_m: &'a mut Tensor,
+    pub stat_l: &'a mut Tensor,
+    /// (n_pr · heads · n_pc) f32 scratch.
+    pub scratch: &'a mut Tensor,
+    /// (n_pr, n_pc) f32 result.
+    pub out: &'a mut Tensor,
+}
+
+/// The flash attention of `a` into `out`, and the head-averaged probe into `probe.out` when given.
+pub fn launch_attention_flash(
+    k: &Kernels,
+    s: &CudaStream,
+    a: &AttnArgs<'_>,
+    out: &mut Tensor,
+    probe: Option<FlashProbeBufs<'_>>,
+) -> Result<()> {
+    let Some(p) = probe else {
+        return launch_flash(k, s, a, out, None);
+    };
+    let c = common(a, s)?;
+    ensure!(c.d <= PROBE_DMAX, OP, "the probe kernel takes head_dim ≤ {PROBE_DMAX}");
+    let (n_pr, n_pc) = (p.query_rows.len(), p.key_pos.len());
+    ensure!(p.query_rows.dtype() == DType::I32 && p.key_pos.dtype() == DType::I32, OP, "probe indices must be i32");
+    ensure!(p.row_of.len() == c.nq && p.row_of.dtype() == DType::I32, OP, "probe row_of must be {} i32", c.nq);
+    ensure!(p.cols.len() == n_pc && p.cols.dtype() == DType::I32, OP, "probe cols must be {n_pc} i32");
+    ensure!(p.scratch.len() == n_pr * a.heads * n_pc && p.scratch.dtype() == DType::F32, OP, "probe scratch size");
+    ensure!(p.out.dims() == [n_pr, n_pc] && p.out.dtype() == DType::F32, OP, "probe out must be [{n_pr}, {n_pc}] f32");
+    ensure!(n_pr <= i32::MAX as usize && n_pc <= i32::MAX as usize, OP, "probe too large");
+    let (qr, kpos) = (ptr(p.query_rows, s)?, ptr(p.key_pos, s)?);
+    let (row_of, cols) = (ptr_mut(p.row_of, s)?, ptr_mut(p.cols, s)?);
+    let (scratch, pout) = (ptr_mut(p.scratch, s)?, ptr_mut(p.out, s)?);
+    launch_probe_maps(k, s, qr, n_pr, c.nq, row_of, kpos, n_pc, c.kvp, c.nf, c.bpos, c.nb, cols)?;
+    let (sm, sl) = (ptr_mut(p.stat_m, s)?, ptr_mut(p.stat_l, s)?);
+    launch_flash(k, s, a, out, Some(FlashStats { m: p.stat_m, l: p.stat_l }))?;
+    if n_pr > 0 && n_pc > 0 {
+        let f = k.func("attn_flash_probe_bf16")?;
+        let cfg = LaunchConfig {
+            grid_dim: (n_pr.div_ceil(PROBE_ROWS) as u32, a.heads as u32, 1),
+            block_dim: (THREADS, 1, 1),
+            shared_mem_bytes: 0,
+        };
+        let (nq32, npr32, npc32, nf32, nb32, nbt32) =
+            (c.nq as i32, n_pr as i32, n_pc as i32, c.nf as i32, c.nb as i32, c.nb_total as i32);
+        let (h32, kvh32, d32, causal) = (a.heads as i32, a.kv_heads as i32, c.d as i32, a.causal as i32);
+        let sc = scale_log2(c.d);
+        // SAFETY: the buffers are those validated above and in `common` (query_rows n_pr, cols n_pc written by
+        // attn_probe_maps before this launch on the same stream, stats nq·heads written by the flash kernel,
+        // scratch n_pr·heads·n_pc); the kernel bounds-checks query rows, columns and base rows; d ≤ 128 fits
+        // its static shared arrays.
+        unsafe {
+            s.launch_builder(f)
+                .arg(&c.qp)
+                .arg(&c.qpos)
+                .arg(&c.kp)
+                .arg(&c.kvp)
+                .arg(&c.bk)
+                .arg(&c.brows)
+                .arg(&c.bpos)
+                .arg(&qr)
+                .arg(&cols)
+                .arg(&sm)
+                .arg(&sl)
+                .arg(&scratch)
+                .arg(&nq32)
+                .arg(&npr32)
+                .arg(&npc32)
+                .arg(&nf32)
+                .arg(&nb32)
+                .arg(&nbt32)
+                .arg(&h32)
+                .arg(&kvh32)
+                .arg(&d32)
+                .arg(&causal)
+                .arg(&sc)
+                .launch(cfg)
+        }
+        .map_err(drv("launch attn_flash_probe"))?;
+    }
+    launch_probe_reduce(k, s, scratch, qr, row_of, pout, n_pr, a.heads, n_pc, c.nq)
+}
