@@ -45,6 +45,22 @@ fn serve(engine: &mut Engine, client: u128, r: &Req) -> Served {
     engine.serve(client, &v, &r.payload).expect("served")
 }
 
+/// Chunk `t`'s embeddings, computed directly from the same request bytes the engine sees.
+fn embed_frame(ep: u64, t: u64) -> cleangate_service::model::policy::Embeddings {
+    let r = request(ep, t, false);
+    let v = validate(&r.header, r.payload.len()).unwrap();
+    let views: Vec<_> = v
+        .split_views(&r.payload)
+        .map(|(sh, d)| cleangate_service::model::ViewRef {
+            height: sh.height as usize,
+            width: sh.width as usize,
+            data: d,
+        })
+        .collect();
+    let input = cleangate_service::model::PolicyInput { views: &views, proprio: v.proprio, instruction: v.instruction };
+    common::tiny().embed(&input).unwrap()
+}
+
 fn engine(preset_name: &str, late: LateRefresh, opts: RefreshOptions) -> Engine {
     let cfg =
         EngineConfig { skip: preset(preset_name).unwrap(), late, refresh_options: opts, ..EngineConfig::default() };
@@ -105,39 +121,12 @@ fn swapped_in_products_equal_a_dense_pass_over_their_frame() {
     // The products the next serve reads must be exactly a dense pass over chunk 3's frame.
     let (version, active) = e.active_signals(1).expect("session has products");
     assert_eq!(version, 3);
-    let r = request(3, 3, false);
-    let v = validate(&r.header, r.payload.len()).unwrap();
-    let views: Vec<_> = v
-        .split_views(&r.payload)
-        .map(|(sh, d)| cleangate_service::model::ViewRef {
-            height: sh.height as usize,
-            width: sh.width as usize,
-            data: d,
-        })
-        .collect();
-    let input = cleangate_service::model::PolicyInput { views: &views, proprio: v.proprio, instruction: v.instruction };
-    let emb = p.embed(&input).unwrap();
+    let emb = embed_frame(3, 3);
     let fresh = refresh_products(&p, &cfg, &emb, 3).unwrap();
     assert_eq!(active, fresh.signals, "the swapped-in gate is not the dense pass over its frame");
     assert!(active.from_dense && active.action_attn.iter().all(|&x| x > 0.0));
     // and not the dense pass over a neighbouring frame
-    let r2 = request(3, 2, false);
-    let v2 = validate(&r2.header, r2.payload.len()).unwrap();
-    let views2: Vec<_> = v2
-        .split_views(&r2.payload)
-        .map(|(sh, d)| cleangate_service::model::ViewRef {
-            height: sh.height as usize,
-            width: sh.width as usize,
-            data: d,
-        })
-        .collect();
-    let emb2 = p
-        .embed(&cleangate_service::model::PolicyInput {
-            views: &views2,
-            proprio: v2.proprio,
-            instruction: v2.instruction,
-        })
-        .unwrap();
+    let emb2 = embed_frame(3, 2);
     assert_ne!(active, refresh_products(&p, &cfg, &emb2, 2).unwrap().signals);
 }
 
