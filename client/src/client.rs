@@ -24,25 +24,8 @@ type Service = PortFactory<ipc::Service, [u8], RequestHeader, Response, ()>;
 type Port = IoxClient<ipc::Service, [u8], RequestHeader, Response, ()>;
 type Pending = iceoryx2::pending_response::PendingResponse<ipc::Service, [u8], RequestHeader, Response, ()>;
 
-/// How the client waits for its response.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum WaitMode {
-    /// Sleep on the response-wake event (default; low CPU).
-    Event,
-    /// Busy-poll (lowest latency; one core while waiting).
-    Spin,
-}
-
-impl std::str::FromStr for WaitMode {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "event" => Ok(WaitMode::Event),
-            "spin" => Ok(WaitMode::Spin),
-            o => Err(format!("unknown wait mode `{o}`: use event or spin")),
-        }
-    }
-}
+/// How the client waits for its response (the shared `cleangate_schema::WaitMode`).
+pub use cleangate_schema::WaitMode;
 
 /// Connection options.
 #[derive(Debug, Clone)]

@@ -23,6 +23,7 @@ mod client;
 pub mod controller;
 mod error;
 mod frame;
+pub mod latency;
 
 pub use chunk::{ActionChunk, Health};
 pub use client::{Client, ClientOptions, WaitMode};

@@ -42,6 +42,7 @@ mod request;
 mod response;
 mod status;
 mod validate;
+mod wait;
 
 pub use clock::monotonic_ns;
 pub use layout::layout_json;
@@ -50,6 +51,7 @@ pub use request::{RequestHeader, RequestKind, ViewShape, REQUEST_FLAG_RESET};
 pub use response::{HealthState, Mechanism, Provenance, Response, ServerTimings};
 pub use status::{Field, Status};
 pub use validate::{validate, RequestError, SplitViews, ValidatedRequest};
+pub use wait::WaitMode;
 
 /// Bumped on any change to a wire type; part of the service name, so old and new never meet.
 pub const SCHEMA_VERSION: u32 = 1;

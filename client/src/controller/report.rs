@@ -4,41 +4,13 @@
 use std::collections::BTreeMap;
 
 use hdrhistogram::Histogram;
-use serde::Serialize;
 use serde_json::{json, Value};
 
 use crate::chunk::ActionChunk;
 use crate::error::ClientError;
 
-/// p50/p95/p99/max of one histogram, in µs.
-#[derive(Debug, Clone, Copy, Default, Serialize)]
-pub struct Summary {
-    pub p50: u64,
-    pub p95: u64,
-    pub p99: u64,
-    pub max: u64,
-    pub count: u64,
-}
-
-impl Summary {
-    pub fn of(h: &Histogram<u64>) -> Summary {
-        if h.is_empty() {
-            return Summary::default();
-        }
-        Summary {
-            p50: h.value_at_quantile(0.50),
-            p95: h.value_at_quantile(0.95),
-            p99: h.value_at_quantile(0.99),
-            max: h.max(),
-            count: h.len(),
-        }
-    }
-}
-
-fn hist() -> Histogram<u64> {
-    // 1 µs .. 1 h, 3 significant digits; the bounds are constants, so creation cannot fail.
-    Histogram::new_with_bounds(1, 3_600_000_000, 3).unwrap_or_else(|_| Histogram::new(3).expect("hdr"))
-}
+use crate::latency::latency_histogram as hist;
+pub use crate::latency::Summary;
 
 fn record(h: &mut Histogram<u64>, us: u64) {
     h.saturating_record(us.max(1));

@@ -120,7 +120,7 @@ pub struct RefreshStats {
 
 impl Default for RefreshStats {
     fn default() -> Self {
-        let h = || Histogram::new_with_bounds(1, 3_600_000_000, 3).expect("constant histogram bounds");
+        let h = cleangate_client::latency::latency_histogram;
         RefreshStats { latency: h(), swap_wait: h(), finished: 0, overruns: 0, late: 0, superseded: 0, failed: 0 }
     }
 }

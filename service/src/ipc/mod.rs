@@ -7,25 +7,8 @@ mod server;
 
 pub use server::{run, ServerConfig, ServerReport};
 
-/// How the server waits for requests.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum WaitMode {
-    /// Sleep in a WaitSet on the request-wake event (default).
-    Event,
-    /// Busy-poll the server port (one core; lowest latency).
-    Spin,
-}
-
-impl std::str::FromStr for WaitMode {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "event" => Ok(WaitMode::Event),
-            "spin" => Ok(WaitMode::Spin),
-            o => Err(format!("unknown wait mode `{o}`: use event or spin")),
-        }
-    }
-}
+/// How the server waits for requests (the shared `cleangate_schema::WaitMode`).
+pub use cleangate_schema::WaitMode;
 
 #[derive(Debug, thiserror::Error)]
 pub enum IpcError {

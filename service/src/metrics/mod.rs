@@ -62,8 +62,7 @@ pub struct Metrics {
 }
 
 fn hist() -> Histogram<u64> {
-    // Constant, valid bounds (1 µs .. 1 h, 3 digits): creation cannot fail.
-    Histogram::new_with_bounds(1, 3_600_000_000, 3).expect("constant histogram bounds")
+    summary::latency_histogram()
 }
 
 impl Default for Metrics {
