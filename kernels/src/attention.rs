@@ -72,10 +72,17 @@ fn check_index(arg: &'static str, idx: &[i32], len: usize) -> Result<()> {
     Ok(())
 }
 
-pub fn attention(a: &AttnArgs<'_>) -> Result<AttnOut> {
-    if a.q.device().is_cuda() {
-        return crate::cuda::attention::attention(a);
-    }
+/// The shapes every attention implementation needs, checked once for all of them (CPU and CUDA).
+pub(crate) struct AttnDims {
+    pub nq: usize,
+    pub nf: usize,
+    pub qc: usize,
+    pub kc: usize,
+    pub d: usize,
+}
+
+/// Checks q/k/v/positions against heads and kv_heads; the errors name the argument and both shapes.
+pub(crate) fn check_dims(a: &AttnArgs<'_>) -> Result<AttnDims> {
     let (nq, qc) = a.q.dims2(OP, "q")?;
     let (nf, kc) = a.k.dims2(OP, "k")?;
     if a.heads == 0 || a.kv_heads == 0 || a.heads % a.kv_heads != 0 || qc == 0 || qc % a.heads != 0 {
@@ -96,6 +103,14 @@ pub fn attention(a: &AttnArgs<'_>) -> Result<AttnOut> {
     a.v.expect_dims(OP, "v", &[nf, kc])?;
     a.q_pos.expect_dims(OP, "q_pos", &[nq])?;
     a.kv_pos.expect_dims(OP, "kv_pos", &[nf])?;
+    Ok(AttnDims { nq, nf, qc, kc, d })
+}
+
+pub fn attention(a: &AttnArgs<'_>) -> Result<AttnOut> {
+    if a.q.device().is_cuda() {
+        return crate::cuda::attention::attention(a);
+    }
+    let AttnDims { nq, nf, qc, kc, d } = check_dims(a)?;
     let q = a.q.f32s(OP, "q")?;
     let k = a.k.f32s(OP, "k")?;
     let v = a.v.f32s(OP, "v")?;

@@ -6,10 +6,8 @@ use crate::error::{KernelError, Result};
 use crate::matmul::matmul;
 use crate::tensor::Tensor;
 
-pub fn im2col(img: &Tensor, patch: usize) -> Result<Tensor> {
-    if img.device().is_cuda() {
-        return crate::cuda::ops::im2col(img, patch);
-    }
+/// Checks an im2col input, (C, H, W) with H and W multiples of `patch`, for every implementation.
+pub(crate) fn im2col_dims(img: &Tensor, patch: usize) -> Result<(usize, usize, usize)> {
     const OP: &str = "im2col";
     let (c, h, w) = match img.dims()[..] {
         [c, h, w] => (c, h, w),
@@ -25,6 +23,15 @@ pub fn im2col(img: &Tensor, patch: usize) -> Result<Tensor> {
     if patch == 0 || h % patch != 0 || w % patch != 0 {
         return Err(KernelError::Invalid { op: OP, what: format!("patch {patch} does not divide the {h}x{w} image") });
     }
+    Ok((c, h, w))
+}
+
+pub fn im2col(img: &Tensor, patch: usize) -> Result<Tensor> {
+    if img.device().is_cuda() {
+        return crate::cuda::ops::im2col(img, patch);
+    }
+    const OP: &str = "im2col";
+    let (c, h, w) = im2col_dims(img, patch)?;
     let x = img.f32s(OP, "img")?;
     let (gh, gw) = (h / patch, w / patch);
     let row = c * patch * patch;

@@ -381,26 +381,7 @@ pub fn attention(a: &AttnArgs<'_>) -> Result<AttnOut> {
 /// The tensor-level CUDA attention with an explicit output kernel. On the flash path (see `resolve_kernel`)
 /// the probe comes from the flash probe kernel, elsewhere from `attention_simple` over the probed rows.
 pub fn attention_with(a: &AttnArgs<'_>, kernel: AttnKernel) -> Result<AttnOut> {
-    let (nq, qc) = a.q.dims2(OP, "q")?;
-    let (nf, kc) = a.k.dims2(OP, "k")?;
-    if a.heads == 0 || a.kv_heads == 0 || a.heads % a.kv_heads != 0 || qc == 0 || qc % a.heads != 0 {
-        return Err(KernelError::Invalid {
-            op: OP,
-            what: format!("q has {qc} columns; heads {} and kv_heads {} do not fit", a.heads, a.kv_heads),
-        });
-    }
-    let d = qc / a.heads;
-    if kc != a.kv_heads * d {
-        return Err(KernelError::Shape {
-            op: OP,
-            arg: "k",
-            expected: format!("[_, {}]", a.kv_heads * d),
-            found: fmt_shape(a.k.dims()),
-        });
-    }
-    a.v.expect_dims(OP, "v", &[nf, kc])?;
-    a.q_pos.expect_dims(OP, "q_pos", &[nq])?;
-    a.kv_pos.expect_dims(OP, "kv_pos", &[nf])?;
+    let crate::attention::AttnDims { nq, qc, kc, .. } = crate::attention::check_dims(a)?;
     let dt = a.q.dtype();
     if dt != DType::F32 && dt != DType::Bf16 {
         return Err(KernelError::DType { op: OP, arg: "q", expected: "f32 or bf16", found: dt });

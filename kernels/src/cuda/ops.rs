@@ -361,20 +361,7 @@ pub fn embedding(table: &Tensor, ids: &Tensor) -> Result<Tensor> {
 
 pub fn im2col(img: &Tensor, patch: usize) -> Result<Tensor> {
     const OP: &str = "im2col";
-    let (c, h, w) = match img.dims()[..] {
-        [c, h, w] => (c, h, w),
-        _ => {
-            return Err(KernelError::Shape {
-                op: OP,
-                arg: "img",
-                expected: "[C, H, W]".into(),
-                found: format!("{:?}", img.dims()),
-            })
-        }
-    };
-    if patch == 0 || h % patch != 0 || w % patch != 0 {
-        return Err(KernelError::Invalid { op: OP, what: format!("patch {patch} does not divide the {h}x{w} image") });
-    }
+    let (c, h, w) = crate::patch::im2col_dims(img, patch)?;
     let be = backend_of(OP, img)?;
     let mut out =
         Tensor::zeros(&[(h / patch) * (w / patch), c * patch * patch], float_dtype(OP, "img", img)?, img.device())?;
