@@ -14,8 +14,10 @@ use policy_common as common;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use cleangate_kernels::StreamRole;
 use cleangate_schema::{validate, RequestHeader, RequestKind, ViewShape, REQUEST_FLAG_RESET};
 use cleangate_service::engine::{Engine, EngineConfig, LateRefresh, ModelSlot, RefreshOptions, Served};
+use cleangate_service::model::OftPolicy;
 use cleangate_service::skip::presets::preset;
 use cleangate_service::skip::serve::refresh_products;
 
@@ -46,7 +48,7 @@ fn serve(engine: &mut Engine, client: u128, r: &Req) -> Served {
 }
 
 /// Chunk `t`'s embeddings, computed directly from the same request bytes the engine sees.
-fn embed_frame(ep: u64, t: u64) -> cleangate_service::model::policy::Embeddings {
+fn embed_frame(p: &OftPolicy, ep: u64, t: u64) -> cleangate_service::model::policy::Embeddings {
     let r = request(ep, t, false);
     let v = validate(&r.header, r.payload.len()).unwrap();
     let views: Vec<_> = v
@@ -58,13 +60,13 @@ fn embed_frame(ep: u64, t: u64) -> cleangate_service::model::policy::Embeddings 
         })
         .collect();
     let input = cleangate_service::model::PolicyInput { views: &views, proprio: v.proprio, instruction: v.instruction };
-    common::tiny().embed(&input).unwrap()
+    p.embed(&input).unwrap()
 }
 
-fn engine(preset_name: &str, late: LateRefresh, opts: RefreshOptions) -> Engine {
+fn engine(p: &Arc<OftPolicy>, preset_name: &str, late: LateRefresh, opts: RefreshOptions) -> Engine {
     let cfg =
         EngineConfig { skip: preset(preset_name).unwrap(), late, refresh_options: opts, ..EngineConfig::default() };
-    Engine::with_config(ModelSlot::ready(common::tiny()), cfg)
+    Engine::with_config(ModelSlot::ready(Arc::clone(p)), cfg)
 }
 
 /// splitmix64 for the request spacing.
@@ -78,109 +80,124 @@ fn rand(state: &mut u64) -> u64 {
 
 #[test]
 fn no_serve_reads_a_half_written_shadow_under_random_timing() {
-    let opts = RefreshOptions { delay: Duration::ZERO, jitter: Duration::from_millis(120) };
-    let mut e = engine("reuse+refresh", LateRefresh::Stale, opts);
-    let mut rng = 7u64;
-    let mut last = [0u64; 2];
-    let mut seen_swap = [false; 2];
-    for t in 0..24u64 {
-        for c in 0..2u128 {
-            let s = serve(&mut e, c, &request(10 + c as u64, t, false));
-            assert_eq!(s.episode_chunk, t);
-            if t == 0 {
-                assert_eq!((s.version, s.kept_tokens), (0, 256), "the first chunk is dense");
-                continue;
+    for tp in common::policies() {
+        let opts = RefreshOptions { delay: Duration::ZERO, jitter: Duration::from_millis(120) };
+        let mut e = engine(&tp.p, "reuse+refresh", LateRefresh::Stale, opts);
+        let mut rng = 7u64;
+        let mut last = [0u64; 2];
+        let mut seen_swap = [false; 2];
+        for t in 0..24u64 {
+            for c in 0..2u128 {
+                let s = serve(&mut e, c, &request(10 + c as u64, t, false));
+                assert_eq!(s.episode_chunk, t);
+                if t == 0 {
+                    assert_eq!((s.version, s.kept_tokens), (0, 256), "the first chunk is dense");
+                    continue;
+                }
+                assert_eq!(s.kept_tokens, 26);
+                // Gate and base come from the same refresh: one version, never torn.
+                assert_eq!(
+                    s.kv_version,
+                    Some(s.version),
+                    "chunk {t}: gate v{} with base {:?}",
+                    s.version,
+                    s.kv_version
+                );
+                assert!(s.version < t, "chunk {t} read products of its own or a later frame ({})", s.version);
+                assert!(s.version >= last[c as usize], "version went back: {} after {}", s.version, last[c as usize]);
+                seen_swap[c as usize] |= s.version > 0;
+                last[c as usize] = s.version;
             }
-            assert_eq!(s.kept_tokens, 26);
-            // Gate and base come from the same refresh: one version, never torn.
-            assert_eq!(s.kv_version, Some(s.version), "chunk {t}: gate v{} with base {:?}", s.version, s.kv_version);
-            assert!(s.version < t, "chunk {t} read products of its own or a later frame ({})", s.version);
-            assert!(s.version >= last[c as usize], "version went back: {} after {}", s.version, last[c as usize]);
-            seen_swap[c as usize] |= s.version > 0;
-            last[c as usize] = s.version;
+            std::thread::sleep(Duration::from_millis(rand(&mut rng) % 60));
         }
-        std::thread::sleep(Duration::from_millis(rand(&mut rng) % 60));
+        assert!(seen_swap.iter().all(|&s| s), "no refresh was ever swapped in");
+        let st = e.refresh_stats();
+        let st = st.lock().unwrap();
+        assert!(st.finished > 0 && st.failed == 0);
     }
-    assert!(seen_swap.iter().all(|&s| s), "no refresh was ever swapped in");
-    let st = e.refresh_stats();
-    let st = st.lock().unwrap();
-    assert!(st.finished > 0 && st.failed == 0);
 }
 
 #[test]
 fn swapped_in_products_equal_a_dense_pass_over_their_frame() {
-    let mut e = engine("delete+refresh", LateRefresh::Wait, RefreshOptions::default());
-    let p = common::tiny();
-    let cfg = preset("delete+refresh").unwrap();
-    for t in 0..4 {
-        serve(&mut e, 1, &request(3, t, false));
+    for tp in common::policies() {
+        let mut e = engine(&tp.p, "delete+refresh", LateRefresh::Wait, RefreshOptions::default());
+        let cfg = preset("delete+refresh").unwrap();
+        for t in 0..4 {
+            serve(&mut e, 1, &request(3, t, false));
+        }
+        // After chunk 3 the session's active products are the refresh of chunk 2 (wait mode swaps each boundary).
+        let s = serve(&mut e, 1, &request(3, 4, false));
+        assert_eq!(s.version, 3);
+        // The products the next serve reads must be exactly a dense pass over chunk 3's frame.
+        let (version, active) = e.active_signals(1).expect("session has products");
+        assert_eq!(version, 3);
+        let emb = embed_frame(&tp.p, 3, 3);
+        let fresh = refresh_products(&tp.p, &cfg, &emb, 3, StreamRole::Refresh).unwrap();
+        assert_eq!(active, fresh.signals, "the swapped-in gate is not the dense pass over its frame");
+        assert!(active.from_dense && active.action_attn.iter().all(|&x| x > 0.0));
+        // and not the dense pass over a neighbouring frame
+        let emb2 = embed_frame(&tp.p, 3, 2);
+        assert_ne!(active, refresh_products(&tp.p, &cfg, &emb2, 2, StreamRole::Refresh).unwrap().signals);
     }
-    // After chunk 3 the session's active products are the refresh of chunk 2 (wait mode swaps each boundary).
-    let s = serve(&mut e, 1, &request(3, 4, false));
-    assert_eq!(s.version, 3);
-    // The products the next serve reads must be exactly a dense pass over chunk 3's frame.
-    let (version, active) = e.active_signals(1).expect("session has products");
-    assert_eq!(version, 3);
-    let emb = embed_frame(3, 3);
-    let fresh = refresh_products(&p, &cfg, &emb, 3).unwrap();
-    assert_eq!(active, fresh.signals, "the swapped-in gate is not the dense pass over its frame");
-    assert!(active.from_dense && active.action_attn.iter().all(|&x| x > 0.0));
-    // and not the dense pass over a neighbouring frame
-    let emb2 = embed_frame(3, 2);
-    assert_ne!(active, refresh_products(&p, &cfg, &emb2, 2).unwrap().signals);
 }
 
 #[test]
 fn stale_mode_does_not_wait_counts_the_late_refresh_and_uses_the_previous_version() {
-    let delay = Duration::from_millis(1500);
-    let mut e = engine("reuse+refresh", LateRefresh::Stale, RefreshOptions { delay, jitter: Duration::ZERO });
-    serve(&mut e, 1, &request(5, 0, false)); // dense, seeds v0
-    let s1 = serve(&mut e, 1, &request(5, 1, false)); // sparse on v0, queues refresh(1)
-    assert_eq!(s1.version, 0);
-    let t = Instant::now();
-    let s2 = serve(&mut e, 1, &request(5, 2, false)); // refresh(1) is still in flight
-    let took = t.elapsed();
-    assert!(s2.late_refresh, "the boundary did not see the refresh as late");
-    assert_eq!(s2.version, 0, "a late refresh must leave the previous version in place");
-    assert!(took < delay, "the stale serve waited for the refresh ({took:?})");
-    assert_eq!(e.refresh_stats().lock().unwrap().late, 1);
-    // Once refresh(1) (or the newer refresh(2)) has finished, the next boundary swaps it in.
-    std::thread::sleep(delay * 2 + Duration::from_millis(500));
-    let s3 = serve(&mut e, 1, &request(5, 3, false));
-    assert!(s3.version >= 1 && !s3.late_refresh, "{} {}", s3.version, s3.late_refresh);
+    for tp in common::policies() {
+        let delay = Duration::from_millis(1500);
+        let mut e =
+            engine(&tp.p, "reuse+refresh", LateRefresh::Stale, RefreshOptions { delay, jitter: Duration::ZERO });
+        serve(&mut e, 1, &request(5, 0, false)); // dense, seeds v0
+        let s1 = serve(&mut e, 1, &request(5, 1, false)); // sparse on v0, queues refresh(1)
+        assert_eq!(s1.version, 0);
+        let t = Instant::now();
+        let s2 = serve(&mut e, 1, &request(5, 2, false)); // refresh(1) is still in flight
+        let took = t.elapsed();
+        assert!(s2.late_refresh, "the boundary did not see the refresh as late");
+        assert_eq!(s2.version, 0, "a late refresh must leave the previous version in place");
+        assert!(took < delay, "the stale serve waited for the refresh ({took:?})");
+        assert_eq!(e.refresh_stats().lock().unwrap().late, 1);
+        // Once refresh(1) (or the newer refresh(2)) has finished, the next boundary swaps it in.
+        std::thread::sleep(delay * 2 + Duration::from_millis(500));
+        let s3 = serve(&mut e, 1, &request(5, 3, false));
+        assert!(s3.version >= 1 && !s3.late_refresh, "{} {}", s3.version, s3.late_refresh);
+    }
 }
 
 #[test]
 fn wait_mode_waits_and_uses_the_new_version() {
-    let delay = Duration::from_millis(600);
-    let mut e = engine("vp+refresh", LateRefresh::Wait, RefreshOptions { delay, jitter: Duration::ZERO });
-    serve(&mut e, 1, &request(6, 0, false));
-    serve(&mut e, 1, &request(6, 1, false));
-    let s2 = serve(&mut e, 1, &request(6, 2, false));
-    assert_eq!(s2.version, 1);
-    assert!(!s2.late_refresh);
-    assert!(s2.swap_wait_us > 100_000, "waited only {} µs", s2.swap_wait_us);
-    assert_eq!(e.refresh_stats().lock().unwrap().late, 0);
+    for tp in common::policies() {
+        let delay = Duration::from_millis(600);
+        let mut e = engine(&tp.p, "vp+refresh", LateRefresh::Wait, RefreshOptions { delay, jitter: Duration::ZERO });
+        serve(&mut e, 1, &request(6, 0, false));
+        serve(&mut e, 1, &request(6, 1, false));
+        let s2 = serve(&mut e, 1, &request(6, 2, false));
+        assert_eq!(s2.version, 1);
+        assert!(!s2.late_refresh);
+        assert!(s2.swap_wait_us > 100_000, "waited only {} µs", s2.swap_wait_us);
+        assert_eq!(e.refresh_stats().lock().unwrap().late, 0);
+    }
 }
 
 #[test]
 fn reset_clears_the_session() {
-    let delay = Duration::from_millis(800);
-    let mut e = engine("reuse+refresh", LateRefresh::Wait, RefreshOptions { delay, jitter: Duration::ZERO });
-    for t in 0..3 {
-        serve(&mut e, 1, &request(8, t, false));
+    for tp in common::policies() {
+        let delay = Duration::from_millis(800);
+        let mut e = engine(&tp.p, "reuse+refresh", LateRefresh::Wait, RefreshOptions { delay, jitter: Duration::ZERO });
+        for t in 0..3 {
+            serve(&mut e, 1, &request(8, t, false));
+        }
+        // chunk 2 queued refresh(2); reset before it lands.
+        let s = serve(&mut e, 1, &request(8, 3, true));
+        assert_eq!((s.episode_chunk, s.version, s.kept_tokens), (0, 0, 256), "reset must restart dense at chunk 0");
+        std::thread::sleep(delay + Duration::from_millis(300));
+        let s = serve(&mut e, 1, &request(8, 4, false));
+        assert_eq!(s.episode_chunk, 1);
+        assert_eq!(s.version, 0, "a refresh from before the reset was swapped in");
+        // A new episode id also starts afresh, and another client's session is untouched.
+        let other = serve(&mut e, 2, &request(9, 0, false));
+        assert_eq!(other.episode_chunk, 0);
+        let s = serve(&mut e, 1, &request(11, 0, false));
+        assert_eq!(s.episode_chunk, 0);
     }
-    // chunk 2 queued refresh(2); reset before it lands.
-    let s = serve(&mut e, 1, &request(8, 3, true));
-    assert_eq!((s.episode_chunk, s.version, s.kept_tokens), (0, 0, 256), "reset must restart dense at chunk 0");
-    std::thread::sleep(delay + Duration::from_millis(300));
-    let s = serve(&mut e, 1, &request(8, 4, false));
-    assert_eq!(s.episode_chunk, 1);
-    assert_eq!(s.version, 0, "a refresh from before the reset was swapped in");
-    // A new episode id also starts afresh, and another client's session is untouched.
-    let other = serve(&mut e, 2, &request(9, 0, false));
-    assert_eq!(other.episode_chunk, 0);
-    let s = serve(&mut e, 1, &request(11, 0, false));
-    assert_eq!(s.episode_chunk, 0);
-    let _ = Arc::strong_count(&common::tiny());
 }

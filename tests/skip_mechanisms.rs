@@ -1,5 +1,6 @@
-//! The invariants of DESIGN §4 and the self-harvesting blind spot of §5, on the CPU reference with
-//! `synthetic:oft-tiny` (real token layout: 256 primary patches, 56 action slots):
+//! The invariants of DESIGN §4 and the self-harvesting blind spot of §5 with `synthetic:oft-tiny` (real
+//! token layout: 256 primary patches, 56 action slots), on the CPU reference and, with
+//! `CLEANGATE_CUDA_TESTS=1`, in bf16 through the captured CUDA graphs (tolerances: `Tol`):
 //! - r = 0 gives exactly the dense result for reuse and for delete (bitwise);
 //! - reuse with a KV base from a dense pass on the same inputs equals dense on every kept row;
 //! - deletion keeps original RoPE positions (a renumbered run differs);
@@ -11,13 +12,28 @@ use policy_common as common;
 use cleangate_service::model::kv_base::KvBase;
 use cleangate_service::model::llama::LlmPlan;
 use cleangate_service::model::policy::Embeddings;
-use cleangate_service::model::{PolicyInput, ViewRef};
+use cleangate_service::model::{OftPolicy, PolicyInput, ViewRef};
 use cleangate_service::skip::plan::{dense_plan, signal_spec, span_for, sparse_plan};
 use cleangate_service::skip::signals::SignalLayers;
 use cleangate_service::skip::{kept_count, select_kept, GateFamily, GateInputs, Mechanism, SkipViews};
 
-fn embed(t: u64) -> Embeddings {
-    let p = common::tiny();
+/// Per-device tolerances: the CPU reference is f32 (exact comparisons hold to rounding); the CUDA graphs are
+/// bf16, where a sparse forward's GEMMs over fewer rows and its different column order in attention change
+/// the last bits.
+struct Tol {
+    /// reuse with a same-input base vs dense, on kept rows.
+    same_base: f64,
+}
+
+fn tol(cuda: bool) -> Tol {
+    if cuda {
+        Tol { same_base: 2e-2 }
+    } else {
+        Tol { same_base: 1e-5 }
+    }
+}
+
+fn embed(p: &OftPolicy, t: u64) -> Embeddings {
     let (views, proprio) = common::frame(1, t);
     let refs: Vec<ViewRef<'_>> =
         views.iter().map(|(h, w, d)| ViewRef { height: *h as usize, width: *w as usize, data: d }).collect();
@@ -43,8 +59,7 @@ fn rows(out: &cleangate_service::model::LlmOutput, positions: &[i32]) -> Vec<f32
 }
 
 /// Dense pass with signals and the KV base of the primary span.
-fn dense_with_products(emb: &Embeddings) -> (cleangate_service::model::LlmOutput, KvBase) {
-    let p = common::tiny();
+fn dense_with_products(p: &OftPolicy, emb: &Embeddings) -> (cleangate_service::model::LlmOutput, KvBase) {
     let layers = p.info().layers;
     let span = span_for(&emb.layout, SkipViews::Primary);
     let spec = signal_spec(&emb.layout, span, SignalLayers::defaults_for(layers));
@@ -61,140 +76,206 @@ fn attention_kept(out: &cleangate_service::model::LlmOutput, k: usize) -> Vec<us
 
 #[test]
 fn zero_skip_ratio_is_exactly_dense_for_both_mechanisms() {
-    let p = common::tiny();
-    let emb = embed(0);
-    let span = span_for(&emb.layout, SkipViews::Primary);
-    let dense = p.llm(&emb, &LlmPlan::dense(emb.layout.len), None).unwrap();
-    let (_, base) = dense_with_products(&emb);
-    let k = kept_count(0.0, span.len);
-    assert_eq!(k, 256);
-    let all: Vec<usize> = (0..span.len).collect();
-    for (m, from) in [(Mechanism::Reuse, 0), (Mechanism::Reuse, 2), (Mechanism::Delete, 0), (Mechanism::Delete, 3)] {
-        let plan = sparse_plan(&emb.layout, span, &all, m, from, None, None);
-        let out = p.llm(&emb, &plan, Some(&base)).unwrap();
-        assert_eq!(out.positions, dense.positions, "{m:?}");
-        assert_eq!(
-            out.hidden.to_vec_f32().unwrap(),
-            dense.hidden.to_vec_f32().unwrap(),
-            "{m:?} from {from} is not bitwise dense"
-        );
+    for tp in common::policies() {
+        let p = &*tp.p;
+        let dev = tp.name;
+        let emb = embed(p, 0);
+        let span = span_for(&emb.layout, SkipViews::Primary);
+        let dense = p.llm(&emb, &LlmPlan::dense(emb.layout.len), None).unwrap();
+        let (_, base) = dense_with_products(p, &emb);
+        let k = kept_count(0.0, span.len);
+        assert_eq!(k, 256);
+        let all: Vec<usize> = (0..span.len).collect();
+        for (m, from) in [(Mechanism::Reuse, 0), (Mechanism::Reuse, 2), (Mechanism::Delete, 0), (Mechanism::Delete, 3)]
+        {
+            let plan = sparse_plan(&emb.layout, span, &all, m, from, None, None);
+            let out = p.llm(&emb, &plan, Some(&base)).unwrap();
+            assert_eq!(out.positions, dense.positions, "{m:?}");
+            assert_eq!(
+                out.hidden.to_vec_f32().unwrap(),
+                dense.hidden.to_vec_f32().unwrap(),
+                "{dev}: {m:?} from {from} is not bitwise dense"
+            );
+        }
     }
 }
 
 #[test]
 fn reuse_with_a_base_from_the_same_inputs_equals_dense_on_kept_rows() {
-    let p = common::tiny();
-    let emb = embed(3);
-    let span = span_for(&emb.layout, SkipViews::Primary);
-    let (dense, base) = dense_with_products(&emb);
-    for r in [0.5, 0.9, 0.97] {
-        let k = kept_count(r, span.len);
-        let kept = attention_kept(&dense, k);
-        assert_eq!(kept.len(), k);
-        for from in [0, 2] {
-            let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Reuse, from, None, None);
-            let out = p.llm(&emb, &plan, Some(&base)).unwrap();
-            assert_eq!(out.positions.len(), emb.layout.len - (span.len - k));
-            let e = rel_l2(&rows(&out, &out.positions), &rows(&dense, &out.positions));
-            assert!(e < 1e-5, "r = {r}, s = {from}: kept rows differ from dense by {e:e}");
+    for tp in common::policies() {
+        let p = &*tp.p;
+        let dev = tp.name;
+        let emb = embed(p, 3);
+        let span = span_for(&emb.layout, SkipViews::Primary);
+        let (dense, base) = dense_with_products(p, &emb);
+        for r in [0.5, 0.9, 0.97] {
+            let k = kept_count(r, span.len);
+            let kept = attention_kept(&dense, k);
+            assert_eq!(kept.len(), k);
+            for from in [0, 2] {
+                let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Reuse, from, None, None);
+                let out = p.llm(&emb, &plan, Some(&base)).unwrap();
+                assert_eq!(out.positions.len(), emb.layout.len - (span.len - k));
+                let e = rel_l2(&rows(&out, &out.positions), &rows(&dense, &out.positions));
+                assert!(e < tol(tp.cuda).same_base, "{dev}: r = {r}, s = {from}: kept rows differ from dense by {e:e}");
+            }
         }
     }
 }
 
 #[test]
 fn reuse_with_a_stale_base_differs_from_dense() {
-    // The base matters: spliced K/V from another frame change every kept row's output.
-    let p = common::tiny();
-    let (emb0, emb5) = (embed(0), embed(5));
-    let span = span_for(&emb5.layout, SkipViews::Primary);
-    let (dense5, _) = dense_with_products(&emb5);
-    let (_, base0) = dense_with_products(&emb0);
-    let kept = attention_kept(&dense5, kept_count(0.9, span.len));
-    let plan = sparse_plan(&emb5.layout, span, &kept, Mechanism::Reuse, 0, None, None);
-    let out = p.llm(&emb5, &plan, Some(&base0)).unwrap();
-    let e = rel_l2(&rows(&out, &out.positions), &rows(&dense5, &out.positions));
-    assert!(e > 1e-4, "a stale base left the output unchanged ({e:e})");
+    for tp in common::policies() {
+        let p = &*tp.p;
+        let dev = tp.name;
+        // The base matters: spliced K/V from another frame change every kept row's output.
+        let (emb0, emb5) = (embed(p, 0), embed(p, 5));
+        let span = span_for(&emb5.layout, SkipViews::Primary);
+        let (dense5, base5) = dense_with_products(p, &emb5);
+        let (_, base0) = dense_with_products(p, &emb0);
+        let kept = attention_kept(&dense5, kept_count(0.9, span.len));
+        let plan = sparse_plan(&emb5.layout, span, &kept, Mechanism::Reuse, 0, None, None);
+        let err = |base: &KvBase| {
+            let out = p.llm(&emb5, &plan, Some(base)).unwrap();
+            rel_l2(&rows(&out, &out.positions), &rows(&dense5, &out.positions))
+        };
+        let (e, e_same) = (err(&base0), err(&base5));
+        // bf16 (the tiny model: hidden 64, 4 layers): a same-input base already leaves ~5e-3 of rounding
+        // (GEMMs over fewer rows, another column order); the stale base must clearly exceed it.
+        let floor = if tp.cuda { 2.0 * e_same } else { 1e-4 };
+        assert!(e > floor, "{dev}: a stale base left the output unchanged ({e:e}; same-input base {e_same:e})");
+    }
 }
 
 #[test]
 fn deletion_keeps_original_positions() {
-    let p = common::tiny();
-    let emb = embed(1);
-    let span = span_for(&emb.layout, SkipViews::Primary);
-    let kept: Vec<usize> = (0..span.len).step_by(10).collect(); // 26 kept, spread out
-    let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Delete, 0, None, None);
-    let deleted = p.llm(&emb, &plan, None).unwrap();
-    // Same rows, explicitly at their original positions, computed as a plain subset: identical.
-    let subset =
-        p.llm(&emb, &LlmPlan { rows: deleted.positions.clone(), ..LlmPlan::dense(emb.layout.len) }, None).unwrap();
-    assert_eq!(deleted.hidden.to_vec_f32().unwrap(), subset.hidden.to_vec_f32().unwrap());
-    // Renumbered: the same rows packed to positions 0..n. RoPE is relative, so the gap matters.
-    let n = deleted.positions.len();
-    let h = emb.e.dims()[1];
-    let all = emb.e.to_vec_f32().unwrap();
-    let mut packed = Vec::with_capacity(n * h);
-    for &q in &deleted.positions {
-        packed.extend_from_slice(&all[q as usize * h..(q as usize + 1) * h]);
+    for tp in common::policies() {
+        let p = &*tp.p;
+        let dev = tp.name;
+        let emb = embed(p, 1);
+        let span = span_for(&emb.layout, SkipViews::Primary);
+        let kept: Vec<usize> = (0..span.len).step_by(10).collect(); // 26 kept, spread out
+        let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Delete, 0, None, None);
+        let deleted = p.llm(&emb, &plan, None).unwrap();
+        // Same rows, explicitly at their original positions, computed as a plain subset: identical.
+        let subset =
+            p.llm(&emb, &LlmPlan { rows: deleted.positions.clone(), ..LlmPlan::dense(emb.layout.len) }, None).unwrap();
+        assert_eq!(deleted.hidden.to_vec_f32().unwrap(), subset.hidden.to_vec_f32().unwrap(), "{dev}");
+        // Renumbered: the same rows packed to positions 0..n. RoPE is relative, so the gap matters.
+        let n = deleted.positions.len();
+        let h = emb.e.dims()[1];
+        let all = emb.e.to_vec_f32().unwrap();
+        let mut packed = Vec::with_capacity(n * h);
+        for &q in &deleted.positions {
+            packed.extend_from_slice(&all[q as usize * h..(q as usize + 1) * h]);
+        }
+        let e2 = cleangate_kernels::Tensor::from_f32(&[n, h], packed)
+            .and_then(|t| t.to_dtype(emb.e.dtype()))
+            .and_then(|t| t.to_device(emb.e.device()))
+            .unwrap();
+        let emb2 = Embeddings { e: e2, ..embed(p, 1) };
+        let renumbered = p.llm(&emb2, &LlmPlan::dense(n), None).unwrap();
+        let d = rel_l2(&renumbered.hidden.to_vec_f32().unwrap(), &deleted.hidden.to_vec_f32().unwrap());
+        assert!(d > 1e-3, "renumbering positions did not change the output ({d:e}): the test cannot see it");
+        // The head rows are the same positions as dense.
+        let head: Vec<i32> = emb.layout.head_rows.clone().map(|q| q as i32).collect();
+        assert!(head.iter().all(|q| deleted.positions.binary_search(q).is_ok()));
     }
-    let e2 = cleangate_kernels::Tensor::from_f32(&[n, h], packed).unwrap();
-    let emb2 = Embeddings { e: e2, ..embed(1) };
-    let renumbered = p.llm(&emb2, &LlmPlan::dense(n), None).unwrap();
-    let d = rel_l2(&renumbered.hidden.to_vec_f32().unwrap(), &deleted.hidden.to_vec_f32().unwrap());
-    assert!(d > 1e-3, "renumbering positions did not change the output ({d:e}): the test cannot see it");
-    // The head rows are the same positions as dense.
-    let head: Vec<i32> = emb.layout.head_rows.clone().map(|q| q as i32).collect();
-    assert!(head.iter().all(|q| deleted.positions.binary_search(q).is_ok()));
 }
 
 #[test]
 fn self_harvested_deletion_scores_deleted_patches_zero() {
-    let p = common::tiny();
-    let emb = embed(2);
-    let layers = p.info().layers;
-    let span = span_for(&emb.layout, SkipViews::Primary);
-    let kept: Vec<usize> = (0..span.len).filter(|i| i % 7 == 0).collect();
-    let spec = signal_spec(&emb.layout, span, SignalLayers::defaults_for(layers));
-    for from in [0, 3] {
-        let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Delete, from, Some(spec.clone()), None);
-        let out = p.llm(&emb, &plan, None).unwrap();
-        let sig = out.signals.unwrap();
-        assert!(!sig.from_dense);
-        for i in 0..span.len {
-            if kept.contains(&i) {
-                assert!(sig.action_attn[i] > 0.0, "kept patch {i} scored 0");
-            } else if from == 0 {
-                assert_eq!(sig.action_attn[i], 0.0, "deleted patch {i} was scored");
+    for tp in common::policies() {
+        let p = &*tp.p;
+        let dev = tp.name;
+        let emb = embed(p, 2);
+        let layers = p.info().layers;
+        let span = span_for(&emb.layout, SkipViews::Primary);
+        let kept: Vec<usize> = (0..span.len).filter(|i| i % 7 == 0).collect();
+        let spec = signal_spec(&emb.layout, span, SignalLayers::defaults_for(layers));
+        for from in [0, 3] {
+            let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Delete, from, Some(spec.clone()), None);
+            let out = p.llm(&emb, &plan, None).unwrap();
+            let sig = out.signals.unwrap();
+            assert!(!sig.from_dense);
+            for i in 0..span.len {
+                if kept.contains(&i) {
+                    assert!(sig.action_attn[i] > 0.0, "{dev}: kept patch {i} scored 0");
+                } else if from == 0 {
+                    assert_eq!(sig.action_attn[i], 0.0, "{dev}: deleted patch {i} was scored");
+                }
+            }
+            if from == 3 {
+                // Layers before p saw every patch: deleted ones keep only that early mass, below the kept ones'.
+                let del: f32 = (0..span.len).filter(|i| !kept.contains(i)).map(|i| sig.action_attn[i]).sum::<f32>();
+                let dense = dense_with_products(p, &emb).0.signals.unwrap();
+                let del_dense: f32 =
+                    (0..span.len).filter(|i| !kept.contains(i)).map(|i| dense.action_attn[i]).sum::<f32>();
+                assert!(del < del_dense, "deleting from layer 3 did not reduce the deleted patches' score");
             }
         }
-        if from == 3 {
-            // Layers before p saw every patch: deleted ones keep only that early mass, below the kept ones'.
-            let del: f32 = (0..span.len).filter(|i| !kept.contains(i)).map(|i| sig.action_attn[i]).sum::<f32>();
-            let dense = dense_with_products(&emb).0.signals.unwrap();
-            let del_dense: f32 = (0..span.len).filter(|i| !kept.contains(i)).map(|i| dense.action_attn[i]).sum::<f32>();
-            assert!(del < del_dense, "deleting from layer 3 did not reduce the deleted patches' score");
-        }
+        // Under reuse the skipped patches stay visible (their K/V are spliced in): they score > 0.
+        let (_, base) = dense_with_products(p, &emb);
+        let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Reuse, 0, Some(spec), None);
+        let sig = p.llm(&emb, &plan, Some(&base)).unwrap().signals.unwrap();
+        assert!((0..span.len).all(|i| sig.action_attn[i] > 0.0));
     }
-    // Under reuse the skipped patches stay visible (their K/V are spliced in): they score > 0.
-    let (_, base) = dense_with_products(&emb);
-    let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Reuse, 0, Some(spec), None);
-    let sig = p.llm(&emb, &plan, Some(&base)).unwrap().signals.unwrap();
-    assert!((0..span.len).all(|i| sig.action_attn[i] > 0.0));
 }
 
 #[test]
 fn both_views_span_keeps_52_of_512() {
-    let emb = embed(0);
-    let span = span_for(&emb.layout, SkipViews::All);
-    assert_eq!((span.first, span.len), (1, 512));
-    assert_eq!(kept_count(0.9, span.len), 52);
-    let (dense, _) = dense_with_products(&emb);
-    let p = common::tiny();
-    let layers = p.info().layers;
-    let spec = signal_spec(&emb.layout, span, SignalLayers::defaults_for(layers));
-    let sig = p.llm(&emb, &dense_plan(&emb.layout, Some(spec), None), None).unwrap().signals.unwrap();
-    let inp = GateInputs { signals: &sig, pixel: None, prior_guide: None, embeddings: None, patches_per_view: 256 };
-    let kept = select_kept(&GateFamily::Attention, &inp, 52).unwrap();
-    let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Delete, 0, None, None);
-    let out = p.llm(&emb, &plan, None).unwrap();
-    assert_eq!(out.positions.len(), dense.positions.len() - 460);
+    for tp in common::policies() {
+        let p = &*tp.p;
+        let dev = tp.name;
+        let emb = embed(p, 0);
+        let span = span_for(&emb.layout, SkipViews::All);
+        assert_eq!((span.first, span.len), (1, 512));
+        assert_eq!(kept_count(0.9, span.len), 52);
+        let (dense, _) = dense_with_products(p, &emb);
+        let layers = p.info().layers;
+        let spec = signal_spec(&emb.layout, span, SignalLayers::defaults_for(layers));
+        let sig = p.llm(&emb, &dense_plan(&emb.layout, Some(spec), None), None).unwrap().signals.unwrap();
+        let inp = GateInputs { signals: &sig, pixel: None, prior_guide: None, embeddings: None, patches_per_view: 256 };
+        let kept = select_kept(&GateFamily::Attention, &inp, 52).unwrap();
+        let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Delete, 0, None, None);
+        let out = p.llm(&emb, &plan, None).unwrap();
+        assert_eq!(out.positions.len(), dense.positions.len() - 460, "{dev}");
+    }
+}
+
+#[test]
+fn changing_the_gate_never_captures_a_new_graph() {
+    // DESIGN §6: one capture per (mechanism, kept count); kept indices live in device buffers. On the CPU
+    // nothing is ever captured.
+    for tp in common::policies() {
+        let p = &*tp.p;
+        let dev = tp.name;
+        let emb = embed(p, 4);
+        let span = span_for(&emb.layout, SkipViews::Primary);
+        let (_, base) = dense_with_products(p, &emb);
+        let k = kept_count(0.9, span.len);
+        // Four different kept sets of exactly k patches (ascending).
+        let gates: Vec<Vec<usize>> = (0..4).map(|g| (0..k).map(|j| j * 9 + g).collect()).collect();
+        assert!(gates.iter().all(|g| g.len() == k && g[k - 1] < span.len));
+        for m in [Mechanism::Reuse, Mechanism::Delete] {
+            let run = |kept: &[usize]| {
+                let plan = sparse_plan(&emb.layout, span, kept, m, 0, None, None);
+                p.llm(&emb, &plan, Some(&base)).unwrap().hidden.to_vec_f32().unwrap()
+            };
+            let first = run(&gates[0]);
+            let after_first = p.graph_captures();
+            let mut outs = vec![first];
+            for g in &gates[1..] {
+                outs.push(run(g));
+            }
+            assert_eq!(p.graph_captures(), after_first, "{dev}: {m:?}: a new gate triggered a capture");
+            if tp.cuda {
+                assert!(after_first > 0, "{dev}: the sparse serve did not run through a captured graph");
+            } else {
+                assert_eq!(after_first, 0, "the CPU reference captured a graph");
+            }
+            // The replays really used the new gates: different kept sets, different outputs.
+            assert_ne!(outs[0], outs[1], "{dev}: {m:?}: the replay ignored the new kept indices");
+        }
+    }
 }

@@ -8,6 +8,7 @@ cd "$(dirname "$0")/../.."
 OUT="${OUT:-/tmp/cuda_check_out}"
 mkdir -p "$OUT"
 BIN=.gpubin
+[ -f "$BIN/bins.tar.xz" ] && tar xJf "$BIN/bins.tar.xz" -C "$BIN"
 echo "==== machine"
 nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm,clocks.max.sm --format=csv 2>&1 | head -5
 echo "==== toolkit"

@@ -11,6 +11,7 @@ cd "$(dirname "$0")/../.."
 OUT="${OUT:-/tmp/oft_dense_out}"
 mkdir -p "$OUT"
 BIN=.gpubin
+[ -f "$BIN/bins.tar.xz" ] && tar xJf "$BIN/bins.tar.xz" -C "$BIN"
 export CLEANGATE_FIXTURES="$PWD/tests/fixtures"
 export CLEANGATE_CUDA_TESTS=1
 echo "==== machine"

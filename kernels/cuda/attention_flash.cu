@@ -384,13 +384,19 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     }
 }
 
+// Batched: blockIdx.z selects one of gridDim.z independent sequences whose q, k, v and out start zstride
+// elements apart (the ViT's views; zstride = 0 and one z-block otherwise); stats are then nq·heads apart.
 #define ATTN_FLASH(DP)                                                                                         \
     extern "C" __global__ void __launch_bounds__(FL_THREADS) attention_flash_bf16_d##DP(                      \
         const bf16* q, const int* q_pos, const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,       \
         const bf16* bv, const int* b_rows, const int* b_pos, bf16* out, float* stat_m, float* stat_l, int nq,  \
-        int nf, int nb, int nb_total, int heads, int kv_heads, int d, int causal, float scale_log2) {          \
-        attention_flash_k<DP>(q, q_pos, k, v, kv_pos, bk, bv, b_rows, b_pos, out, stat_m, stat_l, nq, nf, nb,  \
-                              nb_total, heads, kv_heads, d, causal, scale_log2);                               \
+        int nf, int nb, int nb_total, int heads, int kv_heads, int d, int causal, float scale_log2,            \
+        long long zstride) {                                                                                    \
+        const long long zo = (long long)blockIdx.z * zstride;                                                  \
+        const long long zs = (long long)blockIdx.z * nq * heads;                                               \
+        attention_flash_k<DP>(q + zo, q_pos, k + zo, v + zo, kv_pos, bk, bv, b_rows, b_pos, out + zo,           \
+                              stat_m != nullptr ? stat_m + zs : nullptr, stat_l != nullptr ? stat_l + zs : nullptr, \
+                              nq, nf, nb, nb_total, heads, kv_heads, d, causal, scale_log2);                    \
     }
 ATTN_FLASH(16)
 ATTN_FLASH(32)

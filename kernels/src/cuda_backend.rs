@@ -45,6 +45,25 @@ pub struct CudaBackend {
     refresh_blas: Mutex<Option<Arc<Blas>>>,
 }
 
+/// Keeps freed memory in the device's default pool instead of returning it to the driver at every
+/// synchronisation (the default release threshold is 0), so the tensor API's stream-ordered allocations
+/// (`cuMemAllocAsync`) are pool hits after the first request.
+fn keep_pool_memory(ctx: &CudaContext) -> std::result::Result<(), cudarc::driver::DriverError> {
+    use cudarc::driver::sys;
+    let mut pool: sys::CUmemoryPool = std::ptr::null_mut();
+    let mut threshold: u64 = u64::MAX;
+    // SAFETY: the context is current on this thread (bound by the caller); both out-pointers are valid locals.
+    unsafe {
+        sys::cuDeviceGetDefaultMemPool(&mut pool, ctx.cu_device()).result()?;
+        sys::cuMemPoolSetAttribute(
+            pool,
+            sys::CUmemPool_attribute::CU_MEMPOOL_ATTR_RELEASE_THRESHOLD,
+            &mut threshold as *mut u64 as *mut std::ffi::c_void,
+        )
+        .result()
+    }
+}
+
 /// Runs `f` with the default panic hook swapped for a silent one, so a cudarc loader panic does not print.
 fn quietly<T>(f: impl FnOnce() -> T) -> std::thread::Result<T> {
     let hook = panic::take_hook();
@@ -83,6 +102,7 @@ impl CudaBackend {
             let priority_range = cudarc::driver::result::stream::get_priority_range()
                 .map_err(|e| format!("cuCtxGetStreamPriorityRange: {e}"))?;
             let (least, greatest) = priority_range;
+            keep_pool_memory(&ctx).map_err(|e| format!("cuMemPoolSetAttribute: {e}"))?;
             let stream = ctx.new_stream_with_priority(greatest).map_err(|e| format!("cuStreamCreate (serve): {e}"))?;
             let refresh = ctx.new_stream_with_priority(least).map_err(|e| format!("cuStreamCreate (refresh): {e}"))?;
             Ok(Opened { ctx, stream, refresh, name, cc, priority_range })

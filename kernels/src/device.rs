@@ -104,7 +104,7 @@ impl Device {
         }
     }
 
-    pub(crate) fn cuda_backend(&self, op: &'static str) -> Result<&Arc<CudaBackend>> {
+    pub fn cuda_backend(&self, op: &'static str) -> Result<&Arc<CudaBackend>> {
         match self {
             Device::Cuda(b) => Ok(b),
             Device::Cpu => Err(KernelError::Unsupported { op, device: "cpu".into() }),

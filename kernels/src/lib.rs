@@ -35,6 +35,7 @@ pub mod topk;
 #[cfg(test)]
 mod tests;
 
+pub use cuda_backend::StreamRole;
 pub use device::{Device, DeviceRequest, Opened};
 pub use dtype::DType;
 pub use error::{KernelError, Result};

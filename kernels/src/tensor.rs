@@ -129,6 +129,25 @@ impl Tensor {
         }
     }
 
+    /// A zero-filled tensor on `device` allocated on the stream of `role` (stream-ordered: usable at once by
+    /// work queued on that stream). Work on the refresh stream allocates its outputs here so the pool never
+    /// hands it memory the serve stream may still be using.
+    pub fn zeros_on(dims: &[usize], dtype: DType, device: &Device, role: crate::StreamRole) -> Result<Tensor> {
+        let Device::Cuda(b) = device else {
+            return Tensor::zeros(dims, dtype, device);
+        };
+        let s = b.stream_of(role);
+        let e = cuda_err("alloc_zeros");
+        let n = numel(dims).max(1);
+        let storage = match dtype {
+            DType::F32 => CudaStorage::F32(s.alloc_zeros::<f32>(n).map_err(e)?),
+            DType::Bf16 => CudaStorage::Bf16(s.alloc_zeros::<bf16>(n).map_err(e)?),
+            DType::I32 => CudaStorage::I32(s.alloc_zeros::<i32>(n).map_err(e)?),
+            DType::U8 => CudaStorage::U8(s.alloc_zeros::<u8>(n).map_err(e)?),
+        };
+        Ok(Tensor { dims: dims.to_vec(), storage: Storage::Cuda(storage), device: device.clone() })
+    }
+
     pub fn dims(&self) -> &[usize] {
         &self.dims
     }

@@ -5,7 +5,14 @@
 //! Prints p50/p95/p99 of vision, llm, head and total, and achieved TFLOP/s (8.85 TFLOP per query, DESIGN
 //! §10) against the measured bf16 GEMM ceiling (778 TFLOP/s).
 //!
+//! `serve` is the same query end to end without the stage synchronisations (what a request costs, IPC
+//! excluded). `--sweep` adds DESIGN §10's sparse table in the same run: `serve_chunk` (the engine's serve
+//! path: embed, gate selection, sparse decoder, head) for reuse and delete at r ∈ {0.5, 0.7, 0.9, 0.97},
+//! primary-only and both views, attention gate with clean provenance (products seeded by a dense serve,
+//! not timed), with the dense serve as the baseline.
+//!
 //!   oft_serve_gpu [--runs 50] [--warmup 5] [--dtype bf16|f32] [--model synthetic:oft-7b] [--device cuda]
+//!                 [--sweep]
 
 use std::time::{Duration, Instant};
 
@@ -38,6 +45,9 @@ struct Args {
     device: DeviceRequest,
     #[arg(long)]
     unnorm_key: Option<String>,
+    /// Also time sparse serves (reuse/delete × r × views) against dense in the same run.
+    #[arg(long)]
+    sweep: bool,
 }
 
 fn pct(sorted: &[Duration], p: f64) -> f64 {
@@ -49,7 +59,7 @@ fn report(name: &str, mut v: Vec<Duration>) -> f64 {
     v.sort();
     let p50 = pct(&v, 0.5);
     println!(
-        "  {name:<7} p50 {:>9.3} ms  p95 {:>9.3} ms  p99 {:>9.3} ms  max {:>9.3} ms",
+        "  {name:<11} p50 {:>9.3} ms  p95 {:>9.3} ms  p99 {:>9.3} ms  max {:>9.3} ms",
         p50,
         pct(&v, 0.95),
         pct(&v, 0.99),
@@ -172,6 +182,26 @@ fn main() -> anyhow::Result<()> {
         head.push(h);
         total.push(v + l + h);
     }
+    // The host part of preprocessing alone (resize/TF centre crop of both views; part of `vision`).
+    let mut prep = Vec::new();
+    for _ in 0..a.runs.max(1) {
+        let t0 = Instant::now();
+        for (i, v) in views.iter().enumerate() {
+            cleangate_service::model::preprocess::prepare_image(i, v, info.image_size, info.center_crop)?;
+        }
+        prep.push(t0.elapsed());
+    }
+    // End to end, no stage synchronisation: the head's action copy is the one wait.
+    let mut serve = Vec::new();
+    for _ in 0..a.runs.max(1) {
+        let t0 = Instant::now();
+        let emb = policy.embed(&input)?;
+        let out = policy.llm(&emb, &LlmPlan::dense(emb.layout.len), None)?;
+        let rows = out.rows_at(emb.layout.head_rows.clone())?;
+        let na = policy.head(&rows)?;
+        let _ = policy.unnormalize(&na);
+        serve.push(t0.elapsed());
+    }
     let (_, layout) = policy.layout_for(&instruction)?;
     println!(
         "oft_serve_gpu: {} on {} ({} activations, weights {:?})",
@@ -189,9 +219,15 @@ fn main() -> anyhow::Result<()> {
         a.runs.max(1)
     );
     report("vision", vis);
+    report("(host prep)", prep);
     report("llm", llm);
     report("head", head);
-    let p50 = report("total", total);
+    report("total", total);
+    let p50 = report("serve", serve);
+    println!("  CUDA graphs captured: {}", policy.graph_captures());
+    if a.sweep {
+        sweep(&policy, &input, a.runs.max(1), a.warmup)?;
+    }
     let a7b = info.hidden == 4096 && info.layers == 32 && layout.len == 605;
     if !a7b {
         println!("  (no TFLOP/s: the {QUERY_TFLOP} TFLOP/query figure is for the OFT-7B shape, L = 605)");
@@ -204,5 +240,42 @@ fn main() -> anyhow::Result<()> {
         100.0 * tflops / CEILING_TFLOPS,
         QUERY_TFLOP / CEILING_TFLOPS * 1e3
     );
+    Ok(())
+}
+
+/// The sparse-serve table: p50/p95/p99 of `serve_chunk` per (mechanism, views, r), dense first.
+fn sweep(policy: &OftPolicy, input: &PolicyInput<'_>, runs: usize, warmup: usize) -> anyhow::Result<()> {
+    use cleangate_service::skip::config::SkipConfig;
+    use cleangate_service::skip::serve::{serve_chunk, SkipSession};
+    use cleangate_service::skip::{Mechanism, SkipViews};
+    let mut arms = vec![("dense".to_string(), SkipConfig::default())];
+    for views in [SkipViews::Primary, SkipViews::All] {
+        for m in [Mechanism::Reuse, Mechanism::Delete] {
+            for r in [0.5, 0.7, 0.9, 0.97] {
+                let cfg = SkipConfig { mechanism: m, skip_ratio: r, views, ..SkipConfig::default() };
+                arms.push((format!("{m:?} {views:?} r={r}").to_lowercase(), cfg));
+            }
+        }
+    }
+    println!("  sparse serves (serve_chunk, attention gate, clean products; {runs} runs each):");
+    println!("  {:<24} {:>6} {:>9} {:>9} {:>9}", "arm", "kept", "p50 ms", "p95 ms", "p99 ms");
+    for (name, cfg) in arms {
+        let mut st = SkipSession::default();
+        let first = serve_chunk(policy, &cfg, &mut st, input)?; // dense: seeds the products (untimed)
+        let mut kept = first.kept_tokens;
+        for _ in 0..warmup {
+            kept = serve_chunk(policy, &cfg, &mut st, input)?.kept_tokens;
+        }
+        let mut v = Vec::with_capacity(runs);
+        for _ in 0..runs {
+            let t = Instant::now();
+            let out = serve_chunk(policy, &cfg, &mut st, input)?;
+            v.push(t.elapsed());
+            kept = out.kept_tokens;
+        }
+        v.sort();
+        println!("  {name:<24} {kept:>6} {:>9.3} {:>9.3} {:>9.3}", pct(&v, 0.5), pct(&v, 0.95), pct(&v, 0.99));
+    }
+    println!("  CUDA graphs captured after the sweep: {}", policy.graph_captures());
     Ok(())
 }

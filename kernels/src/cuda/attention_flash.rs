@@ -85,23 +85,60 @@ pub struct FlashStats<'a> {
     pub l: &'a mut Tensor,
 }
 
-struct Common {
-    nq: usize,
-    nf: usize,
-    nb: usize,
-    nb_total: usize,
-    d: usize,
-    dp: usize,
-    qp: u64,
-    qpos: u64,
-    kp: u64,
-    vp: u64,
-    kvp: u64,
-    bk: u64,
-    bv: u64,
-    brows: u64,
-    bpos: u64,
+/// One flash attention call as raw device addresses and sizes (what the kernels take). `common` builds it from
+/// tensors; the graph-captured forwards build it from their workspace (sub-ranges of larger buffers).
+/// Zero base addresses with nb = 0 mean no KV base.
+#[derive(Debug, Clone, Copy)]
+pub struct FlashRaw {
+    /// Query rows, fresh key rows, spliced base rows, rows of the whole base.
+    pub nq: usize,
+    pub nf: usize,
+    pub nb: usize,
+    pub nb_total: usize,
+    pub heads: usize,
+    pub kv_heads: usize,
+    /// head_dim and its padded kernel dim.
+    pub d: usize,
+    pub dp: usize,
+    pub causal: bool,
+    /// q (nq, heads·d), q_pos (nq) i32, k/v (nf, kv_heads·d), kv_pos (nf) i32.
+    pub qp: u64,
+    pub qpos: u64,
+    pub kp: u64,
+    pub vp: u64,
+    pub kvp: u64,
+    /// base k/v (nb_total, kv_heads·d), base rows/pos (nb) i32.
+    pub bk: u64,
+    pub bv: u64,
+    pub brows: u64,
+    pub bpos: u64,
+    /// Independent sequences in one launch (grid z) whose q/k/v/out start `zstride` elements apart (the
+    /// ViT's views; positions and base are shared). 1 and 0 otherwise.
+    pub batch: usize,
+    pub zstride: usize,
 }
+
+impl FlashRaw {
+    /// Checks what the kernels assume of the sizes and addresses (d, alignment, grid limits).
+    pub fn validate(&self) -> Result<()> {
+        ensure!(self.heads > 0 && self.kv_heads > 0 && self.heads % self.kv_heads == 0, OP, "heads");
+        ensure!(self.heads <= 65535, OP, "{} heads exceed the grid limit", self.heads);
+        ensure!(flash_padded_dim(self.d) == Some(self.dp), OP, "head_dim {} has no d{} kernel", self.d, self.dp);
+        ensure!(self.nq <= i32::MAX as usize && self.nf + self.nb <= i32::MAX as usize, OP, "too many rows");
+        ensure!(self.nb_total <= i32::MAX as usize, OP, "base too large");
+        ensure!(
+            self.qp % 16 == 0 && self.kp % 16 == 0 && self.vp % 16 == 0 && self.bk % 16 == 0 && self.bv % 16 == 0,
+            OP,
+            "q/k/v/base device addresses must be 16-byte aligned"
+        );
+        ensure!(self.nb == 0 || (self.bk != 0 && self.bv != 0 && self.brows != 0 && self.bpos != 0), OP, "base");
+        ensure!(self.batch >= 1 && self.batch <= 65535, OP, "batch {}", self.batch);
+        ensure!(self.batch == 1 || (self.zstride * 2) % 16 == 0, OP, "batch stride must keep 16-byte alignment");
+        Ok(())
+    }
+}
+
+type Common = FlashRaw;
 
 fn common(a: &AttnArgs<'_>, s: &CudaStream) -> Result<Common> {
     let (nq, qc) = a.q.dims2(OP, "q")?;
@@ -145,7 +182,28 @@ fn common(a: &AttnArgs<'_>, s: &CudaStream) -> Result<Common> {
         nb_total = nbt;
     }
     ensure!(nf + nb <= i32::MAX as usize, OP, "too many key columns");
-    Ok(Common { nq, nf, nb, nb_total, d, dp, qp, qpos, kp, vp, kvp, bk, bv, brows, bpos })
+    Ok(Common {
+        nq,
+        nf,
+        nb,
+        nb_total,
+        heads: a.heads,
+        kv_heads: a.kv_heads,
+        d,
+        dp,
+        causal: a.causal,
+        qp,
+        qpos,
+        kp,
+        vp,
+        kvp,
+        bk,
+        bv,
+        brows,
+        bpos,
+        batch: 1,
+        zstride: 0,
+    })
 }
 
 /// log2(e) / √d: the kernels score in the log2 domain.
@@ -176,10 +234,22 @@ pub fn launch_flash(
         sm = ptr_mut(st.m, s)?;
         sl = ptr_mut(st.l, s)?;
     }
+    let op = ptr_mut(out, s)?;
+    // SAFETY: `common` checked every tensor's size, dtype and alignment; out and the stats are checked above.
+    unsafe { launch_flash_raw(k, s, &c, op, sm, sl) }
+}
+
+/// Queues `attention_flash_bf16_d<DP>` for `c` into `out` (nq, heads·d) bf16, with the row-head statistics
+/// into `sm`/`sl` (nq·heads f32 each) unless they are 0.
+///
+/// # Safety
+/// Every address in `c` and `out`/`sm`/`sl` must be a live device buffer of this context holding the sizes
+/// `FlashRaw`'s field docs give, valid until the kernel has run on `s`.
+pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u64, sm: u64, sl: u64) -> Result<()> {
+    c.validate()?;
     if c.nq == 0 {
         return Ok(());
     }
-    let op = ptr_mut(out, s)?;
     let f = k.func(&format!("attention_flash_bf16_d{}", c.dp))?;
     let smem = flash_smem_bytes(c.dp);
     if smem > 48 * 1024 {
@@ -192,18 +262,19 @@ pub fn launch_flash(
             .map_err(drv("cuFuncSetAttribute"))?;
     }
     let cfg = LaunchConfig {
-        grid_dim: (c.nq.div_ceil(FLASH_ROWS) as u32, a.heads as u32, 1),
+        grid_dim: (c.nq.div_ceil(FLASH_ROWS) as u32, c.heads as u32, c.batch as u32),
         block_dim: (THREADS, 1, 1),
         shared_mem_bytes: smem as u32,
     };
     let (nq32, nf32, nb32, nbt32) = (c.nq as i32, c.nf as i32, c.nb as i32, c.nb_total as i32);
-    let (h32, kvh32, d32, causal) = (a.heads as i32, a.kv_heads as i32, c.d as i32, a.causal as i32);
+    let (h32, kvh32, d32, causal) = (c.heads as i32, c.kv_heads as i32, c.d as i32, c.causal as i32);
     let sc = scale_log2(c.d);
+    let zs = c.zstride as i64;
     // SAFETY: q (nq·heads·d), k/v (nf·kv_heads·d), base k/v (nb_total·kv_heads·d), rows/pos (nb), positions
     // (nq, nf), out (nq·heads·d) and stats (nq·heads, or null) are live device buffers of these sizes and
-    // dtypes (checked above); q/k/v/base addresses are 16-byte aligned and d % 8 == 0, so every 16-byte
-    // cp.async source is aligned; the kernel bounds-checks query rows, key columns and base row indices and
-    // uses exactly flash_smem_bytes(DP) of dynamic shared memory, within the limit set above.
+    // dtypes (the caller's contract); q/k/v/base addresses are 16-byte aligned and d % 8 == 0 (validated), so
+    // every 16-byte cp.async source is aligned; the kernel bounds-checks query rows, key columns and base row
+    // indices and uses exactly flash_smem_bytes(DP) of dynamic shared memory, within the limit set above.
     unsafe {
         s.launch_builder(f)
             .arg(&c.qp)
@@ -227,6 +298,7 @@ pub fn launch_flash(
             .arg(&d32)
             .arg(&causal)
             .arg(&sc)
+            .arg(&zs)
             .launch(cfg)
     }
     .map_err(drv("launch attention_flash"))?;
@@ -272,27 +344,79 @@ pub fn launch_attention_flash(
     ensure!(p.scratch.len() == n_pr * a.heads * n_pc && p.scratch.dtype() == DType::F32, OP, "probe scratch size");
     ensure!(p.out.dims() == [n_pr, n_pc] && p.out.dtype() == DType::F32, OP, "probe out must be [{n_pr}, {n_pc}] f32");
     ensure!(n_pr <= i32::MAX as usize && n_pc <= i32::MAX as usize, OP, "probe too large");
-    let (qr, kpos) = (ptr(p.query_rows, s)?, ptr(p.key_pos, s)?);
-    let (row_of, cols) = (ptr_mut(p.row_of, s)?, ptr_mut(p.cols, s)?);
-    let (scratch, pout) = (ptr_mut(p.scratch, s)?, ptr_mut(p.out, s)?);
-    launch_probe_maps(k, s, qr, n_pr, c.nq, row_of, kpos, n_pc, c.kvp, c.nf, c.bpos, c.nb, cols)?;
-    let (sm, sl) = (ptr_mut(p.stat_m, s)?, ptr_mut(p.stat_l, s)?);
-    launch_flash(k, s, a, out, Some(FlashStats { m: p.stat_m, l: p.stat_l }))?;
+    let ensure_out = out.dims() == [c.nq, a.heads * c.d] && out.dtype() == DType::Bf16;
+    ensure!(ensure_out, OP, "out must be [{}, {}] bf16", c.nq, a.heads * c.d);
+    let n = c.nq * a.heads;
+    ensure!(p.stat_m.len() == n && p.stat_l.len() == n, OP, "stats must be {n} f32 each");
+    let raw = FlashProbeRaw {
+        query_rows: ptr(p.query_rows, s)?,
+        n_pr,
+        key_pos: ptr(p.key_pos, s)?,
+        n_pc,
+        row_of: ptr_mut(p.row_of, s)?,
+        cols: ptr_mut(p.cols, s)?,
+        stat_m: ptr_mut(p.stat_m, s)?,
+        stat_l: ptr_mut(p.stat_l, s)?,
+        scratch: ptr_mut(p.scratch, s)?,
+        out: ptr_mut(p.out, s)?,
+    };
+    let op = ptr_mut(out, s)?;
+    // SAFETY: every buffer was checked above and in `common`.
+    unsafe { launch_flash_probe_raw(k, s, &c, op, &raw) }
+}
+
+/// The probe of one flash call as raw addresses: query_rows (n_pr) and key_pos (n_pc) i32 inputs, row_of (nq)
+/// and cols (n_pc) i32 scratch, stat_m/stat_l (nq·heads) f32 scratch, scratch (n_pr·heads·n_pc) f32 and the
+/// result out (n_pr, n_pc) f32.
+#[derive(Debug, Clone, Copy)]
+pub struct FlashProbeRaw {
+    pub query_rows: u64,
+    pub n_pr: usize,
+    pub key_pos: u64,
+    pub n_pc: usize,
+    pub row_of: u64,
+    pub cols: u64,
+    pub stat_m: u64,
+    pub stat_l: u64,
+    pub scratch: u64,
+    pub out: u64,
+}
+
+/// The flash attention of `c` into `op` plus the head-averaged probe of `p`: attn_probe_maps, the flash
+/// kernel with statistics, attn_flash_probe_bf16, attn_probe_reduce.
+///
+/// # Safety
+/// As `launch_flash_raw`, and every address of `p` must hold the sizes its doc gives.
+pub unsafe fn launch_flash_probe_raw(
+    k: &Kernels,
+    s: &CudaStream,
+    c: &FlashRaw,
+    op: u64,
+    p: &FlashProbeRaw,
+) -> Result<()> {
+    c.validate()?;
+    ensure!(c.batch == 1, OP, "the probe takes one sequence");
+    ensure!(c.d <= PROBE_DMAX, OP, "the probe kernel takes head_dim ≤ {PROBE_DMAX}");
+    let (n_pr, n_pc) = (p.n_pr, p.n_pc);
+    ensure!(n_pr <= i32::MAX as usize && n_pc <= i32::MAX as usize, OP, "probe too large");
+    let (qr, cols, row_of, scratch, pout, sm, sl) =
+        (p.query_rows, p.cols, p.row_of, p.scratch, p.out, p.stat_m, p.stat_l);
+    launch_probe_maps(k, s, qr, n_pr, c.nq, row_of, p.key_pos, n_pc, c.kvp, c.nf, c.bpos, c.nb, cols)?;
+    launch_flash_raw(k, s, c, op, sm, sl)?;
     if n_pr > 0 && n_pc > 0 {
         let f = k.func("attn_flash_probe_bf16")?;
         let cfg = LaunchConfig {
-            grid_dim: (n_pr.div_ceil(PROBE_ROWS) as u32, a.heads as u32, 1),
+            grid_dim: (n_pr.div_ceil(PROBE_ROWS) as u32, c.heads as u32, 1),
             block_dim: (THREADS, 1, 1),
             shared_mem_bytes: 0,
         };
         let (nq32, npr32, npc32, nf32, nb32, nbt32) =
             (c.nq as i32, n_pr as i32, n_pc as i32, c.nf as i32, c.nb as i32, c.nb_total as i32);
-        let (h32, kvh32, d32, causal) = (a.heads as i32, a.kv_heads as i32, c.d as i32, a.causal as i32);
+        let (h32, kvh32, d32, causal) = (c.heads as i32, c.kv_heads as i32, c.d as i32, c.causal as i32);
         let sc = scale_log2(c.d);
-        // SAFETY: the buffers are those validated above and in `common` (query_rows n_pr, cols n_pc written by
-        // attn_probe_maps before this launch on the same stream, stats nq·heads written by the flash kernel,
-        // scratch n_pr·heads·n_pc); the kernel bounds-checks query rows, columns and base rows; d ≤ 128 fits
-        // its static shared arrays.
+        // SAFETY: the caller's contract (query_rows n_pr, cols n_pc written by attn_probe_maps before this
+        // launch on the same stream, stats nq·heads written by the flash kernel, scratch n_pr·heads·n_pc); the
+        // kernel bounds-checks query rows, columns and base rows; d ≤ 128 fits its static shared arrays.
         unsafe {
             s.launch_builder(f)
                 .arg(&c.qp)
@@ -322,5 +446,5 @@ pub fn launch_attention_flash(
         }
         .map_err(drv("launch attn_flash_probe"))?;
     }
-    launch_probe_reduce(k, s, scratch, qr, row_of, pout, n_pr, a.heads, n_pc, c.nq)
+    launch_probe_reduce(k, s, scratch, qr, row_of, pout, n_pr, c.heads, n_pc, c.nq)
 }

@@ -9,8 +9,13 @@
 //! (`CUBLAS_COMPUTE_32F`, no TF32). Accumulation and alpha/beta are f32 throughout. The bias has D's type.
 //!
 //! Per shape (types, t, k, n, epilogue, pointer alignments) the matmul descriptor, the three layouts and the
-//! heuristic's algorithm are cached, so an eager call costs one attribute write (the bias pointer) and the
-//! launch. The workspace (32 MiB on sm_90+, else 4 MiB) belongs to the handle, which belongs to one stream:
+//! algorithm are cached, so an eager call costs one attribute write (the bias pointer) and the launch.
+//! Algorithm choice: the heuristic's first pick, unless `CLEANGATE_GEMM_TUNE=1`: then its top
+//! `TUNE_CANDIDATES` are timed once on the real buffers (on a private tuning stream, after the handle's stream
+//! has drained; each candidate 1 + `TUNE_REPS` runs between CUDA events) and the fastest is kept. Never during
+//! a stream capture (the captured forwards run one eager pass before capturing, which tunes every shape).
+//! Off by default: on the H100 the tuned dense OFT-7B serve was 0.3 ms slower than the heuristic's picks
+//! (benches/RESULTS.md) — back-to-back timing keeps the weights in L2, which the real forward never does. The workspace (32 MiB on sm_90+, else 4 MiB) belongs to the handle, which belongs to one stream:
 //! cuBLASLt never allocates during a call, so a captured graph stays valid.
 //!
 //! The GELU epilogue is cuBLASLt's GELU, which is the tanh approximation (SigLIP's `gelu_pytorch_tanh`),
@@ -109,6 +114,11 @@ struct PlanKey {
     align: [u32; 4],
 }
 
+/// Algorithms the heuristic is asked for (and timed) per shape.
+const TUNE_CANDIDATES: usize = 8;
+/// Timed runs per candidate (after one warm-up run).
+const TUNE_REPS: usize = 5;
+
 /// Cached descriptor, layouts and algorithm for one `PlanKey`.
 struct Plan {
     desc: sys::cublasLtMatmulDesc_t,
@@ -116,6 +126,10 @@ struct Plan {
     b: sys::cublasLtMatrixLayout_t,
     d: sys::cublasLtMatrixLayout_t,
     algo: sys::cublasLtMatmulAlgo_t,
+    /// The heuristic's candidates (best first); `algo` is one of them.
+    candidates: Vec<sys::cublasLtMatmulAlgo_t>,
+    /// Whether the candidates were timed (or there was nothing to choose).
+    tuned: bool,
 }
 
 impl Drop for Plan {
@@ -142,6 +156,11 @@ fn align_of(ptr: u64) -> u32 {
     }
 }
 
+/// `CLEANGATE_GEMM_TUNE=1` turns the per-shape algorithm timing on.
+fn tuning_enabled() -> bool {
+    std::env::var("CLEANGATE_GEMM_TUNE").is_ok_and(|v| v == "1")
+}
+
 impl Plan {
     /// # Safety
     /// `handle` must be a live cuBLASLt handle.
@@ -158,6 +177,8 @@ impl Plan {
             b: std::ptr::null_mut(),
             d: std::ptr::null_mut(),
             algo: sys::cublasLtMatmulAlgo_t { data: [0; 8] },
+            candidates: Vec::new(),
+            tuned: false,
         };
         let set = |attr: sys::cublasLtMatmulDescAttributes_t, v: *const c_void, sz: usize| {
             lt::set_matmul_desc_attribute(desc, attr, v, sz).map_err(blas_err("cublasLtMatmulDescSetAttribute"))
@@ -212,11 +233,39 @@ impl Plan {
                 &key.align[2] as *const u32 as *const c_void,
                 size_of::<u32>(),
             )?;
-            lt::get_matmul_algo_heuristic(handle, desc, plan.a, plan.b, plan.d, plan.d, pref)
-                .map_err(blas_err("cublasLtMatmulAlgoGetHeuristic"))
+            let mut results: [sys::cublasLtMatmulHeuristicResult_t; TUNE_CANDIDATES] = std::mem::zeroed();
+            let mut count = 0i32;
+            sys::cublasLtMatmulAlgoGetHeuristic(
+                handle,
+                desc,
+                plan.a,
+                plan.b,
+                plan.d,
+                plan.d,
+                pref,
+                TUNE_CANDIDATES as i32,
+                results.as_mut_ptr(),
+                &mut count,
+            )
+            .result()
+            .map_err(blas_err("cublasLtMatmulAlgoGetHeuristic"))?;
+            let ok: Vec<sys::cublasLtMatmulAlgo_t> = results[..count.clamp(0, TUNE_CANDIDATES as i32) as usize]
+                .iter()
+                .filter(|r| r.state == sys::cublasStatus_t::CUBLAS_STATUS_SUCCESS && r.workspaceSize <= workspace_bytes)
+                .map(|r| r.algo)
+                .collect();
+            if ok.is_empty() {
+                return Err(KernelError::Cuda {
+                    during: "cublasLtMatmulAlgoGetHeuristic",
+                    message: format!("no algorithm for {:?}", key.shape),
+                });
+            }
+            Ok(ok)
         })();
         let _ = lt::destroy_matmul_pref(pref);
-        plan.algo = heur?.algo;
+        plan.candidates = heur?;
+        plan.algo = plan.candidates[0];
+        plan.tuned = plan.candidates.len() < 2;
         Ok(plan)
     }
 }
@@ -242,6 +291,8 @@ impl Drop for Inner {
 /// A cuBLASLt handle bound to one stream, its workspace, and the per-shape plan cache.
 pub struct Blas {
     stream: Arc<CudaStream>,
+    /// Where candidate algorithms are timed (never captured).
+    tune_stream: Arc<CudaStream>,
     workspace: CudaSlice<u8>,
     inner: Mutex<Inner>,
 }
@@ -266,7 +317,11 @@ impl Blas {
             .alloc_zeros::<u8>(bytes)
             .map_err(|e| KernelError::Cuda { during: "cuBLASLt workspace alloc", message: e.to_string() })?;
         let handle = lt::create_handle().map_err(blas_err("cublasLtCreate"))?;
-        Ok(Blas { stream, workspace, inner: Mutex::new(Inner { handle, plans: HashMap::new() }) })
+        let tune_stream = stream
+            .context()
+            .new_stream()
+            .map_err(|e| KernelError::Cuda { during: "cuStreamCreate (GEMM tuning)", message: e.to_string() })?;
+        Ok(Blas { stream, tune_stream, workspace, inner: Mutex::new(Inner { handle, plans: HashMap::new() }) })
     }
 
     pub fn stream(&self) -> &Arc<CudaStream> {
@@ -276,6 +331,77 @@ impl Blas {
     /// Number of cached plans (shapes seen so far).
     pub fn cached_plans(&self) -> usize {
         self.inner.lock().plans.len()
+    }
+
+    fn capturing(&self) -> bool {
+        !matches!(
+            self.stream.capture_status(),
+            Ok(cudarc::driver::sys::CUstreamCaptureStatus::CU_STREAM_CAPTURE_STATUS_NONE)
+        )
+    }
+
+    /// Times every candidate of `plan` on the tuning stream with the call's own buffers (y is overwritten;
+    /// the real GEMM that follows rewrites it) and returns the fastest. Drains the handle's stream first, so
+    /// nothing queued there reads or writes y while the candidates run.
+    ///
+    /// # Safety
+    /// As `linear_raw`; the stream must not be capturing.
+    unsafe fn tune(
+        &self,
+        handle: sys::cublasLtHandle_t,
+        plan: &Plan,
+        x: u64,
+        w: u64,
+        y: u64,
+        ws: u64,
+    ) -> Result<sys::cublasLtMatmulAlgo_t> {
+        use cudarc::driver::sys::CUevent_flags;
+        let drv = |during: &'static str| {
+            move |e: cudarc::driver::DriverError| KernelError::Cuda { during, message: e.to_string() }
+        };
+        self.stream.synchronize().map_err(drv("stream synchronize (GEMM tuning)"))?;
+        let ctx = self.stream.context();
+        let start = ctx.new_event(Some(CUevent_flags::CU_EVENT_DEFAULT)).map_err(drv("cuEventCreate"))?;
+        let stop = ctx.new_event(Some(CUevent_flags::CU_EVENT_DEFAULT)).map_err(drv("cuEventCreate"))?;
+        let (alpha, beta) = (1.0f32, 0.0f32);
+        let run = |algo: &sys::cublasLtMatmulAlgo_t| {
+            lt::matmul(
+                handle,
+                plan.desc,
+                &alpha as *const f32 as *const c_void,
+                &beta as *const f32 as *const c_void,
+                w as *const c_void,
+                plan.a,
+                x as *const c_void,
+                plan.b,
+                y as *const c_void,
+                plan.d,
+                y as *mut c_void,
+                plan.d,
+                algo,
+                ws as *mut c_void,
+                self.workspace.len(),
+                self.tune_stream.cu_stream() as *mut _,
+            )
+        };
+        let mut best = (f32::INFINITY, plan.candidates[0]);
+        for algo in &plan.candidates {
+            if run(algo).is_err() {
+                continue; // a candidate the library refuses at run time is simply not chosen
+            }
+            start.record(&self.tune_stream).map_err(drv("cuEventRecord"))?;
+            let mut ok = true;
+            for _ in 0..TUNE_REPS {
+                ok &= run(algo).is_ok();
+            }
+            stop.record(&self.tune_stream).map_err(drv("cuEventRecord"))?;
+            let ms = start.elapsed_ms(&stop).map_err(drv("cuEventElapsedTime"))?;
+            if ok && ms < best.0 {
+                best = (ms, *algo);
+            }
+        }
+        self.tune_stream.synchronize().map_err(drv("stream synchronize (GEMM tuning)"))?;
+        Ok(best.1)
     }
 
     /// `y (t, n) = x (t, k) · W (n, k)ᵀ (+ bias (n))`, queued on this handle's stream.
@@ -325,6 +451,16 @@ impl Blas {
         }
         let (alpha, beta) = (1.0f32, 0.0f32);
         let (ws, _ws_guard) = self.workspace.device_ptr(&self.stream);
+        if !plan.tuned && tuning_enabled() && !self.capturing() {
+            let best = self.tune(handle, plan, x, w, y, ws as u64)?;
+            if let Some(p) = inner.plans.get_mut(&key) {
+                p.algo = best;
+                p.tuned = true;
+            }
+        }
+        let Some(plan) = inner.plans.get(&key) else {
+            return Err(KernelError::Cuda { during: "cuBLASLt plan cache", message: "plan vanished".into() });
+        };
         lt::matmul(
             handle,
             plan.desc,

@@ -19,6 +19,7 @@ pub mod fused;
 pub mod launch;
 pub mod nvrtc_cache;
 pub mod ops;
+pub mod raw;
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -110,6 +111,20 @@ pub const FAMILIES: &[Family] = &[
             "attention_tiled_bf16",
             "attn_probe_maps",
             "attn_probe_reduce",
+        ],
+    },
+    Family {
+        name: "fused",
+        src: include_str!("../../cuda/fused.cu"),
+        functions: &[
+            "qkv_split_rope_f32",
+            "qkv_split_rope_bf16",
+            "swiglu_cat_f32",
+            "swiglu_cat_bf16",
+            "residual_layernorm_f32",
+            "residual_layernorm_bf16",
+            "vit_assemble_f32",
+            "vit_assemble_bf16",
         ],
     },
     Family { name: "attention_flash", src: include_str!("../../cuda/attention_flash.cu"), functions: FLASH_FUNCTIONS },

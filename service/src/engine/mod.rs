@@ -302,8 +302,9 @@ impl Engine {
             let queued = match &self.refresh {
                 Some(w) => w.enqueue(&session.shadow, t, out.embeddings, Arc::clone(&policy), window),
                 None => {
-                    let p = refresh_products(&policy, &cfg.skip, &out.embeddings, t)
-                        .map_err(|e| ServeError::Internal(e.to_string()))?;
+                    let p =
+                        refresh_products(&policy, &cfg.skip, &out.embeddings, t, cleangate_kernels::StreamRole::Serve)
+                            .map_err(|e| ServeError::Internal(e.to_string()))?;
                     install_refresh(&cfg.skip, &mut session.skip, p);
                     false
                 }

@@ -219,7 +219,7 @@ fn worker_loop(rx: Receiver<Job>, cfg: SkipConfig, opts: RefreshOptions, stats: 
             bump(&|s| s.superseded += 1);
             continue;
         }
-        let result = refresh_products(&job.policy, &cfg, &job.emb, job.version);
+        let result = refresh_products(&job.policy, &cfg, &job.emb, job.version, cleangate_kernels::StreamRole::Refresh);
         drop(job.emb); // the action output and E_t are not needed any more
         if !opts.jitter.is_zero() || !opts.delay.is_zero() {
             let j = next(&mut rng) % (opts.jitter.as_micros() as u64 + 1);

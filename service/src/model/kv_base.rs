@@ -63,8 +63,16 @@ impl KvBase {
                     what: format!("layer {} out of range", r.layer),
                 });
             };
-            scatter_rows(&mut l.k, &r.k, &r.s_idx)?;
-            scatter_rows(&mut l.v, &r.v, &r.s_idx)?;
+            // The graph-captured CUDA decoder leaves s_idx on the host.
+            let moved;
+            let idx = if r.s_idx.device() == l.k.device() {
+                &r.s_idx
+            } else {
+                moved = r.s_idx.to_device(l.k.device())?;
+                &moved
+            };
+            scatter_rows(&mut l.k, &r.k, idx)?;
+            scatter_rows(&mut l.v, &r.v, idx)?;
         }
         Ok(())
     }

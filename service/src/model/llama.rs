@@ -15,33 +15,33 @@ use cleangate_kernels::copy::cast;
 use cleangate_kernels::gather::{embedding, gather_rows};
 use cleangate_kernels::norm::rmsnorm;
 use cleangate_kernels::rope::rope_inplace;
-use cleangate_kernels::{DType, KernelError, Tensor};
+use cleangate_kernels::{DType, KernelError, StreamRole, Tensor};
 
 use super::arch::LlmArch;
 use super::error::{InferError, LoadError};
 use super::kv_base::{KvBase, KvRows};
-use super::ops::i32_on;
+use super::ops::{i32_on, split_cols};
 use super::weights::{Linear, Loader};
 use crate::skip::signals::{SignalAccumulator, SignalSpec};
 use crate::skip::{GateSignals, Mechanism, SkipSpan};
 
-struct Layer {
-    input_norm: Tensor, // (H)
-    q: Linear,          // (H, H)
-    k: Linear,          // (Hkv·d, H)
-    v: Linear,          // (Hkv·d, H)
-    o: Linear,          // (H, H)
-    post_norm: Tensor,  // (H)
-    gate: Linear,       // (I, H)
-    up: Linear,         // (I, H)
-    down: Linear,       // (H, I)
+/// One decoder layer. q/k/v and gate/up are stored stacked (`Loader::stacked_matrix`): one GEMM each.
+pub(super) struct Layer {
+    pub(super) input_norm: Tensor, // (H)
+    pub(super) qkv: Linear,        // ((Hq + 2·Hkv)·d, H): q rows, then k, then v
+    pub(super) o: Linear,          // (H, H)
+    pub(super) post_norm: Tensor,  // (H)
+    pub(super) gate_up: Linear,    // (2·I, H): gate rows, then up
+    pub(super) down: Linear,       // (H, I)
 }
 
 pub struct Llama {
     pub arch: LlmArch,
-    embed: Tensor, // (vocab, H) f32|bf16
-    layers: Vec<Layer>,
-    norm: Tensor, // (H)
+    pub(super) embed: Tensor, // (vocab, H) f32|bf16
+    pub(super) layers: Vec<Layer>,
+    pub(super) norm: Tensor, // (H)
+    /// The graph-captured CUDA forward (one runner per stream), `None` on the CPU.
+    pub(super) graphs: Option<super::gpu_llm::LlmGraphs>,
 }
 
 /// What the decoder computes (DESIGN §4).
@@ -129,6 +129,11 @@ impl LlmOutput {
     }
 }
 
+/// `CLEANGATE_EAGER=1` forces the op-by-op forward on CUDA instead of the captured graphs (to compare them).
+pub fn eager_forced() -> bool {
+    std::env::var("CLEANGATE_EAGER").is_ok_and(|v| v == "1")
+}
+
 /// Indices (into `rows`) of the positions in `want`; positions not in `rows` are left out.
 fn indices_of(rows: &[i32], want: &[i32]) -> Vec<i32> {
     want.iter().filter_map(|p| rows.binary_search(p).ok().map(|i| i as i32)).collect()
@@ -140,20 +145,26 @@ impl Llama {
         let mut layers = Vec::with_capacity(arch.layers);
         for i in 0..arch.layers {
             let p = format!("language_model.model.layers.{i}");
+            let names = |parts: &[&str]| parts.iter().map(|n| format!("{p}.{n}.weight")).collect::<Vec<_>>();
+            let qkv = l.stacked_matrix(&names(&["self_attn.q_proj", "self_attn.k_proj", "self_attn.v_proj"]))?;
+            let gate_up = l.stacked_matrix(&names(&["mlp.gate_proj", "mlp.up_proj"]))?;
             layers.push(Layer {
-                q: l.linear(&format!("{p}.self_attn.q_proj"), false)?,
-                k: l.linear(&format!("{p}.self_attn.k_proj"), false)?,
-                v: l.linear(&format!("{p}.self_attn.v_proj"), false)?,
+                qkv: Linear { w: qkv, b: None },
                 o: l.linear(&format!("{p}.self_attn.o_proj"), false)?,
-                gate: l.linear(&format!("{p}.mlp.gate_proj"), false)?,
-                up: l.linear(&format!("{p}.mlp.up_proj"), false)?,
+                gate_up: Linear { w: gate_up, b: None },
                 down: l.linear(&format!("{p}.mlp.down_proj"), false)?,
                 input_norm: l.vector(&format!("{p}.input_layernorm.weight"))?,
                 post_norm: l.vector(&format!("{p}.post_attention_layernorm.weight"))?,
             });
         }
         let norm = l.vector("language_model.model.norm.weight")?;
-        Ok(Llama { arch: arch.clone(), embed, layers, norm })
+        let graphs = match l.device() {
+            cleangate_kernels::Device::Cuda(b) if l.act_dtype() == DType::Bf16 => {
+                Some(super::gpu_llm::LlmGraphs::new(b.clone(), arch))
+            }
+            _ => None,
+        };
+        Ok(Llama { arch: arch.clone(), embed, layers, norm, graphs })
     }
 
     /// Token embeddings: ids (n) → (n, H) on the table's device, in the activation dtype `act`.
@@ -171,9 +182,36 @@ impl Llama {
         self.embed_ids_as(ids, DType::F32)
     }
 
-    /// Runs the decoder over the input embeddings `e` (L, H) for `plan`. `base` must cover the skipped
-    /// positions under reuse.
+    /// Runs the decoder over the input embeddings `e` (L, H) for `plan` on the serve stream. `base` must cover
+    /// the skipped positions under reuse.
     pub fn forward(&self, e: &Tensor, plan: &LlmPlan, base: Option<&KvBase>) -> Result<LlmOutput, InferError> {
+        self.forward_on(e, plan, base, StreamRole::Serve)
+    }
+
+    /// `forward` on the stream of `role`: the captured CUDA graphs for bf16 on a GPU (unless
+    /// `CLEANGATE_EAGER=1`), else the op-by-op path (the CPU reference, and f32 on CUDA).
+    pub fn forward_on(
+        &self,
+        e: &Tensor,
+        plan: &LlmPlan,
+        base: Option<&KvBase>,
+        role: StreamRole,
+    ) -> Result<LlmOutput, InferError> {
+        self.check_inputs(e, plan, base)?;
+        match &self.graphs {
+            Some(g) if e.dtype() == DType::Bf16 && g.supports() && !eager_forced() => {
+                g.forward(&self.layers, &self.norm, e, plan, base, role)
+            }
+            _ => self.forward_eager(e, plan, base),
+        }
+    }
+
+    /// Number of CUDA graphs the decoder has captured (0 on the CPU).
+    pub fn graph_captures(&self) -> usize {
+        self.graphs.as_ref().map_or(0, |g| g.captures())
+    }
+
+    fn check_inputs(&self, e: &Tensor, plan: &LlmPlan, base: Option<&KvBase>) -> Result<(), InferError> {
         let (len, _) = e.dims2("llm", "embeddings")?;
         let a = &self.arch;
         let dev = e.device();
@@ -185,35 +223,39 @@ impl Llama {
             }));
         }
         plan.check(len, a.layers)?;
+        if let Some(s) = plan.skip.as_ref().filter(|s| s.mechanism == Mechanism::Reuse && !s.skipped.is_empty()) {
+            let b = base.ok_or_else(|| InferError::Plan { message: "reuse needs a KV base".into() })?;
+            let span = b.span.positions();
+            if let Some(p) = s.skipped.iter().find(|&&p| !span.contains(&(p as usize))) {
+                return Err(InferError::Plan {
+                    message: format!("skipped position {p} is outside the KV base's span"),
+                });
+            }
+            if b.layers.len() != a.layers {
+                return Err(InferError::Plan {
+                    message: format!("KV base has {} layers, the decoder {}", b.layers.len(), a.layers),
+                });
+            }
+            if let Some(l0) = b.layers.first() {
+                if l0.k.device() != dev {
+                    return Err(InferError::Plan {
+                        message: format!("the KV base is on {}, the decoder on {}", l0.k.device().name(), dev.name()),
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The op-by-op decoder (every op through the tensor API). Inputs checked by `check_inputs`.
+    pub fn forward_eager(&self, e: &Tensor, plan: &LlmPlan, base: Option<&KvBase>) -> Result<LlmOutput, InferError> {
+        self.check_inputs(e, plan, base)?;
+        let a = &self.arch;
+        let dev = e.device();
         // Reuse: the base's rows for the skipped positions, as attention columns.
-        let splice = match &plan.skip {
-            Some(s) if s.mechanism == Mechanism::Reuse && !s.skipped.is_empty() => {
-                let b = base.ok_or_else(|| InferError::Plan { message: "reuse needs a KV base".into() })?;
-                let span = b.span.positions();
-                if let Some(p) = s.skipped.iter().find(|&&p| !span.contains(&(p as usize))) {
-                    return Err(InferError::Plan {
-                        message: format!("skipped position {p} is outside the KV base's span"),
-                    });
-                }
-                if b.layers.len() != a.layers {
-                    return Err(InferError::Plan {
-                        message: format!("KV base has {} layers, the decoder {}", b.layers.len(), a.layers),
-                    });
-                }
-                let n = s.skipped.len();
+        let splice = match (&plan.skip, base) {
+            (Some(s), Some(b)) if s.mechanism == Mechanism::Reuse && !s.skipped.is_empty() => {
                 let s_idx: Vec<i32> = s.skipped.iter().map(|&p| p - b.span.first as i32).collect();
-                debug_assert_eq!(s_idx.len(), n);
-                if let Some(l0) = b.layers.first() {
-                    if l0.k.device() != dev {
-                        return Err(InferError::Plan {
-                            message: format!(
-                                "the KV base is on {}, the decoder on {}",
-                                l0.k.device().name(),
-                                dev.name()
-                            ),
-                        });
-                    }
-                }
                 Some((b, i32_on(s_idx, dev)?, i32_on(s.skipped.clone(), dev)?))
             }
             _ => None,
@@ -241,9 +283,11 @@ impl Llama {
             }
             let spliced = splice.as_ref().filter(|_| plan.skip.as_ref().is_some_and(|s| l >= s.from_layer));
             let h = rmsnorm(&x, &layer.input_norm, a.rms_eps)?;
-            let mut q = layer.q.forward(&h)?;
-            let mut k = layer.k.forward(&h)?;
-            let v = layer.v.forward(&h)?;
+            let (qd, kd) = (a.heads * a.head_dim(), a.kv_heads * a.head_dim());
+            let mut qkv = split_cols(&layer.qkv.forward(&h)?, &[qd, kd, kd])?.into_iter();
+            let (Some(mut q), Some(mut k), Some(v)) = (qkv.next(), qkv.next(), qkv.next()) else {
+                return Err(InferError::Plan { message: "qkv split".into() });
+            };
             rope_inplace(&mut q, &pos, a.heads, a.rope_theta)?;
             rope_inplace(&mut k, &pos, a.kv_heads, a.rope_theta)?;
             let probe_rows = acc.as_ref().map(|acc| acc.probe_rows(l, &rows)).unwrap_or_default();
@@ -290,7 +334,8 @@ impl Llama {
             }
             add_inplace(&mut x, &layer.o.forward(&att.out)?)?;
             let h = rmsnorm(&x, &layer.post_norm, a.rms_eps)?;
-            let g = swiglu(&layer.gate.forward(&h)?, &layer.up.forward(&h)?)?;
+            let gu = split_cols(&layer.gate_up.forward(&h)?, &[a.intermediate, a.intermediate])?;
+            let g = swiglu(&gu[0], &gu[1])?;
             add_inplace(&mut x, &layer.down.forward(&g)?)?;
         }
         let hidden = rmsnorm(&x, &self.norm, a.rms_eps)?;

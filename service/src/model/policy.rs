@@ -6,19 +6,20 @@
 use std::time::Instant;
 
 use cleangate_kernels::copy::{cast, copy_block};
-use cleangate_kernels::{DType, Device, Tensor};
+use cleangate_kernels::{DType, Device, StreamRole, Tensor};
 
 use super::arch::{count_params, manifest, Arch, ParamCounts};
 use super::checkpoint::CheckpointDir;
 use super::config::{choose_unnorm_key, chunk_len_for_key, ImageNorm, StatsFile};
 use super::error::{InferError, LoadError};
+use super::gpu_vision::{EmbedGraphs, EmbedParts};
 use super::head::ActionHead;
 use super::kv_base::KvBase;
 use super::layout::TokenLayout;
 use super::llama::{Llama, LlmOutput, LlmPlan};
 use super::normalize::Normalizer;
 use super::ops::{concat_cols, concat_rows};
-use super::preprocess::{check_view, prepare_view_on, PreparedView};
+use super::preprocess::{check_view, prepare_image, prepare_view_on, PreparedView};
 use super::projector::{ProprioProjector, VisionProjector};
 use super::synthetic::{preset, SyntheticSource};
 use super::tokenizer::{synthetic_tokenizer_json, PromptTokenizer};
@@ -83,6 +84,8 @@ pub struct OftPolicy {
     proprio: ProprioProjector,
     llm: Llama,
     action_head: ActionHead,
+    /// The graph-captured embedding stage (bf16 on CUDA), `None` on the CPU.
+    embed_graphs: Option<EmbedGraphs>,
 }
 
 struct Parts {
@@ -174,6 +177,7 @@ impl OftPolicy {
         if arch.dino.patches() != arch.siglip.patches() || arch.dino.spec.img_size != arch.siglip.spec.img_size {
             return Err(LoadError::Inconsistent { message: "the two backbones see different patch grids".into() });
         }
+        let hidden = arch.llm.hidden;
         let info = PolicyInfo {
             name,
             chunk_len,
@@ -196,7 +200,7 @@ impl OftPolicy {
         };
         Ok(OftPolicy {
             info,
-            device,
+            device: device.clone(),
             act,
             image_norm,
             tokenizer,
@@ -207,6 +211,10 @@ impl OftPolicy {
             proprio: parts.proprio,
             llm: parts.llm,
             action_head: parts.action_head,
+            embed_graphs: match (&device, act) {
+                (Device::Cuda(b), DType::Bf16) => Some(EmbedGraphs::new(b.clone(), hidden)),
+                _ => None,
+            },
         })
     }
 
@@ -255,6 +263,62 @@ impl OftPolicy {
     /// Stage 1: everything before the decoder. Vision encoders always run dense. Every tensor of the result
     /// lives on the policy's device (except the u8 view images, kept on the host for the pixel gates).
     pub fn embed(&self, input: &PolicyInput<'_>) -> Result<Embeddings, InferError> {
+        self.check_input(input)?;
+        if let Some(g) = &self.embed_graphs {
+            let parts = self.embed_parts();
+            if g.supports(&parts) && !super::llama::eager_forced() {
+                return self.embed_graph(g, &parts, input);
+            }
+        }
+        self.embed_eager(input)
+    }
+
+    fn embed_parts(&self) -> EmbedParts<'_> {
+        EmbedParts {
+            dino: &self.dino,
+            siglip: &self.siglip,
+            projector: &self.projector,
+            proprio: &self.proprio,
+            table: &self.llm.embed,
+            image_norm: &self.image_norm,
+        }
+    }
+
+    /// `embed` through the captured embedding graph (views preprocessed on the host, then one replay).
+    fn embed_graph(
+        &self,
+        g: &EmbedGraphs,
+        parts: &EmbedParts<'_>,
+        input: &PolicyInput<'_>,
+    ) -> Result<Embeddings, InferError> {
+        let (input_ids, layout) = self.layout_for(input.instruction)?;
+        let size = self.info.image_size;
+        let mut images = Vec::with_capacity(input.views.len());
+        for (i, v) in input.views.iter().enumerate() {
+            images.push(prepare_image(i, v, size, self.info.center_crop)?);
+        }
+        let bytes: Vec<&[u8]> = images.iter().map(|t| t.u8s("embed", "image")).collect::<Result<_, _>>()?;
+        let proprio = self.normalizer.proprio(input.proprio);
+        let out = g.embed(parts, &bytes, &proprio, &input_ids, self.tokenizer.eos_id as i32, &layout)?;
+        let views = images
+            .into_iter()
+            .zip(out.pixels)
+            .map(|(image, (pixels_dino, pixels_siglip))| PreparedView { image, pixels_dino, pixels_siglip })
+            .collect();
+        Ok(Embeddings {
+            e: out.e,
+            layout,
+            input_ids,
+            views,
+            dino_features: out.dino,
+            siglip_features: out.siglip,
+            projector_out: out.projector_out,
+            proprio_token: out.proprio_token,
+        })
+    }
+
+    /// `embed` op by op through the tensor API (the CPU reference; f32 on CUDA; `CLEANGATE_EAGER=1`).
+    pub fn embed_eager(&self, input: &PolicyInput<'_>) -> Result<Embeddings, InferError> {
         self.check_input(input)?;
         let (input_ids, layout) = self.layout_for(input.instruction)?;
         let size = self.info.image_size;
@@ -305,6 +369,28 @@ impl OftPolicy {
     /// Stage 2: the decoder over the rows of `plan` (dense = `LlmPlan::dense(L)`).
     pub fn llm(&self, emb: &Embeddings, plan: &LlmPlan, base: Option<&KvBase>) -> Result<LlmOutput, InferError> {
         self.llm.forward(&emb.e, plan, base)
+    }
+
+    /// Stage 2 on the stream of `role` (the refresh pass runs on `StreamRole::Refresh`, after the serve
+    /// stream's work so far: it reads embeddings the serve stream wrote; on the CPU the role changes nothing).
+    pub fn llm_on(
+        &self,
+        emb: &Embeddings,
+        plan: &LlmPlan,
+        base: Option<&KvBase>,
+        role: StreamRole,
+    ) -> Result<LlmOutput, InferError> {
+        self.llm.forward_on(&emb.e, plan, base, role)
+    }
+
+    /// The op-by-op decoder (the tensor API), for comparisons against the graph-captured CUDA decoder.
+    pub fn llm_eager(&self, emb: &Embeddings, plan: &LlmPlan, base: Option<&KvBase>) -> Result<LlmOutput, InferError> {
+        self.llm.forward_eager(&emb.e, plan, base)
+    }
+
+    /// CUDA graphs captured so far (decoder and embedding stage; 0 on the CPU).
+    pub fn graph_captures(&self) -> usize {
+        self.llm.graph_captures() + self.embed_graphs.as_ref().map_or(0, |g| g.captures())
     }
 
     /// Stage 3: the action head on the head rows (chunk·A, H) → normalised actions (chunk·A), chunk-major.

@@ -52,6 +52,15 @@ pub fn prepare_view(
     prepare_view_on(index, v, size, center_crop, norm, &Device::Cpu, DType::F32)
 }
 
+/// The host part of preprocessing: check, resize to `size`, optional TF centre crop → u8 (size, size, 3).
+pub fn prepare_image(index: usize, v: &ViewRef<'_>, size: usize, center_crop: bool) -> Result<Tensor, InferError> {
+    check_view(index, v)?;
+    let view_err = |e: cleangate_kernels::KernelError| InferError::View { index, message: e.to_string() };
+    let img = Tensor::from_u8(&[v.height, v.width, 3], v.data.to_vec())?;
+    let img = if v.height == size && v.width == size { img } else { resize_u8(&img, size, size).map_err(view_err)? };
+    Ok(if center_crop { center_crop_tf(&img, CENTER_CROP_AREA).map_err(view_err)? } else { img })
+}
+
 /// Preprocesses one view: resize and crop of the u8 image on the host (the u8 view is the one upload),
 /// then normalisation on `device` into pixels of dtype `act` (f32 on the CPU).
 pub fn prepare_view_on(
@@ -63,11 +72,7 @@ pub fn prepare_view_on(
     device: &Device,
     act: DType,
 ) -> Result<PreparedView, InferError> {
-    check_view(index, v)?;
-    let view_err = |e: cleangate_kernels::KernelError| InferError::View { index, message: e.to_string() };
-    let img = Tensor::from_u8(&[v.height, v.width, 3], v.data.to_vec())?;
-    let img = if v.height == size && v.width == size { img } else { resize_u8(&img, size, size).map_err(view_err)? };
-    let img = if center_crop { center_crop_tf(&img, CENTER_CROP_AREA).map_err(view_err)? } else { img };
+    let img = prepare_image(index, v, size, center_crop)?;
     if device.is_cpu() {
         let pixels_dino = normalize_u8(&img, norm.mean[0], norm.std[0])?;
         let pixels_siglip = normalize_u8(&img, norm.mean[1], norm.std[1])?;

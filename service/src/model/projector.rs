@@ -11,9 +11,9 @@ use super::error::LoadError;
 use super::weights::{Linear, Loader};
 
 pub struct VisionProjector {
-    fc1: Linear, // (mid, Dd+Ds)
-    fc2: Linear, // (H, mid)
-    fc3: Linear, // (H, H)
+    pub(super) fc1: Linear, // (mid, Dd+Ds)
+    pub(super) fc2: Linear, // (H, mid)
+    pub(super) fc3: Linear, // (H, H)
 }
 
 impl VisionProjector {
@@ -36,8 +36,8 @@ impl VisionProjector {
 }
 
 pub struct ProprioProjector {
-    fc1: Linear, // (H, P)
-    fc2: Linear, // (H, H)
+    pub(super) fc1: Linear, // (H, P)
+    pub(super) fc2: Linear, // (H, H)
 }
 
 impl ProprioProjector {

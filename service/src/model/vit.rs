@@ -16,24 +16,24 @@ use super::weights::{LayerNorm, Linear, Loader};
 
 const VIT_LN_EPS: f32 = 1e-6;
 
-struct Block {
-    norm1: LayerNorm,
-    qkv: Linear,         // (3D, D): q | k | v, heads contiguous
-    proj: Linear,        // (D, D)
-    ls1: Option<Tensor>, // (D)
-    norm2: LayerNorm,
-    fc1: Linear, // (mlp, D)
-    fc2: Linear, // (D, mlp)
-    ls2: Option<Tensor>,
+pub(super) struct Block {
+    pub(super) norm1: LayerNorm,
+    pub(super) qkv: Linear,         // (3D, D): q | k | v, heads contiguous
+    pub(super) proj: Linear,        // (D, D)
+    pub(super) ls1: Option<Tensor>, // (D)
+    pub(super) norm2: LayerNorm,
+    pub(super) fc1: Linear, // (mlp, D)
+    pub(super) fc2: Linear, // (D, mlp)
+    pub(super) ls2: Option<Tensor>,
 }
 
 pub struct Vit {
     pub arch: VitArch,
-    patch_w: Tensor,        // (D, 3·p·p)
-    patch_b: Tensor,        // (D)
-    pos: Tensor,            // (256, D)
-    prefix: Option<Tensor>, // (num_prefix, D): cls then registers
-    blocks: Vec<Block>,     // blocks 0..=depth-2
+    pub(super) patch_w: Tensor,        // (D, 3·p·p)
+    pub(super) patch_b: Tensor,        // (D)
+    pub(super) pos: Tensor,            // (256, D)
+    pub(super) prefix: Option<Tensor>, // (num_prefix, D): cls then registers
+    pub(super) blocks: Vec<Block>,     // blocks 0..=depth-2
 }
 
 impl Vit {

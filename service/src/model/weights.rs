@@ -147,9 +147,44 @@ impl<'a> Loader<'a> {
         self.place(t, self.act)
     }
 
+    /// Where tensors are placed.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
     /// The activation dtype tensors are computed in (f32 on the CPU).
     pub fn act_dtype(&self) -> DType {
         self.act
+    }
+
+    /// Several (out_i, in) matrices stacked along rows into one (Σ out_i, in) matrix, concatenated on the
+    /// host before the one upload: the fused QKV and gate/up projections (one GEMM instead of three or two;
+    /// each output column is the same dot product as in the separate GEMMs).
+    pub fn stacked_matrix(&mut self, names: &[String]) -> Result<Tensor, LoadError> {
+        let mut all = Vec::new();
+        let mut cols = None;
+        let mut rows = 0;
+        for name in names {
+            let (v, shape) = self.raw(name)?;
+            let r = shape.first().copied().unwrap_or(1);
+            let c = v.len().checked_div(r).unwrap_or(0);
+            if *cols.get_or_insert(c) != c {
+                return Err(LoadError::Inconsistent {
+                    message: format!("`{name}` has {c} columns, the matrices stacked with it {}", cols.unwrap_or(0)),
+                });
+            }
+            rows += r;
+            all.extend(v);
+        }
+        let cols = cols.unwrap_or(0);
+        if self.device.is_cuda() {
+            let t = Tensor::from_bf16(&[rows, cols], all)?;
+            return self.place(t, self.act);
+        }
+        Ok(match self.dtype {
+            WeightDType::Bf16 => Tensor::from_bf16(&[rows, cols], all)?,
+            WeightDType::F32 => Tensor::from_f32(&[rows, cols], all.iter().map(|x| x.to_f32()).collect())?,
+        })
     }
 
     pub fn linear(&mut self, name: &str, bias: bool) -> Result<Linear, LoadError> {

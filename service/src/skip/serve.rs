@@ -7,6 +7,8 @@
 
 use std::time::Instant;
 
+use cleangate_kernels::StreamRole;
+
 use crate::model::kv_base::KvBase;
 use crate::model::policy::{Embeddings, OftPolicy};
 use crate::model::{InferError, PolicyInput, PolicyOutput, StageTimings};
@@ -81,18 +83,20 @@ fn needs_signals_from_serve(p: &Provenance) -> bool {
 }
 
 /// The dense pass over `emb` that yields fresh products (the refresh of DESIGN §6 step 2): signals for every
-/// patch and, under reuse, the KV base of S.
+/// patch and, under reuse, the KV base of S. `role`: the stream it runs on (the off-path refresh worker passes
+/// `StreamRole::Refresh`; the serve path `Serve`).
 pub fn refresh_products(
     policy: &OftPolicy,
     cfg: &SkipConfig,
     emb: &Embeddings,
     version: u64,
+    role: StreamRole,
 ) -> Result<Products, InferError> {
     let layers = policy.info().layers;
     let span = span_for(&emb.layout, cfg.views);
     let spec = signal_spec(&emb.layout, span, cfg.signal_layers(layers));
     let collect = (cfg.mechanism == Mechanism::Reuse).then_some(span);
-    let out = policy.llm(emb, &dense_plan(&emb.layout, Some(spec), collect), None)?;
+    let out = policy.llm_on(emb, &dense_plan(&emb.layout, Some(spec), collect), None, role)?;
     let signals = out.signals.unwrap_or_else(|| GateSignals::zeros(span.len, true));
     let kv = match collect {
         Some(span) => Some(
@@ -168,18 +172,23 @@ pub fn serve_chunk(
                 return Err(InferError::Plan { message: "sparse serve without active products".into() });
             };
             let guide = state.prior.guide();
-            // The gates read the span's visual embeddings on the host (on a GPU: only the span's rows come back).
+            // Only the VLA-Pruner diversity filter reads the span's visual embeddings, on the host (on a GPU only
+            // the span's rows come back: |S|·H values, ~1 ms for 256 × 4096, so not for the other gates).
             let h = info.hidden;
             let s0 = span.first - emb.layout.visual().start;
-            let proj = cleangate_kernels::copy::slice_rows(&emb.projector_out, s0, s0 + span.len)?.to_vec_f32()?;
-            let emb_s = &proj[..];
+            let proj = match cfg.gate {
+                GateFamily::VlaPruner => {
+                    cleangate_kernels::copy::slice_rows(&emb.projector_out, s0, s0 + span.len)?.to_vec_f32()?
+                }
+                _ => Vec::new(),
+            };
             let kept = select_kept(
                 &cfg.gate,
                 &GateInputs {
                     signals: &active.signals,
                     pixel: pixel.as_deref(),
                     prior_guide: guide.as_deref().filter(|_| matches!(cfg.gate, GateFamily::VlaPruner)),
-                    embeddings: Some((emb_s, h)),
+                    embeddings: (!proj.is_empty()).then_some((&proj[..], h)),
                     patches_per_view: info.patches_per_view,
                 },
                 k,

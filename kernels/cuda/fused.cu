@@ -1,0 +1,143 @@
+// fused.cu: the fused kernels of the graph-captured forwards (service/src/model/gpu_*.rs). Each one replaces
+// a chain of tensor-API ops and computes exactly what that chain computes (same f32 formulas, same roundings
+// to T at the same points), so the graph path equals the op-by-op path. T = float | bf16, W = weight type.
+//
+// qkv_split_rope: the fused QKV GEMM's output (rows, (hq + 2·hkv)·d) → q (rows, hq·d), k, v (rows, hkv·d),
+//   RoPE (rotate-half, rope.cu's formula) applied to q and k when `pos` is not null (the ViT passes null).
+//   When `kv_dst` is not null, row r's post-RoPE k and v are also written to row kv_dst[r] of kc / vc
+//   (the per-layer K/V collection of a dense pass; −1 = not collected). One block per row.
+// swiglu_cat: gu (rows, 2·inter) = [gate | up] → y (rows, inter) = silu(gate)·up (elementwise.cu's formula).
+// residual_layernorm: x += (g ? round(r·g) : r) (rounded: layerscale then add), then, when y is not null,
+//   y = layernorm(x)·w + b (norm.cu's two-pass formula). One block per row.
+// vit_assemble: the ViT token matrix of several views at once: for view v, row j < npre is prefix[j] and
+//   row npre + i is round(patches[v·np + i] + pos[i]) (the add of the patch embedding and pos_embed).
+
+template <typename T>
+__device__ void qkv_split_rope_k(const T* qkv, const int* pos, const float* inv_freq, T* q, T* k, T* v, int hq,
+                                 int hkv, int d, const int* kv_dst, T* kc, T* vc) {
+    const long long row = blockIdx.x;
+    const int qd = hq * d, kd = hkv * d, half = d / 2;
+    const T* src = qkv + row * (long long)(qd + 2 * kd);
+    T* qr = q + row * qd;
+    T* kr = k + row * kd;
+    T* vr = v + row * kd;
+    const int dst = kv_dst != nullptr ? kv_dst[row] : -1;
+    T* kcr = dst >= 0 ? kc + (long long)dst * kd : nullptr;
+    T* vcr = dst >= 0 ? vc + (long long)dst * kd : nullptr;
+    if (pos == nullptr) {
+        for (int c = threadIdx.x; c < qd; c += blockDim.x) qr[c] = src[c];
+        for (int c = threadIdx.x; c < kd; c += blockDim.x) {
+            const T kv = src[qd + c], vv = src[qd + kd + c];
+            kr[c] = kv;
+            vr[c] = vv;
+            if (kcr != nullptr) {
+                kcr[c] = kv;
+                vcr[c] = vv;
+            }
+        }
+        return;
+    }
+    const float p = (float)pos[row];
+    // q and k heads as one list of (hq + hkv) heads, threads over (head, i < half) pairs.
+    for (int t = threadIdx.x; t < (hq + hkv) * half; t += blockDim.x) {
+        const int h = t / half, i = t % half;
+        float s, c;
+        sincosf(p * inv_freq[i], &s, &c);
+        const T* x = src + h * d;  // q heads then k heads are contiguous in the qkv row
+        const float a = to_f32(x[i]), b = to_f32(x[i + half]);
+        const T lo = from_f32<T>(a * c - b * s), hi = from_f32<T>(b * c + a * s);
+        if (h < hq) {
+            qr[h * d + i] = lo;
+            qr[h * d + i + half] = hi;
+        } else {
+            const int o = (h - hq) * d;
+            kr[o + i] = lo;
+            kr[o + i + half] = hi;
+            if (kcr != nullptr) {
+                kcr[o + i] = lo;
+                kcr[o + i + half] = hi;
+            }
+        }
+    }
+    for (int c = threadIdx.x; c < kd; c += blockDim.x) {
+        const T vv = src[qd + kd + c];
+        vr[c] = vv;
+        if (vcr != nullptr) vcr[c] = vv;
+    }
+}
+
+template <typename T> __device__ void swiglu_cat_k(const T* gu, T* y, long long rows, int inter) {
+    const long long n = rows * inter;
+    CG_GRID_STRIDE(i, n) {
+        const long long r = i / inter;
+        const int c = (int)(i - r * inter);
+        const T* row = gu + r * 2 * inter;
+        const float g = to_f32(row[c]);
+        y[i] = from_f32<T>(g / (1.0f + expf(-g)) * to_f32(row[inter + c]));
+    }
+}
+
+template <typename T, typename W>
+__device__ void residual_layernorm_k(T* x, const T* r, const W* g, const W* w, const W* b, T* y, int cols,
+                                     float eps) {
+    __shared__ float sh[32];
+    const long long row = blockIdx.x;
+    T* xr = x + row * cols;
+    const T* rr = r + row * cols;
+    float s = 0.0f;
+    for (int c = threadIdx.x; c < cols; c += blockDim.x) {
+        const float rv = g != nullptr ? to_f32(from_f32<T>(to_f32(rr[c]) * to_f32(g[c]))) : to_f32(rr[c]);
+        const T h = from_f32<T>(to_f32(xr[c]) + rv);
+        xr[c] = h;
+        s += to_f32(h);
+    }
+    if (y == nullptr) return;
+    T* yr = y + row * cols;
+    const float mean = block_sum(s, sh) / (float)cols;  // its barriers order the stores to xr before the reads
+    float v2 = 0.0f;
+    for (int c = threadIdx.x; c < cols; c += blockDim.x) {
+        const float d = to_f32(xr[c]) - mean;
+        v2 += d * d;
+    }
+    const float var = block_sum(v2, sh) / (float)cols;
+    const float inv = 1.0f / sqrtf(var + eps);
+    for (int c = threadIdx.x; c < cols; c += blockDim.x)
+        yr[c] = from_f32<T>((to_f32(xr[c]) - mean) * inv * to_f32(w[c]) + to_f32(b[c]));
+}
+
+template <typename T>
+__device__ void vit_assemble_k(const T* patches, const T* pos, const T* prefix, T* x, int npre, int np, int dim) {
+    const int per_view = npre + np;
+    const long long row = blockIdx.x;  // over views · per_view
+    const int v = (int)(row / per_view), j = (int)(row % per_view);
+    T* xr = x + row * dim;
+    if (j < npre) {
+        const T* pr = prefix + (long long)j * dim;
+        for (int c = threadIdx.x; c < dim; c += blockDim.x) xr[c] = pr[c];
+        return;
+    }
+    const int i = j - npre;
+    const T* pa = patches + ((long long)v * np + i) * dim;
+    const T* po = pos + (long long)i * dim;
+    for (int c = threadIdx.x; c < dim; c += blockDim.x) xr[c] = from_f32<T>(to_f32(pa[c]) + to_f32(po[c]));
+}
+
+#define FUSED(T, W, suffix)                                                                                     \
+    extern "C" __global__ void qkv_split_rope_##suffix(const T* qkv, const int* pos, const float* inv_freq,     \
+                                                       T* q, T* k, T* v, int hq, int hkv, int d,                \
+                                                       const int* kv_dst, T* kc, T* vc) {                       \
+        qkv_split_rope_k<T>(qkv, pos, inv_freq, q, k, v, hq, hkv, d, kv_dst, kc, vc);                          \
+    }                                                                                                           \
+    extern "C" __global__ void swiglu_cat_##suffix(const T* gu, T* y, long long rows, int inter) {             \
+        swiglu_cat_k<T>(gu, y, rows, inter);                                                                    \
+    }                                                                                                           \
+    extern "C" __global__ void residual_layernorm_##suffix(T* x, const T* r, const W* g, const W* w,            \
+                                                           const W* b, T* y, int cols, float eps) {             \
+        residual_layernorm_k<T, W>(x, r, g, w, b, y, cols, eps);                                                \
+    }                                                                                                           \
+    extern "C" __global__ void vit_assemble_##suffix(const T* patches, const T* pos, const T* prefix, T* x,     \
+                                                     int npre, int np, int dim) {                               \
+        vit_assemble_k<T>(patches, pos, prefix, x, npre, np, dim);                                              \
+    }
+FUSED(float, float, f32)
+FUSED(bf16, float, bf16)

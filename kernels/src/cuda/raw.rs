@@ -1,0 +1,413 @@
+//! Raw-address launchers for the graph-captured forwards (service `model::gpu_*`): the same kernels as
+//! `launch` (plus `fused.cu`), taking device addresses and sizes instead of tensors, so a forward can work on
+//! sub-ranges of its preallocated workspace (one view's rows, the rows of phase 1 of a skip plan).
+//!
+//! Nothing here allocates, copies to or from the host or synchronises: every call can be captured in a CUDA
+//! graph. Element types: activations are `RawOps::dt` (f32 or bf16); norm weights, LayerScale gammas and
+//! LayerNorm biases are f32 (what the loader keeps on CUDA); matmul biases, position embeddings and prefix
+//! tokens are in the activation dtype.
+//!
+//! # Safety (all methods)
+//! Every address must be a live device buffer of the backend's context holding the number of elements the
+//! method's doc gives, valid until the kernel has run on `s`; outputs must not overlap inputs unless the doc
+//! says in place.
+
+use cudarc::driver::{CudaStream, LaunchConfig, PushKernelArg};
+
+use crate::cuda::launch::{drv, ensure};
+use crate::cuda::Kernels;
+use crate::dtype::DType;
+use crate::error::{KernelError, Result};
+
+/// Launch context: the kernels, the stream, the activation dtype.
+#[derive(Clone, Copy)]
+pub struct RawOps<'a> {
+    pub k: &'a Kernels,
+    pub s: &'a CudaStream,
+    pub dt: DType,
+}
+
+fn rows_cfg(rows: usize, cols: usize) -> LaunchConfig {
+    let threads = (cols.div_ceil(4).div_ceil(32) * 32).clamp(32, 1024) as u32;
+    LaunchConfig { grid_dim: (rows as u32, 1, 1), block_dim: (threads, 1, 1), shared_mem_bytes: 0 }
+}
+
+fn flat_cfg(n: usize) -> LaunchConfig {
+    let blocks = n.div_ceil(256).clamp(1, 8192) as u32;
+    LaunchConfig { grid_dim: (blocks, 1, 1), block_dim: (256, 1, 1), shared_mem_bytes: 0 }
+}
+
+impl<'a> RawOps<'a> {
+    pub fn new(k: &'a Kernels, s: &'a CudaStream, dt: DType) -> Result<RawOps<'a>> {
+        match dt {
+            DType::F32 | DType::Bf16 => Ok(RawOps { k, s, dt }),
+            other => {
+                Err(KernelError::DType { op: "raw ops", arg: "activations", expected: "f32 or bf16", found: other })
+            }
+        }
+    }
+
+    fn sfx(&self) -> &'static str {
+        if self.dt == DType::Bf16 {
+            "bf16"
+        } else {
+            "f32"
+        }
+    }
+
+    /// Suffix of the norm kernels with f32 weights.
+    fn wf32(&self) -> &'static str {
+        if self.dt == DType::Bf16 {
+            "bf16_wf32"
+        } else {
+            "f32"
+        }
+    }
+
+    fn rows_ok(op: &'static str, rows: usize, cols: usize) -> Result<()> {
+        ensure!(rows <= i32::MAX as usize && cols <= i32::MAX as usize, op, "{rows}×{cols} too large");
+        Ok(())
+    }
+
+    /// y (rows, cols) = rmsnorm(x)·w.
+    pub unsafe fn rmsnorm(&self, x: u64, w: u64, y: u64, rows: usize, cols: usize, eps: f32) -> Result<()> {
+        Self::rows_ok("rmsnorm", rows, cols)?;
+        if rows == 0 {
+            return Ok(());
+        }
+        let f = self.k.func(&format!("rmsnorm_{}", self.wf32()))?;
+        let c = cols as i32;
+        self.s
+            .launch_builder(f)
+            .arg(&x)
+            .arg(&w)
+            .arg(&y)
+            .arg(&c)
+            .arg(&eps)
+            .launch(rows_cfg(rows, cols))
+            .map_err(drv("launch rmsnorm"))?;
+        Ok(())
+    }
+
+    /// x += r (in place, stored rounded), then y = rmsnorm(x)·w; all (rows, cols).
+    pub unsafe fn add_rmsnorm(&self, x: u64, r: u64, w: u64, y: u64, rows: usize, cols: usize, eps: f32) -> Result<()> {
+        Self::rows_ok("add_rmsnorm", rows, cols)?;
+        if rows == 0 {
+            return Ok(());
+        }
+        let f = self.k.func(&format!("add_rmsnorm_{}", self.wf32()))?;
+        let c = cols as i32;
+        self.s
+            .launch_builder(f)
+            .arg(&x)
+            .arg(&r)
+            .arg(&w)
+            .arg(&y)
+            .arg(&c)
+            .arg(&eps)
+            .launch(rows_cfg(rows, cols))
+            .map_err(drv("launch add_rmsnorm"))?;
+        Ok(())
+    }
+
+    /// y = layernorm(x)·w + b; x, y (rows, cols), w, b (cols) f32.
+    pub unsafe fn layernorm(&self, x: u64, w: u64, b: u64, y: u64, rows: usize, cols: usize, eps: f32) -> Result<()> {
+        Self::rows_ok("layernorm", rows, cols)?;
+        if rows == 0 {
+            return Ok(());
+        }
+        let f = self.k.func(&format!("layernorm_{}", self.wf32()))?;
+        let c = cols as i32;
+        self.s
+            .launch_builder(f)
+            .arg(&x)
+            .arg(&w)
+            .arg(&b)
+            .arg(&y)
+            .arg(&c)
+            .arg(&eps)
+            .launch(rows_cfg(rows, cols))
+            .map_err(drv("launch layernorm"))?;
+        Ok(())
+    }
+
+    /// x += g ⊙ r (g = 0: plain residual) in place; then, unless y = 0, y = layernorm(x)·w + b.
+    /// x, r, y (rows, cols); g, w, b (cols) f32.
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn residual_layernorm(
+        &self,
+        x: u64,
+        r: u64,
+        g: u64,
+        w: u64,
+        b: u64,
+        y: u64,
+        rows: usize,
+        cols: usize,
+        eps: f32,
+    ) -> Result<()> {
+        Self::rows_ok("residual_layernorm", rows, cols)?;
+        ensure!(y == 0 || (w != 0 && b != 0), "residual_layernorm", "a layernorm output needs w and b");
+        if rows == 0 {
+            return Ok(());
+        }
+        let f = self.k.func(&format!("residual_layernorm_{}", self.sfx()))?;
+        let c = cols as i32;
+        self.s
+            .launch_builder(f)
+            .arg(&x)
+            .arg(&r)
+            .arg(&g)
+            .arg(&w)
+            .arg(&b)
+            .arg(&y)
+            .arg(&c)
+            .arg(&eps)
+            .launch(rows_cfg(rows, cols))
+            .map_err(drv("launch residual_layernorm"))?;
+        Ok(())
+    }
+
+    /// qkv (rows, (hq + 2·hkv)·d) → q (rows, hq·d), k, v (rows, hkv·d), RoPE on q and k at `pos` (rows i32,
+    /// 0 = no RoPE) with `inv_freq` (d/2 f32). `kv_dst` (rows i32, or 0): row r's k/v also go to row
+    /// kv_dst[r] of kc/vc (−1 = not collected).
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn qkv_split_rope(
+        &self,
+        qkv: u64,
+        pos: u64,
+        inv_freq: u64,
+        q: u64,
+        k: u64,
+        v: u64,
+        rows: usize,
+        (hq, hkv, d): (usize, usize, usize),
+        (kv_dst, kc, vc): (u64, u64, u64),
+    ) -> Result<()> {
+        const OP: &str = "qkv_split_rope";
+        Self::rows_ok(OP, rows, (hq + 2 * hkv) * d)?;
+        ensure!(d % 2 == 0 && hq > 0 && hkv > 0, OP, "head_dim {d} must be even, heads non-zero");
+        ensure!(pos == 0 || inv_freq != 0, OP, "RoPE needs inv_freq");
+        ensure!(kv_dst == 0 || (kc != 0 && vc != 0), OP, "a K/V collection needs kc and vc");
+        if rows == 0 {
+            return Ok(());
+        }
+        let f = self.k.func(&format!("qkv_split_rope_{}", self.sfx()))?;
+        let (hq32, hkv32, d32) = (hq as i32, hkv as i32, d as i32);
+        self.s
+            .launch_builder(f)
+            .arg(&qkv)
+            .arg(&pos)
+            .arg(&inv_freq)
+            .arg(&q)
+            .arg(&k)
+            .arg(&v)
+            .arg(&hq32)
+            .arg(&hkv32)
+            .arg(&d32)
+            .arg(&kv_dst)
+            .arg(&kc)
+            .arg(&vc)
+            .launch(rows_cfg(rows, (hq + hkv) * d / 2))
+            .map_err(drv("launch qkv_split_rope"))?;
+        Ok(())
+    }
+
+    /// gu (rows, 2·inter) = [gate | up] → y (rows, inter) = silu(gate)·up.
+    pub unsafe fn swiglu_cat(&self, gu: u64, y: u64, rows: usize, inter: usize) -> Result<()> {
+        Self::rows_ok("swiglu_cat", rows, 2 * inter)?;
+        let n = rows * inter;
+        if n == 0 {
+            return Ok(());
+        }
+        let f = self.k.func(&format!("swiglu_cat_{}", self.sfx()))?;
+        let (r64, i32_) = (rows as i64, inter as i32);
+        self.s
+            .launch_builder(f)
+            .arg(&gu)
+            .arg(&y)
+            .arg(&r64)
+            .arg(&i32_)
+            .launch(flat_cfg(n))
+            .map_err(drv("launch swiglu_cat"))?;
+        Ok(())
+    }
+
+    /// Exact-erf GELU in place over n elements.
+    pub unsafe fn gelu(&self, x: u64, n: usize) -> Result<()> {
+        if n == 0 {
+            return Ok(());
+        }
+        let f = self.k.func(&format!("gelu_{}", self.sfx()))?;
+        let n64 = n as i64;
+        self.s.launch_builder(f).arg(&x).arg(&x).arg(&n64).launch(flat_cfg(n)).map_err(drv("launch gelu"))?;
+        Ok(())
+    }
+
+    /// x += r in place over n elements.
+    pub unsafe fn add(&self, x: u64, r: u64, n: usize) -> Result<()> {
+        if n == 0 {
+            return Ok(());
+        }
+        let f = self.k.func(&format!("add_{}", self.sfx()))?;
+        let n64 = n as i64;
+        self.s.launch_builder(f).arg(&x).arg(&r).arg(&x).arg(&n64).launch(flat_cfg(n)).map_err(drv("launch add"))?;
+        Ok(())
+    }
+
+    /// out[j] = x[idx[j]] for j < m; x (n, c) and out (m, c) in the activation dtype, idx (m) i32
+    /// (an index outside 0..n gives a zero row).
+    pub unsafe fn gather_rows(&self, x: u64, idx: u64, out: u64, m: usize, n: usize, c: usize) -> Result<()> {
+        Self::rows_ok("gather_rows", m.max(n), c)?;
+        if m == 0 || c == 0 {
+            return Ok(());
+        }
+        let f = self.k.func(&format!("gather_rows_{0}_{0}", self.sfx()))?;
+        let (n32, c32) = (n as i32, c as i32);
+        self.s
+            .launch_builder(f)
+            .arg(&x)
+            .arg(&idx)
+            .arg(&out)
+            .arg(&n32)
+            .arg(&c32)
+            .launch(rows_cfg(m, c))
+            .map_err(drv("launch gather_rows"))?;
+        Ok(())
+    }
+
+    /// The ViT tokens of `views` views: x (views·(npre + np), dim) from patches (views·np, dim), pos (np, dim)
+    /// and prefix (npre, dim; 0 when npre = 0).
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn vit_assemble(
+        &self,
+        patches: u64,
+        pos: u64,
+        prefix: u64,
+        x: u64,
+        views: usize,
+        npre: usize,
+        np: usize,
+        dim: usize,
+    ) -> Result<()> {
+        let rows = views * (npre + np);
+        Self::rows_ok("vit_assemble", rows, dim)?;
+        ensure!(npre == 0 || prefix != 0, "vit_assemble", "prefix tokens need a prefix buffer");
+        if rows == 0 {
+            return Ok(());
+        }
+        let f = self.k.func(&format!("vit_assemble_{}", self.sfx()))?;
+        let (a, b, c) = (npre as i32, np as i32, dim as i32);
+        self.s
+            .launch_builder(f)
+            .arg(&patches)
+            .arg(&pos)
+            .arg(&prefix)
+            .arg(&x)
+            .arg(&a)
+            .arg(&b)
+            .arg(&c)
+            .launch(rows_cfg(rows, dim))
+            .map_err(drv("launch vit_assemble"))?;
+        Ok(())
+    }
+
+    /// im2col: img (c, h, w) → out ((h/p)·(w/p), c·p·p).
+    pub unsafe fn im2col(&self, img: u64, out: u64, c: usize, h: usize, w: usize, p: usize) -> Result<()> {
+        ensure!(p > 0 && h % p == 0 && w % p == 0 && c * h * w <= i32::MAX as usize, "im2col", "patch {p}");
+        let n = (h / p) * (w / p) * c * p * p;
+        if n == 0 {
+            return Ok(());
+        }
+        let f = self.k.func(&format!("im2col_{}", self.sfx()))?;
+        let (c32, h32, w32, p32) = (c as i32, h as i32, w as i32, p as i32);
+        self.s
+            .launch_builder(f)
+            .arg(&img)
+            .arg(&out)
+            .arg(&c32)
+            .arg(&h32)
+            .arg(&w32)
+            .arg(&p32)
+            .launch(flat_cfg(n))
+            .map_err(drv("launch im2col"))?;
+        Ok(())
+    }
+
+    /// u8 (h, w, c) → out (c, h, w) `(v/255 − mean[c]) / std[c]`; mean, std (c) f32.
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn normalize_hwc_u8(
+        &self,
+        img: u64,
+        mean: u64,
+        std: u64,
+        out: u64,
+        c: usize,
+        h: usize,
+        w: usize,
+    ) -> Result<()> {
+        ensure!(c * h * w <= i32::MAX as usize, "normalize_hwc_u8", "image too large");
+        let n = c * h * w;
+        if n == 0 {
+            return Ok(());
+        }
+        let f = self.k.func(&format!("normalize_hwc_u8_{}", self.sfx()))?;
+        let (c32, h32, w32) = (c as i32, h as i32, w as i32);
+        self.s
+            .launch_builder(f)
+            .arg(&img)
+            .arg(&mean)
+            .arg(&std)
+            .arg(&out)
+            .arg(&c32)
+            .arg(&h32)
+            .arg(&w32)
+            .launch(flat_cfg(n))
+            .map_err(drv("launch normalize_hwc_u8"))?;
+        Ok(())
+    }
+
+    /// dst[r·dst_stride + c] = src[r·src_stride + c] for r < rows, c < cols (elements of the activation dtype).
+    pub unsafe fn copy2d(
+        &self,
+        src: u64,
+        src_stride: usize,
+        dst: u64,
+        dst_stride: usize,
+        rows: usize,
+        cols: usize,
+    ) -> Result<()> {
+        let n = rows * cols;
+        if n == 0 {
+            return Ok(());
+        }
+        let f = self.k.func(&format!("copy2d_{}", self.sfx()))?;
+        let (r, c, ss, ds, zero) = (rows as i64, cols as i64, src_stride as i64, dst_stride as i64, 0i64);
+        self.s
+            .launch_builder(f)
+            .arg(&src)
+            .arg(&dst)
+            .arg(&r)
+            .arg(&c)
+            .arg(&ss)
+            .arg(&zero)
+            .arg(&ds)
+            .arg(&zero)
+            .launch(flat_cfg(n))
+            .map_err(drv("launch copy2d"))?;
+        Ok(())
+    }
+
+    /// Zero `bytes` bytes at `dst` (a memset node when captured).
+    pub unsafe fn zero(&self, dst: u64, bytes: usize) -> Result<()> {
+        if bytes == 0 {
+            return Ok(());
+        }
+        cudarc::driver::result::memset_d8_async(dst, 0, bytes, self.s.cu_stream()).map_err(drv("cuMemsetD8Async"))
+    }
+
+    /// Bytes of one activation element.
+    pub fn elem(&self) -> usize {
+        self.dt.size_bytes()
+    }
+}

@@ -1,0 +1,530 @@
+//! The decoder on CUDA in bf16 as captured graphs (DESIGN §6 "CUDA graphs"): one graph per plan shape
+//! (`Key`: rows before/after the skip layer, the skip layer, spliced base rows, probed rows per layer, K/V
+//! collection), one runner (workspace + graphs + cuBLASLt handle) per stream, so the serve stream and the
+//! refresh stream run concurrently without sharing scratch (DESIGN §6: scratch activations are per stream).
+//!
+//! Per layer (n rows, H hidden, qd = Hq·d, kd = Hkv·d, I intermediate):
+//!   h = rmsnorm(x) (fused with the previous layer's residual: add_rmsnorm)
+//!   qkv (n, qd+2kd) = h·Wqkvᵀ → qkv_split_rope → q, k, v (+ the K/V collection rows)
+//!   att = flash(q, k, v [+ base columns]) [+ probe rows] → tmp = att·Woᵀ → x += tmp, h = rmsnorm(x)
+//!   gu (n, 2I) = h·Wguᵀ → g = swiglu_cat(gu) → tmp = g·Wdownᵀ (added at the next layer's norm)
+//! At the skip layer p the residual is added and the kept rows are gathered (x1 = x0[keep]); from there on
+//! the rows, their positions and the K/V destinations are phase 1's. Semantics are those of
+//! `Llama::forward` (the op-by-op path), which the CUDA tests compare this against.
+//!
+//! Inputs written before each replay (so gates and positions change without a capture): pos0/pos1, keep,
+//! base rows/positions, probe rows, K/V destinations, the embeddings E (copied in), and the reuse KV base
+//! (staged: copied layer by layer into a fixed buffer, because the active/shadow bases move).
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
+
+use cleangate_kernels::cuda::attention_flash::{flash_padded_dim, launch_flash_probe_raw, launch_flash_raw};
+use cleangate_kernels::cuda::attention_flash::{FlashProbeRaw, FlashRaw};
+use cleangate_kernels::cuda::blas::{Epilogue, GemmShape, GemmTypes};
+use cleangate_kernels::cuda::launch::ptr;
+use cleangate_kernels::cuda::raw::RawOps;
+use cleangate_kernels::cuda_backend::CudaBackend;
+use cleangate_kernels::{DType, Device, KernelError, StreamRole, Tensor};
+use parking_lot::Mutex;
+
+use super::arch::LlmArch;
+use super::error::InferError;
+use super::gpu_graph::{copy_d2d, tensor_from, Buf, Graph};
+use super::kv_base::{KvBase, KvRows};
+use super::llama::{Layer, LlmOutput, LlmPlan};
+use crate::skip::signals::SignalAccumulator;
+use crate::skip::Mechanism;
+
+/// The shape a graph was captured for.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+struct Key {
+    /// Rows of E.
+    len: usize,
+    /// Rows computed before / from the skip layer (n1 = n0 without a skip).
+    n0: usize,
+    n1: usize,
+    /// The skip layer (`layers` without a skip).
+    from: usize,
+    /// Base rows spliced from `from` on (reuse), 0 otherwise.
+    nb: usize,
+    /// Probed rows per layer (empty: no probe) and the probed key columns (|S|).
+    probe: Vec<usize>,
+    n_pc: usize,
+    /// K/V collection over a span of this many rows (0: none).
+    collect: usize,
+    /// Rows of the KV base (|S|) when splicing.
+    base_rows: usize,
+}
+
+/// Host-side inputs of one run, derived from the plan.
+struct Inputs {
+    key: Key,
+    pos0: Vec<i32>,
+    pos1: Vec<i32>,
+    keep: Vec<i32>,
+    base_rows: Vec<i32>,
+    base_pos: Vec<i32>,
+    /// Per layer: probed positions and their indices into that layer's rows.
+    probe_pos: Vec<Vec<i32>>,
+    probe_idx: Vec<Vec<i32>>,
+    key_pos: Vec<i32>,
+    kv_dst0: Vec<i32>,
+    kv_dst1: Vec<i32>,
+}
+
+/// Workspace sizes: rows, span rows (K/V collection, base staging, probe columns).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Cap {
+    rows: usize,
+    span: usize,
+}
+
+struct Workspace {
+    cap: Cap,
+    e: Buf,
+    x0: Buf,
+    x1: Buf,
+    h: Buf,
+    qkv: Buf,
+    q: Buf,
+    k: Buf,
+    v: Buf,
+    att: Buf,
+    tmp: Buf,
+    gu: Buf,
+    g: Buf,
+    hidden: Buf,
+    inv_freq: Buf,
+    pos0: Buf,
+    pos1: Buf,
+    keep: Buf,
+    kv_dst0: Buf,
+    kv_dst1: Buf,
+    base_rows: Buf,
+    base_pos: Buf,
+    probe_rows: Buf, // layers × cap.rows
+    key_pos: Buf,
+    row_of: Buf,
+    cols: Buf,
+    stat_m: Buf,
+    stat_l: Buf,
+    scratch: Buf,
+    probe_out: Buf, // Σ_l n_pr(l) × span
+    kv_k: Buf,      // layers × span × kd
+    kv_v: Buf,
+    stage_k: Buf, // layers × span × kd
+    stage_v: Buf,
+}
+
+impl Workspace {
+    fn new(dev: &Device, role: StreamRole, a: &LlmArch, cap: Cap) -> Result<Workspace, KernelError> {
+        let (hd, d) = (a.hidden, a.head_dim());
+        let (qd, kd) = (a.heads * d, a.kv_heads * d);
+        let (r, sp, l) = (cap.rows, cap.span, a.layers);
+        let bf = |n: usize| Buf::new(dev, role, DType::Bf16, n);
+        let i32b = |n: usize| Buf::new(dev, role, DType::I32, n);
+        let f32b = |n: usize| Buf::new(dev, role, DType::F32, n);
+        let inv_freq = f32b(d / 2)?;
+        let b = dev.cuda_backend("llm workspace")?;
+        inv_freq.write_bits(b.stream_of(role), 0, &cleangate_kernels::rope::inv_freq(d, a.rope_theta))?;
+        Ok(Workspace {
+            cap,
+            e: bf(r * hd)?,
+            x0: bf(r * hd)?,
+            x1: bf(r * hd)?,
+            h: bf(r * hd)?,
+            qkv: bf(r * (qd + 2 * kd))?,
+            q: bf(r * qd)?,
+            k: bf(r * kd)?,
+            v: bf(r * kd)?,
+            att: bf(r * qd)?,
+            tmp: bf(r * hd)?,
+            gu: bf(r * 2 * a.intermediate)?,
+            g: bf(r * a.intermediate)?,
+            hidden: bf(r * hd)?,
+            inv_freq,
+            pos0: i32b(r)?,
+            pos1: i32b(r)?,
+            keep: i32b(r)?,
+            kv_dst0: i32b(r)?,
+            kv_dst1: i32b(r)?,
+            base_rows: i32b(sp)?,
+            base_pos: i32b(sp)?,
+            probe_rows: i32b(l * r)?,
+            key_pos: i32b(sp)?,
+            row_of: i32b(r)?,
+            cols: i32b(sp)?,
+            stat_m: f32b(r * a.heads)?,
+            stat_l: f32b(r * a.heads)?,
+            scratch: f32b(r * a.heads * sp)?,
+            probe_out: f32b(l * r * sp)?,
+            kv_k: bf(l * sp * kd)?,
+            kv_v: bf(l * sp * kd)?,
+            stage_k: bf(l * sp * kd)?,
+            stage_v: bf(l * sp * kd)?,
+        })
+    }
+}
+
+struct Runner {
+    ws: Workspace,
+    graphs: HashMap<Key, Graph>,
+}
+
+/// The graph-captured decoder of one loaded `Llama` (bf16 on CUDA).
+pub struct LlmGraphs {
+    backend: Arc<CudaBackend>,
+    arch: LlmArch,
+    serve: Mutex<Option<Runner>>,
+    refresh: Mutex<Option<Runner>>,
+    captures: AtomicUsize,
+}
+
+fn kerr(e: KernelError) -> InferError {
+    InferError::Kernel(e)
+}
+
+/// Indices (into `rows`) of the positions in `want` that are in `rows`.
+fn indices_of(rows: &[i32], want: &[i32]) -> Vec<i32> {
+    want.iter().filter_map(|p| rows.binary_search(p).ok().map(|i| i as i32)).collect()
+}
+
+impl LlmGraphs {
+    pub fn new(backend: Arc<CudaBackend>, arch: &LlmArch) -> LlmGraphs {
+        LlmGraphs {
+            backend,
+            arch: arch.clone(),
+            serve: Mutex::new(None),
+            refresh: Mutex::new(None),
+            captures: AtomicUsize::new(0),
+        }
+    }
+
+    /// Graphs captured so far over both streams (a gate change must never add one: DESIGN §6).
+    pub fn captures(&self) -> usize {
+        self.captures.load(Ordering::Relaxed)
+    }
+
+    /// Whether this runner can compute `plan` (the flash kernel supports the head dim).
+    pub fn supports(&self) -> bool {
+        flash_padded_dim(self.arch.head_dim()).is_some()
+            && self.backend.kernels().map(|k| k.func("attention_flash_bf16_d128").is_ok()).unwrap_or(false)
+    }
+
+    fn inputs(&self, len: usize, plan: &LlmPlan, acc: Option<&SignalAccumulator>, base: Option<&KvBase>) -> Inputs {
+        let layers = self.arch.layers;
+        let pos0 = plan.rows.clone();
+        let (from, pos1, keep) = match &plan.skip {
+            Some(s) if !s.skipped.is_empty() => {
+                let kept: Vec<i32> = pos0.iter().copied().filter(|p| s.skipped.binary_search(p).is_err()).collect();
+                let keep = indices_of(&pos0, &kept);
+                (s.from_layer, kept, keep)
+            }
+            _ => (layers, pos0.clone(), Vec::new()),
+        };
+        let (base_rows, base_pos, base_len) = match (&plan.skip, base) {
+            (Some(s), Some(b)) if s.mechanism == Mechanism::Reuse && !s.skipped.is_empty() => {
+                (s.skipped.iter().map(|&p| p - b.span.first as i32).collect(), s.skipped.clone(), b.span.len)
+            }
+            _ => (Vec::new(), Vec::new(), 0),
+        };
+        let (mut probe, mut probe_pos, mut probe_idx, mut key_pos) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        if let Some(acc) = acc {
+            key_pos = acc.spec().span.positions().map(|p| p as i32).collect();
+            for l in 0..layers {
+                let rows = if l < from { &pos0 } else { &pos1 };
+                let pr = acc.probe_rows(l, rows);
+                probe.push(pr.len());
+                probe_idx.push(indices_of(rows, &pr));
+                probe_pos.push(pr);
+            }
+        }
+        let (collect, kv_dst0, kv_dst1) = match &plan.collect_kv {
+            Some(span) => {
+                let r = span.positions();
+                let dst = |rows: &[i32]| -> Vec<i32> {
+                    rows.iter().map(|&p| if r.contains(&(p as usize)) { p - span.first as i32 } else { -1 }).collect()
+                };
+                (span.len, dst(&pos0), dst(&pos1))
+            }
+            None => (0, Vec::new(), Vec::new()),
+        };
+        let key = Key {
+            len,
+            n0: pos0.len(),
+            n1: pos1.len(),
+            from,
+            nb: base_rows.len(),
+            probe,
+            n_pc: key_pos.len(),
+            collect,
+            base_rows: base_len,
+        };
+        Inputs { key, pos0, pos1, keep, base_rows, base_pos, probe_pos, probe_idx, key_pos, kv_dst0, kv_dst1 }
+    }
+
+    /// The decoder over `e` (len, H) bf16 for `plan` (already checked by `Llama::forward`) on `role`'s stream.
+    pub(super) fn forward(
+        &self,
+        layers: &[Layer],
+        final_norm: &Tensor,
+        e: &Tensor,
+        plan: &LlmPlan,
+        base: Option<&KvBase>,
+        role: StreamRole,
+    ) -> Result<LlmOutput, InferError> {
+        let a = &self.arch;
+        let (len, _) = e.dims2("llm", "embeddings")?;
+        let mut acc = plan.signals.clone().map(|spec| SignalAccumulator::new(spec, a.layers, plan.skip.is_none()));
+        let inp = self.inputs(len, plan, acc.as_ref(), base);
+        let dev = e.device().clone();
+        let s = self.backend.stream_of(role).clone();
+        let span_need = inp.key.n_pc.max(inp.key.collect).max(inp.key.base_rows);
+        let mut slot = match role {
+            StreamRole::Serve => self.serve.lock(),
+            StreamRole::Refresh => self.refresh.lock(),
+        };
+        let fits = |r: &Runner| r.ws.cap.rows >= len && r.ws.cap.span >= span_need;
+        if !slot.as_ref().is_some_and(fits) {
+            // (Re)build the workspace for the larger shape; graphs bake addresses, so they go with it.
+            let old = slot.take().map(|r| r.ws.cap);
+            let cap = Cap { rows: len.max(old.map_or(0, |c| c.rows)), span: span_need.max(old.map_or(0, |c| c.span)) };
+            *slot = Some(Runner { ws: Workspace::new(&dev, role, a, cap).map_err(kerr)?, graphs: HashMap::new() });
+        }
+        let Some(runner) = slot.as_mut() else {
+            return Err(InferError::Plan { message: "llm runner missing".into() });
+        };
+        let ws = &runner.ws;
+        let kd = a.kv_heads * a.head_dim();
+        // Inputs into the workspace (stream-ordered before the replay).
+        ws.pos0.write_i32(&s, &inp.pos0)?;
+        ws.pos1.write_i32(&s, &inp.pos1)?;
+        ws.keep.write_i32(&s, &inp.keep)?;
+        ws.base_rows.write_i32(&s, &inp.base_rows)?;
+        ws.base_pos.write_i32(&s, &inp.base_pos)?;
+        ws.kv_dst0.write_i32(&s, &inp.kv_dst0)?;
+        ws.kv_dst1.write_i32(&s, &inp.kv_dst1)?;
+        ws.key_pos.write_i32(&s, &inp.key_pos)?;
+        for (l, idx) in inp.probe_idx.iter().enumerate() {
+            ws.probe_rows.write_bits(&s, l * ws.cap.rows, idx)?;
+        }
+        if role == StreamRole::Refresh {
+            // DESIGN §6 step 2: the refresh waits `served(t)`: everything queued on the serve stream so far (the
+            // embeddings it reads included) happens before the refresh stream goes on.
+            s.join(&self.backend.stream)
+                .map_err(|e| KernelError::Cuda { during: "cuStreamWaitEvent", message: e.to_string() })?;
+        }
+        let eb = len * a.hidden * 2;
+        // SAFETY: e holds len·H bf16 (checked by the caller's dims and the dtype test in Llama::forward); the
+        // workspace's e holds cap.rows ≥ len rows. E was produced on the serve stream: the refresh stream waits
+        // on it above; the caller keeps E alive until this returns (which synchronises the refresh stream).
+        unsafe { copy_d2d(&s, ws.e.p, ptr(e, &s)?, eb)? };
+        if inp.key.nb > 0 {
+            let b = base.ok_or_else(|| InferError::Plan { message: "reuse needs a KV base".into() })?;
+            let lb = b.span.len * kd * 2;
+            for (l, lk) in b.layers.iter().enumerate() {
+                if lk.k.dtype() != DType::Bf16 || lk.k.len() != b.span.len * kd || lk.v.len() != lk.k.len() {
+                    return Err(InferError::Plan { message: format!("KV base layer {l} is not bf16 (|S|, kd)") });
+                }
+                // SAFETY: each base layer holds |S|·kd bf16 (checked); the staging buffer holds layers·cap.span·kd
+                // with cap.span ≥ |S|.
+                unsafe {
+                    copy_d2d(&s, ws.stage_k.at(l * ws.cap.span * kd), ptr(&lk.k, &s)?, lb)?;
+                    copy_d2d(&s, ws.stage_v.at(l * ws.cap.span * kd), ptr(&lk.v, &s)?, lb)?;
+                }
+            }
+        }
+        if !runner.graphs.contains_key(&inp.key) {
+            // One eager pass first: it creates and times the GEMM plans of this shape outside the capture.
+            self.record(layers, final_norm, &runner.ws, &inp.key, role)?;
+            s.synchronize().map_err(|e| KernelError::Cuda { during: "synchronize", message: e.to_string() })?;
+            let g = Graph::capture(&s, || self.record(layers, final_norm, &runner.ws, &inp.key, role))?;
+            self.captures.fetch_add(1, Ordering::Relaxed);
+            runner.graphs.insert(inp.key.clone(), g);
+        }
+        let ws = &runner.ws;
+        runner.graphs[&inp.key].launch()?;
+
+        // Outputs.
+        let n_out = inp.key.n1;
+        let hidden = tensor_from(&dev, role, DType::Bf16, ws.hidden.p, n_out, a.hidden)?;
+        if let Some(acc) = acc.as_mut() {
+            let total: usize = inp.key.probe.iter().sum::<usize>() * inp.key.n_pc;
+            let all = ws.probe_out.read_f32(&s, 0, total)?;
+            let mut off = 0;
+            for (l, rows) in inp.probe_pos.iter().enumerate() {
+                let n = rows.len() * inp.key.n_pc;
+                if n > 0 {
+                    acc.add(l, rows, &all[off..off + n]);
+                }
+                off += n;
+            }
+        }
+        let mut kv = Vec::new();
+        if let Some(span) = &plan.collect_kv {
+            let r = span.positions();
+            for l in 0..a.layers {
+                let rows = if l < inp.key.from { &inp.pos0 } else { &inp.pos1 };
+                let s_idx: Vec<i32> =
+                    rows.iter().filter(|&&p| r.contains(&(p as usize))).map(|&p| p - span.first as i32).collect();
+                let at = l * ws.cap.span * kd;
+                let full = s_idx.len() == span.len && s_idx.iter().enumerate().all(|(i, &v)| v as usize == i);
+                let (k, v) = if full {
+                    (
+                        tensor_from(&dev, role, DType::Bf16, ws.kv_k.at(at), span.len, kd)?,
+                        tensor_from(&dev, role, DType::Bf16, ws.kv_v.at(at), span.len, kd)?,
+                    )
+                } else {
+                    let k = Tensor::zeros_on(&[s_idx.len(), kd], DType::Bf16, &dev, role)?;
+                    let v = Tensor::zeros_on(&[s_idx.len(), kd], DType::Bf16, &dev, role)?;
+                    let idx = Buf::new(&dev, role, DType::I32, s_idx.len())?;
+                    idx.write_i32(&s, &s_idx)?;
+                    let kernels = self.backend.kernels()?;
+                    let ops = RawOps::new(&kernels, &s, DType::Bf16)?;
+                    // SAFETY: kv_k/kv_v layer l hold |S| rows of kd; s_idx < |S|; k, v hold s_idx.len() rows.
+                    unsafe {
+                        ops.gather_rows(ws.kv_k.at(at), idx.p, ptr(&k, &s)?, s_idx.len(), span.len, kd)?;
+                        ops.gather_rows(ws.kv_v.at(at), idx.p, ptr(&v, &s)?, s_idx.len(), span.len, kd)?;
+                    }
+                    s.synchronize().map_err(|e| KernelError::Cuda { during: "synchronize", message: e.to_string() })?;
+                    (k, v)
+                };
+                // s_idx stays on the host: KvBase::from_rows reads it there, `apply` uploads it.
+                kv.push(KvRows { layer: l, s_idx: Tensor::from_i32(&[s_idx.len()], s_idx)?, k, v });
+            }
+        }
+        if role == StreamRole::Refresh {
+            // The refresh caller drops its inputs after this returns: finish on the refresh stream first.
+            s.synchronize().map_err(|e| KernelError::Cuda { during: "synchronize", message: e.to_string() })?;
+        }
+        Ok(LlmOutput { positions: inp.pos1, hidden, signals: acc.map(|a| a.finish()), kv })
+    }
+
+    /// Queues the whole decoder for `key` on `role`'s stream (called inside a capture).
+    fn record(
+        &self,
+        layers: &[Layer],
+        final_norm: &Tensor,
+        ws: &Workspace,
+        key: &Key,
+        role: StreamRole,
+    ) -> Result<(), KernelError> {
+        let a = &self.arch;
+        let s = self.backend.stream_of(role).clone();
+        let kernels = self.backend.kernels()?;
+        let blas = self.backend.blas(role)?;
+        let ops = RawOps::new(&kernels, &s, DType::Bf16)?;
+        let (hd, d) = (a.hidden, a.head_dim());
+        let (kd, inter) = (a.kv_heads * d, a.intermediate);
+        let dp = flash_padded_dim(d).ok_or(KernelError::Invalid { op: "llm graph", what: format!("head_dim {d}") })?;
+        let gemm = |x: u64, w: &Tensor, y: u64, t: usize| -> Result<(), KernelError> {
+            let (n, k) = w.dims2("llm graph", "weight")?;
+            // SAFETY: x holds t·k bf16 (a workspace range), w is the (n, k) bf16 weight, y holds t·n bf16.
+            unsafe { blas.linear_raw(GemmTypes::Bf16, GemmShape { t, k, n }, Epilogue::None, x, ptr(w, &s)?, 0, y) }
+        };
+        let eps = a.rms_eps;
+        // x0 = E's computed rows (dense: all of them, in order).
+        // SAFETY (all raw calls below): every address is a workspace buffer sized by `Workspace::new` for
+        // cap.rows ≥ len ≥ n0 ≥ n1 rows and cap.span ≥ every span count, or a weight of the shape its Layer
+        // documents; inputs and outputs of one call are distinct buffers unless the op is documented in place.
+        unsafe {
+            ops.gather_rows(ws.e.p, ws.pos0.p, ws.x0.p, key.n0, key.len, hd)?;
+        }
+        let mut cur = &ws.x0;
+        let (mut n, mut pos, mut dst) = (key.n0, ws.pos0.p, ws.kv_dst0.p);
+        let mut probe_off = 0usize;
+        for (l, layer) in layers.iter().enumerate() {
+            let w_in = ptr(&layer.input_norm, &s)?;
+            unsafe {
+                if l == key.from {
+                    if l > 0 {
+                        ops.add(cur.p, ws.tmp.p, n * hd)?;
+                    }
+                    ops.gather_rows(ws.x0.p, ws.keep.p, ws.x1.p, key.n1, key.n0, hd)?;
+                    cur = &ws.x1;
+                    (n, pos, dst) = (key.n1, ws.pos1.p, ws.kv_dst1.p);
+                    ops.rmsnorm(cur.p, w_in, ws.h.p, n, hd, eps)?;
+                } else if l == 0 {
+                    ops.rmsnorm(cur.p, w_in, ws.h.p, n, hd, eps)?;
+                } else {
+                    ops.add_rmsnorm(cur.p, ws.tmp.p, w_in, ws.h.p, n, hd, eps)?;
+                }
+            }
+            gemm(ws.h.p, &layer.qkv.w, ws.qkv.p, n)?;
+            let collect = if key.collect > 0 {
+                let at = l * ws.cap.span * kd;
+                (dst, ws.kv_k.at(at), ws.kv_v.at(at))
+            } else {
+                (0, 0, 0)
+            };
+            unsafe {
+                ops.qkv_split_rope(
+                    ws.qkv.p,
+                    pos,
+                    ws.inv_freq.p,
+                    ws.q.p,
+                    ws.k.p,
+                    ws.v.p,
+                    n,
+                    (a.heads, a.kv_heads, d),
+                    collect,
+                )?;
+            }
+            let spliced = key.nb > 0 && l >= key.from;
+            let at = l * ws.cap.span * kd;
+            let fr = FlashRaw {
+                nq: n,
+                nf: n,
+                nb: if spliced { key.nb } else { 0 },
+                nb_total: if spliced { key.base_rows } else { 0 },
+                heads: a.heads,
+                kv_heads: a.kv_heads,
+                d,
+                dp,
+                causal: false,
+                qp: ws.q.p,
+                qpos: pos,
+                kp: ws.k.p,
+                vp: ws.v.p,
+                kvp: pos,
+                bk: if spliced { ws.stage_k.at(at) } else { 0 },
+                bv: if spliced { ws.stage_v.at(at) } else { 0 },
+                brows: if spliced { ws.base_rows.p } else { 0 },
+                bpos: if spliced { ws.base_pos.p } else { 0 },
+                batch: 1,
+                zstride: 0,
+            };
+            let n_pr = key.probe.get(l).copied().unwrap_or(0);
+            unsafe {
+                if n_pr > 0 {
+                    let pr = FlashProbeRaw {
+                        query_rows: ws.probe_rows.at(l * ws.cap.rows),
+                        n_pr,
+                        key_pos: ws.key_pos.p,
+                        n_pc: key.n_pc,
+                        row_of: ws.row_of.p,
+                        cols: ws.cols.p,
+                        stat_m: ws.stat_m.p,
+                        stat_l: ws.stat_l.p,
+                        scratch: ws.scratch.p,
+                        out: ws.probe_out.at(probe_off),
+                    };
+                    probe_off += n_pr * key.n_pc;
+                    launch_flash_probe_raw(&kernels, &s, &fr, ws.att.p, &pr)?;
+                } else {
+                    launch_flash_raw(&kernels, &s, &fr, ws.att.p, 0, 0)?;
+                }
+            }
+            gemm(ws.att.p, &layer.o.w, ws.tmp.p, n)?;
+            unsafe { ops.add_rmsnorm(cur.p, ws.tmp.p, ptr(&layer.post_norm, &s)?, ws.h.p, n, hd, eps)? };
+            gemm(ws.h.p, &layer.gate_up.w, ws.gu.p, n)?;
+            unsafe { ops.swiglu_cat(ws.gu.p, ws.g.p, n, inter)? };
+            gemm(ws.g.p, &layer.down.w, ws.tmp.p, n)?;
+        }
+        // The last layer's residual, then the final RMSNorm.
+        unsafe { ops.add_rmsnorm(cur.p, ws.tmp.p, ptr(final_norm, &s)?, ws.hidden.p, n, hd, eps)? };
+        Ok(())
+    }
+}

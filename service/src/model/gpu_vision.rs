@@ -1,0 +1,418 @@
+//! The embedding stage on CUDA in bf16 as one captured graph per token layout (`Key`: L and the prompt
+//! length): both views' u8 images → per-backbone normalisation → DINOv2 and SigLIP with the views batched
+//! (GEMMs over views·tokens rows, attention per view) → feature concat → projector straight into E's visual
+//! rows; proprio projector into its row; token embeddings gathered into the BOS / prompt / stop rows; the
+//! action slots zeroed. What `OftPolicy::embed` computes op by op, with these fusions:
+//!   qkv GEMM + bias → qkv_split_rope (no RoPE: a split); proj GEMM + bias → residual_layernorm
+//!   (x += ls1 ⊙ o, h = norm2(x)); fc2 → residual_layernorm with the next block's norm1.
+//!
+//! Per replay the host writes: the preprocessed u8 views (resize and TF crop stay on the host, bit-exact with
+//! the reference), the normalised proprio (bf16 bits), the token ids. The outputs the gates and tests read
+//! (pixels, features, projector rows, proprio token) are copied out of the workspace into tensors.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
+
+use cleangate_kernels::cuda::attention_flash::{flash_padded_dim, launch_flash_raw, FlashRaw};
+use cleangate_kernels::cuda::blas::{Epilogue, GemmShape, GemmTypes};
+use cleangate_kernels::cuda::launch::ptr;
+use cleangate_kernels::cuda::raw::RawOps;
+use cleangate_kernels::cuda_backend::CudaBackend;
+use cleangate_kernels::{DType, Device, KernelError, StreamRole, Tensor};
+use half::bf16;
+use parking_lot::Mutex;
+use std::collections::HashMap;
+
+use super::config::ImageNorm;
+use super::error::InferError;
+use super::gpu_graph::{tensor_from, Buf, Graph};
+use super::layout::TokenLayout;
+use super::projector::{ProprioProjector, VisionProjector};
+use super::vit::Vit;
+use super::weights::Linear;
+
+/// The weights the embedding graph reads.
+pub struct EmbedParts<'a> {
+    pub dino: &'a Vit,
+    pub siglip: &'a Vit,
+    pub projector: &'a VisionProjector,
+    pub proprio: &'a ProprioProjector,
+    /// Token embedding table (vocab, H) bf16.
+    pub table: &'a Tensor,
+    pub image_norm: &'a ImageNorm,
+}
+
+/// What one replay produced (tensors on the GPU, copies of workspace ranges).
+pub struct GpuEmbed {
+    pub e: Tensor,
+    /// Per view: DINOv2 and SigLIP pixels (3, S, S).
+    pub pixels: Vec<(Tensor, Tensor)>,
+    pub dino: Vec<Tensor>,
+    pub siglip: Vec<Tensor>,
+    pub projector_out: Tensor,
+    pub proprio_token: Tensor,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+struct Key {
+    len: usize,
+    text: usize,
+}
+
+/// One backbone's buffers.
+struct VitBufs {
+    pix: Buf,     // views × 3·S·S
+    patches: Buf, // views·np × D
+    x: Buf,       // views·n × D
+    mean: Buf,    // 3 f32
+    std: Buf,
+}
+
+struct Workspace {
+    views: usize,
+    len_cap: usize,
+    img: Buf, // views × S·S·3 u8
+    dino: VitBufs,
+    siglip: VitBufs,
+    cols: Buf,
+    h: Buf,
+    qkv: Buf,
+    q: Buf,
+    k: Buf,
+    v: Buf,
+    att: Buf,
+    tmp: Buf,
+    m: Buf,
+    positions: Buf, // 0..n i32
+    fused: Buf,     // views·np × (Dd + Ds)
+    p1: Buf,        // views·np × mid
+    p2: Buf,        // views·np × H
+    proprio_in: Buf,
+    proprio_h: Buf,
+    ids: Buf,
+    stop: Buf,
+    e: Buf,
+}
+
+fn vit_dims(v: &Vit) -> (usize, usize, usize, usize) {
+    let s = &v.arch.spec;
+    (s.embed_dim, s.num_prefix_tokens, v.arch.patches(), s.mlp_hidden)
+}
+
+impl Workspace {
+    fn new(
+        dev: &Device,
+        p: &EmbedParts<'_>,
+        views: usize,
+        len_cap: usize,
+        hidden: usize,
+    ) -> Result<Workspace, KernelError> {
+        let role = StreamRole::Serve;
+        let b = dev.cuda_backend("embed workspace")?;
+        let s = b.stream_of(role);
+        let bf = |n: usize| Buf::new(dev, role, DType::Bf16, n);
+        let size = p.dino.arch.spec.img_size;
+        let px = 3 * size * size;
+        let (dd, dpre, np, dmlp) = vit_dims(p.dino);
+        let (sd, spre, _, smlp) = vit_dims(p.siglip);
+        let nmax = np + dpre.max(spre);
+        let dmax = dd.max(sd);
+        let patch = p.dino.arch.spec.patch_size;
+        let vit = |d: usize, pre: usize, which: usize| -> Result<VitBufs, KernelError> {
+            let mean = Buf::new(dev, role, DType::F32, 3)?;
+            let std = Buf::new(dev, role, DType::F32, 3)?;
+            mean.write_bits(s, 0, &p.image_norm.mean[which])?;
+            std.write_bits(s, 0, &p.image_norm.std[which])?;
+            Ok(VitBufs {
+                pix: bf(views * px)?,
+                patches: bf(views * np * d)?,
+                x: bf(views * (np + pre) * d)?,
+                mean,
+                std,
+            })
+        };
+        let positions = Buf::new(dev, role, DType::I32, nmax)?;
+        positions.write_i32(s, &(0..nmax as i32).collect::<Vec<_>>())?;
+        let mid = p.projector.fc1.out_dim();
+        let prop_in = p.proprio.fc1.w.dims()[1];
+        Ok(Workspace {
+            views,
+            len_cap,
+            img: Buf::new(dev, role, DType::U8, views * px)?,
+            dino: vit(dd, dpre, 0)?,
+            siglip: vit(sd, spre, 1)?,
+            cols: bf(views * np * 3 * patch * patch)?,
+            h: bf(views * nmax * dmax)?,
+            qkv: bf(views * nmax * 3 * dmax)?,
+            q: bf(views * nmax * dmax)?,
+            k: bf(views * nmax * dmax)?,
+            v: bf(views * nmax * dmax)?,
+            att: bf(views * nmax * dmax)?,
+            tmp: bf(views * nmax * dmax)?,
+            m: bf(views * nmax * dmlp.max(smlp))?,
+            positions,
+            fused: bf(views * np * (dd + sd))?,
+            p1: bf(views * np * mid)?,
+            p2: bf(views * np * hidden)?,
+            proprio_in: bf(prop_in)?,
+            proprio_h: bf(hidden)?,
+            ids: Buf::new(dev, role, DType::I32, len_cap)?,
+            stop: Buf::new(dev, role, DType::I32, 1)?,
+            e: bf(len_cap * hidden)?,
+        })
+    }
+}
+
+struct Runner {
+    ws: Workspace,
+    graphs: HashMap<Key, Graph>,
+}
+
+/// The graph-captured embedding stage of one loaded policy (bf16 on CUDA, serve stream).
+pub struct EmbedGraphs {
+    backend: Arc<CudaBackend>,
+    hidden: usize,
+    runner: Mutex<Option<Runner>>,
+    captures: AtomicUsize,
+}
+
+impl EmbedGraphs {
+    pub fn new(backend: Arc<CudaBackend>, hidden: usize) -> EmbedGraphs {
+        EmbedGraphs { backend, hidden, runner: Mutex::new(None), captures: AtomicUsize::new(0) }
+    }
+
+    /// Whether the flash kernel covers both backbones' head dims.
+    pub fn supports(&self, p: &EmbedParts<'_>) -> bool {
+        let ok = |v: &Vit| {
+            let s = &v.arch.spec;
+            s.num_heads > 0 && s.embed_dim % s.num_heads == 0 && flash_padded_dim(s.embed_dim / s.num_heads).is_some()
+        };
+        let loaded = self.backend.kernels().map(|k| k.func("attention_flash_bf16_d128").is_ok()).unwrap_or(false);
+        loaded && ok(p.dino) && ok(p.siglip) && p.dino.arch.patches() == p.siglip.arch.patches()
+    }
+
+    pub fn captures(&self) -> usize {
+        self.captures.load(Ordering::Relaxed)
+    }
+
+    /// Runs the embedding stage: `images` are the preprocessed u8 views (S, S, 3) on the host, `proprio` the
+    /// normalised proprio, `ids` BOS + the N prompt tokens, `stop` the </s> id.
+    pub fn embed(
+        &self,
+        p: &EmbedParts<'_>,
+        images: &[&[u8]],
+        proprio: &[f32],
+        ids: &[i32],
+        stop: i32,
+        layout: &TokenLayout,
+    ) -> Result<GpuEmbed, InferError> {
+        let dev = p.table.device().clone();
+        let s = self.backend.stream.clone();
+        let views = images.len();
+        let mut slot = self.runner.lock();
+        if !slot.as_ref().is_some_and(|r| r.ws.views == views && r.ws.len_cap >= layout.len) {
+            let cap = layout.len.max(slot.as_ref().map_or(0, |r| r.ws.len_cap));
+            *slot = Some(Runner { ws: Workspace::new(&dev, p, views, cap, self.hidden)?, graphs: HashMap::new() });
+        }
+        let Some(runner) = slot.as_mut() else {
+            return Err(InferError::Plan { message: "embed runner missing".into() });
+        };
+        let size = p.dino.arch.spec.img_size;
+        let px = 3 * size * size;
+        for (v, img) in images.iter().enumerate() {
+            if img.len() != px {
+                return Err(InferError::View { index: v, message: format!("{} bytes, expected {px}", img.len()) });
+            }
+            runner.ws.img.write_bits(&s, v * px, img)?;
+        }
+        let prop: Vec<bf16> = proprio.iter().map(|&x| bf16::from_f32(x)).collect();
+        runner.ws.proprio_in.write_bits(&s, 0, &prop)?;
+        runner.ws.ids.write_i32(&s, ids)?;
+        runner.ws.stop.write_i32(&s, &[stop])?;
+        let key = Key { len: layout.len, text: ids.len() };
+        if !runner.graphs.contains_key(&key) {
+            // One eager pass first: it creates and times the GEMM plans of this shape outside the capture.
+            self.record(p, &runner.ws, layout, ids.len())?;
+            s.synchronize().map_err(|e| KernelError::Cuda { during: "synchronize", message: e.to_string() })?;
+            let g = Graph::capture(&s, || self.record(p, &runner.ws, layout, ids.len()))?;
+            self.captures.fetch_add(1, Ordering::Relaxed);
+            runner.graphs.insert(key, g);
+        }
+        runner.graphs[&key].launch()?;
+        let ws = &runner.ws;
+        let h = self.hidden;
+        let role = StreamRole::Serve;
+        let copy = |src: u64, rows: usize, cols: usize| tensor_from(&dev, role, DType::Bf16, src, rows, cols);
+        let (dd, dpre, np, _) = vit_dims(p.dino);
+        let (sd, spre, _, _) = vit_dims(p.siglip);
+        let mut out = GpuEmbed {
+            e: copy(ws.e.p, layout.len, h)?,
+            pixels: Vec::new(),
+            dino: Vec::new(),
+            siglip: Vec::new(),
+            projector_out: copy(ws.e.at(h), views * np, h)?,
+            proprio_token: copy(ws.e.at(layout.proprio * h), 1, h)?,
+        };
+        for v in 0..views {
+            let pd = copy(ws.dino.pix.at(v * px), 3, size * size)?.reshape(&[3, size, size])?;
+            let ps = copy(ws.siglip.pix.at(v * px), 3, size * size)?.reshape(&[3, size, size])?;
+            out.pixels.push((pd, ps));
+            out.dino.push(copy(ws.dino.x.at((v * (np + dpre) + dpre) * dd), np, dd)?);
+            out.siglip.push(copy(ws.siglip.x.at((v * (np + spre) + spre) * sd), np, sd)?);
+        }
+        Ok(out)
+    }
+
+    fn record(&self, p: &EmbedParts<'_>, ws: &Workspace, layout: &TokenLayout, text: usize) -> Result<(), KernelError> {
+        let s = self.backend.stream.clone();
+        let kernels = self.backend.kernels()?;
+        let blas = self.backend.blas(StreamRole::Serve)?;
+        let ops = RawOps::new(&kernels, &s, DType::Bf16)?;
+        let gemm = |x: u64, w: &Tensor, bias: Option<&Tensor>, y: u64, t: usize| -> Result<(), KernelError> {
+            let (n, k) = w.dims2("embed graph", "weight")?;
+            let (epi, b) = match bias {
+                Some(b) => (Epilogue::Bias, ptr(b, &s)?),
+                None => (Epilogue::None, 0),
+            };
+            // SAFETY: x holds t·k bf16 (a workspace range), W is (n, k) bf16, the bias n bf16, y holds t·n.
+            unsafe { blas.linear_raw(GemmTypes::Bf16, GemmShape { t, k, n }, epi, x, ptr(w, &s)?, b, y) }
+        };
+        let lin = |x: u64, l: &Linear, y: u64, t: usize| gemm(x, &l.w, l.b.as_ref(), y, t);
+        let views = ws.views;
+        let size = p.dino.arch.spec.img_size;
+        let px = 3 * size * size;
+        let np = p.dino.arch.patches();
+        let (dd, _, _, _) = vit_dims(p.dino);
+        let (sd, _, _, _) = vit_dims(p.siglip);
+        let fw = dd + sd;
+        let h = self.hidden;
+        // SAFETY (all raw calls): addresses are workspace ranges sized by `Workspace::new` for these dims
+        // (views, patches, widths, len_cap ≥ layout.len) or weights of the shapes their structs document.
+        unsafe {
+            for (vb, vit, col) in [(&ws.dino, p.dino, 0usize), (&ws.siglip, p.siglip, dd)] {
+                for v in 0..views {
+                    ops.normalize_hwc_u8(ws.img.at(v * px), vb.mean.p, vb.std.p, vb.pix.at(v * px), 3, size, size)?;
+                }
+                self.record_vit(&ops, &gemm, vit, vb, ws)?;
+                let (d, pre, _, _) = vit_dims(vit);
+                for v in 0..views {
+                    ops.copy2d(vb.x.at((v * (np + pre) + pre) * d), d, ws.fused.at(v * np * fw + col), fw, np, d)?;
+                }
+            }
+            // Projector: fc1 GELU fc2 GELU fc3 → E rows 1..1+views·np.
+            let rows = views * np;
+            let mid = p.projector.fc1.out_dim();
+            lin(ws.fused.p, &p.projector.fc1, ws.p1.p, rows)?;
+            ops.gelu(ws.p1.p, rows * mid)?;
+            lin(ws.p1.p, &p.projector.fc2, ws.p2.p, rows)?;
+            ops.gelu(ws.p2.p, rows * h)?;
+            lin(ws.p2.p, &p.projector.fc3, ws.e.at(layout.views[0].start * h), rows)?;
+            // Proprio: fc1 GELU fc2 → its row.
+            lin(ws.proprio_in.p, &p.proprio.fc1, ws.proprio_h.p, 1)?;
+            ops.gelu(ws.proprio_h.p, h)?;
+            lin(ws.proprio_h.p, &p.proprio.fc2, ws.e.at(layout.proprio * h), 1)?;
+            // Text rows, the stop row and the zero action slots.
+            let vocab = p.table.dims()[0];
+            let table = ptr(p.table, &s)?;
+            ops.gather_rows(table, ws.ids.p, ws.e.at(layout.bos * h), 1, vocab, h)?;
+            ops.gather_rows(table, ws.ids.at(1), ws.e.at(layout.prompt.start * h), text - 1, vocab, h)?;
+            ops.gather_rows(table, ws.stop.p, ws.e.at(layout.stop * h), 1, vocab, h)?;
+            let a = &layout.action_slots;
+            ops.zero(ws.e.at(a.start * h), a.len() * h * 2)?;
+        }
+        Ok(())
+    }
+
+    /// One backbone over all views: pixels vb.pix → tokens vb.x after block depth−2.
+    unsafe fn record_vit(
+        &self,
+        ops: &RawOps<'_>,
+        gemm: &dyn Fn(u64, &Tensor, Option<&Tensor>, u64, usize) -> Result<(), KernelError>,
+        vit: &Vit,
+        vb: &VitBufs,
+        ws: &Workspace,
+    ) -> Result<(), KernelError> {
+        let s = ops.s;
+        let spec = &vit.arch.spec;
+        let (d, pre, np, mlp) = vit_dims(vit);
+        let views = ws.views;
+        let n = np + pre;
+        let rows = views * n;
+        let size = spec.img_size;
+        let patch = spec.patch_size;
+        let cpp = 3 * patch * patch;
+        let hd = d / spec.num_heads;
+        let dp =
+            flash_padded_dim(hd).ok_or(KernelError::Invalid { op: "embed graph", what: format!("head dim {hd}") })?;
+        for v in 0..views {
+            ops.im2col(vb.pix.at(v * 3 * size * size), ws.cols.at(v * np * cpp), 3, size, size, patch)?;
+        }
+        // Patch embedding (GEMM + bias) for all views at once; then prefix + pos_embed assembly.
+        gemm(ws.cols.p, &vit.patch_w, Some(&vit.patch_b), vb.patches.p, views * np)?;
+        let prefix = match &vit.prefix {
+            Some(t) => ptr(t, s)?,
+            None => 0,
+        };
+        ops.vit_assemble(vb.patches.p, ptr(&vit.pos, s)?, prefix, vb.x.p, views, pre, np, d)?;
+        let Some(first) = vit.blocks.first() else { return Ok(()) };
+        ops.layernorm(vb.x.p, ptr(&first.norm1.w, s)?, ptr(&first.norm1.b, s)?, ws.h.p, rows, d, first.norm1.eps)?;
+        let opt = |t: &Option<Tensor>| -> Result<u64, KernelError> {
+            match t {
+                Some(t) => ptr(t, s),
+                None => Ok(0),
+            }
+        };
+        for (i, b) in vit.blocks.iter().enumerate() {
+            gemm(ws.h.p, &b.qkv.w, b.qkv.b.as_ref(), ws.qkv.p, rows)?;
+            ops.qkv_split_rope(
+                ws.qkv.p,
+                0,
+                0,
+                ws.q.p,
+                ws.k.p,
+                ws.v.p,
+                rows,
+                (spec.num_heads, spec.num_heads, hd),
+                (0, 0, 0),
+            )?;
+            // Both views in one launch (grid z), each attending within its own n tokens.
+            let fr = FlashRaw {
+                nq: n,
+                nf: n,
+                nb: 0,
+                nb_total: 0,
+                heads: spec.num_heads,
+                kv_heads: spec.num_heads,
+                d: hd,
+                dp,
+                causal: false,
+                qp: ws.q.p,
+                qpos: ws.positions.p,
+                kp: ws.k.p,
+                vp: ws.v.p,
+                kvp: ws.positions.p,
+                bk: 0,
+                bv: 0,
+                brows: 0,
+                bpos: 0,
+                batch: views,
+                zstride: n * d,
+            };
+            launch_flash_raw(ops.k, s, &fr, ws.att.p, 0, 0)?;
+            gemm(ws.att.p, &b.proj.w, b.proj.b.as_ref(), ws.tmp.p, rows)?;
+            let (w2, b2) = (ptr(&b.norm2.w, s)?, ptr(&b.norm2.b, s)?);
+            ops.residual_layernorm(vb.x.p, ws.tmp.p, opt(&b.ls1)?, w2, b2, ws.h.p, rows, d, b.norm2.eps)?;
+            gemm(ws.h.p, &b.fc1.w, b.fc1.b.as_ref(), ws.m.p, rows)?;
+            ops.gelu(ws.m.p, rows * mlp)?;
+            gemm(ws.m.p, &b.fc2.w, b.fc2.b.as_ref(), ws.tmp.p, rows)?;
+            match vit.blocks.get(i + 1) {
+                Some(nb) => {
+                    let (w1, b1) = (ptr(&nb.norm1.w, s)?, ptr(&nb.norm1.b, s)?);
+                    ops.residual_layernorm(vb.x.p, ws.tmp.p, opt(&b.ls2)?, w1, b1, ws.h.p, rows, d, nb.norm1.eps)?
+                }
+                None => ops.residual_layernorm(vb.x.p, ws.tmp.p, opt(&b.ls2)?, 0, 0, 0, rows, d, 0.0)?,
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,121 @@
+//! The graph-captured CUDA forward (bf16) against the op-by-op CUDA forward (the tensor API, itself checked
+//! against the CPU reference by tests/parity.rs) on `synthetic:oft-tiny`: embeddings, and the decoder for
+//! dense (with gate signals and the K/V collection), reuse with a spliced base, and delete from layers 0
+//! and 2 with self-harvested signals. Runs with `CLEANGATE_CUDA_TESTS=1` only (there is no graph on the CPU).
+
+mod policy_common;
+use policy_common as common;
+
+use cleangate_service::model::kv_base::KvBase;
+use cleangate_service::model::policy::Embeddings;
+use cleangate_service::model::{LlmOutput, OftPolicy, PolicyInput, ViewRef};
+use cleangate_service::skip::plan::{dense_plan, signal_spec, span_for, sparse_plan};
+use cleangate_service::skip::signals::SignalLayers;
+use cleangate_service::skip::{kept_count, Mechanism, SkipViews};
+
+/// bf16 rounding differs between the two paths only through GEMM algorithm choice and the attention's
+/// summation order: relative L2 well under the 3e-2 the CPU parity allows.
+const TOL: f64 = 1e-2;
+
+fn rel_l2(a: &[f32], b: &[f32]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let num: f64 = a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum();
+    let den: f64 = b.iter().map(|y| (*y as f64).powi(2)).sum();
+    (num / den.max(1e-30)).sqrt()
+}
+
+fn input_embed(p: &OftPolicy, t: u64, eager: bool) -> Embeddings {
+    let (views, proprio) = common::frame(2, t);
+    let refs: Vec<ViewRef<'_>> =
+        views.iter().map(|(h, w, d)| ViewRef { height: *h as usize, width: *w as usize, data: d }).collect();
+    let input = PolicyInput { views: &refs, proprio: &proprio, instruction: common::INSTRUCTION };
+    if eager {
+        p.embed_eager(&input).unwrap()
+    } else {
+        p.embed(&input).unwrap()
+    }
+}
+
+fn cuda() -> Option<common::TestPolicy> {
+    common::policies().into_iter().find(|t| t.cuda)
+}
+
+fn compare(what: &str, g: &LlmOutput, e: &LlmOutput) {
+    assert_eq!(g.positions, e.positions, "{what}: positions");
+    let d = rel_l2(&g.hidden.to_vec_f32().unwrap(), &e.hidden.to_vec_f32().unwrap());
+    assert!(d < TOL, "{what}: hidden differs by {d:e}");
+    match (&g.signals, &e.signals) {
+        (Some(a), Some(b)) => {
+            for (name, x, y) in [
+                ("action", &a.action_attn, &b.action_attn),
+                ("text", &a.text_attn, &b.text_attn),
+                ("prefill", &a.prefill, &b.prefill),
+            ] {
+                let d = rel_l2(x, y);
+                assert!(d < TOL, "{what}: {name} signal differs by {d:e}");
+                // Exact zeros (deleted patches) must stay exact.
+                for (i, (u, v)) in x.iter().zip(y).enumerate() {
+                    assert_eq!(*u == 0.0, *v == 0.0, "{what}: {name}[{i}] zero in one path only ({u} vs {v})");
+                }
+            }
+        }
+        (None, None) => {}
+        _ => panic!("{what}: signals in one path only"),
+    }
+    assert_eq!(g.kv.len(), e.kv.len(), "{what}: K/V layers");
+    for (a, b) in g.kv.iter().zip(&e.kv) {
+        assert_eq!(a.s_idx.to_vec_f32().unwrap(), b.s_idx.to_vec_f32().unwrap(), "{what}: K/V rows");
+        let d = rel_l2(&a.k.to_vec_f32().unwrap(), &b.k.to_vec_f32().unwrap());
+        assert!(d < TOL, "{what}: layer {} K differs by {d:e}", a.layer);
+        let d = rel_l2(&a.v.to_vec_f32().unwrap(), &b.v.to_vec_f32().unwrap());
+        assert!(d < TOL, "{what}: layer {} V differs by {d:e}", a.layer);
+    }
+}
+
+#[test]
+fn embedding_graph_matches_the_op_by_op_embedding() {
+    let Some(tp) = cuda() else { return };
+    let p = &*tp.p;
+    let (g, e) = (input_embed(p, 1, false), input_embed(p, 1, true));
+    for (what, a, b) in [
+        ("E", &g.e, &e.e),
+        ("projector", &g.projector_out, &e.projector_out),
+        ("proprio", &g.proprio_token, &e.proprio_token),
+        ("dino view 1", &g.dino_features[1], &e.dino_features[1]),
+        ("siglip view 0", &g.siglip_features[0], &e.siglip_features[0]),
+        ("pixels", &g.views[1].pixels_siglip, &e.views[1].pixels_siglip),
+    ] {
+        assert_eq!(a.dims(), b.dims(), "{what}: shape");
+        let d = rel_l2(&a.to_vec_f32().unwrap(), &b.to_vec_f32().unwrap());
+        assert!(d < TOL, "{what} differs by {d:e}");
+    }
+    assert!(p.graph_captures() > 0);
+}
+
+#[test]
+fn decoder_graphs_match_the_op_by_op_decoder() {
+    let Some(tp) = cuda() else { return };
+    let p = &*tp.p;
+    let emb = input_embed(p, 3, false);
+    let layers = p.info().layers;
+    let span = span_for(&emb.layout, SkipViews::Primary);
+    let spec = signal_spec(&emb.layout, span, SignalLayers::defaults_for(layers));
+    let dense = dense_plan(&emb.layout, Some(spec.clone()), Some(span));
+    let g = p.llm(&emb, &dense, None).unwrap();
+    let e = p.llm_eager(&emb, &dense, None).unwrap();
+    compare("dense + signals + K/V", &g, &e);
+    let mut g = g;
+    let base = KvBase::from_rows(span, std::mem::take(&mut g.kv), layers, 0).expect("dense covers S");
+    let kept: Vec<usize> = (0..span.len).filter(|i| i % 9 == 0).take(kept_count(0.9, span.len)).collect();
+    for (m, from) in [(Mechanism::Reuse, 0), (Mechanism::Reuse, 2), (Mechanism::Delete, 0), (Mechanism::Delete, 2)] {
+        let plan = sparse_plan(&emb.layout, span, &kept, m, from, Some(spec.clone()), Some(span));
+        let g = p.llm(&emb, &plan, Some(&base)).unwrap();
+        let e = p.llm_eager(&emb, &plan, Some(&base)).unwrap();
+        compare(&format!("{m:?} from {from}"), &g, &e);
+    }
+    // Both views' span (512 patches): a larger workspace, rebuilt on the fly.
+    let all = span_for(&emb.layout, SkipViews::All);
+    let spec = signal_spec(&emb.layout, all, SignalLayers::defaults_for(layers));
+    let plan = dense_plan(&emb.layout, Some(spec), Some(all));
+    compare("dense, both views", &p.llm(&emb, &plan, None).unwrap(), &p.llm_eager(&emb, &plan, None).unwrap());
+}
