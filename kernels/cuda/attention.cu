@@ -149,22 +149,30 @@ ATTN(bf16, bf16)
 extern "C" __global__ void attn_probe_maps(const int* query_rows, int n_pr, int nq, int* row_of, const int* key_pos,
                                            int n_pc, const int* kv_pos, int nf, const int* b_pos, int nb,
                                            int* probe_cols) {
+    // One block (the launcher uses 1024 threads). Columns: warp-cooperative scan, 32 candidates per step, the
+    // first match wins (__ffs of the ballot). Rows: reset, then the last occurrence wins (atomicMax).
+    const int lane = threadIdx.x & 31, warp = threadIdx.x >> 5, nw = blockDim.x >> 5;
     for (int t = threadIdx.x; t < nq; t += blockDim.x) row_of[t] = -1;
-    for (int j = threadIdx.x; j < n_pc; j += blockDim.x) {
+    for (int j = warp; j < n_pc; j += nw) {
         const int p = key_pos[j];
         int col = -1;
-        for (int c = 0; c < nf && col < 0; ++c)
-            if (kv_pos[c] == p) col = c;
-        for (int c = 0; c < nb && col < 0; ++c)
-            if (b_pos[c] == p) col = nf + c;
-        probe_cols[j] = col;
+        for (int c0 = 0; c0 < nf && col < 0; c0 += 32) {
+            const int c = c0 + lane;
+            const unsigned hit = __ballot_sync(0xffffffffu, c < nf && kv_pos[c] == p);
+            if (hit != 0u) col = c0 + __ffs(hit) - 1;
+        }
+        for (int c0 = 0; c0 < nb && col < 0; c0 += 32) {
+            const int c = c0 + lane;
+            const unsigned hit = __ballot_sync(0xffffffffu, c < nb && b_pos[c] == p);
+            if (hit != 0u) col = nf + c0 + __ffs(hit) - 1;
+        }
+        if (lane == 0) probe_cols[j] = col;
     }
     __syncthreads();
-    if (threadIdx.x == 0)
-        for (int r = 0; r < n_pr; ++r) {
-            const int qi = query_rows[r];
-            if (qi >= 0 && qi < nq) row_of[qi] = r;
-        }
+    for (int r = threadIdx.x; r < n_pr; r += blockDim.x) {
+        const int qi = query_rows[r];
+        if (qi >= 0 && qi < nq) atomicMax(&row_of[qi], r);
+    }
 }
 
 // probe (n_pr, n_pc) = Σ_h scratch[row_of[query_rows[r]], h, j] / heads: a query row listed twice gets two

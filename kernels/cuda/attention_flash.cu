@@ -417,6 +417,8 @@ extern "C" __global__ void attn_flash_probe_bf16(const bf16* q, const int* q_pos
                                                  int causal, float scale_log2) {
     __shared__ float qs[FLP_ROWS][FLP_DMAX];
     __shared__ int qi_s[FLP_ROWS];
+    __shared__ float m_s[FLP_ROWS], l_s[FLP_ROWS];
+    __shared__ int qp_s[FLP_ROWS];
     const int h = blockIdx.y, rbase = blockIdx.x * FLP_ROWS;
     const int tid = threadIdx.x, lane = tid & 31, warp = tid >> 5, nw = blockDim.x >> 5;
     const int kh = h / (heads / kv_heads);
@@ -429,9 +431,14 @@ extern "C" __global__ void attn_flash_probe_bf16(const bf16* q, const int* q_pos
         qs[rr][e] = ok ? to_f32(q[(long long)qi * qc + (long long)h * d + e]) : 0.0f;
     }
     if (tid < FLP_ROWS) {
+        // The row's statistics and position, read once per block (not once per column).
         const int r = rbase + tid;
         const int qi = r < n_pr ? query_rows[r] : -1;
-        qi_s[tid] = (qi >= 0 && qi < nq) ? qi : -1;
+        const bool ok = qi >= 0 && qi < nq;
+        qi_s[tid] = ok ? qi : -1;
+        m_s[tid] = ok ? stat_m[(long long)qi * heads + h] : 0.0f;
+        l_s[tid] = ok ? stat_l[(long long)qi * heads + h] : -1.0f;
+        qp_s[tid] = ok ? q_pos[qi] : 0;
     }
     __syncthreads();
     const float nan = __uint_as_float(0x7fc00000u);
@@ -454,25 +461,28 @@ extern "C" __global__ void attn_flash_probe_bf16(const bf16* q, const int* q_pos
             const int idx = lane + 32 * e;
             kv[e] = (kr != nullptr && idx < d) ? to_f32(kr[idx]) : 0.0f;
         }
+        // Lane rr keeps row rr's dot product; the 8 rows' probabilities are then written by 8 lanes at once.
+        float mine = 0.0f;
+#pragma unroll
         for (int rr = 0; rr < FLP_ROWS; ++rr) {
-            const int r = rbase + rr;
-            if (r >= n_pr) break;  // uniform across the warp
             float dot = 0.0f;
 #pragma unroll
             for (int e = 0; e < FLP_DMAX / 32; ++e) dot += qs[rr][lane + 32 * e] * kv[e];
             dot = warp_sum(dot);
-            if (lane == 0) {
-                const int qi = qi_s[rr];
-                float p = 0.0f;
-                if (qi >= 0 && col >= 0) {
-                    const float m = stat_m[(long long)qi * heads + h], l = stat_l[(long long)qi * heads + h];
-                    if (l < 0.0f) p = 0.0f;  // nothing visible
-                    else if (l != l || m != m || m == inf || m == -inf) p = nan;  // the CPU's z is NaN
-                    else if (kr == nullptr || (causal && pos > q_pos[qi])) p = 0.0f;
-                    else p = fl_ex2(dot * scale_log2 - m) / l;
-                }
-                scratch[((long long)r * heads + h) * n_pc + j] = p;
+            if (lane == rr) mine = dot;
+        }
+        if (lane < FLP_ROWS && rbase + lane < n_pr) {
+            const int rr = lane, r = rbase + lane;
+            const int qi = qi_s[rr];
+            float p = 0.0f;
+            if (qi >= 0 && col >= 0) {
+                const float m = m_s[rr], l = l_s[rr];
+                if (l < 0.0f) p = 0.0f;  // nothing visible
+                else if (l != l || m != m || m == inf || m == -inf) p = nan;  // the CPU's z is NaN
+                else if (kr == nullptr || (causal && pos > qp_s[rr])) p = 0.0f;
+                else p = fl_ex2(mine * scale_log2 - m) / l;
             }
+            scratch[((long long)r * heads + h) * n_pc + j] = p;
         }
     }
 }

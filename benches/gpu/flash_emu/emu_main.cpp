@@ -39,7 +39,7 @@ static void launch(int gx, int gy, const std::function<void()>& body) {
 static float bfr(float x) { return to_f32(from_f32<bf16>(x)); }
 
 typedef void (*FlashFn)(const bf16*, const int*, const bf16*, const bf16*, const int*, const bf16*, const bf16*,
-                        const int*, const int*, bf16*, float*, float*, int, int, int, int, int, int, int, int, float);
+                        const int*, const int*, bf16*, float*, float*, int, int, int, int, int, int, int, int, float, long long);
 
 int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal, int nbt, int nb, int npr, int npc,
         unsigned seed, bool special = false) {
@@ -67,7 +67,7 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
     float sc2 = 1.4426950408889634f / sqrtf((float)d);
     launch((nq + 63) / 64, heads, [&] {
         fn(q.data(), qpos.data(), k.data(), v.data(), kvp.data(), bk.data(), bv.data(), brows.data(), bpos.data(),
-           out.data(), sm.data(), sl.data(), nq, nf, nb, nbt, heads, kvh, d, causal, sc2);
+           out.data(), sm.data(), sl.data(), nq, nf, nb, nbt, heads, kvh, d, causal, sc2, 0LL);
     });
     // reference (double)
     std::vector<double> ref(nq * qc, 0.0), P((size_t)nq * heads * ncols, 0.0);

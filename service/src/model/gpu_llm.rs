@@ -364,31 +364,43 @@ impl LlmGraphs {
         }
         let mut kv = Vec::new();
         if let Some(span) = &plan.collect_kv {
+            // Per layer, the span rows this forward computed: all of S (a dense pass: the layer's collection
+            // buffer is copied out whole) or the kept ones (a sparse serve under `--kv accumulated`: gathered).
             let r = span.positions();
-            for l in 0..a.layers {
-                let rows = if l < inp.key.from { &inp.pos0 } else { &inp.pos1 };
-                let s_idx: Vec<i32> =
-                    rows.iter().filter(|&&p| r.contains(&(p as usize))).map(|&p| p - span.first as i32).collect();
+            let per_layer: Vec<Vec<i32>> = (0..a.layers)
+                .map(|l| {
+                    let rows = if l < inp.key.from { &inp.pos0 } else { &inp.pos1 };
+                    rows.iter().filter(|&&p| r.contains(&(p as usize))).map(|&p| p - span.first as i32).collect()
+                })
+                .collect();
+            let full =
+                |s_idx: &[i32]| s_idx.len() == span.len && s_idx.iter().enumerate().all(|(i, &v)| v as usize == i);
+            // One index buffer for every gathered layer (no allocation or synchronisation per layer).
+            let gathered: Vec<i32> = per_layer.iter().filter(|v| !full(v)).flatten().copied().collect();
+            let idx = Buf::new(&dev, role, DType::I32, gathered.len())?;
+            idx.write_i32(&s, &gathered)?;
+            let kernels = self.backend.kernels()?;
+            let ops = RawOps::new(&kernels, &s, DType::Bf16)?;
+            let mut off = 0;
+            for (l, s_idx) in per_layer.into_iter().enumerate() {
                 let at = l * ws.cap.span * kd;
-                let full = s_idx.len() == span.len && s_idx.iter().enumerate().all(|(i, &v)| v as usize == i);
-                let (k, v) = if full {
+                let (k, v) = if full(&s_idx) {
                     (
                         tensor_from(&dev, role, DType::Bf16, ws.kv_k.at(at), span.len, kd)?,
                         tensor_from(&dev, role, DType::Bf16, ws.kv_v.at(at), span.len, kd)?,
                     )
                 } else {
-                    let k = Tensor::zeros_on(&[s_idx.len(), kd], DType::Bf16, &dev, role)?;
-                    let v = Tensor::zeros_on(&[s_idx.len(), kd], DType::Bf16, &dev, role)?;
-                    let idx = Buf::new(&dev, role, DType::I32, s_idx.len())?;
-                    idx.write_i32(&s, &s_idx)?;
-                    let kernels = self.backend.kernels()?;
-                    let ops = RawOps::new(&kernels, &s, DType::Bf16)?;
-                    // SAFETY: kv_k/kv_v layer l hold |S| rows of kd; s_idx < |S|; k, v hold s_idx.len() rows.
+                    let m = s_idx.len();
+                    let k = Tensor::zeros_on(&[m, kd], DType::Bf16, &dev, role)?;
+                    let v = Tensor::zeros_on(&[m, kd], DType::Bf16, &dev, role)?;
+                    // SAFETY: kv_k/kv_v layer l hold |S| rows of kd; the m indices at `off` are < |S|; k, v hold
+                    // m rows. The index buffer lives until the stream passes these kernels (it is dropped at
+                    // the end of this function: its free is ordered on the same stream).
                     unsafe {
-                        ops.gather_rows(ws.kv_k.at(at), idx.p, ptr(&k, &s)?, s_idx.len(), span.len, kd)?;
-                        ops.gather_rows(ws.kv_v.at(at), idx.p, ptr(&v, &s)?, s_idx.len(), span.len, kd)?;
+                        ops.gather_rows(ws.kv_k.at(at), idx.at(off), ptr(&k, &s)?, m, span.len, kd)?;
+                        ops.gather_rows(ws.kv_v.at(at), idx.at(off), ptr(&v, &s)?, m, span.len, kd)?;
                     }
-                    s.synchronize().map_err(|e| KernelError::Cuda { during: "synchronize", message: e.to_string() })?;
+                    off += m;
                     (k, v)
                 };
                 // s_idx stays on the host: KvBase::from_rows reads it there, `apply` uploads it.
