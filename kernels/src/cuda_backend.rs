@@ -47,7 +47,8 @@ pub struct CudaBackend {
 
 /// Keeps freed memory in the device's default pool instead of returning it to the driver at every
 /// synchronisation (the default release threshold is 0), so the tensor API's stream-ordered allocations
-/// (`cuMemAllocAsync`) are pool hits after the first request.
+/// (`cuMemAllocAsync`) are pool hits after the first request; and keeps the serve stream's allocations from
+/// waiting on the refresh stream (no internal reuse dependencies).
 fn keep_pool_memory(ctx: &CudaContext) -> std::result::Result<(), cudarc::driver::DriverError> {
     use cudarc::driver::sys;
     let mut pool: sys::CUmemoryPool = std::ptr::null_mut();
@@ -60,7 +61,18 @@ fn keep_pool_memory(ctx: &CudaContext) -> std::result::Result<(), cudarc::driver
             sys::CUmemPool_attribute::CU_MEMPOOL_ATTR_RELEASE_THRESHOLD,
             &mut threshold as *mut u64 as *mut std::ffi::c_void,
         )
-        .result()
+        .result()?;
+        // Never let an allocation on the serve stream reuse a block the refresh stream freed by making the
+        // serve stream wait for the refresh stream's pending work (the pool's default); already-completed frees
+        // are still reused (opportunistic reuse stays on). Not yet measured: see benches/RESULTS.md.
+        // Best effort: a driver that refuses it only loses the optimisation.
+        let mut no: i32 = 0;
+        let _ = sys::cuMemPoolSetAttribute(
+            pool,
+            sys::CUmemPool_attribute::CU_MEMPOOL_ATTR_REUSE_ALLOW_INTERNAL_DEPENDENCIES,
+            &mut no as *mut i32 as *mut std::ffi::c_void,
+        );
+        Ok(())
     }
 }
 

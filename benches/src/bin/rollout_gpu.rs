@@ -138,6 +138,7 @@ fn main() -> anyhow::Result<()> {
         let cfg = EngineConfig { skip, late, ..EngineConfig::default() };
         let mut engine = Engine::with_config(ModelSlot::ready(policy.clone()), cfg);
         let (mut all, mut b_only) = (Vec::new(), Vec::new());
+        let mut stages: [Vec<Duration>; 3] = [Vec::new(), Vec::new(), Vec::new()];
         let mut kept = 0;
         let mut misses = 0u64;
         let per_session = a.chunks.div_ceil(2) as u64;
@@ -170,6 +171,9 @@ fn main() -> anyhow::Result<()> {
                 }
                 if t >= a.discard {
                     all.push(took);
+                    for (v, us) in stages.iter_mut().zip([served.vision_us, served.llm_us, served.head_us]) {
+                        v.push(Duration::from_micros(us as u64));
+                    }
                     if client == 1 {
                         b_only.push(took);
                     }
@@ -206,6 +210,14 @@ fn main() -> anyhow::Result<()> {
             st.overruns,
             misses + st.overruns,
             policy.graph_captures() - captures_before,
+        );
+        let [sv, sl, sh] = stages.map(Stats);
+        println!(
+            "  {:<11} serve stages p50: vision {:.2}, llm {:.2}, head {:.2} (engine clocks)",
+            "",
+            sv.pct(0.5),
+            sl.pct(0.5),
+            sh.pct(0.5)
         );
     }
     println!(
