@@ -18,8 +18,9 @@ pub enum WeightRef<'a> {
     Bf16(&'a [bf16]),
 }
 
+/// f32 dot product with 8 independent partial sums (vectorises; a different order from a naive loop).
 #[inline]
-pub(crate) fn dot_f32(a: &[f32], b: &[f32]) -> f32 {
+pub fn dot_f32(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; 8];
     let (ac, ar) = a.split_at(a.len() / 8 * 8);
     let (bc, br) = b.split_at(ac.len());

@@ -103,6 +103,9 @@ impl Tensor {
 
     /// A zero-filled tensor on `device`.
     pub fn zeros(dims: &[usize], dtype: DType, device: &Device) -> Result<Tensor> {
+        if device.is_cuda() {
+            return Tensor::zeros_on(dims, dtype, device, crate::StreamRole::Serve);
+        }
         let n = numel(dims);
         let host = match dtype {
             DType::F32 => HostStorage::F32(vec![0.0; n]),
@@ -110,23 +113,7 @@ impl Tensor {
             DType::I32 => HostStorage::I32(vec![0; n]),
             DType::U8 => HostStorage::U8(vec![0; n]),
         };
-        match device {
-            Device::Cpu => Tensor::from_host(dims, host),
-            Device::Cuda(b) => {
-                let s = &b.stream;
-                let e = cuda_err("alloc_zeros");
-                // The driver refuses 0-byte allocations: an empty tensor holds one unused element (every
-                // launcher returns before touching an empty tensor; `to_host_storage` never reads it).
-                let n = n.max(1);
-                let storage = match dtype {
-                    DType::F32 => CudaStorage::F32(s.alloc_zeros::<f32>(n).map_err(e)?),
-                    DType::Bf16 => CudaStorage::Bf16(s.alloc_zeros::<bf16>(n).map_err(e)?),
-                    DType::I32 => CudaStorage::I32(s.alloc_zeros::<i32>(n).map_err(e)?),
-                    DType::U8 => CudaStorage::U8(s.alloc_zeros::<u8>(n).map_err(e)?),
-                };
-                Ok(Tensor { dims: dims.to_vec(), storage: Storage::Cuda(storage), device: device.clone() })
-            }
-        }
+        Tensor::from_host(dims, host)
     }
 
     /// A zero-filled tensor on `device` allocated on the stream of `role` (stream-ordered: usable at once by
@@ -138,6 +125,8 @@ impl Tensor {
         };
         let s = b.stream_of(role);
         let e = cuda_err("alloc_zeros");
+        // The driver refuses 0-byte allocations: an empty tensor holds one unused element (every launcher
+        // returns before touching an empty tensor; `to_host_storage` never reads it).
         let n = numel(dims).max(1);
         let storage = match dtype {
             DType::F32 => CudaStorage::F32(s.alloc_zeros::<f32>(n).map_err(e)?),

@@ -333,6 +333,39 @@ impl Blas {
         self.inner.lock().plans.len()
     }
 
+    /// One `cublasLtMatmul` of `plan` with `algo` on `stream`: D = y = x·Wᵀ (C = D, β = 0).
+    ///
+    /// # Safety
+    /// As `linear_raw` for x, w, y; ws is this handle's workspace.
+    unsafe fn enqueue(
+        &self,
+        handle: sys::cublasLtHandle_t,
+        plan: &Plan,
+        algo: &sys::cublasLtMatmulAlgo_t,
+        (x, w, y, ws): (u64, u64, u64, u64),
+        stream: &CudaStream,
+    ) -> std::result::Result<(), lt::CublasError> {
+        let (alpha, beta) = (1.0f32, 0.0f32);
+        lt::matmul(
+            handle,
+            plan.desc,
+            &alpha as *const f32 as *const c_void,
+            &beta as *const f32 as *const c_void,
+            w as *const c_void,
+            plan.a,
+            x as *const c_void,
+            plan.b,
+            y as *const c_void,
+            plan.d,
+            y as *mut c_void,
+            plan.d,
+            algo,
+            ws as *mut c_void,
+            self.workspace.len(),
+            stream.cu_stream() as *mut _,
+        )
+    }
+
     fn capturing(&self) -> bool {
         !matches!(
             self.stream.capture_status(),
@@ -363,27 +396,7 @@ impl Blas {
         let ctx = self.stream.context();
         let start = ctx.new_event(Some(CUevent_flags::CU_EVENT_DEFAULT)).map_err(drv("cuEventCreate"))?;
         let stop = ctx.new_event(Some(CUevent_flags::CU_EVENT_DEFAULT)).map_err(drv("cuEventCreate"))?;
-        let (alpha, beta) = (1.0f32, 0.0f32);
-        let run = |algo: &sys::cublasLtMatmulAlgo_t| {
-            lt::matmul(
-                handle,
-                plan.desc,
-                &alpha as *const f32 as *const c_void,
-                &beta as *const f32 as *const c_void,
-                w as *const c_void,
-                plan.a,
-                x as *const c_void,
-                plan.b,
-                y as *const c_void,
-                plan.d,
-                y as *mut c_void,
-                plan.d,
-                algo,
-                ws as *mut c_void,
-                self.workspace.len(),
-                self.tune_stream.cu_stream() as *mut _,
-            )
-        };
+        let run = |algo: &sys::cublasLtMatmulAlgo_t| self.enqueue(handle, plan, algo, (x, w, y, ws), &self.tune_stream);
         let mut best = (f32::INFINITY, plan.candidates[0]);
         for algo in &plan.candidates {
             if run(algo).is_err() {
@@ -449,7 +462,6 @@ impl Blas {
             )
             .map_err(blas_err("cublasLtMatmulDescSetAttribute(bias)"))?;
         }
-        let (alpha, beta) = (1.0f32, 0.0f32);
         let (ws, _ws_guard) = self.workspace.device_ptr(&self.stream);
         if !plan.tuned && tuning_enabled() && !self.capturing() {
             let best = self.tune(handle, plan, x, w, y, ws as u64)?;
@@ -461,24 +473,6 @@ impl Blas {
         let Some(plan) = inner.plans.get(&key) else {
             return Err(KernelError::Cuda { during: "cuBLASLt plan cache", message: "plan vanished".into() });
         };
-        lt::matmul(
-            handle,
-            plan.desc,
-            &alpha as *const f32 as *const c_void,
-            &beta as *const f32 as *const c_void,
-            w as *const c_void,
-            plan.a,
-            x as *const c_void,
-            plan.b,
-            y as *const c_void,
-            plan.d,
-            y as *mut c_void,
-            plan.d,
-            &plan.algo,
-            ws as *mut c_void,
-            self.workspace.len(),
-            self.stream.cu_stream() as *mut _,
-        )
-        .map_err(blas_err("cublasLtMatmul"))
+        self.enqueue(handle, plan, &plan.algo, (x, w, y, ws as u64), &self.stream).map_err(blas_err("cublasLtMatmul"))
     }
 }

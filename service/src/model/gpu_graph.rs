@@ -141,6 +141,17 @@ impl Graph {
         }
     }
 
+    /// `record` once eagerly (it creates the GEMM plans of the shape outside any capture, and leaves the
+    /// workspace as a replay would), a synchronisation, then `capture` of a second call.
+    pub fn capture_after_eager_pass(
+        s: &Arc<CudaStream>,
+        record: impl Fn() -> Result<(), KernelError>,
+    ) -> Result<Graph, KernelError> {
+        record()?;
+        s.synchronize().map_err(drv("stream synchronize"))?;
+        Graph::capture(s, record)
+    }
+
     /// Replays the graph on its capturing stream.
     pub fn launch(&self) -> Result<(), KernelError> {
         self.0.launch().map_err(drv("cuGraphLaunch"))

@@ -337,10 +337,8 @@ impl LlmGraphs {
             }
         }
         if !runner.graphs.contains_key(&inp.key) {
-            // One eager pass first: it creates and times the GEMM plans of this shape outside the capture.
-            self.record(layers, final_norm, &runner.ws, &inp.key, role)?;
-            s.synchronize().map_err(|e| KernelError::Cuda { during: "synchronize", message: e.to_string() })?;
-            let g = Graph::capture(&s, || self.record(layers, final_norm, &runner.ws, &inp.key, role))?;
+            let g =
+                Graph::capture_after_eager_pass(&s, || self.record(layers, final_norm, &runner.ws, &inp.key, role))?;
             self.captures.fetch_add(1, Ordering::Relaxed);
             runner.graphs.insert(inp.key.clone(), g);
         }

@@ -231,10 +231,7 @@ impl EmbedGraphs {
         runner.ws.stop.write_i32(&s, &[stop])?;
         let key = Key { len: layout.len, text: ids.len() };
         if !runner.graphs.contains_key(&key) {
-            // One eager pass first: it creates and times the GEMM plans of this shape outside the capture.
-            self.record(p, &runner.ws, layout, ids.len())?;
-            s.synchronize().map_err(|e| KernelError::Cuda { during: "synchronize", message: e.to_string() })?;
-            let g = Graph::capture(&s, || self.record(p, &runner.ws, layout, ids.len()))?;
+            let g = Graph::capture_after_eager_pass(&s, || self.record(p, &runner.ws, layout, ids.len()))?;
             self.captures.fetch_add(1, Ordering::Relaxed);
             runner.graphs.insert(key, g);
         }

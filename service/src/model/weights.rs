@@ -122,6 +122,12 @@ impl<'a> Loader<'a> {
         let (v, shape) = self.raw(name)?;
         let rows = shape.first().copied().unwrap_or(1);
         let cols = v.len().checked_div(rows).unwrap_or(0);
+        self.place_matrix(rows, cols, v)
+    }
+
+    /// A (rows, cols) matrix of bf16 values where matrices live: the activation dtype on CUDA, `WeightDType`
+    /// on the CPU.
+    fn place_matrix(&self, rows: usize, cols: usize, v: Vec<bf16>) -> Result<Tensor, LoadError> {
         if self.device.is_cuda() {
             let t = Tensor::from_bf16(&[rows, cols], v)?;
             return self.place(t, self.act);
@@ -176,15 +182,7 @@ impl<'a> Loader<'a> {
             rows += r;
             all.extend(v);
         }
-        let cols = cols.unwrap_or(0);
-        if self.device.is_cuda() {
-            let t = Tensor::from_bf16(&[rows, cols], all)?;
-            return self.place(t, self.act);
-        }
-        Ok(match self.dtype {
-            WeightDType::Bf16 => Tensor::from_bf16(&[rows, cols], all)?,
-            WeightDType::F32 => Tensor::from_f32(&[rows, cols], all.iter().map(|x| x.to_f32()).collect())?,
-        })
+        self.place_matrix(rows, cols.unwrap_or(0), all)
     }
 
     pub fn linear(&mut self, name: &str, bias: bool) -> Result<Linear, LoadError> {

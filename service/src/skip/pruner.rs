@@ -86,26 +86,13 @@ fn cos_distances(emb: &[f32], dim: usize, rows: &[usize]) -> Vec<Vec<f32>> {
     let mut d = vec![vec![0.0f32; n]; n];
     for a in 0..n {
         for b in a + 1..n {
-            let ab = dot8(row(rows[a]), row(rows[b])) as f64;
+            let ab = cleangate_kernels::matmul::dot_f32(row(rows[a]), row(rows[b])) as f64;
             let v = (1.0 - ab / (norms[a] * norms[b] + 1e-12)) as f32;
             d[a][b] = v;
             d[b][a] = v;
         }
     }
     d
-}
-
-/// f32 dot product with 8 independent accumulators (the compiler vectorises it).
-fn dot8(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let (ac, ar) = a.split_at(a.len() / 8 * 8);
-    let (bc, br) = b.split_at(ac.len());
-    for (x, y) in ac.chunks_exact(8).zip(bc.chunks_exact(8)) {
-        for l in 0..8 {
-            acc[l] += x[l] * y[l];
-        }
-    }
-    acc.iter().sum::<f32>() + ar.iter().zip(br).map(|(x, y)| x * y).sum::<f32>()
 }
 
 /// Greedy max–min diversity: from `candidates` (indices into `emb` rows), pick `k`.
