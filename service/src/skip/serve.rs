@@ -146,7 +146,13 @@ pub fn serve_chunk(
     };
     let layers = info.layers;
     let patch = (info.image_size as f64 / (info.patches_per_view as f64).sqrt()).round() as usize;
-    let pixel = pixel_signal(&emb, state.prev_views.as_ref(), span, info.patches_per_view, info.image_size, patch);
+    // The pixel term feeds only the VLA-Cache gate of a sparse serve (2 views × 256 patch cosines on the host).
+    let pixel = match (kind, &cfg.gate) {
+        (ServeKind::Sparse, GateFamily::VlaCache(_)) => {
+            pixel_signal(&emb, state.prev_views.as_ref(), span, info.patches_per_view, info.image_size, patch)
+        }
+        _ => None,
+    };
     let mut kv_version = None;
     let (out, kept_tokens, version, consistency_score) = match kind {
         ServeKind::Dense if cfg.mechanism == Mechanism::Dense => {
