@@ -18,6 +18,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use clap::Parser;
+use cleangate_benches::{pct_ms, report, view};
 use cleangate_kernels::{DType, Device, DeviceRequest};
 use cleangate_service::model::{LlmPlan, LoadOptions, LoadPhase, ModelSource, OftPolicy, PolicyInput, ViewRef};
 
@@ -48,38 +49,6 @@ struct Args {
     /// Also time sparse serves (reuse/delete × r × views) against dense in the same run.
     #[arg(long)]
     sweep: bool,
-}
-
-fn pct(sorted: &[Duration], p: f64) -> f64 {
-    let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
-    sorted[i.min(sorted.len() - 1)].as_secs_f64() * 1e3
-}
-
-fn report(name: &str, mut v: Vec<Duration>) -> f64 {
-    v.sort();
-    let p50 = pct(&v, 0.5);
-    println!(
-        "  {name:<11} p50 {:>9.3} ms  p95 {:>9.3} ms  p99 {:>9.3} ms  max {:>9.3} ms",
-        p50,
-        pct(&v, 0.95),
-        pct(&v, 0.99),
-        pct(&v, 1.0)
-    );
-    p50
-}
-
-/// A deterministic textured view (gradient + checker) of h × w.
-fn view(h: usize, w: usize, seed: u8) -> Vec<u8> {
-    let mut d = Vec::with_capacity(h * w * 3);
-    for y in 0..h {
-        for x in 0..w {
-            let c = if (x / 7 + y / 7) % 2 == 0 { 40 } else { 0 };
-            d.push((x * 255 / w) as u8 ^ seed);
-            d.push((y * 255 / h) as u8 + c);
-            d.push(((x + y) % 256) as u8);
-        }
-    }
-    d
 }
 
 /// An instruction of exactly `n` prompt tokens (after BOS) for this policy's tokenizer, if one is found.
@@ -218,12 +187,12 @@ fn main() -> anyhow::Result<()> {
         warm.as_secs_f64(),
         a.runs.max(1)
     );
-    report("vision", vis);
-    report("(host prep)", prep);
-    report("llm", llm);
-    report("head", head);
-    report("total", total);
-    let p50 = report("serve", serve);
+    report("vision", &vis);
+    report("(host prep)", &prep);
+    report("llm", &llm);
+    report("head", &head);
+    report("total", &total);
+    let p50 = report("serve", &serve);
     println!("  CUDA graphs captured: {}", policy.graph_captures());
     if a.sweep {
         sweep(&policy, &input, a.runs.max(1), a.warmup)?;
@@ -274,7 +243,7 @@ fn sweep(policy: &OftPolicy, input: &PolicyInput<'_>, runs: usize, warmup: usize
             kept = out.kept_tokens;
         }
         v.sort();
-        println!("  {name:<24} {kept:>6} {:>9.3} {:>9.3} {:>9.3}", pct(&v, 0.5), pct(&v, 0.95), pct(&v, 0.99));
+        println!("  {name:<24} {kept:>6} {:>9.3} {:>9.3} {:>9.3}", pct_ms(&v, 0.5), pct_ms(&v, 0.95), pct_ms(&v, 0.99));
     }
     println!("  CUDA graphs captured after the sweep: {}", policy.graph_captures());
     Ok(())

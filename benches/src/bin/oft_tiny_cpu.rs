@@ -4,10 +4,9 @@
 //!
 //!   cargo run --release -p cleangate-benches --bin oft_tiny_cpu -- [--runs 30] [--warmup 3] [--dtype bf16|f32]
 
-use std::time::Duration;
-
 use anyhow::Context;
 use clap::Parser;
+use cleangate_benches::{report, view};
 use cleangate_service::model::{LoadOptions, ModelSource, OftPolicy, PolicyInput, ViewRef, WeightDType};
 
 #[derive(Parser)]
@@ -34,36 +33,6 @@ fn cpu_name() -> String {
                 .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
         })
         .unwrap_or_else(|| "unknown CPU".into())
-}
-
-fn pct(sorted: &[Duration], p: f64) -> f64 {
-    let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
-    sorted[i.min(sorted.len() - 1)].as_secs_f64() * 1e3
-}
-
-fn report(name: &str, mut v: Vec<Duration>) {
-    v.sort();
-    println!(
-        "  {name:<7} p50 {:>9.3} ms  p95 {:>9.3} ms  p99 {:>9.3} ms  max {:>9.3} ms",
-        pct(&v, 0.5),
-        pct(&v, 0.95),
-        pct(&v, 0.99),
-        pct(&v, 1.0)
-    );
-}
-
-/// A deterministic textured view (gradient + checker) of h × w.
-fn view(h: usize, w: usize, seed: u8) -> Vec<u8> {
-    let mut d = Vec::with_capacity(h * w * 3);
-    for y in 0..h {
-        for x in 0..w {
-            let c = if (x / 7 + y / 7) % 2 == 0 { 40 } else { 0 };
-            d.push((x * 255 / w) as u8 ^ seed);
-            d.push((y * 255 / h) as u8 + c);
-            d.push(((x + y) % 256) as u8);
-        }
-    }
-    d
 }
 
 fn main() -> anyhow::Result<()> {
@@ -117,9 +86,9 @@ fn main() -> anyhow::Result<()> {
             a.warmup
         );
     }
-    report("vision", vis);
-    report("llm", llm);
-    report("head", head);
-    report("total", total);
+    report("vision", &vis);
+    report("llm", &llm);
+    report("head", &head);
+    report("total", &total);
     Ok(())
 }

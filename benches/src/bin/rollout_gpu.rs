@@ -18,6 +18,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use clap::Parser;
+use cleangate_benches::pct_ms;
 use cleangate_client::controller::FrameSource;
 use cleangate_kernels::{Device, DeviceRequest};
 use cleangate_schema::{validate, RequestHeader, RequestKind, ViewShape};
@@ -67,20 +68,6 @@ fn request(frames: &FrameSource, ep: u64, t: u64, window_us: u32) -> (RequestHea
 
 fn ms(us: u64) -> f64 {
     us as f64 / 1e3
-}
-
-struct Stats(Vec<Duration>);
-
-impl Stats {
-    fn pct(&self, p: f64) -> f64 {
-        let mut v = self.0.clone();
-        v.sort();
-        if v.is_empty() {
-            return f64::NAN;
-        }
-        let i = ((v.len() as f64 - 1.0) * p).round() as usize;
-        v[i.min(v.len() - 1)].as_secs_f64() * 1e3
-    }
 }
 
 fn main() -> anyhow::Result<()> {
@@ -191,17 +178,17 @@ fn main() -> anyhow::Result<()> {
         let st = st.lock().map_err(|_| anyhow::anyhow!("refresh stats poisoned"))?;
         let has_refresh = st.latency.len() > 0;
         let r = |q: f64| if has_refresh { ms(st.latency.value_at_quantile(q)) } else { f64::NAN };
-        let (s_all, s_b) = (Stats(all), Stats(b_only));
+        let (s_all, s_b) = (&all[..], &b_only[..]);
         println!(
             "  {:<11} {:>5} {:>8.2} {:>8.2} {:>8.2} {:>8.2} | {:>8.2} {:>8.2} | {:>8.2} {:>8.2} {:>8.2} {:>8.2} | {:>4} {:>4} {:>4} {:>5}",
             arm,
             kept,
-            s_all.pct(0.5),
-            s_all.pct(0.95),
-            s_all.pct(0.99),
-            s_all.pct(1.0),
-            s_b.pct(0.5),
-            s_b.pct(0.99),
+            pct_ms(s_all, 0.5),
+            pct_ms(s_all, 0.95),
+            pct_ms(s_all, 0.99),
+            pct_ms(s_all, 1.0),
+            pct_ms(s_b, 0.5),
+            pct_ms(s_b, 0.99),
             r(0.5),
             r(0.95),
             r(0.99),
@@ -211,13 +198,13 @@ fn main() -> anyhow::Result<()> {
             misses + st.overruns,
             policy.graph_captures() - captures_before,
         );
-        let [sv, sl, sh] = stages.map(Stats);
+        let [sv, sl, sh] = &stages;
         println!(
             "  {:<11} serve stages p50: vision {:.2}, llm {:.2}, head {:.2} (engine clocks)",
             "",
-            sv.pct(0.5),
-            sl.pct(0.5),
-            sh.pct(0.5)
+            pct_ms(sv, 0.5),
+            pct_ms(sl, 0.5),
+            pct_ms(sh, 0.5)
         );
     }
     println!(

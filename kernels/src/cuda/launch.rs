@@ -28,7 +28,8 @@ macro_rules! ensure {
 }
 pub(crate) use ensure;
 
-pub(crate) fn drv(during: &'static str) -> impl Fn(cudarc::driver::DriverError) -> KernelError {
+/// Maps a driver error to `KernelError::Cuda` naming what was being done.
+pub fn drv(during: &'static str) -> impl Fn(cudarc::driver::DriverError) -> KernelError {
     move |e| KernelError::Cuda { during, message: e.to_string() }
 }
 

@@ -9,14 +9,10 @@
 
 use std::sync::Arc;
 
-use cleangate_kernels::cuda::launch::ptr;
+use cleangate_kernels::cuda::launch::{drv, ptr};
 use cleangate_kernels::{DType, Device, KernelError, StreamRole, Tensor};
 use cudarc::driver::sys::{CUgraphInstantiate_flags, CUstreamCaptureMode};
 use cudarc::driver::{result, CudaGraph, CudaStream};
-
-fn drv(during: &'static str) -> impl Fn(cudarc::driver::DriverError) -> KernelError {
-    move |e| KernelError::Cuda { during, message: e.to_string() }
-}
 
 /// A device buffer owned by a forward's workspace, with its address cached (it never moves).
 pub struct Buf {

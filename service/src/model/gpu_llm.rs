@@ -23,7 +23,7 @@ use std::sync::Arc;
 use cleangate_kernels::cuda::attention_flash::{flash_padded_dim, launch_flash_probe_raw, launch_flash_raw};
 use cleangate_kernels::cuda::attention_flash::{FlashProbeRaw, FlashRaw};
 use cleangate_kernels::cuda::blas::{Epilogue, GemmShape, GemmTypes};
-use cleangate_kernels::cuda::launch::ptr;
+use cleangate_kernels::cuda::launch::{drv, ptr};
 use cleangate_kernels::cuda::raw::RawOps;
 use cleangate_kernels::cuda_backend::CudaBackend;
 use cleangate_kernels::{DType, Device, KernelError, StreamRole, Tensor};
@@ -33,7 +33,7 @@ use super::arch::LlmArch;
 use super::error::InferError;
 use super::gpu_graph::{copy_d2d, tensor_from, Buf, Graph};
 use super::kv_base::{KvBase, KvRows};
-use super::llama::{Layer, LlmOutput, LlmPlan};
+use super::llama::{indices_of, Layer, LlmOutput, LlmPlan};
 use crate::skip::signals::SignalAccumulator;
 use crate::skip::Mechanism;
 
@@ -182,15 +182,6 @@ pub struct LlmGraphs {
     captures: AtomicUsize,
 }
 
-fn kerr(e: KernelError) -> InferError {
-    InferError::Kernel(e)
-}
-
-/// Indices (into `rows`) of the positions in `want` that are in `rows`.
-fn indices_of(rows: &[i32], want: &[i32]) -> Vec<i32> {
-    want.iter().filter_map(|p| rows.binary_search(p).ok().map(|i| i as i32)).collect()
-}
-
 impl LlmGraphs {
     pub fn new(backend: Arc<CudaBackend>, arch: &LlmArch) -> LlmGraphs {
         LlmGraphs {
@@ -291,7 +282,7 @@ impl LlmGraphs {
             // (Re)build the workspace for the larger shape; graphs bake addresses, so they go with it.
             let old = slot.take().map(|r| r.ws.cap);
             let cap = Cap { rows: len.max(old.map_or(0, |c| c.rows)), span: span_need.max(old.map_or(0, |c| c.span)) };
-            *slot = Some(Runner { ws: Workspace::new(&dev, role, a, cap).map_err(kerr)?, graphs: HashMap::new() });
+            *slot = Some(Runner { ws: Workspace::new(&dev, role, a, cap)?, graphs: HashMap::new() });
         }
         let Some(runner) = slot.as_mut() else {
             return Err(InferError::Plan { message: "llm runner missing".into() });
@@ -313,8 +304,7 @@ impl LlmGraphs {
         if role == StreamRole::Refresh {
             // DESIGN §6 step 2: the refresh waits `served(t)`: everything queued on the serve stream so far (the
             // embeddings it reads included) happens before the refresh stream goes on.
-            s.join(&self.backend.stream)
-                .map_err(|e| KernelError::Cuda { during: "cuStreamWaitEvent", message: e.to_string() })?;
+            s.join(&self.backend.stream).map_err(drv("cuStreamWaitEvent"))?;
         }
         let eb = len * a.hidden * 2;
         // SAFETY: e holds len·H bf16 (checked by the caller's dims and the dtype test in Llama::forward); the
@@ -407,7 +397,7 @@ impl LlmGraphs {
         }
         if role == StreamRole::Refresh {
             // The refresh caller drops its inputs after this returns: finish on the refresh stream first.
-            s.synchronize().map_err(|e| KernelError::Cuda { during: "synchronize", message: e.to_string() })?;
+            s.synchronize().map_err(drv("synchronize"))?;
         }
         Ok(LlmOutput { positions: inp.pos1, hidden, signals: acc.map(|a| a.finish()), kv })
     }

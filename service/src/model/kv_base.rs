@@ -22,7 +22,7 @@ pub struct LayerKv {
 /// K/V rows a forward computed for some positions of S at one layer.
 pub struct KvRows {
     pub layer: usize,
-    pub s_idx: Tensor, // (m) i32: indices into S
+    pub s_idx: Tensor, // (m) i32 on the host: indices into S (built there; `apply` uploads them)
     pub k: Tensor,     // (m, Hkv·d)
     pub v: Tensor,     // (m, Hkv·d)
 }
@@ -63,16 +63,9 @@ impl KvBase {
                     what: format!("layer {} out of range", r.layer),
                 });
             };
-            // The graph-captured CUDA decoder leaves s_idx on the host.
-            let moved;
-            let idx = if r.s_idx.device() == l.k.device() {
-                &r.s_idx
-            } else {
-                moved = r.s_idx.to_device(l.k.device())?;
-                &moved
-            };
-            scatter_rows(&mut l.k, &r.k, idx)?;
-            scatter_rows(&mut l.v, &r.v, idx)?;
+            let idx = r.s_idx.to_device(l.k.device())?;
+            scatter_rows(&mut l.k, &r.k, &idx)?;
+            scatter_rows(&mut l.v, &r.v, &idx)?;
         }
         Ok(())
     }

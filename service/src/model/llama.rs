@@ -135,7 +135,7 @@ pub fn eager_forced() -> bool {
 }
 
 /// Indices (into `rows`) of the positions in `want`; positions not in `rows` are left out.
-fn indices_of(rows: &[i32], want: &[i32]) -> Vec<i32> {
+pub(super) fn indices_of(rows: &[i32], want: &[i32]) -> Vec<i32> {
     want.iter().filter_map(|p| rows.binary_search(p).ok().map(|i| i as i32)).collect()
 }
 
@@ -327,7 +327,7 @@ impl Llama {
                 let s_idx: Vec<i32> = in_span.iter().map(|&p| p - span.first as i32).collect();
                 kv_rows.push(KvRows {
                     layer: l,
-                    s_idx: i32_on(s_idx, dev)?,
+                    s_idx: Tensor::from_i32(&[s_idx.len()], s_idx)?,
                     k: gather_rows(&k, &idx)?,
                     v: gather_rows(&v, &idx)?,
                 });
