@@ -6,10 +6,12 @@
 //! the serve statistics. One engine per arm, the arms one after another over the same loaded policy; each arm
 //! first runs a 4-chunk warm-up episode on a third session (captures, plans), not counted.
 //!
-//! Per arm: serve p50/p95/p99/max (caller clock around `Engine::serve`: receive → actions, IPC excluded),
-//! the same for B alone (with A's refresh in flight), refresh p50/p95/p99/max (served → refreshed, the
-//! worker's histogram), late refreshes (unfinished at the next boundary), overruns (refresh > W) and
-//! deadline misses (a serve, plus its refresh for refresh arms, that did not finish within W).
+//! Per arm: serve p50/p95/p99/max of A (caller clock around `Engine::serve`: receive → actions, IPC
+//! excluded): one controller, nothing else on the GPU while it is served (B's refresh ends long before A's
+//! next request); the same for B (served while A's refresh runs on the refresh stream, for refresh arms);
+//! refresh p50/p95/p99/max (served → refreshed, the worker's histogram), late refreshes (unfinished at the
+//! next boundary), overruns (refresh > W) and deadline misses (a serve, plus its refresh for refresh arms,
+//! that did not finish within W). Stage p50s (engine clocks) per session.
 //!
 //!   rollout_gpu [--model synthetic:oft-7b] [--chunks 300] [--window-ms 400] [--episode 50] [--discard 1]
 //!               [--arms dense,vc,vp,vc+refresh,vp+refresh] [--device cuda]
@@ -102,15 +104,16 @@ fn main() -> anyhow::Result<()> {
         info.name, info.device, a.window_ms, a.chunks, a.episode, a.discard
     );
     println!(
-        "  {:<11} {:>5} {:>8} {:>8} {:>8} {:>8} | {:>8} {:>8} | {:>8} {:>8} {:>8} {:>8} | {:>4} {:>4} {:>4} {:>5}",
+        "  {:<11} {:>5} {:>8} {:>8} {:>8} {:>8} | {:>8} {:>8} {:>8} | {:>8} {:>8} {:>8} {:>8} | {:>4} {:>4} {:>4} {:>5}",
         "arm",
         "kept",
-        "p50",
+        "A p50",
         "p95",
         "p99",
         "max",
         "B p50",
-        "B p99",
+        "p95",
+        "p99",
         "ref p50",
         "p95",
         "p99",
@@ -124,8 +127,9 @@ fn main() -> anyhow::Result<()> {
         let skip = preset(arm).map_err(|e| anyhow::anyhow!("{e}"))?;
         let cfg = EngineConfig { skip, late, ..EngineConfig::default() };
         let mut engine = Engine::with_config(ModelSlot::ready(policy.clone()), cfg);
-        let (mut all, mut b_only) = (Vec::new(), Vec::new());
-        let mut stages: [Vec<Duration>; 3] = [Vec::new(), Vec::new(), Vec::new()];
+        // Per session (A = 0, B = 1): serve times, and the vision / LLM / head stages.
+        let mut serves: [Vec<Duration>; 2] = [Vec::new(), Vec::new()];
+        let mut stages: [[Vec<Duration>; 3]; 2] = Default::default();
         let mut kept = 0;
         let mut misses = 0u64;
         let per_session = a.chunks.div_ceil(2) as u64;
@@ -157,12 +161,10 @@ fn main() -> anyhow::Result<()> {
                     misses += 1;
                 }
                 if t >= a.discard {
-                    all.push(took);
-                    for (v, us) in stages.iter_mut().zip([served.vision_us, served.llm_us, served.head_us]) {
+                    let c = client as usize;
+                    serves[c].push(took);
+                    for (v, us) in stages[c].iter_mut().zip([served.vision_us, served.llm_us, served.head_us]) {
                         v.push(Duration::from_micros(us as u64));
-                    }
-                    if client == 1 {
-                        b_only.push(took);
                     }
                     kept = served.kept_tokens;
                 }
@@ -178,16 +180,17 @@ fn main() -> anyhow::Result<()> {
         let st = st.lock().map_err(|_| anyhow::anyhow!("refresh stats poisoned"))?;
         let has_refresh = st.latency.len() > 0;
         let r = |q: f64| if has_refresh { ms(st.latency.value_at_quantile(q)) } else { f64::NAN };
-        let (s_all, s_b) = (&all[..], &b_only[..]);
+        let [s_a, s_b] = &serves;
         println!(
-            "  {:<11} {:>5} {:>8.2} {:>8.2} {:>8.2} {:>8.2} | {:>8.2} {:>8.2} | {:>8.2} {:>8.2} {:>8.2} {:>8.2} | {:>4} {:>4} {:>4} {:>5}",
+            "  {:<11} {:>5} {:>8.2} {:>8.2} {:>8.2} {:>8.2} | {:>8.2} {:>8.2} {:>8.2} | {:>8.2} {:>8.2} {:>8.2} {:>8.2} | {:>4} {:>4} {:>4} {:>5}",
             arm,
             kept,
-            pct_ms(s_all, 0.5),
-            pct_ms(s_all, 0.95),
-            pct_ms(s_all, 0.99),
-            pct_ms(s_all, 1.0),
+            pct_ms(s_a, 0.5),
+            pct_ms(s_a, 0.95),
+            pct_ms(s_a, 0.99),
+            pct_ms(s_a, 1.0),
             pct_ms(s_b, 0.5),
+            pct_ms(s_b, 0.95),
             pct_ms(s_b, 0.99),
             r(0.5),
             r(0.95),
@@ -198,17 +201,20 @@ fn main() -> anyhow::Result<()> {
             misses + st.overruns,
             policy.graph_captures() - captures_before,
         );
-        let [sv, sl, sh] = &stages;
-        println!(
-            "  {:<11} serve stages p50: vision {:.2}, llm {:.2}, head {:.2} (engine clocks)",
-            "",
-            pct_ms(sv, 0.5),
-            pct_ms(sl, 0.5),
-            pct_ms(sh, 0.5)
-        );
+        for (name, [sv, sl, sh]) in ["A", "B"].iter().zip(&stages) {
+            println!(
+                "  {:<11} {name} ({} serves) stage p50: vision {:.2}, llm {:.2}, head {:.2} (engine clocks)",
+                "",
+                sv.len(),
+                pct_ms(sv, 0.5),
+                pct_ms(sl, 0.5),
+                pct_ms(sh, 0.5)
+            );
+        }
     }
     println!(
-        "  times in ms; B = the session whose serve overlaps the other's refresh; graph = new captures in the arm"
+        "  times in ms; A = one controller alone on the GPU; B = served right after A, while A's refresh runs \
+         (refresh arms); graph = new captures in the arm"
     );
     Ok(())
 }
