@@ -12,10 +12,11 @@
 //! algorithm are cached, so an eager call costs one attribute write (the bias pointer) and the launch.
 //! Algorithm choice: the heuristic's first pick, unless `CLEANGATE_GEMM_TUNE=1`: then its top
 //! `TUNE_CANDIDATES` are timed once on the real buffers (on a private tuning stream, after the handle's stream
-//! has drained; each candidate 1 + `TUNE_REPS` runs between CUDA events) and the fastest is kept. Never during
-//! a stream capture (the captured forwards run one eager pass before capturing, which tunes every shape).
-//! Off by default: on the H100 the tuned dense OFT-7B serve was 0.3 ms slower than the heuristic's picks
-//! (benches/RESULTS.md) — back-to-back timing keeps the weights in L2, which the real forward never does. The workspace (32 MiB on sm_90+, else 4 MiB) belongs to the handle, which belongs to one stream:
+//! has drained; each candidate 1 + `TUNE_REPS` runs, each timed alone between CUDA events after an L2 flush)
+//! and the fastest is kept. Never during a stream capture (the captured forwards run one eager pass before
+//! capturing, which tunes every shape). Off by default: on the H100 (session 2) tuning with back-to-back
+//! runs (weights hot in L2, which the real forward never has) made the dense serve 0.3 ms slower than the
+//! heuristic's picks; the L2 flush is the fix under test (benches/RESULTS.md). The workspace (32 MiB on sm_90+, else 4 MiB) belongs to the handle, which belongs to one stream:
 //! cuBLASLt never allocates during a call, so a captured graph stays valid.
 //!
 //! The GELU epilogue is cuBLASLt's GELU, which is the tanh approximation (SigLIP's `gelu_pytorch_tanh`),
@@ -294,6 +295,8 @@ pub struct Blas {
     /// Where candidate algorithms are timed (never captured).
     tune_stream: Arc<CudaStream>,
     workspace: CudaSlice<u8>,
+    /// Twice the L2 size, zeroed before each timed tuning run (allocated on the first tuning).
+    flush: Mutex<Option<CudaSlice<u8>>>,
     inner: Mutex<Inner>,
 }
 
@@ -321,7 +324,13 @@ impl Blas {
             .context()
             .new_stream()
             .map_err(|e| KernelError::Cuda { during: "cuStreamCreate (GEMM tuning)", message: e.to_string() })?;
-        Ok(Blas { stream, tune_stream, workspace, inner: Mutex::new(Inner { handle, plans: HashMap::new() }) })
+        Ok(Blas {
+            stream,
+            tune_stream,
+            workspace,
+            flush: Mutex::new(None),
+            inner: Mutex::new(Inner { handle, plans: HashMap::new() }),
+        })
     }
 
     pub fn stream(&self) -> &Arc<CudaStream> {
@@ -375,7 +384,10 @@ impl Blas {
 
     /// Times every candidate of `plan` on the tuning stream with the call's own buffers (y is overwritten;
     /// the real GEMM that follows rewrites it) and returns the fastest. Drains the handle's stream first, so
-    /// nothing queued there reads or writes y while the candidates run.
+    /// nothing queued there reads or writes y while the candidates run. Before every timed run the L2 is
+    /// flushed (a memset of twice its size): in a forward each layer's weights arrive from HBM, never from L2,
+    /// and back-to-back timing of one weight matrix (which fits the 50 MB L2 of an H100) ranks algorithms by
+    /// the wrong cost.
     ///
     /// # Safety
     /// As `linear_raw`; the stream must not be capturing.
@@ -394,6 +406,17 @@ impl Blas {
         };
         self.stream.synchronize().map_err(drv("stream synchronize (GEMM tuning)"))?;
         let ctx = self.stream.context();
+        let mut flush = self.flush.lock();
+        if flush.is_none() {
+            let l2 = ctx
+                .attribute(cudarc::driver::sys::CUdevice_attribute::CU_DEVICE_ATTRIBUTE_L2_CACHE_SIZE)
+                .map_err(drv("cuDeviceGetAttribute (L2 size)"))?;
+            let bytes = 2 * (l2.max(1 << 20) as usize);
+            *flush = Some(self.tune_stream.alloc_zeros::<u8>(bytes).map_err(drv("L2 flush buffer alloc"))?);
+        }
+        let Some(flush) = flush.as_mut() else {
+            return Err(KernelError::Cuda { during: "GEMM tuning", message: "no L2 flush buffer".into() });
+        };
         let start = ctx.new_event(Some(CUevent_flags::CU_EVENT_DEFAULT)).map_err(drv("cuEventCreate"))?;
         let stop = ctx.new_event(Some(CUevent_flags::CU_EVENT_DEFAULT)).map_err(drv("cuEventCreate"))?;
         let run = |algo: &sys::cublasLtMatmulAlgo_t| self.enqueue(handle, plan, algo, (x, w, y, ws), &self.tune_stream);
@@ -402,15 +425,17 @@ impl Blas {
             if run(algo).is_err() {
                 continue; // a candidate the library refuses at run time is simply not chosen
             }
-            start.record(&self.tune_stream).map_err(drv("cuEventRecord"))?;
+            let mut total = 0.0f32;
             let mut ok = true;
             for _ in 0..TUNE_REPS {
+                self.tune_stream.memset_zeros(flush).map_err(drv("cuMemsetD8Async (L2 flush)"))?;
+                start.record(&self.tune_stream).map_err(drv("cuEventRecord"))?;
                 ok &= run(algo).is_ok();
+                stop.record(&self.tune_stream).map_err(drv("cuEventRecord"))?;
+                total += start.elapsed_ms(&stop).map_err(drv("cuEventElapsedTime"))?;
             }
-            stop.record(&self.tune_stream).map_err(drv("cuEventRecord"))?;
-            let ms = start.elapsed_ms(&stop).map_err(drv("cuEventElapsedTime"))?;
-            if ok && ms < best.0 {
-                best = (ms, *algo);
+            if ok && total < best.0 {
+                best = (total, *algo);
             }
         }
         self.tune_stream.synchronize().map_err(drv("stream synchronize (GEMM tuning)"))?;
