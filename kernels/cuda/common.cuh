@@ -75,3 +75,64 @@ __device__ __forceinline__ float block_max(float v, float* sh) {
 // Grid-stride loop over n elements (64-bit index).
 #define CG_GRID_STRIDE(i, n) \
     for (long long i = (long long)blockIdx.x * blockDim.x + threadIdx.x; i < (n); i += (long long)gridDim.x * blockDim.x)
+
+// 8-element vector access (16 bytes of bf16, 32 of f32) for the memory-bound kernels: one 16-byte load or
+// store per 8 bf16 instead of eight 2-byte ones. The kernels take the vector path only when the row length
+// is a multiple of 8 and every pointer is 16-byte aligned (checked in the kernel: a uniform branch), else
+// the scalar loop; both compute the same f32 formulas with one rounding on store.
+struct __align__(16) cg_v16 {
+    unsigned int a, b, c, d;
+};
+__device__ __forceinline__ bool cg_al16(const void* p) { return (((unsigned long long)p) & 15ull) == 0ull; }
+__device__ __forceinline__ void cg_load8(const bf16* p, float* f) {
+    const cg_v16 v = *(const cg_v16*)p;
+    const unsigned int w[4] = {v.a, v.b, v.c, v.d};
+#pragma unroll
+    for (int k = 0; k < 4; ++k) {
+        f[2 * k] = __uint_as_float(w[k] << 16);
+        f[2 * k + 1] = __uint_as_float(w[k] & 0xffff0000u);
+    }
+}
+__device__ __forceinline__ void cg_load8(const float* p, float* f) {
+    const cg_v16 lo = *(const cg_v16*)p, hi = *(const cg_v16*)(p + 4);
+    f[0] = __uint_as_float(lo.a);
+    f[1] = __uint_as_float(lo.b);
+    f[2] = __uint_as_float(lo.c);
+    f[3] = __uint_as_float(lo.d);
+    f[4] = __uint_as_float(hi.a);
+    f[5] = __uint_as_float(hi.b);
+    f[6] = __uint_as_float(hi.c);
+    f[7] = __uint_as_float(hi.d);
+}
+__device__ __forceinline__ void cg_store8(bf16* p, const float* f) {
+    unsigned int w[4];
+#pragma unroll
+    for (int k = 0; k < 4; ++k)
+        w[k] = (unsigned int)from_f32<bf16>(f[2 * k]).bits | ((unsigned int)from_f32<bf16>(f[2 * k + 1]).bits << 16);
+    cg_v16 v;
+    v.a = w[0];
+    v.b = w[1];
+    v.c = w[2];
+    v.d = w[3];
+    *(cg_v16*)p = v;
+}
+__device__ __forceinline__ void cg_store8(float* p, const float* f) {
+    cg_v16 lo, hi;
+    lo.a = __float_as_uint(f[0]);
+    lo.b = __float_as_uint(f[1]);
+    lo.c = __float_as_uint(f[2]);
+    lo.d = __float_as_uint(f[3]);
+    hi.a = __float_as_uint(f[4]);
+    hi.b = __float_as_uint(f[5]);
+    hi.c = __float_as_uint(f[6]);
+    hi.d = __float_as_uint(f[7]);
+    *(cg_v16*)p = lo;
+    *(cg_v16*)(p + 4) = hi;
+}
+// Copies 8 elements of T unchanged (16 or 32 bytes).
+template <typename T> __device__ __forceinline__ void cg_copy8(T* dst, const T* src) {
+#pragma unroll
+    for (int k = 0; k < (int)(8 * sizeof(T) / 16); ++k) ((cg_v16*)dst)[k] = ((const cg_v16*)src)[k];
+}
+// x rounded to T and widened back (the value a store to T followed by a load gives).
+template <typename T> __device__ __forceinline__ float cg_round(float x) { return to_f32(from_f32<T>(x)); }

@@ -3,6 +3,16 @@
 // In-place forms pass the same pointer as x and y (no __restrict__ on purpose).
 
 template <typename T> __device__ void gelu_k(const T* x, T* y, long long n) {
+    if ((n & 7) == 0 && cg_al16(x) && cg_al16(y)) {
+        CG_GRID_STRIDE(j, n / 8) {
+            float v[8];
+            cg_load8(x + 8 * j, v);
+#pragma unroll
+            for (int k = 0; k < 8; ++k) v[k] = 0.5f * v[k] * (1.0f + erff(v[k] * 0.7071067811865476f));
+            cg_store8(y + 8 * j, v);
+        }
+        return;
+    }
     CG_GRID_STRIDE(i, n) {
         float v = to_f32(x[i]);
         y[i] = from_f32<T>(0.5f * v * (1.0f + erff(v * 0.7071067811865476f)));

@@ -24,6 +24,55 @@ __device__ void qkv_split_rope_k(const T* qkv, const int* pos, const float* inv_
     const int dst = kv_dst != nullptr ? kv_dst[row] : -1;
     T* kcr = dst >= 0 ? kc + (long long)dst * kd : nullptr;
     T* vcr = dst >= 0 ? vc + (long long)dst * kd : nullptr;
+    const bool vec = (d & 15) == 0 && half <= 128 && cg_al16(qkv) && cg_al16(q) && cg_al16(k) && cg_al16(v) &&
+                     (kcr == nullptr || (cg_al16(kc) && cg_al16(vc)));
+    if (vec) {
+        // One sincos per (row, frequency), shared by all q and k heads (the scalar loop recomputes it per head:
+        // the same call on the same arguments, so the same values).
+        __shared__ float s_sin[128], s_cos[128];
+        if (pos != nullptr) {
+            const float p = (float)pos[row];
+            for (int i = threadIdx.x; i < half; i += blockDim.x) sincosf(p * inv_freq[i], &s_sin[i], &s_cos[i]);
+            __syncthreads();
+            const int chunks = half / 8;
+            for (int t = threadIdx.x; t < (hq + hkv) * chunks; t += blockDim.x) {
+                const int h = t / chunks, i0 = (t - h * chunks) * 8;
+                const T* x = src + h * d;
+                float a[8], b[8], lo[8], hi[8];
+                cg_load8(x + i0, a);
+                cg_load8(x + i0 + half, b);
+#pragma unroll
+                for (int j = 0; j < 8; ++j) {
+                    const float sn = s_sin[i0 + j], cs = s_cos[i0 + j];
+                    lo[j] = a[j] * cs - b[j] * sn;
+                    hi[j] = b[j] * cs + a[j] * sn;
+                }
+                if (h < hq) {
+                    cg_store8(qr + h * d + i0, lo);
+                    cg_store8(qr + h * d + i0 + half, hi);
+                } else {
+                    const int o = (h - hq) * d;
+                    cg_store8(kr + o + i0, lo);
+                    cg_store8(kr + o + i0 + half, hi);
+                    if (kcr != nullptr) {
+                        cg_store8(kcr + o + i0, lo);
+                        cg_store8(kcr + o + i0 + half, hi);
+                    }
+                }
+            }
+        } else {
+            for (int c = threadIdx.x * 8; c < qd; c += blockDim.x * 8) cg_copy8(qr + c, src + c);
+            for (int c = threadIdx.x * 8; c < kd; c += blockDim.x * 8) {
+                cg_copy8(kr + c, src + qd + c);
+                if (kcr != nullptr) cg_copy8(kcr + c, src + qd + c);
+            }
+        }
+        for (int c = threadIdx.x * 8; c < kd; c += blockDim.x * 8) {
+            cg_copy8(vr + c, src + qd + kd + c);
+            if (vcr != nullptr) cg_copy8(vcr + c, src + qd + kd + c);
+        }
+        return;
+    }
     if (pos == nullptr) {
         for (int c = threadIdx.x; c < qd; c += blockDim.x) qr[c] = src[c];
         for (int c = threadIdx.x; c < kd; c += blockDim.x) {
@@ -68,6 +117,21 @@ __device__ void qkv_split_rope_k(const T* qkv, const int* pos, const float* inv_
 
 template <typename T> __device__ void swiglu_cat_k(const T* gu, T* y, long long rows, int inter) {
     const long long n = rows * inter;
+    if ((inter & 7) == 0 && cg_al16(gu) && cg_al16(y)) {
+        const int per = inter / 8;
+        CG_GRID_STRIDE(j, rows * per) {
+            const long long r = j / per;
+            const int c = (int)(j - r * per) * 8;
+            const T* row = gu + r * 2 * inter;
+            float g[8], u[8];
+            cg_load8(row + c, g);
+            cg_load8(row + inter + c, u);
+#pragma unroll
+            for (int k = 0; k < 8; ++k) g[k] = g[k] / (1.0f + expf(-g[k])) * u[k];
+            cg_store8(y + r * inter + c, g);
+        }
+        return;
+    }
     CG_GRID_STRIDE(i, n) {
         const long long r = i / inter;
         const int c = (int)(i - r * inter);
@@ -84,6 +148,53 @@ __device__ void residual_layernorm_k(T* x, const T* r, const W* g, const W* w, c
     const long long row = blockIdx.x;
     T* xr = x + row * cols;
     const T* rr = r + row * cols;
+    const bool vec = (cols & 7) == 0 && cg_al16(x) && cg_al16(r) && (g == nullptr || cg_al16(g)) &&
+                     (y == nullptr || (cg_al16(y) && cg_al16(w) && cg_al16(b)));
+    if (vec) {
+        // Thread t owns the 8-column chunks t, t + blockDim, ...: it reads back only what it wrote.
+        float s = 0.0f;
+        for (int c = threadIdx.x * 8; c < cols; c += blockDim.x * 8) {
+            float xv[8], rv[8], gv[8];
+            cg_load8(xr + c, xv);
+            cg_load8(rr + c, rv);
+            if (g != nullptr) {
+                cg_load8(g + c, gv);
+#pragma unroll
+                for (int k = 0; k < 8; ++k) rv[k] = cg_round<T>(rv[k] * gv[k]);
+            }
+#pragma unroll
+            for (int k = 0; k < 8; ++k) {
+                xv[k] = cg_round<T>(xv[k] + rv[k]);
+                s += xv[k];
+            }
+            cg_store8(xr + c, xv);
+        }
+        if (y == nullptr) return;
+        T* yr = y + row * cols;
+        const float mean = block_sum(s, sh) / (float)cols;
+        float v2 = 0.0f;
+        for (int c = threadIdx.x * 8; c < cols; c += blockDim.x * 8) {
+            float xv[8];
+            cg_load8(xr + c, xv);
+#pragma unroll
+            for (int k = 0; k < 8; ++k) {
+                const float d = xv[k] - mean;
+                v2 += d * d;
+            }
+        }
+        const float var = block_sum(v2, sh) / (float)cols;
+        const float inv = 1.0f / sqrtf(var + eps);
+        for (int c = threadIdx.x * 8; c < cols; c += blockDim.x * 8) {
+            float xv[8], wv[8], bv[8];
+            cg_load8(xr + c, xv);
+            cg_load8(w + c, wv);
+            cg_load8(b + c, bv);
+#pragma unroll
+            for (int k = 0; k < 8; ++k) xv[k] = (xv[k] - mean) * inv * wv[k] + bv[k];
+            cg_store8(yr + c, xv);
+        }
+        return;
+    }
     float s = 0.0f;
     for (int c = threadIdx.x; c < cols; c += blockDim.x) {
         const float rv = g != nullptr ? to_f32(from_f32<T>(to_f32(rr[c]) * to_f32(g[c]))) : to_f32(rr[c]);

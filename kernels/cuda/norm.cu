@@ -28,6 +28,32 @@ __device__ void add_rmsnorm_k(T* x, const T* r, const W* w, T* y, int cols, floa
     T* xr = x + row * cols;
     const T* rr = r + row * cols;
     T* yr = y + row * cols;
+    if ((cols & 7) == 0 && cg_al16(x) && cg_al16(r) && cg_al16(w) && cg_al16(y)) {
+        // Thread t owns the 8-column chunks t, t + blockDim, ...: it reads back only what it wrote.
+        float ss = 0.0f;
+        for (int c = threadIdx.x * 8; c < cols; c += blockDim.x * 8) {
+            float xv[8], rv[8];
+            cg_load8(xr + c, xv);
+            cg_load8(rr + c, rv);
+#pragma unroll
+            for (int k = 0; k < 8; ++k) {
+                xv[k] = cg_round<T>(xv[k] + rv[k]);
+                ss += xv[k] * xv[k];
+            }
+            cg_store8(xr + c, xv);
+        }
+        ss = block_sum(ss, sh);
+        const float inv = 1.0f / sqrtf(ss / (float)cols + eps);
+        for (int c = threadIdx.x * 8; c < cols; c += blockDim.x * 8) {
+            float xv[8], wv[8];
+            cg_load8(xr + c, xv);
+            cg_load8(w + c, wv);
+#pragma unroll
+            for (int k = 0; k < 8; ++k) xv[k] = wv[k] * (xv[k] * inv);
+            cg_store8(yr + c, xv);
+        }
+        return;
+    }
     float ss = 0.0f;
     for (int c = threadIdx.x; c < cols; c += blockDim.x) {
         T h = from_f32<T>(to_f32(xr[c]) + to_f32(rr[c]));

@@ -32,6 +32,12 @@ fn rows_cfg(rows: usize, cols: usize) -> LaunchConfig {
     LaunchConfig { grid_dim: (rows as u32, 1, 1), block_dim: (threads, 1, 1), shared_mem_bytes: 0 }
 }
 
+/// One block per row for the kernels with an 8-wide vector path (add_rmsnorm, residual_layernorm,
+/// qkv_split_rope: kernels/cuda/common.cuh): about one 8-element chunk per thread.
+fn vec_rows_cfg(rows: usize, cols: usize) -> LaunchConfig {
+    rows_cfg(rows, cols.div_ceil(2))
+}
+
 fn flat_cfg(n: usize) -> LaunchConfig {
     let blocks = n.div_ceil(256).clamp(1, 8192) as u32;
     LaunchConfig { grid_dim: (blocks, 1, 1), block_dim: (256, 1, 1), shared_mem_bytes: 0 }
@@ -105,7 +111,7 @@ impl<'a> RawOps<'a> {
             .arg(&y)
             .arg(&c)
             .arg(&eps)
-            .launch(rows_cfg(rows, cols))
+            .launch(vec_rows_cfg(rows, cols))
             .map_err(drv("launch add_rmsnorm"))?;
         Ok(())
     }
@@ -163,7 +169,7 @@ impl<'a> RawOps<'a> {
             .arg(&y)
             .arg(&c)
             .arg(&eps)
-            .launch(rows_cfg(rows, cols))
+            .launch(vec_rows_cfg(rows, cols))
             .map_err(drv("launch residual_layernorm"))?;
         Ok(())
     }
@@ -208,7 +214,7 @@ impl<'a> RawOps<'a> {
             .arg(&kv_dst)
             .arg(&kc)
             .arg(&vc)
-            .launch(rows_cfg(rows, (hq + hkv) * d / 2))
+            .launch(vec_rows_cfg(rows, (hq + hkv) * d / 2))
             .map_err(drv("launch qkv_split_rope"))?;
         Ok(())
     }
@@ -228,7 +234,7 @@ impl<'a> RawOps<'a> {
             .arg(&y)
             .arg(&r64)
             .arg(&i32_)
-            .launch(flat_cfg(n))
+            .launch(flat_cfg(n.div_ceil(8))) // the 8-wide path: one chunk per thread (the loop covers the rest)
             .map_err(drv("launch swiglu_cat"))?;
         Ok(())
     }
@@ -240,7 +246,14 @@ impl<'a> RawOps<'a> {
         }
         let f = self.k.func(&format!("gelu_{}", self.sfx()))?;
         let n64 = n as i64;
-        self.s.launch_builder(f).arg(&x).arg(&x).arg(&n64).launch(flat_cfg(n)).map_err(drv("launch gelu"))?;
+        // The 8-wide path: one chunk per thread (the grid-stride loop covers the rest).
+        self.s
+            .launch_builder(f)
+            .arg(&x)
+            .arg(&x)
+            .arg(&n64)
+            .launch(flat_cfg(n.div_ceil(8)))
+            .map_err(drv("launch gelu"))?;
         Ok(())
     }
 
