@@ -6,11 +6,15 @@
 //! cudarc returns with raw device pointers do nothing, which the launchers rely on.
 //!
 //! Streams (DESIGN §6): `stream` is the serve stream, created with the device's greatest priority; `refresh`
-//! is the refresh stream, at the least priority. Ops called through the tensor API run on `stream`.
+//! is the refresh stream, at the least priority. Ops called through the tensor API run on `stream`. `side` is a
+//! second stream at the serve priority for independent branches of a serve graph (the two vision backbones):
+//! a capture forks onto it and joins back, so a replay runs both branches at once.
 //! Kernels (NVRTC, disk-cached) and cuBLASLt handles are created on first use, or up front by `warm_up`.
 
 use std::panic::{self, AssertUnwindSafe};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 use cudarc::driver::{CudaContext, CudaStream};
 use parking_lot::Mutex;
@@ -34,6 +38,9 @@ pub struct CudaBackend {
     pub stream: Arc<CudaStream>,
     /// The refresh stream (least priority).
     pub refresh: Arc<CudaStream>,
+    /// A second serve-priority stream for the independent branch of a serve graph (forked from and joined back
+    /// to `stream` inside the capture).
+    pub side: Arc<CudaStream>,
     pub ordinal: usize,
     pub name: String,
     /// Compute capability, (9, 0) on H100.
@@ -43,6 +50,31 @@ pub struct CudaBackend {
     kernels: Mutex<Option<Arc<Kernels>>>,
     serve_blas: Mutex<Option<Arc<Blas>>>,
     refresh_blas: Mutex<Option<Arc<Blas>>>,
+    side_blas: Mutex<Option<Arc<Blas>>>,
+    /// Serves in progress (`ServeGuard`s alive): the refresh pass yields to them between its segments.
+    serving: Arc<AtomicUsize>,
+}
+
+/// Marks a serve in progress on a backend from creation to drop (`CudaBackend::serve_guard`).
+pub struct ServeGuard(Arc<AtomicUsize>);
+
+impl Drop for ServeGuard {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
+/// An event recorded on one of the backend's streams: "everything queued there up to this point" (DESIGN §6's
+/// `served(t)`). Another stream can wait on it without waiting for what was queued after it.
+pub struct StreamMark {
+    event: cudarc::driver::CudaEvent,
+}
+
+impl StreamMark {
+    /// Whether the marked work has finished.
+    pub fn is_complete(&self) -> bool {
+        self.event.is_complete()
+    }
 }
 
 /// Keeps freed memory in the device's default pool instead of returning it to the driver at every
@@ -89,6 +121,7 @@ struct Opened {
     ctx: Arc<CudaContext>,
     stream: Arc<CudaStream>,
     refresh: Arc<CudaStream>,
+    side: Arc<CudaStream>,
     name: String,
     cc: (i32, i32),
     priority_range: (i32, i32),
@@ -117,13 +150,15 @@ impl CudaBackend {
             keep_pool_memory(&ctx).map_err(|e| format!("cuMemPoolSetAttribute: {e}"))?;
             let stream = ctx.new_stream_with_priority(greatest).map_err(|e| format!("cuStreamCreate (serve): {e}"))?;
             let refresh = ctx.new_stream_with_priority(least).map_err(|e| format!("cuStreamCreate (refresh): {e}"))?;
-            Ok(Opened { ctx, stream, refresh, name, cc, priority_range })
+            let side = ctx.new_stream_with_priority(greatest).map_err(|e| format!("cuStreamCreate (side): {e}"))?;
+            Ok(Opened { ctx, stream, refresh, side, name, cc, priority_range })
         });
         match opened {
             Ok(Ok(o)) => Ok(CudaBackend {
                 ctx: o.ctx,
                 stream: o.stream,
                 refresh: o.refresh,
+                side: o.side,
                 ordinal,
                 name: o.name,
                 cc: o.cc,
@@ -131,6 +166,8 @@ impl CudaBackend {
                 kernels: Mutex::new(None),
                 serve_blas: Mutex::new(None),
                 refresh_blas: Mutex::new(None),
+                side_blas: Mutex::new(None),
+                serving: Arc::new(AtomicUsize::new(0)),
             }),
             Ok(Err(reason)) => Err(KernelError::CudaUnavailable { reason }),
             Err(_) => Err(KernelError::CudaUnavailable {
@@ -160,6 +197,42 @@ impl CudaBackend {
         }
     }
 
+    /// Marks a serve in progress until the guard is dropped (the serve path holds one from the request's
+    /// embedding to its actions on the host).
+    pub fn serve_guard(&self) -> ServeGuard {
+        self.serving.fetch_add(1, Ordering::AcqRel);
+        ServeGuard(Arc::clone(&self.serving))
+    }
+
+    /// Blocks the calling thread (the refresh worker, between refresh segments) while a serve is in progress,
+    /// for at most `max` (so a steady stream of serves delays a refresh but never starves it). Returns the
+    /// time waited. A kernel queued on the refresh stream cannot be preempted once its blocks run on the SMs;
+    /// launching the refresh in segments and holding the next one back while a serve runs keeps the serve's
+    /// kernels from queueing behind a whole dense pass.
+    pub fn yield_to_serves(&self, max: Duration) -> Duration {
+        let t = Instant::now();
+        while self.serving.load(Ordering::Acquire) > 0 && t.elapsed() < max {
+            std::thread::sleep(Duration::from_micros(100));
+        }
+        t.elapsed()
+    }
+
+    /// Records a mark on the stream of `role` (the work queued there so far).
+    pub fn mark(&self, role: StreamRole) -> Result<StreamMark> {
+        let event = self
+            .stream_of(role)
+            .record_event(None)
+            .map_err(|e| KernelError::Cuda { during: "cuEventRecord", message: e.to_string() })?;
+        Ok(StreamMark { event })
+    }
+
+    /// Makes the stream of `role` wait (on the GPU, the host does not block) until `mark` has passed.
+    pub fn wait_mark(&self, role: StreamRole, mark: &StreamMark) -> Result<()> {
+        self.stream_of(role)
+            .wait(&mark.event)
+            .map_err(|e| KernelError::Cuda { during: "cuStreamWaitEvent", message: e.to_string() })
+    }
+
     /// The kernels, compiled (or read from the disk cache) and loaded on first use.
     pub fn kernels(&self) -> Result<Arc<Kernels>> {
         let mut slot = self.kernels.lock();
@@ -185,11 +258,23 @@ impl CudaBackend {
         Ok(b)
     }
 
+    /// The cuBLASLt handle bound to `side` (its own workspace: two branches never share one), on first use.
+    pub fn side_blas(&self) -> Result<Arc<Blas>> {
+        let mut slot = self.side_blas.lock();
+        if let Some(b) = slot.as_ref() {
+            return Ok(b.clone());
+        }
+        let b = Arc::new(Blas::new(self.side.clone())?);
+        *slot = Some(b.clone());
+        Ok(b)
+    }
+
     /// Start-up work done once, off the first request: compile/load the kernels and create both BLAS handles.
     pub fn warm_up(&self) -> Result<()> {
         self.kernels()?;
         self.blas(StreamRole::Serve)?;
         self.blas(StreamRole::Refresh)?;
+        self.side_blas()?;
         Ok(())
     }
 }

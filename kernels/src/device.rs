@@ -104,6 +104,23 @@ impl Device {
         }
     }
 
+    /// A mark of the work queued on the stream of `role` so far (`None` on the CPU, where work is done when
+    /// the call returns).
+    pub fn mark(&self, role: crate::StreamRole) -> Result<Option<crate::cuda_backend::StreamMark>> {
+        match self {
+            Device::Cpu => Ok(None),
+            Device::Cuda(b) => b.mark(role).map(Some),
+        }
+    }
+
+    /// Marks a serve in progress while the guard lives (`None` on the CPU, which has no refresh stream).
+    pub fn serve_guard(&self) -> Option<crate::cuda_backend::ServeGuard> {
+        match self {
+            Device::Cpu => None,
+            Device::Cuda(b) => Some(b.serve_guard()),
+        }
+    }
+
     pub fn cuda_backend(&self, op: &'static str) -> Result<&Arc<CudaBackend>> {
         match self {
             Device::Cuda(b) => Ok(b),

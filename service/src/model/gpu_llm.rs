@@ -12,6 +12,11 @@
 //! the rows, their positions and the K/V destinations are phase 1's. Semantics are those of
 //! `Llama::forward` (the op-by-op path), which the CUDA tests compare this against.
 //!
+//! The refresh stream's decoder is captured as `REFRESH_SEGMENTS` graphs of consecutive layers, launched one
+//! after another by the refresh worker, which holds the next one back while a serve is in progress: kernels
+//! cannot be preempted, and a serve queued behind a whole dense pass (≈ 15 ms of SM-filling GEMMs, stream
+//! priorities notwithstanding) took twice as long (benches/RESULTS.md, session 3).
+//!
 //! Inputs written before each replay (so gates and positions change without a capture): pos0/pos1, keep,
 //! base rows/positions, probe rows, K/V destinations, the embeddings E (copied in), and the reuse KV base
 //! (staged: copied layer by layer into a fixed buffer, because the active/shadow bases move).
@@ -25,7 +30,7 @@ use cleangate_kernels::cuda::attention_flash::{FlashProbeRaw, FlashRaw};
 use cleangate_kernels::cuda::blas::{Epilogue, GemmShape, GemmTypes};
 use cleangate_kernels::cuda::launch::{drv, ptr};
 use cleangate_kernels::cuda::raw::RawOps;
-use cleangate_kernels::cuda_backend::CudaBackend;
+use cleangate_kernels::cuda_backend::{CudaBackend, StreamMark};
 use cleangate_kernels::{DType, Device, KernelError, StreamRole, Tensor};
 use parking_lot::Mutex;
 
@@ -170,7 +175,22 @@ impl Workspace {
 
 struct Runner {
     ws: Workspace,
-    graphs: HashMap<Key, Graph>,
+    /// Per key, the decoder as consecutive layer segments (one on the serve stream; `REFRESH_SEGMENTS` on
+    /// the refresh stream).
+    graphs: HashMap<Key, Vec<Graph>>,
+}
+
+/// The refresh pass is captured as this many graphs of consecutive layers; between two, the refresh worker
+/// waits while a serve is in progress (`CudaBackend::yield_to_serves`), so a serve shares the GPU with at most
+/// one segment of a dense pass instead of all of it.
+const REFRESH_SEGMENTS: usize = 4;
+/// Longest a refresh segment is held back for serves (a steady stream of serves delays, never starves, it).
+const REFRESH_YIELD_MAX: std::time::Duration = std::time::Duration::from_millis(25);
+
+/// Layer ranges of the `segments` graphs of a decoder of `layers` layers.
+fn segment_ranges(layers: usize, segments: usize) -> Vec<std::ops::Range<usize>> {
+    let segs = segments.clamp(1, layers.max(1));
+    (0..segs).map(|i| i * layers / segs..(i + 1) * layers / segs).collect()
 }
 
 /// The graph-captured decoder of one loaded `Llama` (bf16 on CUDA).
@@ -264,7 +284,7 @@ impl LlmGraphs {
         e: &Tensor,
         plan: &LlmPlan,
         base: Option<&KvBase>,
-        role: StreamRole,
+        (role, after): (StreamRole, Option<&StreamMark>),
     ) -> Result<LlmOutput, InferError> {
         let a = &self.arch;
         let (len, _) = e.dims2("llm", "embeddings")?;
@@ -302,9 +322,13 @@ impl LlmGraphs {
             ws.probe_rows.write_bits(&s, l * ws.cap.rows, idx)?;
         }
         if role == StreamRole::Refresh {
-            // DESIGN §6 step 2: the refresh waits `served(t)`: everything queued on the serve stream so far (the
-            // embeddings it reads included) happens before the refresh stream goes on.
-            s.join(&self.backend.stream).map_err(drv("cuStreamWaitEvent"))?;
+            // DESIGN §6 step 2: the refresh waits `served(t)` (the serve that wrote E, marked once its work was
+            // queued), not the serve stream's tail, which may hold another session's serve by now. Without a
+            // mark (a caller that never served): everything queued on the serve stream so far.
+            match after {
+                Some(m) => self.backend.wait_mark(StreamRole::Refresh, m)?,
+                None => s.join(&self.backend.stream).map_err(drv("cuStreamWaitEvent"))?,
+            }
         }
         let eb = len * a.hidden * 2;
         // SAFETY: e holds len·H bf16 (checked by the caller's dims and the dtype test in Llama::forward); the
@@ -327,13 +351,27 @@ impl LlmGraphs {
             }
         }
         if !runner.graphs.contains_key(&inp.key) {
-            let g =
-                Graph::capture_after_eager_pass(&s, || self.record(layers, final_norm, &runner.ws, &inp.key, role))?;
+            let segments = if role == StreamRole::Refresh { REFRESH_SEGMENTS } else { 1 };
+            let mut graphs = Vec::with_capacity(segments);
+            for range in segment_ranges(layers.len(), segments) {
+                let record = || self.record(layers, final_norm, &runner.ws, &inp.key, role, range.clone());
+                graphs.push(Graph::capture_after_eager_pass(&s, record)?);
+            }
             self.captures.fetch_add(1, Ordering::Relaxed);
-            runner.graphs.insert(inp.key.clone(), g);
+            runner.graphs.insert(inp.key.clone(), graphs);
         }
         let ws = &runner.ws;
-        runner.graphs[&inp.key].launch()?;
+        for (i, g) in runner.graphs[&inp.key].iter().enumerate() {
+            if role == StreamRole::Refresh {
+                // Hold the segment back while a serve runs (after the previous segment has finished, so at most
+                // one segment is ever queued when a serve arrives).
+                if i > 0 {
+                    s.synchronize().map_err(drv("synchronize (refresh segment)"))?;
+                }
+                self.backend.yield_to_serves(REFRESH_YIELD_MAX);
+            }
+            g.launch()?;
+        }
 
         // Outputs.
         let n_out = inp.key.n1;
@@ -402,7 +440,9 @@ impl LlmGraphs {
         Ok(LlmOutput { positions: inp.pos1, hidden, signals: acc.map(|a| a.finish()), kv })
     }
 
-    /// Queues the whole decoder for `key` on `role`'s stream (called inside a capture).
+    /// Queues layers `range` of the decoder for `key` on `role`'s stream (called inside a capture): the
+    /// gather of E's rows before layer 0, the final residual and RMSNorm after the last layer. Segments are
+    /// replayed in order over the same workspace, so each one starts from the state the previous one left.
     fn record(
         &self,
         layers: &[Layer],
@@ -410,6 +450,7 @@ impl LlmGraphs {
         ws: &Workspace,
         key: &Key,
         role: StreamRole,
+        range: std::ops::Range<usize>,
     ) -> Result<(), KernelError> {
         let a = &self.arch;
         let s = self.backend.stream_of(role).clone();
@@ -429,13 +470,18 @@ impl LlmGraphs {
         // SAFETY (all raw calls below): every address is a workspace buffer sized by `Workspace::new` for
         // cap.rows ≥ len ≥ n0 ≥ n1 rows and cap.span ≥ every span count, or a weight of the shape its Layer
         // documents; inputs and outputs of one call are distinct buffers unless the op is documented in place.
-        unsafe {
-            ops.gather_rows(ws.e.p, ws.pos0.p, ws.x0.p, key.n0, key.len, hd)?;
+        if range.start == 0 {
+            unsafe {
+                ops.gather_rows(ws.e.p, ws.pos0.p, ws.x0.p, key.n0, key.len, hd)?;
+            }
         }
-        let mut cur = &ws.x0;
-        let (mut n, mut pos, mut dst) = (key.n0, ws.pos0.p, ws.kv_dst0.p);
-        let mut probe_off = 0usize;
-        for (l, layer) in layers.iter().enumerate() {
+        // The state at the segment's first layer: phase 1's rows once the skip layer lies before it.
+        let phase1 = key.from < range.start;
+        let mut cur = if phase1 { &ws.x1 } else { &ws.x0 };
+        let (mut n, mut pos, mut dst) =
+            if phase1 { (key.n1, ws.pos1.p, ws.kv_dst1.p) } else { (key.n0, ws.pos0.p, ws.kv_dst0.p) };
+        let mut probe_off: usize = key.probe.iter().take(range.start).sum::<usize>() * key.n_pc;
+        for (l, layer) in layers.iter().enumerate().take(range.end).skip(range.start) {
             let w_in = ptr(&layer.input_norm, &s)?;
             unsafe {
                 if l == key.from {
@@ -523,8 +569,10 @@ impl LlmGraphs {
             unsafe { ops.swiglu_cat(ws.gu.p, ws.g.p, n, inter)? };
             gemm(ws.g.p, &layer.down.w, ws.tmp.p, n)?;
         }
-        // The last layer's residual, then the final RMSNorm.
-        unsafe { ops.add_rmsnorm(cur.p, ws.tmp.p, ptr(final_norm, &s)?, ws.hidden.p, n, hd, eps)? };
+        if range.end == layers.len() {
+            // The last layer's residual, then the final RMSNorm.
+            unsafe { ops.add_rmsnorm(cur.p, ws.tmp.p, ptr(final_norm, &s)?, ws.hidden.p, n, hd, eps)? };
+        }
         Ok(())
     }
 }

@@ -6,6 +6,10 @@
 //!   qkv GEMM + bias → qkv_split_rope (no RoPE: a split); proj GEMM + bias → residual_layernorm
 //!   (x += ls1 ⊙ o, h = norm2(x)); fc2 → residual_layernorm with the next block's norm1.
 //!
+//! The two backbones are independent until the concat: the capture forks SigLIP onto the backend's `side`
+//! stream (its own cuBLASLt handle and scratch buffers) and joins it back before the projector, so a replay
+//! runs DINOv2 and SigLIP at once (their GEMMs are 522 and 512 rows: one backbone alone leaves most SMs idle).
+//!
 //! Per replay the host writes: the preprocessed u8 views (resize and TF crop stay on the host, bit-exact with
 //! the reference), the normalised proprio (bf16 bits), the token ids. The outputs the gates and tests read
 //! (pixels, features, projector rows, proprio token) are copied out of the workspace into tensors.
@@ -15,8 +19,9 @@ use std::sync::Arc;
 
 use cleangate_kernels::cuda::attention_flash::{flash_padded_dim, launch_flash_raw, FlashRaw};
 use cleangate_kernels::cuda::blas::{Epilogue, GemmShape, GemmTypes};
-use cleangate_kernels::cuda::launch::ptr;
+use cleangate_kernels::cuda::launch::{drv, ptr};
 use cleangate_kernels::cuda::raw::RawOps;
+use cleangate_kernels::cuda::Blas;
 use cleangate_kernels::cuda_backend::CudaBackend;
 use cleangate_kernels::{DType, Device, KernelError, StreamRole, Tensor};
 use half::bf16;
@@ -30,6 +35,9 @@ use super::layout::TokenLayout;
 use super::projector::{ProprioProjector, VisionProjector};
 use super::vit::Vit;
 use super::weights::Linear;
+
+/// A GEMM queued on one branch's stream: (x, W, bias, y, rows).
+type GemmFn<'a> = dyn Fn(u64, &Tensor, Option<&Tensor>, u64, usize) -> Result<(), KernelError> + 'a;
 
 /// The weights the embedding graph reads.
 pub struct EmbedParts<'a> {
@@ -59,13 +67,22 @@ struct Key {
     text: usize,
 }
 
-/// One backbone's buffers.
+/// One backbone's buffers, scratch included (each backbone runs on its own stream).
 struct VitBufs {
     pix: Buf,     // views × 3·S·S
     patches: Buf, // views·np × D
     x: Buf,       // views·n × D
     mean: Buf,    // 3 f32
     std: Buf,
+    cols: Buf, // views·np × 3·p·p
+    h: Buf,    // views·n × D
+    qkv: Buf,  // views·n × 3D
+    q: Buf,    // views·n × D (and k, v, att, tmp)
+    k: Buf,
+    v: Buf,
+    att: Buf,
+    tmp: Buf,
+    m: Buf, // views·n × mlp
 }
 
 struct Workspace {
@@ -74,15 +91,6 @@ struct Workspace {
     img: Buf, // views × S·S·3 u8
     dino: VitBufs,
     siglip: VitBufs,
-    cols: Buf,
-    h: Buf,
-    qkv: Buf,
-    q: Buf,
-    k: Buf,
-    v: Buf,
-    att: Buf,
-    tmp: Buf,
-    m: Buf,
     positions: Buf, // 0..n i32
     fused: Buf,     // views·np × (Dd + Ds)
     p1: Buf,        // views·np × mid
@@ -116,19 +124,28 @@ impl Workspace {
         let (dd, dpre, np, dmlp) = vit_dims(p.dino);
         let (sd, spre, _, smlp) = vit_dims(p.siglip);
         let nmax = np + dpre.max(spre);
-        let dmax = dd.max(sd);
         let patch = p.dino.arch.spec.patch_size;
-        let vit = |d: usize, pre: usize, which: usize| -> Result<VitBufs, KernelError> {
+        let vit = |d: usize, pre: usize, mlp: usize, which: usize| -> Result<VitBufs, KernelError> {
             let mean = Buf::new(dev, role, DType::F32, 3)?;
             let std = Buf::new(dev, role, DType::F32, 3)?;
             mean.write_bits(s, 0, &p.image_norm.mean[which])?;
             std.write_bits(s, 0, &p.image_norm.std[which])?;
+            let rows = views * (np + pre);
             Ok(VitBufs {
                 pix: bf(views * px)?,
                 patches: bf(views * np * d)?,
-                x: bf(views * (np + pre) * d)?,
+                x: bf(rows * d)?,
                 mean,
                 std,
+                cols: bf(views * np * 3 * patch * patch)?,
+                h: bf(rows * d)?,
+                qkv: bf(rows * 3 * d)?,
+                q: bf(rows * d)?,
+                k: bf(rows * d)?,
+                v: bf(rows * d)?,
+                att: bf(rows * d)?,
+                tmp: bf(rows * d)?,
+                m: bf(rows * mlp)?,
             })
         };
         let positions = Buf::new(dev, role, DType::I32, nmax)?;
@@ -139,17 +156,8 @@ impl Workspace {
             views,
             len_cap,
             img: Buf::new(dev, role, DType::U8, views * px)?,
-            dino: vit(dd, dpre, 0)?,
-            siglip: vit(sd, spre, 1)?,
-            cols: bf(views * np * 3 * patch * patch)?,
-            h: bf(views * nmax * dmax)?,
-            qkv: bf(views * nmax * 3 * dmax)?,
-            q: bf(views * nmax * dmax)?,
-            k: bf(views * nmax * dmax)?,
-            v: bf(views * nmax * dmax)?,
-            att: bf(views * nmax * dmax)?,
-            tmp: bf(views * nmax * dmax)?,
-            m: bf(views * nmax * dmlp.max(smlp))?,
+            dino: vit(dd, dpre, dmlp, 0)?,
+            siglip: vit(sd, spre, smlp, 1)?,
             positions,
             fused: bf(views * np * (dd + sd))?,
             p1: bf(views * np * mid)?,
@@ -262,18 +270,24 @@ impl EmbedGraphs {
 
     fn record(&self, p: &EmbedParts<'_>, ws: &Workspace, layout: &TokenLayout, text: usize) -> Result<(), KernelError> {
         let s = self.backend.stream.clone();
+        let side = self.backend.side.clone();
         let kernels = self.backend.kernels()?;
         let blas = self.backend.blas(StreamRole::Serve)?;
+        let side_blas = self.backend.side_blas()?;
         let ops = RawOps::new(&kernels, &s, DType::Bf16)?;
-        let gemm = |x: u64, w: &Tensor, bias: Option<&Tensor>, y: u64, t: usize| -> Result<(), KernelError> {
+        let side_ops = RawOps::new(&kernels, &side, DType::Bf16)?;
+        let gemm_on = |blas: &Blas, x: u64, w: &Tensor, bias: Option<&Tensor>, y: u64, t: usize| {
             let (n, k) = w.dims2("embed graph", "weight")?;
             let (epi, b) = match bias {
-                Some(b) => (Epilogue::Bias, ptr(b, &s)?),
+                Some(b) => (Epilogue::Bias, ptr(b, blas.stream())?),
                 None => (Epilogue::None, 0),
             };
             // SAFETY: x holds t·k bf16 (a workspace range), W is (n, k) bf16, the bias n bf16, y holds t·n.
-            unsafe { blas.linear_raw(GemmTypes::Bf16, GemmShape { t, k, n }, epi, x, ptr(w, &s)?, b, y) }
+            unsafe { blas.linear_raw(GemmTypes::Bf16, GemmShape { t, k, n }, epi, x, ptr(w, blas.stream())?, b, y) }
         };
+        let gemm = |x: u64, w: &Tensor, bias: Option<&Tensor>, y: u64, t: usize| gemm_on(&blas, x, w, bias, y, t);
+        let side_gemm =
+            |x: u64, w: &Tensor, bias: Option<&Tensor>, y: u64, t: usize| gemm_on(&side_blas, x, w, bias, y, t);
         let lin = |x: u64, l: &Linear, y: u64, t: usize| gemm(x, &l.w, l.b.as_ref(), y, t);
         let views = ws.views;
         let size = p.dino.arch.spec.img_size;
@@ -285,17 +299,25 @@ impl EmbedGraphs {
         let h = self.hidden;
         // SAFETY (all raw calls): addresses are workspace ranges sized by `Workspace::new` for these dims
         // (views, patches, widths, len_cap ≥ layout.len) or weights of the shapes their structs document.
+        // Fork: SigLIP on the side stream after everything queued so far (the u8 views); DINOv2 on the serve
+        // stream; the projector after the join.
+        side.join(&s).map_err(drv("cuStreamWaitEvent (fork)"))?;
         unsafe {
-            for (vb, vit, col) in [(&ws.dino, p.dino, 0usize), (&ws.siglip, p.siglip, dd)] {
+            let branches: [(&VitBufs, &Vit, usize, &RawOps<'_>, &GemmFn<'_>); 2] =
+                [(&ws.dino, p.dino, 0usize, &ops, &gemm), (&ws.siglip, p.siglip, dd, &side_ops, &side_gemm)];
+            for (vb, vit, col, ops, gemm) in branches {
                 for v in 0..views {
                     ops.normalize_hwc_u8(ws.img.at(v * px), vb.mean.p, vb.std.p, vb.pix.at(v * px), 3, size, size)?;
                 }
-                self.record_vit(&ops, &gemm, vit, vb, ws)?;
+                self.record_vit(ops, gemm, vit, vb, (views, ws.positions.p))?;
                 let (d, pre, _, _) = vit_dims(vit);
                 for v in 0..views {
                     ops.copy2d(vb.x.at((v * (np + pre) + pre) * d), d, ws.fused.at(v * np * fw + col), fw, np, d)?;
                 }
             }
+        }
+        s.join(&side).map_err(drv("cuStreamWaitEvent (join)"))?;
+        unsafe {
             // Projector: fc1 GELU fc2 GELU fc3 → E rows 1..1+views·np.
             let rows = views * np;
             let mid = p.projector.fc1.out_dim();
@@ -320,19 +342,18 @@ impl EmbedGraphs {
         Ok(())
     }
 
-    /// One backbone over all views: pixels vb.pix → tokens vb.x after block depth−2.
+    /// One backbone over all views on `ops`' stream: pixels vb.pix → tokens vb.x after block depth−2.
     unsafe fn record_vit(
         &self,
         ops: &RawOps<'_>,
-        gemm: &dyn Fn(u64, &Tensor, Option<&Tensor>, u64, usize) -> Result<(), KernelError>,
+        gemm: &GemmFn<'_>,
         vit: &Vit,
         vb: &VitBufs,
-        ws: &Workspace,
+        (views, positions): (usize, u64),
     ) -> Result<(), KernelError> {
         let s = ops.s;
         let spec = &vit.arch.spec;
         let (d, pre, np, mlp) = vit_dims(vit);
-        let views = ws.views;
         let n = np + pre;
         let rows = views * n;
         let size = spec.img_size;
@@ -342,17 +363,17 @@ impl EmbedGraphs {
         let dp =
             flash_padded_dim(hd).ok_or(KernelError::Invalid { op: "embed graph", what: format!("head dim {hd}") })?;
         for v in 0..views {
-            ops.im2col(vb.pix.at(v * 3 * size * size), ws.cols.at(v * np * cpp), 3, size, size, patch)?;
+            ops.im2col(vb.pix.at(v * 3 * size * size), vb.cols.at(v * np * cpp), 3, size, size, patch)?;
         }
         // Patch embedding (GEMM + bias) for all views at once; then prefix + pos_embed assembly.
-        gemm(ws.cols.p, &vit.patch_w, Some(&vit.patch_b), vb.patches.p, views * np)?;
+        gemm(vb.cols.p, &vit.patch_w, Some(&vit.patch_b), vb.patches.p, views * np)?;
         let prefix = match &vit.prefix {
             Some(t) => ptr(t, s)?,
             None => 0,
         };
         ops.vit_assemble(vb.patches.p, ptr(&vit.pos, s)?, prefix, vb.x.p, views, pre, np, d)?;
         let Some(first) = vit.blocks.first() else { return Ok(()) };
-        ops.layernorm(vb.x.p, ptr(&first.norm1.w, s)?, ptr(&first.norm1.b, s)?, ws.h.p, rows, d, first.norm1.eps)?;
+        ops.layernorm(vb.x.p, ptr(&first.norm1.w, s)?, ptr(&first.norm1.b, s)?, vb.h.p, rows, d, first.norm1.eps)?;
         let opt = |t: &Option<Tensor>| -> Result<u64, KernelError> {
             match t {
                 Some(t) => ptr(t, s),
@@ -360,14 +381,14 @@ impl EmbedGraphs {
             }
         };
         for (i, b) in vit.blocks.iter().enumerate() {
-            gemm(ws.h.p, &b.qkv.w, b.qkv.b.as_ref(), ws.qkv.p, rows)?;
+            gemm(vb.h.p, &b.qkv.w, b.qkv.b.as_ref(), vb.qkv.p, rows)?;
             ops.qkv_split_rope(
-                ws.qkv.p,
+                vb.qkv.p,
                 0,
                 0,
-                ws.q.p,
-                ws.k.p,
-                ws.v.p,
+                vb.q.p,
+                vb.k.p,
+                vb.v.p,
                 rows,
                 (spec.num_heads, spec.num_heads, hd),
                 (0, 0, 0),
@@ -383,11 +404,11 @@ impl EmbedGraphs {
                 d: hd,
                 dp,
                 causal: false,
-                qp: ws.q.p,
-                qpos: ws.positions.p,
-                kp: ws.k.p,
-                vp: ws.v.p,
-                kvp: ws.positions.p,
+                qp: vb.q.p,
+                qpos: positions,
+                kp: vb.k.p,
+                vp: vb.v.p,
+                kvp: positions,
                 bk: 0,
                 bv: 0,
                 brows: 0,
@@ -395,19 +416,19 @@ impl EmbedGraphs {
                 batch: views,
                 zstride: n * d,
             };
-            launch_flash_raw(ops.k, s, &fr, ws.att.p, 0, 0)?;
-            gemm(ws.att.p, &b.proj.w, b.proj.b.as_ref(), ws.tmp.p, rows)?;
+            launch_flash_raw(ops.k, s, &fr, vb.att.p, 0, 0)?;
+            gemm(vb.att.p, &b.proj.w, b.proj.b.as_ref(), vb.tmp.p, rows)?;
             let (w2, b2) = (ptr(&b.norm2.w, s)?, ptr(&b.norm2.b, s)?);
-            ops.residual_layernorm(vb.x.p, ws.tmp.p, opt(&b.ls1)?, w2, b2, ws.h.p, rows, d, b.norm2.eps)?;
-            gemm(ws.h.p, &b.fc1.w, b.fc1.b.as_ref(), ws.m.p, rows)?;
-            ops.gelu(ws.m.p, rows * mlp)?;
-            gemm(ws.m.p, &b.fc2.w, b.fc2.b.as_ref(), ws.tmp.p, rows)?;
+            ops.residual_layernorm(vb.x.p, vb.tmp.p, opt(&b.ls1)?, w2, b2, vb.h.p, rows, d, b.norm2.eps)?;
+            gemm(vb.h.p, &b.fc1.w, b.fc1.b.as_ref(), vb.m.p, rows)?;
+            ops.gelu(vb.m.p, rows * mlp)?;
+            gemm(vb.m.p, &b.fc2.w, b.fc2.b.as_ref(), vb.tmp.p, rows)?;
             match vit.blocks.get(i + 1) {
                 Some(nb) => {
                     let (w1, b1) = (ptr(&nb.norm1.w, s)?, ptr(&nb.norm1.b, s)?);
-                    ops.residual_layernorm(vb.x.p, ws.tmp.p, opt(&b.ls2)?, w1, b1, ws.h.p, rows, d, nb.norm1.eps)?
+                    ops.residual_layernorm(vb.x.p, vb.tmp.p, opt(&b.ls2)?, w1, b1, vb.h.p, rows, d, nb.norm1.eps)?
                 }
-                None => ops.residual_layernorm(vb.x.p, ws.tmp.p, opt(&b.ls2)?, 0, 0, 0, rows, d, 0.0)?,
+                None => ops.residual_layernorm(vb.x.p, vb.tmp.p, opt(&b.ls2)?, 0, 0, 0, rows, d, 0.0)?,
             }
         }
         Ok(())

@@ -12,6 +12,7 @@ use std::ops::Range;
 use cleangate_kernels::activation::{add_inplace, swiglu};
 use cleangate_kernels::attention::{attention, AttnArgs, AttnProbe, KvBase as AttnBase};
 use cleangate_kernels::copy::cast;
+use cleangate_kernels::cuda_backend::StreamMark;
 use cleangate_kernels::gather::{embedding, gather_rows};
 use cleangate_kernels::norm::rmsnorm;
 use cleangate_kernels::rope::rope_inplace;
@@ -185,7 +186,7 @@ impl Llama {
     /// Runs the decoder over the input embeddings `e` (L, H) for `plan` on the serve stream. `base` must cover
     /// the skipped positions under reuse.
     pub fn forward(&self, e: &Tensor, plan: &LlmPlan, base: Option<&KvBase>) -> Result<LlmOutput, InferError> {
-        self.forward_on(e, plan, base, StreamRole::Serve)
+        self.forward_on(e, plan, base, StreamRole::Serve, None)
     }
 
     /// `forward` on the stream of `role`: the captured CUDA graphs for bf16 on a GPU (unless
@@ -196,11 +197,12 @@ impl Llama {
         plan: &LlmPlan,
         base: Option<&KvBase>,
         role: StreamRole,
+        after: Option<&StreamMark>,
     ) -> Result<LlmOutput, InferError> {
         self.check_inputs(e, plan, base)?;
         match &self.graphs {
             Some(g) if e.dtype() == DType::Bf16 && g.supports() && !eager_forced() => {
-                g.forward(&self.layers, &self.norm, e, plan, base, role)
+                g.forward(&self.layers, &self.norm, e, plan, base, (role, after))
             }
             _ => self.forward_eager(e, plan, base),
         }

@@ -6,6 +6,7 @@
 use std::time::Instant;
 
 use cleangate_kernels::copy::{cast, copy_block};
+use cleangate_kernels::cuda_backend::StreamMark;
 use cleangate_kernels::{DType, Device, StreamRole, Tensor};
 
 use super::arch::{count_params, manifest, Arch, ParamCounts};
@@ -69,6 +70,10 @@ pub struct Embeddings {
     pub siglip_features: Vec<Tensor>, // per view (256, Ds)
     pub projector_out: Tensor,        // (views·256, H)
     pub proprio_token: Tensor,        // (1, H)
+    /// `served(t)` (DESIGN §6): set by the serve that produced these embeddings once its work is queued
+    /// (`None` on the CPU and before that). A refresh pass over them waits on this mark, not on the serve
+    /// stream's tail, so it never waits for another session's serve queued after it.
+    pub served: Option<StreamMark>,
 }
 
 pub struct OftPolicy {
@@ -314,6 +319,7 @@ impl OftPolicy {
             siglip_features: out.siglip,
             projector_out: out.projector_out,
             proprio_token: out.proprio_token,
+            served: None,
         })
     }
 
@@ -363,7 +369,17 @@ impl OftPolicy {
             });
         }
         copy_block(&mut e, (r, 0), &stop, (0, 0), (1, h))?;
-        Ok(Embeddings { e, layout, input_ids, views, dino_features, siglip_features, projector_out, proprio_token })
+        Ok(Embeddings {
+            e,
+            layout,
+            input_ids,
+            views,
+            dino_features,
+            siglip_features,
+            projector_out,
+            proprio_token,
+            served: None,
+        })
     }
 
     /// Stage 2: the decoder over the rows of `plan` (dense = `LlmPlan::dense(L)`).
@@ -371,8 +387,9 @@ impl OftPolicy {
         self.llm.forward(&emb.e, plan, base)
     }
 
-    /// Stage 2 on the stream of `role` (the refresh pass runs on `StreamRole::Refresh`, after the serve
-    /// stream's work so far: it reads embeddings the serve stream wrote; on the CPU the role changes nothing).
+    /// Stage 2 on the stream of `role` (the refresh pass runs on `StreamRole::Refresh`, after `emb.served`, or
+    /// when that is unset after the serve stream's work so far: it reads embeddings the serve stream wrote; on
+    /// the CPU the role changes nothing).
     pub fn llm_on(
         &self,
         emb: &Embeddings,
@@ -380,7 +397,7 @@ impl OftPolicy {
         base: Option<&KvBase>,
         role: StreamRole,
     ) -> Result<LlmOutput, InferError> {
-        self.llm.forward_on(&emb.e, plan, base, role)
+        self.llm.forward_on(&emb.e, plan, base, role, emb.served.as_ref())
     }
 
     /// The op-by-op decoder (the tensor API), for comparisons against the graph-captured CUDA decoder.

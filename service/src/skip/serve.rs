@@ -135,6 +135,9 @@ pub fn serve_chunk(
     input: &PolicyInput<'_>,
 ) -> Result<ChunkOutput, InferError> {
     let info = policy.info();
+    // While this lives, a refresh pass on the refresh stream holds its next segment back (DESIGN §6: the
+    // refresh runs in the actuation slack, never on the critical path).
+    let _serving = policy.device().serve_guard();
     let t0 = Instant::now();
     let emb = policy.embed(input)?;
     let t1 = Instant::now();
@@ -240,6 +243,8 @@ pub fn serve_chunk(
     let normalized_actions = policy.head(&rows)?;
     let actions = policy.unnormalize(&normalized_actions);
     let t3 = Instant::now();
+    let mut emb = emb;
+    emb.served = policy.device().mark(StreamRole::Serve)?; // served(t): a refresh over emb waits on this
     let wants = cfg.mechanism != Mechanism::Dense
         && wants_refresh(&cfg.provenance, cfg.kv, cfg.mechanism == Mechanism::Reuse, kind, consistency_score);
     let mut prev = Vec::with_capacity(emb.views.len());
