@@ -119,3 +119,26 @@ fn decoder_graphs_match_the_op_by_op_decoder() {
     let plan = dense_plan(&emb.layout, Some(spec), Some(all));
     compare("dense, both views", &p.llm(&emb, &plan, None).unwrap(), &p.llm_eager(&emb, &plan, None).unwrap());
 }
+
+/// The refresh stream's decoder is captured as layer segments (replayed one after another, each starting from
+/// the workspace state the previous one left): it must equal the op-by-op decoder too, for the dense pass a
+/// refresh runs and for a plan that switches rows inside a segment (delete from 2) or between segments.
+#[test]
+fn segmented_refresh_decoder_matches_the_op_by_op_decoder() {
+    use cleangate_kernels::StreamRole;
+    let Some(tp) = cuda() else { return };
+    let p = &*tp.p;
+    let emb = input_embed(p, 5, false);
+    let layers = p.info().layers;
+    let span = span_for(&emb.layout, SkipViews::Primary);
+    let spec = signal_spec(&emb.layout, span, SignalLayers::defaults_for(layers));
+    let dense = dense_plan(&emb.layout, Some(spec.clone()), Some(span));
+    let r = p.llm_on(&emb, &dense, None, StreamRole::Refresh).unwrap();
+    compare("refresh stream, dense + signals + K/V", &r, &p.llm_eager(&emb, &dense, None).unwrap());
+    let kept: Vec<usize> = (0..span.len).filter(|i| i % 7 == 0).take(kept_count(0.9, span.len)).collect();
+    for from in [1, 2] {
+        let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Delete, from, Some(spec.clone()), None);
+        let r = p.llm_on(&emb, &plan, None, StreamRole::Refresh).unwrap();
+        compare(&format!("refresh stream, delete from {from}"), &r, &p.llm_eager(&emb, &plan, None).unwrap());
+    }
+}
