@@ -27,11 +27,13 @@ if [ -d "$BIN/old" ] && [ "${OLD:-0}" = 1 ]; then
   timeout 100 "$BIN/old/oft_serve_gpu" --runs 30 --warmup 3 > "$OUT/serve_old.log" 2>&1
   echo "---- old binaries, dense (rc $?)"; grep -vE "loading .*%" "$OUT/serve_old.log" | head -12
 fi
-timeout 150 "$BIN/oft_serve_gpu" --runs 30 --warmup 3 --sweep > "$OUT/serve_new.log" 2>&1
+timeout 150 "$BIN/oft_serve_gpu" --runs "${RUNS:-20}" --warmup 3 --sweep > "$OUT/serve_new.log" 2>&1
 rcs="$rcs bench=$?"
 echo "---- new binaries, dense + sweep"; grep -vE "loading .*%" "$OUT/serve_new.log" | head -40
 echo "serves done at $(( $(date +%s) - t0 )) s"
+# The refresh arms first: a run cut short by the device budget still returns the arms it finished.
 timeout "${ROLLOUT_TIMEOUT:-360}" "$BIN/rollout_gpu" --chunks "${CHUNKS:-300}" --window-ms 400 --episode 50 \
+  --arms "${ARMS:-vc+refresh,vp+refresh,dense,vc,vp}" \
   > "$OUT/rollout.log" 2>&1
 rcs="$rcs rollout=$?"
 grep -v "loading" "$OUT/rollout.log"
