@@ -5,24 +5,10 @@
 # and a short rollout (stage timings per session).
 #   run(command="bash benches/gpu/s3b.sh", carry=[".gpubin"])
 set -uo pipefail
-cd "$(dirname "$0")/../.."
-OUT="${OUT:-/tmp/s3b_out}"
-mkdir -p "$OUT"
-BIN=.gpubin
-[ -f "$BIN/bins.tar.xz" ] && tar xJf "$BIN/bins.tar.xz" -C "$BIN"
-if [ -f "$BIN/old.tar.xz" ]; then mkdir -p "$BIN/old" && tar xJf "$BIN/old.tar.xz" -C "$BIN/old"; fi
-export CLEANGATE_FIXTURES="$PWD/tests/fixtures"
-nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.max.sm --format=csv,noheader
-rcs=""
+source "$(dirname "$0")/common.sh"
+gpu_setup s3b
 t0=$(date +%s)
-CLEANGATE_CUDA_TESTS=1 timeout 120 "$BIN/kernels_tests" --test-threads 4 > "$OUT/kernels_tests.log" 2>&1
-rcs="$rcs kernels=$?"
-for t in cuda_graphs skip_mechanisms refresh_engine; do
-  CLEANGATE_CUDA_TESTS=1 timeout 90 "$BIN/${t}_tests" --test-threads 1 > "$OUT/$t.log" 2>&1
-  rcs="$rcs $t=$?"
-done
-grep -hE "^test result|FAILED|panicked at" "$OUT"/*_tests.log "$OUT"/cuda_graphs.log "$OUT"/skip_mechanisms.log \
-  "$OUT"/refresh_engine.log | head -20
+gpu_tests
 echo "tests took $(( $(date +%s) - t0 )) s"
 serve() { # label, binary dir, extra env
   local label=$1 dir=$2; shift 2

@@ -5,23 +5,10 @@
 # dense in the same process), then rollout_gpu (5 arms, W = 400 ms, 300 serves per arm over two sessions).
 #   run(command="bash benches/gpu/s3c.sh", carry=[".gpubin"])
 set -uo pipefail
-cd "$(dirname "$0")/../.."
-OUT="${OUT:-/tmp/s3c_out}"
-mkdir -p "$OUT"
-BIN=.gpubin
-[ -f "$BIN/bins.tar.xz" ] && tar xJf "$BIN/bins.tar.xz" -C "$BIN"
-if [ -f "$BIN/old.tar.xz" ]; then mkdir -p "$BIN/old" && tar xJf "$BIN/old.tar.xz" -C "$BIN/old"; fi
-export CLEANGATE_FIXTURES="$PWD/tests/fixtures"
-nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.max.sm --format=csv,noheader
+source "$(dirname "$0")/common.sh"
+gpu_setup s3c
 t0=$(date +%s)
-rcs=""
-CLEANGATE_CUDA_TESTS=1 timeout 120 "$BIN/kernels_tests" --test-threads 4 > "$OUT/kernels_tests.log" 2>&1
-rcs="$rcs kernels=$?"
-for t in cuda_graphs skip_mechanisms refresh_engine; do
-  CLEANGATE_CUDA_TESTS=1 timeout 90 "$BIN/${t}_tests" --test-threads 1 > "$OUT/${t}_tests.log" 2>&1
-  rcs="$rcs $t=$?"
-done
-grep -hE "^test result|FAILED|panicked at" "$OUT"/*_tests.log | head -20
+gpu_tests
 echo "tests done at $(( $(date +%s) - t0 )) s"
 if [ -d "$BIN/old" ] && [ "${OLD:-0}" = 1 ]; then
   timeout 100 "$BIN/old/oft_serve_gpu" --runs 30 --warmup 3 > "$OUT/serve_old.log" 2>&1
