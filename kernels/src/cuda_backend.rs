@@ -12,15 +12,15 @@
 //! Kernels (NVRTC, disk-cached) and cuBLASLt handles are created on first use, or up front by `warm_up`.
 
 use std::panic::{self, AssertUnwindSafe};
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
 
 use cudarc::driver::{CudaContext, CudaStream};
 use parking_lot::Mutex;
 
 use crate::cuda::{Blas, Kernels};
 use crate::error::{KernelError, Result};
+use crate::serve_activity::ServeActivity;
+pub use crate::serve_activity::ServeGuard;
 
 /// Which of the backend's streams an operation is queued on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -51,17 +51,8 @@ pub struct CudaBackend {
     serve_blas: Mutex<Option<Arc<Blas>>>,
     refresh_blas: Mutex<Option<Arc<Blas>>>,
     side_blas: Mutex<Option<Arc<Blas>>>,
-    /// Serves in progress (`ServeGuard`s alive): the refresh pass yields to them between its segments.
-    serving: Arc<AtomicUsize>,
-}
-
-/// Marks a serve in progress on a backend from creation to drop (`CudaBackend::serve_guard`).
-pub struct ServeGuard(Arc<AtomicUsize>);
-
-impl Drop for ServeGuard {
-    fn drop(&mut self) {
-        self.0.fetch_sub(1, Ordering::AcqRel);
-    }
+    /// Serves in progress: the refresh pass yields to them between its segments.
+    pub serving: ServeActivity,
 }
 
 /// An event recorded on one of the backend's streams: "everything queued there up to this point" (DESIGN §6's
@@ -167,7 +158,7 @@ impl CudaBackend {
                 serve_blas: Mutex::new(None),
                 refresh_blas: Mutex::new(None),
                 side_blas: Mutex::new(None),
-                serving: Arc::new(AtomicUsize::new(0)),
+                serving: ServeActivity::new(),
             }),
             Ok(Err(reason)) => Err(KernelError::CudaUnavailable { reason }),
             Err(_) => Err(KernelError::CudaUnavailable {
@@ -200,21 +191,7 @@ impl CudaBackend {
     /// Marks a serve in progress until the guard is dropped (the serve path holds one from the request's
     /// embedding to its actions on the host).
     pub fn serve_guard(&self) -> ServeGuard {
-        self.serving.fetch_add(1, Ordering::AcqRel);
-        ServeGuard(Arc::clone(&self.serving))
-    }
-
-    /// Blocks the calling thread (the refresh worker, between refresh segments) while a serve is in progress,
-    /// for at most `max` (so a steady stream of serves delays a refresh but never starves it). Returns the
-    /// time waited. A kernel queued on the refresh stream cannot be preempted once its blocks run on the SMs;
-    /// launching the refresh in segments and holding the next one back while a serve runs keeps the serve's
-    /// kernels from queueing behind a whole dense pass.
-    pub fn yield_to_serves(&self, max: Duration) -> Duration {
-        let t = Instant::now();
-        while self.serving.load(Ordering::Acquire) > 0 && t.elapsed() < max {
-            std::thread::sleep(Duration::from_micros(100));
-        }
-        t.elapsed()
+        self.serving.guard()
     }
 
     /// Records a mark on the stream of `role` (the work queued there so far).

@@ -27,6 +27,7 @@ pub mod patch;
 pub mod reference;
 pub mod rope;
 pub mod selftest;
+pub mod serve_activity;
 pub mod tensor;
 #[doc(hidden)]
 pub mod testutil;

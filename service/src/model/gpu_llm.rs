@@ -368,7 +368,7 @@ impl LlmGraphs {
                 if i > 0 {
                     s.synchronize().map_err(drv("synchronize (refresh segment)"))?;
                 }
-                self.backend.yield_to_serves(REFRESH_YIELD_MAX);
+                self.backend.serving.yield_to_serves(REFRESH_YIELD_MAX);
             }
             g.launch()?;
         }
@@ -574,5 +574,25 @@ impl LlmGraphs {
             unsafe { ops.add_rmsnorm(cur.p, ws.tmp.p, ptr(final_norm, &s)?, ws.hidden.p, n, hd, eps)? };
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::segment_ranges;
+
+    #[test]
+    fn segments_cover_every_layer_once_in_order() {
+        for layers in [1usize, 4, 5, 31, 32] {
+            for segments in [1usize, 3, 4, 40] {
+                let r = segment_ranges(layers, segments);
+                assert_eq!(r.len(), segments.min(layers), "{layers} layers, {segments} segments");
+                assert_eq!(r.first().map(|x| x.start), Some(0));
+                assert_eq!(r.last().map(|x| x.end), Some(layers));
+                assert!(r.windows(2).all(|w| w[0].end == w[1].start), "{r:?}");
+                assert!(r.iter().all(|x| !x.is_empty()), "{r:?}");
+            }
+        }
+        assert_eq!(segment_ranges(32, 4), vec![0..8, 8..16, 16..24, 24..32]);
     }
 }
