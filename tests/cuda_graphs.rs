@@ -8,10 +8,10 @@ use policy_common as common;
 
 use cleangate_service::model::kv_base::KvBase;
 use cleangate_service::model::policy::Embeddings;
-use cleangate_service::model::{LlmOutput, OftPolicy, PolicyInput, ViewRef};
+use cleangate_service::model::{LlmOutput, LlmPlan, OftPolicy, PolicyInput, ViewRef};
 use cleangate_service::skip::plan::{dense_plan, signal_spec, span_for, sparse_plan};
-use cleangate_service::skip::signals::SignalLayers;
-use cleangate_service::skip::{kept_count, Mechanism, SkipViews};
+use cleangate_service::skip::signals::{SignalLayers, SignalSpec};
+use cleangate_service::skip::{kept_count, Mechanism, SkipSpan, SkipViews};
 
 /// bf16 rounding differs between the two paths only through GEMM algorithm choice and the attention's
 /// summation order: relative L2 well under the 3e-2 the CPU parity allows.
@@ -92,15 +92,21 @@ fn embedding_graph_matches_the_op_by_op_embedding() {
     assert!(p.graph_captures() > 0);
 }
 
+/// Frame `t`'s embeddings, the primary view's span, its signal spec and the dense plan with signals and K/V.
+fn primary_dense_setup(p: &OftPolicy, t: u64) -> (Embeddings, SkipSpan, SignalSpec, LlmPlan) {
+    let emb = input_embed(p, t, false);
+    let span = span_for(&emb.layout, SkipViews::Primary);
+    let spec = signal_spec(&emb.layout, span, SignalLayers::defaults_for(p.info().layers));
+    let dense = dense_plan(&emb.layout, Some(spec.clone()), Some(span));
+    (emb, span, spec, dense)
+}
+
 #[test]
 fn decoder_graphs_match_the_op_by_op_decoder() {
     let Some(tp) = cuda() else { return };
     let p = &*tp.p;
-    let emb = input_embed(p, 3, false);
+    let (emb, span, spec, dense) = primary_dense_setup(p, 3);
     let layers = p.info().layers;
-    let span = span_for(&emb.layout, SkipViews::Primary);
-    let spec = signal_spec(&emb.layout, span, SignalLayers::defaults_for(layers));
-    let dense = dense_plan(&emb.layout, Some(spec.clone()), Some(span));
     let g = p.llm(&emb, &dense, None).unwrap();
     let e = p.llm_eager(&emb, &dense, None).unwrap();
     compare("dense + signals + K/V", &g, &e);
@@ -128,11 +134,7 @@ fn segmented_refresh_decoder_matches_the_op_by_op_decoder() {
     use cleangate_kernels::StreamRole;
     let Some(tp) = cuda() else { return };
     let p = &*tp.p;
-    let emb = input_embed(p, 5, false);
-    let layers = p.info().layers;
-    let span = span_for(&emb.layout, SkipViews::Primary);
-    let spec = signal_spec(&emb.layout, span, SignalLayers::defaults_for(layers));
-    let dense = dense_plan(&emb.layout, Some(spec.clone()), Some(span));
+    let (emb, span, spec, dense) = primary_dense_setup(p, 5);
     let r = p.llm_on(&emb, &dense, None, StreamRole::Refresh).unwrap();
     compare("refresh stream, dense + signals + K/V", &r, &p.llm_eager(&emb, &dense, None).unwrap());
     let kept: Vec<usize> = (0..span.len).filter(|i| i % 7 == 0).take(kept_count(0.9, span.len)).collect();

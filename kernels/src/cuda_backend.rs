@@ -20,7 +20,6 @@ use parking_lot::Mutex;
 use crate::cuda::{Blas, Kernels};
 use crate::error::{KernelError, Result};
 use crate::serve_activity::ServeActivity;
-pub use crate::serve_activity::ServeGuard;
 
 /// Which of the backend's streams an operation is queued on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -61,13 +60,6 @@ pub struct StreamMark {
     event: cudarc::driver::CudaEvent,
 }
 
-impl StreamMark {
-    /// Whether the marked work has finished.
-    pub fn is_complete(&self) -> bool {
-        self.event.is_complete()
-    }
-}
-
 /// Keeps freed memory in the device's default pool instead of returning it to the driver at every
 /// synchronisation (the default release threshold is 0), so the tensor API's stream-ordered allocations
 /// (`cuMemAllocAsync`) are pool hits after the first request; and keeps the serve stream's allocations from
@@ -97,6 +89,17 @@ fn keep_pool_memory(ctx: &CudaContext) -> std::result::Result<(), cudarc::driver
         );
         Ok(())
     }
+}
+
+/// The handle in `slot`, created for `stream` on first use.
+fn blas_in(slot: &Mutex<Option<Arc<Blas>>>, stream: &Arc<CudaStream>) -> Result<Arc<Blas>> {
+    let mut slot = slot.lock();
+    if let Some(b) = slot.as_ref() {
+        return Ok(b.clone());
+    }
+    let b = Arc::new(Blas::new(stream.clone())?);
+    *slot = Some(b.clone());
+    Ok(b)
 }
 
 /// Runs `f` with the default panic hook swapped for a silent one, so a cudarc loader panic does not print.
@@ -188,12 +191,6 @@ impl CudaBackend {
         }
     }
 
-    /// Marks a serve in progress until the guard is dropped (the serve path holds one from the request's
-    /// embedding to its actions on the host).
-    pub fn serve_guard(&self) -> ServeGuard {
-        self.serving.guard()
-    }
-
     /// Records a mark on the stream of `role` (the work queued there so far).
     pub fn mark(&self, role: StreamRole) -> Result<StreamMark> {
         let event = self
@@ -223,27 +220,16 @@ impl CudaBackend {
 
     /// The cuBLASLt handle (with its own workspace) bound to the stream of `role`, created on first use.
     pub fn blas(&self, role: StreamRole) -> Result<Arc<Blas>> {
-        let mut slot = match role {
-            StreamRole::Serve => self.serve_blas.lock(),
-            StreamRole::Refresh => self.refresh_blas.lock(),
+        let slot = match role {
+            StreamRole::Serve => &self.serve_blas,
+            StreamRole::Refresh => &self.refresh_blas,
         };
-        if let Some(b) = slot.as_ref() {
-            return Ok(b.clone());
-        }
-        let b = Arc::new(Blas::new(self.stream_of(role).clone())?);
-        *slot = Some(b.clone());
-        Ok(b)
+        blas_in(slot, self.stream_of(role))
     }
 
     /// The cuBLASLt handle bound to `side` (its own workspace: two branches never share one), on first use.
     pub fn side_blas(&self) -> Result<Arc<Blas>> {
-        let mut slot = self.side_blas.lock();
-        if let Some(b) = slot.as_ref() {
-            return Ok(b.clone());
-        }
-        let b = Arc::new(Blas::new(self.side.clone())?);
-        *slot = Some(b.clone());
-        Ok(b)
+        blas_in(&self.side_blas, &self.side)
     }
 
     /// Start-up work done once, off the first request: compile/load the kernels and create both BLAS handles.

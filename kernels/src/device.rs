@@ -114,10 +114,10 @@ impl Device {
     }
 
     /// Marks a serve in progress while the guard lives (`None` on the CPU, which has no refresh stream).
-    pub fn serve_guard(&self) -> Option<crate::cuda_backend::ServeGuard> {
+    pub fn serve_guard(&self) -> Option<crate::serve_activity::ServeGuard> {
         match self {
             Device::Cpu => None,
-            Device::Cuda(b) => Some(b.serve_guard()),
+            Device::Cuda(b) => Some(b.serving.guard()),
         }
     }
 

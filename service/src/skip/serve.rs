@@ -243,10 +243,12 @@ pub fn serve_chunk(
     let normalized_actions = policy.head(&rows)?;
     let actions = policy.unnormalize(&normalized_actions);
     let t3 = Instant::now();
-    let mut emb = emb;
-    emb.served = policy.device().mark(StreamRole::Serve)?; // served(t): a refresh over emb waits on this
     let wants = cfg.mechanism != Mechanism::Dense
         && wants_refresh(&cfg.provenance, cfg.kv, cfg.mechanism == Mechanism::Reuse, kind, consistency_score);
+    let mut emb = emb;
+    if wants {
+        emb.served = policy.device().mark(StreamRole::Serve)?; // served(t): the refresh over emb waits on this
+    }
     let mut prev = Vec::with_capacity(emb.views.len());
     for v in &emb.views {
         prev.push(v.image.u8s("pixel", "image")?.to_vec());
