@@ -5,6 +5,8 @@
 #   gpu_tests       — kernels unit tests and the service test binaries whose CUDA bodies the graph work
 #                     touches (cuda_graphs, skip_mechanisms, refresh_engine) with CLEANGATE_CUDA_TESTS=1;
 #                     logs in $OUT/*_tests.log, the result lines printed; appends "name=rc" to $rcs.
+#   gpu_rollout CHUNKS TIMEOUT [ARGS] — rollout_gpu (W = 400 ms, episodes of 50) with $CHUNKS / $ROLLOUT_TIMEOUT
+#                     overriding the defaults given; log in $OUT/rollout.log, printed; appends rollout=rc.
 gpu_setup() {
   cd "$(dirname "${BASH_SOURCE[0]}")/../.." || return 1
   OUT="${OUT:-/tmp/$1_out}"
@@ -27,4 +29,13 @@ gpu_tests() {
     rcs="$rcs $t=$?"
   done
   grep -hE "^test result|FAILED|panicked at" "$OUT"/*_tests.log | head -20
+}
+
+gpu_rollout() {
+  local chunks=$1 limit=$2
+  shift 2
+  timeout "${ROLLOUT_TIMEOUT:-$limit}" "$BIN/rollout_gpu" --chunks "${CHUNKS:-$chunks}" --window-ms 400 --episode 50 \
+    "$@" > "$OUT/rollout.log" 2>&1
+  rcs="$rcs rollout=$?"
+  grep -v "loading" "$OUT/rollout.log"
 }

@@ -12,8 +12,5 @@ timeout "${BENCH_TIMEOUT:-130}" "$BIN/oft_serve_gpu" --runs "${RUNS:-20}" --warm
 rcs="$rcs bench=$?"
 grep -vE "loading .*%" "$OUT/oft_serve_gpu.log" | tail -32
 echo "==== rollout_gpu"
-timeout "${ROLLOUT_TIMEOUT:-380}" "$BIN/rollout_gpu" --chunks "${CHUNKS:-300}" --window-ms 400 --episode 50 \
-  > "$OUT/rollout.log" 2>&1
-rcs="$rcs rollout=$?"
-grep -v "loading" "$OUT/rollout.log"
+gpu_rollout 300 380
 echo "rc:$rcs"

@@ -8,15 +8,9 @@
 #   run(command="bash benches/gpu/graphs.sh", carry=[".gpubin"])
 # Full logs go to $OUT; a short summary is printed last. RUNS / WARMUP / MODEL override the bench.
 set -uo pipefail
-cd "$(dirname "$0")/../.."
-OUT="${OUT:-/tmp/graphs_out}"
-mkdir -p "$OUT"
-BIN=.gpubin
-[ -f "$BIN/bins.tar.xz" ] && tar xJf "$BIN/bins.tar.xz" -C "$BIN"
-export CLEANGATE_FIXTURES="$PWD/tests/fixtures"
+source "$(dirname "$0")/common.sh"
+gpu_setup graphs
 export CLEANGATE_CUDA_TESTS=1
-echo "==== machine $(date -u +%FT%TZ)"
-nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm,clocks.max.sm --format=csv 2>&1 | head -5
 rcs=""
 for t in cuda_graphs skip_mechanisms parity refresh_engine; do
   [ "${SKIP_TESTS:-0}" = 1 ] && break

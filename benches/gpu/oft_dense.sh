@@ -7,15 +7,9 @@
 #   run(command="bash benches/gpu/oft_dense.sh", carry=[".gpubin"])
 # Full logs go to $OUT; a short summary is printed last. RUNS / WARMUP / MODEL override the bench.
 set -uo pipefail
-cd "$(dirname "$0")/../.."
-OUT="${OUT:-/tmp/oft_dense_out}"
-mkdir -p "$OUT"
-BIN=.gpubin
-[ -f "$BIN/bins.tar.xz" ] && tar xJf "$BIN/bins.tar.xz" -C "$BIN"
-export CLEANGATE_FIXTURES="$PWD/tests/fixtures"
+source "$(dirname "$0")/common.sh"
+gpu_setup oft_dense
 export CLEANGATE_CUDA_TESTS=1
-echo "==== machine"
-nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm,clocks.max.sm --format=csv 2>&1 | head -5
 for b in parity_tests kernels_tests oft_serve_gpu; do
   [ -x "$BIN/$b" ] || { echo "missing $BIN/$b: run benches/gpu/prep_cuda_check.sh on the build machine" >&2; exit 2; }
 done

@@ -23,8 +23,5 @@ echo "==== profile"
 OUT="$OUT" PROFILE_TIMEOUT="${PROFILE_TIMEOUT:-150}" bash benches/gpu/profile.sh
 echo "profile done at $(( $(date +%s) - t0 )) s"
 echo "==== rollout_gpu (short)"
-timeout "${ROLLOUT_TIMEOUT:-170}" "$BIN/rollout_gpu" --chunks "${CHUNKS:-100}" --window-ms 400 --episode 50 \
-  > "$OUT/rollout.log" 2>&1
-rcs="$rcs rollout=$?"
-grep -v "loading" "$OUT/rollout.log"
+gpu_rollout 100 170
 echo "rc:$rcs total $(( $(date +%s) - t0 )) s"

@@ -19,9 +19,5 @@ rcs="$rcs bench=$?"
 echo "---- new binaries, dense + sweep"; grep -vE "loading .*%" "$OUT/serve_new.log" | head -40
 echo "serves done at $(( $(date +%s) - t0 )) s"
 # The refresh arms first: a run cut short by the device budget still returns the arms it finished.
-timeout "${ROLLOUT_TIMEOUT:-360}" "$BIN/rollout_gpu" --chunks "${CHUNKS:-300}" --window-ms 400 --episode 50 \
-  --arms "${ARMS:-vc+refresh,vp+refresh,dense,vc,vp}" \
-  > "$OUT/rollout.log" 2>&1
-rcs="$rcs rollout=$?"
-grep -v "loading" "$OUT/rollout.log"
+gpu_rollout 300 360 --arms "${ARMS:-vc+refresh,vp+refresh,dense,vc,vp}"
 echo "rc:$rcs total $(( $(date +%s) - t0 )) s"
