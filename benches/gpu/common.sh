@@ -3,7 +3,7 @@
 #   gpu_setup NAME  — cd to the repo root, OUT (default /tmp/NAME_out), BIN=.gpubin with bins.tar.xz (and
 #                     old.tar.xz into $BIN/old) extracted, CLEANGATE_FIXTURES, the card's name printed.
 #   gpu_tests       — kernels unit tests and the service test binaries whose CUDA bodies the graph work
-#                     touches (cuda_graphs, skip_mechanisms, refresh_engine) with CLEANGATE_CUDA_TESTS=1;
+#                     touches (parity, cuda_graphs, skip_mechanisms, refresh_engine) with CLEANGATE_CUDA_TESTS=1;
 #                     logs in $OUT/*_tests.log, the result lines printed; appends "name=rc" to $rcs.
 #   gpu_rollout CHUNKS TIMEOUT [ARGS] — rollout_gpu (W = 400 ms, episodes of 50) with $CHUNKS / $ROLLOUT_TIMEOUT
 #                     overriding the defaults given; log in $OUT/rollout.log, printed; appends rollout=rc.
@@ -24,7 +24,7 @@ gpu_tests() {
   CLEANGATE_CUDA_TESTS=1 timeout 120 "$BIN/kernels_tests" --test-threads 4 > "$OUT/kernels_tests.log" 2>&1
   rcs="$rcs kernels=$?"
   local t
-  for t in cuda_graphs skip_mechanisms refresh_engine; do
+  for t in parity cuda_graphs skip_mechanisms refresh_engine; do
     CLEANGATE_CUDA_TESTS=1 timeout 90 "$BIN/${t}_tests" --test-threads 1 > "$OUT/${t}_tests.log" 2>&1
     rcs="$rcs $t=$?"
   done

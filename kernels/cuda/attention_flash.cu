@@ -5,13 +5,17 @@
 //
 // attention_flash_bf16_d<DP>: DP = head_dim rounded up to 16 (DP ∈ {16, 32, 64, 80, 128}; d itself is a
 // multiple of 8 with DP - 16 < d ≤ DP; the columns d..DP are zero-filled in shared memory).
-//   grid (⌈nq/64⌉, heads), 128 threads = 4 warps; warp w owns query rows 16w..16w+15 of the CTA's 64.
+//   grid (⌈nq/BM⌉, heads), NW warps (BM = 16·NW query rows, 32·NW threads; the exported kernels use
+//   FL_NW = 4); warp w owns query rows 16w..16w+15 of the CTA's BM.
 //   Columns (fresh rows then the base rows selected by b_rows) go through shared memory in tiles of 64,
 //   gathered by cp.async (16 bytes) straight from the fresh or base K/V rows, double-buffered (the copy of
 //   tile t+1 is issued after the barrier that opens tile t, and overlaps tile t's math). Shared memory:
-//   2×K + 2×V tiles of 64×(DP+8) bf16 (rows padded by 16 bytes: conflict-free ldmatrix; the Q tile aliases
-//   K buffer 1 until its fragments are in registers) + 2×64 positions + 2×64 column-valid flags;
-//   DP = 128: 70656 bytes (the launcher raises the dynamic limit), DP = 64: 37888.
+//   buffers [K0][V0][K1][V1], tiles of 64×(DP+8) bf16 (rows padded by 16 bytes: conflict-free ldmatrix; the
+//   Q tile, BM ≤ 128 rows, aliases K1+V1 until its fragments are in registers) + 2×64 positions + 2×64
+//   column-valid flags; DP = 128: 70656 bytes (the launcher raises the dynamic limit), DP = 64: 37888.
+//   PF (pipelined fragments): the ldmatrix of the K (V) fragments for step i+2 is issued before the two
+//   mma of step i, so the shared-memory latency overlaps the tensor-core work (same arithmetic, same
+//   order: bitwise equal to PF = false).
 //   S = Q·Kᵀ and O += P·V with mma.sync.m16n8k16 (bf16 in, f32 accumulate); Q fragments stay in registers;
 //   K via ldmatrix, V via ldmatrix.trans; P is rounded to bf16 for the P·V product (the normaliser l is
 //   summed from the f32 probabilities). Online softmax in the log2 domain (scores × scale·log2 e, ex2).
@@ -29,9 +33,11 @@
 // nothing is visible, or NaN where the row-head's normaliser is NaN (the CPU op's rule). attn_probe_reduce
 // (attention.cu) then averages the heads.
 
-#define FL_BM 64
 #define FL_BN 64
-#define FL_THREADS 128
+// The exported kernels' configuration (attention_flash.rs: FLASH_WARPS must match FL_NW).
+#define FL_NW 4
+#define FL_PF true
+#define FL_MINB 1
 
 __device__ __forceinline__ unsigned fl_smem_addr(const void* p) {
     unsigned r;
@@ -95,13 +101,13 @@ __device__ __forceinline__ void fl_zero16(void* dst) {
 // Queues the cp.async copies of key/value columns c0..c0+63 into one tile buffer (Ks, Vs: 64×(DP+8) bf16)
 // and writes their positions and valid flags. Missing columns, invalid base rows and the padding dims
 // d..DP are zero-filled with plain stores.
-template <int DP>
+template <int DP, int THREADS>
 __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,
                                              const bf16* bv, const int* b_rows, const int* b_pos, int c0, int nf,
                                              int ncols, int nb_total, long long kc, int koff, int d, bf16* Ks,
                                              bf16* Vs, int* cpos, int* cok, int tid) {
     constexpr int CH = DP / 8, SROW = DP + 8;
-    for (int idx = tid; idx < FL_BN * CH; idx += FL_THREADS) {
+    for (int idx = tid; idx < FL_BN * CH; idx += THREADS) {
         const int r = idx / CH, ch = idx - (idx / CH) * CH;
         const int c = c0 + r;
         const bf16* ks = nullptr;
@@ -144,7 +150,7 @@ __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const
     }
 }
 
-template <int DP>
+template <int DP, int NW, bool PF>
 __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_pos, const bf16* k, const bf16* v,
                                                   const int* kv_pos, const bf16* bk, const bf16* bv,
                                                   const int* b_rows, const int* b_pos, bf16* out, float* stat_m,
@@ -155,14 +161,16 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     constexpr int KS = DP / 16;    // k-steps of Q·Kᵀ
     constexpr int NT = DP / 8;     // n-tiles of the output
     constexpr int NS = FL_BN / 8;  // n-tiles of the score tile
+    constexpr int BM = 16 * NW, THREADS = 32 * NW;
+    constexpr int TILE = FL_BN * SROW;  // one K or V buffer (bf16 elements)
+    static_assert(BM <= 2 * FL_BN, "the Q tile must fit in K1+V1");
     extern __shared__ __align__(16) unsigned char fl_smem[];
-    bf16* Ks0 = (bf16*)fl_smem;          // [2][FL_BN][SROW]
-    bf16* Vs0 = Ks0 + 2 * FL_BN * SROW;  // [2][FL_BN][SROW]
-    bf16* Qs = Ks0 + FL_BN * SROW;       // the Q tile aliases K buffer 1 until its fragments are in registers
-    int* cpos0 = (int*)(Vs0 + 2 * FL_BN * SROW);  // [2][FL_BN]
-    int* cok0 = cpos0 + 2 * FL_BN;                // [2][FL_BN]
+    bf16* Ks0 = (bf16*)fl_smem;  // [K0][V0][K1][V1]: buffer b's K at Ks0 + 2b·TILE, its V one TILE later
+    bf16* Qs = Ks0 + 2 * TILE;   // the Q tile aliases K1+V1 until its fragments are in registers
+    int* cpos0 = (int*)(Ks0 + 4 * TILE);  // [2][FL_BN]
+    int* cok0 = cpos0 + 2 * FL_BN;        // [2][FL_BN]
 
-    const int h = blockIdx.y, q0 = blockIdx.x * FL_BM;
+    const int h = blockIdx.y, q0 = blockIdx.x * BM;
     const int tid = threadIdx.x, lane = tid & 31, warp = tid >> 5;
     const int g = lane >> 2, t4 = lane & 3;
     const int kh = h / (heads / kv_heads);
@@ -173,7 +181,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     const float NEG_INF = CG_NEG_INF;
 
     // Q tile (rows past nq and dims past d are zeros), in the same cp.async group as the first K/V tile.
-    for (int idx = tid; idx < FL_BM * CH; idx += FL_THREADS) {
+    for (int idx = tid; idx < BM * CH; idx += THREADS) {
         const int r = idx / CH, ch = idx - (idx / CH) * CH;
         const int i = q0 + r;
         bf16* dst = Qs + r * SROW + ch * 8;
@@ -181,8 +189,8 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         else fl_zero16(dst);
     }
     if (ntiles > 0)
-        fl_load_tile<DP>(k, v, kv_pos, bk, bv, b_rows, b_pos, 0, nf, ncols, nb_total, kc, koff, d, Ks0, Vs0, cpos0,
-                         cok0, tid);
+        fl_load_tile<DP, THREADS>(k, v, kv_pos, bk, bv, b_rows, b_pos, 0, nf, ncols, nb_total, kc, koff, d, Ks0,
+                                  Ks0 + TILE, cpos0, cok0, tid);
     fl_commit();
 
     const int r0 = warp * 16 + g, r1 = r0 + 8;  // this thread's two rows in the CTA tile
@@ -219,19 +227,19 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
                 const int row = warp * 16 + mrow + (mat & 1) * 8, col = kk * 16 + (mat >> 1) * 8;
                 fl_ldm_x4(fl_smem_addr(Qs + row * SROW + col), qf[kk][0], qf[kk][1], qf[kk][2], qf[kk][3]);
             }
-            __syncthreads();  // Q (K buffer 1) is read before the prefetch below overwrites it
+            __syncthreads();  // Q (buffer 1) is read before the prefetch below overwrites it
         }
         // Prefetch the next tile into the other buffer (its last readers finished before the barrier above),
         // overlapping this tile's math.
         if (tile + 1 < ntiles) {
-            fl_load_tile<DP>(k, v, kv_pos, bk, bv, b_rows, b_pos, (tile + 1) * FL_BN, nf, ncols, nb_total, kc, koff,
-                             d, Ks0 + (buf ^ 1) * FL_BN * SROW, Vs0 + (buf ^ 1) * FL_BN * SROW,
-                             cpos0 + (buf ^ 1) * FL_BN, cok0 + (buf ^ 1) * FL_BN, tid);
+            fl_load_tile<DP, THREADS>(k, v, kv_pos, bk, bv, b_rows, b_pos, (tile + 1) * FL_BN, nf, ncols, nb_total, kc,
+                                      koff, d, Ks0 + (buf ^ 1) * 2 * TILE, Ks0 + (buf ^ 1) * 2 * TILE + TILE,
+                                      cpos0 + (buf ^ 1) * FL_BN, cok0 + (buf ^ 1) * FL_BN, tid);
             fl_commit();
         }
         // Shared-window byte addresses of this tile's K and V buffers (ldmatrix operands).
-        const unsigned kb_s = fl_smem_addr(Ks0) + buf * (FL_BN * SROW * 2);
-        const unsigned vb_s = fl_smem_addr(Vs0) + buf * (FL_BN * SROW * 2);
+        const unsigned kb_s = fl_smem_addr(Ks0) + buf * (2 * TILE * 2);
+        const unsigned vb_s = kb_s + TILE * 2;
         const int* cp = cpos0 + buf * FL_BN;
         const int* co = cok0 + buf * FL_BN;
 
@@ -244,14 +252,35 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
             s[n][2] = 0.0f;
             s[n][3] = 0.0f;
         }
+        // Step i = (kk, np): b0/b1 of n-tile 2np (key rows 0-7: k 0-7 / 8-15), then of n-tile 2np+1 (key rows
+        // 8-15), for k-step kk.
+        constexpr int QK_STEPS = KS * (NS / 2);
+        auto k_addr = [&](int i) {
+            const int kk = i / (NS / 2), np = i - (i / (NS / 2)) * (NS / 2);
+            const int row = np * 16 + mrow + (mat >> 1) * 8, col = kk * 16 + (mat & 1) * 8;
+            return kb_s + (row * SROW + col) * 2;
+        };
+        if constexpr (PF) {
+            unsigned fb[3][4];  // a ring of three steps' fragments: step i+2 is loaded before step i's mma
 #pragma unroll
-        for (int kk = 0; kk < KS; ++kk) {
+            for (int i = 0; i < 2 && i < QK_STEPS; ++i) fl_ldm_x4(k_addr(i), fb[i][0], fb[i][1], fb[i][2], fb[i][3]);
 #pragma unroll
-            for (int np = 0; np < NS / 2; ++np) {
-                // b0/b1 of n-tile 2np (key rows 0-7: k 0-7 / 8-15), then of n-tile 2np+1 (key rows 8-15)
-                const int row = np * 16 + mrow + (mat >> 1) * 8, col = kk * 16 + (mat & 1) * 8;
+            for (int i = 0; i < QK_STEPS; ++i) {
+                if (i + 2 < QK_STEPS) {
+                    unsigned* n = fb[(i + 2) % 3];
+                    fl_ldm_x4(k_addr(i + 2), n[0], n[1], n[2], n[3]);
+                }
+                const int kk = i / (NS / 2), np = i - (i / (NS / 2)) * (NS / 2);
+                const unsigned* b = fb[i % 3];
+                fl_mma(s[2 * np], qf[kk][0], qf[kk][1], qf[kk][2], qf[kk][3], b[0], b[1]);
+                fl_mma(s[2 * np + 1], qf[kk][0], qf[kk][1], qf[kk][2], qf[kk][3], b[2], b[3]);
+            }
+        } else {
+#pragma unroll
+            for (int i = 0; i < QK_STEPS; ++i) {
+                const int kk = i / (NS / 2), np = i - (i / (NS / 2)) * (NS / 2);
                 unsigned b0, b1, b2, b3;
-                fl_ldm_x4(kb_s + (row * SROW + col) * 2, b0, b1, b2, b3);
+                fl_ldm_x4(k_addr(i), b0, b1, b2, b3);
                 fl_mma(s[2 * np], qf[kk][0], qf[kk][1], qf[kk][2], qf[kk][3], b0, b1);
                 fl_mma(s[2 * np + 1], qf[kk][0], qf[kk][1], qf[kk][2], qf[kk][3], b2, b3);
             }
@@ -322,20 +351,44 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         }
 
         // O += P·V: P's accumulator layout is the A-fragment layout of the next mma (two n-tiles per k-step).
+        unsigned pa[FL_BN / 16][4];
 #pragma unroll
         for (int kk = 0; kk < FL_BN / 16; ++kk) {
-            const unsigned a0 = fl_pack_bf16(s[2 * kk][0], s[2 * kk][1]);
-            const unsigned a1 = fl_pack_bf16(s[2 * kk][2], s[2 * kk][3]);
-            const unsigned a2 = fl_pack_bf16(s[2 * kk + 1][0], s[2 * kk + 1][1]);
-            const unsigned a3 = fl_pack_bf16(s[2 * kk + 1][2], s[2 * kk + 1][3]);
+            pa[kk][0] = fl_pack_bf16(s[2 * kk][0], s[2 * kk][1]);
+            pa[kk][1] = fl_pack_bf16(s[2 * kk][2], s[2 * kk][3]);
+            pa[kk][2] = fl_pack_bf16(s[2 * kk + 1][0], s[2 * kk + 1][1]);
+            pa[kk][3] = fl_pack_bf16(s[2 * kk + 1][2], s[2 * kk + 1][3]);
+        }
+        // Step i = (kk, np), transposed: b0/b1 of dims 16np..+7 (key rows 0-7 / 8-15), then of dims 16np+8..+15.
+        constexpr int PV_STEPS = (FL_BN / 16) * (NT / 2);
+        auto v_addr = [&](int i) {
+            const int kk = i / (NT / 2), np = i - (i / (NT / 2)) * (NT / 2);
+            const int row = kk * 16 + mrow + (mat & 1) * 8, col = np * 16 + (mat >> 1) * 8;
+            return vb_s + (row * SROW + col) * 2;
+        };
+        if constexpr (PF) {
+            unsigned fb[3][4];
 #pragma unroll
-            for (int np = 0; np < NT / 2; ++np) {
-                // transposed: b0/b1 of dims 16np..+7 (key rows 0-7 / 8-15), then of dims 16np+8..+15
-                const int row = kk * 16 + mrow + (mat & 1) * 8, col = np * 16 + (mat >> 1) * 8;
+            for (int i = 0; i < 2 && i < PV_STEPS; ++i) fl_ldm_x4_t(v_addr(i), fb[i][0], fb[i][1], fb[i][2], fb[i][3]);
+#pragma unroll
+            for (int i = 0; i < PV_STEPS; ++i) {
+                if (i + 2 < PV_STEPS) {
+                    unsigned* n = fb[(i + 2) % 3];
+                    fl_ldm_x4_t(v_addr(i + 2), n[0], n[1], n[2], n[3]);
+                }
+                const int kk = i / (NT / 2), np = i - (i / (NT / 2)) * (NT / 2);
+                const unsigned* b = fb[i % 3];
+                fl_mma(o[2 * np], pa[kk][0], pa[kk][1], pa[kk][2], pa[kk][3], b[0], b[1]);
+                fl_mma(o[2 * np + 1], pa[kk][0], pa[kk][1], pa[kk][2], pa[kk][3], b[2], b[3]);
+            }
+        } else {
+#pragma unroll
+            for (int i = 0; i < PV_STEPS; ++i) {
+                const int kk = i / (NT / 2), np = i - (i / (NT / 2)) * (NT / 2);
                 unsigned b0, b1, b2, b3;
-                fl_ldm_x4_t(vb_s + (row * SROW + col) * 2, b0, b1, b2, b3);
-                fl_mma(o[2 * np], a0, a1, a2, a3, b0, b1);
-                fl_mma(o[2 * np + 1], a0, a1, a2, a3, b2, b3);
+                fl_ldm_x4_t(v_addr(i), b0, b1, b2, b3);
+                fl_mma(o[2 * np], pa[kk][0], pa[kk][1], pa[kk][2], pa[kk][3], b0, b1);
+                fl_mma(o[2 * np + 1], pa[kk][0], pa[kk][1], pa[kk][2], pa[kk][3], b2, b3);
             }
         }
     }
@@ -386,18 +439,22 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
 
 // Batched: blockIdx.z selects one of gridDim.z independent sequences whose q, k, v and out start zstride
 // elements apart (the ViT's views; zstride = 0 and one z-block otherwise); stats are then nq·heads apart.
-#define ATTN_FLASH(DP)                                                                                         \
-    extern "C" __global__ void __launch_bounds__(FL_THREADS) attention_flash_bf16_d##DP(                      \
+// ATTN_FLASH_KERNEL(name, DP, NW, PF, MINB): one entry point; MINB = minimum resident blocks per SM asked of
+// the register allocator (__launch_bounds__).
+#define ATTN_FLASH_KERNEL(NAME, DP, NW, PF, MINB)                                                              \
+    extern "C" __global__ void __launch_bounds__(32 * (NW), MINB) NAME(                                        \
         const bf16* q, const int* q_pos, const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,       \
         const bf16* bv, const int* b_rows, const int* b_pos, bf16* out, float* stat_m, float* stat_l, int nq,  \
         int nf, int nb, int nb_total, int heads, int kv_heads, int d, int causal, float scale_log2,            \
         long long zstride) {                                                                                    \
         const long long zo = (long long)blockIdx.z * zstride;                                                  \
         const long long zs = (long long)blockIdx.z * nq * heads;                                               \
-        attention_flash_k<DP>(q + zo, q_pos, k + zo, v + zo, kv_pos, bk, bv, b_rows, b_pos, out + zo,           \
-                              stat_m != nullptr ? stat_m + zs : nullptr, stat_l != nullptr ? stat_l + zs : nullptr, \
-                              nq, nf, nb, nb_total, heads, kv_heads, d, causal, scale_log2);                    \
+        attention_flash_k<DP, NW, PF>(q + zo, q_pos, k + zo, v + zo, kv_pos, bk, bv, b_rows, b_pos, out + zo,   \
+                                      stat_m != nullptr ? stat_m + zs : nullptr,                                \
+                                      stat_l != nullptr ? stat_l + zs : nullptr, nq, nf, nb, nb_total, heads,   \
+                                      kv_heads, d, causal, scale_log2);                                         \
     }
+#define ATTN_FLASH(DP) ATTN_FLASH_KERNEL(attention_flash_bf16_d##DP, DP, FL_NW, FL_PF, FL_MINB)
 ATTN_FLASH(16)
 ATTN_FLASH(32)
 ATTN_FLASH(64)

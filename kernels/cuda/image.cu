@@ -36,3 +36,66 @@ extern "C" __global__ void normalize_hwc_u8_f32(const unsigned char* img, const 
 extern "C" __global__ void normalize_hwc_u8_bf16(const unsigned char* img, const float* mean, const float* stdv, bf16* out, int C, int H, int W) {
     normalize_hwc_u8_k<bf16>(img, mean, stdv, out, C, H, W);
 }
+
+// The TF centre crop (kernels/src/image.rs center_crop_tf) of `views` u8 (H, W, 3) images fused with the
+// normalisation of both backbones (normalize_hwc_u8's formula), one thread per output pixel:
+//   crop[v] (H, W, 3) u8 = the crop of img[v], or a copy when itab is null;
+//   out_a[v] (3, H, W) = (crop/255 − mean_a[c]) / std_a[c] and out_b likewise (each skipped when null).
+// Taps from the host (image::center_crop_taps): itab = [t (H), b (H), l (W), r (W)] (t or l < 0: the sample is
+// outside the image, TF's extrapolation value 0), ftab = [ly (H), lx (W)]; inv255 = (f32)(1/255 in f64).
+// f32 with _rn intrinsics (no FMA contraction), so the crop equals the CPU op bit for bit.
+template <typename T>
+__device__ void crop_normalize2_k(const unsigned char* img, unsigned char* crop, const int* itab, const float* ftab,
+                                  float inv255, const float* mean_a, const float* std_a, T* out_a,
+                                  const float* mean_b, const float* std_b, T* out_b, int H, int W, int views) {
+    const long long plane = (long long)H * W;
+    const long long n = (long long)views * plane;
+    CG_GRID_STRIDE(idx, n) {
+        const int v = (int)(idx / plane);
+        const long long yx = idx - (long long)v * plane;
+        const int y = (int)(yx / W), x = (int)(yx - (long long)(yx / W) * W);
+        const unsigned char* im = img + (long long)v * plane * 3;
+        unsigned char px[3];
+        if (itab == nullptr) {
+            for (int c = 0; c < 3; ++c) px[c] = im[yx * 3 + c];
+        } else {
+            const int t = itab[y], b = itab[H + y], l = itab[2 * H + x], r = itab[2 * H + W + x];
+            const float ly = ftab[y], lx = ftab[H + x];
+            for (int c = 0; c < 3; ++c) {
+                float val = 0.0f;
+                if (t >= 0 && l >= 0) {
+                    const float tl = __fmul_rn((float)im[((long long)t * W + l) * 3 + c], inv255);
+                    const float tr = __fmul_rn((float)im[((long long)t * W + r) * 3 + c], inv255);
+                    const float bl = __fmul_rn((float)im[((long long)b * W + l) * 3 + c], inv255);
+                    const float br = __fmul_rn((float)im[((long long)b * W + r) * 3 + c], inv255);
+                    const float top = __fadd_rn(tl, __fmul_rn(__fsub_rn(tr, tl), lx));
+                    const float bot = __fadd_rn(bl, __fmul_rn(__fsub_rn(br, bl), lx));
+                    val = __fadd_rn(top, __fmul_rn(__fsub_rn(bot, top), ly));
+                }
+                val = fminf(fmaxf(val, 0.0f), 1.0f);
+                const float q = fminf(fmaxf(__fmul_rn(val, 255.5f), 0.0f), 255.0f);
+                px[c] = (unsigned char)(int)q;  // truncation, as Rust's `as u8`
+            }
+        }
+        unsigned char* co = crop + (long long)v * plane * 3 + yx * 3;
+        for (int c = 0; c < 3; ++c) {
+            co[c] = px[c];
+            const float u = (float)px[c] / 255.0f;
+            const long long o = ((long long)v * 3 + c) * plane + yx;
+            if (out_a != nullptr) out_a[o] = from_f32<T>((u - mean_a[c]) / std_a[c]);
+            if (out_b != nullptr) out_b[o] = from_f32<T>((u - mean_b[c]) / std_b[c]);
+        }
+    }
+}
+
+#define CROP_NORMALIZE2(SFX, T)                                                                                  \
+    extern "C" __global__ void crop_normalize2_u8_##SFX(const unsigned char* img, unsigned char* crop,           \
+                                                        const int* itab, const float* ftab, float inv255,       \
+                                                        const float* mean_a, const float* std_a, T* out_a,      \
+                                                        const float* mean_b, const float* std_b, T* out_b, int H, \
+                                                        int W, int views) {                                      \
+        crop_normalize2_k<T>(img, crop, itab, ftab, inv255, mean_a, std_a, out_a, mean_b, std_b, out_b, H, W,   \
+                             views);                                                                             \
+    }
+CROP_NORMALIZE2(f32, float)
+CROP_NORMALIZE2(bf16, bf16)

@@ -4,7 +4,7 @@
 //! `--bench` times the OFT LLM GEMM shapes (M = 605) in bf16 through `cuda::Blas`.
 //!
 //!   cargo build --release -p cleangate-kernels --examples
-//!   target/release/examples/cuda_check [--bench]      (on a GPU machine; exits 2 without CUDA)
+//!   target/release/examples/cuda_check [--bench | --flash-variants]   (on a GPU machine; exits 2 without CUDA)
 //!
 //! bf16 cases round the random inputs to bf16 first, so the CPU reference (f32 math) and the GPU (bf16
 //! storage, f32 math) see the same numbers; the remaining error is the output rounding and summation order.
@@ -737,8 +737,121 @@ fn attn_bench(gpu: &Device) -> Result<Vec<String>> {
     Ok(rows)
 }
 
+/// The flash kernel's configurations (`FLASH_VARIANTS`, plus the exported default) on the shapes a serve
+/// launches: the LLM dense (605 rows), reuse splices (375 + 230, 145 + 460 base columns) and the two ViTs'
+/// attention (2 views as 2 × 16 heads: DINOv2 261 rows d 64, SigLIP 256 rows d 72). Each configuration's
+/// output must equal v0's bitwise (same arithmetic in the same order); then median of 50 event-timed launches.
+/// Also prints each kernel's registers, local (spill) bytes and resident blocks per SM.
+fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
+    use cleangate_kernels::cuda::attention_flash::{flash_smem_bytes, set_flash_variant, FLASH_VARIANTS, FLASH_WARPS};
+    use cudarc::driver::sys::CUfunction_attribute;
+    let Device::Cuda(b) = gpu else { return Ok((vec![], 0)) };
+    let s = &b.stream;
+    let kern = b.kernels()?;
+    let drv = |e: cudarc::driver::DriverError| cleangate_kernels::KernelError::Cuda {
+        during: "flash variant bench",
+        message: e.to_string(),
+    };
+    let flags = cudarc::driver::sys::CUevent_flags::CU_EVENT_DEFAULT;
+    let (e0, e1) = (b.ctx.new_event(Some(flags)).map_err(drv)?, b.ctx.new_event(Some(flags)).map_err(drv)?);
+    let mut rows = Vec::new();
+    let mut failures = 0;
+    // v0 first: the reference every other configuration must equal bitwise.
+    let mut configs: Vec<(Option<&str>, usize)> = FLASH_VARIANTS.iter().map(|&(n, w)| (Some(n), w)).collect();
+    configs.push((None, FLASH_WARPS));
+    let mut r = Rng(7);
+    // (label, nq, base rows, heads, d)
+    for (label, nq, nb, h, d) in [
+        ("llm 605", 605usize, 0usize, 32usize, 128usize),
+        ("llm 375+230", 375, 230, 32, 128),
+        ("llm 145+460", 145, 460, 32, 128),
+        ("dino 2x261 d64", 261, 0, 32, 64),
+        ("siglip 2x256 d72", 256, 0, 32, 72),
+    ] {
+        let q = mk(gpu, DType::Bf16, &[nq, h * d], &r.vec(nq * h * d, 1.0))?;
+        let k = mk(gpu, DType::Bf16, &[nq, h * d], &r.vec(nq * h * d, 1.0))?;
+        let v = mk(gpu, DType::Bf16, &[nq, h * d], &r.vec(nq * h * d, 1.0))?;
+        let pos = mk_i32(gpu, (0..nq as i32).collect())?;
+        let bk = mk(gpu, DType::Bf16, &[nb.max(1), h * d], &r.vec(nb.max(1) * h * d, 1.0))?;
+        let bv = mk(gpu, DType::Bf16, &[nb.max(1), h * d], &r.vec(nb.max(1) * h * d, 1.0))?;
+        let brows = mk_i32(gpu, (0..nb as i32).collect())?;
+        let bpos = mk_i32(gpu, (nq as i32..(nq + nb) as i32).collect())?;
+        let a = AttnArgs {
+            q: &q,
+            q_pos: &pos,
+            k: &k,
+            v: &v,
+            kv_pos: &pos,
+            base: (nb > 0).then(|| KvBase { k: &bk, v: &bv, rows: &brows, pos: &bpos }),
+            heads: h,
+            kv_heads: h,
+            causal: false,
+            probe: None,
+        };
+        let flop = 4.0 * (nq * (nq + nb) * h * d) as f64;
+        let mut reference: Option<Vec<u32>> = None;
+        for &(name, warps) in &configs {
+            set_flash_variant(name)?;
+            let mut out = Tensor::zeros(&[nq, h * d], DType::Bf16, gpu)?;
+            cuda_attention::launch_attention(&kern, s, &a, &mut out, None, AttnKernel::Flash)?;
+            let bits: Vec<u32> = out.to_vec_f32()?.iter().map(|x| x.to_bits()).collect();
+            let same = match &reference {
+                None => {
+                    reference = Some(bits);
+                    true
+                }
+                Some(rf) => *rf == bits,
+            };
+            for _ in 0..5 {
+                cuda_attention::launch_attention(&kern, s, &a, &mut out, None, AttnKernel::Flash)?;
+            }
+            let mut times = Vec::new();
+            for _ in 0..50 {
+                e0.record(s).map_err(drv)?;
+                cuda_attention::launch_attention(&kern, s, &a, &mut out, None, AttnKernel::Flash)?;
+                e1.record(s).map_err(drv)?;
+                times.push(e0.elapsed_ms(&e1).map_err(drv)? as f64);
+            }
+            times.sort_by(|x, y| x.total_cmp(y));
+            let dp = d.div_ceil(16) * 16;
+            let fname = match name {
+                Some(n) => format!("attention_flash_{n}_bf16_d{dp}"),
+                None => format!("attention_flash_bf16_d{dp}"),
+            };
+            // After the launches above, which set the function's dynamic shared-memory limit.
+            let f = kern.func(&fname)?;
+            let regs = f.num_regs().map_err(drv)?;
+            let local = f.get_attribute(CUfunction_attribute::CU_FUNC_ATTRIBUTE_LOCAL_SIZE_BYTES).map_err(drv)?;
+            let occ = f
+                .occupancy_max_active_blocks_per_multiprocessor(32 * warps as u32, flash_smem_bytes(dp), None)
+                .map_err(drv)?;
+            if !same {
+                failures += 1;
+            }
+            let row = format!(
+                "flash {:<8} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | {regs} regs, {local} B local,                  {occ} blocks/SM of {warps} warps | {}",
+                name.unwrap_or("default"),
+                times[25],
+                times[0],
+                flop / (times[25] * 1e-3) / 1e12,
+                if same { "= v0 bitwise" } else { "DIFFERS from v0" }
+            );
+            println!("{row}");
+            rows.push(row);
+        }
+    }
+    set_flash_variant(None)?;
+    Ok((rows, failures))
+}
+
 fn main() -> ExitCode {
     let bench = std::env::args().any(|a| a == "--bench");
+    // --flash-variants: only the flash configurations' equality check and timings.
+    let variants_only = std::env::args().any(|a| a == "--flash-variants");
+    if bench || variants_only {
+        // The flash kernel's benchmark configurations are compiled only when asked.
+        std::env::set_var("CLEANGATE_FLASH_VARIANTS", "1");
+    }
     let gpu = match Device::cuda(0) {
         Ok(d) => d,
         Err(e) => {
@@ -747,6 +860,19 @@ fn main() -> ExitCode {
         }
     };
     println!("device: {}", gpu.name());
+    if variants_only {
+        return match flash_variant_bench(&gpu) {
+            Ok((_, 0)) => ExitCode::SUCCESS,
+            Ok((_, n)) => {
+                println!("{n} configurations differ from v0");
+                ExitCode::FAILURE
+            }
+            Err(e) => {
+                println!("flash variants: {e}");
+                ExitCode::FAILURE
+            }
+        };
+    }
     let mut rep = Report { failures: 0, rows: Vec::new() };
     if let Err(e) = nvrtc_timings(&gpu) {
         rep.error("nvrtc", "-", &e);
@@ -766,6 +892,13 @@ fn main() -> ExitCode {
         match attn_bench(&gpu) {
             Ok(r) => bench_rows.extend(r),
             Err(e) => rep.error("attn bench", "-", &e),
+        }
+        match flash_variant_bench(&gpu) {
+            Ok((r, fails)) => {
+                bench_rows.extend(r);
+                rep.failures += fails;
+            }
+            Err(e) => rep.error("flash variants", "bf16", &e),
         }
     }
     println!("\n==== summary ({}) ====", gpu.name());

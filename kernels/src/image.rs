@@ -11,8 +11,28 @@
 
 use rayon::prelude::*;
 
+use crate::dtype::DType;
 use crate::error::{fmt_shape, KernelError, Result};
 use crate::tensor::Tensor;
+
+/// Checks a u8 (H, W, 3) image on any device and returns (H, W).
+fn hwc3_dims(op: &'static str, img: &Tensor) -> Result<(usize, usize)> {
+    let (h, w) = match img.dims()[..] {
+        [h, w, 3] => (h, w),
+        _ => {
+            return Err(KernelError::Shape {
+                op,
+                arg: "img",
+                expected: "[H, W, 3]".into(),
+                found: fmt_shape(img.dims()),
+            })
+        }
+    };
+    if img.dtype() != DType::U8 {
+        return Err(KernelError::DType { op, arg: "img", expected: "u8", found: img.dtype() });
+    }
+    Ok((h, w))
+}
 
 /// Checks a u8 (H, W, 3) image and returns (H, W) and its bytes.
 fn hwc3<'a>(op: &'static str, img: &'a Tensor) -> Result<(usize, usize, &'a [u8])> {
@@ -211,6 +231,32 @@ fn tf_axis(b1: f32, b2: f32, size: usize, crop: usize) -> Vec<Option<(usize, usi
         .collect()
 }
 
+/// The per-axis samples of `center_crop_tf` on an (h, w) image as flat tables for the CUDA kernel
+/// (cuda/image.cu crop_normalize2): `itab` = [t (h), b (h), l (w), r (w)] with −1 where the sample falls
+/// outside the image, `ftab` = [ly (h), lx (w)].
+pub struct CropTaps {
+    pub itab: Vec<i32>,
+    pub ftab: Vec<f32>,
+}
+
+/// `CropTaps` of the centre crop with `area` (in (0, 1]) on an (h, w) image, h, w ≥ 1.
+pub fn center_crop_taps(h: usize, w: usize, area: f32) -> CropTaps {
+    let [y1, x1, y2, x2] = tf_center_box(area);
+    let (ys, xs) = (tf_axis(y1, y2, h, h), tf_axis(x1, x2, w, w));
+    let idx = |a: &[Option<(usize, usize, f32)>], hi: bool| -> Vec<i32> {
+        a.iter().map(|t| t.map_or(-1, |(lo, up, _)| if hi { up as i32 } else { lo as i32 })).collect()
+    };
+    let lerp =
+        |a: &[Option<(usize, usize, f32)>]| -> Vec<f32> { a.iter().map(|t| t.map_or(0.0, |(_, _, l)| l)).collect() };
+    let mut itab = idx(&ys, false);
+    itab.extend(idx(&ys, true));
+    itab.extend(idx(&xs, false));
+    itab.extend(idx(&xs, true));
+    let mut ftab = lerp(&ys);
+    ftab.extend(lerp(&xs));
+    CropTaps { itab, ftab }
+}
+
 /// Reproduces the OFT LIBERO eval's centre crop on a u8 (H, W, 3) image (output the same size):
 ///
 /// 1. f = u8 · (1/255) in f32 (`tf.image.convert_image_dtype`);
@@ -231,10 +277,17 @@ fn tf_axis(b1: f32, b2: f32, size: usize, crop: usize) -> Vec<Option<(usize, usi
 /// `area` must be in (0, 1]; 1 is an identity.
 pub fn center_crop_tf(img: &Tensor, area: f32) -> Result<Tensor> {
     const OP: &str = "center_crop_tf";
-    let (h, w, src) = hwc3(OP, img)?;
     if !(area > 0.0 && area <= 1.0) {
         return Err(KernelError::Invalid { op: OP, what: format!("area {area} must be in (0, 1]") });
     }
+    if img.device().is_cuda() {
+        let (h, w) = hwc3_dims(OP, img)?;
+        if h == 0 || w == 0 {
+            return Err(KernelError::Invalid { op: OP, what: format!("cannot crop a {h}x{w} image") });
+        }
+        return crate::cuda::ops::center_crop_tf(img, h, w, area);
+    }
+    let (h, w, src) = hwc3(OP, img)?;
     if h == 0 || w == 0 {
         return Err(KernelError::Invalid { op: OP, what: format!("cannot crop a {h}x{w} image") });
     }

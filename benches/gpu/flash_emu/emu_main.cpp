@@ -1,4 +1,6 @@
-// Emulator driver: runs attention_flash_bf16_d* and attn_flash_probe_bf16 on random cases vs a double reference.
+// Emulator driver: runs attention_flash_bf16_d* and attn_flash_probe_bf16 on random cases vs a double reference,
+// and the benchmark configurations (attention_flash_variants.cu) at d 64/80/128, which must equal the exported
+// kernel bitwise (same arithmetic in the same order; only the load schedule and the block size differ).
 #include "fl_host.cpp"
 #include <random>
 #include <cstdlib>
@@ -9,8 +11,8 @@ thread_local std::vector<EmuCp> emu_pending;
 bool emu_lazy = false;
 dim3 blockIdx, blockDim;
 static std::barrier<>* cta_bar;
-static std::barrier<>* warp_bar[4];
-static LaneBox boxes[4][32];
+static std::barrier<>* warp_bar[8];
+static LaneBox boxes[8][32];
 LaneBox* warp_box() { return boxes[threadIdx.x >> 5]; }
 void warp_exchange_begin() { warp_bar[threadIdx.x >> 5]->arrive_and_wait(); }
 void warp_exchange_end() { warp_bar[threadIdx.x >> 5]->arrive_and_wait(); }
@@ -25,16 +27,18 @@ int __shfl_xor_sync(unsigned, int v, int o) {
 }
 unsigned emu_pack(float lo, float hi) { return (unsigned)from_f32<bf16>(lo).bits | ((unsigned)from_f32<bf16>(hi).bits << 16); }
 
-static void launch(int gx, int gy, const std::function<void()>& body) {
-    blockDim.x = 128;
+static void launch(int gx, int gy, const std::function<void()>& body, int threads = 128) {
+    blockDim.x = threads;
+    cta_bar = new std::barrier<>(threads);
     for (int y = 0; y < gy; ++y)
         for (int x = 0; x < gx; ++x) {
             blockIdx.x = x; blockIdx.y = y;
             memset(fl_smem, 0xAB, sizeof(fl_smem));  // garbage: unset smem must never be read
             std::vector<std::thread> th;
-            for (int t = 0; t < 128; ++t) th.emplace_back([t, &body] { threadIdx.x = t; body(); });
+            for (int t = 0; t < threads; ++t) th.emplace_back([t, &body] { threadIdx.x = t; body(); });
             for (auto& t : th) t.join();
         }
+    delete cta_bar;
 }
 static float bfr(float x) { return to_f32(from_f32<bf16>(x)); }
 
@@ -65,10 +69,31 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
     std::vector<bf16> out(nq * qc);
     std::vector<float> sm(nq * heads), sl(nq * heads);
     float sc2 = 1.4426950408889634f / sqrtf((float)d);
-    launch((nq + 63) / 64, heads, [&] {
+    launch((nq + 16 * FL_NW - 1) / (16 * FL_NW), heads, [&] {
         fn(q.data(), qpos.data(), k.data(), v.data(), kvp.data(), bk.data(), bv.data(), brows.data(), bpos.data(),
            out.data(), sm.data(), sl.data(), nq, nf, nb, nbt, heads, kvh, d, causal, sc2, 0LL);
-    });
+    }, 32 * FL_NW);
+    // The benchmark configurations at this d: bitwise equal outputs and statistics.
+    struct Var { const char* name; FlashFn f; int nw; };
+    std::vector<Var> vars;
+    if (dp == 64) vars = {{"v0", attention_flash_v0_bf16_d64, 4}, {"v1", attention_flash_v1_bf16_d64, 4},
+                          {"v2", attention_flash_v2_bf16_d64, 4}, {"v3", attention_flash_v3_bf16_d64, 8}};
+    if (dp == 80) vars = {{"v0", attention_flash_v0_bf16_d80, 4}, {"v1", attention_flash_v1_bf16_d80, 4},
+                          {"v2", attention_flash_v2_bf16_d80, 4}, {"v3", attention_flash_v3_bf16_d80, 8}};
+    if (dp == 128) vars = {{"v0", attention_flash_v0_bf16_d128, 4}, {"v1", attention_flash_v1_bf16_d128, 4},
+                           {"v2", attention_flash_v2_bf16_d128, 4}, {"v3", attention_flash_v3_bf16_d128, 8}};
+    int vbad = 0;
+    for (auto& var : vars) {
+        std::vector<bf16> o2(nq * qc);
+        std::vector<float> sm2(nq * heads), sl2(nq * heads);
+        launch((nq + 16 * var.nw - 1) / (16 * var.nw), heads, [&] {
+            var.f(q.data(), qpos.data(), k.data(), v.data(), kvp.data(), bk.data(), bv.data(), brows.data(),
+                  bpos.data(), o2.data(), sm2.data(), sl2.data(), nq, nf, nb, nbt, heads, kvh, d, causal, sc2, 0LL);
+        }, 32 * var.nw);
+        bool same = memcmp(o2.data(), out.data(), o2.size() * sizeof(bf16)) == 0 &&
+                    memcmp(sm2.data(), sm.data(), sm.size() * 4) == 0 && memcmp(sl2.data(), sl.data(), sl.size() * 4) == 0;
+        if (!same) { printf("  variant %s differs from the exported kernel\n", var.name); ++vbad; }
+    }
     // reference (double)
     std::vector<double> ref(nq * qc, 0.0), P((size_t)nq * heads * ncols, 0.0);
     std::vector<int> anyv(nq, 0);
@@ -143,14 +168,13 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
             }
         pl2 = sqrt(pn / std::max(pd, 1e-30));
     }
-    printf("%-28s rel_l2 %.3e bad %d | probe rel_l2 %.3e bad %d  %s\n", name, l2, bad, pl2, pbad,
-           (bad == 0 && l2 < 1e-2 && pbad == 0 && pl2 < 1e-2) ? "ok" : "MISMATCH");
-    return bad + pbad + (l2 >= 1e-2) + (pl2 >= 1e-2);
+    printf("%-28s rel_l2 %.3e bad %d | probe rel_l2 %.3e bad %d | %zu variants, %d differ  %s\n", name, l2, bad, pl2,
+           pbad, vars.size(), vbad, (bad == 0 && l2 < 1e-2 && pbad == 0 && pl2 < 1e-2 && vbad == 0) ? "ok" : "MISMATCH");
+    return bad + pbad + vbad + (l2 >= 1e-2) + (pl2 >= 1e-2);
 }
 
 int main() {
-    cta_bar = new std::barrier<>(128);
-    for (int w = 0; w < 4; ++w) warp_bar[w] = new std::barrier<>(32);
+    for (int w = 0; w < 8; ++w) warp_bar[w] = new std::barrier<>(32);
     emu_lazy = getenv("EMU_LAZY") != nullptr;
     int f = 0;
     f += run("L1 d128", 1, 1, 2, 2, 128, false, 0, 0, 1, 5, 1);
@@ -163,6 +187,8 @@ int main() {
     f += run("d128 130x200+base 4 tiles", 130, 200, 2, 1, 128, true, 90, 77, 12, 90, 9);
     f += run("d64 special bidir", 70, 70, 2, 2, 64, false, 0, 0, 6, 30, 10, true);
     f += run("d32 special", 20, 23, 2, 2, 32, true, 10, 5, 6, 30, 8, true);
+    f += run("d128 200 rows 3 q-tiles of 128", 200, 150, 2, 2, 128, false, 40, 30, 4, 20, 11);
+    f += run("d72 causal 140+base", 140, 140, 2, 2, 72, true, 50, 20, 4, 20, 12);
     printf("%s\n", f ? "FAILURES" : "ALL OK");
     return f != 0;
 }

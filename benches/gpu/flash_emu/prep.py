@@ -2,7 +2,8 @@
 # are replaced by emu_helpers.h, shared memory becomes static storage. Usage: prep.py <repo root> <out.cpp>
 import sys
 root, out = sys.argv[1], sys.argv[2]
-src = open(f"{root}/kernels/cuda/common.cuh").read() + "\n" + open(f"{root}/kernels/cuda/attention_flash.cu").read()
+src = (open(f"{root}/kernels/cuda/common.cuh").read() + "\n" + open(f"{root}/kernels/cuda/attention_flash.cu").read()
+       + "\n" + open(f"{root}/kernels/cuda/attention_flash_variants.cu").read())
 a = src.index("__device__ __forceinline__ unsigned fl_smem_addr")
 b = src.index("// Queues the cp.async copies")
 src = src[:a] + '#include "emu_helpers.h"\n' + src[b:]

@@ -16,7 +16,8 @@ g++ -std=c++20 -O2 -pthread -w -o "$tmp/emu" "$tmp/emu_main.cpp"
 echo "== eager cp.async"; "$tmp/emu"
 echo "== lazy cp.async"; EMU_LAZY=1 "$tmp/emu"
 if command -v clang-14 >/dev/null; then
-  cat "$root/kernels/cuda/common.cuh" "$root/kernels/cuda/attention_flash.cu" > "$tmp/fl.cu"
+  cat "$root/kernels/cuda/common.cuh" "$root/kernels/cuda/attention_flash.cu" \
+    "$root/kernels/cuda/attention_flash_variants.cu" > "$tmp/fl.cu"
   clang-14 -x cuda --cuda-device-only -nocudainc -nocudalib --cuda-gpu-arch=sm_80 -Xclang -target-feature \
     -Xclang +ptx70 -std=c++17 -O3 -include "$here/shim.h" -S -o "$tmp/fl.ptx" "$tmp/fl.cu"
   echo "clang-14 PTX: $(grep -c 'mma.sync' "$tmp/fl.ptx") mma.sync, $(grep -c '\.local' "$tmp/fl.ptx") .local lines"

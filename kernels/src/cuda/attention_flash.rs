@@ -1,7 +1,8 @@
 //! The launcher of the flash-style tensor-core attention in `cuda/attention_flash.cu` (bf16 only).
 //!
 //! `launch_flash` queues `attention_flash_bf16_d<DP>` (DP = head_dim rounded up to 16, one of
-//! `FLASH_HEAD_DIMS`; grid (⌈nq/64⌉, heads), 128 threads, `flash_smem_bytes(DP)` of dynamic shared memory)
+//! `FLASH_HEAD_DIMS`; grid (⌈nq/(16·FLASH_WARPS)⌉, heads), 32·FLASH_WARPS threads, `flash_smem_bytes(DP)` of
+//! dynamic shared memory; a benchmark may pick another configuration: `FLASH_VARIANTS`)
 //! and optionally saves the row-head softmax statistics (m, l). `launch_attention_flash` adds the probe:
 //! `attn_probe_maps` (attention.cu), the flash kernel with statistics, `attn_flash_probe_bf16` (recomputes
 //! QKᵀ for the probed rows × probed columns only) and `attn_probe_reduce` (attention.cu, the head average).
@@ -11,6 +12,8 @@
 //! bf16 q/k/v (and base k/v), head_dim a multiple of 8 with its 16-rounding in `FLASH_HEAD_DIMS`, q/k/v/base
 //! device addresses 16-byte aligned (cp.async), heads ≤ 65535. Base row indices are bounds-checked in the
 //! kernel (an invalid row is no column), but the tensor API validates them first, as the CPU op does.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use cudarc::driver::sys::{CUdevice_attribute, CUfunction_attribute};
 use cudarc::driver::{CudaStream, LaunchConfig, PushKernelArg};
@@ -24,15 +27,77 @@ use crate::error::{KernelError, Result};
 use crate::tensor::Tensor;
 
 const OP: &str = "attention_flash";
-/// Query rows per block (FL_BM).
-pub const FLASH_ROWS: usize = 64;
+/// Warps per block of the exported kernels (FL_NW); each warp owns 16 query rows.
+pub const FLASH_WARPS: usize = 4;
 /// Key columns per shared-memory tile (FL_BN).
 pub const FLASH_COLS: usize = 64;
-const THREADS: u32 = 128;
+/// The benchmark configurations in `cuda/attention_flash_variants.cu`: (name, warps per block), for head
+/// dims 64, 80 and 128. Selected by `CLEANGATE_FLASH=<name>` (read once) or `set_flash_variant`; compiled
+/// only when asked (`flash_variants_wanted`), so a normal start builds the exported kernels alone.
+pub const FLASH_VARIANTS: [(&str, usize); 4] = [("v0", 4), ("v1", 4), ("v2", 4), ("v3", 8)];
+const VARIANT_DIMS: [usize; 3] = [64, 80, 128];
+/// `SELECTED` before the environment was read; `NONE` for the exported kernels.
+const UNREAD: usize = usize::MAX;
+const NONE: usize = usize::MAX - 1;
+static SELECTED: AtomicUsize = AtomicUsize::new(UNREAD);
+
+fn variant_index(name: &str) -> Option<usize> {
+    FLASH_VARIANTS.iter().position(|(n, _)| *n == name)
+}
+
+/// The selected benchmark configuration (an index into `FLASH_VARIANTS`), if any. An unknown name in
+/// `CLEANGATE_FLASH` is reported once on stderr and ignored.
+pub fn flash_variant() -> Option<usize> {
+    let mut v = SELECTED.load(Ordering::Relaxed);
+    if v == UNREAD {
+        v = match std::env::var("CLEANGATE_FLASH").ok().filter(|s| !s.is_empty() && s != "default") {
+            None => NONE,
+            Some(name) => variant_index(&name).unwrap_or_else(|| {
+                let names: Vec<&str> = FLASH_VARIANTS.iter().map(|(n, _)| *n).collect();
+                eprintln!("CLEANGATE_FLASH={name} is not a flash configuration ({names:?}); using the default kernels");
+                NONE
+            }),
+        };
+        SELECTED.store(v, Ordering::Relaxed);
+    }
+    (v < FLASH_VARIANTS.len()).then_some(v)
+}
+
+/// Selects a benchmark configuration by name for the launches that follow (None: the exported kernels).
+pub fn set_flash_variant(name: Option<&str>) -> Result<()> {
+    let v = match name {
+        None => NONE,
+        Some(n) => variant_index(n).ok_or_else(|| KernelError::Invalid {
+            op: OP,
+            what: format!("no flash configuration named {n} (have {FLASH_VARIANTS:?})"),
+        })?,
+    };
+    SELECTED.store(v, Ordering::Relaxed);
+    Ok(())
+}
+
+/// Whether `Kernels::load` also compiles the benchmark configurations: `CLEANGATE_FLASH_VARIANTS=1`, or
+/// `CLEANGATE_FLASH` names one.
+pub fn flash_variants_wanted() -> bool {
+    std::env::var("CLEANGATE_FLASH_VARIANTS").is_ok_and(|v| v == "1") || flash_variant().is_some()
+}
+
+/// The kernel name and warps per block a launch at padded dim `dp` uses under the current selection.
+fn kernel_for(dp: usize) -> (String, usize) {
+    match flash_variant() {
+        Some(i) if VARIANT_DIMS.contains(&dp) => {
+            let (name, warps) = FLASH_VARIANTS[i];
+            (format!("attention_flash_{name}_bf16_d{dp}"), warps)
+        }
+        _ => (format!("attention_flash_bf16_d{dp}"), FLASH_WARPS),
+    }
+}
 /// The padded head dims with a compiled kernel (`attention_flash_bf16_d<DP>`).
 pub const FLASH_HEAD_DIMS: [usize; 5] = [16, 32, 64, 80, 128];
 /// Probed rows per block of `attn_flash_probe_bf16` (FLP_ROWS) and its largest head dim (FLP_DMAX).
 const PROBE_ROWS: usize = 8;
+/// Threads per block of the probe kernel.
+const PROBE_THREADS: u32 = 128;
 const PROBE_DMAX: usize = 128;
 
 /// The compiled padded head dim for head_dim `d`, if any.
@@ -44,10 +109,11 @@ pub fn flash_padded_dim(d: usize) -> Option<usize> {
     FLASH_HEAD_DIMS.contains(&dp).then_some(dp)
 }
 
-/// Dynamic shared memory of one block: 2 K + 2 V tiles of 64 × (DP + 8) bf16 (the Q tile aliases K buffer
-/// 1, so FLASH_ROWS must not exceed FLASH_COLS), 2 × 64 positions and 2 × 64 column flags (i32).
+/// Dynamic shared memory of one block: 2 K + 2 V tiles of 64 × (DP + 8) bf16 (the Q tile, 16 rows per warp,
+/// aliases the second K and V buffers, so a block has at most 8 warps), 2 × 64 positions and 2 × 64 column
+/// flags (i32).
 pub fn flash_smem_bytes(dp: usize) -> usize {
-    const _: () = assert!(FLASH_ROWS <= FLASH_COLS);
+    const _: () = assert!(16 * FLASH_WARPS <= 2 * FLASH_COLS);
     4 * FLASH_COLS * (dp + 8) * 2 + 4 * FLASH_COLS * 4
 }
 
@@ -250,7 +316,8 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
     if c.nq == 0 {
         return Ok(());
     }
-    let f = k.func(&format!("attention_flash_bf16_d{}", c.dp))?;
+    let (name, warps) = kernel_for(c.dp);
+    let f = k.func(&name)?;
     let smem = flash_smem_bytes(c.dp);
     if smem > 48 * 1024 {
         let optin = s
@@ -262,8 +329,8 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
             .map_err(drv("cuFuncSetAttribute"))?;
     }
     let cfg = LaunchConfig {
-        grid_dim: (c.nq.div_ceil(FLASH_ROWS) as u32, c.heads as u32, c.batch as u32),
-        block_dim: (THREADS, 1, 1),
+        grid_dim: (c.nq.div_ceil(16 * warps) as u32, c.heads as u32, c.batch as u32),
+        block_dim: (32 * warps as u32, 1, 1),
         shared_mem_bytes: smem as u32,
     };
     let (nq32, nf32, nb32, nbt32) = (c.nq as i32, c.nf as i32, c.nb as i32, c.nb_total as i32);
@@ -407,7 +474,7 @@ pub unsafe fn launch_flash_probe_raw(
         let f = k.func("attn_flash_probe_bf16")?;
         let cfg = LaunchConfig {
             grid_dim: (n_pr.div_ceil(PROBE_ROWS) as u32, c.heads as u32, 1),
-            block_dim: (THREADS, 1, 1),
+            block_dim: (PROBE_THREADS, 1, 1),
             shared_mem_bytes: 0,
         };
         let (nq32, npr32, npc32, nf32, nb32, nbt32) =

@@ -94,7 +94,14 @@ pub const FAMILIES: &[Family] = &[
     Family {
         name: "image",
         src: include_str!("../../cuda/image.cu"),
-        functions: &["im2col_f32", "im2col_bf16", "normalize_hwc_u8_f32", "normalize_hwc_u8_bf16"],
+        functions: &[
+            "im2col_f32",
+            "im2col_bf16",
+            "normalize_hwc_u8_f32",
+            "normalize_hwc_u8_bf16",
+            "crop_normalize2_u8_f32",
+            "crop_normalize2_u8_bf16",
+        ],
     },
     Family {
         name: "copy",
@@ -130,6 +137,27 @@ pub const FAMILIES: &[Family] = &[
     Family { name: "attention_flash", src: include_str!("../../cuda/attention_flash.cu"), functions: FLASH_FUNCTIONS },
 ];
 
+/// The flash kernel's benchmark configurations (`attention_flash::FLASH_VARIANTS`): compiled, as an optional
+/// family, only when `attention_flash::flash_variants_wanted()` (an environment variable asks for them).
+pub const FLASH_VARIANTS_FAMILY: Family = Family {
+    name: "attention_flash_variants",
+    src: concat!(include_str!("../../cuda/attention_flash.cu"), include_str!("../../cuda/attention_flash_variants.cu")),
+    functions: &[
+        "attention_flash_v0_bf16_d64",
+        "attention_flash_v0_bf16_d80",
+        "attention_flash_v0_bf16_d128",
+        "attention_flash_v1_bf16_d64",
+        "attention_flash_v1_bf16_d80",
+        "attention_flash_v1_bf16_d128",
+        "attention_flash_v2_bf16_d64",
+        "attention_flash_v2_bf16_d80",
+        "attention_flash_v2_bf16_d128",
+        "attention_flash_v3_bf16_d64",
+        "attention_flash_v3_bf16_d80",
+        "attention_flash_v3_bf16_d128",
+    ],
+};
+
 /// The entry points of attention_flash.cu (one per padded head dim, see `attention_flash::FLASH_HEAD_DIMS`).
 const FLASH_FUNCTIONS: &[&str] = &[
     "attention_flash_bf16_d16",
@@ -157,7 +185,7 @@ pub struct Kernels {
 
 /// Families whose build or load failure is not fatal: their functions are missing and their users fall back
 /// to other kernels (the flash attention falls back to the SIMT attention kernels).
-pub const OPTIONAL_FAMILIES: &[&str] = &["attention_flash"];
+pub const OPTIONAL_FAMILIES: &[&str] = &["attention_flash", "attention_flash_variants"];
 
 type FamilyImage = Result<(nvrtc_cache::Image, CompileStats)>;
 
@@ -200,9 +228,13 @@ impl Kernels {
     /// Families compile in parallel; a cache entry whose module fails to load is recompiled.
     pub fn load(ctx: &Arc<CudaContext>, cc: (i32, i32)) -> Result<Kernels> {
         let compiler = Compiler::new(cc)?;
-        let sources: Vec<String> = FAMILIES.iter().map(family_source).collect();
+        let mut families: Vec<&Family> = FAMILIES.iter().collect();
+        if attention_flash::flash_variants_wanted() {
+            families.push(&FLASH_VARIANTS_FAMILY);
+        }
+        let sources: Vec<String> = families.iter().map(|f| family_source(f)).collect();
         let images = std::thread::scope(|s| {
-            let handles: Vec<_> = FAMILIES
+            let handles: Vec<_> = families
                 .iter()
                 .zip(&sources)
                 .map(|(f, src)| {
@@ -222,7 +254,7 @@ impl Kernels {
         let mut funcs = HashMap::new();
         let mut stats = Vec::new();
         let mut optional_errors = Vec::new();
-        for ((family, src), image) in FAMILIES.iter().zip(&sources).zip(images) {
+        for ((family, src), image) in families.iter().zip(&sources).zip(images) {
             match load_family(ctx, &compiler, family, src, image) {
                 Ok((fs, st)) => {
                     funcs.extend(fs);

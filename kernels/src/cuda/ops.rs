@@ -398,6 +398,26 @@ pub fn normalize_hwc_u8(img: &Tensor, mean: &[f32], std: &[f32], dtype: DType) -
     Ok(out)
 }
 
+/// `image::center_crop_tf` on CUDA (the caller checked the image and `area`): the crop_normalize2 kernel with
+/// no normalised outputs; equal to the CPU op bit for bit.
+pub fn center_crop_tf(img: &Tensor, h: usize, w: usize, area: f32) -> Result<Tensor> {
+    const OP: &str = "center_crop_tf";
+    let be = backend_of(OP, img)?;
+    let dev = img.device();
+    let taps = crate::image::center_crop_taps(h, w, area);
+    let itab = Tensor::from_i32(&[taps.itab.len()], taps.itab)?.to_device(dev)?;
+    let ftab = Tensor::from_f32(&[taps.ftab.len()], taps.ftab)?.to_device(dev)?;
+    let mut out = Tensor::zeros(&[h, w, 3], DType::U8, dev)?;
+    let s = &be.stream;
+    let kernels = be.kernels()?;
+    let ops = crate::cuda::raw::RawOps::new(&kernels, s, DType::F32)?;
+    let (ip, op, tp, fp) = (ptr(img, s)?, ptr_mut(&mut out, s)?, ptr(&itab, s)?, ptr(&ftab, s)?);
+    // SAFETY: img holds h·w·3 u8 (checked by the caller), out h·w·3 u8, itab 2h + 2w i32 and ftab h + w f32
+    // (center_crop_taps); the normalised outputs are skipped (null).
+    unsafe { ops.crop_normalize2(ip, op, (tp, fp), (0, 0, 0), (0, 0, 0), h, w, 1)? };
+    Ok(out)
+}
+
 /// The CPU contract of `image::normalize_u8`: u8 (H, W, 3) → f32 (3, H, W), same checks and errors.
 pub fn normalize_u8(img: &Tensor, mean: [f32; 3], std: [f32; 3]) -> Result<Tensor> {
     const OP: &str = "normalize_u8";

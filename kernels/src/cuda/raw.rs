@@ -380,6 +380,51 @@ impl<'a> RawOps<'a> {
         Ok(())
     }
 
+    /// `views` u8 (h, w, 3) images → crop (views, h, w, 3) u8, the TF centre crop through the taps `itab`
+    /// (2h + 2w i32) / `ftab` (h + w f32) of `image::center_crop_taps` (a copy when `itab` is 0), and both
+    /// backbones' normalisations out_a / out_b (views, 3, h, w) in the activation dtype with mean/std (3) f32
+    /// each (an output whose address is 0 is skipped).
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn crop_normalize2(
+        &self,
+        img: u64,
+        crop: u64,
+        taps: (u64, u64),
+        norm_a: (u64, u64, u64),
+        norm_b: (u64, u64, u64),
+        h: usize,
+        w: usize,
+        views: usize,
+    ) -> Result<()> {
+        ensure!(views * h * w * 3 <= i32::MAX as usize, "crop_normalize2", "images too large");
+        let n = views * h * w;
+        if n == 0 {
+            return Ok(());
+        }
+        let f = self.k.func(&format!("crop_normalize2_u8_{}", self.sfx()))?;
+        let inv255 = (1.0f64 / 255.0) as f32;
+        let (h32, w32, v32) = (h as i32, w as i32, views as i32);
+        self.s
+            .launch_builder(f)
+            .arg(&img)
+            .arg(&crop)
+            .arg(&taps.0)
+            .arg(&taps.1)
+            .arg(&inv255)
+            .arg(&norm_a.0)
+            .arg(&norm_a.1)
+            .arg(&norm_a.2)
+            .arg(&norm_b.0)
+            .arg(&norm_b.1)
+            .arg(&norm_b.2)
+            .arg(&h32)
+            .arg(&w32)
+            .arg(&v32)
+            .launch(flat_cfg(n))
+            .map_err(drv("launch crop_normalize2"))?;
+        Ok(())
+    }
+
     /// dst[r·dst_stride + c] = src[r·src_stride + c] for r < rows, c < cols (elements of the activation dtype).
     pub unsafe fn copy2d(
         &self,

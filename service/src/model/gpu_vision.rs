@@ -10,9 +10,11 @@
 //! stream (its own cuBLASLt handle and scratch buffers) and joins it back before the projector, so a replay
 //! runs DINOv2 and SigLIP at once (their GEMMs are 522 and 512 rows: one backbone alone leaves most SMs idle).
 //!
-//! Per replay the host writes: the preprocessed u8 views (resize and TF crop stay on the host, bit-exact with
-//! the reference), the normalised proprio (bf16 bits), the token ids. The outputs the gates and tests read
-//! (pixels, features, projector rows, proprio token) are copied out of the workspace into tensors.
+//! Per replay the host writes: the u8 views at the model's size (a resize, when the view is another size,
+//! stays on the host), the normalised proprio (bf16 bits), the token ids. The graph starts with one kernel
+//! for both views: the TF centre crop (bit-exact with the CPU op) and both backbones' normalisation. The
+//! outputs the gates and tests read (cropped u8 views, pixels, features, projector rows, proprio token) are
+//! copied out of the workspace into tensors.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
@@ -48,11 +50,15 @@ pub struct EmbedParts<'a> {
     /// Token embedding table (vocab, H) bf16.
     pub table: &'a Tensor,
     pub image_norm: &'a ImageNorm,
+    /// The TF centre crop with this area before the normalisation (None: the views as they are).
+    pub center_crop: Option<f32>,
 }
 
 /// What one replay produced (tensors on the GPU, copies of workspace ranges).
 pub struct GpuEmbed {
     pub e: Tensor,
+    /// Per view: the u8 (S, S, 3) image the backbones saw (after the crop), on the GPU.
+    pub images: Vec<Tensor>,
     /// Per view: DINOv2 and SigLIP pixels (3, S, S).
     pub pixels: Vec<(Tensor, Tensor)>,
     pub dino: Vec<Tensor>,
@@ -88,7 +94,10 @@ struct VitBufs {
 struct Workspace {
     views: usize,
     len_cap: usize,
-    img: Buf, // views × S·S·3 u8
+    img: Buf,  // views × S·S·3 u8: the views as written by the host
+    crop: Buf, // views × S·S·3 u8: after the centre crop
+    /// The crop's taps (image::center_crop_taps): 2S + 2S i32 and S + S f32; None without a crop.
+    taps: Option<(Buf, Buf)>,
     dino: VitBufs,
     siglip: VitBufs,
     positions: Buf, // 0..n i32
@@ -150,12 +159,25 @@ impl Workspace {
         };
         let positions = Buf::new(dev, role, DType::I32, nmax)?;
         positions.write_i32(s, &(0..nmax as i32).collect::<Vec<_>>())?;
+        let taps = match p.center_crop {
+            Some(area) => {
+                let t = cleangate_kernels::image::center_crop_taps(size, size, area);
+                let (i, f) =
+                    (Buf::new(dev, role, DType::I32, t.itab.len())?, Buf::new(dev, role, DType::F32, t.ftab.len())?);
+                i.write_i32(s, &t.itab)?;
+                f.write_bits(s, 0, &t.ftab)?;
+                Some((i, f))
+            }
+            None => None,
+        };
         let mid = p.projector.fc1.out_dim();
         let prop_in = p.proprio.fc1.w.dims()[1];
         Ok(Workspace {
             views,
             len_cap,
             img: Buf::new(dev, role, DType::U8, views * px)?,
+            crop: Buf::new(dev, role, DType::U8, views * px)?,
+            taps,
             dino: vit(dd, dpre, dmlp, 0)?,
             siglip: vit(sd, spre, smlp, 1)?,
             positions,
@@ -250,8 +272,12 @@ impl EmbedGraphs {
         let copy = |src: u64, rows: usize, cols: usize| tensor_from(&dev, role, DType::Bf16, src, rows, cols);
         let (dd, dpre, np, _) = vit_dims(p.dino);
         let (sd, spre, _, _) = vit_dims(p.siglip);
+        let images = (0..views)
+            .map(|v| tensor_from(&dev, role, DType::U8, ws.crop.at(v * px), size * size, 3)?.reshape(&[size, size, 3]))
+            .collect::<Result<Vec<_>, _>>()?;
         let mut out = GpuEmbed {
             e: copy(ws.e.p, layout.len, h)?,
+            images,
             pixels: Vec::new(),
             dino: Vec::new(),
             siglip: Vec::new(),
@@ -291,7 +317,6 @@ impl EmbedGraphs {
         let lin = |x: u64, l: &Linear, y: u64, t: usize| gemm(x, &l.w, l.b.as_ref(), y, t);
         let views = ws.views;
         let size = p.dino.arch.spec.img_size;
-        let px = 3 * size * size;
         let np = p.dino.arch.patches();
         let (dd, _, _, _) = vit_dims(p.dino);
         let (sd, _, _, _) = vit_dims(p.siglip);
@@ -299,16 +324,27 @@ impl EmbedGraphs {
         let h = self.hidden;
         // SAFETY (all raw calls): addresses are workspace ranges sized by `Workspace::new` for these dims
         // (views, patches, widths, len_cap ≥ layout.len) or weights of the shapes their structs document.
-        // Fork: SigLIP on the side stream after everything queued so far (the u8 views); DINOv2 on the serve
-        // stream; the projector after the join.
+        // Both views: crop (or copy) and both backbones' pixels, one kernel. Then fork: SigLIP on the side
+        // stream after everything queued so far; DINOv2 on the serve stream; the projector after the join.
+        unsafe {
+            let taps = ws.taps.as_ref().map_or((0, 0), |(i, f)| (i.p, f.p));
+            let (d, sg) = (&ws.dino, &ws.siglip);
+            ops.crop_normalize2(
+                ws.img.p,
+                ws.crop.p,
+                taps,
+                (d.mean.p, d.std.p, d.pix.p),
+                (sg.mean.p, sg.std.p, sg.pix.p),
+                size,
+                size,
+                views,
+            )?;
+        }
         side.join(&s).map_err(drv("cuStreamWaitEvent (fork)"))?;
         unsafe {
             let branches: [(&VitBufs, &Vit, usize, &RawOps<'_>, &GemmFn<'_>); 2] =
                 [(&ws.dino, p.dino, 0usize, &ops, &gemm), (&ws.siglip, p.siglip, dd, &side_ops, &side_gemm)];
             for (vb, vit, col, ops, gemm) in branches {
-                for v in 0..views {
-                    ops.normalize_hwc_u8(ws.img.at(v * px), vb.mean.p, vb.std.p, vb.pix.at(v * px), 3, size, size)?;
-                }
                 self.record_vit(ops, gemm, vit, vb, (views, ws.positions.p))?;
                 let (d, pre, _, _) = vit_dims(vit);
                 for v in 0..views {

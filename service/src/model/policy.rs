@@ -286,10 +286,12 @@ impl OftPolicy {
             proprio: &self.proprio,
             table: &self.llm.embed,
             image_norm: &self.image_norm,
+            center_crop: self.info.center_crop.then_some(super::preprocess::CENTER_CROP_AREA),
         }
     }
 
-    /// `embed` through the captured embedding graph (views preprocessed on the host, then one replay).
+    /// `embed` through the captured embedding graph (views checked, and resized when another size, on the host;
+    /// the crop and everything after it in one replay).
     fn embed_graph(
         &self,
         g: &EmbedGraphs,
@@ -298,14 +300,24 @@ impl OftPolicy {
     ) -> Result<Embeddings, InferError> {
         let (input_ids, layout) = self.layout_for(input.instruction)?;
         let size = self.info.image_size;
-        let mut images = Vec::with_capacity(input.views.len());
+        let mut resized = Vec::new();
+        let mut bytes: Vec<&[u8]> = Vec::with_capacity(input.views.len());
         for (i, v) in input.views.iter().enumerate() {
-            images.push(prepare_image(i, v, size, self.info.center_crop)?);
+            check_view(i, v)?;
+            if v.height != size || v.width != size {
+                resized.push((i, prepare_image(i, v, size, false)?));
+            }
         }
-        let bytes: Vec<&[u8]> = images.iter().map(|t| t.u8s("embed", "image")).collect::<Result<_, _>>()?;
+        for (i, v) in input.views.iter().enumerate() {
+            match resized.iter().find(|(j, _)| *j == i) {
+                Some((_, t)) => bytes.push(t.u8s("embed", "image")?),
+                None => bytes.push(v.data),
+            }
+        }
         let proprio = self.normalizer.proprio(input.proprio);
         let out = g.embed(parts, &bytes, &proprio, &input_ids, self.tokenizer.eos_id as i32, &layout)?;
-        let views = images
+        let views = out
+            .images
             .into_iter()
             .zip(out.pixels)
             .map(|(image, (pixels_dino, pixels_siglip))| PreparedView { image, pixels_dino, pixels_siglip })

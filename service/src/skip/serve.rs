@@ -7,7 +7,7 @@
 
 use std::time::Instant;
 
-use cleangate_kernels::StreamRole;
+use cleangate_kernels::{HostStorage, StreamRole, Tensor};
 
 use crate::model::kv_base::KvBase;
 use crate::model::policy::{Embeddings, OftPolicy};
@@ -120,10 +120,21 @@ fn pixel_signal(
     let views = span.len / per_view.max(1);
     let mut out = Vec::with_capacity(span.len);
     for v in 0..views {
-        let cur = emb.views.get(v)?.image.u8s("pixel", "image").ok()?;
-        out.extend(patch_cosine(cur, prev.get(v)?, size, size, patch)?);
+        let cur = view_bytes(&emb.views.get(v)?.image).ok()?;
+        out.extend(patch_cosine(&cur, prev.get(v)?, size, size, patch)?);
     }
     Some(out)
+}
+
+/// The bytes of a u8 view image (on the host, or copied back from the GPU: the embedding graph crops there).
+fn view_bytes(t: &Tensor) -> Result<Vec<u8>, InferError> {
+    if t.device().is_cpu() {
+        return Ok(t.u8s("pixel", "image")?.to_vec());
+    }
+    match t.to_host_storage()? {
+        HostStorage::U8(v) => Ok(v),
+        _ => Err(InferError::Plan { message: "a view image is not u8".into() }),
+    }
 }
 
 /// Serves one chunk with `cfg` and updates `state`. `version` of the returned chunk says which products
@@ -249,11 +260,11 @@ pub fn serve_chunk(
     if wants {
         emb.served = policy.device().mark(StreamRole::Serve)?; // served(t): the refresh over emb waits on this
     }
-    let mut prev = Vec::with_capacity(emb.views.len());
-    for v in &emb.views {
-        prev.push(v.image.u8s("pixel", "image")?.to_vec());
-    }
-    state.prev_views = Some(prev);
+    // The pixel term's previous frame: kept only for the gate that reads it (on CUDA it is a copy back).
+    state.prev_views = match cfg.gate {
+        GateFamily::VlaCache(_) => Some(emb.views.iter().map(|v| view_bytes(&v.image)).collect::<Result<_, _>>()?),
+        _ => None,
+    };
     state.chunk_index += 1;
     Ok(ChunkOutput {
         output: PolicyOutput {
