@@ -155,7 +155,8 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
                                                   const int* kv_pos, const bf16* bk, const bf16* bv,
                                                   const int* b_rows, const int* b_pos, bf16* out, float* stat_m,
                                                   float* stat_l, int nq, int nf, int nb, int nb_total, int heads,
-                                                  int kv_heads, int d, int causal, float scale_log2) {
+                                                  int kv_heads, int d, int causal, float scale_log2, int splits,
+                                                  float* part) {
     constexpr int SROW = DP + 8;   // padded row (bf16 elements)
     constexpr int CH = DP / 8;     // 16-byte chunks per row
     constexpr int KS = DP / 16;    // k-steps of Q·Kᵀ
@@ -170,7 +171,9 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     int* cpos0 = (int*)(Ks0 + 4 * TILE);  // [2][FL_BN]
     int* cok0 = cpos0 + 2 * FL_BN;        // [2][FL_BN]
 
-    const int h = blockIdx.y, q0 = blockIdx.x * BM;
+    // Split-KV (splits > 1): block x = query tile · splits + split; split sp walks key tiles
+    // [sp·T/splits, (sp+1)·T/splits) and leaves its unnormalised O, m and l in `part` for attn_flash_combine.
+    const int h = blockIdx.y, q0 = (blockIdx.x / splits) * BM, sp = blockIdx.x - (blockIdx.x / splits) * splits;
     const int tid = threadIdx.x, lane = tid & 31, warp = tid >> 5;
     const int g = lane >> 2, t4 = lane & 3;
     const int kh = h / (heads / kv_heads);
@@ -178,6 +181,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     const int koff = kh * d;
     const int ncols = nf + nb;
     const int ntiles = (ncols + FL_BN - 1) / FL_BN;
+    const int t_begin = (int)((long long)sp * ntiles / splits), t_end = (int)((long long)(sp + 1) * ntiles / splits);
     const float NEG_INF = CG_NEG_INF;
 
     // Q tile (rows past nq and dims past d are zeros), in the same cp.async group as the first K/V tile.
@@ -188,9 +192,9 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         if (i < nq && ch * 8 < d) fl_cp16(fl_smem_addr(dst), q + (long long)i * qc + (long long)h * d + ch * 8);
         else fl_zero16(dst);
     }
-    if (ntiles > 0)
-        fl_load_tile<DP, THREADS>(k, v, kv_pos, bk, bv, b_rows, b_pos, 0, nf, ncols, nb_total, kc, koff, d, Ks0,
-                                  Ks0 + TILE, cpos0, cok0, tid);
+    if (t_begin < t_end)
+        fl_load_tile<DP, THREADS>(k, v, kv_pos, bk, bv, b_rows, b_pos, t_begin * FL_BN, nf, ncols, nb_total, kc,
+                                  koff, d, Ks0, Ks0 + TILE, cpos0, cok0, tid);
     fl_commit();
 
     const int r0 = warp * 16 + g, r1 = r0 + 8;  // this thread's two rows in the CTA tile
@@ -216,11 +220,11 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     }
     const int mat = lane >> 3, mrow = lane & 7;  // ldmatrix: which 8×8 matrix / row this lane addresses
 
-    for (int tile = 0; tile < ntiles; ++tile) {
-        const int buf = tile & 1;
+    for (int tile = t_begin; tile < t_end; ++tile) {
+        const int buf = (tile - t_begin) & 1;
         fl_wait0();       // the only outstanding group: this tile (and Q, on the first pass)
         __syncthreads();  // ... has landed for every thread; every warp is done with the previous tile
-        if (tile == 0) {
+        if (tile == t_begin) {
 #pragma unroll
             for (int kk = 0; kk < KS; ++kk) {
                 // a0: rows 0-7 / k 0-7, a1: rows 8-15 / k 0-7, a2: rows 0-7 / k 8-15, a3: rows 8-15 / k 8-15
@@ -231,7 +235,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         }
         // Prefetch the next tile into the other buffer (its last readers finished before the barrier above),
         // overlapping this tile's math.
-        if (tile + 1 < ntiles) {
+        if (tile + 1 < t_end) {
             fl_load_tile<DP, THREADS>(k, v, kv_pos, bk, bv, b_rows, b_pos, (tile + 1) * FL_BN, nf, ncols, nb_total, kc,
                                       koff, d, Ks0 + (buf ^ 1) * 2 * TILE, Ks0 + (buf ^ 1) * 2 * TILE + TILE,
                                       cpos0 + (buf ^ 1) * FL_BN, cok0 + (buf ^ 1) * FL_BN, tid);
@@ -392,7 +396,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
             }
         }
     }
-    fl_wait0();  // no copy may still be in flight at exit (ntiles = 0: the Q tile)
+    fl_wait0();  // no copy may still be in flight at exit (an empty range: the Q tile)
 
     l0 += __shfl_xor_sync(0xffffffffu, l0, 1);
     l0 += __shfl_xor_sync(0xffffffffu, l0, 2);
@@ -403,6 +407,29 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     vis1 |= __shfl_xor_sync(0xffffffffu, vis1, 1);
     vis1 |= __shfl_xor_sync(0xffffffffu, vis1, 2);
 
+    if (part != nullptr) {  // split-KV: this split's unnormalised O, m and l (−1: no visible column)
+        float* po = part + (long long)sp * nq * qc;
+        float* pm = part + (long long)splits * nq * qc + (long long)sp * nq * heads;
+        float* pl = pm + (long long)splits * nq * heads;
+#pragma unroll
+        for (int hh = 0; hh < 2; ++hh) {
+            const int i = hh == 0 ? i0 : i1;
+            if (i >= nq) continue;
+            float* orow = po + (long long)i * qc + (long long)h * d;
+#pragma unroll
+            for (int j = 0; j < NT; ++j) {
+                const int col = j * 8 + 2 * t4;
+                if (col >= d) continue;
+                orow[col] = o[j][2 * hh];
+                orow[col + 1] = o[j][2 * hh + 1];
+            }
+            if (t4 == 0) {
+                pm[(long long)i * heads + h] = hh == 0 ? m0 : m1;
+                pl[(long long)i * heads + h] = (hh == 0 ? vis0 : vis1) ? (hh == 0 ? l0 : l1) : -1.0f;
+            }
+        }
+        return;
+    }
     const float nan = __uint_as_float(0x7fc00000u);
 #pragma unroll
     for (int hh = 0; hh < 2; ++hh) {
@@ -439,6 +466,8 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
 
 // Batched: blockIdx.z selects one of gridDim.z independent sequences whose q, k, v and out start zstride
 // elements apart (the ViT's views; zstride = 0 and one z-block otherwise); stats are then nq·heads apart.
+// splits > 1 (one sequence only): grid x = ⌈nq/BM⌉·splits, the results go to `part` (attn_flash_combine
+// writes out and the stats); splits = 1 and part = null otherwise.
 // ATTN_FLASH_KERNEL(name, DP, NW, PF, MINB): one entry point; MINB = minimum resident blocks per SM asked of
 // the register allocator (__launch_bounds__).
 #define ATTN_FLASH_KERNEL(NAME, DP, NW, PF, MINB)                                                              \
@@ -446,13 +475,13 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         const bf16* q, const int* q_pos, const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,       \
         const bf16* bv, const int* b_rows, const int* b_pos, bf16* out, float* stat_m, float* stat_l, int nq,  \
         int nf, int nb, int nb_total, int heads, int kv_heads, int d, int causal, float scale_log2,            \
-        long long zstride) {                                                                                    \
+        long long zstride, int splits, float* part) {                                                          \
         const long long zo = (long long)blockIdx.z * zstride;                                                  \
         const long long zs = (long long)blockIdx.z * nq * heads;                                               \
         attention_flash_k<DP, NW, PF>(q + zo, q_pos, k + zo, v + zo, kv_pos, bk, bv, b_rows, b_pos, out + zo,   \
                                       stat_m != nullptr ? stat_m + zs : nullptr,                                \
                                       stat_l != nullptr ? stat_l + zs : nullptr, nq, nf, nb, nb_total, heads,   \
-                                      kv_heads, d, causal, scale_log2);                                         \
+                                      kv_heads, d, causal, scale_log2, splits, part);                           \
     }
 #define ATTN_FLASH(DP) ATTN_FLASH_KERNEL(attention_flash_bf16_d##DP, DP, FL_NW, FL_PF, FL_MINB)
 ATTN_FLASH(16)
@@ -460,6 +489,61 @@ ATTN_FLASH(32)
 ATTN_FLASH(64)
 ATTN_FLASH(80)
 ATTN_FLASH(128)
+
+// attn_flash_combine: merges the splits of a split-KV launch. One warp per (row i, head h), 4 per block:
+//   M = max of m_s over the splits with a visible column (l_s ≥ 0), L = Σ l_s·ex2(m_s − M),
+//   out = Σ O_s·ex2(m_s − M) / L in bf16, stat_m = M, stat_l = L (when stats are asked for).
+// The unsplit kernel's rules: no visible column anywhere → zeros (l = −1); every visible score −inf → NaN
+// (l = 0); a NaN score makes l, and so the row-head, NaN.
+extern "C" __global__ void attn_flash_combine(const float* part, int splits, bf16* out, float* stat_m, float* stat_l,
+                                              int nq, int heads, int d) {
+    const int lane = threadIdx.x & 31;
+    const long long w = (long long)blockIdx.x * (blockDim.x >> 5) + (threadIdx.x >> 5);
+    if (w >= (long long)nq * heads) return;
+    const long long qc = (long long)heads * d;
+    const long long i = w / heads, h = w - (w / heads) * heads;
+    const float* pm = part + (long long)splits * nq * qc;
+    const float* pl = pm + (long long)splits * nq * heads;
+    const float NEG_INF = CG_NEG_INF;
+    float M = NEG_INF;
+    int vis = 0;
+    for (int s = 0; s < splits; ++s) {
+        const long long at = (long long)s * nq * heads + w;
+        if (pl[at] >= 0.0f || pl[at] != pl[at]) {  // visible (a NaN l is visible too)
+            vis = 1;
+            M = fmaxf(M, pm[at]);
+        }
+    }
+    // M = −inf: every visible score was −inf or NaN; each l_s is then 0 or NaN and L their sum (no rescale).
+    float L = 0.0f;
+    for (int s = 0; s < splits; ++s) {
+        const long long at = (long long)s * nq * heads + w;
+        const float ls = pl[at];
+        if (ls >= 0.0f || ls != ls) L += M == NEG_INF ? ls : ls * fl_ex2(pm[at] - M);
+    }
+    const float nan = __uint_as_float(0x7fc00000u);
+    const float inv = 1.0f / L;
+    bf16* orow = out + i * qc + h * d;
+    for (int c = lane; c < d; c += 32) {
+        float x = 0.0f;
+        if (vis && M == NEG_INF) {
+            x = nan;
+        } else if (vis) {
+            float acc = 0.0f;
+            for (int s = 0; s < splits; ++s) {
+                const long long at = (long long)s * nq * heads + w;
+                const float ls = pl[at];
+                if (ls >= 0.0f || ls != ls) acc += part[(long long)s * nq * qc + i * qc + h * d + c] * fl_ex2(pm[at] - M);
+            }
+            x = acc * inv;
+        }
+        orow[c] = from_f32<bf16>(x);
+    }
+    if (stat_m != nullptr && lane == 0) {
+        stat_m[w] = M;
+        stat_l[w] = vis ? L : -1.0f;
+    }
+}
 
 // ---------------------------------------------------------------------------------------------------------
 // The probe: recomputes the probed rows' scores against the probed columns only (f32 math on the bf16

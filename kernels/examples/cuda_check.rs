@@ -743,7 +743,10 @@ fn attn_bench(gpu: &Device) -> Result<Vec<String>> {
 /// output must equal v0's bitwise (same arithmetic in the same order); then median of 50 event-timed launches.
 /// Also prints each kernel's registers, local (spill) bytes and resident blocks per SM.
 fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
-    use cleangate_kernels::cuda::attention_flash::{flash_smem_bytes, set_flash_variant, FLASH_VARIANTS, FLASH_WARPS};
+    use cleangate_kernels::cuda::attention_flash::{
+        flash_part_len, flash_smem_bytes, flash_splits, launch_flash_raw, set_flash_variant, FlashRaw, FLASH_VARIANTS,
+        FLASH_WARPS,
+    };
     use cudarc::driver::sys::CUfunction_attribute;
     let Device::Cuda(b) = gpu else { return Ok((vec![], 0)) };
     let s = &b.stream;
@@ -835,6 +838,74 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                 times[0],
                 flop / (times[25] * 1e-3) / 1e12,
                 if same { "= v0 bitwise" } else { "DIFFERS from v0" }
+            );
+            println!("{row}");
+            rows.push(row);
+        }
+        // Split-KV (the graph forwards' choice for this shape) with the default kernel, raw launch.
+        set_flash_variant(None)?;
+        let splits = flash_splits(nq, h, nq + nb);
+        if splits > 1 {
+            let mut out = Tensor::zeros(&[nq, h * d], DType::Bf16, gpu)?;
+            let mut part = Tensor::zeros(&[flash_part_len(splits, nq, h, d)], DType::F32, gpu)?;
+            let fr = FlashRaw {
+                nq,
+                nf: nq,
+                nb,
+                nb_total: nb,
+                heads: h,
+                kv_heads: h,
+                d,
+                dp: d.div_ceil(16) * 16,
+                causal: false,
+                qp: ptr(&q, s)?,
+                qpos: ptr(&pos, s)?,
+                kp: ptr(&k, s)?,
+                vp: ptr(&v, s)?,
+                kvp: ptr(&pos, s)?,
+                bk: if nb > 0 { ptr(&bk, s)? } else { 0 },
+                bv: if nb > 0 { ptr(&bv, s)? } else { 0 },
+                brows: if nb > 0 { ptr(&brows, s)? } else { 0 },
+                bpos: if nb > 0 { ptr(&bpos, s)? } else { 0 },
+                batch: 1,
+                zstride: 0,
+                splits,
+                part: ptr_mut(&mut part, s)?,
+            };
+            let op = ptr_mut(&mut out, s)?;
+            // SAFETY: the tensors above have the sizes FlashRaw documents for these dims.
+            let launch = || unsafe { launch_flash_raw(&kern, s, &fr, op, 0, 0) };
+            launch()?;
+            let got = out.to_vec_f32()?;
+            let want: Vec<f32> =
+                reference.as_ref().map(|b| b.iter().map(|x| f32::from_bits(*x)).collect()).unwrap_or_default();
+            let (mut num, mut den) = (0.0f64, 0.0f64);
+            for (x, y) in got.iter().zip(&want) {
+                num += ((x - y) as f64).powi(2);
+                den += (*y as f64).powi(2);
+            }
+            let rel = (num / den.max(1e-30)).sqrt();
+            for _ in 0..5 {
+                launch()?;
+            }
+            let mut times = Vec::new();
+            for _ in 0..50 {
+                e0.record(s).map_err(drv)?;
+                launch()?;
+                e1.record(s).map_err(drv)?;
+                times.push(e0.elapsed_ms(&e1).map_err(drv)? as f64);
+            }
+            times.sort_by(|x, y| x.total_cmp(y));
+            if rel >= 5e-3 {
+                failures += 1;
+            }
+            let row = format!(
+                "flash {:<8} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | + combine | rel L2 {rel:.1e} vs v0 {}",
+                format!("split{splits}"),
+                times[25],
+                times[0],
+                flop / (times[25] * 1e-3) / 1e12,
+                if rel < 5e-3 { "ok" } else { "MISMATCH" }
             );
             println!("{row}");
             rows.push(row);

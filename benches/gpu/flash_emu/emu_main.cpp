@@ -43,7 +43,8 @@ static void launch(int gx, int gy, const std::function<void()>& body, int thread
 static float bfr(float x) { return to_f32(from_f32<bf16>(x)); }
 
 typedef void (*FlashFn)(const bf16*, const int*, const bf16*, const bf16*, const int*, const bf16*, const bf16*,
-                        const int*, const int*, bf16*, float*, float*, int, int, int, int, int, int, int, int, float, long long);
+                        const int*, const int*, bf16*, float*, float*, int, int, int, int, int, int, int, int, float, long long,
+                        int, float*);
 
 int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal, int nbt, int nb, int npr, int npc,
         unsigned seed, bool special = false) {
@@ -71,7 +72,7 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
     float sc2 = 1.4426950408889634f / sqrtf((float)d);
     launch((nq + 16 * FL_NW - 1) / (16 * FL_NW), heads, [&] {
         fn(q.data(), qpos.data(), k.data(), v.data(), kvp.data(), bk.data(), bv.data(), brows.data(), bpos.data(),
-           out.data(), sm.data(), sl.data(), nq, nf, nb, nbt, heads, kvh, d, causal, sc2, 0LL);
+           out.data(), sm.data(), sl.data(), nq, nf, nb, nbt, heads, kvh, d, causal, sc2, 0LL, 1, nullptr);
     }, 32 * FL_NW);
     // The benchmark configurations at this d: bitwise equal outputs and statistics.
     struct Var { const char* name; FlashFn f; int nw; };
@@ -82,13 +83,44 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
                           {"v2", attention_flash_v2_bf16_d80, 4}, {"v3", attention_flash_v3_bf16_d80, 8}};
     if (dp == 128) vars = {{"v0", attention_flash_v0_bf16_d128, 4}, {"v1", attention_flash_v1_bf16_d128, 4},
                            {"v2", attention_flash_v2_bf16_d128, 4}, {"v3", attention_flash_v3_bf16_d128, 8}};
+    // Split-KV: the exported kernel with 2 and 3 splits + attn_flash_combine, against the unsplit result
+    // (a different summation order: close, not bitwise; NaN / zero rows and the stats' special values exact).
+    int sbad = 0;
+    for (int splits : {2, 3}) {
+        int qt = (nq + 16 * FL_NW - 1) / (16 * FL_NW);
+        std::vector<float> part((size_t)splits * nq * qc + 2 * (size_t)splits * nq * heads, -777.f);
+        std::vector<bf16> o3(nq * qc);
+        std::vector<float> sm3(nq * heads), sl3(nq * heads);
+        launch(qt * splits, heads, [&] {
+            fn(q.data(), qpos.data(), k.data(), v.data(), kvp.data(), bk.data(), bv.data(), brows.data(), bpos.data(),
+               nullptr, nullptr, nullptr, nq, nf, nb, nbt, heads, kvh, d, causal, sc2, 0LL, splits, part.data());
+        }, 32 * FL_NW);
+        launch((nq * heads + 3) / 4, 1, [&] {
+            attn_flash_combine(part.data(), splits, o3.data(), sm3.data(), sl3.data(), nq, heads, d);
+        }, 128);
+        double n2 = 0, d2 = 0;
+        for (size_t x = 0; x < o3.size(); ++x) {
+            float g = to_f32(o3[x]), w = to_f32(out[x]);
+            if (std::isnan(g) != std::isnan(w) || ((g == 0) != (w == 0) && fabs(w) > 0.05)) { if (sbad++ < 3) printf("  split %d [%zu] got %g unsplit %g\n", splits, x, g, w); continue; }
+            if (std::isnan(g)) continue;
+            n2 += (double)(g - w) * (g - w); d2 += (double)w * w;
+        }
+        for (size_t x = 0; x < sm3.size(); ++x) {
+            bool same_kind = (sl3[x] < 0) == (sl[x] < 0) && std::isnan(sl3[x]) == std::isnan(sl[x]) && (sm3[x] == -INFINITY) == (sm[x] == -INFINITY);
+            bool close = sl[x] < 0 || std::isnan(sl[x]) || sm[x] == -INFINITY ||
+                         fabs(sl3[x] * exp2f(sm3[x] - sm[x]) - sl[x]) <= 1e-3f * fabs(sl[x]) + 1e-6f;
+            if (!same_kind || !close) { if (sbad++ < 3) printf("  split %d stat [%zu] m %g l %g vs %g %g\n", splits, x, sm3[x], sl3[x], sm[x], sl[x]); }
+        }
+        if (d2 > 0 && sqrt(n2 / d2) > 5e-3) { printf("  split %d rel_l2 %.3e vs unsplit\n", splits, sqrt(n2 / d2)); ++sbad; }
+    }
     int vbad = 0;
     for (auto& var : vars) {
         std::vector<bf16> o2(nq * qc);
         std::vector<float> sm2(nq * heads), sl2(nq * heads);
         launch((nq + 16 * var.nw - 1) / (16 * var.nw), heads, [&] {
             var.f(q.data(), qpos.data(), k.data(), v.data(), kvp.data(), bk.data(), bv.data(), brows.data(),
-                  bpos.data(), o2.data(), sm2.data(), sl2.data(), nq, nf, nb, nbt, heads, kvh, d, causal, sc2, 0LL);
+                  bpos.data(), o2.data(), sm2.data(), sl2.data(), nq, nf, nb, nbt, heads, kvh, d, causal, sc2, 0LL, 1,
+                  nullptr);
         }, 32 * var.nw);
         bool same = memcmp(o2.data(), out.data(), o2.size() * sizeof(bf16)) == 0 &&
                     memcmp(sm2.data(), sm.data(), sm.size() * 4) == 0 && memcmp(sl2.data(), sl.data(), sl.size() * 4) == 0;
@@ -168,9 +200,10 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
             }
         pl2 = sqrt(pn / std::max(pd, 1e-30));
     }
-    printf("%-28s rel_l2 %.3e bad %d | probe rel_l2 %.3e bad %d | %zu variants, %d differ  %s\n", name, l2, bad, pl2,
-           pbad, vars.size(), vbad, (bad == 0 && l2 < 1e-2 && pbad == 0 && pl2 < 1e-2 && vbad == 0) ? "ok" : "MISMATCH");
-    return bad + pbad + vbad + (l2 >= 1e-2) + (pl2 >= 1e-2);
+    printf("%-28s rel_l2 %.3e bad %d | probe rel_l2 %.3e bad %d | %zu variants, %d differ | split %d bad  %s\n", name,
+           l2, bad, pl2, pbad, vars.size(), vbad, sbad,
+           (bad == 0 && l2 < 1e-2 && pbad == 0 && pl2 < 1e-2 && vbad == 0 && sbad == 0) ? "ok" : "MISMATCH");
+    return bad + pbad + vbad + sbad + (l2 >= 1e-2) + (pl2 >= 1e-2);
 }
 
 int main() {

@@ -98,6 +98,28 @@ pub const FLASH_HEAD_DIMS: [usize; 5] = [16, 32, 64, 80, 128];
 const PROBE_ROWS: usize = 8;
 /// Threads per block of the probe kernel.
 const PROBE_THREADS: u32 = 128;
+/// The most blocks a query tile's key tiles are split among.
+pub const MAX_SPLITS: usize = 4;
+/// Blocks of the flash kernel an H100/H200 keeps resident at once (132 SMs × 2: the DP = 128 kernel's
+/// registers and 70 KB of shared memory allow two or three): below this a launch leaves SMs idle.
+const RESIDENT_BLOCKS: usize = 264;
+
+/// Split-KV count for nq query rows × heads over ncols key columns: enough blocks to fill the resident
+/// slots, at most `MAX_SPLITS`, and at least two key tiles per split. 1 for the dense OFT shape (605 rows: 320
+/// blocks), 2 for 375 rows, 3 for 145 rows (10 key tiles each).
+pub fn flash_splits(nq: usize, heads: usize, ncols: usize) -> usize {
+    let blocks = nq.div_ceil(16 * FLASH_WARPS) * heads;
+    let tiles = ncols.div_ceil(FLASH_COLS);
+    if blocks == 0 {
+        return 1;
+    }
+    RESIDENT_BLOCKS.div_ceil(blocks).min(MAX_SPLITS).min(tiles / 2).max(1)
+}
+
+/// f32 elements of the split-KV partials: O (splits·nq·heads·d), then m and l (splits·nq·heads each).
+pub fn flash_part_len(splits: usize, nq: usize, heads: usize, d: usize) -> usize {
+    splits * nq * heads * d + 2 * splits * nq * heads
+}
 const PROBE_DMAX: usize = 128;
 
 /// The compiled padded head dim for head_dim `d`, if any.
@@ -182,6 +204,11 @@ pub struct FlashRaw {
     /// ViT's views; positions and base are shared). 1 and 0 otherwise.
     pub batch: usize,
     pub zstride: usize,
+    /// Split-KV: the key tiles are shared out among `splits` blocks per query tile, each leaving its partial
+    /// result in `part` (`flash_part_len` f32), and `attn_flash_combine` merges them into out and the stats.
+    /// 1 and 0: one block walks all key tiles (`flash_splits` picks the count for a shape).
+    pub splits: usize,
+    pub part: u64,
 }
 
 impl FlashRaw {
@@ -200,6 +227,8 @@ impl FlashRaw {
         ensure!(self.nb == 0 || (self.bk != 0 && self.bv != 0 && self.brows != 0 && self.bpos != 0), OP, "base");
         ensure!(self.batch >= 1 && self.batch <= 65535, OP, "batch {}", self.batch);
         ensure!(self.batch == 1 || (self.zstride * 2) % 16 == 0, OP, "batch stride must keep 16-byte alignment");
+        ensure!((1..=MAX_SPLITS).contains(&self.splits), OP, "{} splits (1..={MAX_SPLITS})", self.splits);
+        ensure!(self.splits == 1 || (self.part != 0 && self.batch == 1), OP, "split-KV needs `part` and one sequence");
         Ok(())
     }
 }
@@ -269,6 +298,8 @@ fn common(a: &AttnArgs<'_>, s: &CudaStream) -> Result<Common> {
         bpos,
         batch: 1,
         zstride: 0,
+        splits: 1,
+        part: 0,
     })
 }
 
@@ -329,7 +360,7 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
             .map_err(drv("cuFuncSetAttribute"))?;
     }
     let cfg = LaunchConfig {
-        grid_dim: (c.nq.div_ceil(16 * warps) as u32, c.heads as u32, c.batch as u32),
+        grid_dim: ((c.nq.div_ceil(16 * warps) * c.splits) as u32, c.heads as u32, c.batch as u32),
         block_dim: (32 * warps as u32, 1, 1),
         shared_mem_bytes: smem as u32,
     };
@@ -337,6 +368,10 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
     let (h32, kvh32, d32, causal) = (c.heads as i32, c.kv_heads as i32, c.d as i32, c.causal as i32);
     let sc = scale_log2(c.d);
     let zs = c.zstride as i64;
+    let splits32 = c.splits as i32;
+    let part = if c.splits > 1 { c.part } else { 0 };
+    // Split-KV: the kernel writes the partials; the combine writes out and the stats.
+    let (kop, ksm, ksl) = if c.splits > 1 { (0u64, 0u64, 0u64) } else { (op, sm, sl) };
     // SAFETY: q (nq·heads·d), k/v (nf·kv_heads·d), base k/v (nb_total·kv_heads·d), rows/pos (nb), positions
     // (nq, nf), out (nq·heads·d) and stats (nq·heads, or null) are live device buffers of these sizes and
     // dtypes (the caller's contract); q/k/v/base addresses are 16-byte aligned and d % 8 == 0 (validated), so
@@ -353,9 +388,9 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
             .arg(&c.bv)
             .arg(&c.brows)
             .arg(&c.bpos)
-            .arg(&op)
-            .arg(&sm)
-            .arg(&sl)
+            .arg(&kop)
+            .arg(&ksm)
+            .arg(&ksl)
             .arg(&nq32)
             .arg(&nf32)
             .arg(&nb32)
@@ -366,9 +401,32 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
             .arg(&causal)
             .arg(&sc)
             .arg(&zs)
+            .arg(&splits32)
+            .arg(&part)
             .launch(cfg)
     }
     .map_err(drv("launch attention_flash"))?;
+    if c.splits > 1 {
+        let f = k.func("attn_flash_combine")?;
+        let warps = c.nq * c.heads;
+        let cfg =
+            LaunchConfig { grid_dim: (warps.div_ceil(4) as u32, 1, 1), block_dim: (128, 1, 1), shared_mem_bytes: 0 };
+        // SAFETY: part holds flash_part_len(splits, nq, heads, d) f32 written by the launch above on this
+        // stream; out (nq·heads·d bf16) and the stats (nq·heads f32 or null) are the caller's buffers.
+        unsafe {
+            s.launch_builder(f)
+                .arg(&c.part)
+                .arg(&splits32)
+                .arg(&op)
+                .arg(&sm)
+                .arg(&sl)
+                .arg(&nq32)
+                .arg(&h32)
+                .arg(&d32)
+                .launch(cfg)
+        }
+        .map_err(drv("launch attn_flash_combine"))?;
+    }
     Ok(())
 }
 

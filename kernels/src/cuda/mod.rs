@@ -166,6 +166,7 @@ const FLASH_FUNCTIONS: &[&str] = &[
     "attention_flash_bf16_d80",
     "attention_flash_bf16_d128",
     "attn_flash_probe_bf16",
+    "attn_flash_combine",
 ];
 
 /// The full source NVRTC compiles for a family: the common helpers, then the family file.

@@ -11,6 +11,7 @@ use crate::testutil::{on_device, test_devices, Comparison};
 mod activation;
 mod attention;
 mod copy;
+mod flash_split;
 mod gather;
 mod image;
 mod matmul;

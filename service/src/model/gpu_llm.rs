@@ -25,7 +25,9 @@ use std::collections::HashMap;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 
-use cleangate_kernels::cuda::attention_flash::{flash_padded_dim, launch_flash_probe_raw, launch_flash_raw};
+use cleangate_kernels::cuda::attention_flash::{
+    flash_padded_dim, flash_part_len, flash_splits, launch_flash_probe_raw, launch_flash_raw, MAX_SPLITS,
+};
 use cleangate_kernels::cuda::attention_flash::{FlashProbeRaw, FlashRaw};
 use cleangate_kernels::cuda::blas::{Epilogue, GemmShape, GemmTypes};
 use cleangate_kernels::cuda::launch::{drv, ptr};
@@ -115,6 +117,7 @@ struct Workspace {
     cols: Buf,
     stat_m: Buf,
     stat_l: Buf,
+    part: Buf, // flash_part_len(MAX_SPLITS, rows, heads, d) f32: split-KV partials
     scratch: Buf,
     probe_out: Buf, // Σ_l n_pr(l) × span
     kv_k: Buf,      // layers × span × kd
@@ -163,6 +166,7 @@ impl Workspace {
             cols: i32b(sp)?,
             stat_m: f32b(r * a.heads)?,
             stat_l: f32b(r * a.heads)?,
+            part: f32b(flash_part_len(MAX_SPLITS, r, a.heads, d))?,
             scratch: f32b(r * a.heads * sp)?,
             probe_out: f32b(l * r * sp)?,
             kv_k: bf(l * sp * kd)?,
@@ -520,6 +524,8 @@ impl LlmGraphs {
             }
             let spliced = key.nb > 0 && l >= key.from;
             let at = l * ws.cap.span * kd;
+            // Split-KV when the query rows alone would leave SMs idle (the sparse shapes).
+            let splits = flash_splits(n, a.heads, n + if spliced { key.nb } else { 0 });
             let fr = FlashRaw {
                 nq: n,
                 nf: n,
@@ -541,6 +547,8 @@ impl LlmGraphs {
                 bpos: if spliced { ws.base_pos.p } else { 0 },
                 batch: 1,
                 zstride: 0,
+                splits,
+                part: ws.part.p,
             };
             let n_pr = key.probe.get(l).copied().unwrap_or(0);
             unsafe {

@@ -451,6 +451,8 @@ impl EmbedGraphs {
                 bpos: 0,
                 batch: views,
                 zstride: n * d,
+                splits: 1,
+                part: 0,
             };
             launch_flash_raw(ops.k, s, &fr, vb.att.p, 0, 0)?;
             gemm(vb.att.p, &b.proj.w, b.proj.b.as_ref(), vb.tmp.p, rows)?;

@@ -1,0 +1,139 @@
+//! Split-KV flash attention (CUDA only: `FlashRaw::splits`, attn_flash_combine) against the same launch with
+//! one block per query tile: the outputs agree to bf16 rounding (another summation order), the NaN and zero
+//! row-heads and the statistics' special values (l = −1: nothing visible; NaN) are the same, and the probe
+//! statistics describe the same softmax (l·2^m equal). On the CPU there is nothing to run.
+
+use super::*;
+use crate::cuda::attention_flash::{flash_part_len, launch_flash_raw, FlashRaw, MAX_SPLITS};
+use crate::cuda::launch::{ptr, ptr_mut};
+use crate::dtype::DType;
+use crate::testutil::Rng;
+use half::bf16;
+
+struct Case {
+    nq: usize,
+    nb: usize,
+    heads: usize,
+    d: usize,
+    causal: bool,
+    /// Row 0 sees nothing (causal, position below every key); row 1's query has a NaN in head 0.
+    special: bool,
+}
+
+fn bf16_on(dims: &[usize], v: Vec<f32>, dev: &Device) -> Tensor {
+    let b: Vec<bf16> = v.into_iter().map(bf16::from_f32).collect();
+    Tensor::from_bf16(dims, b).and_then(|t| t.to_device(dev)).expect("test tensor")
+}
+
+/// (out as f32, stat m, stat l) of one launch with `splits`.
+fn run(dev: &Device, c: &Case, splits: usize, seed: u64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let Device::Cuda(b) = dev else { unreachable!() };
+    let (s, k) = (&b.stream, b.kernels().expect("kernels"));
+    let mut r = Rng::new(seed);
+    let (qc, n) = (c.heads * c.d, c.nq);
+    let mut qv = r.vec_normal(n * qc, 1.0);
+    if c.special {
+        qv[qc] = f32::NAN;
+    }
+    let q = bf16_on(&[n, qc], qv, dev);
+    let kk = bf16_on(&[n, qc], r.vec_normal(n * qc, 1.0), dev);
+    let v = bf16_on(&[n, qc], r.vec_normal(n * qc, 1.0), dev);
+    let nbt = c.nb.max(1);
+    let bk = bf16_on(&[nbt, qc], r.vec_normal(nbt * qc, 1.0), dev);
+    let bv = bf16_on(&[nbt, qc], r.vec_normal(nbt * qc, 1.0), dev);
+    let mut qpos: Vec<i32> = (0..n as i32).map(|i| 2 * i).collect();
+    if c.special {
+        qpos[0] = -100;
+    }
+    let kpos: Vec<i32> = (0..n as i32).map(|i| 2 * i).collect();
+    let brows: Vec<i32> = (0..c.nb as i32).rev().collect();
+    let bpos: Vec<i32> = (0..c.nb as i32).map(|i| 2 * i + 1).collect();
+    let (qp, kp) = (i32_on(&qpos, dev), i32_on(&kpos, dev));
+    let (br, bp) = (
+        i32_on(&brows.iter().chain([0].iter()).copied().collect::<Vec<_>>(), dev),
+        i32_on(&bpos.iter().chain([0].iter()).copied().collect::<Vec<_>>(), dev),
+    );
+    let mut out = Tensor::zeros(&[n, qc], DType::Bf16, dev).expect("out");
+    let mut sm = Tensor::zeros(&[n * c.heads], DType::F32, dev).expect("m");
+    let mut sl = Tensor::zeros(&[n * c.heads], DType::F32, dev).expect("l");
+    let mut part = Tensor::zeros(&[flash_part_len(MAX_SPLITS, n, c.heads, c.d)], DType::F32, dev).expect("part");
+    let p = |t: &Tensor| ptr(t, s).expect("ptr");
+    let fr = FlashRaw {
+        nq: n,
+        nf: n,
+        nb: c.nb,
+        nb_total: nbt,
+        heads: c.heads,
+        kv_heads: c.heads,
+        d: c.d,
+        dp: c.d.div_ceil(16) * 16,
+        causal: c.causal,
+        qp: p(&q),
+        qpos: p(&qp),
+        kp: p(&kk),
+        vp: p(&v),
+        kvp: p(&kp),
+        bk: if c.nb > 0 { p(&bk) } else { 0 },
+        bv: if c.nb > 0 { p(&bv) } else { 0 },
+        brows: if c.nb > 0 { p(&br) } else { 0 },
+        bpos: if c.nb > 0 { p(&bp) } else { 0 },
+        batch: 1,
+        zstride: 0,
+        splits,
+        part: ptr_mut(&mut part, s).expect("ptr"),
+    };
+    let (op, mp, lp) =
+        (ptr_mut(&mut out, s).expect("ptr"), ptr_mut(&mut sm, s).expect("ptr"), ptr_mut(&mut sl, s).expect("ptr"));
+    // SAFETY: every address above is a live tensor of the sizes FlashRaw documents for these dims.
+    unsafe { launch_flash_raw(&k, s, &fr, op, mp, lp).expect("flash launch") };
+    (out.to_vec_f32().unwrap(), sm.to_vec_f32().unwrap(), sl.to_vec_f32().unwrap())
+}
+
+#[test]
+fn split_kv_matches_one_block_per_query_tile() {
+    let cases = [
+        Case { nq: 145, nb: 460, heads: 4, d: 128, causal: false, special: false },
+        Case { nq: 375, nb: 230, heads: 2, d: 128, causal: false, special: true },
+        Case { nq: 200, nb: 0, heads: 3, d: 64, causal: true, special: true },
+        Case { nq: 70, nb: 17, heads: 2, d: 72, causal: true, special: false },
+    ];
+    for dev in test_devices().into_iter().filter(|d| d.is_cuda()) {
+        for (ci, c) in cases.iter().enumerate() {
+            let (o1, m1, l1) = run(&dev, c, 1, 40 + ci as u64);
+            for splits in 2..=MAX_SPLITS {
+                let (o, m, l) = run(&dev, c, splits, 40 + ci as u64);
+                let what = format!("case {ci} ({} rows + {} base, d {}), {splits} splits", c.nq, c.nb, c.d);
+                let (mut num, mut den) = (0.0f64, 0.0f64);
+                for (i, (x, y)) in o.iter().zip(&o1).enumerate() {
+                    assert_eq!(x.is_nan(), y.is_nan(), "{what}: out[{i}] {x} vs {y}");
+                    if !x.is_nan() {
+                        num += ((x - y) as f64).powi(2);
+                        den += (*y as f64).powi(2);
+                    }
+                }
+                let rel = (num / den.max(1e-30)).sqrt();
+                assert!(rel < 5e-3, "{what}: rel L2 {rel:e} against one block per tile");
+                for i in 0..m.len() {
+                    let kind = |m: f32, l: f32| (l < 0.0, l.is_nan(), m == f32::NEG_INFINITY);
+                    assert_eq!(
+                        kind(m[i], l[i]),
+                        kind(m1[i], l1[i]),
+                        "{what}: stats[{i}] ({}, {}) vs ({}, {})",
+                        m[i],
+                        l[i],
+                        m1[i],
+                        l1[i]
+                    );
+                    if l1[i] > 0.0 && m1[i].is_finite() {
+                        let a = l[i] as f64 * (m[i] as f64 - m1[i] as f64).exp2();
+                        assert!(
+                            (a - l1[i] as f64).abs() <= 1e-3 * l1[i] as f64,
+                            "{what}: l·2^m at {i}: {a} vs {}",
+                            l1[i]
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
