@@ -27,13 +27,13 @@ if [ "${SKIP_TORCH:-0}" != 1 ]; then
   echo "---- PyTorch baseline (same card)"; tail -12 "$OUT/torch.log"
   echo "torch done at $(el) s"
 fi
-left=$(( 520 - $(el) ))
+left=$(( ${CAP:-580} - 60 - $(el) ))
 [ "$left" -gt 240 ] && left=240
 if [ "$left" -gt 60 ]; then
   ROLLOUT_TIMEOUT=$left gpu_rollout 300 240 --arms "${ARMS:-vc+refresh,vp+refresh,dense,vc,vp}"
   echo "rollout done at $(el) s"
 fi
-left=$(( 580 - $(el) ))
+left=$(( ${CAP:-580} - $(el) ))
 if [ "$left" -gt 30 ]; then
   timeout "$left" "$BIN/cuda_check" --flash-variants > "$OUT/flash_variants.log" 2>&1
   rcs="$rcs variants=$?"
