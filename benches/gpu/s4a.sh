@@ -37,6 +37,6 @@ left=$(( ${CAP:-580} - $(el) ))
 if [ "$left" -gt 30 ]; then
   timeout "$left" "$BIN/cuda_check" --flash-variants > "$OUT/flash_variants.log" 2>&1
   rcs="$rcs variants=$?"
-  grep -E "^flash|differ|error" "$OUT/flash_variants.log" | head -40
+  grep -E "^flash|^attention|differ|error" "$OUT/flash_variants.log" | head -48
 fi
 echo "rc:$rcs total $(el) s"

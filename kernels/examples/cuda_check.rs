@@ -932,6 +932,10 @@ fn main() -> ExitCode {
     };
     println!("device: {}", gpu.name());
     if variants_only {
+        // The attention timings too (flash with the gate probe among them).
+        if let Err(e) = attn_bench(&gpu) {
+            println!("attn bench: {e}");
+        }
         return match flash_variant_bench(&gpu) {
             Ok((_, 0)) => ExitCode::SUCCESS,
             Ok((_, n)) => {
