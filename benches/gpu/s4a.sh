@@ -39,4 +39,11 @@ if [ "$left" -gt 30 ]; then
   rcs="$rcs variants=$?"
   grep -E "^flash|^attention|differ|error" "$OUT/flash_variants.log" | head -48
 fi
+# With time left: the dense serve with other flash configurations (their kernels are in the cache by now).
+for v in ${VARIANTS:-v3 v2}; do
+  left=$(( ${CAP:-580} + 15 - $(el) ))
+  [ "$left" -gt 35 ] || break
+  CLEANGATE_FLASH=$v timeout "$left" "$BIN/oft_serve_gpu" --runs 20 --warmup 3 > "$OUT/serve_$v.log" 2>&1
+  echo "---- new binaries, CLEANGATE_FLASH=$v, dense (rc $?)"; grep -vE "loading .*%" "$OUT/serve_$v.log" | tail -9
+done
 echo "rc:$rcs total $(el) s"
