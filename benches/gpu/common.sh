@@ -25,7 +25,10 @@ gpu_tests() {
   rcs="$rcs kernels=$?"
   local t
   for t in parity cuda_graphs skip_mechanisms refresh_engine; do
-    CLEANGATE_CUDA_TESTS=1 timeout 90 "$BIN/${t}_tests" --test-threads 1 > "$OUT/${t}_tests.log" 2>&1
+    # parity: the CUDA cases only (the CLI case needs the cleangate binary, which the scripts do not carry).
+    local filter=""
+    [ "$t" = parity ] && filter=parity_cuda
+    CLEANGATE_CUDA_TESTS=1 timeout 90 "$BIN/${t}_tests" --test-threads 1 $filter > "$OUT/${t}_tests.log" 2>&1
     rcs="$rcs $t=$?"
   done
   grep -hE "^test result|FAILED|panicked at" "$OUT"/*_tests.log | head -20

@@ -37,7 +37,9 @@
 // The exported kernels' configuration (attention_flash.rs: FLASH_WARPS must match FL_NW).
 #define FL_NW 4
 #define FL_PF true
-#define FL_MINB 1
+// 3 resident blocks per SM (≤ 170 registers): measured 0.049 vs 0.070 ms at 605 rows, d 128 (configuration v2,
+// H200, benches/RESULTS.md session 4); the d 64/80 kernels need fewer registers than that anyway.
+#define FL_MINB 3
 
 __device__ __forceinline__ unsigned fl_smem_addr(const void* p) {
     unsigned r;

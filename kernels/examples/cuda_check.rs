@@ -744,8 +744,7 @@ fn attn_bench(gpu: &Device) -> Result<Vec<String>> {
 /// Also prints each kernel's registers, local (spill) bytes and resident blocks per SM.
 fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
     use cleangate_kernels::cuda::attention_flash::{
-        flash_part_len, flash_smem_bytes, flash_splits, launch_flash_raw, set_flash_variant, FlashRaw, FLASH_VARIANTS,
-        FLASH_WARPS,
+        flash_part_len, flash_smem_bytes, launch_flash_raw, set_flash_variant, FlashRaw, FLASH_VARIANTS, FLASH_WARPS,
     };
     use cudarc::driver::sys::CUfunction_attribute;
     let Device::Cuda(b) = gpu else { return Ok((vec![], 0)) };
@@ -842,10 +841,9 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
             println!("{row}");
             rows.push(row);
         }
-        // Split-KV (the graph forwards' choice for this shape) with the default kernel, raw launch.
+        // Split-KV with 2 and 3 splits (flash_splits picks 1 for these shapes), default kernel, raw launch.
         set_flash_variant(None)?;
-        let splits = flash_splits(nq, h, nq + nb);
-        if splits > 1 {
+        for splits in [2usize, 3] {
             let mut out = Tensor::zeros(&[nq, h * d], DType::Bf16, gpu)?;
             let mut part = Tensor::zeros(&[flash_part_len(splits, nq, h, d)], DType::F32, gpu)?;
             let fr = FlashRaw {

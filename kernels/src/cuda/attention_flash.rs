@@ -100,20 +100,30 @@ const PROBE_ROWS: usize = 8;
 const PROBE_THREADS: u32 = 128;
 /// The most blocks a query tile's key tiles are split among.
 pub const MAX_SPLITS: usize = 4;
-/// Blocks of the flash kernel an H100/H200 keeps resident at once (132 SMs × 2: the DP = 128 kernel's
-/// registers and 70 KB of shared memory allow two or three): below this a launch leaves SMs idle.
-const RESIDENT_BLOCKS: usize = 264;
+/// Below this many blocks (half an H100/H200's 132 SMs) a launch splits its key tiles.
+const SPLIT_BELOW_BLOCKS: usize = 66;
+/// The blocks a split launch aims for (132 SMs × 2).
+const SPLIT_TARGET_BLOCKS: usize = 264;
 
-/// Split-KV count for nq query rows × heads over ncols key columns: enough blocks to fill the resident
-/// slots, at most `MAX_SPLITS`, and at least two key tiles per split. 1 for the dense OFT shape (605 rows: 320
-/// blocks), 2 for 375 rows, 3 for 145 rows (10 key tiles each).
+/// Split-KV count for nq query rows × heads over ncols key columns: 1 unless the launch would occupy fewer
+/// than half the SMs; then enough splits for ≈ 2 blocks per SM, at most `MAX_SPLITS`, ≥ 2 key tiles each.
+/// Measured (H200, session 4): splitting the OFT sparse shapes costs more than it gains — 375 rows + 230
+/// base (192 blocks) 0.046 → 0.068 ms with 2 splits, 145 + 460 (96 blocks) 0.045 → 0.049 ms with 3 (the
+/// f32 partials and the combine) — so every OFT shape (≥ 96 blocks) runs unsplit.
 pub fn flash_splits(nq: usize, heads: usize, ncols: usize) -> usize {
     let blocks = nq.div_ceil(16 * FLASH_WARPS) * heads;
     let tiles = ncols.div_ceil(FLASH_COLS);
-    if blocks == 0 {
+    if blocks == 0 || blocks >= SPLIT_BELOW_BLOCKS {
         return 1;
     }
-    RESIDENT_BLOCKS.div_ceil(blocks).min(MAX_SPLITS).min(tiles / 2).max(1)
+    SPLIT_TARGET_BLOCKS.div_ceil(blocks).min(MAX_SPLITS).min(tiles / 2).max(1)
+}
+
+/// f32 elements a workspace needs for the split-KV partials of any launch with at most `rows` query rows:
+/// only launches under `SPLIT_BELOW_BLOCKS` blocks split (at least 1, so the buffer can always be allocated).
+pub fn flash_part_cap(rows: usize, heads: usize, d: usize) -> usize {
+    let max_rows = rows.min((SPLIT_BELOW_BLOCKS - 1) / heads.max(1) * 16 * FLASH_WARPS);
+    flash_part_len(MAX_SPLITS, max_rows, heads, d).max(1)
 }
 
 /// f32 elements of the split-KV partials: O (splits·nq·heads·d), then m and l (splits·nq·heads each).

@@ -26,7 +26,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 
 use cleangate_kernels::cuda::attention_flash::{
-    flash_padded_dim, flash_part_len, flash_splits, launch_flash_probe_raw, launch_flash_raw, MAX_SPLITS,
+    flash_padded_dim, flash_part_cap, flash_splits, launch_flash_probe_raw, launch_flash_raw,
 };
 use cleangate_kernels::cuda::attention_flash::{FlashProbeRaw, FlashRaw};
 use cleangate_kernels::cuda::blas::{Epilogue, GemmShape, GemmTypes};
@@ -117,7 +117,7 @@ struct Workspace {
     cols: Buf,
     stat_m: Buf,
     stat_l: Buf,
-    part: Buf, // flash_part_len(MAX_SPLITS, rows, heads, d) f32: split-KV partials
+    part: Buf, // flash_part_cap(rows, heads, d) f32: split-KV partials (small: only tiny launches split)
     scratch: Buf,
     probe_out: Buf, // Σ_l n_pr(l) × span
     kv_k: Buf,      // layers × span × kd
@@ -166,7 +166,7 @@ impl Workspace {
             cols: i32b(sp)?,
             stat_m: f32b(r * a.heads)?,
             stat_l: f32b(r * a.heads)?,
-            part: f32b(flash_part_len(MAX_SPLITS, r, a.heads, d))?,
+            part: f32b(flash_part_cap(r, a.heads, d))?,
             scratch: f32b(r * a.heads * sp)?,
             probe_out: f32b(l * r * sp)?,
             kv_k: bf(l * sp * kd)?,
