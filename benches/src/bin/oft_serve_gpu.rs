@@ -151,12 +151,15 @@ fn main() -> anyhow::Result<()> {
         head.push(h);
         total.push(v + l + h);
     }
-    // The host part of preprocessing alone (resize/TF centre crop of both views; part of `vision`).
+    // The host part of preprocessing alone (part of `vision`): the checks and, for views of another size, the
+    // resize; the TF centre crop too where it runs on the host (the CPU and the op-by-op path; the bf16
+    // graph crops on the GPU since session 4).
+    let host_crop = info.center_crop && !(policy.device().is_cuda() && policy.activations() == DType::Bf16);
     let mut prep = Vec::new();
     for _ in 0..a.runs.max(1) {
         let t0 = Instant::now();
         for (i, v) in views.iter().enumerate() {
-            cleangate_service::model::preprocess::prepare_image(i, v, info.image_size, info.center_crop)?;
+            cleangate_service::model::preprocess::prepare_image(i, v, info.image_size, host_crop)?;
         }
         prep.push(t0.elapsed());
     }
