@@ -9,7 +9,7 @@
 //
 // Probe: attn_probe_maps builds row_of (nq: the scratch slot of each probed query row, its last occurrence
 // in query_rows, else -1) and probe_cols (n_pc: the first column whose position equals key_pos[j], else
-// -1). Each probed block writes its head's probabilities to scratch (slot, heads, n_pc);
+// -1); both are computed grid-wide (session 3's one-block version scanned serially on one SM). Each probed block writes its head's probabilities to scratch (slot, heads, n_pc);
 // attn_probe_reduce averages the heads, summed in order.
 
 // NaN-propagating max (the CPU reference's rule): NaN if either operand is NaN.
@@ -149,11 +149,15 @@ ATTN(bf16, bf16)
 extern "C" __global__ void attn_probe_maps(const int* query_rows, int n_pr, int nq, int* row_of, const int* key_pos,
                                            int n_pc, const int* kv_pos, int nf, const int* b_pos, int nb,
                                            int* probe_cols) {
-    // One block (the launcher uses 1024 threads). Columns: warp-cooperative scan, 32 candidates per step, the
-    // first match wins (__ffs of the ballot). Rows: reset, then the last occurrence wins (atomicMax).
-    const int lane = threadIdx.x & 31, warp = threadIdx.x >> 5, nw = blockDim.x >> 5;
-    for (int t = threadIdx.x; t < nq; t += blockDim.x) row_of[t] = -1;
-    for (int j = warp; j < n_pc; j += nw) {
+    // Any grid of 256-thread blocks (the launcher: enough for one warp per probe column and one thread per
+    // query row). Columns: one warp per column (grid-wide), a warp-cooperative scan, 32 candidates per step,
+    // the first match wins (__ffs of the ballot). Rows: one thread per query row qi (grid-wide), the last r
+    // with query_rows[r] == qi, scanning query_rows staged through shared memory (no reset, no atomics).
+    __shared__ int qr_s[256];
+    const int lane = threadIdx.x & 31;
+    const long long gw = ((long long)blockIdx.x * blockDim.x + threadIdx.x) >> 5;
+    const long long nw = ((long long)gridDim.x * blockDim.x) >> 5;
+    for (long long j = gw; j < n_pc; j += nw) {
         const int p = key_pos[j];
         int col = -1;
         for (int c0 = 0; c0 < nf && col < 0; c0 += 32) {
@@ -168,10 +172,19 @@ extern "C" __global__ void attn_probe_maps(const int* query_rows, int n_pr, int 
         }
         if (lane == 0) probe_cols[j] = col;
     }
-    __syncthreads();
-    for (int r = threadIdx.x; r < n_pr; r += blockDim.x) {
-        const int qi = query_rows[r];
-        if (qi >= 0 && qi < nq) atomicMax(&row_of[qi], r);
+    // Block-uniform: every thread of a block that owns query rows takes part in the staging barriers.
+    for (long long base = (long long)blockIdx.x * blockDim.x; base < nq; base += (long long)gridDim.x * blockDim.x) {
+        const long long qi = base + threadIdx.x;
+        int last = -1;
+        for (int r0 = 0; r0 < n_pr; r0 += 256) {
+            __syncthreads();
+            if (r0 + (int)threadIdx.x < n_pr) qr_s[threadIdx.x] = query_rows[r0 + threadIdx.x];
+            __syncthreads();
+            const int n = n_pr - r0 < 256 ? n_pr - r0 : 256;
+            for (int t = 0; t < n; ++t)
+                if (qr_s[t] == qi) last = r0 + t;
+        }
+        if (qi < nq) row_of[qi] = last;
     }
 }
 

@@ -27,7 +27,7 @@
 //   stat_m / stat_l (optional, nq×heads f32 each): the row-head's running max m (log2 domain) and the sum
 //   l of ex2(s − m); l = −1 when no column is visible. attn_flash_probe_bf16 reads them.
 //
-// attn_flash_probe_bf16: grid (⌈n_pr/8⌉, heads), 128 threads; d ≤ 128. For probe row r (query row
+// attn_flash_probe_bf16: grid (⌈n_pr/8⌉, heads, ⌈n_pc/64⌉), 256 threads; d ≤ 128. For probe row r (query row
 // query_rows[r]) and probe column j (column probe_cols[j], from attn_probe_maps in attention.cu) it writes
 // scratch[(r·heads + h)·n_pc + j] = ex2(s − m)/l, or 0 where there is no such column / it is masked /
 // nothing is visible, or NaN where the row-head's normaliser is NaN (the CPU op's rule). attn_probe_reduce
@@ -549,21 +549,26 @@ extern "C" __global__ void attn_flash_combine(const float* part, int splits, bf1
 
 // ---------------------------------------------------------------------------------------------------------
 // The probe: recomputes the probed rows' scores against the probed columns only (f32 math on the bf16
-// inputs) and normalises them with the main kernel's saved (m, l).
+// inputs) and normalises them with the main kernel's saved (m, l). A block = 8 probe rows × 64 probe columns
+// of one head (grid (⌈n_pr/8⌉, heads, ⌈n_pc/64⌉), 256 threads): the 8 query rows and the 64 key rows are
+// staged in shared memory as f32 (key rows padded to 129: thread c reads row c, conflict-free), then thread
+// (g, c) computes rows 2g, 2g+1 against column c and the 64 threads of a row write 64 consecutive slots.
 #define FLP_ROWS 8
+#define FLP_COLS 64
 #define FLP_DMAX 128
-extern "C" __global__ void attn_flash_probe_bf16(const bf16* q, const int* q_pos, const bf16* k, const int* kv_pos,
-                                                 const bf16* bk, const int* b_rows, const int* b_pos,
-                                                 const int* query_rows, const int* probe_cols, const float* stat_m,
-                                                 const float* stat_l, float* scratch, int nq, int n_pr, int n_pc,
-                                                 int nf, int nb, int nb_total, int heads, int kv_heads, int d,
-                                                 int causal, float scale_log2) {
+extern "C" __global__ void __launch_bounds__(256) attn_flash_probe_bf16(
+    const bf16* q, const int* q_pos, const bf16* k, const int* kv_pos, const bf16* bk, const int* b_rows,
+    const int* b_pos, const int* query_rows, const int* probe_cols, const float* stat_m, const float* stat_l,
+    float* scratch, int nq, int n_pr, int n_pc, int nf, int nb, int nb_total, int heads, int kv_heads, int d,
+    int causal, float scale_log2) {
     __shared__ float qs[FLP_ROWS][FLP_DMAX];
-    __shared__ int qi_s[FLP_ROWS];
+    __shared__ float ks[FLP_COLS][FLP_DMAX + 1];
+    __shared__ int qi_s[FLP_ROWS], qp_s[FLP_ROWS];
     __shared__ float m_s[FLP_ROWS], l_s[FLP_ROWS];
-    __shared__ int qp_s[FLP_ROWS];
-    const int h = blockIdx.y, rbase = blockIdx.x * FLP_ROWS;
-    const int tid = threadIdx.x, lane = tid & 31, warp = tid >> 5, nw = blockDim.x >> 5;
+    __shared__ long long kr_s[FLP_COLS];  // element offset of the key row in k (src 1) or bk (src 2)
+    __shared__ int src_s[FLP_COLS], pos_s[FLP_COLS];  // src: −1 no such column, 0 no row (invalid base), 1, 2
+    const int h = blockIdx.y, rbase = blockIdx.x * FLP_ROWS, jbase = blockIdx.z * FLP_COLS;
+    const int tid = threadIdx.x;
     const int kh = h / (heads / kv_heads);
     const long long qc = (long long)heads * d, kc = (long long)kv_heads * d;
     for (int t = tid; t < FLP_ROWS * FLP_DMAX; t += blockDim.x) {
@@ -574,7 +579,6 @@ extern "C" __global__ void attn_flash_probe_bf16(const bf16* q, const int* q_pos
         qs[rr][e] = ok ? to_f32(q[(long long)qi * qc + (long long)h * d + e]) : 0.0f;
     }
     if (tid < FLP_ROWS) {
-        // The row's statistics and position, read once per block (not once per column).
         const int r = rbase + tid;
         const int qi = r < n_pr ? query_rows[r] : -1;
         const bool ok = qi >= 0 && qi < nq;
@@ -582,52 +586,58 @@ extern "C" __global__ void attn_flash_probe_bf16(const bf16* q, const int* q_pos
         m_s[tid] = ok ? stat_m[(long long)qi * heads + h] : 0.0f;
         l_s[tid] = ok ? stat_l[(long long)qi * heads + h] : -1.0f;
         qp_s[tid] = ok ? q_pos[qi] : 0;
-    }
-    __syncthreads();
-    const float nan = __uint_as_float(0x7fc00000u);
-    const float inf = __uint_as_float(0x7f800000u);
-    for (int j = warp; j < n_pc; j += nw) {
-        const int col = probe_cols[j];
-        const bf16* kr = nullptr;
-        int pos = 0;
+    } else if (tid >= 32 && tid < 32 + FLP_COLS) {
+        const int c = tid - 32, j = jbase + c;
+        const int col = j < n_pc ? probe_cols[j] : -1;
+        int src = -1, pos = 0;
+        long long off = 0;
         if (col >= 0 && col < nf) {
-            kr = k + (long long)col * kc + (long long)kh * d;
+            src = 1;
+            off = (long long)col * kc + (long long)kh * d;
             pos = kv_pos[col];
         } else if (col >= nf && col < nf + nb) {
             const int br = b_rows[col - nf];
-            if (br >= 0 && br < nb_total) kr = bk + (long long)br * kc + (long long)kh * d;
+            src = (br >= 0 && br < nb_total) ? 2 : 0;
+            if (src == 2) off = (long long)br * kc + (long long)kh * d;
             pos = b_pos[col - nf];
         }
-        float kv[FLP_DMAX / 32];
+        src_s[c] = src;
+        pos_s[c] = pos;
+        kr_s[c] = off;
+    }
+    __syncthreads();
+    for (int t = tid; t < FLP_COLS * d; t += blockDim.x) {
+        const int c = t / d, e = t - (t / d) * d;
+        const int src = src_s[c];
+        ks[c][e] = src == 1 ? to_f32(k[kr_s[c] + e]) : src == 2 ? to_f32(bk[kr_s[c] + e]) : 0.0f;
+    }
+    __syncthreads();
+    const int c = tid & (FLP_COLS - 1), g = tid / FLP_COLS;  // 4 groups of 2 rows
+    const int j = jbase + c;
+    float dot0 = 0.0f, dot1 = 0.0f;
+    for (int e = 0; e < d; ++e) {
+        const float kv = ks[c][e];
+        dot0 += qs[2 * g][e] * kv;
+        dot1 += qs[2 * g + 1][e] * kv;
+    }
+    const float nan = __uint_as_float(0x7fc00000u);
+    const float inf = __uint_as_float(0x7f800000u);
 #pragma unroll
-        for (int e = 0; e < FLP_DMAX / 32; ++e) {
-            const int idx = lane + 32 * e;
-            kv[e] = (kr != nullptr && idx < d) ? to_f32(kr[idx]) : 0.0f;
+    for (int u = 0; u < 2; ++u) {
+        const int rr = 2 * g + u, r = rbase + rr;
+        if (r >= n_pr || j >= n_pc) continue;
+        const int qi = qi_s[rr], src = src_s[c];
+        float p = 0.0f;
+        if (qi >= 0 && src >= 0) {
+            const float m = m_s[rr], l = l_s[rr];
+            if (l < 0.0f) p = 0.0f;  // nothing visible
+            else if (l != l || m != m || m == inf || m == -inf) p = nan;  // the CPU's z is NaN
+            else if (src == 0 || (causal && pos_s[c] > qp_s[rr])) p = 0.0f;
+            else p = fl_ex2((u == 0 ? dot0 : dot1) * scale_log2 - m) / l;
         }
-        // Lane rr keeps row rr's dot product; the 8 rows' probabilities are then written by 8 lanes at once.
-        float mine = 0.0f;
-#pragma unroll
-        for (int rr = 0; rr < FLP_ROWS; ++rr) {
-            float dot = 0.0f;
-#pragma unroll
-            for (int e = 0; e < FLP_DMAX / 32; ++e) dot += qs[rr][lane + 32 * e] * kv[e];
-            dot = warp_sum(dot);
-            if (lane == rr) mine = dot;
-        }
-        if (lane < FLP_ROWS && rbase + lane < n_pr) {
-            const int rr = lane, r = rbase + lane;
-            const int qi = qi_s[rr];
-            float p = 0.0f;
-            if (qi >= 0 && col >= 0) {
-                const float m = m_s[rr], l = l_s[rr];
-                if (l < 0.0f) p = 0.0f;  // nothing visible
-                else if (l != l || m != m || m == inf || m == -inf) p = nan;  // the CPU's z is NaN
-                else if (kr == nullptr || (causal && pos > qp_s[rr])) p = 0.0f;
-                else p = fl_ex2(mine * scale_log2 - m) / l;
-            }
-            scratch[((long long)r * heads + h) * n_pc + j] = p;
-        }
+        scratch[((long long)r * heads + h) * n_pc + j] = p;
     }
 }
 #undef FLP_ROWS
+#undef FLP_COLS
 #undef FLP_DMAX

@@ -27,12 +27,13 @@ int __shfl_xor_sync(unsigned, int v, int o) {
 }
 unsigned emu_pack(float lo, float hi) { return (unsigned)from_f32<bf16>(lo).bits | ((unsigned)from_f32<bf16>(hi).bits << 16); }
 
-static void launch(int gx, int gy, const std::function<void()>& body, int threads = 128) {
+static void launch(int gx, int gy, const std::function<void()>& body, int threads = 128, int gz = 1) {
     blockDim.x = threads;
     cta_bar = new std::barrier<>(threads);
+    for (int z = 0; z < gz; ++z)
     for (int y = 0; y < gy; ++y)
         for (int x = 0; x < gx; ++x) {
-            blockIdx.x = x; blockIdx.y = y;
+            blockIdx.x = x; blockIdx.y = y; blockIdx.z = z;
             memset(fl_smem, 0xAB, sizeof(fl_smem));  // garbage: unset smem must never be read
             std::vector<std::thread> th;
             for (int t = 0; t < threads; ++t) th.emplace_back([t, &body] { threadIdx.x = t; body(); });
@@ -182,7 +183,7 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
             attn_flash_probe_bf16(q.data(), qpos.data(), k.data(), kvp.data(), bk.data(), brows.data(), bpos.data(), qr.data(),
                                   pcols.data(), sm.data(), sl.data(), scratch.data(), nq, npr, npc, nf, nb, nbt, heads, kvh, d,
                                   causal, sc2);
-        });
+        }, 256, (npc + 63) / 64);
         double pn = 0, pd = 0;
         for (int r = 0; r < npr; ++r)
             for (int j = 0; j < npc; ++j) {
@@ -222,6 +223,7 @@ int main() {
     f += run("d32 special", 20, 23, 2, 2, 32, true, 10, 5, 6, 30, 8, true);
     f += run("d128 200 rows 3 q-tiles of 128", 200, 150, 2, 2, 128, false, 40, 30, 4, 20, 11);
     f += run("d72 causal 140+base", 140, 140, 2, 2, 72, true, 50, 20, 4, 20, 12);
+    f += run("probe 3 column blocks d128", 90, 90, 2, 2, 128, false, 40, 30, 9, 150, 13);
     printf("%s\n", f ? "FAILURES" : "ALL OK");
     return f != 0;
 }

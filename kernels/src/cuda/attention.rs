@@ -288,7 +288,9 @@ pub(crate) fn launch_probe_maps(
 ) -> Result<()> {
     let maps = k.func("attn_probe_maps")?;
     let (npr32, nq32, npc32, nf32, nb32) = (n_pr as i32, nq as i32, n_pc as i32, nf as i32, nb as i32);
-    let cfg = LaunchConfig { grid_dim: (1, 1, 1), block_dim: (1024, 1, 1), shared_mem_bytes: 0 };
+    // One warp per probe column (8 per block) and one thread per query row (256 per block).
+    let blocks = n_pc.div_ceil(8).max(nq.div_ceil(256)).clamp(1, 4096) as u32;
+    let cfg = LaunchConfig { grid_dim: (blocks, 1, 1), block_dim: (256, 1, 1), shared_mem_bytes: 0 };
     // SAFETY: query_rows (n_pr), row_of (nq), key_pos/cols (n_pc), kv_pos (nf), base pos (nb) are live
     // i32 device buffers of those lengths (checked by the callers); the kernel bounds-checks query_rows.
     unsafe {

@@ -96,8 +96,9 @@ fn kernel_for(dp: usize) -> (String, usize) {
 pub const FLASH_HEAD_DIMS: [usize; 5] = [16, 32, 64, 80, 128];
 /// Probed rows per block of `attn_flash_probe_bf16` (FLP_ROWS) and its largest head dim (FLP_DMAX).
 const PROBE_ROWS: usize = 8;
-/// Threads per block of the probe kernel.
-const PROBE_THREADS: u32 = 128;
+/// Probed columns per block (FLP_COLS) and threads per block of the probe kernel.
+const PROBE_COLS: usize = 64;
+const PROBE_THREADS: u32 = 256;
 /// The most blocks a query tile's key tiles are split among.
 pub const MAX_SPLITS: usize = 4;
 /// Below this many blocks (half an H100/H200's 132 SMs) a launch splits its key tiles.
@@ -540,8 +541,9 @@ pub unsafe fn launch_flash_probe_raw(
     launch_flash_raw(k, s, c, op, sm, sl)?;
     if n_pr > 0 && n_pc > 0 {
         let f = k.func("attn_flash_probe_bf16")?;
+        ensure!(n_pc.div_ceil(PROBE_COLS) <= 65535, OP, "{n_pc} probe columns exceed the grid");
         let cfg = LaunchConfig {
-            grid_dim: (n_pr.div_ceil(PROBE_ROWS) as u32, c.heads as u32, 1),
+            grid_dim: (n_pr.div_ceil(PROBE_ROWS) as u32, c.heads as u32, n_pc.div_ceil(PROBE_COLS) as u32),
             block_dim: (PROBE_THREADS, 1, 1),
             shared_mem_bytes: 0,
         };
