@@ -13,9 +13,9 @@
 //   buffers [K0][V0][K1][V1], tiles of 64×(DP+8) bf16 (rows padded by 16 bytes: conflict-free ldmatrix; the
 //   Q tile, BM ≤ 128 rows, aliases K1+V1 until its fragments are in registers) + 2×64 positions + 2×64
 //   column-valid flags; DP = 128: 70656 bytes (the launcher raises the dynamic limit), DP = 64: 37888.
-//   PF (pipelined fragments): the ldmatrix of the K (V) fragments for step i+2 is issued before the two
-//   mma of step i, so the shared-memory latency overlaps the tensor-core work (same arithmetic, same
-//   order: bitwise equal to PF = false).
+//   The ldmatrix of the K (V) fragments for step i+2 is issued before the two mma of step i (measured:
+//   no faster than loading each just before its mma, which ptxas already schedules early; kept, same
+//   arithmetic and order, bitwise equal).
 //   S = Q·Kᵀ and O += P·V with mma.sync.m16n8k16 (bf16 in, f32 accumulate); Q fragments stay in registers;
 //   K via ldmatrix, V via ldmatrix.trans; P is rounded to bf16 for the P·V product (the normaliser l is
 //   summed from the f32 probabilities). Online softmax in the log2 domain (scores × scale·log2 e, ex2).
@@ -36,7 +36,6 @@
 #define FL_BN 64
 // The exported kernels' configuration (attention_flash.rs: FLASH_WARPS must match FL_NW).
 #define FL_NW 4
-#define FL_PF true
 // 3 resident blocks per SM (≤ 170 registers): measured 0.049 vs 0.070 ms at 605 rows, d 128 (configuration v2,
 // H200, benches/RESULTS.md session 4); the d 64/80 kernels need fewer registers than that anyway.
 #define FL_MINB 3
@@ -152,7 +151,7 @@ __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const
     }
 }
 
-template <int DP, int NW, bool PF>
+template <int DP, int NW>
 __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_pos, const bf16* k, const bf16* v,
                                                   const int* kv_pos, const bf16* bk, const bf16* bv,
                                                   const int* b_rows, const int* b_pos, bf16* out, float* stat_m,
@@ -266,30 +265,19 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
             const int row = np * 16 + mrow + (mat >> 1) * 8, col = kk * 16 + (mat & 1) * 8;
             return kb_s + (row * SROW + col) * 2;
         };
-        if constexpr (PF) {
-            unsigned fb[3][4];  // a ring of three steps' fragments: step i+2 is loaded before step i's mma
+        unsigned fb[3][4];  // a ring of three steps' fragments: step i+2 is loaded before step i's mma
 #pragma unroll
-            for (int i = 0; i < 2 && i < QK_STEPS; ++i) fl_ldm_x4(k_addr(i), fb[i][0], fb[i][1], fb[i][2], fb[i][3]);
+        for (int i = 0; i < 2 && i < QK_STEPS; ++i) fl_ldm_x4(k_addr(i), fb[i][0], fb[i][1], fb[i][2], fb[i][3]);
 #pragma unroll
-            for (int i = 0; i < QK_STEPS; ++i) {
-                if (i + 2 < QK_STEPS) {
-                    unsigned* n = fb[(i + 2) % 3];
-                    fl_ldm_x4(k_addr(i + 2), n[0], n[1], n[2], n[3]);
-                }
-                const int kk = i / (NS / 2), np = i - (i / (NS / 2)) * (NS / 2);
-                const unsigned* b = fb[i % 3];
-                fl_mma(s[2 * np], qf[kk][0], qf[kk][1], qf[kk][2], qf[kk][3], b[0], b[1]);
-                fl_mma(s[2 * np + 1], qf[kk][0], qf[kk][1], qf[kk][2], qf[kk][3], b[2], b[3]);
+        for (int i = 0; i < QK_STEPS; ++i) {
+            if (i + 2 < QK_STEPS) {
+                unsigned* n = fb[(i + 2) % 3];
+                fl_ldm_x4(k_addr(i + 2), n[0], n[1], n[2], n[3]);
             }
-        } else {
-#pragma unroll
-            for (int i = 0; i < QK_STEPS; ++i) {
-                const int kk = i / (NS / 2), np = i - (i / (NS / 2)) * (NS / 2);
-                unsigned b0, b1, b2, b3;
-                fl_ldm_x4(k_addr(i), b0, b1, b2, b3);
-                fl_mma(s[2 * np], qf[kk][0], qf[kk][1], qf[kk][2], qf[kk][3], b0, b1);
-                fl_mma(s[2 * np + 1], qf[kk][0], qf[kk][1], qf[kk][2], qf[kk][3], b2, b3);
-            }
+            const int kk = i / (NS / 2), np = i - (i / (NS / 2)) * (NS / 2);
+            const unsigned* b = fb[i % 3];
+            fl_mma(s[2 * np], qf[kk][0], qf[kk][1], qf[kk][2], qf[kk][3], b[0], b[1]);
+            fl_mma(s[2 * np + 1], qf[kk][0], qf[kk][1], qf[kk][2], qf[kk][3], b[2], b[3]);
         }
 
         // Mask, scale to the log2 domain, row max over the quad (the 4 lanes sharing a row). fmaxf skips
@@ -372,30 +360,19 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
             const int row = kk * 16 + mrow + (mat & 1) * 8, col = np * 16 + (mat >> 1) * 8;
             return vb_s + (row * SROW + col) * 2;
         };
-        if constexpr (PF) {
-            unsigned fb[3][4];
+        unsigned vf[3][4];  // the same ring for the V fragments
 #pragma unroll
-            for (int i = 0; i < 2 && i < PV_STEPS; ++i) fl_ldm_x4_t(v_addr(i), fb[i][0], fb[i][1], fb[i][2], fb[i][3]);
+        for (int i = 0; i < 2 && i < PV_STEPS; ++i) fl_ldm_x4_t(v_addr(i), vf[i][0], vf[i][1], vf[i][2], vf[i][3]);
 #pragma unroll
-            for (int i = 0; i < PV_STEPS; ++i) {
-                if (i + 2 < PV_STEPS) {
-                    unsigned* n = fb[(i + 2) % 3];
-                    fl_ldm_x4_t(v_addr(i + 2), n[0], n[1], n[2], n[3]);
-                }
-                const int kk = i / (NT / 2), np = i - (i / (NT / 2)) * (NT / 2);
-                const unsigned* b = fb[i % 3];
-                fl_mma(o[2 * np], pa[kk][0], pa[kk][1], pa[kk][2], pa[kk][3], b[0], b[1]);
-                fl_mma(o[2 * np + 1], pa[kk][0], pa[kk][1], pa[kk][2], pa[kk][3], b[2], b[3]);
+        for (int i = 0; i < PV_STEPS; ++i) {
+            if (i + 2 < PV_STEPS) {
+                unsigned* n = vf[(i + 2) % 3];
+                fl_ldm_x4_t(v_addr(i + 2), n[0], n[1], n[2], n[3]);
             }
-        } else {
-#pragma unroll
-            for (int i = 0; i < PV_STEPS; ++i) {
-                const int kk = i / (NT / 2), np = i - (i / (NT / 2)) * (NT / 2);
-                unsigned b0, b1, b2, b3;
-                fl_ldm_x4_t(v_addr(i), b0, b1, b2, b3);
-                fl_mma(o[2 * np], pa[kk][0], pa[kk][1], pa[kk][2], pa[kk][3], b0, b1);
-                fl_mma(o[2 * np + 1], pa[kk][0], pa[kk][1], pa[kk][2], pa[kk][3], b2, b3);
-            }
+            const int kk = i / (NT / 2), np = i - (i / (NT / 2)) * (NT / 2);
+            const unsigned* b = vf[i % 3];
+            fl_mma(o[2 * np], pa[kk][0], pa[kk][1], pa[kk][2], pa[kk][3], b[0], b[1]);
+            fl_mma(o[2 * np + 1], pa[kk][0], pa[kk][1], pa[kk][2], pa[kk][3], b[2], b[3]);
         }
     }
     fl_wait0();  // no copy may still be in flight at exit (an empty range: the Q tile)
@@ -470,9 +447,9 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
 // elements apart (the ViT's views; zstride = 0 and one z-block otherwise); stats are then nq·heads apart.
 // splits > 1 (one sequence only): grid x = ⌈nq/BM⌉·splits, the results go to `part` (attn_flash_combine
 // writes out and the stats); splits = 1 and part = null otherwise.
-// ATTN_FLASH_KERNEL(name, DP, NW, PF, MINB): one entry point; MINB = minimum resident blocks per SM asked of
-// the register allocator (__launch_bounds__).
-#define ATTN_FLASH_KERNEL(NAME, DP, NW, PF, MINB)                                                              \
+// ATTN_FLASH_KERNEL(name, DP, NW, MINB): one entry point; MINB = minimum resident blocks per SM asked of the
+// register allocator (__launch_bounds__).
+#define ATTN_FLASH_KERNEL(NAME, DP, NW, MINB)                                                              \
     extern "C" __global__ void __launch_bounds__(32 * (NW), MINB) NAME(                                        \
         const bf16* q, const int* q_pos, const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,       \
         const bf16* bv, const int* b_rows, const int* b_pos, bf16* out, float* stat_m, float* stat_l, int nq,  \
@@ -480,12 +457,12 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         long long zstride, int splits, float* part) {                                                          \
         const long long zo = (long long)blockIdx.z * zstride;                                                  \
         const long long zs = (long long)blockIdx.z * nq * heads;                                               \
-        attention_flash_k<DP, NW, PF>(q + zo, q_pos, k + zo, v + zo, kv_pos, bk, bv, b_rows, b_pos, out + zo,   \
+        attention_flash_k<DP, NW>(q + zo, q_pos, k + zo, v + zo, kv_pos, bk, bv, b_rows, b_pos, out + zo,   \
                                       stat_m != nullptr ? stat_m + zs : nullptr,                                \
                                       stat_l != nullptr ? stat_l + zs : nullptr, nq, nf, nb, nb_total, heads,   \
                                       kv_heads, d, causal, scale_log2, splits, part);                           \
     }
-#define ATTN_FLASH(DP) ATTN_FLASH_KERNEL(attention_flash_bf16_d##DP, DP, FL_NW, FL_PF, FL_MINB)
+#define ATTN_FLASH(DP) ATTN_FLASH_KERNEL(attention_flash_bf16_d##DP, DP, FL_NW, FL_MINB)
 ATTN_FLASH(16)
 ATTN_FLASH(32)
 ATTN_FLASH(64)

@@ -740,7 +740,7 @@ fn attn_bench(gpu: &Device) -> Result<Vec<String>> {
 /// The flash kernel's configurations (`FLASH_VARIANTS`, plus the exported default) on the shapes a serve
 /// launches: the LLM dense (605 rows), reuse splices (375 + 230, 145 + 460 base columns) and the two ViTs'
 /// attention (2 views as 2 × 16 heads: DINOv2 261 rows d 64, SigLIP 256 rows d 72). Each configuration's
-/// output must equal v0's bitwise (same arithmetic in the same order); then median of 50 event-timed launches.
+/// output must equal v1's bitwise (same arithmetic in the same order); then median of 50 event-timed launches.
 /// Also prints each kernel's registers, local (spill) bytes and resident blocks per SM.
 fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
     use cleangate_kernels::cuda::attention_flash::{
@@ -758,7 +758,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
     let (e0, e1) = (b.ctx.new_event(Some(flags)).map_err(drv)?, b.ctx.new_event(Some(flags)).map_err(drv)?);
     let mut rows = Vec::new();
     let mut failures = 0;
-    // v0 first: the reference every other configuration must equal bitwise.
+    // v1 first: the reference every other configuration must equal bitwise.
     let mut configs: Vec<(Option<&str>, usize)> = FLASH_VARIANTS.iter().map(|&(n, w)| (Some(n), w)).collect();
     configs.push((None, FLASH_WARPS));
     let mut r = Rng(7);
@@ -836,7 +836,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                 times[25],
                 times[0],
                 flop / (times[25] * 1e-3) / 1e12,
-                if same { "= v0 bitwise" } else { "DIFFERS from v0" }
+                if same { "= v1 bitwise" } else { "DIFFERS from v1" }
             );
             println!("{row}");
             rows.push(row);
@@ -898,7 +898,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                 failures += 1;
             }
             let row = format!(
-                "flash {:<8} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | + combine | rel L2 {rel:.1e} vs v0 {}",
+                "flash {:<8} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | + combine | rel L2 {rel:.1e} vs v1 {}",
                 format!("split{splits}"),
                 times[25],
                 times[0],
@@ -937,7 +937,7 @@ fn main() -> ExitCode {
         return match flash_variant_bench(&gpu) {
             Ok((_, 0)) => ExitCode::SUCCESS,
             Ok((_, n)) => {
-                println!("{n} configurations differ from v0");
+                println!("{n} configurations differ from v1");
                 ExitCode::FAILURE
             }
             Err(e) => {

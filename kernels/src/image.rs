@@ -34,21 +34,10 @@ fn hwc3_dims(op: &'static str, img: &Tensor) -> Result<(usize, usize)> {
     Ok((h, w))
 }
 
-/// Checks a u8 (H, W, 3) image and returns (H, W) and its bytes.
+/// Checks a u8 (H, W, 3) host image and returns (H, W) and its bytes.
 fn hwc3<'a>(op: &'static str, img: &'a Tensor) -> Result<(usize, usize, &'a [u8])> {
-    let (h, w) = match img.dims()[..] {
-        [h, w, 3] => (h, w),
-        _ => {
-            return Err(KernelError::Shape {
-                op,
-                arg: "img",
-                expected: "[H, W, 3]".into(),
-                found: fmt_shape(img.dims()),
-            })
-        }
-    };
-    let px = img.u8s(op, "img")?;
-    Ok((h, w, px))
+    let (h, w) = hwc3_dims(op, img)?;
+    Ok((h, w, img.u8s(op, "img")?))
 }
 
 // ---------------------------------------------------------------------------------------------------------

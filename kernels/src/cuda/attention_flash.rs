@@ -34,7 +34,7 @@ pub const FLASH_COLS: usize = 64;
 /// The benchmark configurations in `cuda/attention_flash_variants.cu`: (name, warps per block), for head
 /// dims 64, 80 and 128. Selected by `CLEANGATE_FLASH=<name>` (read once) or `set_flash_variant`; compiled
 /// only when asked (`flash_variants_wanted`), so a normal start builds the exported kernels alone.
-pub const FLASH_VARIANTS: [(&str, usize); 4] = [("v0", 4), ("v1", 4), ("v2", 4), ("v3", 8)];
+pub const FLASH_VARIANTS: [(&str, usize); 3] = [("v1", 4), ("v2", 4), ("v3", 8)];
 const VARIANT_DIMS: [usize; 3] = [64, 80, 128];
 /// `SELECTED` before the environment was read; `NONE` for the exported kernels.
 const UNREAD: usize = usize::MAX;

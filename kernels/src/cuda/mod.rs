@@ -143,9 +143,6 @@ pub const FLASH_VARIANTS_FAMILY: Family = Family {
     name: "attention_flash_variants",
     src: concat!(include_str!("../../cuda/attention_flash.cu"), include_str!("../../cuda/attention_flash_variants.cu")),
     functions: &[
-        "attention_flash_v0_bf16_d64",
-        "attention_flash_v0_bf16_d80",
-        "attention_flash_v0_bf16_d128",
         "attention_flash_v1_bf16_d64",
         "attention_flash_v1_bf16_d80",
         "attention_flash_v1_bf16_d128",
