@@ -629,6 +629,51 @@ fn gemm_bench(gpu: &Device) -> Result<Vec<String>> {
     Ok(rows)
 }
 
+/// Random bf16 inputs of one bidirectional attention benchmark shape: nq query rows (also the fresh K/V rows,
+/// positions 0..nq) and nb KV-base rows at positions nq..nq+nb (one placeholder row when nb = 0).
+struct BenchAttn {
+    q: Tensor,
+    k: Tensor,
+    v: Tensor,
+    pos: Tensor,
+    bk: Tensor,
+    bv: Tensor,
+    brows: Tensor,
+    bpos: Tensor,
+    nb: usize,
+}
+
+impl BenchAttn {
+    fn new(gpu: &Device, r: &mut Rng, nq: usize, nb: usize, h: usize, d: usize) -> Result<BenchAttn> {
+        Ok(BenchAttn {
+            q: mk(gpu, DType::Bf16, &[nq, h * d], &r.vec(nq * h * d, 1.0))?,
+            k: mk(gpu, DType::Bf16, &[nq, h * d], &r.vec(nq * h * d, 1.0))?,
+            v: mk(gpu, DType::Bf16, &[nq, h * d], &r.vec(nq * h * d, 1.0))?,
+            pos: mk_i32(gpu, (0..nq as i32).collect())?,
+            bk: mk(gpu, DType::Bf16, &[nb.max(1), h * d], &r.vec(nb.max(1) * h * d, 1.0))?,
+            bv: mk(gpu, DType::Bf16, &[nb.max(1), h * d], &r.vec(nb.max(1) * h * d, 1.0))?,
+            brows: mk_i32(gpu, (0..nb as i32).collect())?,
+            bpos: mk_i32(gpu, (nq as i32..(nq + nb) as i32).collect())?,
+            nb,
+        })
+    }
+
+    fn args(&self, heads: usize) -> AttnArgs<'_> {
+        AttnArgs {
+            q: &self.q,
+            q_pos: &self.pos,
+            k: &self.k,
+            v: &self.v,
+            kv_pos: &self.pos,
+            base: (self.nb > 0).then(|| KvBase { k: &self.bk, v: &self.bv, rows: &self.brows, pos: &self.bpos }),
+            heads,
+            kv_heads: heads,
+            causal: false,
+            probe: None,
+        }
+    }
+}
+
 /// Times the attention kernels on the OFT shape (605 rows, 32 heads, d 128, bidirectional), bf16, no probe
 /// (simple, tiled, flash), then flash with the probe and on the reuse shapes. Median of 50 event-timed
 /// launches after 5 warm-up launches.
@@ -666,26 +711,8 @@ fn attn_bench(gpu: &Device) -> Result<Vec<String>> {
         ("375+230 base", 375, 230, false),
         ("145+460 base", 145, 460, false),
     ] {
-        let q = mk(gpu, DType::Bf16, &[nq, h * d], &r.vec(nq * h * d, 1.0))?;
-        let k = mk(gpu, DType::Bf16, &[nq, h * d], &r.vec(nq * h * d, 1.0))?;
-        let v = mk(gpu, DType::Bf16, &[nq, h * d], &r.vec(nq * h * d, 1.0))?;
-        let pos = mk_i32(gpu, (0..nq as i32).collect())?;
-        let bk = mk(gpu, DType::Bf16, &[nb.max(1), h * d], &r.vec(nb.max(1) * h * d, 1.0))?;
-        let bv = mk(gpu, DType::Bf16, &[nb.max(1), h * d], &r.vec(nb.max(1) * h * d, 1.0))?;
-        let brows = mk_i32(gpu, (0..nb as i32).collect())?;
-        let bpos = mk_i32(gpu, (nq as i32..(nq + nb) as i32).collect())?;
-        let a = AttnArgs {
-            q: &q,
-            q_pos: &pos,
-            k: &k,
-            v: &v,
-            kv_pos: &pos,
-            base: (nb > 0).then(|| KvBase { k: &bk, v: &bv, rows: &brows, pos: &bpos }),
-            heads: h,
-            kv_heads: h,
-            causal: false,
-            probe: None,
-        };
+        let t = BenchAttn::new(gpu, &mut r, nq, nb, h, d)?;
+        let a = t.args(h);
         let ncols = nq + nb;
         let flop = 4.0 * (nq * ncols * h * d) as f64;
         let mut out = Tensor::zeros(&[nq, h * d], DType::Bf16, gpu)?;
@@ -770,26 +797,9 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
         ("dino 2x261 d64", 261, 0, 32, 64),
         ("siglip 2x256 d72", 256, 0, 32, 72),
     ] {
-        let q = mk(gpu, DType::Bf16, &[nq, h * d], &r.vec(nq * h * d, 1.0))?;
-        let k = mk(gpu, DType::Bf16, &[nq, h * d], &r.vec(nq * h * d, 1.0))?;
-        let v = mk(gpu, DType::Bf16, &[nq, h * d], &r.vec(nq * h * d, 1.0))?;
-        let pos = mk_i32(gpu, (0..nq as i32).collect())?;
-        let bk = mk(gpu, DType::Bf16, &[nb.max(1), h * d], &r.vec(nb.max(1) * h * d, 1.0))?;
-        let bv = mk(gpu, DType::Bf16, &[nb.max(1), h * d], &r.vec(nb.max(1) * h * d, 1.0))?;
-        let brows = mk_i32(gpu, (0..nb as i32).collect())?;
-        let bpos = mk_i32(gpu, (nq as i32..(nq + nb) as i32).collect())?;
-        let a = AttnArgs {
-            q: &q,
-            q_pos: &pos,
-            k: &k,
-            v: &v,
-            kv_pos: &pos,
-            base: (nb > 0).then(|| KvBase { k: &bk, v: &bv, rows: &brows, pos: &bpos }),
-            heads: h,
-            kv_heads: h,
-            causal: false,
-            probe: None,
-        };
+        let t = BenchAttn::new(gpu, &mut r, nq, nb, h, d)?;
+        let (q, k, v, pos, bk, bv, brows, bpos) = (&t.q, &t.k, &t.v, &t.pos, &t.bk, &t.bv, &t.brows, &t.bpos);
+        let a = t.args(h);
         let flop = 4.0 * (nq * (nq + nb) * h * d) as f64;
         let mut reference: Option<Vec<u32>> = None;
         for &(name, warps) in &configs {
