@@ -9,7 +9,7 @@ alignas(16) unsigned char fl_smem[200000];
 thread_local dim3 threadIdx;
 thread_local std::vector<EmuCp> emu_pending;
 bool emu_lazy = false;
-dim3 blockIdx, blockDim;
+dim3 blockIdx, blockDim, gridDim;
 static std::barrier<>* cta_bar;
 static std::barrier<>* warp_bar[8];
 static LaneBox boxes[8][32];
@@ -25,10 +25,15 @@ int __shfl_xor_sync(unsigned, int v, int o) {
     int lane = threadIdx.x & 31; LaneBox* b = warp_box(); b[lane].u[0] = (unsigned)v; warp_exchange_begin();
     int r = (int)b[lane ^ o].u[0]; warp_exchange_end(); return r;
 }
+unsigned __ballot_sync(unsigned, bool p) {
+    int lane = threadIdx.x & 31; LaneBox* b = warp_box(); b[lane].u[0] = p ? 1u : 0u; warp_exchange_begin();
+    unsigned r = 0; for (int l = 0; l < 32; ++l) r |= b[l].u[0] << l; warp_exchange_end(); return r;
+}
 unsigned emu_pack(float lo, float hi) { return (unsigned)from_f32<bf16>(lo).bits | ((unsigned)from_f32<bf16>(hi).bits << 16); }
 
 static void launch(int gx, int gy, const std::function<void()>& body, int threads = 128, int gz = 1) {
     blockDim.x = threads;
+    gridDim.x = gx; gridDim.y = gy; gridDim.z = gz;
     cta_bar = new std::barrier<>(threads);
     for (int z = 0; z < gz; ++z)
     for (int y = 0; y < gy; ++y)
@@ -178,6 +183,21 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
             for (int c = 0; c < nf && pcols[j] < 0; ++c) if (kvp[c] == kp[j]) pcols[j] = c;
             for (int c = 0; c < nb && pcols[j] < 0; ++c) if (bpos[c] == kp[j]) pcols[j] = nf + c;
         }
+        // attn_probe_maps against the host's maps (launcher geometry: 256 threads, one warp per column and
+        // one thread per query row; also a 1-block grid, which must give the same maps).
+        for (int blocks : {std::max((npc + 7) / 8, (nq + 255) / 256), 1}) {
+            std::vector<int> row_of(nq, -99), cols(npc, -99);
+            launch(blocks, 1, [&] {
+                attn_probe_maps(qr.data(), npr, nq, row_of.data(), kp.data(), npc, kvp.data(), nf, bpos.data(), nb, cols.data());
+            }, 256);
+            for (int j = 0; j < npc; ++j)
+                if (cols[j] != pcols[j]) { if (pbad++ < 5) printf("  maps col %d got %d want %d (%d blocks)\n", j, cols[j], pcols[j], blocks); }
+            for (int i = 0; i < nq; ++i) {
+                int want = -1;
+                for (int r = 0; r < npr; ++r) if (qr[r] == i) want = r;
+                if (row_of[i] != want) { if (pbad++ < 5) printf("  maps row_of[%d] got %d want %d (%d blocks)\n", i, row_of[i], want, blocks); }
+            }
+        }
         std::vector<float> scratch((size_t)npr * heads * npc, -123.f);
         launch((npr + 7) / 8, heads, [&] {
             attn_flash_probe_bf16(q.data(), qpos.data(), k.data(), kvp.data(), bk.data(), brows.data(), bpos.data(), qr.data(),
@@ -224,6 +244,7 @@ int main() {
     f += run("d128 200 rows 3 q-tiles of 128", 200, 150, 2, 2, 128, false, 40, 30, 4, 20, 11);
     f += run("d72 causal 140+base", 140, 140, 2, 2, 72, true, 50, 20, 4, 20, 12);
     f += run("probe 3 column blocks d128", 90, 90, 2, 2, 128, false, 40, 30, 9, 150, 13);
+    f += run("maps 300 rows 300 probed", 300, 300, 1, 1, 16, false, 0, 0, 300, 40, 14);
     printf("%s\n", f ? "FAILURES" : "ALL OK");
     return f != 0;
 }

@@ -12,7 +12,9 @@
 #define __launch_bounds__(...)
 struct dim3 { int x = 0, y = 0, z = 0; };
 extern thread_local dim3 threadIdx;
-extern dim3 blockIdx, blockDim;
+extern dim3 blockIdx, blockDim, gridDim;
+unsigned __ballot_sync(unsigned, bool);
+inline int __ffs(unsigned x) { return __builtin_ffs(x); }
 inline float __uint_as_float(unsigned u) { float f; memcpy(&f, &u, 4); return f; }
 inline unsigned __float_as_uint(float f) { unsigned u; memcpy(&u, &f, 4); return u; }
 void __syncthreads();

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# CPU-side check of kernels/cuda/attention_flash.cu without a GPU: an emulator runs the kernels' own C++ with
+# CPU-side check of kernels/cuda/attention_flash.cu (and attn_probe_maps of attention.cu) without a GPU: an emulator runs the kernels' own C++ with
 # 128 host threads per block and the warp-collective PTX (ldmatrix[.trans], mma.m16n8k16 bf16, shfl) done
 # by exchanging lane values, and compares against a double-precision reference (outputs and probe). It
 # checks the indexing, tiling, masking, online softmax and probe logic under the documented PTX fragment
