@@ -468,6 +468,10 @@ ATTN_FLASH(32)
 ATTN_FLASH(64)
 ATTN_FLASH(80)
 ATTN_FLASH(128)
+// 8 warps (128 query rows per block, 1 block per SM): the launcher's choice when the launch's blocks fit on
+// the SMs at once (attention_flash.rs: flash_kernel_for).
+ATTN_FLASH_KERNEL(attention_flash_w8_bf16_d64, 64, 8, 1)
+ATTN_FLASH_KERNEL(attention_flash_w8_bf16_d128, 128, 8, 1)
 
 // attn_flash_combine: merges the splits of a split-KV launch. One warp per (row i, head h), 4 per block:
 //   M = max of m_s over the splits with a visible column (l_s ≥ 0), L = Σ l_s·ex2(m_s − M),

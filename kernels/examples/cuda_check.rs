@@ -771,7 +771,8 @@ fn attn_bench(gpu: &Device) -> Result<Vec<String>> {
 /// Also prints each kernel's registers, local (spill) bytes and resident blocks per SM.
 fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
     use cleangate_kernels::cuda::attention_flash::{
-        flash_part_len, flash_smem_bytes, launch_flash_raw, set_flash_variant, FlashRaw, FLASH_VARIANTS, FLASH_WARPS,
+        flash_kernel_for, flash_part_len, flash_smem_bytes, launch_flash_raw, set_flash_variant, FlashRaw,
+        FLASH_VARIANTS, FLASH_WARPS,
     };
     use cudarc::driver::sys::CUfunction_attribute;
     let Device::Cuda(b) = gpu else { return Ok((vec![], 0)) };
@@ -788,6 +789,10 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
     // v1 first: the reference every other configuration must equal bitwise.
     let mut configs: Vec<(Option<&str>, usize)> = FLASH_VARIANTS.iter().map(|&(n, w)| (Some(n), w)).collect();
     configs.push((None, FLASH_WARPS));
+    let sms = b
+        .ctx
+        .attribute(cudarc::driver::sys::CUdevice_attribute::CU_DEVICE_ATTRIBUTE_MULTIPROCESSOR_COUNT)
+        .map_err(drv)? as usize;
     let mut r = Rng(7);
     // (label, nq, base rows, heads, d)
     for (label, nq, nb, h, d) in [
@@ -826,9 +831,10 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
             }
             times.sort_by(|x, y| x.total_cmp(y));
             let dp = d.div_ceil(16) * 16;
-            let fname = match name {
-                Some(n) => format!("attention_flash_{n}_bf16_d{dp}"),
-                None => format!("attention_flash_bf16_d{dp}"),
+            // What the launch above ran (the default picks its kernel by shape).
+            let (fname, warps) = match name {
+                Some(n) => (format!("attention_flash_{n}_bf16_d{dp}"), warps),
+                None => flash_kernel_for(dp, nq.div_ceil(128) * h, sms),
             };
             // After the launches above, which set the function's dynamic shared-memory limit.
             let f = kern.func(&fname)?;
@@ -841,7 +847,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                 failures += 1;
             }
             let row = format!(
-                "flash {:<8} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | {regs} regs, {local} B local,                  {occ} blocks/SM of {warps} warps | {}",
+                "flash {:<8} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | {regs} regs, {local} B local, {occ} blocks/SM of {warps} warps ({fname}) | {}",
                 name.unwrap_or("default"),
                 times[25],
                 times[0],

@@ -84,11 +84,11 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
     struct Var { const char* name; FlashFn f; int nw; };
     std::vector<Var> vars;
     if (dp == 64) vars = {{"v1", attention_flash_v1_bf16_d64, 4}, {"v2", attention_flash_v2_bf16_d64, 4},
-                          {"v3", attention_flash_v3_bf16_d64, 8}};
+                          {"v3", attention_flash_v3_bf16_d64, 8}, {"w8", attention_flash_w8_bf16_d64, 8}};
     if (dp == 80) vars = {{"v1", attention_flash_v1_bf16_d80, 4}, {"v2", attention_flash_v2_bf16_d80, 4},
                           {"v3", attention_flash_v3_bf16_d80, 8}};
     if (dp == 128) vars = {{"v1", attention_flash_v1_bf16_d128, 4}, {"v2", attention_flash_v2_bf16_d128, 4},
-                           {"v3", attention_flash_v3_bf16_d128, 8}};
+                           {"v3", attention_flash_v3_bf16_d128, 8}, {"w8", attention_flash_w8_bf16_d128, 8}};
     // Split-KV: the exported kernel with 2 and 3 splits + attn_flash_combine, against the unsplit result
     // (a different summation order: close, not bitwise; NaN / zero rows and the stats' special values exact).
     int sbad = 0;

@@ -82,15 +82,32 @@ pub fn flash_variants_wanted() -> bool {
     std::env::var("CLEANGATE_FLASH_VARIANTS").is_ok_and(|v| v == "1") || flash_variant().is_some()
 }
 
-/// The kernel name and warps per block a launch at padded dim `dp` uses under the current selection.
-fn kernel_for(dp: usize) -> (String, usize) {
+/// The padded head dims with an 8-warp kernel too (`attention_flash_w8_bf16_d<DP>`).
+pub const FLASH_W8_DIMS: [usize; 2] = [64, 128];
+
+/// The kernel name and warps per block of a launch of `blocks128` blocks of 128 query rows (⌈nq/128⌉ ·
+/// heads · batch) at padded dim `dp` on a GPU with `sms` SMs, under the current selection. Without a selected
+/// configuration: the 8-warp kernel (one 128-row block per SM, each K/V tile loaded once for 128 rows) when
+/// its blocks fit on the SMs at once, else the 4-warp kernel at 3 blocks per SM. Measured on the H200
+/// (session 4, as configurations v3 / v2): 375 + 230 rows 0.040 / 0.047 ms, 145 + 460 0.045 / 0.048, DINOv2
+/// 2 × 261 0.017 / 0.018, but 605 rows (160 blocks of 128) 0.062 / 0.049; SigLIP's d 72 (DP 80) was not
+/// faster with 8 warps, so DP 80 has no 8-warp kernel.
+pub fn flash_kernel_for(dp: usize, blocks128: usize, sms: usize) -> (String, usize) {
     match flash_variant() {
         Some(i) if VARIANT_DIMS.contains(&dp) => {
             let (name, warps) = FLASH_VARIANTS[i];
             (format!("attention_flash_{name}_bf16_d{dp}"), warps)
         }
+        _ if FLASH_W8_DIMS.contains(&dp) && blocks128 <= sms => (format!("attention_flash_w8_bf16_d{dp}"), 8),
         _ => (format!("attention_flash_bf16_d{dp}"), FLASH_WARPS),
     }
+}
+
+/// The SM count of the stream's device.
+fn sm_count(s: &CudaStream) -> Result<usize> {
+    Ok(s.context()
+        .attribute(CUdevice_attribute::CU_DEVICE_ATTRIBUTE_MULTIPROCESSOR_COUNT)
+        .map_err(drv("cuDeviceGetAttribute"))? as usize)
 }
 /// The padded head dims with a compiled kernel (`attention_flash_bf16_d<DP>`).
 pub const FLASH_HEAD_DIMS: [usize; 5] = [16, 32, 64, 80, 128];
@@ -358,7 +375,9 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
     if c.nq == 0 {
         return Ok(());
     }
-    let (name, warps) = kernel_for(c.dp);
+    // Split launches keep the 4-warp kernel: flash_splits sized them in blocks of 64 rows.
+    let blocks128 = if c.splits > 1 { usize::MAX } else { c.nq.div_ceil(128) * c.heads * c.batch };
+    let (name, warps) = flash_kernel_for(c.dp, blocks128, sm_count(s)?);
     let f = k.func(&name)?;
     let smem = flash_smem_bytes(c.dp);
     if smem > 48 * 1024 {

@@ -162,6 +162,8 @@ const FLASH_FUNCTIONS: &[&str] = &[
     "attention_flash_bf16_d64",
     "attention_flash_bf16_d80",
     "attention_flash_bf16_d128",
+    "attention_flash_w8_bf16_d64",
+    "attention_flash_w8_bf16_d128",
     "attn_flash_probe_bf16",
     "attn_flash_combine",
 ];
