@@ -161,10 +161,7 @@ fn check_all_taps(label: &str, tol: f64, load: &dyn Fn(&Case) -> OftPolicy) {
         let (_, cropped) = exp.u8(&format!("case{i}.views_cropped"));
         for (v, pv) in emb.views.iter().enumerate() {
             // On CUDA the embedding graph crops on the GPU: compare its bytes, copied back.
-            let got = match pv.image.to_host_storage().expect("view image to host") {
-                cleangate_kernels::HostStorage::U8(b) => b,
-                _ => panic!("case{i} view {v}: the view image is not u8"),
-            };
+            let got = pv.image.to_vec_u8().expect("view image to host");
             let want = &cropped[v * n..(v + 1) * n];
             let diff = got.iter().zip(want).filter(|(a, b)| a != b).count();
             assert_eq!(diff, 0, "case{i} view {v}: {diff} cropped bytes differ");

@@ -226,6 +226,14 @@ impl Tensor {
         }
     }
 
+    /// The bytes of a u8 tensor on the host (copied back from a device; waits for it).
+    pub fn to_vec_u8(&self) -> Result<Vec<u8>> {
+        match self.to_host_storage()? {
+            HostStorage::U8(v) => Ok(v),
+            other => Err(KernelError::DType { op: "to_vec_u8", arg: "tensor", expected: "u8", found: other.dtype() }),
+        }
+    }
+
     /// The values as f32 on the host, converting bf16/i32/u8 (for comparisons and printing).
     pub fn to_vec_f32(&self) -> Result<Vec<f32>> {
         Ok(match self.to_host_storage()? {

@@ -300,20 +300,13 @@ impl OftPolicy {
     ) -> Result<Embeddings, InferError> {
         let (input_ids, layout) = self.layout_for(input.instruction)?;
         let size = self.info.image_size;
-        let mut resized = Vec::new();
-        let mut bytes: Vec<&[u8]> = Vec::with_capacity(input.views.len());
-        for (i, v) in input.views.iter().enumerate() {
-            check_view(i, v)?;
-            if v.height != size || v.width != size {
-                resized.push((i, prepare_image(i, v, size, false)?));
-            }
-        }
-        for (i, v) in input.views.iter().enumerate() {
-            match resized.iter().find(|(j, _)| *j == i) {
-                Some((_, t)) => bytes.push(t.u8s("embed", "image")?),
-                None => bytes.push(v.data),
-            }
-        }
+        // Views of another size are resized here (check_input has checked them); the rest go as they are.
+        let resized: Vec<Option<Tensor>> = (input.views.iter().enumerate())
+            .map(|(i, v)| (v.height != size || v.width != size).then(|| prepare_image(i, v, size, false)).transpose())
+            .collect::<Result<_, _>>()?;
+        let bytes: Vec<&[u8]> = (input.views.iter().zip(&resized))
+            .map(|(v, r)| r.as_ref().map_or(Ok(v.data), |t| t.u8s("embed", "image")))
+            .collect::<Result<_, _>>()?;
         let proprio = self.normalizer.proprio(input.proprio);
         let out = g.embed(parts, &bytes, &proprio, &input_ids, self.tokenizer.eos_id as i32, &layout)?;
         let views = out

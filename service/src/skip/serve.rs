@@ -7,7 +7,7 @@
 
 use std::time::Instant;
 
-use cleangate_kernels::{HostStorage, StreamRole, Tensor};
+use cleangate_kernels::StreamRole;
 
 use crate::model::kv_base::KvBase;
 use crate::model::policy::{Embeddings, OftPolicy};
@@ -108,8 +108,10 @@ pub fn refresh_products(
     Ok(Products { signals, kv, version })
 }
 
+/// The pixel term: per patch of S, the cosine of the current views (`cur`, u8 S×S×3 each) against the
+/// previous chunk's.
 fn pixel_signal(
-    emb: &Embeddings,
+    cur: &[Vec<u8>],
     prev: Option<&Vec<Vec<u8>>>,
     span: SkipSpan,
     per_view: usize,
@@ -120,21 +122,9 @@ fn pixel_signal(
     let views = span.len / per_view.max(1);
     let mut out = Vec::with_capacity(span.len);
     for v in 0..views {
-        let cur = view_bytes(&emb.views.get(v)?.image).ok()?;
-        out.extend(patch_cosine(&cur, prev.get(v)?, size, size, patch)?);
+        out.extend(patch_cosine(cur.get(v)?, prev.get(v)?, size, size, patch)?);
     }
     Some(out)
-}
-
-/// The bytes of a u8 view image (on the host, or copied back from the GPU: the embedding graph crops there).
-fn view_bytes(t: &Tensor) -> Result<Vec<u8>, InferError> {
-    if t.device().is_cpu() {
-        return Ok(t.u8s("pixel", "image")?.to_vec());
-    }
-    match t.to_host_storage()? {
-        HostStorage::U8(v) => Ok(v),
-        _ => Err(InferError::Plan { message: "a view image is not u8".into() }),
-    }
 }
 
 /// Serves one chunk with `cfg` and updates `state`. `version` of the returned chunk says which products
@@ -160,10 +150,15 @@ pub fn serve_chunk(
     };
     let layers = info.layers;
     let patch = (info.image_size as f64 / (info.patches_per_view as f64).sqrt()).round() as usize;
-    // The pixel term feeds only the VLA-Cache gate of a sparse serve (2 views × 256 patch cosines on the host).
-    let pixel = match (kind, &cfg.gate) {
-        (ServeKind::Sparse, GateFamily::VlaCache(_)) => {
-            pixel_signal(&emb, state.prev_views.as_ref(), span, info.patches_per_view, info.image_size, patch)
+    // The pixel term feeds only the VLA-Cache gate (2 views × 256 patch cosines on the host): its views are
+    // fetched once per serve (on CUDA a copy back of the cropped views), for this serve and the next one's.
+    let cur_views = match cfg.gate {
+        GateFamily::VlaCache(_) => Some(emb.views.iter().map(|v| v.image.to_vec_u8()).collect::<Result<Vec<_>, _>>()?),
+        _ => None,
+    };
+    let pixel = match (kind, &cur_views) {
+        (ServeKind::Sparse, Some(cur)) => {
+            pixel_signal(cur, state.prev_views.as_ref(), span, info.patches_per_view, info.image_size, patch)
         }
         _ => None,
     };
@@ -260,11 +255,7 @@ pub fn serve_chunk(
     if wants {
         emb.served = policy.device().mark(StreamRole::Serve)?; // served(t): the refresh over emb waits on this
     }
-    // The pixel term's previous frame: kept only for the gate that reads it (on CUDA it is a copy back).
-    state.prev_views = match cfg.gate {
-        GateFamily::VlaCache(_) => Some(emb.views.iter().map(|v| view_bytes(&v.image)).collect::<Result<_, _>>()?),
-        _ => None,
-    };
+    state.prev_views = cur_views;
     state.chunk_index += 1;
     Ok(ChunkOutput {
         output: PolicyOutput {
