@@ -674,6 +674,31 @@ impl BenchAttn {
     }
 }
 
+/// (median, min) in ms of 50 CUDA-event-timed calls of `f` on `b`'s stream, after 5 warm-up calls.
+fn event_times(
+    b: &cleangate_kernels::cuda_backend::CudaBackend,
+    f: &mut dyn FnMut() -> Result<()>,
+) -> Result<(f64, f64)> {
+    let drv = |e: cudarc::driver::DriverError| cleangate_kernels::KernelError::Cuda {
+        during: "event timing",
+        message: e.to_string(),
+    };
+    let flags = cudarc::driver::sys::CUevent_flags::CU_EVENT_DEFAULT;
+    let (e0, e1) = (b.ctx.new_event(Some(flags)).map_err(drv)?, b.ctx.new_event(Some(flags)).map_err(drv)?);
+    for _ in 0..5 {
+        f()?;
+    }
+    let mut times = Vec::new();
+    for _ in 0..50 {
+        e0.record(&b.stream).map_err(drv)?;
+        f()?;
+        e1.record(&b.stream).map_err(drv)?;
+        times.push(e0.elapsed_ms(&e1).map_err(drv)? as f64);
+    }
+    times.sort_by(|x, y| x.total_cmp(y));
+    Ok((times[25], times[0]))
+}
+
 /// Times the attention kernels on the OFT shape (605 rows, 32 heads, d 128, bidirectional), bf16, no probe
 /// (simple, tiled, flash), then flash with the probe and on the reuse shapes. Median of 50 event-timed
 /// launches after 5 warm-up launches.
@@ -681,26 +706,7 @@ fn attn_bench(gpu: &Device) -> Result<Vec<String>> {
     let Device::Cuda(b) = gpu else { return Ok(vec![]) };
     let s = &b.stream;
     let kern = b.kernels()?;
-    let drv = |e: cudarc::driver::DriverError| cleangate_kernels::KernelError::Cuda {
-        during: "attn bench",
-        message: e.to_string(),
-    };
-    let flags = cudarc::driver::sys::CUevent_flags::CU_EVENT_DEFAULT;
-    let (e0, e1) = (b.ctx.new_event(Some(flags)).map_err(drv)?, b.ctx.new_event(Some(flags)).map_err(drv)?);
-    let time = |f: &mut dyn FnMut() -> Result<()>| -> Result<(f64, f64)> {
-        for _ in 0..5 {
-            f()?;
-        }
-        let mut times = Vec::new();
-        for _ in 0..50 {
-            e0.record(s).map_err(drv)?;
-            f()?;
-            e1.record(s).map_err(drv)?;
-            times.push(e0.elapsed_ms(&e1).map_err(drv)? as f64);
-        }
-        times.sort_by(|x, y| x.total_cmp(y));
-        Ok((times[25], times[0]))
-    };
+    let time = |f: &mut dyn FnMut() -> Result<()>| event_times(b, f);
     let mut r = Rng(99);
     let (h, d) = (32usize, 128usize);
     let mut rows = Vec::new();
@@ -782,8 +788,6 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
         during: "flash variant bench",
         message: e.to_string(),
     };
-    let flags = cudarc::driver::sys::CUevent_flags::CU_EVENT_DEFAULT;
-    let (e0, e1) = (b.ctx.new_event(Some(flags)).map_err(drv)?, b.ctx.new_event(Some(flags)).map_err(drv)?);
     let mut rows = Vec::new();
     let mut failures = 0;
     // v1 first: the reference every other configuration must equal bitwise.
@@ -819,17 +823,9 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                 }
                 Some(rf) => *rf == bits,
             };
-            for _ in 0..5 {
-                cuda_attention::launch_attention(&kern, s, &a, &mut out, None, AttnKernel::Flash)?;
-            }
-            let mut times = Vec::new();
-            for _ in 0..50 {
-                e0.record(s).map_err(drv)?;
-                cuda_attention::launch_attention(&kern, s, &a, &mut out, None, AttnKernel::Flash)?;
-                e1.record(s).map_err(drv)?;
-                times.push(e0.elapsed_ms(&e1).map_err(drv)? as f64);
-            }
-            times.sort_by(|x, y| x.total_cmp(y));
+            let (med, min) = event_times(b, &mut || {
+                cuda_attention::launch_attention(&kern, s, &a, &mut out, None, AttnKernel::Flash)
+            })?;
             let dp = d.div_ceil(16) * 16;
             // What the launch above ran (the default picks its kernel by shape).
             let (fname, warps) = match name {
@@ -849,9 +845,9 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
             let row = format!(
                 "flash {:<8} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | {regs} regs, {local} B local, {occ} blocks/SM of {warps} warps ({fname}) | {}",
                 name.unwrap_or("default"),
-                times[25],
-                times[0],
-                flop / (times[25] * 1e-3) / 1e12,
+                med,
+                min,
+                flop / (med * 1e-3) / 1e12,
                 if same { "= v1 bitwise" } else { "DIFFERS from v1" }
             );
             println!("{row}");
@@ -899,26 +895,16 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                 den += (*y as f64).powi(2);
             }
             let rel = (num / den.max(1e-30)).sqrt();
-            for _ in 0..5 {
-                launch()?;
-            }
-            let mut times = Vec::new();
-            for _ in 0..50 {
-                e0.record(s).map_err(drv)?;
-                launch()?;
-                e1.record(s).map_err(drv)?;
-                times.push(e0.elapsed_ms(&e1).map_err(drv)? as f64);
-            }
-            times.sort_by(|x, y| x.total_cmp(y));
+            let (med, min) = event_times(b, &mut || launch())?;
             if rel >= 5e-3 {
                 failures += 1;
             }
             let row = format!(
                 "flash {:<8} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | + combine | rel L2 {rel:.1e} vs v1 {}",
                 format!("split{splits}"),
-                times[25],
-                times[0],
-                flop / (times[25] * 1e-3) / 1e12,
+                med,
+                min,
+                flop / (med * 1e-3) / 1e12,
                 if rel < 5e-3 { "ok" } else { "MISMATCH" }
             );
             println!("{row}");
