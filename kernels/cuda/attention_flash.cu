@@ -105,7 +105,7 @@ __device__ __forceinline__ void fl_zero16(void* dst) {
 template <int DP, int THREADS>
 __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,
                                              const bf16* bv, const int* b_rows, const int* b_pos, int c0, int nf,
-                                             int ncols, int nb_total, long long kc, int koff, int d, bf16* Ks,
+                                             int ncols, int nb_total, long long kfc, long long kc, int koff, int d, bf16* Ks,
                                              bf16* Vs, int* cpos, int* cok, int tid) {
     constexpr int CH = DP / 8, SROW = DP + 8;
     for (int idx = tid; idx < FL_BN * CH; idx += THREADS) {
@@ -115,8 +115,8 @@ __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const
         const bf16* vs = nullptr;
         if (ch * 8 < d) {
             if (c < nf) {
-                ks = k + (long long)c * kc + koff + ch * 8;
-                vs = v + (long long)c * kc + koff + ch * 8;
+                ks = k + (long long)c * kfc + koff + ch * 8;
+                vs = v + (long long)c * kfc + koff + ch * 8;
             } else if (c < ncols) {
                 const int br = b_rows[c - nf];
                 if (br >= 0 && br < nb_total) {
@@ -156,8 +156,8 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
                                                   const int* kv_pos, const bf16* bk, const bf16* bv,
                                                   const int* b_rows, const int* b_pos, bf16* out, float* stat_m,
                                                   float* stat_l, int nq, int nf, int nb, int nb_total, int heads,
-                                                  int kv_heads, int d, int causal, float scale_log2, int splits,
-                                                  float* part) {
+                                                  int kv_heads, int d, int causal, float scale_log2, int q_rs,
+                                                  int kv_rs, int splits, float* part) {
     constexpr int SROW = DP + 8;   // padded row (bf16 elements)
     constexpr int CH = DP / 8;     // 16-byte chunks per row
     constexpr int KS = DP / 16;    // k-steps of Q·Kᵀ
@@ -179,6 +179,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     const int g = lane >> 2, t4 = lane & 3;
     const int kh = h / (heads / kv_heads);
     const long long qc = (long long)heads * d, kc = (long long)kv_heads * d;
+    const long long qrs = q_rs, kfc = kv_rs;  // row strides of q and of the fresh k/v (≥ qc, kc)
     const int koff = kh * d;
     const int ncols = nf + nb;
     const int ntiles = (ncols + FL_BN - 1) / FL_BN;
@@ -190,12 +191,12 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         const int r = idx / CH, ch = idx - (idx / CH) * CH;
         const int i = q0 + r;
         bf16* dst = Qs + r * SROW + ch * 8;
-        if (i < nq && ch * 8 < d) fl_cp16(fl_smem_addr(dst), q + (long long)i * qc + (long long)h * d + ch * 8);
+        if (i < nq && ch * 8 < d) fl_cp16(fl_smem_addr(dst), q + (long long)i * qrs + (long long)h * d + ch * 8);
         else fl_zero16(dst);
     }
     if (t_begin < t_end)
-        fl_load_tile<DP, THREADS>(k, v, kv_pos, bk, bv, b_rows, b_pos, t_begin * FL_BN, nf, ncols, nb_total, kc,
-                                  koff, d, Ks0, Ks0 + TILE, cpos0, cok0, tid);
+        fl_load_tile<DP, THREADS>(k, v, kv_pos, bk, bv, b_rows, b_pos, t_begin * FL_BN, nf, ncols, nb_total, kfc,
+                                  kc, koff, d, Ks0, Ks0 + TILE, cpos0, cok0, tid);
     fl_commit();
 
     const int r0 = warp * 16 + g, r1 = r0 + 8;  // this thread's two rows in the CTA tile
@@ -237,8 +238,8 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         // Prefetch the next tile into the other buffer (its last readers finished before the barrier above),
         // overlapping this tile's math.
         if (tile + 1 < t_end) {
-            fl_load_tile<DP, THREADS>(k, v, kv_pos, bk, bv, b_rows, b_pos, (tile + 1) * FL_BN, nf, ncols, nb_total, kc,
-                                      koff, d, Ks0 + (buf ^ 1) * 2 * TILE, Ks0 + (buf ^ 1) * 2 * TILE + TILE,
+            fl_load_tile<DP, THREADS>(k, v, kv_pos, bk, bv, b_rows, b_pos, (tile + 1) * FL_BN, nf, ncols, nb_total, kfc,
+                                      kc, koff, d, Ks0 + (buf ^ 1) * 2 * TILE, Ks0 + (buf ^ 1) * 2 * TILE + TILE,
                                       cpos0 + (buf ^ 1) * FL_BN, cok0 + (buf ^ 1) * FL_BN, tid);
             fl_commit();
         }
@@ -443,8 +444,11 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     }
 }
 
-// Batched: blockIdx.z selects one of gridDim.z independent sequences whose q, k, v and out start zstride
-// elements apart (the ViT's views; zstride = 0 and one z-block otherwise); stats are then nq·heads apart.
+// Batched: blockIdx.z selects one of gridDim.z independent sequences whose q, k and v start zstride_in
+// elements apart and whose out starts zstride apart (the ViT's views; 0 and one z-block otherwise); stats
+// are then nq·heads apart. q_rs / kv_rs: the row strides of q and of the fresh k/v in elements (heads·d and
+// kv_heads·d for separate tensors; 3·heads·d when q, k and v are the column blocks of one fused qkv GEMM
+// output, which the ViTs pass without a split kernel). The base k/v rows are always kv_heads·d apart.
 // splits > 1 (one sequence only): grid x = ⌈nq/BM⌉·splits, the results go to `part` (attn_flash_combine
 // writes out and the stats); splits = 1 and part = null otherwise.
 // ATTN_FLASH_KERNEL(name, DP, NW, MINB): one entry point; MINB = minimum resident blocks per SM asked of the
@@ -454,13 +458,13 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         const bf16* q, const int* q_pos, const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,       \
         const bf16* bv, const int* b_rows, const int* b_pos, bf16* out, float* stat_m, float* stat_l, int nq,  \
         int nf, int nb, int nb_total, int heads, int kv_heads, int d, int causal, float scale_log2,            \
-        long long zstride, int splits, float* part) {                                                          \
-        const long long zo = (long long)blockIdx.z * zstride;                                                  \
+        long long zstride, long long zstride_in, int q_rs, int kv_rs, int splits, float* part) {               \
+        const long long zo = (long long)blockIdx.z * zstride, zi = (long long)blockIdx.z * zstride_in;        \
         const long long zs = (long long)blockIdx.z * nq * heads;                                               \
-        attention_flash_k<DP, NW>(q + zo, q_pos, k + zo, v + zo, kv_pos, bk, bv, b_rows, b_pos, out + zo,   \
+        attention_flash_k<DP, NW>(q + zi, q_pos, k + zi, v + zi, kv_pos, bk, bv, b_rows, b_pos, out + zo,   \
                                       stat_m != nullptr ? stat_m + zs : nullptr,                                \
                                       stat_l != nullptr ? stat_l + zs : nullptr, nq, nf, nb, nb_total, heads,   \
-                                      kv_heads, d, causal, scale_log2, splits, part);                           \
+                                      kv_heads, d, causal, scale_log2, q_rs, kv_rs, splits, part);              \
     }
 #define ATTN_FLASH(DP) ATTN_FLASH_KERNEL(attention_flash_bf16_d##DP, DP, FL_NW, FL_MINB)
 ATTN_FLASH(16)
@@ -468,8 +472,13 @@ ATTN_FLASH(32)
 ATTN_FLASH(64)
 ATTN_FLASH(80)
 ATTN_FLASH(128)
-// 8 warps (128 query rows per block, 1 block per SM): the launcher's choice when the launch's blocks fit on
-// the SMs at once (attention_flash.rs: flash_kernel_for).
+// 5 warps (80 query rows, 2 blocks per SM: ≤ 204 registers) and 8 warps (128 rows, 1 block per SM): the
+// launcher picks among these and the 4-warp kernels by the warps each SM ends up holding
+// (attention_flash.rs: flash_kernel_for). 605 dense rows: 8 tiles of 80 → 256 blocks, ≤ 2 per SM (10 warps)
+// where tiles of 64 put 3 blocks (12 warps) on some SMs.
+ATTN_FLASH_KERNEL(attention_flash_w5_bf16_d64, 64, 5, 2)
+ATTN_FLASH_KERNEL(attention_flash_w5_bf16_d80, 80, 5, 2)
+ATTN_FLASH_KERNEL(attention_flash_w5_bf16_d128, 128, 5, 2)
 ATTN_FLASH_KERNEL(attention_flash_w8_bf16_d64, 64, 8, 1)
 ATTN_FLASH_KERNEL(attention_flash_w8_bf16_d128, 128, 8, 1)
 

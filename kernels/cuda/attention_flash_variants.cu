@@ -5,6 +5,7 @@
 //   v2: 4 warps, at most 170 registers so that 3 blocks fit on an SM (65536 / (128·3)): what the exported
 //       kernels use since session 4
 //   v3: 8 warps (BM = 128: each K/V tile is loaded once for 128 query rows), 1 block per SM
+//   v4: 5 warps (BM = 80), at most 204 registers so that 2 blocks fit (65536 / (160·2)): the exported w5
 // (Session 4 also measured v0, the session-3 kernel with each fragment loaded just before its mma: no
 // different from v1, so it was dropped.)
 ATTN_FLASH_KERNEL(attention_flash_v1_bf16_d64, 64, 4, 1)
@@ -16,3 +17,6 @@ ATTN_FLASH_KERNEL(attention_flash_v2_bf16_d128, 128, 4, 3)
 ATTN_FLASH_KERNEL(attention_flash_v3_bf16_d64, 64, 8, 1)
 ATTN_FLASH_KERNEL(attention_flash_v3_bf16_d80, 80, 8, 1)
 ATTN_FLASH_KERNEL(attention_flash_v3_bf16_d128, 128, 8, 1)
+ATTN_FLASH_KERNEL(attention_flash_v4_bf16_d64, 64, 5, 2)
+ATTN_FLASH_KERNEL(attention_flash_v4_bf16_d80, 80, 5, 2)
+ATTN_FLASH_KERNEL(attention_flash_v4_bf16_d128, 128, 5, 2)

@@ -830,7 +830,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
             // What the launch above ran (the default picks its kernel by shape).
             let (fname, warps) = match name {
                 Some(n) => (format!("attention_flash_{n}_bf16_d{dp}"), warps),
-                None => flash_kernel_for(dp, nq.div_ceil(128) * h, sms),
+                None => flash_kernel_for(dp, nq, h, sms),
             };
             // After the launches above, which set the function's dynamic shared-memory limit.
             let f = kern.func(&fname)?;
@@ -879,6 +879,9 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                 bpos: if nb > 0 { ptr(&bpos, s)? } else { 0 },
                 batch: 1,
                 zstride: 0,
+                zstride_in: 0,
+                q_rs: h * d,
+                kv_rs: h * d,
                 splits,
                 part: ptr_mut(&mut part, s)?,
             };

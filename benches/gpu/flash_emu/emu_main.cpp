@@ -50,7 +50,7 @@ static float bfr(float x) { return to_f32(from_f32<bf16>(x)); }
 
 typedef void (*FlashFn)(const bf16*, const int*, const bf16*, const bf16*, const int*, const bf16*, const bf16*,
                         const int*, const int*, bf16*, float*, float*, int, int, int, int, int, int, int, int, float, long long,
-                        int, float*);
+                        long long, int, int, int, float*);
 
 int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal, int nbt, int nb, int npr, int npc,
         unsigned seed, bool special = false) {
@@ -78,17 +78,21 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
     float sc2 = 1.4426950408889634f / sqrtf((float)d);
     launch((nq + 16 * FL_NW - 1) / (16 * FL_NW), heads, [&] {
         fn(q.data(), qpos.data(), k.data(), v.data(), kvp.data(), bk.data(), bv.data(), brows.data(), bpos.data(),
-           out.data(), sm.data(), sl.data(), nq, nf, nb, nbt, heads, kvh, d, causal, sc2, 0LL, 1, nullptr);
+           out.data(), sm.data(), sl.data(), nq, nf, nb, nbt, heads, kvh, d, causal, sc2, 0LL, 0LL, (int)qc, (int)kc, 1,
+           nullptr);
     }, 32 * FL_NW);
     // The benchmark configurations at this d: bitwise equal outputs and statistics.
     struct Var { const char* name; FlashFn f; int nw; };
     std::vector<Var> vars;
     if (dp == 64) vars = {{"v1", attention_flash_v1_bf16_d64, 4}, {"v2", attention_flash_v2_bf16_d64, 4},
-                          {"v3", attention_flash_v3_bf16_d64, 8}, {"w8", attention_flash_w8_bf16_d64, 8}};
+                          {"v3", attention_flash_v3_bf16_d64, 8}, {"w8", attention_flash_w8_bf16_d64, 8},
+                          {"v4", attention_flash_v4_bf16_d64, 5}, {"w5", attention_flash_w5_bf16_d64, 5}};
     if (dp == 80) vars = {{"v1", attention_flash_v1_bf16_d80, 4}, {"v2", attention_flash_v2_bf16_d80, 4},
-                          {"v3", attention_flash_v3_bf16_d80, 8}};
+                          {"v3", attention_flash_v3_bf16_d80, 8},
+                          {"v4", attention_flash_v4_bf16_d80, 5}, {"w5", attention_flash_w5_bf16_d80, 5}};
     if (dp == 128) vars = {{"v1", attention_flash_v1_bf16_d128, 4}, {"v2", attention_flash_v2_bf16_d128, 4},
-                           {"v3", attention_flash_v3_bf16_d128, 8}, {"w8", attention_flash_w8_bf16_d128, 8}};
+                           {"v3", attention_flash_v3_bf16_d128, 8}, {"w8", attention_flash_w8_bf16_d128, 8},
+                           {"v4", attention_flash_v4_bf16_d128, 5}, {"w5", attention_flash_w5_bf16_d128, 5}};
     // Split-KV: the exported kernel with 2 and 3 splits + attn_flash_combine, against the unsplit result
     // (a different summation order: close, not bitwise; NaN / zero rows and the stats' special values exact).
     int sbad = 0;
@@ -99,7 +103,8 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
         std::vector<float> sm3(nq * heads), sl3(nq * heads);
         launch(qt * splits, heads, [&] {
             fn(q.data(), qpos.data(), k.data(), v.data(), kvp.data(), bk.data(), bv.data(), brows.data(), bpos.data(),
-               nullptr, nullptr, nullptr, nq, nf, nb, nbt, heads, kvh, d, causal, sc2, 0LL, splits, part.data());
+               nullptr, nullptr, nullptr, nq, nf, nb, nbt, heads, kvh, d, causal, sc2, 0LL, 0LL, (int)qc, (int)kc, splits,
+               part.data());
         }, 32 * FL_NW);
         launch((nq * heads + 3) / 4, 1, [&] {
             attn_flash_combine(part.data(), splits, o3.data(), sm3.data(), sl3.data(), nq, heads, d);
@@ -119,14 +124,40 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
         }
         if (d2 > 0 && sqrt(n2 / d2) > 5e-3) { printf("  split %d rel_l2 %.3e vs unsplit\n", splits, sqrt(n2 / d2)); ++sbad; }
     }
+    // Strided inputs (the ViTs): q, k and v as the column blocks of one (rows, qc + 2kc) buffer, the same
+    // sequence twice in grid z (inputs rows·(qc + 2kc) apart, outputs nq·qc apart): bitwise equal to the packed run.
+    if (nq == nf) {
+        const long long rs = qc + 2 * kc;
+        std::vector<bf16> qkv(2 * nq * rs), o4(2 * nq * qc);
+        for (int z = 0; z < 2; ++z)
+            for (int i = 0; i < nq; ++i) {
+                bf16* row = &qkv[(z * nq + i) * rs];
+                memcpy(row, &q[i * qc], qc * sizeof(bf16));
+                memcpy(row + qc, &k[i * kc], kc * sizeof(bf16));
+                memcpy(row + qc + kc, &v[i * kc], kc * sizeof(bf16));
+            }
+        std::vector<float> sm4(2 * nq * heads), sl4(2 * nq * heads);
+        launch((nq + 16 * FL_NW - 1) / (16 * FL_NW), heads, [&] {
+            fn(qkv.data(), qpos.data(), qkv.data() + qc, qkv.data() + qc + kc, kvp.data(), bk.data(), bv.data(),
+               brows.data(), bpos.data(), o4.data(), sm4.data(), sl4.data(), nq, nf, nb, nbt, heads, kvh, d, causal, sc2,
+               (long long)nq * qc, (long long)nq * rs, (int)rs, (int)rs, 1, nullptr);
+        }, 32 * FL_NW, 2);
+        for (int z = 0; z < 2; ++z)
+            if (memcmp(&o4[z * nq * qc], out.data(), nq * qc * sizeof(bf16)) != 0 ||
+                memcmp(&sm4[z * nq * heads], sm.data(), nq * heads * 4) != 0 ||
+                memcmp(&sl4[z * nq * heads], sl.data(), nq * heads * 4) != 0) {
+                printf("  strided qkv (sequence %d) differs from the packed run\n", z);
+                ++sbad;
+            }
+    }
     int vbad = 0;
     for (auto& var : vars) {
         std::vector<bf16> o2(nq * qc);
         std::vector<float> sm2(nq * heads), sl2(nq * heads);
         launch((nq + 16 * var.nw - 1) / (16 * var.nw), heads, [&] {
             var.f(q.data(), qpos.data(), k.data(), v.data(), kvp.data(), bk.data(), bv.data(), brows.data(),
-                  bpos.data(), o2.data(), sm2.data(), sl2.data(), nq, nf, nb, nbt, heads, kvh, d, causal, sc2, 0LL, 1,
-                  nullptr);
+                  bpos.data(), o2.data(), sm2.data(), sl2.data(), nq, nf, nb, nbt, heads, kvh, d, causal, sc2, 0LL, 0LL,
+                  (int)qc, (int)kc, 1, nullptr);
         }, 32 * var.nw);
         bool same = memcmp(o2.data(), out.data(), o2.size() * sizeof(bf16)) == 0 &&
                     memcmp(sm2.data(), sm.data(), sm.size() * 4) == 0 && memcmp(sl2.data(), sl.data(), sl.size() * 4) == 0;

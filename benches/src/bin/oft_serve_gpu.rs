@@ -197,6 +197,7 @@ fn main() -> anyhow::Result<()> {
     report("total", &total);
     let p50 = report("serve", &serve);
     println!("  CUDA graphs captured: {}", policy.graph_captures());
+    print_tuning();
     if a.sweep {
         sweep(&policy, &input, a.runs.max(1), a.warmup)?;
     }
@@ -213,6 +214,30 @@ fn main() -> anyhow::Result<()> {
         QUERY_TFLOP / CEILING_TFLOPS * 1e3
     );
     Ok(())
+}
+
+/// With `CLEANGATE_GEMM_TUNE=1`: per GEMM shape the warm-up timed, the heuristic's first pick against the
+/// fastest candidate (L2-flushed runs; the rows the sweep adds are printed after it).
+fn print_tuning() {
+    use cleangate_kernels::cuda::blas::{tune_records, tuning_enabled};
+    if !tuning_enabled() {
+        return;
+    }
+    let recs = tune_records();
+    let (mut first, mut best) = (0.0f32, 0.0f32);
+    println!(
+        "  GEMM tuning (L2 flushed, {} shapes): t × k × n, epilogue, candidates, heuristic ms, best ms (rank)",
+        recs.len()
+    );
+    for r in &recs {
+        println!(
+            "    {:>4} × {:>5} × {:>5}  {:<8?} {:>3}  {:>9.4}  {:>9.4} ({})",
+            r.shape.t, r.shape.k, r.shape.n, r.epilogue, r.candidates, r.heuristic_ms, r.best_ms, r.best_rank
+        );
+        first += r.heuristic_ms;
+        best += r.best_ms;
+    }
+    println!("    sum over shapes (once each): heuristic {first:.3} ms, tuned {best:.3} ms");
 }
 
 /// The sparse-serve table: p50/p95/p99 of `serve_chunk` per (mechanism, views, r), dense first.

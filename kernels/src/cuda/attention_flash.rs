@@ -34,7 +34,7 @@ pub const FLASH_COLS: usize = 64;
 /// The benchmark configurations in `cuda/attention_flash_variants.cu`: (name, warps per block), for head
 /// dims 64, 80 and 128. Selected by `CLEANGATE_FLASH=<name>` (read once) or `set_flash_variant`; compiled
 /// only when asked (`flash_variants_wanted`), so a normal start builds the exported kernels alone.
-pub const FLASH_VARIANTS: [(&str, usize); 3] = [("v1", 4), ("v2", 4), ("v3", 8)];
+pub const FLASH_VARIANTS: [(&str, usize); 4] = [("v1", 4), ("v2", 4), ("v3", 8), ("v4", 5)];
 const VARIANT_DIMS: [usize; 3] = [64, 80, 128];
 /// `SELECTED` before the environment was read; `NONE` for the exported kernels.
 const UNREAD: usize = usize::MAX;
@@ -82,24 +82,42 @@ pub fn flash_variants_wanted() -> bool {
     std::env::var("CLEANGATE_FLASH_VARIANTS").is_ok_and(|v| v == "1") || flash_variant().is_some()
 }
 
-/// The padded head dims with an 8-warp kernel too (`attention_flash_w8_bf16_d<DP>`).
-pub const FLASH_W8_DIMS: [usize; 2] = [64, 128];
+/// The exported configurations: (kernel name prefix, warps per block, padded dims compiled). Each warp owns
+/// 16 query rows; the 4-warp kernels run 3 blocks per SM, the 5-warp 2, the 8-warp 1.
+pub const FLASH_CONFIGS: [(&str, usize, &[usize]); 3] = [
+    ("attention_flash", FLASH_WARPS, &FLASH_HEAD_DIMS),
+    ("attention_flash_w5", 5, &[64, 80, 128]),
+    ("attention_flash_w8", 8, &[64, 128]),
+];
 
-/// The kernel name and warps per block of a launch of `blocks128` blocks of 128 query rows (⌈nq/128⌉ ·
-/// heads · batch) at padded dim `dp` on a GPU with `sms` SMs, under the current selection. Without a selected
-/// configuration: the 8-warp kernel (one 128-row block per SM, each K/V tile loaded once for 128 rows) when
-/// its blocks fit on the SMs at once, else the 4-warp kernel at 3 blocks per SM. Measured on the H200
-/// (session 4, as configurations v3 / v2): 375 + 230 rows 0.040 / 0.047 ms, 145 + 460 0.045 / 0.048, DINOv2
-/// 2 × 261 0.017 / 0.018, but 605 rows (160 blocks of 128) 0.062 / 0.049; SigLIP's d 72 (DP 80) was not
-/// faster with 8 warps, so DP 80 has no 8-warp kernel.
-pub fn flash_kernel_for(dp: usize, blocks128: usize, sms: usize) -> (String, usize) {
-    match flash_variant() {
-        Some(i) if VARIANT_DIMS.contains(&dp) => {
-            let (name, warps) = FLASH_VARIANTS[i];
-            (format!("attention_flash_{name}_bf16_d{dp}"), warps)
-        }
-        _ if FLASH_W8_DIMS.contains(&dp) && blocks128 <= sms => (format!("attention_flash_w8_bf16_d{dp}"), 8),
-        _ => (format!("attention_flash_bf16_d{dp}"), FLASH_WARPS),
+/// Below this many resident warps an SM's time is one block's latency, not its share of the work: a
+/// launch that leaves fewer warps per SM costs as much as one that leaves this many.
+const SATURATING_WARPS: usize = 8;
+
+/// The kernel name and warps per block for `nq` query rows × `seqs` (heads · batch) row-heads at padded
+/// dim `dp` on a GPU with `sms` SMs, under the current selection. Without a selected configuration the
+/// exported one whose blocks leave the fewest warps on the busiest SM, ⌈blocks / sms⌉ · warps, counted no
+/// lower than `SATURATING_WARPS`; ties go to fewer query tiles (each tile loads every K/V tile once), then
+/// to fewer warps. Measured as configurations (v2 = 4 warps, v3 = 8, H200, session 4): 605 rows 0.049 /
+/// 0.062 ms (12 / 16 warps), 375 + 230 0.047 / 0.040 (8 / 8, 6 / 3 tiles), 145 + 460 0.048 / 0.045, DINOv2
+/// 2 × 261 0.018 / 0.017; the 5-warp kernel (v4) puts 10 warps on an SM at 605 rows.
+pub fn flash_kernel_for(dp: usize, nq: usize, seqs: usize, sms: usize) -> (String, usize) {
+    if let Some(i) = flash_variant().filter(|_| VARIANT_DIMS.contains(&dp)) {
+        let (name, warps) = FLASH_VARIANTS[i];
+        return (format!("attention_flash_{name}_bf16_d{dp}"), warps);
+    }
+    let best = FLASH_CONFIGS
+        .iter()
+        .filter(|(_, _, dims)| dims.contains(&dp))
+        .map(|&(prefix, warps, _)| {
+            let tiles = nq.div_ceil(16 * warps);
+            let per_sm = (tiles * seqs).div_ceil(sms.max(1)) * warps;
+            ((per_sm.max(SATURATING_WARPS), tiles, warps), prefix)
+        })
+        .min_by_key(|(cost, _)| *cost);
+    match best {
+        Some(((_, _, warps), prefix)) => (format!("{prefix}_bf16_d{dp}"), warps),
+        None => (format!("attention_flash_bf16_d{dp}"), FLASH_WARPS),
     }
 }
 
@@ -228,10 +246,17 @@ pub struct FlashRaw {
     pub bv: u64,
     pub brows: u64,
     pub bpos: u64,
-    /// Independent sequences in one launch (grid z) whose q/k/v/out start `zstride` elements apart (the
-    /// ViT's views; positions and base are shared). 1 and 0 otherwise.
+    /// Independent sequences in one launch (grid z) whose out starts `zstride` and whose q/k/v start
+    /// `zstride_in` elements apart (the ViT's views; positions and base are shared). 1, 0, 0 otherwise.
     pub batch: usize,
     pub zstride: usize,
+    pub zstride_in: usize,
+    /// Row strides in elements of q and of the fresh k/v: heads·d and kv_heads·d for separate tensors
+    /// (`FlashRaw::dense_strides`); 3·heads·d when q, k and v are the column blocks of one fused qkv GEMM
+    /// output (the ViTs: qp = qkv, kp = qkv + D, vp = qkv + 2D, no split kernel). Out and the base k/v are
+    /// always packed (heads·d, kv_heads·d).
+    pub q_rs: usize,
+    pub kv_rs: usize,
     /// Split-KV: the key tiles are shared out among `splits` blocks per query tile, each leaving its partial
     /// result in `part` (`flash_part_len` f32), and `attn_flash_combine` merges them into out and the stats.
     /// 1 and 0: one block walks all key tiles (`flash_splits` picks the count for a shape).
@@ -240,6 +265,11 @@ pub struct FlashRaw {
 }
 
 impl FlashRaw {
+    /// The packed row strides (heads·d, kv_heads·d) of separate q and k/v tensors.
+    pub fn dense_strides(heads: usize, kv_heads: usize, d: usize) -> (usize, usize) {
+        (heads * d, kv_heads * d)
+    }
+
     /// Checks what the kernels assume of the sizes and addresses (d, alignment, grid limits).
     pub fn validate(&self) -> Result<()> {
         ensure!(self.heads > 0 && self.kv_heads > 0 && self.heads % self.kv_heads == 0, OP, "heads");
@@ -254,7 +284,22 @@ impl FlashRaw {
         );
         ensure!(self.nb == 0 || (self.bk != 0 && self.bv != 0 && self.brows != 0 && self.bpos != 0), OP, "base");
         ensure!(self.batch >= 1 && self.batch <= 65535, OP, "batch {}", self.batch);
-        ensure!(self.batch == 1 || (self.zstride * 2) % 16 == 0, OP, "batch stride must keep 16-byte alignment");
+        ensure!(
+            self.batch == 1 || ((self.zstride * 2) % 16 == 0 && (self.zstride_in * 2) % 16 == 0),
+            OP,
+            "batch strides must keep 16-byte alignment"
+        );
+        ensure!(
+            self.q_rs >= self.heads * self.d && self.kv_rs >= self.kv_heads * self.d,
+            OP,
+            "row strides {} / {} below heads·d {} / kv_heads·d {}",
+            self.q_rs,
+            self.kv_rs,
+            self.heads * self.d,
+            self.kv_heads * self.d
+        );
+        ensure!(self.q_rs % 8 == 0 && self.kv_rs % 8 == 0, OP, "row strides must keep 16-byte alignment");
+        ensure!(self.q_rs <= i32::MAX as usize && self.kv_rs <= i32::MAX as usize, OP, "row strides too large");
         ensure!((1..=MAX_SPLITS).contains(&self.splits), OP, "{} splits (1..={MAX_SPLITS})", self.splits);
         ensure!(self.splits == 1 || (self.part != 0 && self.batch == 1), OP, "split-KV needs `part` and one sequence");
         Ok(())
@@ -326,6 +371,9 @@ fn common(a: &AttnArgs<'_>, s: &CudaStream) -> Result<Common> {
         bpos,
         batch: 1,
         zstride: 0,
+        zstride_in: 0,
+        q_rs: a.heads * d,
+        kv_rs: kc,
         splits: 1,
         part: 0,
     })
@@ -376,8 +424,11 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
         return Ok(());
     }
     // Split launches keep the 4-warp kernel: flash_splits sized them in blocks of 64 rows.
-    let blocks128 = if c.splits > 1 { usize::MAX } else { c.nq.div_ceil(128) * c.heads * c.batch };
-    let (name, warps) = flash_kernel_for(c.dp, blocks128, sm_count(s)?);
+    let (name, warps) = if c.splits > 1 {
+        (format!("attention_flash_bf16_d{}", c.dp), FLASH_WARPS)
+    } else {
+        flash_kernel_for(c.dp, c.nq, c.heads * c.batch, sm_count(s)?)
+    };
     let f = k.func(&name)?;
     let smem = flash_smem_bytes(c.dp);
     if smem > 48 * 1024 {
@@ -397,7 +448,8 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
     let (nq32, nf32, nb32, nbt32) = (c.nq as i32, c.nf as i32, c.nb as i32, c.nb_total as i32);
     let (h32, kvh32, d32, causal) = (c.heads as i32, c.kv_heads as i32, c.d as i32, c.causal as i32);
     let sc = scale_log2(c.d);
-    let zs = c.zstride as i64;
+    let (zs, zi) = (c.zstride as i64, c.zstride_in as i64);
+    let (qrs32, kvrs32) = (c.q_rs as i32, c.kv_rs as i32);
     let splits32 = c.splits as i32;
     let part = if c.splits > 1 { c.part } else { 0 };
     // Split-KV: the kernel writes the partials; the combine writes out and the stats.
@@ -431,6 +483,9 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
             .arg(&causal)
             .arg(&sc)
             .arg(&zs)
+            .arg(&zi)
+            .arg(&qrs32)
+            .arg(&kvrs32)
             .arg(&splits32)
             .arg(&part)
             .launch(cfg)
@@ -551,6 +606,11 @@ pub unsafe fn launch_flash_probe_raw(
 ) -> Result<()> {
     c.validate()?;
     ensure!(c.batch == 1, OP, "the probe takes one sequence");
+    ensure!(
+        (c.q_rs, c.kv_rs) == FlashRaw::dense_strides(c.heads, c.kv_heads, c.d),
+        OP,
+        "the probe reads packed q and k (row strides heads·d, kv_heads·d)"
+    );
     ensure!(c.d <= PROBE_DMAX, OP, "the probe kernel takes head_dim ≤ {PROBE_DMAX}");
     let (n_pr, n_pc) = (p.n_pr, p.n_pc);
     ensure!(n_pr <= i32::MAX as usize && n_pc <= i32::MAX as usize, OP, "probe too large");
@@ -603,4 +663,28 @@ pub unsafe fn launch_flash_probe_raw(
         .map_err(drv("launch attn_flash_probe"))?;
     }
     launch_probe_reduce(k, s, scratch, qr, row_of, pout, n_pr, c.heads, n_pc, c.nq)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::flash_kernel_for;
+
+    /// The configuration each OpenVLA-OFT launch gets on a 132-SM H100/H200 (no CLEANGATE_FLASH in tests).
+    #[test]
+    fn kernel_choice_for_the_oft_shapes() {
+        let pick = |dp, nq, seqs| flash_kernel_for(dp, nq, seqs, 132);
+        // Dense LLM, 605 rows × 32 heads: 5 warps (10 per SM) beat 4 (12 on the busiest SM) and 8 (16).
+        assert_eq!(pick(128, 605, 32), ("attention_flash_w5_bf16_d128".into(), 5));
+        // Primary-only r = 0.9 (375 fresh rows): one 8-warp block per SM (3 tiles, where 4 warps need 6).
+        assert_eq!(pick(128, 375, 32), ("attention_flash_w8_bf16_d128".into(), 8));
+        // Both views (145 rows): 2 tiles of 80 or of 128, one block per SM either way: the 5 warps.
+        assert_eq!(pick(128, 145, 32), ("attention_flash_w5_bf16_d128".into(), 5));
+        // DINOv2, 2 views × 16 heads × 261 rows: 8 warps (3 tiles instead of 5 at the same warps per SM).
+        assert_eq!(pick(64, 261, 32), ("attention_flash_w8_bf16_d64".into(), 8));
+        // SigLIP (d 72 → 80), 256 rows: 4 tiles either way, so the 4-warp kernel (no idle fifth warp).
+        assert_eq!(pick(80, 256, 32), ("attention_flash_bf16_d80".into(), 4));
+        // A dim with only the 4-warp kernel, and a tiny launch.
+        assert_eq!(pick(16, 605, 32).1, 4);
+        assert_eq!(pick(128, 1, 1).1, 4);
+    }
 }

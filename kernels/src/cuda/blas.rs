@@ -115,8 +115,9 @@ struct PlanKey {
     align: [u32; 4],
 }
 
-/// Algorithms the heuristic is asked for (and timed) per shape.
-const TUNE_CANDIDATES: usize = 8;
+/// Algorithms the heuristic is asked for (and timed) per shape. 32, not 8: at M = 605 the tile that fits the
+/// token count (a 152-wide tile: 4 × 152 = 608 rows) may sit below the heuristic's first eight.
+const TUNE_CANDIDATES: usize = 32;
 /// Timed runs per candidate (after one warm-up run).
 const TUNE_REPS: usize = 5;
 
@@ -157,8 +158,31 @@ fn align_of(ptr: u64) -> u32 {
     }
 }
 
+/// What the timing of one shape's candidates found (`tune_records`): the heuristic's first pick against the
+/// fastest, each the mean of `TUNE_REPS` L2-flushed runs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TuneRecord {
+    pub types: GemmTypes,
+    pub shape: GemmShape,
+    pub epilogue: Epilogue,
+    /// Candidates timed (the heuristic's, up to `TUNE_CANDIDATES`).
+    pub candidates: usize,
+    pub heuristic_ms: f32,
+    pub best_ms: f32,
+    /// The chosen candidate's rank in the heuristic's list (0: its first pick).
+    pub best_rank: usize,
+}
+
+/// Every tuning so far, in the order it happened (all handles of the process).
+static TUNE_LOG: Mutex<Vec<TuneRecord>> = Mutex::new(Vec::new());
+
+/// The tuning records of this process (empty unless `CLEANGATE_GEMM_TUNE=1`).
+pub fn tune_records() -> Vec<TuneRecord> {
+    TUNE_LOG.lock().clone()
+}
+
 /// `CLEANGATE_GEMM_TUNE=1` turns the per-shape algorithm timing on.
-fn tuning_enabled() -> bool {
+pub fn tuning_enabled() -> bool {
     std::env::var("CLEANGATE_GEMM_TUNE").is_ok_and(|v| v == "1")
 }
 
@@ -394,6 +418,7 @@ impl Blas {
     unsafe fn tune(
         &self,
         handle: sys::cublasLtHandle_t,
+        key: &PlanKey,
         plan: &Plan,
         x: u64,
         w: u64,
@@ -420,8 +445,9 @@ impl Blas {
         let start = ctx.new_event(Some(CUevent_flags::CU_EVENT_DEFAULT)).map_err(drv("cuEventCreate"))?;
         let stop = ctx.new_event(Some(CUevent_flags::CU_EVENT_DEFAULT)).map_err(drv("cuEventCreate"))?;
         let run = |algo: &sys::cublasLtMatmulAlgo_t| self.enqueue(handle, plan, algo, (x, w, y, ws), &self.tune_stream);
-        let mut best = (f32::INFINITY, plan.candidates[0]);
-        for algo in &plan.candidates {
+        let mut best = (f32::INFINITY, plan.candidates[0], 0usize);
+        let mut first = f32::NAN;
+        for (rank, algo) in plan.candidates.iter().enumerate() {
             if run(algo).is_err() {
                 continue; // a candidate the library refuses at run time is simply not chosen
             }
@@ -434,11 +460,23 @@ impl Blas {
                 stop.record(&self.tune_stream).map_err(drv("cuEventRecord"))?;
                 total += start.elapsed_ms(&stop).map_err(drv("cuEventElapsedTime"))?;
             }
+            if rank == 0 && ok {
+                first = total / TUNE_REPS as f32;
+            }
             if ok && total < best.0 {
-                best = (total, *algo);
+                best = (total, *algo, rank);
             }
         }
         self.tune_stream.synchronize().map_err(drv("stream synchronize (GEMM tuning)"))?;
+        TUNE_LOG.lock().push(TuneRecord {
+            types: key.types,
+            shape: key.shape,
+            epilogue: key.epilogue,
+            candidates: plan.candidates.len(),
+            heuristic_ms: first,
+            best_ms: best.0 / TUNE_REPS as f32,
+            best_rank: best.2,
+        });
         Ok(best.1)
     }
 
@@ -489,7 +527,7 @@ impl Blas {
         }
         let (ws, _ws_guard) = self.workspace.device_ptr(&self.stream);
         if !plan.tuned && tuning_enabled() && !self.capturing() {
-            let best = self.tune(handle, plan, x, w, y, ws as u64)?;
+            let best = self.tune(handle, &key, plan, x, w, y, ws as u64)?;
             if let Some(p) = inner.plans.get_mut(&key) {
                 p.algo = best;
                 p.tuned = true;

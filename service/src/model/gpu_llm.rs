@@ -547,6 +547,9 @@ impl LlmGraphs {
                 bpos: if spliced { ws.base_pos.p } else { 0 },
                 batch: 1,
                 zstride: 0,
+                zstride_in: 0,
+                q_rs: a.heads * d,
+                kv_rs: a.kv_heads * d,
                 splits,
                 part: ws.part.p,
             };

@@ -3,7 +3,8 @@
 //! (GEMMs over views·tokens rows, attention per view) → feature concat → projector straight into E's visual
 //! rows; proprio projector into its row; token embeddings gathered into the BOS / prompt / stop rows; the
 //! action slots zeroed. What `OftPolicy::embed` computes op by op, with these fusions:
-//!   qkv GEMM + bias → qkv_split_rope (no RoPE: a split); proj GEMM + bias → residual_layernorm
+//!   qkv GEMM + bias → flash attention reading q, k, v in place (row stride 3D: no split kernel, no RoPE in
+//!   a ViT); proj GEMM + bias → residual_layernorm
 //!   (x += ls1 ⊙ o, h = norm2(x)); fc2 → residual_layernorm with the next block's norm1.
 //!
 //! The two backbones are independent until the concat: the capture forks SigLIP onto the backend's `side`
@@ -82,11 +83,8 @@ struct VitBufs {
     std: Buf,
     cols: Buf, // views·np × 3·p·p
     h: Buf,    // views·n × D
-    qkv: Buf,  // views·n × 3D
-    q: Buf,    // views·n × D (and k, v, att, tmp)
-    k: Buf,
-    v: Buf,
-    att: Buf,
+    qkv: Buf,  // views·n × 3D: q | k | v column blocks, read in place by the flash kernel
+    att: Buf,  // views·n × D (and tmp)
     tmp: Buf,
     m: Buf, // views·n × mlp
 }
@@ -149,9 +147,6 @@ impl Workspace {
                 cols: bf(views * np * 3 * patch * patch)?,
                 h: bf(rows * d)?,
                 qkv: bf(rows * 3 * d)?,
-                q: bf(rows * d)?,
-                k: bf(rows * d)?,
-                v: bf(rows * d)?,
                 att: bf(rows * d)?,
                 tmp: bf(rows * d)?,
                 m: bf(rows * mlp)?,
@@ -418,18 +413,8 @@ impl EmbedGraphs {
         };
         for (i, b) in vit.blocks.iter().enumerate() {
             gemm(vb.h.p, &b.qkv.w, b.qkv.b.as_ref(), vb.qkv.p, rows)?;
-            ops.qkv_split_rope(
-                vb.qkv.p,
-                0,
-                0,
-                vb.q.p,
-                vb.k.p,
-                vb.v.p,
-                rows,
-                (spec.num_heads, spec.num_heads, hd),
-                (0, 0, 0),
-            )?;
-            // Both views in one launch (grid z), each attending within its own n tokens.
+            // Both views in one launch (grid z), each attending within its own n tokens; q, k and v are read
+            // in place from the qkv GEMM's output (row stride 3D; no RoPE in a ViT, so no split kernel).
             let fr = FlashRaw {
                 nq: n,
                 nf: n,
@@ -440,10 +425,10 @@ impl EmbedGraphs {
                 d: hd,
                 dp,
                 causal: false,
-                qp: vb.q.p,
+                qp: vb.qkv.p,
                 qpos: positions,
-                kp: vb.k.p,
-                vp: vb.v.p,
+                kp: vb.qkv.at(d),
+                vp: vb.qkv.at(2 * d),
                 kvp: positions,
                 bk: 0,
                 bv: 0,
@@ -451,6 +436,9 @@ impl EmbedGraphs {
                 bpos: 0,
                 batch: views,
                 zstride: n * d,
+                zstride_in: n * 3 * d,
+                q_rs: 3 * d,
+                kv_rs: 3 * d,
                 splits: 1,
                 part: 0,
             };

@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# Session 5, second call: the CUDA tests on the new binaries (ViT attention reads q/k/v in place, the GEMM
+# tuning report), the dense serve of the previous binaries (.gpubin/old.tar.xz = a36129a) against the new
+# ones with and without CLEANGATE_GEMM_TUNE=1 (32 candidates per shape, L2-flushed timing; the table shows
+# which shapes a non-first candidate wins), the flash configurations at the OFT shapes (5-warp kernel and the
+# new chooser), then Nsight Compute's stall and pipe sections for the dense LLM
+# flash launch (605 × 605, 32 heads, d 128) — what the next flash kernel must change.
+#   run(command="bash benches/gpu/s5b.sh", carry=[".gpubin"])
+set -uo pipefail
+source "$(dirname "$0")/common.sh"
+gpu_setup s5b
+t0=$(date +%s)
+el() { echo $(( $(date +%s) - t0 )); }
+gpu_tests
+echo "tests done at $(el) s"
+if [ -d "$BIN/old" ]; then
+  timeout 90 "$BIN/old/oft_serve_gpu" --runs 20 --warmup 3 > "$OUT/serve_old.log" 2>&1
+  echo "---- old binaries (a36129a), dense (rc $?)"; grep -E "vision|llm|head|serve" "$OUT/serve_old.log" | grep -v loading
+fi
+timeout 90 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 > "$OUT/serve_new.log" 2>&1
+echo "---- new binaries, dense (rc $?)"; grep -E "vision|llm|head|serve" "$OUT/serve_new.log" | grep -v loading
+CLEANGATE_GEMM_TUNE=1 timeout 120 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 > "$OUT/serve_tune.log" 2>&1
+echo "---- new binaries, CLEANGATE_GEMM_TUNE=1, dense (rc $?)"; grep -vE "loading .*%" "$OUT/serve_tune.log" | tail -40
+echo "serves done at $(el) s"
+timeout 120 "$BIN/cuda_check" --flash-variants > "$OUT/flash_variants.log" 2>&1
+rcs="$rcs variants=$?"
+echo "---- flash configurations (v2 = 4 warps, v3 = 8, v4 = 5; default = the launcher's choice)"
+grep -E "^flash|differ|error" "$OUT/flash_variants.log" | sed -E 's/ +min [0-9.]+ ms//; s/\(attention_flash_/(/' | cut -c1-150 | head -40
+NCU="$(command -v ncu || echo /usr/local/cuda/bin/ncu)"
+timeout 150 "$NCU" -k regex:attention_flash_w5_bf16_d128 -s 2 -c 1 --section SpeedOfLight --section Occupancy \
+  --section LaunchStats --section WarpStateStats --section SchedulerStats --section ComputeWorkloadAnalysis \
+  --section MemoryWorkloadAnalysis "$BIN/cuda_check" --flash-variants > "$OUT/ncu_flash.log" 2>&1
+echo "---- ncu, attention_flash_w5_bf16_d128 (rc $?)"
+grep -vE "^==PROF==|^\s*$|^\s*-+\s*$|^\s*-{5,}" "$OUT/ncu_flash.log" | grep -vE "^\s+(OPT|INF|WRN)|^\s{10,}[a-z]" | sed -n '/attention_flash/,$p' | cut -c1-110 | head -110
+echo "rc:$rcs total $(el) s"
