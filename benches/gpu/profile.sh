@@ -25,10 +25,22 @@ if not rows:
     print("no ncu rows"); sys.exit(0)
 head = rows[0]
 ki, vi = head.index("Kernel Name"), head.index("Metric Value")
-# --warmup 1 runs the eager pass (then captures without launching); --runs 1 replays twice (the staged run
-# and the end-to-end run): the same kernels in the same order, so the last third of the list is one replay.
+# One serve = the launches from the last embedding graph's first kernel (the crop + normalise of both
+# views) to the end; within it, the vision stage runs up to the LLM's first RMSNorm. (Counting a third of the
+# list from the end, as before, cut the eager pass's extra launches into the last "serve".)
 body = rows[1:]
-body = body[2 * len(body) // 3:]
+names = [r[ki].split("(")[0] for r in body]
+starts = [i for i, n in enumerate(names) if n.startswith("crop_normalize2") or n.startswith("normalize2")]
+if starts:
+    body, names = body[starts[-1]:], names[starts[-1]:]
+else:
+    print("no embedding-graph start kernel found; using the last third of the launches")
+    body = body[2 * len(body) // 3:]
+    names = names[2 * len(names) // 3:]
+llm_at = next((i for i, n in enumerate(names) if "rmsnorm" in n), len(names))
+for label, part in (("vision + projector", body[:llm_at]), ("LLM + head", body[llm_at:])):
+    ms = sum(float(r[vi].replace(",", "")) for r in part if r[vi].replace(",", "").replace(".", "").isdigit()) / 1e6
+    print(f"{label:<20} {len(part):>5} launches {ms:>8.3f} ms of kernel time (one after another)")
 tot = collections.defaultdict(lambda: [0, 0.0])
 for r in body:
     try:
@@ -42,5 +54,5 @@ all_ms = sum(v[1] for v in tot.values())
 print(f"{'kernel':<60} {'count':>6} {'ms':>9} {'share':>6}")
 for name, (n, ms) in sorted(tot.items(), key=lambda kv: -kv[1][1])[:30]:
     print(f"{name:<60} {n:>6} {ms:>9.3f} {100 * ms / all_ms:>5.1f}%")
-print(f"{'total (one serve: the last third of the launches)':<60} {'':>6} {all_ms:>9.3f}")
+print(f"{'total (one serve)':<60} {'':>6} {all_ms:>9.3f}")
 PY

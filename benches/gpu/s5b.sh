@@ -32,4 +32,9 @@ timeout 150 "$NCU" -k regex:attention_flash_w5_bf16_d128 -s 2 -c 1 --section Spe
   --section MemoryWorkloadAnalysis "$BIN/cuda_check" --flash-variants > "$OUT/ncu_flash.log" 2>&1
 echo "---- ncu, attention_flash_w5_bf16_d128 (rc $?)"
 grep -vE "^==PROF==|^\s*$|^\s*-+\s*$|^\s*-{5,}" "$OUT/ncu_flash.log" | grep -vE "^\s+(OPT|INF|WRN)|^\s{10,}[a-z]" | sed -n '/attention_flash/,$p' | cut -c1-110 | head -110
+left=$(( ${CAP:-560} - $(el) ))
+if [ "$left" -gt 60 ]; then
+  echo "---- per-kernel profile of one dense serve (ncu, ${left} s left)"
+  OUT="$OUT/profile" PROFILE_TIMEOUT=$(( left - 15 )) bash benches/gpu/profile.sh 2>&1 | tail -36
+fi
 echo "rc:$rcs total $(el) s"
