@@ -667,7 +667,36 @@ pub unsafe fn launch_flash_probe_raw(
 
 #[cfg(test)]
 mod tests {
-    use super::flash_kernel_for;
+    use super::{flash_kernel_for, FLASH_CONFIGS, FLASH_VARIANTS, VARIANT_DIMS};
+    use crate::cuda::{FLASH_FUNCTIONS, FLASH_VARIANTS_FAMILY};
+
+    /// Every kernel the launcher can name is in its family's function list (what NVRTC looks up) and is
+    /// defined in that family's source: a configuration added in one place only fails here, not on a GPU.
+    #[test]
+    fn every_launchable_flash_kernel_is_listed_and_defined() {
+        let defined = |src: &str, name: &str| {
+            src.contains(&format!("ATTN_FLASH_KERNEL({name},")) || src.contains(&format!("void {name}("))
+        };
+        let main_src = include_str!("../../cuda/attention_flash.cu");
+        for (prefix, _, dims) in FLASH_CONFIGS {
+            for dp in dims {
+                let name = format!("{prefix}_bf16_d{dp}");
+                assert!(FLASH_FUNCTIONS.contains(&name.as_str()), "{name} is not in FLASH_FUNCTIONS");
+                let by_macro = prefix == "attention_flash" && main_src.contains(&format!("ATTN_FLASH({dp})"));
+                assert!(by_macro || defined(main_src, &name), "{name} is not defined in attention_flash.cu");
+            }
+        }
+        for (v, _) in FLASH_VARIANTS {
+            for dp in VARIANT_DIMS {
+                let name = format!("attention_flash_{v}_bf16_d{dp}");
+                assert!(
+                    FLASH_VARIANTS_FAMILY.functions.contains(&name.as_str()),
+                    "{name} is not in the variants family"
+                );
+                assert!(defined(FLASH_VARIANTS_FAMILY.src, &name), "{name} is not defined in the variants source");
+            }
+        }
+    }
 
     /// The configuration each OpenVLA-OFT launch gets on a 132-SM H100/H200 (no CLEANGATE_FLASH in tests).
     #[test]

@@ -152,16 +152,22 @@ pub const FLASH_VARIANTS_FAMILY: Family = Family {
         "attention_flash_v3_bf16_d64",
         "attention_flash_v3_bf16_d80",
         "attention_flash_v3_bf16_d128",
+        "attention_flash_v4_bf16_d64",
+        "attention_flash_v4_bf16_d80",
+        "attention_flash_v4_bf16_d128",
     ],
 };
 
 /// The entry points of attention_flash.cu (one per padded head dim, see `attention_flash::FLASH_HEAD_DIMS`).
-const FLASH_FUNCTIONS: &[&str] = &[
+pub(crate) const FLASH_FUNCTIONS: &[&str] = &[
     "attention_flash_bf16_d16",
     "attention_flash_bf16_d32",
     "attention_flash_bf16_d64",
     "attention_flash_bf16_d80",
     "attention_flash_bf16_d128",
+    "attention_flash_w5_bf16_d64",
+    "attention_flash_w5_bf16_d80",
+    "attention_flash_w5_bf16_d128",
     "attention_flash_w8_bf16_d64",
     "attention_flash_w8_bf16_d128",
     "attn_flash_probe_bf16",
