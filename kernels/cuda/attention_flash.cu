@@ -5,8 +5,9 @@
 //
 // attention_flash_bf16_d<DP>: DP = head_dim rounded up to 16 (DP ∈ {16, 32, 64, 80, 128}; d itself is a
 // multiple of 8 with DP - 16 < d ≤ DP; the columns d..DP are zero-filled in shared memory).
-//   grid (⌈nq/BM⌉, heads), NW warps (BM = 16·NW query rows, 32·NW threads; the exported kernels use
-//   FL_NW = 4); warp w owns query rows 16w..16w+15 of the CTA's BM.
+//   grid (⌈nq/BM⌉, heads, sequences), NW warps (BM = 16·NW query rows, 32·NW threads; the exported kernels
+//   use NW = FL_NW = 4, 5 (_w5) and 8 (_w8)); warp w owns query rows 16w..16w+15 of the CTA's BM. q and the
+//   fresh k/v are read with the row strides q_rs / kv_rs (a fused qkv buffer needs no split).
 //   Columns (fresh rows then the base rows selected by b_rows) go through shared memory in tiles of 64,
 //   gathered by cp.async (16 bytes) straight from the fresh or base K/V rows, double-buffered (the copy of
 //   tile t+1 is issued after the barrier that opens tile t, and overlaps tile t's math). Shared memory:

@@ -1,8 +1,9 @@
 //! The launcher of the flash-style tensor-core attention in `cuda/attention_flash.cu` (bf16 only).
 //!
-//! `launch_flash` queues `attention_flash_bf16_d<DP>` (DP = head_dim rounded up to 16, one of
-//! `FLASH_HEAD_DIMS`; grid (⌈nq/(16·FLASH_WARPS)⌉, heads), 32·FLASH_WARPS threads, `flash_smem_bytes(DP)` of
-//! dynamic shared memory; a benchmark may pick another configuration: `FLASH_VARIANTS`)
+//! `launch_flash` queues one of the exported configurations `FLASH_CONFIGS` (4, 5 or 8 warps of 16 query
+//! rows each; `flash_kernel_for` picks by shape) at DP = head_dim rounded up to 16 (one of
+//! `FLASH_HEAD_DIMS`; grid (⌈nq/(16·warps)⌉, heads, sequences), 32·warps threads, `flash_smem_bytes(DP)` of
+//! dynamic shared memory; a benchmark may force another configuration: `FLASH_VARIANTS`)
 //! and optionally saves the row-head softmax statistics (m, l). `launch_attention_flash` adds the probe:
 //! `attn_probe_maps` (attention.cu), the flash kernel with statistics, `attn_flash_probe_bf16` (recomputes
 //! QKᵀ for the probed rows × probed columns only) and `attn_probe_reduce` (attention.cu, the head average).
