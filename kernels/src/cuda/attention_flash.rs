@@ -99,9 +99,11 @@ const SATURATING_WARPS: usize = 8;
 /// dim `dp` on a GPU with `sms` SMs, under the current selection. Without a selected configuration the
 /// exported one whose blocks leave the fewest warps on the busiest SM, ⌈blocks / sms⌉ · warps, counted no
 /// lower than `SATURATING_WARPS`; ties go to fewer query tiles (each tile loads every K/V tile once), then
-/// to fewer warps. Measured as configurations (v2 = 4 warps, v3 = 8, H200, session 4): 605 rows 0.049 /
-/// 0.062 ms (12 / 16 warps), 375 + 230 0.047 / 0.040 (8 / 8, 6 / 3 tiles), 145 + 460 0.048 / 0.045, DINOv2
-/// 2 × 261 0.018 / 0.017; the 5-warp kernel (v4) puts 10 warps on an SM at 605 rows.
+/// to the 8-, 4-, 5-warp kernel in that order. Measured on the H100 (session 5, configurations v2 / v3 / v4 =
+/// 4 / 8 / 5 warps, ms): 605 rows 0.0509 / 0.0619 / 0.0486 (12 / 16 / 10 warps on the busiest SM); 375 + 230
+/// base 0.0492 / 0.0411 / 0.0507; 145 + 460 0.0495 / 0.0450 / 0.0474 (a tie at 8, 2 tiles for 8 and 5
+/// warps: the 8-warp kernel is faster); DINOv2 2 × 261 0.0181 / 0.0171 / 0.0175; SigLIP 2 × 256 (DP 80)
+/// 0.0161 / 0.0165 / 0.0173 (4 tiles for 4 and 5 warps: the 4-warp kernel).
 pub fn flash_kernel_for(dp: usize, nq: usize, seqs: usize, sms: usize) -> (String, usize) {
     if let Some(i) = flash_variant().filter(|_| VARIANT_DIMS.contains(&dp)) {
         let (name, warps) = FLASH_VARIANTS[i];
@@ -113,11 +115,16 @@ pub fn flash_kernel_for(dp: usize, nq: usize, seqs: usize, sms: usize) -> (Strin
         .map(|&(prefix, warps, _)| {
             let tiles = nq.div_ceil(16 * warps);
             let per_sm = (tiles * seqs).div_ceil(sms.max(1)) * warps;
-            ((per_sm.max(SATURATING_WARPS), tiles, warps), prefix)
+            let tie = match warps {
+                8 => 0,
+                FLASH_WARPS => 1,
+                _ => 2,
+            };
+            ((per_sm.max(SATURATING_WARPS), tiles, tie), (prefix, warps))
         })
         .min_by_key(|(cost, _)| *cost);
     match best {
-        Some(((_, _, warps), prefix)) => (format!("{prefix}_bf16_d{dp}"), warps),
+        Some((_, (prefix, warps))) => (format!("{prefix}_bf16_d{dp}"), warps),
         None => (format!("attention_flash_bf16_d{dp}"), FLASH_WARPS),
     }
 }
@@ -707,14 +714,15 @@ mod tests {
         assert_eq!(pick(128, 605, 32), ("attention_flash_w5_bf16_d128".into(), 5));
         // Primary-only r = 0.9 (375 fresh rows): one 8-warp block per SM (3 tiles, where 4 warps need 6).
         assert_eq!(pick(128, 375, 32), ("attention_flash_w8_bf16_d128".into(), 8));
-        // Both views (145 rows): 2 tiles of 80 or of 128, one block per SM either way: the 5 warps.
-        assert_eq!(pick(128, 145, 32), ("attention_flash_w5_bf16_d128".into(), 5));
+        // Both views (145 rows): 2 tiles of 80 or of 128, one block per SM either way: the 8 warps
+        // (measured 0.0450 vs 0.0474 ms on the H100).
+        assert_eq!(pick(128, 145, 32), ("attention_flash_w8_bf16_d128".into(), 8));
         // DINOv2, 2 views × 16 heads × 261 rows: 8 warps (3 tiles instead of 5 at the same warps per SM).
         assert_eq!(pick(64, 261, 32), ("attention_flash_w8_bf16_d64".into(), 8));
         // SigLIP (d 72 → 80), 256 rows: 4 tiles either way, so the 4-warp kernel (no idle fifth warp).
         assert_eq!(pick(80, 256, 32), ("attention_flash_bf16_d80".into(), 4));
-        // A dim with only the 4-warp kernel, and a tiny launch.
+        // A dim with only the 4-warp kernel; a one-row launch (one tile whatever the size: the 8 warps).
         assert_eq!(pick(16, 605, 32).1, 4);
-        assert_eq!(pick(128, 1, 1).1, 4);
+        assert_eq!(pick(128, 1, 1).1, 8);
     }
 }
