@@ -7,6 +7,10 @@
 #                     logs in $OUT/*_tests.log, the result lines printed; appends "name=rc" to $rcs.
 #   gpu_rollout CHUNKS TIMEOUT [ARGS] — rollout_gpu (W = 400 ms, episodes of 50) with $CHUNKS / $ROLLOUT_TIMEOUT
 #                     overriding the defaults given; log in $OUT/rollout.log, printed; appends rollout=rc.
+#   el              — seconds since gpu_setup (or since $GPU_T0, when a calling script exported it).
+#   gpu_dense_old   — the dense serve of the previous binaries ($BIN/old, when old.tar.xz was carried), stage lines.
+#   gpu_torch       — the PyTorch baseline of the same shapes on the same card ($OUT/torch.log); appends torch=rc.
+#   gpu_profile CAP — with more than 60 s left under CAP: profile.sh (ncu, one dense serve) into $OUT/profile.
 gpu_setup() {
   cd "$(dirname "${BASH_SOURCE[0]}")/../.." || return 1
   OUT="${OUT:-/tmp/$1_out}"
@@ -16,6 +20,7 @@ gpu_setup() {
   if [ -f "$BIN/old.tar.xz" ]; then mkdir -p "$BIN/old" && tar xJf "$BIN/old.tar.xz" -C "$BIN/old"; fi
   export CLEANGATE_FIXTURES="$PWD/tests/fixtures"
   echo "==== machine $(date -u +%FT%TZ)"
+  gpu_t0=${GPU_T0:-$(date +%s)}  # a calling script may pass its own start (GPU_T0)
   nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.max.sm --format=csv,noheader
   rcs=""
 }
@@ -41,4 +46,25 @@ gpu_rollout() {
     "$@" > "$OUT/rollout.log" 2>&1
   rcs="$rcs rollout=$?"
   grep -v "loading" "$OUT/rollout.log"
+}
+
+el() { echo $(( $(date +%s) - gpu_t0 )); }
+
+gpu_dense_old() {
+  [ -d "$BIN/old" ] || return 0
+  timeout 90 "$BIN/old/oft_serve_gpu" --runs 20 --warmup 3 > "$OUT/serve_old.log" 2>&1
+  echo "---- old binaries, dense (rc $?)"; grep -E "^  (vision|llm|head|serve) " "$OUT/serve_old.log"
+}
+
+gpu_torch() {
+  timeout 150 python3 benches/gpu/torch_baseline.py --iters 30 --json "$OUT/torch_baseline.json" > "$OUT/torch.log" 2>&1
+  rcs="$rcs torch=$?"
+  echo "---- PyTorch baseline (same card)"; tail -7 "$OUT/torch.log"
+}
+
+gpu_profile() {
+  local left=$(( $1 - $(el) ))
+  [ "$left" -gt 60 ] || return 0
+  echo "---- per-kernel profile of one dense serve (ncu, ${left} s left)"
+  OUT="$OUT/profile" PROFILE_TIMEOUT=$(( left - 15 )) bash benches/gpu/profile.sh 2>&1 | tail -36
 }

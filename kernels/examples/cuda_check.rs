@@ -858,6 +858,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
         for splits in [2usize, 3] {
             let mut out = Tensor::zeros(&[nq, h * d], DType::Bf16, gpu)?;
             let mut part = Tensor::zeros(&[flash_part_len(splits, nq, h, d)], DType::F32, gpu)?;
+            let (q_rs, kv_rs) = FlashRaw::dense_strides(h, h, d);
             let fr = FlashRaw {
                 nq,
                 nf: nq,
@@ -880,8 +881,8 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                 batch: 1,
                 zstride: 0,
                 zstride_in: 0,
-                q_rs: h * d,
-                kv_rs: h * d,
+                q_rs,
+                kv_rs,
                 splits,
                 part: ptr_mut(&mut part, s)?,
             };

@@ -83,12 +83,13 @@ pub fn flash_variants_wanted() -> bool {
     std::env::var("CLEANGATE_FLASH_VARIANTS").is_ok_and(|v| v == "1") || flash_variant().is_some()
 }
 
-/// The exported configurations: (kernel name prefix, warps per block, padded dims compiled). Each warp owns
-/// 16 query rows; the 4-warp kernels run 3 blocks per SM, the 5-warp 2, the 8-warp 1.
+/// The exported configurations: (kernel name prefix, warps per block, padded dims compiled), in the order
+/// `flash_kernel_for` breaks its last ties. Each warp owns 16 query rows; the 4-warp kernels run 3 blocks per
+/// SM, the 5-warp 2, the 8-warp 1.
 pub const FLASH_CONFIGS: [(&str, usize, &[usize]); 3] = [
+    ("attention_flash_w8", 8, &[64, 128]),
     ("attention_flash", FLASH_WARPS, &FLASH_HEAD_DIMS),
     ("attention_flash_w5", 5, &[64, 80, 128]),
-    ("attention_flash_w8", 8, &[64, 128]),
 ];
 
 /// Below this many resident warps an SM's time is one block's latency, not its share of the work: a
@@ -99,7 +100,7 @@ const SATURATING_WARPS: usize = 8;
 /// dim `dp` on a GPU with `sms` SMs, under the current selection. Without a selected configuration the
 /// exported one whose blocks leave the fewest warps on the busiest SM, ⌈blocks / sms⌉ · warps, counted no
 /// lower than `SATURATING_WARPS`; ties go to fewer query tiles (each tile loads every K/V tile once), then
-/// to the 8-, 4-, 5-warp kernel in that order. Measured on the H100 (session 5, configurations v2 / v3 / v4 =
+/// to the earlier entry of `FLASH_CONFIGS` (8, 4, 5 warps). Measured on the H100 (session 5, configurations v2 / v3 / v4 =
 /// 4 / 8 / 5 warps, ms): 605 rows 0.0509 / 0.0619 / 0.0486 (12 / 16 / 10 warps on the busiest SM); 375 + 230
 /// base 0.0492 / 0.0411 / 0.0507; 145 + 460 0.0495 / 0.0450 / 0.0474 (a tie at 8, 2 tiles for 8 and 5
 /// warps: the 8-warp kernel is faster); DINOv2 2 × 261 0.0181 / 0.0171 / 0.0175; SigLIP 2 × 256 (DP 80)
@@ -111,16 +112,12 @@ pub fn flash_kernel_for(dp: usize, nq: usize, seqs: usize, sms: usize) -> (Strin
     }
     let best = FLASH_CONFIGS
         .iter()
-        .filter(|(_, _, dims)| dims.contains(&dp))
-        .map(|&(prefix, warps, _)| {
+        .enumerate()
+        .filter(|(_, (_, _, dims))| dims.contains(&dp))
+        .map(|(order, &(prefix, warps, _))| {
             let tiles = nq.div_ceil(16 * warps);
             let per_sm = (tiles * seqs).div_ceil(sms.max(1)) * warps;
-            let tie = match warps {
-                8 => 0,
-                FLASH_WARPS => 1,
-                _ => 2,
-            };
-            ((per_sm.max(SATURATING_WARPS), tiles, tie), (prefix, warps))
+            ((per_sm.max(SATURATING_WARPS), tiles, order), (prefix, warps))
         })
         .min_by_key(|(cost, _)| *cost);
     match best {
@@ -331,6 +328,7 @@ fn common(a: &AttnArgs<'_>, s: &CudaStream) -> Result<Common> {
         });
     };
     ensure!(kc == a.kv_heads * d && a.v.dims() == a.k.dims(), OP, "k/v shapes");
+    let (q_rs, kv_rs) = FlashRaw::dense_strides(a.heads, a.kv_heads, d);
     ensure!(
         a.q.dtype() == DType::Bf16 && a.k.dtype() == DType::Bf16 && a.v.dtype() == DType::Bf16,
         OP,
@@ -380,8 +378,8 @@ fn common(a: &AttnArgs<'_>, s: &CudaStream) -> Result<Common> {
         batch: 1,
         zstride: 0,
         zstride_in: 0,
-        q_rs: a.heads * d,
-        kv_rs: kc,
+        q_rs,
+        kv_rs,
         splits: 1,
         part: 0,
     })

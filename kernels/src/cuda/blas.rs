@@ -115,8 +115,8 @@ struct PlanKey {
     align: [u32; 4],
 }
 
-/// Algorithms the heuristic is asked for (and timed) per shape. 32, not 8: at M = 605 the tile that fits the
-/// token count (a 152-wide tile: 4 × 152 = 608 rows) may sit below the heuristic's first eight.
+/// Algorithms the heuristic is asked for (and timed) per shape. Asking for 32 instead of 8 changed nothing
+/// measurable: on the H100 (session 5) cuBLASLt returned at most 8 for every OFT shape.
 const TUNE_CANDIDATES: usize = 32;
 /// Timed runs per candidate (after one warm-up run).
 const TUNE_REPS: usize = 5;

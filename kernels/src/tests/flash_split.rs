@@ -58,6 +58,7 @@ fn run(dev: &Device, c: &Case, splits: usize, seed: u64) -> (Vec<f32>, Vec<f32>,
     let mut sl = Tensor::zeros(&[n * c.heads], DType::F32, dev).expect("l");
     let mut part = Tensor::zeros(&[flash_part_len(MAX_SPLITS, n, c.heads, c.d)], DType::F32, dev).expect("part");
     let p = |t: &Tensor| ptr(t, s).expect("ptr");
+    let (q_rs, kv_rs) = FlashRaw::dense_strides(c.heads, c.heads, c.d);
     let fr = FlashRaw {
         nq: n,
         nf: n,
@@ -80,8 +81,8 @@ fn run(dev: &Device, c: &Case, splits: usize, seed: u64) -> (Vec<f32>, Vec<f32>,
         batch: 1,
         zstride: 0,
         zstride_in: 0,
-        q_rs: c.heads * c.d,
-        kv_rs: c.heads * c.d,
+        q_rs,
+        kv_rs,
         splits,
         part: ptr_mut(&mut part, s).expect("ptr"),
     };

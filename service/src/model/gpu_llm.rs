@@ -526,6 +526,7 @@ impl LlmGraphs {
             let at = l * ws.cap.span * kd;
             // Split-KV when the query rows alone would leave SMs idle (the sparse shapes).
             let splits = flash_splits(n, a.heads, n + if spliced { key.nb } else { 0 });
+            let (q_rs, kv_rs) = FlashRaw::dense_strides(a.heads, a.kv_heads, d);
             let fr = FlashRaw {
                 nq: n,
                 nf: n,
@@ -548,8 +549,8 @@ impl LlmGraphs {
                 batch: 1,
                 zstride: 0,
                 zstride_in: 0,
-                q_rs: a.heads * d,
-                kv_rs: a.kv_heads * d,
+                q_rs,
+                kv_rs,
                 splits,
                 part: ws.part.p,
             };
