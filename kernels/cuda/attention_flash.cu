@@ -5,15 +5,17 @@
 //
 // attention_flash_bf16_d<DP>: DP = head_dim rounded up to 16 (DP ∈ {16, 32, 64, 80, 128}; d itself is a
 // multiple of 8 with DP - 16 < d ≤ DP; the columns d..DP are zero-filled in shared memory).
-//   grid (⌈nq/BM⌉, heads, sequences), NW warps (BM = 16·NW query rows, 32·NW threads; the exported kernels
-//   use NW = FL_NW = 4, 5 (_w5) and 8 (_w8)); warp w owns query rows 16w..16w+15 of the CTA's BM. q and the
-//   fresh k/v are read with the row strides q_rs / kv_rs (a fused qkv buffer needs no split).
+//   grid (⌈nq/BM⌉, heads, sequences), NW warps of MT m-tiles (BM = 16·NW·MT query rows, 32·NW threads; the
+//   exported kernels use MT = 1 and NW = FL_NW = 4, 5 (_w5) and 8 (_w8)); warp w owns query rows
+//   16·(w·MT + mi) + 0..15, mi < MT, of the CTA's BM. q and the fresh k/v are read with the row strides
+//   q_rs / kv_rs (a fused qkv buffer needs no split).
 //   Columns (fresh rows then the base rows selected by b_rows) go through shared memory in tiles of 64,
 //   gathered by cp.async (16 bytes) straight from the fresh or base K/V rows, double-buffered (the copy of
 //   tile t+1 is issued after the barrier that opens tile t, and overlaps tile t's math). Shared memory:
-//   buffers [K0][V0][K1][V1], tiles of 64×(DP+8) bf16 (rows padded by 16 bytes: conflict-free ldmatrix; the
-//   Q tile, BM ≤ 128 rows, aliases K1+V1 until its fragments are in registers) + 2×64 positions + 2×64
-//   column-valid flags; DP = 128: 70656 bytes (the launcher raises the dynamic limit), DP = 64: 37888.
+//   buffers [K0][V0][K1][V1], tiles of 64×(DP+8) bf16 (rows padded by 16 bytes: conflict-free ldmatrix; with
+//   MT = 1 the Q tile, BM ≤ 128 rows, aliases K1+V1 until its fragments are in registers; with MT > 1 it
+//   follows V1, BM×(DP+8) bf16, and its fragments are re-read per key tile) + 2×64 positions + 2×64
+//   column-valid flags; MT = 1: DP = 128 70656 bytes (the launcher raises the dynamic limit), DP = 64 37888.
 //   The ldmatrix of the K (V) fragments for step i+2 is issued before the two mma of step i (measured:
 //   no faster than loading each just before its mma, which ptxas already schedules early; kept, same
 //   arithmetic and order, bitwise equal).
@@ -152,7 +154,7 @@ __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const
     }
 }
 
-template <int DP, int NW>
+template <int DP, int NW, int MT>
 __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_pos, const bf16* k, const bf16* v,
                                                   const int* kv_pos, const bf16* bk, const bf16* bv,
                                                   const int* b_rows, const int* b_pos, bf16* out, float* stat_m,
@@ -164,14 +166,19 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     constexpr int KS = DP / 16;    // k-steps of Q·Kᵀ
     constexpr int NT = DP / 8;     // n-tiles of the output
     constexpr int NS = FL_BN / 8;  // n-tiles of the score tile
-    constexpr int BM = 16 * NW, THREADS = 32 * NW;
+    constexpr int BM = 16 * NW * MT, THREADS = 32 * NW;
     constexpr int TILE = FL_BN * SROW;  // one K or V buffer (bf16 elements)
-    static_assert(BM <= 2 * FL_BN, "the Q tile must fit in K1+V1");
+    // MT = 1: the Q fragments stay in registers, loaded once, and the Q tile aliases K1+V1 until then.
+    // MT > 1: a warp owns MT m-tiles (each K/V fragment feeds MT mma); holding MT·KS Q fragments as well as
+    // MT accumulators would not fit in 255 registers, so the Q tile gets its own region after the K/V buffers
+    // and each k-step's Q fragments are re-read from it (ldmatrix) for every key tile.
+    constexpr bool QREG = MT == 1;
+    static_assert(!QREG || BM <= 2 * FL_BN, "the Q tile must fit in K1+V1");
     extern __shared__ __align__(16) unsigned char fl_smem[];
-    bf16* Ks0 = (bf16*)fl_smem;  // [K0][V0][K1][V1]: buffer b's K at Ks0 + 2b·TILE, its V one TILE later
-    bf16* Qs = Ks0 + 2 * TILE;   // the Q tile aliases K1+V1 until its fragments are in registers
-    int* cpos0 = (int*)(Ks0 + 4 * TILE);  // [2][FL_BN]
-    int* cok0 = cpos0 + 2 * FL_BN;        // [2][FL_BN]
+    bf16* Ks0 = (bf16*)fl_smem;                            // [K0][V0][K1][V1]: buffer b's K at Ks0 + 2b·TILE, V one TILE later
+    bf16* Qs = QREG ? Ks0 + 2 * TILE : Ks0 + 4 * TILE;     // MT = 1: aliases K1+V1; MT > 1: BM×SROW of its own
+    int* cpos0 = (int*)(Ks0 + 4 * TILE + (QREG ? 0 : BM * SROW));  // [2][FL_BN]
+    int* cok0 = cpos0 + 2 * FL_BN;                                  // [2][FL_BN]
 
     // Split-KV (splits > 1): block x = query tile · splits + split; split sp walks key tiles
     // [sp·T/splits, (sp+1)·T/splits) and leaves its unnormalised O, m and l in `part` for attn_flash_combine.
@@ -200,41 +207,55 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
                                   kc, koff, d, Ks0, Ks0 + TILE, cpos0, cok0, tid);
     fl_commit();
 
-    const int r0 = warp * 16 + g, r1 = r0 + 8;  // this thread's two rows in the CTA tile
-    const int i0 = q0 + r0, i1 = q0 + r1;
-    const int qp0 = i0 < nq ? q_pos[i0] : 0, qp1 = i1 < nq ? q_pos[i1] : 0;
-    float m0 = NEG_INF, m1 = NEG_INF, l0 = 0.0f, l1 = 0.0f;  // l: this thread's partial sums
-    int vis0 = 0, vis1 = 0;
-    float o[NT][4];
+    // m-tile mi of this warp: CTA rows (warp·MT + mi)·16 + 0..15; this thread's two rows are g and g + 8 of it.
+    int qp[MT][2];  // their positions
+    float m[MT][2], l[MT][2];  // running max (log2 domain) and this thread's partial sums
+    int vis[MT][2];
+    float o[MT][NT][4];
 #pragma unroll
-    for (int j = 0; j < NT; ++j) {
-        o[j][0] = 0.0f;
-        o[j][1] = 0.0f;
-        o[j][2] = 0.0f;
-        o[j][3] = 0.0f;
+    for (int mi = 0; mi < MT; ++mi) {
+#pragma unroll
+        for (int hh = 0; hh < 2; ++hh) {
+            const int i = q0 + (warp * MT + mi) * 16 + g + 8 * hh;
+            qp[mi][hh] = i < nq ? q_pos[i] : 0;
+            m[mi][hh] = NEG_INF;
+            l[mi][hh] = 0.0f;
+            vis[mi][hh] = 0;
+        }
+#pragma unroll
+        for (int j = 0; j < NT; ++j) {
+            o[mi][j][0] = 0.0f;
+            o[mi][j][1] = 0.0f;
+            o[mi][j][2] = 0.0f;
+            o[mi][j][3] = 0.0f;
+        }
     }
-    unsigned qf[KS][4];
+    unsigned qf[QREG ? KS : 1][4];  // MT = 1: every k-step's Q fragments
 #pragma unroll
-    for (int kk = 0; kk < KS; ++kk) {
+    for (int kk = 0; kk < (QREG ? KS : 1); ++kk) {
         qf[kk][0] = 0u;
         qf[kk][1] = 0u;
         qf[kk][2] = 0u;
         qf[kk][3] = 0u;
     }
     const int mat = lane >> 3, mrow = lane & 7;  // ldmatrix: which 8×8 matrix / row this lane addresses
+    // The Q fragment of m-tile mi, k-step kk (a0: rows 0-7 / k 0-7, a1: rows 8-15 / k 0-7, a2: rows 0-7 /
+    // k 8-15, a3: rows 8-15 / k 8-15).
+    auto q_addr = [&](int mi, int kk) {
+        const int row = (warp * MT + mi) * 16 + mrow + (mat & 1) * 8, col = kk * 16 + (mat >> 1) * 8;
+        return fl_smem_addr(Qs + row * SROW + col);
+    };
 
     for (int tile = t_begin; tile < t_end; ++tile) {
         const int buf = (tile - t_begin) & 1;
         fl_wait0();       // the only outstanding group: this tile (and Q, on the first pass)
         __syncthreads();  // ... has landed for every thread; every warp is done with the previous tile
-        if (tile == t_begin) {
+        if constexpr (QREG) {
+            if (tile == t_begin) {
 #pragma unroll
-            for (int kk = 0; kk < KS; ++kk) {
-                // a0: rows 0-7 / k 0-7, a1: rows 8-15 / k 0-7, a2: rows 0-7 / k 8-15, a3: rows 8-15 / k 8-15
-                const int row = warp * 16 + mrow + (mat & 1) * 8, col = kk * 16 + (mat >> 1) * 8;
-                fl_ldm_x4(fl_smem_addr(Qs + row * SROW + col), qf[kk][0], qf[kk][1], qf[kk][2], qf[kk][3]);
+                for (int kk = 0; kk < KS; ++kk) fl_ldm_x4(q_addr(0, kk), qf[kk][0], qf[kk][1], qf[kk][2], qf[kk][3]);
+                __syncthreads();  // Q (buffer 1) is read before the prefetch below overwrites it
             }
-            __syncthreads();  // Q (buffer 1) is read before the prefetch below overwrites it
         }
         // Prefetch the next tile into the other buffer (its last readers finished before the barrier above),
         // overlapping this tile's math.
@@ -250,15 +271,17 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         const int* cp = cpos0 + buf * FL_BN;
         const int* co = cok0 + buf * FL_BN;
 
-        // S = Q·Kᵀ for this warp's 16 rows × 64 columns.
-        float s[NS][4];
+        // S = Q·Kᵀ for this warp's MT × 16 rows × 64 columns.
+        float s[MT][NS][4];
 #pragma unroll
-        for (int n = 0; n < NS; ++n) {
-            s[n][0] = 0.0f;
-            s[n][1] = 0.0f;
-            s[n][2] = 0.0f;
-            s[n][3] = 0.0f;
-        }
+        for (int mi = 0; mi < MT; ++mi)
+#pragma unroll
+            for (int n = 0; n < NS; ++n) {
+                s[mi][n][0] = 0.0f;
+                s[mi][n][1] = 0.0f;
+                s[mi][n][2] = 0.0f;
+                s[mi][n][3] = 0.0f;
+            }
         // Step i = (kk, np): b0/b1 of n-tile 2np (key rows 0-7: k 0-7 / 8-15), then of n-tile 2np+1 (key rows
         // 8-15), for k-step kk.
         constexpr int QK_STEPS = KS * (NS / 2);
@@ -268,6 +291,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
             return kb_s + (row * SROW + col) * 2;
         };
         unsigned fb[3][4];  // a ring of three steps' fragments: step i+2 is loaded before step i's mma
+        unsigned qa[MT][4];  // MT > 1: this k-step's Q fragments
 #pragma unroll
         for (int i = 0; i < 2 && i < QK_STEPS; ++i) fl_ldm_x4(k_addr(i), fb[i][0], fb[i][1], fb[i][2], fb[i][3]);
 #pragma unroll
@@ -277,85 +301,100 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
                 fl_ldm_x4(k_addr(i + 2), n[0], n[1], n[2], n[3]);
             }
             const int kk = i / (NS / 2), np = i - (i / (NS / 2)) * (NS / 2);
+            if constexpr (!QREG) {
+                if (np == 0) {
+#pragma unroll
+                    for (int mi = 0; mi < MT; ++mi) fl_ldm_x4(q_addr(mi, kk), qa[mi][0], qa[mi][1], qa[mi][2], qa[mi][3]);
+                }
+            }
             const unsigned* b = fb[i % 3];
-            fl_mma(s[2 * np], qf[kk][0], qf[kk][1], qf[kk][2], qf[kk][3], b[0], b[1]);
-            fl_mma(s[2 * np + 1], qf[kk][0], qf[kk][1], qf[kk][2], qf[kk][3], b[2], b[3]);
-        }
-
-        // Mask, scale to the log2 domain, row max over the quad (the 4 lanes sharing a row). fmaxf skips
-        // NaN: a NaN score still makes its p (and so l and O) NaN.
-        float mx0 = NEG_INF, mx1 = NEG_INF;
-        if (!causal && (tile + 1) * FL_BN <= nf) {  // block-uniform: 64 fresh columns, all visible
-            vis0 = 1;
-            vis1 = 1;
 #pragma unroll
-            for (int n = 0; n < NS; ++n) {
-#pragma unroll
-                for (int e = 0; e < 2; ++e) {
-                    s[n][e] *= scale_log2;
-                    s[n][2 + e] *= scale_log2;
-                    mx0 = fmaxf(mx0, s[n][e]);
-                    mx1 = fmaxf(mx1, s[n][2 + e]);
-                }
-            }
-        } else {
-#pragma unroll
-            for (int n = 0; n < NS; ++n) {
-#pragma unroll
-                for (int e = 0; e < 2; ++e) {
-                    const int cc = n * 8 + 2 * t4 + e;
-                    const int ok = co[cc], pos = cp[cc];
-                    const int v0 = ok && !(causal && pos > qp0);
-                    const int v1 = ok && !(causal && pos > qp1);
-                    vis0 |= v0;
-                    vis1 |= v1;
-                    s[n][e] = v0 ? s[n][e] * scale_log2 : NEG_INF;
-                    s[n][2 + e] = v1 ? s[n][2 + e] * scale_log2 : NEG_INF;
-                    mx0 = fmaxf(mx0, s[n][e]);
-                    mx1 = fmaxf(mx1, s[n][2 + e]);
-                }
+            for (int mi = 0; mi < MT; ++mi) {
+                const unsigned* a = QREG ? qf[kk] : qa[mi];
+                fl_mma(s[mi][2 * np], a[0], a[1], a[2], a[3], b[0], b[1]);
+                fl_mma(s[mi][2 * np + 1], a[0], a[1], a[2], a[3], b[2], b[3]);
             }
         }
-        mx0 = fmaxf(mx0, __shfl_xor_sync(0xffffffffu, mx0, 1));
-        mx0 = fmaxf(mx0, __shfl_xor_sync(0xffffffffu, mx0, 2));
-        mx1 = fmaxf(mx1, __shfl_xor_sync(0xffffffffu, mx1, 1));
-        mx1 = fmaxf(mx1, __shfl_xor_sync(0xffffffffu, mx1, 2));
-        const float mn0 = fmaxf(m0, mx0), mn1 = fmaxf(m1, mx1);
-        // Nothing finite seen yet: subtract 0 so that exp2 of the -inf entries is 0, not NaN.
-        const float mu0 = mn0 == NEG_INF ? 0.0f : mn0, mu1 = mn1 == NEG_INF ? 0.0f : mn1;
-        const float al0 = fl_ex2(m0 - mu0), al1 = fl_ex2(m1 - mu1);
-        float rs0 = 0.0f, rs1 = 0.0f;
+
+        // Per m-tile: mask, scale to the log2 domain, row max over the quad (the 4 lanes sharing a row),
+        // online-softmax update. fmaxf skips NaN: a NaN score still makes its p (and so l and O) NaN.
+        const bool all_fresh = !causal && (tile + 1) * FL_BN <= nf;  // block-uniform: 64 fresh columns, all visible
+        unsigned pa[MT][FL_BN / 16][4];
 #pragma unroll
-        for (int n = 0; n < NS; ++n) {
-            s[n][0] = fl_ex2(s[n][0] - mu0);
-            s[n][1] = fl_ex2(s[n][1] - mu0);
-            s[n][2] = fl_ex2(s[n][2] - mu1);
-            s[n][3] = fl_ex2(s[n][3] - mu1);
-            rs0 += s[n][0] + s[n][1];
-            rs1 += s[n][2] + s[n][3];
-        }
-        l0 = l0 * al0 + rs0;
-        l1 = l1 * al1 + rs1;
-        m0 = mn0;
-        m1 = mn1;
+        for (int mi = 0; mi < MT; ++mi) {
+            float mx0 = NEG_INF, mx1 = NEG_INF;
+            if (all_fresh) {
+                vis[mi][0] = 1;
+                vis[mi][1] = 1;
 #pragma unroll
-        for (int j = 0; j < NT; ++j) {
-            o[j][0] *= al0;
-            o[j][1] *= al0;
-            o[j][2] *= al1;
-            o[j][3] *= al1;
+                for (int n = 0; n < NS; ++n) {
+#pragma unroll
+                    for (int e = 0; e < 2; ++e) {
+                        s[mi][n][e] *= scale_log2;
+                        s[mi][n][2 + e] *= scale_log2;
+                        mx0 = fmaxf(mx0, s[mi][n][e]);
+                        mx1 = fmaxf(mx1, s[mi][n][2 + e]);
+                    }
+                }
+            } else {
+#pragma unroll
+                for (int n = 0; n < NS; ++n) {
+#pragma unroll
+                    for (int e = 0; e < 2; ++e) {
+                        const int cc = n * 8 + 2 * t4 + e;
+                        const int ok = co[cc], pos = cp[cc];
+                        const int v0 = ok && !(causal && pos > qp[mi][0]);
+                        const int v1 = ok && !(causal && pos > qp[mi][1]);
+                        vis[mi][0] |= v0;
+                        vis[mi][1] |= v1;
+                        s[mi][n][e] = v0 ? s[mi][n][e] * scale_log2 : NEG_INF;
+                        s[mi][n][2 + e] = v1 ? s[mi][n][2 + e] * scale_log2 : NEG_INF;
+                        mx0 = fmaxf(mx0, s[mi][n][e]);
+                        mx1 = fmaxf(mx1, s[mi][n][2 + e]);
+                    }
+                }
+            }
+            mx0 = fmaxf(mx0, __shfl_xor_sync(0xffffffffu, mx0, 1));
+            mx0 = fmaxf(mx0, __shfl_xor_sync(0xffffffffu, mx0, 2));
+            mx1 = fmaxf(mx1, __shfl_xor_sync(0xffffffffu, mx1, 1));
+            mx1 = fmaxf(mx1, __shfl_xor_sync(0xffffffffu, mx1, 2));
+            const float mn0 = fmaxf(m[mi][0], mx0), mn1 = fmaxf(m[mi][1], mx1);
+            // Nothing finite seen yet: subtract 0 so that exp2 of the -inf entries is 0, not NaN.
+            const float mu0 = mn0 == NEG_INF ? 0.0f : mn0, mu1 = mn1 == NEG_INF ? 0.0f : mn1;
+            const float al0 = fl_ex2(m[mi][0] - mu0), al1 = fl_ex2(m[mi][1] - mu1);
+            float rs0 = 0.0f, rs1 = 0.0f;
+#pragma unroll
+            for (int n = 0; n < NS; ++n) {
+                s[mi][n][0] = fl_ex2(s[mi][n][0] - mu0);
+                s[mi][n][1] = fl_ex2(s[mi][n][1] - mu0);
+                s[mi][n][2] = fl_ex2(s[mi][n][2] - mu1);
+                s[mi][n][3] = fl_ex2(s[mi][n][3] - mu1);
+                rs0 += s[mi][n][0] + s[mi][n][1];
+                rs1 += s[mi][n][2] + s[mi][n][3];
+            }
+            l[mi][0] = l[mi][0] * al0 + rs0;
+            l[mi][1] = l[mi][1] * al1 + rs1;
+            m[mi][0] = mn0;
+            m[mi][1] = mn1;
+#pragma unroll
+            for (int j = 0; j < NT; ++j) {
+                o[mi][j][0] *= al0;
+                o[mi][j][1] *= al0;
+                o[mi][j][2] *= al1;
+                o[mi][j][3] *= al1;
+            }
+            // P's accumulator layout is the A-fragment layout of the P·V mma (two n-tiles per k-step).
+#pragma unroll
+            for (int kk = 0; kk < FL_BN / 16; ++kk) {
+                pa[mi][kk][0] = fl_pack_bf16(s[mi][2 * kk][0], s[mi][2 * kk][1]);
+                pa[mi][kk][1] = fl_pack_bf16(s[mi][2 * kk][2], s[mi][2 * kk][3]);
+                pa[mi][kk][2] = fl_pack_bf16(s[mi][2 * kk + 1][0], s[mi][2 * kk + 1][1]);
+                pa[mi][kk][3] = fl_pack_bf16(s[mi][2 * kk + 1][2], s[mi][2 * kk + 1][3]);
+            }
         }
 
-        // O += P·V: P's accumulator layout is the A-fragment layout of the next mma (two n-tiles per k-step).
-        unsigned pa[FL_BN / 16][4];
-#pragma unroll
-        for (int kk = 0; kk < FL_BN / 16; ++kk) {
-            pa[kk][0] = fl_pack_bf16(s[2 * kk][0], s[2 * kk][1]);
-            pa[kk][1] = fl_pack_bf16(s[2 * kk][2], s[2 * kk][3]);
-            pa[kk][2] = fl_pack_bf16(s[2 * kk + 1][0], s[2 * kk + 1][1]);
-            pa[kk][3] = fl_pack_bf16(s[2 * kk + 1][2], s[2 * kk + 1][3]);
-        }
-        // Step i = (kk, np), transposed: b0/b1 of dims 16np..+7 (key rows 0-7 / 8-15), then of dims 16np+8..+15.
+        // O += P·V. Step i = (kk, np), transposed: b0/b1 of dims 16np..+7 (key rows 0-7 / 8-15), then of dims
+        // 16np+8..+15.
         constexpr int PV_STEPS = (FL_BN / 16) * (NT / 2);
         auto v_addr = [&](int i) {
             const int kk = i / (NT / 2), np = i - (i / (NT / 2)) * (NT / 2);
@@ -373,74 +412,89 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
             }
             const int kk = i / (NT / 2), np = i - (i / (NT / 2)) * (NT / 2);
             const unsigned* b = vf[i % 3];
-            fl_mma(o[2 * np], pa[kk][0], pa[kk][1], pa[kk][2], pa[kk][3], b[0], b[1]);
-            fl_mma(o[2 * np + 1], pa[kk][0], pa[kk][1], pa[kk][2], pa[kk][3], b[2], b[3]);
+#pragma unroll
+            for (int mi = 0; mi < MT; ++mi) {
+                const unsigned* a = pa[mi][kk];
+                fl_mma(o[mi][2 * np], a[0], a[1], a[2], a[3], b[0], b[1]);
+                fl_mma(o[mi][2 * np + 1], a[0], a[1], a[2], a[3], b[2], b[3]);
+            }
         }
     }
     fl_wait0();  // no copy may still be in flight at exit (an empty range: the Q tile)
 
-    l0 += __shfl_xor_sync(0xffffffffu, l0, 1);
-    l0 += __shfl_xor_sync(0xffffffffu, l0, 2);
-    l1 += __shfl_xor_sync(0xffffffffu, l1, 1);
-    l1 += __shfl_xor_sync(0xffffffffu, l1, 2);
-    vis0 |= __shfl_xor_sync(0xffffffffu, vis0, 1);
-    vis0 |= __shfl_xor_sync(0xffffffffu, vis0, 2);
-    vis1 |= __shfl_xor_sync(0xffffffffu, vis1, 1);
-    vis1 |= __shfl_xor_sync(0xffffffffu, vis1, 2);
-
+    const float nan = __uint_as_float(0x7fc00000u);
+    float* po = nullptr;
+    float* pm = nullptr;
+    float* pl = nullptr;
     if (part != nullptr) {  // split-KV: this split's unnormalised O, m and l (−1: no visible column)
-        float* po = part + (long long)sp * nq * qc;
-        float* pm = part + (long long)splits * nq * qc + (long long)sp * nq * heads;
-        float* pl = pm + (long long)splits * nq * heads;
+        po = part + (long long)sp * nq * qc;
+        pm = part + (long long)splits * nq * qc + (long long)sp * nq * heads;
+        pl = pm + (long long)splits * nq * heads;
+    }
+    // The quad's partial sums and visibility, every lane taking part (no lane has left yet).
+    float lq[MT][2];
+    int vq[MT][2];
+#pragma unroll
+    for (int mi = 0; mi < MT; ++mi)
 #pragma unroll
         for (int hh = 0; hh < 2; ++hh) {
-            const int i = hh == 0 ? i0 : i1;
+            float lt = l[mi][hh];
+            lt += __shfl_xor_sync(0xffffffffu, lt, 1);
+            lt += __shfl_xor_sync(0xffffffffu, lt, 2);
+            int vt = vis[mi][hh];
+            vt |= __shfl_xor_sync(0xffffffffu, vt, 1);
+            vt |= __shfl_xor_sync(0xffffffffu, vt, 2);
+            lq[mi][hh] = lt;
+            vq[mi][hh] = vt;
+        }
+#pragma unroll
+    for (int mi = 0; mi < MT; ++mi) {
+#pragma unroll
+        for (int hh = 0; hh < 2; ++hh) {
+            const float lt = lq[mi][hh];
+            const int vt = vq[mi][hh];
+            const int i = q0 + (warp * MT + mi) * 16 + g + 8 * hh;
             if (i >= nq) continue;
-            float* orow = po + (long long)i * qc + (long long)h * d;
+            const float mt = m[mi][hh];
+            if (part != nullptr) {
+                float* orow = po + (long long)i * qc + (long long)h * d;
+#pragma unroll
+                for (int j = 0; j < NT; ++j) {
+                    const int col = j * 8 + 2 * t4;
+                    if (col >= d) continue;
+                    orow[col] = o[mi][j][2 * hh];
+                    orow[col + 1] = o[mi][j][2 * hh + 1];
+                }
+                if (t4 == 0) {
+                    pm[(long long)i * heads + h] = mt;
+                    pl[(long long)i * heads + h] = vt ? lt : -1.0f;
+                }
+                continue;
+            }
+            const float inv = 1.0f / lt;
+            bf16* orow = out + (long long)i * qc + (long long)h * d;
 #pragma unroll
             for (int j = 0; j < NT; ++j) {
                 const int col = j * 8 + 2 * t4;
-                if (col >= d) continue;
-                orow[col] = o[j][2 * hh];
-                orow[col + 1] = o[j][2 * hh + 1];
+                if (col >= d) continue;  // d is a multiple of 8: col + 1 < d as well
+                float x0, x1;
+                if (!vt) {
+                    x0 = 0.0f;
+                    x1 = 0.0f;
+                } else if (mt == NEG_INF) {  // every visible score was -inf
+                    x0 = nan;
+                    x1 = nan;
+                } else {
+                    x0 = o[mi][j][2 * hh] * inv;
+                    x1 = o[mi][j][2 * hh + 1] * inv;
+                }
+                const bf16 y0 = from_f32<bf16>(x0), y1 = from_f32<bf16>(x1);
+                *(unsigned*)(orow + col) = (unsigned)y0.bits | ((unsigned)y1.bits << 16);
             }
-            if (t4 == 0) {
-                pm[(long long)i * heads + h] = hh == 0 ? m0 : m1;
-                pl[(long long)i * heads + h] = (hh == 0 ? vis0 : vis1) ? (hh == 0 ? l0 : l1) : -1.0f;
+            if (stat_m != nullptr && t4 == 0) {
+                stat_m[(long long)i * heads + h] = mt;
+                stat_l[(long long)i * heads + h] = vt ? lt : -1.0f;
             }
-        }
-        return;
-    }
-    const float nan = __uint_as_float(0x7fc00000u);
-#pragma unroll
-    for (int hh = 0; hh < 2; ++hh) {
-        const int i = hh == 0 ? i0 : i1;
-        if (i >= nq) continue;
-        const int vis = hh == 0 ? vis0 : vis1;
-        const float m = hh == 0 ? m0 : m1, l = hh == 0 ? l0 : l1;
-        const float inv = 1.0f / l;
-        bf16* orow = out + (long long)i * qc + (long long)h * d;
-#pragma unroll
-        for (int j = 0; j < NT; ++j) {
-            const int col = j * 8 + 2 * t4;
-            if (col >= d) continue;  // d is a multiple of 8: col + 1 < d as well
-            float x0, x1;
-            if (!vis) {
-                x0 = 0.0f;
-                x1 = 0.0f;
-            } else if (m == NEG_INF) {  // every visible score was -inf
-                x0 = nan;
-                x1 = nan;
-            } else {
-                x0 = o[j][2 * hh] * inv;
-                x1 = o[j][2 * hh + 1] * inv;
-            }
-            const bf16 y0 = from_f32<bf16>(x0), y1 = from_f32<bf16>(x1);
-            *(unsigned*)(orow + col) = (unsigned)y0.bits | ((unsigned)y1.bits << 16);
-        }
-        if (stat_m != nullptr && t4 == 0) {
-            stat_m[(long long)i * heads + h] = m;
-            stat_l[(long long)i * heads + h] = vis ? l : -1.0f;
         }
     }
 }
@@ -452,9 +506,10 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
 // output, which the ViTs pass without a split kernel). The base k/v rows are always kv_heads·d apart.
 // splits > 1 (one sequence only): grid x = ⌈nq/BM⌉·splits, the results go to `part` (attn_flash_combine
 // writes out and the stats); splits = 1 and part = null otherwise.
-// ATTN_FLASH_KERNEL(name, DP, NW, MINB): one entry point; MINB = minimum resident blocks per SM asked of the
-// register allocator (__launch_bounds__).
-#define ATTN_FLASH_KERNEL(NAME, DP, NW, MINB)                                                              \
+// ATTN_FLASH_KERNEL_MT(name, DP, NW, MT, MINB): one entry point of NW warps with MT m-tiles of 16 query rows
+// each (BM = 16·NW·MT rows per block); MINB = minimum resident blocks per SM asked of the register allocator
+// (__launch_bounds__). ATTN_FLASH_KERNEL(name, DP, NW, MINB): the same with MT = 1.
+#define ATTN_FLASH_KERNEL_MT(NAME, DP, NW, MT, MINB)                                                       \
     extern "C" __global__ void __launch_bounds__(32 * (NW), MINB) NAME(                                        \
         const bf16* q, const int* q_pos, const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,       \
         const bf16* bv, const int* b_rows, const int* b_pos, bf16* out, float* stat_m, float* stat_l, int nq,  \
@@ -462,11 +517,12 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         long long zstride, long long zstride_in, int q_rs, int kv_rs, int splits, float* part) {               \
         const long long zo = (long long)blockIdx.z * zstride, zi = (long long)blockIdx.z * zstride_in;        \
         const long long zs = (long long)blockIdx.z * nq * heads;                                               \
-        attention_flash_k<DP, NW>(q + zi, q_pos, k + zi, v + zi, kv_pos, bk, bv, b_rows, b_pos, out + zo,   \
+        attention_flash_k<DP, NW, MT>(q + zi, q_pos, k + zi, v + zi, kv_pos, bk, bv, b_rows, b_pos, out + zo,   \
                                       stat_m != nullptr ? stat_m + zs : nullptr,                                \
                                       stat_l != nullptr ? stat_l + zs : nullptr, nq, nf, nb, nb_total, heads,   \
                                       kv_heads, d, causal, scale_log2, q_rs, kv_rs, splits, part);              \
     }
+#define ATTN_FLASH_KERNEL(NAME, DP, NW, MINB) ATTN_FLASH_KERNEL_MT(NAME, DP, NW, 1, MINB)
 #define ATTN_FLASH(DP) ATTN_FLASH_KERNEL(attention_flash_bf16_d##DP, DP, FL_NW, FL_MINB)
 ATTN_FLASH(16)
 ATTN_FLASH(32)

@@ -1,11 +1,15 @@
 // attention_flash_variants.cu: other configurations of the flash kernel, for the benchmarks that choose the
 // exported one (cuda_check --flash-variants, CLEANGATE_FLASH=<variant>). Compiled appended to attention_flash.cu only
-// when asked (kernels/src/cuda/attention_flash.rs: FLASH_VARIANTS; the names and warp counts must match).
+// when asked (kernels/src/cuda/attention_flash.rs: FLASH_VARIANTS; the names, warp and m-tile counts must match).
 //   v1: 4 warps, no register limit (209 registers on sm_90, 2 blocks per SM: the session-3 kernel's occupancy)
 //   v2: 4 warps, at most 170 registers so that 3 blocks fit on an SM (65536 / (128·3)): what the exported
 //       kernels use since session 4
 //   v3: 8 warps (BM = 128: each K/V tile is loaded once for 128 query rows), 1 block per SM
 //   v4: 5 warps (BM = 80), at most 204 registers so that 2 blocks fit (65536 / (160·2)): the exported w5
+//   v5: 5 warps of 2 m-tiles (BM = 160: each K/V fragment feeds two mma, each K/V tile 160 rows), 1 block per
+//       SM (its shared memory, 114 KB at DP 128, leaves room for one)
+//   v6: 4 warps of 2 m-tiles (BM = 128), 2 blocks per SM
+//   v7: 3 warps of 2 m-tiles (BM = 96), 2 blocks per SM
 // (Session 4 also measured v0, the session-3 kernel with each fragment loaded just before its mma: no
 // different from v1, so it was dropped.)
 ATTN_FLASH_KERNEL(attention_flash_v1_bf16_d64, 64, 4, 1)
@@ -20,3 +24,12 @@ ATTN_FLASH_KERNEL(attention_flash_v3_bf16_d128, 128, 8, 1)
 ATTN_FLASH_KERNEL(attention_flash_v4_bf16_d64, 64, 5, 2)
 ATTN_FLASH_KERNEL(attention_flash_v4_bf16_d80, 80, 5, 2)
 ATTN_FLASH_KERNEL(attention_flash_v4_bf16_d128, 128, 5, 2)
+ATTN_FLASH_KERNEL_MT(attention_flash_v5_bf16_d64, 64, 5, 2, 1)
+ATTN_FLASH_KERNEL_MT(attention_flash_v5_bf16_d80, 80, 5, 2, 1)
+ATTN_FLASH_KERNEL_MT(attention_flash_v5_bf16_d128, 128, 5, 2, 1)
+ATTN_FLASH_KERNEL_MT(attention_flash_v6_bf16_d64, 64, 4, 2, 2)
+ATTN_FLASH_KERNEL_MT(attention_flash_v6_bf16_d80, 80, 4, 2, 2)
+ATTN_FLASH_KERNEL_MT(attention_flash_v6_bf16_d128, 128, 4, 2, 2)
+ATTN_FLASH_KERNEL_MT(attention_flash_v7_bf16_d64, 64, 3, 2, 2)
+ATTN_FLASH_KERNEL_MT(attention_flash_v7_bf16_d80, 80, 3, 2, 2)
+ATTN_FLASH_KERNEL_MT(attention_flash_v7_bf16_d128, 128, 3, 2, 2)

@@ -777,8 +777,7 @@ fn attn_bench(gpu: &Device) -> Result<Vec<String>> {
 /// Also prints each kernel's registers, local (spill) bytes and resident blocks per SM.
 fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
     use cleangate_kernels::cuda::attention_flash::{
-        flash_kernel_for, flash_part_len, flash_smem_bytes, launch_flash_raw, set_flash_variant, FlashRaw,
-        FLASH_VARIANTS, FLASH_WARPS,
+        flash_kernel_for, flash_part_len, launch_flash_raw, set_flash_variant, FlashRaw, FLASH_VARIANTS,
     };
     use cudarc::driver::sys::CUfunction_attribute;
     let Device::Cuda(b) = gpu else { return Ok((vec![], 0)) };
@@ -791,8 +790,8 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
     let mut rows = Vec::new();
     let mut failures = 0;
     // v1 first: the reference every other configuration must equal bitwise.
-    let mut configs: Vec<(Option<&str>, usize)> = FLASH_VARIANTS.iter().map(|&(n, w)| (Some(n), w)).collect();
-    configs.push((None, FLASH_WARPS));
+    let mut configs: Vec<Option<&str>> = FLASH_VARIANTS.iter().map(|&(n, _, _)| Some(n)).collect();
+    configs.push(None);
     let sms = b
         .ctx
         .attribute(cudarc::driver::sys::CUdevice_attribute::CU_DEVICE_ATTRIBUTE_MULTIPROCESSOR_COUNT)
@@ -811,7 +810,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
         let a = t.args(h);
         let flop = 4.0 * (nq * (nq + nb) * h * d) as f64;
         let mut reference: Option<Vec<u32>> = None;
-        for &(name, warps) in &configs {
+        for &name in &configs {
             set_flash_variant(name)?;
             let mut out = Tensor::zeros(&[nq, h * d], DType::Bf16, gpu)?;
             cuda_attention::launch_attention(&kern, s, &a, &mut out, None, AttnKernel::Flash)?;
@@ -827,27 +826,26 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                 cuda_attention::launch_attention(&kern, s, &a, &mut out, None, AttnKernel::Flash)
             })?;
             let dp = d.div_ceil(16) * 16;
-            // What the launch above ran (the default picks its kernel by shape).
-            let (fname, warps) = match name {
-                Some(n) => (format!("attention_flash_{n}_bf16_d{dp}"), warps),
-                None => flash_kernel_for(dp, nq, h, sms),
-            };
+            // What the launch above ran (the selected variant, or the default's pick by shape).
+            let fk = flash_kernel_for(dp, nq, h, sms);
+            let (fname, warps) = (fk.name.clone(), fk.warps);
             // After the launches above, which set the function's dynamic shared-memory limit.
             let f = kern.func(&fname)?;
             let regs = f.num_regs().map_err(drv)?;
             let local = f.get_attribute(CUfunction_attribute::CU_FUNC_ATTRIBUTE_LOCAL_SIZE_BYTES).map_err(drv)?;
             let occ = f
-                .occupancy_max_active_blocks_per_multiprocessor(32 * warps as u32, flash_smem_bytes(dp), None)
+                .occupancy_max_active_blocks_per_multiprocessor(32 * warps as u32, fk.smem_bytes(dp), None)
                 .map_err(drv)?;
             if !same {
                 failures += 1;
             }
             let row = format!(
-                "flash {:<8} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | {regs} regs, {local} B local, {occ} blocks/SM of {warps} warps ({fname}) | {}",
+                "flash {:<8} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | {regs} regs, {local} B local, {occ} blocks/SM of {warps} warps × {} m-tiles ({fname}) | {}",
                 name.unwrap_or("default"),
                 med,
                 min,
                 flop / (med * 1e-3) / 1e12,
+                fk.m_tiles,
                 if same { "= v1 bitwise" } else { "DIFFERS from v1" }
             );
             println!("{row}");

@@ -82,17 +82,23 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
            nullptr);
     }, 32 * FL_NW);
     // The benchmark configurations at this d: bitwise equal outputs and statistics.
-    struct Var { const char* name; FlashFn f; int nw; };
+    struct Var { const char* name; FlashFn f; int nw; int mt = 1; };
     std::vector<Var> vars;
     if (dp == 64) vars = {{"v1", attention_flash_v1_bf16_d64, 4}, {"v2", attention_flash_v2_bf16_d64, 4},
                           {"v3", attention_flash_v3_bf16_d64, 8}, {"w8", attention_flash_w8_bf16_d64, 8},
-                          {"v4", attention_flash_v4_bf16_d64, 5}, {"w5", attention_flash_w5_bf16_d64, 5}};
+                          {"v4", attention_flash_v4_bf16_d64, 5}, {"w5", attention_flash_w5_bf16_d64, 5},
+                          {"v5", attention_flash_v5_bf16_d64, 5, 2}, {"v6", attention_flash_v6_bf16_d64, 4, 2},
+                          {"v7", attention_flash_v7_bf16_d64, 3, 2}};
     if (dp == 80) vars = {{"v1", attention_flash_v1_bf16_d80, 4}, {"v2", attention_flash_v2_bf16_d80, 4},
                           {"v3", attention_flash_v3_bf16_d80, 8},
-                          {"v4", attention_flash_v4_bf16_d80, 5}, {"w5", attention_flash_w5_bf16_d80, 5}};
+                          {"v4", attention_flash_v4_bf16_d80, 5}, {"w5", attention_flash_w5_bf16_d80, 5},
+                          {"v5", attention_flash_v5_bf16_d80, 5, 2}, {"v6", attention_flash_v6_bf16_d80, 4, 2},
+                          {"v7", attention_flash_v7_bf16_d80, 3, 2}};
     if (dp == 128) vars = {{"v1", attention_flash_v1_bf16_d128, 4}, {"v2", attention_flash_v2_bf16_d128, 4},
                            {"v3", attention_flash_v3_bf16_d128, 8}, {"w8", attention_flash_w8_bf16_d128, 8},
-                           {"v4", attention_flash_v4_bf16_d128, 5}, {"w5", attention_flash_w5_bf16_d128, 5}};
+                           {"v4", attention_flash_v4_bf16_d128, 5}, {"w5", attention_flash_w5_bf16_d128, 5},
+                          {"v5", attention_flash_v5_bf16_d128, 5, 2}, {"v6", attention_flash_v6_bf16_d128, 4, 2},
+                          {"v7", attention_flash_v7_bf16_d128, 3, 2}};
     // Split-KV: the exported kernel with 2 and 3 splits + attn_flash_combine, against the unsplit result
     // (a different summation order: close, not bitwise; NaN / zero rows and the stats' special values exact).
     int sbad = 0;
@@ -154,7 +160,7 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
     for (auto& var : vars) {
         std::vector<bf16> o2(nq * qc);
         std::vector<float> sm2(nq * heads), sl2(nq * heads);
-        launch((nq + 16 * var.nw - 1) / (16 * var.nw), heads, [&] {
+        launch((nq + 16 * var.nw * var.mt - 1) / (16 * var.nw * var.mt), heads, [&] {
             var.f(q.data(), qpos.data(), k.data(), v.data(), kvp.data(), bk.data(), bv.data(), brows.data(),
                   bpos.data(), o2.data(), sm2.data(), sl2.data(), nq, nf, nb, nbt, heads, kvh, d, causal, sc2, 0LL, 0LL,
                   (int)qc, (int)kc, 1, nullptr);

@@ -2,8 +2,9 @@
 //!
 //! `launch_flash` queues one of the exported configurations `FLASH_CONFIGS` (4, 5 or 8 warps of 16 query
 //! rows each; `flash_kernel_for` picks by shape) at DP = head_dim rounded up to 16 (one of
-//! `FLASH_HEAD_DIMS`; grid (⌈nq/(16·warps)⌉, heads, sequences), 32·warps threads, `flash_smem_bytes(DP)` of
-//! dynamic shared memory; a benchmark may force another configuration: `FLASH_VARIANTS`)
+//! `FLASH_HEAD_DIMS`; grid (⌈nq/rows⌉, heads, sequences) for `FlashKernel::rows` = 16·warps·m-tiles query
+//! rows per block, 32·warps threads, `flash_smem_bytes` of dynamic shared memory; a benchmark may force
+//! another configuration: `FLASH_VARIANTS`, some of whose warps own two m-tiles)
 //! and optionally saves the row-head softmax statistics (m, l). `launch_attention_flash` adds the probe:
 //! `attn_probe_maps` (attention.cu), the flash kernel with statistics, `attn_flash_probe_bf16` (recomputes
 //! QKᵀ for the probed rows × probed columns only) and `attn_probe_reduce` (attention.cu, the head average).
@@ -32,10 +33,11 @@ const OP: &str = "attention_flash";
 pub const FLASH_WARPS: usize = 4;
 /// Key columns per shared-memory tile (FL_BN).
 pub const FLASH_COLS: usize = 64;
-/// The benchmark configurations in `cuda/attention_flash_variants.cu`: (name, warps per block), for head
-/// dims 64, 80 and 128. Selected by `CLEANGATE_FLASH=<name>` (read once) or `set_flash_variant`; compiled
+/// The benchmark configurations in `cuda/attention_flash_variants.cu`: (name, warps per block, m-tiles of 16
+/// query rows per warp), for head dims 64, 80 and 128. Selected by `CLEANGATE_FLASH=<name>` (read once) or `set_flash_variant`; compiled
 /// only when asked (`flash_variants_wanted`), so a normal start builds the exported kernels alone.
-pub const FLASH_VARIANTS: [(&str, usize); 4] = [("v1", 4), ("v2", 4), ("v3", 8), ("v4", 5)];
+pub const FLASH_VARIANTS: [(&str, usize, usize); 7] =
+    [("v1", 4, 1), ("v2", 4, 1), ("v3", 8, 1), ("v4", 5, 1), ("v5", 5, 2), ("v6", 4, 2), ("v7", 3, 2)];
 const VARIANT_DIMS: [usize; 3] = [64, 80, 128];
 /// `SELECTED` before the environment was read; `NONE` for the exported kernels.
 const UNREAD: usize = usize::MAX;
@@ -43,7 +45,7 @@ const NONE: usize = usize::MAX - 1;
 static SELECTED: AtomicUsize = AtomicUsize::new(UNREAD);
 
 fn variant_index(name: &str) -> Option<usize> {
-    FLASH_VARIANTS.iter().position(|(n, _)| *n == name)
+    FLASH_VARIANTS.iter().position(|(n, _, _)| *n == name)
 }
 
 /// The selected benchmark configuration (an index into `FLASH_VARIANTS`), if any. An unknown name in
@@ -54,7 +56,7 @@ pub fn flash_variant() -> Option<usize> {
         v = match std::env::var("CLEANGATE_FLASH").ok().filter(|s| !s.is_empty() && s != "default") {
             None => NONE,
             Some(name) => variant_index(&name).unwrap_or_else(|| {
-                let names: Vec<&str> = FLASH_VARIANTS.iter().map(|(n, _)| *n).collect();
+                let names: Vec<&str> = FLASH_VARIANTS.iter().map(|(n, _, _)| *n).collect();
                 eprintln!("CLEANGATE_FLASH={name} is not a flash configuration ({names:?}); using the default kernels");
                 NONE
             }),
@@ -96,7 +98,29 @@ pub const FLASH_CONFIGS: [(&str, usize, &[usize]); 3] = [
 /// launch that leaves fewer warps per SM costs as much as one that leaves this many.
 const SATURATING_WARPS: usize = 8;
 
-/// The kernel name and warps per block for `nq` query rows × `seqs` (heads · batch) row-heads at padded
+/// One flash kernel: its name, warps per block and m-tiles (16 query rows each) per warp.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FlashKernel {
+    pub name: String,
+    pub warps: usize,
+    pub m_tiles: usize,
+}
+
+impl FlashKernel {
+    fn new(name: String, warps: usize, m_tiles: usize) -> FlashKernel {
+        FlashKernel { name, warps, m_tiles }
+    }
+    /// Query rows per block.
+    pub fn rows(&self) -> usize {
+        16 * self.warps * self.m_tiles
+    }
+    /// Dynamic shared memory of one block at padded dim `dp` (`flash_smem_bytes`).
+    pub fn smem_bytes(&self, dp: usize) -> usize {
+        flash_smem_bytes(dp, self.warps, self.m_tiles)
+    }
+}
+
+/// The kernel for `nq` query rows × `seqs` (heads · batch) row-heads at padded
 /// dim `dp` on a GPU with `sms` SMs, under the current selection. Without a selected configuration the
 /// exported one whose blocks leave the fewest warps on the busiest SM, ⌈blocks / sms⌉ · warps, counted no
 /// lower than `SATURATING_WARPS`; ties go to fewer query tiles (each tile loads every K/V tile once), then
@@ -105,10 +129,10 @@ const SATURATING_WARPS: usize = 8;
 /// base 0.0492 / 0.0411 / 0.0507; 145 + 460 0.0495 / 0.0450 / 0.0474 (a tie at 8, 2 tiles for 8 and 5
 /// warps: the 8-warp kernel is faster); DINOv2 2 × 261 0.0181 / 0.0171 / 0.0175; SigLIP 2 × 256 (DP 80)
 /// 0.0161 / 0.0165 / 0.0173 (4 tiles for 4 and 5 warps: the 4-warp kernel).
-pub fn flash_kernel_for(dp: usize, nq: usize, seqs: usize, sms: usize) -> (String, usize) {
+pub fn flash_kernel_for(dp: usize, nq: usize, seqs: usize, sms: usize) -> FlashKernel {
     if let Some(i) = flash_variant().filter(|_| VARIANT_DIMS.contains(&dp)) {
-        let (name, warps) = FLASH_VARIANTS[i];
-        return (format!("attention_flash_{name}_bf16_d{dp}"), warps);
+        let (name, warps, mt) = FLASH_VARIANTS[i];
+        return FlashKernel::new(format!("attention_flash_{name}_bf16_d{dp}"), warps, mt);
     }
     let best = FLASH_CONFIGS
         .iter()
@@ -121,8 +145,8 @@ pub fn flash_kernel_for(dp: usize, nq: usize, seqs: usize, sms: usize) -> (Strin
         })
         .min_by_key(|(cost, _)| *cost);
     match best {
-        Some((_, (prefix, warps))) => (format!("{prefix}_bf16_d{dp}"), warps),
-        None => (format!("attention_flash_bf16_d{dp}"), FLASH_WARPS),
+        Some((_, (prefix, warps))) => FlashKernel::new(format!("{prefix}_bf16_d{dp}"), warps, 1),
+        None => FlashKernel::new(format!("attention_flash_bf16_d{dp}"), FLASH_WARPS, 1),
     }
 }
 
@@ -182,12 +206,14 @@ pub fn flash_padded_dim(d: usize) -> Option<usize> {
     FLASH_HEAD_DIMS.contains(&dp).then_some(dp)
 }
 
-/// Dynamic shared memory of one block: 2 K + 2 V tiles of 64 × (DP + 8) bf16 (the Q tile, 16 rows per warp,
-/// aliases the second K and V buffers, so a block has at most 8 warps), 2 × 64 positions and 2 × 64 column
-/// flags (i32).
-pub fn flash_smem_bytes(dp: usize) -> usize {
+/// Dynamic shared memory of one block of `warps` warps with `m_tiles` m-tiles each: 2 K + 2 V tiles of
+/// 64 × (DP + 8) bf16, 2 × 64 positions and 2 × 64 column flags (i32); with one m-tile the Q tile (16 rows per
+/// warp) aliases the second K and V buffers (so such a block has at most 8 warps), with more it has its own
+/// 16·warps·m_tiles × (DP + 8) bf16 (DP 128: 160 rows 114 176 bytes, 128 rows 105 472).
+pub fn flash_smem_bytes(dp: usize, warps: usize, m_tiles: usize) -> usize {
     const _: () = assert!(16 * FLASH_WARPS <= 2 * FLASH_COLS);
-    4 * FLASH_COLS * (dp + 8) * 2 + 4 * FLASH_COLS * 4
+    let q_own = if m_tiles > 1 { 16 * warps * m_tiles * (dp + 8) * 2 } else { 0 };
+    4 * FLASH_COLS * (dp + 8) * 2 + q_own + 4 * FLASH_COLS * 4
 }
 
 fn aligned(t: &Tensor, s: &CudaStream) -> bool {
@@ -430,13 +456,13 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
         return Ok(());
     }
     // Split launches keep the 4-warp kernel: flash_splits sized them in blocks of 64 rows.
-    let (name, warps) = if c.splits > 1 {
-        (format!("attention_flash_bf16_d{}", c.dp), FLASH_WARPS)
+    let kern = if c.splits > 1 {
+        FlashKernel::new(format!("attention_flash_bf16_d{}", c.dp), FLASH_WARPS, 1)
     } else {
         flash_kernel_for(c.dp, c.nq, c.heads * c.batch, sm_count(s)?)
     };
-    let f = k.func(&name)?;
-    let smem = flash_smem_bytes(c.dp);
+    let f = k.func(&kern.name)?;
+    let smem = kern.smem_bytes(c.dp);
     if smem > 48 * 1024 {
         let optin = s
             .context()
@@ -447,8 +473,8 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
             .map_err(drv("cuFuncSetAttribute"))?;
     }
     let cfg = LaunchConfig {
-        grid_dim: ((c.nq.div_ceil(16 * warps) * c.splits) as u32, c.heads as u32, c.batch as u32),
-        block_dim: (32 * warps as u32, 1, 1),
+        grid_dim: ((c.nq.div_ceil(kern.rows()) * c.splits) as u32, c.heads as u32, c.batch as u32),
+        block_dim: (32 * kern.warps as u32, 1, 1),
         shared_mem_bytes: smem as u32,
     };
     let (nq32, nf32, nb32, nbt32) = (c.nq as i32, c.nf as i32, c.nb as i32, c.nb_total as i32);
@@ -464,7 +490,8 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
     // (nq, nf), out (nq·heads·d) and stats (nq·heads, or null) are live device buffers of these sizes and
     // dtypes (the caller's contract); q/k/v/base addresses are 16-byte aligned and d % 8 == 0 (validated), so
     // every 16-byte cp.async source is aligned; the kernel bounds-checks query rows, key columns and base row
-    // indices and uses exactly flash_smem_bytes(DP) of dynamic shared memory, within the limit set above.
+    // indices and uses exactly flash_smem_bytes(DP, warps, m-tiles) of dynamic shared memory, within the
+    // limit set above.
     unsafe {
         s.launch_builder(f)
             .arg(&c.qp)
@@ -681,7 +708,9 @@ mod tests {
     #[test]
     fn every_launchable_flash_kernel_is_listed_and_defined() {
         let defined = |src: &str, name: &str| {
-            src.contains(&format!("ATTN_FLASH_KERNEL({name},")) || src.contains(&format!("void {name}("))
+            src.contains(&format!("ATTN_FLASH_KERNEL({name},"))
+                || src.contains(&format!("ATTN_FLASH_KERNEL_MT({name},"))
+                || src.contains(&format!("void {name}("))
         };
         let main_src = include_str!("../../cuda/attention_flash.cu");
         for (prefix, _, dims) in FLASH_CONFIGS {
@@ -692,7 +721,7 @@ mod tests {
                 assert!(by_macro || defined(main_src, &name), "{name} is not defined in attention_flash.cu");
             }
         }
-        for (v, _) in FLASH_VARIANTS {
+        for (v, _, _) in FLASH_VARIANTS {
             for dp in VARIANT_DIMS {
                 let name = format!("attention_flash_{v}_bf16_d{dp}");
                 assert!(
@@ -707,7 +736,10 @@ mod tests {
     /// The configuration each OpenVLA-OFT launch gets on a 132-SM H100/H200 (no CLEANGATE_FLASH in tests).
     #[test]
     fn kernel_choice_for_the_oft_shapes() {
-        let pick = |dp, nq, seqs| flash_kernel_for(dp, nq, seqs, 132);
+        let pick = |dp, nq, seqs| {
+            let k = flash_kernel_for(dp, nq, seqs, 132);
+            (k.name, k.warps)
+        };
         // Dense LLM, 605 rows × 32 heads: 5 warps (10 per SM) beat 4 (12 on the busiest SM) and 8 (16).
         assert_eq!(pick(128, 605, 32), ("attention_flash_w5_bf16_d128".into(), 5));
         // Primary-only r = 0.9 (375 fresh rows): one 8-warp block per SM (3 tiles, where 4 warps need 6).

@@ -155,6 +155,15 @@ pub const FLASH_VARIANTS_FAMILY: Family = Family {
         "attention_flash_v4_bf16_d64",
         "attention_flash_v4_bf16_d80",
         "attention_flash_v4_bf16_d128",
+        "attention_flash_v5_bf16_d64",
+        "attention_flash_v5_bf16_d80",
+        "attention_flash_v5_bf16_d128",
+        "attention_flash_v6_bf16_d64",
+        "attention_flash_v6_bf16_d80",
+        "attention_flash_v6_bf16_d128",
+        "attention_flash_v7_bf16_d64",
+        "attention_flash_v7_bf16_d80",
+        "attention_flash_v7_bf16_d128",
     ],
 };
 
