@@ -30,7 +30,8 @@
 //   stat_m / stat_l (optional, nq×heads f32 each): the row-head's running max m (log2 domain) and the sum
 //   l of ex2(s − m); l = −1 when no column is visible. attn_flash_probe_bf16 reads them.
 //
-// attn_flash_probe_bf16: grid (⌈n_pr/8⌉, heads, ⌈n_pc/64⌉), 256 threads; d ≤ 128. For probe row r (query row
+// attn_flash_probe_bf16: grid (⌈n_pr/8⌉, heads, ⌈n_pc/64⌉), 256 threads; d ≤ 128; q and the fresh k read
+// with the main kernel's row strides q_rs / kv_rs (the base k rows are kv_heads·d apart). For probe row r (query row
 // query_rows[r]) and probe column j (column probe_cols[j], from attn_probe_maps in attention.cu) it writes
 // scratch[(r·heads + h)·n_pc + j] = ex2(s − m)/l, or 0 where there is no such column / it is masked /
 // nothing is visible, or NaN where the row-head's normaliser is NaN (the CPU op's rule). attn_probe_reduce
@@ -607,7 +608,7 @@ extern "C" __global__ void __launch_bounds__(256) attn_flash_probe_bf16(
     const bf16* q, const int* q_pos, const bf16* k, const int* kv_pos, const bf16* bk, const int* b_rows,
     const int* b_pos, const int* query_rows, const int* probe_cols, const float* stat_m, const float* stat_l,
     float* scratch, int nq, int n_pr, int n_pc, int nf, int nb, int nb_total, int heads, int kv_heads, int d,
-    int causal, float scale_log2) {
+    int causal, float scale_log2, int q_rs, int kv_rs) {
     __shared__ float qs[FLP_ROWS][FLP_DMAX];
     __shared__ float ks[FLP_COLS][FLP_DMAX + 1];
     __shared__ int qi_s[FLP_ROWS], qp_s[FLP_ROWS];
@@ -617,13 +618,13 @@ extern "C" __global__ void __launch_bounds__(256) attn_flash_probe_bf16(
     const int h = blockIdx.y, rbase = blockIdx.x * FLP_ROWS, jbase = blockIdx.z * FLP_COLS;
     const int tid = threadIdx.x;
     const int kh = h / (heads / kv_heads);
-    const long long qc = (long long)heads * d, kc = (long long)kv_heads * d;
+    const long long kc = (long long)kv_heads * d;  // base rows
     for (int t = tid; t < FLP_ROWS * FLP_DMAX; t += blockDim.x) {
         const int rr = t / FLP_DMAX, e = t - (t / FLP_DMAX) * FLP_DMAX;
         const int r = rbase + rr;
         const int qi = r < n_pr ? query_rows[r] : -1;
         const bool ok = qi >= 0 && qi < nq && e < d;
-        qs[rr][e] = ok ? to_f32(q[(long long)qi * qc + (long long)h * d + e]) : 0.0f;
+        qs[rr][e] = ok ? to_f32(q[(long long)qi * q_rs + (long long)h * d + e]) : 0.0f;
     }
     if (tid < FLP_ROWS) {
         const int r = rbase + tid;
@@ -640,7 +641,7 @@ extern "C" __global__ void __launch_bounds__(256) attn_flash_probe_bf16(
         long long off = 0;
         if (col >= 0 && col < nf) {
             src = 1;
-            off = (long long)col * kc + (long long)kh * d;
+            off = (long long)col * kv_rs + (long long)kh * d;
             pos = kv_pos[col];
         } else if (col >= nf && col < nf + nb) {
             const int br = b_rows[col - nf];

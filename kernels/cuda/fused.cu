@@ -2,29 +2,34 @@
 // a chain of tensor-API ops and computes exactly what that chain computes (same f32 formulas, same roundings
 // to T at the same points), so the graph path equals the op-by-op path. T = float | bf16, W = weight type.
 //
-// qkv_split_rope: the fused QKV GEMM's output (rows, (hq + 2·hkv)·d) → q (rows, hq·d), k, v (rows, hkv·d),
-//   RoPE (rotate-half, rope.cu's formula) applied to q and k when `pos` is not null (the ViT passes null).
-//   When `kv_dst` is not null, row r's post-RoPE k and v are also written to row kv_dst[r] of kc / vc
-//   (the per-layer K/V collection of a dense pass; −1 = not collected). One block per row.
+// qkv_rope_inplace: the fused QKV GEMM's output (rows, (hq + 2·hkv)·d), RoPE (rotate-half, rope.cu's formula)
+//   applied to its q and k heads in place (v left where it is), so the flash kernel reads q, k and v with
+//   the qkv row stride: one pass over q and k (2/3 of the row) where a split into separate q, k, v tensors
+//   read the whole row and wrote it again. Each thread reads and writes only its own (i, i + d/2) pairs, so
+//   the update in place is race-free. When `kv_dst` is not null, row r's post-RoPE k and v are also written
+//   to row kv_dst[r] of kc / vc (the per-layer K/V collection of a dense pass; −1 = not collected). One block
+//   per row. (qkv_rope_k takes general destinations: q, k with row strides q_rs / kv_rs, v null = not written.)
 // swiglu_cat: gu (rows, 2·inter) = [gate | up] → y (rows, inter) = silu(gate)·up (elementwise.cu's formula).
 // residual_layernorm: x += (g ? round(r·g) : r) (rounded: layerscale then add), then, when y is not null,
 //   y = layernorm(x)·w + b (norm.cu's two-pass formula). One block per row.
 // vit_assemble: the ViT token matrix of several views at once: for view v, row j < npre is prefix[j] and
 //   row npre + i is round(patches[v·np + i] + pos[i]) (the add of the patch embedding and pos_embed).
 
+// q_rs / kv_rs: the row strides of q and of k and v (qd and kd when packed); v == null: v is not written.
 template <typename T>
-__device__ void qkv_split_rope_k(const T* qkv, const int* pos, const float* inv_freq, T* q, T* k, T* v, int hq,
-                                 int hkv, int d, const int* kv_dst, T* kc, T* vc) {
+__device__ void qkv_rope_k(const T* qkv, const int* pos, const float* inv_freq, T* q, T* k, T* v, int hq,
+                                 int hkv, int d, const int* kv_dst, T* kc, T* vc, long long q_rs, long long kv_rs) {
     const long long row = blockIdx.x;
     const int qd = hq * d, kd = hkv * d, half = d / 2;
     const T* src = qkv + row * (long long)(qd + 2 * kd);
-    T* qr = q + row * qd;
-    T* kr = k + row * kd;
-    T* vr = v + row * kd;
+    T* qr = q + row * q_rs;
+    T* kr = k + row * kv_rs;
+    T* vr = v != nullptr ? v + row * kv_rs : nullptr;
     const int dst = kv_dst != nullptr ? kv_dst[row] : -1;
     T* kcr = dst >= 0 ? kc + (long long)dst * kd : nullptr;
     T* vcr = dst >= 0 ? vc + (long long)dst * kd : nullptr;
-    const bool vec = (d & 15) == 0 && half <= 128 && cg_al16(qkv) && cg_al16(q) && cg_al16(k) && cg_al16(v) &&
+    const bool vec = (d & 15) == 0 && half <= 128 && cg_al16(qkv) && cg_al16(q) && cg_al16(k) &&
+                     (v == nullptr || cg_al16(v)) && (q_rs & 7) == 0 && (kv_rs & 7) == 0 &&
                      (kcr == nullptr || (cg_al16(kc) && cg_al16(vc)));
     if (vec) {
         // One sincos per (row, frequency), shared by all q and k heads (the scalar loop recomputes it per head:
@@ -68,7 +73,7 @@ __device__ void qkv_split_rope_k(const T* qkv, const int* pos, const float* inv_
             }
         }
         for (int c = threadIdx.x * 8; c < kd; c += blockDim.x * 8) {
-            cg_copy8(vr + c, src + qd + kd + c);
+            if (vr != nullptr) cg_copy8(vr + c, src + qd + kd + c);
             if (vcr != nullptr) cg_copy8(vcr + c, src + qd + kd + c);
         }
         return;
@@ -78,7 +83,7 @@ __device__ void qkv_split_rope_k(const T* qkv, const int* pos, const float* inv_
         for (int c = threadIdx.x; c < kd; c += blockDim.x) {
             const T kv = src[qd + c], vv = src[qd + kd + c];
             kr[c] = kv;
-            vr[c] = vv;
+            if (vr != nullptr) vr[c] = vv;
             if (kcr != nullptr) {
                 kcr[c] = kv;
                 vcr[c] = vv;
@@ -110,7 +115,7 @@ __device__ void qkv_split_rope_k(const T* qkv, const int* pos, const float* inv_
     }
     for (int c = threadIdx.x; c < kd; c += blockDim.x) {
         const T vv = src[qd + kd + c];
-        vr[c] = vv;
+        if (vr != nullptr) vr[c] = vv;
         if (vcr != nullptr) vcr[c] = vv;
     }
 }
@@ -234,10 +239,11 @@ __device__ void vit_assemble_k(const T* patches, const T* pos, const T* prefix, 
 }
 
 #define FUSED(T, W, suffix)                                                                                     \
-    extern "C" __global__ void qkv_split_rope_##suffix(const T* qkv, const int* pos, const float* inv_freq,     \
-                                                       T* q, T* k, T* v, int hq, int hkv, int d,                \
-                                                       const int* kv_dst, T* kc, T* vc) {                       \
-        qkv_split_rope_k<T>(qkv, pos, inv_freq, q, k, v, hq, hkv, d, kv_dst, kc, vc);                          \
+    extern "C" __global__ void qkv_rope_inplace_##suffix(T* qkv, const int* pos, const float* inv_freq, int hq, \
+                                                         int hkv, int d, const int* kv_dst, T* kc, T* vc) {     \
+        const long long rs = (long long)(hq + 2 * hkv) * d;                                                     \
+        qkv_rope_k<T>(qkv, pos, inv_freq, qkv, qkv + (long long)hq * d, nullptr, hq, hkv, d, kv_dst, kc,  \
+                            vc, rs, rs);                                                                        \
     }                                                                                                           \
     extern "C" __global__ void swiglu_cat_##suffix(const T* gu, T* y, long long rows, int inter) {             \
         swiglu_cat_k<T>(gu, y, rows, inter);                                                                    \

@@ -239,7 +239,7 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
         launch((npr + 7) / 8, heads, [&] {
             attn_flash_probe_bf16(q.data(), qpos.data(), k.data(), kvp.data(), bk.data(), brows.data(), bpos.data(), qr.data(),
                                   pcols.data(), sm.data(), sl.data(), scratch.data(), nq, npr, npc, nf, nb, nbt, heads, kvh, d,
-                                  causal, sc2);
+                                  causal, sc2, (int)qc, (int)kc);
         }, 256, (npc + 63) / 64);
         double pn = 0, pd = 0;
         for (int r = 0; r < npr; ++r)
@@ -257,6 +257,26 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
                 if (fabs(g - w) > 1e-3 + 0.02 * fabs(w)) { if (pbad++ < 5) printf("  probe r %d j %d got %g want %g\n", r, j, g, w); }
             }
         pl2 = sqrt(pn / std::max(pd, 1e-30));
+        // The probe on strided q and k (the LLM's in-place qkv rows): bitwise equal to the packed run.
+        if (nq == nf) {
+            const long long rs = qc + 2 * kc;
+            std::vector<bf16> qkv(nq * rs);
+            for (int i = 0; i < nq; ++i) {
+                memcpy(&qkv[i * rs], &q[i * qc], qc * sizeof(bf16));
+                memcpy(&qkv[i * rs + qc], &k[i * kc], kc * sizeof(bf16));
+                memcpy(&qkv[i * rs + qc + kc], &v[i * kc], kc * sizeof(bf16));
+            }
+            std::vector<float> scratch2((size_t)npr * heads * npc, -123.f);
+            launch((npr + 7) / 8, heads, [&] {
+                attn_flash_probe_bf16(qkv.data(), qpos.data(), qkv.data() + qc, kvp.data(), bk.data(), brows.data(),
+                                      bpos.data(), qr.data(), pcols.data(), sm.data(), sl.data(), scratch2.data(), nq, npr,
+                                      npc, nf, nb, nbt, heads, kvh, d, causal, sc2, (int)rs, (int)rs);
+            }, 256, (npc + 63) / 64);
+            if (memcmp(scratch2.data(), scratch.data(), scratch.size() * sizeof(float)) != 0) {
+                printf("  strided probe differs from the packed probe\n");
+                ++pbad;
+            }
+        }
     }
     printf("%-28s rel_l2 %.3e bad %d | probe rel_l2 %.3e bad %d | %zu variants, %d differ | split %d bad  %s\n", name,
            l2, bad, pl2, pbad, vars.size(), vbad, sbad,

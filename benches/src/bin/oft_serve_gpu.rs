@@ -216,14 +216,15 @@ fn main() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// With `CLEANGATE_GEMM_TUNE=1`: per GEMM shape the warm-up timed, the heuristic's first pick against the
-/// fastest candidate (L2-flushed runs; the rows the sweep adds are printed after it).
+/// Per GEMM shape the warm-up timed (all with `CLEANGATE_GEMM_TUNE=1`, else the always-tuned narrow ones),
+/// the heuristic's first pick against the fastest candidate (L2-flushed runs; the rows the sweep adds are
+/// printed after it).
 fn print_tuning() {
-    use cleangate_kernels::cuda::blas::{tune_records, tuning_enabled};
-    if !tuning_enabled() {
+    use cleangate_kernels::cuda::blas::tune_records;
+    let recs = tune_records();
+    if recs.is_empty() {
         return;
     }
-    let recs = tune_records();
     let (mut first, mut best) = (0.0f32, 0.0f32);
     println!(
         "  GEMM tuning (L2 flushed, {} shapes): t × k × n, epilogue, candidates, heuristic ms, best ms (rank)",

@@ -639,11 +639,6 @@ pub unsafe fn launch_flash_probe_raw(
 ) -> Result<()> {
     c.validate()?;
     ensure!(c.batch == 1, OP, "the probe takes one sequence");
-    ensure!(
-        (c.q_rs, c.kv_rs) == FlashRaw::dense_strides(c.heads, c.kv_heads, c.d),
-        OP,
-        "the probe reads packed q and k (row strides heads·d, kv_heads·d)"
-    );
     ensure!(c.d <= PROBE_DMAX, OP, "the probe kernel takes head_dim ≤ {PROBE_DMAX}");
     let (n_pr, n_pc) = (p.n_pr, p.n_pc);
     ensure!(n_pr <= i32::MAX as usize && n_pc <= i32::MAX as usize, OP, "probe too large");
@@ -663,6 +658,7 @@ pub unsafe fn launch_flash_probe_raw(
             (c.nq as i32, n_pr as i32, n_pc as i32, c.nf as i32, c.nb as i32, c.nb_total as i32);
         let (h32, kvh32, d32, causal) = (c.heads as i32, c.kv_heads as i32, c.d as i32, c.causal as i32);
         let sc = scale_log2(c.d);
+        let (qrs32, kvrs32) = (c.q_rs as i32, c.kv_rs as i32);
         // SAFETY: the caller's contract (query_rows n_pr, cols n_pc written by attn_probe_maps before this
         // launch on the same stream, stats nq·heads written by the flash kernel, scratch n_pr·heads·n_pc); the
         // kernel bounds-checks query rows, columns and base rows; d ≤ 128 fits its static shared arrays.
@@ -691,6 +687,8 @@ pub unsafe fn launch_flash_probe_raw(
                 .arg(&d32)
                 .arg(&causal)
                 .arg(&sc)
+                .arg(&qrs32)
+                .arg(&kvrs32)
                 .launch(cfg)
         }
         .map_err(drv("launch attn_flash_probe"))?;

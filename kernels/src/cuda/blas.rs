@@ -10,7 +10,8 @@
 //!
 //! Per shape (types, t, k, n, epilogue, pointer alignments) the matmul descriptor, the three layouts and the
 //! algorithm are cached, so an eager call costs one attribute write (the bias pointer) and the launch.
-//! Algorithm choice: the heuristic's first pick, unless `CLEANGATE_GEMM_TUNE=1`: then its top
+//! Algorithm choice: the heuristic's first pick, unless `CLEANGATE_GEMM_TUNE=1` (or the output is at most
+//! `ALWAYS_TUNE_N` wide): then its top
 //! `TUNE_CANDIDATES` are timed once on the real buffers (on a private tuning stream, after the handle's stream
 //! has drained; each candidate 1 + `TUNE_REPS` runs, each timed alone between CUDA events after an L2 flush)
 //! and the fastest is kept. Never during a stream capture (the captured forwards run one eager pass before
@@ -39,6 +40,10 @@ use crate::error::{KernelError, Result};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Epilogue {
     None,
+    /// `+ y` (beta = 1, C = D = y, in place): the residual add of a decoder layer in the GEMM that produces
+    /// its summand, so the next norm reads one tensor instead of two. One rounding (f32 sum → D) instead of
+    /// the two of a separate GEMM and add. Never tuned (tuning would accumulate into y).
+    Accumulate,
     /// `+ bias[n]`
     Bias,
     /// `gelu_tanh(D + bias[n])`
@@ -51,9 +56,17 @@ impl Epilogue {
     pub fn has_bias(self) -> bool {
         matches!(self, Epilogue::Bias | Epilogue::BiasGeluTanh)
     }
+    /// beta of D = alpha·op(A)·B + beta·C (C = D).
+    fn beta(self) -> f32 {
+        if self == Epilogue::Accumulate {
+            1.0
+        } else {
+            0.0
+        }
+    }
     fn raw(self) -> sys::cublasLtEpilogue_t {
         match self {
-            Epilogue::None => sys::cublasLtEpilogue_t::CUBLASLT_EPILOGUE_DEFAULT,
+            Epilogue::None | Epilogue::Accumulate => sys::cublasLtEpilogue_t::CUBLASLT_EPILOGUE_DEFAULT,
             Epilogue::Bias => sys::cublasLtEpilogue_t::CUBLASLT_EPILOGUE_BIAS,
             Epilogue::BiasGeluTanh => sys::cublasLtEpilogue_t::CUBLASLT_EPILOGUE_GELU_BIAS,
             Epilogue::GeluTanh => sys::cublasLtEpilogue_t::CUBLASLT_EPILOGUE_GELU,
@@ -118,6 +131,10 @@ struct PlanKey {
 /// Algorithms the heuristic is asked for (and timed) per shape. Asking for 32 instead of 8 changed nothing
 /// measurable: on the H100 (session 5) cuBLASLt returned at most 8 for every OFT shape.
 const TUNE_CANDIDATES: usize = 32;
+/// Output widths up to this are always tuned (a few microseconds, once per shape): the heuristic's pick for the
+/// action head's last layer (8 × 4096 → 7) took 0.0513 ms on the H100 where its sixth candidate took 0.0110
+/// (session 5), and nothing that narrow is large enough for the timing to cost anything.
+const ALWAYS_TUNE_N: usize = 16;
 /// Timed runs per candidate (after one warm-up run).
 const TUNE_REPS: usize = 5;
 
@@ -132,6 +149,8 @@ struct Plan {
     candidates: Vec<sys::cublasLtMatmulAlgo_t>,
     /// Whether the candidates were timed (or there was nothing to choose).
     tuned: bool,
+    /// beta (`Epilogue::beta`).
+    beta: f32,
 }
 
 impl Drop for Plan {
@@ -204,6 +223,7 @@ impl Plan {
             algo: sys::cublasLtMatmulAlgo_t { data: [0; 8] },
             candidates: Vec::new(),
             tuned: false,
+            beta: key.epilogue.beta(),
         };
         let set = |attr: sys::cublasLtMatmulDescAttributes_t, v: *const c_void, sz: usize| {
             lt::set_matmul_desc_attribute(desc, attr, v, sz).map_err(blas_err("cublasLtMatmulDescSetAttribute"))
@@ -378,7 +398,7 @@ impl Blas {
         (x, w, y, ws): (u64, u64, u64, u64),
         stream: &CudaStream,
     ) -> std::result::Result<(), lt::CublasError> {
-        let (alpha, beta) = (1.0f32, 0.0f32);
+        let (alpha, beta) = (1.0f32, plan.beta);
         lt::matmul(
             handle,
             plan.desc,
@@ -480,7 +500,8 @@ impl Blas {
         Ok(best.1)
     }
 
-    /// `y (t, n) = x (t, k) · W (n, k)ᵀ (+ bias (n))`, queued on this handle's stream.
+    /// `y (t, n) = x (t, k) · W (n, k)ᵀ (+ bias (n))` (`Epilogue::Accumulate`: `y += x · Wᵀ`), queued on
+    /// this handle's stream.
     ///
     /// # Safety
     /// `x`, `w`, `y` (and `bias` when the epilogue has one) must be device pointers of this context, valid
@@ -526,7 +547,8 @@ impl Blas {
             .map_err(blas_err("cublasLtMatmulDescSetAttribute(bias)"))?;
         }
         let (ws, _ws_guard) = self.workspace.device_ptr(&self.stream);
-        if !plan.tuned && tuning_enabled() && !self.capturing() {
+        let want = tuning_enabled() || shape.n <= ALWAYS_TUNE_N;
+        if !plan.tuned && want && !self.capturing() && epilogue != Epilogue::Accumulate {
             let best = self.tune(handle, &key, plan, x, w, y, ws as u64)?;
             if let Some(p) = inner.plans.get_mut(&key) {
                 p.algo = best;

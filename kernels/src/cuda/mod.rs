@@ -124,8 +124,8 @@ pub const FAMILIES: &[Family] = &[
         name: "fused",
         src: include_str!("../../cuda/fused.cu"),
         functions: &[
-            "qkv_split_rope_f32",
-            "qkv_split_rope_bf16",
+            "qkv_rope_inplace_f32",
+            "qkv_rope_inplace_bf16",
             "swiglu_cat_f32",
             "swiglu_cat_bf16",
             "residual_layernorm_f32",

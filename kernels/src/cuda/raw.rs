@@ -33,7 +33,7 @@ fn rows_cfg(rows: usize, cols: usize) -> LaunchConfig {
 }
 
 /// One block per row for the kernels with an 8-wide vector path (add_rmsnorm, residual_layernorm,
-/// qkv_split_rope: kernels/cuda/common.cuh): about one 8-element chunk per thread.
+/// qkv_rope_inplace: kernels/cuda/common.cuh): about one 8-element chunk per thread.
 fn vec_rows_cfg(rows: usize, cols: usize) -> LaunchConfig {
     rows_cfg(rows, cols.div_ceil(2))
 }
@@ -174,40 +174,35 @@ impl<'a> RawOps<'a> {
         Ok(())
     }
 
-    /// qkv (rows, (hq + 2·hkv)·d) → q (rows, hq·d), k, v (rows, hkv·d), RoPE on q and k at `pos` (rows i32,
-    /// 0 = no RoPE) with `inv_freq` (d/2 f32). `kv_dst` (rows i32, or 0): row r's k/v also go to row
-    /// kv_dst[r] of kc/vc (−1 = not collected).
+    /// RoPE on the q and k heads of qkv (rows, (hq + 2·hkv)·d) in place at `pos` (rows i32) with `inv_freq`
+    /// (d/2 f32); v stays where it is. `kv_dst` (rows i32, or 0): row r's post-RoPE k and v also go to row
+    /// kv_dst[r] of kc/vc (−1 = not collected). Afterwards q, k and v are the column blocks 0, hq·d and
+    /// (hq + hkv)·d of qkv, each with row stride (hq + 2·hkv)·d.
     #[allow(clippy::too_many_arguments)]
-    pub unsafe fn qkv_split_rope(
+    pub unsafe fn qkv_rope_inplace(
         &self,
         qkv: u64,
         pos: u64,
         inv_freq: u64,
-        q: u64,
-        k: u64,
-        v: u64,
         rows: usize,
         (hq, hkv, d): (usize, usize, usize),
         (kv_dst, kc, vc): (u64, u64, u64),
     ) -> Result<()> {
-        const OP: &str = "qkv_split_rope";
+        const OP: &str = "qkv_rope_inplace";
         Self::rows_ok(OP, rows, (hq + 2 * hkv) * d)?;
         ensure!(d % 2 == 0 && hq > 0 && hkv > 0, OP, "head_dim {d} must be even, heads non-zero");
-        ensure!(pos == 0 || inv_freq != 0, OP, "RoPE needs inv_freq");
+        ensure!(pos != 0 && inv_freq != 0, OP, "RoPE needs positions and inv_freq");
         ensure!(kv_dst == 0 || (kc != 0 && vc != 0), OP, "a K/V collection needs kc and vc");
         if rows == 0 {
             return Ok(());
         }
-        let f = self.k.func(&format!("qkv_split_rope_{}", self.sfx()))?;
+        let f = self.k.func(&format!("qkv_rope_inplace_{}", self.sfx()))?;
         let (hq32, hkv32, d32) = (hq as i32, hkv as i32, d as i32);
         self.s
             .launch_builder(f)
             .arg(&qkv)
             .arg(&pos)
             .arg(&inv_freq)
-            .arg(&q)
-            .arg(&k)
-            .arg(&v)
             .arg(&hq32)
             .arg(&hkv32)
             .arg(&d32)
@@ -215,7 +210,7 @@ impl<'a> RawOps<'a> {
             .arg(&kc)
             .arg(&vc)
             .launch(vec_rows_cfg(rows, (hq + hkv) * d / 2))
-            .map_err(drv("launch qkv_split_rope"))?;
+            .map_err(drv("launch qkv_rope_inplace"))?;
         Ok(())
     }
 

@@ -4,13 +4,17 @@
 //! refresh stream run concurrently without sharing scratch (DESIGN §6: scratch activations are per stream).
 //!
 //! Per layer (n rows, H hidden, qd = Hq·d, kd = Hkv·d, I intermediate):
-//!   h = rmsnorm(x) (fused with the previous layer's residual: add_rmsnorm)
-//!   qkv (n, qd+2kd) = h·Wqkvᵀ → qkv_split_rope → q, k, v (+ the K/V collection rows)
-//!   att = flash(q, k, v [+ base columns]) [+ probe rows] → tmp = att·Woᵀ → x += tmp, h = rmsnorm(x)
-//!   gu (n, 2I) = h·Wguᵀ → g = swiglu_cat(gu) → tmp = g·Wdownᵀ (added at the next layer's norm)
-//! At the skip layer p the residual is added and the kept rows are gathered (x1 = x0[keep]); from there on
-//! the rows, their positions and the K/V destinations are phase 1's. Semantics are those of
-//! `Llama::forward` (the op-by-op path), which the CUDA tests compare this against.
+//!   h = rmsnorm(x)
+//!   qkv (n, qd+2kd) = h·Wqkvᵀ → qkv_rope_inplace (RoPE on q and k in the qkv rows, + the K/V collection
+//!   rows); the flash kernel and the probe read q, k and v from there with the qkv row stride
+//!   att = flash(q, k, v [+ base columns]) [+ probe rows] → x += att·Woᵀ (in the GEMM) → h = rmsnorm(x)
+//!   gu (n, 2I) = h·Wguᵀ → g = swiglu_cat(gu) → x += g·Wdownᵀ (in the GEMM)
+//! The residual adds are the GEMMs' accumulate epilogue (beta = 1 into x): each norm then reads one tensor
+//! (measured in session 3 as add_rmsnorm: 20 MB of traffic per call, 64 calls per dense pass). At the skip
+//! layer p the kept rows are gathered (x1 = x0[keep]); from there on the rows, their positions and the K/V
+//! destinations are phase 1's. Semantics are those of `Llama::forward` (the op-by-op path), which the CUDA
+//! tests compare this against; the one difference is rounding: the op path rounds the GEMM output to bf16
+//! before the add, the epilogue adds in f32 and rounds once.
 //!
 //! The refresh stream's decoder is captured as `REFRESH_SEGMENTS` graphs of consecutive layers, launched one
 //! after another by the refresh worker, which holds the next one back while a serve is in progress: kernels
@@ -95,11 +99,7 @@ struct Workspace {
     x1: Buf,
     h: Buf,
     qkv: Buf,
-    q: Buf,
-    k: Buf,
-    v: Buf,
     att: Buf,
-    tmp: Buf,
     gu: Buf,
     g: Buf,
     hidden: Buf,
@@ -144,11 +144,7 @@ impl Workspace {
             x1: bf(r * hd)?,
             h: bf(r * hd)?,
             qkv: bf(r * (qd + 2 * kd))?,
-            q: bf(r * qd)?,
-            k: bf(r * kd)?,
-            v: bf(r * kd)?,
             att: bf(r * qd)?,
-            tmp: bf(r * hd)?,
             gu: bf(r * 2 * a.intermediate)?,
             g: bf(r * a.intermediate)?,
             hidden: bf(r * hd)?,
@@ -469,6 +465,15 @@ impl LlmGraphs {
             // SAFETY: x holds t·k bf16 (a workspace range), w is the (n, k) bf16 weight, y holds t·n bf16.
             unsafe { blas.linear_raw(GemmTypes::Bf16, GemmShape { t, k, n }, Epilogue::None, x, ptr(w, &s)?, 0, y) }
         };
+        // x (t, n) += xin · wᵀ: the residual add in the GEMM's epilogue.
+        let gemm_acc = |xin: u64, w: &Tensor, x: u64, t: usize| -> Result<(), KernelError> {
+            let (n, k) = w.dims2("llm graph", "weight")?;
+            // SAFETY: xin holds t·k bf16, w is the (n, k) bf16 weight, x holds t·n bf16 (read and written
+            // in place: C = D, the accumulate epilogue's contract) and does not overlap xin or w.
+            unsafe {
+                blas.linear_raw(GemmTypes::Bf16, GemmShape { t, k, n }, Epilogue::Accumulate, xin, ptr(w, &s)?, 0, x)
+            }
+        };
         let eps = a.rms_eps;
         // x0 = E's computed rows (dense: all of them, in order).
         // SAFETY (all raw calls below): every address is a workspace buffer sized by `Workspace::new` for
@@ -489,18 +494,11 @@ impl LlmGraphs {
             let w_in = ptr(&layer.input_norm, &s)?;
             unsafe {
                 if l == key.from {
-                    if l > 0 {
-                        ops.add(cur.p, ws.tmp.p, n * hd)?;
-                    }
                     ops.gather_rows(ws.x0.p, ws.keep.p, ws.x1.p, key.n1, key.n0, hd)?;
                     cur = &ws.x1;
                     (n, pos, dst) = (key.n1, ws.pos1.p, ws.kv_dst1.p);
-                    ops.rmsnorm(cur.p, w_in, ws.h.p, n, hd, eps)?;
-                } else if l == 0 {
-                    ops.rmsnorm(cur.p, w_in, ws.h.p, n, hd, eps)?;
-                } else {
-                    ops.add_rmsnorm(cur.p, ws.tmp.p, w_in, ws.h.p, n, hd, eps)?;
                 }
+                ops.rmsnorm(cur.p, w_in, ws.h.p, n, hd, eps)?;
             }
             gemm(ws.h.p, &layer.qkv.w, ws.qkv.p, n)?;
             let collect = if key.collect > 0 {
@@ -509,24 +507,14 @@ impl LlmGraphs {
             } else {
                 (0, 0, 0)
             };
-            unsafe {
-                ops.qkv_split_rope(
-                    ws.qkv.p,
-                    pos,
-                    ws.inv_freq.p,
-                    ws.q.p,
-                    ws.k.p,
-                    ws.v.p,
-                    n,
-                    (a.heads, a.kv_heads, d),
-                    collect,
-                )?;
-            }
+            unsafe { ops.qkv_rope_inplace(ws.qkv.p, pos, ws.inv_freq.p, n, (a.heads, a.kv_heads, d), collect)? };
             let spliced = key.nb > 0 && l >= key.from;
             let at = l * ws.cap.span * kd;
             // Split-KV when the query rows alone would leave SMs idle (the sparse shapes).
             let splits = flash_splits(n, a.heads, n + if spliced { key.nb } else { 0 });
-            let (q_rs, kv_rs) = FlashRaw::dense_strides(a.heads, a.kv_heads, d);
+            // q, k and v are the column blocks of the qkv rows (rotated in place above).
+            let (qd, row) = (a.heads * d, (a.heads + 2 * a.kv_heads) * d);
+            let (q_rs, kv_rs) = (row, row);
             let fr = FlashRaw {
                 nq: n,
                 nf: n,
@@ -537,10 +525,10 @@ impl LlmGraphs {
                 d,
                 dp,
                 causal: false,
-                qp: ws.q.p,
+                qp: ws.qkv.p,
                 qpos: pos,
-                kp: ws.k.p,
-                vp: ws.v.p,
+                kp: ws.qkv.at(qd),
+                vp: ws.qkv.at(qd + kd),
                 kvp: pos,
                 bk: if spliced { ws.stage_k.at(at) } else { 0 },
                 bv: if spliced { ws.stage_v.at(at) } else { 0 },
@@ -575,15 +563,14 @@ impl LlmGraphs {
                     launch_flash_raw(&kernels, &s, &fr, ws.att.p, 0, 0)?;
                 }
             }
-            gemm(ws.att.p, &layer.o.w, ws.tmp.p, n)?;
-            unsafe { ops.add_rmsnorm(cur.p, ws.tmp.p, ptr(&layer.post_norm, &s)?, ws.h.p, n, hd, eps)? };
+            gemm_acc(ws.att.p, &layer.o.w, cur.p, n)?;
+            unsafe { ops.rmsnorm(cur.p, ptr(&layer.post_norm, &s)?, ws.h.p, n, hd, eps)? };
             gemm(ws.h.p, &layer.gate_up.w, ws.gu.p, n)?;
             unsafe { ops.swiglu_cat(ws.gu.p, ws.g.p, n, inter)? };
-            gemm(ws.g.p, &layer.down.w, ws.tmp.p, n)?;
+            gemm_acc(ws.g.p, &layer.down.w, cur.p, n)?;
         }
         if range.end == layers.len() {
-            // The last layer's residual, then the final RMSNorm.
-            unsafe { ops.add_rmsnorm(cur.p, ws.tmp.p, ptr(final_norm, &s)?, ws.hidden.p, n, hd, eps)? };
+            unsafe { ops.rmsnorm(cur.p, ptr(final_norm, &s)?, ws.hidden.p, n, hd, eps)? };
         }
         Ok(())
     }
