@@ -16,16 +16,22 @@ test_bin=$(cargo test --release -p cleangate-kernels --no-run 2>&1 | sed -n 's/.
 cargo build --release -p cleangate-benches --bin oft_serve_gpu --bin rollout_gpu
 grep -qxF '/.gpubin/' .git/info/exclude 2>/dev/null || echo '/.gpubin/' >> .git/info/exclude
 mkdir -p .gpubin
+# Staged outside .gpubin and moved in as one archive at the end, so a device call that carries .gpubin while
+# this runs never sees loose binaries or half an archive. PREP_NAME (default bins) names the archive.
+stage="$CARGO_TARGET_DIR/gpubin-stage"
+rm -rf "$stage" && mkdir -p "$stage"
 for t in parity cuda_graphs skip_mechanisms refresh_engine; do
   bin=$(cargo test --release -p cleangate-service --test "$t" --no-run 2>&1 \
     | sed -n "s/.*Executable \.\.\/tests\/$t.rs (\(.*\))/\1/p; s/.*Executable tests\/$t.rs (\(.*\))/\1/p" | head -1)
   [ -n "$bin" ] || { echo "could not find the $t test binary" >&2; exit 1; }
-  objcopy --strip-all "$bin" ".gpubin/${t}_tests"
+  objcopy --strip-all "$bin" "$stage/${t}_tests"
 done
-objcopy --strip-all "$CARGO_TARGET_DIR/release/examples/cuda_check" .gpubin/cuda_check
-objcopy --strip-all "$test_bin" .gpubin/kernels_tests
-objcopy --strip-all "$CARGO_TARGET_DIR/release/oft_serve_gpu" .gpubin/oft_serve_gpu
-objcopy --strip-all "$CARGO_TARGET_DIR/release/rollout_gpu" .gpubin/rollout_gpu
+objcopy --strip-all "$CARGO_TARGET_DIR/release/examples/cuda_check" "$stage/cuda_check"
+objcopy --strip-all "$test_bin" "$stage/kernels_tests"
+objcopy --strip-all "$CARGO_TARGET_DIR/release/oft_serve_gpu" "$stage/oft_serve_gpu"
+objcopy --strip-all "$CARGO_TARGET_DIR/release/rollout_gpu" "$stage/rollout_gpu"
 # One xz archive (the loose binaries are ~45 MB; the device tool carries 64 MiB with the tree).
-(cd .gpubin && tar cJf bins.tar.xz --remove-files cuda_check oft_serve_gpu rollout_gpu *_tests)
+(cd "$stage" && tar cJf "../${PREP_NAME:-bins}.tar.xz" cuda_check oft_serve_gpu rollout_gpu *_tests)
+mv "$CARGO_TARGET_DIR/${PREP_NAME:-bins}.tar.xz" ".gpubin/${PREP_NAME:-bins}.tar.xz"
+rm -rf "$stage"
 ls -la .gpubin
