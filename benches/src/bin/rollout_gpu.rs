@@ -1,20 +1,24 @@
 //! Benchmark in the style of an in-rollout harness (issue 7, DESIGN §6–§7): the engine in-process with its
-//! refresh worker (on a GPU: the refresh CUDA stream), two simulated controllers (sessions A and B) each
-//! requesting one chunk per actuation window W (default 400 ms, carried in every request). B's request is
-//! sent right after A's response, so B's serve runs while A's refresh is on the refresh stream. Episodes of
+//! refresh worker (on a GPU: the refresh CUDA stream) and two simulated controllers (sessions A and B), each
+//! requesting one chunk per actuation window W (default 400 ms, carried in every request). Episodes of
 //! `--episode` chunks; the first `--discard` chunks of each episode (the dense seeding serve) are left out of
 //! the serve statistics. One engine per arm, the arms one after another over the same loaded policy; each arm
-//! first runs a 4-chunk warm-up episode on a third session (captures, plans), not counted.
+//! first runs a 4-chunk warm-up episode on a third session (captures, plans), not counted. Two phases per arm:
 //!
-//! Per arm: serve p50/p95/p99/max of A (caller clock around `Engine::serve`: receive → actions, IPC
-//! excluded): one controller, nothing else on the GPU while it is served (B's refresh ends long before A's
-//! next request); the same for B (served while A's refresh runs on the refresh stream, for refresh arms);
-//! refresh p50/p95/p99/max (served → refreshed, the worker's histogram), late refreshes (unfinished at the
-//! next boundary), overruns (refresh > W) and deadline misses (a serve, plus its refresh for refresh arms,
-//! that did not finish within W). Stage p50s (engine clocks) per session.
+//! 1. The rollout (`--chunks` serves, half per session): B's window starts `--offset-ms` (default W/2) after
+//!    A's, as two controllers with their own clocks would, so each serve and each refresh has the GPU to
+//!    itself — what one robot per robot PC sees, at half the wall time of one controller alone. Serve
+//!    p50/p95/p99/max per session (caller clock around `Engine::serve`: receive → actions, IPC excluded),
+//!    refresh p50/p95/p99/max (served → refreshed, the worker's histogram), late refreshes (unfinished at the
+//!    next boundary), overruns (refresh > W) and deadline misses (a serve that did not finish within W, or an
+//!    overrun). Stage p50s (engine clocks) per session.
+//! 2. Contention (`--contention-chunks` serves, refresh arms only): B's request is sent right after A's
+//!    response, so B's serve runs while A's refresh is on the refresh stream (and A's refresh yields to it):
+//!    B's serve p50/p95/p99 and the refresh latency under contention.
 //!
-//!   rollout_gpu [--model synthetic:oft-7b] [--chunks 300] [--window-ms 400] [--episode 50] [--discard 1]
-//!               [--arms dense,vc,vp,vc+refresh,vp+refresh] [--device cuda]
+//!   rollout_gpu [--model synthetic:oft-7b] [--chunks 300] [--contention-chunks 100] [--window-ms 400]
+//!               [--offset-ms W/2] [--episode 50] [--discard 1] [--arms dense,vc,vp,vc+refresh,vp+refresh]
+//!               [--device cuda]
 
 use std::time::{Duration, Instant};
 
@@ -32,9 +36,15 @@ use cleangate_service::skip::presets::preset;
 struct Args {
     #[arg(long, default_value = "synthetic:oft-7b")]
     model: String,
-    /// Serves per arm (split between the two sessions).
+    /// Serves per arm in the rollout phase (split between the two sessions).
     #[arg(long, default_value_t = 300)]
     chunks: usize,
+    /// Serves per refresh arm in the contention phase (B right after A; 0: no such phase).
+    #[arg(long, default_value_t = 100)]
+    contention_chunks: usize,
+    /// Start of B's window after A's in the rollout phase (default W/2).
+    #[arg(long)]
+    offset_ms: Option<u64>,
     /// The actuation window W each controller sleeps and each request carries.
     #[arg(long, default_value_t = 400)]
     window_ms: u64,
@@ -99,42 +109,31 @@ fn main() -> anyhow::Result<()> {
         "wait" => LateRefresh::Wait,
         o => anyhow::bail!("--late {o}: use stale or wait"),
     };
+    let offset = Duration::from_millis(a.offset_ms.unwrap_or(a.window_ms / 2));
+    anyhow::ensure!(offset < window, "--offset-ms must be below --window-ms");
     println!(
-        "rollout_gpu: {} on {}, W = {} ms, {} serves per arm over 2 sessions, episodes of {} (first {} discarded)",
-        info.name, info.device, a.window_ms, a.chunks, a.episode, a.discard
+        "rollout_gpu: {} on {}, W = {} ms, {} serves per arm over 2 sessions (B's window {} ms after A's), \
+         episodes of {} (first {} discarded); then {} contention serves per refresh arm (B right after A)",
+        info.name,
+        info.device,
+        a.window_ms,
+        a.chunks,
+        offset.as_millis(),
+        a.episode,
+        a.discard,
+        a.contention_chunks
     );
     println!(
         "  {:<11} {:>5} {:>8} {:>8} {:>8} {:>8} | {:>8} {:>8} {:>8} | {:>8} {:>8} {:>8} {:>8} | {:>4} {:>4} {:>4} {:>5}",
-        "arm",
-        "kept",
-        "A p50",
-        "p95",
-        "p99",
-        "max",
-        "B p50",
-        "p95",
-        "p99",
-        "ref p50",
-        "p95",
-        "p99",
-        "max",
-        "late",
-        "over",
-        "miss",
-        "graph"
+        "arm", "kept", "A p50", "p95", "p99", "max", "B p50", "p95", "p99", "ref p50", "p95", "p99", "max", "late",
+        "over", "miss", "graph"
     );
+    let mut contention_rows = Vec::new();
     for arm in a.arms.split(',') {
         let skip = preset(arm).map_err(|e| anyhow::anyhow!("{e}"))?;
         let cfg = EngineConfig { skip, late, ..EngineConfig::default() };
         let mut engine = Engine::with_config(ModelSlot::ready(policy.clone()), cfg);
-        // Per session (A = 0, B = 1): serve times, and the vision / LLM / head stages.
-        let mut serves: [Vec<Duration>; 2] = [Vec::new(), Vec::new()];
-        let mut stages: [[Vec<Duration>; 3]; 2] = Default::default();
-        let mut kept = 0;
-        let mut misses = 0u64;
-        let per_session = a.chunks.div_ceil(2) as u64;
-        // Warm-up episode on a third session (graph captures, GEMM plans, the refresh stream's first graph),
-        // then the worker's statistics start afresh.
+        // Warm-up episode on a third session (graph captures, GEMM plans, the refresh stream's first graph).
         for t in 0..4u64 {
             let (h, payload) = request(&frames, 99, t, window.as_micros() as u32);
             let v = validate(&h, payload.len()).map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -142,49 +141,15 @@ fn main() -> anyhow::Result<()> {
             std::thread::sleep(window / 4);
         }
         std::thread::sleep(window);
-        {
-            let st = engine.refresh_stats();
-            let mut st = st.lock().map_err(|_| anyhow::anyhow!("refresh stats poisoned"))?;
-            *st = RefreshStats::default();
-        }
         let captures_before = policy.graph_captures();
-        for i in 0..per_session {
-            let tick = Instant::now();
-            let (ep, t) = (i / a.episode, i % a.episode);
-            for client in 0..2u128 {
-                let (h, payload) = request(&frames, 100 + 2 * ep + client as u64, t, window.as_micros() as u32);
-                let v = validate(&h, payload.len()).map_err(|e| anyhow::anyhow!("{e}"))?;
-                let s0 = Instant::now();
-                let served = engine.serve(client, &v, &payload).map_err(|e| anyhow::anyhow!("{e}"))?;
-                let took = s0.elapsed();
-                if took > window {
-                    misses += 1;
-                }
-                if t >= a.discard {
-                    let c = client as usize;
-                    serves[c].push(took);
-                    for (v, us) in stages[c].iter_mut().zip([served.vision_us, served.llm_us, served.head_us]) {
-                        v.push(Duration::from_micros(us as u64));
-                    }
-                    kept = served.kept_tokens;
-                }
-            }
-            let spent = tick.elapsed();
-            if spent < window {
-                std::thread::sleep(window - spent);
-            }
-        }
-        // Let the last refreshes land before reading the worker's statistics.
-        std::thread::sleep(window);
-        let st = engine.refresh_stats();
-        let st = st.lock().map_err(|_| anyhow::anyhow!("refresh stats poisoned"))?;
-        let has_refresh = st.latency.len() > 0;
-        let r = |q: f64| if has_refresh { ms(st.latency.value_at_quantile(q)) } else { f64::NAN };
-        let [s_a, s_b] = &serves;
+        let run = Phase { frames: &frames, window, episode: a.episode, discard: a.discard };
+        let p = run.run(&mut engine, a.chunks.div_ceil(2) as u64, offset, 100)?;
+        let r = p.refresh_q;
+        let [s_a, s_b] = &p.serves;
         println!(
             "  {:<11} {:>5} {:>8.2} {:>8.2} {:>8.2} {:>8.2} | {:>8.2} {:>8.2} {:>8.2} | {:>8.2} {:>8.2} {:>8.2} {:>8.2} | {:>4} {:>4} {:>4} {:>5}",
             arm,
-            kept,
+            p.kept,
             pct_ms(s_a, 0.5),
             pct_ms(s_a, 0.95),
             pct_ms(s_a, 0.99),
@@ -192,16 +157,16 @@ fn main() -> anyhow::Result<()> {
             pct_ms(s_b, 0.5),
             pct_ms(s_b, 0.95),
             pct_ms(s_b, 0.99),
-            r(0.5),
-            r(0.95),
-            r(0.99),
-            if has_refresh { ms(st.latency.max()) } else { f64::NAN },
-            st.late,
-            st.overruns,
-            misses + st.overruns,
+            r[0],
+            r[1],
+            r[2],
+            r[3],
+            p.late,
+            p.overruns,
+            p.misses + p.overruns,
             policy.graph_captures() - captures_before,
         );
-        for (name, [sv, sl, sh]) in ["A", "B"].iter().zip(&stages) {
+        for (name, [sv, sl, sh]) in ["A", "B"].iter().zip(&p.stages) {
             println!(
                 "  {:<11} {name} ({} serves) stage p50: vision {:.2}, llm {:.2}, head {:.2} (engine clocks)",
                 "",
@@ -211,10 +176,122 @@ fn main() -> anyhow::Result<()> {
                 pct_ms(sh, 0.5)
             );
         }
+        if p.refreshes > 0 && a.contention_chunks > 0 {
+            let c = run.run(&mut engine, a.contention_chunks.div_ceil(2) as u64, Duration::ZERO, 1000)?;
+            let r = c.refresh_q;
+            let [c_a, c_b] = &c.serves;
+            contention_rows.push(format!(
+                "  {:<11} {:>8.2} {:>8.2} {:>8.2} | {:>8.2} {:>8.2} {:>8.2} | {:>8.2} {:>8.2} {:>8.2} {:>8.2} | {:>4} {:>4} {:>4}",
+                arm,
+                pct_ms(c_a, 0.5),
+                pct_ms(c_a, 0.95),
+                pct_ms(c_a, 0.99),
+                pct_ms(c_b, 0.5),
+                pct_ms(c_b, 0.95),
+                pct_ms(c_b, 0.99),
+                r[0],
+                r[1],
+                r[2],
+                r[3],
+                c.late,
+                c.overruns,
+                c.misses + c.overruns
+            ));
+        }
     }
     println!(
-        "  times in ms; A = one controller alone on the GPU; B = served right after A, while A's refresh runs \
-         (refresh arms); graph = new captures in the arm"
+        "  times in ms; A and B = two controllers whose windows start W/2 apart (each serve and refresh alone on \
+         the GPU); graph = new captures in the arm"
     );
+    if !contention_rows.is_empty() {
+        println!(
+            "  contention (B sent right after A's response: B's serve runs while A's refresh is on the refresh stream)"
+        );
+        println!(
+            "  {:<11} {:>8} {:>8} {:>8} | {:>8} {:>8} {:>8} | {:>8} {:>8} {:>8} {:>8} | {:>4} {:>4} {:>4}",
+            "arm", "A p50", "p95", "p99", "B p50", "p95", "p99", "ref p50", "p95", "p99", "max", "late", "over", "miss"
+        );
+        for row in contention_rows {
+            println!("{row}");
+        }
+    }
     Ok(())
+}
+
+/// One phase of an arm: `windows` actuation windows, A's request at each window's start and B's `offset`
+/// later (zero: right after A's response). Episode ids ep_base + 2·episode (A) and + 1 (B).
+struct Phase<'a> {
+    frames: &'a FrameSource,
+    window: Duration,
+    episode: u64,
+    discard: u64,
+}
+
+struct PhaseResult {
+    /// Per session (A = 0, B = 1): serve times, and the vision / LLM / head stages.
+    serves: [Vec<Duration>; 2],
+    stages: [[Vec<Duration>; 3]; 2],
+    kept: u32,
+    /// Serves longer than W.
+    misses: u64,
+    /// Refresh p50/p95/p99/max in ms (NaN without refreshes).
+    refresh_q: [f64; 4],
+    refreshes: u64,
+    late: u64,
+    overruns: u64,
+}
+
+impl Phase<'_> {
+    fn run(&self, engine: &mut Engine, windows: u64, offset: Duration, ep_base: u64) -> anyhow::Result<PhaseResult> {
+        // The worker's statistics start afresh with the phase.
+        {
+            let st = engine.refresh_stats();
+            let mut st = st.lock().map_err(|_| anyhow::anyhow!("refresh stats poisoned"))?;
+            *st = RefreshStats::default();
+        }
+        let mut serves: [Vec<Duration>; 2] = [Vec::new(), Vec::new()];
+        let mut stages: [[Vec<Duration>; 3]; 2] = Default::default();
+        let (mut kept, mut misses) = (0, 0u64);
+        let wus = self.window.as_micros() as u32;
+        for i in 0..windows {
+            let tick = Instant::now();
+            let (ep, t) = (i / self.episode, i % self.episode);
+            for client in 0..2u128 {
+                if client == 1 && offset > Duration::ZERO {
+                    let spent = tick.elapsed();
+                    if spent < offset {
+                        std::thread::sleep(offset - spent);
+                    }
+                }
+                let (h, payload) = request(self.frames, ep_base + 2 * ep + client as u64, t, wus);
+                let v = validate(&h, payload.len()).map_err(|e| anyhow::anyhow!("{e}"))?;
+                let s0 = Instant::now();
+                let served = engine.serve(client, &v, &payload).map_err(|e| anyhow::anyhow!("{e}"))?;
+                let took = s0.elapsed();
+                if took > self.window {
+                    misses += 1;
+                }
+                if t >= self.discard {
+                    let c = client as usize;
+                    serves[c].push(took);
+                    for (v, us) in stages[c].iter_mut().zip([served.vision_us, served.llm_us, served.head_us]) {
+                        v.push(Duration::from_micros(us as u64));
+                    }
+                    kept = served.kept_tokens;
+                }
+            }
+            let spent = tick.elapsed();
+            if spent < self.window {
+                std::thread::sleep(self.window - spent);
+            }
+        }
+        // Let the last refreshes land before reading the worker's statistics.
+        std::thread::sleep(self.window);
+        let st = engine.refresh_stats();
+        let st = st.lock().map_err(|_| anyhow::anyhow!("refresh stats poisoned"))?;
+        let n = st.latency.len();
+        let q = |p: f64| if n > 0 { ms(st.latency.value_at_quantile(p)) } else { f64::NAN };
+        let refresh_q = [q(0.5), q(0.95), q(0.99), if n > 0 { ms(st.latency.max()) } else { f64::NAN }];
+        Ok(PhaseResult { serves, stages, kept, misses, refresh_q, refreshes: n, late: st.late, overruns: st.overruns })
+    }
 }
