@@ -11,7 +11,6 @@ source "$here/common.sh"
 gpu_setup s6c
 gpu_tests
 echo "tests done at $(el) s"
-gpu_dense_old
 timeout 120 "$BIN/cuda_check" --flash-variants > "$OUT/flash_variants.log" 2>&1
 rcs="$rcs variants=$?"
 echo "---- flash configurations at $(el) s (v2/v3/v4: 4/8/5 warps; v5/v6/v7: 5/4/3 warps × 2 m-tiles)"
@@ -20,10 +19,12 @@ best=$(grep -E "^flash v[0-9] +llm 605 " "$OUT/flash_variants.log" | awk '{print
 echo "fastest at 605 rows: ${best:-none}"
 timeout 100 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 > "$OUT/serve_new.log" 2>&1
 echo "---- new binaries, dense, launcher's choice (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) |GEMM tuning|^    +[0-9]+ ×" "$OUT/serve_new.log"
-CLEANGATE_FLASH=${best:-} timeout 150 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --sweep > "$OUT/serve_best.log" 2>&1
+gpu_torch
+gpu_dense_old
+t=$(( ${CAP:-480} - 10 - $(el) )); [ "$t" -lt 30 ] && t=30
+CLEANGATE_FLASH=${best:-} timeout "$t" "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --sweep > "$OUT/serve_best.log" 2>&1
 echo "---- new binaries, CLEANGATE_FLASH=${best:-default}, dense + sweep (rc $?) at $(el) s"
 grep -vE "loading .*%|^oft|L = |host prep|total |GEMM tuning|^    +[0-9]+ ×" "$OUT/serve_best.log" | tail -26
-gpu_torch
 echo "measurements done at $(el) s"
 left=$(( ${CAP:-480} - 15 - $(el) ))
 if [ -n "${best:-}" ] && [ "$left" -gt 60 ]; then
