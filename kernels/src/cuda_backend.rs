@@ -60,6 +60,16 @@ pub struct StreamMark {
     event: cudarc::driver::CudaEvent,
 }
 
+impl StreamMark {
+    /// GPU time from `earlier` to this mark in ms (both from `timing_mark`); blocks until both have passed.
+    pub fn ms_since(&self, earlier: &StreamMark) -> Result<f32> {
+        earlier
+            .event
+            .elapsed_ms(&self.event)
+            .map_err(|e| KernelError::Cuda { during: "cuEventElapsedTime", message: e.to_string() })
+    }
+}
+
 /// Keeps freed memory in the device's default pool instead of returning it to the driver at every
 /// synchronisation (the default release threshold is 0), so the tensor API's stream-ordered allocations
 /// (`cuMemAllocAsync`) are pool hits after the first request; and keeps the serve stream's allocations from
@@ -196,6 +206,16 @@ impl CudaBackend {
         let event = self
             .stream_of(role)
             .record_event(None)
+            .map_err(|e| KernelError::Cuda { during: "cuEventRecord", message: e.to_string() })?;
+        Ok(StreamMark { event })
+    }
+
+    /// A mark that also keeps the GPU time at which it passed (`StreamMark::ms_since`): the stage clocks of a
+    /// serve, which the host cannot read without synchronising between stages.
+    pub fn timing_mark(&self, role: StreamRole) -> Result<StreamMark> {
+        let event = self
+            .stream_of(role)
+            .record_event(Some(cudarc::driver::sys::CUevent_flags::CU_EVENT_DEFAULT))
             .map_err(|e| KernelError::Cuda { during: "cuEventRecord", message: e.to_string() })?;
         Ok(StreamMark { event })
     }

@@ -113,6 +113,15 @@ impl Device {
         }
     }
 
+    /// A timing mark on the stream of `role` (`CudaBackend::timing_mark`; `None` on the CPU, whose host clock
+    /// is the stage clock).
+    pub fn timing_mark(&self, role: crate::StreamRole) -> Result<Option<crate::cuda_backend::StreamMark>> {
+        match self {
+            Device::Cpu => Ok(None),
+            Device::Cuda(b) => b.timing_mark(role).map(Some),
+        }
+    }
+
     /// Marks a serve in progress while the guard lives (`None` on the CPU, which has no refresh stream).
     pub fn serve_guard(&self) -> Option<crate::serve_activity::ServeGuard> {
         match self {

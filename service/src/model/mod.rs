@@ -22,6 +22,7 @@ pub mod policy;
 pub mod preprocess;
 pub mod projector;
 pub mod safetensors_dir;
+pub mod stage_clock;
 pub mod synthetic;
 pub mod tokenizer;
 pub mod torch_pt;

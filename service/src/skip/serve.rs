@@ -5,13 +5,12 @@
 //! seeds both. Whether a dense refresh pass should follow is returned (`wants_refresh`); the engine runs it
 //! (on the serve path, or off it on the refresh worker) with `refresh_products`.
 
-use std::time::Instant;
-
 use cleangate_kernels::StreamRole;
 
 use crate::model::kv_base::KvBase;
 use crate::model::policy::{Embeddings, OftPolicy};
-use crate::model::{InferError, PolicyInput, PolicyOutput, StageTimings};
+use crate::model::stage_clock::StageClock;
+use crate::model::{InferError, PolicyInput, PolicyOutput};
 
 use super::config::SkipConfig;
 use super::gate::{select_kept, GateFamily, GateInputs};
@@ -139,9 +138,9 @@ pub fn serve_chunk(
     // While this lives, a refresh pass on the refresh stream holds its next segment back (DESIGN §6: the
     // refresh runs in the actuation slack, never on the critical path).
     let _serving = policy.device().serve_guard();
-    let t0 = Instant::now();
+    let mut clock = StageClock::start(policy.device());
     let emb = policy.embed(input)?;
-    let t1 = Instant::now();
+    clock.embedded();
     let span = span_for(&emb.layout, cfg.views);
     let index = state.chunk_index;
     let kind = match (cfg.mechanism, &state.active) {
@@ -245,10 +244,10 @@ pub fn serve_chunk(
         }
     };
     let rows = out.rows_at(emb.layout.head_rows.clone())?;
-    let t2 = Instant::now();
+    clock.decoded();
     let normalized_actions = policy.head(&rows)?;
     let actions = policy.unnormalize(&normalized_actions);
-    let t3 = Instant::now();
+    let timings = clock.finish();
     let wants = cfg.mechanism != Mechanism::Dense
         && wants_refresh(&cfg.provenance, cfg.kv, cfg.mechanism == Mechanism::Reuse, kind, consistency_score);
     let mut emb = emb;
@@ -263,7 +262,7 @@ pub fn serve_chunk(
             normalized_actions,
             input_ids: emb.input_ids.clone(),
             prompt_tokens: emb.layout.prompt_tokens(),
-            timings: StageTimings { vision: t1 - t0, llm: t2 - t1, head: t3 - t2 },
+            timings,
         },
         kind,
         kept_tokens,
