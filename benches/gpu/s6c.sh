@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Session 6, measurements: the CUDA tests; the previous binaries' dense serve (.gpubin/old.tar.xz); the flash
 # configuration table at the OFT shapes (the two-m-tile v5/v6/v7 beside v2/v3/v4); the new dense serve with
-# the launcher's choice; then the dense serve + sparse sweep with the fastest configuration of the table's
-# 605-row LLM launch forced (CLEANGATE_FLASH, all flash launches of the serve); the PyTorch baseline; with
-# time left under CAP, Nsight Compute's full sections of that configuration's LLM launch.
+# the launcher's choice; the PyTorch baseline; the old binaries' dense serve; the dense serve + sparse sweep
+# with the launcher's choice; the dense serve with the table's fastest 605-row configuration forced
+# (CLEANGATE_FLASH) when it beats the launcher's kernel by more than 1 %; with time left under CAP, Nsight
+# Compute's full sections of the 5-warp kernel's and that configuration's LLM launch.
 #   run(command="CAP=480 bash benches/gpu/s6c.sh", carry=[".gpubin"])
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
@@ -15,16 +16,25 @@ timeout 120 "$BIN/cuda_check" --flash-variants > "$OUT/flash_variants.log" 2>&1
 rcs="$rcs variants=$?"
 echo "---- flash configurations at $(el) s (v2/v3/v4: 4/8/5 warps; v5/v6/v7: 5/4/3 warps × 2 m-tiles)"
 grep -E "^flash |differ|error" "$OUT/flash_variants.log" | sed -E 's/ +min [0-9.]+ ms//; s/\(attention_flash_/(/' | cut -c1-160
-best=$(grep -E "^flash v[0-9] +llm 605 " "$OUT/flash_variants.log" | awk '{print $6, $2}' | sort -n | head -1 | awk '{print $2}')
-echo "fastest at 605 rows: ${best:-none}"
+best=$(grep -E "^flash v[0-9] +llm 605 " "$OUT/flash_variants.log" | awk '{print $6, $2}' | sort -n | head -1)
+dflt=$(grep -E "^flash default +llm 605 " "$OUT/flash_variants.log" | awk '{print $6}')
+echo "fastest at 605 rows: ${best:-none} (launcher's kernel: ${dflt:-?} ms)"
+# Force the fastest configuration for a second dense run only when it beats the launcher's kernel by > 1 %
+# (a forced configuration applies to every flash launch, the ViTs' and the sparse shapes' too).
+force=$(echo "${best:-} ${dflt:-}" | awk 'NF == 3 && $1 < 0.99 * $3 {print $2}')
+best=$(echo "${best:-}" | awk '{print $2}')
 timeout 100 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 > "$OUT/serve_new.log" 2>&1
 echo "---- new binaries, dense, launcher's choice (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) |GEMM tuning|^    +[0-9]+ ×" "$OUT/serve_new.log"
 gpu_torch
 gpu_dense_old
 t=$(( ${CAP:-480} - 10 - $(el) )); [ "$t" -lt 30 ] && t=30
-CLEANGATE_FLASH=${best:-} timeout "$t" "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --sweep > "$OUT/serve_best.log" 2>&1
-echo "---- new binaries, CLEANGATE_FLASH=${best:-default}, dense + sweep (rc $?) at $(el) s"
-grep -vE "loading .*%|^oft|L = |host prep|total |GEMM tuning|^    +[0-9]+ ×" "$OUT/serve_best.log" | tail -26
+timeout "$t" "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --sweep > "$OUT/serve_sweep.log" 2>&1
+echo "---- new binaries, launcher's choice, dense + sweep (rc $?) at $(el) s"
+grep -vE "loading .*%|^oft|L = |host prep|total |GEMM tuning|^    +[0-9]+ ×" "$OUT/serve_sweep.log" | tail -26
+if [ -n "${force:-}" ] && [ "$(( ${CAP:-480} - 60 - $(el) ))" -gt 0 ]; then
+  CLEANGATE_FLASH=$force timeout 90 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 > "$OUT/serve_forced.log" 2>&1
+  echo "---- new binaries, CLEANGATE_FLASH=$force, dense (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) " "$OUT/serve_forced.log"
+fi
 echo "measurements done at $(el) s"
 left=$(( ${CAP:-480} - 15 - $(el) ))
 if [ -n "${best:-}" ] && [ "$left" -gt 60 ]; then
