@@ -14,7 +14,7 @@ gpu_tests
 echo "tests done at $(el) s"
 timeout 120 "$BIN/cuda_check" --flash-variants > "$OUT/flash_variants.log" 2>&1
 rcs="$rcs variants=$?"
-echo "---- flash configurations at $(el) s (v2/v3/v4: 4/8/5 warps; v5/v6/v7: 5/4/3 warps × 2 m-tiles)"
+echo "---- flash configurations at $(el) s (v2/v3/v4: 4/8/5 warps; v5/v6/v7: 5/4/3 warps × 2 m-tiles; v8: v4 with the lean tile loader)"
 grep -E "^flash |differ|error" "$OUT/flash_variants.log" | sed -E 's/ +min [0-9.]+ ms//; s/\(attention_flash_/(/' | cut -c1-160
 best=$(grep -E "^flash v[0-9] +llm 605 " "$OUT/flash_variants.log" | awk '{print $6, $2}' | sort -n | head -1)
 dflt=$(grep -E "^flash default +llm 605 " "$OUT/flash_variants.log" | awk '{print $6}')

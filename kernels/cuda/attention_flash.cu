@@ -106,12 +106,31 @@ __device__ __forceinline__ void fl_zero16(void* dst) {
 // Queues the cp.async copies of key/value columns c0..c0+63 into one tile buffer (Ks, Vs: 64×(DP+8) bf16)
 // and writes their positions and valid flags. Missing columns, invalid base rows and the padding dims
 // d..DP are zero-filled with plain stores.
-template <int DP, int THREADS>
+// LEAN (benchmark configuration v8): a tile of fresh rows only with every dim real (d = DP: each tile of a
+// dense launch but its last) takes a path without the per-chunk choice of source, zero-fill and base lookup.
+template <int DP, int THREADS, bool LEAN>
 __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,
                                              const bf16* bv, const int* b_rows, const int* b_pos, int c0, int nf,
                                              int ncols, int nb_total, long long kfc, long long kc, int koff, int d, bf16* Ks,
                                              bf16* Vs, int* cpos, int* cok, int tid) {
     constexpr int CH = DP / 8, SROW = DP + 8;
+    if (LEAN && c0 + FL_BN <= nf && d == DP) {
+        const unsigned ks0 = fl_smem_addr(Ks), vs0 = fl_smem_addr(Vs);
+        const bf16* kr = k + (long long)c0 * kfc + koff;
+        const bf16* vr = v + (long long)c0 * kfc + koff;
+        for (int idx = tid; idx < FL_BN * CH; idx += THREADS) {
+            const int r = idx / CH, ch = idx - (idx / CH) * CH;
+            const long long go = (long long)r * kfc + ch * 8;
+            const unsigned so = (unsigned)(r * SROW + ch * 8) * 2u;
+            fl_cp16(ks0 + so, kr + go);
+            fl_cp16(vs0 + so, vr + go);
+        }
+        if (tid < FL_BN) {
+            cpos[tid] = kv_pos[c0 + tid];
+            cok[tid] = 1;
+        }
+        return;
+    }
     for (int idx = tid; idx < FL_BN * CH; idx += THREADS) {
         const int r = idx / CH, ch = idx - (idx / CH) * CH;
         const int c = c0 + r;
@@ -155,7 +174,7 @@ __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const
     }
 }
 
-template <int DP, int NW, int MT>
+template <int DP, int NW, int MT, bool LEAN>
 __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_pos, const bf16* k, const bf16* v,
                                                   const int* kv_pos, const bf16* bk, const bf16* bv,
                                                   const int* b_rows, const int* b_pos, bf16* out, float* stat_m,
@@ -204,7 +223,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         else fl_zero16(dst);
     }
     if (t_begin < t_end)
-        fl_load_tile<DP, THREADS>(k, v, kv_pos, bk, bv, b_rows, b_pos, t_begin * FL_BN, nf, ncols, nb_total, kfc,
+        fl_load_tile<DP, THREADS, LEAN>(k, v, kv_pos, bk, bv, b_rows, b_pos, t_begin * FL_BN, nf, ncols, nb_total, kfc,
                                   kc, koff, d, Ks0, Ks0 + TILE, cpos0, cok0, tid);
     fl_commit();
 
@@ -261,7 +280,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         // Prefetch the next tile into the other buffer (its last readers finished before the barrier above),
         // overlapping this tile's math.
         if (tile + 1 < t_end) {
-            fl_load_tile<DP, THREADS>(k, v, kv_pos, bk, bv, b_rows, b_pos, (tile + 1) * FL_BN, nf, ncols, nb_total, kfc,
+            fl_load_tile<DP, THREADS, LEAN>(k, v, kv_pos, bk, bv, b_rows, b_pos, (tile + 1) * FL_BN, nf, ncols, nb_total, kfc,
                                       kc, koff, d, Ks0 + (buf ^ 1) * 2 * TILE, Ks0 + (buf ^ 1) * 2 * TILE + TILE,
                                       cpos0 + (buf ^ 1) * FL_BN, cok0 + (buf ^ 1) * FL_BN, tid);
             fl_commit();
@@ -507,10 +526,11 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
 // output, which the ViTs pass without a split kernel). The base k/v rows are always kv_heads·d apart.
 // splits > 1 (one sequence only): grid x = ⌈nq/BM⌉·splits, the results go to `part` (attn_flash_combine
 // writes out and the stats); splits = 1 and part = null otherwise.
-// ATTN_FLASH_KERNEL_MT(name, DP, NW, MT, MINB): one entry point of NW warps with MT m-tiles of 16 query rows
-// each (BM = 16·NW·MT rows per block); MINB = minimum resident blocks per SM asked of the register allocator
-// (__launch_bounds__). ATTN_FLASH_KERNEL(name, DP, NW, MINB): the same with MT = 1.
-#define ATTN_FLASH_KERNEL_MT(NAME, DP, NW, MT, MINB)                                                       \
+// ATTN_FLASH_KERNEL_X(name, DP, NW, MT, LEAN, MINB): one entry point of NW warps with MT m-tiles of 16 query
+// rows each (BM = 16·NW·MT rows per block), the lean tile loader when LEAN; MINB = minimum resident blocks per
+// SM asked of the register allocator (__launch_bounds__). ATTN_FLASH_KERNEL_MT(name, DP, NW, MT, MINB): not
+// lean; ATTN_FLASH_KERNEL(name, DP, NW, MINB): not lean, MT = 1.
+#define ATTN_FLASH_KERNEL_X(NAME, DP, NW, MT, LEAN, MINB)                                                  \
     extern "C" __global__ void __launch_bounds__(32 * (NW), MINB) NAME(                                        \
         const bf16* q, const int* q_pos, const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,       \
         const bf16* bv, const int* b_rows, const int* b_pos, bf16* out, float* stat_m, float* stat_l, int nq,  \
@@ -518,12 +538,13 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         long long zstride, long long zstride_in, int q_rs, int kv_rs, int splits, float* part) {               \
         const long long zo = (long long)blockIdx.z * zstride, zi = (long long)blockIdx.z * zstride_in;        \
         const long long zs = (long long)blockIdx.z * nq * heads;                                               \
-        attention_flash_k<DP, NW, MT>(q + zi, q_pos, k + zi, v + zi, kv_pos, bk, bv, b_rows, b_pos, out + zo,   \
+        attention_flash_k<DP, NW, MT, LEAN>(q + zi, q_pos, k + zi, v + zi, kv_pos, bk, bv, b_rows, b_pos, out + zo,   \
                                       stat_m != nullptr ? stat_m + zs : nullptr,                                \
                                       stat_l != nullptr ? stat_l + zs : nullptr, nq, nf, nb, nb_total, heads,   \
                                       kv_heads, d, causal, scale_log2, q_rs, kv_rs, splits, part);              \
     }
-#define ATTN_FLASH_KERNEL(NAME, DP, NW, MINB) ATTN_FLASH_KERNEL_MT(NAME, DP, NW, 1, MINB)
+#define ATTN_FLASH_KERNEL_MT(NAME, DP, NW, MT, MINB) ATTN_FLASH_KERNEL_X(NAME, DP, NW, MT, false, MINB)
+#define ATTN_FLASH_KERNEL(NAME, DP, NW, MINB) ATTN_FLASH_KERNEL_X(NAME, DP, NW, 1, false, MINB)
 #define ATTN_FLASH(DP) ATTN_FLASH_KERNEL(attention_flash_bf16_d##DP, DP, FL_NW, FL_MINB)
 ATTN_FLASH(16)
 ATTN_FLASH(32)
