@@ -33,7 +33,12 @@ use cleangate_service::model::{LoadOptions, LoadPhase, ModelSource, OftPolicy};
 use cleangate_service::skip::presets::preset;
 
 #[derive(Parser)]
+#[command(about = "In-rollout benchmark of the refresh engine: per arm (preset), two simulated controllers whose \
+             actuation windows start --offset-ms apart (each serve and refresh alone on the GPU), then, for \
+             refresh arms, a contention phase with B sent right after A's response. Prints serve p50/p95/p99/max \
+             per controller, refresh p50/p95/p99/max, late refreshes, overruns and deadline misses.")]
 struct Args {
+    /// The policy: a checkpoint directory or `synthetic:<preset>` (oft-7b, oft-tiny, …).
     #[arg(long, default_value = "synthetic:oft-7b")]
     model: String,
     /// Serves per arm in the rollout phase (split between the two sessions).
@@ -60,6 +65,7 @@ struct Args {
     /// Late-refresh policy: stale (default) or wait.
     #[arg(long, default_value = "stale")]
     late: String,
+    /// cuda, cpu or auto (cuda when there is a GPU).
     #[arg(long, default_value = "cuda")]
     device: DeviceRequest,
 }
