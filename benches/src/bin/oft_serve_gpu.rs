@@ -30,9 +30,14 @@ const CEILING_TFLOPS: f64 = 778.0;
 const PROMPT_TOKENS: usize = 34;
 
 #[derive(Parser)]
+#[command(about = "Dense OpenVLA-OFT serve benchmark (2 views, 34 prompt tokens, IPC excluded): p50/p95/p99/max of \
+             the vision, LLM and head stages and the whole serve, achieved TFLOP/s; with --sweep also the sparse \
+             serves (reuse/delete × skip ratio × views) in the same run.")]
 struct Args {
+    /// Timed serves (after the warm-up).
     #[arg(long, default_value_t = 50)]
     runs: usize,
+    /// Untimed serves first (graph captures, GEMM plans, caches).
     #[arg(long, default_value_t = 5)]
     warmup: usize,
     /// Weights and activations on CUDA: bf16 (bf16 GEMMs, f32 accumulation) or f32 (true f32).
@@ -44,6 +49,7 @@ struct Args {
     /// cuda (default; fails without a GPU), auto or cpu.
     #[arg(long, default_value = "cuda")]
     device: DeviceRequest,
+    /// The dataset whose action statistics un-normalise the actions (default: the checkpoint's only one).
     #[arg(long)]
     unnorm_key: Option<String>,
     /// Also time sparse serves (reuse/delete × r × views) against dense in the same run.
