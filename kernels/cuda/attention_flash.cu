@@ -174,6 +174,14 @@ __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const
     }
 }
 
+// One mma accumulator fragment (4 f32) to zero.
+__device__ __forceinline__ void fl_zero_acc(float* c) {
+    c[0] = 0.0f;
+    c[1] = 0.0f;
+    c[2] = 0.0f;
+    c[3] = 0.0f;
+}
+
 template <int DP, int NW, int MT, bool LEAN>
 __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_pos, const bf16* k, const bf16* v,
                                                   const int* kv_pos, const bf16* bk, const bf16* bv,
@@ -227,7 +235,9 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
                                   kc, koff, d, Ks0, Ks0 + TILE, cpos0, cok0, tid);
     fl_commit();
 
-    // m-tile mi of this warp: CTA rows (warp·MT + mi)·16 + 0..15; this thread's two rows are g and g + 8 of it.
+    // m-tile mi of this warp: CTA rows (warp·MT + mi)·16 + 0..15; this thread's two rows are g and g + 8 of it
+    // (hh = 0, 1), query row q0 + tile_row(mi) + g + 8·hh.
+    auto tile_row = [&](int mi) { return (warp * MT + mi) * 16; };
     int qp[MT][2];  // their positions
     float m[MT][2], l[MT][2];  // running max (log2 domain) and this thread's partial sums
     int vis[MT][2];
@@ -236,7 +246,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     for (int mi = 0; mi < MT; ++mi) {
 #pragma unroll
         for (int hh = 0; hh < 2; ++hh) {
-            const int i = q0 + (warp * MT + mi) * 16 + g + 8 * hh;
+            const int i = q0 + tile_row(mi) + g + 8 * hh;
             qp[mi][hh] = i < nq ? q_pos[i] : 0;
             m[mi][hh] = NEG_INF;
             l[mi][hh] = 0.0f;
@@ -244,10 +254,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         }
 #pragma unroll
         for (int j = 0; j < NT; ++j) {
-            o[mi][j][0] = 0.0f;
-            o[mi][j][1] = 0.0f;
-            o[mi][j][2] = 0.0f;
-            o[mi][j][3] = 0.0f;
+            fl_zero_acc(o[mi][j]);
         }
     }
     unsigned qf[QREG ? KS : 1][4];  // MT = 1: every k-step's Q fragments
@@ -262,7 +269,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     // The Q fragment of m-tile mi, k-step kk (a0: rows 0-7 / k 0-7, a1: rows 8-15 / k 0-7, a2: rows 0-7 /
     // k 8-15, a3: rows 8-15 / k 8-15).
     auto q_addr = [&](int mi, int kk) {
-        const int row = (warp * MT + mi) * 16 + mrow + (mat & 1) * 8, col = kk * 16 + (mat >> 1) * 8;
+        const int row = tile_row(mi) + mrow + (mat & 1) * 8, col = kk * 16 + (mat >> 1) * 8;
         return fl_smem_addr(Qs + row * SROW + col);
     };
 
@@ -296,12 +303,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
 #pragma unroll
         for (int mi = 0; mi < MT; ++mi)
 #pragma unroll
-            for (int n = 0; n < NS; ++n) {
-                s[mi][n][0] = 0.0f;
-                s[mi][n][1] = 0.0f;
-                s[mi][n][2] = 0.0f;
-                s[mi][n][3] = 0.0f;
-            }
+            for (int n = 0; n < NS; ++n) fl_zero_acc(s[mi][n]);
         // Step i = (kk, np): b0/b1 of n-tile 2np (key rows 0-7: k 0-7 / 8-15), then of n-tile 2np+1 (key rows
         // 8-15), for k-step kk.
         constexpr int QK_STEPS = KS * (NS / 2);
@@ -473,7 +475,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         for (int hh = 0; hh < 2; ++hh) {
             const float lt = lq[mi][hh];
             const int vt = vq[mi][hh];
-            const int i = q0 + (warp * MT + mi) * 16 + g + 8 * hh;
+            const int i = q0 + tile_row(mi) + g + 8 * hh;
             if (i >= nq) continue;
             const float mt = m[mi][hh];
             if (part != nullptr) {

@@ -8,116 +8,72 @@
 //   read the whole row and wrote it again. Each thread reads and writes only its own (i, i + d/2) pairs, so
 //   the update in place is race-free. When `kv_dst` is not null, row r's post-RoPE k and v are also written
 //   to row kv_dst[r] of kc / vc (the per-layer K/V collection of a dense pass; −1 = not collected). One block
-//   per row. (qkv_rope_k takes general destinations: q, k with row strides q_rs / kv_rs, v null = not written.)
+//   per row.
 // swiglu_cat: gu (rows, 2·inter) = [gate | up] → y (rows, inter) = silu(gate)·up (elementwise.cu's formula).
 // residual_layernorm: x += (g ? round(r·g) : r) (rounded: layerscale then add), then, when y is not null,
 //   y = layernorm(x)·w + b (norm.cu's two-pass formula). One block per row.
 // vit_assemble: the ViT token matrix of several views at once: for view v, row j < npre is prefix[j] and
 //   row npre + i is round(patches[v·np + i] + pos[i]) (the add of the patch embedding and pos_embed).
 
-// q_rs / kv_rs: the row strides of q and of k and v (qd and kd when packed); v == null: v is not written.
 template <typename T>
-__device__ void qkv_rope_k(const T* qkv, const int* pos, const float* inv_freq, T* q, T* k, T* v, int hq,
-                                 int hkv, int d, const int* kv_dst, T* kc, T* vc, long long q_rs, long long kv_rs) {
+__device__ void qkv_rope_inplace_k(T* qkv, const int* pos, const float* inv_freq, int hq, int hkv, int d,
+                                   const int* kv_dst, T* kc, T* vc) {
     const long long row = blockIdx.x;
     const int qd = hq * d, kd = hkv * d, half = d / 2;
-    const T* src = qkv + row * (long long)(qd + 2 * kd);
-    T* qr = q + row * q_rs;
-    T* kr = k + row * kv_rs;
-    T* vr = v != nullptr ? v + row * kv_rs : nullptr;
+    T* xr = qkv + row * (long long)(qd + 2 * kd);  // hq q heads, then hkv k heads (contiguous), then v
     const int dst = kv_dst != nullptr ? kv_dst[row] : -1;
     T* kcr = dst >= 0 ? kc + (long long)dst * kd : nullptr;
     T* vcr = dst >= 0 ? vc + (long long)dst * kd : nullptr;
-    const bool vec = (d & 15) == 0 && half <= 128 && cg_al16(qkv) && cg_al16(q) && cg_al16(k) &&
-                     (v == nullptr || cg_al16(v)) && (q_rs & 7) == 0 && (kv_rs & 7) == 0 &&
-                     (kcr == nullptr || (cg_al16(kc) && cg_al16(vc)));
+    const float p = (float)pos[row];
+    // d % 16 == 0 makes every row and head start 16-byte aligned when qkv (and kc, vc) are.
+    const bool vec = (d & 15) == 0 && half <= 128 && cg_al16(qkv) && (kcr == nullptr || (cg_al16(kc) && cg_al16(vc)));
     if (vec) {
         // One sincos per (row, frequency), shared by all q and k heads (the scalar loop recomputes it per head:
         // the same call on the same arguments, so the same values).
         __shared__ float s_sin[128], s_cos[128];
-        if (pos != nullptr) {
-            const float p = (float)pos[row];
-            for (int i = threadIdx.x; i < half; i += blockDim.x) sincosf(p * inv_freq[i], &s_sin[i], &s_cos[i]);
-            __syncthreads();
-            const int chunks = half / 8;
-            for (int t = threadIdx.x; t < (hq + hkv) * chunks; t += blockDim.x) {
-                const int h = t / chunks, i0 = (t - h * chunks) * 8;
-                const T* x = src + h * d;
-                float a[8], b[8], lo[8], hi[8];
-                cg_load8(x + i0, a);
-                cg_load8(x + i0 + half, b);
+        for (int i = threadIdx.x; i < half; i += blockDim.x) sincosf(p * inv_freq[i], &s_sin[i], &s_cos[i]);
+        __syncthreads();
+        const int chunks = half / 8;
+        for (int t = threadIdx.x; t < (hq + hkv) * chunks; t += blockDim.x) {
+            const int h = t / chunks, i0 = (t - h * chunks) * 8;
+            T* x = xr + h * d;
+            float a[8], b[8], lo[8], hi[8];
+            cg_load8(x + i0, a);
+            cg_load8(x + i0 + half, b);
 #pragma unroll
-                for (int j = 0; j < 8; ++j) {
-                    const float sn = s_sin[i0 + j], cs = s_cos[i0 + j];
-                    lo[j] = a[j] * cs - b[j] * sn;
-                    hi[j] = b[j] * cs + a[j] * sn;
-                }
-                if (h < hq) {
-                    cg_store8(qr + h * d + i0, lo);
-                    cg_store8(qr + h * d + i0 + half, hi);
-                } else {
-                    const int o = (h - hq) * d;
-                    cg_store8(kr + o + i0, lo);
-                    cg_store8(kr + o + i0 + half, hi);
-                    if (kcr != nullptr) {
-                        cg_store8(kcr + o + i0, lo);
-                        cg_store8(kcr + o + i0 + half, hi);
-                    }
-                }
+            for (int j = 0; j < 8; ++j) {
+                const float sn = s_sin[i0 + j], cs = s_cos[i0 + j];
+                lo[j] = a[j] * cs - b[j] * sn;
+                hi[j] = b[j] * cs + a[j] * sn;
             }
-        } else {
-            for (int c = threadIdx.x * 8; c < qd; c += blockDim.x * 8) cg_copy8(qr + c, src + c);
-            for (int c = threadIdx.x * 8; c < kd; c += blockDim.x * 8) {
-                cg_copy8(kr + c, src + qd + c);
-                if (kcr != nullptr) cg_copy8(kcr + c, src + qd + c);
+            cg_store8(x + i0, lo);
+            cg_store8(x + i0 + half, hi);
+            if (h >= hq && kcr != nullptr) {
+                cg_store8(kcr + (h - hq) * d + i0, lo);
+                cg_store8(kcr + (h - hq) * d + i0 + half, hi);
             }
         }
-        for (int c = threadIdx.x * 8; c < kd; c += blockDim.x * 8) {
-            if (vr != nullptr) cg_copy8(vr + c, src + qd + kd + c);
-            if (vcr != nullptr) cg_copy8(vcr + c, src + qd + kd + c);
-        }
+        if (vcr != nullptr)
+            for (int c = threadIdx.x * 8; c < kd; c += blockDim.x * 8) cg_copy8(vcr + c, xr + qd + kd + c);
         return;
     }
-    if (pos == nullptr) {
-        for (int c = threadIdx.x; c < qd; c += blockDim.x) qr[c] = src[c];
-        for (int c = threadIdx.x; c < kd; c += blockDim.x) {
-            const T kv = src[qd + c], vv = src[qd + kd + c];
-            kr[c] = kv;
-            if (vr != nullptr) vr[c] = vv;
-            if (kcr != nullptr) {
-                kcr[c] = kv;
-                vcr[c] = vv;
-            }
-        }
-        return;
-    }
-    const float p = (float)pos[row];
     // q and k heads as one list of (hq + hkv) heads, threads over (head, i < half) pairs.
     for (int t = threadIdx.x; t < (hq + hkv) * half; t += blockDim.x) {
         const int h = t / half, i = t % half;
         float s, c;
         sincosf(p * inv_freq[i], &s, &c);
-        const T* x = src + h * d;  // q heads then k heads are contiguous in the qkv row
+        T* x = xr + h * d;
         const float a = to_f32(x[i]), b = to_f32(x[i + half]);
         const T lo = from_f32<T>(a * c - b * s), hi = from_f32<T>(b * c + a * s);
-        if (h < hq) {
-            qr[h * d + i] = lo;
-            qr[h * d + i + half] = hi;
-        } else {
-            const int o = (h - hq) * d;
-            kr[o + i] = lo;
-            kr[o + i + half] = hi;
-            if (kcr != nullptr) {
-                kcr[o + i] = lo;
-                kcr[o + i + half] = hi;
-            }
+        x[i] = lo;
+        x[i + half] = hi;
+        if (h >= hq && kcr != nullptr) {
+            kcr[(h - hq) * d + i] = lo;
+            kcr[(h - hq) * d + i + half] = hi;
         }
     }
-    for (int c = threadIdx.x; c < kd; c += blockDim.x) {
-        const T vv = src[qd + kd + c];
-        if (vr != nullptr) vr[c] = vv;
-        if (vcr != nullptr) vcr[c] = vv;
-    }
+    if (vcr != nullptr)
+        for (int c = threadIdx.x; c < kd; c += blockDim.x) vcr[c] = xr[qd + kd + c];
 }
 
 template <typename T> __device__ void swiglu_cat_k(const T* gu, T* y, long long rows, int inter) {
@@ -241,9 +197,7 @@ __device__ void vit_assemble_k(const T* patches, const T* pos, const T* prefix, 
 #define FUSED(T, W, suffix)                                                                                     \
     extern "C" __global__ void qkv_rope_inplace_##suffix(T* qkv, const int* pos, const float* inv_freq, int hq, \
                                                          int hkv, int d, const int* kv_dst, T* kc, T* vc) {     \
-        const long long rs = (long long)(hq + 2 * hkv) * d;                                                     \
-        qkv_rope_k<T>(qkv, pos, inv_freq, qkv, qkv + (long long)hq * d, nullptr, hq, hkv, d, kv_dst, kc,  \
-                            vc, rs, rs);                                                                        \
+        qkv_rope_inplace_k<T>(qkv, pos, inv_freq, hq, hkv, d, kv_dst, kc, vc);                                  \
     }                                                                                                           \
     extern "C" __global__ void swiglu_cat_##suffix(const T* gu, T* y, long long rows, int inter) {             \
         swiglu_cat_k<T>(gu, y, rows, inter);                                                                    \

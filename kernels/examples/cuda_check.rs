@@ -828,24 +828,25 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
             let dp = d.div_ceil(16) * 16;
             // What the launch above ran (the selected variant, or the default's pick by shape).
             let fk = flash_kernel_for(dp, nq, h, sms);
-            let (fname, warps) = (fk.name.clone(), fk.warps);
             // After the launches above, which set the function's dynamic shared-memory limit.
-            let f = kern.func(&fname)?;
+            let f = kern.func(&fk.name)?;
             let regs = f.num_regs().map_err(drv)?;
             let local = f.get_attribute(CUfunction_attribute::CU_FUNC_ATTRIBUTE_LOCAL_SIZE_BYTES).map_err(drv)?;
             let occ = f
-                .occupancy_max_active_blocks_per_multiprocessor(32 * warps as u32, fk.smem_bytes(dp), None)
+                .occupancy_max_active_blocks_per_multiprocessor(32 * fk.warps as u32, fk.smem_bytes(dp), None)
                 .map_err(drv)?;
             if !same {
                 failures += 1;
             }
             let row = format!(
-                "flash {:<8} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | {regs} regs, {local} B local, {occ} blocks/SM of {warps} warps × {} m-tiles ({fname}) | {}",
+                "flash {:<8} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | {regs} regs, {local} B local, {occ} blocks/SM of {} warps × {} m-tiles ({}) | {}",
                 name.unwrap_or("default"),
                 med,
                 min,
                 flop / (med * 1e-3) / 1e12,
+                fk.warps,
                 fk.m_tiles,
+                fk.name,
                 if same { "= v1 bitwise" } else { "DIFFERS from v1" }
             );
             println!("{row}");

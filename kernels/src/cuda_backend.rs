@@ -203,19 +203,20 @@ impl CudaBackend {
 
     /// Records a mark on the stream of `role` (the work queued there so far).
     pub fn mark(&self, role: StreamRole) -> Result<StreamMark> {
-        let event = self
-            .stream_of(role)
-            .record_event(None)
-            .map_err(|e| KernelError::Cuda { during: "cuEventRecord", message: e.to_string() })?;
-        Ok(StreamMark { event })
+        self.record(role, None)
     }
 
     /// A mark that also keeps the GPU time at which it passed (`StreamMark::ms_since`): the stage clocks of a
     /// serve, which the host cannot read without synchronising between stages.
     pub fn timing_mark(&self, role: StreamRole) -> Result<StreamMark> {
+        self.record(role, Some(cudarc::driver::sys::CUevent_flags::CU_EVENT_DEFAULT))
+    }
+
+    /// A new event recorded on the stream of `role` (flags None: no timing, cudarc's default).
+    fn record(&self, role: StreamRole, flags: Option<cudarc::driver::sys::CUevent_flags>) -> Result<StreamMark> {
         let event = self
             .stream_of(role)
-            .record_event(Some(cudarc::driver::sys::CUevent_flags::CU_EVENT_DEFAULT))
+            .record_event(flags)
             .map_err(|e| KernelError::Cuda { during: "cuEventRecord", message: e.to_string() })?;
         Ok(StreamMark { event })
     }

@@ -129,11 +129,7 @@ fn main() -> anyhow::Result<()> {
         a.discard,
         a.contention_chunks
     );
-    println!(
-        "  {:<11} {:>5} {:>8} {:>8} {:>8} {:>8} | {:>8} {:>8} {:>8} | {:>8} {:>8} {:>8} {:>8} | {:>4} {:>4} {:>4} {:>5}",
-        "arm", "kept", "A p50", "p95", "p99", "max", "B p50", "p95", "p99", "ref p50", "p95", "p99", "max", "late",
-        "over", "miss", "graph"
-    );
+    println!("  {:<11} {:>5} {} {:>5}", "arm", "kept", PhaseResult::header(), "graph");
     let mut contention_rows = Vec::new();
     for arm in a.arms.split(',') {
         let skip = preset(arm).map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -150,28 +146,7 @@ fn main() -> anyhow::Result<()> {
         let captures_before = policy.graph_captures();
         let run = Phase { frames: &frames, window, episode: a.episode, discard: a.discard };
         let p = run.run(&mut engine, a.chunks.div_ceil(2) as u64, offset, 100)?;
-        let r = p.refresh_q;
-        let [s_a, s_b] = &p.serves;
-        println!(
-            "  {:<11} {:>5} {:>8.2} {:>8.2} {:>8.2} {:>8.2} | {:>8.2} {:>8.2} {:>8.2} | {:>8.2} {:>8.2} {:>8.2} {:>8.2} | {:>4} {:>4} {:>4} {:>5}",
-            arm,
-            p.kept,
-            pct_ms(s_a, 0.5),
-            pct_ms(s_a, 0.95),
-            pct_ms(s_a, 0.99),
-            pct_ms(s_a, 1.0),
-            pct_ms(s_b, 0.5),
-            pct_ms(s_b, 0.95),
-            pct_ms(s_b, 0.99),
-            r[0],
-            r[1],
-            r[2],
-            r[3],
-            p.late,
-            p.overruns,
-            p.misses + p.overruns,
-            policy.graph_captures() - captures_before,
-        );
+        println!("  {arm:<11} {:>5} {} {:>5}", p.kept, p.columns(), policy.graph_captures() - captures_before);
         for (name, [sv, sl, sh]) in ["A", "B"].iter().zip(&p.stages) {
             println!(
                 "  {:<11} {name} ({} serves) stage p50: vision {:.2}, llm {:.2}, head {:.2} (engine clocks)",
@@ -184,39 +159,18 @@ fn main() -> anyhow::Result<()> {
         }
         if p.refreshes > 0 && a.contention_chunks > 0 {
             let c = run.run(&mut engine, a.contention_chunks.div_ceil(2) as u64, Duration::ZERO, 1000)?;
-            let r = c.refresh_q;
-            let [c_a, c_b] = &c.serves;
-            contention_rows.push(format!(
-                "  {:<11} {:>8.2} {:>8.2} {:>8.2} | {:>8.2} {:>8.2} {:>8.2} | {:>8.2} {:>8.2} {:>8.2} {:>8.2} | {:>4} {:>4} {:>4}",
-                arm,
-                pct_ms(c_a, 0.5),
-                pct_ms(c_a, 0.95),
-                pct_ms(c_a, 0.99),
-                pct_ms(c_b, 0.5),
-                pct_ms(c_b, 0.95),
-                pct_ms(c_b, 0.99),
-                r[0],
-                r[1],
-                r[2],
-                r[3],
-                c.late,
-                c.overruns,
-                c.misses + c.overruns
-            ));
+            contention_rows.push(format!("  {arm:<11} {}", c.columns()));
         }
     }
     println!(
-        "  times in ms; A and B = two controllers whose windows start W/2 apart (each serve and refresh alone on \
-         the GPU); graph = new captures in the arm"
+        "  times in ms; A and B = two controllers whose windows start --offset-ms apart (each serve and refresh \
+         alone on the GPU); graph = new captures in the arm"
     );
     if !contention_rows.is_empty() {
         println!(
             "  contention (B sent right after A's response: B's serve runs while A's refresh is on the refresh stream)"
         );
-        println!(
-            "  {:<11} {:>8} {:>8} {:>8} | {:>8} {:>8} {:>8} | {:>8} {:>8} {:>8} {:>8} | {:>4} {:>4} {:>4}",
-            "arm", "A p50", "p95", "p99", "B p50", "p95", "p99", "ref p50", "p95", "p99", "max", "late", "over", "miss"
-        );
+        println!("  {:<11} {}", "arm", PhaseResult::header());
         for row in contention_rows {
             println!("{row}");
         }
@@ -245,6 +199,38 @@ struct PhaseResult {
     refreshes: u64,
     late: u64,
     overruns: u64,
+}
+
+impl PhaseResult {
+    /// The column names of `columns`.
+    fn header() -> String {
+        format!(
+            "{:>8} {:>8} {:>8} {:>8} | {:>8} {:>8} {:>8} | {:>8} {:>8} {:>8} {:>8} | {:>4} {:>4} {:>4}",
+            "A p50", "p95", "p99", "max", "B p50", "p95", "p99", "ref p50", "p95", "p99", "max", "late", "over", "miss"
+        )
+    }
+
+    /// A's serve p50/p95/p99/max, B's p50/p95/p99, refresh p50/p95/p99/max (ms), late, overruns, misses.
+    fn columns(&self) -> String {
+        let ([a, b], r) = (&self.serves, &self.refresh_q);
+        format!(
+            "{:>8.2} {:>8.2} {:>8.2} {:>8.2} | {:>8.2} {:>8.2} {:>8.2} | {:>8.2} {:>8.2} {:>8.2} {:>8.2} | {:>4} {:>4} {:>4}",
+            pct_ms(a, 0.5),
+            pct_ms(a, 0.95),
+            pct_ms(a, 0.99),
+            pct_ms(a, 1.0),
+            pct_ms(b, 0.5),
+            pct_ms(b, 0.95),
+            pct_ms(b, 0.99),
+            r[0],
+            r[1],
+            r[2],
+            r[3],
+            self.late,
+            self.overruns,
+            self.misses + self.overruns
+        )
+    }
 }
 
 impl Phase<'_> {

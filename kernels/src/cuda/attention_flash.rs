@@ -301,6 +301,13 @@ impl FlashRaw {
         (heads * d, kv_heads * d)
     }
 
+    /// The row strides of q, k and v read in place from one fused qkv GEMM output ((heads + 2·kv_heads)·d
+    /// each; q, k, v at columns 0, heads·d, (heads + kv_heads)·d).
+    pub fn fused_qkv_strides(heads: usize, kv_heads: usize, d: usize) -> (usize, usize) {
+        let row = (heads + 2 * kv_heads) * d;
+        (row, row)
+    }
+
     /// Checks what the kernels assume of the sizes and addresses (d, alignment, grid limits).
     pub fn validate(&self) -> Result<()> {
         ensure!(self.heads > 0 && self.kv_heads > 0 && self.heads % self.kv_heads == 0, OP, "heads");

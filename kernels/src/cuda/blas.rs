@@ -149,8 +149,6 @@ struct Plan {
     candidates: Vec<sys::cublasLtMatmulAlgo_t>,
     /// Whether the candidates were timed (or there was nothing to choose).
     tuned: bool,
-    /// beta (`Epilogue::beta`).
-    beta: f32,
 }
 
 impl Drop for Plan {
@@ -223,7 +221,6 @@ impl Plan {
             algo: sys::cublasLtMatmulAlgo_t { data: [0; 8] },
             candidates: Vec::new(),
             tuned: false,
-            beta: key.epilogue.beta(),
         };
         let set = |attr: sys::cublasLtMatmulDescAttributes_t, v: *const c_void, sz: usize| {
             lt::set_matmul_desc_attribute(desc, attr, v, sz).map_err(blas_err("cublasLtMatmulDescSetAttribute"))
@@ -386,7 +383,7 @@ impl Blas {
         self.inner.lock().plans.len()
     }
 
-    /// One `cublasLtMatmul` of `plan` with `algo` on `stream`: D = y = x·Wᵀ (C = D, β = 0).
+    /// One `cublasLtMatmul` of `plan` with `algo` on `stream`: D = y = x·Wᵀ + β·y (C = D; β from `epilogue`).
     ///
     /// # Safety
     /// As `linear_raw` for x, w, y; ws is this handle's workspace.
@@ -394,11 +391,12 @@ impl Blas {
         &self,
         handle: sys::cublasLtHandle_t,
         plan: &Plan,
+        epilogue: Epilogue,
         algo: &sys::cublasLtMatmulAlgo_t,
         (x, w, y, ws): (u64, u64, u64, u64),
         stream: &CudaStream,
     ) -> std::result::Result<(), lt::CublasError> {
-        let (alpha, beta) = (1.0f32, plan.beta);
+        let (alpha, beta) = (1.0f32, epilogue.beta());
         lt::matmul(
             handle,
             plan.desc,
@@ -464,7 +462,9 @@ impl Blas {
         };
         let start = ctx.new_event(Some(CUevent_flags::CU_EVENT_DEFAULT)).map_err(drv("cuEventCreate"))?;
         let stop = ctx.new_event(Some(CUevent_flags::CU_EVENT_DEFAULT)).map_err(drv("cuEventCreate"))?;
-        let run = |algo: &sys::cublasLtMatmulAlgo_t| self.enqueue(handle, plan, algo, (x, w, y, ws), &self.tune_stream);
+        let run = |algo: &sys::cublasLtMatmulAlgo_t| {
+            self.enqueue(handle, plan, key.epilogue, algo, (x, w, y, ws), &self.tune_stream)
+        };
         let mut best = (f32::INFINITY, plan.candidates[0], 0usize);
         let mut first = f32::NAN;
         for (rank, algo) in plan.candidates.iter().enumerate() {
@@ -558,6 +558,7 @@ impl Blas {
         let Some(plan) = inner.plans.get(&key) else {
             return Err(KernelError::Cuda { during: "cuBLASLt plan cache", message: "plan vanished".into() });
         };
-        self.enqueue(handle, plan, &plan.algo, (x, w, y, ws as u64), &self.stream).map_err(blas_err("cublasLtMatmul"))
+        self.enqueue(handle, plan, epilogue, &plan.algo, (x, w, y, ws as u64), &self.stream)
+            .map_err(blas_err("cublasLtMatmul"))
     }
 }

@@ -460,19 +460,12 @@ impl LlmGraphs {
         let (hd, d) = (a.hidden, a.head_dim());
         let (kd, inter) = (a.kv_heads * d, a.intermediate);
         let dp = flash_padded_dim(d).ok_or(KernelError::Invalid { op: "llm graph", what: format!("head_dim {d}") })?;
-        let gemm = |x: u64, w: &Tensor, y: u64, t: usize| -> Result<(), KernelError> {
+        // y (t, n) = x · wᵀ (Epilogue::None) or y += x · wᵀ (Epilogue::Accumulate: the residual add).
+        let gemm = |x: u64, w: &Tensor, y: u64, t: usize, epi: Epilogue| -> Result<(), KernelError> {
             let (n, k) = w.dims2("llm graph", "weight")?;
-            // SAFETY: x holds t·k bf16 (a workspace range), w is the (n, k) bf16 weight, y holds t·n bf16.
-            unsafe { blas.linear_raw(GemmTypes::Bf16, GemmShape { t, k, n }, Epilogue::None, x, ptr(w, &s)?, 0, y) }
-        };
-        // x (t, n) += xin · wᵀ: the residual add in the GEMM's epilogue.
-        let gemm_acc = |xin: u64, w: &Tensor, x: u64, t: usize| -> Result<(), KernelError> {
-            let (n, k) = w.dims2("llm graph", "weight")?;
-            // SAFETY: xin holds t·k bf16, w is the (n, k) bf16 weight, x holds t·n bf16 (read and written
-            // in place: C = D, the accumulate epilogue's contract) and does not overlap xin or w.
-            unsafe {
-                blas.linear_raw(GemmTypes::Bf16, GemmShape { t, k, n }, Epilogue::Accumulate, xin, ptr(w, &s)?, 0, x)
-            }
+            // SAFETY: x holds t·k bf16 (a workspace range), w is the (n, k) bf16 weight, y holds t·n bf16 and
+            // does not overlap x or w (with Accumulate y is read and written in place: C = D).
+            unsafe { blas.linear_raw(GemmTypes::Bf16, GemmShape { t, k, n }, epi, x, ptr(w, &s)?, 0, y) }
         };
         let eps = a.rms_eps;
         // x0 = E's computed rows (dense: all of them, in order).
@@ -500,7 +493,7 @@ impl LlmGraphs {
                 }
                 ops.rmsnorm(cur.p, w_in, ws.h.p, n, hd, eps)?;
             }
-            gemm(ws.h.p, &layer.qkv.w, ws.qkv.p, n)?;
+            gemm(ws.h.p, &layer.qkv.w, ws.qkv.p, n, Epilogue::None)?;
             let collect = if key.collect > 0 {
                 let at = l * ws.cap.span * kd;
                 (dst, ws.kv_k.at(at), ws.kv_v.at(at))
@@ -513,8 +506,8 @@ impl LlmGraphs {
             // Split-KV when the query rows alone would leave SMs idle (the sparse shapes).
             let splits = flash_splits(n, a.heads, n + if spliced { key.nb } else { 0 });
             // q, k and v are the column blocks of the qkv rows (rotated in place above).
-            let (qd, row) = (a.heads * d, (a.heads + 2 * a.kv_heads) * d);
-            let (q_rs, kv_rs) = (row, row);
+            let qd = a.heads * d;
+            let (q_rs, kv_rs) = FlashRaw::fused_qkv_strides(a.heads, a.kv_heads, d);
             let fr = FlashRaw {
                 nq: n,
                 nf: n,
@@ -563,11 +556,11 @@ impl LlmGraphs {
                     launch_flash_raw(&kernels, &s, &fr, ws.att.p, 0, 0)?;
                 }
             }
-            gemm_acc(ws.att.p, &layer.o.w, cur.p, n)?;
+            gemm(ws.att.p, &layer.o.w, cur.p, n, Epilogue::Accumulate)?;
             unsafe { ops.rmsnorm(cur.p, ptr(&layer.post_norm, &s)?, ws.h.p, n, hd, eps)? };
-            gemm(ws.h.p, &layer.gate_up.w, ws.gu.p, n)?;
+            gemm(ws.h.p, &layer.gate_up.w, ws.gu.p, n, Epilogue::None)?;
             unsafe { ops.swiglu_cat(ws.gu.p, ws.g.p, n, inter)? };
-            gemm_acc(ws.g.p, &layer.down.w, cur.p, n)?;
+            gemm(ws.g.p, &layer.down.w, cur.p, n, Epilogue::Accumulate)?;
         }
         if range.end == layers.len() {
             unsafe { ops.rmsnorm(cur.p, ptr(final_norm, &s)?, ws.hidden.p, n, hd, eps)? };

@@ -415,6 +415,7 @@ impl EmbedGraphs {
             gemm(vb.h.p, &b.qkv.w, b.qkv.b.as_ref(), vb.qkv.p, rows)?;
             // Both views in one launch (grid z), each attending within its own n tokens; q, k and v are read
             // in place from the qkv GEMM's output (row stride 3D; no RoPE in a ViT, so no split kernel).
+            let (q_rs, kv_rs) = FlashRaw::fused_qkv_strides(spec.num_heads, spec.num_heads, hd);
             let fr = FlashRaw {
                 nq: n,
                 nf: n,
@@ -437,8 +438,8 @@ impl EmbedGraphs {
                 batch: views,
                 zstride: n * d,
                 zstride_in: n * 3 * d,
-                q_rs: 3 * d,
-                kv_rs: 3 * d,
+                q_rs,
+                kv_rs,
                 splits: 1,
                 part: 0,
             };

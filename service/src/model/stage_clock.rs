@@ -19,20 +19,21 @@ use super::StageTimings;
 /// The four boundaries of a serve: start, embeddings queued, decoder queued, done.
 pub struct StageClock<'a> {
     device: &'a Device,
-    host: [Option<Instant>; 4],
+    /// Host time at each boundary passed so far (the later ones hold the start until then).
+    host: [Instant; 4],
     marks: [Option<StreamMark>; 3],
 }
 
 impl<'a> StageClock<'a> {
     /// Starts the clock (boundary 0) on `device`'s serve stream.
     pub fn start(device: &'a Device) -> StageClock<'a> {
-        let mut c = StageClock { device, host: [None; 4], marks: [None, None, None] };
+        let mut c = StageClock { device, host: [Instant::now(); 4], marks: [None, None, None] };
         c.boundary(0);
         c
     }
 
     fn boundary(&mut self, i: usize) {
-        self.host[i] = Some(Instant::now());
+        self.host[i] = Instant::now();
         if i < 3 {
             // A failed event only costs the GPU clock of this serve (the host clock stands in).
             self.marks[i] = self.device.timing_mark(StreamRole::Serve).ok().flatten();
@@ -52,8 +53,7 @@ impl<'a> StageClock<'a> {
     /// The serve is done (boundary 3; its results are on the host): the stage times.
     pub fn finish(mut self) -> StageTimings {
         self.boundary(3);
-        let now = Instant::now();
-        let h = |i: usize| self.host[i].unwrap_or(now);
+        let h = |i: usize| self.host[i];
         let host = StageTimings { vision: h(1) - h(0), llm: h(2) - h(1), head: h(3) - h(2) };
         let [Some(m0), Some(m1), Some(m2)] = &self.marks else {
             return host;
