@@ -106,24 +106,45 @@ __device__ __forceinline__ void fl_zero16(void* dst) {
 // Queues the cp.async copies of key/value columns c0..c0+63 into one tile buffer (Ks, Vs: 64×(DP+8) bf16)
 // and writes their positions and valid flags. Missing columns, invalid base rows and the padding dims
 // d..DP are zero-filled with plain stores.
-// LEAN (benchmark configuration v8): a tile of fresh rows only with every dim real (d = DP: each tile of a
-// dense launch but its last) takes a path without the per-chunk choice of source, zero-fill and base lookup.
-template <int DP, int THREADS, bool LEAN>
+// LEAN ≠ 0 (the exported kernels: 2; configuration v8: 1; v1..v7: 0): a tile of fresh rows only with every
+// dim real (d = DP: each tile of a dense launch but its last) takes a path without the per-chunk choice of
+// source, zero-fill and base lookup (LEAN = 1 on the H100 at 605 rows, d 128, 5 warps: 0.0433 vs 0.0484 ms,
+// bitwise equal; benches/RESULTS.md session 7). LEAN = 2 also drops the per-chunk index math where the
+// block's threads are a multiple of the chunks per row.
+template <int DP, int THREADS, int LEAN>
 __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,
                                              const bf16* bv, const int* b_rows, const int* b_pos, int c0, int nf,
                                              int ncols, int nb_total, long long kfc, long long kc, int koff, int d, bf16* Ks,
                                              bf16* Vs, int* cpos, int* cok, int tid) {
     constexpr int CH = DP / 8, SROW = DP + 8;
-    if (LEAN && c0 + FL_BN <= nf && d == DP) {
+    if (LEAN != 0 && c0 + FL_BN <= nf && d == DP) {
         const unsigned ks0 = fl_smem_addr(Ks), vs0 = fl_smem_addr(Vs);
-        const bf16* kr = k + (long long)c0 * kfc + koff;
-        const bf16* vr = v + (long long)c0 * kfc + koff;
-        for (int idx = tid; idx < FL_BN * CH; idx += THREADS) {
-            const int r = idx / CH, ch = idx - (idx / CH) * CH;
-            const long long go = (long long)r * kfc + ch * 8;
-            const unsigned so = (unsigned)(r * SROW + ch * 8) * 2u;
-            fl_cp16(ks0 + so, kr + go);
-            fl_cp16(vs0 + so, vr + go);
+        if constexpr (LEAN == 2 && THREADS % CH == 0) {
+            // Thread t copies chunk t % CH of rows t / CH + i·RSTEP: one column offset, rows a fixed stride
+            // apart, so each copy is a pointer step and a constant shared offset (no per-chunk index math).
+            constexpr int RSTEP = THREADS / CH, PASSES = (FL_BN + RSTEP - 1) / RSTEP;
+            const int r0 = tid / CH, ch = tid - (tid / CH) * CH;
+            const long long go = (long long)(c0 + r0) * kfc + koff + ch * 8, step = (long long)RSTEP * kfc;
+            const bf16* kr = k + go;
+            const bf16* vr = v + go;
+            const unsigned so = (unsigned)(r0 * SROW + ch * 8) * 2u;
+#pragma unroll
+            for (int i = 0; i < PASSES; ++i) {
+                if (FL_BN % RSTEP == 0 || r0 + i * RSTEP < FL_BN) {
+                    fl_cp16(ks0 + so + (unsigned)(i * RSTEP * SROW * 2), kr + i * step);
+                    fl_cp16(vs0 + so + (unsigned)(i * RSTEP * SROW * 2), vr + i * step);
+                }
+            }
+        } else {
+            const bf16* kr = k + (long long)c0 * kfc + koff;
+            const bf16* vr = v + (long long)c0 * kfc + koff;
+            for (int idx = tid; idx < FL_BN * CH; idx += THREADS) {
+                const int r = idx / CH, ch = idx - (idx / CH) * CH;
+                const long long go = (long long)r * kfc + ch * 8;
+                const unsigned so = (unsigned)(r * SROW + ch * 8) * 2u;
+                fl_cp16(ks0 + so, kr + go);
+                fl_cp16(vs0 + so, vr + go);
+            }
         }
         if (tid < FL_BN) {
             cpos[tid] = kv_pos[c0 + tid];
@@ -182,7 +203,7 @@ __device__ __forceinline__ void fl_zero_acc(float* c) {
     c[3] = 0.0f;
 }
 
-template <int DP, int NW, int MT, bool LEAN>
+template <int DP, int NW, int MT, int LEAN>
 __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_pos, const bf16* k, const bf16* v,
                                                   const int* kv_pos, const bf16* bk, const bf16* bv,
                                                   const int* b_rows, const int* b_pos, bf16* out, float* stat_m,
@@ -338,8 +359,9 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
             }
         }
 
-        // Per m-tile: mask, scale to the log2 domain, row max over the quad (the 4 lanes sharing a row),
-        // online-softmax update. fmaxf skips NaN: a NaN score still makes its p (and so l and O) NaN.
+        // Per m-tile: mask, row max over the quad (the 4 lanes sharing a row), online-softmax update in the
+        // log2 domain (p = ex2(s·scale_log2 − m), one FFMA and one ex2 per score). fmaxf skips NaN: a NaN
+        // score still makes its p (and so l and O) NaN.
         const bool all_fresh = !causal && (tile + 1) * FL_BN <= nf;  // block-uniform: 64 fresh columns, all visible
         unsigned pa[MT][FL_BN / 16][4];
 #pragma unroll
@@ -352,8 +374,6 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
                 for (int n = 0; n < NS; ++n) {
 #pragma unroll
                     for (int e = 0; e < 2; ++e) {
-                        s[mi][n][e] *= scale_log2;
-                        s[mi][n][2 + e] *= scale_log2;
                         mx0 = fmaxf(mx0, s[mi][n][e]);
                         mx1 = fmaxf(mx1, s[mi][n][2 + e]);
                     }
@@ -369,8 +389,8 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
                         const int v1 = ok && !(causal && pos > qp[mi][1]);
                         vis[mi][0] |= v0;
                         vis[mi][1] |= v1;
-                        s[mi][n][e] = v0 ? s[mi][n][e] * scale_log2 : NEG_INF;
-                        s[mi][n][2 + e] = v1 ? s[mi][n][2 + e] * scale_log2 : NEG_INF;
+                        s[mi][n][e] = v0 ? s[mi][n][e] : NEG_INF;
+                        s[mi][n][2 + e] = v1 ? s[mi][n][2 + e] : NEG_INF;
                         mx0 = fmaxf(mx0, s[mi][n][e]);
                         mx1 = fmaxf(mx1, s[mi][n][2 + e]);
                     }
@@ -380,17 +400,19 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
             mx0 = fmaxf(mx0, __shfl_xor_sync(0xffffffffu, mx0, 2));
             mx1 = fmaxf(mx1, __shfl_xor_sync(0xffffffffu, mx1, 1));
             mx1 = fmaxf(mx1, __shfl_xor_sync(0xffffffffu, mx1, 2));
-            const float mn0 = fmaxf(m[mi][0], mx0), mn1 = fmaxf(m[mi][1], mx1);
+            // The max of the raw scores, scaled, is the max of the scaled scores (scale_log2 > 0 and rounding
+            // are monotonic), so the scale folds into the exponent's FFMA below: ex2(s·scale − mu).
+            const float mn0 = fmaxf(m[mi][0], mx0 * scale_log2), mn1 = fmaxf(m[mi][1], mx1 * scale_log2);
             // Nothing finite seen yet: subtract 0 so that exp2 of the -inf entries is 0, not NaN.
             const float mu0 = mn0 == NEG_INF ? 0.0f : mn0, mu1 = mn1 == NEG_INF ? 0.0f : mn1;
             const float al0 = fl_ex2(m[mi][0] - mu0), al1 = fl_ex2(m[mi][1] - mu1);
             float rs0 = 0.0f, rs1 = 0.0f;
 #pragma unroll
             for (int n = 0; n < NS; ++n) {
-                s[mi][n][0] = fl_ex2(s[mi][n][0] - mu0);
-                s[mi][n][1] = fl_ex2(s[mi][n][1] - mu0);
-                s[mi][n][2] = fl_ex2(s[mi][n][2] - mu1);
-                s[mi][n][3] = fl_ex2(s[mi][n][3] - mu1);
+                s[mi][n][0] = fl_ex2(fmaf(s[mi][n][0], scale_log2, -mu0));
+                s[mi][n][1] = fl_ex2(fmaf(s[mi][n][1], scale_log2, -mu0));
+                s[mi][n][2] = fl_ex2(fmaf(s[mi][n][2], scale_log2, -mu1));
+                s[mi][n][3] = fl_ex2(fmaf(s[mi][n][3], scale_log2, -mu1));
                 rs0 += s[mi][n][0] + s[mi][n][1];
                 rs1 += s[mi][n][2] + s[mi][n][3];
             }
@@ -529,7 +551,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
 // splits > 1 (one sequence only): grid x = ⌈nq/BM⌉·splits, the results go to `part` (attn_flash_combine
 // writes out and the stats); splits = 1 and part = null otherwise.
 // ATTN_FLASH_KERNEL_X(name, DP, NW, MT, LEAN, MINB): one entry point of NW warps with MT m-tiles of 16 query
-// rows each (BM = 16·NW·MT rows per block), the lean tile loader when LEAN; MINB = minimum resident blocks per
+// rows each (BM = 16·NW·MT rows per block), the lean tile loader LEAN (0, 1, 2); MINB = minimum resident blocks per
 // SM asked of the register allocator (__launch_bounds__). ATTN_FLASH_KERNEL_MT(name, DP, NW, MT, MINB): not
 // lean; ATTN_FLASH_KERNEL(name, DP, NW, MINB): not lean, MT = 1.
 #define ATTN_FLASH_KERNEL_X(NAME, DP, NW, MT, LEAN, MINB)                                                  \
@@ -545,9 +567,9 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
                                       stat_l != nullptr ? stat_l + zs : nullptr, nq, nf, nb, nb_total, heads,   \
                                       kv_heads, d, causal, scale_log2, q_rs, kv_rs, splits, part);              \
     }
-#define ATTN_FLASH_KERNEL_MT(NAME, DP, NW, MT, MINB) ATTN_FLASH_KERNEL_X(NAME, DP, NW, MT, false, MINB)
-#define ATTN_FLASH_KERNEL(NAME, DP, NW, MINB) ATTN_FLASH_KERNEL_X(NAME, DP, NW, 1, false, MINB)
-#define ATTN_FLASH(DP) ATTN_FLASH_KERNEL(attention_flash_bf16_d##DP, DP, FL_NW, FL_MINB)
+#define ATTN_FLASH_KERNEL_MT(NAME, DP, NW, MT, MINB) ATTN_FLASH_KERNEL_X(NAME, DP, NW, MT, 0, MINB)
+#define ATTN_FLASH_KERNEL(NAME, DP, NW, MINB) ATTN_FLASH_KERNEL_X(NAME, DP, NW, 1, 0, MINB)
+#define ATTN_FLASH(DP) ATTN_FLASH_KERNEL_X(attention_flash_bf16_d##DP, DP, FL_NW, 1, 2, FL_MINB)
 ATTN_FLASH(16)
 ATTN_FLASH(32)
 ATTN_FLASH(64)
@@ -557,11 +579,11 @@ ATTN_FLASH(128)
 // launcher picks among these and the 4-warp kernels by the warps each SM ends up holding
 // (attention_flash.rs: flash_kernel_for). 605 dense rows: 8 tiles of 80 → 256 blocks, ≤ 2 per SM (10 warps)
 // where tiles of 64 put 3 blocks (12 warps) on some SMs.
-ATTN_FLASH_KERNEL(attention_flash_w5_bf16_d64, 64, 5, 2)
-ATTN_FLASH_KERNEL(attention_flash_w5_bf16_d80, 80, 5, 2)
-ATTN_FLASH_KERNEL(attention_flash_w5_bf16_d128, 128, 5, 2)
-ATTN_FLASH_KERNEL(attention_flash_w8_bf16_d64, 64, 8, 1)
-ATTN_FLASH_KERNEL(attention_flash_w8_bf16_d128, 128, 8, 1)
+ATTN_FLASH_KERNEL_X(attention_flash_w5_bf16_d64, 64, 5, 1, 2, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_w5_bf16_d80, 80, 5, 1, 2, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_w5_bf16_d128, 128, 5, 1, 2, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_w8_bf16_d64, 64, 8, 1, 2, 1)
+ATTN_FLASH_KERNEL_X(attention_flash_w8_bf16_d128, 128, 8, 1, 2, 1)
 
 // attn_flash_combine: merges the splits of a split-KV launch. One warp per (row i, head h), 4 per block:
 //   M = max of m_s over the splits with a visible column (l_s ≥ 0), L = Σ l_s·ex2(m_s − M),
@@ -704,7 +726,7 @@ extern "C" __global__ void __launch_bounds__(256) attn_flash_probe_bf16(
             if (l < 0.0f) p = 0.0f;  // nothing visible
             else if (l != l || m != m || m == inf || m == -inf) p = nan;  // the CPU's z is NaN
             else if (src == 0 || (causal && pos_s[c] > qp_s[rr])) p = 0.0f;
-            else p = fl_ex2((u == 0 ? dot0 : dot1) * scale_log2 - m) / l;
+            else p = fl_ex2(fmaf(u == 0 ? dot0 : dot1, scale_log2, -m)) / l;  // the main kernel's FFMA
         }
         scratch[((long long)r * heads + h) * n_pc + j] = p;
     }

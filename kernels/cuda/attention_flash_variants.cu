@@ -11,7 +11,7 @@
 //   v6: 4 warps of 2 m-tiles (BM = 128), 2 blocks per SM
 //   v7: 3 warps of 2 m-tiles (BM = 96), 2 blocks per SM
 //   (v5–v7 measured 10–30 % slower than v2–v4 on the H100, session 6: 255 registers and a spill at d 128.)
-//   v8: the exported w5 (5 warps, 2 blocks per SM) with the lean tile loader (fl_load_tile's LEAN path)
+//   v8: v4 with the first lean tile loader (fl_load_tile's LEAN = 1; the exported kernels use LEAN = 2)
 // (Session 4 also measured v0, the session-3 kernel with each fragment loaded just before its mma: no
 // different from v1, so it was dropped.)
 ATTN_FLASH_KERNEL(attention_flash_v1_bf16_d64, 64, 4, 1)
@@ -35,6 +35,6 @@ ATTN_FLASH_KERNEL_MT(attention_flash_v6_bf16_d128, 128, 4, 2, 2)
 ATTN_FLASH_KERNEL_MT(attention_flash_v7_bf16_d64, 64, 3, 2, 2)
 ATTN_FLASH_KERNEL_MT(attention_flash_v7_bf16_d80, 80, 3, 2, 2)
 ATTN_FLASH_KERNEL_MT(attention_flash_v7_bf16_d128, 128, 3, 2, 2)
-ATTN_FLASH_KERNEL_X(attention_flash_v8_bf16_d64, 64, 5, 1, true, 2)
-ATTN_FLASH_KERNEL_X(attention_flash_v8_bf16_d80, 80, 5, 1, true, 2)
-ATTN_FLASH_KERNEL_X(attention_flash_v8_bf16_d128, 128, 5, 1, true, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_v8_bf16_d64, 64, 5, 1, 1, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_v8_bf16_d80, 80, 5, 1, 1, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_v8_bf16_d128, 128, 5, 1, 1, 2)

@@ -2,13 +2,46 @@
 // Spec: kernels/src/norm.rs. One block per row; statistics in f32; T = float | bf16 activations, W = weight
 // type (float, or T). One rounding on store.
 
-// y = w * (x * 1/sqrt(mean(x²) + eps))
+// y = w * (x * 1/sqrt(mean(x²) + eps)); an 8-wide path when cols % 8 == 0 and the pointers are 16-byte aligned.
 template <typename T, typename W>
 __device__ void rmsnorm_k(const T* x, const W* w, T* y, int cols, float eps) {
     __shared__ float sh[32];
     const long long row = blockIdx.x;
     const T* xr = x + row * cols;
     T* yr = y + row * cols;
+    if ((cols & 7) == 0 && cg_al16(x) && cg_al16(w) && cg_al16(y)) {
+        // Thread t owns the 8-column chunks t, t + blockDim, ... (the launcher gives one chunk per thread:
+        // cols / 8 threads); its first chunk stays in registers across the reduction, the others are read
+        // again. x == y (in place) is fine: a thread reads its chunks before it writes them.
+        const int c0 = threadIdx.x * 8, stride = blockDim.x * 8;
+        float x0[8];
+        float ss = 0.0f;
+        for (int c = c0; c < cols; c += stride) {
+            float xv[8];
+            cg_load8(xr + c, xv);
+#pragma unroll
+            for (int k = 0; k < 8; ++k) {
+                ss += xv[k] * xv[k];
+                if (c == c0) x0[k] = xv[k];
+            }
+        }
+        ss = block_sum(ss, sh);
+        const float inv = 1.0f / sqrtf(ss / (float)cols + eps);
+        for (int c = c0; c < cols; c += stride) {
+            float xv[8], wv[8];
+            if (c == c0) {
+#pragma unroll
+                for (int k = 0; k < 8; ++k) xv[k] = x0[k];
+            } else {
+                cg_load8(xr + c, xv);
+            }
+            cg_load8(w + c, wv);
+#pragma unroll
+            for (int k = 0; k < 8; ++k) xv[k] = wv[k] * (xv[k] * inv);
+            cg_store8(yr + c, xv);
+        }
+        return;
+    }
     float ss = 0.0f;
     for (int c = threadIdx.x; c < cols; c += blockDim.x) {
         float v = to_f32(xr[c]);

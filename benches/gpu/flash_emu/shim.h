@@ -13,4 +13,5 @@ __device__ inline int __shfl_xor_sync(unsigned m, int v, int o) { return __nvvm_
 __device__ inline float __shfl_sync(unsigned m, float v, int o) { return __nvvm_shfl_sync_idx_f32(m, v, o, 0x1f); }
 __device__ inline bool __any_sync(unsigned m, bool p) { return __nvvm_vote_any_sync(m, p); }
 __device__ inline float fmaxf(float a, float b) { return __builtin_fmaxf(a, b); }
+__device__ inline float fmaf(float a, float b, float c) { return __builtin_fmaf(a, b, c); }
 __device__ inline float expf(float a) { return __builtin_expf(a); }

@@ -1,4 +1,5 @@
-// Emulator driver: each memory-bound kernel with an 8-wide vector path runs twice on the same values, once
+// Emulator driver: each memory-bound kernel with an 8-wide vector path (gelu, swiglu_cat, rmsnorm, add_rmsnorm,
+// residual_layernorm, qkv_rope_inplace) runs twice on the same values, once
 // from 16-byte aligned buffers (vector path) and once from buffers one element off (the scalar loop), and the
 // outputs are compared: bit for bit where the two paths do the same operations in the same order, within one
 // bf16 ulp where a block reduction sums in another order (the norms), and against a double reference.
@@ -121,6 +122,33 @@ int main() {
             }
         ref("swiglu_cat_bf16 vs double", out[0], w, 1e-2);
     }
+    // rmsnorm (f32 weights, the LLM's), threads as the launcher (cols / 8: one chunk each, the first kept in
+    // registers) and a quarter of that (four chunks each: the re-read path), and in place.
+    for (int mode = 0; mode < 3; ++mode) {
+        const int cols = 4096, threads = mode == 1 ? 128 : 512;
+        auto x = randv<bf16>(rows * cols);
+        auto wf = randv<float>(cols);
+        std::vector<float> oy[2];
+        for (int off = 0; off < 2; ++off) {
+            Buf<bf16> bx(x.size(), off), by(x.size(), off);
+            Buf<float> bwf(cols, off);
+            bf16* px = put(bx, x);
+            float* pw = put(bwf, wf);
+            bf16* py = mode == 2 ? px : by.p;
+            launch(rows, threads, [&] { rmsnorm_bf16_wf32(px, pw, py, cols, 1e-5f); });
+            oy[off] = get(py, x.size());
+        }
+        const char* name = mode == 0 ? "rmsnorm_bf16_wf32 y vector vs scalar" : mode == 1 ? "rmsnorm_bf16_wf32 (4 chunks per thread) y vector vs scalar" : "rmsnorm_bf16_wf32 in place y vector vs scalar";
+        cmp(name, oy[0], oy[1], 1);
+        std::vector<double> want(x.size());
+        for (int i = 0; i < rows; ++i) {
+            double ss = 0;
+            for (int c = 0; c < cols; ++c) { double h = to_f32(x[i * cols + c]); ss += h * h; }
+            double inv = 1 / std::sqrt(ss / cols + 1e-5);
+            for (int c = 0; c < cols; ++c) want[i * cols + c] = wf[c] * to_f32(x[i * cols + c]) * inv;
+        }
+        ref(mode == 0 ? "rmsnorm_bf16_wf32 y vs double" : mode == 1 ? "rmsnorm_bf16_wf32 (4 chunks) y vs double" : "rmsnorm_bf16_wf32 in place y vs double", oy[0], want, 1e-2);
+    }
     // add_rmsnorm (f32 and bf16 weights), threads as the launcher: cols / 8.
     for (int wbf = 0; wbf < 2; ++wbf) {
         const int cols = 4096;
@@ -188,43 +216,51 @@ int main() {
             ref("residual_layernorm y vs double", oy[0], want, 1e-2);
         }
     }
-    // qkv_split_rope: GQA heads, RoPE on and off, K/V collection with a skipped row.
-    for (int rope = 0; rope < 2; ++rope) {
+    // qkv_rope_inplace: GQA heads, RoPE in place in the qkv rows, K/V collection with a skipped row.
+    {
         const int hq = 4, hkv = 2, d = 128, qd = hq * d, kd = hkv * d, w3 = qd + 2 * kd;
         auto qkv = randv<bf16>(rows * w3);
         std::vector<int> pos = {3, 17, 600}, dst = {1, -1, 0};
         std::vector<float> invf(d / 2);
         for (int i = 0; i < d / 2; ++i) invf[i] = std::pow(10000.f, -2.f * i / d);
-        std::vector<float> oq[2], ok[2], ov[2], okc[2], ovc[2];
+        std::vector<float> oqkv[2], okc[2], ovc[2];
         for (int off = 0; off < 2; ++off) {
-            Buf<bf16> b(qkv.size(), off), q(rows * qd, off), k(rows * kd, off), v(rows * kd, off), kc(2 * kd, off), vc(2 * kd, off);
+            Buf<bf16> b(qkv.size(), off), kc(2 * kd, off), vc(2 * kd, off);
             memset(kc.p, 0, 2 * kd * 2);
             memset(vc.p, 0, 2 * kd * 2);
             bf16* p = put(b, qkv);
-            const int* pp = rope ? pos.data() : nullptr;
-            launch(rows, 64, [&] { qkv_split_rope_bf16(p, pp, invf.data(), q.p, k.p, v.p, hq, hkv, d, dst.data(), kc.p, vc.p); });
-            oq[off] = get(q.p, rows * qd);
-            ok[off] = get(k.p, rows * kd);
-            ov[off] = get(v.p, rows * kd);
+            launch(rows, 64, [&] { qkv_rope_inplace_bf16(p, pos.data(), invf.data(), hq, hkv, d, dst.data(), kc.p, vc.p); });
+            oqkv[off] = get(p, qkv.size());
             okc[off] = get(kc.p, 2 * kd);
             ovc[off] = get(vc.p, 2 * kd);
         }
-        printf(" qkv_split_rope_bf16, RoPE %s:\n", rope ? "on" : "off");
-        cmp("  q", oq[0], oq[1], 0);
-        cmp("  k", ok[0], ok[1], 0);
-        cmp("  v", ov[0], ov[1], 0);
+        printf(" qkv_rope_inplace_bf16:\n");
+        cmp("  qkv", oqkv[0], oqkv[1], 0);
         cmp("  collected k", okc[0], okc[1], 0);
         cmp("  collected v", ovc[0], ovc[1], 0);
-        std::vector<double> want(rows * qd);
+        // q and k heads rotated, v untouched; the collected rows equal the row's rotated k and its v.
+        std::vector<double> want(rows * w3);
         for (int r = 0; r < rows; ++r)
-            for (int h = 0; h < hq; ++h)
+            for (int h = 0; h < hq + 2 * hkv; ++h)
                 for (int i = 0; i < d; ++i) {
+                    const int c = r * w3 + h * d + i;
+                    if (h >= hq + hkv) { want[c] = to_f32(qkv[c]); continue; }
                     const int j = i < d / 2 ? i : i - d / 2;
                     double a = to_f32(qkv[r * w3 + h * d + j]), bq = to_f32(qkv[r * w3 + h * d + j + d / 2]);
-                    double th = rope ? (double)pos[r] * invf[j] : 0.0;
-                    want[r * qd + h * d + i] = i < d / 2 ? a * std::cos(th) - bq * std::sin(th) : bq * std::cos(th) + a * std::sin(th);
+                    double th = (double)pos[r] * invf[j];
+                    want[c] = i < d / 2 ? a * std::cos(th) - bq * std::sin(th) : bq * std::cos(th) + a * std::sin(th);
                 }
-        ref("  q vs double", oq[0], want, 1e-2);
+        ref("  qkv vs double", oqkv[0], want, 1e-2);
+        std::vector<float> wk(2 * kd), wv(2 * kd);
+        for (int r = 0; r < rows; ++r) {
+            if (dst[r] < 0) continue;
+            for (int c = 0; c < kd; ++c) {
+                wk[dst[r] * kd + c] = oqkv[0][r * w3 + qd + c];
+                wv[dst[r] * kd + c] = oqkv[0][r * w3 + qd + kd + c];
+            }
+        }
+        cmp("  collected k = the rotated k rows", okc[0], wk, 0);
+        cmp("  collected v = the v rows", ovc[0], wv, 0);
     }
     printf(fails ? "SOME FAILED\n" : "ALL OK\n");
     return fails != 0;

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# CPU-side check of the 8-wide vector paths of the memory-bound kernels (gelu, swiglu_cat, add_rmsnorm,
+# CPU-side check of the 8-wide vector paths of the memory-bound kernels (gelu, swiglu_cat, rmsnorm, add_rmsnorm,
 # residual_layernorm, qkv_split_rope) without a GPU: the kernels' own C++ runs on the host (one block at a
 # time, its threads as host threads, __syncthreads and shuffles through a barrier), each kernel once from
 # aligned buffers (vector path) and once from buffers one element off (scalar path), and the outputs are

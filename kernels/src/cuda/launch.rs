@@ -237,8 +237,10 @@ pub fn rmsnorm(k: &Kernels, s: &CudaStream, x: &Tensor, w: &Tensor, y: &mut Tens
     let c32 = cols as i32;
     // SAFETY: x, y are rows×cols of the activation dtype and w has cols elements of the weight dtype;
     // one block per row reads/writes only its row.
-    unsafe { s.launch_builder(f).arg(&xp).arg(&wp).arg(&yp).arg(&c32).arg(&eps).launch(grid_rows(rows, cols)) }
-        .map_err(drv("launch rmsnorm"))?;
+    unsafe {
+        s.launch_builder(f).arg(&xp).arg(&wp).arg(&yp).arg(&c32).arg(&eps).launch(grid_rows(rows, cols.div_ceil(2)))
+    }
+    .map_err(drv("launch rmsnorm"))?;
     Ok(())
 }
 
@@ -265,7 +267,14 @@ pub fn add_rmsnorm(
     let c32 = cols as i32;
     // SAFETY: x, r, y are rows×cols (distinct tensors, so y does not alias x), w has cols elements.
     unsafe {
-        s.launch_builder(f).arg(&xp).arg(&rp).arg(&wp).arg(&yp).arg(&c32).arg(&eps).launch(grid_rows(rows, cols))
+        s.launch_builder(f)
+            .arg(&xp)
+            .arg(&rp)
+            .arg(&wp)
+            .arg(&yp)
+            .arg(&c32)
+            .arg(&eps)
+            .launch(grid_rows(rows, cols.div_ceil(2)))
     }
     .map_err(drv("launch add_rmsnorm"))?;
     Ok(())

@@ -32,7 +32,7 @@ fn rows_cfg(rows: usize, cols: usize) -> LaunchConfig {
     LaunchConfig { grid_dim: (rows as u32, 1, 1), block_dim: (threads, 1, 1), shared_mem_bytes: 0 }
 }
 
-/// One block per row for the kernels with an 8-wide vector path (add_rmsnorm, residual_layernorm,
+/// One block per row for the kernels with an 8-wide vector path (rmsnorm, add_rmsnorm, residual_layernorm,
 /// qkv_rope_inplace: kernels/cuda/common.cuh): about one 8-element chunk per thread.
 fn vec_rows_cfg(rows: usize, cols: usize) -> LaunchConfig {
     rows_cfg(rows, cols.div_ceil(2))
@@ -90,7 +90,7 @@ impl<'a> RawOps<'a> {
             .arg(&y)
             .arg(&c)
             .arg(&eps)
-            .launch(rows_cfg(rows, cols))
+            .launch(vec_rows_cfg(rows, cols))
             .map_err(drv("launch rmsnorm"))?;
         Ok(())
     }
