@@ -7,10 +7,8 @@
 //!
 //! Streams (DESIGN §6): `stream` is the serve stream, created with the device's greatest priority; `refresh`
 //! is the refresh stream, at the least priority. Ops called through the tensor API run on `stream`. `side` is a
-//! second stream, one step below the serve priority (still above the refresh stream's when the range allows),
-//! for the shorter of two independent branches of a serve graph (the two vision backbones): a capture forks
-//! onto it and joins back, so a replay runs both branches at once, and a graph instantiated with node
-//! priorities (kernel nodes keep their capturing stream's priority) lets the longer branch's blocks go first.
+//! second stream at the serve priority for independent branches of a serve graph (the two vision backbones):
+//! a capture forks onto it and joins back, so a replay runs both branches at once.
 //! Kernels (NVRTC, disk-cached) and cuBLASLt handles are created on first use, or up front by `warm_up`.
 
 use std::panic::{self, AssertUnwindSafe};
@@ -39,8 +37,8 @@ pub struct CudaBackend {
     pub stream: Arc<CudaStream>,
     /// The refresh stream (least priority).
     pub refresh: Arc<CudaStream>,
-    /// A second stream, one priority step below `stream`, for the shorter independent branch of a serve graph
-    /// (forked from and joined back to `stream` inside the capture).
+    /// A second serve-priority stream for the independent branch of a serve graph (forked from and joined back
+    /// to `stream` inside the capture).
     pub side: Arc<CudaStream>,
     pub ordinal: usize,
     pub name: String,
@@ -156,11 +154,7 @@ impl CudaBackend {
             keep_pool_memory(&ctx).map_err(|e| format!("cuMemPoolSetAttribute: {e}"))?;
             let stream = ctx.new_stream_with_priority(greatest).map_err(|e| format!("cuStreamCreate (serve): {e}"))?;
             let refresh = ctx.new_stream_with_priority(least).map_err(|e| format!("cuStreamCreate (refresh): {e}"))?;
-            // Priorities count down: greatest is the most negative. One step below the serve stream, but never
-            // down to the refresh stream's (a range of one or two levels leaves it at the serve priority).
-            let side_priority = if greatest + 1 < least { greatest + 1 } else { greatest };
-            let side =
-                ctx.new_stream_with_priority(side_priority).map_err(|e| format!("cuStreamCreate (side): {e}"))?;
+            let side = ctx.new_stream_with_priority(greatest).map_err(|e| format!("cuStreamCreate (side): {e}"))?;
             Ok(Opened { ctx, stream, refresh, side, name, cc, priority_range })
         });
         match opened {

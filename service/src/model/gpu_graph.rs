@@ -119,22 +119,14 @@ unsafe impl Send for Graph {}
 impl Graph {
     /// Captures the work `record` queues on `s` (thread-local capture mode, so other threads' CUDA calls are
     /// unaffected) and instantiates it. A failing `record` ends the capture before returning its error.
-    /// `node_priority`: the replay runs each kernel at the priority of the stream it was captured from
-    /// (a forked branch on a lower-priority stream yields to the other) instead of the launch stream's.
     pub fn capture(
         s: &Arc<CudaStream>,
-        node_priority: bool,
         record: impl FnOnce() -> Result<(), KernelError>,
     ) -> Result<Graph, KernelError> {
         s.begin_capture(CUstreamCaptureMode::CU_STREAM_CAPTURE_MODE_THREAD_LOCAL)
             .map_err(drv("cuStreamBeginCapture"))?;
         let recorded = record();
-        let flags = if node_priority {
-            CUgraphInstantiate_flags::CUDA_GRAPH_INSTANTIATE_FLAG_USE_NODE_PRIORITY
-        } else {
-            CUgraphInstantiate_flags(0)
-        };
-        let ended = s.end_capture(flags);
+        let ended = s.end_capture(CUgraphInstantiate_flags(0));
         recorded?;
         match ended.map_err(drv("cuStreamEndCapture / cuGraphInstantiate"))? {
             Some(g) => {
@@ -149,12 +141,11 @@ impl Graph {
     /// workspace as a replay would), a synchronisation, then `capture` of a second call.
     pub fn capture_after_eager_pass(
         s: &Arc<CudaStream>,
-        node_priority: bool,
         record: impl Fn() -> Result<(), KernelError>,
     ) -> Result<Graph, KernelError> {
         record()?;
         s.synchronize().map_err(drv("stream synchronize"))?;
-        Graph::capture(s, node_priority, record)
+        Graph::capture(s, record)
     }
 
     /// Replays the graph on its capturing stream.

@@ -7,13 +7,9 @@
 //!   a ViT); proj GEMM + bias → residual_layernorm
 //!   (x += ls1 ⊙ o, h = norm2(x)); fc2 → residual_layernorm with the next block's norm1.
 //!
-//! The two backbones are independent until the concat: the capture forks the one with less GEMM work per
-//! token (DINOv2 in OpenVLA-OFT) onto the backend's `side` stream (its own cuBLASLt handle and scratch
-//! buffers) and joins it back before the projector, so a replay runs DINOv2 and SigLIP at once (their GEMMs are
-//! 522 and 512 rows: one backbone alone leaves most SMs idle). The graph is instantiated with node priorities
-//! (the side stream is one step below the serve stream), so the longer branch's blocks are scheduled first and
-//! the shorter one fills the SMs it leaves; `CLEANGATE_VISION_PRIORITY=off` instantiates without them (both
-//! branches then run at the launch stream's priority), for the benchmark's A/B.
+//! The two backbones are independent until the concat: the capture forks SigLIP onto the backend's `side`
+//! stream (its own cuBLASLt handle and scratch buffers) and joins it back before the projector, so a replay
+//! runs DINOv2 and SigLIP at once (their GEMMs are 522 and 512 rows: one backbone alone leaves most SMs idle).
 //!
 //! Per replay the host writes: the u8 views at the model's size (a resize, when the view is another size,
 //! stays on the host), the normalised proprio (bf16 bits), the token ids. The graph starts with one kernel
@@ -113,13 +109,6 @@ struct Workspace {
     e: Buf,
 }
 
-/// GEMM multiply-adds per token of one backbone's blocks (qkv, proj, fc1, fc2: 4·D² + 2·D·mlp each): which
-/// branch is the longer one.
-fn gemm_work(v: &Vit) -> usize {
-    let (d, _, _, mlp) = vit_dims(v);
-    v.blocks.len() * (4 * d * d + 2 * d * mlp)
-}
-
 fn vit_dims(v: &Vit) -> (usize, usize, usize, usize) {
     let s = &v.arch.spec;
     (s.embed_dim, s.num_prefix_tokens, v.arch.patches(), s.mlp_hidden)
@@ -208,16 +197,13 @@ struct Runner {
 pub struct EmbedGraphs {
     backend: Arc<CudaBackend>,
     hidden: usize,
-    /// Instantiate with node priorities (module doc); read once from `CLEANGATE_VISION_PRIORITY`.
-    node_priority: bool,
     runner: Mutex<Option<Runner>>,
     captures: AtomicUsize,
 }
 
 impl EmbedGraphs {
     pub fn new(backend: Arc<CudaBackend>, hidden: usize) -> EmbedGraphs {
-        let node_priority = !matches!(std::env::var("CLEANGATE_VISION_PRIORITY").as_deref(), Ok("off" | "0"));
-        EmbedGraphs { backend, hidden, node_priority, runner: Mutex::new(None), captures: AtomicUsize::new(0) }
+        EmbedGraphs { backend, hidden, runner: Mutex::new(None), captures: AtomicUsize::new(0) }
     }
 
     /// Whether the flash kernel covers both backbones' head dims.
@@ -270,9 +256,7 @@ impl EmbedGraphs {
         runner.ws.stop.write_i32(&s, &[stop])?;
         let key = Key { len: layout.len, text: ids.len() };
         if !runner.graphs.contains_key(&key) {
-            let g = Graph::capture_after_eager_pass(&s, self.node_priority, || {
-                self.record(p, &runner.ws, layout, ids.len())
-            })?;
+            let g = Graph::capture_after_eager_pass(&s, || self.record(p, &runner.ws, layout, ids.len()))?;
             self.captures.fetch_add(1, Ordering::Relaxed);
             runner.graphs.insert(key, g);
         }
@@ -335,9 +319,8 @@ impl EmbedGraphs {
         let h = self.hidden;
         // SAFETY (all raw calls): addresses are workspace ranges sized by `Workspace::new` for these dims
         // (views, patches, widths, len_cap ≥ layout.len) or weights of the shapes their structs document.
-        // Both views: crop (or copy) and both backbones' pixels, one kernel. Then fork: the lighter backbone on
-        // the side stream after everything queued so far, the heavier on the serve stream; the projector after
-        // the join.
+        // Both views: crop (or copy) and both backbones' pixels, one kernel. Then fork: SigLIP on the side
+        // stream after everything queued so far; DINOv2 on the serve stream; the projector after the join.
         unsafe {
             let taps = ws.taps.as_ref().map_or((0, 0), |(i, f)| (i.p, f.p));
             let (d, sg) = (&ws.dino, &ws.siglip);
@@ -354,11 +337,8 @@ impl EmbedGraphs {
         }
         side.join(&s).map_err(drv("cuStreamWaitEvent (fork)"))?;
         unsafe {
-            let siglip_main = gemm_work(p.siglip) >= gemm_work(p.dino);
-            let (dino_ops, dino_gemm, sig_ops, sig_gemm): (&RawOps<'_>, &GemmFn<'_>, &RawOps<'_>, &GemmFn<'_>) =
-                if siglip_main { (&side_ops, &side_gemm, &ops, &gemm) } else { (&ops, &gemm, &side_ops, &side_gemm) };
             let branches: [(&VitBufs, &Vit, usize, &RawOps<'_>, &GemmFn<'_>); 2] =
-                [(&ws.dino, p.dino, 0usize, dino_ops, dino_gemm), (&ws.siglip, p.siglip, dd, sig_ops, sig_gemm)];
+                [(&ws.dino, p.dino, 0usize, &ops, &gemm), (&ws.siglip, p.siglip, dd, &side_ops, &side_gemm)];
             for (vb, vit, col, ops, gemm) in branches {
                 self.record_vit(ops, gemm, vit, vb, (views, ws.positions.p))?;
                 let (d, pre, _, _) = vit_dims(vit);
