@@ -31,15 +31,25 @@ __device__ void qkv_rope_inplace_k(T* qkv, const int* pos, const float* inv_freq
         // One sincos per (row, frequency), shared by all q and k heads (the scalar loop recomputes it per head:
         // the same call on the same arguments, so the same values).
         __shared__ float s_sin[128], s_cos[128];
+        const int chunks = half / 8, tasks = (hq + hkv) * chunks;
+        // The first task's loads are issued before the sincos and the barrier, so their latency overlaps them
+        // (with the launcher's block, one task per thread, that is every load).
+        float a[8], b[8];
+        if (threadIdx.x < tasks) {
+            const int h = threadIdx.x / chunks, i0 = (threadIdx.x - h * chunks) * 8;
+            cg_load8(xr + h * d + i0, a);
+            cg_load8(xr + h * d + i0 + half, b);
+        }
         for (int i = threadIdx.x; i < half; i += blockDim.x) sincosf(p * inv_freq[i], &s_sin[i], &s_cos[i]);
         __syncthreads();
-        const int chunks = half / 8;
-        for (int t = threadIdx.x; t < (hq + hkv) * chunks; t += blockDim.x) {
+        for (int t = threadIdx.x; t < tasks; t += blockDim.x) {
             const int h = t / chunks, i0 = (t - h * chunks) * 8;
             T* x = xr + h * d;
-            float a[8], b[8], lo[8], hi[8];
-            cg_load8(x + i0, a);
-            cg_load8(x + i0 + half, b);
+            float lo[8], hi[8];
+            if (t != threadIdx.x) {
+                cg_load8(x + i0, a);
+                cg_load8(x + i0 + half, b);
+            }
 #pragma unroll
             for (int j = 0; j < 8; ++j) {
                 const float sn = s_sin[i0 + j], cs = s_cos[i0 + j];
@@ -112,9 +122,13 @@ __device__ void residual_layernorm_k(T* x, const T* r, const W* g, const W* w, c
     const bool vec = (cols & 7) == 0 && cg_al16(x) && cg_al16(r) && (g == nullptr || cg_al16(g)) &&
                      (y == nullptr || (cg_al16(y) && cg_al16(w) && cg_al16(b)));
     if (vec) {
-        // Thread t owns the 8-column chunks t, t + blockDim, ...: it reads back only what it wrote.
+        // Thread t owns the 8-column chunks t, t + blockDim, ...: it reads back only what it wrote. Its first
+        // chunk (the only one, with the launcher's cols / 8 threads) stays in registers for the two later passes
+        // (the values stored, already rounded to T, so the same numbers as a re-read).
+        const int c0 = threadIdx.x * 8;
+        float x0[8];
         float s = 0.0f;
-        for (int c = threadIdx.x * 8; c < cols; c += blockDim.x * 8) {
+        for (int c = c0; c < cols; c += blockDim.x * 8) {
             float xv[8], rv[8], gv[8];
             cg_load8(xr + c, xv);
             cg_load8(rr + c, rv);
@@ -127,6 +141,7 @@ __device__ void residual_layernorm_k(T* x, const T* r, const W* g, const W* w, c
             for (int k = 0; k < 8; ++k) {
                 xv[k] = cg_round<T>(xv[k] + rv[k]);
                 s += xv[k];
+                if (c == c0) x0[k] = xv[k];
             }
             cg_store8(xr + c, xv);
         }
@@ -134,9 +149,14 @@ __device__ void residual_layernorm_k(T* x, const T* r, const W* g, const W* w, c
         T* yr = y + row * cols;
         const float mean = block_sum(s, sh) / (float)cols;
         float v2 = 0.0f;
-        for (int c = threadIdx.x * 8; c < cols; c += blockDim.x * 8) {
+        for (int c = c0; c < cols; c += blockDim.x * 8) {
             float xv[8];
-            cg_load8(xr + c, xv);
+            if (c == c0) {
+#pragma unroll
+                for (int k = 0; k < 8; ++k) xv[k] = x0[k];
+            } else {
+                cg_load8(xr + c, xv);
+            }
 #pragma unroll
             for (int k = 0; k < 8; ++k) {
                 const float d = xv[k] - mean;
@@ -145,9 +165,14 @@ __device__ void residual_layernorm_k(T* x, const T* r, const W* g, const W* w, c
         }
         const float var = block_sum(v2, sh) / (float)cols;
         const float inv = 1.0f / sqrtf(var + eps);
-        for (int c = threadIdx.x * 8; c < cols; c += blockDim.x * 8) {
+        for (int c = c0; c < cols; c += blockDim.x * 8) {
             float xv[8], wv[8], bv[8];
-            cg_load8(xr + c, xv);
+            if (c == c0) {
+#pragma unroll
+                for (int k = 0; k < 8; ++k) xv[k] = x0[k];
+            } else {
+                cg_load8(xr + c, xv);
+            }
             cg_load8(w + c, wv);
             cg_load8(b + c, bv);
 #pragma unroll

@@ -181,8 +181,9 @@ int main() {
         }
         ref(wbf ? "add_rmsnorm_bf16 y vs double" : "add_rmsnorm_bf16_wf32 y vs double", oy[0], want, 1e-2);
     }
-    // residual_layernorm: with / without LayerScale, with / without the norm output.
-    for (int mode = 0; mode < 3; ++mode) {
+    // residual_layernorm: with / without LayerScale, with / without the norm output (160 threads: at most one
+    // chunk each, kept in registers); mode 3: LayerScale and norm with 64 threads (three chunks: the re-reads).
+    for (int mode = 0; mode < 4; ++mode) {
         const int cols = 1152;
         auto x = randv<bf16>(rows * cols), r = randv<bf16>(rows * cols);
         auto g = randv<float>(cols, 0.1f);
@@ -194,13 +195,14 @@ int main() {
             bf16 *px = put(bx, x), *pr = put(br, r);
             float *pg = mode == 1 ? nullptr : put(bg, g), *pw = put(bw, w), *pb = put(bbb, bb);
             bf16* py = mode == 2 ? nullptr : by.p;
-            launch(rows, 160, [&] { residual_layernorm_bf16(px, pr, pg, mode == 2 ? nullptr : pw, mode == 2 ? nullptr : pb, py, cols, 1e-6f); });
+            launch(rows, mode == 3 ? 64 : 160, [&] { residual_layernorm_bf16(px, pr, pg, mode == 2 ? nullptr : pw, mode == 2 ? nullptr : pb, py, cols, 1e-6f); });
             ox[off] = get(px, x.size());
             oy[off] = mode == 2 ? std::vector<float>() : get(py, x.size());
         }
-        const char* names[3][2] = {{"residual_layernorm (ls) x", "residual_layernorm (ls) y"},
+        const char* names[4][2] = {{"residual_layernorm (ls) x", "residual_layernorm (ls) y"},
                                     {"residual_layernorm (no ls) x", "residual_layernorm (no ls) y"},
-                                    {"residual_layernorm (no norm) x", ""}};
+                                    {"residual_layernorm (no norm) x", ""},
+                                    {"residual_layernorm (ls, 3 chunks/thread) x", "residual_layernorm (ls, 3 chunks/thread) y"}};
         cmp(names[mode][0], ox[0], ox[1], 0);
         if (mode != 2) {
             cmp(names[mode][1], oy[0], oy[1], 1);
@@ -216,8 +218,9 @@ int main() {
             ref("residual_layernorm y vs double", oy[0], want, 1e-2);
         }
     }
-    // qkv_rope_inplace: GQA heads, RoPE in place in the qkv rows, K/V collection with a skipped row.
-    {
+    // qkv_rope_inplace: GQA heads, RoPE in place in the qkv rows, K/V collection with a skipped row; 64 threads
+    // (one task each, the launcher's case) and 32 (two tasks for some: the loads inside the loop).
+    for (int threads : {64, 32}) {
         const int hq = 4, hkv = 2, d = 128, qd = hq * d, kd = hkv * d, w3 = qd + 2 * kd;
         auto qkv = randv<bf16>(rows * w3);
         std::vector<int> pos = {3, 17, 600}, dst = {1, -1, 0};
@@ -229,12 +232,12 @@ int main() {
             memset(kc.p, 0, 2 * kd * 2);
             memset(vc.p, 0, 2 * kd * 2);
             bf16* p = put(b, qkv);
-            launch(rows, 64, [&] { qkv_rope_inplace_bf16(p, pos.data(), invf.data(), hq, hkv, d, dst.data(), kc.p, vc.p); });
+            launch(rows, threads, [&] { qkv_rope_inplace_bf16(p, pos.data(), invf.data(), hq, hkv, d, dst.data(), kc.p, vc.p); });
             oqkv[off] = get(p, qkv.size());
             okc[off] = get(kc.p, 2 * kd);
             ovc[off] = get(vc.p, 2 * kd);
         }
-        printf(" qkv_rope_inplace_bf16:\n");
+        printf(" qkv_rope_inplace_bf16, %d threads:\n", threads);
         cmp("  qkv", oqkv[0], oqkv[1], 0);
         cmp("  collected k", okc[0], okc[1], 0);
         cmp("  collected v", ovc[0], ovc[1], 0);
