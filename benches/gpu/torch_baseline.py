@@ -92,6 +92,8 @@ def main():
     ap.add_argument("--warmup", type=int, default=10)
     ap.add_argument("--prompt-tokens", type=int, default=34)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--gap-ms", type=float, default=0.0,
+                    help="idle milliseconds before each timed iteration (0: back to back), as oft_serve_gpu --gap-ms")
     args = ap.parse_args()
     torch.backends.cuda.matmul.allow_tf32 = False
     dev, dt = torch.device("cuda"), torch.bfloat16
@@ -154,6 +156,8 @@ def main():
             torch.cuda.synchronize()
             ts = []
             for _ in range(iters):
+                if args.gap_ms > 0:
+                    time.sleep(args.gap_ms / 1e3)
                 s, e = ev(), ev()
                 s.record(); fn(); e.record()
                 e.synchronize()

@@ -12,7 +12,7 @@
 //! not timed), with the dense serve as the baseline.
 //!
 //!   oft_serve_gpu [--runs 50] [--warmup 5] [--dtype bf16|f32] [--model synthetic:oft-7b] [--device cuda]
-//!                 [--sweep]
+//!                 [--sweep] [--gap-ms 0]
 
 use std::time::{Duration, Instant};
 
@@ -55,6 +55,11 @@ struct Args {
     /// Also time sparse serves (reuse/delete × r × views) against dense in the same run.
     #[arg(long)]
     sweep: bool,
+    /// Idle milliseconds before each timed serve (0: back to back). A robot asks once per actuation window, so
+    /// its GPU idles between serves, where back-to-back serves hold it under sustained load (clocks, power).
+    /// The idle time is not part of any timing.
+    #[arg(long, default_value_t = 0)]
+    gap_ms: u64,
 }
 
 /// An instruction of exactly `n` prompt tokens (after BOS) for this policy's tokenizer, if one is found.
@@ -149,8 +154,10 @@ fn main() -> anyhow::Result<()> {
         run()?;
     }
     let warm = tw.elapsed();
+    let gap = Duration::from_millis(a.gap_ms);
     let (mut vis, mut llm, mut head, mut total) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for _ in 0..a.runs.max(1) {
+        std::thread::sleep(gap);
         let [v, l, h] = run()?;
         vis.push(v);
         llm.push(l);
@@ -172,6 +179,7 @@ fn main() -> anyhow::Result<()> {
     // End to end, no stage synchronisation: the head's action copy is the one wait.
     let mut serve = Vec::new();
     for _ in 0..a.runs.max(1) {
+        std::thread::sleep(gap);
         let t0 = Instant::now();
         let emb = policy.embed(&input)?;
         let out = policy.llm(&emb, &LlmPlan::dense(emb.layout.len), None)?;
@@ -186,7 +194,7 @@ fn main() -> anyhow::Result<()> {
         info.name, info.device, info.activations, info.dtype
     );
     println!(
-        "  L = {} tokens (N = {}), 2 views, chunk {} × {}, load {:.1} s, {} warm-up ({:.1} s), {} runs",
+        "  L = {} tokens (N = {}), 2 views, chunk {} × {}, load {:.1} s, {} warm-up ({:.1} s), {} runs, {} ms apart",
         layout.len,
         layout.prompt_tokens(),
         info.chunk_len,
@@ -194,7 +202,8 @@ fn main() -> anyhow::Result<()> {
         load.as_secs_f64(),
         a.warmup,
         warm.as_secs_f64(),
-        a.runs.max(1)
+        a.runs.max(1),
+        a.gap_ms
     );
     report("vision", &vis);
     report("(host prep)", &prep);
@@ -203,9 +212,10 @@ fn main() -> anyhow::Result<()> {
     report("total", &total);
     let p50 = report("serve", &serve);
     println!("  CUDA graphs captured: {}", policy.graph_captures());
-    print_tuning();
+    let tuned = print_tuning(0);
     if a.sweep {
-        sweep(&policy, &input, a.runs.max(1), a.warmup)?;
+        sweep(&policy, &input, a.runs.max(1), a.warmup, gap)?;
+        print_tuning(tuned);
     }
     let a7b = info.hidden == 4096 && info.layers == 32 && layout.len == 605;
     if !a7b {
@@ -222,21 +232,22 @@ fn main() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Per GEMM shape the warm-up timed (all with `CLEANGATE_GEMM_TUNE=1`, else the always-tuned narrow ones),
-/// the heuristic's first pick against the fastest candidate (L2-flushed runs; the rows the sweep adds are
-/// printed after it).
-fn print_tuning() {
+/// Per GEMM shape timed so far (all with `CLEANGATE_GEMM_TUNE=1`, else the always-tuned narrow ones), from
+/// record `from` on: the heuristic's first pick against the fastest candidate (L2-flushed runs). Called after
+/// the warm-up and again after the sweep for the shapes its sparse serves added. Returns the record count.
+fn print_tuning(from: usize) -> usize {
     use cleangate_kernels::cuda::blas::tune_records;
-    let recs = tune_records();
+    let all = tune_records();
+    let recs = all.get(from..).unwrap_or(&[]);
     if recs.is_empty() {
-        return;
+        return all.len();
     }
     let (mut first, mut best) = (0.0f32, 0.0f32);
     println!(
         "  GEMM tuning (L2 flushed, {} shapes): t × k × n, epilogue, candidates, heuristic ms, best ms (rank)",
         recs.len()
     );
-    for r in &recs {
+    for r in recs {
         println!(
             "    {:>4} × {:>5} × {:>5}  {:<8?} {:>3}  {:>9.4}  {:>9.4} ({})",
             r.shape.t, r.shape.k, r.shape.n, r.epilogue, r.candidates, r.heuristic_ms, r.best_ms, r.best_rank
@@ -245,10 +256,11 @@ fn print_tuning() {
         best += r.best_ms;
     }
     println!("    sum over shapes (once each): heuristic {first:.3} ms, tuned {best:.3} ms");
+    all.len()
 }
 
 /// The sparse-serve table: p50/p95/p99 of `serve_chunk` per (mechanism, views, r), dense first.
-fn sweep(policy: &OftPolicy, input: &PolicyInput<'_>, runs: usize, warmup: usize) -> anyhow::Result<()> {
+fn sweep(policy: &OftPolicy, input: &PolicyInput<'_>, runs: usize, warmup: usize, gap: Duration) -> anyhow::Result<()> {
     use cleangate_service::skip::config::SkipConfig;
     use cleangate_service::skip::serve::{serve_chunk, SkipSession};
     use cleangate_service::skip::{Mechanism, SkipViews};
@@ -272,6 +284,7 @@ fn sweep(policy: &OftPolicy, input: &PolicyInput<'_>, runs: usize, warmup: usize
         }
         let mut v = Vec::with_capacity(runs);
         for _ in 0..runs {
+            std::thread::sleep(gap);
             let t = Instant::now();
             let out = serve_chunk(policy, &cfg, &mut st, input)?;
             v.push(t.elapsed());

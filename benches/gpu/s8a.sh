@@ -1,0 +1,57 @@
+#!/usr/bin/env bash
+# Written in session 7 for the next session's first call (session 7 had no device time left to run it).
+# Two questions, each answered within this one call:
+# 1. Does spacing the serves change the dense numbers? The in-rollout harness (serves 200 ms apart) measured
+#    the dense arm at 15.89 ms p50 (LLM stage 12.29) on the H100 where oft_serve_gpu, back to back, gave 16.43
+#    (LLM 12.96) for the same binaries; the suspect is the SM clock under sustained GEMM load. Runs
+#    oft_serve_gpu and the PyTorch baseline at --gap-ms 0 and 200, with the SM clock and power logged
+#    (nvidia-smi every 100 ms) and summarised per phase.
+# 2. Do the sparse shapes (M = 375, 145, … rows, where one wave of 128-row tiles leaves SMs idle) have faster
+#    GEMM algorithms than the heuristic's first pick? The dense serve + sweep with CLEANGATE_GEMM_TUNE=0,
+#    then =1 (each shape's top candidates timed after an L2 flush), and the tuning records of both the
+#    warm-up's and the sweep's shapes.
+#   run(command="bash benches/gpu/s8a.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+set -uo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+source "$here/common.sh"
+gpu_setup s8a
+nvidia-smi --query-gpu=timestamp,clocks.sm,power.draw --format=csv,noheader,nounits -lms 100 > "$OUT/clocks.csv" 2>/dev/null &
+smi=$!
+mark() { echo "$(date +%s.%N) $1" >> "$OUT/phases.txt"; }
+for gap in 0 200; do
+  mark "serve_gap$gap"
+  timeout 120 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms $gap > "$OUT/serve_gap$gap.log" 2>&1
+  echo "---- dense, --gap-ms $gap (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) " "$OUT/serve_gap$gap.log"
+  mark "torch_gap$gap"
+  timeout 150 python3 benches/gpu/torch_baseline.py --iters 30 --gap-ms $gap --json "$OUT/torch_gap$gap.json" \
+    > "$OUT/torch_gap$gap.log" 2>&1
+  echo "---- PyTorch, --gap-ms $gap (rc $?)"; tail -7 "$OUT/torch_gap$gap.log" | head -3
+done
+for tune in 0 1; do
+  mark "sweep_tune$tune"
+  CLEANGATE_GEMM_TUNE=$tune timeout 100 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --sweep > "$OUT/sweep_tune$tune.log" 2>&1
+  echo "---- CLEANGATE_GEMM_TUNE=$tune, dense + sweep (rc $?) at $(el) s"
+  grep -E "^  serve |r=0\.9 |r=0\.5 |^  dense  " "$OUT/sweep_tune$tune.log"
+done
+mark end
+kill $smi 2>/dev/null
+echo "---- tuning records (t × k × n, epilogue, candidates, heuristic ms, best ms (rank))"
+grep -E "^    +[0-9]+ ×|sum over shapes" "$OUT/sweep_tune1.log" | head -60
+python3 - "$OUT/clocks.csv" "$OUT/phases.txt" <<'PY'
+import sys, datetime
+rows = []
+for line in open(sys.argv[1]):
+    p = [x.strip() for x in line.split(",")]
+    try:
+        t = datetime.datetime.strptime(p[0], "%Y/%m/%d %H:%M:%S.%f").timestamp()
+        rows.append((t, float(p[1]), float(p[2])))
+    except (ValueError, IndexError):
+        pass
+ph = [(float(a), b) for a, b in (l.split() for l in open(sys.argv[2]))]
+print("---- SM clock (MHz) and power (W) per phase: mean of the samples above 200 W (the GPU busy)")
+for (t0, name), (t1, _) in zip(ph, ph[1:]):
+    busy = [r for r in rows if t0 <= r[0] < t1 and r[2] > 200]
+    if busy:
+        print(f"  {name:<14} {sum(r[1] for r in busy) / len(busy):7.0f} MHz {sum(r[2] for r in busy) / len(busy):6.0f} W ({len(busy)} samples)")
+PY
+echo "total $(el) s"
