@@ -11,6 +11,10 @@
 #   gpu_dense_old   — the dense serve of the previous binaries ($BIN/old, when old.tar.xz was carried), stage lines.
 #   gpu_torch       — the PyTorch baseline of the same shapes on the same card ($OUT/torch.log); appends torch=rc.
 #   gpu_profile CAP — with more than 60 s left under CAP: profile.sh (ncu, one dense serve) into $OUT/profile.
+#   gpu_tests_core  — the kernels unit tests and the CUDA parity and cuda_graphs cases only (the ones a kernel
+#                     change touches; 15 s), logs and rcs as gpu_tests.
+#   gpu_dense LABEL BIN [VAR=VALUE...] — BIN/oft_serve_gpu's dense serve, 20 runs, with those variables set;
+#                     log in $OUT/serve_LABEL.log, the stage lines printed.
 gpu_setup() {
   cd "$(dirname "${BASH_SOURCE[0]}")/../.." || return 1
   OUT="${OUT:-/tmp/$1_out}"
@@ -67,4 +71,24 @@ gpu_profile() {
   [ "$left" -gt 60 ] || return 0
   echo "---- per-kernel profile of one dense serve (ncu, ${left} s left)"
   OUT="$OUT/profile" PROFILE_TIMEOUT=$(( left - 15 )) bash benches/gpu/profile.sh 2>&1 | tail -36
+}
+
+gpu_tests_core() {
+  CLEANGATE_CUDA_TESTS=1 timeout 60 "$BIN/kernels_tests" --test-threads 4 > "$OUT/kernels_tests.log" 2>&1
+  rcs="$rcs kernels=$?"
+  local t filter
+  for t in parity cuda_graphs; do
+    filter=""
+    [ "$t" = parity ] && filter=parity_cuda
+    CLEANGATE_CUDA_TESTS=1 timeout 60 "$BIN/${t}_tests" --test-threads 1 $filter > "$OUT/${t}_tests.log" 2>&1
+    rcs="$rcs $t=$?"
+  done
+  grep -hE "^test result|FAILED|panicked at" "$OUT"/*_tests.log | head
+}
+
+gpu_dense() {
+  local label=$1 bin=$2
+  shift 2
+  env "$@" timeout 100 "$bin/oft_serve_gpu" --runs 20 --warmup 3 > "$OUT/serve_$label.log" 2>&1
+  echo "---- dense, $label (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) " "$OUT/serve_$label.log"
 }

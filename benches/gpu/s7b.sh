@@ -32,16 +32,10 @@ for line in open(sys.argv[1]):
         out.append(line.split("/* 0x")[0].rstrip() + "\n")
 open(sys.argv[2], "w").writelines(out)
 PY
-dense() {  # dense LABEL BIN [ENV...]: 20 runs, stage lines
-  local label=$1 bin=$2
-  shift 2
-  env "$@" timeout 100 "$bin/oft_serve_gpu" --runs 20 --warmup 3 > "$OUT/serve_$label.log" 2>&1
-  echo "---- dense, $label (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) " "$OUT/serve_$label.log"
-}
-dense new "$BIN"
-dense new_prio_off "$BIN" CLEANGATE_VISION_PRIORITY=off
-[ -d "$BIN/old" ] && dense old "$BIN/old"
-dense new_again "$BIN"
+gpu_dense new "$BIN"
+gpu_dense new_prio_off "$BIN" CLEANGATE_VISION_PRIORITY=off
+[ -d "$BIN/old" ] && gpu_dense old "$BIN/old"
+gpu_dense new_again "$BIN"
 gpu_torch
 t=$(( ${CAP:-560} - 10 - $(el) )); [ "$t" -lt 30 ] && t=30
 timeout "$t" "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --sweep > "$OUT/serve_sweep.log" 2>&1

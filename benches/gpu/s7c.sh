@@ -8,21 +8,10 @@ set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_setup s7c
-CLEANGATE_CUDA_TESTS=1 timeout 60 "$BIN/kernels_tests" --test-threads 4 > "$OUT/kernels_tests.log" 2>&1
-rcs="$rcs kernels=$?"
-for t in parity cuda_graphs; do
-  filter=""; [ "$t" = parity ] && filter=parity_cuda
-  CLEANGATE_CUDA_TESTS=1 timeout 60 "$BIN/${t}_tests" --test-threads 1 $filter > "$OUT/${t}_tests.log" 2>&1
-  rcs="$rcs $t=$?"
-done
-grep -hE "^test result|FAILED|panicked at" "$OUT"/*_tests.log | head
+gpu_tests_core
 echo "tests done at $(el) s"
-dense() {  # dense LABEL BIN: 20 runs, stage lines
-  timeout 90 "$2/oft_serve_gpu" --runs 20 --warmup 3 > "$OUT/serve_$1.log" 2>&1
-  echo "---- dense, $1 (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) " "$OUT/serve_$1.log"
-}
-dense new "$BIN"
-[ -d "$BIN/old" ] && dense old "$BIN/old"
+gpu_dense new "$BIN"
+[ -d "$BIN/old" ] && gpu_dense old "$BIN/old"
 gpu_torch
 left=$(( ${CAP:-585} - 5 - $(el) ))
 echo "---- rollout, five arms, ${left} s left"

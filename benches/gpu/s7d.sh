@@ -8,23 +8,12 @@ set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_setup s7d
-CLEANGATE_CUDA_TESTS=1 timeout 60 "$BIN/kernels_tests" --test-threads 4 > "$OUT/kernels_tests.log" 2>&1
-rcs="$rcs kernels=$?"
-for t in parity cuda_graphs; do
-  filter=""; [ "$t" = parity ] && filter=parity_cuda
-  CLEANGATE_CUDA_TESTS=1 timeout 60 "$BIN/${t}_tests" --test-threads 1 $filter > "$OUT/${t}_tests.log" 2>&1
-  rcs="$rcs $t=$?"
-done
-grep -hE "^test result|FAILED|panicked at" "$OUT"/*_tests.log | head
+gpu_tests_core
 echo "tests done at $(el) s"
-dense() {  # dense LABEL BIN: 20 runs, stage lines
-  timeout 90 "$2/oft_serve_gpu" --runs 20 --warmup 3 > "$OUT/serve_$1.log" 2>&1
-  echo "---- dense, $1 (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) " "$OUT/serve_$1.log"
-}
-dense new1 "$BIN"
-[ -d "$BIN/old" ] && dense old1 "$BIN/old"
-dense new2 "$BIN"
-[ -d "$BIN/old" ] && dense old2 "$BIN/old"
+gpu_dense new1 "$BIN"
+[ -d "$BIN/old" ] && gpu_dense old1 "$BIN/old"
+gpu_dense new2 "$BIN"
+[ -d "$BIN/old" ] && gpu_dense old2 "$BIN/old"
 t=$(( ${CAP:-400} - 5 - $(el) )); [ "$t" -lt 30 ] && t=30
 timeout "$t" "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --sweep > "$OUT/serve_sweep.log" 2>&1
 echo "---- new binaries, dense + sweep (rc $?) at $(el) s"

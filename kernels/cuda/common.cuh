@@ -129,6 +129,31 @@ __device__ __forceinline__ void cg_store8(float* p, const float* f) {
     *(cg_v16*)p = lo;
     *(cg_v16*)(p + 4) = hi;
 }
+// The row kernels' vector paths: thread t owns the 8-column chunks c0 = 8t, c0 + stride, … of a row and keeps
+// its first chunk in registers (x0) across the block reductions, so a later pass re-reads only the others
+// (with the launchers' cols / 8 threads there are no others).
+template <typename T>
+__device__ __forceinline__ void cg_chunk8(const T* xr, int c, int c0, const float* x0, float* xv) {
+    if (c == c0) {
+#pragma unroll
+        for (int k = 0; k < 8; ++k) xv[k] = x0[k];
+    } else {
+        cg_load8(xr + c, xv);
+    }
+}
+// RMSNorm's output pass over this thread's chunks: y = w ⊙ (x · inv).
+template <typename T, typename W>
+__device__ __forceinline__ void cg_rms_out8(const T* xr, const W* w, T* yr, int cols, int c0, int stride,
+                                            const float* x0, float inv) {
+    for (int c = c0; c < cols; c += stride) {
+        float xv[8], wv[8];
+        cg_chunk8(xr, c, c0, x0, xv);
+        cg_load8(w + c, wv);
+#pragma unroll
+        for (int k = 0; k < 8; ++k) xv[k] = wv[k] * (xv[k] * inv);
+        cg_store8(yr + c, xv);
+    }
+}
 // Copies 8 elements of T unchanged (16 or 32 bytes).
 template <typename T> __device__ __forceinline__ void cg_copy8(T* dst, const T* src) {
 #pragma unroll

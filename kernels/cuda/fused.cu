@@ -122,9 +122,8 @@ __device__ void residual_layernorm_k(T* x, const T* r, const W* g, const W* w, c
     const bool vec = (cols & 7) == 0 && cg_al16(x) && cg_al16(r) && (g == nullptr || cg_al16(g)) &&
                      (y == nullptr || (cg_al16(y) && cg_al16(w) && cg_al16(b)));
     if (vec) {
-        // Thread t owns the 8-column chunks t, t + blockDim, ...: it reads back only what it wrote. Its first
-        // chunk (the only one, with the launcher's cols / 8 threads) stays in registers for the two later passes
-        // (the values stored, already rounded to T, so the same numbers as a re-read).
+        // cg_chunk8's ownership (common.cuh): a thread reads back only what it wrote; its first chunk stays in
+        // registers for the two later passes (the values stored, already rounded to T: a re-read's numbers).
         const int c0 = threadIdx.x * 8;
         float x0[8];
         float s = 0.0f;
@@ -151,12 +150,7 @@ __device__ void residual_layernorm_k(T* x, const T* r, const W* g, const W* w, c
         float v2 = 0.0f;
         for (int c = c0; c < cols; c += blockDim.x * 8) {
             float xv[8];
-            if (c == c0) {
-#pragma unroll
-                for (int k = 0; k < 8; ++k) xv[k] = x0[k];
-            } else {
-                cg_load8(xr + c, xv);
-            }
+            cg_chunk8(xr, c, c0, x0, xv);
 #pragma unroll
             for (int k = 0; k < 8; ++k) {
                 const float d = xv[k] - mean;
@@ -167,12 +161,7 @@ __device__ void residual_layernorm_k(T* x, const T* r, const W* g, const W* w, c
         const float inv = 1.0f / sqrtf(var + eps);
         for (int c = c0; c < cols; c += blockDim.x * 8) {
             float xv[8], wv[8], bv[8];
-            if (c == c0) {
-#pragma unroll
-                for (int k = 0; k < 8; ++k) xv[k] = x0[k];
-            } else {
-                cg_load8(xr + c, xv);
-            }
+            cg_chunk8(xr, c, c0, x0, xv);
             cg_load8(w + c, wv);
             cg_load8(b + c, bv);
 #pragma unroll

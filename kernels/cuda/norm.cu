@@ -10,9 +10,8 @@ __device__ void rmsnorm_k(const T* x, const W* w, T* y, int cols, float eps) {
     const T* xr = x + row * cols;
     T* yr = y + row * cols;
     if ((cols & 7) == 0 && cg_al16(x) && cg_al16(w) && cg_al16(y)) {
-        // Thread t owns the 8-column chunks t, t + blockDim, ... (the launcher gives one chunk per thread:
-        // cols / 8 threads); its first chunk stays in registers across the reduction, the others are read
-        // again. x == y (in place) is fine: a thread reads its chunks before it writes them.
+        // cg_chunk8's ownership (common.cuh). x == y (in place) is fine: a thread reads its chunks before it
+        // writes them.
         const int c0 = threadIdx.x * 8, stride = blockDim.x * 8;
         float x0[8];
         float ss = 0.0f;
@@ -26,20 +25,7 @@ __device__ void rmsnorm_k(const T* x, const W* w, T* y, int cols, float eps) {
             }
         }
         ss = block_sum(ss, sh);
-        const float inv = 1.0f / sqrtf(ss / (float)cols + eps);
-        for (int c = c0; c < cols; c += stride) {
-            float xv[8], wv[8];
-            if (c == c0) {
-#pragma unroll
-                for (int k = 0; k < 8; ++k) xv[k] = x0[k];
-            } else {
-                cg_load8(xr + c, xv);
-            }
-            cg_load8(w + c, wv);
-#pragma unroll
-            for (int k = 0; k < 8; ++k) xv[k] = wv[k] * (xv[k] * inv);
-            cg_store8(yr + c, xv);
-        }
+        cg_rms_out8(xr, w, yr, cols, c0, stride, x0, 1.0f / sqrtf(ss / (float)cols + eps));
         return;
     }
     float ss = 0.0f;
@@ -62,9 +48,12 @@ __device__ void add_rmsnorm_k(T* x, const T* r, const W* w, T* y, int cols, floa
     const T* rr = r + row * cols;
     T* yr = y + row * cols;
     if ((cols & 7) == 0 && cg_al16(x) && cg_al16(r) && cg_al16(w) && cg_al16(y)) {
-        // Thread t owns the 8-column chunks t, t + blockDim, ...: it reads back only what it wrote.
+        // cg_chunk8's ownership (common.cuh): a thread reads back only what it wrote (x0: the stored, rounded
+        // sums of its first chunk).
+        const int c0 = threadIdx.x * 8, stride = blockDim.x * 8;
+        float x0[8];
         float ss = 0.0f;
-        for (int c = threadIdx.x * 8; c < cols; c += blockDim.x * 8) {
+        for (int c = c0; c < cols; c += stride) {
             float xv[8], rv[8];
             cg_load8(xr + c, xv);
             cg_load8(rr + c, rv);
@@ -72,19 +61,12 @@ __device__ void add_rmsnorm_k(T* x, const T* r, const W* w, T* y, int cols, floa
             for (int k = 0; k < 8; ++k) {
                 xv[k] = cg_round<T>(xv[k] + rv[k]);
                 ss += xv[k] * xv[k];
+                if (c == c0) x0[k] = xv[k];
             }
             cg_store8(xr + c, xv);
         }
         ss = block_sum(ss, sh);
-        const float inv = 1.0f / sqrtf(ss / (float)cols + eps);
-        for (int c = threadIdx.x * 8; c < cols; c += blockDim.x * 8) {
-            float xv[8], wv[8];
-            cg_load8(xr + c, xv);
-            cg_load8(w + c, wv);
-#pragma unroll
-            for (int k = 0; k < 8; ++k) xv[k] = wv[k] * (xv[k] * inv);
-            cg_store8(yr + c, xv);
-        }
+        cg_rms_out8(xr, w, yr, cols, c0, stride, x0, 1.0f / sqrtf(ss / (float)cols + eps));
         return;
     }
     float ss = 0.0f;

@@ -149,8 +149,11 @@ int main() {
         }
         ref(mode == 0 ? "rmsnorm_bf16_wf32 y vs double" : mode == 1 ? "rmsnorm_bf16_wf32 (4 chunks) y vs double" : "rmsnorm_bf16_wf32 in place y vs double", oy[0], want, 1e-2);
     }
-    // add_rmsnorm (f32 and bf16 weights), threads as the launcher: cols / 8.
+    // add_rmsnorm (f32 and bf16 weights), threads as the launcher (cols / 8: one chunk each, kept in
+    // registers) and a quarter of that (four chunks each: the re-reads).
+    for (int threads : {512, 128})
     for (int wbf = 0; wbf < 2; ++wbf) {
+        if (wbf == 0) printf(" add_rmsnorm, %d threads:\n", threads);
         const int cols = 4096;
         auto x = randv<bf16>(rows * cols), r = randv<bf16>(rows * cols);
         auto wf = randv<float>(cols);
@@ -162,10 +165,10 @@ int main() {
             bf16 *px = put(bx, x), *pr = put(br, r);
             if (wbf) {
                 bf16* pw = put(bwb, wb);
-                launch(rows, 512, [&] { add_rmsnorm_bf16(px, pr, pw, by.p, cols, 1e-5f); });
+                launch(rows, threads, [&] { add_rmsnorm_bf16(px, pr, pw, by.p, cols, 1e-5f); });
             } else {
                 float* pw = put(bwf, wf);
-                launch(rows, 512, [&] { add_rmsnorm_bf16_wf32(px, pr, pw, by.p, cols, 1e-5f); });
+                launch(rows, threads, [&] { add_rmsnorm_bf16_wf32(px, pr, pw, by.p, cols, 1e-5f); });
             }
             ox[off] = get(px, x.size());
             oy[off] = get(by.p, x.size());
