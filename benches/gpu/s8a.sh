@@ -10,7 +10,9 @@
 #    GEMM algorithms than the heuristic's first pick? The dense serve + sweep with CLEANGATE_GEMM_TUNE=0,
 #    then =1 (each shape's top candidates timed after an L2 flush), and the tuning records of both the
 #    warm-up's and the sweep's shapes.
-#   run(command="bash benches/gpu/s8a.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+# 3. With time left under CAP: the per-kernel profile of one sparse serve (delete primary r = 0.9), to see
+#    where the 375-row LLM's time goes.
+#   run(command="CAP=560 bash benches/gpu/s8a.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
@@ -54,4 +56,10 @@ for (t0, name), (t1, _) in zip(ph, ph[1:]):
     if busy:
         print(f"  {name:<14} {sum(r[1] for r in busy) / len(busy):7.0f} MHz {sum(r[2] for r in busy) / len(busy):6.0f} W ({len(busy)} samples)")
 PY
+left=$(( ${CAP:-560} - $(el) ))
+if [ "$left" -gt 90 ]; then
+  echo "---- per-kernel profile of one delete primary r=0.9 serve (ncu, ${left} s left)"
+  OUT="$OUT/profile_sparse" PROFILE_TIMEOUT=$(( left - 15 )) PROFILE_ARGS='--sweep --arm "delete primary r=0.9"' \
+    bash benches/gpu/profile.sh 2>&1 | tail -36
+fi
 echo "total $(el) s"

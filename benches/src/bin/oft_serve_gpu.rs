@@ -12,7 +12,7 @@
 //! not timed), with the dense serve as the baseline.
 //!
 //!   oft_serve_gpu [--runs 50] [--warmup 5] [--dtype bf16|f32] [--model synthetic:oft-7b] [--device cuda]
-//!                 [--sweep] [--gap-ms 0]
+//!                 [--sweep [--arm NAME]...] [--gap-ms 0]
 
 use std::time::{Duration, Instant};
 
@@ -60,6 +60,10 @@ struct Args {
     /// The idle time is not part of any timing.
     #[arg(long, default_value_t = 0)]
     gap_ms: u64,
+    /// With --sweep: only the arms named (repeatable; the names the table prints, e.g. "delete primary
+    /// r=0.9" or "dense"), e.g. to profile one sparse serve (benches/gpu/profile.sh, PROFILE_ARGS).
+    #[arg(long = "arm", value_name = "NAME")]
+    arms: Vec<String>,
 }
 
 /// An instruction of exactly `n` prompt tokens (after BOS) for this policy's tokenizer, if one is found.
@@ -84,6 +88,9 @@ fn instruction_of(policy: &OftPolicy, n: usize) -> anyhow::Result<String> {
 
 fn main() -> anyhow::Result<()> {
     let a = Args::parse();
+    // Checked before the minutes of loading: an --arm without --sweep, or one the sweep does not have.
+    anyhow::ensure!(a.arms.is_empty() || a.sweep, "--arm selects sweep arms: it needs --sweep");
+    sweep_arms(&a.arms)?;
     let act = match a.dtype.as_str() {
         "bf16" => DType::Bf16,
         "f32" => DType::F32,
@@ -214,7 +221,7 @@ fn main() -> anyhow::Result<()> {
     println!("  CUDA graphs captured: {}", policy.graph_captures());
     let tuned = print_tuning(0);
     if a.sweep {
-        sweep(&policy, &input, a.runs.max(1), a.warmup, gap)?;
+        sweep(&policy, &input, a.runs.max(1), a.warmup, gap, &a.arms)?;
         print_tuning(tuned);
     }
     let a7b = info.hidden == 4096 && info.layers == 32 && layout.len == 605;
@@ -259,10 +266,10 @@ fn print_tuning(from: usize) -> usize {
     all.len()
 }
 
-/// The sparse-serve table: p50/p95/p99 of `serve_chunk` per (mechanism, views, r), dense first.
-fn sweep(policy: &OftPolicy, input: &PolicyInput<'_>, runs: usize, warmup: usize, gap: Duration) -> anyhow::Result<()> {
+/// The sweep's arms, dense first: (the name its table prints, the configuration); `only` (the `--arm` names)
+/// keeps those, and a name that is none of them is an error listing the names.
+fn sweep_arms(only: &[String]) -> anyhow::Result<Vec<(String, cleangate_service::skip::config::SkipConfig)>> {
     use cleangate_service::skip::config::SkipConfig;
-    use cleangate_service::skip::serve::{serve_chunk, SkipSession};
     use cleangate_service::skip::{Mechanism, SkipViews};
     let mut arms = vec![("dense".to_string(), SkipConfig::default())];
     for views in [SkipViews::Primary, SkipViews::All] {
@@ -273,6 +280,29 @@ fn sweep(policy: &OftPolicy, input: &PolicyInput<'_>, runs: usize, warmup: usize
             }
         }
     }
+    if !only.is_empty() {
+        let unknown: Vec<&String> = only.iter().filter(|n| !arms.iter().any(|(a, _)| a == *n)).collect();
+        anyhow::ensure!(
+            unknown.is_empty(),
+            "unknown --arm {unknown:?}: the arms are {:?}",
+            arms.iter().map(|(a, _)| a.as_str()).collect::<Vec<_>>()
+        );
+        arms.retain(|(a, _)| only.contains(a));
+    }
+    Ok(arms)
+}
+
+/// The sparse-serve table: p50/p95/p99 of `serve_chunk` per arm (`sweep_arms`).
+fn sweep(
+    policy: &OftPolicy,
+    input: &PolicyInput<'_>,
+    runs: usize,
+    warmup: usize,
+    gap: Duration,
+    only: &[String],
+) -> anyhow::Result<()> {
+    use cleangate_service::skip::serve::{serve_chunk, SkipSession};
+    let arms = sweep_arms(only)?;
     println!("  sparse serves (serve_chunk, attention gate, clean products; {runs} runs each):");
     println!("  {:<24} {:>6} {:>9} {:>9} {:>9}", "arm", "kept", "p50 ms", "p95 ms", "p99 ms");
     for (name, cfg) in arms {
