@@ -106,7 +106,7 @@ __device__ __forceinline__ void fl_zero16(void* dst) {
 // Queues the cp.async copies of key/value columns c0..c0+63 into one tile buffer (Ks, Vs: 64×(DP+8) bf16)
 // and writes their positions and valid flags. Missing columns, invalid base rows and the padding dims
 // d..DP are zero-filled with plain stores.
-// LEAN ≠ 0 (the exported kernels: 2; configuration v8: 1; v1..v7: 0): a tile of fresh rows only with every
+// LEAN ≠ 0 (the exported kernels: 2; configuration v8: 1, v9: 3; v1..v7: 0): a tile of fresh rows only with every
 // dim real (d = DP: each tile of a dense launch but its last) takes a path without the per-chunk choice of
 // source, zero-fill and base lookup (LEAN = 1 on the H100 at 605 rows, d 128, 5 warps: 0.0433 vs 0.0484 ms,
 // bitwise equal; benches/RESULTS.md session 7). LEAN = 2 also drops the per-chunk index math where the
@@ -119,7 +119,27 @@ __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const
     constexpr int CH = DP / 8, SROW = DP + 8;
     if (LEAN != 0 && c0 + FL_BN <= nf && d == DP) {
         const unsigned ks0 = fl_smem_addr(Ks), vs0 = fl_smem_addr(Vs);
-        if constexpr (LEAN == 2 && THREADS % CH == 0) {
+        if constexpr (LEAN == 3 && THREADS % CH == 0) {
+            // As LEAN = 2, with the passes as pointer steps and only the last pass guarded (the SASS of LEAN = 2
+            // kept a 64-bit multiply and a tid bound per pass: benches/gpu/CUDA_NOTES.md, session 7).
+            constexpr int RSTEP = THREADS / CH, PASSES = (FL_BN + RSTEP - 1) / RSTEP;
+            constexpr int LAST = FL_BN - (PASSES - 1) * RSTEP;  // rows of the last pass
+            const int r0 = tid / CH, ch = tid - (tid / CH) * CH;
+            const long long go = (long long)(c0 + r0) * kfc + koff + ch * 8, step = (long long)RSTEP * kfc;
+            const bf16* kr = k + go;
+            const bf16* vr = v + go;
+            unsigned so = (unsigned)(r0 * SROW + ch * 8) * 2u;
+#pragma unroll
+            for (int i = 0; i < PASSES; ++i) {
+                if (i + 1 < PASSES || LAST == RSTEP || r0 < LAST) {
+                    fl_cp16(ks0 + so, kr);
+                    fl_cp16(vs0 + so, vr);
+                }
+                kr += step;
+                vr += step;
+                so += (unsigned)(RSTEP * SROW * 2);
+            }
+        } else if constexpr (LEAN == 2 && THREADS % CH == 0) {
             // Thread t copies chunk t % CH of rows t / CH + i·RSTEP: one column offset, rows a fixed stride
             // apart, so each copy is a pointer step and a constant shared offset (no per-chunk index math).
             constexpr int RSTEP = THREADS / CH, PASSES = (FL_BN + RSTEP - 1) / RSTEP;
@@ -551,7 +571,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
 // splits > 1 (one sequence only): grid x = ⌈nq/BM⌉·splits, the results go to `part` (attn_flash_combine
 // writes out and the stats); splits = 1 and part = null otherwise.
 // ATTN_FLASH_KERNEL_X(name, DP, NW, MT, LEAN, MINB): one entry point of NW warps with MT m-tiles of 16 query
-// rows each (BM = 16·NW·MT rows per block), the lean tile loader LEAN (0, 1, 2); MINB = minimum resident blocks per
+// rows each (BM = 16·NW·MT rows per block), the lean tile loader LEAN (0..3); MINB = minimum resident blocks per
 // SM asked of the register allocator (__launch_bounds__). ATTN_FLASH_KERNEL_MT(name, DP, NW, MT, MINB): not
 // lean; ATTN_FLASH_KERNEL(name, DP, NW, MINB): not lean, MT = 1.
 #define ATTN_FLASH_KERNEL_X(NAME, DP, NW, MT, LEAN, MINB)                                                  \

@@ -12,6 +12,8 @@
 //   v7: 3 warps of 2 m-tiles (BM = 96), 2 blocks per SM
 //   (v5–v7 measured 10–30 % slower than v2–v4 on the H100, session 6: 255 registers and a spill at d 128.)
 //   v8: v4 with the first lean tile loader (fl_load_tile's LEAN = 1; the exported kernels use LEAN = 2)
+//   v9: v4 with LEAN = 3 (the lean loader's passes as pointer steps, only the last one guarded; not yet
+//       measured)
 // (Session 4 also measured v0, the session-3 kernel with each fragment loaded just before its mma: no
 // different from v1, so it was dropped.)
 ATTN_FLASH_KERNEL(attention_flash_v1_bf16_d64, 64, 4, 1)
@@ -38,3 +40,6 @@ ATTN_FLASH_KERNEL_MT(attention_flash_v7_bf16_d128, 128, 3, 2, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_v8_bf16_d64, 64, 5, 1, 1, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_v8_bf16_d80, 80, 5, 1, 1, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_v8_bf16_d128, 128, 5, 1, 1, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_v9_bf16_d64, 64, 5, 1, 3, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_v9_bf16_d80, 80, 5, 1, 3, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_v9_bf16_d128, 128, 5, 1, 3, 2)

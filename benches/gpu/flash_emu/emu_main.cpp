@@ -88,17 +88,20 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
                           {"v3", attention_flash_v3_bf16_d64, 8}, {"w8", attention_flash_w8_bf16_d64, 8},
                           {"v4", attention_flash_v4_bf16_d64, 5}, {"w5", attention_flash_w5_bf16_d64, 5},
                           {"v5", attention_flash_v5_bf16_d64, 5, 2}, {"v6", attention_flash_v6_bf16_d64, 4, 2},
-                          {"v7", attention_flash_v7_bf16_d64, 3, 2}, {"v8", attention_flash_v8_bf16_d64, 5}};
+                          {"v7", attention_flash_v7_bf16_d64, 3, 2}, {"v8", attention_flash_v8_bf16_d64, 5},
+                          {"v9", attention_flash_v9_bf16_d64, 5}};
     if (dp == 80) vars = {{"v1", attention_flash_v1_bf16_d80, 4}, {"v2", attention_flash_v2_bf16_d80, 4},
                           {"v3", attention_flash_v3_bf16_d80, 8},
                           {"v4", attention_flash_v4_bf16_d80, 5}, {"w5", attention_flash_w5_bf16_d80, 5},
                           {"v5", attention_flash_v5_bf16_d80, 5, 2}, {"v6", attention_flash_v6_bf16_d80, 4, 2},
-                          {"v7", attention_flash_v7_bf16_d80, 3, 2}, {"v8", attention_flash_v8_bf16_d80, 5}};
+                          {"v7", attention_flash_v7_bf16_d80, 3, 2}, {"v8", attention_flash_v8_bf16_d80, 5},
+                          {"v9", attention_flash_v9_bf16_d80, 5}};
     if (dp == 128) vars = {{"v1", attention_flash_v1_bf16_d128, 4}, {"v2", attention_flash_v2_bf16_d128, 4},
                            {"v3", attention_flash_v3_bf16_d128, 8}, {"w8", attention_flash_w8_bf16_d128, 8},
                            {"v4", attention_flash_v4_bf16_d128, 5}, {"w5", attention_flash_w5_bf16_d128, 5},
                           {"v5", attention_flash_v5_bf16_d128, 5, 2}, {"v6", attention_flash_v6_bf16_d128, 4, 2},
-                          {"v7", attention_flash_v7_bf16_d128, 3, 2}, {"v8", attention_flash_v8_bf16_d128, 5}};
+                          {"v7", attention_flash_v7_bf16_d128, 3, 2}, {"v8", attention_flash_v8_bf16_d128, 5},
+                          {"v9", attention_flash_v9_bf16_d128, 5}};
     // Split-KV: the exported kernel with 2 and 3 splits + attn_flash_combine, against the unsplit result
     // (a different summation order: close, not bitwise; NaN / zero rows and the stats' special values exact).
     int sbad = 0;

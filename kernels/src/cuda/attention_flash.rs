@@ -36,8 +36,17 @@ pub const FLASH_COLS: usize = 64;
 /// The benchmark configurations in `cuda/attention_flash_variants.cu`: (name, warps per block, m-tiles of 16
 /// query rows per warp), for head dims 64, 80 and 128. Selected by `CLEANGATE_FLASH=<name>` (read once) or `set_flash_variant`; compiled
 /// only when asked (`flash_variants_wanted`), so a normal start builds the exported kernels alone.
-pub const FLASH_VARIANTS: [(&str, usize, usize); 8] =
-    [("v1", 4, 1), ("v2", 4, 1), ("v3", 8, 1), ("v4", 5, 1), ("v5", 5, 2), ("v6", 4, 2), ("v7", 3, 2), ("v8", 5, 1)];
+pub const FLASH_VARIANTS: [(&str, usize, usize); 9] = [
+    ("v1", 4, 1),
+    ("v2", 4, 1),
+    ("v3", 8, 1),
+    ("v4", 5, 1),
+    ("v5", 5, 2),
+    ("v6", 4, 2),
+    ("v7", 3, 2),
+    ("v8", 5, 1),
+    ("v9", 5, 1),
+];
 const VARIANT_DIMS: [usize; 3] = [64, 80, 128];
 /// `SELECTED` before the environment was read; `NONE` for the exported kernels.
 const UNREAD: usize = usize::MAX;
