@@ -10,6 +10,9 @@
 #    GEMM algorithms than the heuristic's first pick? The dense serve + sweep with CLEANGATE_GEMM_TUNE=0,
 #    then =1 (each shape's top candidates timed after an L2 flush), and the tuning records of both the
 #    warm-up's and the sweep's shapes.
+# 0. First, the CUDA tests a kernel change touches (97ce21c's row-kernel helpers and v9 have not run on a GPU),
+#    then the flash table: v9 (the lean loader as pointer steps, written in session 7 after the SASS) beside
+#    v4 / v8 / the exported kernels, all checked against v1.
 # 3. With time left under CAP: the per-kernel profile of one sparse serve (delete primary r = 0.9), to see
 #    where the 375-row LLM's time goes.
 #   run(command="CAP=560 bash benches/gpu/s8a.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
@@ -19,6 +22,10 @@ source "$here/common.sh"
 gpu_setup s8a
 nvidia-smi --query-gpu=timestamp,clocks.sm,power.draw --format=csv,noheader,nounits -lms 100 > "$OUT/clocks.csv" 2>/dev/null &
 smi=$!
+gpu_tests_core
+timeout 120 "$BIN/cuda_check" --flash-variants > "$OUT/flash_variants.log" 2>&1
+echo "---- flash configurations (rc $?) at $(el) s"
+grep -E "^flash (v4|v8|v9|default) |differ|error" "$OUT/flash_variants.log" | sed -E 's/ +min [0-9.]+ ms//; s/\(attention_flash_/(/' | cut -c1-150
 mark() { echo "$(date +%s.%N) $1" >> "$OUT/phases.txt"; }
 for gap in 0 200; do
   mark "serve_gap$gap"
