@@ -13,6 +13,9 @@
 #   gpu_profile CAP — with more than 60 s left under CAP: profile.sh (ncu, one dense serve) into $OUT/profile.
 #   gpu_tests_core  — the kernels unit tests and the CUDA parity and cuda_graphs cases only (the ones a kernel
 #                     change touches; 15 s), logs and rcs as gpu_tests.
+#   gpu_flash_table [NAMES] — cuda_check --flash-variants into $OUT/flash_variants.log (cuda_check reads
+#                     CLEANGATE_KERNEL_CACHE as set); prints the rows of the configurations matching the
+#                     regex NAMES (default: all), shortened; appends variants=rc to $rcs.
 #   gpu_dense LABEL BIN [VAR=VALUE...] — BIN/oft_serve_gpu's dense serve, 20 runs, with those variables set;
 #                     log in $OUT/serve_LABEL.log, the stage lines printed.
 gpu_setup() {
@@ -91,4 +94,13 @@ gpu_dense() {
   shift 2
   env "$@" timeout 100 "$bin/oft_serve_gpu" --runs 20 --warmup 3 > "$OUT/serve_$label.log" 2>&1
   echo "---- dense, $label (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) " "$OUT/serve_$label.log"
+}
+
+gpu_flash_table() {
+  timeout 120 "$BIN/cuda_check" --flash-variants > "$OUT/flash_variants.log" 2>&1
+  local rc=$?
+  rcs="$rcs variants=$rc"
+  echo "---- flash configurations (rc $rc) at $(el) s"
+  grep -E "^flash (${1:-[a-z0-9]+}) |differ|error" "$OUT/flash_variants.log" \
+    | sed -E 's/ +min [0-9.]+ ms//; s/\(attention_flash_/(/' | cut -c1-150
 }

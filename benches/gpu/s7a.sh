@@ -13,10 +13,7 @@ gpu_tests
 echo "tests done at $(el) s"
 export CLEANGATE_KERNEL_CACHE="$OUT/kcache"
 mkdir -p "$CLEANGATE_KERNEL_CACHE"
-timeout 120 "$BIN/cuda_check" --flash-variants > "$OUT/flash_variants.log" 2>&1
-rcs="$rcs variants=$?"
-echo "---- flash configurations at $(el) s"
-grep -E "^flash |differ|error" "$OUT/flash_variants.log" | sed -E 's/ +min [0-9.]+ ms//; s/\(attention_flash_/(/' | cut -c1-150
+gpu_flash_table
 bash "$here/sass_hist.sh" "$CLEANGATE_KERNEL_CACHE" "$OUT/sass" attention_flash_w5_bf16_d128 attention_flash_v8_bf16_d128 \
   attention_flash_w8_bf16_d64
 timeout 100 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 > "$OUT/serve_new.log" 2>&1

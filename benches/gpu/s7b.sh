@@ -15,10 +15,8 @@ gpu_tests
 echo "tests done at $(el) s"
 export CLEANGATE_KERNEL_CACHE=/tmp/s7b_kcache
 mkdir -p "$CLEANGATE_KERNEL_CACHE"
-timeout 120 "$BIN/cuda_check" --flash-variants > "$OUT/flash_variants.log" 2>&1
-rcs="$rcs variants=$?"
-echo "---- flash configurations at $(el) s (v4: no lean loader; v8: LEAN 1; default: LEAN 2 + FFMA)"
-grep -E "^flash (v4|v8|default) |differ|error" "$OUT/flash_variants.log" | sed -E 's/ +min [0-9.]+ ms//; s/\(attention_flash_/(/' | cut -c1-150
+# v4: no lean loader; v8: LEAN 1; default: LEAN 2 + FFMA
+gpu_flash_table "v4|v8|default"
 bash "$here/sass_hist.sh" "$CLEANGATE_KERNEL_CACHE" /tmp/s7b_sass attention_flash_w5_bf16_d128 attention_flash_v8_bf16_d128
 f=$(grep -l "Function : attention_flash_w5_bf16_d128" /tmp/s7b_sass/*.sass 2>/dev/null | head -1)
 [ -n "$f" ] && python3 - "$f" "$OUT/flash_w5_d128.sass" <<'PY'

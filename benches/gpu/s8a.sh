@@ -23,9 +23,7 @@ gpu_setup s8a
 nvidia-smi --query-gpu=timestamp,clocks.sm,power.draw --format=csv,noheader,nounits -lms 100 > "$OUT/clocks.csv" 2>/dev/null &
 smi=$!
 gpu_tests_core
-timeout 120 "$BIN/cuda_check" --flash-variants > "$OUT/flash_variants.log" 2>&1
-echo "---- flash configurations (rc $?) at $(el) s"
-grep -E "^flash (v4|v8|v9|default) |differ|error" "$OUT/flash_variants.log" | sed -E 's/ +min [0-9.]+ ms//; s/\(attention_flash_/(/' | cut -c1-150
+gpu_flash_table "v4|v8|v9|default"
 mark() { echo "$(date +%s.%N) $1" >> "$OUT/phases.txt"; }
 for gap in 0 200; do
   mark "serve_gap$gap"

@@ -119,30 +119,11 @@ __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const
     constexpr int CH = DP / 8, SROW = DP + 8;
     if (LEAN != 0 && c0 + FL_BN <= nf && d == DP) {
         const unsigned ks0 = fl_smem_addr(Ks), vs0 = fl_smem_addr(Vs);
-        if constexpr (LEAN == 3 && THREADS % CH == 0) {
-            // As LEAN = 2, with the passes as pointer steps and only the last pass guarded (the SASS of LEAN = 2
-            // kept a 64-bit multiply and a tid bound per pass: benches/gpu/CUDA_NOTES.md, session 7).
-            constexpr int RSTEP = THREADS / CH, PASSES = (FL_BN + RSTEP - 1) / RSTEP;
-            constexpr int LAST = FL_BN - (PASSES - 1) * RSTEP;  // rows of the last pass
-            const int r0 = tid / CH, ch = tid - (tid / CH) * CH;
-            const long long go = (long long)(c0 + r0) * kfc + koff + ch * 8, step = (long long)RSTEP * kfc;
-            const bf16* kr = k + go;
-            const bf16* vr = v + go;
-            unsigned so = (unsigned)(r0 * SROW + ch * 8) * 2u;
-#pragma unroll
-            for (int i = 0; i < PASSES; ++i) {
-                if (i + 1 < PASSES || LAST == RSTEP || r0 < LAST) {
-                    fl_cp16(ks0 + so, kr);
-                    fl_cp16(vs0 + so, vr);
-                }
-                kr += step;
-                vr += step;
-                so += (unsigned)(RSTEP * SROW * 2);
-            }
-        } else if constexpr (LEAN == 2 && THREADS % CH == 0) {
+        if constexpr (LEAN >= 2 && THREADS % CH == 0) {
             // Thread t copies chunk t % CH of rows t / CH + i·RSTEP: one column offset, rows a fixed stride
             // apart, so each copy is a pointer step and a constant shared offset (no per-chunk index math).
             constexpr int RSTEP = THREADS / CH, PASSES = (FL_BN + RSTEP - 1) / RSTEP;
+            constexpr int LAST = FL_BN - (PASSES - 1) * RSTEP;  // rows of the last pass
             const int r0 = tid / CH, ch = tid - (tid / CH) * CH;
             const long long go = (long long)(c0 + r0) * kfc + koff + ch * 8, step = (long long)RSTEP * kfc;
             const bf16* kr = k + go;
@@ -150,9 +131,19 @@ __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const
             const unsigned so = (unsigned)(r0 * SROW + ch * 8) * 2u;
 #pragma unroll
             for (int i = 0; i < PASSES; ++i) {
-                if (FL_BN % RSTEP == 0 || r0 + i * RSTEP < FL_BN) {
-                    fl_cp16(ks0 + so + (unsigned)(i * RSTEP * SROW * 2), kr + i * step);
-                    fl_cp16(vs0 + so + (unsigned)(i * RSTEP * SROW * 2), vr + i * step);
+                const unsigned si = so + (unsigned)(i * RSTEP * SROW * 2);
+                if constexpr (LEAN == 3) {
+                    // The pointers stepped pass by pass and only the last pass guarded (the SASS of LEAN = 2 kept
+                    // a 64-bit multiply and a tid bound per pass: benches/gpu/CUDA_NOTES.md, session 7).
+                    if (i + 1 < PASSES || LAST == RSTEP || r0 < LAST) {
+                        fl_cp16(ks0 + si, kr);
+                        fl_cp16(vs0 + si, vr);
+                    }
+                    kr += step;
+                    vr += step;
+                } else if (FL_BN % RSTEP == 0 || r0 + i * RSTEP < FL_BN) {
+                    fl_cp16(ks0 + si, kr + i * step);
+                    fl_cp16(vs0 + si, vr + i * step);
                 }
             }
         } else {

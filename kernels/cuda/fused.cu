@@ -34,22 +34,21 @@ __device__ void qkv_rope_inplace_k(T* qkv, const int* pos, const float* inv_freq
         const int chunks = half / 8, tasks = (hq + hkv) * chunks;
         // The first task's loads are issued before the sincos and the barrier, so their latency overlaps them
         // (with the launcher's block, one task per thread, that is every load).
-        float a[8], b[8];
-        if (threadIdx.x < tasks) {
-            const int h = threadIdx.x / chunks, i0 = (threadIdx.x - h * chunks) * 8;
+        // Task t: head t / chunks, dims i0 = 8·(t % chunks) .. +8 and their partners i0 + half.
+        auto load = [&](int t, float* a, float* b) {
+            const int h = t / chunks, i0 = (t - h * chunks) * 8;
             cg_load8(xr + h * d + i0, a);
             cg_load8(xr + h * d + i0 + half, b);
-        }
+        };
+        float a[8], b[8];
+        if (threadIdx.x < tasks) load(threadIdx.x, a, b);
         for (int i = threadIdx.x; i < half; i += blockDim.x) sincosf(p * inv_freq[i], &s_sin[i], &s_cos[i]);
         __syncthreads();
         for (int t = threadIdx.x; t < tasks; t += blockDim.x) {
             const int h = t / chunks, i0 = (t - h * chunks) * 8;
             T* x = xr + h * d;
             float lo[8], hi[8];
-            if (t != threadIdx.x) {
-                cg_load8(x + i0, a);
-                cg_load8(x + i0 + half, b);
-            }
+            if (t != threadIdx.x) load(t, a, b);
 #pragma unroll
             for (int j = 0; j < 8; ++j) {
                 const float sn = s_sin[i0 + j], cs = s_cos[i0 + j];

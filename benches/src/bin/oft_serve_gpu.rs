@@ -90,7 +90,7 @@ fn main() -> anyhow::Result<()> {
     let a = Args::parse();
     // Checked before the minutes of loading: an --arm without --sweep, or one the sweep does not have.
     anyhow::ensure!(a.arms.is_empty() || a.sweep, "--arm selects sweep arms: it needs --sweep");
-    sweep_arms(&a.arms)?;
+    let arms = sweep_arms(&a.arms)?;
     let act = match a.dtype.as_str() {
         "bf16" => DType::Bf16,
         "f32" => DType::F32,
@@ -221,7 +221,7 @@ fn main() -> anyhow::Result<()> {
     println!("  CUDA graphs captured: {}", policy.graph_captures());
     let tuned = print_tuning(0);
     if a.sweep {
-        sweep(&policy, &input, a.runs.max(1), a.warmup, gap, &a.arms)?;
+        sweep(&policy, &input, a.runs.max(1), a.warmup, gap, arms)?;
         print_tuning(tuned);
     }
     let a7b = info.hidden == 4096 && info.layers == 32 && layout.len == 605;
@@ -299,10 +299,9 @@ fn sweep(
     runs: usize,
     warmup: usize,
     gap: Duration,
-    only: &[String],
+    arms: Vec<(String, cleangate_service::skip::config::SkipConfig)>,
 ) -> anyhow::Result<()> {
     use cleangate_service::skip::serve::{serve_chunk, SkipSession};
-    let arms = sweep_arms(only)?;
     println!("  sparse serves (serve_chunk, attention gate, clean products; {runs} runs each):");
     println!("  {:<24} {:>6} {:>9} {:>9} {:>9}", "arm", "kept", "p50 ms", "p95 ms", "p99 ms");
     for (name, cfg) in arms {

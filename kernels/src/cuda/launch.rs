@@ -82,16 +82,22 @@ pub fn act_w_suffix(op: &'static str, act: DType, w: DType) -> Result<&'static s
 }
 
 /// Grid-stride elementwise launch shape.
-fn grid_1d(n: usize) -> LaunchConfig {
+pub(crate) fn grid_1d(n: usize) -> LaunchConfig {
     let threads = 256u32;
     let blocks = n.div_ceil(threads as usize).clamp(1, 8192) as u32;
     LaunchConfig { grid_dim: (blocks, 1, 1), block_dim: (threads, 1, 1), shared_mem_bytes: 0 }
 }
 
 /// One block per row of `cols` elements: 32..1024 threads, about 4 elements per thread.
-fn grid_rows(rows: usize, cols: usize) -> LaunchConfig {
+pub(crate) fn grid_rows(rows: usize, cols: usize) -> LaunchConfig {
     let threads = (cols.div_ceil(4).div_ceil(32) * 32).clamp(32, 1024) as u32;
     LaunchConfig { grid_dim: (rows as u32, 1, 1), block_dim: (threads, 1, 1), shared_mem_bytes: 0 }
+}
+
+/// One block per row for the kernels with an 8-wide vector path (rmsnorm, add_rmsnorm, residual_layernorm,
+/// qkv_rope_inplace: kernels/cuda/common.cuh): about one 8-element chunk per thread.
+pub(crate) fn vec_grid_rows(rows: usize, cols: usize) -> LaunchConfig {
+    grid_rows(rows, cols.div_ceil(2))
 }
 
 fn fname(op: &str, suffix: &str) -> String {
@@ -237,10 +243,8 @@ pub fn rmsnorm(k: &Kernels, s: &CudaStream, x: &Tensor, w: &Tensor, y: &mut Tens
     let c32 = cols as i32;
     // SAFETY: x, y are rows×cols of the activation dtype and w has cols elements of the weight dtype;
     // one block per row reads/writes only its row.
-    unsafe {
-        s.launch_builder(f).arg(&xp).arg(&wp).arg(&yp).arg(&c32).arg(&eps).launch(grid_rows(rows, cols.div_ceil(2)))
-    }
-    .map_err(drv("launch rmsnorm"))?;
+    unsafe { s.launch_builder(f).arg(&xp).arg(&wp).arg(&yp).arg(&c32).arg(&eps).launch(vec_grid_rows(rows, cols)) }
+        .map_err(drv("launch rmsnorm"))?;
     Ok(())
 }
 
@@ -267,14 +271,7 @@ pub fn add_rmsnorm(
     let c32 = cols as i32;
     // SAFETY: x, r, y are rows×cols (distinct tensors, so y does not alias x), w has cols elements.
     unsafe {
-        s.launch_builder(f)
-            .arg(&xp)
-            .arg(&rp)
-            .arg(&wp)
-            .arg(&yp)
-            .arg(&c32)
-            .arg(&eps)
-            .launch(grid_rows(rows, cols.div_ceil(2)))
+        s.launch_builder(f).arg(&xp).arg(&rp).arg(&wp).arg(&yp).arg(&c32).arg(&eps).launch(vec_grid_rows(rows, cols))
     }
     .map_err(drv("launch add_rmsnorm"))?;
     Ok(())

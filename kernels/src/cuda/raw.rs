@@ -12,9 +12,9 @@
 //! method's doc gives, valid until the kernel has run on `s`; outputs must not overlap inputs unless the doc
 //! says in place.
 
-use cudarc::driver::{CudaStream, LaunchConfig, PushKernelArg};
+use cudarc::driver::{CudaStream, PushKernelArg};
 
-use crate::cuda::launch::{drv, ensure};
+use crate::cuda::launch::{drv, ensure, grid_1d, grid_rows, vec_grid_rows};
 use crate::cuda::Kernels;
 use crate::dtype::DType;
 use crate::error::{KernelError, Result};
@@ -25,22 +25,6 @@ pub struct RawOps<'a> {
     pub k: &'a Kernels,
     pub s: &'a CudaStream,
     pub dt: DType,
-}
-
-fn rows_cfg(rows: usize, cols: usize) -> LaunchConfig {
-    let threads = (cols.div_ceil(4).div_ceil(32) * 32).clamp(32, 1024) as u32;
-    LaunchConfig { grid_dim: (rows as u32, 1, 1), block_dim: (threads, 1, 1), shared_mem_bytes: 0 }
-}
-
-/// One block per row for the kernels with an 8-wide vector path (rmsnorm, add_rmsnorm, residual_layernorm,
-/// qkv_rope_inplace: kernels/cuda/common.cuh): about one 8-element chunk per thread.
-fn vec_rows_cfg(rows: usize, cols: usize) -> LaunchConfig {
-    rows_cfg(rows, cols.div_ceil(2))
-}
-
-fn flat_cfg(n: usize) -> LaunchConfig {
-    let blocks = n.div_ceil(256).clamp(1, 8192) as u32;
-    LaunchConfig { grid_dim: (blocks, 1, 1), block_dim: (256, 1, 1), shared_mem_bytes: 0 }
 }
 
 impl<'a> RawOps<'a> {
@@ -90,29 +74,8 @@ impl<'a> RawOps<'a> {
             .arg(&y)
             .arg(&c)
             .arg(&eps)
-            .launch(vec_rows_cfg(rows, cols))
+            .launch(vec_grid_rows(rows, cols))
             .map_err(drv("launch rmsnorm"))?;
-        Ok(())
-    }
-
-    /// x += r (in place, stored rounded), then y = rmsnorm(x)·w; all (rows, cols).
-    pub unsafe fn add_rmsnorm(&self, x: u64, r: u64, w: u64, y: u64, rows: usize, cols: usize, eps: f32) -> Result<()> {
-        Self::rows_ok("add_rmsnorm", rows, cols)?;
-        if rows == 0 {
-            return Ok(());
-        }
-        let f = self.k.func(&format!("add_rmsnorm_{}", self.wf32()))?;
-        let c = cols as i32;
-        self.s
-            .launch_builder(f)
-            .arg(&x)
-            .arg(&r)
-            .arg(&w)
-            .arg(&y)
-            .arg(&c)
-            .arg(&eps)
-            .launch(vec_rows_cfg(rows, cols))
-            .map_err(drv("launch add_rmsnorm"))?;
         Ok(())
     }
 
@@ -132,7 +95,7 @@ impl<'a> RawOps<'a> {
             .arg(&y)
             .arg(&c)
             .arg(&eps)
-            .launch(rows_cfg(rows, cols))
+            .launch(grid_rows(rows, cols))
             .map_err(drv("launch layernorm"))?;
         Ok(())
     }
@@ -169,7 +132,7 @@ impl<'a> RawOps<'a> {
             .arg(&y)
             .arg(&c)
             .arg(&eps)
-            .launch(vec_rows_cfg(rows, cols))
+            .launch(vec_grid_rows(rows, cols))
             .map_err(drv("launch residual_layernorm"))?;
         Ok(())
     }
@@ -209,7 +172,7 @@ impl<'a> RawOps<'a> {
             .arg(&kv_dst)
             .arg(&kc)
             .arg(&vc)
-            .launch(vec_rows_cfg(rows, (hq + hkv) * d / 2))
+            .launch(vec_grid_rows(rows, (hq + hkv) * d / 2))
             .map_err(drv("launch qkv_rope_inplace"))?;
         Ok(())
     }
@@ -229,7 +192,7 @@ impl<'a> RawOps<'a> {
             .arg(&y)
             .arg(&r64)
             .arg(&i32_)
-            .launch(flat_cfg(n.div_ceil(8))) // the 8-wide path: one chunk per thread (the loop covers the rest)
+            .launch(grid_1d(n.div_ceil(8))) // the 8-wide path: one chunk per thread (the loop covers the rest)
             .map_err(drv("launch swiglu_cat"))?;
         Ok(())
     }
@@ -247,19 +210,8 @@ impl<'a> RawOps<'a> {
             .arg(&x)
             .arg(&x)
             .arg(&n64)
-            .launch(flat_cfg(n.div_ceil(8)))
+            .launch(grid_1d(n.div_ceil(8)))
             .map_err(drv("launch gelu"))?;
-        Ok(())
-    }
-
-    /// x += r in place over n elements.
-    pub unsafe fn add(&self, x: u64, r: u64, n: usize) -> Result<()> {
-        if n == 0 {
-            return Ok(());
-        }
-        let f = self.k.func(&format!("add_{}", self.sfx()))?;
-        let n64 = n as i64;
-        self.s.launch_builder(f).arg(&x).arg(&r).arg(&x).arg(&n64).launch(flat_cfg(n)).map_err(drv("launch add"))?;
         Ok(())
     }
 
@@ -279,7 +231,7 @@ impl<'a> RawOps<'a> {
             .arg(&out)
             .arg(&n32)
             .arg(&c32)
-            .launch(rows_cfg(m, c))
+            .launch(grid_rows(m, c))
             .map_err(drv("launch gather_rows"))?;
         Ok(())
     }
@@ -315,7 +267,7 @@ impl<'a> RawOps<'a> {
             .arg(&a)
             .arg(&b)
             .arg(&c)
-            .launch(rows_cfg(rows, dim))
+            .launch(grid_rows(rows, dim))
             .map_err(drv("launch vit_assemble"))?;
         Ok(())
     }
@@ -337,7 +289,7 @@ impl<'a> RawOps<'a> {
             .arg(&h32)
             .arg(&w32)
             .arg(&p32)
-            .launch(flat_cfg(n))
+            .launch(grid_1d(n))
             .map_err(drv("launch im2col"))?;
         Ok(())
     }
@@ -370,7 +322,7 @@ impl<'a> RawOps<'a> {
             .arg(&c32)
             .arg(&h32)
             .arg(&w32)
-            .launch(flat_cfg(n))
+            .launch(grid_1d(n))
             .map_err(drv("launch normalize_hwc_u8"))?;
         Ok(())
     }
@@ -415,7 +367,7 @@ impl<'a> RawOps<'a> {
             .arg(&h32)
             .arg(&w32)
             .arg(&v32)
-            .launch(flat_cfg(n))
+            .launch(grid_1d(n))
             .map_err(drv("launch crop_normalize2"))?;
         Ok(())
     }
@@ -446,7 +398,7 @@ impl<'a> RawOps<'a> {
             .arg(&zero)
             .arg(&ds)
             .arg(&zero)
-            .launch(flat_cfg(n))
+            .launch(grid_1d(n))
             .map_err(drv("launch copy2d"))?;
         Ok(())
     }
