@@ -103,6 +103,82 @@ __device__ __forceinline__ void fl_zero16(void* dst) {
     z[3] = 0u;
 }
 
+// wgmma (sm_90a only; used by attention_flash_hopper.cu's kernels, never instantiated elsewhere, so the sm_90
+// families never see these instructions). d (64×N f32 per warpgroup, N/2 per thread in mma.sync's C layout:
+// d[4j + e] is n-tile j's fragment) += A (64×16 bf16: each warp's 16 rows in mma.sync's A-fragment layout, a[4])
+// · B (16×N from shared memory through the descriptor `desc`; TB = 0: K-major, 1: MN-major).
+template <int N, int TB>
+__device__ __forceinline__ void fl_wgmma(float* d, const unsigned* a, unsigned long long desc);
+template <>
+__device__ __forceinline__ void fl_wgmma<64, 0>(float* d, const unsigned* a, unsigned long long desc) {
+    asm volatile(
+        "{\n.reg .pred p;\nsetp.ne.b32 p, %37, 0;\n"
+        "wgmma.mma_async.sync.aligned.m64n64k16.f32.bf16.bf16 {%0, %1, %2, %3, %4, %5, %6, %7, %8, %9, %10, %11, %12, %13, %14, %15, %16, %17, %18, %19, %20, %21, %22, %23, %24, %25, %26, %27, %28, %29, %30, %31}, "
+        "{%32, %33, %34, %35}, %36, p, 1, 1, %38;\n}\n"
+        : "+f"(d[0]), "+f"(d[1]), "+f"(d[2]), "+f"(d[3]), "+f"(d[4]), "+f"(d[5]), "+f"(d[6]), "+f"(d[7]), "+f"(d[8]), "+f"(d[9]), "+f"(d[10]), "+f"(d[11]), "+f"(d[12]), "+f"(d[13]), "+f"(d[14]), "+f"(d[15]), "+f"(d[16]), "+f"(d[17]), "+f"(d[18]), "+f"(d[19]), "+f"(d[20]), "+f"(d[21]), "+f"(d[22]), "+f"(d[23]), "+f"(d[24]), "+f"(d[25]), "+f"(d[26]), "+f"(d[27]), "+f"(d[28]), "+f"(d[29]), "+f"(d[30]), "+f"(d[31])
+        : "r"(a[0]), "r"(a[1]), "r"(a[2]), "r"(a[3]), "l"(desc), "r"(1), "n"(0));
+}
+template <>
+__device__ __forceinline__ void fl_wgmma<64, 1>(float* d, const unsigned* a, unsigned long long desc) {
+    asm volatile(
+        "{\n.reg .pred p;\nsetp.ne.b32 p, %37, 0;\n"
+        "wgmma.mma_async.sync.aligned.m64n64k16.f32.bf16.bf16 {%0, %1, %2, %3, %4, %5, %6, %7, %8, %9, %10, %11, %12, %13, %14, %15, %16, %17, %18, %19, %20, %21, %22, %23, %24, %25, %26, %27, %28, %29, %30, %31}, "
+        "{%32, %33, %34, %35}, %36, p, 1, 1, %38;\n}\n"
+        : "+f"(d[0]), "+f"(d[1]), "+f"(d[2]), "+f"(d[3]), "+f"(d[4]), "+f"(d[5]), "+f"(d[6]), "+f"(d[7]), "+f"(d[8]), "+f"(d[9]), "+f"(d[10]), "+f"(d[11]), "+f"(d[12]), "+f"(d[13]), "+f"(d[14]), "+f"(d[15]), "+f"(d[16]), "+f"(d[17]), "+f"(d[18]), "+f"(d[19]), "+f"(d[20]), "+f"(d[21]), "+f"(d[22]), "+f"(d[23]), "+f"(d[24]), "+f"(d[25]), "+f"(d[26]), "+f"(d[27]), "+f"(d[28]), "+f"(d[29]), "+f"(d[30]), "+f"(d[31])
+        : "r"(a[0]), "r"(a[1]), "r"(a[2]), "r"(a[3]), "l"(desc), "r"(1), "n"(1));
+}
+template <>
+__device__ __forceinline__ void fl_wgmma<80, 0>(float* d, const unsigned* a, unsigned long long desc) {
+    asm volatile(
+        "{\n.reg .pred p;\nsetp.ne.b32 p, %45, 0;\n"
+        "wgmma.mma_async.sync.aligned.m64n80k16.f32.bf16.bf16 {%0, %1, %2, %3, %4, %5, %6, %7, %8, %9, %10, %11, %12, %13, %14, %15, %16, %17, %18, %19, %20, %21, %22, %23, %24, %25, %26, %27, %28, %29, %30, %31, %32, %33, %34, %35, %36, %37, %38, %39}, "
+        "{%40, %41, %42, %43}, %44, p, 1, 1, %46;\n}\n"
+        : "+f"(d[0]), "+f"(d[1]), "+f"(d[2]), "+f"(d[3]), "+f"(d[4]), "+f"(d[5]), "+f"(d[6]), "+f"(d[7]), "+f"(d[8]), "+f"(d[9]), "+f"(d[10]), "+f"(d[11]), "+f"(d[12]), "+f"(d[13]), "+f"(d[14]), "+f"(d[15]), "+f"(d[16]), "+f"(d[17]), "+f"(d[18]), "+f"(d[19]), "+f"(d[20]), "+f"(d[21]), "+f"(d[22]), "+f"(d[23]), "+f"(d[24]), "+f"(d[25]), "+f"(d[26]), "+f"(d[27]), "+f"(d[28]), "+f"(d[29]), "+f"(d[30]), "+f"(d[31]), "+f"(d[32]), "+f"(d[33]), "+f"(d[34]), "+f"(d[35]), "+f"(d[36]), "+f"(d[37]), "+f"(d[38]), "+f"(d[39])
+        : "r"(a[0]), "r"(a[1]), "r"(a[2]), "r"(a[3]), "l"(desc), "r"(1), "n"(0));
+}
+template <>
+__device__ __forceinline__ void fl_wgmma<80, 1>(float* d, const unsigned* a, unsigned long long desc) {
+    asm volatile(
+        "{\n.reg .pred p;\nsetp.ne.b32 p, %45, 0;\n"
+        "wgmma.mma_async.sync.aligned.m64n80k16.f32.bf16.bf16 {%0, %1, %2, %3, %4, %5, %6, %7, %8, %9, %10, %11, %12, %13, %14, %15, %16, %17, %18, %19, %20, %21, %22, %23, %24, %25, %26, %27, %28, %29, %30, %31, %32, %33, %34, %35, %36, %37, %38, %39}, "
+        "{%40, %41, %42, %43}, %44, p, 1, 1, %46;\n}\n"
+        : "+f"(d[0]), "+f"(d[1]), "+f"(d[2]), "+f"(d[3]), "+f"(d[4]), "+f"(d[5]), "+f"(d[6]), "+f"(d[7]), "+f"(d[8]), "+f"(d[9]), "+f"(d[10]), "+f"(d[11]), "+f"(d[12]), "+f"(d[13]), "+f"(d[14]), "+f"(d[15]), "+f"(d[16]), "+f"(d[17]), "+f"(d[18]), "+f"(d[19]), "+f"(d[20]), "+f"(d[21]), "+f"(d[22]), "+f"(d[23]), "+f"(d[24]), "+f"(d[25]), "+f"(d[26]), "+f"(d[27]), "+f"(d[28]), "+f"(d[29]), "+f"(d[30]), "+f"(d[31]), "+f"(d[32]), "+f"(d[33]), "+f"(d[34]), "+f"(d[35]), "+f"(d[36]), "+f"(d[37]), "+f"(d[38]), "+f"(d[39])
+        : "r"(a[0]), "r"(a[1]), "r"(a[2]), "r"(a[3]), "l"(desc), "r"(1), "n"(1));
+}
+template <>
+__device__ __forceinline__ void fl_wgmma<128, 0>(float* d, const unsigned* a, unsigned long long desc) {
+    asm volatile(
+        "{\n.reg .pred p;\nsetp.ne.b32 p, %69, 0;\n"
+        "wgmma.mma_async.sync.aligned.m64n128k16.f32.bf16.bf16 {%0, %1, %2, %3, %4, %5, %6, %7, %8, %9, %10, %11, %12, %13, %14, %15, %16, %17, %18, %19, %20, %21, %22, %23, %24, %25, %26, %27, %28, %29, %30, %31, %32, %33, %34, %35, %36, %37, %38, %39, %40, %41, %42, %43, %44, %45, %46, %47, %48, %49, %50, %51, %52, %53, %54, %55, %56, %57, %58, %59, %60, %61, %62, %63}, "
+        "{%64, %65, %66, %67}, %68, p, 1, 1, %70;\n}\n"
+        : "+f"(d[0]), "+f"(d[1]), "+f"(d[2]), "+f"(d[3]), "+f"(d[4]), "+f"(d[5]), "+f"(d[6]), "+f"(d[7]), "+f"(d[8]), "+f"(d[9]), "+f"(d[10]), "+f"(d[11]), "+f"(d[12]), "+f"(d[13]), "+f"(d[14]), "+f"(d[15]), "+f"(d[16]), "+f"(d[17]), "+f"(d[18]), "+f"(d[19]), "+f"(d[20]), "+f"(d[21]), "+f"(d[22]), "+f"(d[23]), "+f"(d[24]), "+f"(d[25]), "+f"(d[26]), "+f"(d[27]), "+f"(d[28]), "+f"(d[29]), "+f"(d[30]), "+f"(d[31]), "+f"(d[32]), "+f"(d[33]), "+f"(d[34]), "+f"(d[35]), "+f"(d[36]), "+f"(d[37]), "+f"(d[38]), "+f"(d[39]), "+f"(d[40]), "+f"(d[41]), "+f"(d[42]), "+f"(d[43]), "+f"(d[44]), "+f"(d[45]), "+f"(d[46]), "+f"(d[47]), "+f"(d[48]), "+f"(d[49]), "+f"(d[50]), "+f"(d[51]), "+f"(d[52]), "+f"(d[53]), "+f"(d[54]), "+f"(d[55]), "+f"(d[56]), "+f"(d[57]), "+f"(d[58]), "+f"(d[59]), "+f"(d[60]), "+f"(d[61]), "+f"(d[62]), "+f"(d[63])
+        : "r"(a[0]), "r"(a[1]), "r"(a[2]), "r"(a[3]), "l"(desc), "r"(1), "n"(0));
+}
+template <>
+__device__ __forceinline__ void fl_wgmma<128, 1>(float* d, const unsigned* a, unsigned long long desc) {
+    asm volatile(
+        "{\n.reg .pred p;\nsetp.ne.b32 p, %69, 0;\n"
+        "wgmma.mma_async.sync.aligned.m64n128k16.f32.bf16.bf16 {%0, %1, %2, %3, %4, %5, %6, %7, %8, %9, %10, %11, %12, %13, %14, %15, %16, %17, %18, %19, %20, %21, %22, %23, %24, %25, %26, %27, %28, %29, %30, %31, %32, %33, %34, %35, %36, %37, %38, %39, %40, %41, %42, %43, %44, %45, %46, %47, %48, %49, %50, %51, %52, %53, %54, %55, %56, %57, %58, %59, %60, %61, %62, %63}, "
+        "{%64, %65, %66, %67}, %68, p, 1, 1, %70;\n}\n"
+        : "+f"(d[0]), "+f"(d[1]), "+f"(d[2]), "+f"(d[3]), "+f"(d[4]), "+f"(d[5]), "+f"(d[6]), "+f"(d[7]), "+f"(d[8]), "+f"(d[9]), "+f"(d[10]), "+f"(d[11]), "+f"(d[12]), "+f"(d[13]), "+f"(d[14]), "+f"(d[15]), "+f"(d[16]), "+f"(d[17]), "+f"(d[18]), "+f"(d[19]), "+f"(d[20]), "+f"(d[21]), "+f"(d[22]), "+f"(d[23]), "+f"(d[24]), "+f"(d[25]), "+f"(d[26]), "+f"(d[27]), "+f"(d[28]), "+f"(d[29]), "+f"(d[30]), "+f"(d[31]), "+f"(d[32]), "+f"(d[33]), "+f"(d[34]), "+f"(d[35]), "+f"(d[36]), "+f"(d[37]), "+f"(d[38]), "+f"(d[39]), "+f"(d[40]), "+f"(d[41]), "+f"(d[42]), "+f"(d[43]), "+f"(d[44]), "+f"(d[45]), "+f"(d[46]), "+f"(d[47]), "+f"(d[48]), "+f"(d[49]), "+f"(d[50]), "+f"(d[51]), "+f"(d[52]), "+f"(d[53]), "+f"(d[54]), "+f"(d[55]), "+f"(d[56]), "+f"(d[57]), "+f"(d[58]), "+f"(d[59]), "+f"(d[60]), "+f"(d[61]), "+f"(d[62]), "+f"(d[63])
+        : "r"(a[0]), "r"(a[1]), "r"(a[2]), "r"(a[3]), "l"(desc), "r"(1), "n"(1));
+}
+
+// The wgmma helpers' synchronisation (sm_90a; templates, so only the kernels that use them emit them):
+// fl_wg_fence orders this warpgroup's register writes (accumulators, A fragments) before the wgmma that
+// follow; commit closes a group of wgmma; wait<N> blocks until at most N groups are pending;
+// fl_fence_async makes this thread's earlier shared-memory writes (cp.async, plain stores) visible to the
+// async proxy that wgmma reads shared memory through; fl_reg_fence pins an accumulator register at this
+// point of the program (the compiler must neither read it before the wait nor write it after the fence).
+template <int = 0> __device__ __forceinline__ void fl_wg_fence() { asm volatile("wgmma.fence.sync.aligned;\n" ::: "memory"); }
+template <int = 0> __device__ __forceinline__ void fl_wg_commit() { asm volatile("wgmma.commit_group.sync.aligned;\n" ::: "memory"); }
+template <int N> __device__ __forceinline__ void fl_wg_wait() { asm volatile("wgmma.wait_group.sync.aligned %0;\n" ::"n"(N) : "memory"); }
+template <int = 0> __device__ __forceinline__ void fl_fence_async() { asm volatile("fence.proxy.async.shared::cta;\n" ::: "memory"); }
+template <int R> __device__ __forceinline__ void fl_reg_fence(float* x) {
+#pragma unroll
+    for (int i = 0; i < R; ++i) asm volatile("" : "+f"(x[i])::"memory");
+}
+
 // Queues the cp.async copies of key/value columns c0..c0+63 into one tile buffer (Ks, Vs: 64×(DP+8) bf16)
 // and writes their positions and valid flags. Missing columns, invalid base rows and the padding dims
 // d..DP are zero-filled with plain stores.
@@ -206,6 +282,82 @@ __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const
     }
 }
 
+// The wgmma kernels' tile layout (attention_flash_hopper.cu): the no-swizzle canonical layout of wgmma's
+// shared-memory operands, 8-row × 16-byte core matrices stored contiguously (128 bytes each): column c
+// (key) 8-group rg = c / 8, dim chunk ch = dim / 8 at core matrix rg·CH + ch, its row c % 8 at 16 bytes each,
+// so chunk index idx = (rg·CH + ch)·8 + c % 8 is byte offset 16·idx (one cp.async per idx, 8 consecutive
+// threads filling one core matrix: conflict-free stores, and a warp reading 8 rows × 64 contiguous bytes).
+// The same buffer is K for S = Q·Kᵀ (B operand, K-major: the next 8 dims 128 bytes on, the next 8 keys 16·DP)
+// and V for O += P·V (B operand, MN-major: the next 8 dims 128 bytes on, the next 8 keys 16·DP).
+template <int DP, int THREADS>
+__device__ __forceinline__ void fl_load_tile_cm(const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,
+                                                const bf16* bv, const int* b_rows, const int* b_pos, int c0, int nf,
+                                                int ncols, int nb_total, long long kfc, long long kc, int koff, int d,
+                                                bf16* Ks, bf16* Vs, int* cpos, int* cok, int tid) {
+    constexpr int CH = DP / 8;
+    const unsigned ks0 = fl_smem_addr(Ks), vs0 = fl_smem_addr(Vs);
+    if (c0 + FL_BN <= nf && d == DP) {  // fresh rows only, every dim real: no per-chunk choice of source
+#pragma unroll
+        for (int idx = tid; idx < FL_BN * CH; idx += THREADS) {
+            const int q = idx >> 3, rg = q / CH, ch = q - rg * CH;
+            const long long go = (long long)(c0 + rg * 8 + (idx & 7)) * kfc + koff + ch * 8;
+            fl_cp16(ks0 + (unsigned)idx * 16u, k + go);
+            fl_cp16(vs0 + (unsigned)idx * 16u, v + go);
+        }
+        if (tid < FL_BN) {
+            cpos[tid] = kv_pos[c0 + tid];
+            cok[tid] = 1;
+        }
+        return;
+    }
+    for (int idx = tid; idx < FL_BN * CH; idx += THREADS) {
+        const int q = idx >> 3, rg = q / CH, ch = q - rg * CH;
+        const int c = c0 + rg * 8 + (idx & 7);
+        const bf16* ks = nullptr;
+        const bf16* vs = nullptr;
+        if (ch * 8 < d) {
+            if (c < nf) {
+                ks = k + (long long)c * kfc + koff + ch * 8;
+                vs = v + (long long)c * kfc + koff + ch * 8;
+            } else if (c < ncols) {
+                const int br = b_rows[c - nf];
+                if (br >= 0 && br < nb_total) {
+                    ks = bk + (long long)br * kc + koff + ch * 8;
+                    vs = bv + (long long)br * kc + koff + ch * 8;
+                }
+            }
+        }
+        if (ks != nullptr) {
+            fl_cp16(ks0 + (unsigned)idx * 16u, ks);
+            fl_cp16(vs0 + (unsigned)idx * 16u, vs);
+        } else {
+            fl_zero16(Ks + idx * 8);
+            fl_zero16(Vs + idx * 8);
+        }
+    }
+    if (tid < FL_BN) {
+        const int c = c0 + tid;
+        int ok = 0, pos = 0;
+        if (c < nf) {
+            ok = 1;
+            pos = kv_pos[c];
+        } else if (c < ncols) {
+            const int br = b_rows[c - nf];
+            ok = (br >= 0 && br < nb_total) ? 1 : 0;
+            pos = b_pos[c - nf];
+        }
+        cpos[tid] = pos;
+        cok[tid] = ok;
+    }
+}
+
+// A wgmma shared-memory descriptor without swizzle: start address, leading byte offset (between core
+// matrices along K), stride byte offset (along M / N), each >> 4 (PTX ISA, matrix descriptor format).
+__device__ __forceinline__ unsigned long long fl_desc(unsigned addr, unsigned lbo, unsigned sbo) {
+    return (unsigned long long)((addr & 0x3FFFFu) >> 4) | ((unsigned long long)((lbo >> 4) & 0x3FFFu) << 16) |
+           ((unsigned long long)((sbo >> 4) & 0x3FFFu) << 32);
+}
+
 // One mma accumulator fragment (4 f32) to zero.
 __device__ __forceinline__ void fl_zero_acc(float* c) {
     c[0] = 0.0f;
@@ -214,7 +366,7 @@ __device__ __forceinline__ void fl_zero_acc(float* c) {
     c[3] = 0.0f;
 }
 
-template <int DP, int NW, int MT, int LEAN>
+template <int DP, int NW, int MT, int LEAN, int WG = 0>
 __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_pos, const bf16* k, const bf16* v,
                                                   const int* kv_pos, const bf16* bk, const bf16* bv,
                                                   const int* b_rows, const int* b_pos, bf16* out, float* stat_m,
@@ -234,6 +386,10 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     // and each k-step's Q fragments are re-read from it (ldmatrix) for every key tile.
     constexpr bool QREG = MT == 1;
     static_assert(!QREG || BM <= 2 * FL_BN, "the Q tile must fit in K1+V1");
+    // WG ≠ 0 (attention_flash_hopper.cu, sm_90a): S and P·V by wgmma, one warpgroup (4 warps, 64 query rows)
+    // per wgmma, the K/V tiles in the canonical layout (fl_load_tile_cm); WG = 2 swaps V's two descriptor
+    // offsets (a diagnostic of the layout reading, never exported).
+    static_assert(WG == 0 || (NW % 4 == 0 && MT == 1), "a wgmma kernel is whole warpgroups of one m-tile each");
     extern __shared__ __align__(16) unsigned char fl_smem[];
     bf16* Ks0 = (bf16*)fl_smem;                            // [K0][V0][K1][V1]: buffer b's K at Ks0 + 2b·TILE, V one TILE later
     bf16* Qs = QREG ? Ks0 + 2 * TILE : Ks0 + 4 * TILE;     // MT = 1: aliases K1+V1; MT > 1: BM×SROW of its own
@@ -262,9 +418,15 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         if (i < nq && ch * 8 < d) fl_cp16(fl_smem_addr(dst), q + (long long)i * qrs + (long long)h * d + ch * 8);
         else fl_zero16(dst);
     }
-    if (t_begin < t_end)
-        fl_load_tile<DP, THREADS, LEAN>(k, v, kv_pos, bk, bv, b_rows, b_pos, t_begin * FL_BN, nf, ncols, nb_total, kfc,
-                                  kc, koff, d, Ks0, Ks0 + TILE, cpos0, cok0, tid);
+    auto load_tile = [&](int c0, bf16* Kb, bf16* Vb, int* cpos, int* cok) {
+        if constexpr (WG != 0)
+            fl_load_tile_cm<DP, THREADS>(k, v, kv_pos, bk, bv, b_rows, b_pos, c0, nf, ncols, nb_total, kfc, kc, koff,
+                                         d, Kb, Vb, cpos, cok, tid);
+        else
+            fl_load_tile<DP, THREADS, LEAN>(k, v, kv_pos, bk, bv, b_rows, b_pos, c0, nf, ncols, nb_total, kfc, kc,
+                                            koff, d, Kb, Vb, cpos, cok, tid);
+    };
+    if (t_begin < t_end) load_tile(t_begin * FL_BN, Ks0, Ks0 + TILE, cpos0, cok0);
     fl_commit();
 
     // m-tile mi of this warp: CTA rows (warp·MT + mi)·16 + 0..15; this thread's two rows are g and g + 8 of it
@@ -308,6 +470,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     for (int tile = t_begin; tile < t_end; ++tile) {
         const int buf = (tile - t_begin) & 1;
         fl_wait0();       // the only outstanding group: this tile (and Q, on the first pass)
+        if constexpr (WG != 0) fl_fence_async();  // this thread's copies and zero stores, to wgmma's proxy
         __syncthreads();  // ... has landed for every thread; every warp is done with the previous tile
         if constexpr (QREG) {
             if (tile == t_begin) {
@@ -319,9 +482,8 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         // Prefetch the next tile into the other buffer (its last readers finished before the barrier above),
         // overlapping this tile's math.
         if (tile + 1 < t_end) {
-            fl_load_tile<DP, THREADS, LEAN>(k, v, kv_pos, bk, bv, b_rows, b_pos, (tile + 1) * FL_BN, nf, ncols, nb_total, kfc,
-                                      kc, koff, d, Ks0 + (buf ^ 1) * 2 * TILE, Ks0 + (buf ^ 1) * 2 * TILE + TILE,
-                                      cpos0 + (buf ^ 1) * FL_BN, cok0 + (buf ^ 1) * FL_BN, tid);
+            load_tile((tile + 1) * FL_BN, Ks0 + (buf ^ 1) * 2 * TILE, Ks0 + (buf ^ 1) * 2 * TILE + TILE,
+                      cpos0 + (buf ^ 1) * FL_BN, cok0 + (buf ^ 1) * FL_BN);
             fl_commit();
         }
         // Shared-window byte addresses of this tile's K and V buffers (ldmatrix operands).
@@ -336,37 +498,50 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         for (int mi = 0; mi < MT; ++mi)
 #pragma unroll
             for (int n = 0; n < NS; ++n) fl_zero_acc(s[mi][n]);
-        // Step i = (kk, np): b0/b1 of n-tile 2np (key rows 0-7: k 0-7 / 8-15), then of n-tile 2np+1 (key rows
-        // 8-15), for k-step kk.
-        constexpr int QK_STEPS = KS * (NS / 2);
-        auto k_addr = [&](int i) {
-            const int kk = i / (NS / 2), np = i - (i / (NS / 2)) * (NS / 2);
-            const int row = np * 16 + mrow + (mat >> 1) * 8, col = kk * 16 + (mat & 1) * 8;
-            return kb_s + (row * SROW + col) * 2;
-        };
-        unsigned fb[3][4];  // a ring of three steps' fragments: step i+2 is loaded before step i's mma
-        unsigned qa[MT][4];  // MT > 1: this k-step's Q fragments
+        if constexpr (WG != 0) {
+            // One warpgroup: S (64 × 64) += Q (64 × 16, this warp's 16 rows in registers) · K tile k-step kk.
+            float* sd = &s[0][0][0];
+            fl_reg_fence<NS * 4>(sd);
+            fl_wg_fence();
 #pragma unroll
-        for (int i = 0; i < 2 && i < QK_STEPS; ++i) fl_ldm_x4(k_addr(i), fb[i][0], fb[i][1], fb[i][2], fb[i][3]);
+            for (int kk = 0; kk < KS; ++kk)
+                fl_wgmma<FL_BN, 0>(sd, qf[kk], fl_desc(kb_s + (unsigned)kk * 256u, 128u, (unsigned)DP * 16u));
+            fl_wg_commit();
+            fl_wg_wait<0>();
+            fl_reg_fence<NS * 4>(sd);
+        } else {
+            // Step i = (kk, np): b0/b1 of n-tile 2np (key rows 0-7: k 0-7 / 8-15), then of n-tile 2np+1 (key rows
+            // 8-15), for k-step kk.
+            constexpr int QK_STEPS = KS * (NS / 2);
+            auto k_addr = [&](int i) {
+                const int kk = i / (NS / 2), np = i - (i / (NS / 2)) * (NS / 2);
+                const int row = np * 16 + mrow + (mat >> 1) * 8, col = kk * 16 + (mat & 1) * 8;
+                return kb_s + (row * SROW + col) * 2;
+            };
+            unsigned fb[3][4];  // a ring of three steps' fragments: step i+2 is loaded before step i's mma
+            unsigned qa[MT][4];  // MT > 1: this k-step's Q fragments
 #pragma unroll
-        for (int i = 0; i < QK_STEPS; ++i) {
-            if (i + 2 < QK_STEPS) {
-                unsigned* n = fb[(i + 2) % 3];
-                fl_ldm_x4(k_addr(i + 2), n[0], n[1], n[2], n[3]);
-            }
-            const int kk = i / (NS / 2), np = i - (i / (NS / 2)) * (NS / 2);
-            if constexpr (!QREG) {
-                if (np == 0) {
+            for (int i = 0; i < 2 && i < QK_STEPS; ++i) fl_ldm_x4(k_addr(i), fb[i][0], fb[i][1], fb[i][2], fb[i][3]);
 #pragma unroll
-                    for (int mi = 0; mi < MT; ++mi) fl_ldm_x4(q_addr(mi, kk), qa[mi][0], qa[mi][1], qa[mi][2], qa[mi][3]);
+            for (int i = 0; i < QK_STEPS; ++i) {
+                if (i + 2 < QK_STEPS) {
+                    unsigned* n = fb[(i + 2) % 3];
+                    fl_ldm_x4(k_addr(i + 2), n[0], n[1], n[2], n[3]);
                 }
-            }
-            const unsigned* b = fb[i % 3];
+                const int kk = i / (NS / 2), np = i - (i / (NS / 2)) * (NS / 2);
+                if constexpr (!QREG) {
+                    if (np == 0) {
 #pragma unroll
-            for (int mi = 0; mi < MT; ++mi) {
-                const unsigned* a = QREG ? qf[kk] : qa[mi];
-                fl_mma(s[mi][2 * np], a[0], a[1], a[2], a[3], b[0], b[1]);
-                fl_mma(s[mi][2 * np + 1], a[0], a[1], a[2], a[3], b[2], b[3]);
+                        for (int mi = 0; mi < MT; ++mi) fl_ldm_x4(q_addr(mi, kk), qa[mi][0], qa[mi][1], qa[mi][2], qa[mi][3]);
+                    }
+                }
+                const unsigned* b = fb[i % 3];
+#pragma unroll
+                for (int mi = 0; mi < MT; ++mi) {
+                    const unsigned* a = QREG ? qf[kk] : qa[mi];
+                    fl_mma(s[mi][2 * np], a[0], a[1], a[2], a[3], b[0], b[1]);
+                    fl_mma(s[mi][2 * np + 1], a[0], a[1], a[2], a[3], b[2], b[3]);
+                }
             }
         }
 
@@ -448,30 +623,44 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
             }
         }
 
-        // O += P·V. Step i = (kk, np), transposed: b0/b1 of dims 16np..+7 (key rows 0-7 / 8-15), then of dims
-        // 16np+8..+15.
-        constexpr int PV_STEPS = (FL_BN / 16) * (NT / 2);
-        auto v_addr = [&](int i) {
-            const int kk = i / (NT / 2), np = i - (i / (NT / 2)) * (NT / 2);
-            const int row = kk * 16 + mrow + (mat & 1) * 8, col = np * 16 + (mat >> 1) * 8;
-            return vb_s + (row * SROW + col) * 2;
-        };
-        unsigned vf[3][4];  // the same ring for the V fragments
+        if constexpr (WG != 0) {
+            // O (64 × DP) += P (64 × 16 keys, registers) · V tile k-step kk (MN-major: dims contiguous).
+            float* od = &o[0][0][0];
+            constexpr unsigned VL = WG == 2 ? 128u : (unsigned)DP * 16u, VS = WG == 2 ? (unsigned)DP * 16u : 128u;
+            fl_reg_fence<NT * 4>(od);
+            fl_wg_fence();
 #pragma unroll
-        for (int i = 0; i < 2 && i < PV_STEPS; ++i) fl_ldm_x4_t(v_addr(i), vf[i][0], vf[i][1], vf[i][2], vf[i][3]);
+            for (int kk = 0; kk < FL_BN / 16; ++kk)
+                fl_wgmma<DP, 1>(od, pa[0][kk], fl_desc(vb_s + (unsigned)kk * (unsigned)DP * 32u, VL, VS));
+            fl_wg_commit();
+            fl_wg_wait<0>();
+            fl_reg_fence<NT * 4>(od);
+        } else {
+            // O += P·V. Step i = (kk, np), transposed: b0/b1 of dims 16np..+7 (key rows 0-7 / 8-15), then of dims
+            // 16np+8..+15.
+            constexpr int PV_STEPS = (FL_BN / 16) * (NT / 2);
+            auto v_addr = [&](int i) {
+                const int kk = i / (NT / 2), np = i - (i / (NT / 2)) * (NT / 2);
+                const int row = kk * 16 + mrow + (mat & 1) * 8, col = np * 16 + (mat >> 1) * 8;
+                return vb_s + (row * SROW + col) * 2;
+            };
+            unsigned vf[3][4];  // the same ring for the V fragments
 #pragma unroll
-        for (int i = 0; i < PV_STEPS; ++i) {
-            if (i + 2 < PV_STEPS) {
-                unsigned* n = vf[(i + 2) % 3];
-                fl_ldm_x4_t(v_addr(i + 2), n[0], n[1], n[2], n[3]);
-            }
-            const int kk = i / (NT / 2), np = i - (i / (NT / 2)) * (NT / 2);
-            const unsigned* b = vf[i % 3];
+            for (int i = 0; i < 2 && i < PV_STEPS; ++i) fl_ldm_x4_t(v_addr(i), vf[i][0], vf[i][1], vf[i][2], vf[i][3]);
 #pragma unroll
-            for (int mi = 0; mi < MT; ++mi) {
-                const unsigned* a = pa[mi][kk];
-                fl_mma(o[mi][2 * np], a[0], a[1], a[2], a[3], b[0], b[1]);
-                fl_mma(o[mi][2 * np + 1], a[0], a[1], a[2], a[3], b[2], b[3]);
+            for (int i = 0; i < PV_STEPS; ++i) {
+                if (i + 2 < PV_STEPS) {
+                    unsigned* n = vf[(i + 2) % 3];
+                    fl_ldm_x4_t(v_addr(i + 2), n[0], n[1], n[2], n[3]);
+                }
+                const int kk = i / (NT / 2), np = i - (i / (NT / 2)) * (NT / 2);
+                const unsigned* b = vf[i % 3];
+#pragma unroll
+                for (int mi = 0; mi < MT; ++mi) {
+                    const unsigned* a = pa[mi][kk];
+                    fl_mma(o[mi][2 * np], a[0], a[1], a[2], a[3], b[0], b[1]);
+                    fl_mma(o[mi][2 * np + 1], a[0], a[1], a[2], a[3], b[2], b[3]);
+                }
             }
         }
     }
@@ -577,6 +766,20 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
                                       stat_m != nullptr ? stat_m + zs : nullptr,                                \
                                       stat_l != nullptr ? stat_l + zs : nullptr, nq, nf, nb, nb_total, heads,   \
                                       kv_heads, d, causal, scale_log2, q_rs, kv_rs, splits, part);              \
+    }
+// ATTN_FLASH_KERNEL_WG(name, DP, NW, WG, MINB): the wgmma kernels (attention_flash_hopper.cu, sm_90a only).
+#define ATTN_FLASH_KERNEL_WG(NAME, DP, NW, WG, MINB)                                                       \
+    extern "C" __global__ void __launch_bounds__(32 * (NW), MINB) NAME(                                        \
+        const bf16* q, const int* q_pos, const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,       \
+        const bf16* bv, const int* b_rows, const int* b_pos, bf16* out, float* stat_m, float* stat_l, int nq,  \
+        int nf, int nb, int nb_total, int heads, int kv_heads, int d, int causal, float scale_log2,            \
+        long long zstride, long long zstride_in, int q_rs, int kv_rs, int splits, float* part) {               \
+        const long long zo = (long long)blockIdx.z * zstride, zi = (long long)blockIdx.z * zstride_in;        \
+        const long long zs = (long long)blockIdx.z * nq * heads;                                               \
+        attention_flash_k<DP, NW, 1, 0, WG>(q + zi, q_pos, k + zi, v + zi, kv_pos, bk, bv, b_rows, b_pos,      \
+                                            out + zo, stat_m != nullptr ? stat_m + zs : nullptr,                \
+                                            stat_l != nullptr ? stat_l + zs : nullptr, nq, nf, nb, nb_total,    \
+                                            heads, kv_heads, d, causal, scale_log2, q_rs, kv_rs, splits, part); \
     }
 #define ATTN_FLASH_KERNEL_MT(NAME, DP, NW, MT, MINB) ATTN_FLASH_KERNEL_X(NAME, DP, NW, MT, 0, MINB)
 #define ATTN_FLASH_KERNEL(NAME, DP, NW, MINB) ATTN_FLASH_KERNEL_X(NAME, DP, NW, 1, 0, MINB)

@@ -772,12 +772,15 @@ fn attn_bench(gpu: &Device) -> Result<Vec<String>> {
 
 /// The flash kernel's configurations (`FLASH_VARIANTS`, plus the exported default) on the shapes a serve
 /// launches: the LLM dense (605 rows), reuse splices (375 + 230, 145 + 460 base columns) and the two ViTs'
-/// attention (2 views as 2 × 16 heads: DINOv2 261 rows d 64, SigLIP 256 rows d 72). Each configuration's
-/// output must equal v1's bitwise (same arithmetic in the same order); then median of 50 event-timed launches.
-/// Also prints each kernel's registers, local (spill) bytes and resident blocks per SM.
+/// attention (2 views as 2 × 16 heads: DINOv2 261 rows d 64, SigLIP 256 rows d 72). Each mma.sync
+/// configuration's output must equal v1's bitwise (same arithmetic in the same order), a wgmma one's
+/// (`is_wgmma_variant`: another accumulation unit) be within 5e-3 relative L2 of it; then median of 50
+/// event-timed launches. Also prints each kernel's registers, local (spill) bytes and resident blocks per SM.
+/// A configuration whose family did not load (the wgmma kernels off sm_90) is listed as not loaded.
 fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
     use cleangate_kernels::cuda::attention_flash::{
-        flash_kernel_for, flash_part_len, launch_flash_raw, set_flash_variant, FlashRaw, FLASH_VARIANTS,
+        flash_kernel_for, flash_part_len, is_wgmma_variant, launch_flash_raw, set_flash_variant, FlashRaw,
+        FLASH_VARIANTS,
     };
     use cudarc::driver::sys::CUfunction_attribute;
     let Device::Cuda(b) = gpu else { return Ok((vec![], 0)) };
@@ -789,6 +792,10 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
     };
     let mut rows = Vec::new();
     let mut failures = 0;
+    for (family, e) in &kern.optional_errors {
+        let first = e.lines().take(12).collect::<Vec<_>>().join("\n    ");
+        println!("OPTIONAL FAMILY FAILED: {family}: {first}");
+    }
     // v1 first: the reference every other configuration must equal bitwise.
     let mut configs: Vec<Option<&str>> = FLASH_VARIANTS.iter().map(|&(n, _, _)| Some(n)).collect();
     configs.push(None);
@@ -812,22 +819,56 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
         let mut reference: Option<Vec<u32>> = None;
         for &name in &configs {
             set_flash_variant(name)?;
+            let dp = d.div_ceil(16) * 16;
+            // What the launches below run (the selected variant, or the default's pick by shape).
+            let fk = flash_kernel_for(dp, nq, h, sms);
+            if kern.func(&fk.name).is_err() {
+                let row = format!("flash {:<8} {label:<17} not loaded ({})", name.unwrap_or("default"), fk.name);
+                println!("{row}");
+                rows.push(row);
+                continue;
+            }
             let mut out = Tensor::zeros(&[nq, h * d], DType::Bf16, gpu)?;
             cuda_attention::launch_attention(&kern, s, &a, &mut out, None, AttnKernel::Flash)?;
-            let bits: Vec<u32> = out.to_vec_f32()?.iter().map(|x| x.to_bits()).collect();
-            let same = match &reference {
+            let got = out.to_vec_f32()?;
+            let bits: Vec<u32> = got.iter().map(|x| x.to_bits()).collect();
+            let exact = !name.is_some_and(is_wgmma_variant);
+            let (same, verdict) = match &reference {
                 None => {
                     reference = Some(bits);
-                    true
+                    (true, "= v1 bitwise".to_string())
                 }
-                Some(rf) => *rf == bits,
+                Some(rf) if exact => {
+                    let same = *rf == bits;
+                    (same, if same { "= v1 bitwise" } else { "DIFFERS from v1" }.to_string())
+                }
+                Some(rf) => {
+                    let (mut num, mut den, mut nan) = (0.0f64, 0.0f64, 0usize);
+                    for (x, y) in got.iter().zip(rf.iter().map(|b| f32::from_bits(*b))) {
+                        if x.is_nan() != y.is_nan() {
+                            nan += 1;
+                        } else if !x.is_nan() {
+                            num += ((x - y) as f64).powi(2);
+                            den += (y as f64).powi(2);
+                        }
+                    }
+                    let rel = (num / den.max(1e-30)).sqrt();
+                    let ok = nan == 0 && rel < 5e-3;
+                    let bitwise = *rf == bits;
+                    (
+                        ok,
+                        format!(
+                            "rel L2 {rel:.1e} vs v1{}{} {}",
+                            if bitwise { " (bitwise)" } else { "" },
+                            if nan > 0 { format!(", {nan} NaN mismatches") } else { String::new() },
+                            if ok { "ok" } else { "MISMATCH" }
+                        ),
+                    )
+                }
             };
             let (med, min) = event_times(b, &mut || {
                 cuda_attention::launch_attention(&kern, s, &a, &mut out, None, AttnKernel::Flash)
             })?;
-            let dp = d.div_ceil(16) * 16;
-            // What the launch above ran (the selected variant, or the default's pick by shape).
-            let fk = flash_kernel_for(dp, nq, h, sms);
             // After the launches above, which set the function's dynamic shared-memory limit.
             let f = kern.func(&fk.name)?;
             let regs = f.num_regs().map_err(drv)?;
@@ -847,7 +888,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                 fk.warps,
                 fk.m_tiles,
                 fk.name,
-                if same { "= v1 bitwise" } else { "DIFFERS from v1" }
+                verdict
             );
             println!("{row}");
             rows.push(row);

@@ -74,3 +74,49 @@ unsigned emu_pack(float lo, float hi);
 inline unsigned fl_pack_bf16(float lo, float hi) { return emu_pack(lo, hi); }
 inline float fl_ex2(float x) { return exp2f(x); }
 inline void fl_zero16(void* dst) { memset(dst, 0, 16); }
+// wgmma (the hopper kernels): synchronous here. A (64×16 per warpgroup) is this warp's 16 rows, exchanged
+// within the warp as for mma; B (16×N) is read from shared memory through the descriptor under the PTX
+// ISA's no-swizzle canonical layouts (LBO: next 8 along K, SBO: next 8 along N; TB = 0 K-major, 1 MN-major).
+// Each output element sums its 16 products in k order onto d, as fl_mma does: the wgmma kernels must equal the
+// mma.sync ones bitwise here (on a GPU they need not).
+template <int N, int TB>
+inline void fl_wgmma(float* d, const unsigned* a, unsigned long long desc) {
+    int lane = threadIdx.x & 31, g = lane >> 2, t = lane & 3;
+    LaneBox* bx = warp_box();
+    for (int i = 0; i < 4; ++i) bx[lane].u[i] = a[i];
+    warp_exchange_begin();
+    float A[16][16];
+    for (int l = 0; l < 32; ++l) {
+        int gg = l >> 2, tt = l & 3;
+        unsigned* w = bx[l].u;
+        for (int e = 0; e < 2; ++e) {
+            A[gg][2 * tt + e] = emu_bf(w[0], e);
+            A[gg + 8][2 * tt + e] = emu_bf(w[1], e);
+            A[gg][2 * tt + 8 + e] = emu_bf(w[2], e);
+            A[gg + 8][2 * tt + 8 + e] = emu_bf(w[3], e);
+        }
+    }
+    const unsigned start = (unsigned)(desc & 0x3FFFu) << 4, lbo = (unsigned)((desc >> 16) & 0x3FFFu) << 4,
+                   sbo = (unsigned)((desc >> 32) & 0x3FFFu) << 4;
+    auto B = [&](int k, int n) {
+        const unsigned at = TB == 0 ? start + (n / 8) * sbo + (k / 8) * lbo + (n % 8) * 16 + (k % 8) * 2
+                                    : start + (n / 8) * sbo + (k / 8) * lbo + (k % 8) * 16 + (n % 8) * 2;
+        if (at + 2 > 200000u) { printf("wgmma operand outside shared memory\n"); abort(); }
+        return __uint_as_float((unsigned)emu_ld16(at) << 16);
+    };
+    float out[N / 2];
+    for (int j = 0; j < N / 8; ++j)
+        for (int q = 0; q < 4; ++q) {
+            const int row = q < 2 ? g : g + 8, col = 8 * j + 2 * t + (q & 1);
+            float acc = d[4 * j + q];
+            for (int k = 0; k < 16; ++k) acc += A[row][k] * B(k, col);
+            out[4 * j + q] = acc;
+        }
+    warp_exchange_end();
+    for (int i = 0; i < N / 2; ++i) d[i] = out[i];
+}
+template <int = 0> inline void fl_wg_fence() {}
+template <int = 0> inline void fl_wg_commit() {}
+template <int N> inline void fl_wg_wait() {}
+template <int = 0> inline void fl_fence_async() {}
+template <int R> inline void fl_reg_fence(float*) {}

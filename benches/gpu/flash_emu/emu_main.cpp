@@ -82,26 +82,32 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
            nullptr);
     }, 32 * FL_NW);
     // The benchmark configurations at this d: bitwise equal outputs and statistics.
-    struct Var { const char* name; FlashFn f; int nw; int mt = 1; };
+    struct Var { const char* name; FlashFn f; int nw; int mt = 1; bool differs = false; };
     std::vector<Var> vars;
     if (dp == 64) vars = {{"v1", attention_flash_v1_bf16_d64, 4}, {"v2", attention_flash_v2_bf16_d64, 4},
                           {"v3", attention_flash_v3_bf16_d64, 8}, {"w8", attention_flash_w8_bf16_d64, 8},
                           {"v4", attention_flash_v4_bf16_d64, 5}, {"w5", attention_flash_w5_bf16_d64, 5},
                           {"v5", attention_flash_v5_bf16_d64, 5, 2}, {"v6", attention_flash_v6_bf16_d64, 4, 2},
                           {"v7", attention_flash_v7_bf16_d64, 3, 2}, {"v8", attention_flash_v8_bf16_d64, 5},
-                          {"v9", attention_flash_v9_bf16_d64, 5}};
+                          {"v9", attention_flash_v9_bf16_d64, 5},
+                          {"g4", attention_flash_g4_bf16_d64, 4}, {"g4b", attention_flash_g4b_bf16_d64, 4},
+                          {"g8", attention_flash_g8_bf16_d64, 8}, {"g4s", attention_flash_g4s_bf16_d64, 4, 1, true}};
     if (dp == 80) vars = {{"v1", attention_flash_v1_bf16_d80, 4}, {"v2", attention_flash_v2_bf16_d80, 4},
                           {"v3", attention_flash_v3_bf16_d80, 8},
                           {"v4", attention_flash_v4_bf16_d80, 5}, {"w5", attention_flash_w5_bf16_d80, 5},
                           {"v5", attention_flash_v5_bf16_d80, 5, 2}, {"v6", attention_flash_v6_bf16_d80, 4, 2},
                           {"v7", attention_flash_v7_bf16_d80, 3, 2}, {"v8", attention_flash_v8_bf16_d80, 5},
-                          {"v9", attention_flash_v9_bf16_d80, 5}};
+                          {"v9", attention_flash_v9_bf16_d80, 5},
+                          {"g4", attention_flash_g4_bf16_d80, 4}, {"g4b", attention_flash_g4b_bf16_d80, 4},
+                          {"g8", attention_flash_g8_bf16_d80, 8}, {"g4s", attention_flash_g4s_bf16_d80, 4, 1, true}};
     if (dp == 128) vars = {{"v1", attention_flash_v1_bf16_d128, 4}, {"v2", attention_flash_v2_bf16_d128, 4},
                            {"v3", attention_flash_v3_bf16_d128, 8}, {"w8", attention_flash_w8_bf16_d128, 8},
                            {"v4", attention_flash_v4_bf16_d128, 5}, {"w5", attention_flash_w5_bf16_d128, 5},
                           {"v5", attention_flash_v5_bf16_d128, 5, 2}, {"v6", attention_flash_v6_bf16_d128, 4, 2},
                           {"v7", attention_flash_v7_bf16_d128, 3, 2}, {"v8", attention_flash_v8_bf16_d128, 5},
-                          {"v9", attention_flash_v9_bf16_d128, 5}};
+                          {"v9", attention_flash_v9_bf16_d128, 5},
+                          {"g4", attention_flash_g4_bf16_d128, 4}, {"g4b", attention_flash_g4b_bf16_d128, 4},
+                          {"g8", attention_flash_g8_bf16_d128, 8}, {"g4s", attention_flash_g4s_bf16_d128, 4, 1, true}};
     // Split-KV: the exported kernel with 2 and 3 splits + attn_flash_combine, against the unsplit result
     // (a different summation order: close, not bitwise; NaN / zero rows and the stats' special values exact).
     int sbad = 0;
@@ -170,7 +176,8 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
         }, 32 * var.nw);
         bool same = memcmp(o2.data(), out.data(), o2.size() * sizeof(bf16)) == 0 &&
                     memcmp(sm2.data(), sm.data(), sm.size() * 4) == 0 && memcmp(sl2.data(), sl.data(), sl.size() * 4) == 0;
-        if (!same) { printf("  variant %s differs from the exported kernel\n", var.name); ++vbad; }
+        // g4s (V's descriptor offsets swapped) is the wrong reading of the layout: it must differ.
+        if (same == var.differs) { printf("  variant %s %s the exported kernel\n", var.name, same ? "equals" : "differs from"); ++vbad; }
     }
     // reference (double)
     std::vector<double> ref(nq * qc, 0.0), P((size_t)nq * heads * ncols, 0.0);

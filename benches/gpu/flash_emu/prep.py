@@ -3,7 +3,8 @@
 import sys
 root, out = sys.argv[1], sys.argv[2]
 src = (open(f"{root}/kernels/cuda/common.cuh").read() + "\n" + open(f"{root}/kernels/cuda/attention_flash.cu").read()
-       + "\n" + open(f"{root}/kernels/cuda/attention_flash_variants.cu").read())
+       + "\n" + open(f"{root}/kernels/cuda/attention_flash_variants.cu").read()
+       + "\n" + open(f"{root}/kernels/cuda/attention_flash_hopper.cu").read())
 a = src.index("__device__ __forceinline__ unsigned fl_smem_addr")
 b = src.index("// Queues the cp.async copies")
 src = src[:a] + '#include "emu_helpers.h"\n' + src[b:]

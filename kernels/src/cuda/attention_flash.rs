@@ -35,8 +35,9 @@ pub const FLASH_WARPS: usize = 4;
 pub const FLASH_COLS: usize = 64;
 /// The benchmark configurations in `cuda/attention_flash_variants.cu`: (name, warps per block, m-tiles of 16
 /// query rows per warp), for head dims 64, 80 and 128. Selected by `CLEANGATE_FLASH=<name>` (read once) or `set_flash_variant`; compiled
-/// only when asked (`flash_variants_wanted`), so a normal start builds the exported kernels alone.
-pub const FLASH_VARIANTS: [(&str, usize, usize); 9] = [
+/// only when asked (`flash_variants_wanted`), so a normal start builds the exported kernels alone. The
+/// `g` configurations are the wgmma kernels (`cuda/attention_flash_hopper.cu`, sm_90a only: `is_wgmma_variant`).
+pub const FLASH_VARIANTS: [(&str, usize, usize); 13] = [
     ("v1", 4, 1),
     ("v2", 4, 1),
     ("v3", 8, 1),
@@ -46,7 +47,17 @@ pub const FLASH_VARIANTS: [(&str, usize, usize); 9] = [
     ("v7", 3, 2),
     ("v8", 5, 1),
     ("v9", 5, 1),
+    ("g4", 4, 1),
+    ("g4b", 4, 1),
+    ("g8", 8, 1),
+    ("g4s", 4, 1),
 ];
+
+/// Whether a configuration of `FLASH_VARIANTS` is a wgmma kernel (family `attention_flash_hopper`, loaded
+/// only on sm_90 cards; another accumulation unit than mma.sync, so equal to v1 only up to rounding).
+pub fn is_wgmma_variant(name: &str) -> bool {
+    name.starts_with('g')
+}
 const VARIANT_DIMS: [usize; 3] = [64, 80, 128];
 /// `SELECTED` before the environment was read; `NONE` for the exported kernels.
 const UNREAD: usize = usize::MAX;
@@ -714,8 +725,8 @@ pub unsafe fn launch_flash_probe_raw(
 
 #[cfg(test)]
 mod tests {
-    use super::{flash_kernel_for, FLASH_CONFIGS, FLASH_VARIANTS, VARIANT_DIMS};
-    use crate::cuda::{FLASH_FUNCTIONS, FLASH_VARIANTS_FAMILY};
+    use super::{flash_kernel_for, is_wgmma_variant, FLASH_CONFIGS, FLASH_VARIANTS, VARIANT_DIMS};
+    use crate::cuda::{FLASH_FUNCTIONS, FLASH_VARIANTS_FAMILY, HOPPER_FLASH_FAMILY};
 
     /// Every kernel the launcher can name is in its family's function list (what NVRTC looks up) and is
     /// defined in that family's source: a configuration added in one place only fails here, not on a GPU.
@@ -725,6 +736,7 @@ mod tests {
             src.contains(&format!("ATTN_FLASH_KERNEL({name},"))
                 || src.contains(&format!("ATTN_FLASH_KERNEL_MT({name},"))
                 || src.contains(&format!("ATTN_FLASH_KERNEL_X({name},"))
+                || src.contains(&format!("ATTN_FLASH_KERNEL_WG({name},"))
                 || src.contains(&format!("void {name}("))
         };
         let main_src = include_str!("../../cuda/attention_flash.cu");
@@ -739,11 +751,9 @@ mod tests {
         for (v, _, _) in FLASH_VARIANTS {
             for dp in VARIANT_DIMS {
                 let name = format!("attention_flash_{v}_bf16_d{dp}");
-                assert!(
-                    FLASH_VARIANTS_FAMILY.functions.contains(&name.as_str()),
-                    "{name} is not in the variants family"
-                );
-                assert!(defined(FLASH_VARIANTS_FAMILY.src, &name), "{name} is not defined in the variants source");
+                let fam = if is_wgmma_variant(v) { &HOPPER_FLASH_FAMILY } else { &FLASH_VARIANTS_FAMILY };
+                assert!(fam.functions.contains(&name.as_str()), "{name} is not in family {}", fam.name);
+                assert!(defined(fam.src, &name), "{name} is not defined in {}'s source", fam.name);
             }
         }
     }

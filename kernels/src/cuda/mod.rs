@@ -173,6 +173,27 @@ pub const FLASH_VARIANTS_FAMILY: Family = Family {
     ],
 };
 
+/// The wgmma flash kernels (`attention_flash::FLASH_VARIANTS` g4, g4b, g8, g4s): compiled for sm_90a
+/// (`Compiler::hopper`), as an optional family, on an sm_90 card when the flash configurations are asked for.
+pub const HOPPER_FLASH_FAMILY: Family = Family {
+    name: "attention_flash_hopper",
+    src: concat!(include_str!("../../cuda/attention_flash.cu"), include_str!("../../cuda/attention_flash_hopper.cu")),
+    functions: &[
+        "attention_flash_g4_bf16_d64",
+        "attention_flash_g4_bf16_d80",
+        "attention_flash_g4_bf16_d128",
+        "attention_flash_g4b_bf16_d64",
+        "attention_flash_g4b_bf16_d80",
+        "attention_flash_g4b_bf16_d128",
+        "attention_flash_g8_bf16_d64",
+        "attention_flash_g8_bf16_d80",
+        "attention_flash_g8_bf16_d128",
+        "attention_flash_g4s_bf16_d64",
+        "attention_flash_g4s_bf16_d80",
+        "attention_flash_g4s_bf16_d128",
+    ],
+};
+
 /// The entry points of attention_flash.cu (one per padded head dim, see `attention_flash::FLASH_HEAD_DIMS`).
 pub(crate) const FLASH_FUNCTIONS: &[&str] = &[
     "attention_flash_bf16_d16",
@@ -206,7 +227,7 @@ pub struct Kernels {
 
 /// Families whose build or load failure is not fatal: their functions are missing and their users fall back
 /// to other kernels (the flash attention falls back to the SIMT attention kernels).
-pub const OPTIONAL_FAMILIES: &[&str] = &["attention_flash", "attention_flash_variants"];
+pub const OPTIONAL_FAMILIES: &[&str] = &["attention_flash", "attention_flash_variants", "attention_flash_hopper"];
 
 type FamilyImage = Result<(nvrtc_cache::Image, CompileStats)>;
 
@@ -249,19 +270,20 @@ impl Kernels {
     /// Families compile in parallel; a cache entry whose module fails to load is recompiled.
     pub fn load(ctx: &Arc<CudaContext>, cc: (i32, i32)) -> Result<Kernels> {
         let compiler = Compiler::new(cc)?;
-        let mut families: Vec<&Family> = FAMILIES.iter().collect();
+        // Each family with the compiler it needs (the wgmma kernels: sm_90a).
+        let mut families: Vec<(&Family, Compiler)> = FAMILIES.iter().map(|f| (f, compiler.clone())).collect();
         if attention_flash::flash_variants_wanted() {
-            families.push(&FLASH_VARIANTS_FAMILY);
+            families.push((&FLASH_VARIANTS_FAMILY, compiler.clone()));
+            if let Some(h) = compiler.hopper() {
+                families.push((&HOPPER_FLASH_FAMILY, h));
+            }
         }
-        let sources: Vec<String> = families.iter().map(|f| family_source(f)).collect();
+        let sources: Vec<String> = families.iter().map(|(f, _)| family_source(f)).collect();
         let images = std::thread::scope(|s| {
             let handles: Vec<_> = families
                 .iter()
                 .zip(&sources)
-                .map(|(f, src)| {
-                    let c = &compiler;
-                    s.spawn(move || c.image(f.name, src, false))
-                })
+                .map(|((f, c), src)| s.spawn(move || c.image(f.name, src, false)))
                 .collect();
             handles
                 .into_iter()
@@ -275,8 +297,8 @@ impl Kernels {
         let mut funcs = HashMap::new();
         let mut stats = Vec::new();
         let mut optional_errors = Vec::new();
-        for ((family, src), image) in families.iter().zip(&sources).zip(images) {
-            match load_family(ctx, &compiler, family, src, image) {
+        for (((family, fc), src), image) in families.iter().zip(&sources).zip(images) {
+            match load_family(ctx, fc, family, src, image) {
                 Ok((fs, st)) => {
                     funcs.extend(fs);
                     stats.push(st);

@@ -108,6 +108,22 @@ impl Compiler {
         Ok(Compiler { arch, kind, include_dir, cache_dir: cache_dir(), nvrtc_version: (major, minor), options })
     }
 
+    /// The same compiler for the architecture-specific target `sm_90a` (wgmma), when this one builds CUBINs
+    /// for sm_90 (H100 / H200); None on any other card or when NVRTC only gives PTX for an older arch.
+    pub fn hopper(&self) -> Option<Compiler> {
+        if self.arch != "sm_90" || self.kind != ImageKind::Cubin {
+            return None;
+        }
+        let mut c = self.clone();
+        c.arch = "sm_90a".to_string();
+        for o in &mut c.options {
+            if o.starts_with("--gpu-architecture=") {
+                *o = "--gpu-architecture=sm_90a".to_string();
+            }
+        }
+        Some(c)
+    }
+
     /// The NVRTC options used for every family (the arch and the include path).
     pub fn options(&self) -> &[String] {
         &self.options
