@@ -821,7 +821,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
             set_flash_variant(name)?;
             let dp = d.div_ceil(16) * 16;
             // What the launches below run (the selected variant, or the default's pick by shape).
-            let fk = flash_kernel_for(dp, nq, h, sms);
+            let fk = flash_kernel_for(dp, nq, h, sms, kern.wgmma_flash);
             if kern.func(&fk.name).is_err() {
                 let row = format!("flash {:<8} {label:<17} not loaded ({})", name.unwrap_or("default"), fk.name);
                 println!("{row}");
@@ -832,7 +832,8 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
             cuda_attention::launch_attention(&kern, s, &a, &mut out, None, AttnKernel::Flash)?;
             let got = out.to_vec_f32()?;
             let bits: Vec<u32> = got.iter().map(|x| x.to_bits()).collect();
-            let exact = !name.is_some_and(is_wgmma_variant);
+            // The default is a wgmma kernel too on an sm_90 card (Kernels::wgmma_flash).
+            let exact = !name.is_some_and(is_wgmma_variant) && !fk.name.starts_with("attention_flash_g");
             let (same, verdict) = match &reference {
                 None => {
                     reference = Some(bits);

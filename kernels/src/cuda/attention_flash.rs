@@ -105,6 +105,17 @@ pub fn flash_variants_wanted() -> bool {
     std::env::var("CLEANGATE_FLASH_VARIANTS").is_ok_and(|v| v == "1") || flash_variant().is_some()
 }
 
+/// The wgmma configurations a launch picks from on an sm_90 card (family `attention_flash_hopper` loaded:
+/// `Kernels::wgmma_flash`), for the padded dims 64, 80 and 128: (kernel name prefix, warps per block), in the
+/// order `flash_kernel_for` breaks its last ties. g4b runs 3 blocks per SM, g8 1.
+pub const WGMMA_CONFIGS: [(&str, usize); 2] = [("attention_flash_g8", 8), ("attention_flash_g4b", 4)];
+
+/// Whether the wgmma flash kernels may be used where the card has them: `CLEANGATE_WGMMA=0` keeps the
+/// mma.sync kernels (for an A/B in one build, or if the sm_90a family misbehaves on a driver).
+pub fn wgmma_wanted() -> bool {
+    !std::env::var("CLEANGATE_WGMMA").is_ok_and(|v| v == "0")
+}
+
 /// The exported configurations: (kernel name prefix, warps per block, padded dims compiled), in the order
 /// `flash_kernel_for` breaks its last ties. Each warp owns 16 query rows; the 4-warp kernels run 3 blocks per
 /// SM, the 5-warp 2, the 8-warp 1.
@@ -141,24 +152,29 @@ impl FlashKernel {
 }
 
 /// The kernel for `nq` query rows × `seqs` (heads · batch) row-heads at padded
-/// dim `dp` on a GPU with `sms` SMs, under the current selection. Without a selected configuration the
-/// exported one whose blocks leave the fewest warps on the busiest SM, ⌈blocks / sms⌉ · warps, counted no
+/// dim `dp` on a GPU with `sms` SMs, under the current selection; `wgmma`: the card has the wgmma kernels
+/// (`Kernels::wgmma_flash`), which then serve dims 64, 80 and 128 by the same rule over `WGMMA_CONFIGS`.
+/// Without a selected configuration the exported one whose blocks leave the fewest warps on the busiest SM, ⌈blocks / sms⌉ · warps, counted no
 /// lower than `SATURATING_WARPS`; ties go to fewer query tiles (each tile loads every K/V tile once), then
 /// to the earlier entry of `FLASH_CONFIGS` (8, 4, 5 warps). Measured on the H100 (session 5, configurations v2 / v3 / v4 =
 /// 4 / 8 / 5 warps, ms): 605 rows 0.0509 / 0.0619 / 0.0486 (12 / 16 / 10 warps on the busiest SM); 375 + 230
 /// base 0.0492 / 0.0411 / 0.0507; 145 + 460 0.0495 / 0.0450 / 0.0474 (a tie at 8, 2 tiles for 8 and 5
 /// warps: the 8-warp kernel is faster); DINOv2 2 × 261 0.0181 / 0.0171 / 0.0175; SigLIP 2 × 256 (DP 80)
 /// 0.0161 / 0.0165 / 0.0173 (4 tiles for 4 and 5 warps: the 4-warp kernel).
-pub fn flash_kernel_for(dp: usize, nq: usize, seqs: usize, sms: usize) -> FlashKernel {
+pub fn flash_kernel_for(dp: usize, nq: usize, seqs: usize, sms: usize, wgmma: bool) -> FlashKernel {
     if let Some(i) = flash_variant().filter(|_| VARIANT_DIMS.contains(&dp)) {
         let (name, warps, mt) = FLASH_VARIANTS[i];
         return FlashKernel::new(format!("attention_flash_{name}_bf16_d{dp}"), warps, mt);
     }
-    let best = FLASH_CONFIGS
-        .iter()
+    let configs: Vec<(&str, usize)> = if wgmma && VARIANT_DIMS.contains(&dp) {
+        WGMMA_CONFIGS.to_vec()
+    } else {
+        FLASH_CONFIGS.iter().filter(|(_, _, dims)| dims.contains(&dp)).map(|&(p, w, _)| (p, w)).collect()
+    };
+    let best = configs
+        .into_iter()
         .enumerate()
-        .filter(|(_, (_, _, dims))| dims.contains(&dp))
-        .map(|(order, &(prefix, warps, _))| {
+        .map(|(order, (prefix, warps))| {
             let tiles = nq.div_ceil(16 * warps);
             let per_sm = (tiles * seqs).div_ceil(sms.max(1)) * warps;
             ((per_sm.max(SATURATING_WARPS), tiles, order), (prefix, warps))
@@ -486,7 +502,7 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
     let kern = if c.splits > 1 {
         FlashKernel::new(format!("attention_flash_bf16_d{}", c.dp), FLASH_WARPS, 1)
     } else {
-        flash_kernel_for(c.dp, c.nq, c.heads * c.batch, sm_count(s)?)
+        flash_kernel_for(c.dp, c.nq, c.heads * c.batch, sm_count(s)?, k.wgmma_flash)
     };
     let f = k.func(&kern.name)?;
     let smem = kern.smem_bytes(c.dp);
@@ -762,7 +778,7 @@ mod tests {
     #[test]
     fn kernel_choice_for_the_oft_shapes() {
         let pick = |dp, nq, seqs| {
-            let k = flash_kernel_for(dp, nq, seqs, 132);
+            let k = flash_kernel_for(dp, nq, seqs, 132, false);
             (k.name, k.warps)
         };
         // Dense LLM, 605 rows × 32 heads: 5 warps (10 per SM) beat 4 (12 on the busiest SM) and 8 (16).
@@ -779,5 +795,22 @@ mod tests {
         // A dim with only the 4-warp kernel; a one-row launch (one tile whatever the size: the 8 warps).
         assert_eq!(pick(16, 605, 32).1, 4);
         assert_eq!(pick(128, 1, 1).1, 8);
+    }
+
+    /// The same shapes on an sm_90 card with the wgmma kernels (`WGMMA_CONFIGS`).
+    #[test]
+    fn wgmma_kernel_choice_for_the_oft_shapes() {
+        let pick = |dp, nq, seqs| flash_kernel_for(dp, nq, seqs, 132, true).name;
+        // Dense LLM: 10 tiles of 64 × 32 heads = 320 blocks of 4 warps, ≤ 3 per SM (12 warps), where 128-row
+        // tiles put 2 blocks of 8 warps (16) on the busiest SM.
+        assert_eq!(pick(128, 605, 32), "attention_flash_g4b_bf16_d128");
+        // 375 and 145 rows, DINOv2, SigLIP: the same warps per SM either way, so the fewer query tiles.
+        assert_eq!(pick(128, 375, 32), "attention_flash_g8_bf16_d128");
+        assert_eq!(pick(128, 145, 32), "attention_flash_g8_bf16_d128");
+        assert_eq!(pick(64, 261, 32), "attention_flash_g8_bf16_d64");
+        assert_eq!(pick(80, 256, 32), "attention_flash_g8_bf16_d80");
+        // Dims without a wgmma kernel keep the mma.sync ones.
+        assert_eq!(pick(16, 605, 32), "attention_flash_bf16_d16");
+        assert_eq!(pick(32, 100, 2), "attention_flash_bf16_d32");
     }
 }

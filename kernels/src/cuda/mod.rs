@@ -173,8 +173,9 @@ pub const FLASH_VARIANTS_FAMILY: Family = Family {
     ],
 };
 
-/// The wgmma flash kernels (`attention_flash::FLASH_VARIANTS` g4, g4b, g8, g4s): compiled for sm_90a
-/// (`Compiler::hopper`), as an optional family, on an sm_90 card when the flash configurations are asked for.
+/// The wgmma flash kernels (`attention_flash::WGMMA_CONFIGS` g4b and g8, the benchmark configurations g4 and
+/// g4s): compiled for sm_90a (`Compiler::hopper`), as an optional family, on every sm_90 card unless
+/// `CLEANGATE_WGMMA=0` (and then still when the flash configurations are asked for).
 pub const HOPPER_FLASH_FAMILY: Family = Family {
     name: "attention_flash_hopper",
     src: concat!(include_str!("../../cuda/attention_flash.cu"), include_str!("../../cuda/attention_flash_hopper.cu")),
@@ -223,6 +224,9 @@ pub struct Kernels {
     pub compiler: Compiler,
     /// Families of `OPTIONAL_FAMILIES` that failed to build or load (name, error); their ops fall back.
     pub optional_errors: Vec<(&'static str, String)>,
+    /// The wgmma flash kernels are loaded and wanted (`attention_flash::wgmma_wanted`): the flash launches
+    /// at head dims 64 / 80 / 128 use them.
+    pub wgmma_flash: bool,
 }
 
 /// Families whose build or load failure is not fatal: their functions are missing and their users fall back
@@ -272,11 +276,12 @@ impl Kernels {
         let compiler = Compiler::new(cc)?;
         // Each family with the compiler it needs (the wgmma kernels: sm_90a).
         let mut families: Vec<(&Family, Compiler)> = FAMILIES.iter().map(|f| (f, compiler.clone())).collect();
-        if attention_flash::flash_variants_wanted() {
+        let variants = attention_flash::flash_variants_wanted();
+        if variants {
             families.push((&FLASH_VARIANTS_FAMILY, compiler.clone()));
-            if let Some(h) = compiler.hopper() {
-                families.push((&HOPPER_FLASH_FAMILY, h));
-            }
+        }
+        if let Some(h) = compiler.hopper().filter(|_| variants || attention_flash::wgmma_wanted()) {
+            families.push((&HOPPER_FLASH_FAMILY, h));
         }
         let sources: Vec<String> = families.iter().map(|(f, _)| family_source(f)).collect();
         let images = std::thread::scope(|s| {
@@ -309,7 +314,10 @@ impl Kernels {
                 Err(e) => return Err(e),
             }
         }
-        Ok(Kernels { funcs, stats, compiler, optional_errors })
+        let wgmma_flash = attention_flash::wgmma_wanted()
+            && HOPPER_FLASH_FAMILY.functions.iter().all(|f| funcs.contains_key(f))
+            && funcs.contains_key("attention_flash_bf16_d128");
+        Ok(Kernels { funcs, stats, compiler, optional_errors, wgmma_flash })
     }
 
     /// The loaded function `name` (`<op>_<dtype>`).

@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# Session 8: the wgmma flash kernels (attention_flash_hopper.cu) as the default on an sm_90 card
+# (Kernels::wgmma_flash; CLEANGATE_WGMMA=0 keeps the mma.sync kernels), checked and measured in one call:
+# 0. The CUDA tests a kernel change touches, now with the wgmma default (kernels unit tests: the flash op
+#    against the CPU reference; the parity and cuda_graphs CUDA cases); the flash table: g4 / g4b / g8 must be
+#    within 5e-3 of v1 (another accumulation unit: not bitwise), g4s (V's descriptor offsets swapped) must not.
+#    If g4b or g8 fails there, the rest runs with CLEANGATE_WGMMA=0.
+# 1. The dense serve with CLEANGATE_WGMMA=0, the default, =0 again (one process each), then the dense serve +
+#    sparse sweep with the default.
+# 2. Spaced serves: the dense serve at --gap-ms 200, the PyTorch baseline at 0 and 200, the SM clock logged.
+#   run(command="CAP=570 bash benches/gpu/s8c.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+set -uo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+source "$here/common.sh"
+gpu_setup s8c
+export CLEANGATE_KERNEL_CACHE=/tmp/s8c_kcache; mkdir -p "$CLEANGATE_KERNEL_CACHE"
+gpu_tests_core
+gpu_flash_table "v1|v4|v8|v9|g4|g4b|g8|g4s|default"
+grep -E "OPTIONAL FAMILY" "$OUT/flash_variants.log" | cut -c1-600
+wg_ok=1
+grep -E "^flash (g4b|g8) " "$OUT/flash_variants.log" | grep -qv " ok$" && wg_ok=0
+grep -qE "^flash (g4b|g8) " "$OUT/flash_variants.log" || wg_ok=0
+echo "wgmma kernels usable: $wg_ok"
+modes="0 1 0"; [ "$wg_ok" = 1 ] || { modes="0"; export CLEANGATE_WGMMA=0; }
+i=0
+for m in $modes; do
+  i=$((i + 1)); gpu_dense "wgmma${m}_$i" "$BIN" CLEANGATE_WGMMA=$m
+done
+t=$(( ${CAP:-570} - 5 - $(el) )); [ "$t" -gt 110 ] && t=110
+timeout "$t" "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --sweep > "$OUT/sweep.log" 2>&1
+echo "---- dense + sweep, default kernels (rc $?) at $(el) s"
+grep -E "^  (vision|llm|head|serve) |^  (dense|reuse|delete) " "$OUT/sweep.log" | head -24
+nvidia-smi --query-gpu=timestamp,clocks.sm,power.draw --format=csv,noheader,nounits -lms 100 > "$OUT/clocks.csv" 2>/dev/null &
+smi=$!
+mark() { echo "$(date +%s.%N) $1" >> "$OUT/phases.txt"; }
+mark serve_gap200
+timeout 100 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms 200 > "$OUT/serve_gap200.log" 2>&1
+echo "---- dense default, --gap-ms 200 (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) " "$OUT/serve_gap200.log"
+for gap in 0 200; do
+  left=$(( ${CAP:-570} - $(el) )); [ "$left" -gt 60 ] || break
+  mark "torch_gap$gap"
+  timeout $(( left - 8 )) python3 benches/gpu/torch_baseline.py --iters 30 --gap-ms $gap --json "$OUT/torch_gap$gap.json" \
+    > "$OUT/torch_gap$gap.log" 2>&1
+  echo "---- PyTorch, --gap-ms $gap (rc $?) at $(el) s"; tail -7 "$OUT/torch_gap$gap.log" | head -4
+done
+mark end
+kill $smi 2>/dev/null
+python3 - "$OUT/clocks.csv" "$OUT/phases.txt" <<'PY'
+import sys, datetime
+rows = []
+for line in open(sys.argv[1]):
+    p = [x.strip() for x in line.split(",")]
+    try:
+        t = datetime.datetime.strptime(p[0], "%Y/%m/%d %H:%M:%S.%f").timestamp()
+        rows.append((t, float(p[1]), float(p[2])))
+    except (ValueError, IndexError):
+        pass
+ph = [(float(a), b) for a, b in (l.split() for l in open(sys.argv[2]))]
+print("---- SM clock (MHz) and power (W) per phase: mean over the samples above 150 W (the GPU busy)")
+for (t0, name), (t1, _) in zip(ph, ph[1:]):
+    busy = [r for r in rows if t0 <= r[0] < t1 and r[2] > 150]
+    if busy:
+        print(f"  {name:<14} {sum(r[1] for r in busy) / len(busy):7.0f} MHz {sum(r[2] for r in busy) / len(busy):6.0f} W ({len(busy)} samples)")
+PY
+echo "rc:$rcs total $(el) s"
