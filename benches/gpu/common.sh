@@ -18,6 +18,8 @@
 #                     regex NAMES (default: all), shortened; appends variants=rc to $rcs.
 #   gpu_dense LABEL BIN [VAR=VALUE...] — BIN/oft_serve_gpu's dense serve, 20 runs, with those variables set;
 #                     log in $OUT/serve_LABEL.log, the stage lines printed.
+#   gpu_clock_start / gpu_mark NAME / gpu_clock_summary — the SM clock and power logged by nvidia-smi, summarised
+#                     per marked phase.
 gpu_setup() {
   cd "$(dirname "${BASH_SOURCE[0]}")/../.." || return 1
   OUT="${OUT:-/tmp/$1_out}"
@@ -103,4 +105,34 @@ gpu_flash_table() {
   echo "---- flash configurations (rc $rc) at $(el) s"
   grep -E "^flash (${1:-[a-z0-9]+}) |differ|error" "$OUT/flash_variants.log" \
     | sed -E 's/ +min [0-9.]+ ms//; s/\(attention_flash_/(/' | cut -c1-150
+}
+
+# gpu_clock_start — nvidia-smi logs the SM clock and power every 100 ms into $OUT/clocks.csv;
+# gpu_mark NAME — a phase starts now ($OUT/phases.txt); gpu_clock_summary — stops the log and prints each
+# phase's mean SM clock and power over the samples above 150 W (the GPU busy).
+gpu_clock_start() {
+  nvidia-smi --query-gpu=timestamp,clocks.sm,power.draw --format=csv,noheader,nounits -lms 100 > "$OUT/clocks.csv" 2>/dev/null &
+  gpu_smi=$!
+}
+gpu_mark() { echo "$(date +%s.%N) $1" >> "$OUT/phases.txt"; }
+gpu_clock_summary() {
+  gpu_mark end
+  kill "$gpu_smi" 2>/dev/null
+  python3 - "$OUT/clocks.csv" "$OUT/phases.txt" <<'PY'
+import sys, datetime
+rows = []
+for line in open(sys.argv[1]):
+    p = [x.strip() for x in line.split(",")]
+    try:
+        t = datetime.datetime.strptime(p[0], "%Y/%m/%d %H:%M:%S.%f").timestamp()
+        rows.append((t, float(p[1]), float(p[2])))
+    except (ValueError, IndexError):
+        pass
+ph = [(float(a), b) for a, b in (l.split() for l in open(sys.argv[2]))]
+print("---- SM clock (MHz) and power (W) per phase: mean over the samples above 150 W (the GPU busy)")
+for (t0, name), (t1, _) in zip(ph, ph[1:]):
+    busy = [r for r in rows if t0 <= r[0] < t1 and r[2] > 150]
+    if busy:
+        print(f"  {name:<14} {sum(r[1] for r in busy) / len(busy):7.0f} MHz {sum(r[2] for r in busy) / len(busy):6.0f} W ({len(busy)} samples)")
+PY
 }

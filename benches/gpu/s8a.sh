@@ -20,47 +20,27 @@ set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_setup s8a
-nvidia-smi --query-gpu=timestamp,clocks.sm,power.draw --format=csv,noheader,nounits -lms 100 > "$OUT/clocks.csv" 2>/dev/null &
-smi=$!
+gpu_clock_start
 gpu_tests_core
 gpu_flash_table "v4|v8|v9|default"
-mark() { echo "$(date +%s.%N) $1" >> "$OUT/phases.txt"; }
 for gap in 0 200; do
-  mark "serve_gap$gap"
+  gpu_mark "serve_gap$gap"
   timeout 120 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms $gap > "$OUT/serve_gap$gap.log" 2>&1
   echo "---- dense, --gap-ms $gap (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) " "$OUT/serve_gap$gap.log"
-  mark "torch_gap$gap"
+  gpu_mark "torch_gap$gap"
   timeout 150 python3 benches/gpu/torch_baseline.py --iters 30 --gap-ms $gap --json "$OUT/torch_gap$gap.json" \
     > "$OUT/torch_gap$gap.log" 2>&1
   echo "---- PyTorch, --gap-ms $gap (rc $?)"; tail -7 "$OUT/torch_gap$gap.log" | head -3
 done
 for tune in 0 1; do
-  mark "sweep_tune$tune"
+  gpu_mark "sweep_tune$tune"
   CLEANGATE_GEMM_TUNE=$tune timeout 100 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --sweep > "$OUT/sweep_tune$tune.log" 2>&1
   echo "---- CLEANGATE_GEMM_TUNE=$tune, dense + sweep (rc $?) at $(el) s"
   grep -E "^  serve |r=0\.9 |r=0\.5 |^  dense  " "$OUT/sweep_tune$tune.log"
 done
-mark end
-kill $smi 2>/dev/null
 echo "---- tuning records (t × k × n, epilogue, candidates, heuristic ms, best ms (rank))"
 grep -E "^    +[0-9]+ ×|sum over shapes" "$OUT/sweep_tune1.log" | head -60
-python3 - "$OUT/clocks.csv" "$OUT/phases.txt" <<'PY'
-import sys, datetime
-rows = []
-for line in open(sys.argv[1]):
-    p = [x.strip() for x in line.split(",")]
-    try:
-        t = datetime.datetime.strptime(p[0], "%Y/%m/%d %H:%M:%S.%f").timestamp()
-        rows.append((t, float(p[1]), float(p[2])))
-    except (ValueError, IndexError):
-        pass
-ph = [(float(a), b) for a, b in (l.split() for l in open(sys.argv[2]))]
-print("---- SM clock (MHz) and power (W) per phase: mean of the samples above 200 W (the GPU busy)")
-for (t0, name), (t1, _) in zip(ph, ph[1:]):
-    busy = [r for r in rows if t0 <= r[0] < t1 and r[2] > 200]
-    if busy:
-        print(f"  {name:<14} {sum(r[1] for r in busy) / len(busy):7.0f} MHz {sum(r[2] for r in busy) / len(busy):6.0f} W ({len(busy)} samples)")
-PY
+gpu_clock_summary
 left=$(( ${CAP:-560} - $(el) ))
 if [ "$left" -gt 90 ]; then
   echo "---- per-kernel profile of one delete primary r=0.9 serve (ncu, ${left} s left)"

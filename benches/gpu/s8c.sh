@@ -30,36 +30,16 @@ t=$(( ${CAP:-570} - 5 - $(el) )); [ "$t" -gt 110 ] && t=110
 timeout "$t" "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --sweep > "$OUT/sweep.log" 2>&1
 echo "---- dense + sweep, default kernels (rc $?) at $(el) s"
 grep -E "^  (vision|llm|head|serve) |^  (dense|reuse|delete) " "$OUT/sweep.log" | head -24
-nvidia-smi --query-gpu=timestamp,clocks.sm,power.draw --format=csv,noheader,nounits -lms 100 > "$OUT/clocks.csv" 2>/dev/null &
-smi=$!
-mark() { echo "$(date +%s.%N) $1" >> "$OUT/phases.txt"; }
-mark serve_gap200
+gpu_clock_start
+gpu_mark serve_gap200
 timeout 100 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms 200 > "$OUT/serve_gap200.log" 2>&1
 echo "---- dense default, --gap-ms 200 (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) " "$OUT/serve_gap200.log"
 for gap in 0 200; do
   left=$(( ${CAP:-570} - $(el) )); [ "$left" -gt 60 ] || break
-  mark "torch_gap$gap"
+  gpu_mark "torch_gap$gap"
   timeout $(( left - 8 )) python3 benches/gpu/torch_baseline.py --iters 30 --gap-ms $gap --json "$OUT/torch_gap$gap.json" \
     > "$OUT/torch_gap$gap.log" 2>&1
   echo "---- PyTorch, --gap-ms $gap (rc $?) at $(el) s"; tail -7 "$OUT/torch_gap$gap.log" | head -4
 done
-mark end
-kill $smi 2>/dev/null
-python3 - "$OUT/clocks.csv" "$OUT/phases.txt" <<'PY'
-import sys, datetime
-rows = []
-for line in open(sys.argv[1]):
-    p = [x.strip() for x in line.split(",")]
-    try:
-        t = datetime.datetime.strptime(p[0], "%Y/%m/%d %H:%M:%S.%f").timestamp()
-        rows.append((t, float(p[1]), float(p[2])))
-    except (ValueError, IndexError):
-        pass
-ph = [(float(a), b) for a, b in (l.split() for l in open(sys.argv[2]))]
-print("---- SM clock (MHz) and power (W) per phase: mean over the samples above 150 W (the GPU busy)")
-for (t0, name), (t1, _) in zip(ph, ph[1:]):
-    busy = [r for r in rows if t0 <= r[0] < t1 and r[2] > 150]
-    if busy:
-        print(f"  {name:<14} {sum(r[1] for r in busy) / len(busy):7.0f} MHz {sum(r[2] for r in busy) / len(busy):6.0f} W ({len(busy)} samples)")
-PY
+gpu_clock_summary
 echo "rc:$rcs total $(el) s"

@@ -9,44 +9,24 @@ here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_setup s8d
 export CLEANGATE_KERNEL_CACHE=/tmp/s8d_kcache; mkdir -p "$CLEANGATE_KERNEL_CACHE"
-nvidia-smi --query-gpu=timestamp,clocks.sm,power.draw --format=csv,noheader,nounits -lms 100 > "$OUT/clocks.csv" 2>/dev/null &
-smi=$!
-mark() { echo "$(date +%s.%N) $1" >> "$OUT/phases.txt"; }
+gpu_clock_start
 for t in skip_mechanisms refresh_engine; do
   CLEANGATE_CUDA_TESTS=1 timeout 90 "$BIN/${t}_tests" --test-threads 1 > "$OUT/${t}_tests.log" 2>&1
   rcs="$rcs $t=$?"
 done
 grep -hE "^test result|FAILED|panicked at" "$OUT"/*_tests.log | head
 for gap in 0 200; do
-  mark "dense_gap$gap"
+  gpu_mark "dense_gap$gap"
   timeout 100 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms $gap > "$OUT/serve_gap$gap.log" 2>&1
   echo "---- dense, --gap-ms $gap (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) " "$OUT/serve_gap$gap.log"
-  mark "torch_gap$gap"
+  gpu_mark "torch_gap$gap"
   timeout 130 python3 benches/gpu/torch_baseline.py --iters 30 --gap-ms $gap --json "$OUT/torch_gap$gap.json" \
     > "$OUT/torch_gap$gap.log" 2>&1
   echo "---- PyTorch, --gap-ms $gap (rc $?) at $(el) s"; tail -7 "$OUT/torch_gap$gap.log" | head -4
 done
-mark rollout
+gpu_mark rollout
 left=$(( ${CAP:-570} - 5 - $(el) ))
 echo "---- rollout, five arms, ${left} s left"
 ROLLOUT_TIMEOUT=$left gpu_rollout 300 "$left" --arms "${ARMS:-vc+refresh,vp+refresh,dense,vc,vp}" | tail -24
-mark end
-kill $smi 2>/dev/null
-python3 - "$OUT/clocks.csv" "$OUT/phases.txt" <<'PY'
-import sys, datetime
-rows = []
-for line in open(sys.argv[1]):
-    p = [x.strip() for x in line.split(",")]
-    try:
-        t = datetime.datetime.strptime(p[0], "%Y/%m/%d %H:%M:%S.%f").timestamp()
-        rows.append((t, float(p[1]), float(p[2])))
-    except (ValueError, IndexError):
-        pass
-ph = [(float(a), b) for a, b in (l.split() for l in open(sys.argv[2]))]
-print("---- SM clock (MHz) and power (W) per phase: mean of the samples above 200 W (the GPU busy)")
-for (t0, name), (t1, _) in zip(ph, ph[1:]):
-    busy = [r for r in rows if t0 <= r[0] < t1 and r[2] > 200]
-    if busy:
-        print(f"  {name:<14} {sum(r[1] for r in busy) / len(busy):7.0f} MHz {sum(r[2] for r in busy) / len(busy):6.0f} W ({len(busy)} samples)")
-PY
+gpu_clock_summary
 echo "rc:$rcs total $(el) s"

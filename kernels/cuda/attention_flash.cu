@@ -106,62 +106,32 @@ __device__ __forceinline__ void fl_zero16(void* dst) {
 // wgmma (sm_90a only; used by attention_flash_hopper.cu's kernels, never instantiated elsewhere, so the sm_90
 // families never see these instructions). d (64×N f32 per warpgroup, N/2 per thread in mma.sync's C layout:
 // d[4j + e] is n-tile j's fragment) += A (64×16 bf16: each warp's 16 rows in mma.sync's A-fragment layout, a[4])
-// · B (16×N from shared memory through the descriptor `desc`; TB = 0: K-major, 1: MN-major).
+// · B (16×N from shared memory through the descriptor `desc`; TB = 0: K-major, 1: MN-major). N ∈ {64, 80, 128}.
 template <int N, int TB>
-__device__ __forceinline__ void fl_wgmma(float* d, const unsigned* a, unsigned long long desc);
-template <>
-__device__ __forceinline__ void fl_wgmma<64, 0>(float* d, const unsigned* a, unsigned long long desc) {
-    asm volatile(
-        "{\n.reg .pred p;\nsetp.ne.b32 p, %37, 0;\n"
-        "wgmma.mma_async.sync.aligned.m64n64k16.f32.bf16.bf16 {%0, %1, %2, %3, %4, %5, %6, %7, %8, %9, %10, %11, %12, %13, %14, %15, %16, %17, %18, %19, %20, %21, %22, %23, %24, %25, %26, %27, %28, %29, %30, %31}, "
-        "{%32, %33, %34, %35}, %36, p, 1, 1, %38;\n}\n"
-        : "+f"(d[0]), "+f"(d[1]), "+f"(d[2]), "+f"(d[3]), "+f"(d[4]), "+f"(d[5]), "+f"(d[6]), "+f"(d[7]), "+f"(d[8]), "+f"(d[9]), "+f"(d[10]), "+f"(d[11]), "+f"(d[12]), "+f"(d[13]), "+f"(d[14]), "+f"(d[15]), "+f"(d[16]), "+f"(d[17]), "+f"(d[18]), "+f"(d[19]), "+f"(d[20]), "+f"(d[21]), "+f"(d[22]), "+f"(d[23]), "+f"(d[24]), "+f"(d[25]), "+f"(d[26]), "+f"(d[27]), "+f"(d[28]), "+f"(d[29]), "+f"(d[30]), "+f"(d[31])
-        : "r"(a[0]), "r"(a[1]), "r"(a[2]), "r"(a[3]), "l"(desc), "r"(1), "n"(0));
-}
-template <>
-__device__ __forceinline__ void fl_wgmma<64, 1>(float* d, const unsigned* a, unsigned long long desc) {
-    asm volatile(
-        "{\n.reg .pred p;\nsetp.ne.b32 p, %37, 0;\n"
-        "wgmma.mma_async.sync.aligned.m64n64k16.f32.bf16.bf16 {%0, %1, %2, %3, %4, %5, %6, %7, %8, %9, %10, %11, %12, %13, %14, %15, %16, %17, %18, %19, %20, %21, %22, %23, %24, %25, %26, %27, %28, %29, %30, %31}, "
-        "{%32, %33, %34, %35}, %36, p, 1, 1, %38;\n}\n"
-        : "+f"(d[0]), "+f"(d[1]), "+f"(d[2]), "+f"(d[3]), "+f"(d[4]), "+f"(d[5]), "+f"(d[6]), "+f"(d[7]), "+f"(d[8]), "+f"(d[9]), "+f"(d[10]), "+f"(d[11]), "+f"(d[12]), "+f"(d[13]), "+f"(d[14]), "+f"(d[15]), "+f"(d[16]), "+f"(d[17]), "+f"(d[18]), "+f"(d[19]), "+f"(d[20]), "+f"(d[21]), "+f"(d[22]), "+f"(d[23]), "+f"(d[24]), "+f"(d[25]), "+f"(d[26]), "+f"(d[27]), "+f"(d[28]), "+f"(d[29]), "+f"(d[30]), "+f"(d[31])
-        : "r"(a[0]), "r"(a[1]), "r"(a[2]), "r"(a[3]), "l"(desc), "r"(1), "n"(1));
-}
-template <>
-__device__ __forceinline__ void fl_wgmma<80, 0>(float* d, const unsigned* a, unsigned long long desc) {
-    asm volatile(
-        "{\n.reg .pred p;\nsetp.ne.b32 p, %45, 0;\n"
-        "wgmma.mma_async.sync.aligned.m64n80k16.f32.bf16.bf16 {%0, %1, %2, %3, %4, %5, %6, %7, %8, %9, %10, %11, %12, %13, %14, %15, %16, %17, %18, %19, %20, %21, %22, %23, %24, %25, %26, %27, %28, %29, %30, %31, %32, %33, %34, %35, %36, %37, %38, %39}, "
-        "{%40, %41, %42, %43}, %44, p, 1, 1, %46;\n}\n"
-        : "+f"(d[0]), "+f"(d[1]), "+f"(d[2]), "+f"(d[3]), "+f"(d[4]), "+f"(d[5]), "+f"(d[6]), "+f"(d[7]), "+f"(d[8]), "+f"(d[9]), "+f"(d[10]), "+f"(d[11]), "+f"(d[12]), "+f"(d[13]), "+f"(d[14]), "+f"(d[15]), "+f"(d[16]), "+f"(d[17]), "+f"(d[18]), "+f"(d[19]), "+f"(d[20]), "+f"(d[21]), "+f"(d[22]), "+f"(d[23]), "+f"(d[24]), "+f"(d[25]), "+f"(d[26]), "+f"(d[27]), "+f"(d[28]), "+f"(d[29]), "+f"(d[30]), "+f"(d[31]), "+f"(d[32]), "+f"(d[33]), "+f"(d[34]), "+f"(d[35]), "+f"(d[36]), "+f"(d[37]), "+f"(d[38]), "+f"(d[39])
-        : "r"(a[0]), "r"(a[1]), "r"(a[2]), "r"(a[3]), "l"(desc), "r"(1), "n"(0));
-}
-template <>
-__device__ __forceinline__ void fl_wgmma<80, 1>(float* d, const unsigned* a, unsigned long long desc) {
-    asm volatile(
-        "{\n.reg .pred p;\nsetp.ne.b32 p, %45, 0;\n"
-        "wgmma.mma_async.sync.aligned.m64n80k16.f32.bf16.bf16 {%0, %1, %2, %3, %4, %5, %6, %7, %8, %9, %10, %11, %12, %13, %14, %15, %16, %17, %18, %19, %20, %21, %22, %23, %24, %25, %26, %27, %28, %29, %30, %31, %32, %33, %34, %35, %36, %37, %38, %39}, "
-        "{%40, %41, %42, %43}, %44, p, 1, 1, %46;\n}\n"
-        : "+f"(d[0]), "+f"(d[1]), "+f"(d[2]), "+f"(d[3]), "+f"(d[4]), "+f"(d[5]), "+f"(d[6]), "+f"(d[7]), "+f"(d[8]), "+f"(d[9]), "+f"(d[10]), "+f"(d[11]), "+f"(d[12]), "+f"(d[13]), "+f"(d[14]), "+f"(d[15]), "+f"(d[16]), "+f"(d[17]), "+f"(d[18]), "+f"(d[19]), "+f"(d[20]), "+f"(d[21]), "+f"(d[22]), "+f"(d[23]), "+f"(d[24]), "+f"(d[25]), "+f"(d[26]), "+f"(d[27]), "+f"(d[28]), "+f"(d[29]), "+f"(d[30]), "+f"(d[31]), "+f"(d[32]), "+f"(d[33]), "+f"(d[34]), "+f"(d[35]), "+f"(d[36]), "+f"(d[37]), "+f"(d[38]), "+f"(d[39])
-        : "r"(a[0]), "r"(a[1]), "r"(a[2]), "r"(a[3]), "l"(desc), "r"(1), "n"(1));
-}
-template <>
-__device__ __forceinline__ void fl_wgmma<128, 0>(float* d, const unsigned* a, unsigned long long desc) {
-    asm volatile(
-        "{\n.reg .pred p;\nsetp.ne.b32 p, %69, 0;\n"
-        "wgmma.mma_async.sync.aligned.m64n128k16.f32.bf16.bf16 {%0, %1, %2, %3, %4, %5, %6, %7, %8, %9, %10, %11, %12, %13, %14, %15, %16, %17, %18, %19, %20, %21, %22, %23, %24, %25, %26, %27, %28, %29, %30, %31, %32, %33, %34, %35, %36, %37, %38, %39, %40, %41, %42, %43, %44, %45, %46, %47, %48, %49, %50, %51, %52, %53, %54, %55, %56, %57, %58, %59, %60, %61, %62, %63}, "
-        "{%64, %65, %66, %67}, %68, p, 1, 1, %70;\n}\n"
-        : "+f"(d[0]), "+f"(d[1]), "+f"(d[2]), "+f"(d[3]), "+f"(d[4]), "+f"(d[5]), "+f"(d[6]), "+f"(d[7]), "+f"(d[8]), "+f"(d[9]), "+f"(d[10]), "+f"(d[11]), "+f"(d[12]), "+f"(d[13]), "+f"(d[14]), "+f"(d[15]), "+f"(d[16]), "+f"(d[17]), "+f"(d[18]), "+f"(d[19]), "+f"(d[20]), "+f"(d[21]), "+f"(d[22]), "+f"(d[23]), "+f"(d[24]), "+f"(d[25]), "+f"(d[26]), "+f"(d[27]), "+f"(d[28]), "+f"(d[29]), "+f"(d[30]), "+f"(d[31]), "+f"(d[32]), "+f"(d[33]), "+f"(d[34]), "+f"(d[35]), "+f"(d[36]), "+f"(d[37]), "+f"(d[38]), "+f"(d[39]), "+f"(d[40]), "+f"(d[41]), "+f"(d[42]), "+f"(d[43]), "+f"(d[44]), "+f"(d[45]), "+f"(d[46]), "+f"(d[47]), "+f"(d[48]), "+f"(d[49]), "+f"(d[50]), "+f"(d[51]), "+f"(d[52]), "+f"(d[53]), "+f"(d[54]), "+f"(d[55]), "+f"(d[56]), "+f"(d[57]), "+f"(d[58]), "+f"(d[59]), "+f"(d[60]), "+f"(d[61]), "+f"(d[62]), "+f"(d[63])
-        : "r"(a[0]), "r"(a[1]), "r"(a[2]), "r"(a[3]), "l"(desc), "r"(1), "n"(0));
-}
-template <>
-__device__ __forceinline__ void fl_wgmma<128, 1>(float* d, const unsigned* a, unsigned long long desc) {
-    asm volatile(
-        "{\n.reg .pred p;\nsetp.ne.b32 p, %69, 0;\n"
-        "wgmma.mma_async.sync.aligned.m64n128k16.f32.bf16.bf16 {%0, %1, %2, %3, %4, %5, %6, %7, %8, %9, %10, %11, %12, %13, %14, %15, %16, %17, %18, %19, %20, %21, %22, %23, %24, %25, %26, %27, %28, %29, %30, %31, %32, %33, %34, %35, %36, %37, %38, %39, %40, %41, %42, %43, %44, %45, %46, %47, %48, %49, %50, %51, %52, %53, %54, %55, %56, %57, %58, %59, %60, %61, %62, %63}, "
-        "{%64, %65, %66, %67}, %68, p, 1, 1, %70;\n}\n"
-        : "+f"(d[0]), "+f"(d[1]), "+f"(d[2]), "+f"(d[3]), "+f"(d[4]), "+f"(d[5]), "+f"(d[6]), "+f"(d[7]), "+f"(d[8]), "+f"(d[9]), "+f"(d[10]), "+f"(d[11]), "+f"(d[12]), "+f"(d[13]), "+f"(d[14]), "+f"(d[15]), "+f"(d[16]), "+f"(d[17]), "+f"(d[18]), "+f"(d[19]), "+f"(d[20]), "+f"(d[21]), "+f"(d[22]), "+f"(d[23]), "+f"(d[24]), "+f"(d[25]), "+f"(d[26]), "+f"(d[27]), "+f"(d[28]), "+f"(d[29]), "+f"(d[30]), "+f"(d[31]), "+f"(d[32]), "+f"(d[33]), "+f"(d[34]), "+f"(d[35]), "+f"(d[36]), "+f"(d[37]), "+f"(d[38]), "+f"(d[39]), "+f"(d[40]), "+f"(d[41]), "+f"(d[42]), "+f"(d[43]), "+f"(d[44]), "+f"(d[45]), "+f"(d[46]), "+f"(d[47]), "+f"(d[48]), "+f"(d[49]), "+f"(d[50]), "+f"(d[51]), "+f"(d[52]), "+f"(d[53]), "+f"(d[54]), "+f"(d[55]), "+f"(d[56]), "+f"(d[57]), "+f"(d[58]), "+f"(d[59]), "+f"(d[60]), "+f"(d[61]), "+f"(d[62]), "+f"(d[63])
-        : "r"(a[0]), "r"(a[1]), "r"(a[2]), "r"(a[3]), "l"(desc), "r"(1), "n"(1));
+__device__ __forceinline__ void fl_wgmma(float* d, const unsigned* a, unsigned long long desc) {
+    static_assert(N == 64 || N == 80 || N == 128, "a wgmma width with no instruction below");
+    if constexpr (N == 64) {
+        asm volatile(
+            "{\n.reg .pred p;\nsetp.ne.b32 p, %37, 0;\n"
+            "wgmma.mma_async.sync.aligned.m64n64k16.f32.bf16.bf16 {%0, %1, %2, %3, %4, %5, %6, %7, %8, %9, %10, %11, %12, %13, %14, %15, %16, %17, %18, %19, %20, %21, %22, %23, %24, %25, %26, %27, %28, %29, %30, %31}, "
+            "{%32, %33, %34, %35}, %36, p, 1, 1, %38;\n}\n"
+            : "+f"(d[0]), "+f"(d[1]), "+f"(d[2]), "+f"(d[3]), "+f"(d[4]), "+f"(d[5]), "+f"(d[6]), "+f"(d[7]), "+f"(d[8]), "+f"(d[9]), "+f"(d[10]), "+f"(d[11]), "+f"(d[12]), "+f"(d[13]), "+f"(d[14]), "+f"(d[15]), "+f"(d[16]), "+f"(d[17]), "+f"(d[18]), "+f"(d[19]), "+f"(d[20]), "+f"(d[21]), "+f"(d[22]), "+f"(d[23]), "+f"(d[24]), "+f"(d[25]), "+f"(d[26]), "+f"(d[27]), "+f"(d[28]), "+f"(d[29]), "+f"(d[30]), "+f"(d[31])
+            : "r"(a[0]), "r"(a[1]), "r"(a[2]), "r"(a[3]), "l"(desc), "r"(1), "n"(TB));
+    } else if constexpr (N == 80) {
+        asm volatile(
+            "{\n.reg .pred p;\nsetp.ne.b32 p, %45, 0;\n"
+            "wgmma.mma_async.sync.aligned.m64n80k16.f32.bf16.bf16 {%0, %1, %2, %3, %4, %5, %6, %7, %8, %9, %10, %11, %12, %13, %14, %15, %16, %17, %18, %19, %20, %21, %22, %23, %24, %25, %26, %27, %28, %29, %30, %31, %32, %33, %34, %35, %36, %37, %38, %39}, "
+            "{%40, %41, %42, %43}, %44, p, 1, 1, %46;\n}\n"
+            : "+f"(d[0]), "+f"(d[1]), "+f"(d[2]), "+f"(d[3]), "+f"(d[4]), "+f"(d[5]), "+f"(d[6]), "+f"(d[7]), "+f"(d[8]), "+f"(d[9]), "+f"(d[10]), "+f"(d[11]), "+f"(d[12]), "+f"(d[13]), "+f"(d[14]), "+f"(d[15]), "+f"(d[16]), "+f"(d[17]), "+f"(d[18]), "+f"(d[19]), "+f"(d[20]), "+f"(d[21]), "+f"(d[22]), "+f"(d[23]), "+f"(d[24]), "+f"(d[25]), "+f"(d[26]), "+f"(d[27]), "+f"(d[28]), "+f"(d[29]), "+f"(d[30]), "+f"(d[31]), "+f"(d[32]), "+f"(d[33]), "+f"(d[34]), "+f"(d[35]), "+f"(d[36]), "+f"(d[37]), "+f"(d[38]), "+f"(d[39])
+            : "r"(a[0]), "r"(a[1]), "r"(a[2]), "r"(a[3]), "l"(desc), "r"(1), "n"(TB));
+    } else if constexpr (N == 128) {
+        asm volatile(
+            "{\n.reg .pred p;\nsetp.ne.b32 p, %69, 0;\n"
+            "wgmma.mma_async.sync.aligned.m64n128k16.f32.bf16.bf16 {%0, %1, %2, %3, %4, %5, %6, %7, %8, %9, %10, %11, %12, %13, %14, %15, %16, %17, %18, %19, %20, %21, %22, %23, %24, %25, %26, %27, %28, %29, %30, %31, %32, %33, %34, %35, %36, %37, %38, %39, %40, %41, %42, %43, %44, %45, %46, %47, %48, %49, %50, %51, %52, %53, %54, %55, %56, %57, %58, %59, %60, %61, %62, %63}, "
+            "{%64, %65, %66, %67}, %68, p, 1, 1, %70;\n}\n"
+            : "+f"(d[0]), "+f"(d[1]), "+f"(d[2]), "+f"(d[3]), "+f"(d[4]), "+f"(d[5]), "+f"(d[6]), "+f"(d[7]), "+f"(d[8]), "+f"(d[9]), "+f"(d[10]), "+f"(d[11]), "+f"(d[12]), "+f"(d[13]), "+f"(d[14]), "+f"(d[15]), "+f"(d[16]), "+f"(d[17]), "+f"(d[18]), "+f"(d[19]), "+f"(d[20]), "+f"(d[21]), "+f"(d[22]), "+f"(d[23]), "+f"(d[24]), "+f"(d[25]), "+f"(d[26]), "+f"(d[27]), "+f"(d[28]), "+f"(d[29]), "+f"(d[30]), "+f"(d[31]), "+f"(d[32]), "+f"(d[33]), "+f"(d[34]), "+f"(d[35]), "+f"(d[36]), "+f"(d[37]), "+f"(d[38]), "+f"(d[39]), "+f"(d[40]), "+f"(d[41]), "+f"(d[42]), "+f"(d[43]), "+f"(d[44]), "+f"(d[45]), "+f"(d[46]), "+f"(d[47]), "+f"(d[48]), "+f"(d[49]), "+f"(d[50]), "+f"(d[51]), "+f"(d[52]), "+f"(d[53]), "+f"(d[54]), "+f"(d[55]), "+f"(d[56]), "+f"(d[57]), "+f"(d[58]), "+f"(d[59]), "+f"(d[60]), "+f"(d[61]), "+f"(d[62]), "+f"(d[63])
+            : "r"(a[0]), "r"(a[1]), "r"(a[2]), "r"(a[3]), "l"(desc), "r"(1), "n"(TB));
+    }
 }
 
 // The wgmma helpers' synchronisation (sm_90a; templates, so only the kernels that use them emit them):
@@ -187,13 +157,39 @@ template <int R> __device__ __forceinline__ void fl_reg_fence(float* x) {
 // source, zero-fill and base lookup (LEAN = 1 on the H100 at 605 rows, d 128, 5 warps: 0.0433 vs 0.0484 ms,
 // bitwise equal; benches/RESULTS.md session 7). LEAN = 2 also drops the per-chunk index math where the
 // block's threads are a multiple of the chunks per row.
-template <int DP, int THREADS, int LEAN>
+// CM = 1 (the wgmma kernels): the canonical layout below instead of padded rows, with its own lean path.
+// The canonical layout (CM = 1; attention_flash_hopper.cu's kernels): the no-swizzle canonical layout of wgmma's
+// shared-memory operands, 8-row × 16-byte core matrices stored contiguously (128 bytes each): column c
+// (key) 8-group rg = c / 8, dim chunk ch = dim / 8 at core matrix rg·CH + ch, its row c % 8 at 16 bytes each,
+// so chunk index idx = (rg·CH + ch)·8 + c % 8 is byte offset 16·idx (one cp.async per idx, 8 consecutive
+// threads filling one core matrix: conflict-free stores, and a warp reading 8 rows × 64 contiguous bytes).
+// The same buffer is K for S = Q·Kᵀ (B operand, K-major: the next 8 dims 128 bytes on, the next 8 keys 16·DP)
+// and V for O += P·V (B operand, MN-major: the next 8 dims 128 bytes on, the next 8 keys 16·DP).
+template <int DP, int THREADS, int LEAN, int CM = 0>
 __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,
                                              const bf16* bv, const int* b_rows, const int* b_pos, int c0, int nf,
                                              int ncols, int nb_total, long long kfc, long long kc, int koff, int d, bf16* Ks,
                                              bf16* Vs, int* cpos, int* cok, int tid) {
     constexpr int CH = DP / 8, SROW = DP + 8;
-    if (LEAN != 0 && c0 + FL_BN <= nf && d == DP) {
+    // Chunk idx of the tile: its key row, dim chunk and shared-memory element offset in either layout.
+    auto row_of = [](int idx) { return CM ? (idx >> 3) / CH * 8 + (idx & 7) : idx / CH; };
+    auto chunk_of = [](int idx) { return CM ? (idx >> 3) - (idx >> 3) / CH * CH : idx - idx / CH * CH; };
+    auto smem_of = [&](int idx) { return CM ? idx * 8 : row_of(idx) * SROW + chunk_of(idx) * 8; };
+    if (CM && c0 + FL_BN <= nf && d == DP) {  // fresh rows only, every dim real: no per-chunk choice of source
+        const unsigned ks0 = fl_smem_addr(Ks), vs0 = fl_smem_addr(Vs);
+#pragma unroll
+        for (int idx = tid; idx < FL_BN * CH; idx += THREADS) {
+            const long long go = (long long)(c0 + row_of(idx)) * kfc + koff + chunk_of(idx) * 8;
+            fl_cp16(ks0 + (unsigned)idx * 16u, k + go);
+            fl_cp16(vs0 + (unsigned)idx * 16u, v + go);
+        }
+        if (tid < FL_BN) {
+            cpos[tid] = kv_pos[c0 + tid];
+            cok[tid] = 1;
+        }
+        return;
+    }
+    if (!CM && LEAN != 0 && c0 + FL_BN <= nf && d == DP) {
         const unsigned ks0 = fl_smem_addr(Ks), vs0 = fl_smem_addr(Vs);
         if constexpr (LEAN >= 2 && THREADS % CH == 0) {
             // Thread t copies chunk t % CH of rows t / CH + i·RSTEP: one column offset, rows a fixed stride
@@ -240,7 +236,7 @@ __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const
         return;
     }
     for (int idx = tid; idx < FL_BN * CH; idx += THREADS) {
-        const int r = idx / CH, ch = idx - (idx / CH) * CH;
+        const int r = row_of(idx), ch = chunk_of(idx);
         const int c = c0 + r;
         const bf16* ks = nullptr;
         const bf16* vs = nullptr;
@@ -256,83 +252,14 @@ __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const
                 }
             }
         }
-        bf16* kd = Ks + r * SROW + ch * 8;
-        bf16* vd = Vs + r * SROW + ch * 8;
+        bf16* kd = Ks + smem_of(idx);
+        bf16* vd = Vs + smem_of(idx);
         if (ks != nullptr) {
             fl_cp16(fl_smem_addr(kd), ks);
             fl_cp16(fl_smem_addr(vd), vs);
         } else {
             fl_zero16(kd);
             fl_zero16(vd);
-        }
-    }
-    if (tid < FL_BN) {
-        const int c = c0 + tid;
-        int ok = 0, pos = 0;
-        if (c < nf) {
-            ok = 1;
-            pos = kv_pos[c];
-        } else if (c < ncols) {
-            const int br = b_rows[c - nf];
-            ok = (br >= 0 && br < nb_total) ? 1 : 0;
-            pos = b_pos[c - nf];
-        }
-        cpos[tid] = pos;
-        cok[tid] = ok;
-    }
-}
-
-// The wgmma kernels' tile layout (attention_flash_hopper.cu): the no-swizzle canonical layout of wgmma's
-// shared-memory operands, 8-row × 16-byte core matrices stored contiguously (128 bytes each): column c
-// (key) 8-group rg = c / 8, dim chunk ch = dim / 8 at core matrix rg·CH + ch, its row c % 8 at 16 bytes each,
-// so chunk index idx = (rg·CH + ch)·8 + c % 8 is byte offset 16·idx (one cp.async per idx, 8 consecutive
-// threads filling one core matrix: conflict-free stores, and a warp reading 8 rows × 64 contiguous bytes).
-// The same buffer is K for S = Q·Kᵀ (B operand, K-major: the next 8 dims 128 bytes on, the next 8 keys 16·DP)
-// and V for O += P·V (B operand, MN-major: the next 8 dims 128 bytes on, the next 8 keys 16·DP).
-template <int DP, int THREADS>
-__device__ __forceinline__ void fl_load_tile_cm(const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,
-                                                const bf16* bv, const int* b_rows, const int* b_pos, int c0, int nf,
-                                                int ncols, int nb_total, long long kfc, long long kc, int koff, int d,
-                                                bf16* Ks, bf16* Vs, int* cpos, int* cok, int tid) {
-    constexpr int CH = DP / 8;
-    const unsigned ks0 = fl_smem_addr(Ks), vs0 = fl_smem_addr(Vs);
-    if (c0 + FL_BN <= nf && d == DP) {  // fresh rows only, every dim real: no per-chunk choice of source
-#pragma unroll
-        for (int idx = tid; idx < FL_BN * CH; idx += THREADS) {
-            const int q = idx >> 3, rg = q / CH, ch = q - rg * CH;
-            const long long go = (long long)(c0 + rg * 8 + (idx & 7)) * kfc + koff + ch * 8;
-            fl_cp16(ks0 + (unsigned)idx * 16u, k + go);
-            fl_cp16(vs0 + (unsigned)idx * 16u, v + go);
-        }
-        if (tid < FL_BN) {
-            cpos[tid] = kv_pos[c0 + tid];
-            cok[tid] = 1;
-        }
-        return;
-    }
-    for (int idx = tid; idx < FL_BN * CH; idx += THREADS) {
-        const int q = idx >> 3, rg = q / CH, ch = q - rg * CH;
-        const int c = c0 + rg * 8 + (idx & 7);
-        const bf16* ks = nullptr;
-        const bf16* vs = nullptr;
-        if (ch * 8 < d) {
-            if (c < nf) {
-                ks = k + (long long)c * kfc + koff + ch * 8;
-                vs = v + (long long)c * kfc + koff + ch * 8;
-            } else if (c < ncols) {
-                const int br = b_rows[c - nf];
-                if (br >= 0 && br < nb_total) {
-                    ks = bk + (long long)br * kc + koff + ch * 8;
-                    vs = bv + (long long)br * kc + koff + ch * 8;
-                }
-            }
-        }
-        if (ks != nullptr) {
-            fl_cp16(ks0 + (unsigned)idx * 16u, ks);
-            fl_cp16(vs0 + (unsigned)idx * 16u, vs);
-        } else {
-            fl_zero16(Ks + idx * 8);
-            fl_zero16(Vs + idx * 8);
         }
     }
     if (tid < FL_BN) {
@@ -387,7 +314,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     constexpr bool QREG = MT == 1;
     static_assert(!QREG || BM <= 2 * FL_BN, "the Q tile must fit in K1+V1");
     // WG ≠ 0 (attention_flash_hopper.cu, sm_90a): S and P·V by wgmma, one warpgroup (4 warps, 64 query rows)
-    // per wgmma, the K/V tiles in the canonical layout (fl_load_tile_cm); WG = 2 swaps V's two descriptor
+    // per wgmma, the K/V tiles in the canonical layout (fl_load_tile with CM = 1); WG = 2 swaps V's two descriptor
     // offsets (a diagnostic of the layout reading, never exported).
     static_assert(WG == 0 || (NW % 4 == 0 && MT == 1), "a wgmma kernel is whole warpgroups of one m-tile each");
     extern __shared__ __align__(16) unsigned char fl_smem[];
@@ -419,12 +346,8 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         else fl_zero16(dst);
     }
     auto load_tile = [&](int c0, bf16* Kb, bf16* Vb, int* cpos, int* cok) {
-        if constexpr (WG != 0)
-            fl_load_tile_cm<DP, THREADS>(k, v, kv_pos, bk, bv, b_rows, b_pos, c0, nf, ncols, nb_total, kfc, kc, koff,
-                                         d, Kb, Vb, cpos, cok, tid);
-        else
-            fl_load_tile<DP, THREADS, LEAN>(k, v, kv_pos, bk, bv, b_rows, b_pos, c0, nf, ncols, nb_total, kfc, kc,
-                                            koff, d, Kb, Vb, cpos, cok, tid);
+        fl_load_tile<DP, THREADS, LEAN, WG != 0>(k, v, kv_pos, bk, bv, b_rows, b_pos, c0, nf, ncols, nb_total, kfc, kc,
+                                                 koff, d, Kb, Vb, cpos, cok, tid);
     };
     if (t_begin < t_end) load_tile(t_begin * FL_BN, Ks0, Ks0 + TILE, cpos0, cok0);
     fl_commit();

@@ -7,12 +7,12 @@
 // their ldmatrix each (≈ 570 instructions a tile and warp at DP 128, 128 of them mma: CUDA_NOTES, session 7).
 // The accumulators land in mma.sync's C layout (d[4j + e] = n-tile j), so the softmax code is shared; Q and P
 // are register operands in mma.sync's A layout; K and V come from shared memory through descriptors, in the
-// canonical no-swizzle layout of fl_load_tile_cm.
+// canonical no-swizzle layout of fl_load_tile (CM = 1).
 //   g4:  4 warps (64 rows), ≤ 2 blocks per SM asked of the register allocator
 //   g4b: 4 warps, 3 blocks per SM (≤ 170 registers: 605 rows × 32 heads = 320 blocks in one wave of 396)
 //   g8:  8 warps (2 warpgroups, 128 rows share each K/V tile), 1 block per SM
 //   g4s: g4 with V's two descriptor offsets swapped — a diagnostic of the layout reading (must differ from v1
-//        if the reading in fl_load_tile_cm is right; never exported)
+//        if the layout reading is right; never exported)
 ATTN_FLASH_KERNEL_WG(attention_flash_g4_bf16_d64, 64, 4, 1, 2)
 ATTN_FLASH_KERNEL_WG(attention_flash_g4_bf16_d80, 80, 4, 1, 2)
 ATTN_FLASH_KERNEL_WG(attention_flash_g4_bf16_d128, 128, 4, 1, 2)

@@ -41,6 +41,19 @@ inline void fl_ldm_x4_t(unsigned addr, unsigned& r0, unsigned& r1, unsigned& r2,
     unsigned r[4]; emu_ldm(addr, r, true); r0 = r[0]; r1 = r[1]; r2 = r[2]; r3 = r[3];
 }
 inline float emu_bf(unsigned v, int hi) { return __uint_as_float((hi ? (v >> 16) : (v & 0xffff)) << 16); }
+// The warp's 16 × 16 A operand from each lane's u[0..3] (mma.sync's A-fragment layout; wgmma's per warp too).
+inline void emu_a_frag(const LaneBox* bx, float (&A)[16][16]) {
+    for (int l = 0; l < 32; ++l) {
+        int gg = l >> 2, tt = l & 3;
+        const unsigned* w = bx[l].u;
+        for (int e = 0; e < 2; ++e) {
+            A[gg][2 * tt + e] = emu_bf(w[0], e);
+            A[gg + 8][2 * tt + e] = emu_bf(w[1], e);
+            A[gg][2 * tt + 8 + e] = emu_bf(w[2], e);
+            A[gg + 8][2 * tt + 8 + e] = emu_bf(w[3], e);
+        }
+    }
+}
 inline void fl_mma(float* c, unsigned a0, unsigned a1, unsigned a2, unsigned a3, unsigned b0, unsigned b1) {
     int lane = threadIdx.x & 31, g = lane >> 2, t = lane & 3;
     LaneBox* bx = warp_box();
@@ -48,14 +61,11 @@ inline void fl_mma(float* c, unsigned a0, unsigned a1, unsigned a2, unsigned a3,
     u[0] = a0; u[1] = a1; u[2] = a2; u[3] = a3; u[4] = b0; u[5] = b1;
     warp_exchange_begin();
     float A[16][16], B[16][8];
+    emu_a_frag(bx, A);
     for (int l = 0; l < 32; ++l) {
         int gg = l >> 2, tt = l & 3;
         unsigned* w = bx[l].u;
         for (int e = 0; e < 2; ++e) {
-            A[gg][2 * tt + e] = emu_bf(w[0], e);
-            A[gg + 8][2 * tt + e] = emu_bf(w[1], e);
-            A[gg][2 * tt + 8 + e] = emu_bf(w[2], e);
-            A[gg + 8][2 * tt + 8 + e] = emu_bf(w[3], e);
             B[2 * tt + e][gg] = emu_bf(w[4], e);
             B[2 * tt + 8 + e][gg] = emu_bf(w[5], e);
         }
@@ -86,16 +96,7 @@ inline void fl_wgmma(float* d, const unsigned* a, unsigned long long desc) {
     for (int i = 0; i < 4; ++i) bx[lane].u[i] = a[i];
     warp_exchange_begin();
     float A[16][16];
-    for (int l = 0; l < 32; ++l) {
-        int gg = l >> 2, tt = l & 3;
-        unsigned* w = bx[l].u;
-        for (int e = 0; e < 2; ++e) {
-            A[gg][2 * tt + e] = emu_bf(w[0], e);
-            A[gg + 8][2 * tt + e] = emu_bf(w[1], e);
-            A[gg][2 * tt + 8 + e] = emu_bf(w[2], e);
-            A[gg + 8][2 * tt + 8 + e] = emu_bf(w[3], e);
-        }
-    }
+    emu_a_frag(bx, A);
     const unsigned start = (unsigned)(desc & 0x3FFFu) << 4, lbo = (unsigned)((desc >> 16) & 0x3FFFu) << 4,
                    sbo = (unsigned)((desc >> 32) & 0x3FFFu) << 4;
     auto B = [&](int k, int n) {
