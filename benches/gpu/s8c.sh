@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
-# Session 8: the wgmma flash kernels (attention_flash_hopper.cu) as the default on an sm_90 card
-# (Kernels::wgmma_flash; CLEANGATE_WGMMA=0 keeps the mma.sync kernels), checked and measured in one call:
-# 0. The CUDA tests a kernel change touches, now with the wgmma default (kernels unit tests: the flash op
+# Session 8: the wgmma flash kernels (attention_flash_hopper.cu) on an sm_90 card
+# (Kernels::wgmma_flash; CLEANGATE_WGMMA=1 / 0 on / off), checked and measured in one call:
+# 0. The CUDA tests a kernel change touches, with CLEANGATE_WGMMA=1 (kernels unit tests: the flash op
 #    against the CPU reference; the parity and cuda_graphs CUDA cases); the flash table: g4 / g4b / g8 must be
 #    within 5e-3 of v1 (another accumulation unit: not bitwise), g4s (V's descriptor offsets swapped) must not.
 #    If g4b or g8 fails there, the rest runs with CLEANGATE_WGMMA=0.
-# 1. The dense serve with CLEANGATE_WGMMA=0, the default, =0 again (one process each), then the dense serve +
-#    sparse sweep with the default.
+# 1. The dense serve with CLEANGATE_WGMMA=0, =1, =0 again (one process each), then the dense serve + sparse
+#    sweep with the wgmma kernels (=0 if they failed above).
 # 2. Spaced serves: the dense serve at --gap-ms 200, the PyTorch baseline at 0 and 200, the SM clock logged.
 #   run(command="CAP=570 bash benches/gpu/s8c.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
 set -uo pipefail
@@ -14,6 +14,8 @@ here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_setup s8c
 export CLEANGATE_KERNEL_CACHE=/tmp/s8c_kcache; mkdir -p "$CLEANGATE_KERNEL_CACHE"
+# The wgmma kernels explicitly (the binaries' default may be either), off again below if the table fails.
+export CLEANGATE_WGMMA=1
 gpu_tests_core
 gpu_flash_table "v1|v4|v8|v9|g4|g4b|g8|g4s|default"
 grep -E "OPTIONAL FAMILY" "$OUT/flash_variants.log" | cut -c1-600
@@ -28,12 +30,12 @@ for m in $modes; do
 done
 t=$(( ${CAP:-570} - 5 - $(el) )); [ "$t" -gt 110 ] && t=110
 timeout "$t" "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --sweep > "$OUT/sweep.log" 2>&1
-echo "---- dense + sweep, default kernels (rc $?) at $(el) s"
+echo "---- dense + sweep, CLEANGATE_WGMMA=$CLEANGATE_WGMMA (rc $?) at $(el) s"
 grep -E "^  (vision|llm|head|serve) |^  (dense|reuse|delete) " "$OUT/sweep.log" | head -24
 gpu_clock_start
 gpu_mark serve_gap200
 timeout 100 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms 200 > "$OUT/serve_gap200.log" 2>&1
-echo "---- dense default, --gap-ms 200 (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) " "$OUT/serve_gap200.log"
+echo "---- dense, CLEANGATE_WGMMA=$CLEANGATE_WGMMA, --gap-ms 200 (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) " "$OUT/serve_gap200.log"
 for gap in 0 200; do
   left=$(( ${CAP:-570} - $(el) )); [ "$left" -gt 60 ] || break
   gpu_mark "torch_gap$gap"

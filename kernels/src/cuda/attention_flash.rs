@@ -110,10 +110,19 @@ pub fn flash_variants_wanted() -> bool {
 /// order `flash_kernel_for` breaks its last ties. g4b runs 3 blocks per SM, g8 1.
 pub const WGMMA_CONFIGS: [(&str, usize); 2] = [("attention_flash_g8", 8), ("attention_flash_g4b", 4)];
 
-/// Whether the wgmma flash kernels may be used where the card has them: `CLEANGATE_WGMMA=0` keeps the
-/// mma.sync kernels (for an A/B in one build, or if the sm_90a family misbehaves on a driver).
+/// Whether the wgmma flash kernels are used where the card has them without `CLEANGATE_WGMMA` set. Off until
+/// they have passed the CUDA tests and measured faster on an H100 (benches/RESULTS.md, session 8).
+pub const WGMMA_BY_DEFAULT: bool = false;
+
+/// Whether the wgmma flash kernels may be used where the card has them: `CLEANGATE_WGMMA=1` asks for them,
+/// `=0` keeps the mma.sync kernels (an A/B in one build, or a driver that misbehaves with the sm_90a family);
+/// unset, `WGMMA_BY_DEFAULT`.
 pub fn wgmma_wanted() -> bool {
-    !std::env::var("CLEANGATE_WGMMA").is_ok_and(|v| v == "0")
+    match std::env::var("CLEANGATE_WGMMA").as_deref() {
+        Ok("1") => true,
+        Ok("0") => false,
+        _ => WGMMA_BY_DEFAULT,
+    }
 }
 
 /// The exported configurations: (kernel name prefix, warps per block, padded dims compiled), in the order
