@@ -33,9 +33,11 @@ timeout "$t" "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --sweep > "$OUT/sweep.log
 echo "---- dense + sweep, CLEANGATE_WGMMA=$CLEANGATE_WGMMA (rc $?) at $(el) s"
 grep -E "^  (vision|llm|head|serve) |^  (dense|reuse|delete) " "$OUT/sweep.log" | head -24
 gpu_clock_start
-gpu_mark serve_gap200
-timeout 100 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms 200 > "$OUT/serve_gap200.log" 2>&1
-echo "---- dense, CLEANGATE_WGMMA=$CLEANGATE_WGMMA, --gap-ms 200 (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) " "$OUT/serve_gap200.log"
+if [ $(( ${CAP:-570} - $(el) )) -gt 45 ]; then
+  gpu_mark serve_gap200
+  timeout 100 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms 200 > "$OUT/serve_gap200.log" 2>&1
+  echo "---- dense, CLEANGATE_WGMMA=$CLEANGATE_WGMMA, --gap-ms 200 (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) " "$OUT/serve_gap200.log"
+fi
 for gap in 0 200; do
   left=$(( ${CAP:-570} - $(el) )); [ "$left" -gt 60 ] || break
   gpu_mark "torch_gap$gap"
