@@ -1,14 +1,16 @@
 #!/usr/bin/env bash
-# Session 8, after s8c (the wgmma flash default): the rest of the CUDA tests (skip_mechanisms, refresh_engine)
-# with that default; the in-rollout benchmark's five arms (W = 400 ms, 300 serves per arm); the PyTorch
-# baseline back to back and with serves 200 ms apart, and the dense serve 200 ms apart (session 7 measured the
-# rollout's dense arm 0.5 ms under oft_serve_gpu's back-to-back number), the SM clock logged per phase.
+# After s8c.sh has shown the wgmma flash kernels within tolerance: the rest of the CUDA tests (skip_mechanisms,
+# refresh_engine) with them (CLEANGATE_WGMMA=1 unless the caller sets it); the in-rollout benchmark's five
+# arms (W = 400 ms, 300 serves per arm); the PyTorch baseline back to back and with serves 200 ms apart, and
+# the dense serve 200 ms apart (session 7 measured the rollout's dense arm 0.5 ms under oft_serve_gpu's
+# back-to-back number), the SM clock logged per phase.
 #   run(command="CAP=570 bash benches/gpu/s8d.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_setup s8d
 export CLEANGATE_KERNEL_CACHE=/tmp/s8d_kcache; mkdir -p "$CLEANGATE_KERNEL_CACHE"
+export CLEANGATE_WGMMA=${CLEANGATE_WGMMA:-1}
 gpu_clock_start
 for t in skip_mechanisms refresh_engine; do
   CLEANGATE_CUDA_TESTS=1 timeout 90 "$BIN/${t}_tests" --test-threads 1 > "$OUT/${t}_tests.log" 2>&1
