@@ -157,9 +157,8 @@ template <int R> __device__ __forceinline__ void fl_reg_fence(float* x) {
 // source, zero-fill and base lookup (LEAN = 1 on the H100 at 605 rows, d 128, 5 warps: 0.0433 vs 0.0484 ms,
 // bitwise equal; benches/RESULTS.md session 7). LEAN = 2 also drops the per-chunk index math where the
 // block's threads are a multiple of the chunks per row.
-// CM = 1 (the wgmma kernels): the canonical layout below instead of padded rows, with its own lean path.
-// The canonical layout (CM = 1; attention_flash_hopper.cu's kernels): the no-swizzle canonical layout of wgmma's
-// shared-memory operands, 8-row × 16-byte core matrices stored contiguously (128 bytes each): column c
+// CM = 1 (attention_flash_hopper.cu's wgmma kernels), with its own lean path: instead of padded rows, the
+// no-swizzle canonical layout of wgmma's shared-memory operands, 8-row × 16-byte core matrices stored contiguously (128 bytes each): column c
 // (key) 8-group rg = c / 8, dim chunk ch = dim / 8 at core matrix rg·CH + ch, its row c % 8 at 16 bytes each,
 // so chunk index idx = (rg·CH + ch)·8 + c % 8 is byte offset 16·idx (one cp.async per idx, 8 consecutive
 // threads filling one core matrix: conflict-free stores, and a warp reading 8 rows × 64 contiguous bytes).
