@@ -136,3 +136,20 @@ for (t0, name), (t1, _) in zip(ph, ph[1:]):
         print(f"  {name:<14} {sum(r[1] for r in busy) / len(busy):7.0f} MHz {sum(r[2] for r in busy) / len(busy):6.0f} W ({len(busy)} samples)")
 PY
 }
+
+# cap_left — seconds left under $CAP (default 570) since gpu_setup.
+# gpu_dense_gap GAP [LIMIT] — oft_serve_gpu's dense serve with --gap-ms GAP ($OUT/serve_gapGAP.log, a phase
+#                     mark), stage lines printed; gpu_torch_gap GAP [LIMIT] — the PyTorch baseline the same
+#                     way ($OUT/torch_gapGAP.{log,json}). LIMIT: the timeout in seconds (100 / 130).
+cap_left() { echo $(( ${CAP:-570} - $(el) )); }
+gpu_dense_gap() {
+  gpu_mark "dense_gap$1"
+  timeout "${2:-100}" "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms "$1" > "$OUT/serve_gap$1.log" 2>&1
+  echo "---- dense, --gap-ms $1 (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) " "$OUT/serve_gap$1.log"
+}
+gpu_torch_gap() {
+  gpu_mark "torch_gap$1"
+  timeout "${2:-130}" python3 benches/gpu/torch_baseline.py --iters 30 --gap-ms "$1" --json "$OUT/torch_gap$1.json" \
+    > "$OUT/torch_gap$1.log" 2>&1
+  echo "---- PyTorch, --gap-ms $1 (rc $?) at $(el) s"; tail -7 "$OUT/torch_gap$1.log" | head -4
+}

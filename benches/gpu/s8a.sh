@@ -24,13 +24,8 @@ gpu_clock_start
 gpu_tests_core
 gpu_flash_table "v4|v8|v9|default"
 for gap in 0 200; do
-  gpu_mark "serve_gap$gap"
-  timeout 120 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms $gap > "$OUT/serve_gap$gap.log" 2>&1
-  echo "---- dense, --gap-ms $gap (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) " "$OUT/serve_gap$gap.log"
-  gpu_mark "torch_gap$gap"
-  timeout 150 python3 benches/gpu/torch_baseline.py --iters 30 --gap-ms $gap --json "$OUT/torch_gap$gap.json" \
-    > "$OUT/torch_gap$gap.log" 2>&1
-  echo "---- PyTorch, --gap-ms $gap (rc $?)"; tail -7 "$OUT/torch_gap$gap.log" | head -3
+  gpu_dense_gap $gap 120
+  gpu_torch_gap $gap 150
 done
 for tune in 0 1; do
   gpu_mark "sweep_tune$tune"
@@ -41,7 +36,7 @@ done
 echo "---- tuning records (t × k × n, epilogue, candidates, heuristic ms, best ms (rank))"
 grep -E "^    +[0-9]+ ×|sum over shapes" "$OUT/sweep_tune1.log" | head -60
 gpu_clock_summary
-left=$(( ${CAP:-560} - $(el) ))
+left=$(CAP=${CAP:-560} cap_left)
 if [ "$left" -gt 90 ]; then
   echo "---- per-kernel profile of one delete primary r=0.9 serve (ncu, ${left} s left)"
   OUT="$OUT/profile_sparse" PROFILE_TIMEOUT=$(( left - 15 )) PROFILE_ARGS='--sweep --arm "delete primary r=0.9"' \

@@ -16,7 +16,6 @@ gpu_setup s8c
 export CLEANGATE_KERNEL_CACHE=/tmp/s8c_kcache; mkdir -p "$CLEANGATE_KERNEL_CACHE"
 # The wgmma kernels explicitly (the binaries' default may be either), off again below if the table fails.
 export CLEANGATE_WGMMA=1
-left() { echo $(( ${CAP:-570} - $(el) )); }
 gpu_flash_table "v1|v4|v8|v9|g4|g4b|g8|g4s|default"
 grep -E "OPTIONAL FAMILY" "$OUT/flash_variants.log" | cut -c1-600
 wg_ok=1
@@ -26,29 +25,22 @@ echo "wgmma kernels usable: $wg_ok"
 [ "$wg_ok" = 1 ] || export CLEANGATE_WGMMA=0
 # Each step only with the time it needs left under CAP (a short lease still gets the first answers).
 if [ "$wg_ok" = 1 ]; then
-  [ "$(left)" -gt 55 ] && gpu_dense wgmma0_1 "$BIN" CLEANGATE_WGMMA=0
-  [ "$(left)" -gt 30 ] && gpu_dense wgmma1_2 "$BIN" CLEANGATE_WGMMA=1
+  [ "$(cap_left)" -gt 55 ] && gpu_dense wgmma0_1 "$BIN" CLEANGATE_WGMMA=0
+  [ "$(cap_left)" -gt 30 ] && gpu_dense wgmma1_2 "$BIN" CLEANGATE_WGMMA=1
 fi
-[ "$(left)" -gt 50 ] && gpu_tests_core
-[ "$wg_ok" = 1 ] && [ "$(left)" -gt 30 ] && gpu_dense wgmma0_3 "$BIN" CLEANGATE_WGMMA=0
-if [ "$(left)" -gt 60 ]; then
-  t=$(( $(left) - 5 )); [ "$t" -gt 110 ] && t=110
+[ "$(cap_left)" -gt 50 ] && gpu_tests_core
+[ "$wg_ok" = 1 ] && [ "$(cap_left)" -gt 30 ] && gpu_dense wgmma0_3 "$BIN" CLEANGATE_WGMMA=0
+if [ "$(cap_left)" -gt 60 ]; then
+  t=$(( $(cap_left) - 5 )); [ "$t" -gt 110 ] && t=110
   timeout "$t" "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --sweep > "$OUT/sweep.log" 2>&1
   echo "---- dense + sweep, CLEANGATE_WGMMA=$CLEANGATE_WGMMA (rc $?) at $(el) s"
   grep -E "^  (vision|llm|head|serve) |^  (dense|reuse|delete) " "$OUT/sweep.log" | head -24
 fi
 gpu_clock_start
-if [ "$(left)" -gt 45 ]; then
-  gpu_mark serve_gap200
-  timeout 100 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms 200 > "$OUT/serve_gap200.log" 2>&1
-  echo "---- dense, CLEANGATE_WGMMA=$CLEANGATE_WGMMA, --gap-ms 200 (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) " "$OUT/serve_gap200.log"
-fi
+[ "$(cap_left)" -gt 45 ] && gpu_dense_gap 200
 for gap in 0 200; do
-  left=$(( ${CAP:-570} - $(el) )); [ "$left" -gt 60 ] || break
-  gpu_mark "torch_gap$gap"
-  timeout $(( left - 8 )) python3 benches/gpu/torch_baseline.py --iters 30 --gap-ms $gap --json "$OUT/torch_gap$gap.json" \
-    > "$OUT/torch_gap$gap.log" 2>&1
-  echo "---- PyTorch, --gap-ms $gap (rc $?) at $(el) s"; tail -7 "$OUT/torch_gap$gap.log" | head -4
+  left=$(cap_left); [ "$left" -gt 60 ] || break
+  gpu_torch_gap $gap $(( left - 8 ))
 done
 gpu_clock_summary
 echo "rc:$rcs total $(el) s"

@@ -18,16 +18,11 @@ for t in skip_mechanisms refresh_engine; do
 done
 grep -hE "^test result|FAILED|panicked at" "$OUT"/*_tests.log | head
 for gap in 0 200; do
-  gpu_mark "dense_gap$gap"
-  timeout 100 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms $gap > "$OUT/serve_gap$gap.log" 2>&1
-  echo "---- dense, --gap-ms $gap (rc $?) at $(el) s"; grep -E "^  (vision|llm|head|serve) " "$OUT/serve_gap$gap.log"
-  gpu_mark "torch_gap$gap"
-  timeout 130 python3 benches/gpu/torch_baseline.py --iters 30 --gap-ms $gap --json "$OUT/torch_gap$gap.json" \
-    > "$OUT/torch_gap$gap.log" 2>&1
-  echo "---- PyTorch, --gap-ms $gap (rc $?) at $(el) s"; tail -7 "$OUT/torch_gap$gap.log" | head -4
+  gpu_dense_gap $gap
+  gpu_torch_gap $gap
 done
 gpu_mark rollout
-left=$(( ${CAP:-570} - 5 - $(el) ))
+left=$(( $(cap_left) - 5 ))
 echo "---- rollout, five arms, ${left} s left"
 ROLLOUT_TIMEOUT=$left gpu_rollout 300 "$left" --arms "${ARMS:-vc+refresh,vp+refresh,dense,vc,vp}" | tail -24
 gpu_clock_summary

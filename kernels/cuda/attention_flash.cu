@@ -672,11 +672,12 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
 // output, which the ViTs pass without a split kernel). The base k/v rows are always kv_heads·d apart.
 // splits > 1 (one sequence only): grid x = ⌈nq/BM⌉·splits, the results go to `part` (attn_flash_combine
 // writes out and the stats); splits = 1 and part = null otherwise.
-// ATTN_FLASH_KERNEL_X(name, DP, NW, MT, LEAN, MINB): one entry point of NW warps with MT m-tiles of 16 query
-// rows each (BM = 16·NW·MT rows per block), the lean tile loader LEAN (0..3); MINB = minimum resident blocks per
-// SM asked of the register allocator (__launch_bounds__). ATTN_FLASH_KERNEL_MT(name, DP, NW, MT, MINB): not
+// ATTN_FLASH_KERNEL_XW(name, DP, NW, MT, LEAN, WG, MINB): one entry point (WG: attention_flash_k's wgmma
+// switch). ATTN_FLASH_KERNEL_X(name, DP, NW, MT, LEAN, MINB): one mma.sync entry point of NW warps with MT
+// m-tiles of 16 query rows each (BM = 16·NW·MT rows per block), the lean tile loader LEAN (0..3); MINB =
+// minimum resident blocks per SM asked of the register allocator (__launch_bounds__). ATTN_FLASH_KERNEL_MT(name, DP, NW, MT, MINB): not
 // lean; ATTN_FLASH_KERNEL(name, DP, NW, MINB): not lean, MT = 1.
-#define ATTN_FLASH_KERNEL_X(NAME, DP, NW, MT, LEAN, MINB)                                                  \
+#define ATTN_FLASH_KERNEL_XW(NAME, DP, NW, MT, LEAN, WG, MINB)                                             \
     extern "C" __global__ void __launch_bounds__(32 * (NW), MINB) NAME(                                        \
         const bf16* q, const int* q_pos, const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,       \
         const bf16* bv, const int* b_rows, const int* b_pos, bf16* out, float* stat_m, float* stat_l, int nq,  \
@@ -684,25 +685,15 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         long long zstride, long long zstride_in, int q_rs, int kv_rs, int splits, float* part) {               \
         const long long zo = (long long)blockIdx.z * zstride, zi = (long long)blockIdx.z * zstride_in;        \
         const long long zs = (long long)blockIdx.z * nq * heads;                                               \
-        attention_flash_k<DP, NW, MT, LEAN>(q + zi, q_pos, k + zi, v + zi, kv_pos, bk, bv, b_rows, b_pos, out + zo,   \
-                                      stat_m != nullptr ? stat_m + zs : nullptr,                                \
-                                      stat_l != nullptr ? stat_l + zs : nullptr, nq, nf, nb, nb_total, heads,   \
-                                      kv_heads, d, causal, scale_log2, q_rs, kv_rs, splits, part);              \
+        attention_flash_k<DP, NW, MT, LEAN, WG>(q + zi, q_pos, k + zi, v + zi, kv_pos, bk, bv, b_rows, b_pos,  \
+                                                out + zo, stat_m != nullptr ? stat_m + zs : nullptr,            \
+                                                stat_l != nullptr ? stat_l + zs : nullptr, nq, nf, nb,          \
+                                                nb_total, heads, kv_heads, d, causal, scale_log2, q_rs, kv_rs,  \
+                                                splits, part);                                                  \
     }
+#define ATTN_FLASH_KERNEL_X(NAME, DP, NW, MT, LEAN, MINB) ATTN_FLASH_KERNEL_XW(NAME, DP, NW, MT, LEAN, 0, MINB)
 // ATTN_FLASH_KERNEL_WG(name, DP, NW, WG, MINB): the wgmma kernels (attention_flash_hopper.cu, sm_90a only).
-#define ATTN_FLASH_KERNEL_WG(NAME, DP, NW, WG, MINB)                                                       \
-    extern "C" __global__ void __launch_bounds__(32 * (NW), MINB) NAME(                                        \
-        const bf16* q, const int* q_pos, const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,       \
-        const bf16* bv, const int* b_rows, const int* b_pos, bf16* out, float* stat_m, float* stat_l, int nq,  \
-        int nf, int nb, int nb_total, int heads, int kv_heads, int d, int causal, float scale_log2,            \
-        long long zstride, long long zstride_in, int q_rs, int kv_rs, int splits, float* part) {               \
-        const long long zo = (long long)blockIdx.z * zstride, zi = (long long)blockIdx.z * zstride_in;        \
-        const long long zs = (long long)blockIdx.z * nq * heads;                                               \
-        attention_flash_k<DP, NW, 1, 0, WG>(q + zi, q_pos, k + zi, v + zi, kv_pos, bk, bv, b_rows, b_pos,      \
-                                            out + zo, stat_m != nullptr ? stat_m + zs : nullptr,                \
-                                            stat_l != nullptr ? stat_l + zs : nullptr, nq, nf, nb, nb_total,    \
-                                            heads, kv_heads, d, causal, scale_log2, q_rs, kv_rs, splits, part); \
-    }
+#define ATTN_FLASH_KERNEL_WG(NAME, DP, NW, WG, MINB) ATTN_FLASH_KERNEL_XW(NAME, DP, NW, 1, 0, WG, MINB)
 #define ATTN_FLASH_KERNEL_MT(NAME, DP, NW, MT, MINB) ATTN_FLASH_KERNEL_X(NAME, DP, NW, MT, 0, MINB)
 #define ATTN_FLASH_KERNEL(NAME, DP, NW, MINB) ATTN_FLASH_KERNEL_X(NAME, DP, NW, 1, 0, MINB)
 #define ATTN_FLASH(DP) ATTN_FLASH_KERNEL_X(attention_flash_bf16_d##DP, DP, FL_NW, 1, 2, FL_MINB)

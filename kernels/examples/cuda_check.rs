@@ -774,13 +774,12 @@ fn attn_bench(gpu: &Device) -> Result<Vec<String>> {
 /// launches: the LLM dense (605 rows), reuse splices (375 + 230, 145 + 460 base columns) and the two ViTs'
 /// attention (2 views as 2 × 16 heads: DINOv2 261 rows d 64, SigLIP 256 rows d 72). Each mma.sync
 /// configuration's output must equal v1's bitwise (same arithmetic in the same order), a wgmma one's
-/// (`is_wgmma_variant`: another accumulation unit) be within 5e-3 relative L2 of it; then median of 50
+/// (`FlashKernel::is_wgmma`: another accumulation unit) be within 5e-3 relative L2 of it; then median of 50
 /// event-timed launches. Also prints each kernel's registers, local (spill) bytes and resident blocks per SM.
 /// A configuration whose family did not load (the wgmma kernels off sm_90) is listed as not loaded.
 fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
     use cleangate_kernels::cuda::attention_flash::{
-        flash_kernel_for, flash_part_len, is_wgmma_variant, launch_flash_raw, set_flash_variant, FlashRaw,
-        FLASH_VARIANTS,
+        flash_kernel_for, flash_part_len, launch_flash_raw, set_flash_variant, FlashRaw, FLASH_VARIANTS,
     };
     use cudarc::driver::sys::CUfunction_attribute;
     let Device::Cuda(b) = gpu else { return Ok((vec![], 0)) };
@@ -832,8 +831,8 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
             cuda_attention::launch_attention(&kern, s, &a, &mut out, None, AttnKernel::Flash)?;
             let got = out.to_vec_f32()?;
             let bits: Vec<u32> = got.iter().map(|x| x.to_bits()).collect();
-            // The default is a wgmma kernel too on an sm_90 card (Kernels::wgmma_flash).
-            let exact = !name.is_some_and(is_wgmma_variant) && !fk.name.starts_with("attention_flash_g");
+            // A selected variant or the default (Kernels::wgmma_flash on an sm_90 card) may be a wgmma kernel.
+            let exact = !fk.is_wgmma();
             let (same, verdict) = match &reference {
                 None => {
                     reference = Some(bits);

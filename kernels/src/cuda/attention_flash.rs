@@ -154,6 +154,10 @@ impl FlashKernel {
     pub fn rows(&self) -> usize {
         16 * self.warps * self.m_tiles
     }
+    /// Whether this is one of the wgmma kernels (`attention_flash_<g…>_bf16_d<DP>`: `is_wgmma_variant`).
+    pub fn is_wgmma(&self) -> bool {
+        self.name.strip_prefix("attention_flash_").is_some_and(is_wgmma_variant)
+    }
     /// Dynamic shared memory of one block at padded dim `dp` (`flash_smem_bytes`).
     pub fn smem_bytes(&self, dp: usize) -> usize {
         flash_smem_bytes(dp, self.warps, self.m_tiles)

@@ -174,8 +174,8 @@ pub const FLASH_VARIANTS_FAMILY: Family = Family {
 };
 
 /// The wgmma flash kernels (`attention_flash::WGMMA_CONFIGS` g4b and g8, the benchmark configurations g4 and
-/// g4s): compiled for sm_90a (`Compiler::hopper`), as an optional family, on every sm_90 card unless
-/// `CLEANGATE_WGMMA=0` (and then still when the flash configurations are asked for).
+/// g4s): compiled for sm_90a (`Compiler::hopper`), as an optional family, on an sm_90 card when they are
+/// wanted (`attention_flash::wgmma_wanted`) or the flash configurations are asked for.
 pub const HOPPER_FLASH_FAMILY: Family = Family {
     name: "attention_flash_hopper",
     src: concat!(include_str!("../../cuda/attention_flash.cu"), include_str!("../../cuda/attention_flash_hopper.cu")),
@@ -274,13 +274,14 @@ impl Kernels {
     /// Families compile in parallel; a cache entry whose module fails to load is recompiled.
     pub fn load(ctx: &Arc<CudaContext>, cc: (i32, i32)) -> Result<Kernels> {
         let compiler = Compiler::new(cc)?;
-        // Each family with the compiler it needs (the wgmma kernels: sm_90a).
-        let mut families: Vec<(&Family, Compiler)> = FAMILIES.iter().map(|f| (f, compiler.clone())).collect();
         let variants = attention_flash::flash_variants_wanted();
+        let hopper = compiler.hopper().filter(|_| variants || attention_flash::wgmma_wanted());
+        // Each family with the compiler it needs (the wgmma kernels: sm_90a).
+        let mut families: Vec<(&Family, &Compiler)> = FAMILIES.iter().map(|f| (f, &compiler)).collect();
         if variants {
-            families.push((&FLASH_VARIANTS_FAMILY, compiler.clone()));
+            families.push((&FLASH_VARIANTS_FAMILY, &compiler));
         }
-        if let Some(h) = compiler.hopper().filter(|_| variants || attention_flash::wgmma_wanted()) {
+        if let Some(h) = &hopper {
             families.push((&HOPPER_FLASH_FAMILY, h));
         }
         let sources: Vec<String> = families.iter().map(|(f, _)| family_source(f)).collect();
@@ -288,7 +289,7 @@ impl Kernels {
             let handles: Vec<_> = families
                 .iter()
                 .zip(&sources)
-                .map(|((f, c), src)| s.spawn(move || c.image(f.name, src, false)))
+                .map(|(&(f, c), src)| s.spawn(move || c.image(f.name, src, false)))
                 .collect();
             handles
                 .into_iter()
@@ -302,7 +303,7 @@ impl Kernels {
         let mut funcs = HashMap::new();
         let mut stats = Vec::new();
         let mut optional_errors = Vec::new();
-        for (((family, fc), src), image) in families.iter().zip(&sources).zip(images) {
+        for ((&(family, fc), src), image) in families.iter().zip(&sources).zip(images) {
             match load_family(ctx, fc, family, src, image) {
                 Ok((fs, st)) => {
                     funcs.extend(fs);
@@ -314,9 +315,8 @@ impl Kernels {
                 Err(e) => return Err(e),
             }
         }
-        let wgmma_flash = attention_flash::wgmma_wanted()
-            && HOPPER_FLASH_FAMILY.functions.iter().all(|f| funcs.contains_key(f))
-            && funcs.contains_key("attention_flash_bf16_d128");
+        let wgmma_flash =
+            attention_flash::wgmma_wanted() && HOPPER_FLASH_FAMILY.functions.iter().all(|f| funcs.contains_key(f));
         Ok(Kernels { funcs, stats, compiler, optional_errors, wgmma_flash })
     }
 
