@@ -11,8 +11,8 @@
 //   g4:  4 warps (64 rows), ≤ 2 blocks per SM asked of the register allocator
 //   g4b: 4 warps, 3 blocks per SM (≤ 170 registers: 605 rows × 32 heads = 320 blocks in one wave of 396)
 //   g8:  8 warps (2 warpgroups, 128 rows share each K/V tile), 1 block per SM
-//   g4s: g4 with V's two descriptor offsets swapped — a diagnostic of the layout reading (must differ from v1
-//        if the layout reading is right; never exported)
+//   g4s: g4 with V's two descriptor offsets swapped — the flash emulator's diagnostic of the layout reading
+//        (must differ from v1 there); never launched on a GPU, where it reads past the tile (illegal address)
 ATTN_FLASH_KERNEL_WG(attention_flash_g4_bf16_d64, 64, 4, 1, 2)
 ATTN_FLASH_KERNEL_WG(attention_flash_g4_bf16_d80, 80, 4, 1, 2)
 ATTN_FLASH_KERNEL_WG(attention_flash_g4_bf16_d128, 128, 4, 1, 2)

@@ -37,7 +37,10 @@ pub const FLASH_COLS: usize = 64;
 /// query rows per warp), for head dims 64, 80 and 128. Selected by `CLEANGATE_FLASH=<name>` (read once) or `set_flash_variant`; compiled
 /// only when asked (`flash_variants_wanted`), so a normal start builds the exported kernels alone. The
 /// `g` configurations are the wgmma kernels (`cuda/attention_flash_hopper.cu`, sm_90a only: `is_wgmma_variant`).
-pub const FLASH_VARIANTS: [(&str, usize, usize); 13] = [
+/// g4s (V's descriptor offsets swapped) is compiled but left out: it is the flash emulator's check that the
+/// layout reading matters, and on an H100 it reads past the tile (CUDA_ERROR_ILLEGAL_ADDRESS, session 9),
+/// which ends the process's context and with it the rest of the table.
+pub const FLASH_VARIANTS: [(&str, usize, usize); 12] = [
     ("v1", 4, 1),
     ("v2", 4, 1),
     ("v3", 8, 1),
@@ -50,7 +53,6 @@ pub const FLASH_VARIANTS: [(&str, usize, usize); 13] = [
     ("g4", 4, 1),
     ("g4b", 4, 1),
     ("g8", 8, 1),
-    ("g4s", 4, 1),
 ];
 
 /// Whether a configuration of `FLASH_VARIANTS` is a wgmma kernel (family `attention_flash_hopper`, loaded

@@ -21,8 +21,9 @@
 //! cuBLASLt never allocates during a call, so a captured graph stays valid.
 //!
 //! The GELU epilogue is cuBLASLt's GELU, which is the tanh approximation (SigLIP's `gelu_pytorch_tanh`),
-//! not the exact-erf GELU of `activation::gelu_inplace`: use `Epilogue::BiasGeluTanh` only where the model
-//! asks for the tanh form. `cuda_check` compares it against both.
+//! not the exact-erf GELU of `activation::gelu_inplace`: use `Epilogue::BiasGeluTanh` where the model asks
+//! for the tanh form, or where the output is bf16 and the difference (at most 4.7e-4 absolute) is below its
+//! rounding (the bf16 embedding graph: service `gpu_vision::fused_gelu`). `cuda_check` compares it against both.
 
 use std::collections::HashMap;
 use std::ffi::c_void;

@@ -100,6 +100,34 @@ pub(crate) fn vec_grid_rows(rows: usize, cols: usize) -> LaunchConfig {
     grid_rows(rows, cols.div_ceil(2))
 }
 
+/// RMSNorm's rows: `rms_chunks()` 8-element chunks per thread, so that a block is 1/c of `vec_grid_rows`'s
+/// and one wave holds the LLM's rows. Why: at 4096 columns one chunk a thread is 512-thread blocks, of which
+/// an H100 holds ≈ 3–4 per SM (threads and registers), so 605 rows took two waves of a latency-bound kernel
+/// (≈ 6 µs a launch, 65 launches a dense serve); with 4 chunks a block is 128 threads and 605 rows fit in
+/// one wave, each thread's four loads in flight at once. The kernel (norm.cu) walks its chunks with the
+/// block's stride, so any count computes the same values.
+pub(crate) fn rms_grid_rows(rows: usize, cols: usize) -> LaunchConfig {
+    let chunks = rms_chunks();
+    let threads = (cols.div_ceil(8).div_ceil(chunks).div_ceil(32) * 32).clamp(32, 1024) as u32;
+    LaunchConfig { grid_dim: (rows as u32, 1, 1), block_dim: (threads, 1, 1), shared_mem_bytes: 0 }
+}
+
+/// 8-element chunks per RMSNorm thread: `CLEANGATE_RMSNORM_CHUNKS` (1, 2, 4 or 8; read once; 1 is the
+/// one-chunk blocks of `vec_grid_rows`), else `RMS_CHUNKS`.
+pub fn rms_chunks() -> usize {
+    static C: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *C.get_or_init(|| {
+        std::env::var("CLEANGATE_RMSNORM_CHUNKS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .filter(|c| [1, 2, 4, 8].contains(c))
+            .unwrap_or(RMS_CHUNKS)
+    })
+}
+
+/// The default of `rms_chunks` (unmeasured against 1 until benches/gpu/s9b.sh has run).
+pub const RMS_CHUNKS: usize = 4;
+
 fn fname(op: &str, suffix: &str) -> String {
     format!("{op}_{suffix}")
 }
@@ -243,7 +271,7 @@ pub fn rmsnorm(k: &Kernels, s: &CudaStream, x: &Tensor, w: &Tensor, y: &mut Tens
     let c32 = cols as i32;
     // SAFETY: x, y are rows×cols of the activation dtype and w has cols elements of the weight dtype;
     // one block per row reads/writes only its row.
-    unsafe { s.launch_builder(f).arg(&xp).arg(&wp).arg(&yp).arg(&c32).arg(&eps).launch(vec_grid_rows(rows, cols)) }
+    unsafe { s.launch_builder(f).arg(&xp).arg(&wp).arg(&yp).arg(&c32).arg(&eps).launch(rms_grid_rows(rows, cols)) }
         .map_err(drv("launch rmsnorm"))?;
     Ok(())
 }

@@ -14,7 +14,7 @@
 
 use cudarc::driver::{CudaStream, PushKernelArg};
 
-use crate::cuda::launch::{drv, ensure, grid_1d, grid_rows, vec_grid_rows};
+use crate::cuda::launch::{drv, ensure, grid_1d, grid_rows, rms_grid_rows, vec_grid_rows};
 use crate::cuda::Kernels;
 use crate::dtype::DType;
 use crate::error::{KernelError, Result};
@@ -74,7 +74,7 @@ impl<'a> RawOps<'a> {
             .arg(&y)
             .arg(&c)
             .arg(&eps)
-            .launch(vec_grid_rows(rows, cols))
+            .launch(rms_grid_rows(rows, cols))
             .map_err(drv("launch rmsnorm"))?;
         Ok(())
     }

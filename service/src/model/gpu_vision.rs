@@ -5,7 +5,8 @@
 //! action slots zeroed. What `OftPolicy::embed` computes op by op, with these fusions:
 //!   qkv GEMM + bias → flash attention reading q, k, v in place (row stride 3D: no split kernel, no RoPE in
 //!   a ViT); proj GEMM + bias → residual_layernorm
-//!   (x += ls1 ⊙ o, h = norm2(x)); fc2 → residual_layernorm with the next block's norm1.
+//!   (x += ls1 ⊙ o, h = norm2(x)); fc1 GEMM + bias + GELU (cuBLASLt's tanh-GELU epilogue, `fused_gelu`; the
+//!   projector's GELUs too); fc2 → residual_layernorm with the next block's norm1.
 //!
 //! The two backbones are independent until the concat: the capture forks SigLIP onto the backend's `side`
 //! stream (its own cuBLASLt handle and scratch buffers) and joins it back before the projector, so a replay
@@ -39,8 +40,18 @@ use super::projector::{ProprioProjector, VisionProjector};
 use super::vit::Vit;
 use super::weights::Linear;
 
-/// A GEMM queued on one branch's stream: (x, W, bias, y, rows).
-type GemmFn<'a> = dyn Fn(u64, &Tensor, Option<&Tensor>, u64, usize) -> Result<(), KernelError> + 'a;
+/// A GEMM queued on one branch's stream: (x, W, bias, y, rows, GELU after it).
+type GemmFn<'a> = dyn Fn(u64, &Tensor, Option<&Tensor>, u64, usize, bool) -> Result<(), KernelError> + 'a;
+
+/// Whether the MLP GELUs of this bf16 graph are cuBLASLt's tanh-GELU epilogue (default) rather than a separate
+/// exact-erf kernel after the GEMM (`CLEANGATE_EXACT_GELU=1`). The models ask for exact GELU; the two differ by
+/// at most 4.7e-4 in absolute value (near |x| ≈ 2, where a bf16 ulp of the output is 7.8e-3; elsewhere far
+/// less), so in bf16 they round to the same value or a neighbour, well inside the 3e-2 bf16 parity bound; the
+/// f32 path never takes this graph and keeps the exact kernel. One kernel launch (and a pass over the
+/// views·tokens × mlp activations) less per ViT block and per projector GELU: 53 launches a serve.
+pub fn fused_gelu() -> bool {
+    std::env::var("CLEANGATE_EXACT_GELU").map_or(true, |v| v != "1")
+}
 
 /// The weights the embedding graph reads.
 pub struct EmbedParts<'a> {
@@ -297,19 +308,33 @@ impl EmbedGraphs {
         let side_blas = self.backend.side_blas()?;
         let ops = RawOps::new(&kernels, &s, DType::Bf16)?;
         let side_ops = RawOps::new(&kernels, &side, DType::Bf16)?;
-        let gemm_on = |blas: &Blas, x: u64, w: &Tensor, bias: Option<&Tensor>, y: u64, t: usize| {
-            let (n, k) = w.dims2("embed graph", "weight")?;
-            let (epi, b) = match bias {
-                Some(b) => (Epilogue::Bias, ptr(b, blas.stream())?),
-                None => (Epilogue::None, 0),
+        let fuse = fused_gelu();
+        // gelu: the GELU that follows this GEMM, as its epilogue (`fused_gelu`) or as the exact kernel after it.
+        let gemm_on =
+            |blas: &Blas, ops: &RawOps<'_>, x: u64, w: &Tensor, bias: Option<&Tensor>, y: u64, t: usize, gelu: bool| {
+                let (n, k) = w.dims2("embed graph", "weight")?;
+                let (epi, b) = match (bias, gelu && fuse) {
+                    (Some(b), false) => (Epilogue::Bias, ptr(b, blas.stream())?),
+                    (Some(b), true) => (Epilogue::BiasGeluTanh, ptr(b, blas.stream())?),
+                    (None, false) => (Epilogue::None, 0),
+                    (None, true) => (Epilogue::GeluTanh, 0),
+                };
+                // SAFETY: x holds t·k bf16 (a workspace range), W is (n, k) bf16, the bias n bf16, y holds t·n.
+                unsafe {
+                    blas.linear_raw(GemmTypes::Bf16, GemmShape { t, k, n }, epi, x, ptr(w, blas.stream())?, b, y)?;
+                    if gelu && !fuse {
+                        ops.gelu(y, t * n)?;
+                    }
+                }
+                Ok(())
             };
-            // SAFETY: x holds t·k bf16 (a workspace range), W is (n, k) bf16, the bias n bf16, y holds t·n.
-            unsafe { blas.linear_raw(GemmTypes::Bf16, GemmShape { t, k, n }, epi, x, ptr(w, blas.stream())?, b, y) }
+        let gemm = |x: u64, w: &Tensor, bias: Option<&Tensor>, y: u64, t: usize, gelu: bool| {
+            gemm_on(&blas, &ops, x, w, bias, y, t, gelu)
         };
-        let gemm = |x: u64, w: &Tensor, bias: Option<&Tensor>, y: u64, t: usize| gemm_on(&blas, x, w, bias, y, t);
-        let side_gemm =
-            |x: u64, w: &Tensor, bias: Option<&Tensor>, y: u64, t: usize| gemm_on(&side_blas, x, w, bias, y, t);
-        let lin = |x: u64, l: &Linear, y: u64, t: usize| gemm(x, &l.w, l.b.as_ref(), y, t);
+        let side_gemm = |x: u64, w: &Tensor, bias: Option<&Tensor>, y: u64, t: usize, gelu: bool| {
+            gemm_on(&side_blas, &side_ops, x, w, bias, y, t, gelu)
+        };
+        let lin = |x: u64, l: &Linear, y: u64, t: usize, gelu: bool| gemm(x, &l.w, l.b.as_ref(), y, t, gelu);
         let views = ws.views;
         let size = p.dino.arch.spec.img_size;
         let np = p.dino.arch.patches();
@@ -351,16 +376,12 @@ impl EmbedGraphs {
         unsafe {
             // Projector: fc1 GELU fc2 GELU fc3 → E rows 1..1+views·np.
             let rows = views * np;
-            let mid = p.projector.fc1.out_dim();
-            lin(ws.fused.p, &p.projector.fc1, ws.p1.p, rows)?;
-            ops.gelu(ws.p1.p, rows * mid)?;
-            lin(ws.p1.p, &p.projector.fc2, ws.p2.p, rows)?;
-            ops.gelu(ws.p2.p, rows * h)?;
-            lin(ws.p2.p, &p.projector.fc3, ws.e.at(layout.views[0].start * h), rows)?;
+            lin(ws.fused.p, &p.projector.fc1, ws.p1.p, rows, true)?;
+            lin(ws.p1.p, &p.projector.fc2, ws.p2.p, rows, true)?;
+            lin(ws.p2.p, &p.projector.fc3, ws.e.at(layout.views[0].start * h), rows, false)?;
             // Proprio: fc1 GELU fc2 → its row.
-            lin(ws.proprio_in.p, &p.proprio.fc1, ws.proprio_h.p, 1)?;
-            ops.gelu(ws.proprio_h.p, h)?;
-            lin(ws.proprio_h.p, &p.proprio.fc2, ws.e.at(layout.proprio * h), 1)?;
+            lin(ws.proprio_in.p, &p.proprio.fc1, ws.proprio_h.p, 1, true)?;
+            lin(ws.proprio_h.p, &p.proprio.fc2, ws.e.at(layout.proprio * h), 1, false)?;
             // Text rows, the stop row and the zero action slots.
             let vocab = p.table.dims()[0];
             let table = ptr(p.table, &s)?;
@@ -384,7 +405,7 @@ impl EmbedGraphs {
     ) -> Result<(), KernelError> {
         let s = ops.s;
         let spec = &vit.arch.spec;
-        let (d, pre, np, mlp) = vit_dims(vit);
+        let (d, pre, np, _) = vit_dims(vit);
         let n = np + pre;
         let rows = views * n;
         let size = spec.img_size;
@@ -397,7 +418,7 @@ impl EmbedGraphs {
             ops.im2col(vb.pix.at(v * 3 * size * size), vb.cols.at(v * np * cpp), 3, size, size, patch)?;
         }
         // Patch embedding (GEMM + bias) for all views at once; then prefix + pos_embed assembly.
-        gemm(vb.cols.p, &vit.patch_w, Some(&vit.patch_b), vb.patches.p, views * np)?;
+        gemm(vb.cols.p, &vit.patch_w, Some(&vit.patch_b), vb.patches.p, views * np, false)?;
         let prefix = match &vit.prefix {
             Some(t) => ptr(t, s)?,
             None => 0,
@@ -412,7 +433,7 @@ impl EmbedGraphs {
             }
         };
         for (i, b) in vit.blocks.iter().enumerate() {
-            gemm(vb.h.p, &b.qkv.w, b.qkv.b.as_ref(), vb.qkv.p, rows)?;
+            gemm(vb.h.p, &b.qkv.w, b.qkv.b.as_ref(), vb.qkv.p, rows, false)?;
             // Both views in one launch (grid z), each attending within its own n tokens; q, k and v are read
             // in place from the qkv GEMM's output (row stride 3D; no RoPE in a ViT, so no split kernel).
             let (q_rs, kv_rs) = FlashRaw::fused_qkv_strides(spec.num_heads, spec.num_heads, hd);
@@ -444,12 +465,11 @@ impl EmbedGraphs {
                 part: 0,
             };
             launch_flash_raw(ops.k, s, &fr, vb.att.p, 0, 0)?;
-            gemm(vb.att.p, &b.proj.w, b.proj.b.as_ref(), vb.tmp.p, rows)?;
+            gemm(vb.att.p, &b.proj.w, b.proj.b.as_ref(), vb.tmp.p, rows, false)?;
             let (w2, b2) = (ptr(&b.norm2.w, s)?, ptr(&b.norm2.b, s)?);
             ops.residual_layernorm(vb.x.p, vb.tmp.p, opt(&b.ls1)?, w2, b2, vb.h.p, rows, d, b.norm2.eps)?;
-            gemm(vb.h.p, &b.fc1.w, b.fc1.b.as_ref(), vb.m.p, rows)?;
-            ops.gelu(vb.m.p, rows * mlp)?;
-            gemm(vb.m.p, &b.fc2.w, b.fc2.b.as_ref(), vb.tmp.p, rows)?;
+            gemm(vb.h.p, &b.fc1.w, b.fc1.b.as_ref(), vb.m.p, rows, true)?;
+            gemm(vb.m.p, &b.fc2.w, b.fc2.b.as_ref(), vb.tmp.p, rows, false)?;
             match vit.blocks.get(i + 1) {
                 Some(nb) => {
                     let (w1, b1) = (ptr(&nb.norm1.w, s)?, ptr(&nb.norm1.b, s)?);
