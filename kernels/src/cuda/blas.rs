@@ -22,8 +22,8 @@
 //!
 //! The GELU epilogue is cuBLASLt's GELU, which is the tanh approximation (SigLIP's `gelu_pytorch_tanh`),
 //! not the exact-erf GELU of `activation::gelu_inplace`: use `Epilogue::BiasGeluTanh` where the model asks
-//! for the tanh form, or where the output is bf16 and the difference (at most 4.7e-4 absolute) is below its
-//! rounding (the bf16 embedding graph: service `gpu_vision::fused_gelu`). `cuda_check` compares it against both.
+//! for the tanh form, or where the output is bf16 and the difference (at most 4.7e-4 absolute, 1–2e-4 relative
+//! L2 over a tensor) is a tenth of its rounding (the bf16 embedding graph: service `gpu_vision::fused_gelu`). `cuda_check` compares it against both.
 
 use std::collections::HashMap;
 use std::ffi::c_void;
