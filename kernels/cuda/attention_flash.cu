@@ -55,6 +55,10 @@ __device__ __forceinline__ unsigned fl_smem_addr(const void* p) {
 __device__ __forceinline__ void fl_cp16(unsigned dst, const void* src) {
     asm volatile("cp.async.cg.shared.global [%0], [%1], 16;\n" ::"r"(dst), "l"(src) : "memory");
 }
+// 4 bytes (a column's position), through L1 (cp.async's .cg is 16 bytes only).
+__device__ __forceinline__ void fl_cp4(unsigned dst, const void* src) {
+    asm volatile("cp.async.ca.shared.global [%0], [%1], 4;\n" ::"r"(dst), "l"(src) : "memory");
+}
 __device__ __forceinline__ void fl_commit() { asm volatile("cp.async.commit_group;\n" ::: "memory"); }
 __device__ __forceinline__ void fl_wait1() { asm volatile("cp.async.wait_group 1;\n" ::: "memory"); }
 __device__ __forceinline__ void fl_wait0() { asm volatile("cp.async.wait_group 0;\n" ::: "memory"); }
@@ -157,6 +161,11 @@ template <int R> __device__ __forceinline__ void fl_reg_fence(float* x) {
 // source, zero-fill and base lookup (LEAN = 1 on the H100 at 605 rows, d 128, 5 warps: 0.0433 vs 0.0484 ms,
 // bitwise equal; benches/RESULTS.md session 7). LEAN = 2 also drops the per-chunk index math where the
 // block's threads are a multiple of the chunks per row.
+// In those lean paths the 64 positions go into cpos by cp.async, in the tile's group (read only after its
+// wait and barrier), where a plain load and store made warps 0–1 wait for an L2 round trip per tile before
+// their math (and the block at the next barrier): ncu on an H100, session 9, put 35 % of the wgmma kernel's
+// stall cycles on L1TEX scoreboard waits, and these loads are the loop's only synchronous global ones.
+// LEAN | FL_SYNC_POS keeps the plain load (configuration v8s: v8 as measured before, for the comparison).
 // CM = 1 (attention_flash_hopper.cu's wgmma kernels), with its own lean path: instead of padded rows, the
 // no-swizzle canonical layout of wgmma's shared-memory operands, 8-row × 16-byte core matrices stored contiguously (128 bytes each): column c
 // (key) 8-group rg = c / 8, dim chunk ch = dim / 8 at core matrix rg·CH + ch, its row c % 8 at 16 bytes each,
@@ -164,12 +173,23 @@ template <int R> __device__ __forceinline__ void fl_reg_fence(float* x) {
 // threads filling one core matrix: conflict-free stores, and a warp reading 8 rows × 64 contiguous bytes).
 // The same buffer is K for S = Q·Kᵀ (B operand, K-major: the next 8 dims 128 bytes on, the next 8 keys 16·DP)
 // and V for O += P·V (B operand, MN-major: the next 8 dims 128 bytes on, the next 8 keys 16·DP).
-template <int DP, int THREADS, int LEAN, int CM = 0>
+#define FL_SYNC_POS 8
+template <int DP, int THREADS, int LEAN_, int CM = 0>
 __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,
                                              const bf16* bv, const int* b_rows, const int* b_pos, int c0, int nf,
                                              int ncols, int nb_total, long long kfc, long long kc, int koff, int d, bf16* Ks,
                                              bf16* Vs, int* cpos, int* cok, int tid) {
     constexpr int CH = DP / 8, SROW = DP + 8;
+    constexpr int LEAN = LEAN_ & (FL_SYNC_POS - 1);
+    constexpr bool SYNC_POS = (LEAN_ & FL_SYNC_POS) != 0;
+    // The lean paths' positions (fresh columns c0..c0+63, all valid).
+    auto lean_pos = [&]() {
+        if (tid < FL_BN) {
+            if constexpr (SYNC_POS) cpos[tid] = kv_pos[c0 + tid];
+            else fl_cp4(fl_smem_addr(cpos + tid), kv_pos + c0 + tid);
+            cok[tid] = 1;
+        }
+    };
     // Chunk idx of the tile: its key row, dim chunk and shared-memory element offset in either layout.
     auto row_of = [](int idx) { return CM ? (idx >> 3) / CH * 8 + (idx & 7) : idx / CH; };
     auto chunk_of = [](int idx) { return CM ? (idx >> 3) - (idx >> 3) / CH * CH : idx - idx / CH * CH; };
@@ -182,10 +202,7 @@ __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const
             fl_cp16(ks0 + (unsigned)idx * 16u, k + go);
             fl_cp16(vs0 + (unsigned)idx * 16u, v + go);
         }
-        if (tid < FL_BN) {
-            cpos[tid] = kv_pos[c0 + tid];
-            cok[tid] = 1;
-        }
+        lean_pos();
         return;
     }
     if (!CM && LEAN != 0 && c0 + FL_BN <= nf && d == DP) {
@@ -228,10 +245,7 @@ __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const
                 fl_cp16(vs0 + so, vr + go);
             }
         }
-        if (tid < FL_BN) {
-            cpos[tid] = kv_pos[c0 + tid];
-            cok[tid] = 1;
-        }
+        lean_pos();
         return;
     }
     for (int idx = tid; idx < FL_BN * CH; idx += THREADS) {
@@ -674,7 +688,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
 // writes out and the stats); splits = 1 and part = null otherwise.
 // ATTN_FLASH_KERNEL_XW(name, DP, NW, MT, LEAN, WG, MINB): one entry point (WG: attention_flash_k's wgmma
 // switch). ATTN_FLASH_KERNEL_X(name, DP, NW, MT, LEAN, MINB): one mma.sync entry point of NW warps with MT
-// m-tiles of 16 query rows each (BM = 16·NW·MT rows per block), the lean tile loader LEAN (0..3); MINB =
+// m-tiles of 16 query rows each (BM = 16·NW·MT rows per block), the lean tile loader LEAN (0..3, | FL_SYNC_POS); MINB =
 // minimum resident blocks per SM asked of the register allocator (__launch_bounds__). ATTN_FLASH_KERNEL_MT(name, DP, NW, MT, MINB): not
 // lean; ATTN_FLASH_KERNEL(name, DP, NW, MINB): not lean, MT = 1.
 #define ATTN_FLASH_KERNEL_XW(NAME, DP, NW, MT, LEAN, WG, MINB)                                             \

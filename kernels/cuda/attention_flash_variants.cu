@@ -14,6 +14,8 @@
 //   v8: v4 with the first lean tile loader (fl_load_tile's LEAN = 1; the exported kernels use LEAN = 2)
 //   v9: v4 with LEAN = 3 (the lean loader's passes as pointer steps, only the last one guarded; not yet
 //       measured)
+//   v8s: v8 with the lean paths' positions loaded and stored by the threads (FL_SYNC_POS), as every kernel
+//       did before session 9: the comparison for the cp.async position load
 // (Session 4 also measured v0, the session-3 kernel with each fragment loaded just before its mma: no
 // different from v1, so it was dropped.)
 ATTN_FLASH_KERNEL(attention_flash_v1_bf16_d64, 64, 4, 1)
@@ -40,6 +42,9 @@ ATTN_FLASH_KERNEL_MT(attention_flash_v7_bf16_d128, 128, 3, 2, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_v8_bf16_d64, 64, 5, 1, 1, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_v8_bf16_d80, 80, 5, 1, 1, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_v8_bf16_d128, 128, 5, 1, 1, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_v8s_bf16_d64, 64, 5, 1, 1 | FL_SYNC_POS, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_v8s_bf16_d80, 80, 5, 1, 1 | FL_SYNC_POS, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_v8s_bf16_d128, 128, 5, 1, 1 | FL_SYNC_POS, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_v9_bf16_d64, 64, 5, 1, 3, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_v9_bf16_d80, 80, 5, 1, 3, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_v9_bf16_d128, 128, 5, 1, 3, 2)

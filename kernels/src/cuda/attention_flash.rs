@@ -40,7 +40,7 @@ pub const FLASH_COLS: usize = 64;
 /// g4s (V's descriptor offsets swapped) is compiled but left out: it is the flash emulator's check that the
 /// layout reading matters, and on an H100 it reads past the tile (CUDA_ERROR_ILLEGAL_ADDRESS, session 9),
 /// which ends the process's context and with it the rest of the table.
-pub const FLASH_VARIANTS: [(&str, usize, usize); 12] = [
+pub const FLASH_VARIANTS: [(&str, usize, usize); 13] = [
     ("v1", 4, 1),
     ("v2", 4, 1),
     ("v3", 8, 1),
@@ -50,6 +50,7 @@ pub const FLASH_VARIANTS: [(&str, usize, usize); 12] = [
     ("v7", 3, 2),
     ("v8", 5, 1),
     ("v9", 5, 1),
+    ("v8s", 5, 1),
     ("g4", 4, 1),
     ("g4b", 4, 1),
     ("g8", 8, 1),

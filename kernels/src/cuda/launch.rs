@@ -125,7 +125,8 @@ pub fn rms_chunks() -> usize {
     })
 }
 
-/// The default of `rms_chunks` (unmeasured against 1 until benches/gpu/s9b.sh has run).
+/// The default of `rms_chunks`. Against 1 on an H100 (benches/RESULTS.md, session 9, `s9b.sh`): the LLM stage
+/// 13.12 / 13.41 ms with 4, 13.29–13.34 with 1, no difference the run could resolve (±0.15 ms between processes).
 pub const RMS_CHUNKS: usize = 4;
 
 fn fname(op: &str, suffix: &str) -> String {
