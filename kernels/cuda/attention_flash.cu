@@ -161,10 +161,10 @@ template <int R> __device__ __forceinline__ void fl_reg_fence(float* x) {
 // source, zero-fill and base lookup (LEAN = 1 on the H100 at 605 rows, d 128, 5 warps: 0.0433 vs 0.0484 ms,
 // bitwise equal; benches/RESULTS.md session 7). LEAN = 2 also drops the per-chunk index math where the
 // block's threads are a multiple of the chunks per row.
-// In those lean paths the 64 positions go into cpos by cp.async, in the tile's group (read only after its
-// wait and barrier), where a plain load and store made warps 0–1 wait for an L2 round trip per tile before
-// their math (and the block at the next barrier): ncu on an H100, session 9, put 35 % of the wgmma kernel's
-// stall cycles on L1TEX scoreboard waits, and these loads are the loop's only synchronous global ones.
+// The 64 positions go into cpos by cp.async, in the tile's group (read only after its wait and barrier),
+// where a plain load and store made warps 0–1 wait for an L2 round trip per tile before their math (and
+// the block at the next barrier): ncu on an H100, session 9, put 35 % of the wgmma kernel's stall cycles
+// on L1TEX scoreboard waits, and these loads were the loop's only synchronous global ones on fresh tiles.
 // LEAN | FL_SYNC_POS keeps the plain load (configuration v8s: v8 as measured before, for the comparison).
 // CM = 1 (attention_flash_hopper.cu's wgmma kernels), with its own lean path: instead of padded rows, the
 // no-swizzle canonical layout of wgmma's shared-memory operands, 8-row × 16-byte core matrices stored contiguously (128 bytes each): column c
@@ -275,18 +275,19 @@ __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const
             fl_zero16(vd);
         }
     }
+    // Positions as in the lean paths: a copy by cp.async where the column has one (a fresh row's kv_pos, a
+    // base row's b_pos), 0 past the columns; the valid flag needs the base row index, a plain load.
     if (tid < FL_BN) {
         const int c = c0 + tid;
-        int ok = 0, pos = 0;
-        if (c < nf) {
-            ok = 1;
-            pos = kv_pos[c];
-        } else if (c < ncols) {
+        const int* src = c < nf ? kv_pos + c : c < ncols ? b_pos + (c - nf) : nullptr;
+        int ok = c < nf ? 1 : 0;
+        if (c >= nf && c < ncols) {
             const int br = b_rows[c - nf];
             ok = (br >= 0 && br < nb_total) ? 1 : 0;
-            pos = b_pos[c - nf];
         }
-        cpos[tid] = pos;
+        if (src == nullptr) cpos[tid] = 0;
+        else if constexpr (SYNC_POS) cpos[tid] = *src;
+        else fl_cp4(fl_smem_addr(cpos + tid), src);
         cok[tid] = ok;
     }
 }
