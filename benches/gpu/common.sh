@@ -20,6 +20,7 @@
 #                     log in $OUT/serve_LABEL.log, the stage lines printed.
 #   gpu_clock_start / gpu_mark NAME / gpu_clock_summary — the SM clock and power logged by nvidia-smi, summarised
 #                     per marked phase.
+#   cap_left / gpu_dense_gap / gpu_torch_gap / gpu_spaced_serves — below, where they are defined.
 gpu_setup() {
   cd "$(dirname "${BASH_SOURCE[0]}")/../.." || return 1
   OUT="${OUT:-/tmp/$1_out}"
@@ -152,4 +153,16 @@ gpu_torch_gap() {
   timeout "${2:-130}" python3 benches/gpu/torch_baseline.py --iters 30 --gap-ms "$1" --json "$OUT/torch_gap$1.json" \
     > "$OUT/torch_gap$1.log" 2>&1
   echo "---- PyTorch, --gap-ms $1 (rc $?) at $(el) s"; tail -7 "$OUT/torch_gap$1.log" | head -4
+}
+# gpu_spaced_serves — with the time under CAP: the dense serve at --gap-ms 200, the PyTorch baseline at 0 and
+#                     200, the SM clock logged and summarised per phase (s8c, s9b).
+gpu_spaced_serves() {
+  gpu_clock_start
+  [ "$(cap_left)" -gt 45 ] && gpu_dense_gap 200
+  local gap left
+  for gap in 0 200; do
+    left=$(cap_left); [ "$left" -gt 60 ] || break
+    gpu_torch_gap $gap $(( left - 8 ))
+  done
+  gpu_clock_summary
 }

@@ -36,11 +36,5 @@ if [ "$(cap_left)" -gt 60 ]; then
   echo "---- dense + sweep, CLEANGATE_WGMMA=$CLEANGATE_WGMMA (rc $?) at $(el) s"
   grep -E "^  (vision|llm|head|serve) |^  (dense|reuse|delete) " "$OUT/sweep.log" | head -24
 fi
-gpu_clock_start
-[ "$(cap_left)" -gt 45 ] && gpu_dense_gap 200
-for gap in 0 200; do
-  left=$(cap_left); [ "$left" -gt 60 ] || break
-  gpu_torch_gap $gap $(( left - 8 ))
-done
-gpu_clock_summary
+gpu_spaced_serves
 echo "rc:$rcs total $(el) s"

@@ -22,11 +22,5 @@ for arm in old:1:1 gelu:0:1 both:0:4 both2:0:2 old_again:1:1 both_again:0:4; do
   IFS=: read -r name exact chunks <<< "$arm"
   [ "$(cap_left)" -gt 40 ] && gpu_dense "$name" "$BIN" CLEANGATE_EXACT_GELU=$exact CLEANGATE_RMSNORM_CHUNKS=$chunks
 done
-gpu_clock_start
-[ "$(cap_left)" -gt 45 ] && gpu_dense_gap 200
-for gap in 0 200; do
-  left=$(cap_left); [ "$left" -gt 60 ] || break
-  gpu_torch_gap $gap $(( left - 8 ))
-done
-gpu_clock_summary
+gpu_spaced_serves
 echo "rc:$rcs total $(el) s"
