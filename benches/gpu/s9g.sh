@@ -4,7 +4,10 @@
 # Carry both archives: .gpubin/bins.tar.xz (this commit) and .gpubin/old.tar.xz (20fd71c, the binaries of
 # s9b–s9f: same code but the synchronous position load).
 # 1. The CUDA tests a kernel change touches (kernels unit tests, parity CUDA cases, cuda_graphs).
-# 2. The flash table: v8 vs v8s (the change alone, same process), the wgmma g4b, the exported choice.
+# 2. The flash table: v8 vs v8s (the change alone, same process), p8 / p4 (the pipelined key loop, FL_PIPE:
+#    S of tile j + 1 issued before tile j's softmax), the wgmma g4b, the exported choice. If p8 or p4 beats
+#    v8 at 605 rows, the next step is an exported pipelined configuration and a dense serve with it
+#    (CLEANGATE_FLASH=p8 runs it everywhere for a first look).
 # 3. Dense serve, new / old / new / old, each its own process, at --gap-ms 20 (serves spaced so that the SM
 #    clock does not sag: RESULTS, session 9), then the PyTorch baseline at the same spacing.
 # 4. With time left: the skip_mechanisms and refresh_engine CUDA tests.
@@ -15,7 +18,7 @@ source "$here/common.sh"
 gpu_setup s9g
 export CLEANGATE_KERNEL_CACHE=/tmp/s9g_kcache; mkdir -p "$CLEANGATE_KERNEL_CACHE"
 gpu_tests_core
-[ "$(cap_left)" -gt 60 ] && CLEANGATE_WGMMA=1 gpu_flash_table "v8|v8s|g4b|default"
+[ "$(cap_left)" -gt 60 ] && CLEANGATE_WGMMA=1 gpu_flash_table "v8|v8s|p8|p4|g4b|default"
 gpu_clock_start
 for run in new_1:$BIN old_1:$BIN/old new_2:$BIN old_2:$BIN/old; do
   label=${run%%:*} bin=${run#*:}

@@ -174,13 +174,16 @@ template <int R> __device__ __forceinline__ void fl_reg_fence(float* x) {
 // The same buffer is K for S = Q·Kᵀ (B operand, K-major: the next 8 dims 128 bytes on, the next 8 keys 16·DP)
 // and V for O += P·V (B operand, MN-major: the next 8 dims 128 bytes on, the next 8 keys 16·DP).
 #define FL_SYNC_POS 8
+// LEAN | FL_PIPE (attention_flash_k, mma.sync with one m-tile only): three K/V buffers, the next tile's S issued
+// before this tile's softmax (see the main loop). fl_load_tile ignores the bit.
+#define FL_PIPE 16
 template <int DP, int THREADS, int LEAN_, int CM = 0>
 __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,
                                              const bf16* bv, const int* b_rows, const int* b_pos, int c0, int nf,
                                              int ncols, int nb_total, long long kfc, long long kc, int koff, int d, bf16* Ks,
                                              bf16* Vs, int* cpos, int* cok, int tid) {
     constexpr int CH = DP / 8, SROW = DP + 8;
-    constexpr int LEAN = LEAN_ & (FL_SYNC_POS - 1);
+    constexpr int LEAN = LEAN_ & (FL_SYNC_POS - 1);  // FL_SYNC_POS and FL_PIPE masked off
     constexpr bool SYNC_POS = (LEAN_ & FL_SYNC_POS) != 0;
     // The lean paths' positions (fresh columns c0..c0+63, all valid).
     auto lean_pos = [&]() {
@@ -321,6 +324,15 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     constexpr int NS = FL_BN / 8;  // n-tiles of the score tile
     constexpr int BM = 16 * NW * MT, THREADS = 32 * NW;
     constexpr int TILE = FL_BN * SROW;  // one K or V buffer (bf16 elements)
+    // PIPE (LEAN | FL_PIPE): the key tiles software-pipelined. Iteration `tile` issues S of tile + 1 (into sn)
+    // before the softmax and P·V of `tile` (whose S, in s, the previous iteration issued), so a warp has
+    // independent mma in flight through its softmax instead of a softmax that waits on its own S. K/V tile
+    // t + 2 is prefetched in iteration t, so three buffers; the loop starts one iteration early (tile =
+    // t_begin − 1: Q's fragments and S of t_begin only). Each iteration still waits for all its copies and
+    // has one barrier, which also retires the buffer being refilled (read last in iteration t − 1).
+    constexpr bool PIPE = (LEAN & FL_PIPE) != 0;
+    static_assert(!PIPE || (WG == 0 && MT == 1), "the pipelined loop is the mma.sync kernel's with one m-tile");
+    constexpr int NBUF = PIPE ? 3 : 2;
     // MT = 1: the Q fragments stay in registers, loaded once, and the Q tile aliases K1+V1 until then.
     // MT > 1: a warp owns MT m-tiles (each K/V fragment feeds MT mma); holding MT·KS Q fragments as well as
     // MT accumulators would not fit in 255 registers, so the Q tile gets its own region after the K/V buffers
@@ -332,10 +344,12 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     // offsets (a diagnostic of the layout reading, never exported).
     static_assert(WG == 0 || (NW % 4 == 0 && MT == 1), "a wgmma kernel is whole warpgroups of one m-tile each");
     extern __shared__ __align__(16) unsigned char fl_smem[];
-    bf16* Ks0 = (bf16*)fl_smem;                            // [K0][V0][K1][V1]: buffer b's K at Ks0 + 2b·TILE, V one TILE later
-    bf16* Qs = QREG ? Ks0 + 2 * TILE : Ks0 + 4 * TILE;     // MT = 1: aliases K1+V1; MT > 1: BM×SROW of its own
-    int* cpos0 = (int*)(Ks0 + 4 * TILE + (QREG ? 0 : BM * SROW));  // [2][FL_BN]
-    int* cok0 = cpos0 + 2 * FL_BN;                                  // [2][FL_BN]
+    // [K0][V0][K1][V1]([K2][V2] with PIPE): buffer b's K at Ks0 + 2b·TILE, V one TILE later. MT = 1: Q aliases
+    // the last buffer (first refilled after every warp has its Q fragments); MT > 1: BM×SROW of its own.
+    bf16* Ks0 = (bf16*)fl_smem;
+    bf16* Qs = QREG ? Ks0 + 2 * (NBUF - 1) * TILE : Ks0 + 2 * NBUF * TILE;
+    int* cpos0 = (int*)(Ks0 + 2 * NBUF * TILE + (QREG ? 0 : BM * SROW));  // [NBUF][FL_BN]
+    int* cok0 = cpos0 + NBUF * FL_BN;                                      // [NBUF][FL_BN]
 
     // Split-KV (splits > 1): block x = query tile · splits + split; split sp walks key tiles
     // [sp·T/splits, (sp+1)·T/splits) and leaves its unnormalised O, m and l in `part` for attn_flash_combine.
@@ -404,23 +418,28 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         return fl_smem_addr(Qs + row * SROW + col);
     };
 
-    for (int tile = t_begin; tile < t_end; ++tile) {
-        const int buf = (tile - t_begin) & 1;
-        fl_wait0();       // the only outstanding group: this tile (and Q, on the first pass)
+    float s[MT][NS][4];                // S of this iteration's tile (PIPE: issued in the iteration before)
+    float sn[PIPE ? MT : 1][NS][4];    // PIPE: S of the next tile, issued in this iteration
+    for (int tile = PIPE ? t_begin - 1 : t_begin; tile < t_end; ++tile) {
+        const int rel = tile - t_begin;                 // PIPE's lead-in: −1
+        const int buf = PIPE ? (rel + 3) % 3 : rel & 1;  // this tile's buffer (the lead-in reads none)
+        fl_wait0();       // the only outstanding group: the next tile (PIPE) or this one (and Q, on the first pass)
         if constexpr (WG != 0) fl_fence_async();  // this thread's copies and zero stores, to wgmma's proxy
         __syncthreads();  // ... has landed for every thread; every warp is done with the previous tile
         if constexpr (QREG) {
-            if (tile == t_begin) {
+            if (tile == (PIPE ? t_begin - 1 : t_begin)) {
 #pragma unroll
                 for (int kk = 0; kk < KS; ++kk) fl_ldm_x4(q_addr(0, kk), qf[kk][0], qf[kk][1], qf[kk][2], qf[kk][3]);
-                __syncthreads();  // Q (buffer 1) is read before the prefetch below overwrites it
+                __syncthreads();  // Q (the last buffer) is read before a prefetch overwrites it
             }
         }
-        // Prefetch the next tile into the other buffer (its last readers finished before the barrier above),
-        // overlapping this tile's math.
-        if (tile + 1 < t_end) {
-            load_tile((tile + 1) * FL_BN, Ks0 + (buf ^ 1) * 2 * TILE, Ks0 + (buf ^ 1) * 2 * TILE + TILE,
-                      cpos0 + (buf ^ 1) * FL_BN, cok0 + (buf ^ 1) * FL_BN);
+        // Prefetch tile + 1 into the other buffer (PIPE: tile + 2 into the one iteration tile − 1 read last);
+        // its last readers finished before the barrier above; it overlaps this iteration's math.
+        constexpr int AHEAD = PIPE ? 2 : 1;
+        if (tile + AHEAD < t_end) {
+            const int nb = PIPE ? (rel + 2) % 3 : buf ^ 1;
+            load_tile((tile + AHEAD) * FL_BN, Ks0 + nb * 2 * TILE, Ks0 + nb * 2 * TILE + TILE, cpos0 + nb * FL_BN,
+                      cok0 + nb * FL_BN);
             fl_commit();
         }
         // Shared-window byte addresses of this tile's K and V buffers (ldmatrix operands).
@@ -429,57 +448,77 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         const int* cp = cpos0 + buf * FL_BN;
         const int* co = cok0 + buf * FL_BN;
 
-        // S = Q·Kᵀ for this warp's MT × 16 rows × 64 columns.
-        float s[MT][NS][4];
+        // S = Q·Kᵀ for this warp's MT × 16 rows × 64 columns: of this tile into s, or (PIPE) of the next tile
+        // into sn, from its buffer.
+        float(*sdp)[MT][NS][4];
+        if constexpr (PIPE) sdp = &sn;
+        else sdp = &s;
+        float(&sd)[MT][NS][4] = *sdp;
+        const unsigned kq_s = PIPE ? fl_smem_addr(Ks0) + ((rel + 1) % 3) * (2 * TILE * 2) : kb_s;
+        if (!PIPE || tile + 1 < t_end) {
 #pragma unroll
-        for (int mi = 0; mi < MT; ++mi)
+            for (int mi = 0; mi < MT; ++mi)
 #pragma unroll
-            for (int n = 0; n < NS; ++n) fl_zero_acc(s[mi][n]);
-        if constexpr (WG != 0) {
-            // One warpgroup: S (64 × 64) += Q (64 × 16, this warp's 16 rows in registers) · K tile k-step kk.
-            float* sd = &s[0][0][0];
-            fl_reg_fence<NS * 4>(sd);
-            fl_wg_fence();
+                for (int n = 0; n < NS; ++n) fl_zero_acc(sd[mi][n]);
+            if constexpr (WG != 0) {
+                // One warpgroup: S (64 × 64) += Q (64 × 16, this warp's 16 rows in registers) · K tile k-step kk.
+                float* sw = &sd[0][0][0];
+                fl_reg_fence<NS * 4>(sw);
+                fl_wg_fence();
 #pragma unroll
-            for (int kk = 0; kk < KS; ++kk)
-                fl_wgmma<FL_BN, 0>(sd, qf[kk], fl_desc(kb_s + (unsigned)kk * 256u, 128u, (unsigned)DP * 16u));
-            fl_wg_commit();
-            fl_wg_wait<0>();
-            fl_reg_fence<NS * 4>(sd);
-        } else {
-            // Step i = (kk, np): b0/b1 of n-tile 2np (key rows 0-7: k 0-7 / 8-15), then of n-tile 2np+1 (key rows
-            // 8-15), for k-step kk.
-            constexpr int QK_STEPS = KS * (NS / 2);
-            auto k_addr = [&](int i) {
-                const int kk = i / (NS / 2), np = i - (i / (NS / 2)) * (NS / 2);
-                const int row = np * 16 + mrow + (mat >> 1) * 8, col = kk * 16 + (mat & 1) * 8;
-                return kb_s + (row * SROW + col) * 2;
-            };
-            unsigned fb[3][4];  // a ring of three steps' fragments: step i+2 is loaded before step i's mma
-            unsigned qa[MT][4];  // MT > 1: this k-step's Q fragments
+                for (int kk = 0; kk < KS; ++kk)
+                    fl_wgmma<FL_BN, 0>(sw, qf[kk], fl_desc(kq_s + (unsigned)kk * 256u, 128u, (unsigned)DP * 16u));
+                fl_wg_commit();
+                fl_wg_wait<0>();
+                fl_reg_fence<NS * 4>(sw);
+            } else {
+                // Step i = (kk, np): b0/b1 of n-tile 2np (key rows 0-7: k 0-7 / 8-15), then of n-tile 2np+1 (key rows
+                // 8-15), for k-step kk.
+                constexpr int QK_STEPS = KS * (NS / 2);
+                auto k_addr = [&](int i) {
+                    const int kk = i / (NS / 2), np = i - (i / (NS / 2)) * (NS / 2);
+                    const int row = np * 16 + mrow + (mat >> 1) * 8, col = kk * 16 + (mat & 1) * 8;
+                    return kq_s + (row * SROW + col) * 2;
+                };
+                unsigned fb[3][4];  // a ring of three steps' fragments: step i+2 is loaded before step i's mma
+                unsigned qa[MT][4];  // MT > 1: this k-step's Q fragments
 #pragma unroll
-            for (int i = 0; i < 2 && i < QK_STEPS; ++i) fl_ldm_x4(k_addr(i), fb[i][0], fb[i][1], fb[i][2], fb[i][3]);
+                for (int i = 0; i < 2 && i < QK_STEPS; ++i) fl_ldm_x4(k_addr(i), fb[i][0], fb[i][1], fb[i][2], fb[i][3]);
 #pragma unroll
-            for (int i = 0; i < QK_STEPS; ++i) {
-                if (i + 2 < QK_STEPS) {
-                    unsigned* n = fb[(i + 2) % 3];
-                    fl_ldm_x4(k_addr(i + 2), n[0], n[1], n[2], n[3]);
-                }
-                const int kk = i / (NS / 2), np = i - (i / (NS / 2)) * (NS / 2);
-                if constexpr (!QREG) {
-                    if (np == 0) {
+                for (int i = 0; i < QK_STEPS; ++i) {
+                    if (i + 2 < QK_STEPS) {
+                        unsigned* n = fb[(i + 2) % 3];
+                        fl_ldm_x4(k_addr(i + 2), n[0], n[1], n[2], n[3]);
+                    }
+                    const int kk = i / (NS / 2), np = i - (i / (NS / 2)) * (NS / 2);
+                    if constexpr (!QREG) {
+                        if (np == 0) {
 #pragma unroll
-                        for (int mi = 0; mi < MT; ++mi) fl_ldm_x4(q_addr(mi, kk), qa[mi][0], qa[mi][1], qa[mi][2], qa[mi][3]);
+                            for (int mi = 0; mi < MT; ++mi) fl_ldm_x4(q_addr(mi, kk), qa[mi][0], qa[mi][1], qa[mi][2], qa[mi][3]);
+                        }
+                    }
+                    const unsigned* b = fb[i % 3];
+#pragma unroll
+                    for (int mi = 0; mi < MT; ++mi) {
+                        const unsigned* a = QREG ? qf[kk] : qa[mi];
+                        fl_mma(sd[mi][2 * np], a[0], a[1], a[2], a[3], b[0], b[1]);
+                        fl_mma(sd[mi][2 * np + 1], a[0], a[1], a[2], a[3], b[2], b[3]);
                     }
                 }
-                const unsigned* b = fb[i % 3];
-#pragma unroll
-                for (int mi = 0; mi < MT; ++mi) {
-                    const unsigned* a = QREG ? qf[kk] : qa[mi];
-                    fl_mma(s[mi][2 * np], a[0], a[1], a[2], a[3], b[0], b[1]);
-                    fl_mma(s[mi][2 * np + 1], a[0], a[1], a[2], a[3], b[2], b[3]);
-                }
             }
+        }
+        // PIPE: s ← sn at the end of each iteration; the lead-in has no tile of its own.
+        auto s_next = [&]() {
+            if constexpr (PIPE) {
+#pragma unroll
+                for (int n = 0; n < NS; ++n)
+#pragma unroll
+                    for (int e = 0; e < 4; ++e) s[0][n][e] = sn[0][n][e];
+            }
+        };
+        if (PIPE && tile < t_begin) {
+            s_next();
+            continue;
         }
 
         // Per m-tile: mask, row max over the quad (the 4 lanes sharing a row), online-softmax update in the
@@ -600,6 +639,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
                 }
             }
         }
+        s_next();
     }
     fl_wait0();  // no copy may still be in flight at exit (an empty range: the Q tile)
 

@@ -16,6 +16,9 @@
 //       measured)
 //   v8s: v8 with the lean paths' positions loaded and stored by the threads (FL_SYNC_POS), as every kernel
 //       did before session 9: the comparison for the cp.async position load
+//   p8: v8 with the pipelined key loop (FL_PIPE: S of tile j + 1 issued before tile j's softmax, three K/V
+//       buffers, 106 KB of shared memory at DP 128, so 2 blocks per SM); p4: the same with 4 warps (no
+//       register bound below 255 for the 32 more accumulators)
 // (Session 4 also measured v0, the session-3 kernel with each fragment loaded just before its mma: no
 // different from v1, so it was dropped.)
 ATTN_FLASH_KERNEL(attention_flash_v1_bf16_d64, 64, 4, 1)
@@ -45,6 +48,12 @@ ATTN_FLASH_KERNEL_X(attention_flash_v8_bf16_d128, 128, 5, 1, 1, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_v8s_bf16_d64, 64, 5, 1, 1 | FL_SYNC_POS, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_v8s_bf16_d80, 80, 5, 1, 1 | FL_SYNC_POS, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_v8s_bf16_d128, 128, 5, 1, 1 | FL_SYNC_POS, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_p8_bf16_d64, 64, 5, 1, 1 | FL_PIPE, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_p8_bf16_d80, 80, 5, 1, 1 | FL_PIPE, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_p8_bf16_d128, 128, 5, 1, 1 | FL_PIPE, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_p4_bf16_d64, 64, 4, 1, 1 | FL_PIPE, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_p4_bf16_d80, 80, 4, 1, 1 | FL_PIPE, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_p4_bf16_d128, 128, 4, 1, 1 | FL_PIPE, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_v9_bf16_d64, 64, 5, 1, 3, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_v9_bf16_d80, 80, 5, 1, 3, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_v9_bf16_d128, 128, 5, 1, 3, 2)

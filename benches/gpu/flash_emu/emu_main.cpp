@@ -88,7 +88,7 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
                           {"v3", attention_flash_v3_bf16_d64, 8}, {"w8", attention_flash_w8_bf16_d64, 8},
                           {"v4", attention_flash_v4_bf16_d64, 5}, {"w5", attention_flash_w5_bf16_d64, 5},
                           {"v5", attention_flash_v5_bf16_d64, 5, 2}, {"v6", attention_flash_v6_bf16_d64, 4, 2},
-                          {"v7", attention_flash_v7_bf16_d64, 3, 2}, {"v8", attention_flash_v8_bf16_d64, 5}, {"v8s", attention_flash_v8s_bf16_d64, 5},
+                          {"v7", attention_flash_v7_bf16_d64, 3, 2}, {"v8", attention_flash_v8_bf16_d64, 5}, {"v8s", attention_flash_v8s_bf16_d64, 5}, {"p8", attention_flash_p8_bf16_d64, 5}, {"p4", attention_flash_p4_bf16_d64, 4},
                           {"v9", attention_flash_v9_bf16_d64, 5},
                           {"g4", attention_flash_g4_bf16_d64, 4}, {"g4b", attention_flash_g4b_bf16_d64, 4},
                           {"g8", attention_flash_g8_bf16_d64, 8}, {"g4s", attention_flash_g4s_bf16_d64, 4, 1, true}};
@@ -96,7 +96,7 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
                           {"v3", attention_flash_v3_bf16_d80, 8},
                           {"v4", attention_flash_v4_bf16_d80, 5}, {"w5", attention_flash_w5_bf16_d80, 5},
                           {"v5", attention_flash_v5_bf16_d80, 5, 2}, {"v6", attention_flash_v6_bf16_d80, 4, 2},
-                          {"v7", attention_flash_v7_bf16_d80, 3, 2}, {"v8", attention_flash_v8_bf16_d80, 5}, {"v8s", attention_flash_v8s_bf16_d80, 5},
+                          {"v7", attention_flash_v7_bf16_d80, 3, 2}, {"v8", attention_flash_v8_bf16_d80, 5}, {"v8s", attention_flash_v8s_bf16_d80, 5}, {"p8", attention_flash_p8_bf16_d80, 5}, {"p4", attention_flash_p4_bf16_d80, 4},
                           {"v9", attention_flash_v9_bf16_d80, 5},
                           {"g4", attention_flash_g4_bf16_d80, 4}, {"g4b", attention_flash_g4b_bf16_d80, 4},
                           {"g8", attention_flash_g8_bf16_d80, 8}, {"g4s", attention_flash_g4s_bf16_d80, 4, 1, true}};
@@ -104,7 +104,7 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
                            {"v3", attention_flash_v3_bf16_d128, 8}, {"w8", attention_flash_w8_bf16_d128, 8},
                            {"v4", attention_flash_v4_bf16_d128, 5}, {"w5", attention_flash_w5_bf16_d128, 5},
                           {"v5", attention_flash_v5_bf16_d128, 5, 2}, {"v6", attention_flash_v6_bf16_d128, 4, 2},
-                          {"v7", attention_flash_v7_bf16_d128, 3, 2}, {"v8", attention_flash_v8_bf16_d128, 5}, {"v8s", attention_flash_v8s_bf16_d128, 5},
+                          {"v7", attention_flash_v7_bf16_d128, 3, 2}, {"v8", attention_flash_v8_bf16_d128, 5}, {"v8s", attention_flash_v8s_bf16_d128, 5}, {"p8", attention_flash_p8_bf16_d128, 5}, {"p4", attention_flash_p4_bf16_d128, 4},
                           {"v9", attention_flash_v9_bf16_d128, 5},
                           {"g4", attention_flash_g4_bf16_d128, 4}, {"g4b", attention_flash_g4b_bf16_d128, 4},
                           {"g8", attention_flash_g8_bf16_d128, 8}, {"g4s", attention_flash_g4s_bf16_d128, 4, 1, true}};

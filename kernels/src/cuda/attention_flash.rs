@@ -40,7 +40,7 @@ pub const FLASH_COLS: usize = 64;
 /// g4s (V's descriptor offsets swapped) is compiled but left out: it is the flash emulator's check that the
 /// layout reading matters, and on an H100 it reads past the tile (CUDA_ERROR_ILLEGAL_ADDRESS, session 9),
 /// which ends the process's context and with it the rest of the table.
-pub const FLASH_VARIANTS: [(&str, usize, usize); 13] = [
+pub const FLASH_VARIANTS: [(&str, usize, usize); 15] = [
     ("v1", 4, 1),
     ("v2", 4, 1),
     ("v3", 8, 1),
@@ -51,10 +51,18 @@ pub const FLASH_VARIANTS: [(&str, usize, usize); 13] = [
     ("v8", 5, 1),
     ("v9", 5, 1),
     ("v8s", 5, 1),
+    ("p8", 5, 1),
+    ("p4", 4, 1),
     ("g4", 4, 1),
     ("g4b", 4, 1),
     ("g8", 8, 1),
 ];
+
+/// Whether a configuration of `FLASH_VARIANTS` is a pipelined kernel (FL_PIPE: three K/V buffers in shared
+/// memory, `flash_smem_bytes_bufs`).
+pub fn is_pipelined_variant(name: &str) -> bool {
+    name.starts_with('p')
+}
 
 /// Whether a configuration of `FLASH_VARIANTS` is a wgmma kernel (family `attention_flash_hopper`, loaded
 /// only on sm_90 cards; another accumulation unit than mma.sync, so equal to v1 only up to rounding).
@@ -161,9 +169,13 @@ impl FlashKernel {
     pub fn is_wgmma(&self) -> bool {
         self.name.strip_prefix("attention_flash_").is_some_and(is_wgmma_variant)
     }
-    /// Dynamic shared memory of one block at padded dim `dp` (`flash_smem_bytes`).
+    /// Whether this is one of the pipelined kernels (`is_pipelined_variant`).
+    pub fn is_pipelined(&self) -> bool {
+        self.name.strip_prefix("attention_flash_").is_some_and(is_pipelined_variant)
+    }
+    /// Dynamic shared memory of one block at padded dim `dp` (`flash_smem_bytes_bufs`).
     pub fn smem_bytes(&self, dp: usize) -> usize {
-        flash_smem_bytes(dp, self.warps, self.m_tiles)
+        flash_smem_bytes_bufs(dp, self.warps, self.m_tiles, if self.is_pipelined() { 3 } else { 2 })
     }
 }
 
@@ -263,9 +275,14 @@ pub fn flash_padded_dim(d: usize) -> Option<usize> {
 /// warp) aliases the second K and V buffers (so such a block has at most 8 warps), with more it has its own
 /// 16·warps·m_tiles × (DP + 8) bf16 (DP 128: 160 rows 114 176 bytes, 128 rows 105 472).
 pub fn flash_smem_bytes(dp: usize, warps: usize, m_tiles: usize) -> usize {
+    flash_smem_bytes_bufs(dp, warps, m_tiles, 2)
+}
+
+/// `flash_smem_bytes` with `bufs` K/V buffers (3: the pipelined kernels, FL_PIPE; Q aliases the last one).
+pub fn flash_smem_bytes_bufs(dp: usize, warps: usize, m_tiles: usize, bufs: usize) -> usize {
     const _: () = assert!(16 * FLASH_WARPS <= 2 * FLASH_COLS);
     let q_own = if m_tiles > 1 { 16 * warps * m_tiles * (dp + 8) * 2 } else { 0 };
-    4 * FLASH_COLS * (dp + 8) * 2 + q_own + 4 * FLASH_COLS * 4
+    2 * bufs * FLASH_COLS * (dp + 8) * 2 + q_own + 2 * bufs * FLASH_COLS * 4
 }
 
 fn aligned(t: &Tensor, s: &CudaStream) -> bool {
@@ -757,7 +774,10 @@ pub unsafe fn launch_flash_probe_raw(
 
 #[cfg(test)]
 mod tests {
-    use super::{flash_kernel_for, is_wgmma_variant, FLASH_CONFIGS, FLASH_VARIANTS, VARIANT_DIMS};
+    use super::{
+        flash_kernel_for, flash_smem_bytes, is_pipelined_variant, is_wgmma_variant, FlashKernel, FLASH_COLS,
+        FLASH_CONFIGS, FLASH_VARIANTS, VARIANT_DIMS,
+    };
     use crate::cuda::{FLASH_FUNCTIONS, FLASH_VARIANTS_FAMILY, HOPPER_FLASH_FAMILY};
 
     /// Every kernel the launcher can name is in its family's function list (what NVRTC looks up) and is
@@ -787,6 +807,23 @@ mod tests {
                 assert!(fam.functions.contains(&name.as_str()), "{name} is not in family {}", fam.name);
                 assert!(defined(fam.src, &name), "{name} is not defined in {}'s source", fam.name);
             }
+        }
+    }
+
+    /// The pipelined configurations (FL_PIPE) lay out three K/V buffers (attention_flash.cu: NBUF), the others
+    /// two; two p8 blocks still fit an sm_90 SM (228 KB), which is what their MINB of 2 asks for.
+    #[test]
+    fn pipelined_variants_take_three_buffers() {
+        let k = |v: &str, w| FlashKernel::new(format!("attention_flash_{v}_bf16_d128"), w, 1);
+        let (p8, v8) = (k("p8", 5), k("v8", 5));
+        assert!(p8.is_pipelined() && !v8.is_pipelined() && !k("g4b", 4).is_pipelined());
+        let tile = FLASH_COLS * (128 + 8) * 2;
+        assert_eq!(v8.smem_bytes(128), 4 * tile + 4 * FLASH_COLS * 4);
+        assert_eq!(v8.smem_bytes(128), flash_smem_bytes(128, 5, 1));
+        assert_eq!(p8.smem_bytes(128), 6 * tile + 6 * FLASH_COLS * 4);
+        assert!(2 * p8.smem_bytes(128) <= 228 * 1024);
+        for (v, _, _) in FLASH_VARIANTS {
+            assert_eq!(is_pipelined_variant(v), v.starts_with('p'), "{v}");
         }
     }
 

@@ -173,6 +173,12 @@ pub const FLASH_VARIANTS_FAMILY: Family = Family {
         "attention_flash_v8s_bf16_d64",
         "attention_flash_v8s_bf16_d80",
         "attention_flash_v8s_bf16_d128",
+        "attention_flash_p8_bf16_d64",
+        "attention_flash_p8_bf16_d80",
+        "attention_flash_p8_bf16_d128",
+        "attention_flash_p4_bf16_d64",
+        "attention_flash_p4_bf16_d80",
+        "attention_flash_p4_bf16_d128",
     ],
 };
 
