@@ -822,8 +822,14 @@ mod tests {
         assert_eq!(v8.smem_bytes(128), flash_smem_bytes(128, 5, 1));
         assert_eq!(p8.smem_bytes(128), 6 * tile + 6 * FLASH_COLS * 4);
         assert!(2 * p8.smem_bytes(128) <= 228 * 1024);
+        // The launcher sizes shared memory by the name; the kernel lays it out by FL_PIPE in its definition.
         for (v, _, _) in FLASH_VARIANTS {
-            assert_eq!(is_pipelined_variant(v), v.starts_with('p'), "{v}");
+            for dp in VARIANT_DIMS {
+                let name = format!("attention_flash_{v}_bf16_d{dp},");
+                let fam = if is_wgmma_variant(v) { &HOPPER_FLASH_FAMILY } else { &FLASH_VARIANTS_FAMILY };
+                let line = fam.src.lines().find(|l| l.contains(&name)).unwrap_or_else(|| panic!("{name} undefined"));
+                assert_eq!(is_pipelined_variant(v), line.contains("FL_PIPE"), "{v} d{dp}: {line}");
+            }
         }
     }
 
