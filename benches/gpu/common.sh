@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Sourced by the GPU scripts (final.sh, s3b.sh, s3c.sh): the shared preamble and the CUDA test run.
 #   gpu_setup NAME  — cd to the repo root, OUT (default /tmp/NAME_out), BIN=.gpubin with bins.tar.xz (and
-#                     old.tar.xz into $BIN/old) extracted, CLEANGATE_FIXTURES, the card's name printed.
+#                     old.tar.xz into $BIN/old) extracted, CLEANGATE_FIXTURES, CLEANGATE_KERNEL_CACHE (default
+#                     /tmp/NAME_kcache), the card's name printed.
 #   gpu_tests       — kernels unit tests and the service test binaries whose CUDA bodies the graph work
 #                     touches (parity, cuda_graphs, skip_mechanisms, refresh_engine) with CLEANGATE_CUDA_TESTS=1;
 #                     logs in $OUT/*_tests.log, the result lines printed; appends "name=rc" to $rcs.
@@ -29,6 +30,9 @@ gpu_setup() {
   [ -f "$BIN/bins.tar.xz" ] && tar xJf "$BIN/bins.tar.xz" -C "$BIN"
   if [ -f "$BIN/old.tar.xz" ]; then mkdir -p "$BIN/old" && tar xJf "$BIN/old.tar.xz" -C "$BIN/old"; fi
   export CLEANGATE_FIXTURES="$PWD/tests/fixtures"
+  # The NVRTC cache of this run (one per script, so a script's first call compiles what it measures).
+  export CLEANGATE_KERNEL_CACHE="${CLEANGATE_KERNEL_CACHE:-/tmp/$1_kcache}"
+  mkdir -p "$CLEANGATE_KERNEL_CACHE"
   echo "==== machine $(date -u +%FT%TZ)"
   gpu_t0=${GPU_T0:-$(date +%s)}  # a calling script may pass its own start (GPU_T0)
   nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.max.sm --format=csv,noheader

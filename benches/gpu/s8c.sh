@@ -13,7 +13,6 @@ set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_setup s8c
-export CLEANGATE_KERNEL_CACHE=/tmp/s8c_kcache; mkdir -p "$CLEANGATE_KERNEL_CACHE"
 # The wgmma kernels explicitly (the binaries' default may be either), off again below if the table fails.
 export CLEANGATE_WGMMA=1
 gpu_flash_table "v1|v4|v8|v9|g4|g4b|g8|g4s|default"

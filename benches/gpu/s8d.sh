@@ -9,7 +9,6 @@ set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_setup s8d
-export CLEANGATE_KERNEL_CACHE=/tmp/s8d_kcache; mkdir -p "$CLEANGATE_KERNEL_CACHE"
 export CLEANGATE_WGMMA=${CLEANGATE_WGMMA:-1}
 gpu_clock_start
 for t in skip_mechanisms refresh_engine; do

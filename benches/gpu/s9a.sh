@@ -9,7 +9,6 @@ set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_setup s9a
-export CLEANGATE_KERNEL_CACHE=/tmp/s9a_kcache; mkdir -p "$CLEANGATE_KERNEL_CACHE"
 for tune in 0 1; do
   t=$(( $(cap_left) - 5 )); [ "$t" -gt 110 ] && t=110; [ "$t" -gt 60 ] || break
   CLEANGATE_GEMM_TUNE=$tune timeout "$t" "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --sweep > "$OUT/sweep_tune$tune.log" 2>&1

@@ -16,7 +16,6 @@ set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_setup s9b
-export CLEANGATE_KERNEL_CACHE=/tmp/s9b_kcache; mkdir -p "$CLEANGATE_KERNEL_CACHE"
 gpu_tests_core
 for arm in old:1:1 gelu:0:1 both:0:4 both2:0:2 old_again:1:1 both_again:0:4; do
   IFS=: read -r name exact chunks <<< "$arm"

@@ -9,7 +9,6 @@ set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_setup s9f
-export CLEANGATE_KERNEL_CACHE=/tmp/s9f_kcache; mkdir -p "$CLEANGATE_KERNEL_CACHE"
 export CLEANGATE_WGMMA=1
 NCU="$(command -v ncu || echo /usr/local/cuda/bin/ncu)"
 for k in g4b v8; do

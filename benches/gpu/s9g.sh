@@ -16,7 +16,6 @@ set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_setup s9g
-export CLEANGATE_KERNEL_CACHE=/tmp/s9g_kcache; mkdir -p "$CLEANGATE_KERNEL_CACHE"
 gpu_tests_core
 [ "$(cap_left)" -gt 60 ] && CLEANGATE_WGMMA=1 gpu_flash_table "v8|v8s|p8|p4|g4b|default"
 gpu_clock_start

@@ -418,11 +418,12 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         return fl_smem_addr(Qs + row * SROW + col);
     };
 
-    float s[MT][NS][4];                // S of this iteration's tile (PIPE: issued in the iteration before)
-    float sn[PIPE ? MT : 1][NS][4];    // PIPE: S of the next tile, issued in this iteration
+    float s[MT][NS][4];   // S of this iteration's tile (PIPE: issued in the iteration before)
+    float sn[MT][NS][4];  // PIPE: S of the next tile, issued in this iteration (unused otherwise)
+    // The buffer tile t is loaded into: a ring of NBUF from t_begin (t ≥ t_begin − 1, the PIPE lead-in's).
+    auto buf_of = [&](int t) { return PIPE ? (t - t_begin + 3) % 3 : (t - t_begin) & 1; };
     for (int tile = PIPE ? t_begin - 1 : t_begin; tile < t_end; ++tile) {
-        const int rel = tile - t_begin;                 // PIPE's lead-in: −1
-        const int buf = PIPE ? (rel + 3) % 3 : rel & 1;  // this tile's buffer (the lead-in reads none)
+        const int buf = buf_of(tile);  // this tile's (the lead-in reads none)
         fl_wait0();       // the only outstanding group: the next tile (PIPE) or this one (and Q, on the first pass)
         if constexpr (WG != 0) fl_fence_async();  // this thread's copies and zero stores, to wgmma's proxy
         __syncthreads();  // ... has landed for every thread; every warp is done with the previous tile
@@ -437,7 +438,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         // its last readers finished before the barrier above; it overlaps this iteration's math.
         constexpr int AHEAD = PIPE ? 2 : 1;
         if (tile + AHEAD < t_end) {
-            const int nb = PIPE ? (rel + 2) % 3 : buf ^ 1;
+            const int nb = buf_of(tile + AHEAD);
             load_tile((tile + AHEAD) * FL_BN, Ks0 + nb * 2 * TILE, Ks0 + nb * 2 * TILE + TILE, cpos0 + nb * FL_BN,
                       cok0 + nb * FL_BN);
             fl_commit();
@@ -450,11 +451,8 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
 
         // S = Q·Kᵀ for this warp's MT × 16 rows × 64 columns: of this tile into s, or (PIPE) of the next tile
         // into sn, from its buffer.
-        float(*sdp)[MT][NS][4];
-        if constexpr (PIPE) sdp = &sn;
-        else sdp = &s;
-        float(&sd)[MT][NS][4] = *sdp;
-        const unsigned kq_s = PIPE ? fl_smem_addr(Ks0) + ((rel + 1) % 3) * (2 * TILE * 2) : kb_s;
+        float(&sd)[MT][NS][4] = PIPE ? sn : s;
+        const unsigned kq_s = fl_smem_addr(Ks0) + buf_of(PIPE ? tile + 1 : tile) * (2 * TILE * 2);
         if (!PIPE || tile + 1 < t_end) {
 #pragma unroll
             for (int mi = 0; mi < MT; ++mi)

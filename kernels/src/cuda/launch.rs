@@ -94,8 +94,8 @@ pub(crate) fn grid_rows(rows: usize, cols: usize) -> LaunchConfig {
     LaunchConfig { grid_dim: (rows as u32, 1, 1), block_dim: (threads, 1, 1), shared_mem_bytes: 0 }
 }
 
-/// One block per row for the kernels with an 8-wide vector path (rmsnorm, add_rmsnorm, residual_layernorm,
-/// qkv_rope_inplace: kernels/cuda/common.cuh): about one 8-element chunk per thread.
+/// One block per row for the kernels with an 8-wide vector path (add_rmsnorm, residual_layernorm,
+/// qkv_rope_inplace: kernels/cuda/common.cuh; rmsnorm: `rms_grid_rows`): about one 8-element chunk per thread.
 pub(crate) fn vec_grid_rows(rows: usize, cols: usize) -> LaunchConfig {
     grid_rows(rows, cols.div_ceil(2))
 }
@@ -107,9 +107,7 @@ pub(crate) fn vec_grid_rows(rows: usize, cols: usize) -> LaunchConfig {
 /// one wave, each thread's four loads in flight at once. The kernel (norm.cu) walks its chunks with the
 /// block's stride, so any count computes the same values.
 pub(crate) fn rms_grid_rows(rows: usize, cols: usize) -> LaunchConfig {
-    let chunks = rms_chunks();
-    let threads = (cols.div_ceil(8).div_ceil(chunks).div_ceil(32) * 32).clamp(32, 1024) as u32;
-    LaunchConfig { grid_dim: (rows as u32, 1, 1), block_dim: (threads, 1, 1), shared_mem_bytes: 0 }
+    grid_rows(rows, cols.div_ceil(2 * rms_chunks()))
 }
 
 /// 8-element chunks per RMSNorm thread: `CLEANGATE_RMSNORM_CHUNKS` (1, 2, 4 or 8; read once; 1 is the

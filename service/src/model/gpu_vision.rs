@@ -47,8 +47,9 @@ type GemmFn<'a> = dyn Fn(u64, &Tensor, Option<&Tensor>, u64, usize, bool) -> Res
 /// exact-erf kernel after the GEMM (`CLEANGATE_EXACT_GELU=1`). The models ask for exact GELU; the two differ by
 /// at most 4.7e-4 in absolute value (at x ≈ −2.7, where the output is ≈ −0.009), which over an activation
 /// tensor is 1–2e-4 relative L2 (normal inputs of std 1–3), a tenth of one bf16 rounding (≈ 1.1e-3) and far
-/// inside the 3e-2 bf16 parity bound; the f32 path never takes this graph and keeps the exact kernel. One kernel launch (and a pass over the
-/// views·tokens × mlp activations) less per ViT block and per projector GELU: 53 launches a serve.
+/// inside the 3e-2 bf16 parity bound; the f32 path never takes this graph and keeps the exact kernel. One
+/// kernel launch (and a pass over the views·tokens × mlp activations) less per ViT block and per projector
+/// GELU: 53 launches a serve.
 pub fn fused_gelu() -> bool {
     std::env::var("CLEANGATE_EXACT_GELU").map_or(true, |v| v != "1")
 }
