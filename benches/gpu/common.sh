@@ -116,7 +116,10 @@ gpu_flash_table() {
 # gpu_mark NAME — a phase starts now ($OUT/phases.txt); gpu_clock_summary — stops the log and prints each
 # phase's mean SM clock and power over the samples above 150 W (the GPU busy).
 gpu_clock_start() {
-  nvidia-smi --query-gpu=timestamp,clocks.sm,power.draw --format=csv,noheader,nounits -lms 100 > "$OUT/clocks.csv" 2>/dev/null &
+  # clocks_throttle_reasons.active: the bitmask of why the clock is below its maximum (0x4 power cap,
+  # 0x20 SW thermal, 0x40 HW thermal, 0x80 power brake...); session 9 saw the sag but not its reason.
+  nvidia-smi --query-gpu=timestamp,clocks.sm,power.draw,clocks_throttle_reasons.active --format=csv,noheader,nounits \
+    -lms 100 > "$OUT/clocks.csv" 2>/dev/null &
   gpu_smi=$!
 }
 gpu_mark() { echo "$(date +%s.%N) $1" >> "$OUT/phases.txt"; }
@@ -130,7 +133,7 @@ for line in open(sys.argv[1]):
     p = [x.strip() for x in line.split(",")]
     try:
         t = datetime.datetime.strptime(p[0], "%Y/%m/%d %H:%M:%S.%f").timestamp()
-        rows.append((t, float(p[1]), float(p[2])))
+        rows.append((t, float(p[1]), float(p[2]), p[3] if len(p) > 3 else "?"))
     except (ValueError, IndexError):
         pass
 ph = [(float(a), b) for a, b in (l.split() for l in open(sys.argv[2]))]
@@ -138,7 +141,11 @@ print("---- SM clock (MHz) and power (W) per phase: mean over the samples above 
 for (t0, name), (t1, _) in zip(ph, ph[1:]):
     busy = [r for r in rows if t0 <= r[0] < t1 and r[2] > 150]
     if busy:
-        print(f"  {name:<14} {sum(r[1] for r in busy) / len(busy):7.0f} MHz {sum(r[2] for r in busy) / len(busy):6.0f} W ({len(busy)} samples)")
+        why = {}
+        for r in busy:
+            why[r[3]] = why.get(r[3], 0) + 1
+        reasons = " ".join(f"{k}:{v}" for k, v in sorted(why.items()))
+        print(f"  {name:<14} {sum(r[1] for r in busy) / len(busy):7.0f} MHz {sum(r[2] for r in busy) / len(busy):6.0f} W ({len(busy)} samples) reasons {reasons}")
 PY
 }
 
