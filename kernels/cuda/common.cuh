@@ -129,9 +129,19 @@ __device__ __forceinline__ void cg_store8(float* p, const float* f) {
     *(cg_v16*)p = lo;
     *(cg_v16*)(p + 4) = hi;
 }
-// The row kernels' vector paths: thread t owns the 8-column chunks c0 = 8t, c0 + stride, … of a row and keeps
-// its first chunk in registers (x0) across the block reductions, so a later pass re-reads only the others
-// (with the launchers' cols / 8 threads there are no others).
+// The row kernels' vector paths: thread t owns the 8-column chunks c0 = 8t, c0 + stride, … of a row
+// (stride = 8·blockDim.x) and keeps its first RC chunks in registers across the block reductions, so a later
+// pass re-reads only the others (each thread reads back only what it wrote; with the launchers' RC chunks a
+// thread at most there are no others). cg_rc_load issues every cached chunk's load before any is used: the
+// chunk loop's load → use → next load made a thread of RMSNorm's 4-chunk blocks wait out four L2 round
+// trips one after another (and the weights' loads a fifth, after the reduction).
+template <int RC, typename T>
+__device__ __forceinline__ void cg_rc_load(const T* p, int cols, int c0, int stride, float (&v)[RC][8]) {
+#pragma unroll
+    for (int u = 0; u < RC; ++u)
+        if (c0 + u * stride < cols) cg_load8(p + c0 + u * stride, v[u]);
+}
+// The pre-RC form, one chunk kept (x0): chunk c from registers when it is the thread's first, else from xr.
 template <typename T>
 __device__ __forceinline__ void cg_chunk8(const T* xr, int c, int c0, const float* x0, float* xv) {
     if (c == c0) {
@@ -141,13 +151,24 @@ __device__ __forceinline__ void cg_chunk8(const T* xr, int c, int c0, const floa
         cg_load8(xr + c, xv);
     }
 }
-// RMSNorm's output pass over this thread's chunks: y = w ⊙ (x · inv).
-template <typename T, typename W>
+// RMSNorm's output pass over this thread's chunks: y = w ⊙ (x · inv); xs / ws: the cached chunks of x and w
+// (cg_rc_load), the rest re-read.
+template <int RC, typename T, typename W>
 __device__ __forceinline__ void cg_rms_out8(const T* xr, const W* w, T* yr, int cols, int c0, int stride,
-                                            const float* x0, float inv) {
-    for (int c = c0; c < cols; c += stride) {
+                                            const float (&xs)[RC][8], const float (&ws)[RC][8], float inv) {
+#pragma unroll
+    for (int u = 0; u < RC; ++u) {
+        const int c = c0 + u * stride;
+        if (c < cols) {
+            float yv[8];
+#pragma unroll
+            for (int k = 0; k < 8; ++k) yv[k] = ws[u][k] * (xs[u][k] * inv);
+            cg_store8(yr + c, yv);
+        }
+    }
+    for (int c = c0 + RC * stride; c < cols; c += stride) {
         float xv[8], wv[8];
-        cg_chunk8(xr, c, c0, x0, xv);
+        cg_load8(xr + c, xv);
         cg_load8(w + c, wv);
 #pragma unroll
         for (int k = 0; k < 8; ++k) xv[k] = wv[k] * (xv[k] * inv);

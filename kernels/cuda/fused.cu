@@ -15,6 +15,8 @@
 // vit_assemble: the ViT token matrix of several views at once: for view v, row j < npre is prefix[j] and
 //   row npre + i is round(patches[v·np + i] + pos[i]) (the add of the patch embedding and pos_embed).
 
+// qkv_rope_inplace's tasks a thread (launcher: kernels/src/cuda/launch.rs, rope_grid_rows, must match).
+#define ROPE_TASKS 2
 template <typename T>
 __device__ void qkv_rope_inplace_k(T* qkv, const int* pos, const float* inv_freq, int hq, int hkv, int d,
                                    const int* kv_dst, T* kc, T* vc) {
@@ -32,23 +34,19 @@ __device__ void qkv_rope_inplace_k(T* qkv, const int* pos, const float* inv_freq
         // the same call on the same arguments, so the same values).
         __shared__ float s_sin[128], s_cos[128];
         const int chunks = half / 8, tasks = (hq + hkv) * chunks;
-        // The first task's loads are issued before the sincos and the barrier, so their latency overlaps them
-        // (with the launcher's block, one task per thread, that is every load).
+        // A thread's first ROPE_TASKS tasks (the launcher's block: tasks / ROPE_TASKS threads, so all of them)
+        // have their loads issued before the sincos and the barrier, so their latency overlaps them; with one
+        // task a thread the OFT rows were 512-thread blocks, 4 an SM, and 605 rows took two waves.
         // Task t: head t / chunks, dims i0 = 8·(t % chunks) .. +8 and their partners i0 + half.
         auto load = [&](int t, float* a, float* b) {
             const int h = t / chunks, i0 = (t - h * chunks) * 8;
             cg_load8(xr + h * d + i0, a);
             cg_load8(xr + h * d + i0 + half, b);
         };
-        float a[8], b[8];
-        if (threadIdx.x < tasks) load(threadIdx.x, a, b);
-        for (int i = threadIdx.x; i < half; i += blockDim.x) sincosf(p * inv_freq[i], &s_sin[i], &s_cos[i]);
-        __syncthreads();
-        for (int t = threadIdx.x; t < tasks; t += blockDim.x) {
+        auto rotate = [&](int t, const float* a, const float* b) {
             const int h = t / chunks, i0 = (t - h * chunks) * 8;
             T* x = xr + h * d;
             float lo[8], hi[8];
-            if (t != threadIdx.x) load(t, a, b);
 #pragma unroll
             for (int j = 0; j < 8; ++j) {
                 const float sn = s_sin[i0 + j], cs = s_cos[i0 + j];
@@ -61,6 +59,20 @@ __device__ void qkv_rope_inplace_k(T* qkv, const int* pos, const float* inv_freq
                 cg_store8(kcr + (h - hq) * d + i0, lo);
                 cg_store8(kcr + (h - hq) * d + i0 + half, hi);
             }
+        };
+        float a[ROPE_TASKS][8], b[ROPE_TASKS][8];
+#pragma unroll
+        for (int u = 0; u < ROPE_TASKS; ++u)
+            if (threadIdx.x + u * blockDim.x < tasks) load(threadIdx.x + u * blockDim.x, a[u], b[u]);
+        for (int i = threadIdx.x; i < half; i += blockDim.x) sincosf(p * inv_freq[i], &s_sin[i], &s_cos[i]);
+        __syncthreads();
+#pragma unroll
+        for (int u = 0; u < ROPE_TASKS; ++u)
+            if (threadIdx.x + u * blockDim.x < tasks) rotate(threadIdx.x + u * blockDim.x, a[u], b[u]);
+        for (int t = threadIdx.x + ROPE_TASKS * blockDim.x; t < tasks; t += blockDim.x) {
+            float a1[8], b1[8];
+            load(t, a1, b1);
+            rotate(t, a1, b1);
         }
         if (vcr != nullptr)
             for (int c = threadIdx.x * 8; c < kd; c += blockDim.x * 8) cg_copy8(vcr + c, xr + qd + kd + c);
@@ -123,8 +135,16 @@ __device__ void residual_layernorm_k(T* x, const T* r, const W* g, const W* w, c
     if (vec) {
         // cg_chunk8's ownership (common.cuh): a thread reads back only what it wrote; its first chunk stays in
         // registers for the two later passes (the values stored, already rounded to T: a re-read's numbers).
+        // The launcher gives a thread one chunk (cols / 8 threads), so the norm's w and b for it are loaded
+        // with x, r and g, before the reductions: after them they were one more L2 round trip on every row's
+        // way out (≈ 5 µs a launch, 98 launches in the two ViTs).
         const int c0 = threadIdx.x * 8;
-        float x0[8];
+        const bool norm = y != nullptr && c0 < cols;
+        float x0[8], w0[8], b0[8];
+        if (norm) {
+            cg_load8(w + c0, w0);
+            cg_load8(b + c0, b0);
+        }
         float s = 0.0f;
         for (int c = c0; c < cols; c += blockDim.x * 8) {
             float xv[8], rv[8], gv[8];
@@ -161,8 +181,16 @@ __device__ void residual_layernorm_k(T* x, const T* r, const W* g, const W* w, c
         for (int c = c0; c < cols; c += blockDim.x * 8) {
             float xv[8], wv[8], bv[8];
             cg_chunk8(xr, c, c0, x0, xv);
-            cg_load8(w + c, wv);
-            cg_load8(b + c, bv);
+            if (c == c0) {
+#pragma unroll
+                for (int k = 0; k < 8; ++k) {
+                    wv[k] = w0[k];
+                    bv[k] = b0[k];
+                }
+            } else {
+                cg_load8(w + c, wv);
+                cg_load8(b + c, bv);
+            }
 #pragma unroll
             for (int k = 0; k < 8; ++k) xv[k] = (xv[k] - mean) * inv * wv[k] + bv[k];
             cg_store8(yr + c, xv);

@@ -2,6 +2,11 @@
 // Spec: kernels/src/norm.rs. One block per row; statistics in f32; T = float | bf16 activations, W = weight
 // type (float, or T). One rounding on store.
 
+// The chunks a thread keeps in registers (common.cuh, cg_rc_load): the launcher's RMSNorm blocks give each
+// thread RMS_CHUNKS = 4 (kernels/src/cuda/launch.rs), so at 4096 columns every chunk is cached; more chunks
+// a thread (CLEANGATE_RMSNORM_CHUNKS=8) are re-read, with the same sums in the same order.
+#define RMS_RC 4
+
 // y = w * (x * 1/sqrt(mean(x²) + eps)); an 8-wide path when cols % 8 == 0 and the pointers are 16-byte aligned.
 template <typename T, typename W>
 __device__ void rmsnorm_k(const T* x, const W* w, T* y, int cols, float eps) {
@@ -10,22 +15,26 @@ __device__ void rmsnorm_k(const T* x, const W* w, T* y, int cols, float eps) {
     const T* xr = x + row * cols;
     T* yr = y + row * cols;
     if ((cols & 7) == 0 && cg_al16(x) && cg_al16(w) && cg_al16(y)) {
-        // cg_chunk8's ownership (common.cuh). x == y (in place) is fine: a thread reads its chunks before it
-        // writes them.
+        // cg_rc_load's ownership (common.cuh). x == y (in place) is fine: a thread reads its chunks before it
+        // writes them. The weights' loads go out with x's, before the reduction that the output waits for.
         const int c0 = threadIdx.x * 8, stride = blockDim.x * 8;
-        float x0[8];
-        float ss = 0.0f;
-        for (int c = c0; c < cols; c += stride) {
+        float xs[RMS_RC][8], ws[RMS_RC][8];
+        cg_rc_load(xr, cols, c0, stride, xs);
+        cg_rc_load(w, cols, c0, stride, ws);
+        float ss = 0.0f;  // chunk by chunk in the order c0, c0 + stride, … (the chunk loop's order before)
+#pragma unroll
+        for (int u = 0; u < RMS_RC; ++u)
+            if (c0 + u * stride < cols)
+#pragma unroll
+                for (int k = 0; k < 8; ++k) ss += xs[u][k] * xs[u][k];
+        for (int c = c0 + RMS_RC * stride; c < cols; c += stride) {
             float xv[8];
             cg_load8(xr + c, xv);
 #pragma unroll
-            for (int k = 0; k < 8; ++k) {
-                ss += xv[k] * xv[k];
-                if (c == c0) x0[k] = xv[k];
-            }
+            for (int k = 0; k < 8; ++k) ss += xv[k] * xv[k];
         }
         ss = block_sum(ss, sh);
-        cg_rms_out8(xr, w, yr, cols, c0, stride, x0, 1.0f / sqrtf(ss / (float)cols + eps));
+        cg_rms_out8(xr, w, yr, cols, c0, stride, xs, ws, 1.0f / sqrtf(ss / (float)cols + eps));
         return;
     }
     float ss = 0.0f;
@@ -48,12 +57,27 @@ __device__ void add_rmsnorm_k(T* x, const T* r, const W* w, T* y, int cols, floa
     const T* rr = r + row * cols;
     T* yr = y + row * cols;
     if ((cols & 7) == 0 && cg_al16(x) && cg_al16(r) && cg_al16(w) && cg_al16(y)) {
-        // cg_chunk8's ownership (common.cuh): a thread reads back only what it wrote (x0: the stored, rounded
-        // sums of its first chunk).
+        // cg_rc_load's ownership (common.cuh): a thread reads back only what it wrote (xs: the stored, rounded
+        // sums of its cached chunks).
         const int c0 = threadIdx.x * 8, stride = blockDim.x * 8;
-        float x0[8];
+        float xs[RMS_RC][8], rs[RMS_RC][8], ws[RMS_RC][8];
+        cg_rc_load(xr, cols, c0, stride, xs);
+        cg_rc_load(rr, cols, c0, stride, rs);
+        cg_rc_load(w, cols, c0, stride, ws);
         float ss = 0.0f;
-        for (int c = c0; c < cols; c += stride) {
+#pragma unroll
+        for (int u = 0; u < RMS_RC; ++u) {
+            const int c = c0 + u * stride;
+            if (c < cols) {
+#pragma unroll
+                for (int k = 0; k < 8; ++k) {
+                    xs[u][k] = cg_round<T>(xs[u][k] + rs[u][k]);
+                    ss += xs[u][k] * xs[u][k];
+                }
+                cg_store8(xr + c, xs[u]);
+            }
+        }
+        for (int c = c0 + RMS_RC * stride; c < cols; c += stride) {
             float xv[8], rv[8];
             cg_load8(xr + c, xv);
             cg_load8(rr + c, rv);
@@ -61,12 +85,11 @@ __device__ void add_rmsnorm_k(T* x, const T* r, const W* w, T* y, int cols, floa
             for (int k = 0; k < 8; ++k) {
                 xv[k] = cg_round<T>(xv[k] + rv[k]);
                 ss += xv[k] * xv[k];
-                if (c == c0) x0[k] = xv[k];
             }
             cg_store8(xr + c, xv);
         }
         ss = block_sum(ss, sh);
-        cg_rms_out8(xr, w, yr, cols, c0, stride, x0, 1.0f / sqrtf(ss / (float)cols + eps));
+        cg_rms_out8(xr, w, yr, cols, c0, stride, xs, ws, 1.0f / sqrtf(ss / (float)cols + eps));
         return;
     }
     float ss = 0.0f;

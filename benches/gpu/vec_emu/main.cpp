@@ -122,10 +122,10 @@ int main() {
             }
         ref("swiglu_cat_bf16 vs double", out[0], w, 1e-2);
     }
-    // rmsnorm (f32 weights, the LLM's), threads as the launcher (cols / 8: one chunk each, the first kept in
-    // registers) and a quarter of that (four chunks each: the re-read path), and in place.
-    for (int mode = 0; mode < 3; ++mode) {
-        const int cols = 4096, threads = mode == 1 ? 128 : 512;
+    // rmsnorm (f32 weights, the LLM's): threads as the launcher (cols / 32: four chunks each, all kept in
+    // registers), half of that (eight chunks: four re-read), in place, and cols / 8 (one chunk each).
+    for (int mode = 0; mode < 4; ++mode) {
+        const int cols = 4096, threads = mode == 1 ? 64 : mode == 3 ? 512 : 128;
         auto x = randv<bf16>(rows * cols);
         auto wf = randv<float>(cols);
         std::vector<float> oy[2];
@@ -138,7 +138,11 @@ int main() {
             launch(rows, threads, [&] { rmsnorm_bf16_wf32(px, pw, py, cols, 1e-5f); });
             oy[off] = get(py, x.size());
         }
-        const char* name = mode == 0 ? "rmsnorm_bf16_wf32 y vector vs scalar" : mode == 1 ? "rmsnorm_bf16_wf32 (4 chunks per thread) y vector vs scalar" : "rmsnorm_bf16_wf32 in place y vector vs scalar";
+        const char* names[4][2] = {{"rmsnorm_bf16_wf32 (4 chunks a thread) y vector vs scalar", "rmsnorm_bf16_wf32 (4 chunks) y vs double"},
+                                    {"rmsnorm_bf16_wf32 (8 chunks a thread) y vector vs scalar", "rmsnorm_bf16_wf32 (8 chunks) y vs double"},
+                                    {"rmsnorm_bf16_wf32 in place y vector vs scalar", "rmsnorm_bf16_wf32 in place y vs double"},
+                                    {"rmsnorm_bf16_wf32 (1 chunk a thread) y vector vs scalar", "rmsnorm_bf16_wf32 (1 chunk) y vs double"}};
+        const char* name = names[mode][0];
         cmp(name, oy[0], oy[1], 1);
         std::vector<double> want(x.size());
         for (int i = 0; i < rows; ++i) {
@@ -147,11 +151,11 @@ int main() {
             double inv = 1 / std::sqrt(ss / cols + 1e-5);
             for (int c = 0; c < cols; ++c) want[i * cols + c] = wf[c] * to_f32(x[i * cols + c]) * inv;
         }
-        ref(mode == 0 ? "rmsnorm_bf16_wf32 y vs double" : mode == 1 ? "rmsnorm_bf16_wf32 (4 chunks) y vs double" : "rmsnorm_bf16_wf32 in place y vs double", oy[0], want, 1e-2);
+        ref(names[mode][1], oy[0], want, 1e-2);
     }
-    // add_rmsnorm (f32 and bf16 weights), threads as the launcher (cols / 8: one chunk each, kept in
-    // registers) and a quarter of that (four chunks each: the re-reads).
-    for (int threads : {512, 128})
+    // add_rmsnorm (f32 and bf16 weights): threads as the launcher (cols / 32: four chunks each, kept in
+    // registers), half of that (eight: four re-read) and cols / 8 (one each).
+    for (int threads : {128, 64, 512})
     for (int wbf = 0; wbf < 2; ++wbf) {
         if (wbf == 0) printf(" add_rmsnorm, %d threads:\n", threads);
         const int cols = 4096;
@@ -221,10 +225,12 @@ int main() {
             ref("residual_layernorm y vs double", oy[0], want, 1e-2);
         }
     }
-    // qkv_rope_inplace: GQA heads, RoPE in place in the qkv rows, K/V collection with a skipped row; 64 threads
-    // (one task each, the launcher's case) and 32 (two tasks for some: the loads inside the loop).
-    for (int threads : {64, 32}) {
-        const int hq = 4, hkv = 2, d = 128, qd = hq * d, kd = hkv * d, w3 = qd + 2 * kd;
+    // qkv_rope_inplace: GQA heads, RoPE in place in the qkv rows, K/V collection with a skipped row; 48 tasks
+    // on 32 threads (the launcher's block, ⌈(hq + hkv)·d / 32⌉ rounded to a warp: two tasks for some, both
+    // loaded up front), on 64 (one task each), and 96 tasks (8 + 4 heads) on 32 (three each: the third
+    // loaded in the loop).
+    for (auto [threads, hq, hkv] : {std::array<int, 3>{32, 4, 2}, {64, 4, 2}, {32, 8, 4}}) {
+        const int d = 128, qd = hq * d, kd = hkv * d, w3 = qd + 2 * kd;
         auto qkv = randv<bf16>(rows * w3);
         std::vector<int> pos = {3, 17, 600}, dst = {1, -1, 0};
         std::vector<float> invf(d / 2);
@@ -240,7 +246,7 @@ int main() {
             okc[off] = get(kc.p, 2 * kd);
             ovc[off] = get(vc.p, 2 * kd);
         }
-        printf(" qkv_rope_inplace_bf16, %d threads:\n", threads);
+        printf(" qkv_rope_inplace_bf16, %d + %d heads, %d threads:\n", hq, hkv, threads);
         cmp("  qkv", oqkv[0], oqkv[1], 0);
         cmp("  collected k", okc[0], okc[1], 0);
         cmp("  collected v", ovc[0], ovc[1], 0);

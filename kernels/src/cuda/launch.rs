@@ -94,10 +94,20 @@ pub(crate) fn grid_rows(rows: usize, cols: usize) -> LaunchConfig {
     LaunchConfig { grid_dim: (rows as u32, 1, 1), block_dim: (threads, 1, 1), shared_mem_bytes: 0 }
 }
 
-/// One block per row for the kernels with an 8-wide vector path (add_rmsnorm, residual_layernorm,
-/// qkv_rope_inplace: kernels/cuda/common.cuh; rmsnorm: `rms_grid_rows`): about one 8-element chunk per thread.
+/// One block per row for the kernels with an 8-wide vector path (residual_layernorm: kernels/cuda/common.cuh;
+/// rmsnorm and add_rmsnorm: `rms_grid_rows`; qkv_rope_inplace: `rope_grid_rows`): about one 8-element chunk per thread.
 pub(crate) fn vec_grid_rows(rows: usize, cols: usize) -> LaunchConfig {
     grid_rows(rows, cols.div_ceil(2))
+}
+
+/// qkv_rope_inplace's rows: `ROPE_TASKS` = 2 tasks (8 dims of a q or k head and their rotation partners)
+/// per thread, so a block is (hq + hkv)·d / 32 threads (256 for OFT's 64 heads of 128) and one wave holds
+/// 605 rows (one task a thread was 512-thread blocks, two waves). kernels/cuda/fused.cu's `ROPE_TASKS`
+/// must match: the kernel loads that many tasks up front and loops over the rest, so any block computes
+/// the same values.
+pub(crate) const ROPE_TASKS: usize = 2;
+pub(crate) fn rope_grid_rows(rows: usize, heads_dims: usize) -> LaunchConfig {
+    grid_rows(rows, heads_dims.div_ceil(4 * ROPE_TASKS))
 }
 
 /// RMSNorm's rows: `rms_chunks()` 8-element chunks per thread, so that a block is 1/c of `vec_grid_rows`'s
@@ -298,7 +308,7 @@ pub fn add_rmsnorm(
     let c32 = cols as i32;
     // SAFETY: x, r, y are rows×cols (distinct tensors, so y does not alias x), w has cols elements.
     unsafe {
-        s.launch_builder(f).arg(&xp).arg(&rp).arg(&wp).arg(&yp).arg(&c32).arg(&eps).launch(vec_grid_rows(rows, cols))
+        s.launch_builder(f).arg(&xp).arg(&rp).arg(&wp).arg(&yp).arg(&c32).arg(&eps).launch(rms_grid_rows(rows, cols))
     }
     .map_err(drv("launch add_rmsnorm"))?;
     Ok(())
@@ -470,4 +480,29 @@ pub fn normalize_hwc_u8(
     unsafe { s.launch_builder(f).arg(&ip).arg(&mp).arg(&sp).arg(&op).arg(&c32).arg(&h32).arg(&w32).launch(grid_1d(n)) }
         .map_err(drv("launch normalize_hwc_u8"))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The OFT rows' blocks: RoPE over 32 + 32 heads of 128 in 256-thread blocks whose threads each take
+    /// at most `ROPE_TASKS` tasks (all loaded before the barrier), RMSNorm over 4096 columns in 128-thread
+    /// blocks whose chunks all fit the kernel's register cache (norm.cu's RMS_RC = RMS_CHUNKS = 4); both
+    /// one wave of 605 rows on an H100 (132 SMs × 2048 threads).
+    #[test]
+    fn row_blocks_for_the_oft_shapes() {
+        let rope = rope_grid_rows(605, 64 * 128);
+        assert_eq!((rope.grid_dim.0, rope.block_dim.0), (605, 256));
+        let tasks = 64 * 128 / 16; // 8 dims of a head and their partners each
+        assert!(tasks <= ROPE_TASKS * rope.block_dim.0 as usize);
+        assert!(605 <= 132 * (2048 / rope.block_dim.0 as usize));
+        if std::env::var("CLEANGATE_RMSNORM_CHUNKS").is_err() {
+            let rms = rms_grid_rows(605, 4096);
+            assert_eq!(rms.block_dim.0, 128);
+            assert!(4096 <= rms.block_dim.0 as usize * 8 * RMS_CHUNKS);
+        }
+        // Few heads: never under one warp.
+        assert_eq!(rope_grid_rows(3, 6 * 16).block_dim.0, 32);
+    }
 }

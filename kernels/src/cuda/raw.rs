@@ -14,7 +14,7 @@
 
 use cudarc::driver::{CudaStream, PushKernelArg};
 
-use crate::cuda::launch::{drv, ensure, grid_1d, grid_rows, rms_grid_rows, vec_grid_rows};
+use crate::cuda::launch::{drv, ensure, grid_1d, grid_rows, rms_grid_rows, rope_grid_rows, vec_grid_rows};
 use crate::cuda::Kernels;
 use crate::dtype::DType;
 use crate::error::{KernelError, Result};
@@ -172,7 +172,7 @@ impl<'a> RawOps<'a> {
             .arg(&kv_dst)
             .arg(&kc)
             .arg(&vc)
-            .launch(vec_grid_rows(rows, (hq + hkv) * d / 2))
+            .launch(rope_grid_rows(rows, (hq + hkv) * d))
             .map_err(drv("launch qkv_rope_inplace"))?;
         Ok(())
     }
