@@ -102,7 +102,9 @@ template <typename T> __device__ void swiglu_cat_k(const T* gu, T* y, long long 
     if ((inter & 7) == 0 && cg_al16(gu) && cg_al16(y)) {
         const int per = inter / 8;
         CG_GRID_STRIDE(j, rows * per) {
-            const long long r = j / per;
+            // 32-bit division where the index fits (every OFT shape: 605 × 1376 chunks); a 64-bit one is a
+            // subroutine of ≈ 70 instructions in a kernel that has ≈ 60 others a chunk.
+            const long long r = j <= 0xffffffffll ? (long long)((unsigned)j / (unsigned)per) : j / per;
             const int c = (int)(j - r * per) * 8;
             const T* row = gu + r * 2 * inter;
             float g[8], u[8];
