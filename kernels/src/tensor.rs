@@ -185,13 +185,22 @@ impl Tensor {
         if self.is_empty() && device.is_cuda() {
             return Tensor::zeros(&self.dims, self.dtype(), device);
         }
-        let host = self.to_host_storage()?;
         match device {
-            Device::Cpu => Tensor::from_host(&self.dims, host),
+            Device::Cpu => Tensor::from_host(&self.dims, self.to_host_storage()?),
             Device::Cuda(b) => {
                 let s = &b.stream;
                 let e = cuda_err("clone_htod");
-                let storage = match &host {
+                // A host tensor uploads from its own storage (the checkpoint loader's path: a host copy first
+                // was one more pass over every weight, ≈ 15 GB for OFT-7B); a device one goes through the host.
+                let copied;
+                let host = match &self.storage {
+                    Storage::Host(h) => h,
+                    Storage::Cuda(_) => {
+                        copied = self.to_host_storage()?;
+                        &copied
+                    }
+                };
+                let storage = match host {
                     HostStorage::F32(v) => CudaStorage::F32(s.clone_htod(v).map_err(e)?),
                     HostStorage::Bf16(v) => CudaStorage::Bf16(s.clone_htod(v).map_err(e)?),
                     HostStorage::I32(v) => CudaStorage::I32(s.clone_htod(v).map_err(e)?),

@@ -164,7 +164,9 @@ impl WeightSource for SyntheticSource {
         let n: usize = shape.iter().product();
         let (c, w) = distribution(name, shape);
         let base = splitmix(self.seed ^ fnv1a(name));
-        let mut out = vec![bf16::ZERO; n];
+        // Zeroed pages from the allocator (no serial fill of the whole tensor first): the parallel loop
+        // below is each page's first touch.
+        let mut out: Vec<bf16> = bytemuck::zeroed_vec(n);
         out.par_chunks_mut(BLOCK).enumerate().for_each(|(b, chunk)| {
             let mut s = splitmix(base ^ (b as u64).wrapping_mul(0xA24B_AED4_963E_E407));
             for v in chunk.iter_mut() {

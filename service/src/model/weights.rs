@@ -167,7 +167,10 @@ impl<'a> Loader<'a> {
     /// host before the one upload: the fused QKV and gate/up projections (one GEMM instead of three or two;
     /// each output column is the same dot product as in the separate GEMMs).
     pub fn stacked_matrix(&mut self, names: &[String]) -> Result<Tensor, LoadError> {
-        let mut all = Vec::new();
+        // Sized from the manifest up front: growing it by doubling re-copied the parts already stacked.
+        let total: usize =
+            names.iter().filter_map(|n| self.specs.get(n)).map(|s| s.shape.iter().product::<usize>()).sum();
+        let mut all = Vec::with_capacity(total);
         let mut cols = None;
         let mut rows = 0;
         for name in names {
