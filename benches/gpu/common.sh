@@ -21,7 +21,7 @@
 #                     log in $OUT/serve_LABEL.log, the stage lines printed.
 #   gpu_clock_start / gpu_mark NAME / gpu_clock_summary — the SM clock and power logged by nvidia-smi, summarised
 #                     per marked phase.
-#   cap_left / gpu_dense_gap / gpu_torch_gap / gpu_spaced_serves — below, where they are defined.
+#   cap_left / gpu_dense_gap / gpu_torch_gap / gpu_spaced_serves / gpu_rollout_arms — below, where they are defined.
 gpu_setup() {
   cd "$(dirname "${BASH_SOURCE[0]}")/../.." || return 1
   OUT="${OUT:-/tmp/$1_out}"
@@ -60,6 +60,15 @@ gpu_rollout() {
     "$@" > "$OUT/rollout.log" 2>&1
   rcs="$rcs rollout=$?"
   grep -v "loading" "$OUT/rollout.log"
+}
+
+# gpu_rollout_arms — a rollout phase mark, then the in-rollout benchmark's arms ($ARMS, default the five of
+#                     issue 7) with 300 serves each, its timeout the time left under CAP; the table printed.
+gpu_rollout_arms() {
+  gpu_mark rollout
+  local left=$(( $(cap_left) - 5 ))
+  echo "---- rollout, ${ARMS:-five arms}, ${left} s left"
+  ROLLOUT_TIMEOUT=$left gpu_rollout 300 "$left" --arms "${ARMS:-vc+refresh,vp+refresh,dense,vc,vp}" | tail -24
 }
 
 el() { echo $(( $(date +%s) - gpu_t0 )); }

@@ -9,9 +9,6 @@ source "$here/common.sh"
 gpu_setup s10a
 unset CLEANGATE_WGMMA
 gpu_clock_start
-gpu_mark rollout
-left=$(( $(cap_left) - 5 ))
-echo "---- rollout, five arms, ${left} s left"
-ROLLOUT_TIMEOUT=$left gpu_rollout 300 "$left" --arms "${ARMS:-vc+refresh,vp+refresh,dense,vc,vp}" | tail -24
+gpu_rollout_arms
 gpu_clock_summary
 echo "rc:$rcs total $(el) s"

@@ -20,9 +20,6 @@ for gap in 0 200; do
   gpu_dense_gap $gap
   gpu_torch_gap $gap
 done
-gpu_mark rollout
-left=$(( $(cap_left) - 5 ))
-echo "---- rollout, five arms, ${left} s left"
-ROLLOUT_TIMEOUT=$left gpu_rollout 300 "$left" --arms "${ARMS:-vc+refresh,vp+refresh,dense,vc,vp}" | tail -24
+gpu_rollout_arms
 gpu_clock_summary
 echo "rc:$rcs total $(el) s"
