@@ -159,14 +159,11 @@ pub struct SyntheticSource {
 
 const BLOCK: usize = 1 << 16;
 
-impl WeightSource for SyntheticSource {
-    fn take(&mut self, _file: FileKind, name: &str, shape: &[usize]) -> Result<Vec<bf16>, LoadError> {
-        let n: usize = shape.iter().product();
+impl SyntheticSource {
+    /// Tensor `name`'s values into `out`, block by block in parallel (block b: the chain from its own seed).
+    fn fill(&self, name: &str, shape: &[usize], out: &mut [bf16]) {
         let (c, w) = distribution(name, shape);
         let base = splitmix(self.seed ^ fnv1a(name));
-        // Zeroed pages from the allocator (no serial fill of the whole tensor first): the parallel loop
-        // below is each page's first touch.
-        let mut out: Vec<bf16> = bytemuck::zeroed_vec(n);
         out.par_chunks_mut(BLOCK).enumerate().for_each(|(b, chunk)| {
             let mut s = splitmix(base ^ (b as u64).wrapping_mul(0xA24B_AED4_963E_E407));
             for v in chunk.iter_mut() {
@@ -175,7 +172,27 @@ impl WeightSource for SyntheticSource {
                 *v = bf16::from_f32(c + w * (2.0 * u - 1.0));
             }
         });
+    }
+}
+
+impl WeightSource for SyntheticSource {
+    fn take(&mut self, _file: FileKind, name: &str, shape: &[usize]) -> Result<Vec<bf16>, LoadError> {
+        // Zeroed pages from the allocator (no serial fill of the whole tensor first): the parallel fill is
+        // each page's first touch.
+        let mut out: Vec<bf16> = bytemuck::zeroed_vec(shape.iter().product());
+        self.fill(name, shape, &mut out);
         Ok(out)
+    }
+
+    fn take_into(&mut self, _file: FileKind, name: &str, shape: &[usize], out: &mut [bf16]) -> Result<(), LoadError> {
+        let n: usize = shape.iter().product();
+        if n != out.len() {
+            return Err(LoadError::Inconsistent {
+                message: format!("`{name}` has {n} values, its place {}", out.len()),
+            });
+        }
+        self.fill(name, shape, out);
+        Ok(())
     }
 }
 
@@ -204,6 +221,25 @@ mod tests {
         assert_eq!(layout.len, 571 + a.prompt_tokens);
         let b = tiny(WeightDType::F32).infer(&input).expect("infer f32");
         assert_eq!(a.normalized_actions, b.normalized_actions, "same seed, same bf16 values, same numbers");
+    }
+
+    /// In place (the stacked QKV / gate-up parts) gives the same values as a tensor of its own, and a wrong
+    /// place is an error, not a partial write.
+    #[test]
+    fn take_into_equals_take() {
+        use super::*;
+        use crate::model::arch::FileKind;
+        let mut src = SyntheticSource { seed: 3 };
+        let (a, b) = (("l.q_proj.weight", [300, 64]), ("l.k_proj.weight", [1100, 64]));
+        let mut all = vec![bf16::ZERO; (300 + 1100) * 64];
+        let (lo, hi) = all.split_at_mut(300 * 64);
+        src.take_into(FileKind::Vla, a.0, &a.1, lo).expect("a");
+        src.take_into(FileKind::Vla, b.0, &b.1, hi).expect("b");
+        let mut want = src.take(FileKind::Vla, a.0, &a.1).expect("a");
+        want.extend(src.take(FileKind::Vla, b.0, &b.1).expect("b"));
+        assert_eq!(all, want);
+        let mut short = vec![bf16::ZERO; 10];
+        assert!(src.take_into(FileKind::Vla, a.0, &a.1, &mut short).is_err());
     }
 
     #[test]

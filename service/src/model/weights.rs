@@ -51,9 +51,21 @@ pub struct LoadProgress {
     pub tensor: String,
 }
 
-/// Where tensors come from. `take` returns the bf16 values after checking the shape.
+/// Where tensors come from. `take` returns the bf16 values after checking the shape; `take_into` writes them
+/// into `out` (exactly the shape's element count), by default through `take` and one copy.
 pub trait WeightSource {
     fn take(&mut self, file: FileKind, name: &str, shape: &[usize]) -> Result<Vec<bf16>, LoadError>;
+
+    fn take_into(&mut self, file: FileKind, name: &str, shape: &[usize], out: &mut [bf16]) -> Result<(), LoadError> {
+        let v = self.take(file, name, shape)?;
+        if v.len() != out.len() {
+            return Err(LoadError::Inconsistent {
+                message: format!("`{name}` has {} values, its place {}", v.len(), out.len()),
+            });
+        }
+        out.copy_from_slice(&v);
+        Ok(())
+    }
 }
 
 /// Hands out layer weights, reporting progress in bytes (2 per element).
@@ -100,20 +112,28 @@ impl<'a> Loader<'a> {
         Ok(t.to_device(&self.device)?)
     }
 
-    fn raw(&mut self, name: &str) -> Result<(Vec<bf16>, Vec<usize>), LoadError> {
+    fn spec(&self, name: &str) -> Result<(FileKind, Vec<usize>), LoadError> {
         let spec = self
             .specs
             .get(name)
             .ok_or_else(|| LoadError::Inconsistent { message: format!("tensor `{name}` is not in the manifest") })?;
-        let (file, shape) = (spec.file, spec.shape.clone());
-        let v = self.src.take(file, name, &shape)?;
-        self.done += 2 * v.len() as u64;
+        Ok((spec.file, spec.shape.clone()))
+    }
+
+    fn report(&mut self, name: &str, elements: usize) {
+        self.done += 2 * elements as u64;
         (self.progress)(LoadProgress {
             phase: LoadPhase::Tensors,
             done: self.done,
             total: self.total,
             tensor: name.to_string(),
         });
+    }
+
+    fn raw(&mut self, name: &str) -> Result<(Vec<bf16>, Vec<usize>), LoadError> {
+        let (file, shape) = self.spec(name)?;
+        let v = self.src.take(file, name, &shape)?;
+        self.report(name, v.len());
         Ok((v, shape))
     }
 
@@ -167,23 +187,30 @@ impl<'a> Loader<'a> {
     /// host before the one upload: the fused QKV and gate/up projections (one GEMM instead of three or two;
     /// each output column is the same dot product as in the separate GEMMs).
     pub fn stacked_matrix(&mut self, names: &[String]) -> Result<Tensor, LoadError> {
-        // Sized from the manifest up front: growing it by doubling re-copied the parts already stacked.
-        let total: usize =
-            names.iter().filter_map(|n| self.specs.get(n)).map(|s| s.shape.iter().product::<usize>()).sum();
-        let mut all = Vec::with_capacity(total);
+        // Each part is read straight into its rows of one buffer sized from the manifest (appending them
+        // copied every part once more, and growing the buffer re-copied the parts already there).
+        let mut parts = Vec::with_capacity(names.len());
         let mut cols = None;
-        let mut rows = 0;
         for name in names {
-            let (v, shape) = self.raw(name)?;
+            let (file, shape) = self.spec(name)?;
+            let n: usize = shape.iter().product();
             let r = shape.first().copied().unwrap_or(1);
-            let c = v.len().checked_div(r).unwrap_or(0);
+            let c = n.checked_div(r).unwrap_or(0);
             if *cols.get_or_insert(c) != c {
                 return Err(LoadError::Inconsistent {
                     message: format!("`{name}` has {c} columns, the matrices stacked with it {}", cols.unwrap_or(0)),
                 });
             }
+            parts.push((name, file, shape, n, r));
+        }
+        let total: usize = parts.iter().map(|p| p.3).sum();
+        let mut all: Vec<bf16> = bytemuck::zeroed_vec(total);
+        let (mut at, mut rows) = (0, 0);
+        for (name, file, shape, n, r) in parts {
+            self.src.take_into(file, name, &shape, &mut all[at..at + n])?;
+            self.report(name, n);
+            at += n;
             rows += r;
-            all.extend(v);
         }
         self.place_matrix(rows, cols.unwrap_or(0), all)
     }
