@@ -12,6 +12,7 @@
 #   gpu_dense_old   — the dense serve of the previous binaries ($BIN/old, when old.tar.xz was carried), stage lines.
 #   gpu_torch       — the PyTorch baseline of the same shapes on the same card ($OUT/torch.log); appends torch=rc.
 #   gpu_profile CAP — with more than 60 s left under CAP: profile.sh (ncu, one dense serve) into $OUT/profile.
+#   gpu_tests_sparse — the skip_mechanisms and refresh_engine CUDA tests.
 #   gpu_tests_core  — the kernels unit tests and the CUDA parity and cuda_graphs cases only (the ones a kernel
 #                     change touches; 15 s), logs and rcs as gpu_tests.
 #   gpu_flash_table [NAMES] — cuda_check --flash-variants into $OUT/flash_variants.log (cuda_check reads
@@ -92,6 +93,15 @@ gpu_profile() {
   OUT="$OUT/profile" PROFILE_TIMEOUT=$(( left - 15 )) bash benches/gpu/profile.sh 2>&1 | tail -36
 }
 
+# gpu_tests_sparse — the skip_mechanisms and refresh_engine CUDA tests (≈ 30 s), logs and rcs as gpu_tests.
+gpu_tests_sparse() {
+  local t
+  for t in skip_mechanisms refresh_engine; do
+    CLEANGATE_CUDA_TESTS=1 timeout 90 "$BIN/${t}_tests" --test-threads 1 > "$OUT/${t}_tests.log" 2>&1
+    rcs="$rcs $t=$?"
+  done
+  grep -hE "^test result|FAILED|panicked at" "$OUT"/skip_mechanisms_tests.log "$OUT"/refresh_engine_tests.log | head
+}
 gpu_tests_core() {
   CLEANGATE_CUDA_TESTS=1 timeout 60 "$BIN/kernels_tests" --test-threads 4 > "$OUT/kernels_tests.log" 2>&1
   rcs="$rcs kernels=$?"

@@ -9,11 +9,7 @@ here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_setup s11a
 gpu_clock_start
-for t in skip_mechanisms refresh_engine; do
-  CLEANGATE_CUDA_TESTS=1 timeout 90 "$BIN/${t}_tests" --test-threads 1 > "$OUT/${t}_tests.log" 2>&1
-  rcs="$rcs $t=$?"
-done
-grep -hE "^test result|FAILED|panicked at" "$OUT"/*_tests.log | head
+gpu_tests_sparse
 gpu_mark sweep
 timeout $(( $(cap_left) - 50 )) "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --sweep --gap-ms 20 > "$OUT/sweep_gap20.log" 2>&1
 rcs="$rcs sweep=$?"

@@ -11,11 +11,7 @@ source "$here/common.sh"
 gpu_setup s8d
 export CLEANGATE_WGMMA=${CLEANGATE_WGMMA:-1}
 gpu_clock_start
-for t in skip_mechanisms refresh_engine; do
-  CLEANGATE_CUDA_TESTS=1 timeout 90 "$BIN/${t}_tests" --test-threads 1 > "$OUT/${t}_tests.log" 2>&1
-  rcs="$rcs $t=$?"
-done
-grep -hE "^test result|FAILED|panicked at" "$OUT"/*_tests.log | head
+gpu_tests_sparse
 for gap in 0 200; do
   gpu_dense_gap $gap
   gpu_torch_gap $gap
