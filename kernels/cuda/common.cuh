@@ -141,7 +141,7 @@ __device__ __forceinline__ void cg_rc_load(const T* p, int cols, int c0, int str
     for (int u = 0; u < RC; ++u)
         if (c0 + u * stride < cols) cg_load8(p + c0 + u * stride, v[u]);
 }
-// The pre-RC form, one chunk kept (x0): chunk c from registers when it is the thread's first, else from xr.
+// The one-chunk form (x0 kept): chunk c of row xr from registers when it is the thread's first, else loaded.
 template <typename T>
 __device__ __forceinline__ void cg_chunk8(const T* xr, int c, int c0, const float* x0, float* xv) {
     if (c == c0) {

@@ -17,6 +17,37 @@
 
 // qkv_rope_inplace's tasks a thread (launcher: kernels/src/cuda/launch.rs, rope_grid_rows, must match).
 #define ROPE_TASKS 2
+// One row of qkv_rope_inplace's vector path. Task t: head t / chunks (q heads, then k), dims i0 = 8·(t % chunks)
+// .. +8 and their partners i0 + half; kcr: the row's K/V-collection k row or null. Member functions forced
+// inline: as lambdas called from several sites, clang kept their captures in local memory.
+template <typename T> struct RopeRow {
+    T* xr;
+    T* kcr;
+    int d, half, chunks, hq;
+    __device__ __forceinline__ void load(int t, float* a, float* b) const {
+        const int h = t / chunks, i0 = (t - h * chunks) * 8;
+        cg_load8(xr + h * d + i0, a);
+        cg_load8(xr + h * d + i0 + half, b);
+    }
+    __device__ __forceinline__ void rotate(int t, const float* a, const float* b, const float* s_sin,
+                                           const float* s_cos) const {
+        const int h = t / chunks, i0 = (t - h * chunks) * 8;
+        T* x = xr + h * d;
+        float lo[8], hi[8];
+#pragma unroll
+        for (int j = 0; j < 8; ++j) {
+            const float sn = s_sin[i0 + j], cs = s_cos[i0 + j];
+            lo[j] = a[j] * cs - b[j] * sn;
+            hi[j] = b[j] * cs + a[j] * sn;
+        }
+        cg_store8(x + i0, lo);
+        cg_store8(x + i0 + half, hi);
+        if (h >= hq && kcr != nullptr) {
+            cg_store8(kcr + (h - hq) * d + i0, lo);
+            cg_store8(kcr + (h - hq) * d + i0 + half, hi);
+        }
+    }
+};
 template <typename T>
 __device__ void qkv_rope_inplace_k(T* qkv, const int* pos, const float* inv_freq, int hq, int hkv, int d,
                                    const int* kv_dst, T* kc, T* vc) {
@@ -37,42 +68,20 @@ __device__ void qkv_rope_inplace_k(T* qkv, const int* pos, const float* inv_freq
         // A thread's first ROPE_TASKS tasks (the launcher's block: tasks / ROPE_TASKS threads, so all of them)
         // have their loads issued before the sincos and the barrier, so their latency overlaps them; with one
         // task a thread the OFT rows were 512-thread blocks, 4 an SM, and 605 rows took two waves.
-        // Task t: head t / chunks, dims i0 = 8·(t % chunks) .. +8 and their partners i0 + half.
-        auto load = [&](int t, float* a, float* b) {
-            const int h = t / chunks, i0 = (t - h * chunks) * 8;
-            cg_load8(xr + h * d + i0, a);
-            cg_load8(xr + h * d + i0 + half, b);
-        };
-        auto rotate = [&](int t, const float* a, const float* b) {
-            const int h = t / chunks, i0 = (t - h * chunks) * 8;
-            T* x = xr + h * d;
-            float lo[8], hi[8];
-#pragma unroll
-            for (int j = 0; j < 8; ++j) {
-                const float sn = s_sin[i0 + j], cs = s_cos[i0 + j];
-                lo[j] = a[j] * cs - b[j] * sn;
-                hi[j] = b[j] * cs + a[j] * sn;
-            }
-            cg_store8(x + i0, lo);
-            cg_store8(x + i0 + half, hi);
-            if (h >= hq && kcr != nullptr) {
-                cg_store8(kcr + (h - hq) * d + i0, lo);
-                cg_store8(kcr + (h - hq) * d + i0 + half, hi);
-            }
-        };
+        const RopeRow<T> rr{xr, kcr, d, half, chunks, hq};
         float a[ROPE_TASKS][8], b[ROPE_TASKS][8];
 #pragma unroll
         for (int u = 0; u < ROPE_TASKS; ++u)
-            if (threadIdx.x + u * blockDim.x < tasks) load(threadIdx.x + u * blockDim.x, a[u], b[u]);
+            if (threadIdx.x + u * blockDim.x < tasks) rr.load(threadIdx.x + u * blockDim.x, a[u], b[u]);
         for (int i = threadIdx.x; i < half; i += blockDim.x) sincosf(p * inv_freq[i], &s_sin[i], &s_cos[i]);
         __syncthreads();
 #pragma unroll
         for (int u = 0; u < ROPE_TASKS; ++u)
-            if (threadIdx.x + u * blockDim.x < tasks) rotate(threadIdx.x + u * blockDim.x, a[u], b[u]);
+            if (threadIdx.x + u * blockDim.x < tasks) rr.rotate(threadIdx.x + u * blockDim.x, a[u], b[u], s_sin, s_cos);
         for (int t = threadIdx.x + ROPE_TASKS * blockDim.x; t < tasks; t += blockDim.x) {
             float a1[8], b1[8];
-            load(t, a1, b1);
-            rotate(t, a1, b1);
+            rr.load(t, a1, b1);
+            rr.rotate(t, a1, b1, s_sin, s_cos);
         }
         if (vcr != nullptr)
             for (int c = threadIdx.x * 8; c < kd; c += blockDim.x * 8) cg_copy8(vcr + c, xr + qd + kd + c);
@@ -183,16 +192,8 @@ __device__ void residual_layernorm_k(T* x, const T* r, const W* g, const W* w, c
         for (int c = c0; c < cols; c += blockDim.x * 8) {
             float xv[8], wv[8], bv[8];
             cg_chunk8(xr, c, c0, x0, xv);
-            if (c == c0) {
-#pragma unroll
-                for (int k = 0; k < 8; ++k) {
-                    wv[k] = w0[k];
-                    bv[k] = b0[k];
-                }
-            } else {
-                cg_load8(w + c, wv);
-                cg_load8(b + c, bv);
-            }
+            cg_chunk8(w, c, c0, w0, wv);
+            cg_chunk8(b, c, c0, b0, bv);
 #pragma unroll
             for (int k = 0; k < 8; ++k) xv[k] = (xv[k] - mean) * inv * wv[k] + bv[k];
             cg_store8(yr + c, xv);
