@@ -94,8 +94,8 @@ pub(crate) fn grid_rows(rows: usize, cols: usize) -> LaunchConfig {
     LaunchConfig { grid_dim: (rows as u32, 1, 1), block_dim: (threads, 1, 1), shared_mem_bytes: 0 }
 }
 
-/// One block per row for the kernels with an 8-wide vector path (residual_layernorm: kernels/cuda/common.cuh;
-/// rmsnorm and add_rmsnorm: `rms_grid_rows`; qkv_rope_inplace: `rope_grid_rows`): about one 8-element chunk per thread.
+/// One block per row, about one 8-element chunk per thread: residual_layernorm's 8-wide vector path
+/// (kernels/cuda/common.cuh). RMSNorm and add_rmsnorm take `rms_grid_rows`, qkv_rope_inplace `rope_grid_rows`.
 pub(crate) fn vec_grid_rows(rows: usize, cols: usize) -> LaunchConfig {
     grid_rows(rows, cols.div_ceil(2))
 }

@@ -13,7 +13,7 @@ use rayon::prelude::*;
 use super::arch::{Arch, FileKind, HeadArch, LlmArch, VitArch};
 use super::config::{published_backbones, BackboneKind, BackboneSpec, DatasetStats, ImageNorm, StatBlock, StatsFile};
 use super::error::LoadError;
-use super::weights::WeightSource;
+use super::weights::{check_place, WeightSource};
 
 /// Everything a preset defines besides the weights.
 pub struct Preset {
@@ -185,12 +185,7 @@ impl WeightSource for SyntheticSource {
     }
 
     fn take_into(&mut self, _file: FileKind, name: &str, shape: &[usize], out: &mut [bf16]) -> Result<(), LoadError> {
-        let n: usize = shape.iter().product();
-        if n != out.len() {
-            return Err(LoadError::Inconsistent {
-                message: format!("`{name}` has {n} values, its place {}", out.len()),
-            });
-        }
+        check_place(name, shape.iter().product(), out)?;
         self.fill(name, shape, out);
         Ok(())
     }

@@ -58,14 +58,18 @@ pub trait WeightSource {
 
     fn take_into(&mut self, file: FileKind, name: &str, shape: &[usize], out: &mut [bf16]) -> Result<(), LoadError> {
         let v = self.take(file, name, shape)?;
-        if v.len() != out.len() {
-            return Err(LoadError::Inconsistent {
-                message: format!("`{name}` has {} values, its place {}", v.len(), out.len()),
-            });
-        }
+        check_place(name, v.len(), out)?;
         out.copy_from_slice(&v);
         Ok(())
     }
+}
+
+/// `take_into`'s contract: the place holds exactly the tensor's `n` values.
+pub(crate) fn check_place(name: &str, n: usize, out: &[bf16]) -> Result<(), LoadError> {
+    if n == out.len() {
+        return Ok(());
+    }
+    Err(LoadError::Inconsistent { message: format!("`{name}` has {n} values, its place {}", out.len()) })
 }
 
 /// Hands out layer weights, reporting progress in bytes (2 per element).
