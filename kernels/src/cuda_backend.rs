@@ -8,7 +8,8 @@
 //! Streams (DESIGN §6): `stream` is the serve stream, created with the device's greatest priority; `refresh`
 //! is the refresh stream, at the least priority. Ops called through the tensor API run on `stream`. `side` is a
 //! second stream at the serve priority for independent branches of a serve graph (the two vision backbones):
-//! a capture forks onto it and joins back, so a replay runs both branches at once.
+//! a capture forks onto it and joins back, so a replay runs both branches at once. `CLEANGATE_BRANCH_PRIORITY`
+//! puts one of the two a level below the greatest (`stream_priority.rs`).
 //! Kernels (NVRTC, disk-cached) and cuBLASLt handles are created on first use, or up front by `warm_up`.
 
 use std::panic::{self, AssertUnwindSafe};
@@ -20,6 +21,7 @@ use parking_lot::Mutex;
 use crate::cuda::{Blas, Kernels};
 use crate::error::{KernelError, Result};
 use crate::serve_activity::ServeActivity;
+use crate::stream_priority::{BranchPriority, StreamPriorities};
 
 /// Which of the backend's streams an operation is queued on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -46,6 +48,8 @@ pub struct CudaBackend {
     pub cc: (i32, i32),
     /// `cuCtxGetStreamPriorityRange`: (least, greatest); (0, -5) on H100.
     pub priority_range: (i32, i32),
+    /// The streams' priorities (`CLEANGATE_BRANCH_PRIORITY`; `stream_priority.rs`).
+    pub priorities: StreamPriorities,
     kernels: Mutex<Option<Arc<Kernels>>>,
     serve_blas: Mutex<Option<Arc<Blas>>>,
     refresh_blas: Mutex<Option<Arc<Blas>>>,
@@ -129,6 +133,7 @@ struct Opened {
     name: String,
     cc: (i32, i32),
     priority_range: (i32, i32),
+    priorities: StreamPriorities,
 }
 
 impl CudaBackend {
@@ -150,12 +155,16 @@ impl CudaBackend {
             ctx.bind_to_thread().map_err(|e| format!("cuCtxSetCurrent: {e}"))?;
             let priority_range = cudarc::driver::result::stream::get_priority_range()
                 .map_err(|e| format!("cuCtxGetStreamPriorityRange: {e}"))?;
-            let (least, greatest) = priority_range;
+            let mode = BranchPriority::from_env().map_err(|e| e.to_string())?;
+            let priorities = StreamPriorities::new(priority_range, mode);
             keep_pool_memory(&ctx).map_err(|e| format!("cuMemPoolSetAttribute: {e}"))?;
-            let stream = ctx.new_stream_with_priority(greatest).map_err(|e| format!("cuStreamCreate (serve): {e}"))?;
-            let refresh = ctx.new_stream_with_priority(least).map_err(|e| format!("cuStreamCreate (refresh): {e}"))?;
-            let side = ctx.new_stream_with_priority(greatest).map_err(|e| format!("cuStreamCreate (side): {e}"))?;
-            Ok(Opened { ctx, stream, refresh, side, name, cc, priority_range })
+            let new_stream = |prio: i32, what: &str| {
+                ctx.new_stream_with_priority(prio).map_err(|e| format!("cuStreamCreate ({what}): {e}"))
+            };
+            let stream = new_stream(priorities.serve, "serve")?;
+            let refresh = new_stream(priorities.refresh, "refresh")?;
+            let side = new_stream(priorities.side, "side")?;
+            Ok(Opened { ctx, stream, refresh, side, name, cc, priority_range, priorities })
         });
         match opened {
             Ok(Ok(o)) => Ok(CudaBackend {
@@ -167,6 +176,7 @@ impl CudaBackend {
                 name: o.name,
                 cc: o.cc,
                 priority_range: o.priority_range,
+                priorities: o.priorities,
                 kernels: Mutex::new(None),
                 serve_blas: Mutex::new(None),
                 refresh_blas: Mutex::new(None),

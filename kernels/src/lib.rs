@@ -28,6 +28,7 @@ pub mod reference;
 pub mod rope;
 pub mod selftest;
 pub mod serve_activity;
+pub mod stream_priority;
 pub mod tensor;
 #[doc(hidden)]
 pub mod testutil;

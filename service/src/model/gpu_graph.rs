@@ -119,14 +119,22 @@ unsafe impl Send for Graph {}
 impl Graph {
     /// Captures the work `record` queues on `s` (thread-local capture mode, so other threads' CUDA calls are
     /// unaffected) and instantiates it. A failing `record` ends the capture before returning its error.
+    /// `node_priority`: each kernel runs at the priority of the stream it was captured on (a forked graph whose
+    /// branches' streams differ: `StreamPriorities::node_priority`), not at the launch stream's.
     pub fn capture(
         s: &Arc<CudaStream>,
+        node_priority: bool,
         record: impl FnOnce() -> Result<(), KernelError>,
     ) -> Result<Graph, KernelError> {
         s.begin_capture(CUstreamCaptureMode::CU_STREAM_CAPTURE_MODE_THREAD_LOCAL)
             .map_err(drv("cuStreamBeginCapture"))?;
         let recorded = record();
-        let ended = s.end_capture(CUgraphInstantiate_flags(0));
+        let flags = if node_priority {
+            CUgraphInstantiate_flags::CUDA_GRAPH_INSTANTIATE_FLAG_USE_NODE_PRIORITY
+        } else {
+            CUgraphInstantiate_flags(0)
+        };
+        let ended = s.end_capture(flags);
         recorded?;
         match ended.map_err(drv("cuStreamEndCapture / cuGraphInstantiate"))? {
             Some(g) => {
@@ -141,11 +149,12 @@ impl Graph {
     /// workspace as a replay would), a synchronisation, then `capture` of a second call.
     pub fn capture_after_eager_pass(
         s: &Arc<CudaStream>,
+        node_priority: bool,
         record: impl Fn() -> Result<(), KernelError>,
     ) -> Result<Graph, KernelError> {
         record()?;
         s.synchronize().map_err(drv("stream synchronize"))?;
-        Graph::capture(s, record)
+        Graph::capture(s, node_priority, record)
     }
 
     /// Replays the graph on its capturing stream.

@@ -355,7 +355,7 @@ impl LlmGraphs {
             let mut graphs = Vec::with_capacity(segments);
             for range in segment_ranges(layers.len(), segments) {
                 let record = || self.record(layers, final_norm, &runner.ws, &inp.key, role, range.clone());
-                graphs.push(Graph::capture_after_eager_pass(&s, record)?);
+                graphs.push(Graph::capture_after_eager_pass(&s, false, record)?);
             }
             self.captures.fetch_add(1, Ordering::Relaxed);
             runner.graphs.insert(inp.key.clone(), graphs);

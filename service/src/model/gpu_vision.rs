@@ -268,7 +268,10 @@ impl EmbedGraphs {
         runner.ws.stop.write_i32(&s, &[stop])?;
         let key = Key { len: layout.len, text: ids.len() };
         if !runner.graphs.contains_key(&key) {
-            let g = Graph::capture_after_eager_pass(&s, || self.record(p, &runner.ws, layout, ids.len()))?;
+            // The two backbones' branches run at their streams' priorities (CLEANGATE_BRANCH_PRIORITY).
+            let node_priority = self.backend.priorities.node_priority;
+            let g =
+                Graph::capture_after_eager_pass(&s, node_priority, || self.record(p, &runner.ws, layout, ids.len()))?;
             self.captures.fetch_add(1, Ordering::Relaxed);
             runner.graphs.insert(key, g);
         }
