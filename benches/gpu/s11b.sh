@@ -3,6 +3,8 @@
 # SigLIP one priority level above DINOv2, main = the reverse; stream_priority.rs), after the CUDA tests.
 # 1. kernels unit tests, parity CUDA, cuda_graphs (default: equal), cuda_graphs again with side and main (the
 #    embedding graph with per-node priorities against the op-by-op path), skip_mechanisms, refresh_engine.
+#    Then the flash table (split-KV rows with the 5 / 8-warp kernels; predicted: 145 + 460 split2 ≈ 0.025 ms
+#    against v8's 0.045, since each block walks half the key tiles and 128 blocks still fit in one wave).
 # 2. Dense serve, one process each, --gap-ms 20, in the order equal side main equal side main.
 # Predicted: with the longer chain (SigLIP: 26 blocks of width 1152 against DINOv2's 23 of 1024) first,
 # vision 3.0 → 2.6–2.8 ms; with DINOv2 first, no better than equal. LLM and head unchanged.
@@ -19,6 +21,9 @@ for mode in side main; do
   echo "cuda_graphs, $mode: $(grep -E '^test result' "$OUT/cuda_graphs_$mode.log")"
 done
 gpu_tests_sparse
+# Split-KV launches now take flash_kernel_for's kernel (5 / 8 warps) instead of the 4-warp one: the table's
+# split2 / split3 rows against v8 at the decoder's shapes (145 + 460 and 375 + 230: the reuse serves).
+gpu_flash_table "v8|default|split[23]"
 gpu_clock_start
 for mode in equal side main equal side main; do
   [ "$(cap_left)" -gt 30 ] || break

@@ -779,7 +779,8 @@ fn attn_bench(gpu: &Device) -> Result<Vec<String>> {
 /// A configuration whose family did not load (the wgmma kernels off sm_90) is listed as not loaded.
 fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
     use cleangate_kernels::cuda::attention_flash::{
-        flash_kernel_for, flash_part_len, launch_flash_raw, set_flash_variant, FlashRaw, FLASH_VARIANTS,
+        flash_kernel_for, flash_kernel_for_launch, flash_part_len, launch_flash_raw, set_flash_variant, FlashRaw,
+        FLASH_VARIANTS,
     };
     use cudarc::driver::sys::CUfunction_attribute;
     let Device::Cuda(b) = gpu else { return Ok((vec![], 0)) };
@@ -944,12 +945,13 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                 failures += 1;
             }
             let row = format!(
-                "flash {:<8} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | + combine | rel L2 {rel:.1e} vs v1 {}",
+                "flash {:<8} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | + combine | rel L2 {rel:.1e} vs v1 {} | {}",
                 format!("split{splits}"),
                 med,
                 min,
                 flop / (med * 1e-3) / 1e12,
-                if rel < 5e-3 { "ok" } else { "MISMATCH" }
+                if rel < 5e-3 { "ok" } else { "MISMATCH" },
+                flash_kernel_for_launch(&kern, s, &fr)?.name
             );
             println!("{row}");
             rows.push(row);

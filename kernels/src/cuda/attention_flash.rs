@@ -239,9 +239,15 @@ const SPLIT_TARGET_BLOCKS: usize = 264;
 /// Measured (H200, session 4): splitting the OFT sparse shapes costs more than it gains — 375 rows + 230
 /// base (192 blocks) 0.046 → 0.068 ms with 2 splits, 145 + 460 (96 blocks) 0.045 → 0.049 ms with 3 (the
 /// f32 partials and the combine) — so every OFT shape (≥ 96 blocks) runs unsplit.
+///
+/// `CLEANGATE_FLASH_SPLITS=N` (a benchmark switch, session 11) splits every launch of the decoder N ways
+/// (at most `MAX_SPLITS`, ≥ 2 key tiles a split), to measure split-KV in whole serves.
 pub fn flash_splits(nq: usize, heads: usize, ncols: usize) -> usize {
     let blocks = nq.div_ceil(16 * FLASH_WARPS) * heads;
     let tiles = ncols.div_ceil(FLASH_COLS);
+    if let Some(n) = forced_splits() {
+        return n.min(tiles / 2).max(1);
+    }
     if blocks == 0 || blocks >= SPLIT_BELOW_BLOCKS {
         return 1;
     }
@@ -251,8 +257,26 @@ pub fn flash_splits(nq: usize, heads: usize, ncols: usize) -> usize {
 /// f32 elements a workspace needs for the split-KV partials of any launch with at most `rows` query rows:
 /// only launches under `SPLIT_BELOW_BLOCKS` blocks split (at least 1, so the buffer can always be allocated).
 pub fn flash_part_cap(rows: usize, heads: usize, d: usize) -> usize {
+    if forced_splits().is_some() {
+        return flash_part_len(MAX_SPLITS, rows, heads, d).max(1);
+    }
     let max_rows = rows.min((SPLIT_BELOW_BLOCKS - 1) / heads.max(1) * 16 * FLASH_WARPS);
     flash_part_len(MAX_SPLITS, max_rows, heads, d).max(1)
+}
+
+/// `CLEANGATE_FLASH_SPLITS` (2..=MAX_SPLITS), read once; anything else leaves `flash_splits`' rule.
+fn forced_splits() -> Option<usize> {
+    static FORCED: std::sync::OnceLock<Option<usize>> = std::sync::OnceLock::new();
+    *FORCED.get_or_init(|| {
+        let v = std::env::var("CLEANGATE_FLASH_SPLITS").ok()?;
+        match v.trim().parse::<usize>() {
+            Ok(n) if (2..=MAX_SPLITS).contains(&n) => Some(n),
+            _ => {
+                eprintln!("CLEANGATE_FLASH_SPLITS={v} is not 2..={MAX_SPLITS}; using the default split rule");
+                None
+            }
+        }
+    })
 }
 
 /// f32 elements of the split-KV partials: O (splits·nq·heads·d), then m and l (splits·nq·heads each).
@@ -520,6 +544,24 @@ pub fn launch_flash(
     unsafe { launch_flash_raw(k, s, &c, op, sm, sl) }
 }
 
+/// The kernel `launch_flash_raw` queues for `c`: `flash_kernel_for`'s choice, with a split launch's blocks
+/// (query tiles × splits) counted as its row-heads, and only among the mma.sync kernels (the wgmma kernels'
+/// split path is untested on hardware). Until session 11 split launches kept the 4-warp kernel.
+pub fn flash_kernel_for_launch(k: &Kernels, s: &CudaStream, c: &FlashRaw) -> Result<FlashKernel> {
+    let sms = sm_count(s)?;
+    Ok(if c.splits > 1 {
+        let kern = flash_kernel_for(c.dp, c.nq, c.heads * c.batch * c.splits, sms, false);
+        if kern.is_wgmma() {
+            // A selected wgmma configuration (CLEANGATE_FLASH): its split path was never run on a card.
+            FlashKernel::new(format!("attention_flash_bf16_d{}", c.dp), FLASH_WARPS, 1)
+        } else {
+            kern
+        }
+    } else {
+        flash_kernel_for(c.dp, c.nq, c.heads * c.batch, sms, k.wgmma_flash)
+    })
+}
+
 /// Queues `attention_flash_bf16_d<DP>` for `c` into `out` (nq, heads·d) bf16, with the row-head statistics
 /// into `sm`/`sl` (nq·heads f32 each) unless they are 0.
 ///
@@ -531,12 +573,7 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
     if c.nq == 0 {
         return Ok(());
     }
-    // Split launches keep the 4-warp kernel: flash_splits sized them in blocks of 64 rows.
-    let kern = if c.splits > 1 {
-        FlashKernel::new(format!("attention_flash_bf16_d{}", c.dp), FLASH_WARPS, 1)
-    } else {
-        flash_kernel_for(c.dp, c.nq, c.heads * c.batch, sm_count(s)?, k.wgmma_flash)
-    };
+    let kern = flash_kernel_for_launch(k, s, c)?;
     let f = k.func(&kern.name)?;
     let smem = kern.smem_bytes(c.dp);
     if smem > 48 * 1024 {
