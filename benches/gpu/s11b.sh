@@ -23,7 +23,7 @@ done
 gpu_tests_sparse
 # Split-KV launches now take flash_kernel_for's kernel (5 / 8 warps) instead of the 4-warp one: the table's
 # split2 / split3 rows against v8 at the decoder's shapes (145 + 460 and 375 + 230: the reuse serves).
-gpu_flash_table "v8|default|split[23]"
+gpu_flash_table "v8|default|split[234]"
 gpu_clock_start
 for mode in equal side main equal side main; do
   [ "$(cap_left)" -gt 30 ] || break

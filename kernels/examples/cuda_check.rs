@@ -894,9 +894,9 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
             println!("{row}");
             rows.push(row);
         }
-        // Split-KV with 2 and 3 splits (flash_splits picks 1 for these shapes), default kernel, raw launch.
+        // Split-KV with 2, 3 and 4 splits (flash_splits picks 1 for these shapes), default kernel, raw launch.
         set_flash_variant(None)?;
-        for splits in [2usize, 3] {
+        for splits in [2usize, 3, 4] {
             let mut out = Tensor::zeros(&[nq, h * d], DType::Bf16, gpu)?;
             let mut part = Tensor::zeros(&[flash_part_len(splits, nq, h, d)], DType::F32, gpu)?;
             let (q_rs, kv_rs) = FlashRaw::dense_strides(h, h, d);
