@@ -35,4 +35,9 @@ for mode in equal side main equal side main; do
   grep -E "^  (vision|llm|serve) " "$OUT/serve_${n}_$mode.log"
 done
 gpu_clock_summary
+# The mean serve p50 per mode over its processes (the choice for the calls that follow).
+for mode in equal side main; do
+  v=$(cat "$OUT"/serve_*_"$mode".log 2>/dev/null | awk '/^  serve /{s+=$3; n++} END{if(n) printf "%.3f", s/n}')
+  echo "serve p50 mean, $mode: ${v:-none}"
+done
 echo "rc:$rcs total $(el) s"
