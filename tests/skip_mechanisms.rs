@@ -14,6 +14,7 @@ use cleangate_service::model::llama::LlmPlan;
 use cleangate_service::model::policy::Embeddings;
 use cleangate_service::model::{OftPolicy, PolicyInput, ViewRef};
 use cleangate_service::skip::plan::{dense_plan, signal_spec, span_for, sparse_plan};
+use cleangate_service::skip::serve::candidate_rows;
 use cleangate_service::skip::signals::SignalLayers;
 use cleangate_service::skip::{kept_count, select_kept, GateFamily, GateInputs, Mechanism, SkipViews};
 
@@ -276,6 +277,29 @@ fn changing_the_gate_never_captures_a_new_graph() {
             }
             // The replays really used the new gates: different kept sets, different outputs.
             assert_ne!(outs[0], outs[1], "{dev}: {m:?}: the replay ignored the new kept indices");
+        }
+    }
+}
+
+#[test]
+fn the_pruners_candidate_rows_are_the_spans_projector_rows() {
+    // serve_chunk's vla-pruner reads only its candidates' rows (a gather): they must be the span's rows of
+    // the projector output, for either span, in the order asked.
+    for tp in common::policies() {
+        let p = &*tp.p;
+        let emb = embed(p, 2);
+        let (n, h) = (emb.projector_out.dims()[0], emb.projector_out.dims()[1]);
+        let all = emb.projector_out.to_vec_f32().unwrap();
+        let v0 = emb.layout.visual().start;
+        for views in [SkipViews::Primary, SkipViews::All] {
+            let span = span_for(&emb.layout, views);
+            let cands = [0usize, 3, 17, span.len - 1];
+            let (got, dim) = candidate_rows(&emb, span, &cands).unwrap();
+            assert_eq!(dim, h, "{}", tp.name);
+            let want: Vec<f32> =
+                cands.iter().flat_map(|&c| all[(span.first - v0 + c) * h..][..h].iter().copied()).collect();
+            assert!(span.first - v0 + span.len <= n);
+            assert_eq!(got, want, "{} {views:?}", tp.name);
         }
     }
 }

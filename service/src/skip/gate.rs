@@ -73,6 +73,8 @@ pub enum GateError {
     SignalLength { family: &'static str, signal: &'static str, expected: usize, found: usize },
     #[error("gate vla-pruner needs the projector outputs of the skippable patches for its diversity filter")]
     MissingEmbeddings,
+    #[error("gate vla-pruner could not read its candidates' projector outputs: {message}")]
+    Embeddings { message: String },
 }
 
 fn check(family: &'static str, signal: &'static str, v: &[f32], n: usize) -> Result<(), GateError> {
@@ -99,22 +101,55 @@ pub fn select_kept(family: &GateFamily, inp: &GateInputs<'_>, k: usize) -> Resul
             let score: Vec<f32> = text.iter().zip(&reusable).map(|(&t, &r)| if r { t } else { t + 2.0 }).collect();
             Ok(as_usize(topk_cpu(&score, k)))
         }
-        GateFamily::VlaPruner => {
-            check("vla-pruner", "prefill", &inp.signals.prefill, n)?;
-            let mut union = as_usize(topk_cpu(&inp.signals.prefill, k));
-            if let Some(g) = inp.prior_guide {
-                check("vla-pruner", "action prior", g, n)?;
-                union.extend(as_usize(topk_cpu(g, k)));
-                union.sort_unstable();
-                union.dedup();
-            }
-            if union.len() <= k {
-                return Ok(union);
-            }
+        GateFamily::VlaPruner => select_pruner(inp, k, |cands| {
             let (emb, dim) = inp.embeddings.ok_or(GateError::MissingEmbeddings)?;
-            Ok(max_min_diversity(emb, dim, &union, k))
-        }
+            if emb.len() < n * dim {
+                let message = format!("{} values for {n} patches of {dim}", emb.len());
+                return Err(GateError::Embeddings { message });
+            }
+            Ok((cands.iter().flat_map(|&c| emb[c * dim..(c + 1) * dim].iter().copied()).collect(), dim))
+        }),
     }
+}
+
+/// VLA-Pruner's candidates: the prefill top-k ∪ (once its history is full) the smoothed action prior's top-k,
+/// ascending.
+fn pruner_candidates(inp: &GateInputs<'_>, n: usize, k: usize) -> Result<Vec<usize>, GateError> {
+    let as_usize = |v: Vec<i32>| v.into_iter().map(|i| i as usize);
+    check("vla-pruner", "prefill", &inp.signals.prefill, n)?;
+    let mut union: Vec<usize> = as_usize(topk_cpu(&inp.signals.prefill, k)).collect();
+    if let Some(g) = inp.prior_guide {
+        check("vla-pruner", "action prior", g, n)?;
+        union.extend(as_usize(topk_cpu(g, k)));
+        union.sort_unstable();
+        union.dedup();
+    }
+    Ok(union)
+}
+
+/// The `vla-pruner` family with the projector outputs read for its candidates only (`inp.embeddings` is not
+/// consulted): `rows_of(c)` returns the rows of the candidate patches `c` (indices into S, ascending; at most
+/// 2k of them), |c| × dim row-major, and dim. A GPU serve gathers those rows instead of copying all |S| back
+/// (serve.rs). The same picks as over the full rows: the diversity filter reads only candidates' rows, and
+/// its ties go to the lower candidate, which the ascending order keeps.
+pub fn select_pruner(
+    inp: &GateInputs<'_>,
+    k: usize,
+    rows_of: impl FnOnce(&[usize]) -> Result<(Vec<f32>, usize), GateError>,
+) -> Result<Vec<usize>, GateError> {
+    let n = inp.signals.action_attn.len();
+    let k = k.min(n);
+    let cands = pruner_candidates(inp, n, k)?;
+    if cands.len() <= k {
+        return Ok(cands);
+    }
+    let (rows, dim) = rows_of(&cands)?;
+    if dim == 0 || rows.len() != cands.len() * dim {
+        let message = format!("{} values for {} candidates of {dim}", rows.len(), cands.len());
+        return Err(GateError::Embeddings { message });
+    }
+    let local: Vec<usize> = (0..cands.len()).collect();
+    Ok(max_min_diversity(&rows, dim, &local, k).into_iter().map(|i| cands[i]).collect())
 }
 
 /// VLA-Cache's reusable set over S, per camera: static (cos ≥ threshold, the `static_top` most similar)
@@ -203,6 +238,40 @@ mod tests {
         // without the prior, the union is the prefill top-k itself
         let inp2 = GateInputs { prior_guide: None, ..inp };
         assert_eq!(select_kept(&GateFamily::VlaPruner, &inp2, 2).unwrap(), vec![0, 1]);
+    }
+
+    #[test]
+    fn vla_pruner_reads_only_its_candidates_rows_and_picks_as_over_all_rows() {
+        // 12 patches of dim 3; prefill top-3 {0, 1, 2}, prior top-3 {7, 9, 11}: 6 candidates for k = 3.
+        let n = 12;
+        let mut prefill = vec![0.0f32; n];
+        prefill[..3].copy_from_slice(&[0.9, 0.8, 0.7]);
+        let mut prior = vec![0.0f32; n];
+        for (i, v) in [(7, 0.5), (9, 0.6), (11, 0.4)] {
+            prior[i] = v;
+        }
+        let s = sig(vec![0.0; n], vec![0.0; n], prefill);
+        let emb: Vec<f32> = (0..n * 3).map(|i| ((i * 7919) % 23) as f32 - 11.0).collect();
+        let inp = GateInputs {
+            signals: &s,
+            pixel: None,
+            prior_guide: Some(&prior),
+            embeddings: Some((&emb, 3)),
+            patches_per_view: n,
+        };
+        let full = select_kept(&GateFamily::VlaPruner, &inp, 3).unwrap();
+        let mut asked = Vec::new();
+        let picked = select_pruner(&inp, 3, |c| {
+            asked = c.to_vec();
+            Ok((c.iter().flat_map(|&i| emb[i * 3..i * 3 + 3].iter().copied()).collect(), 3))
+        })
+        .unwrap();
+        assert_eq!(asked, vec![0, 1, 2, 7, 9, 11]);
+        assert_eq!(picked, full);
+        assert_eq!(picked.len(), 3);
+        // Rows of the wrong size are a typed error, not a panic.
+        let short = select_pruner(&inp, 3, |_| Ok((vec![0.0; 5], 3)));
+        assert!(matches!(short, Err(GateError::Embeddings { .. })), "{short:?}");
     }
 
     #[test]

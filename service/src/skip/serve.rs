@@ -5,7 +5,8 @@
 //! seeds both. Whether a dense refresh pass should follow is returned (`wants_refresh`); the engine runs it
 //! (on the serve path, or off it on the refresh worker) with `refresh_products`.
 
-use cleangate_kernels::StreamRole;
+use cleangate_kernels::gather::gather_rows;
+use cleangate_kernels::{KernelError, StreamRole, Tensor};
 
 use crate::model::kv_base::KvBase;
 use crate::model::policy::{Embeddings, OftPolicy};
@@ -13,7 +14,7 @@ use crate::model::stage_clock::StageClock;
 use crate::model::{InferError, PolicyInput, PolicyOutput};
 
 use super::config::SkipConfig;
-use super::gate::{select_kept, GateFamily, GateInputs};
+use super::gate::{select_kept, select_pruner, GateError, GateFamily, GateInputs};
 use super::pixel::patch_cosine;
 use super::plan::{dense_plan, signal_spec, span_for, sparse_plan};
 use super::provenance::{consistency, serve_kind, wants_refresh, KvProvenance, Provenance, ServeKind};
@@ -126,6 +127,16 @@ fn pixel_signal(
     Some(out)
 }
 
+/// The projector outputs of the patches `cands` of `span` (indices into S), as f32 rows with their width: what
+/// the `vla-pruner` gate reads (a gather on the embeddings' device, then one copy back).
+pub fn candidate_rows(emb: &Embeddings, span: SkipSpan, cands: &[usize]) -> Result<(Vec<f32>, usize), KernelError> {
+    let s0 = span.first - emb.layout.visual().start;
+    let idx: Vec<i32> = cands.iter().map(|&c| (s0 + c) as i32).collect();
+    let idx = Tensor::from_i32(&[idx.len()], idx)?.to_device(emb.projector_out.device())?;
+    let (_, h) = emb.projector_out.dims2("candidate_rows", "projector_out")?;
+    Ok((gather_rows(&emb.projector_out, &idx)?.to_vec_f32()?, h))
+}
+
 /// Serves one chunk with `cfg` and updates `state`. `version` of the returned chunk says which products
 /// were read.
 pub fn serve_chunk(
@@ -186,27 +197,22 @@ pub fn serve_chunk(
                 return Err(InferError::Plan { message: "sparse serve without active products".into() });
             };
             let guide = state.prior.guide();
-            // Only the VLA-Pruner diversity filter reads the span's visual embeddings, on the host (on a GPU only
-            // the span's rows come back: |S|·H values, ~1 ms for 256 × 4096, so not for the other gates).
-            let h = info.hidden;
-            let s0 = span.first - emb.layout.visual().start;
-            let proj = match cfg.gate {
-                GateFamily::VlaPruner => {
-                    cleangate_kernels::copy::slice_rows(&emb.projector_out, s0, s0 + span.len)?.to_vec_f32()?
-                }
-                _ => Vec::new(),
+            let inputs = GateInputs {
+                signals: &active.signals,
+                pixel: pixel.as_deref(),
+                prior_guide: guide.as_deref().filter(|_| matches!(cfg.gate, GateFamily::VlaPruner)),
+                embeddings: None,
+                patches_per_view: info.patches_per_view,
             };
-            let kept = select_kept(
-                &cfg.gate,
-                &GateInputs {
-                    signals: &active.signals,
-                    pixel: pixel.as_deref(),
-                    prior_guide: guide.as_deref().filter(|_| matches!(cfg.gate, GateFamily::VlaPruner)),
-                    embeddings: (!proj.is_empty()).then_some((&proj[..], h)),
-                    patches_per_view: info.patches_per_view,
-                },
-                k,
-            )
+            let kept = match cfg.gate {
+                // Only the VLA-Pruner diversity filter reads visual embeddings, on the host, and only its
+                // candidates' rows (≤ 2k of |S|): on a GPU a gather of those rows comes back, where the span's
+                // 256 × 4096 (≈ 1 ms of copy and conversion between the vision stage and the decoder) did.
+                GateFamily::VlaPruner => select_pruner(&inputs, k, |cands| {
+                    candidate_rows(&emb, span, cands).map_err(|e| GateError::Embeddings { message: e.to_string() })
+                }),
+                _ => select_kept(&cfg.gate, &inputs, k),
+            }
             .map_err(|e| InferError::Plan { message: e.to_string() })?;
             let want_signals = needs_signals_from_serve(&cfg.provenance);
             let spec = want_signals.then(|| signal_spec(&emb.layout, span, cfg.signal_layers(layers)));
