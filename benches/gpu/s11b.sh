@@ -5,10 +5,10 @@
 #    embedding graph with per-node priorities against the op-by-op path), skip_mechanisms, refresh_engine.
 #    Then the flash table (split-KV rows with the 5 / 8-warp kernels; predicted: 145 + 460 split2 ≈ 0.025 ms
 #    against v8's 0.045, since each block walks half the key tiles and 128 blocks still fit in one wave).
-# 2. Dense serve, one process each, --gap-ms 20, in the order equal side main equal side main.
+# 2. Dense serve, one process each, --gap-ms 20, in the order equal side main side equal ($MODES overrides).
 # Predicted: with the longer chain (SigLIP: 26 blocks of width 1152 against DINOv2's 23 of 1024) first,
 # vision 3.0 → 2.6–2.8 ms; with DINOv2 first, no better than equal. LLM and head unchanged.
-#   run(command="CAP=240 bash benches/gpu/s11b.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+#   run(command="CAP=210 bash benches/gpu/s11b.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
@@ -25,7 +25,7 @@ gpu_tests_sparse
 # split2 / split3 rows against v8 at the decoder's shapes (145 + 460 and 375 + 230: the reuse serves).
 gpu_flash_table "v8|default|split[234]"
 gpu_clock_start
-for mode in equal side main equal side main; do
+for mode in ${MODES:-equal side main side equal}; do
   [ "$(cap_left)" -gt 30 ] || break
   n=$(( ${n:-0} + 1 ))
   gpu_mark "dense_$mode"
