@@ -110,24 +110,29 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
                           {"g8", attention_flash_g8_bf16_d128, 8}, {"g4s", attention_flash_g4s_bf16_d128, 4, 1, true}};
     // Split-KV: the exported kernel with 2 and 3 splits + attn_flash_combine, against the unsplit result
     // (a different summation order: close, not bitwise; NaN / zero rows and the stats' special values exact).
+    // Since session 11 a split launch takes the launcher's 5- or 8-warp kernel too (flash_kernel_for_launch).
     int sbad = 0;
-    for (int splits : {2, 3}) {
-        int qt = (nq + 16 * FL_NW - 1) / (16 * FL_NW);
+    std::vector<std::pair<FlashFn, int>> split_kernels = {{fn, FL_NW}};
+    for (auto& sv : vars)
+        if (!strcmp(sv.name, "w5") || !strcmp(sv.name, "w8")) split_kernels.push_back({sv.f, sv.nw});
+    for (auto [sf, snw] : split_kernels)
+    for (int splits : {2, 3, 4}) {
+        int qt = (nq + 16 * snw - 1) / (16 * snw);
         std::vector<float> part((size_t)splits * nq * qc + 2 * (size_t)splits * nq * heads, -777.f);
         std::vector<bf16> o3(nq * qc);
         std::vector<float> sm3(nq * heads), sl3(nq * heads);
         launch(qt * splits, heads, [&] {
-            fn(q.data(), qpos.data(), k.data(), v.data(), kvp.data(), bk.data(), bv.data(), brows.data(), bpos.data(),
+            sf(q.data(), qpos.data(), k.data(), v.data(), kvp.data(), bk.data(), bv.data(), brows.data(), bpos.data(),
                nullptr, nullptr, nullptr, nq, nf, nb, nbt, heads, kvh, d, causal, sc2, 0LL, 0LL, (int)qc, (int)kc, splits,
                part.data());
-        }, 32 * FL_NW);
+        }, 32 * snw);
         launch((nq * heads + 3) / 4, 1, [&] {
             attn_flash_combine(part.data(), splits, o3.data(), sm3.data(), sl3.data(), nq, heads, d);
         }, 128);
         double n2 = 0, d2 = 0;
         for (size_t x = 0; x < o3.size(); ++x) {
             float g = to_f32(o3[x]), w = to_f32(out[x]);
-            if (std::isnan(g) != std::isnan(w) || ((g == 0) != (w == 0) && fabs(w) > 0.05)) { if (sbad++ < 3) printf("  split %d [%zu] got %g unsplit %g\n", splits, x, g, w); continue; }
+            if (std::isnan(g) != std::isnan(w) || ((g == 0) != (w == 0) && fabs(w) > 0.05)) { if (sbad++ < 3) printf("  split %d (%d warps) [%zu] got %g unsplit %g\n", splits, snw, x, g, w); continue; }
             if (std::isnan(g)) continue;
             n2 += (double)(g - w) * (g - w); d2 += (double)w * w;
         }
