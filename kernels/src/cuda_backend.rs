@@ -155,7 +155,11 @@ impl CudaBackend {
             ctx.bind_to_thread().map_err(|e| format!("cuCtxSetCurrent: {e}"))?;
             let priority_range = cudarc::driver::result::stream::get_priority_range()
                 .map_err(|e| format!("cuCtxGetStreamPriorityRange: {e}"))?;
-            let mode = BranchPriority::from_env().map_err(|e| e.to_string())?;
+            // A mistyped benchmark switch must not move the serve to the CPU: say so and run the default.
+            let mode = BranchPriority::from_env().unwrap_or_else(|e| {
+                eprintln!("{e}; both vision branches run at the serve priority");
+                BranchPriority::Equal
+            });
             let priorities = StreamPriorities::new(priority_range, mode);
             keep_pool_memory(&ctx).map_err(|e| format!("cuMemPoolSetAttribute: {e}"))?;
             let new_stream = |prio: i32, what: &str| {

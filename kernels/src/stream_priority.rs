@@ -37,8 +37,9 @@ impl BranchPriority {
             "" | "equal" => Ok(BranchPriority::Equal),
             "side" => Ok(BranchPriority::Side),
             "main" => Ok(BranchPriority::Main),
-            other => Err(KernelError::CudaUnavailable {
-                reason: format!("CLEANGATE_BRANCH_PRIORITY must be equal, side or main (got {other:?})"),
+            other => Err(KernelError::Invalid {
+                op: "stream priorities",
+                what: format!("CLEANGATE_BRANCH_PRIORITY must be equal, side or main (got {other:?})"),
             }),
         }
     }
