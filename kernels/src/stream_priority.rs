@@ -63,10 +63,9 @@ impl StreamPriorities {
         let (least, greatest) = range;
         let second = greatest + 1;
         let (serve, side) = match mode {
-            _ if second >= least => (greatest, greatest),
-            BranchPriority::Equal => (greatest, greatest),
-            BranchPriority::Side => (second, greatest),
-            BranchPriority::Main => (greatest, second),
+            BranchPriority::Side if second < least => (second, greatest),
+            BranchPriority::Main if second < least => (greatest, second),
+            _ => (greatest, greatest),
         };
         StreamPriorities { serve, side, refresh: least, node_priority: serve != side }
     }

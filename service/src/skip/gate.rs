@@ -84,11 +84,15 @@ fn check(family: &'static str, signal: &'static str, v: &[f32], n: usize) -> Res
     Ok(())
 }
 
+/// `topk_cpu`'s indices as usize.
+fn as_usize(v: Vec<i32>) -> Vec<usize> {
+    v.into_iter().map(|i| i as usize).collect()
+}
+
 /// Indices into S of the k kept patches, ascending.
 pub fn select_kept(family: &GateFamily, inp: &GateInputs<'_>, k: usize) -> Result<Vec<usize>, GateError> {
     let n = inp.signals.action_attn.len();
     let k = k.min(n);
-    let as_usize = |v: Vec<i32>| v.into_iter().map(|i| i as usize).collect::<Vec<_>>();
     match family {
         GateFamily::Attention => {
             check("attention", "action-attn", &inp.signals.action_attn, n)?;
@@ -115,9 +119,8 @@ pub fn select_kept(family: &GateFamily, inp: &GateInputs<'_>, k: usize) -> Resul
 /// VLA-Pruner's candidates: the prefill top-k ∪ (once its history is full) the smoothed action prior's top-k,
 /// ascending.
 fn pruner_candidates(inp: &GateInputs<'_>, n: usize, k: usize) -> Result<Vec<usize>, GateError> {
-    let as_usize = |v: Vec<i32>| v.into_iter().map(|i| i as usize);
     check("vla-pruner", "prefill", &inp.signals.prefill, n)?;
-    let mut union: Vec<usize> = as_usize(topk_cpu(&inp.signals.prefill, k)).collect();
+    let mut union = as_usize(topk_cpu(&inp.signals.prefill, k));
     if let Some(g) = inp.prior_guide {
         check("vla-pruner", "action prior", g, n)?;
         union.extend(as_usize(topk_cpu(g, k)));
