@@ -302,8 +302,11 @@ fn sweep(
     arms: Vec<(String, cleangate_service::skip::config::SkipConfig)>,
 ) -> anyhow::Result<()> {
     use cleangate_service::skip::serve::{serve_chunk, SkipSession};
-    println!("  sparse serves (serve_chunk, attention gate, clean products; {runs} runs each):");
-    println!("  {:<24} {:>6} {:>9} {:>9} {:>9}", "arm", "kept", "p50 ms", "p95 ms", "p99 ms");
+    println!("  sparse serves (serve_chunk, attention gate, clean products; {runs} runs each; stage p50s by the engine's clock):");
+    println!(
+        "  {:<24} {:>6} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8}",
+        "arm", "kept", "p50 ms", "p95 ms", "p99 ms", "vision", "llm", "head"
+    );
     for (name, cfg) in arms {
         let mut st = SkipSession::default();
         let first = serve_chunk(policy, &cfg, &mut st, input)?; // dense: seeds the products (untimed)
@@ -312,15 +315,31 @@ fn sweep(
             kept = serve_chunk(policy, &cfg, &mut st, input)?.kept_tokens;
         }
         let mut v = Vec::with_capacity(runs);
+        // Per stage, so that a sparse row's gap to its FLOP floor can be placed (vision, decoder or head).
+        let (mut vis, mut llm, mut head) = (Vec::new(), Vec::new(), Vec::new());
         for _ in 0..runs {
             std::thread::sleep(gap);
             let t = Instant::now();
             let out = serve_chunk(policy, &cfg, &mut st, input)?;
             v.push(t.elapsed());
             kept = out.kept_tokens;
+            let tm = &out.output.timings;
+            vis.push(tm.vision);
+            llm.push(tm.llm);
+            head.push(tm.head);
         }
-        v.sort();
-        println!("  {name:<24} {kept:>6} {:>9.3} {:>9.3} {:>9.3}", pct_ms(&v, 0.5), pct_ms(&v, 0.95), pct_ms(&v, 0.99));
+        for s in [&mut v, &mut vis, &mut llm, &mut head] {
+            s.sort();
+        }
+        println!(
+            "  {name:<24} {kept:>6} {:>9.3} {:>9.3} {:>9.3} {:>8.3} {:>8.3} {:>8.3}",
+            pct_ms(&v, 0.5),
+            pct_ms(&v, 0.95),
+            pct_ms(&v, 0.99),
+            pct_ms(&vis, 0.5),
+            pct_ms(&llm, 0.5),
+            pct_ms(&head, 0.5)
+        );
     }
     println!("  CUDA graphs captured after the sweep: {}", policy.graph_captures());
     Ok(())
