@@ -14,7 +14,7 @@ use cleangate_service::model::llama::LlmPlan;
 use cleangate_service::model::policy::Embeddings;
 use cleangate_service::model::{OftPolicy, PolicyInput, ViewRef};
 use cleangate_service::skip::plan::{dense_plan, signal_spec, span_for, sparse_plan};
-use cleangate_service::skip::serve::candidate_rows;
+use cleangate_service::skip::serve::{candidate_rows, host_cropped_views, pixel_views};
 use cleangate_service::skip::signals::SignalLayers;
 use cleangate_service::skip::{kept_count, select_kept, GateFamily, GateInputs, Mechanism, SkipViews};
 
@@ -300,6 +300,32 @@ fn the_pruners_candidate_rows_are_the_spans_projector_rows() {
                 cands.iter().flat_map(|&c| all[(span.first - v0 + c) * h..][..h].iter().copied()).collect();
             assert!(span.first - v0 + span.len <= n);
             assert_eq!(got, want, "{} {views:?}", tp.name);
+        }
+    }
+}
+
+#[test]
+fn vla_caches_host_crop_equals_the_embedding_stages_crop() {
+    // serve_chunk's VLA-Cache pixel term crops the views on the host while the GPU runs the vision stage
+    // (instead of copying the graph's crop back after it): the two must be the same bytes. On the CPU both are
+    // prepare_image; with CLEANGATE_CUDA_TESTS=1 the embedding graph's crop kernel against the host's.
+    for tp in common::policies() {
+        let p = &*tp.p;
+        for t in [0, 5] {
+            let (views, proprio) = common::frame(1, t);
+            let refs: Vec<ViewRef<'_>> =
+                views.iter().map(|(h, w, d)| ViewRef { height: *h as usize, width: *w as usize, data: d }).collect();
+            let input = PolicyInput { views: &refs, proprio: &proprio, instruction: common::INSTRUCTION };
+            let emb = p.embed(&input).expect("embed");
+            let host = host_cropped_views(p, &input).unwrap();
+            let used = pixel_views(p, &emb, &input).unwrap();
+            assert_eq!(host.len(), emb.views.len(), "{}", tp.name);
+            for (i, (h, v)) in host.iter().zip(&emb.views).enumerate() {
+                let graph = v.image.to_vec_u8().unwrap();
+                let bad = h.iter().zip(&graph).filter(|(a, b)| a != b).count();
+                assert!(h.len() == graph.len() && bad == 0, "{} t {t} view {i}: {bad} bytes differ", tp.name);
+                assert_eq!(&used[i], h, "{} t {t} view {i}", tp.name);
+            }
         }
     }
 }

@@ -74,22 +74,35 @@ impl ActionPrior {
     }
 }
 
-/// 1 − cosine similarity of rows i and j of `emb` (n, dim).
 /// Cosine distances 1 − cos(a, b) between the rows `rows` of `emb` (n × n, symmetric, 0 on the diagonal).
-/// Norms once per row (f64), dot products in f32 with 8 partial sums (vectorised): ~n²/2 · dim FMAs
-/// (52 candidates × 4096 dims: well under a millisecond on one core; the per-pair f64 version took ~10 ms).
+/// Norms once per row (f64), dot products in f32 with 8 partial sums (vectorised): ~n²/2 · dim FMAs. Rows
+/// of the upper triangle are spread over the rayon pool: the serve waits for this between the vision stage
+/// and the decoder with the GPU idle, and on one core it took 0.65 ms for 52 candidates × 4096 and 2.1 ms for
+/// 104 (both views; SSE2 build, session 12's build machine). Each entry is one `dot_f32` call however the rows
+/// are split, so the result does not depend on the thread count.
 fn cos_distances(emb: &[f32], dim: usize, rows: &[usize]) -> Vec<Vec<f32>> {
+    use rayon::prelude::*;
     let row = |i: usize| &emb[i * dim..(i + 1) * dim];
     let norms: Vec<f64> =
-        rows.iter().map(|&i| row(i).iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>().sqrt()).collect();
+        rows.par_iter().map(|&i| row(i).iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>().sqrt()).collect();
     let n = rows.len();
+    // upper[a] = distances from row a to rows a + 1 .. n.
+    let upper: Vec<Vec<f32>> = (0..n)
+        .into_par_iter()
+        .map(|a| {
+            (a + 1..n)
+                .map(|b| {
+                    let ab = cleangate_kernels::matmul::dot_f32(row(rows[a]), row(rows[b])) as f64;
+                    (1.0 - ab / (norms[a] * norms[b] + 1e-12)) as f32
+                })
+                .collect()
+        })
+        .collect();
     let mut d = vec![vec![0.0f32; n]; n];
-    for a in 0..n {
-        for b in a + 1..n {
-            let ab = cleangate_kernels::matmul::dot_f32(row(rows[a]), row(rows[b])) as f64;
-            let v = (1.0 - ab / (norms[a] * norms[b] + 1e-12)) as f32;
-            d[a][b] = v;
-            d[b][a] = v;
+    for (a, ua) in upper.iter().enumerate() {
+        for (j, &v) in ua.iter().enumerate() {
+            d[a][a + 1 + j] = v;
+            d[a + 1 + j][a] = v;
         }
     }
     d
@@ -165,6 +178,28 @@ mod tests {
         }
         let g = r.guide().unwrap();
         assert!((g[1] - 0.64 / 2.44).abs() < 1e-6);
+    }
+
+    #[test]
+    fn distances_spread_over_threads_equal_the_pairwise_formula() {
+        // Every entry, from the parallel upper triangle, mirrored, against the formula for that pair alone.
+        let (n, dim) = (37usize, 300usize);
+        let emb: Vec<f32> = (0..(n + 3) * dim).map(|i| (((i * 2654435761) % 2003) as f32 / 1001.0) - 1.0).collect();
+        let rows: Vec<usize> = (0..n).map(|i| (i * 7 + 2) % (n + 3)).collect();
+        let d = cos_distances(&emb, dim, &rows);
+        let row = |i: usize| &emb[i * dim..(i + 1) * dim];
+        let norm = |i: usize| row(i).iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>().sqrt();
+        for a in 0..n {
+            assert_eq!(d[a][a], 0.0);
+            for b in 0..n {
+                if a != b {
+                    let (lo, hi) = (a.min(b), a.max(b));
+                    let ab = cleangate_kernels::matmul::dot_f32(row(rows[lo]), row(rows[hi])) as f64;
+                    let want = (1.0 - ab / (norm(rows[lo]) * norm(rows[hi]) + 1e-12)) as f32;
+                    assert_eq!(d[a][b], want, "({a}, {b})");
+                }
+            }
+        }
     }
 
     #[test]

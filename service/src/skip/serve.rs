@@ -10,6 +10,7 @@ use cleangate_kernels::{KernelError, StreamRole, Tensor};
 
 use crate::model::kv_base::KvBase;
 use crate::model::policy::{Embeddings, OftPolicy};
+use crate::model::preprocess::prepare_image;
 use crate::model::stage_clock::StageClock;
 use crate::model::{InferError, PolicyInput, PolicyOutput};
 
@@ -127,6 +128,27 @@ fn pixel_signal(
     Some(out)
 }
 
+/// The views after preprocessing, u8 S×S×3 each, cropped on the host (`prepare_image`): resize and TF centre
+/// crop as the embedding stage does them.
+pub fn host_cropped_views(policy: &OftPolicy, input: &PolicyInput<'_>) -> Result<Vec<Vec<u8>>, InferError> {
+    let info = policy.info();
+    (input.views.iter().enumerate())
+        .map(|(i, v)| Ok(prepare_image(i, v, info.image_size, info.center_crop)?.to_vec_u8()?))
+        .collect()
+}
+
+/// The cropped u8 views VLA-Cache's pixel term compares (S×S×3 each). On the CPU, the embeddings' own. On a GPU
+/// the crop runs inside the embedding graph, and copying it back waits for the whole vision stage (≈ 3 ms for
+/// OFT-7B), so the pixel term, the gate and the decoder's launch would follow it with the GPU idle; the host
+/// crop is the same op bit for bit (the CPU and CUDA crops both reproduce TensorFlow's golden hash, kernels'
+/// image tests; tests/skip_mechanisms.rs compares it with the graph's), made while the vision graph runs.
+pub fn pixel_views(policy: &OftPolicy, emb: &Embeddings, input: &PolicyInput<'_>) -> Result<Vec<Vec<u8>>, InferError> {
+    if emb.views.iter().all(|v| v.image.device().is_cpu()) {
+        return emb.views.iter().map(|v| Ok(v.image.to_vec_u8()?)).collect();
+    }
+    host_cropped_views(policy, input)
+}
+
 /// The projector outputs of the patches `cands` of `span` (indices into S), as f32 rows with their width: what
 /// the `vla-pruner` gate reads (a gather on the embeddings' device, then one copy back).
 pub fn candidate_rows(emb: &Embeddings, span: SkipSpan, cands: &[usize]) -> Result<(Vec<f32>, usize), KernelError> {
@@ -161,9 +183,9 @@ pub fn serve_chunk(
     let layers = info.layers;
     let patch = (info.image_size as f64 / (info.patches_per_view as f64).sqrt()).round() as usize;
     // The pixel term feeds only the VLA-Cache gate (2 views × 256 patch cosines on the host): its views are
-    // fetched once per serve (on CUDA a copy back of the cropped views), for this serve and the next one's.
+    // made once per serve, for this serve and the next one's, while the GPU runs the vision stage.
     let cur_views = match cfg.gate {
-        GateFamily::VlaCache(_) => Some(emb.views.iter().map(|v| v.image.to_vec_u8()).collect::<Result<Vec<_>, _>>()?),
+        GateFamily::VlaCache(_) => Some(pixel_views(policy, &emb, input)?),
         _ => None,
     };
     let pixel = match (kind, &cur_views) {
