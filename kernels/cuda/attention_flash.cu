@@ -723,8 +723,8 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
 // are then nq·heads apart. q_rs / kv_rs: the row strides of q and of the fresh k/v in elements (heads·d and
 // kv_heads·d for separate tensors; 3·heads·d when q, k and v are the column blocks of one fused qkv GEMM
 // output, which the ViTs pass without a split kernel). The base k/v rows are always kv_heads·d apart.
-// splits > 1 (one sequence only): grid x = ⌈nq/BM⌉·splits, the results go to `part` (attn_flash_combine
-// writes out and the stats); splits = 1 and part = null otherwise.
+// splits > 1: grid x = ⌈nq/BM⌉·splits, the results go to `part` (attn_flash_combine writes out and the stats),
+// sequence z's partials splits·nq·heads·(d + 2) floats after z − 1's; splits = 1 and part = null otherwise.
 // ATTN_FLASH_KERNEL_XW(name, DP, NW, MT, LEAN, WG, MINB): one entry point (WG: attention_flash_k's wgmma
 // switch). ATTN_FLASH_KERNEL_X(name, DP, NW, MT, LEAN, MINB): one mma.sync entry point of NW warps with MT
 // m-tiles of 16 query rows each (BM = 16·NW·MT rows per block), the lean tile loader LEAN (0..3, | FL_SYNC_POS); MINB =
@@ -738,11 +738,12 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         long long zstride, long long zstride_in, int q_rs, int kv_rs, int splits, float* part) {               \
         const long long zo = (long long)blockIdx.z * zstride, zi = (long long)blockIdx.z * zstride_in;        \
         const long long zs = (long long)blockIdx.z * nq * heads;                                               \
+        const long long zp = (long long)blockIdx.z * splits * nq * heads * (d + 2); /* a sequence's partials */ \
         attention_flash_k<DP, NW, MT, LEAN, WG>(q + zi, q_pos, k + zi, v + zi, kv_pos, bk, bv, b_rows, b_pos,  \
                                                 out + zo, stat_m != nullptr ? stat_m + zs : nullptr,            \
                                                 stat_l != nullptr ? stat_l + zs : nullptr, nq, nf, nb,          \
                                                 nb_total, heads, kv_heads, d, causal, scale_log2, q_rs, kv_rs,  \
-                                                splits, part);                                                  \
+                                                splits, part != nullptr ? part + zp : nullptr);                 \
     }
 #define ATTN_FLASH_KERNEL_X(NAME, DP, NW, MT, LEAN, MINB) ATTN_FLASH_KERNEL_XW(NAME, DP, NW, MT, LEAN, 0, MINB)
 // ATTN_FLASH_KERNEL_WG(name, DP, NW, WG, MINB): the wgmma kernels (attention_flash_hopper.cu, sm_90a only).
@@ -765,13 +766,22 @@ ATTN_FLASH_KERNEL_X(attention_flash_w5_bf16_d128, 128, 5, 1, 2, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_w8_bf16_d64, 64, 8, 1, 2, 1)
 ATTN_FLASH_KERNEL_X(attention_flash_w8_bf16_d128, 128, 8, 1, 2, 1)
 
-// attn_flash_combine: merges the splits of a split-KV launch. One warp per (row i, head h), 4 per block:
+// attn_flash_combine: merges the splits of a split-KV launch. One warp per (row i, head h), 4 per block; grid y
+// = the sequences (the ViTs' views: partials splits·nq·heads·(d + 2) floats apart, out zstride elements apart,
+// stats nq·heads apart, as the main kernel's grid z):
 //   M = max of m_s over the splits with a visible column (l_s ≥ 0), L = Σ l_s·ex2(m_s − M),
 //   out = Σ O_s·ex2(m_s − M) / L in bf16, stat_m = M, stat_l = L (when stats are asked for).
 // The unsplit kernel's rules: no visible column anywhere → zeros (l = −1); every visible score −inf → NaN
 // (l = 0); a NaN score makes l, and so the row-head, NaN.
 extern "C" __global__ void attn_flash_combine(const float* part, int splits, bf16* out, float* stat_m, float* stat_l,
-                                              int nq, int heads, int d) {
+                                              int nq, int heads, int d, long long zstride) {
+    const long long z = blockIdx.y;
+    part += z * splits * nq * heads * (d + 2);
+    out += z * zstride;
+    if (stat_m != nullptr) {
+        stat_m += z * nq * heads;
+        stat_l += z * nq * heads;
+    }
     const int lane = threadIdx.x & 31;
     const long long w = (long long)blockIdx.x * (blockDim.x >> 5) + (threadIdx.x >> 5);
     if (w >= (long long)nq * heads) return;

@@ -127,7 +127,7 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
                part.data());
         }, 32 * snw);
         launch((nq * heads + 3) / 4, 1, [&] {
-            attn_flash_combine(part.data(), splits, o3.data(), sm3.data(), sl3.data(), nq, heads, d);
+            attn_flash_combine(part.data(), splits, o3.data(), sm3.data(), sl3.data(), nq, heads, d, 0LL);
         }, 128);
         double n2 = 0, d2 = 0;
         for (size_t x = 0; x < o3.size(); ++x) {
@@ -169,6 +169,45 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
                 printf("  strided qkv (sequence %d) differs from the packed run\n", z);
                 ++sbad;
             }
+        // The same two sequences split 2 ways (the ViTs' split launch, session 12): each sequence's partials
+        // splits·nq·heads·(d + 2) floats after the previous one's, the combine's grid y over the sequences;
+        // against the unsplit strided run, per sequence.
+        for (auto [sf, snw] : split_kernels) {
+            const int splits = 2, qt = (nq + 16 * snw - 1) / (16 * snw);
+            const size_t plen = (size_t)splits * nq * heads * (d + 2);
+            std::vector<float> part(2 * plen, -777.f);
+            std::vector<bf16> o5(2 * nq * qc);
+            std::vector<float> sm5(2 * nq * heads), sl5(2 * nq * heads);
+            launch(qt * splits, heads, [&] {
+                sf(qkv.data(), qpos.data(), qkv.data() + qc, qkv.data() + qc + kc, kvp.data(), bk.data(), bv.data(),
+                   brows.data(), bpos.data(), nullptr, nullptr, nullptr, nq, nf, nb, nbt, heads, kvh, d, causal, sc2,
+                   (long long)nq * qc, (long long)nq * rs, (int)rs, (int)rs, splits, part.data());
+            }, 32 * snw, 2);
+            launch((nq * heads + 3) / 4, 2, [&] {
+                attn_flash_combine(part.data(), splits, o5.data(), sm5.data(), sl5.data(), nq, heads, d, (long long)nq * qc);
+            }, 128);
+            for (int z = 0; z < 2; ++z) {
+                double n2 = 0, d2 = 0;
+                int zbad = 0;
+                for (size_t x = 0; x < (size_t)nq * qc; ++x) {
+                    float g = to_f32(o5[z * nq * qc + x]), w = to_f32(o4[z * nq * qc + x]);
+                    if (std::isnan(g) != std::isnan(w)) { ++zbad; continue; }
+                    if (std::isnan(g)) continue;
+                    n2 += (double)(g - w) * (g - w); d2 += (double)w * w;
+                }
+                for (size_t x = 0; x < (size_t)nq * heads; ++x) {
+                    const size_t at = z * nq * heads + x;
+                    bool same_kind = (sl5[at] < 0) == (sl4[at] < 0) && std::isnan(sl5[at]) == std::isnan(sl4[at]);
+                    bool close = sl4[at] <= 0 || std::isnan(sl4[at]) || sm4[at] == -INFINITY ||
+                                 fabs(sl5[at] * exp2f(sm5[at] - sm4[at]) - sl4[at]) <= 1e-3f * fabs(sl4[at]) + 1e-6f;
+                    if (!same_kind || !close) ++zbad;
+                }
+                if (zbad || (d2 > 0 && sqrt(n2 / d2) > 5e-3)) {
+                    printf("  strided split 2 (%d warps), sequence %d: %d bad, rel_l2 %.3e\n", snw, z, zbad, d2 > 0 ? sqrt(n2 / d2) : 0.0);
+                    ++sbad;
+                }
+            }
+        }
     }
     int vbad = 0;
     for (auto& var : vars) {

@@ -382,7 +382,8 @@ pub struct FlashRaw {
     pub q_rs: usize,
     pub kv_rs: usize,
     /// Split-KV: the key tiles are shared out among `splits` blocks per query tile, each leaving its partial
-    /// result in `part` (`flash_part_len` f32), and `attn_flash_combine` merges them into out and the stats.
+    /// result in `part` (`batch` · `flash_part_len` f32: sequence z's after z − 1's), and
+    /// `attn_flash_combine` merges them into out and the stats.
     /// 1 and 0: one block walks all key tiles (`flash_splits` picks the count for a shape).
     pub splits: usize,
     pub part: u64,
@@ -432,7 +433,7 @@ impl FlashRaw {
         ensure!(self.q_rs % 8 == 0 && self.kv_rs % 8 == 0, OP, "row strides must keep 16-byte alignment");
         ensure!(self.q_rs <= i32::MAX as usize && self.kv_rs <= i32::MAX as usize, OP, "row strides too large");
         ensure!((1..=MAX_SPLITS).contains(&self.splits), OP, "{} splits (1..={MAX_SPLITS})", self.splits);
-        ensure!(self.splits == 1 || (self.part != 0 && self.batch == 1), OP, "split-KV needs `part` and one sequence");
+        ensure!(self.splits == 1 || self.part != 0, OP, "split-KV needs `part`");
         Ok(())
     }
 }
@@ -640,10 +641,14 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
     if c.splits > 1 {
         let f = k.func("attn_flash_combine")?;
         let warps = c.nq * c.heads;
-        let cfg =
-            LaunchConfig { grid_dim: (warps.div_ceil(4) as u32, 1, 1), block_dim: (128, 1, 1), shared_mem_bytes: 0 };
-        // SAFETY: part holds flash_part_len(splits, nq, heads, d) f32 written by the launch above on this
-        // stream; out (nq·heads·d bf16) and the stats (nq·heads f32 or null) are the caller's buffers.
+        let cfg = LaunchConfig {
+            grid_dim: (warps.div_ceil(4) as u32, c.batch as u32, 1),
+            block_dim: (128, 1, 1),
+            shared_mem_bytes: 0,
+        };
+        // SAFETY: part holds batch · flash_part_len(splits, nq, heads, d) f32 written by the launch above on this
+        // stream; out (batch sequences zstride apart, nq·heads·d bf16 each) and the stats (batch·nq·heads f32 or
+        // null) are the caller's buffers.
         unsafe {
             s.launch_builder(f)
                 .arg(&c.part)
@@ -654,6 +659,7 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
                 .arg(&nq32)
                 .arg(&h32)
                 .arg(&d32)
+                .arg(&zs)
                 .launch(cfg)
         }
         .map_err(drv("launch attn_flash_combine"))?;

@@ -141,3 +141,96 @@ fn split_kv_matches_one_block_per_query_tile() {
         }
     }
 }
+
+/// (out as f32, stat m, stat l) of a ViT-style launch: `views` sequences of `n` tokens in grid z, q, k and v read
+/// in place from one fused (views·n, 3·heads·d) qkv buffer, out packed per view, with `splits`.
+fn run_views(
+    dev: &Device,
+    views: usize,
+    n: usize,
+    heads: usize,
+    d: usize,
+    splits: usize,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let Device::Cuda(b) = dev else { unreachable!() };
+    let (s, k) = (&b.stream, b.kernels().expect("kernels"));
+    let mut r = Rng::new(77);
+    let qc = heads * d;
+    let qkv = bf16_on(&[views * n, 3 * qc], r.vec_normal(views * n * 3 * qc, 1.0), dev);
+    let pos: Vec<i32> = (0..n as i32).collect();
+    let pos = i32_on(&pos, dev);
+    let mut out = Tensor::zeros(&[views * n, qc], DType::Bf16, dev).expect("out");
+    let mut sm = Tensor::zeros(&[views * n * heads], DType::F32, dev).expect("m");
+    let mut sl = Tensor::zeros(&[views * n * heads], DType::F32, dev).expect("l");
+    let mut part = Tensor::zeros(&[views * flash_part_len(splits, n, heads, d)], DType::F32, dev).expect("part");
+    let base = ptr(&qkv, s).expect("ptr");
+    let (q_rs, kv_rs) = FlashRaw::fused_qkv_strides(heads, heads, d);
+    let fr = FlashRaw {
+        nq: n,
+        nf: n,
+        nb: 0,
+        nb_total: 0,
+        heads,
+        kv_heads: heads,
+        d,
+        dp: d.div_ceil(16) * 16,
+        causal: false,
+        qp: base,
+        qpos: ptr(&pos, s).expect("ptr"),
+        kp: base + (qc * 2) as u64,
+        vp: base + (2 * qc * 2) as u64,
+        kvp: ptr(&pos, s).expect("ptr"),
+        bk: 0,
+        bv: 0,
+        brows: 0,
+        bpos: 0,
+        batch: views,
+        zstride: n * qc,
+        zstride_in: n * 3 * qc,
+        q_rs,
+        kv_rs,
+        splits,
+        part: if splits > 1 { ptr_mut(&mut part, s).expect("ptr") } else { 0 },
+    };
+    let (op, mp, lp) =
+        (ptr_mut(&mut out, s).expect("ptr"), ptr_mut(&mut sm, s).expect("ptr"), ptr_mut(&mut sl, s).expect("ptr"));
+    // SAFETY: every address above is a live tensor of the sizes FlashRaw documents for these dims (part holds
+    // `views` sequences' partials).
+    unsafe { launch_flash_raw(&k, s, &fr, op, mp, lp).expect("flash launch") };
+    (out.to_vec_f32().unwrap(), sm.to_vec_f32().unwrap(), sl.to_vec_f32().unwrap())
+}
+
+#[test]
+fn split_kv_over_several_sequences_matches_one_block_per_query_tile() {
+    // The ViTs' launch (both views in grid z, fused qkv strides): each view's partials and combine stay its own.
+    for dev in test_devices().into_iter().filter(|d| d.is_cuda()) {
+        for (n, heads, d) in [(261usize, 16usize, 64usize), (256, 16, 72)] {
+            let (o1, m1, l1) = run_views(&dev, 2, n, heads, d, 1);
+            for splits in 2..=MAX_SPLITS {
+                let (o, m, l) = run_views(&dev, 2, n, heads, d, splits);
+                let what = format!("2 views × {n} tokens, d {d}, {splits} splits");
+                let (mut num, mut den) = (0.0f64, 0.0f64);
+                for (x, y) in o.iter().zip(&o1) {
+                    num += ((x - y) as f64).powi(2);
+                    den += (*y as f64).powi(2);
+                }
+                let rel = (num / den.max(1e-30)).sqrt();
+                assert!(rel < 5e-3, "{what}: rel L2 {rel:e} against one block per tile");
+                // Per view too: a mixed-up z would leave one view's rows wrong and the other's right.
+                let half = o.len() / 2;
+                for v in 0..2 {
+                    let (mut nv, mut dv) = (0.0f64, 0.0f64);
+                    for (x, y) in o[v * half..(v + 1) * half].iter().zip(&o1[v * half..(v + 1) * half]) {
+                        nv += ((x - y) as f64).powi(2);
+                        dv += (*y as f64).powi(2);
+                    }
+                    assert!((nv / dv.max(1e-30)).sqrt() < 5e-3, "{what}: view {v}");
+                }
+                for i in 0..m.len() {
+                    let a = l[i] as f64 * (m[i] as f64 - m1[i] as f64).exp2();
+                    assert!((a - l1[i] as f64).abs() <= 1e-3 * l1[i] as f64, "{what}: l·2^m at {i}: {a} vs {}", l1[i]);
+                }
+            }
+        }
+    }
+}

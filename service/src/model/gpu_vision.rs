@@ -21,7 +21,9 @@
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 
-use cleangate_kernels::cuda::attention_flash::{flash_padded_dim, launch_flash_raw, FlashRaw};
+use cleangate_kernels::cuda::attention_flash::{
+    flash_padded_dim, flash_part_len, launch_flash_raw, FlashRaw, FLASH_COLS, MAX_SPLITS,
+};
 use cleangate_kernels::cuda::blas::{Epilogue, GemmShape, GemmTypes};
 use cleangate_kernels::cuda::launch::{drv, ptr};
 use cleangate_kernels::cuda::raw::RawOps;
@@ -99,6 +101,32 @@ struct VitBufs {
     att: Buf,  // views·n × D (and tmp)
     tmp: Buf,
     m: Buf, // views·n × mlp
+    /// views · flash_part_len(splits, n, heads, d) f32: the split-KV partials when `vision_splits` > 1.
+    part: Buf,
+}
+
+/// `CLEANGATE_VISION_SPLITS=N` (2..=MAX_SPLITS; a benchmark switch, session 12): the ViTs' attention splits
+/// each query tile's key tiles among N blocks (at most half a tile count each: 2 for 256 / 261 tokens in 64-key
+/// tiles) plus one combine launch a layer. Why: a ViT attention launch (2 views × 16 heads × 261 tokens) runs
+/// ≈ 17 µs on the H100 for 0.56 GFLOP — 96–160 blocks, each walking 4–5 key tiles in sequence, latency-bound —
+/// and split, each block walks 2–3. Default 1 (unsplit) until a GPU run shows it gains in the whole stage.
+pub fn vision_splits() -> usize {
+    static SPLITS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *SPLITS.get_or_init(|| match std::env::var("CLEANGATE_VISION_SPLITS") {
+        Err(_) => 1,
+        Ok(v) => match v.trim().parse::<usize>() {
+            Ok(n) if (1..=MAX_SPLITS).contains(&n) => n,
+            _ => {
+                eprintln!("CLEANGATE_VISION_SPLITS={v} is not 1..={MAX_SPLITS}; the vision attention runs unsplit");
+                1
+            }
+        },
+    })
+}
+
+/// The splits of a ViT attention launch over `n` tokens: `vision_splits`, with at least 2 key tiles a split.
+fn vit_splits(n: usize) -> usize {
+    vision_splits().min(n.div_ceil(FLASH_COLS) / 2).max(1)
 }
 
 struct Workspace {
@@ -150,6 +178,13 @@ impl Workspace {
             mean.write_bits(s, 0, &p.image_norm.mean[which])?;
             std.write_bits(s, 0, &p.image_norm.std[which])?;
             let rows = views * (np + pre);
+            let spec = if which == 0 { &p.dino.arch.spec } else { &p.siglip.arch.spec };
+            let splits = vit_splits(np + pre);
+            let part_len = if splits > 1 {
+                views * flash_part_len(splits, np + pre, spec.num_heads, d / spec.num_heads.max(1))
+            } else {
+                1
+            };
             Ok(VitBufs {
                 pix: bf(views * px)?,
                 patches: bf(views * np * d)?,
@@ -162,6 +197,7 @@ impl Workspace {
                 att: bf(rows * d)?,
                 tmp: bf(rows * d)?,
                 m: bf(rows * mlp)?,
+                part: Buf::new(dev, role, DType::F32, part_len)?,
             })
         };
         let positions = Buf::new(dev, role, DType::I32, nmax)?;
@@ -418,6 +454,7 @@ impl EmbedGraphs {
         let hd = d / spec.num_heads;
         let dp =
             flash_padded_dim(hd).ok_or(KernelError::Invalid { op: "embed graph", what: format!("head dim {hd}") })?;
+        let splits = vit_splits(n); // VitBufs::part was sized for this count
         for v in 0..views {
             ops.im2col(vb.pix.at(v * 3 * size * size), vb.cols.at(v * np * cpp), 3, size, size, patch)?;
         }
@@ -465,8 +502,8 @@ impl EmbedGraphs {
                 zstride_in: n * 3 * d,
                 q_rs,
                 kv_rs,
-                splits: 1,
-                part: 0,
+                splits,
+                part: if splits > 1 { vb.part.p } else { 0 },
             };
             launch_flash_raw(ops.k, s, &fr, vb.att.p, 0, 0)?;
             gemm(vb.att.p, &b.proj.w, b.proj.b.as_ref(), vb.tmp.p, rows, false)?;
