@@ -157,8 +157,9 @@ impl CudaBackend {
                 .map_err(|e| format!("cuCtxGetStreamPriorityRange: {e}"))?;
             // A mistyped benchmark switch must not move the serve to the CPU: say so and run the default.
             let mode = BranchPriority::from_env().unwrap_or_else(|e| {
-                eprintln!("{e}; both vision branches run at the serve priority");
-                BranchPriority::Equal
+                let d = BranchPriority::default();
+                eprintln!("{e}; running the default ({d:?})");
+                d
             });
             let priorities = StreamPriorities::new(priority_range, mode);
             keep_pool_memory(&ctx).map_err(|e| format!("cuMemPoolSetAttribute: {e}"))?;

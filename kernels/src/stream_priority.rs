@@ -11,31 +11,34 @@
 
 use crate::error::{KernelError, Result};
 
-/// Which branch of a forked serve graph gets the higher priority.
+/// Which branch of a forked serve graph gets the higher priority. Default `Side` since session 12: on an H200
+/// (two processes each, 20 ms apart) the vision stage took 2.973 / 2.968 ms with it against 3.012 / 3.031 at
+/// equal priority, serve p50 15.40 / 15.42 against 15.45 / 15.49 (benches/RESULTS.md; predicted −0.2 to −0.4
+/// ms: the chains overlap less than that bet assumed).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum BranchPriority {
     /// Both branches at the serve priority (the graph runs at its launch stream's priority).
-    #[default]
     Equal,
     /// The side branch (SigLIP in the embedding graph) one level above the serve stream's.
+    #[default]
     Side,
     /// The serve stream's branch (DINOv2) one level above the side stream's.
     Main,
 }
 
 impl BranchPriority {
-    /// `CLEANGATE_BRANCH_PRIORITY`: `equal` (or unset), `side` or `main`.
+    /// `CLEANGATE_BRANCH_PRIORITY`: `equal`, `side` (or unset) or `main`.
     pub fn from_env() -> Result<BranchPriority> {
         match std::env::var("CLEANGATE_BRANCH_PRIORITY") {
-            Err(_) => Ok(BranchPriority::Equal),
+            Err(_) => Ok(BranchPriority::default()),
             Ok(v) => BranchPriority::parse(&v),
         }
     }
 
     pub fn parse(v: &str) -> Result<BranchPriority> {
         match v.trim() {
-            "" | "equal" => Ok(BranchPriority::Equal),
-            "side" => Ok(BranchPriority::Side),
+            "equal" => Ok(BranchPriority::Equal),
+            "" | "side" => Ok(BranchPriority::Side),
             "main" => Ok(BranchPriority::Main),
             other => Err(KernelError::Invalid {
                 op: "stream priorities",
@@ -107,7 +110,8 @@ mod tests {
     fn parse_names_the_accepted_values() {
         assert_eq!(BranchPriority::parse("side").unwrap(), BranchPriority::Side);
         assert_eq!(BranchPriority::parse(" main ").unwrap(), BranchPriority::Main);
-        assert_eq!(BranchPriority::parse("").unwrap(), BranchPriority::Equal);
+        assert_eq!(BranchPriority::parse("").unwrap(), BranchPriority::default());
+        assert_eq!(BranchPriority::parse("equal").unwrap(), BranchPriority::Equal);
         let e = BranchPriority::parse("siglip").unwrap_err().to_string();
         assert!(e.contains("equal, side or main"), "{e}");
     }

@@ -272,6 +272,14 @@ fn sweep_arms(only: &[String]) -> anyhow::Result<Vec<(String, cleangate_service:
     use cleangate_service::skip::config::SkipConfig;
     use cleangate_service::skip::{Mechanism, SkipViews};
     let mut arms = vec![("dense".to_string(), SkipConfig::default())];
+    // Two of issue 7's presets, to place the gate's own cost against the plain attention-gate rows.
+    for name in ["vc+refresh", "vp+refresh"] {
+        let cfg = cleangate_service::skip::presets::preset(name).map_err(anyhow::Error::msg)?;
+        arms.push((format!("{name} r=0.9"), cfg));
+    }
+    // vp+refresh's mechanism and layer with the attention gate: the pruner's gate cost is the difference.
+    let p3 = SkipConfig { mechanism: Mechanism::Delete, prune_layer: 3, ..SkipConfig::default() };
+    arms.push(("delete primary r=0.9 p=3".to_string(), p3));
     for views in [SkipViews::Primary, SkipViews::All] {
         for m in [Mechanism::Reuse, Mechanism::Delete] {
             for r in [0.5, 0.7, 0.9, 0.97] {
@@ -302,21 +310,32 @@ fn sweep(
     arms: Vec<(String, cleangate_service::skip::config::SkipConfig)>,
 ) -> anyhow::Result<()> {
     use cleangate_service::skip::serve::{serve_chunk, SkipSession};
-    println!("  sparse serves (serve_chunk, attention gate, clean products; {runs} runs each; stage p50s by the engine's clock):");
     println!(
-        "  {:<24} {:>6} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8}",
-        "arm", "kept", "p50 ms", "p95 ms", "p99 ms", "vision", "llm", "head"
+        "  sparse serves (serve_chunk, clean products, the attention gate unless the arm names a preset; {runs} runs each; \
+         stage p50s by the engine's clock; gate = host time of the gate selection):"
+    );
+    println!(
+        "  {:<24} {:>6} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8} {:>8}",
+        "arm", "kept", "p50 ms", "p95 ms", "p99 ms", "vision", "llm", "head", "gate"
     );
     for (name, cfg) in arms {
         let mut st = SkipSession::default();
         let first = serve_chunk(policy, &cfg, &mut st, input)?; // dense: seeds the products (untimed)
         let mut kept = first.kept_tokens;
+        // VLA-Pruner reads its smoothed action prior only once the history is full (3 installs), and the sweep
+        // never refreshes: fill it with the seeded signals so the arm runs its diversity filter, as in a rollout.
+        if let Some(a) = st.active.as_ref() {
+            let attn = a.signals.action_attn.clone();
+            while !st.prior.is_full() {
+                st.prior.push(attn.clone());
+            }
+        }
         for _ in 0..warmup {
             kept = serve_chunk(policy, &cfg, &mut st, input)?.kept_tokens;
         }
         let mut v = Vec::with_capacity(runs);
         // Per stage, so that a sparse row's gap to its FLOP floor can be placed (vision, decoder or head).
-        let (mut vis, mut llm, mut head) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut vis, mut llm, mut head, mut gate) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for _ in 0..runs {
             std::thread::sleep(gap);
             let t = Instant::now();
@@ -327,18 +346,20 @@ fn sweep(
             vis.push(tm.vision);
             llm.push(tm.llm);
             head.push(tm.head);
+            gate.push(out.gate_time);
         }
-        for s in [&mut v, &mut vis, &mut llm, &mut head] {
+        for s in [&mut v, &mut vis, &mut llm, &mut head, &mut gate] {
             s.sort();
         }
         println!(
-            "  {name:<24} {kept:>6} {:>9.3} {:>9.3} {:>9.3} {:>8.3} {:>8.3} {:>8.3}",
+            "  {name:<24} {kept:>6} {:>9.3} {:>9.3} {:>9.3} {:>8.3} {:>8.3} {:>8.3} {:>8.3}",
             pct_ms(&v, 0.5),
             pct_ms(&v, 0.95),
             pct_ms(&v, 0.99),
             pct_ms(&vis, 0.5),
             pct_ms(&llm, 0.5),
-            pct_ms(&head, 0.5)
+            pct_ms(&head, 0.5),
+            pct_ms(&gate, 0.5)
         );
     }
     println!("  CUDA graphs captured after the sweep: {}", policy.graph_captures());

@@ -109,7 +109,10 @@ struct VitBufs {
 /// each query tile's key tiles among N blocks (at most half a tile count each: 2 for 256 / 261 tokens in 64-key
 /// tiles) plus one combine launch a layer. Why: a ViT attention launch (2 views × 16 heads × 261 tokens) runs
 /// ≈ 17 µs on the H100 for 0.56 GFLOP — 96–160 blocks, each walking 4–5 key tiles in sequence, latency-bound —
-/// and split, each block walks 2–3. Default 1 (unsplit) until a GPU run shows it gains in the whole stage.
+/// and split, each block walks 2–3. Measured on the H200 (session 12): slower — a launch alone 0.0167 →
+/// 0.0253 ms (DINOv2) and 0.0170 → 0.0283 (SigLIP) with the combine, dense vision stage 3.02 → 3.40 ms — so the
+/// default stays 1: the 128–160 unsplit blocks already fill the SMs, and the partials' f32 traffic and the
+/// extra launch cost more than the shorter chains save.
 pub fn vision_splits() -> usize {
     static SPLITS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
     *SPLITS.get_or_init(|| match std::env::var("CLEANGATE_VISION_SPLITS") {

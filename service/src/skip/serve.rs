@@ -75,6 +75,9 @@ pub struct ChunkOutput {
     pub consistency: Option<f32>,
     /// Version of the KV base the serve read (sparse reuse only).
     pub kv_version: Option<u64>,
+    /// Host time of the gate selection (zero when dense): on a GPU the part of it that waits for the vision
+    /// stage (the VLA-Pruner's candidate rows) leaves the GPU idle until the decoder's launch.
+    pub gate_time: std::time::Duration,
     /// This chunk's embeddings (the refresh pass reuses them: the vision encoders always run dense).
     pub embeddings: Embeddings,
 }
@@ -195,6 +198,7 @@ pub fn serve_chunk(
         _ => None,
     };
     let mut kv_version = None;
+    let mut gate_time = std::time::Duration::ZERO;
     let (out, kept_tokens, version, consistency_score) = match kind {
         ServeKind::Dense if cfg.mechanism == Mechanism::Dense => {
             let out = policy.llm(&emb, &dense_plan(&emb.layout, None, None), None)?;
@@ -226,6 +230,7 @@ pub fn serve_chunk(
                 embeddings: None,
                 patches_per_view: info.patches_per_view,
             };
+            let gate_t0 = std::time::Instant::now();
             let kept = match cfg.gate {
                 // Only the VLA-Pruner diversity filter reads visual embeddings, on the host, and only its
                 // candidates' rows (≤ 2k of |S|): on a GPU a gather of those rows comes back, where the span's
@@ -236,6 +241,7 @@ pub fn serve_chunk(
                 _ => select_kept(&cfg.gate, &inputs, k),
             }
             .map_err(|e| InferError::Plan { message: e.to_string() })?;
+            gate_time = gate_t0.elapsed();
             let want_signals = needs_signals_from_serve(&cfg.provenance);
             let spec = want_signals.then(|| signal_spec(&emb.layout, span, cfg.signal_layers(layers)));
             let accumulate = cfg.mechanism == Mechanism::Reuse && cfg.kv == KvProvenance::Accumulated;
@@ -299,6 +305,7 @@ pub fn serve_chunk(
         wants_refresh: wants,
         consistency: consistency_score,
         kv_version,
+        gate_time,
         embeddings: emb,
     })
 }
