@@ -329,3 +329,53 @@ fn vla_caches_host_crop_equals_the_embedding_stages_crop() {
         }
     }
 }
+
+#[test]
+fn a_deferred_pruner_gate_serves_what_choosing_first_serves() {
+    // vp+refresh (delete from layer 3, VLA-Pruner, clean products) chooses its kept set while the decoder's first
+    // three layers run (on CUDA: a graph of those layers, then the rest over the real rows). The picks and the
+    // actions must be those of choosing first and running one plan (on CUDA: the one-graph decoder), bitwise.
+    use cleangate_service::skip::gate::{pruner_candidates, select_pruner, GateError};
+    use cleangate_service::skip::presets::preset;
+    use cleangate_service::skip::serve::{serve_chunk, SkipSession};
+    for tp in common::policies() {
+        let p = &*tp.p;
+        let cfg = preset("vp+refresh").unwrap();
+        let (views, proprio) = common::frame(1, 3);
+        let refs: Vec<ViewRef<'_>> =
+            views.iter().map(|(h, w, d)| ViewRef { height: *h as usize, width: *w as usize, data: d }).collect();
+        let input = PolicyInput { views: &refs, proprio: &proprio, instruction: common::INSTRUCTION };
+        let mut st = SkipSession::default();
+        serve_chunk(p, &cfg, &mut st, &input).expect("seeding dense serve");
+        let attn = st.active.as_ref().unwrap().signals.action_attn.clone();
+        for _ in 0..3 {
+            st.prior.push(attn.iter().rev().copied().collect()); // a prior unlike the prefill ranking
+        }
+        // The reference: the gate first, then one sparse plan.
+        let emb = p.embed(&input).unwrap();
+        let span = span_for(&emb.layout, SkipViews::Primary);
+        let k = kept_count(cfg.skip_ratio, span.len);
+        let guide = st.prior.guide().unwrap();
+        let active = st.active.as_ref().unwrap();
+        let inputs = GateInputs {
+            signals: &active.signals,
+            pixel: None,
+            prior_guide: Some(&guide),
+            embeddings: None,
+            patches_per_view: span.len,
+        };
+        let cands = pruner_candidates(&inputs, span.len, k).unwrap();
+        assert!(cands.len() > k, "{}: the diversity filter must run ({} candidates for {k})", tp.name, cands.len());
+        let kept = select_pruner(&inputs, k, |c| {
+            candidate_rows(&emb, span, c).map_err(|e| GateError::Embeddings { message: e.to_string() })
+        })
+        .unwrap();
+        let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Delete, 3, None, None);
+        let out = p.llm(&emb, &plan, None).unwrap();
+        let want = p.head(&out.rows_at(emb.layout.head_rows.clone()).unwrap()).unwrap();
+        // The deferred serve.
+        let got = serve_chunk(p, &cfg, &mut st, &input).expect("deferred sparse serve");
+        assert_eq!(got.kept_tokens, k, "{}", tp.name);
+        assert_eq!(got.output.normalized_actions, want, "{}: deferred vs choosing first", tp.name);
+    }
+}

@@ -67,6 +67,9 @@ struct Key {
     collect: usize,
     /// Rows of the KV base (|S|) when splicing.
     base_rows: usize,
+    /// A deferred gate's serve (`forward_deferred`): the layer the second of two graphs starts at (= `from`;
+    /// the first computes every row, so it runs while the host chooses the kept set); 0 otherwise.
+    split: usize,
 }
 
 /// Host-side inputs of one run, derived from the plan.
@@ -193,6 +196,22 @@ fn segment_ranges(layers: usize, segments: usize) -> Vec<std::ops::Range<usize>>
     (0..segs).map(|i| i * layers / segs..(i + 1) * layers / segs).collect()
 }
 
+/// Writes a run's host-side inputs into the workspace (stream-ordered before the replays that read them).
+fn write_inputs(ws: &Workspace, s: &cudarc::driver::CudaStream, inp: &Inputs) -> Result<(), InferError> {
+    ws.pos0.write_i32(s, &inp.pos0)?;
+    ws.pos1.write_i32(s, &inp.pos1)?;
+    ws.keep.write_i32(s, &inp.keep)?;
+    ws.base_rows.write_i32(s, &inp.base_rows)?;
+    ws.base_pos.write_i32(s, &inp.base_pos)?;
+    ws.kv_dst0.write_i32(s, &inp.kv_dst0)?;
+    ws.kv_dst1.write_i32(s, &inp.kv_dst1)?;
+    ws.key_pos.write_i32(s, &inp.key_pos)?;
+    for (l, idx) in inp.probe_idx.iter().enumerate() {
+        ws.probe_rows.write_bits(s, l * ws.cap.rows, idx)?;
+    }
+    Ok(())
+}
+
 /// The graph-captured decoder of one loaded `Llama` (bf16 on CUDA).
 pub struct LlmGraphs {
     backend: Arc<CudaBackend>,
@@ -272,6 +291,7 @@ impl LlmGraphs {
             n_pc: key_pos.len(),
             collect,
             base_rows: base_len,
+            split: 0,
         };
         Inputs { key, pos0, pos1, keep, base_rows, base_pos, probe_pos, probe_idx, key_pos, kv_dst0, kv_dst1 }
     }
@@ -286,10 +306,48 @@ impl LlmGraphs {
         base: Option<&KvBase>,
         (role, after): (StreamRole, Option<&StreamMark>),
     ) -> Result<LlmOutput, InferError> {
+        self.run(layers, final_norm, e, plan, base, (role, after), None)
+    }
+
+    /// `Llama::forward_deferred` on the serve stream: `plan` is a deletion from layer `from` > 0 with placeholder
+    /// positions (checked deferrable by the caller); layers 0..from go out as one graph, then `finish(plan)`
+    /// returns the real plan (same shape) while the GPU runs them, and layers from.. follow as a second graph
+    /// with the real kept rows written into the workspace in between (stream-ordered after the first graph,
+    /// which reads none of them).
+    pub(super) fn forward_deferred(
+        &self,
+        layers: &[Layer],
+        final_norm: &Tensor,
+        e: &Tensor,
+        plan: &LlmPlan,
+        finish: &mut dyn FnMut(&LlmPlan) -> Result<LlmPlan, InferError>,
+    ) -> Result<LlmOutput, InferError> {
+        self.run(layers, final_norm, e, plan, None, (StreamRole::Serve, None), Some(finish))
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn run(
+        &self,
+        layers: &[Layer],
+        final_norm: &Tensor,
+        e: &Tensor,
+        plan: &LlmPlan,
+        base: Option<&KvBase>,
+        (role, after): (StreamRole, Option<&StreamMark>),
+        mut finish: Option<&mut dyn FnMut(&LlmPlan) -> Result<LlmPlan, InferError>>,
+    ) -> Result<LlmOutput, InferError> {
         let a = &self.arch;
         let (len, _) = e.dims2("llm", "embeddings")?;
         let mut acc = plan.signals.clone().map(|spec| SignalAccumulator::new(spec, a.layers, plan.skip.is_none()));
-        let inp = self.inputs(len, plan, acc.as_ref(), base);
+        let mut inp = self.inputs(len, plan, acc.as_ref(), base);
+        if finish.is_some() {
+            if inp.key.from == 0 || inp.key.from >= a.layers || acc.is_some() || inp.key.collect > 0 {
+                return Err(InferError::Plan {
+                    message: "a deferred gate needs a deletion from an inner layer".into(),
+                });
+            }
+            inp.key.split = inp.key.from;
+        }
         let dev = e.device().clone();
         let s = self.backend.stream_of(role).clone();
         let span_need = inp.key.n_pc.max(inp.key.collect).max(inp.key.base_rows);
@@ -310,17 +368,7 @@ impl LlmGraphs {
         let ws = &runner.ws;
         let kd = a.kv_heads * a.head_dim();
         // Inputs into the workspace (stream-ordered before the replay).
-        ws.pos0.write_i32(&s, &inp.pos0)?;
-        ws.pos1.write_i32(&s, &inp.pos1)?;
-        ws.keep.write_i32(&s, &inp.keep)?;
-        ws.base_rows.write_i32(&s, &inp.base_rows)?;
-        ws.base_pos.write_i32(&s, &inp.base_pos)?;
-        ws.kv_dst0.write_i32(&s, &inp.kv_dst0)?;
-        ws.kv_dst1.write_i32(&s, &inp.kv_dst1)?;
-        ws.key_pos.write_i32(&s, &inp.key_pos)?;
-        for (l, idx) in inp.probe_idx.iter().enumerate() {
-            ws.probe_rows.write_bits(&s, l * ws.cap.rows, idx)?;
-        }
+        write_inputs(ws, &s, &inp)?;
         if role == StreamRole::Refresh {
             // DESIGN §6 step 2: the refresh waits `served(t)` (the serve that wrote E, marked once its work was
             // queued), not the serve stream's tail, which may hold another session's serve by now. Without a
@@ -351,9 +399,15 @@ impl LlmGraphs {
             }
         }
         if !runner.graphs.contains_key(&inp.key) {
-            let segments = if role == StreamRole::Refresh { REFRESH_SEGMENTS } else { 1 };
-            let mut graphs = Vec::with_capacity(segments);
-            for range in segment_ranges(layers.len(), segments) {
+            let ranges = match (role, inp.key.split) {
+                (StreamRole::Refresh, _) => segment_ranges(layers.len(), REFRESH_SEGMENTS),
+                (_, 0) => segment_ranges(layers.len(), 1),
+                (_, split) => vec![0..split, split..layers.len()],
+            };
+            // (A deferred serve's second segment is captured over the placeholder rows; its replay below runs
+            // over the real ones, and every segment recomputes its rows from the state the previous one left.)
+            let mut graphs = Vec::with_capacity(ranges.len());
+            for range in ranges {
                 let record = || self.record(layers, final_norm, &runner.ws, &inp.key, role, range.clone());
                 graphs.push(Graph::capture_after_eager_pass(&s, false, record)?);
             }
@@ -361,7 +415,23 @@ impl LlmGraphs {
             runner.graphs.insert(inp.key.clone(), graphs);
         }
         let ws = &runner.ws;
-        for (i, g) in runner.graphs[&inp.key].iter().enumerate() {
+        let key = inp.key.clone();
+        for (i, g) in runner.graphs[&key].iter().enumerate() {
+            if i == 1 {
+                if let Some(finish) = finish.as_mut() {
+                    // The first segment is queued: choose the kept set now, then its rows into the workspace.
+                    let real = finish(plan)?;
+                    let mut real_inp = self.inputs(len, &real, None, None);
+                    real_inp.key.split = key.split;
+                    if real_inp.key != key {
+                        return Err(InferError::Plan {
+                            message: "the deferred plan's shape differs from the placeholder's".into(),
+                        });
+                    }
+                    write_inputs(ws, &s, &real_inp)?;
+                    inp = real_inp;
+                }
+            }
             if role == StreamRole::Refresh {
                 // Hold the segment back while a serve runs (after the previous segment has finished, so at most
                 // one segment is ever queued when a serve arrives).

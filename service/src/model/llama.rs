@@ -68,6 +68,32 @@ pub struct SkipPlan {
     pub skipped: Vec<i32>,
 }
 
+/// Whether `forward_deferred` can run the layers before the skip layer ahead of the gate: deletion from a layer
+/// inside the decoder (> 0), and nothing else whose inputs depend on the kept set (probes, K/V collection).
+fn deferrable(plan: &LlmPlan, layers: usize) -> bool {
+    matches!(&plan.skip, Some(s) if s.mechanism == Mechanism::Delete && s.from_layer > 0 && s.from_layer < layers
+        && !s.skipped.is_empty())
+        && plan.signals.is_none()
+        && plan.collect_kv.is_none()
+}
+
+/// `plan` with its skip plan's positions replaced by `skipped` (the same count, or a `Plan` error).
+fn with_skipped(plan: &LlmPlan, skipped: Vec<i32>) -> Result<LlmPlan, InferError> {
+    let Some(s) = &plan.skip else {
+        return Err(InferError::Plan { message: "a deferred skipped set needs a skip plan".into() });
+    };
+    if skipped.len() != s.skipped.len() {
+        return Err(InferError::Plan {
+            message: format!(
+                "the deferred skipped set has {} positions where the plan's shape has {}",
+                skipped.len(),
+                s.skipped.len()
+            ),
+        });
+    }
+    Ok(LlmPlan { skip: Some(SkipPlan { skipped, ..s.clone() }), ..plan.clone() })
+}
+
 impl LlmPlan {
     /// Every row of an L-token sequence.
     pub fn dense(len: usize) -> LlmPlan {
@@ -208,6 +234,40 @@ impl Llama {
         }
     }
 
+    /// The decoder for a deletion plan whose skipped set is chosen while its first layers run: `plan` has the
+    /// final shape (mechanism, `from_layer`, as many skipped positions as the real set) with placeholder
+    /// positions, and `skipped()` returns the real ones (ascending). Layers before `from_layer` compute every row,
+    /// so they need no gate: on the CUDA graphs (delete from a layer > 0, no signals, no K/V collection) they are
+    /// launched as their own graph first and `skipped` runs while the GPU executes them (the VLA-Pruner's
+    /// diversity filter and the rest of the decoder's launch then leave the critical path). Anywhere else
+    /// `skipped` runs first and the plan goes through `forward`. A set of another length is a `Plan` error.
+    pub fn forward_deferred(
+        &self,
+        e: &Tensor,
+        plan: &LlmPlan,
+        skipped: impl FnOnce() -> Result<Vec<i32>, InferError>,
+    ) -> Result<LlmOutput, InferError> {
+        self.check_inputs(e, plan, None)?;
+        match &self.graphs {
+            Some(g)
+                if e.dtype() == DType::Bf16
+                    && g.supports()
+                    && !eager_forced()
+                    && deferrable(plan, self.arch.layers) =>
+            {
+                let mut skipped = Some(skipped);
+                let mut finish = |p: &LlmPlan| -> Result<LlmPlan, InferError> {
+                    let f = skipped.take().ok_or(InferError::Plan { message: "deferred gate run twice".into() })?;
+                    let real = with_skipped(p, f()?)?;
+                    self.check_inputs(e, &real, None)?;
+                    Ok(real)
+                };
+                g.forward_deferred(&self.layers, &self.norm, e, plan, &mut finish)
+            }
+            _ => self.forward(e, &with_skipped(plan, skipped()?)?, None),
+        }
+    }
+
     /// Number of CUDA graphs the decoder has captured (0 on the CPU).
     pub fn graph_captures(&self) -> usize {
         self.graphs.as_ref().map_or(0, |g| g.captures())
@@ -342,5 +402,41 @@ impl Llama {
         }
         let hidden = rmsnorm(&x, &self.norm, a.rms_eps)?;
         Ok(LlmOutput { positions: rows, hidden, signals: acc.map(|a| a.finish()), kv: kv_rows })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn delete_plan(from_layer: usize, skipped: Vec<i32>) -> LlmPlan {
+        LlmPlan { skip: Some(SkipPlan { mechanism: Mechanism::Delete, from_layer, skipped }), ..LlmPlan::dense(10) }
+    }
+
+    #[test]
+    fn a_deferred_skipped_set_must_keep_the_placeholders_count() {
+        let plan = delete_plan(3, vec![1, 2, 3]);
+        let real = with_skipped(&plan, vec![4, 6, 9]).unwrap();
+        assert_eq!(real.skip.as_ref().unwrap().skipped, vec![4, 6, 9]);
+        assert_eq!(real.skip.unwrap().from_layer, 3);
+        let e = with_skipped(&plan, vec![4, 6]).unwrap_err().to_string();
+        assert!(e.contains("2 positions where the plan's shape has 3"), "{e}");
+        assert!(with_skipped(&LlmPlan::dense(10), vec![]).is_err());
+    }
+
+    #[test]
+    fn only_an_inner_deletion_without_read_backs_is_deferred() {
+        assert!(deferrable(&delete_plan(3, vec![1]), 4));
+        assert!(!deferrable(&delete_plan(0, vec![1]), 4), "layer 0: nothing runs before the gate");
+        assert!(!deferrable(&delete_plan(4, vec![1]), 4), "past the last layer");
+        assert!(!deferrable(&delete_plan(3, vec![]), 4), "nothing skipped");
+        let reuse = LlmPlan {
+            skip: Some(SkipPlan { mechanism: Mechanism::Reuse, from_layer: 2, skipped: vec![1] }),
+            ..LlmPlan::dense(10)
+        };
+        assert!(!deferrable(&reuse, 4));
+        let collect =
+            LlmPlan { collect_kv: Some(crate::skip::SkipSpan { first: 1, len: 4 }), ..delete_plan(3, vec![1]) };
+        assert!(!deferrable(&collect, 4));
     }
 }

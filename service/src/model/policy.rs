@@ -392,6 +392,18 @@ impl OftPolicy {
         self.llm.forward(&emb.e, plan, base)
     }
 
+    /// Stage 2 with the deletion's skipped set chosen while the layers before the skip layer run
+    /// (`Llama::forward_deferred`): `plan` has the final shape with placeholder positions, `skipped()` the real
+    /// ones.
+    pub fn llm_deferred(
+        &self,
+        emb: &Embeddings,
+        plan: &LlmPlan,
+        skipped: impl FnOnce() -> Result<Vec<i32>, InferError>,
+    ) -> Result<LlmOutput, InferError> {
+        self.llm.forward_deferred(&emb.e, plan, skipped)
+    }
+
     /// Stage 2 on the stream of `role` (the refresh pass runs on `StreamRole::Refresh`, after `emb.served`, or
     /// when that is unset after the serve stream's work so far: it reads embeddings the serve stream wrote; on
     /// the CPU the role changes nothing).

@@ -118,7 +118,8 @@ pub fn select_kept(family: &GateFamily, inp: &GateInputs<'_>, k: usize) -> Resul
 
 /// VLA-Pruner's candidates: the prefill top-k ∪ (once its history is full) the smoothed action prior's top-k,
 /// ascending.
-fn pruner_candidates(inp: &GateInputs<'_>, n: usize, k: usize) -> Result<Vec<usize>, GateError> {
+/// VLA-Pruner's candidates over S (ascending): the prefill top-k, with the action prior's top-k once it is full.
+pub fn pruner_candidates(inp: &GateInputs<'_>, n: usize, k: usize) -> Result<Vec<usize>, GateError> {
     check("vla-pruner", "prefill", &inp.signals.prefill, n)?;
     let mut union = as_usize(topk_cpu(&inp.signals.prefill, k));
     if let Some(g) = inp.prior_guide {
@@ -147,12 +148,18 @@ pub fn select_pruner(
         return Ok(cands);
     }
     let (rows, dim) = rows_of(&cands)?;
+    pruner_pick(&cands, &rows, dim, k)
+}
+
+/// VLA-Pruner's last step: the max–min diversity filter over the candidates `cands` (more than `k`), whose
+/// projector rows are `rows` (|cands| × dim, in the candidates' order). Returns k patches of S, ascending.
+pub fn pruner_pick(cands: &[usize], rows: &[f32], dim: usize, k: usize) -> Result<Vec<usize>, GateError> {
     if dim == 0 || rows.len() != cands.len() * dim {
         let message = format!("{} values for {} candidates of {dim}", rows.len(), cands.len());
         return Err(GateError::Embeddings { message });
     }
     let local: Vec<usize> = (0..cands.len()).collect();
-    Ok(max_min_diversity(&rows, dim, &local, k).into_iter().map(|i| cands[i]).collect())
+    Ok(max_min_diversity(rows, dim, &local, k).into_iter().map(|i| cands[i]).collect())
 }
 
 /// VLA-Cache's reusable set over S, per camera: static (cos ≥ threshold, the `static_top` most similar)

@@ -15,7 +15,7 @@ use crate::model::stage_clock::StageClock;
 use crate::model::{InferError, PolicyInput, PolicyOutput};
 
 use super::config::SkipConfig;
-use super::gate::{select_kept, select_pruner, GateError, GateFamily, GateInputs};
+use super::gate::{pruner_candidates, pruner_pick, select_kept, select_pruner, GateError, GateFamily, GateInputs};
 use super::pixel::patch_cosine;
 use super::plan::{dense_plan, signal_spec, span_for, sparse_plan};
 use super::provenance::{consistency, serve_kind, wants_refresh, KvProvenance, Provenance, ServeKind};
@@ -162,6 +162,47 @@ pub fn candidate_rows(emb: &Embeddings, span: SkipSpan, cands: &[usize]) -> Resu
     Ok((gather_rows(&emb.projector_out, &idx)?.to_vec_f32()?, h))
 }
 
+fn gate_err(e: GateError) -> InferError {
+    InferError::Plan { message: e.to_string() }
+}
+
+/// The deferred VLA-Pruner serve (a deletion from layer p > 0, no signals read back): the candidates and their
+/// projector rows first (the rows wait for the vision stage), then the decoder with a placeholder kept set of the
+/// same size, whose layers before p compute every row and go to the GPU as their own graph while
+/// `pruner_pick`'s diversity filter chooses the real set (`OftPolicy::llm_deferred`). The same picks and the
+/// same decoder output as choosing first (tests/skip_mechanisms.rs). Returns the output, the kept patches and
+/// the gate's host time (candidates, rows, filter).
+fn serve_pruner_deferred(
+    policy: &OftPolicy,
+    cfg: &SkipConfig,
+    emb: &Embeddings,
+    span: SkipSpan,
+    inputs: &GateInputs<'_>,
+    k: usize,
+) -> Result<(crate::model::LlmOutput, Vec<usize>, std::time::Duration), InferError> {
+    let t0 = std::time::Instant::now();
+    let n = inputs.signals.action_attn.len();
+    let k = k.min(n);
+    let cands = pruner_candidates(inputs, n, k).map_err(gate_err)?;
+    let plan_for = |kept: &[usize]| sparse_plan(&emb.layout, span, kept, cfg.mechanism, cfg.from_layer(), None, None);
+    if cands.len() <= k {
+        // Nothing to filter: the candidates are the kept set.
+        let out = policy.llm(emb, &plan_for(&cands), None)?;
+        return Ok((out, cands, t0.elapsed()));
+    }
+    let (rows, dim) = candidate_rows(emb, span, &cands)?;
+    let mut gate_time = t0.elapsed();
+    let placeholder: Vec<usize> = (0..k).collect();
+    let mut kept = Vec::new();
+    let out = policy.llm_deferred(emb, &plan_for(&placeholder), || {
+        let t1 = std::time::Instant::now();
+        kept = pruner_pick(&cands, &rows, dim, k).map_err(gate_err)?;
+        gate_time += t1.elapsed();
+        Ok(plan_for(&kept).skip.map(|s| s.skipped).unwrap_or_default())
+    })?;
+    Ok((out, kept, gate_time))
+}
+
 /// Serves one chunk with `cfg` and updates `state`. `version` of the returned chunk says which products
 /// were read.
 pub fn serve_chunk(
@@ -230,34 +271,47 @@ pub fn serve_chunk(
                 embeddings: None,
                 patches_per_view: info.patches_per_view,
             };
-            let gate_t0 = std::time::Instant::now();
-            let kept = match cfg.gate {
-                // Only the VLA-Pruner diversity filter reads visual embeddings, on the host, and only its
-                // candidates' rows (≤ 2k of |S|): on a GPU a gather of those rows comes back, where the span's
-                // 256 × 4096 (≈ 1 ms of copy and conversion between the vision stage and the decoder) did.
-                GateFamily::VlaPruner => select_pruner(&inputs, k, |cands| {
-                    candidate_rows(&emb, span, cands).map_err(|e| GateError::Embeddings { message: e.to_string() })
-                }),
-                _ => select_kept(&cfg.gate, &inputs, k),
-            }
-            .map_err(|e| InferError::Plan { message: e.to_string() })?;
-            gate_time = gate_t0.elapsed();
             let want_signals = needs_signals_from_serve(&cfg.provenance);
-            let spec = want_signals.then(|| signal_spec(&emb.layout, span, cfg.signal_layers(layers)));
             let accumulate = cfg.mechanism == Mechanism::Reuse && cfg.kv == KvProvenance::Accumulated;
-            let plan = sparse_plan(
-                &emb.layout,
-                span,
-                &kept,
-                cfg.mechanism,
-                cfg.from_layer(),
-                spec,
-                accumulate.then_some(span),
-            );
-            if cfg.mechanism == Mechanism::Reuse {
-                kv_version = active.kv.as_ref().map(|b| b.version);
-            }
-            let mut out = policy.llm(&emb, &plan, active.kv.as_ref())?;
+            let gate_t0 = std::time::Instant::now();
+            // A pruned VLA-Pruner serve whose first layers compute every row (`vp+refresh`: delete from layer 3,
+            // nothing read back) chooses its kept set while those layers run: its candidates' rows wait for the
+            // vision stage, and the diversity filter and the decoder's launch after them would idle the GPU.
+            let deferred = matches!(cfg.gate, GateFamily::VlaPruner)
+                && cfg.mechanism == Mechanism::Delete
+                && cfg.from_layer() > 0
+                && !want_signals;
+            let (mut out, kept) = if deferred {
+                let (out, kept, t) = serve_pruner_deferred(policy, cfg, &emb, span, &inputs, k)?;
+                gate_time = t;
+                (out, kept)
+            } else {
+                let kept = match cfg.gate {
+                    // Only the VLA-Pruner diversity filter reads visual embeddings, on the host, and only its
+                    // candidates' rows (≤ 2k of |S|): on a GPU a gather of those rows comes back, where the span's
+                    // 256 × 4096 (≈ 1 ms of copy and conversion between the vision stage and the decoder) did.
+                    GateFamily::VlaPruner => select_pruner(&inputs, k, |cands| {
+                        candidate_rows(&emb, span, cands).map_err(|e| GateError::Embeddings { message: e.to_string() })
+                    }),
+                    _ => select_kept(&cfg.gate, &inputs, k),
+                }
+                .map_err(gate_err)?;
+                gate_time = gate_t0.elapsed();
+                let spec = want_signals.then(|| signal_spec(&emb.layout, span, cfg.signal_layers(layers)));
+                let plan = sparse_plan(
+                    &emb.layout,
+                    span,
+                    &kept,
+                    cfg.mechanism,
+                    cfg.from_layer(),
+                    spec,
+                    accumulate.then_some(span),
+                );
+                if cfg.mechanism == Mechanism::Reuse {
+                    kv_version = active.kv.as_ref().map(|b| b.version);
+                }
+                (policy.llm(&emb, &plan, active.kv.as_ref())?, kept)
+            };
             let version = active.version;
             let consistency_score = match (&cfg.provenance, out.signals.as_ref()) {
                 (Provenance::Trigger(_), Some(obs)) => Some(consistency(&active.signals.prefill, &obs.prefill, &kept)),
