@@ -9,7 +9,9 @@
 //! excluded). `--sweep` adds DESIGN §10's sparse table in the same run: `serve_chunk` (the engine's serve
 //! path: embed, gate selection, sparse decoder, head) for reuse and delete at r ∈ {0.5, 0.7, 0.9, 0.97},
 //! primary-only and both views, attention gate with clean provenance (products seeded by a dense serve,
-//! not timed), with the dense serve as the baseline.
+//! not timed), with the dense serve as the baseline; also the `vc+refresh` and `vp+refresh` presets and
+//! delete from layer 3 with the attention gate. Per arm: serve p50/p95/p99, the stage p50s by the engine's
+//! clock (vision, LLM, head) and the gate selection's host time.
 //!
 //!   oft_serve_gpu [--runs 50] [--warmup 5] [--dtype bf16|f32] [--model synthetic:oft-7b] [--device cuda]
 //!                 [--sweep [--arm NAME]...] [--gap-ms 0]

@@ -325,6 +325,7 @@ impl LlmGraphs {
         self.run(layers, final_norm, e, plan, None, (StreamRole::Serve, None), Some(finish))
     }
 
+    /// `forward`, and with `finish` `forward_deferred`'s two-graph serve.
     #[allow(clippy::too_many_arguments)]
     fn run(
         &self,
