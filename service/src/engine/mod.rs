@@ -86,6 +86,9 @@ pub struct Served {
     pub vision_us: u32,
     pub llm_us: u32,
     pub head_us: u32,
+    /// Host time of the gate selection (inside the vision / LLM stages; 0 when dense): what a gate family costs
+    /// on the critical path when it waits for this frame's embeddings (VLA-Pruner).
+    pub gate_us: u32,
     /// Time this serve waited for the previous chunk's refresh (`--late-refresh wait`).
     pub swap_wait_us: u32,
     /// The previous chunk's refresh had not finished at this chunk boundary.
@@ -298,6 +301,7 @@ impl Engine {
         let (kept, span, version, kv_version) =
             (out.kept_tokens as u32, out.span_len as u32, out.version, out.kv_version);
         let timings = out.output.timings;
+        let gate_time = out.gate_time;
         if out.wants_refresh {
             let queued = match &self.refresh {
                 Some(w) => w.enqueue(&session.shadow, t, out.embeddings, Arc::clone(&policy), window),
@@ -327,6 +331,7 @@ impl Engine {
             vision_us: us(timings.vision),
             llm_us: us(timings.llm),
             head_us: us(timings.head),
+            gate_us: us(gate_time),
             swap_wait_us: us(swap_wait),
             late_refresh: late,
             kv_version,
