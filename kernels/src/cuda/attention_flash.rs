@@ -267,16 +267,20 @@ pub fn flash_part_cap(rows: usize, heads: usize, d: usize) -> usize {
 /// `CLEANGATE_FLASH_SPLITS` (2..=MAX_SPLITS), read once; anything else leaves `flash_splits`' rule.
 fn forced_splits() -> Option<usize> {
     static FORCED: std::sync::OnceLock<Option<usize>> = std::sync::OnceLock::new();
-    *FORCED.get_or_init(|| {
-        let v = std::env::var("CLEANGATE_FLASH_SPLITS").ok()?;
-        match v.trim().parse::<usize>() {
-            Ok(n) if (2..=MAX_SPLITS).contains(&n) => Some(n),
-            _ => {
-                eprintln!("CLEANGATE_FLASH_SPLITS={v} is not 2..={MAX_SPLITS}; using the default split rule");
-                None
-            }
+    *FORCED.get_or_init(|| split_count_from_env("CLEANGATE_FLASH_SPLITS", 2, "using the default split rule"))
+}
+
+/// A split-count benchmark switch: the environment variable `var` as `min..=MAX_SPLITS`; unset is None, and
+/// anything else is None after a warning ending in `otherwise` (a mistyped switch never stops a serve).
+pub fn split_count_from_env(var: &str, min: usize, otherwise: &str) -> Option<usize> {
+    let v = std::env::var(var).ok()?;
+    match v.trim().parse::<usize>() {
+        Ok(n) if (min..=MAX_SPLITS).contains(&n) => Some(n),
+        _ => {
+            eprintln!("{var}={v} is not {min}..={MAX_SPLITS}; {otherwise}");
+            None
         }
-    })
+    }
 }
 
 /// f32 elements of the split-KV partials: O (splits·nq·heads·d), then m and l (splits·nq·heads each).

@@ -22,7 +22,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 
 use cleangate_kernels::cuda::attention_flash::{
-    flash_padded_dim, flash_part_len, launch_flash_raw, FlashRaw, FLASH_COLS, MAX_SPLITS,
+    flash_padded_dim, flash_part_len, launch_flash_raw, split_count_from_env, FlashRaw, FLASH_COLS,
 };
 use cleangate_kernels::cuda::blas::{Epilogue, GemmShape, GemmTypes};
 use cleangate_kernels::cuda::launch::{drv, ptr};
@@ -105,7 +105,7 @@ struct VitBufs {
     part: Buf,
 }
 
-/// `CLEANGATE_VISION_SPLITS=N` (2..=MAX_SPLITS; a benchmark switch, session 12): the ViTs' attention splits
+/// `CLEANGATE_VISION_SPLITS=N` (1..=MAX_SPLITS; a benchmark switch, session 12): the ViTs' attention splits
 /// each query tile's key tiles among N blocks (at most half a tile count each: 2 for 256 / 261 tokens in 64-key
 /// tiles) plus one combine launch a layer. Why: a ViT attention launch (2 views × 16 heads × 261 tokens) runs
 /// ≈ 17 µs on the H100 for 0.56 GFLOP — 96–160 blocks, each walking 4–5 key tiles in sequence, latency-bound —
@@ -115,15 +115,8 @@ struct VitBufs {
 /// extra launch cost more than the shorter chains save.
 pub fn vision_splits() -> usize {
     static SPLITS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
-    *SPLITS.get_or_init(|| match std::env::var("CLEANGATE_VISION_SPLITS") {
-        Err(_) => 1,
-        Ok(v) => match v.trim().parse::<usize>() {
-            Ok(n) if (1..=MAX_SPLITS).contains(&n) => n,
-            _ => {
-                eprintln!("CLEANGATE_VISION_SPLITS={v} is not 1..={MAX_SPLITS}; the vision attention runs unsplit");
-                1
-            }
-        },
+    *SPLITS.get_or_init(|| {
+        split_count_from_env("CLEANGATE_VISION_SPLITS", 1, "the vision attention runs unsplit").unwrap_or(1)
     })
 }
 

@@ -118,7 +118,6 @@ pub fn select_kept(family: &GateFamily, inp: &GateInputs<'_>, k: usize) -> Resul
 
 /// VLA-Pruner's candidates: the prefill top-k ∪ (once its history is full) the smoothed action prior's top-k,
 /// ascending.
-/// VLA-Pruner's candidates over S (ascending): the prefill top-k, with the action prior's top-k once it is full.
 pub fn pruner_candidates(inp: &GateInputs<'_>, n: usize, k: usize) -> Result<Vec<usize>, GateError> {
     check("vla-pruner", "prefill", &inp.signals.prefill, n)?;
     let mut union = as_usize(topk_cpu(&inp.signals.prefill, k));

@@ -273,7 +273,6 @@ pub fn serve_chunk(
             };
             let want_signals = needs_signals_from_serve(&cfg.provenance);
             let accumulate = cfg.mechanism == Mechanism::Reuse && cfg.kv == KvProvenance::Accumulated;
-            let gate_t0 = std::time::Instant::now();
             // A pruned VLA-Pruner serve whose first layers compute every row (`vp+refresh`: delete from layer 3,
             // nothing read back) chooses its kept set while those layers run: its candidates' rows wait for the
             // vision stage, and the diversity filter and the decoder's launch after them would idle the GPU.
@@ -286,6 +285,7 @@ pub fn serve_chunk(
                 gate_time = t;
                 (out, kept)
             } else {
+                let gate_t0 = std::time::Instant::now();
                 let kept = match cfg.gate {
                     // Only the VLA-Pruner diversity filter reads visual embeddings, on the host, and only its
                     // candidates' rows (≤ 2k of |S|): on a GPU a gather of those rows comes back, where the span's
