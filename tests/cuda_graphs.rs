@@ -92,6 +92,34 @@ fn embedding_graph_matches_the_op_by_op_embedding() {
     assert!(p.graph_captures() > 0);
 }
 
+/// The captured action head gives the op-by-op head's actions bit for bit (same kernels, GEMM plans and
+/// weights), for the dense decoder's head rows and for a deletion's (whose rows sit elsewhere in the output),
+/// and replays its one graph for every serve.
+#[test]
+fn head_graph_matches_the_op_by_op_head() {
+    let Some(tp) = cuda() else { return };
+    let p = &*tp.p;
+    let (emb, span, _, _) = primary_dense_setup(p, 5);
+    let dense = p.llm(&emb, &LlmPlan::dense(emb.layout.len), None).unwrap();
+    let kept: Vec<usize> = (0..span.len).filter(|i| i % 7 == 0).take(kept_count(0.9, span.len)).collect();
+    let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Delete, 0, None, None);
+    let sparse = p.llm(&emb, &plan, None).unwrap();
+    let rows = emb.layout.head_rows.clone();
+    let mut captures = None;
+    for (what, out) in [("dense", &dense), ("delete", &sparse), ("dense again", &dense)] {
+        let eager = p.head(&out.rows_at(rows.clone()).unwrap()).unwrap();
+        let graph = p.head_of(out, rows.clone()).unwrap();
+        assert_eq!(graph.len(), p.info().chunk_len * p.info().action_dim, "{what}: action count");
+        assert!(graph.iter().all(|v| v.is_finite()), "{what}: non-finite actions");
+        assert_eq!(graph, eager, "{what}: graph head vs op by op");
+        let now = p.graph_captures();
+        assert_eq!(*captures.get_or_insert(now), now, "{what}: the head graph was captured again");
+    }
+    // A position the decoder did not compute is a typed error, not a zero row.
+    let deleted = emb.layout.views[0].start + (0..span.len).find(|i| !kept.contains(i)).unwrap();
+    assert!(p.head_of(&sparse, deleted..deleted + 1).is_err());
+}
+
 /// Frame `t`'s embeddings, the primary view's span, its signal spec and the dense plan with signals and K/V.
 fn primary_dense_setup(p: &OftPolicy, t: u64) -> (Embeddings, SkipSpan, SignalSpec, LlmPlan) {
     let emb = input_embed(p, t, false);

@@ -372,7 +372,7 @@ fn a_deferred_pruner_gate_serves_what_choosing_first_serves() {
         .unwrap();
         let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Delete, 3, None, None);
         let out = p.llm(&emb, &plan, None).unwrap();
-        let want = p.head(&out.rows_at(emb.layout.head_rows.clone()).unwrap()).unwrap();
+        let want = p.head_of(&out, emb.layout.head_rows.clone()).unwrap();
         // The deferred serve.
         let got = serve_chunk(p, &cfg, &mut st, &input).expect("deferred sparse serve");
         assert_eq!(got.kept_tokens, k, "{}", tp.name);

@@ -148,10 +148,10 @@ fn main() -> anyhow::Result<()> {
         device.synchronize()?;
         let t1 = Instant::now();
         let out = policy.llm(&emb, &LlmPlan::dense(emb.layout.len), None)?;
-        let rows = out.rows_at(emb.layout.head_rows.clone())?;
         device.synchronize()?;
         let t2 = Instant::now();
-        let na = policy.head(&rows)?; // copies the actions back (synchronises)
+        // The head rows' gather, the head, the actions' copy back (synchronises).
+        let na = policy.head_of(&out, emb.layout.head_rows.clone())?;
         let actions = policy.unnormalize(&na);
         device.synchronize()?;
         let t3 = Instant::now();
@@ -192,8 +192,7 @@ fn main() -> anyhow::Result<()> {
         let t0 = Instant::now();
         let emb = policy.embed(&input)?;
         let out = policy.llm(&emb, &LlmPlan::dense(emb.layout.len), None)?;
-        let rows = out.rows_at(emb.layout.head_rows.clone())?;
-        let na = policy.head(&rows)?;
+        let na = policy.head_of(&out, emb.layout.head_rows.clone())?;
         let _ = policy.unnormalize(&na);
         serve.push(t0.elapsed());
     }

@@ -215,6 +215,28 @@ impl<'a> RawOps<'a> {
         Ok(())
     }
 
+    /// ReLU in place over n elements (the tensor API's `relu_inplace` kernel and grid: the same bits).
+    pub unsafe fn relu(&self, x: u64, n: usize) -> Result<()> {
+        if n == 0 {
+            return Ok(());
+        }
+        let f = self.k.func(&format!("relu_{}", self.sfx()))?;
+        let n64 = n as i64;
+        self.s.launch_builder(f).arg(&x).arg(&x).arg(&n64).launch(grid_1d(n)).map_err(drv("launch relu"))?;
+        Ok(())
+    }
+
+    /// x += r over n elements in place (the tensor API's `add_inplace` kernel and grid: the same bits).
+    pub unsafe fn add_inplace(&self, x: u64, r: u64, n: usize) -> Result<()> {
+        if n == 0 {
+            return Ok(());
+        }
+        let f = self.k.func(&format!("add_{}", self.sfx()))?;
+        let n64 = n as i64;
+        self.s.launch_builder(f).arg(&x).arg(&r).arg(&x).arg(&n64).launch(grid_1d(n)).map_err(drv("launch add"))?;
+        Ok(())
+    }
+
     /// out[j] = x[idx[j]] for j < m; x (n, c) and out (m, c) in the activation dtype, idx (m) i32
     /// (an index outside 0..n gives a zero row).
     pub unsafe fn gather_rows(&self, x: u64, idx: u64, out: u64, m: usize, n: usize, c: usize) -> Result<()> {

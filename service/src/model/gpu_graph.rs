@@ -80,6 +80,23 @@ impl Buf {
     }
 }
 
+impl Buf {
+    /// Reads `n` bf16 from element offset `at` as f32 (exact; waits for the stream).
+    pub fn read_bf16(&self, s: &CudaStream, at: usize, n: usize) -> Result<Vec<f32>, KernelError> {
+        if self.dtype != DType::Bf16 || at + n > self.elems {
+            return Err(KernelError::Invalid { op: "workspace", what: "read past the end of a buffer".into() });
+        }
+        let mut out = vec![half::bf16::ZERO; n];
+        if n > 0 {
+            // SAFETY: bounds checked; the stream is synchronised before `out` is read.
+            unsafe { result::memcpy_dtoh_async(&mut out, self.at(at), s.cu_stream()) }
+                .map_err(drv("cuMemcpyDtoHAsync"))?;
+        }
+        s.synchronize().map_err(drv("stream synchronize"))?;
+        Ok(out.into_iter().map(f32::from).collect())
+    }
+}
+
 /// Device-to-device copy of `bytes` bytes, queued on `s`.
 ///
 /// # Safety

@@ -12,18 +12,19 @@ use super::weights::{LayerNorm, Linear, Loader};
 
 const HEAD_LN_EPS: f32 = 1e-5;
 
-struct ResBlock {
-    norm: LayerNorm, // ffn.0
-    fc: Linear,      // ffn.1 (hidden, hidden)
+pub(super) struct ResBlock {
+    pub(super) norm: LayerNorm, // ffn.0
+    pub(super) fc: Linear,      // ffn.1 (hidden, hidden)
 }
 
 pub struct ActionHead {
     pub arch: HeadArch,
-    norm1: LayerNorm, // (A·H)
-    fc1: Linear,      // (hidden, A·H)
-    blocks: Vec<ResBlock>,
-    norm2: LayerNorm, // (hidden)
-    fc2: Linear,      // (A, hidden)
+    // Read by gpu_head's captured graph too (the same ops on the same weights).
+    pub(super) norm1: LayerNorm, // (A·H)
+    pub(super) fc1: Linear,      // (hidden, A·H)
+    pub(super) blocks: Vec<ResBlock>,
+    pub(super) norm2: LayerNorm, // (hidden)
+    pub(super) fc2: Linear,      // (A, hidden)
 }
 
 impl ActionHead {

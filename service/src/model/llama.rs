@@ -145,14 +145,18 @@ pub struct LlmOutput {
 impl LlmOutput {
     /// The final-norm rows at positions `range` (e.g. the head rows) → (range.len(), H).
     pub fn rows_at(&self, range: Range<usize>) -> Result<Tensor, InferError> {
-        let mut idx = Vec::with_capacity(range.len());
-        for p in range {
-            match self.positions.binary_search(&(p as i32)) {
-                Ok(i) => idx.push(i as i32),
-                Err(_) => return Err(InferError::Plan { message: format!("position {p} was not computed") }),
-            }
-        }
+        let idx = self.row_indices(range)?;
         Ok(gather_rows(&self.hidden, &i32_on(idx, self.hidden.device())?)?)
+    }
+
+    /// The row of `hidden` that holds each position of `range`.
+    pub fn row_indices(&self, range: Range<usize>) -> Result<Vec<i32>, InferError> {
+        range
+            .map(|p| match self.positions.binary_search(&(p as i32)) {
+                Ok(i) => Ok(i as i32),
+                Err(_) => Err(InferError::Plan { message: format!("position {p} was not computed") }),
+            })
+            .collect()
     }
 }
 

@@ -9,6 +9,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod error;
 pub mod gpu_graph;
+pub mod gpu_head;
 pub mod gpu_llm;
 pub mod gpu_vision;
 pub mod head;

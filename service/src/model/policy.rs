@@ -13,6 +13,7 @@ use super::arch::{count_params, manifest, Arch, ParamCounts};
 use super::checkpoint::CheckpointDir;
 use super::config::{choose_unnorm_key, chunk_len_for_key, ImageNorm, StatsFile};
 use super::error::{InferError, LoadError};
+use super::gpu_head::{head_graph_enabled, HeadGraphs};
 use super::gpu_vision::{EmbedGraphs, EmbedParts};
 use super::head::ActionHead;
 use super::kv_base::KvBase;
@@ -91,6 +92,8 @@ pub struct OftPolicy {
     action_head: ActionHead,
     /// The graph-captured embedding stage (bf16 on CUDA), `None` on the CPU.
     embed_graphs: Option<EmbedGraphs>,
+    /// The graph-captured action head (bf16 on CUDA), `None` on the CPU.
+    head_graphs: Option<HeadGraphs>,
 }
 
 struct Parts {
@@ -218,6 +221,10 @@ impl OftPolicy {
             action_head: parts.action_head,
             embed_graphs: match (&device, act) {
                 (Device::Cuda(b), DType::Bf16) => Some(EmbedGraphs::new(b.clone(), hidden)),
+                _ => None,
+            },
+            head_graphs: match (&device, act) {
+                (Device::Cuda(b), DType::Bf16) => Some(HeadGraphs::new(b.clone())),
                 _ => None,
             },
         })
@@ -424,12 +431,27 @@ impl OftPolicy {
 
     /// CUDA graphs captured so far (decoder and embedding stage; 0 on the CPU).
     pub fn graph_captures(&self) -> usize {
-        self.llm.graph_captures() + self.embed_graphs.as_ref().map_or(0, |g| g.captures())
+        self.llm.graph_captures()
+            + self.embed_graphs.as_ref().map_or(0, |g| g.captures())
+            + self.head_graphs.as_ref().map_or(0, |g| g.captures())
     }
 
     /// Stage 3: the action head on the head rows (chunk·A, H) → normalised actions (chunk·A), chunk-major.
     pub fn head(&self, rows: &Tensor) -> Result<Vec<f32>, InferError> {
         Ok(self.action_head.forward(rows)?.to_vec_f32()?)
+    }
+
+    /// Stage 3 on the decoder output's rows at positions `range` (the layout's head rows): on CUDA in bf16 the
+    /// captured head graph (`gpu_head`; the same bits as `head`), else `head(out.rows_at(range))`.
+    pub fn head_of(&self, out: &LlmOutput, range: std::ops::Range<usize>) -> Result<Vec<f32>, InferError> {
+        if let Some(g) = &self.head_graphs {
+            let h = out.hidden.dims().get(1).copied().unwrap_or(0);
+            let graph = out.hidden.dtype() == DType::Bf16 && HeadGraphs::supports(&self.action_head, h);
+            if graph && head_graph_enabled() && !super::llama::eager_forced() {
+                return g.forward(&self.action_head, &out.hidden, &out.row_indices(range)?);
+            }
+        }
+        self.head(&out.rows_at(range)?)
     }
 
     /// Un-normalises actions with the policy's statistics (gripper passes through).
@@ -444,10 +466,9 @@ impl OftPolicy {
         self.device.synchronize()?; // the stage clocks read finished work (no-op on the CPU)
         let t1 = Instant::now();
         let out = self.llm(&emb, &LlmPlan::dense(emb.layout.len), None)?;
-        let rows = out.rows_at(emb.layout.head_rows.clone())?;
         self.device.synchronize()?;
         let t2 = Instant::now();
-        let normalized_actions = self.head(&rows)?;
+        let normalized_actions = self.head_of(&out, emb.layout.head_rows.clone())?;
         let actions = self.unnormalize(&normalized_actions);
         let t3 = Instant::now();
         Ok(PolicyOutput {

@@ -331,9 +331,8 @@ pub fn serve_chunk(
             (out, kept.len(), version, consistency_score)
         }
     };
-    let rows = out.rows_at(emb.layout.head_rows.clone())?;
     clock.decoded();
-    let normalized_actions = policy.head(&rows)?;
+    let normalized_actions = policy.head_of(&out, emb.layout.head_rows.clone())?;
     let actions = policy.unnormalize(&normalized_actions);
     let timings = clock.finish();
     let wants = cfg.mechanism != Mechanism::Dense

@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# Session 13: the captured action head (gpu_head.rs) and session 12's deferred VLA-Pruner gate, first GPU run.
+# Tests: cuda_graphs (incl. the head graph against the op-by-op head, bit for bit), skip_mechanisms (the deferred
+# serve against choosing first, bit for bit), refresh_engine. Then dense serves, one process each, --gap-ms 20,
+# head graph on / off (CLEANGATE_HEAD_GRAPH=0, the op-by-op head) alternated twice, and the sweep rows.
+# Predicted: head stage 0.36–0.43 ms (H200; 0.27 H100) → 0.12–0.18, serve p50 −0.2 ms on every arm;
+# vp+refresh LLM 9.43 → 8.7–8.8 (the deferred gate; H200).
+#   run(command="CAP=240 bash benches/gpu/s13a.sh", carry=[".gpubin"])
+set -uo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+source "$here/common.sh"
+gpu_setup s13a
+CLEANGATE_CUDA_TESTS=1 timeout 60 "$BIN/cuda_graphs_tests" --test-threads 1 > "$OUT/cuda_graphs_tests.log" 2>&1
+rcs="$rcs cuda_graphs=$?"
+grep -hE "^test result|FAILED|panicked at" "$OUT/cuda_graphs_tests.log" | head
+gpu_tests_sparse
+for mode in ${MODES:-on off on off}; do
+  [ "$(cap_left)" -gt 70 ] || break
+  n=$(( ${n:-0} + 1 ))
+  case $mode in on) e=CLEANGATE_HEAD_GRAPH=1 ;; off) e=CLEANGATE_HEAD_GRAPH=0 ;; esac
+  env $e timeout 60 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms 20 > "$OUT/serve_${n}_$mode.log" 2>&1
+  echo "---- dense, $e, --gap-ms 20 (rc $?) at $(el) s"
+  grep -E "^  (vision|llm|head|serve) " "$OUT/serve_${n}_$mode.log"
+done
+left=$(( $(cap_left) - 5 ))
+if [ "$left" -gt 30 ]; then
+  timeout "$left" "$BIN/oft_serve_gpu" --runs 30 --warmup 3 --sweep --gap-ms 20 \
+    --arm dense --arm "delete primary r=0.9" --arm "delete primary r=0.9 p=3" --arm "vp+refresh r=0.9" --arm "vc+refresh r=0.9" \
+    --arm "reuse primary r=0.9" --arm "delete all r=0.9" --arm "reuse all r=0.9" > "$OUT/sweep.log" 2>&1
+  rcs="$rcs sweep=$?"
+  grep -E "^  (serve) |^  (arm|reuse|delete|vp|vc|dense)" "$OUT/sweep.log"
+fi
+echo "rc:$rcs total $(el) s"
