@@ -127,6 +127,9 @@ struct PlanKey {
     epilogue: Epilogue,
     /// min(256, alignment) of the x, W, y and bias pointers: the heuristic's algorithm assumes them.
     align: [u32; 4],
+    /// `CUBLASLT_MATMUL_DESC_SM_COUNT_TARGET` (0: the device's SM count): the SMs the heuristic sizes the
+    /// algorithm for, and the kernel's grid with it, when another stream runs at the same time.
+    sm_target: u32,
 }
 
 /// Algorithms the heuristic is asked for (and timed) per shape. Asking for 32 instead of 8 changed nothing
@@ -244,6 +247,14 @@ impl Plan {
             &epi as *const _ as *const c_void,
             size_of::<sys::cublasLtEpilogue_t>(),
         )?;
+        if key.sm_target > 0 {
+            let sms = key.sm_target as i32;
+            set(
+                sys::cublasLtMatmulDescAttributes_t::CUBLASLT_MATMUL_DESC_SM_COUNT_TARGET,
+                &sms as *const i32 as *const c_void,
+                size_of::<i32>(),
+            )?;
+        }
         plan.a =
             lt::create_matrix_layout(key.types.ab(), k, n, k as i64).map_err(blas_err("cublasLtMatrixLayoutCreate"))?;
         plan.b =
@@ -518,6 +529,22 @@ impl Blas {
         bias: u64,
         y: u64,
     ) -> Result<()> {
+        self.linear_raw_on(types, shape, epilogue, (x, w, bias, y), 0)
+    }
+
+    /// `linear_raw` with the algorithm chosen for `sm_target` SMs (0: all of them; see
+    /// `PlanKey::sm_target`): for a GEMM that shares the GPU with another branch of a graph.
+    ///
+    /// # Safety
+    /// As `linear_raw`, for (x, w, bias, y).
+    pub unsafe fn linear_raw_on(
+        &self,
+        types: GemmTypes,
+        shape: GemmShape,
+        epilogue: Epilogue,
+        (x, w, bias, y): (u64, u64, u64, u64),
+        sm_target: u32,
+    ) -> Result<()> {
         if shape.t == 0 || shape.k == 0 || shape.n == 0 {
             return Err(KernelError::Invalid { op: "gemm", what: format!("empty GEMM {shape:?} reached cuBLASLt") });
         }
@@ -527,7 +554,8 @@ impl Blas {
                 what: format!("epilogue {epilogue:?} with bias pointer {bias:#x}"),
             });
         }
-        let key = PlanKey { types, shape, epilogue, align: [align_of(x), align_of(w), align_of(y), align_of(bias)] };
+        let align = [align_of(x), align_of(w), align_of(y), align_of(bias)];
+        let key = PlanKey { types, shape, epilogue, align, sm_target };
         let mut inner = self.inner.lock();
         let handle = inner.handle;
         if !inner.plans.contains_key(&key) {

@@ -120,6 +120,24 @@ pub fn vision_splits() -> usize {
     })
 }
 
+/// `CLEANGATE_VISION_SM_TARGET=N` (a benchmark switch, session 13; 0 or unset: off): the GEMMs of both
+/// ViT branches (not the projector's: it runs alone after the join) take the cuBLASLt algorithm chosen for N SMs
+/// (`CUBLASLT_MATMUL_DESC_SM_COUNT_TARGET`) instead of the whole GPU. Why: the two backbones' chains, ≈ 1.5 and 1.8 ms of kernels alone, take 3.0 ms
+/// side by side (session 7's per-kernel profile against the stage), as if they barely overlapped; a GEMM sized
+/// for the whole GPU holds the SMs the other branch's kernels wait for.
+pub fn vision_sm_target() -> u32 {
+    static SMS: std::sync::OnceLock<u32> = std::sync::OnceLock::new();
+    *SMS.get_or_init(|| match std::env::var("CLEANGATE_VISION_SM_TARGET") {
+        Err(_) => 0,
+        Ok(v) => v.trim().parse::<u32>().unwrap_or_else(|_| {
+            eprintln!(
+                "cleangate: CLEANGATE_VISION_SM_TARGET={v:?} is not a count of SMs; the vision GEMMs target all SMs"
+            );
+            0
+        }),
+    })
+}
+
 /// The splits of a ViT attention launch over `n` tokens: `vision_splits`, with at least 2 key tiles a split.
 fn vit_splits(n: usize) -> usize {
     vision_splits().min(n.div_ceil(FLASH_COLS) / 2).max(1)
@@ -345,32 +363,45 @@ impl EmbedGraphs {
         let ops = RawOps::new(&kernels, &s, DType::Bf16)?;
         let side_ops = RawOps::new(&kernels, &side, DType::Bf16)?;
         let fuse = fused_gelu();
+        let sms = vision_sm_target();
         // gelu: the GELU that follows this GEMM, as its epilogue (`fused_gelu`) or as the exact kernel after it.
-        let gemm_on =
-            |blas: &Blas, ops: &RawOps<'_>, x: u64, w: &Tensor, bias: Option<&Tensor>, y: u64, t: usize, gelu: bool| {
-                let (n, k) = w.dims2("embed graph", "weight")?;
-                let (epi, b) = match (bias, gelu && fuse) {
-                    (Some(b), false) => (Epilogue::Bias, ptr(b, blas.stream())?),
-                    (Some(b), true) => (Epilogue::BiasGeluTanh, ptr(b, blas.stream())?),
-                    (None, false) => (Epilogue::None, 0),
-                    (None, true) => (Epilogue::GeluTanh, 0),
-                };
-                // SAFETY: x holds t·k bf16 (a workspace range), W is (n, k) bf16, the bias n bf16, y holds t·n.
-                unsafe {
-                    blas.linear_raw(GemmTypes::Bf16, GemmShape { t, k, n }, epi, x, ptr(w, blas.stream())?, b, y)?;
-                    if gelu && !fuse {
-                        ops.gelu(y, t * n)?;
-                    }
-                }
-                Ok(())
+        // sms: the SM count the algorithm is chosen for (0: all; the branches' GEMMs take `vision_sm_target`).
+        let gemm_on = |blas: &Blas,
+                       ops: &RawOps<'_>,
+                       x: u64,
+                       w: &Tensor,
+                       bias: Option<&Tensor>,
+                       y: u64,
+                       t: usize,
+                       gelu: bool,
+                       sms: u32| {
+            let (n, k) = w.dims2("embed graph", "weight")?;
+            let (epi, b) = match (bias, gelu && fuse) {
+                (Some(b), false) => (Epilogue::Bias, ptr(b, blas.stream())?),
+                (Some(b), true) => (Epilogue::BiasGeluTanh, ptr(b, blas.stream())?),
+                (None, false) => (Epilogue::None, 0),
+                (None, true) => (Epilogue::GeluTanh, 0),
             };
+            // SAFETY: x holds t·k bf16 (a workspace range), W is (n, k) bf16, the bias n bf16, y holds t·n.
+            unsafe {
+                let w = ptr(w, blas.stream())?;
+                blas.linear_raw_on(GemmTypes::Bf16, GemmShape { t, k, n }, epi, (x, w, b, y), sms)?;
+                if gelu && !fuse {
+                    ops.gelu(y, t * n)?;
+                }
+            }
+            Ok(())
+        };
         let gemm = |x: u64, w: &Tensor, bias: Option<&Tensor>, y: u64, t: usize, gelu: bool| {
-            gemm_on(&blas, &ops, x, w, bias, y, t, gelu)
+            gemm_on(&blas, &ops, x, w, bias, y, t, gelu, sms)
         };
         let side_gemm = |x: u64, w: &Tensor, bias: Option<&Tensor>, y: u64, t: usize, gelu: bool| {
-            gemm_on(&side_blas, &side_ops, x, w, bias, y, t, gelu)
+            gemm_on(&side_blas, &side_ops, x, w, bias, y, t, gelu, sms)
         };
-        let lin = |x: u64, l: &Linear, y: u64, t: usize, gelu: bool| gemm(x, &l.w, l.b.as_ref(), y, t, gelu);
+        // The projector and proprio GEMMs run after the join, alone: the whole GPU.
+        let lin = |x: u64, l: &Linear, y: u64, t: usize, gelu: bool| {
+            gemm_on(&blas, &ops, x, &l.w, l.b.as_ref(), y, t, gelu, 0)
+        };
         let views = ws.views;
         let size = p.dino.arch.spec.img_size;
         let np = p.dino.arch.patches();
