@@ -3,11 +3,12 @@
 # Tests: cuda_graphs (incl. the head graph against the op-by-op head, bit for bit), skip_mechanisms (the deferred
 # serve against choosing first, bit for bit), refresh_engine. Then dense serves, one process each, --gap-ms 20,
 # head graph on / off (CLEANGATE_HEAD_GRAPH=0, the op-by-op head) alternated twice, the vision GEMMs chosen for
-# 66 / 100 SMs (CLEANGATE_VISION_SM_TARGET; the two ViT branches share the GPU), and the sweep rows.
+# 66 / 100 SMs (CLEANGATE_VISION_SM_TARGET; the two ViT branches share the GPU), both ViTs on one stream
+# (CLEANGATE_VISION_SERIAL=1: how much the forked branches overlap), and the sweep rows.
 # Predicted: head stage 0.36–0.43 ms (H200; 0.27 H100) → 0.12–0.18, serve p50 −0.2 ms on every arm;
 # vp+refresh LLM 9.43 → 8.7–8.8 (the deferred gate; H200); SM target 66: vision 3.0 → 2.3–2.7 if the branches
 # barely overlap because each GEMM is sized for all SMs, no change if they already share the SMs.
-#   run(command="CAP=330 bash benches/gpu/s13a.sh", carry=[".gpubin"])
+#   run(command="CAP=360 bash benches/gpu/s13a.sh", carry=[".gpubin"])
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
@@ -20,15 +21,16 @@ env CLEANGATE_VISION_SM_TARGET=66 CLEANGATE_CUDA_TESTS=1 timeout 60 "$BIN/cuda_g
   embedding > "$OUT/cuda_graphs_sm66.log" 2>&1
 rcs="$rcs cuda_graphs_sm66=$?"
 echo "cuda_graphs embedding, CLEANGATE_VISION_SM_TARGET=66: $(grep -E '^test result' "$OUT/cuda_graphs_sm66.log")"
-for mode in ${MODES:-on off sm66 on off sm66 sm100}; do
+for mode in ${MODES:-on off sm66 serial on off sm66 sm100}; do
   [ "$(cap_left)" -gt 80 ] || break
   n=$(( ${n:-0} + 1 ))
-  case $mode in on) e=CLEANGATE_HEAD_GRAPH=1 ;; off) e=CLEANGATE_HEAD_GRAPH=0 ;; sm*) e=CLEANGATE_VISION_SM_TARGET=${mode#sm} ;; esac
+  case $mode in on) e=CLEANGATE_HEAD_GRAPH=1 ;; off) e=CLEANGATE_HEAD_GRAPH=0 ;; sm*) e=CLEANGATE_VISION_SM_TARGET=${mode#sm} ;;
+    serial) e=CLEANGATE_VISION_SERIAL=1 ;; esac
   env $e timeout 60 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms 20 > "$OUT/serve_${n}_$mode.log" 2>&1
   echo "---- dense, $e, --gap-ms 20 (rc $?) at $(el) s"
   grep -E "^  (vision|llm|head|serve) " "$OUT/serve_${n}_$mode.log"
 done
-for mode in on off sm66 sm100; do
+for mode in on off sm66 serial sm100; do
   f=$(ls "$OUT"/serve_*_"$mode".log 2>/dev/null) || continue
   v=$(cat $f | awk '/^  vision /{s+=$3; n++} END{if(n) printf "%.3f", s/n}')
   h=$(cat $f | awk '/^  head /{s+=$3; n++} END{if(n) printf "%.3f", s/n}')

@@ -138,6 +138,14 @@ pub fn vision_sm_target() -> u32 {
     })
 }
 
+/// `CLEANGATE_VISION_SERIAL=1` (a benchmark switch, session 13): both backbones on the serve stream, one after
+/// the other, no fork — the same kernels and results; against the forked default it measures how much the two
+/// branches overlap.
+pub fn vision_serial() -> bool {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| std::env::var("CLEANGATE_VISION_SERIAL").is_ok_and(|v| v == "1"))
+}
+
 /// The splits of a ViT attention launch over `n` tokens: `vision_splits`, with at least 2 key tiles a split.
 fn vit_splits(n: usize) -> usize {
     vision_splits().min(n.div_ceil(FLASH_COLS) / 2).max(1)
@@ -427,10 +435,15 @@ impl EmbedGraphs {
                 views,
             )?;
         }
-        side.join(&s).map_err(drv("cuStreamWaitEvent (fork)"))?;
+        let serial = vision_serial();
+        if !serial {
+            side.join(&s).map_err(drv("cuStreamWaitEvent (fork)"))?;
+        }
         unsafe {
+            let (sops, sgemm): (&RawOps<'_>, &GemmFn<'_>) =
+                if serial { (&ops, &gemm) } else { (&side_ops, &side_gemm) };
             let branches: [(&VitBufs, &Vit, usize, &RawOps<'_>, &GemmFn<'_>); 2] =
-                [(&ws.dino, p.dino, 0usize, &ops, &gemm), (&ws.siglip, p.siglip, dd, &side_ops, &side_gemm)];
+                [(&ws.dino, p.dino, 0usize, &ops, &gemm), (&ws.siglip, p.siglip, dd, sops, sgemm)];
             for (vb, vit, col, ops, gemm) in branches {
                 self.record_vit(ops, gemm, vit, vb, (views, ws.positions.p))?;
                 let (d, pre, _, _) = vit_dims(vit);
@@ -439,7 +452,9 @@ impl EmbedGraphs {
                 }
             }
         }
-        s.join(&side).map_err(drv("cuStreamWaitEvent (join)"))?;
+        if !serial {
+            s.join(&side).map_err(drv("cuStreamWaitEvent (join)"))?;
+        }
         unsafe {
             // Projector: fc1 GELU fc2 GELU fc3 → E rows 1..1+views·np.
             let rows = views * np;
