@@ -8,7 +8,7 @@
 # Predicted: head stage 0.36–0.43 ms (H200; 0.27 H100) → 0.12–0.18, serve p50 −0.2 ms on every arm;
 # vp+refresh LLM 9.43 → 8.7–8.8 (the deferred gate; H200); SM target 66: vision 3.0 → 2.3–2.7 if the branches
 # barely overlap because each GEMM is sized for all SMs, no change if they already share the SMs.
-#   run(command="CAP=360 bash benches/gpu/s13a.sh", carry=[".gpubin"])
+#   run(command="CAP=270 bash benches/gpu/s13a.sh", carry=[".gpubin"])
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
@@ -21,15 +21,29 @@ env CLEANGATE_VISION_SM_TARGET=66 CLEANGATE_CUDA_TESTS=1 timeout 60 "$BIN/cuda_g
   embedding > "$OUT/cuda_graphs_sm66.log" 2>&1
 rcs="$rcs cuda_graphs_sm66=$?"
 echo "cuda_graphs embedding, CLEANGATE_VISION_SM_TARGET=66: $(grep -E '^test result' "$OUT/cuda_graphs_sm66.log")"
-for mode in ${MODES:-on off sm66 serial on off sm66 sm100}; do
-  [ "$(cap_left)" -gt 80 ] || break
-  n=$(( ${n:-0} + 1 ))
-  case $mode in on) e=CLEANGATE_HEAD_GRAPH=1 ;; off) e=CLEANGATE_HEAD_GRAPH=0 ;; sm*) e=CLEANGATE_VISION_SM_TARGET=${mode#sm} ;;
-    serial) e=CLEANGATE_VISION_SERIAL=1 ;; esac
-  env $e timeout 60 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms 20 > "$OUT/serve_${n}_$mode.log" 2>&1
-  echo "---- dense, $e, --gap-ms 20 (rc $?) at $(el) s"
-  grep -E "^  (vision|llm|head|serve) " "$OUT/serve_${n}_$mode.log"
-done
+dense_modes() {
+  local mode e
+  for mode in "$@"; do
+    [ "$(cap_left)" -gt 25 ] || break
+    n=$(( ${n:-0} + 1 ))
+    case $mode in on) e=CLEANGATE_HEAD_GRAPH=1 ;; off) e=CLEANGATE_HEAD_GRAPH=0 ;; sm*) e=CLEANGATE_VISION_SM_TARGET=${mode#sm} ;;
+      serial) e=CLEANGATE_VISION_SERIAL=1 ;; esac
+    env $e timeout 40 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms 20 > "$OUT/serve_${n}_$mode.log" 2>&1
+    echo "---- dense, $e, --gap-ms 20 (rc $?) at $(el) s"
+    grep -E "^  (vision|llm|head|serve) " "$OUT/serve_${n}_$mode.log"
+  done
+}
+dense_modes on off sm66 serial
+left=$(( $(cap_left) - 5 ))
+if [ "$left" -gt 40 ]; then
+  t=$(( left > 90 ? 90 : left ))
+  timeout "$t" "$BIN/oft_serve_gpu" --runs 30 --warmup 3 --sweep --gap-ms 20 \
+    --arm dense --arm "delete primary r=0.9" --arm "delete primary r=0.9 p=3" --arm "vp+refresh r=0.9" \
+    --arm "vc+refresh r=0.9" --arm "delete all r=0.9" > "$OUT/sweep.log" 2>&1
+  rcs="$rcs sweep=$?"
+  grep -E "^  (serve) |^  (arm|reuse|delete|vp|vc|dense)" "$OUT/sweep.log"
+fi
+dense_modes ${MODES:-on off sm66 sm100 serial}
 for mode in on off sm66 serial sm100; do
   f=$(ls "$OUT"/serve_*_"$mode".log 2>/dev/null) || continue
   v=$(cat $f | awk '/^  vision /{s+=$3; n++} END{if(n) printf "%.3f", s/n}')
@@ -37,12 +51,4 @@ for mode in on off sm66 serial sm100; do
   w=$(cat $f | awk '/^  serve /{s+=$3; n++} END{if(n) printf "%.3f", s/n}')
   echo "mean p50, $mode: vision ${v:-none}, head ${h:-none}, serve ${w:-none}"
 done
-left=$(( $(cap_left) - 5 ))
-if [ "$left" -gt 30 ]; then
-  timeout "$left" "$BIN/oft_serve_gpu" --runs 30 --warmup 3 --sweep --gap-ms 20 \
-    --arm dense --arm "delete primary r=0.9" --arm "delete primary r=0.9 p=3" --arm "vp+refresh r=0.9" --arm "vc+refresh r=0.9" \
-    --arm "reuse primary r=0.9" --arm "delete all r=0.9" --arm "reuse all r=0.9" > "$OUT/sweep.log" 2>&1
-  rcs="$rcs sweep=$?"
-  grep -E "^  (serve) |^  (arm|reuse|delete|vp|vc|dense)" "$OUT/sweep.log"
-fi
 echo "rc:$rcs total $(el) s"
