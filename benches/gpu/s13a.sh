@@ -3,7 +3,7 @@
 # Tests: cuda_graphs (incl. the head graph against the op-by-op head, bit for bit), skip_mechanisms (the deferred
 # serve against choosing first, bit for bit), refresh_engine. Then dense serves, one process each, --gap-ms 20,
 # head graph on / off (CLEANGATE_HEAD_GRAPH=0, the op-by-op head) alternated twice, the vision GEMMs chosen for
-# 66 / 100 SMs (CLEANGATE_VISION_SM_TARGET; the two ViT branches share the GPU), both ViTs on one stream
+# 66 / 100 SMs or SigLIP 76 + DINOv2 56 (CLEANGATE_VISION_SM_TARGET; the ViT branches share the GPU), both ViTs on one stream
 # (CLEANGATE_VISION_SERIAL=1: how much the forked branches overlap), and the sweep rows.
 # Predicted: head stage 0.36–0.43 ms (H200; 0.27 H100) → 0.12–0.18, serve p50 −0.2 ms on every arm;
 # vp+refresh LLM 9.43 → 8.7–8.8 (the deferred gate; H200); SM target 66: vision 3.0 → 2.3–2.7 if the branches
@@ -43,8 +43,8 @@ if [ "$left" -gt 40 ]; then
   rcs="$rcs sweep=$?"
   grep -E "^  (serve) |^  (arm|reuse|delete|vp|vc|dense)" "$OUT/sweep.log"
 fi
-dense_modes ${MODES:-on off sm66 sm100 serial}
-for mode in on off sm66 serial sm100; do
+dense_modes ${MODES:-on off sm66 sm76,56 sm100 serial}
+for mode in on off sm66 sm76,56 serial sm100; do
   f=$(ls "$OUT"/serve_*_"$mode".log 2>/dev/null) || continue
   v=$(cat $f | awk '/^  vision /{s+=$3; n++} END{if(n) printf "%.3f", s/n}')
   h=$(cat $f | awk '/^  head /{s+=$3; n++} END{if(n) printf "%.3f", s/n}')

@@ -120,21 +120,28 @@ pub fn vision_splits() -> usize {
     })
 }
 
-/// `CLEANGATE_VISION_SM_TARGET=N` (a benchmark switch, session 13; 0 or unset: off): the GEMMs of both
+/// `CLEANGATE_VISION_SM_TARGET=N` or `=S,D` (a benchmark switch, session 13; unset or 0: off): the GEMMs of the
 /// ViT branches (not the projector's: it runs alone after the join) take the cuBLASLt algorithm chosen for N SMs
-/// (`CUBLASLT_MATMUL_DESC_SM_COUNT_TARGET`) instead of the whole GPU. Why: the two backbones' chains, ≈ 1.5 and 1.8 ms of kernels alone, take 3.0 ms
-/// side by side (session 7's per-kernel profile against the stage), as if they barely overlapped; a GEMM sized
-/// for the whole GPU holds the SMs the other branch's kernels wait for.
-pub fn vision_sm_target() -> u32 {
-    static SMS: std::sync::OnceLock<u32> = std::sync::OnceLock::new();
-    *SMS.get_or_init(|| match std::env::var("CLEANGATE_VISION_SM_TARGET") {
-        Err(_) => 0,
-        Ok(v) => v.trim().parse::<u32>().unwrap_or_else(|_| {
-            eprintln!(
-                "cleangate: CLEANGATE_VISION_SM_TARGET={v:?} is not a count of SMs; the vision GEMMs target all SMs"
-            );
-            0
-        }),
+/// (`CUBLASLT_MATMUL_DESC_SM_COUNT_TARGET`) instead of the whole GPU; `S,D` gives SigLIP's branch S and DINOv2's
+/// D. Why: the two backbones' chains, ≈ 1.5 and 1.8 ms of kernels alone, take 3.0 ms side by side (session 7's
+/// per-kernel profile against the stage), as if they barely overlapped; a GEMM sized for the whole GPU holds the
+/// SMs the other branch's kernels wait for. Returns (SigLIP, DINOv2).
+pub fn vision_sm_target() -> (u32, u32) {
+    static SMS: std::sync::OnceLock<(u32, u32)> = std::sync::OnceLock::new();
+    *SMS.get_or_init(|| {
+        let Ok(v) = std::env::var("CLEANGATE_VISION_SM_TARGET") else { return (0, 0) };
+        let parts: Vec<Option<u32>> = v.split(',').map(|p| p.trim().parse::<u32>().ok()).collect();
+        match parts.as_slice() {
+            [Some(n)] => (*n, *n),
+            [Some(s), Some(d)] => (*s, *d),
+            _ => {
+                eprintln!(
+                    "cleangate: CLEANGATE_VISION_SM_TARGET={v:?} is neither N nor S,D (SM counts); the vision GEMMs \
+                     target all SMs"
+                );
+                (0, 0)
+            }
+        }
     })
 }
 
@@ -371,7 +378,7 @@ impl EmbedGraphs {
         let ops = RawOps::new(&kernels, &s, DType::Bf16)?;
         let side_ops = RawOps::new(&kernels, &side, DType::Bf16)?;
         let fuse = fused_gelu();
-        let sms = vision_sm_target();
+        let (siglip_sms, dino_sms) = vision_sm_target();
         // gelu: the GELU that follows this GEMM, as its epilogue (`fused_gelu`) or as the exact kernel after it.
         // sms: the SM count the algorithm is chosen for (0: all; the branches' GEMMs take `vision_sm_target`).
         let gemm_on = |blas: &Blas,
@@ -401,10 +408,10 @@ impl EmbedGraphs {
             Ok(())
         };
         let gemm = |x: u64, w: &Tensor, bias: Option<&Tensor>, y: u64, t: usize, gelu: bool| {
-            gemm_on(&blas, &ops, x, w, bias, y, t, gelu, sms)
+            gemm_on(&blas, &ops, x, w, bias, y, t, gelu, dino_sms)
         };
         let side_gemm = |x: u64, w: &Tensor, bias: Option<&Tensor>, y: u64, t: usize, gelu: bool| {
-            gemm_on(&side_blas, &side_ops, x, w, bias, y, t, gelu, sms)
+            gemm_on(&side_blas, &side_ops, x, w, bias, y, t, gelu, siglip_sms)
         };
         // The projector and proprio GEMMs run after the join, alone: the whole GPU.
         let lin = |x: u64, l: &Linear, y: u64, t: usize, gelu: bool| {
