@@ -130,19 +130,24 @@ pub fn vision_sm_target() -> (u32, u32) {
     static SMS: std::sync::OnceLock<(u32, u32)> = std::sync::OnceLock::new();
     *SMS.get_or_init(|| {
         let Ok(v) = std::env::var("CLEANGATE_VISION_SM_TARGET") else { return (0, 0) };
-        let parts: Vec<Option<u32>> = v.split(',').map(|p| p.trim().parse::<u32>().ok()).collect();
-        match parts.as_slice() {
-            [Some(n)] => (*n, *n),
-            [Some(s), Some(d)] => (*s, *d),
-            _ => {
-                eprintln!(
-                    "cleangate: CLEANGATE_VISION_SM_TARGET={v:?} is neither N nor S,D (SM counts); the vision GEMMs \
-                     target all SMs"
-                );
-                (0, 0)
-            }
-        }
+        parse_sm_target(&v).unwrap_or_else(|| {
+            eprintln!(
+                "cleangate: CLEANGATE_VISION_SM_TARGET={v:?} is neither N nor S,D (SM counts); the vision GEMMs target \
+                 all SMs"
+            );
+            (0, 0)
+        })
     })
+}
+
+/// "N" → (N, N), "S,D" → (S, D); anything else None.
+fn parse_sm_target(v: &str) -> Option<(u32, u32)> {
+    let parts: Vec<Option<u32>> = v.split(',').map(|p| p.trim().parse::<u32>().ok()).collect();
+    match parts.as_slice() {
+        [Some(n)] => Some((*n, *n)),
+        [Some(s), Some(d)] => Some((*s, *d)),
+        _ => None,
+    }
 }
 
 /// `CLEANGATE_VISION_SERIAL=1` (a benchmark switch, session 13): both backbones on the serve stream, one after
@@ -569,5 +574,20 @@ impl EmbedGraphs {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_sm_target;
+
+    #[test]
+    fn sm_target_is_one_count_or_two() {
+        assert_eq!(parse_sm_target("66"), Some((66, 66)));
+        assert_eq!(parse_sm_target("76, 56"), Some((76, 56)));
+        assert_eq!(parse_sm_target("0"), Some((0, 0)));
+        for bad in ["", "x", "1,2,3", "66,", "-4"] {
+            assert_eq!(parse_sm_target(bad), None, "{bad:?}");
+        }
     }
 }
