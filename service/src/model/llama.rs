@@ -417,6 +417,18 @@ mod tests {
         LlmPlan { skip: Some(SkipPlan { mechanism: Mechanism::Delete, from_layer, skipped }), ..LlmPlan::dense(10) }
     }
 
+    /// The head rows are looked up by position among the rows that reached the last layer (a deletion leaves
+    /// gaps); a position that was not computed is an error, not a neighbour's row.
+    #[test]
+    fn row_indices_find_positions_among_the_computed_rows() {
+        let hidden = Tensor::zeros(&[5, 4], cleangate_kernels::DType::F32, &cleangate_kernels::Device::Cpu).unwrap();
+        let out = LlmOutput { positions: vec![0, 1, 2, 5, 7], hidden, signals: None, kv: Vec::new() };
+        assert_eq!(out.row_indices(1..3).unwrap(), vec![1, 2]);
+        assert_eq!(out.row_indices(7..8).unwrap(), vec![4]);
+        assert!(out.row_indices(4..6).is_err());
+        assert_eq!(out.rows_at(5..6).unwrap().dims(), &[1, 4]);
+    }
+
     #[test]
     fn a_deferred_skipped_set_must_keep_the_placeholders_count() {
         let plan = delete_plan(3, vec![1, 2, 3]);
