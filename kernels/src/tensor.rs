@@ -137,6 +137,30 @@ impl Tensor {
         Ok(Tensor { dims: dims.to_vec(), storage: Storage::Cuda(storage), device: device.clone() })
     }
 
+    /// Like `zeros_on` without the fill: on CUDA the memory holds whatever it held (on the CPU, zeros).
+    ///
+    /// # Safety
+    /// Every element must be written (on the stream of `role`, or after it) before any is read: for a tensor that
+    /// a copy fills whole, the zero fill is a memset kernel on the stream for nothing.
+    pub unsafe fn uninit_on(dims: &[usize], dtype: DType, device: &Device, role: crate::StreamRole) -> Result<Tensor> {
+        let Device::Cuda(b) = device else {
+            return Tensor::zeros(dims, dtype, device);
+        };
+        let s = b.stream_of(role);
+        let e = cuda_err("alloc");
+        let n = numel(dims).max(1);
+        // SAFETY: the caller writes every element before reading any.
+        let storage = unsafe {
+            match dtype {
+                DType::F32 => CudaStorage::F32(s.alloc::<f32>(n).map_err(e)?),
+                DType::Bf16 => CudaStorage::Bf16(s.alloc::<bf16>(n).map_err(e)?),
+                DType::I32 => CudaStorage::I32(s.alloc::<i32>(n).map_err(e)?),
+                DType::U8 => CudaStorage::U8(s.alloc::<u8>(n).map_err(e)?),
+            }
+        };
+        Ok(Tensor { dims: dims.to_vec(), storage: Storage::Cuda(storage), device: device.clone() })
+    }
+
     pub fn dims(&self) -> &[usize] {
         &self.dims
     }

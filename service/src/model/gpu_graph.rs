@@ -118,7 +118,9 @@ pub fn tensor_from(
     rows: usize,
     cols: usize,
 ) -> Result<Tensor, KernelError> {
-    let t = Tensor::zeros_on(&[rows, cols], dtype, dev, role)?;
+    // SAFETY: the copy below, queued on the same stream, writes all rows·cols elements before anything can read
+    // them (no zero fill: one memset kernel less per output on the serve path).
+    let t = unsafe { Tensor::uninit_on(&[rows, cols], dtype, dev, role)? };
     let b = dev.cuda_backend("workspace")?;
     let s = b.stream_of(role);
     // SAFETY: t was just allocated with rows·cols elements; src is a workspace range of that size.
