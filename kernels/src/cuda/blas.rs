@@ -127,8 +127,8 @@ struct PlanKey {
     epilogue: Epilogue,
     /// min(256, alignment) of the x, W, y and bias pointers: the heuristic's algorithm assumes them.
     align: [u32; 4],
-    /// `CUBLASLT_MATMUL_DESC_SM_COUNT_TARGET` (0: the device's SM count): the SMs the heuristic sizes the
-    /// algorithm for, and the kernel's grid with it, when another stream runs at the same time.
+    /// `CUBLASLT_MATMUL_DESC_SM_COUNT_TARGET` (0: the device's SM count): the SMs the heuristic chooses the
+    /// algorithm (tile, split) for, for a GEMM that shares the GPU with another stream's work.
     sm_target: u32,
 }
 
