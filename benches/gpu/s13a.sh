@@ -8,7 +8,7 @@
 # Predicted: head stage 0.36–0.43 ms (H200; 0.27 H100) → 0.12–0.18, serve p50 −0.2 ms on every arm;
 # vp+refresh LLM 9.43 → 8.7–8.8 (the deferred gate; H200); SM target 66: vision 3.0 → 2.3–2.7 if the branches
 # barely overlap because each GEMM is sized for all SMs, no change if they already share the SMs.
-#   run(command="CAP=270 bash benches/gpu/s13a.sh", carry=[".gpubin"])
+#   run(command="CAP=330 bash benches/gpu/s13a.sh", carry=[".gpubin"])
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
