@@ -66,34 +66,35 @@ impl Buf {
 
     /// Reads `n` f32 from element offset `at` (waits for the stream).
     pub fn read_f32(&self, s: &CudaStream, at: usize, n: usize) -> Result<Vec<f32>, KernelError> {
-        if self.dtype != DType::F32 || at + n > self.elems {
+        self.read_elems(s, DType::F32, at, n, 0.0f32)
+    }
+
+    /// Reads `n` bf16 from element offset `at` as f32 (exact; waits for the stream).
+    pub fn read_bf16(&self, s: &CudaStream, at: usize, n: usize) -> Result<Vec<f32>, KernelError> {
+        Ok(self.read_elems(s, DType::Bf16, at, n, half::bf16::ZERO)?.into_iter().map(f32::from).collect())
+    }
+
+    /// `n` elements of the buffer's dtype (`want`, whose host type is T) from offset `at`, after the stream.
+    fn read_elems<T: Copy>(
+        &self,
+        s: &CudaStream,
+        want: DType,
+        at: usize,
+        n: usize,
+        zero: T,
+    ) -> Result<Vec<T>, KernelError> {
+        if self.dtype != want || at + n > self.elems {
             return Err(KernelError::Invalid { op: "workspace", what: "read past the end of a buffer".into() });
         }
-        let mut out = vec![0.0f32; n];
+        let mut out = vec![zero; n];
         if n > 0 {
-            // SAFETY: bounds checked; the stream is synchronised before `out` is read.
+            // SAFETY: bounds and dtype checked (T is `want`'s host type); the stream is synchronised before
+            // `out` is read.
             unsafe { result::memcpy_dtoh_async(&mut out, self.at(at), s.cu_stream()) }
                 .map_err(drv("cuMemcpyDtoHAsync"))?;
         }
         s.synchronize().map_err(drv("stream synchronize"))?;
         Ok(out)
-    }
-}
-
-impl Buf {
-    /// Reads `n` bf16 from element offset `at` as f32 (exact; waits for the stream).
-    pub fn read_bf16(&self, s: &CudaStream, at: usize, n: usize) -> Result<Vec<f32>, KernelError> {
-        if self.dtype != DType::Bf16 || at + n > self.elems {
-            return Err(KernelError::Invalid { op: "workspace", what: "read past the end of a buffer".into() });
-        }
-        let mut out = vec![half::bf16::ZERO; n];
-        if n > 0 {
-            // SAFETY: bounds checked; the stream is synchronised before `out` is read.
-            unsafe { result::memcpy_dtoh_async(&mut out, self.at(at), s.cu_stream()) }
-                .map_err(drv("cuMemcpyDtoHAsync"))?;
-        }
-        s.synchronize().map_err(drv("stream synchronize"))?;
-        Ok(out.into_iter().map(f32::from).collect())
     }
 }
 

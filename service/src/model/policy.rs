@@ -206,6 +206,13 @@ impl OftPolicy {
             params: count_params(&arch),
             arch,
         };
+        // The head graph only where it covers this head (its dtypes and shapes are fixed at load).
+        let head_graphs = match (&device, act) {
+            (Device::Cuda(b), DType::Bf16) if HeadGraphs::supports(&parts.action_head, hidden) => {
+                Some(HeadGraphs::new(b.clone()))
+            }
+            _ => None,
+        };
         Ok(OftPolicy {
             info,
             device: device.clone(),
@@ -223,10 +230,7 @@ impl OftPolicy {
                 (Device::Cuda(b), DType::Bf16) => Some(EmbedGraphs::new(b.clone(), hidden)),
                 _ => None,
             },
-            head_graphs: match (&device, act) {
-                (Device::Cuda(b), DType::Bf16) => Some(HeadGraphs::new(b.clone())),
-                _ => None,
-            },
+            head_graphs,
         })
     }
 
@@ -445,9 +449,7 @@ impl OftPolicy {
     /// captured head graph (`gpu_head`; the same bits as `head`), else `head(out.rows_at(range))`.
     pub fn head_of(&self, out: &LlmOutput, range: std::ops::Range<usize>) -> Result<Vec<f32>, InferError> {
         if let Some(g) = &self.head_graphs {
-            let h = out.hidden.dims().get(1).copied().unwrap_or(0);
-            let graph = out.hidden.dtype() == DType::Bf16 && HeadGraphs::supports(&self.action_head, h);
-            if graph && head_graph_enabled() && !super::llama::eager_forced() {
+            if out.hidden.dtype() == DType::Bf16 && head_graph_enabled() && !super::llama::eager_forced() {
                 return g.forward(&self.action_head, &out.hidden, &out.row_indices(range)?);
             }
         }
