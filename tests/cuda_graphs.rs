@@ -120,6 +120,29 @@ fn head_graph_matches_the_op_by_op_head() {
     assert!(p.head_of(&sparse, deleted..deleted + 1).is_err());
 }
 
+/// The warm-up check (`check_head_graph`) finds the captured head in agreement with the op-by-op head and
+/// leaves it on; on the CPU (no graph) there is nothing to check. Every policy the tests load.
+#[test]
+fn warm_up_head_check_agrees() {
+    for tp in common::policies() {
+        let p = &*tp.p;
+        let (views, proprio) = common::frame(2, 11);
+        let refs: Vec<ViewRef<'_>> =
+            views.iter().map(|(h, w, d)| ViewRef { height: *h as usize, width: *w as usize, data: d }).collect();
+        let input = PolicyInput { views: &refs, proprio: &proprio, instruction: common::INSTRUCTION };
+        assert_eq!(p.check_head_graph(&input).unwrap(), None, "cuda {}", tp.cuda);
+        if tp.cuda {
+            // Still on: the next head goes through the graph (no new capture for the same chunk count).
+            let before = p.graph_captures();
+            let emb = p.embed(&input).unwrap();
+            let out = p.llm(&emb, &LlmPlan::dense(emb.layout.len), None).unwrap();
+            let rows = emb.layout.head_rows.clone();
+            assert_eq!(p.head_of(&out, rows.clone()).unwrap(), p.head(&out.rows_at(rows).unwrap()).unwrap());
+            assert_eq!(p.graph_captures(), before);
+        }
+    }
+}
+
 /// Frame `t`'s embeddings, the primary view's span, its signal spec and the dense plan with signals and K/V.
 fn primary_dense_setup(p: &OftPolicy, t: u64) -> (Embeddings, SkipSpan, SignalSpec, LlmPlan) {
     let emb = input_embed(p, t, false);

@@ -123,13 +123,19 @@ fn load_and_warm(slot: &ModelSlot, source: &ModelSource, options: &LoadOptions) 
     slot.state.store(HealthState::Ready as u32, Ordering::Release);
 }
 
-/// One forward on black frames and zero proprio: checks the model runs and pages its weights in.
+/// One forward on black frames and zero proprio: checks the model runs and pages its weights in; then the
+/// head graph's warm-up check (`OftPolicy::check_head_graph`).
 fn warm_up(policy: &OftPolicy) -> Result<(), crate::model::InferError> {
     let info = policy.info();
     let s = info.image_size;
     let black = vec![0u8; s * s * 3];
     let views: Vec<ViewRef<'_>> = (0..info.num_views).map(|_| ViewRef { height: s, width: s, data: &black }).collect();
     let proprio = vec![0.0f32; info.proprio_dim];
-    policy.infer(&PolicyInput { views: &views, proprio: &proprio, instruction: "warm up" })?;
+    let input = PolicyInput { views: &views, proprio: &proprio, instruction: "warm up" };
+    policy.infer(&input)?;
+    // The captured head against the op-by-op head on this input (CUDA only; a second forward, ≈ 15 ms).
+    if let Some(warning) = policy.check_head_graph(&input)? {
+        eprintln!("cleangate: warning: {warning}");
+    }
     Ok(())
 }

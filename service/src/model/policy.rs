@@ -3,6 +3,7 @@
 //! the (L, H) input embeddings E) → `llm` (the decoder over a plan of rows) → `head` (MLPResNet) →
 //! un-normalisation. `infer` = embed → llm(dense) → head rows → head → un-normalise.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use cleangate_kernels::copy::{cast, copy_block};
@@ -94,6 +95,9 @@ pub struct OftPolicy {
     embed_graphs: Option<EmbedGraphs>,
     /// The graph-captured action head (bf16 on CUDA), `None` on the CPU.
     head_graphs: Option<HeadGraphs>,
+    /// Set when the warm-up check (`check_head_graph`) found the head graph disagreeing with the op-by-op head:
+    /// the serves then run the head op by op.
+    head_graph_off: AtomicBool,
 }
 
 struct Parts {
@@ -231,6 +235,7 @@ impl OftPolicy {
                 _ => None,
             },
             head_graphs,
+            head_graph_off: AtomicBool::new(false),
         })
     }
 
@@ -448,12 +453,39 @@ impl OftPolicy {
     /// Stage 3 on the decoder output's rows at positions `range` (the layout's head rows): on CUDA in bf16 the
     /// captured head graph (`gpu_head`; the same bits as `head`), else `head(out.rows_at(range))`.
     pub fn head_of(&self, out: &LlmOutput, range: std::ops::Range<usize>) -> Result<Vec<f32>, InferError> {
-        if let Some(g) = &self.head_graphs {
-            if out.hidden.dtype() == DType::Bf16 && head_graph_enabled() && !super::llama::eager_forced() {
-                return g.forward(&self.action_head, &out.hidden, &out.row_indices(range)?);
-            }
+        if let Some(g) = self.head_graph_for(out) {
+            return g.forward(&self.action_head, &out.hidden, &out.row_indices(range)?);
         }
         self.head(&out.rows_at(range)?)
+    }
+
+    /// The head graph, where it serves `out` (bf16 rows, not switched off by the environment or the warm-up check).
+    fn head_graph_for(&self, out: &LlmOutput) -> Option<&HeadGraphs> {
+        let on = out.hidden.dtype() == DType::Bf16
+            && head_graph_enabled()
+            && !super::llama::eager_forced()
+            && !self.head_graph_off.load(Ordering::Relaxed);
+        self.head_graphs.as_ref().filter(|_| on)
+    }
+
+    /// The warm-up check of the captured head: one dense forward of `input`, then its head rows through the graph
+    /// and op by op (the same kernels and GEMM plans: the same bits by construction, held to a bf16 rounding
+    /// here). Where they disagree the graph is switched off for this policy and the message says so; the serves
+    /// go on op by op (≈ 0.1–0.2 ms slower). `None`: nothing to check (CPU, f32) or they agree.
+    pub fn check_head_graph(&self, input: &PolicyInput<'_>) -> Result<Option<String>, InferError> {
+        let emb = self.embed(input)?;
+        let out = self.llm(&emb, &LlmPlan::dense(emb.layout.len), None)?;
+        let Some(g) = self.head_graph_for(&out) else { return Ok(None) };
+        let range = emb.layout.head_rows.clone();
+        let fast = g.forward(&self.action_head, &out.hidden, &out.row_indices(range.clone())?)?;
+        let slow = self.head(&out.rows_at(range)?)?;
+        let Some(why) = head_disagreement(&fast, &slow) else { return Ok(None) };
+        self.head_graph_off.store(true, Ordering::Relaxed);
+        Ok(Some(format!(
+            "the captured action head disagrees with the op-by-op head on the warm-up forward ({why}); \
+             serving with the op-by-op head (about 0.1-0.2 ms slower a serve). Please report this with the GPU, \
+             driver and CUDA versions"
+        )))
     }
 
     /// Un-normalises actions with the policy's statistics (gripper passes through).
@@ -480,5 +512,41 @@ impl OftPolicy {
             input_ids: emb.input_ids,
             timings: StageTimings { vision: t1 - t0, llm: t2 - t1, head: t3 - t2 },
         })
+    }
+}
+
+/// Why two head outputs (normalised actions) are not the same computation, or `None`: a length or non-finite
+/// pattern mismatch, or a relative L2 distance above 1e-2 (a few bf16 roundings of the head's f32 outputs;
+/// a broken capture or stale workspace is off by O(1)).
+fn head_disagreement(fast: &[f32], slow: &[f32]) -> Option<String> {
+    if fast.len() != slow.len() {
+        return Some(format!("{} actions against {}", fast.len(), slow.len()));
+    }
+    if let Some(i) = (0..fast.len()).find(|&i| fast[i].is_finite() != slow[i].is_finite()) {
+        return Some(format!("action {i} is {} against {}", fast[i], slow[i]));
+    }
+    let (mut d2, mut r2) = (0.0f64, 0.0f64);
+    for (&a, &b) in fast.iter().zip(slow).filter(|(a, _)| a.is_finite()) {
+        d2 += f64::from(a - b).powi(2);
+        r2 += f64::from(b).powi(2);
+    }
+    let rel = (d2 / r2.max(1e-30)).sqrt();
+    (rel > 1e-2 && d2 > 1e-12).then(|| format!("relative L2 distance {rel:.3e}"))
+}
+
+#[cfg(test)]
+mod head_check_tests {
+    use super::head_disagreement;
+
+    #[test]
+    fn equal_and_rounded_heads_agree_and_broken_ones_do_not() {
+        let slow = [0.5f32, -0.25, 1.0, 0.0];
+        assert_eq!(head_disagreement(&slow, &slow), None);
+        let rounded = [0.5f32 * (1.0 + 2e-3), -0.25, 1.0 - 4e-3, 0.0];
+        assert_eq!(head_disagreement(&rounded, &slow), None);
+        assert!(head_disagreement(&[0.5, -0.25, 1.0], &slow).unwrap().contains("3 actions against 4"));
+        assert!(head_disagreement(&[0.5, f32::NAN, 1.0, 0.0], &slow).unwrap().contains("action 1"));
+        assert!(head_disagreement(&[0.0, 0.0, 0.0, 0.0], &slow).unwrap().contains("relative L2"));
+        assert_eq!(head_disagreement(&[0.0; 4], &[0.0; 4]), None, "all-zero outputs agree");
     }
 }
