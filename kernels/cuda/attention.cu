@@ -138,6 +138,7 @@ __device__ void attention_simple_k(const T* q, const int* q_pos, const T* k, con
         const int* b_rows, const int* b_pos, T* out, const int* probe_row_of, const int* probe_cols,            \
         float* probe_scratch, int nf, int nb, int nb_total, int heads, int kv_heads, int d, int causal,         \
         int n_pc, float scale, const int* row_list) {                                                           \
+        cg_grid_wait();                                                                                         \
         attention_simple_k<T>(q, q_pos, k, v, kv_pos, bk, bv, b_rows, b_pos, out, probe_row_of, probe_cols,     \
                               probe_scratch, nf, nb, nb_total, heads, kv_heads, d, causal, n_pc, scale,         \
                               row_list);                                                                        \
@@ -149,6 +150,7 @@ ATTN(bf16, bf16)
 extern "C" __global__ void attn_probe_maps(const int* query_rows, int n_pr, int nq, int* row_of, const int* key_pos,
                                            int n_pc, const int* kv_pos, int nf, const int* b_pos, int nb,
                                            int* probe_cols) {
+    cg_grid_wait();
     // Any grid of 256-thread blocks (the launcher: enough for one warp per probe column and one thread per
     // query row). Columns: one warp per column (grid-wide), a warp-cooperative scan, 32 candidates per step,
     // the first match wins (__ffs of the ballot). Rows: one thread per query row qi (grid-wide), the last r
@@ -192,6 +194,7 @@ extern "C" __global__ void attn_probe_maps(const int* query_rows, int n_pr, int 
 // identical rows (the CPU reference's rule).
 extern "C" __global__ void attn_probe_reduce(const float* scratch, const int* query_rows, const int* row_of,
                                              float* probe, int n_pr, int heads, int n_pc, int nq) {
+    cg_grid_wait();
     const long long n = (long long)n_pr * n_pc;
     CG_GRID_STRIDE(idx, n) {
         const int r = (int)(idx / n_pc), j = (int)(idx % n_pc);
@@ -339,6 +342,7 @@ __device__ void attention_tiled_k(const T* q, const int* q_pos, const T* k, cons
         const T* q, const int* q_pos, const T* k, const T* v, const int* kv_pos, const T* bk, const T* bv,      \
         const int* b_rows, const int* b_pos, T* out, int nq, int nf, int nb, int nb_total, int heads,           \
         int kv_heads, int d, int causal, float scale) {                                                         \
+        cg_grid_wait();                                                                                         \
         attention_tiled_k<T>(q, q_pos, k, v, kv_pos, bk, bv, b_rows, b_pos, out, nq, nf, nb, nb_total, heads,   \
                              kv_heads, d, causal, scale);                                                       \
     }

@@ -736,6 +736,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         const bf16* bv, const int* b_rows, const int* b_pos, bf16* out, float* stat_m, float* stat_l, int nq,  \
         int nf, int nb, int nb_total, int heads, int kv_heads, int d, int causal, float scale_log2,            \
         long long zstride, long long zstride_in, int q_rs, int kv_rs, int splits, float* part) {               \
+        cg_grid_wait();                                                                                       \
         const long long zo = (long long)blockIdx.z * zstride, zi = (long long)blockIdx.z * zstride_in;        \
         const long long zs = (long long)blockIdx.z * nq * heads;                                               \
         const long long zp = (long long)blockIdx.z * splits * nq * heads * (d + 2); /* a sequence's partials */ \
@@ -775,6 +776,7 @@ ATTN_FLASH_KERNEL_X(attention_flash_w8_bf16_d128, 128, 8, 1, 2, 1)
 // (l = 0); a NaN score makes l, and so the row-head, NaN.
 extern "C" __global__ void attn_flash_combine(const float* part, int splits, bf16* out, float* stat_m, float* stat_l,
                                               int nq, int heads, int d, long long zstride) {
+    cg_grid_wait();
     const long long z = blockIdx.y;
     part += z * splits * nq * heads * (d + 2);
     out += z * zstride;
@@ -844,6 +846,7 @@ extern "C" __global__ void __launch_bounds__(256) attn_flash_probe_bf16(
     const int* b_pos, const int* query_rows, const int* probe_cols, const float* stat_m, const float* stat_l,
     float* scratch, int nq, int n_pr, int n_pc, int nf, int nb, int nb_total, int heads, int kv_heads, int d,
     int causal, float scale_log2, int q_rs, int kv_rs) {
+    cg_grid_wait();
     __shared__ float qs[FLP_ROWS][FLP_DMAX];
     __shared__ float ks[FLP_COLS][FLP_DMAX + 1];
     __shared__ int qi_s[FLP_ROWS], qp_s[FLP_ROWS];

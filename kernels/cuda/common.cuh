@@ -29,6 +29,17 @@ template <> __device__ __forceinline__ bf16 from_f32<bf16>(float v) {
 
 #define CG_NEG_INF __uint_as_float(0xff800000u)
 
+// Programmatic dependent launch (sm_90+; kernels/src/cuda/pdl.rs): a kernel launched with the programmatic
+// stream-serialization attribute may be scheduled before the kernel ahead of it on its stream has finished.
+// Every kernel calls this before it touches global memory: it waits until the previous grid has completed
+// and its writes are visible (griddepcontrol.wait). A no-op for a kernel launched the ordinary way, and
+// compiled out below sm_90 (and in the host emulators, where __CUDA_ARCH__ is not defined).
+__device__ __forceinline__ void cg_grid_wait() {
+#if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 900
+    asm volatile("griddepcontrol.wait;\n" ::: "memory");
+#endif
+}
+
 __device__ __forceinline__ float warp_sum(float v) {
     for (int o = 16; o > 0; o >>= 1) v += __shfl_xor_sync(0xffffffffu, v, o);
     return v;

@@ -22,6 +22,7 @@ __device__ void copy2d_k(const T* src, T* dst, long long rows, long long cols, l
     extern "C" __global__ void copy2d_##suffix(const T* src, T* dst, long long rows, long long cols,           \
                                                long long src_stride, long long src_off, long long dst_stride, \
                                                long long dst_off) {                                           \
+        cg_grid_wait();                                                                                        \
         copy2d_k<T>(src, dst, rows, cols, src_stride, src_off, dst_stride, dst_off);                           \
     }
 

@@ -50,26 +50,29 @@ template <typename S, typename D> __device__ void cast_k(const S* x, D* y, long 
 }
 
 #define UNARY(name, T, suffix) \
-    extern "C" __global__ void name##_##suffix(const T* x, T* y, long long n) { name##_k<T>(x, y, n); }
+    extern "C" __global__ void name##_##suffix(const T* x, T* y, long long n) { cg_grid_wait(); name##_k<T>(x, y, n); }
 UNARY(gelu, float, f32)
 UNARY(gelu, bf16, bf16)
 UNARY(relu, float, f32)
 UNARY(relu, bf16, bf16)
 
-extern "C" __global__ void swiglu_f32(const float* g, const float* u, float* y, long long n) { swiglu_k<float>(g, u, y, n); }
-extern "C" __global__ void swiglu_bf16(const bf16* g, const bf16* u, bf16* y, long long n) { swiglu_k<bf16>(g, u, y, n); }
-extern "C" __global__ void add_f32(const float* x, const float* r, float* y, long long n) { add_k<float>(x, r, y, n); }
-extern "C" __global__ void add_bf16(const bf16* x, const bf16* r, bf16* y, long long n) { add_k<bf16>(x, r, y, n); }
+extern "C" __global__ void swiglu_f32(const float* g, const float* u, float* y, long long n) { cg_grid_wait(); swiglu_k<float>(g, u, y, n); }
+extern "C" __global__ void swiglu_bf16(const bf16* g, const bf16* u, bf16* y, long long n) { cg_grid_wait(); swiglu_k<bf16>(g, u, y, n); }
+extern "C" __global__ void add_f32(const float* x, const float* r, float* y, long long n) { cg_grid_wait(); add_k<float>(x, r, y, n); }
+extern "C" __global__ void add_bf16(const bf16* x, const bf16* r, bf16* y, long long n) { cg_grid_wait(); add_k<bf16>(x, r, y, n); }
 
 extern "C" __global__ void layerscale_f32(const float* x, const float* g, float* y, long long n, long long cols) {
+    cg_grid_wait();
     layerscale_k<float, float>(x, g, y, n, cols);
 }
 extern "C" __global__ void layerscale_bf16(const bf16* x, const bf16* g, bf16* y, long long n, long long cols) {
+    cg_grid_wait();
     layerscale_k<bf16, bf16>(x, g, y, n, cols);
 }
 extern "C" __global__ void layerscale_bf16_wf32(const bf16* x, const float* g, bf16* y, long long n, long long cols) {
+    cg_grid_wait();
     layerscale_k<bf16, float>(x, g, y, n, cols);
 }
 
-extern "C" __global__ void cast_f32_bf16(const float* x, bf16* y, long long n) { cast_k<float, bf16>(x, y, n); }
-extern "C" __global__ void cast_bf16_f32(const bf16* x, float* y, long long n) { cast_k<bf16, float>(x, y, n); }
+extern "C" __global__ void cast_f32_bf16(const float* x, bf16* y, long long n) { cg_grid_wait(); cast_k<float, bf16>(x, y, n); }
+extern "C" __global__ void cast_bf16_f32(const bf16* x, float* y, long long n) { cg_grid_wait(); cast_k<bf16, float>(x, y, n); }

@@ -241,17 +241,21 @@ __device__ void vit_assemble_k(const T* patches, const T* pos, const T* prefix, 
 #define FUSED(T, W, suffix)                                                                                     \
     extern "C" __global__ void qkv_rope_inplace_##suffix(T* qkv, const int* pos, const float* inv_freq, int hq, \
                                                          int hkv, int d, const int* kv_dst, T* kc, T* vc) {     \
+        cg_grid_wait();                                                                                         \
         qkv_rope_inplace_k<T>(qkv, pos, inv_freq, hq, hkv, d, kv_dst, kc, vc);                                  \
     }                                                                                                           \
     extern "C" __global__ void swiglu_cat_##suffix(const T* gu, T* y, long long rows, int inter) {             \
+        cg_grid_wait();                                                                                         \
         swiglu_cat_k<T>(gu, y, rows, inter);                                                                    \
     }                                                                                                           \
     extern "C" __global__ void residual_layernorm_##suffix(T* x, const T* r, const W* g, const W* w,            \
                                                            const W* b, T* y, int cols, float eps) {             \
+        cg_grid_wait();                                                                                         \
         residual_layernorm_k<T, W>(x, r, g, w, b, y, cols, eps);                                                \
     }                                                                                                           \
     extern "C" __global__ void vit_assemble_##suffix(const T* patches, const T* pos, const T* prefix, T* x,     \
                                                      int npre, int np, int dim) {                               \
+        cg_grid_wait();                                                                                         \
         vit_assemble_k<T>(patches, pos, prefix, x, npre, np, dim);                                              \
     }
 FUSED(float, float, f32)

@@ -34,6 +34,7 @@ __device__ void scatter_rows_k(T* dst, const T* src, const int* idx, int m, int 
 
 #define GATHER(S, D, suffix)                                                                                   \
     extern "C" __global__ void gather_rows_##suffix(const S* x, const int* idx, D* out, int n, int c) {        \
+        cg_grid_wait();                                                                                        \
         gather_rows_k<S, D>(x, idx, out, n, c);                                                                \
     }
 // gather_rows_<table>_<out>; the same kernels serve the embedding lookup (table = x, ids = idx).
@@ -43,8 +44,10 @@ GATHER(bf16, float, bf16_f32)
 GATHER(float, bf16, f32_bf16)
 
 extern "C" __global__ void scatter_rows_f32(float* dst, const float* src, const int* idx, int m, int n, int c) {
+    cg_grid_wait();
     scatter_rows_k<float>(dst, src, idx, m, n, c);
 }
 extern "C" __global__ void scatter_rows_bf16(bf16* dst, const bf16* src, const int* idx, int m, int n, int c) {
+    cg_grid_wait();
     scatter_rows_k<bf16>(dst, src, idx, m, n, c);
 }

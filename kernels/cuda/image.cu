@@ -28,12 +28,14 @@ __device__ void normalize_hwc_u8_k(const unsigned char* img, const float* mean, 
     }
 }
 
-extern "C" __global__ void im2col_f32(const float* img, float* out, int C, int H, int W, int p) { im2col_k<float>(img, out, C, H, W, p); }
-extern "C" __global__ void im2col_bf16(const bf16* img, bf16* out, int C, int H, int W, int p) { im2col_k<bf16>(img, out, C, H, W, p); }
+extern "C" __global__ void im2col_f32(const float* img, float* out, int C, int H, int W, int p) { cg_grid_wait(); im2col_k<float>(img, out, C, H, W, p); }
+extern "C" __global__ void im2col_bf16(const bf16* img, bf16* out, int C, int H, int W, int p) { cg_grid_wait(); im2col_k<bf16>(img, out, C, H, W, p); }
 extern "C" __global__ void normalize_hwc_u8_f32(const unsigned char* img, const float* mean, const float* stdv, float* out, int C, int H, int W) {
+    cg_grid_wait();
     normalize_hwc_u8_k<float>(img, mean, stdv, out, C, H, W);
 }
 extern "C" __global__ void normalize_hwc_u8_bf16(const unsigned char* img, const float* mean, const float* stdv, bf16* out, int C, int H, int W) {
+    cg_grid_wait();
     normalize_hwc_u8_k<bf16>(img, mean, stdv, out, C, H, W);
 }
 
@@ -94,6 +96,7 @@ __device__ void crop_normalize2_k(const unsigned char* img, unsigned char* crop,
                                                         const float* mean_a, const float* std_a, T* out_a,      \
                                                         const float* mean_b, const float* std_b, T* out_b, int H, \
                                                         int W, int views) {                                      \
+        cg_grid_wait();                                                                                         \
         crop_normalize2_k<T>(img, crop, itab, ftab, inv255, mean_a, std_a, out_a, mean_b, std_b, out_b, H, W,   \
                              views);                                                                             \
     }

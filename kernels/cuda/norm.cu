@@ -127,12 +127,15 @@ __device__ void layernorm_k(const T* x, const W* w, const W* b, T* y, int cols, 
 
 #define NORMS(T, W, suffix)                                                                                     \
     extern "C" __global__ void rmsnorm_##suffix(const T* x, const W* w, T* y, int cols, float eps) {             \
+        cg_grid_wait();                                                                                         \
         rmsnorm_k<T, W>(x, w, y, cols, eps);                                                                    \
     }                                                                                                           \
     extern "C" __global__ void add_rmsnorm_##suffix(T* x, const T* r, const W* w, T* y, int cols, float eps) {   \
+        cg_grid_wait();                                                                                         \
         add_rmsnorm_k<T, W>(x, r, w, y, cols, eps);                                                             \
     }                                                                                                           \
     extern "C" __global__ void layernorm_##suffix(const T* x, const W* w, const W* b, T* y, int cols, float eps) { \
+        cg_grid_wait();                                                                                         \
         layernorm_k<T, W>(x, w, b, y, cols, eps);                                                               \
     }
 NORMS(float, float, f32)

@@ -21,8 +21,10 @@ __device__ void rope_k(T* x, const int* pos, const float* inv_freq, int heads, i
 }
 
 extern "C" __global__ void rope_f32(float* x, const int* pos, const float* inv_freq, int heads, int head_dim) {
+    cg_grid_wait();
     rope_k<float>(x, pos, inv_freq, heads, head_dim);
 }
 extern "C" __global__ void rope_bf16(bf16* x, const int* pos, const float* inv_freq, int heads, int head_dim) {
+    cg_grid_wait();
     rope_k<bf16>(x, pos, inv_freq, heads, head_dim);
 }

@@ -926,6 +926,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                 kv_rs,
                 splits,
                 part: ptr_mut(&mut part, s)?,
+                pdl: false,
             };
             let op = ptr_mut(&mut out, s)?;
             // SAFETY: the tensors above have the sizes FlashRaw documents for these dims.

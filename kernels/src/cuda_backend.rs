@@ -199,6 +199,12 @@ impl CudaBackend {
         format!("cuda:{} ({}, sm_{}{})", self.ordinal, self.name, self.cc.0, self.cc.1)
     }
 
+    /// Whether the graph recorders launch our kernels as programmatic dependent launches (`cuda::pdl`:
+    /// `CLEANGATE_PDL=1` on an sm_90+ card).
+    pub fn pdl(&self) -> bool {
+        crate::cuda::pdl::pdl_enabled(self.cc)
+    }
+
     pub fn synchronize(&self) -> Result<()> {
         self.stream
             .synchronize()

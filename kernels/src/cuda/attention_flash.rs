@@ -18,7 +18,9 @@
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use cudarc::driver::sys::{CUdevice_attribute, CUfunction_attribute};
-use cudarc::driver::{CudaStream, LaunchConfig, PushKernelArg};
+use cudarc::driver::{CudaStream, LaunchConfig};
+
+use crate::cuda::pdl::{arg, launch};
 
 use crate::attention::AttnArgs;
 use crate::cuda::attention::{launch_probe_maps, launch_probe_reduce};
@@ -391,6 +393,9 @@ pub struct FlashRaw {
     /// 1 and 0: one block walks all key tiles (`flash_splits` picks the count for a shape).
     pub splits: usize,
     pub part: u64,
+    /// Launch the attention kernel (and a split launch's combine after it) as programmatic dependent launches
+    /// (`cuda::pdl`): only where the operation queued just before on the stream is a kernel.
+    pub pdl: bool,
 }
 
 impl FlashRaw {
@@ -513,6 +518,7 @@ fn common(a: &AttnArgs<'_>, s: &CudaStream) -> Result<Common> {
         kv_rs,
         splits: 1,
         part: 0,
+        pdl: false,
     })
 }
 
@@ -611,35 +617,41 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
     // indices and uses exactly flash_smem_bytes(DP, warps, m-tiles) of dynamic shared memory, within the
     // limit set above.
     unsafe {
-        s.launch_builder(f)
-            .arg(&c.qp)
-            .arg(&c.qpos)
-            .arg(&c.kp)
-            .arg(&c.vp)
-            .arg(&c.kvp)
-            .arg(&c.bk)
-            .arg(&c.bv)
-            .arg(&c.brows)
-            .arg(&c.bpos)
-            .arg(&kop)
-            .arg(&ksm)
-            .arg(&ksl)
-            .arg(&nq32)
-            .arg(&nf32)
-            .arg(&nb32)
-            .arg(&nbt32)
-            .arg(&h32)
-            .arg(&kvh32)
-            .arg(&d32)
-            .arg(&causal)
-            .arg(&sc)
-            .arg(&zs)
-            .arg(&zi)
-            .arg(&qrs32)
-            .arg(&kvrs32)
-            .arg(&splits32)
-            .arg(&part)
-            .launch(cfg)
+        launch(
+            s,
+            f,
+            cfg,
+            &mut [
+                arg(&c.qp),
+                arg(&c.qpos),
+                arg(&c.kp),
+                arg(&c.vp),
+                arg(&c.kvp),
+                arg(&c.bk),
+                arg(&c.bv),
+                arg(&c.brows),
+                arg(&c.bpos),
+                arg(&kop),
+                arg(&ksm),
+                arg(&ksl),
+                arg(&nq32),
+                arg(&nf32),
+                arg(&nb32),
+                arg(&nbt32),
+                arg(&h32),
+                arg(&kvh32),
+                arg(&d32),
+                arg(&causal),
+                arg(&sc),
+                arg(&zs),
+                arg(&zi),
+                arg(&qrs32),
+                arg(&kvrs32),
+                arg(&splits32),
+                arg(&part),
+            ],
+            c.pdl,
+        )
     }
     .map_err(drv("launch attention_flash"))?;
     if c.splits > 1 {
@@ -654,17 +666,23 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
         // stream; out (batch sequences zstride apart, nq·heads·d bf16 each) and the stats (batch·nq·heads f32 or
         // null) are the caller's buffers.
         unsafe {
-            s.launch_builder(f)
-                .arg(&c.part)
-                .arg(&splits32)
-                .arg(&op)
-                .arg(&sm)
-                .arg(&sl)
-                .arg(&nq32)
-                .arg(&h32)
-                .arg(&d32)
-                .arg(&zs)
-                .launch(cfg)
+            launch(
+                s,
+                f,
+                cfg,
+                &mut [
+                    arg(&c.part),
+                    arg(&splits32),
+                    arg(&op),
+                    arg(&sm),
+                    arg(&sl),
+                    arg(&nq32),
+                    arg(&h32),
+                    arg(&d32),
+                    arg(&zs),
+                ],
+                c.pdl,
+            )
         }
         .map_err(drv("launch attn_flash_combine"))?;
     }
@@ -786,33 +804,39 @@ pub unsafe fn launch_flash_probe_raw(
         // launch on the same stream, stats nq·heads written by the flash kernel, scratch n_pr·heads·n_pc); the
         // kernel bounds-checks query rows, columns and base rows; d ≤ 128 fits its static shared arrays.
         unsafe {
-            s.launch_builder(f)
-                .arg(&c.qp)
-                .arg(&c.qpos)
-                .arg(&c.kp)
-                .arg(&c.kvp)
-                .arg(&c.bk)
-                .arg(&c.brows)
-                .arg(&c.bpos)
-                .arg(&qr)
-                .arg(&cols)
-                .arg(&sm)
-                .arg(&sl)
-                .arg(&scratch)
-                .arg(&nq32)
-                .arg(&npr32)
-                .arg(&npc32)
-                .arg(&nf32)
-                .arg(&nb32)
-                .arg(&nbt32)
-                .arg(&h32)
-                .arg(&kvh32)
-                .arg(&d32)
-                .arg(&causal)
-                .arg(&sc)
-                .arg(&qrs32)
-                .arg(&kvrs32)
-                .launch(cfg)
+            launch(
+                s,
+                f,
+                cfg,
+                &mut [
+                    arg(&c.qp),
+                    arg(&c.qpos),
+                    arg(&c.kp),
+                    arg(&c.kvp),
+                    arg(&c.bk),
+                    arg(&c.brows),
+                    arg(&c.bpos),
+                    arg(&qr),
+                    arg(&cols),
+                    arg(&sm),
+                    arg(&sl),
+                    arg(&scratch),
+                    arg(&nq32),
+                    arg(&npr32),
+                    arg(&npc32),
+                    arg(&nf32),
+                    arg(&nb32),
+                    arg(&nbt32),
+                    arg(&h32),
+                    arg(&kvh32),
+                    arg(&d32),
+                    arg(&causal),
+                    arg(&sc),
+                    arg(&qrs32),
+                    arg(&kvrs32),
+                ],
+                c.pdl,
+            )
         }
         .map_err(drv("launch attn_flash_probe"))?;
     }

@@ -19,6 +19,7 @@ pub mod fused;
 pub mod launch;
 pub mod nvrtc_cache;
 pub mod ops;
+pub mod pdl;
 pub mod raw;
 
 use std::collections::HashMap;

@@ -12,29 +12,39 @@
 //! method's doc gives, valid until the kernel has run on `s`; outputs must not overlap inputs unless the doc
 //! says in place.
 
-use cudarc::driver::{CudaStream, PushKernelArg};
+use cudarc::driver::CudaStream;
 
 use crate::cuda::launch::{drv, ensure, grid_1d, grid_rows, rms_grid_rows, rope_grid_rows, vec_grid_rows};
+use crate::cuda::pdl::{arg, launch};
 use crate::cuda::Kernels;
 use crate::dtype::DType;
 use crate::error::{KernelError, Result};
 
-/// Launch context: the kernels, the stream, the activation dtype.
+/// Launch context: the kernels, the stream, the activation dtype, and whether the launches are programmatic
+/// dependent ones (`pdl`, see `cuda::pdl`: only for launches that follow a kernel on `s`).
 #[derive(Clone, Copy)]
 pub struct RawOps<'a> {
     pub k: &'a Kernels,
     pub s: &'a CudaStream,
     pub dt: DType,
+    pub pdl: bool,
 }
 
 impl<'a> RawOps<'a> {
     pub fn new(k: &'a Kernels, s: &'a CudaStream, dt: DType) -> Result<RawOps<'a>> {
         match dt {
-            DType::F32 | DType::Bf16 => Ok(RawOps { k, s, dt }),
+            DType::F32 | DType::Bf16 => Ok(RawOps { k, s, dt, pdl: false }),
             other => {
                 Err(KernelError::DType { op: "raw ops", arg: "activations", expected: "f32 or bf16", found: other })
             }
         }
+    }
+
+    /// The same context with programmatic dependent launch on or off (`cuda::pdl`). Only for a run of launches
+    /// each of which follows a kernel on this stream (not the first node of a capture, nor a launch after a
+    /// copy, memset or event wait).
+    pub fn with_pdl(self, pdl: bool) -> RawOps<'a> {
+        RawOps { pdl, ..self }
     }
 
     fn sfx(&self) -> &'static str {
@@ -67,14 +77,7 @@ impl<'a> RawOps<'a> {
         }
         let f = self.k.func(&format!("rmsnorm_{}", self.wf32()))?;
         let c = cols as i32;
-        self.s
-            .launch_builder(f)
-            .arg(&x)
-            .arg(&w)
-            .arg(&y)
-            .arg(&c)
-            .arg(&eps)
-            .launch(rms_grid_rows(rows, cols))
+        launch(self.s, f, rms_grid_rows(rows, cols), &mut [arg(&x), arg(&w), arg(&y), arg(&c), arg(&eps)], self.pdl)
             .map_err(drv("launch rmsnorm"))?;
         Ok(())
     }
@@ -87,16 +90,14 @@ impl<'a> RawOps<'a> {
         }
         let f = self.k.func(&format!("layernorm_{}", self.wf32()))?;
         let c = cols as i32;
-        self.s
-            .launch_builder(f)
-            .arg(&x)
-            .arg(&w)
-            .arg(&b)
-            .arg(&y)
-            .arg(&c)
-            .arg(&eps)
-            .launch(grid_rows(rows, cols))
-            .map_err(drv("launch layernorm"))?;
+        launch(
+            self.s,
+            f,
+            grid_rows(rows, cols),
+            &mut [arg(&x), arg(&w), arg(&b), arg(&y), arg(&c), arg(&eps)],
+            self.pdl,
+        )
+        .map_err(drv("launch layernorm"))?;
         Ok(())
     }
 
@@ -122,18 +123,14 @@ impl<'a> RawOps<'a> {
         }
         let f = self.k.func(&format!("residual_layernorm_{}", self.sfx()))?;
         let c = cols as i32;
-        self.s
-            .launch_builder(f)
-            .arg(&x)
-            .arg(&r)
-            .arg(&g)
-            .arg(&w)
-            .arg(&b)
-            .arg(&y)
-            .arg(&c)
-            .arg(&eps)
-            .launch(vec_grid_rows(rows, cols))
-            .map_err(drv("launch residual_layernorm"))?;
+        launch(
+            self.s,
+            f,
+            vec_grid_rows(rows, cols),
+            &mut [arg(&x), arg(&r), arg(&g), arg(&w), arg(&b), arg(&y), arg(&c), arg(&eps)],
+            self.pdl,
+        )
+        .map_err(drv("launch residual_layernorm"))?;
         Ok(())
     }
 
@@ -161,19 +158,24 @@ impl<'a> RawOps<'a> {
         }
         let f = self.k.func(&format!("qkv_rope_inplace_{}", self.sfx()))?;
         let (hq32, hkv32, d32) = (hq as i32, hkv as i32, d as i32);
-        self.s
-            .launch_builder(f)
-            .arg(&qkv)
-            .arg(&pos)
-            .arg(&inv_freq)
-            .arg(&hq32)
-            .arg(&hkv32)
-            .arg(&d32)
-            .arg(&kv_dst)
-            .arg(&kc)
-            .arg(&vc)
-            .launch(rope_grid_rows(rows, (hq + hkv) * d))
-            .map_err(drv("launch qkv_rope_inplace"))?;
+        launch(
+            self.s,
+            f,
+            rope_grid_rows(rows, (hq + hkv) * d),
+            &mut [
+                arg(&qkv),
+                arg(&pos),
+                arg(&inv_freq),
+                arg(&hq32),
+                arg(&hkv32),
+                arg(&d32),
+                arg(&kv_dst),
+                arg(&kc),
+                arg(&vc),
+            ],
+            self.pdl,
+        )
+        .map_err(drv("launch qkv_rope_inplace"))?;
         Ok(())
     }
 
@@ -186,13 +188,8 @@ impl<'a> RawOps<'a> {
         }
         let f = self.k.func(&format!("swiglu_cat_{}", self.sfx()))?;
         let (r64, i32_) = (rows as i64, inter as i32);
-        self.s
-            .launch_builder(f)
-            .arg(&gu)
-            .arg(&y)
-            .arg(&r64)
-            .arg(&i32_)
-            .launch(grid_1d(n.div_ceil(8))) // the 8-wide path: one chunk per thread (the loop covers the rest)
+        // the 8-wide path: one chunk per thread (the loop covers the rest)
+        launch(self.s, f, grid_1d(n.div_ceil(8)), &mut [arg(&gu), arg(&y), arg(&r64), arg(&i32_)], self.pdl)
             .map_err(drv("launch swiglu_cat"))?;
         Ok(())
     }
@@ -205,12 +202,7 @@ impl<'a> RawOps<'a> {
         let f = self.k.func(&format!("gelu_{}", self.sfx()))?;
         let n64 = n as i64;
         // The 8-wide path: one chunk per thread (the grid-stride loop covers the rest).
-        self.s
-            .launch_builder(f)
-            .arg(&x)
-            .arg(&x)
-            .arg(&n64)
-            .launch(grid_1d(n.div_ceil(8)))
+        launch(self.s, f, grid_1d(n.div_ceil(8)), &mut [arg(&x), arg(&x), arg(&n64)], self.pdl)
             .map_err(drv("launch gelu"))?;
         Ok(())
     }
@@ -222,7 +214,7 @@ impl<'a> RawOps<'a> {
         }
         let f = self.k.func(&format!("relu_{}", self.sfx()))?;
         let n64 = n as i64;
-        self.s.launch_builder(f).arg(&x).arg(&x).arg(&n64).launch(grid_1d(n)).map_err(drv("launch relu"))?;
+        launch(self.s, f, grid_1d(n), &mut [arg(&x), arg(&x), arg(&n64)], self.pdl).map_err(drv("launch relu"))?;
         Ok(())
     }
 
@@ -233,7 +225,8 @@ impl<'a> RawOps<'a> {
         }
         let f = self.k.func(&format!("add_{}", self.sfx()))?;
         let n64 = n as i64;
-        self.s.launch_builder(f).arg(&x).arg(&r).arg(&x).arg(&n64).launch(grid_1d(n)).map_err(drv("launch add"))?;
+        launch(self.s, f, grid_1d(n), &mut [arg(&x), arg(&r), arg(&x), arg(&n64)], self.pdl)
+            .map_err(drv("launch add"))?;
         Ok(())
     }
 
@@ -246,14 +239,7 @@ impl<'a> RawOps<'a> {
         }
         let f = self.k.func(&format!("gather_rows_{0}_{0}", self.sfx()))?;
         let (n32, c32) = (n as i32, c as i32);
-        self.s
-            .launch_builder(f)
-            .arg(&x)
-            .arg(&idx)
-            .arg(&out)
-            .arg(&n32)
-            .arg(&c32)
-            .launch(grid_rows(m, c))
+        launch(self.s, f, grid_rows(m, c), &mut [arg(&x), arg(&idx), arg(&out), arg(&n32), arg(&c32)], self.pdl)
             .map_err(drv("launch gather_rows"))?;
         Ok(())
     }
@@ -280,17 +266,14 @@ impl<'a> RawOps<'a> {
         }
         let f = self.k.func(&format!("vit_assemble_{}", self.sfx()))?;
         let (a, b, c) = (npre as i32, np as i32, dim as i32);
-        self.s
-            .launch_builder(f)
-            .arg(&patches)
-            .arg(&pos)
-            .arg(&prefix)
-            .arg(&x)
-            .arg(&a)
-            .arg(&b)
-            .arg(&c)
-            .launch(grid_rows(rows, dim))
-            .map_err(drv("launch vit_assemble"))?;
+        launch(
+            self.s,
+            f,
+            grid_rows(rows, dim),
+            &mut [arg(&patches), arg(&pos), arg(&prefix), arg(&x), arg(&a), arg(&b), arg(&c)],
+            self.pdl,
+        )
+        .map_err(drv("launch vit_assemble"))?;
         Ok(())
     }
 
@@ -303,16 +286,14 @@ impl<'a> RawOps<'a> {
         }
         let f = self.k.func(&format!("im2col_{}", self.sfx()))?;
         let (c32, h32, w32, p32) = (c as i32, h as i32, w as i32, p as i32);
-        self.s
-            .launch_builder(f)
-            .arg(&img)
-            .arg(&out)
-            .arg(&c32)
-            .arg(&h32)
-            .arg(&w32)
-            .arg(&p32)
-            .launch(grid_1d(n))
-            .map_err(drv("launch im2col"))?;
+        launch(
+            self.s,
+            f,
+            grid_1d(n),
+            &mut [arg(&img), arg(&out), arg(&c32), arg(&h32), arg(&w32), arg(&p32)],
+            self.pdl,
+        )
+        .map_err(drv("launch im2col"))?;
         Ok(())
     }
 
@@ -335,17 +316,14 @@ impl<'a> RawOps<'a> {
         }
         let f = self.k.func(&format!("normalize_hwc_u8_{}", self.sfx()))?;
         let (c32, h32, w32) = (c as i32, h as i32, w as i32);
-        self.s
-            .launch_builder(f)
-            .arg(&img)
-            .arg(&mean)
-            .arg(&std)
-            .arg(&out)
-            .arg(&c32)
-            .arg(&h32)
-            .arg(&w32)
-            .launch(grid_1d(n))
-            .map_err(drv("launch normalize_hwc_u8"))?;
+        launch(
+            self.s,
+            f,
+            grid_1d(n),
+            &mut [arg(&img), arg(&mean), arg(&std), arg(&out), arg(&c32), arg(&h32), arg(&w32)],
+            self.pdl,
+        )
+        .map_err(drv("launch normalize_hwc_u8"))?;
         Ok(())
     }
 
@@ -373,24 +351,29 @@ impl<'a> RawOps<'a> {
         let f = self.k.func(&format!("crop_normalize2_u8_{}", self.sfx()))?;
         let inv255 = (1.0f64 / 255.0) as f32;
         let (h32, w32, v32) = (h as i32, w as i32, views as i32);
-        self.s
-            .launch_builder(f)
-            .arg(&img)
-            .arg(&crop)
-            .arg(&taps.0)
-            .arg(&taps.1)
-            .arg(&inv255)
-            .arg(&norm_a.0)
-            .arg(&norm_a.1)
-            .arg(&norm_a.2)
-            .arg(&norm_b.0)
-            .arg(&norm_b.1)
-            .arg(&norm_b.2)
-            .arg(&h32)
-            .arg(&w32)
-            .arg(&v32)
-            .launch(grid_1d(n))
-            .map_err(drv("launch crop_normalize2"))?;
+        launch(
+            self.s,
+            f,
+            grid_1d(n),
+            &mut [
+                arg(&img),
+                arg(&crop),
+                arg(&taps.0),
+                arg(&taps.1),
+                arg(&inv255),
+                arg(&norm_a.0),
+                arg(&norm_a.1),
+                arg(&norm_a.2),
+                arg(&norm_b.0),
+                arg(&norm_b.1),
+                arg(&norm_b.2),
+                arg(&h32),
+                arg(&w32),
+                arg(&v32),
+            ],
+            self.pdl,
+        )
+        .map_err(drv("launch crop_normalize2"))?;
         Ok(())
     }
 
@@ -410,18 +393,14 @@ impl<'a> RawOps<'a> {
         }
         let f = self.k.func(&format!("copy2d_{}", self.sfx()))?;
         let (r, c, ss, ds, zero) = (rows as i64, cols as i64, src_stride as i64, dst_stride as i64, 0i64);
-        self.s
-            .launch_builder(f)
-            .arg(&src)
-            .arg(&dst)
-            .arg(&r)
-            .arg(&c)
-            .arg(&ss)
-            .arg(&zero)
-            .arg(&ds)
-            .arg(&zero)
-            .launch(grid_1d(n))
-            .map_err(drv("launch copy2d"))?;
+        launch(
+            self.s,
+            f,
+            grid_1d(n),
+            &mut [arg(&src), arg(&dst), arg(&r), arg(&c), arg(&ss), arg(&zero), arg(&ds), arg(&zero)],
+            self.pdl,
+        )
+        .map_err(drv("launch copy2d"))?;
         Ok(())
     }
 

@@ -85,6 +85,7 @@ fn run(dev: &Device, c: &Case, splits: usize, seed: u64) -> (Vec<f32>, Vec<f32>,
         kv_rs,
         splits,
         part: ptr_mut(&mut part, s).expect("ptr"),
+        pdl: false,
     };
     let (op, mp, lp) =
         (ptr_mut(&mut out, s).expect("ptr"), ptr_mut(&mut sm, s).expect("ptr"), ptr_mut(&mut sl, s).expect("ptr"));
@@ -191,6 +192,7 @@ fn run_views(
         kv_rs,
         splits,
         part: if splits > 1 { ptr_mut(&mut part, s).expect("ptr") } else { 0 },
+        pdl: false,
     };
     let (op, mp, lp) =
         (ptr_mut(&mut out, s).expect("ptr"), ptr_mut(&mut sm, s).expect("ptr"), ptr_mut(&mut sl, s).expect("ptr"));

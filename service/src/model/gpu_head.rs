@@ -133,14 +133,17 @@ impl HeadGraphs {
         let s = self.backend.stream.clone();
         let kernels = self.backend.kernels()?;
         let blas = self.backend.blas(StreamRole::Serve)?;
-        let ops = RawOps::new(&kernels, &s, DType::Bf16)?;
+        // The first launch opens the capture; every later one of ours follows a kernel (PDL, `cuda::pdl`).
+        let first = RawOps::new(&kernels, &s, DType::Bf16)?;
+        let ops = first.with_pdl(self.backend.pdl());
         let rows = ws.chunk;
         let wide = head.arch.input_rows * h;
         let hid = head.arch.hidden;
-        let norm = |x: u64, l: &LayerNorm, y: u64, cols: usize| -> Result<(), KernelError> {
+        let norm_on = |o: &RawOps<'_>, x: u64, l: &LayerNorm, y: u64, cols: usize| -> Result<(), KernelError> {
             // SAFETY: x and y hold rows·cols bf16 (workspace ranges); w and b are (cols) f32 weights.
-            unsafe { ops.layernorm(x, ptr(&l.w, &s)?, ptr(&l.b, &s)?, y, rows, cols, l.eps) }
+            unsafe { o.layernorm(x, ptr(&l.w, &s)?, ptr(&l.b, &s)?, y, rows, cols, l.eps) }
         };
+        let norm = |x: u64, l: &LayerNorm, y: u64, cols: usize| norm_on(&ops, x, l, y, cols);
         let lin = |x: u64, l: &Linear, y: u64| -> Result<(), KernelError> {
             let (n, k) = l.w.dims2("head graph", "weight")?;
             let (epi, b) = match &l.b {
@@ -150,7 +153,7 @@ impl HeadGraphs {
             // SAFETY: x holds rows·k bf16, W is (n, k) bf16, the bias n bf16, y holds rows·n (workspace ranges).
             unsafe { blas.linear_raw(GemmTypes::Bf16, GemmShape { t: rows, k, n }, epi, x, ptr(&l.w, &s)?, b, y) }
         };
-        norm(ws.x.p, &head.norm1, ws.xn.p, wide)?;
+        norm_on(&first, ws.x.p, &head.norm1, ws.xn.p, wide)?;
         lin(ws.xn.p, &head.fc1, ws.h.p)?;
         // SAFETY (relu, add): h, u hold rows·hid bf16.
         unsafe { ops.relu(ws.h.p, rows * hid)? };

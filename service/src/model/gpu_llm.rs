@@ -528,6 +528,15 @@ impl LlmGraphs {
         let kernels = self.backend.kernels()?;
         let blas = self.backend.blas(role)?;
         let ops = RawOps::new(&kernels, &s, DType::Bf16)?;
+        // Programmatic dependent launches (`cuda::pdl`) for every launch of ours that follows a kernel: all but
+        // the segment's first, which opens the capture.
+        let pdl = self.backend.pdl();
+        let mut opened = false;
+        let mut next_ops = || {
+            let o = ops.with_pdl(pdl && opened);
+            opened = true;
+            o
+        };
         let (hd, d) = (a.hidden, a.head_dim());
         let (kd, inter) = (a.kv_heads * d, a.intermediate);
         let dp = flash_padded_dim(d).ok_or(KernelError::Invalid { op: "llm graph", what: format!("head_dim {d}") })?;
@@ -545,7 +554,7 @@ impl LlmGraphs {
         // documents; inputs and outputs of one call are distinct buffers unless the op is documented in place.
         if range.start == 0 {
             unsafe {
-                ops.gather_rows(ws.e.p, ws.pos0.p, ws.x0.p, key.n0, key.len, hd)?;
+                next_ops().gather_rows(ws.e.p, ws.pos0.p, ws.x0.p, key.n0, key.len, hd)?;
             }
         }
         // The state at the segment's first layer: phase 1's rows once the skip layer lies before it.
@@ -558,12 +567,14 @@ impl LlmGraphs {
             let w_in = ptr(&layer.input_norm, &s)?;
             unsafe {
                 if l == key.from {
-                    ops.gather_rows(ws.x0.p, ws.keep.p, ws.x1.p, key.n1, key.n0, hd)?;
+                    next_ops().gather_rows(ws.x0.p, ws.keep.p, ws.x1.p, key.n1, key.n0, hd)?;
                     cur = &ws.x1;
                     (n, pos, dst) = (key.n1, ws.pos1.p, ws.kv_dst1.p);
                 }
-                ops.rmsnorm(cur.p, w_in, ws.h.p, n, hd, eps)?;
+                next_ops().rmsnorm(cur.p, w_in, ws.h.p, n, hd, eps)?;
             }
+            // From here on in this layer every launch of ours follows a kernel.
+            let ops = ops.with_pdl(pdl);
             gemm(ws.h.p, &layer.qkv.w, ws.qkv.p, n, Epilogue::None)?;
             let collect = if key.collect > 0 {
                 let at = l * ws.cap.span * kd;
@@ -605,6 +616,7 @@ impl LlmGraphs {
                 kv_rs,
                 splits,
                 part: ws.part.p,
+                pdl,
             };
             let n_pr = key.probe.get(l).copied().unwrap_or(0);
             unsafe {
@@ -634,7 +646,7 @@ impl LlmGraphs {
             gemm(ws.g.p, &layer.down.w, cur.p, n, Epilogue::Accumulate)?;
         }
         if range.end == layers.len() {
-            unsafe { ops.rmsnorm(cur.p, ptr(final_norm, &s)?, ws.hidden.p, n, hd, eps)? };
+            unsafe { next_ops().rmsnorm(cur.p, ptr(final_norm, &s)?, ws.hidden.p, n, hd, eps)? };
         }
         Ok(())
     }

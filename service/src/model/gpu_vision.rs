@@ -509,6 +509,10 @@ impl EmbedGraphs {
         let dp =
             flash_padded_dim(hd).ok_or(KernelError::Invalid { op: "embed graph", what: format!("head dim {hd}") })?;
         let splits = vit_splits(n); // VitBufs::part was sized for this count
+                                    // Programmatic dependent launches (`cuda::pdl`) for ours after the patch GEMM: each follows a kernel on
+                                    // this branch's stream (the im2cols come first: the branch's opening launch).
+        let pdl = self.backend.pdl();
+        let pops = ops.with_pdl(pdl);
         for v in 0..views {
             ops.im2col(vb.pix.at(v * 3 * size * size), vb.cols.at(v * np * cpp), 3, size, size, patch)?;
         }
@@ -518,9 +522,9 @@ impl EmbedGraphs {
             Some(t) => ptr(t, s)?,
             None => 0,
         };
-        ops.vit_assemble(vb.patches.p, ptr(&vit.pos, s)?, prefix, vb.x.p, views, pre, np, d)?;
+        pops.vit_assemble(vb.patches.p, ptr(&vit.pos, s)?, prefix, vb.x.p, views, pre, np, d)?;
         let Some(first) = vit.blocks.first() else { return Ok(()) };
-        ops.layernorm(vb.x.p, ptr(&first.norm1.w, s)?, ptr(&first.norm1.b, s)?, vb.h.p, rows, d, first.norm1.eps)?;
+        pops.layernorm(vb.x.p, ptr(&first.norm1.w, s)?, ptr(&first.norm1.b, s)?, vb.h.p, rows, d, first.norm1.eps)?;
         let opt = |t: &Option<Tensor>| -> Result<u64, KernelError> {
             match t {
                 Some(t) => ptr(t, s),
@@ -558,19 +562,20 @@ impl EmbedGraphs {
                 kv_rs,
                 splits,
                 part: if splits > 1 { vb.part.p } else { 0 },
+                pdl,
             };
             launch_flash_raw(ops.k, s, &fr, vb.att.p, 0, 0)?;
             gemm(vb.att.p, &b.proj.w, b.proj.b.as_ref(), vb.tmp.p, rows, false)?;
             let (w2, b2) = (ptr(&b.norm2.w, s)?, ptr(&b.norm2.b, s)?);
-            ops.residual_layernorm(vb.x.p, vb.tmp.p, opt(&b.ls1)?, w2, b2, vb.h.p, rows, d, b.norm2.eps)?;
+            pops.residual_layernorm(vb.x.p, vb.tmp.p, opt(&b.ls1)?, w2, b2, vb.h.p, rows, d, b.norm2.eps)?;
             gemm(vb.h.p, &b.fc1.w, b.fc1.b.as_ref(), vb.m.p, rows, true)?;
             gemm(vb.m.p, &b.fc2.w, b.fc2.b.as_ref(), vb.tmp.p, rows, false)?;
             match vit.blocks.get(i + 1) {
                 Some(nb) => {
                     let (w1, b1) = (ptr(&nb.norm1.w, s)?, ptr(&nb.norm1.b, s)?);
-                    ops.residual_layernorm(vb.x.p, vb.tmp.p, opt(&b.ls2)?, w1, b1, vb.h.p, rows, d, nb.norm1.eps)?
+                    pops.residual_layernorm(vb.x.p, vb.tmp.p, opt(&b.ls2)?, w1, b1, vb.h.p, rows, d, nb.norm1.eps)?
                 }
-                None => ops.residual_layernorm(vb.x.p, vb.tmp.p, opt(&b.ls2)?, 0, 0, 0, rows, d, 0.0)?,
+                None => pops.residual_layernorm(vb.x.p, vb.tmp.p, opt(&b.ls2)?, 0, 0, 0, rows, d, 0.0)?,
             }
         }
         Ok(())

@@ -1,0 +1,126 @@
+//! Programmatic dependent launch (PDL, sm_90+) for the graph-captured forwards: a kernel launched with the
+//! programmatic stream-serialization attribute may be scheduled as soon as every block of the kernel ahead of it
+//! on the stream has exited, before that kernel's completion has gone through the front end; captured in a graph
+//! the edge between the two becomes a programmatic one. Every kernel of ours starts with `cg_grid_wait()`
+//! (common.cuh: `griddepcontrol.wait`, which returns once the previous grid has completed and its writes are
+//! visible), so the overlap is only launch latency and the results are the same bits.
+//!
+//! Why: a dense serve is ≈ 660 kernels in three graphs, and in a graph each dependent kernel still starts ≈ 1 µs
+//! or more after the one it follows; ≈ 250 of those boundaries have one of our kernels after a kernel (the
+//! decoder's RMSNorms, RoPE, attention and SwiGLU; the ViT blocks' attention and residual LayerNorms; the head's
+//! norms and activations). cuBLASLt's GEMMs launch themselves the ordinary way and gain nothing.
+//!
+//! Where: a launcher passes `pdl` only when the operation queued just before it on that stream is a kernel (a
+//! programmatic edge joins two kernel nodes; after a copy, an event wait or at the start of a capture the
+//! attribute is left off). Off unless `CLEANGATE_PDL=1` (a benchmark switch until a GPU run shows the gain).
+
+use std::ffi::c_void;
+use std::sync::OnceLock;
+
+use cudarc::driver::{sys, CudaFunction, CudaStream, DriverError, LaunchConfig};
+
+/// `CLEANGATE_PDL=1` asks for programmatic dependent launch where a launcher allows it.
+pub fn pdl_requested() -> bool {
+    static ON: OnceLock<bool> = OnceLock::new();
+    *ON.get_or_init(|| std::env::var("CLEANGATE_PDL").is_ok_and(|v| v == "1"))
+}
+
+/// Whether a card of compute capability `cc` launches with PDL: asked for, and sm_90 or newer (below that the
+/// attribute does nothing and `griddepcontrol` does not exist).
+pub fn pdl_enabled(cc: (i32, i32)) -> bool {
+    cc.0 >= 9 && pdl_requested()
+}
+
+/// A kernel argument for `launch`: the address of the value, which must live until `launch` returns.
+pub fn arg<T>(v: &T) -> *mut c_void {
+    v as *const T as *mut c_void
+}
+
+/// Launches `f` on `s` with `args` (the argument values' addresses, in the kernel's parameter order): with the
+/// programmatic stream-serialization attribute when `pdl`, else the ordinary way (`cuLaunchKernel`, what
+/// cudarc's launch builder calls; its event bookkeeping is off in this backend).
+///
+/// # Safety
+/// `args` must match the kernel's parameters in number, order and types, and every device address among them
+/// must stay valid until the kernel has run; with `pdl` the kernel must wait (`cg_grid_wait`) before it reads or
+/// writes memory the previous kernel on `s` uses.
+pub unsafe fn launch(
+    s: &CudaStream,
+    f: &CudaFunction,
+    cfg: LaunchConfig,
+    args: &mut [*mut c_void],
+    pdl: bool,
+) -> Result<(), DriverError> {
+    s.context().bind_to_thread()?;
+    if !pdl {
+        return cudarc::driver::result::launch_kernel(
+            f.cu_function(),
+            cfg.grid_dim,
+            cfg.block_dim,
+            cfg.shared_mem_bytes,
+            s.cu_stream(),
+            args,
+        );
+    }
+    // SAFETY: a zeroed attribute is a valid value of the C struct (id 0, an all-zero union); both fields are
+    // set before use.
+    let mut attr: sys::CUlaunchAttribute = std::mem::zeroed();
+    attr.id = sys::CUlaunchAttributeID::CU_LAUNCH_ATTRIBUTE_PROGRAMMATIC_STREAM_SERIALIZATION;
+    attr.value.programmaticStreamSerializationAllowed = 1;
+    let c = sys::CUlaunchConfig {
+        gridDimX: cfg.grid_dim.0,
+        gridDimY: cfg.grid_dim.1,
+        gridDimZ: cfg.grid_dim.2,
+        blockDimX: cfg.block_dim.0,
+        blockDimY: cfg.block_dim.1,
+        blockDimZ: cfg.block_dim.2,
+        sharedMemBytes: cfg.shared_mem_bytes,
+        hStream: s.cu_stream(),
+        attrs: &mut attr,
+        numAttrs: 1,
+    };
+    sys::cuLaunchKernelEx(&c, f.cu_function(), args.as_mut_ptr(), std::ptr::null_mut()).result()
+}
+
+#[cfg(test)]
+mod tests {
+    /// Every kernel in kernels/cuda waits for the grid ahead of it before anything else (a PDL launch of a kernel
+    /// that did not would race the kernel it follows): the first statement of each `__global__` body is
+    /// `cg_grid_wait();`.
+    #[test]
+    fn every_kernel_waits_first() {
+        let mut count = 0;
+        for fam in super::super::FAMILIES {
+            let src = fam.src;
+            let mut at = 0;
+            while let Some(i) = src[at..].find("__global__") {
+                let start = at + i;
+                // The body opens at the first '{' after the parameter list's closing ')' at depth 0.
+                let bytes = src.as_bytes();
+                let mut j = start;
+                let mut depth = 0i32;
+                let mut seen_params = false;
+                while j < bytes.len() {
+                    match bytes[j] {
+                        b'(' => depth += 1,
+                        b')' => {
+                            depth -= 1;
+                            if depth == 0 {
+                                seen_params = true;
+                            }
+                        }
+                        b'{' if depth == 0 && seen_params => break,
+                        _ => {}
+                    }
+                    j += 1;
+                }
+                let body = src[j + 1..].trim_start_matches(|c: char| c.is_whitespace() || c == '\\');
+                let name: String = src[start..j].chars().take(120).collect();
+                assert!(body.starts_with("cg_grid_wait();"), "{}: kernel does not wait first: {name}", fam.name);
+                count += 1;
+                at = j + 1;
+            }
+        }
+        assert!(count >= 30, "found only {count} kernels");
+    }
+}
