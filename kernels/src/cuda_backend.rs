@@ -200,9 +200,11 @@ impl CudaBackend {
     }
 
     /// Whether the graph recorders launch our kernels as programmatic dependent launches (`cuda::pdl`:
-    /// `CLEANGATE_PDL=1` on an sm_90+ card).
+    /// `CLEANGATE_PDL=1` on an sm_90+ card whose kernels were built for sm_90+, where `cg_grid_wait` is compiled
+    /// in; an older target compiles it out, and a PDL launch would then race the kernel before it).
     pub fn pdl(&self) -> bool {
         crate::cuda::pdl::pdl_enabled(self.cc)
+            && self.kernels().is_ok_and(|k| k.compiler.arch_number().is_some_and(|a| a >= 90))
     }
 
     pub fn synchronize(&self) -> Result<()> {

@@ -124,6 +124,13 @@ impl Compiler {
         Some(c)
     }
 
+    /// The architecture number the kernels are built for (`sm_90`, `compute_90`, `sm_90a` → 90).
+    pub fn arch_number(&self) -> Option<i32> {
+        let digits: String =
+            self.arch.chars().skip_while(|c| !c.is_ascii_digit()).take_while(|c| c.is_ascii_digit()).collect();
+        digits.parse().ok()
+    }
+
     /// The NVRTC options used for every family (the arch and the include path).
     pub fn options(&self) -> &[String] {
         &self.options
@@ -368,6 +375,23 @@ mod tests {
         let d = std::env::temp_dir().join(format!("cleangate-cache-test-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&d);
         d
+    }
+
+    #[test]
+    fn arch_numbers_of_every_target_form() {
+        let with = |arch: &str| Compiler {
+            arch: arch.to_string(),
+            kind: ImageKind::Cubin,
+            include_dir: None,
+            cache_dir: None,
+            nvrtc_version: (13, 0),
+            options: Vec::new(),
+        };
+        assert_eq!(with("sm_90").arch_number(), Some(90));
+        assert_eq!(with("sm_90a").arch_number(), Some(90));
+        assert_eq!(with("compute_80").arch_number(), Some(80));
+        assert_eq!(with("sm_120").arch_number(), Some(120));
+        assert_eq!(with("bogus").arch_number(), None);
     }
 
     #[test]
