@@ -3,9 +3,9 @@
 # Tests: kernels unit tests, CUDA parity and cuda_graphs (every kernel now starts with griddepcontrol.wait; the
 # head graph against the op-by-op head, bit for bit; the warm-up head check), the same cuda_graphs with
 # CLEANGATE_PDL=1 (programmatic dependent launch in the three graphs), skip_mechanisms (session 12's deferred
-# VLA-Pruner gate, bit for bit) and refresh_engine. Then dense serves, one process each, --gap-ms 20, in rounds:
-# default (head graph on), PDL, head graph off, vision GEMMs for 66 SMs, both ViTs serial; the sweep rows
-# (default, then with PDL); a second round.
+# VLA-Pruner gate, bit for bit) and refresh_engine. Then dense serves, one process each, --gap-ms 20: default
+# (head graph on), PDL, head graph off; the sweep rows; vision GEMMs for 66 SMs, both ViTs serial; the sweep
+# rows with PDL; a second round of dense serves.
 # Predicted (H200, session 12: vision 2.97, LLM 12.0, head 0.36–0.43): head graph on vs off −0.15 to −0.25 ms
 # serve (head 0.12–0.18); PDL −0.12 to −0.25 ms serve (≈ 250 boundaries of ours after a kernel at 0.5–1 µs);
 # serial ≈ forked + 0.3 if the ViT branches barely overlap; SM target 66: vision 2.3–2.7 if whole-GPU GEMMs keep
@@ -33,7 +33,7 @@ dense_modes() {
     grep -E "^  (vision|llm|head|serve) |warning|check" "$OUT/serve_${n}_$mode.log"
   done
 }
-dense_modes on pdl off sm66 serial
+dense_modes on pdl off
 sweep() {
   local label=$1 left t
   shift
@@ -48,6 +48,7 @@ sweep() {
   grep -E "^  (serve) |^  (arm|reuse|delete|vp|vc|dense)" "$OUT/sweep_$label.log"
 }
 sweep default CLEANGATE_PDL=0
+dense_modes sm66 serial
 sweep pdl CLEANGATE_PDL=1
 dense_modes ${MODES:-pdl on off serial sm66 sm76,56}
 for mode in on pdl off sm66 sm76,56 serial; do
