@@ -30,7 +30,7 @@ dense_modes() {
       sm*) e=CLEANGATE_VISION_SM_TARGET=${mode#sm} ;; serial) e=CLEANGATE_VISION_SERIAL=1 ;; esac
     env $e timeout 40 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms 20 > "$OUT/serve_${n}_$mode.log" 2>&1
     echo "---- dense, $e, --gap-ms 20 (rc $?) at $(el) s"
-    grep -E "^  (vision|llm|head|serve) |warning|check" "$OUT/serve_${n}_$mode.log"
+    grep -E "^  (vision|llm|head|serve) |warning|warm-up check" "$OUT/serve_${n}_$mode.log"
   done
 }
 dense_modes on pdl off
@@ -55,7 +55,7 @@ for mode in on pdl off sm66 sm76,56 serial; do
   f=$(ls "$OUT"/serve_*_"$mode".log 2>/dev/null) || continue
   v=$(cat $f | awk '/^  vision /{s+=$3; n++} END{if(n) printf "%.3f", s/n}')
   l=$(cat $f | awk '/^  llm /{s+=$3; n++} END{if(n) printf "%.3f", s/n}')
-  h=$(cat $f | awk '/^  head /{s+=$3; n++} END{if(n) printf "%.3f", s/n}')
+  h=$(cat $f | awk '/^  head +p50/{s+=$3; n++} END{if(n) printf "%.3f", s/n}')
   w=$(cat $f | awk '/^  serve /{s+=$3; n++} END{if(n) printf "%.3f", s/n}')
   echo "mean p50, $mode: vision ${v:-none}, llm ${l:-none}, head ${h:-none}, serve ${w:-none}"
 done

@@ -166,7 +166,7 @@ fn main() -> anyhow::Result<()> {
     // The service's warm-up check of the captured head (it switches a disagreeing graph off, loudly).
     match policy.check_head_graph(&input)? {
         Some(w) => eprintln!("oft_serve_gpu: warning: {w}"),
-        None => println!("  head graph warm-up check: agrees (or no graph on this device)"),
+        None => println!("  warm-up check of the head graph: agrees (or no graph on this device)"),
     }
     let gap = Duration::from_millis(a.gap_ms);
     let (mut vis, mut llm, mut head, mut total) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
