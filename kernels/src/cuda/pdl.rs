@@ -5,14 +5,17 @@
 //! (common.cuh: `griddepcontrol.wait`, which returns once the previous grid has completed and its writes are
 //! visible), so the overlap is only launch latency and the results are the same bits.
 //!
-//! Why: a dense serve is ≈ 660 kernels in three graphs, and in a graph each dependent kernel still starts ≈ 1 µs
-//! or more after the one it follows; ≈ 250 of those boundaries have one of our kernels after a kernel (the
-//! decoder's RMSNorms, RoPE, attention and SwiGLU; the ViT blocks' attention and residual LayerNorms; the head's
-//! norms and activations). cuBLASLt's GEMMs launch themselves the ordinary way and gain nothing.
+//! Why it was tried: a dense serve is ≈ 660 kernels in three graphs, and ≈ 250 of the boundaries have one of our
+//! kernels after a kernel (the decoder's RMSNorms, RoPE, attention and SwiGLU; the ViT blocks' attention and
+//! residual LayerNorms; the head's norms and activations). cuBLASLt's GEMMs launch themselves the ordinary way.
+//! Measured (H200, session 14, benches/RESULTS.md): dense serve −0.06 ms, the sparse rows within ±0.07 ms. With
+//! no early trigger (`griddepcontrol.launch_dependents`: cuBLASLt's kernels never call it, ours do not) the next
+//! kernel is let go only once every block of the one before has exited, so only a completion-to-launch step is
+//! hidden, and graph replay already keeps that short. So it stays a switch: off unless `CLEANGATE_PDL=1`.
 //!
 //! Where: a launcher passes `pdl` only when the operation queued just before it on that stream is a kernel (a
 //! programmatic edge joins two kernel nodes; after a copy, an event wait or at the start of a capture the
-//! attribute is left off). Off unless `CLEANGATE_PDL=1` (a benchmark switch until a GPU run shows the gain).
+//! attribute is left off).
 
 use std::ffi::c_void;
 use std::sync::OnceLock;
