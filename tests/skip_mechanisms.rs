@@ -13,6 +13,7 @@ use cleangate_service::model::kv_base::KvBase;
 use cleangate_service::model::llama::LlmPlan;
 use cleangate_service::model::policy::Embeddings;
 use cleangate_service::model::{OftPolicy, PolicyInput, ViewRef};
+use cleangate_service::skip::candidate_rows::start_candidate_rows;
 use cleangate_service::skip::plan::{dense_plan, signal_spec, span_for, sparse_plan};
 use cleangate_service::skip::serve::{candidate_rows, host_cropped_views, pixel_views};
 use cleangate_service::skip::signals::SignalLayers;
@@ -300,6 +301,14 @@ fn the_pruners_candidate_rows_are_the_spans_projector_rows() {
                 cands.iter().flat_map(|&c| all[(span.first - v0 + c) * h..][..h].iter().copied()).collect();
             assert!(span.first - v0 + span.len <= n);
             assert_eq!(got, want, "{} {views:?}", tp.name);
+            // The deferred serve's fetch (on the side stream with CLEANGATE_PRUNER_SIDE_ROWS=1 on CUDA): the same.
+            let (late, dim) = start_candidate_rows(&emb, span, &cands).unwrap().wait().unwrap();
+            assert_eq!((late, dim), (want, h), "{} {views:?}: start_candidate_rows", tp.name);
+            // A fetch dropped without waiting is harmless.
+            drop(start_candidate_rows(&emb, span, &cands).unwrap());
+            // A candidate outside the span is a typed error, not a zero row.
+            assert!(candidate_rows(&emb, span, &[span.len]).is_err(), "{}", tp.name);
+            assert!(start_candidate_rows(&emb, span, &[span.len]).is_err(), "{}", tp.name);
         }
     }
 }

@@ -251,6 +251,13 @@ impl CudaBackend {
             .map_err(|e| KernelError::Cuda { during: "cuStreamWaitEvent", message: e.to_string() })
     }
 
+    /// Makes the `side` stream wait (on the GPU) until `mark` has passed.
+    pub fn side_wait_mark(&self, mark: &StreamMark) -> Result<()> {
+        self.side
+            .wait(&mark.event)
+            .map_err(|e| KernelError::Cuda { during: "cuStreamWaitEvent", message: e.to_string() })
+    }
+
     /// The kernels, compiled (or read from the disk cache) and loaded on first use.
     pub fn kernels(&self) -> Result<Arc<Kernels>> {
         let mut slot = self.kernels.lock();

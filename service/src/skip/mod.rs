@@ -5,6 +5,7 @@
 //! This module holds the selection maths only (pure functions over score vectors); the forward that
 //! computes kept rows lives in `model::llama`, the scheduling of dense passes in `engine`.
 
+pub mod candidate_rows;
 pub mod config;
 pub mod gate;
 pub mod pixel;

@@ -5,8 +5,7 @@
 //! seeds both. Whether a dense refresh pass should follow is returned (`wants_refresh`); the engine runs it
 //! (on the serve path, or off it on the refresh worker) with `refresh_products`.
 
-use cleangate_kernels::gather::gather_rows;
-use cleangate_kernels::{KernelError, StreamRole, Tensor};
+use cleangate_kernels::StreamRole;
 
 use crate::model::kv_base::KvBase;
 use crate::model::policy::{Embeddings, OftPolicy};
@@ -14,6 +13,8 @@ use crate::model::preprocess::prepare_image;
 use crate::model::stage_clock::StageClock;
 use crate::model::{InferError, PolicyInput, PolicyOutput};
 
+pub use super::candidate_rows::candidate_rows;
+use super::candidate_rows::start_candidate_rows;
 use super::config::SkipConfig;
 use super::gate::{pruner_candidates, pruner_pick, select_kept, select_pruner, GateError, GateFamily, GateInputs};
 use super::pixel::patch_cosine;
@@ -152,26 +153,17 @@ pub fn pixel_views(policy: &OftPolicy, emb: &Embeddings, input: &PolicyInput<'_>
     host_cropped_views(policy, input)
 }
 
-/// The projector outputs of the patches `cands` of `span` (indices into S), as f32 rows with their width: what
-/// the `vla-pruner` gate reads (a gather on the embeddings' device, then one copy back).
-pub fn candidate_rows(emb: &Embeddings, span: SkipSpan, cands: &[usize]) -> Result<(Vec<f32>, usize), KernelError> {
-    let s0 = span.first - emb.layout.visual().start;
-    let idx: Vec<i32> = cands.iter().map(|&c| (s0 + c) as i32).collect();
-    let idx = Tensor::from_i32(&[idx.len()], idx)?.to_device(emb.projector_out.device())?;
-    let (_, h) = emb.projector_out.dims2("candidate_rows", "projector_out")?;
-    Ok((gather_rows(&emb.projector_out, &idx)?.to_vec_f32()?, h))
-}
-
 fn gate_err(e: GateError) -> InferError {
     InferError::Plan { message: e.to_string() }
 }
 
-/// The deferred VLA-Pruner serve (a deletion from layer p > 0, no signals read back): the candidates and their
-/// projector rows first (the rows wait for the vision stage), then the decoder with a placeholder kept set of the
-/// same size, whose layers before p compute every row and go to the GPU as their own graph while
-/// `pruner_pick`'s diversity filter chooses the real set (`OftPolicy::llm_deferred`). The same picks and the
-/// same decoder output as choosing first (tests/skip_mechanisms.rs). Returns the output, the kept patches and
-/// the gate's host time (candidates, rows, filter).
+/// The deferred VLA-Pruner serve (a deletion from layer p > 0, no signals read back): the candidates and the
+/// fetch of their projector rows first (the rows wait for the vision stage; `start_candidate_rows`), then the
+/// decoder with a placeholder kept set of the same size, whose layers before p compute every row and go to the
+/// GPU as their own graph while the rows come back and `pruner_pick`'s diversity filter chooses the real set
+/// (`OftPolicy::llm_deferred`). The same picks and the same decoder output as choosing first
+/// (tests/skip_mechanisms.rs). Returns the output, the kept patches and the gate's host time (candidates, rows,
+/// filter).
 fn serve_pruner_deferred(
     policy: &OftPolicy,
     cfg: &SkipConfig,
@@ -190,12 +182,16 @@ fn serve_pruner_deferred(
         let out = policy.llm(emb, &plan_for(&cands), None)?;
         return Ok((out, cands, t0.elapsed()));
     }
-    let (rows, dim) = candidate_rows(emb, span, &cands)?;
+    // With `CLEANGATE_PRUNER_SIDE_ROWS=1` on CUDA the rows come back on the side stream while the first graph is
+    // queued; otherwise they are on the host already.
+    let mut pending = Some(start_candidate_rows(emb, span, &cands)?);
     let mut gate_time = t0.elapsed();
     let placeholder: Vec<usize> = (0..k).collect();
     let mut kept = Vec::new();
     let out = policy.llm_deferred(emb, &plan_for(&placeholder), || {
         let t1 = std::time::Instant::now();
+        let rows = pending.take().ok_or_else(|| InferError::Plan { message: "candidate rows taken twice".into() })?;
+        let (rows, dim) = rows.wait()?;
         kept = pruner_pick(&cands, &rows, dim, k).map_err(gate_err)?;
         gate_time += t1.elapsed();
         Ok(plan_for(&kept).skip.map(|s| s.skipped).unwrap_or_default())
