@@ -64,6 +64,11 @@ pub struct StreamMark {
     event: cudarc::driver::CudaEvent,
 }
 
+/// `s` waits (on the GPU, the host does not block) until `mark` has passed.
+fn wait_on(s: &CudaStream, mark: &StreamMark) -> Result<()> {
+    s.wait(&mark.event).map_err(|e| KernelError::Cuda { during: "cuStreamWaitEvent", message: e.to_string() })
+}
+
 impl StreamMark {
     /// GPU time from `earlier` to this mark in ms (both from `timing_mark`); blocks until both have passed.
     pub fn ms_since(&self, earlier: &StreamMark) -> Result<f32> {
@@ -246,16 +251,12 @@ impl CudaBackend {
 
     /// Makes the stream of `role` wait (on the GPU, the host does not block) until `mark` has passed.
     pub fn wait_mark(&self, role: StreamRole, mark: &StreamMark) -> Result<()> {
-        self.stream_of(role)
-            .wait(&mark.event)
-            .map_err(|e| KernelError::Cuda { during: "cuStreamWaitEvent", message: e.to_string() })
+        wait_on(self.stream_of(role), mark)
     }
 
     /// Makes the `side` stream wait (on the GPU) until `mark` has passed.
     pub fn side_wait_mark(&self, mark: &StreamMark) -> Result<()> {
-        self.side
-            .wait(&mark.event)
-            .map_err(|e| KernelError::Cuda { during: "cuStreamWaitEvent", message: e.to_string() })
+        wait_on(&self.side, mark)
     }
 
     /// The kernels, compiled (or read from the disk cache) and loaded on first use.

@@ -139,11 +139,10 @@ impl HeadGraphs {
         let rows = ws.chunk;
         let wide = head.arch.input_rows * h;
         let hid = head.arch.hidden;
-        let norm_on = |o: &RawOps<'_>, x: u64, l: &LayerNorm, y: u64, cols: usize| -> Result<(), KernelError> {
+        let norm = |o: &RawOps<'_>, x: u64, l: &LayerNorm, y: u64, cols: usize| -> Result<(), KernelError> {
             // SAFETY: x and y hold rows·cols bf16 (workspace ranges); w and b are (cols) f32 weights.
             unsafe { o.layernorm(x, ptr(&l.w, &s)?, ptr(&l.b, &s)?, y, rows, cols, l.eps) }
         };
-        let norm = |x: u64, l: &LayerNorm, y: u64, cols: usize| norm_on(&ops, x, l, y, cols);
         let lin = |x: u64, l: &Linear, y: u64| -> Result<(), KernelError> {
             let (n, k) = l.w.dims2("head graph", "weight")?;
             let (epi, b) = match &l.b {
@@ -153,19 +152,19 @@ impl HeadGraphs {
             // SAFETY: x holds rows·k bf16, W is (n, k) bf16, the bias n bf16, y holds rows·n (workspace ranges).
             unsafe { blas.linear_raw(GemmTypes::Bf16, GemmShape { t: rows, k, n }, epi, x, ptr(&l.w, &s)?, b, y) }
         };
-        norm_on(&first, ws.x.p, &head.norm1, ws.xn.p, wide)?;
+        norm(&first, ws.x.p, &head.norm1, ws.xn.p, wide)?;
         lin(ws.xn.p, &head.fc1, ws.h.p)?;
         // SAFETY (relu, add): h, u hold rows·hid bf16.
         unsafe { ops.relu(ws.h.p, rows * hid)? };
         for b in &head.blocks {
-            norm(ws.h.p, &b.norm, ws.t.p, hid)?;
+            norm(&ops, ws.h.p, &b.norm, ws.t.p, hid)?;
             lin(ws.t.p, &b.fc, ws.u.p)?;
             unsafe {
                 ops.relu(ws.u.p, rows * hid)?;
                 ops.add_inplace(ws.h.p, ws.u.p, rows * hid)?;
             }
         }
-        norm(ws.h.p, &head.norm2, ws.t.p, hid)?;
+        norm(&ops, ws.h.p, &head.norm2, ws.t.p, hid)?;
         lin(ws.t.p, &head.fc2, ws.out.p)
     }
 }

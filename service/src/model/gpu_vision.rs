@@ -509,8 +509,8 @@ impl EmbedGraphs {
         let dp =
             flash_padded_dim(hd).ok_or(KernelError::Invalid { op: "embed graph", what: format!("head dim {hd}") })?;
         let splits = vit_splits(n); // VitBufs::part was sized for this count
-                                    // Programmatic dependent launches (`cuda::pdl`) for ours after the patch GEMM: each follows a kernel on
-                                    // this branch's stream (the im2cols come first: the branch's opening launch).
+                                    // Programmatic dependent launches (`cuda::pdl`) for ours after the patch GEMM: each follows a kernel on this
+                                    // branch's stream (the im2cols come first: the branch's opening launch).
         let pdl = self.backend.pdl();
         let pops = ops.with_pdl(pdl);
         for v in 0..views {

@@ -461,18 +461,23 @@ impl OftPolicy {
 
     /// The head graph, where it serves `out` (bf16 rows, not switched off by the environment or the warm-up check).
     fn head_graph_for(&self, out: &LlmOutput) -> Option<&HeadGraphs> {
-        let on = out.hidden.dtype() == DType::Bf16
-            && head_graph_enabled()
-            && !super::llama::eager_forced()
-            && !self.head_graph_off.load(Ordering::Relaxed);
+        self.head_graph_on().filter(|_| out.hidden.dtype() == DType::Bf16)
+    }
+
+    /// The head graph unless there is none (CPU, f32) or it is switched off (environment, warm-up check).
+    fn head_graph_on(&self) -> Option<&HeadGraphs> {
+        let on = head_graph_enabled() && !super::llama::eager_forced() && !self.head_graph_off.load(Ordering::Relaxed);
         self.head_graphs.as_ref().filter(|_| on)
     }
 
     /// The warm-up check of the captured head: one dense forward of `input`, then its head rows through the graph
     /// and op by op (the same kernels and GEMM plans: the same bits by construction, held to a bf16 rounding
     /// here). Where they disagree the graph is switched off for this policy and the message says so; the serves
-    /// go on op by op (≈ 0.1–0.2 ms slower). `None`: nothing to check (CPU, f32) or they agree.
+    /// go on op by op (≈ 0.4 ms slower a dense serve on an H200). `None`: nothing to check (CPU, f32) or they agree.
     pub fn check_head_graph(&self, input: &PolicyInput<'_>) -> Result<Option<String>, InferError> {
+        if self.head_graph_on().is_none() {
+            return Ok(None); // no forward where there is no graph to check (the CPU's warm-up stays one forward)
+        }
         let emb = self.embed(input)?;
         let out = self.llm(&emb, &LlmPlan::dense(emb.layout.len), None)?;
         let Some(g) = self.head_graph_for(&out) else { return Ok(None) };
@@ -483,7 +488,7 @@ impl OftPolicy {
         self.head_graph_off.store(true, Ordering::Relaxed);
         Ok(Some(format!(
             "the captured action head disagrees with the op-by-op head on the warm-up forward ({why}); \
-             serving with the op-by-op head (about 0.1-0.2 ms slower a serve). Please report this with the GPU, \
+             serving with the op-by-op head (about 0.4 ms slower a serve). Please report this with the GPU, \
              driver and CUDA versions"
         )))
     }

@@ -67,7 +67,7 @@ enum Pending {
 /// until the copy back has run.
 struct SideGather {
     backend: Arc<CudaBackend>,
-    _idx: Buf,
+    idx: Buf,
     out: Buf,
     m: usize,
     h: usize,
@@ -104,13 +104,13 @@ pub fn start_candidate_rows(emb: &Embeddings, span: SkipSpan, cands: &[usize]) -
     let mark = b.mark(StreamRole::Serve)?;
     b.side_wait_mark(&mark)?;
     let side = b.side.clone();
-    let gather = SideGather { backend: b.clone(), _idx: idx_buf, out, m, h, waited: false };
-    gather._idx.write_i32(&side, &idx)?;
+    let gather = SideGather { backend: b.clone(), idx: idx_buf, out, m, h, waited: false };
+    gather.idx.write_i32(&side, &idx)?;
     let kernels = b.kernels()?;
     let ops = RawOps::new(&kernels, &side, DType::Bf16)?;
     // SAFETY: projector_out is (n, h) bf16 on this device and outlives the gather (the caller holds `emb` until
     // `wait`, and a drop without it synchronises the side stream); every index is in 0..n (checked); out holds m·h.
-    unsafe { ops.gather_rows(ptr(t, &side)?, gather._idx.p, gather.out.p, m, n, h)? };
+    unsafe { ops.gather_rows(ptr(t, &side)?, gather.idx.p, gather.out.p, m, n, h)? };
     Ok(PendingRows { inner: Pending::Side(gather) })
 }
 
