@@ -6,11 +6,24 @@
 # Predicted (H200, session 14: vp+refresh LLM 8.86, serve 12.11; delete p=3 LLM 8.49): with the side rows
 # vp+refresh LLM 8.5–8.65, serve 11.8–11.9; delete p=3 unchanged (it does not use the pruner).
 # If the tests pass and the prediction holds, make side_rows_enabled() default on.
+# First (session 15, ≈ 15 s): vit_gemms — both ViT backbones' GEMMs as one strided batch (DINOv2 zero-padded to
+# SigLIP's widths) against today's two forked branches, per GEMM and as whole GEMM chains in CUDA graphs.
+# Prediction: the batched chain beats the forked one only if batching lifts the per-GEMM efficiency from
+# ≈ 320 TFLOP/s to ≥ 420 (it carries +25 % of DINOv2's FLOPs as padding); a gain under 0.2 ms would not pay for
+# restructuring the embedding graph.
 #   run(command="CAP=200 bash benches/gpu/s15a.sh", carry=[".gpubin"])
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_setup s15a
+if [ -x "$BIN/vit_gemms" ]; then
+  timeout 60 "$BIN/vit_gemms" > "$OUT/vit_gemms.log" 2>&1
+  rcs="$rcs vit_gemms=$?"
+  cat "$OUT/vit_gemms.log"
+fi
+CLEANGATE_CUDA_TESTS=1 timeout 60 "$BIN/kernels_tests" a_strided_batch > "$OUT/kernels_batch.log" 2>&1
+rcs="$rcs kernels_batch=$?"
+echo "kernels_tests a_strided_batch: $(grep -hE '^test result|panicked at' "$OUT/kernels_batch.log" | head -3)"
 for side in 0 1; do
   env CLEANGATE_PRUNER_SIDE_ROWS=$side CLEANGATE_CUDA_TESTS=1 timeout 90 "$BIN/skip_mechanisms_tests" --test-threads 1 \
     > "$OUT/skip_mechanisms_side$side.log" 2>&1

@@ -130,6 +130,24 @@ struct PlanKey {
     /// `CUBLASLT_MATMUL_DESC_SM_COUNT_TARGET` (0: the device's SM count): the SMs the heuristic chooses the
     /// algorithm (tile, split) for, for a GEMM that shares the GPU with another stream's work.
     sm_target: u32,
+    batch: GemmBatch,
+}
+
+/// A strided batch of same-shape GEMMs in one cuBLASLt call: problem i reads x + i·x, W + i·w and bias + i·bias
+/// and writes y + i·y (strides in elements). `count` 1 is the plain GEMM (strides ignored). What two models'
+/// same-position layers become once their widths are padded to one shape (e.g. the two ViT backbones of the
+/// embedding graph): one launch of twice the tiles instead of two under-filled launches on two streams.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct GemmBatch {
+    pub count: u32,
+    pub x: u64,
+    pub w: u64,
+    pub y: u64,
+    pub bias: u64,
+}
+
+impl GemmBatch {
+    pub const ONE: GemmBatch = GemmBatch { count: 1, x: 0, w: 0, y: 0, bias: 0 };
 }
 
 /// Algorithms the heuristic is asked for (and timed) per shape. Asking for 32 instead of 8 changed nothing
@@ -261,6 +279,35 @@ impl Plan {
             lt::create_matrix_layout(key.types.ab(), k, t, k as i64).map_err(blas_err("cublasLtMatrixLayoutCreate"))?;
         plan.d =
             lt::create_matrix_layout(key.types.d(), n, t, n as i64).map_err(blas_err("cublasLtMatrixLayoutCreate"))?;
+        let b = key.batch;
+        if b.count > 1 {
+            let count = b.count as i32;
+            for (layout, stride) in [(plan.a, b.w), (plan.b, b.x), (plan.d, b.y)] {
+                let stride = stride as i64;
+                lt::set_matrix_layout_attribute(
+                    layout,
+                    sys::cublasLtMatrixLayoutAttribute_t::CUBLASLT_MATRIX_LAYOUT_BATCH_COUNT,
+                    &count as *const i32 as *const c_void,
+                    size_of::<i32>(),
+                )
+                .map_err(blas_err("cublasLtMatrixLayoutSetAttribute(batch count)"))?;
+                lt::set_matrix_layout_attribute(
+                    layout,
+                    sys::cublasLtMatrixLayoutAttribute_t::CUBLASLT_MATRIX_LAYOUT_STRIDED_BATCH_OFFSET,
+                    &stride as *const i64 as *const c_void,
+                    size_of::<i64>(),
+                )
+                .map_err(blas_err("cublasLtMatrixLayoutSetAttribute(batch stride)"))?;
+            }
+            if key.epilogue.has_bias() {
+                let stride = b.bias as i64;
+                set(
+                    sys::cublasLtMatmulDescAttributes_t::CUBLASLT_MATMUL_DESC_BIAS_BATCH_STRIDE,
+                    &stride as *const i64 as *const c_void,
+                    size_of::<i64>(),
+                )?;
+            }
+        }
 
         let pref = lt::create_matmul_pref().map_err(blas_err("cublasLtMatmulPreferenceCreate"))?;
         let heur = (|| {
@@ -542,9 +589,31 @@ impl Blas {
         types: GemmTypes,
         shape: GemmShape,
         epilogue: Epilogue,
-        (x, w, bias, y): (u64, u64, u64, u64),
+        xwby: (u64, u64, u64, u64),
         sm_target: u32,
     ) -> Result<()> {
+        self.linear_batched_raw_on(types, shape, epilogue, xwby, GemmBatch::ONE, sm_target)
+    }
+
+    /// `batch.count` GEMMs of one shape in one call (`GemmBatch`): problem i is `linear_raw` on x + i·batch.x,
+    /// W + i·batch.w, bias + i·batch.bias, y + i·batch.y.
+    ///
+    /// # Safety
+    /// As `linear_raw` for every problem of the batch; the problems' outputs must not overlap their inputs or
+    /// each other.
+    pub unsafe fn linear_batched_raw_on(
+        &self,
+        types: GemmTypes,
+        shape: GemmShape,
+        epilogue: Epilogue,
+        (x, w, bias, y): (u64, u64, u64, u64),
+        batch: GemmBatch,
+        sm_target: u32,
+    ) -> Result<()> {
+        if batch.count == 0 {
+            return Err(KernelError::Invalid { op: "gemm", what: "a batch of 0 GEMMs".into() });
+        }
+        let batch = if batch.count == 1 { GemmBatch::ONE } else { batch };
         if shape.t == 0 || shape.k == 0 || shape.n == 0 {
             return Err(KernelError::Invalid { op: "gemm", what: format!("empty GEMM {shape:?} reached cuBLASLt") });
         }
@@ -554,8 +623,18 @@ impl Blas {
                 what: format!("epilogue {epilogue:?} with bias pointer {bias:#x}"),
             });
         }
-        let align = [align_of(x), align_of(w), align_of(y), align_of(bias)];
-        let key = PlanKey { types, shape, epilogue, align, sm_target };
+        // A batched problem i starts at ptr + i·stride: its alignment is the lesser of the two.
+        let (ab, db) = types.sizes();
+        let at = |p: u64, stride: u64, bytes: usize| {
+            let a = align_of(p);
+            if batch.count > 1 && stride > 0 {
+                a.min(align_of(stride * bytes as u64))
+            } else {
+                a
+            }
+        };
+        let align = [at(x, batch.x, ab), at(w, batch.w, ab), at(y, batch.y, db), at(bias, batch.bias, db)];
+        let key = PlanKey { types, shape, epilogue, align, sm_target, batch };
         let mut inner = self.inner.lock();
         let handle = inner.handle;
         if !inner.plans.contains_key(&key) {

@@ -94,3 +94,67 @@ fn matmul_rejects_bad_shapes_and_dtypes() {
     let mut y = Tensor::from_f32(&[2, 5], vec![0.0; 10]).unwrap();
     assert!(matches!(matmul_into(&x, &w, None, &mut y), Err(KernelError::Shape { arg: "y", .. })));
 }
+
+#[test]
+fn a_strided_batch_of_gemms_is_each_problem_alone() {
+    // Two problems (bias + tanh-GELU, the ViT fc1 epilogue) in one cuBLASLt call against the CPU matmul of
+    // each, and a batch of 0 refused. cuBLASLt only: the CPU device has no batched entry point.
+    use crate::cuda::blas::{Epilogue, GemmBatch, GemmShape, GemmTypes};
+    use crate::cuda::launch::ptr;
+    use crate::cuda::ops::gelu_tanh;
+    use crate::testutil::Rng;
+    for dev in test_devices() {
+        let Device::Cuda(b) = &dev else { continue };
+        let blas = b.blas(crate::StreamRole::Serve).expect("blas");
+        let (t, k, n) = (37usize, 72usize, 40usize);
+        let mut r = Rng::new(11);
+        let rb = |v: Vec<f32>| v.into_iter().map(|x| bf16::from_f32(x).to_f32()).collect::<Vec<_>>();
+        let (xv, wv, bv) =
+            (rb(r.vec_normal(2 * t * k, 1.0)), rb(r.vec_normal(2 * n * k, 0.1)), rb(r.vec_normal(2 * n, 0.5)));
+        let on = |dims: &[usize], v: &[f32]| {
+            Tensor::from_f32(dims, v.to_vec())
+                .and_then(|h| h.to_dtype(crate::DType::Bf16))
+                .and_then(|h| h.to_device(&dev))
+                .expect("tensor")
+        };
+        let (x, w, bias) = (on(&[2 * t, k], &xv), on(&[2 * n, k], &wv), on(&[2 * n], &bv));
+        let y = Tensor::zeros(&[2 * t, n], crate::DType::Bf16, &dev).expect("y");
+        let s = &b.stream;
+        let p = |t: &Tensor| ptr(t, s).expect("ptr");
+        let batch = GemmBatch { count: 2, x: (t * k) as u64, w: (n * k) as u64, y: (t * n) as u64, bias: n as u64 };
+        let shape = GemmShape { t, k, n };
+        // SAFETY: x, w, bias, y hold 2·t·k, 2·n·k, 2·n, 2·t·n bf16 elements; y is its own allocation.
+        unsafe {
+            blas.linear_batched_raw_on(
+                GemmTypes::Bf16,
+                shape,
+                Epilogue::BiasGeluTanh,
+                (p(&x), p(&w), p(&bias), p(&y)),
+                batch,
+                0,
+            )
+        }
+        .expect("batched gemm");
+        let got = host(&y);
+        for i in 0..2 {
+            let xi = Tensor::from_f32(&[t, k], xv[i * t * k..][..t * k].to_vec()).unwrap();
+            let wi = Tensor::from_f32(&[n, k], wv[i * n * k..][..n * k].to_vec()).unwrap();
+            let bi = Tensor::from_f32(&[n], bv[i * n..][..n].to_vec()).unwrap();
+            let want: Vec<f32> = host(&matmul(&xi, &wi, Some(&bi)).unwrap()).into_iter().map(gelu_tanh).collect();
+            assert_close(&got[i * t * n..][..t * n], &want, 2e-2, 1e-2);
+        }
+        let none = GemmBatch { count: 0, ..batch };
+        // SAFETY: refused before anything is queued.
+        let e = unsafe {
+            blas.linear_batched_raw_on(
+                GemmTypes::Bf16,
+                shape,
+                Epilogue::BiasGeluTanh,
+                (p(&x), p(&w), p(&bias), p(&y)),
+                none,
+                0,
+            )
+        };
+        assert!(matches!(e, Err(KernelError::Invalid { op: "gemm", .. })), "{e:?}");
+    }
+}
