@@ -11,9 +11,12 @@
 //   per row.
 // swiglu_cat: gu (rows, 2·inter) = [gate | up] → y (rows, inter) = silu(gate)·up (elementwise.cu's formula).
 // residual_layernorm: x += (g ? round(r·g) : r) (rounded: layerscale then add), then, when y is not null,
-//   y = layernorm(x)·w + b (norm.cu's two-pass formula). One block per row.
+//   y = layernorm(x)·w + b (norm.cu's two-pass formula). One block per row. x, r and y rows are `ld` ≥ cols
+//   elements apart: ld > cols is a narrower backbone's rows in the zero-padded batch of both ViTs (columns
+//   from cols on are neither read nor written).
 // vit_assemble: the ViT token matrix of several views at once: for view v, row j < npre is prefix[j] and
-//   row npre + i is round(patches[v·np + i] + pos[i]) (the add of the patch embedding and pos_embed).
+//   row npre + i is round(patches[v·np + i] + pos[i]) (the add of the patch embedding and pos_embed); x's
+//   rows `ld` apart, as above.
 
 // qkv_rope_inplace's tasks a thread (launcher: kernels/src/cuda/launch.rs, rope_grid_rows, must match).
 #define ROPE_TASKS 2
@@ -135,13 +138,13 @@ template <typename T> __device__ void swiglu_cat_k(const T* gu, T* y, long long 
 }
 
 template <typename T, typename W>
-__device__ void residual_layernorm_k(T* x, const T* r, const W* g, const W* w, const W* b, T* y, int cols,
+__device__ void residual_layernorm_k(T* x, const T* r, const W* g, const W* w, const W* b, T* y, int cols, int ld,
                                      float eps) {
     __shared__ float sh[32];
     const long long row = blockIdx.x;
-    T* xr = x + row * cols;
-    const T* rr = r + row * cols;
-    const bool vec = (cols & 7) == 0 && cg_al16(x) && cg_al16(r) && (g == nullptr || cg_al16(g)) &&
+    T* xr = x + row * ld;
+    const T* rr = r + row * ld;
+    const bool vec = (cols & 7) == 0 && (ld & 7) == 0 && cg_al16(x) && cg_al16(r) && (g == nullptr || cg_al16(g)) &&
                      (y == nullptr || (cg_al16(y) && cg_al16(w) && cg_al16(b)));
     if (vec) {
         // cg_chunk8's ownership (common.cuh): a thread reads back only what it wrote; its first chunk stays in
@@ -175,7 +178,7 @@ __device__ void residual_layernorm_k(T* x, const T* r, const W* g, const W* w, c
             cg_store8(xr + c, xv);
         }
         if (y == nullptr) return;
-        T* yr = y + row * cols;
+        T* yr = y + row * ld;
         const float mean = block_sum(s, sh) / (float)cols;
         float v2 = 0.0f;
         for (int c = c0; c < cols; c += blockDim.x * 8) {
@@ -208,7 +211,7 @@ __device__ void residual_layernorm_k(T* x, const T* r, const W* g, const W* w, c
         s += to_f32(h);
     }
     if (y == nullptr) return;
-    T* yr = y + row * cols;
+    T* yr = y + row * ld;
     const float mean = block_sum(s, sh) / (float)cols;  // its barriers order the stores to xr before the reads
     float v2 = 0.0f;
     for (int c = threadIdx.x; c < cols; c += blockDim.x) {
@@ -222,11 +225,12 @@ __device__ void residual_layernorm_k(T* x, const T* r, const W* g, const W* w, c
 }
 
 template <typename T>
-__device__ void vit_assemble_k(const T* patches, const T* pos, const T* prefix, T* x, int npre, int np, int dim) {
+__device__ void vit_assemble_k(const T* patches, const T* pos, const T* prefix, T* x, int npre, int np, int dim,
+                               int ld) {
     const int per_view = npre + np;
     const long long row = blockIdx.x;  // over views · per_view
     const int v = (int)(row / per_view), j = (int)(row % per_view);
-    T* xr = x + row * dim;
+    T* xr = x + row * ld;
     if (j < npre) {
         const T* pr = prefix + (long long)j * dim;
         for (int c = threadIdx.x; c < dim; c += blockDim.x) xr[c] = pr[c];
@@ -249,14 +253,14 @@ __device__ void vit_assemble_k(const T* patches, const T* pos, const T* prefix, 
         swiglu_cat_k<T>(gu, y, rows, inter);                                                                    \
     }                                                                                                           \
     extern "C" __global__ void residual_layernorm_##suffix(T* x, const T* r, const W* g, const W* w,            \
-                                                           const W* b, T* y, int cols, float eps) {             \
+                                                           const W* b, T* y, int cols, int ld, float eps) {     \
         cg_grid_wait();                                                                                         \
-        residual_layernorm_k<T, W>(x, r, g, w, b, y, cols, eps);                                                \
+        residual_layernorm_k<T, W>(x, r, g, w, b, y, cols, ld, eps);                                            \
     }                                                                                                           \
     extern "C" __global__ void vit_assemble_##suffix(const T* patches, const T* pos, const T* prefix, T* x,     \
-                                                     int npre, int np, int dim) {                               \
+                                                     int npre, int np, int dim, int ld) {                       \
         cg_grid_wait();                                                                                         \
-        vit_assemble_k<T>(patches, pos, prefix, x, npre, np, dim);                                              \
+        vit_assemble_k<T>(patches, pos, prefix, x, npre, np, dim, ld);                                          \
     }
 FUSED(float, float, f32)
 FUSED(bf16, float, bf16)

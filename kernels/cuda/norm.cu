@@ -106,11 +106,11 @@ __device__ void add_rmsnorm_k(T* x, const T* r, const W* w, T* y, int cols, floa
 
 // y = (x - mean) / sqrt(var + eps) * w + b, biased variance, two passes (as the CPU reference).
 template <typename T, typename W>
-__device__ void layernorm_k(const T* x, const W* w, const W* b, T* y, int cols, float eps) {
+__device__ void layernorm_k(const T* x, const W* w, const W* b, T* y, int cols, int ld, float eps) {
     __shared__ float sh[32];
     const long long row = blockIdx.x;
-    const T* xr = x + row * cols;
-    T* yr = y + row * cols;
+    const T* xr = x + row * ld;
+    T* yr = y + row * ld;
     float s = 0.0f;
     for (int c = threadIdx.x; c < cols; c += blockDim.x) s += to_f32(xr[c]);
     const float mean = block_sum(s, sh) / (float)cols;
@@ -134,9 +134,10 @@ __device__ void layernorm_k(const T* x, const W* w, const W* b, T* y, int cols, 
         cg_grid_wait();                                                                                         \
         add_rmsnorm_k<T, W>(x, r, w, y, cols, eps);                                                             \
     }                                                                                                           \
-    extern "C" __global__ void layernorm_##suffix(const T* x, const W* w, const W* b, T* y, int cols, float eps) { \
+    extern "C" __global__ void layernorm_##suffix(const T* x, const W* w, const W* b, T* y, int cols, int ld,    \
+                                                  float eps) {                                                  \
         cg_grid_wait();                                                                                         \
-        layernorm_k<T, W>(x, w, b, y, cols, eps);                                                               \
+        layernorm_k<T, W>(x, w, b, y, cols, ld, eps);                                                           \
     }
 NORMS(float, float, f32)
 NORMS(bf16, bf16, bf16)

@@ -189,40 +189,60 @@ int main() {
         ref(wbf ? "add_rmsnorm_bf16 y vs double" : "add_rmsnorm_bf16_wf32 y vs double", oy[0], want, 1e-2);
     }
     // residual_layernorm: with / without LayerScale, with / without the norm output (160 threads: at most one
-    // chunk each, kept in registers); mode 3: LayerScale and norm with 64 threads (three chunks: the re-reads).
-    for (int mode = 0; mode < 4; ++mode) {
-        const int cols = 1152;
-        auto x = randv<bf16>(rows * cols), r = randv<bf16>(rows * cols);
+    // chunk each, kept in registers); mode 3: LayerScale and norm with 64 threads (three chunks: the re-reads);
+    // mode 4: LayerScale and norm on 1024 of 1152 columns (rows ld = 1152 apart: DINOv2's rows in the padded
+    // batch of both ViTs), the columns past 1024 of x and y left as they were.
+    for (int mode = 0; mode < 5; ++mode) {
+        const int cols = mode == 4 ? 1024 : 1152, ld = 1152;
+        auto x = randv<bf16>(rows * ld), r = randv<bf16>(rows * ld), y0 = randv<bf16>(rows * ld);
         auto g = randv<float>(cols, 0.1f);
         auto w = randv<float>(cols), bb = randv<float>(cols);
         std::vector<float> ox[2], oy[2];
         for (int off = 0; off < 2; ++off) {
             Buf<bf16> bx(x.size(), off), br(r.size(), off), by(x.size(), off);
             Buf<float> bg(cols, off), bw(cols, off), bbb(cols, off);
-            bf16 *px = put(bx, x), *pr = put(br, r);
+            bf16 *px = put(bx, x), *pr = put(br, r), *py0 = put(by, y0);
             float *pg = mode == 1 ? nullptr : put(bg, g), *pw = put(bw, w), *pb = put(bbb, bb);
-            bf16* py = mode == 2 ? nullptr : by.p;
-            launch(rows, mode == 3 ? 64 : 160, [&] { residual_layernorm_bf16(px, pr, pg, mode == 2 ? nullptr : pw, mode == 2 ? nullptr : pb, py, cols, 1e-6f); });
+            bf16* py = mode == 2 ? nullptr : py0;
+            launch(rows, mode == 3 ? 64 : 160, [&] { residual_layernorm_bf16(px, pr, pg, mode == 2 ? nullptr : pw, mode == 2 ? nullptr : pb, py, cols, ld, 1e-6f); });
             ox[off] = get(px, x.size());
             oy[off] = mode == 2 ? std::vector<float>() : get(py, x.size());
         }
-        const char* names[4][2] = {{"residual_layernorm (ls) x", "residual_layernorm (ls) y"},
+        const char* names[5][2] = {{"residual_layernorm (ls) x", "residual_layernorm (ls) y"},
                                     {"residual_layernorm (no ls) x", "residual_layernorm (no ls) y"},
                                     {"residual_layernorm (no norm) x", ""},
-                                    {"residual_layernorm (ls, 3 chunks/thread) x", "residual_layernorm (ls, 3 chunks/thread) y"}};
+                                    {"residual_layernorm (ls, 3 chunks/thread) x", "residual_layernorm (ls, 3 chunks/thread) y"},
+                                    {"residual_layernorm (ls, 1024 of 1152 columns) x", "residual_layernorm (ls, 1024 of 1152 columns) y"}};
         cmp(names[mode][0], ox[0], ox[1], 0);
+        if (cols < ld) {
+            // The columns past `cols` are not the kernel's: both outputs keep the values they had.
+            std::vector<float> px, wx, py, wy;
+            for (int i = 0; i < rows; ++i)
+                for (int c = cols; c < ld; ++c) {
+                    px.push_back(ox[0][i * ld + c]);
+                    wx.push_back(to_f32(x[i * ld + c]));
+                    py.push_back(oy[0][i * ld + c]);
+                    wy.push_back(to_f32(y0[i * ld + c]));
+                }
+            cmp("residual_layernorm x columns past cols untouched", px, wx, 0);
+            cmp("residual_layernorm y columns past cols untouched", py, wy, 0);
+        }
         if (mode != 2) {
             cmp(names[mode][1], oy[0], oy[1], 1);
-            std::vector<double> want(x.size());
+            std::vector<float> got;
+            std::vector<double> want;
             for (int i = 0; i < rows; ++i) {
                 double m = 0, v = 0;
-                for (int c = 0; c < cols; ++c) m += ox[0][i * cols + c];
+                for (int c = 0; c < cols; ++c) m += ox[0][i * ld + c];
                 m /= cols;
-                for (int c = 0; c < cols; ++c) v += (ox[0][i * cols + c] - m) * (ox[0][i * cols + c] - m);
+                for (int c = 0; c < cols; ++c) v += (ox[0][i * ld + c] - m) * (ox[0][i * ld + c] - m);
                 double inv = 1 / std::sqrt(v / cols + 1e-6);
-                for (int c = 0; c < cols; ++c) want[i * cols + c] = (ox[0][i * cols + c] - m) * inv * w[c] + bb[c];
+                for (int c = 0; c < cols; ++c) {
+                    want.push_back((ox[0][i * ld + c] - m) * inv * w[c] + bb[c]);
+                    got.push_back(oy[0][i * ld + c]);
+                }
             }
-            ref("residual_layernorm y vs double", oy[0], want, 1e-2);
+            ref("residual_layernorm y vs double", got, want, 1e-2);
         }
     }
     // qkv_rope_inplace: GQA heads, RoPE in place in the qkv rows, K/V collection with a skipped row; 48 tasks

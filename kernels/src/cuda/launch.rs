@@ -334,9 +334,17 @@ pub fn layernorm(
     }
     let (xp, wp, bp, yp) = (ptr(x, s)?, ptr(w, s)?, ptr(b, s)?, ptr_mut(y, s)?);
     let c32 = cols as i32;
-    // SAFETY: x, y are rows×cols; w, b have cols elements of the weight dtype.
+    // SAFETY: x, y are rows×cols (row stride cols); w, b have cols elements of the weight dtype.
     unsafe {
-        s.launch_builder(f).arg(&xp).arg(&wp).arg(&bp).arg(&yp).arg(&c32).arg(&eps).launch(grid_rows(rows, cols))
+        s.launch_builder(f)
+            .arg(&xp)
+            .arg(&wp)
+            .arg(&bp)
+            .arg(&yp)
+            .arg(&c32)
+            .arg(&c32)
+            .arg(&eps)
+            .launch(grid_rows(rows, cols))
     }
     .map_err(drv("launch layernorm"))?;
     Ok(())

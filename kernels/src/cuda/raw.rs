@@ -84,17 +84,31 @@ impl<'a> RawOps<'a> {
 
     /// y = layernorm(x)·w + b; x, y (rows, cols), w, b (cols) f32.
     pub unsafe fn layernorm(&self, x: u64, w: u64, b: u64, y: u64, rows: usize, cols: usize, eps: f32) -> Result<()> {
-        Self::rows_ok("layernorm", rows, cols)?;
+        self.layernorm_ld(x, w, b, y, (rows, cols, cols), eps)
+    }
+
+    /// `layernorm` with x's and y's rows `ld` ≥ cols elements apart (columns from cols on untouched).
+    pub unsafe fn layernorm_ld(
+        &self,
+        x: u64,
+        w: u64,
+        b: u64,
+        y: u64,
+        (rows, cols, ld): (usize, usize, usize),
+        eps: f32,
+    ) -> Result<()> {
+        Self::rows_ok("layernorm", rows, ld)?;
+        ensure!(ld >= cols, "layernorm", "row stride {ld} below the {cols} columns");
         if rows == 0 {
             return Ok(());
         }
         let f = self.k.func(&format!("layernorm_{}", self.wf32()))?;
-        let c = cols as i32;
+        let (c, l) = (cols as i32, ld as i32);
         launch(
             self.s,
             f,
             grid_rows(rows, cols),
-            &mut [arg(&x), arg(&w), arg(&b), arg(&y), arg(&c), arg(&eps)],
+            &mut [arg(&x), arg(&w), arg(&b), arg(&y), arg(&c), arg(&l), arg(&eps)],
             self.pdl,
         )
         .map_err(drv("launch layernorm"))?;
@@ -116,18 +130,33 @@ impl<'a> RawOps<'a> {
         cols: usize,
         eps: f32,
     ) -> Result<()> {
-        Self::rows_ok("residual_layernorm", rows, cols)?;
+        self.residual_layernorm_ld(x, r, g, (w, b, y), (rows, cols, cols), eps)
+    }
+
+    /// `residual_layernorm` with x's, r's and y's rows `ld` ≥ cols elements apart (columns from cols on
+    /// untouched): a narrower backbone's rows in the zero-padded batch of both ViTs.
+    pub unsafe fn residual_layernorm_ld(
+        &self,
+        x: u64,
+        r: u64,
+        g: u64,
+        (w, b, y): (u64, u64, u64),
+        (rows, cols, ld): (usize, usize, usize),
+        eps: f32,
+    ) -> Result<()> {
+        Self::rows_ok("residual_layernorm", rows, ld)?;
+        ensure!(ld >= cols, "residual_layernorm", "row stride {ld} below the {cols} columns");
         ensure!(y == 0 || (w != 0 && b != 0), "residual_layernorm", "a layernorm output needs w and b");
         if rows == 0 {
             return Ok(());
         }
         let f = self.k.func(&format!("residual_layernorm_{}", self.sfx()))?;
-        let c = cols as i32;
+        let (c, l) = (cols as i32, ld as i32);
         launch(
             self.s,
             f,
             vec_grid_rows(rows, cols),
-            &mut [arg(&x), arg(&r), arg(&g), arg(&w), arg(&b), arg(&y), arg(&c), arg(&eps)],
+            &mut [arg(&x), arg(&r), arg(&g), arg(&w), arg(&b), arg(&y), arg(&c), arg(&l), arg(&eps)],
             self.pdl,
         )
         .map_err(drv("launch residual_layernorm"))?;
@@ -244,8 +273,9 @@ impl<'a> RawOps<'a> {
         Ok(())
     }
 
-    /// The ViT tokens of `views` views: x (views·(npre + np), dim) from patches (views·np, dim), pos (np, dim)
-    /// and prefix (npre, dim; 0 when npre = 0).
+    /// The ViT tokens of `views` views: x (views·(npre + np), dim; rows `ld` ≥ dim elements apart, columns
+    /// from dim on untouched) from patches (views·np, dim), pos (np, dim) and prefix (npre, dim; 0 when
+    /// npre = 0).
     #[allow(clippy::too_many_arguments)]
     pub unsafe fn vit_assemble(
         &self,
@@ -256,21 +286,22 @@ impl<'a> RawOps<'a> {
         views: usize,
         npre: usize,
         np: usize,
-        dim: usize,
+        (dim, ld): (usize, usize),
     ) -> Result<()> {
         let rows = views * (npre + np);
-        Self::rows_ok("vit_assemble", rows, dim)?;
+        Self::rows_ok("vit_assemble", rows, ld)?;
         ensure!(npre == 0 || prefix != 0, "vit_assemble", "prefix tokens need a prefix buffer");
+        ensure!(ld >= dim, "vit_assemble", "row stride {ld} below the {dim} columns");
         if rows == 0 {
             return Ok(());
         }
         let f = self.k.func(&format!("vit_assemble_{}", self.sfx()))?;
-        let (a, b, c) = (npre as i32, np as i32, dim as i32);
+        let (a, b, c, l) = (npre as i32, np as i32, dim as i32, ld as i32);
         launch(
             self.s,
             f,
             grid_rows(rows, dim),
-            &mut [arg(&patches), arg(&pos), arg(&prefix), arg(&x), arg(&a), arg(&b), arg(&c)],
+            &mut [arg(&patches), arg(&pos), arg(&prefix), arg(&x), arg(&a), arg(&b), arg(&c), arg(&l)],
             self.pdl,
         )
         .map_err(drv("launch vit_assemble"))?;

@@ -522,7 +522,7 @@ impl EmbedGraphs {
             Some(t) => ptr(t, s)?,
             None => 0,
         };
-        pops.vit_assemble(vb.patches.p, ptr(&vit.pos, s)?, prefix, vb.x.p, views, pre, np, d)?;
+        pops.vit_assemble(vb.patches.p, ptr(&vit.pos, s)?, prefix, vb.x.p, views, pre, np, (d, d))?;
         let Some(first) = vit.blocks.first() else { return Ok(()) };
         pops.layernorm(vb.x.p, ptr(&first.norm1.w, s)?, ptr(&first.norm1.b, s)?, vb.h.p, rows, d, first.norm1.eps)?;
         let opt = |t: &Option<Tensor>| -> Result<u64, KernelError> {
