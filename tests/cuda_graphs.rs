@@ -92,6 +92,36 @@ fn embedding_graph_matches_the_op_by_op_embedding() {
     assert!(p.graph_captures() > 0);
 }
 
+/// The two ViTs as one zero-padded pair (`gpu_vit_pair`: batched GEMMs over both backbones, the narrower one's
+/// widths and heads padded with zeros) give the op-by-op embedding, as the forked branches do; then back.
+#[test]
+fn paired_vision_graph_matches_the_op_by_op_embedding() {
+    let Some(tp) = cuda() else { return };
+    let p = &*tp.p;
+    let was = input_embed(p, 2, false);
+    assert!(p.set_paired_vision(true));
+    let captures = p.graph_captures();
+    let (g, e) = (input_embed(p, 2, false), input_embed(p, 2, true));
+    assert!(p.paired_vision_in_use(), "the tiny policy's ViTs (widths 32 and 48) pad to one shape");
+    assert!(p.graph_captures() > captures, "the pair is a graph of its own");
+    for (what, a, b) in [
+        ("E", &g.e, &e.e),
+        ("projector", &g.projector_out, &e.projector_out),
+        ("dino view 0", &g.dino_features[0], &e.dino_features[0]),
+        ("dino view 1", &g.dino_features[1], &e.dino_features[1]),
+        ("siglip view 0", &g.siglip_features[0], &e.siglip_features[0]),
+        ("siglip view 1", &g.siglip_features[1], &e.siglip_features[1]),
+    ] {
+        assert_eq!(a.dims(), b.dims(), "{what}: shape");
+        let d = rel_l2(&a.to_vec_f32().unwrap(), &b.to_vec_f32().unwrap());
+        assert!(d < TOL, "paired {what} differs by {d:e}");
+    }
+    assert!(p.set_paired_vision(false));
+    let back = input_embed(p, 2, false);
+    assert!(!p.paired_vision_in_use());
+    assert_eq!(back.e.to_vec_f32().unwrap(), was.e.to_vec_f32().unwrap(), "the forked graph again, bit for bit");
+}
+
 /// The captured action head gives the op-by-op head's actions bit for bit (same kernels, GEMM plans and
 /// weights), for the dense decoder's head rows and for a deletion's (whose rows sit elsewhere in the output),
 /// and replays its one graph for every serve.

@@ -66,6 +66,11 @@ struct Args {
     /// r=0.9" or "dense"), e.g. to profile one sparse serve (benches/gpu/profile.sh, PROFILE_ARGS).
     #[arg(long = "arm", value_name = "NAME")]
     arms: Vec<String>,
+    /// After the dense table: ROUNDS rounds of the dense serve alternating the embedding graph's two ViT
+    /// layouts in this process, forked branches then the padded pair (`OftPolicy::set_paired_vision`), `--runs`
+    /// serves each; vision and serve p50 per round. The pair's first replay captures outside the timing.
+    #[arg(long, value_name = "ROUNDS", default_value_t = 0)]
+    vision_ab: usize,
 }
 
 /// An instruction of exactly `n` prompt tokens (after BOS) for this policy's tokenizer, if one is found.
@@ -225,6 +230,9 @@ fn main() -> anyhow::Result<()> {
     report("total", &total);
     let p50 = report("serve", &serve);
     println!("  CUDA graphs captured: {}", policy.graph_captures());
+    if a.vision_ab > 0 {
+        vision_ab(&policy, &input, a.runs.max(1), gap, a.vision_ab)?;
+    }
     let tuned = print_tuning(0);
     if a.sweep {
         sweep(&policy, &input, a.runs.max(1), a.warmup, gap, arms)?;
@@ -242,6 +250,61 @@ fn main() -> anyhow::Result<()> {
         100.0 * tflops / CEILING_TFLOPS,
         QUERY_TFLOP / CEILING_TFLOPS * 1e3
     );
+    Ok(())
+}
+
+/// `--vision-ab`: the dense serve with the forked ViT branches and with the padded pair, alternating in one
+/// process; per round the vision stage (embed, synchronised) and the whole serve (no stage synchronisation).
+fn vision_ab(
+    policy: &OftPolicy,
+    input: &PolicyInput<'_>,
+    runs: usize,
+    gap: Duration,
+    rounds: usize,
+) -> anyhow::Result<()> {
+    let paired_default = cleangate_service::model::gpu_vision::vision_paired();
+    let device = policy.device().clone();
+    println!(
+        "  vision A/B (dense serve, {runs} runs a round, {} ms apart; forked then paired, {rounds} rounds):",
+        gap.as_millis()
+    );
+    println!(
+        "  {:<8} {:>10} {:>10} {:>10} {:>10} {:>10}",
+        "layout", "vision p50", "vision p95", "serve p50", "serve p95", "serve p99"
+    );
+    for round in 0..rounds {
+        for paired in [false, true] {
+            anyhow::ensure!(policy.set_paired_vision(paired), "no embedding graph on this device");
+            // One untimed serve: the layout's graph is captured on its first replay.
+            policy.embed(input)?;
+            if paired && round == 0 && !policy.paired_vision_in_use() {
+                println!("  (the pair was refused for this model: stderr says why)");
+            }
+            let (mut vis, mut serve) = (Vec::new(), Vec::new());
+            for _ in 0..runs {
+                std::thread::sleep(gap);
+                device.synchronize()?;
+                let t0 = Instant::now();
+                let emb = policy.embed(input)?;
+                device.synchronize()?;
+                vis.push(t0.elapsed());
+                let out = policy.llm(&emb, &LlmPlan::dense(emb.layout.len), None)?;
+                let na = policy.head_of(&out, emb.layout.head_rows.clone())?;
+                let _ = policy.unnormalize(&na);
+                serve.push(t0.elapsed());
+            }
+            println!(
+                "  {:<8} {:>10.3} {:>10.3} {:>10.3} {:>10.3} {:>10.3}",
+                if paired { "paired" } else { "forked" },
+                pct_ms(&vis, 0.5),
+                pct_ms(&vis, 0.95),
+                pct_ms(&serve, 0.5),
+                pct_ms(&serve, 0.95),
+                pct_ms(&serve, 0.99)
+            );
+        }
+    }
+    policy.set_paired_vision(paired_default);
     Ok(())
 }
 

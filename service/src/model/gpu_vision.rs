@@ -18,7 +18,7 @@
 //! outputs the gates and tests read (cropped u8 views, pixels, features, projector rows, proprio token) are
 //! copied out of the workspace into tensors.
 
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Arc;
 
 use cleangate_kernels::cuda::attention_flash::{
@@ -37,6 +37,7 @@ use std::collections::HashMap;
 use super::config::ImageNorm;
 use super::error::InferError;
 use super::gpu_graph::{tensor_from, Buf, Graph};
+use super::gpu_vit_pair::{strided_tensor, PairBufs, PairShape};
 use super::layout::TokenLayout;
 use super::projector::{ProprioProjector, VisionProjector};
 use super::vit::Vit;
@@ -86,6 +87,8 @@ pub struct GpuEmbed {
 struct Key {
     len: usize,
     text: usize,
+    /// Both ViTs as one padded pair (`gpu_vit_pair`) rather than two forked branches.
+    paired: bool,
 }
 
 /// One backbone's buffers, scratch included (each backbone runs on its own stream).
@@ -156,6 +159,14 @@ fn parse_sm_target(v: &str) -> Option<(u32, u32)> {
 pub fn vision_serial() -> bool {
     static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *ON.get_or_init(|| std::env::var("CLEANGATE_VISION_SERIAL").is_ok_and(|v| v == "1"))
+}
+
+/// `CLEANGATE_VISION_PAIRED=1` (an A/B switch, session 15; `EmbedGraphs::set_paired` sets it per policy): the
+/// two backbones run as one zero-padded pair, each block's GEMMs one strided-batch call over both
+/// (`gpu_vit_pair`), instead of two forked branches. Same results up to the GEMMs' summation order.
+pub fn vision_paired() -> bool {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| std::env::var("CLEANGATE_VISION_PAIRED").is_ok_and(|v| v == "1"))
 }
 
 /// The splits of a ViT attention launch over `n` tokens: `vision_splits`, with at least 2 key tiles a split.
@@ -273,6 +284,8 @@ impl Workspace {
 struct Runner {
     ws: Workspace,
     graphs: HashMap<Key, Graph>,
+    /// The padded pair's buffers and stacked weights, made by the first paired capture.
+    pair: Option<PairBufs>,
 }
 
 /// The graph-captured embedding stage of one loaded policy (bf16 on CUDA, serve stream).
@@ -281,11 +294,37 @@ pub struct EmbedGraphs {
     hidden: usize,
     runner: Mutex<Option<Runner>>,
     captures: AtomicUsize,
+    /// Whether serves take the paired ViTs (`vision_paired`, `set_paired`).
+    paired: AtomicBool,
+    /// Said once: why the pair could not be used for this policy.
+    pair_refused: AtomicBool,
 }
 
 impl EmbedGraphs {
     pub fn new(backend: Arc<CudaBackend>, hidden: usize) -> EmbedGraphs {
-        EmbedGraphs { backend, hidden, runner: Mutex::new(None), captures: AtomicUsize::new(0) }
+        EmbedGraphs {
+            backend,
+            hidden,
+            runner: Mutex::new(None),
+            captures: AtomicUsize::new(0),
+            paired: AtomicBool::new(vision_paired()),
+            pair_refused: AtomicBool::new(false),
+        }
+    }
+
+    /// Serves from now on run the two ViTs as one padded pair (`on`) or as two forked branches; each layout
+    /// has its own graph (captured on first use). For A/B runs in one process and the tests.
+    pub fn set_paired(&self, on: bool) {
+        self.paired.store(on, Ordering::Relaxed);
+    }
+
+    pub fn paired(&self) -> bool {
+        self.paired.load(Ordering::Relaxed)
+    }
+
+    /// Whether serves run the pair now: asked for, and its buffers made (not refused for this policy's shapes).
+    pub fn pair_in_use(&self) -> bool {
+        self.paired() && self.runner.lock().as_ref().is_some_and(|r| r.pair.is_some())
     }
 
     /// Whether the flash kernel covers both backbones' head dims.
@@ -319,7 +358,11 @@ impl EmbedGraphs {
         let mut slot = self.runner.lock();
         if !slot.as_ref().is_some_and(|r| r.ws.views == views && r.ws.len_cap >= layout.len) {
             let cap = layout.len.max(slot.as_ref().map_or(0, |r| r.ws.len_cap));
-            *slot = Some(Runner { ws: Workspace::new(&dev, p, views, cap, self.hidden)?, graphs: HashMap::new() });
+            *slot = Some(Runner {
+                ws: Workspace::new(&dev, p, views, cap, self.hidden)?,
+                graphs: HashMap::new(),
+                pair: None,
+            });
         }
         let Some(runner) = slot.as_mut() else {
             return Err(InferError::Plan { message: "embed runner missing".into() });
@@ -336,12 +379,15 @@ impl EmbedGraphs {
         runner.ws.proprio_in.write_bits(&s, 0, &prop)?;
         runner.ws.ids.write_i32(&s, ids)?;
         runner.ws.stop.write_i32(&s, &[stop])?;
-        let key = Key { len: layout.len, text: ids.len() };
+        let paired = self.paired() && self.make_pair(p, runner, &dev)?;
+        let key = Key { len: layout.len, text: ids.len(), paired };
         if !runner.graphs.contains_key(&key) {
             // The two backbones' branches run at their streams' priorities (CLEANGATE_BRANCH_PRIORITY).
             let node_priority = self.backend.priorities.node_priority;
-            let g =
-                Graph::capture_after_eager_pass(&s, node_priority, || self.record(p, &runner.ws, layout, ids.len()))?;
+            let pair = if paired { runner.pair.as_ref() } else { None };
+            let g = Graph::capture_after_eager_pass(&s, node_priority, || {
+                self.record(p, &runner.ws, pair, layout, ids.len())
+            })?;
             self.captures.fetch_add(1, Ordering::Relaxed);
             runner.graphs.insert(key, g);
         }
@@ -364,17 +410,62 @@ impl EmbedGraphs {
             projector_out: copy(ws.e.at(h), views * np, h)?,
             proprio_token: copy(ws.e.at(layout.proprio * h), 1, h)?,
         };
+        let kernels = self.backend.kernels()?;
+        let ops = RawOps::new(&kernels, &s, DType::Bf16)?;
         for v in 0..views {
             let pd = copy(ws.dino.pix.at(v * px), 3, size * size)?.reshape(&[3, size, size])?;
             let ps = copy(ws.siglip.pix.at(v * px), 3, size * size)?.reshape(&[3, size, size])?;
             out.pixels.push((pd, ps));
-            out.dino.push(copy(ws.dino.x.at((v * (np + dpre) + dpre) * dd), np, dd)?);
-            out.siglip.push(copy(ws.siglip.x.at((v * (np + spre) + spre) * sd), np, sd)?);
+            match runner.pair.as_ref().filter(|_| paired) {
+                // The pair's x: backbone b's rows `width` apart from b·rows·width on.
+                Some(pair) => {
+                    let w = pair.shape.width;
+                    let feat = |b: usize, pre: usize, d: usize| {
+                        let n = np + pre;
+                        strided_tensor(&dev, &ops, &s, pair.x_at(b) + (2 * (v * n + pre) * w) as u64, (np, d, w))
+                    };
+                    out.dino.push(feat(0, dpre, dd)?);
+                    out.siglip.push(feat(1, spre, sd)?);
+                }
+                None => {
+                    out.dino.push(copy(ws.dino.x.at((v * (np + dpre) + dpre) * dd), np, dd)?);
+                    out.siglip.push(copy(ws.siglip.x.at((v * (np + spre) + spre) * sd), np, sd)?);
+                }
+            }
         }
         Ok(out)
     }
 
-    fn record(&self, p: &EmbedParts<'_>, ws: &Workspace, layout: &TokenLayout, text: usize) -> Result<(), KernelError> {
+    /// Makes the runner's pair buffers on first use; false (said once on stderr) where the two backbones
+    /// cannot be padded to one shape, and the serves keep the forked branches.
+    fn make_pair(&self, p: &EmbedParts<'_>, runner: &mut Runner, dev: &Device) -> Result<bool, KernelError> {
+        if runner.pair.as_ref().is_some_and(|pb| pb.shape.views == runner.ws.views) {
+            return Ok(true);
+        }
+        match PairShape::new(p.dino, p.siglip, runner.ws.views) {
+            Ok(shape) => {
+                let kernels = self.backend.kernels()?;
+                let ops = RawOps::new(&kernels, &self.backend.stream, DType::Bf16)?;
+                runner.pair = Some(PairBufs::new(dev, &ops, p.dino, p.siglip, shape)?);
+                Ok(true)
+            }
+            Err(why) => {
+                if !self.pair_refused.swap(true, Ordering::Relaxed) {
+                    eprintln!("cleangate: the two vision backbones cannot run as one padded pair ({why}); they run as two branches");
+                }
+                Ok(false)
+            }
+        }
+    }
+
+    fn record(
+        &self,
+        p: &EmbedParts<'_>,
+        ws: &Workspace,
+        pair: Option<&PairBufs>,
+        layout: &TokenLayout,
+        text: usize,
+    ) -> Result<(), KernelError> {
         let s = self.backend.stream.clone();
         let side = self.backend.side.clone();
         let kernels = self.backend.kernels()?;
@@ -447,25 +538,49 @@ impl EmbedGraphs {
                 views,
             )?;
         }
-        let serial = vision_serial();
+        let serial = vision_serial() && pair.is_none();
         if !serial {
             side.join(&s).map_err(drv("cuStreamWaitEvent (fork)"))?;
         }
-        unsafe {
-            let (sops, sgemm): (&RawOps<'_>, &GemmFn<'_>) =
-                if serial { (&ops, &gemm) } else { (&side_ops, &side_gemm) };
-            let branches: [(&VitBufs, &Vit, usize, &RawOps<'_>, &GemmFn<'_>); 2] =
-                [(&ws.dino, p.dino, 0usize, &ops, &gemm), (&ws.siglip, p.siglip, dd, sops, sgemm)];
-            for (vb, vit, col, ops, gemm) in branches {
-                self.record_vit(ops, gemm, vit, vb, (views, ws.positions.p))?;
-                let (d, pre, _, _) = vit_dims(vit);
-                for v in 0..views {
-                    ops.copy2d(vb.x.at((v * (np + pre) + pre) * d), d, ws.fused.at(v * np * fw + col), fw, np, d)?;
+        if let Some(pair) = pair {
+            // Each backbone's patch embedding and first LayerNorm on its own branch, then the blocks of both as
+            // one chain of batched GEMMs (`gpu_vit_pair`), then both backbones' tokens into the concat.
+            unsafe {
+                let branches: [(usize, &VitBufs, &Vit, &RawOps<'_>, &GemmFn<'_>); 2] =
+                    [(0, &ws.dino, p.dino, &ops, &gemm), (1, &ws.siglip, p.siglip, &side_ops, &side_gemm)];
+                for (b, vb, vit, o, g) in branches {
+                    self.record_patches(o, g, vit, vb, views)?;
+                    pair.prologue(o, vit, b, vb.patches.p)?;
+                }
+                s.join(&side).map_err(drv("cuStreamWaitEvent (join)"))?;
+                pair.blocks(&blas, (&ops, &side_ops), (p.dino, p.siglip), ws.positions.p, fuse)?;
+                let w = pair.shape.width;
+                for (b, vit, col) in [(0, p.dino, 0), (1, p.siglip, dd)] {
+                    let (d, pre, _, _) = vit_dims(vit);
+                    for v in 0..views {
+                        let src = pair.x_at(b) + (2 * (v * (np + pre) + pre) * w) as u64;
+                        ops.copy2d(src, w, ws.fused.at(v * np * fw + col), fw, np, d)?;
+                    }
                 }
             }
         }
-        if !serial {
-            s.join(&side).map_err(drv("cuStreamWaitEvent (join)"))?;
+        if pair.is_none() {
+            unsafe {
+                let (sops, sgemm): (&RawOps<'_>, &GemmFn<'_>) =
+                    if serial { (&ops, &gemm) } else { (&side_ops, &side_gemm) };
+                let branches: [(&VitBufs, &Vit, usize, &RawOps<'_>, &GemmFn<'_>); 2] =
+                    [(&ws.dino, p.dino, 0usize, &ops, &gemm), (&ws.siglip, p.siglip, dd, sops, sgemm)];
+                for (vb, vit, col, ops, gemm) in branches {
+                    self.record_vit(ops, gemm, vit, vb, (views, ws.positions.p))?;
+                    let (d, pre, _, _) = vit_dims(vit);
+                    for v in 0..views {
+                        ops.copy2d(vb.x.at((v * (np + pre) + pre) * d), d, ws.fused.at(v * np * fw + col), fw, np, d)?;
+                    }
+                }
+            }
+            if !serial {
+                s.join(&side).map_err(drv("cuStreamWaitEvent (join)"))?;
+            }
         }
         unsafe {
             // Projector: fc1 GELU fc2 GELU fc3 → E rows 1..1+views·np.
@@ -488,6 +603,26 @@ impl EmbedGraphs {
         Ok(())
     }
 
+    /// One backbone's patch embedding over all views on `ops`' stream: pixels vb.pix → im2col → GEMM + bias
+    /// → vb.patches (views·np, D).
+    unsafe fn record_patches(
+        &self,
+        ops: &RawOps<'_>,
+        gemm: &GemmFn<'_>,
+        vit: &Vit,
+        vb: &VitBufs,
+        views: usize,
+    ) -> Result<(), KernelError> {
+        let spec = &vit.arch.spec;
+        let (size, patch) = (spec.img_size, spec.patch_size);
+        let np = vit.arch.patches();
+        let cpp = 3 * patch * patch;
+        for v in 0..views {
+            ops.im2col(vb.pix.at(v * 3 * size * size), vb.cols.at(v * np * cpp), 3, size, size, patch)?;
+        }
+        gemm(vb.cols.p, &vit.patch_w, Some(&vit.patch_b), vb.patches.p, views * np, false)
+    }
+
     /// One backbone over all views on `ops`' stream: pixels vb.pix → tokens vb.x after block depth−2.
     unsafe fn record_vit(
         &self,
@@ -502,22 +637,16 @@ impl EmbedGraphs {
         let (d, pre, np, _) = vit_dims(vit);
         let n = np + pre;
         let rows = views * n;
-        let size = spec.img_size;
-        let patch = spec.patch_size;
-        let cpp = 3 * patch * patch;
         let hd = d / spec.num_heads;
         let dp =
             flash_padded_dim(hd).ok_or(KernelError::Invalid { op: "embed graph", what: format!("head dim {hd}") })?;
-        let splits = vit_splits(n); // VitBufs::part was sized for this count
-                                    // Programmatic dependent launches (`cuda::pdl`) for ours after the patch GEMM: each follows a kernel on this
-                                    // branch's stream (the im2cols come first: the branch's opening launch).
+        // VitBufs::part was sized for this count.
+        let splits = vit_splits(n);
+        // Programmatic dependent launches (`cuda::pdl`) for ours after the patch GEMM: each follows a kernel on
+        // this branch's stream (the im2cols come first: the branch's opening launch).
         let pdl = self.backend.pdl();
         let pops = ops.with_pdl(pdl);
-        for v in 0..views {
-            ops.im2col(vb.pix.at(v * 3 * size * size), vb.cols.at(v * np * cpp), 3, size, size, patch)?;
-        }
-        // Patch embedding (GEMM + bias) for all views at once; then prefix + pos_embed assembly.
-        gemm(vb.cols.p, &vit.patch_w, Some(&vit.patch_b), vb.patches.p, views * np, false)?;
+        self.record_patches(ops, gemm, vit, vb, views)?;
         let prefix = match &vit.prefix {
             Some(t) => ptr(t, s)?,
             None => 0,

@@ -438,6 +438,18 @@ impl OftPolicy {
         self.llm.forward_eager(&emb.e, plan, base)
     }
 
+    /// The embedding graph's two ViTs as one padded pair (`on`; `gpu_vit_pair`) or as two forked branches,
+    /// from the next serve on (an A/B switch for benchmarks and tests; the default is `CLEANGATE_VISION_PAIRED`).
+    /// False where this policy has no embedding graph (the CPU, f32).
+    pub fn set_paired_vision(&self, on: bool) -> bool {
+        self.embed_graphs.as_ref().map(|g| g.set_paired(on)).is_some()
+    }
+
+    /// Whether the last embedding replay ran the padded pair (false where it could not be made: stderr says why).
+    pub fn paired_vision_in_use(&self) -> bool {
+        self.embed_graphs.as_ref().is_some_and(|g| g.pair_in_use())
+    }
+
     /// CUDA graphs captured so far (decoder and embedding stage; 0 on the CPU).
     pub fn graph_captures(&self) -> usize {
         self.llm.graph_captures()
