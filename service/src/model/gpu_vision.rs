@@ -163,7 +163,8 @@ pub fn vision_serial() -> bool {
 
 /// `CLEANGATE_VISION_PAIRED=1` (an A/B switch, session 15; `EmbedGraphs::set_paired` sets it per policy): the
 /// two backbones run as one zero-padded pair, each block's GEMMs one strided-batch call over both
-/// (`gpu_vit_pair`), instead of two forked branches. Same results up to the GEMMs' summation order.
+/// (`gpu_vit_pair`), instead of two forked branches. Same results up to the GEMMs' summation order. Measured
+/// slower on the H200 (vision 2.95 → 3.37 ms), so off.
 pub fn vision_paired() -> bool {
     static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *ON.get_or_init(|| std::env::var("CLEANGATE_VISION_PAIRED").is_ok_and(|v| v == "1"))

@@ -7,6 +7,11 @@
 //! 150–420 TFLOP/s; forked they take 3.0 ms against 3.5 one after the other (benches/gpu/CUDA_NOTES.md,
 //! "The vision stage"). One batch-2 GEMM has twice the tiles of either, in one chain.
 //!
+//! Measured (H200, session 15): slower. The dense serve's vision stage 2.95 ms forked against 3.37 paired
+//! (`oft_serve_gpu --vision-ab 3`, one process, every round), and the GEMM chains alone 1.76 forked against 1.99
+//! batched (`kernels/examples/vit_gemms.rs`): the batch does not lift the tiles' efficiency, and the padding adds
+//! ≈ 25 % of DINOv2's FLOPs. Off by default; kept as the A/B switch that measured it.
+//!
 //! Padding (exact): the narrower backbone (DINOv2-L: d 1024, MLP 4096) takes the wider one's widths (SigLIP:
 //! d 1152, MLP 4304) and the rows of the taller (views·261). Its weights are copied into zero-filled stacked
 //! matrices at their top-left: q, k and v each at the start of their third of the qkv rows, so its heads stay

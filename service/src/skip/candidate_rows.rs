@@ -2,13 +2,14 @@
 //! rows on the host, which is all its diversity filter reads.
 //!
 //! `candidate_rows` gathers them on the embeddings' stream and waits. `start_candidate_rows` is for the deferred
-//! serve (`serve::serve_pruner_deferred`). With `CLEANGATE_PRUNER_SIDE_ROWS=1` on CUDA it queues the index upload,
+//! serve (`serve::serve_pruner_deferred`). On CUDA (unless `CLEANGATE_PRUNER_SIDE_ROWS=0`) it queues the index upload,
 //! the gather and the copy on the backend's `side` stream, behind everything queued on the serve stream so far
 //! (the embedding stage). The decoder's first layers then go onto the serve stream before the rows are back,
 //! instead of after a device-to-host round trip. Why: vp+refresh's LLM stage measured 8.86 ms against 8.49 for
 //! deletion from the same layer with the attention gate (H200, session 14), and its first graph was queued only
 //! once these rows had come back. The rows are the same bits either way (the same gather kernel over the same
-//! tensor). Off by default until a GPU run of tests/skip_mechanisms.rs has checked the side-stream path.
+//! tensor). Measured (H200, session 15; tests/skip_mechanisms.rs passed both ways): vp+refresh's LLM stage 8.89 →
+//! 8.53 ms and its serve p50 12.15 → 11.80 (two processes each way, alternating); the default since.
 
 use std::sync::Arc;
 
@@ -23,10 +24,11 @@ use crate::model::policy::Embeddings;
 
 use super::SkipSpan;
 
-/// `CLEANGATE_PRUNER_SIDE_ROWS=1`: the deferred VLA-Pruner serve fetches its rows on the side stream.
+/// Whether the deferred VLA-Pruner serve fetches its rows on the side stream: yes unless
+/// `CLEANGATE_PRUNER_SIDE_ROWS=0` (the A/B switch: the rows then come back on the serve stream first).
 pub fn side_rows_enabled() -> bool {
     static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *ON.get_or_init(|| std::env::var("CLEANGATE_PRUNER_SIDE_ROWS").is_ok_and(|v| v == "1"))
+    *ON.get_or_init(|| std::env::var("CLEANGATE_PRUNER_SIDE_ROWS").map_or(true, |v| v != "0"))
 }
 
 /// The rows of `cands` (indices into the span) in the projector output `emb.projector_out` (visual rows, H).
@@ -83,7 +85,7 @@ impl Drop for SideGather {
     }
 }
 
-/// Starts fetching the rows of `cands`. On CUDA with bf16 embeddings and `CLEANGATE_PRUNER_SIDE_ROWS=1`, the work
+/// Starts fetching the rows of `cands`. On CUDA with bf16 embeddings (unless `CLEANGATE_PRUNER_SIDE_ROWS=0`), the work
 /// is queued on the side stream behind the serve stream's queue, and the call returns without waiting. Otherwise
 /// it is `candidate_rows`, done before the call returns.
 pub fn start_candidate_rows(emb: &Embeddings, span: SkipSpan, cands: &[usize]) -> Result<PendingRows, KernelError> {

@@ -182,7 +182,7 @@ fn serve_pruner_deferred(
         let out = policy.llm(emb, &plan_for(&cands), None)?;
         return Ok((out, cands, t0.elapsed()));
     }
-    // With `CLEANGATE_PRUNER_SIDE_ROWS=1` on CUDA the rows come back on the side stream while the first graph is
+    // On CUDA (unless `CLEANGATE_PRUNER_SIDE_ROWS=0`) the rows come back on the side stream while the first graph is
     // queued; otherwise they are on the host already.
     let mut pending = Some(start_candidate_rows(emb, span, &cands)?);
     let mut gate_time = t0.elapsed();
