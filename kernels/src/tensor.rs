@@ -120,21 +120,8 @@ impl Tensor {
     /// work queued on that stream). Work on the refresh stream allocates its outputs here so the pool never
     /// hands it memory the serve stream may still be using.
     pub fn zeros_on(dims: &[usize], dtype: DType, device: &Device, role: crate::StreamRole) -> Result<Tensor> {
-        let Device::Cuda(b) = device else {
-            return Tensor::zeros(dims, dtype, device);
-        };
-        let s = b.stream_of(role);
-        let e = cuda_err("alloc_zeros");
-        // The driver refuses 0-byte allocations: an empty tensor holds one unused element (every launcher
-        // returns before touching an empty tensor; `to_host_storage` never reads it).
-        let n = numel(dims).max(1);
-        let storage = match dtype {
-            DType::F32 => CudaStorage::F32(s.alloc_zeros::<f32>(n).map_err(e)?),
-            DType::Bf16 => CudaStorage::Bf16(s.alloc_zeros::<bf16>(n).map_err(e)?),
-            DType::I32 => CudaStorage::I32(s.alloc_zeros::<i32>(n).map_err(e)?),
-            DType::U8 => CudaStorage::U8(s.alloc_zeros::<u8>(n).map_err(e)?),
-        };
-        Ok(Tensor { dims: dims.to_vec(), storage: Storage::Cuda(storage), device: device.clone() })
+        // SAFETY: zeroed memory may be read at once.
+        unsafe { Tensor::alloc_on(dims, dtype, device, role, true) }
     }
 
     /// Like `zeros_on` without the fill: on CUDA the memory holds whatever it held (on the CPU, zeros).
@@ -143,20 +130,47 @@ impl Tensor {
     /// Every element must be written (on the stream of `role`, or after it) before any is read: for a tensor that
     /// a copy fills whole, the zero fill is a memset kernel on the stream for nothing.
     pub unsafe fn uninit_on(dims: &[usize], dtype: DType, device: &Device, role: crate::StreamRole) -> Result<Tensor> {
+        // SAFETY: the caller's contract.
+        unsafe { Tensor::alloc_on(dims, dtype, device, role, false) }
+    }
+
+    /// `zeros_on` (`zeroed`) or `uninit_on`.
+    ///
+    /// # Safety
+    /// Without `zeroed`, as `uninit_on`.
+    unsafe fn alloc_on(
+        dims: &[usize],
+        dtype: DType,
+        device: &Device,
+        role: crate::StreamRole,
+        zeroed: bool,
+    ) -> Result<Tensor> {
+        use cudarc::driver::{CudaStream, DeviceRepr, DriverError, ValidAsZeroBits};
         let Device::Cuda(b) = device else {
             return Tensor::zeros(dims, dtype, device);
         };
         let s = b.stream_of(role);
-        let e = cuda_err("alloc");
+        let e = cuda_err(if zeroed { "alloc_zeros" } else { "alloc" });
+        // The driver refuses 0-byte allocations: an empty tensor holds one unused element (every launcher
+        // returns before touching an empty tensor; `to_host_storage` never reads it).
         let n = numel(dims).max(1);
-        // SAFETY: the caller writes every element before reading any.
-        let storage = unsafe {
-            match dtype {
-                DType::F32 => CudaStorage::F32(s.alloc::<f32>(n).map_err(e)?),
-                DType::Bf16 => CudaStorage::Bf16(s.alloc::<bf16>(n).map_err(e)?),
-                DType::I32 => CudaStorage::I32(s.alloc::<i32>(n).map_err(e)?),
-                DType::U8 => CudaStorage::U8(s.alloc::<u8>(n).map_err(e)?),
+        fn slice<T: DeviceRepr + ValidAsZeroBits>(
+            s: &std::sync::Arc<CudaStream>,
+            n: usize,
+            zeroed: bool,
+        ) -> std::result::Result<CudaSlice<T>, DriverError> {
+            if zeroed {
+                s.alloc_zeros::<T>(n)
+            } else {
+                // SAFETY: `alloc_on`'s caller writes every element before reading any.
+                unsafe { s.alloc::<T>(n) }
             }
+        }
+        let storage = match dtype {
+            DType::F32 => CudaStorage::F32(slice(s, n, zeroed).map_err(e)?),
+            DType::Bf16 => CudaStorage::Bf16(slice(s, n, zeroed).map_err(e)?),
+            DType::I32 => CudaStorage::I32(slice(s, n, zeroed).map_err(e)?),
+            DType::U8 => CudaStorage::U8(slice(s, n, zeroed).map_err(e)?),
         };
         Ok(Tensor { dims: dims.to_vec(), storage: Storage::Cuda(storage), device: device.clone() })
     }

@@ -564,8 +564,7 @@ impl EmbedGraphs {
                     }
                 }
             }
-        }
-        if pair.is_none() {
+        } else {
             unsafe {
                 let (sops, sgemm): (&RawOps<'_>, &GemmFn<'_>) =
                     if serial { (&ops, &gemm) } else { (&side_ops, &side_gemm) };
