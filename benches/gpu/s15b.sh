@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# Session 15, for an H100 (the issues' card) with what is left of the budget: the core CUDA tests, issue 6's
+# sweep (dense + reuse / delete × r × views + the two refresh presets, 20 runs, 20 ms apart), then issue 7's
+# five arms in rollout with as many serves per arm as the time left allows (CHUNKS, default 150). The side-stream
+# candidate rows are on (the default since 9d862ee; these binaries, of 67a2438, read CLEANGATE_PRUNER_SIDE_ROWS=1).
+# Predicted from the H200 (session 15) and session 10's H100 dense (15.45 ms): every row within ±0.3 ms of the H200.
+#   run(command="CAP=330 bash benches/gpu/s15b.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+set -uo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+source "$here/common.sh"
+gpu_setup s15b
+export CLEANGATE_PRUNER_SIDE_ROWS=1
+gpu_tests_core
+gpu_clock_start
+gpu_mark sweep
+timeout 100 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --sweep --gap-ms 20 > "$OUT/sweep.log" 2>&1
+rcs="$rcs sweep=$?"
+echo "---- dense + sweep, --gap-ms 20 at $(el) s"
+grep -E "^  (vision|llm|head|serve) |^  (arm|dense|reuse|delete|vc|vp)" "$OUT/sweep.log"
+CHUNKS=${CHUNKS:-150} gpu_rollout_arms
+gpu_clock_summary
+echo "rc:$rcs total $(el) s"
