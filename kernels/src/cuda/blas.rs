@@ -135,8 +135,9 @@ struct PlanKey {
 
 /// A strided batch of same-shape GEMMs in one cuBLASLt call: problem i reads x + i·x, W + i·w and bias + i·bias
 /// and writes y + i·y (strides in elements). `count` 1 is the plain GEMM (strides ignored). What two models'
-/// same-position layers become once their widths are padded to one shape (e.g. the two ViT backbones of the
-/// embedding graph): one launch of twice the tiles instead of two under-filled launches on two streams.
+/// same-position layers become once their widths are padded to one shape: the two ViT backbones of the
+/// embedding graph in `gpu_vit_pair` (an A/B switch: on the H200 the batch of two cost what the two GEMMs cost
+/// back to back, so it lost to the forked branches; benches/RESULTS.md, session 15).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct GemmBatch {
     pub count: u32,
