@@ -1,15 +1,21 @@
 #!/usr/bin/env bash
-# Session 15, for an H100 (the issues' card) with what is left of the budget: the core CUDA tests, issue 6's
-# sweep (dense + reuse / delete × r × views + the two refresh presets, 20 runs, 20 ms apart), then issue 7's
-# five arms in rollout with as many serves per arm as the time left allows (CHUNKS, default 150). The side-stream
-# candidate rows are on (the default since 9d862ee; these binaries, of 67a2438, read CLEANGATE_PRUNER_SIDE_ROWS=1).
+# Session 15, for an H100 (the issues' card): `vit_gemms --tune` (the forked ViT GEMM chains with cuBLASLt's
+# algorithms picked by timing the whole captured graph, ≈ 30 s), the core CUDA tests, issue 6's sweep (dense +
+# reuse / delete × r × views + the two refresh presets, 20 runs, 20 ms apart), then issue 7's five arms in rollout
+# with as many serves per arm as the time left allows (CHUNKS, default 150). The side-stream candidate rows are on
+# (the default since 9d862ee; the variable is set too, for older binaries).
 # Predicted from the H200 (session 15) and session 10's H100 dense (15.45 ms): every row within ±0.3 ms of the H200.
+# The in-graph tuning: if it finds ≥ 0.1 ms on the 1.76 ms chains (H200), tuning the embedding graph at warm-up
+# this way is the next change; session 9's per-GEMM tuning found nothing there.
 #   run(command="CAP=330 bash benches/gpu/s15b.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_setup s15b
 export CLEANGATE_PRUNER_SIDE_ROWS=1
+timeout 90 "$BIN/vit_gemms" --tune > "$OUT/vit_gemms.log" 2>&1
+rcs="$rcs vit_gemms=$?"
+grep -E "^  (serial|forked|padded)|In-graph|^  pass|alternating|^    [0-9]" "$OUT/vit_gemms.log"
 gpu_tests_core
 gpu_clock_start
 gpu_mark sweep

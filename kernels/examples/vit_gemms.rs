@@ -16,7 +16,10 @@
 //! batched GEMM against the two separate ones on layer 0 (relative L2 of the true columns).
 //!
 //!   cargo build --release -p cleangate-kernels --example vit_gemms
-//!   target/release/examples/vit_gemms            (GPU machine; exits 2 without CUDA)
+//!   target/release/examples/vit_gemms [--tune]   (GPU machine; exits 2 without CUDA)
+//!
+//! `--tune` then picks the forked chains' cuBLASLt algorithms by timing the whole captured graph
+//! (`tune_in_graph`).
 
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -196,6 +199,12 @@ impl Net {
                 0,
             )
         }
+    }
+
+    /// The (unbatched) GEMM shape of `kind`.
+    fn shape(&self, kind: Kind) -> GemmShape {
+        let (k, n) = kind.kn(self.dims);
+        GemmShape { t: self.dims.rows, k, n }
     }
 
     /// Every GEMM of `blocks` blocks, in block order.
@@ -434,7 +443,91 @@ fn run(b: &CudaBackend) -> Result<bool> {
         let (m, p) = time(b, s, &mut |_| g.launch().map_err(drv("cuGraphLaunch")))?;
         println!("  {name:<28} {m:.3} / {p:.3}   ({:.0} TFLOP/s useful)", useful / m);
     }
+    if std::env::args().any(|a| a == "--tune") {
+        let forked = || {
+            capture(s, np, &|| {
+                side.join(s).map_err(drv("fork"))?;
+                sig.chain(&side_blas, 0..SIGLIP.blocks, SIGLIP.blocks)?;
+                dino.chain(&blas, 0..DINO.blocks, DINO.blocks)?;
+                s.join(side).map_err(drv("join"))
+            })
+        };
+        tune_in_graph(b, &forked, [(&*side_blas, &sig, "SigLIP"), (&*blas, &dino, "DINOv2")])?;
+    }
     Ok(ok)
+}
+
+/// `--tune`: the forked GEMM chains' algorithms chosen by timing the whole captured graph, one shape at a time
+/// (coordinate descent over the 8 shapes, two passes; a candidate replaces the current pick only if the graph's
+/// median is ≥ 0.5 % shorter), then heuristic and tuned picks alternated three times. Why: session 9 timed each
+/// GEMM alone (after an L2 flush) and its picks did not help inside the graph, where the other branch shares the
+/// SMs; this ranks candidates by what the stage costs.
+fn tune_in_graph(
+    b: &CudaBackend,
+    capture_forked: &dyn Fn() -> Result<cudarc::driver::CudaGraph>,
+    nets: [(&Blas, &Net, &str); 2],
+) -> Result<()> {
+    let s = &b.stream;
+    let median = |g: &cudarc::driver::CudaGraph| -> Result<f64> {
+        Ok(time(b, s, &mut |_| g.launch().map_err(drv("cuGraphLaunch")))?.0)
+    };
+    let pick = |choice: &[usize]| {
+        let mut i = 0;
+        for (h, net, _) in nets {
+            for kind in KINDS {
+                h.choose(GemmTypes::Bf16, net.shape(kind), kind.epilogue(), 1, choice[i]);
+                i += 1;
+            }
+        }
+    };
+    let mut choice = vec![0usize; 8];
+    pick(&choice);
+    let heuristic = median(&capture_forked()?)?;
+    println!("\nIn-graph tuning of the forked chains (heuristic picks: {heuristic:.3} ms):");
+    let mut current = heuristic;
+    for pass in 0..2 {
+        let mut i = 0;
+        for (h, net, name) in nets {
+            for kind in KINDS {
+                let shape = net.shape(kind);
+                let count = h.candidate_count(GemmTypes::Bf16, shape, kind.epilogue(), 1);
+                let mut times = Vec::new();
+                for rank in 0..count {
+                    if rank == choice[i] {
+                        times.push(current);
+                        continue;
+                    }
+                    let mut trial = choice.clone();
+                    trial[i] = rank;
+                    pick(&trial);
+                    let t = median(&capture_forked()?)?;
+                    times.push(t);
+                    if t < current * 0.995 {
+                        current = t;
+                        choice[i] = rank;
+                    }
+                }
+                pick(&choice);
+                let row: Vec<String> = times.iter().map(|t| format!("{t:.3}")).collect();
+                println!(
+                    "  pass {pass} {name:<6} {:<9} {count} candidates: [{}] → rank {} ({current:.3} ms)",
+                    kind.name(),
+                    row.join(" "),
+                    choice[i]
+                );
+                i += 1;
+            }
+        }
+    }
+    println!("  alternating (ms, median of 50 replays): heuristic / tuned {choice:?}");
+    for _ in 0..3 {
+        pick(&[0; 8]);
+        let h = median(&capture_forked()?)?;
+        pick(&choice);
+        let t = median(&capture_forked()?)?;
+        println!("    {h:.3} / {t:.3}");
+    }
+    Ok(())
 }
 
 fn main() -> ExitCode {

@@ -443,6 +443,33 @@ impl Blas {
         self.inner.lock().plans.len()
     }
 
+    /// The heuristic's candidate count for the cached plans of (types, shape, epilogue, batch count), whatever
+    /// their pointer alignments or SM target (0 where none is cached yet).
+    pub fn candidate_count(&self, types: GemmTypes, shape: GemmShape, epilogue: Epilogue, batch: u32) -> usize {
+        let inner = self.inner.lock();
+        let same =
+            |k: &PlanKey| k.types == types && k.shape == shape && k.epilogue == epilogue && k.batch.count == batch;
+        inner.plans.iter().filter(|(k, _)| same(k)).map(|(_, p)| p.candidates.len()).max().unwrap_or(0)
+    }
+
+    /// Makes the heuristic's candidate `rank` (clamped to the last) the algorithm of every cached plan of
+    /// (types, shape, epilogue, batch count), and marks it chosen (no tuning run replaces it). For a benchmark
+    /// that picks algorithms by timing the real sequence of GEMMs (a whole captured graph), which timing one
+    /// GEMM alone does not rank the same way. Returns how many plans changed. Graphs captured before keep
+    /// the algorithm they were captured with: capture again after a choice.
+    pub fn choose(&self, types: GemmTypes, shape: GemmShape, epilogue: Epilogue, batch: u32, rank: usize) -> usize {
+        let mut inner = self.inner.lock();
+        let mut changed = 0;
+        for (k, p) in inner.plans.iter_mut() {
+            if k.types == types && k.shape == shape && k.epilogue == epilogue && k.batch.count == batch {
+                p.algo = p.candidates[rank.min(p.candidates.len() - 1)];
+                p.tuned = true;
+                changed += 1;
+            }
+        }
+        changed
+    }
+
     /// One `cublasLtMatmul` of `plan` with `algo` on `stream`: D = y = x·Wᵀ + β·y (C = D; β from `epilogue`).
     ///
     /// # Safety

@@ -158,3 +158,53 @@ fn a_strided_batch_of_gemms_is_each_problem_alone() {
         assert!(matches!(e, Err(KernelError::Invalid { op: "gemm", .. })), "{e:?}");
     }
 }
+
+#[test]
+fn every_heuristic_candidate_chosen_computes_the_same_product() {
+    // `Blas::choose` swaps a cached plan's algorithm (the in-graph tuning of benches: vit_gemms --tune): each of
+    // the heuristic's candidates gives the CPU product, and a shape never seen has no candidates to choose.
+    use crate::cuda::blas::{Epilogue, GemmShape, GemmTypes};
+    use crate::cuda::launch::ptr;
+    use crate::testutil::Rng;
+    for dev in test_devices() {
+        let Device::Cuda(b) = &dev else { continue };
+        let blas = b.blas(crate::StreamRole::Serve).expect("blas");
+        let (t, k, n) = (45usize, 96usize, 72usize);
+        let mut r = Rng::new(5);
+        let rb = |v: Vec<f32>| v.into_iter().map(|x| bf16::from_f32(x).to_f32()).collect::<Vec<_>>();
+        let (xv, wv) = (rb(r.vec_normal(t * k, 1.0)), rb(r.vec_normal(n * k, 0.1)));
+        let on = |dims: &[usize], v: &[f32]| {
+            Tensor::from_f32(dims, v.to_vec())
+                .and_then(|h| h.to_dtype(crate::DType::Bf16))
+                .and_then(|h| h.to_device(&dev))
+                .expect("tensor")
+        };
+        let (x, w) = (on(&[t, k], &xv), on(&[n, k], &wv));
+        let y = Tensor::zeros(&[t, n], crate::DType::Bf16, &dev).expect("y");
+        let s = &b.stream;
+        let p = |t: &Tensor| ptr(t, s).expect("ptr");
+        let shape = GemmShape { t, k, n };
+        let want = host(
+            &matmul(
+                &Tensor::from_f32(&[t, k], xv.clone()).unwrap(),
+                &Tensor::from_f32(&[n, k], wv.clone()).unwrap(),
+                None,
+            )
+            .unwrap(),
+        );
+        let unseen = GemmShape { t: 3, k: 5, n: 7 };
+        assert_eq!(blas.candidate_count(GemmTypes::Bf16, unseen, Epilogue::None, 1), 0);
+        assert_eq!(blas.choose(GemmTypes::Bf16, unseen, Epilogue::None, 1, 0), 0);
+        // SAFETY: x (t·k), w (n·k), y (t·n) bf16, separate allocations.
+        unsafe { blas.linear_raw(GemmTypes::Bf16, shape, Epilogue::None, p(&x), p(&w), 0, p(&y)) }.expect("gemm");
+        let count = blas.candidate_count(GemmTypes::Bf16, shape, Epilogue::None, 1);
+        assert!(count >= 1);
+        for rank in 0..count {
+            assert!(blas.choose(GemmTypes::Bf16, shape, Epilogue::None, 1, rank) >= 1);
+            // SAFETY: as above.
+            unsafe { blas.linear_raw(GemmTypes::Bf16, shape, Epilogue::None, p(&x), p(&w), 0, p(&y)) }.expect("gemm");
+            assert_close(&host(&y), &want, 2e-2, 1e-2);
+        }
+        blas.choose(GemmTypes::Bf16, shape, Epilogue::None, 1, 0);
+    }
+}
