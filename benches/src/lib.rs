@@ -34,7 +34,8 @@ pub fn view(h: usize, w: usize, seed: u8) -> Vec<u8> {
         for x in 0..w {
             let c = if (x / 7 + y / 7) % 2 == 0 { 40 } else { 0 };
             d.push((x * 255 / w) as u8 ^ seed);
-            d.push((y * 255 / h) as u8 + c);
+            // Wraps past 255 (the texture the benchmarks have always used; release builds wrapped silently).
+            d.push(((y * 255 / h) as u8).wrapping_add(c));
             d.push(((x + y) % 256) as u8);
         }
     }

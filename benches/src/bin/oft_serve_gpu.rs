@@ -71,6 +71,11 @@ struct Args {
     /// serves each; vision and serve p50 per round. The pair's first replay captures outside the timing.
     #[arg(long, value_name = "ROUNDS", default_value_t = 0)]
     vision_ab: usize,
+    /// After the dense table: choose the ViT branches' cuBLASLt algorithms by timing the whole embedding stage
+    /// (one GEMM shape at a time, `--runs` embeds a candidate), print what each candidate measured, then ROUNDS
+    /// rounds of the dense serve alternating the heuristic's picks and the tuned ones. Seconds of GPU time.
+    #[arg(long, value_name = "ROUNDS", default_value_t = 0)]
+    tune_vision: usize,
 }
 
 /// An instruction of exactly `n` prompt tokens (after BOS) for this policy's tokenizer, if one is found.
@@ -233,6 +238,9 @@ fn main() -> anyhow::Result<()> {
     if a.vision_ab > 0 {
         vision_ab(&policy, &input, a.runs.max(1), gap, a.vision_ab)?;
     }
+    if a.tune_vision > 0 {
+        tune_vision(&policy, &input, a.runs.max(1), gap, a.tune_vision)?;
+    }
     let tuned = print_tuning(0);
     if a.sweep {
         sweep(&policy, &input, a.runs.max(1), a.warmup, gap, arms)?;
@@ -254,7 +262,7 @@ fn main() -> anyhow::Result<()> {
 }
 
 /// `--vision-ab`: the dense serve with the forked ViT branches and with the padded pair, alternating in one
-/// process; per round the vision stage (embed, synchronised) and the whole serve (no stage synchronisation).
+/// process; per round the vision stage (embed, synchronised) and the whole serve.
 fn vision_ab(
     policy: &OftPolicy,
     input: &PolicyInput<'_>,
@@ -263,23 +271,93 @@ fn vision_ab(
     rounds: usize,
 ) -> anyhow::Result<()> {
     let paired_default = cleangate_service::model::gpu_vision::vision_paired();
-    let device = policy.device().clone();
+    anyhow::ensure!(
+        policy.set_paired_vision(paired_default),
+        "--vision-ab needs the CUDA bf16 embedding graph (this run has none: --device or --dtype)"
+    );
     println!(
         "  vision A/B (dense serve, {runs} runs a round, {} ms apart; forked then paired, {rounds} rounds):",
         gap.as_millis()
     );
-    println!(
-        "  {:<8} {:>10} {:>10} {:>10} {:>10} {:>10}",
-        "layout", "vision p50", "vision p95", "serve p50", "serve p95", "serve p99"
-    );
-    for round in 0..rounds {
-        for paired in [false, true] {
-            anyhow::ensure!(policy.set_paired_vision(paired), "no embedding graph on this device");
-            // One untimed serve: the layout's graph is captured on its first replay.
+    ab_rounds(policy, input, runs, gap, rounds, ["forked", "paired"], &mut |paired| {
+        policy.set_paired_vision(paired);
+        if paired {
             policy.embed(input)?;
-            if paired && round == 0 && !policy.paired_vision_in_use() {
+            if !policy.paired_vision_in_use() {
                 println!("  (the pair was refused for this model: stderr says why)");
             }
+        }
+        Ok(())
+    })?;
+    policy.set_paired_vision(paired_default);
+    Ok(())
+}
+
+/// `--tune-vision`: the ViT branches' GEMM algorithms chosen by timing the whole embedding stage
+/// (`OftPolicy::tune_vision_gemms`), then the dense serve with the heuristic's picks and the tuned ones
+/// alternating in this process. The service never does this (a benchmark step); the picks are left as the
+/// heuristic's at the end.
+fn tune_vision(
+    policy: &OftPolicy,
+    input: &PolicyInput<'_>,
+    runs: usize,
+    gap: Duration,
+    rounds: usize,
+) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    let Some((gemms, rep)) = policy.tune_vision_gemms(input, runs)? else {
+        println!("  (no embedding graph on this device: nothing to tune)");
+        return Ok(());
+    };
+    println!(
+        "  vision GEMM tuning in the graph ({:.1} s; median of {runs} embeds a candidate; a pick must win by 0.5 %): \
+         stage {:.3} → {:.3} ms",
+        t0.elapsed().as_secs_f64(),
+        rep.baseline_ms,
+        rep.tuned_ms
+    );
+    for ((g, times), pick) in gemms.iter().zip(&rep.times_ms).zip(&rep.picks) {
+        let row: Vec<String> = times.iter().map(|t| format!("{t:.3}")).collect();
+        println!(
+            "    {:<7} {:>4} × {:>4} × {:>4} {:<12?} pick {pick}  [{}]",
+            if g.side { "SigLIP" } else { "DINOv2" },
+            g.shape.t,
+            g.shape.k,
+            g.shape.n,
+            g.epilogue,
+            row.join(" ")
+        );
+    }
+    let zeros = vec![0; gemms.len()];
+    ab_rounds(policy, input, runs, gap, rounds, ["heuristic", "tuned"], &mut |tuned| {
+        policy.set_vision_gemm_picks(&gemms, if tuned { &rep.picks } else { &zeros })?;
+        Ok(())
+    })?;
+    policy.set_vision_gemm_picks(&gemms, &zeros)?;
+    Ok(())
+}
+
+/// `rounds` rounds of two arms, `set(false)` then `set(true)` before each; per arm `runs` dense serves `gap`
+/// apart after one untimed serve (captures): vision stage (embed, synchronised) and serve p50 / p95 / p99.
+fn ab_rounds(
+    policy: &OftPolicy,
+    input: &PolicyInput<'_>,
+    runs: usize,
+    gap: Duration,
+    rounds: usize,
+    labels: [&str; 2],
+    set: &mut dyn FnMut(bool) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
+    let device = policy.device().clone();
+    println!(
+        "  {:<10} {:>10} {:>10} {:>10} {:>10} {:>10}",
+        "arm", "vision p50", "vision p95", "serve p50", "serve p95", "serve p99"
+    );
+    println!("  (serve here includes one synchronisation after the embedding, in both arms)");
+    for _ in 0..rounds {
+        for (arm, label) in labels.iter().enumerate() {
+            set(arm == 1)?;
+            policy.embed(input)?;
             let (mut vis, mut serve) = (Vec::new(), Vec::new());
             for _ in 0..runs {
                 std::thread::sleep(gap);
@@ -294,8 +372,8 @@ fn vision_ab(
                 serve.push(t0.elapsed());
             }
             println!(
-                "  {:<8} {:>10.3} {:>10.3} {:>10.3} {:>10.3} {:>10.3}",
-                if paired { "paired" } else { "forked" },
+                "  {:<10} {:>10.3} {:>10.3} {:>10.3} {:>10.3} {:>10.3}",
+                label,
                 pct_ms(&vis, 0.5),
                 pct_ms(&vis, 0.95),
                 pct_ms(&serve, 0.5),
@@ -304,7 +382,6 @@ fn vision_ab(
             );
         }
     }
-    policy.set_paired_vision(paired_default);
     Ok(())
 }
 

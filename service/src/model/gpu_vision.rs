@@ -57,6 +57,15 @@ pub fn fused_gelu() -> bool {
     std::env::var("CLEANGATE_EXACT_GELU").map_or(true, |v| v != "1")
 }
 
+/// One GEMM shape of the embedding graph's ViT branches and the branch whose cuBLASLt handle runs it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct VisionGemm {
+    /// SigLIP's branch (the side stream's handle) rather than DINOv2's (the serve stream's).
+    pub side: bool,
+    pub shape: GemmShape,
+    pub epilogue: Epilogue,
+}
+
 /// The weights the embedding graph reads.
 pub struct EmbedParts<'a> {
     pub dino: &'a Vit,
@@ -326,6 +335,63 @@ impl EmbedGraphs {
     /// Whether serves run the pair now: asked for, and its buffers made (not refused for this policy's shapes).
     pub fn pair_in_use(&self) -> bool {
         self.paired() && self.runner.lock().as_ref().is_some_and(|r| r.pair.is_some())
+    }
+
+    /// The GEMM shapes of the two ViT branches as `record` queues them (forked layout): DINOv2's on the serve
+    /// stream's cuBLASLt handle, SigLIP's on the side stream's; patch embedding and the blocks' four, each once.
+    pub fn vision_gemms(&self, p: &EmbedParts<'_>, views: usize) -> Vec<VisionGemm> {
+        let fuse = fused_gelu();
+        let mut out: Vec<VisionGemm> = Vec::new();
+        for (side, vit) in [(false, p.dino), (true, p.siglip)] {
+            let (_, pre, np, _) = vit_dims(vit);
+            let rows = views * (np + pre);
+            let mut add = |w: &Tensor, bias: bool, t: usize, gelu: bool| {
+                let (n, k) = (w.dims()[0], w.dims().get(1).copied().unwrap_or(0));
+                let epilogue = match (bias, gelu && fuse) {
+                    (true, false) => Epilogue::Bias,
+                    (true, true) => Epilogue::BiasGeluTanh,
+                    (false, false) => Epilogue::None,
+                    (false, true) => Epilogue::GeluTanh,
+                };
+                let g = VisionGemm { side, shape: GemmShape { t, k, n }, epilogue };
+                if !out.contains(&g) {
+                    out.push(g);
+                }
+            };
+            add(&vit.patch_w, true, views * np, false);
+            for b in &vit.blocks {
+                add(&b.qkv.w, b.qkv.b.is_some(), rows, false);
+                add(&b.proj.w, b.proj.b.is_some(), rows, false);
+                add(&b.fc1.w, b.fc1.b.is_some(), rows, true);
+                add(&b.fc2.w, b.fc2.b.is_some(), rows, false);
+            }
+        }
+        out
+    }
+
+    fn handle(&self, g: &VisionGemm) -> Result<Arc<Blas>, KernelError> {
+        if g.side {
+            self.backend.side_blas()
+        } else {
+            self.backend.blas(StreamRole::Serve)
+        }
+    }
+
+    /// The cuBLASLt heuristic's candidates for `g` (0 until a serve has planned it).
+    pub fn candidates(&self, g: &VisionGemm) -> Result<usize, KernelError> {
+        Ok(self.handle(g)?.candidate_count(GemmTypes::Bf16, g.shape, g.epilogue, 1))
+    }
+
+    /// Makes candidate `rank` the algorithm of `g` and drops the captured embedding graphs (they hold the old
+    /// algorithm), so that the next serve captures again with it. The vision-stage tuning's step
+    /// (`vision_tune`).
+    pub fn choose(&self, g: &VisionGemm, rank: usize) -> Result<(), KernelError> {
+        // SM target 0: the plans `record` makes unless CLEANGATE_VISION_SM_TARGET is set; `choose` covers both.
+        self.handle(g)?.choose(GemmTypes::Bf16, g.shape, g.epilogue, 1, rank);
+        if let Some(r) = self.runner.lock().as_mut() {
+            r.graphs.clear();
+        }
+        Ok(())
     }
 
     /// Whether the flash kernel covers both backbones' head dims.

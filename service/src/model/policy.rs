@@ -450,6 +450,67 @@ impl OftPolicy {
         self.embed_graphs.as_ref().is_some_and(|g| g.pair_in_use())
     }
 
+    /// Chooses the ViT branches' cuBLASLt algorithms by timing the whole embedding stage on `input`
+    /// (`vision_tune`: one GEMM shape at a time, each candidate the median of `runs` synchronised embeds after
+    /// one untimed embed that captures the graph; a pick must beat the current one by 0.5 %). Leaves the picks
+    /// in place. None where this policy has no embedding graph. Seconds of work: a benchmark step.
+    pub fn tune_vision_gemms(
+        &self,
+        input: &PolicyInput<'_>,
+        runs: usize,
+    ) -> Result<Option<(Vec<super::gpu_vision::VisionGemm>, super::vision_tune::TuneReport)>, InferError> {
+        let Some(g) = &self.embed_graphs else { return Ok(None) };
+        let parts = self.embed_parts();
+        if !g.supports(&parts) || super::llama::eager_forced() {
+            return Ok(None);
+        }
+        self.embed(input)?; // plans every shape
+        let gemms = g.vision_gemms(&parts, input.views.len());
+        let counts = gemms.iter().map(|v| g.candidates(v)).collect::<Result<Vec<_>, _>>()?;
+        let mut failed: Option<InferError> = None;
+        let mut measure = || -> Result<f64, cleangate_kernels::KernelError> {
+            let timed = || -> Result<f64, InferError> {
+                self.embed(input)?; // captures with the current picks
+                let mut t = Vec::with_capacity(runs.max(1));
+                for _ in 0..runs.max(1) {
+                    self.device.synchronize()?;
+                    let t0 = std::time::Instant::now();
+                    self.embed(input)?;
+                    self.device.synchronize()?;
+                    t.push(t0.elapsed().as_secs_f64() * 1e3);
+                }
+                t.sort_by(|a, b| a.total_cmp(b));
+                Ok(t[t.len() / 2])
+            };
+            timed().map_err(|e| {
+                let msg = e.to_string();
+                failed = Some(e);
+                cleangate_kernels::KernelError::Invalid { op: "vision tuning", what: msg }
+            })
+        };
+        let report =
+            super::vision_tune::coordinate_descent(&counts, 0.005, &mut |i, r| g.choose(&gemms[i], r), &mut measure);
+        if let Some(e) = failed {
+            return Err(e);
+        }
+        Ok(Some((gemms, report?)))
+    }
+
+    /// Sets the ViT branches' GEMMs of `gemms` to candidate `picks[i]` (0: the heuristic's first), as
+    /// `tune_vision_gemms` found; the embedding graph is captured again at the next serve.
+    pub fn set_vision_gemm_picks(
+        &self,
+        gemms: &[super::gpu_vision::VisionGemm],
+        picks: &[usize],
+    ) -> Result<(), InferError> {
+        if let Some(g) = &self.embed_graphs {
+            for (v, &r) in gemms.iter().zip(picks) {
+                g.choose(v, r)?;
+            }
+        }
+        Ok(())
+    }
+
     /// CUDA graphs captured so far (decoder and embedding stage; 0 on the CPU).
     pub fn graph_captures(&self) -> usize {
         self.llm.graph_captures()
