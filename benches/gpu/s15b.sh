@@ -8,7 +8,7 @@
 # The in-graph tuning (vit_gemms --tune on the GEMM chains alone, then oft_serve_gpu --tune-vision 3 in the real
 # embedding graph, heuristic / tuned alternating): if the tuned picks take ≥ 0.1 ms off the vision stage, running
 # that search at the service's warm-up is the next change; session 9's per-GEMM tuning found nothing there.
-#   run(command="CAP=330 bash benches/gpu/s15b.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+#   run(command="CAP=360 bash benches/gpu/s15b.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
