@@ -137,5 +137,26 @@ fn warm_up(policy: &OftPolicy) -> Result<(), crate::model::InferError> {
     if let Some(warning) = policy.check_head_graph(&input)? {
         eprintln!("cleangate: warning: {warning}");
     }
+    if vision_tune_at_warm_up() && policy.has_embed_graph() {
+        eprintln!("cleangate: CLEANGATE_VISION_TUNE=1: choosing the vision GEMMs' algorithms in the graph (seconds)…");
+        let t = Instant::now();
+        if let Some((gemms, rep)) = policy.tune_vision_gemms(&input, 10)? {
+            let changed = rep.picks.iter().filter(|&&r| r != 0).count();
+            eprintln!(
+                "cleangate: vision stage {:.3} → {:.3} ms ({changed} of {} GEMM shapes off the heuristic's pick; {:.1} s)",
+                rep.baseline_ms,
+                rep.tuned_ms,
+                gemms.len(),
+                t.elapsed().as_secs_f64()
+            );
+        }
+    }
     Ok(())
+}
+
+/// `CLEANGATE_VISION_TUNE=1` (off by default; not yet measured on a GPU, session 15): the warm-up also picks the
+/// embedding graph's ViT GEMM algorithms by timing the whole stage (`OftPolicy::tune_vision_gemms`: a few
+/// seconds on OFT-7B), instead of taking cuBLASLt's first pick for each.
+fn vision_tune_at_warm_up() -> bool {
+    std::env::var("CLEANGATE_VISION_TUNE").is_ok_and(|v| v == "1")
 }

@@ -450,6 +450,11 @@ impl OftPolicy {
         self.embed_graphs.as_ref().is_some_and(|g| g.pair_in_use())
     }
 
+    /// Whether embeddings come from the captured CUDA graph (bf16 on CUDA, unless `CLEANGATE_EAGER=1`).
+    pub fn has_embed_graph(&self) -> bool {
+        self.embed_graphs.as_ref().is_some_and(|g| g.supports(&self.embed_parts())) && !super::llama::eager_forced()
+    }
+
     /// Chooses the ViT branches' cuBLASLt algorithms by timing the whole embedding stage on `input`
     /// (`vision_tune`: one GEMM shape at a time, each candidate the median of `runs` synchronised embeds after
     /// one untimed embed that captures the graph; a pick must beat the current one by 0.5 %). Leaves the picks
@@ -459,11 +464,8 @@ impl OftPolicy {
         input: &PolicyInput<'_>,
         runs: usize,
     ) -> Result<Option<(Vec<super::gpu_vision::VisionGemm>, super::vision_tune::TuneReport)>, InferError> {
-        let Some(g) = &self.embed_graphs else { return Ok(None) };
+        let Some(g) = self.embed_graphs.as_ref().filter(|_| self.has_embed_graph()) else { return Ok(None) };
         let parts = self.embed_parts();
-        if !g.supports(&parts) || super::llama::eager_forced() {
-            return Ok(None);
-        }
         self.embed(input)?; // plans every shape
         let gemms = g.vision_gemms(&parts, input.views.len());
         let counts = gemms.iter().map(|v| g.candidates(v)).collect::<Result<Vec<_>, _>>()?;
