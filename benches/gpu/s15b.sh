@@ -16,7 +16,7 @@ gpu_setup s15b
 export CLEANGATE_PRUNER_SIDE_ROWS=1
 timeout 90 "$BIN/vit_gemms" --tune > "$OUT/vit_gemms.log" 2>&1
 rcs="$rcs vit_gemms=$?"
-grep -E "^  (serial|forked|padded)|In-graph|^  pass|alternating|^    [0-9]" "$OUT/vit_gemms.log"
+grep -E "^  (serial|forked|padded|tuned)|In-graph|^  pass|alternating|^    [0-9]" "$OUT/vit_gemms.log"
 gpu_tests_core
 # The same search in the real embedding graph (OftPolicy::tune_vision_gemms), then heuristic / tuned alternating.
 timeout 150 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms 20 --tune-vision 3 > "$OUT/serve_tune.log" 2>&1

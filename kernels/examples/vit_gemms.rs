@@ -24,6 +24,7 @@
 use std::process::ExitCode;
 use std::sync::Arc;
 
+use cleangate_kernels::algo_search::coordinate_descent;
 use cleangate_kernels::cuda::blas::{Blas, Epilogue, GemmBatch, GemmShape, GemmTypes};
 use cleangate_kernels::cuda_backend::{CudaBackend, StreamRole};
 use cleangate_kernels::{Device, KernelError, Result};
@@ -458,73 +459,54 @@ fn run(b: &CudaBackend) -> Result<bool> {
 }
 
 /// `--tune`: the forked GEMM chains' algorithms chosen by timing the whole captured graph, one shape at a time
-/// (coordinate descent over the 8 shapes, two passes; a candidate replaces the current pick only if the graph's
-/// median is ≥ 0.5 % shorter), then heuristic and tuned picks alternated three times. Why: session 9 timed each
-/// GEMM alone (after an L2 flush) and its picks did not help inside the graph, where the other branch shares the
-/// SMs; this ranks candidates by what the stage costs.
+/// (`algo_search::coordinate_descent` over the 8 shapes, two passes; a candidate replaces the current pick only
+/// if the graph's median is ≥ 0.5 % shorter), then heuristic and tuned picks alternated three times.
 fn tune_in_graph(
     b: &CudaBackend,
     capture_forked: &dyn Fn() -> Result<cudarc::driver::CudaGraph>,
     nets: [(&Blas, &Net, &str); 2],
 ) -> Result<()> {
     let s = &b.stream;
-    let median = |g: &cudarc::driver::CudaGraph| -> Result<f64> {
+    // Item i: shape `KINDS[i % 4]` of `nets[i / 4]`.
+    let items: Vec<(&Blas, &Net, &str, Kind)> =
+        nets.iter().flat_map(|&(h, net, name)| KINDS.map(|kind| (h, net, name, kind))).collect();
+    let mut set = |i: usize, rank: usize| -> Result<()> {
+        let (h, net, _, kind) = items[i];
+        h.choose(GemmTypes::Bf16, net.shape(kind), kind.epilogue(), 1, rank);
+        Ok(())
+    };
+    let mut measure = || -> Result<f64> {
+        let g = capture_forked()?;
         Ok(time(b, s, &mut |_| g.launch().map_err(drv("cuGraphLaunch")))?.0)
     };
-    let pick = |choice: &[usize]| {
-        let mut i = 0;
-        for (h, net, _) in nets {
-            for kind in KINDS {
-                h.choose(GemmTypes::Bf16, net.shape(kind), kind.epilogue(), 1, choice[i]);
-                i += 1;
-            }
-        }
-    };
-    let mut choice = vec![0usize; 8];
-    pick(&choice);
-    let heuristic = median(&capture_forked()?)?;
-    println!("\nIn-graph tuning of the forked chains (heuristic picks: {heuristic:.3} ms):");
-    let mut current = heuristic;
-    for pass in 0..2 {
-        let mut i = 0;
-        for (h, net, name) in nets {
-            for kind in KINDS {
-                let shape = net.shape(kind);
-                let count = h.candidate_count(GemmTypes::Bf16, shape, kind.epilogue(), 1);
-                let mut times = Vec::new();
-                for rank in 0..count {
-                    if rank == choice[i] {
-                        times.push(current);
-                        continue;
-                    }
-                    let mut trial = choice.clone();
-                    trial[i] = rank;
-                    pick(&trial);
-                    let t = median(&capture_forked()?)?;
-                    times.push(t);
-                    if t < current * 0.995 {
-                        current = t;
-                        choice[i] = rank;
-                    }
-                }
-                pick(&choice);
-                let row: Vec<String> = times.iter().map(|t| format!("{t:.3}")).collect();
-                println!(
-                    "  pass {pass} {name:<6} {:<9} {count} candidates: [{}] → rank {} ({current:.3} ms)",
-                    kind.name(),
-                    row.join(" "),
-                    choice[i]
-                );
-                i += 1;
-            }
-        }
+    let counts: Vec<usize> = items
+        .iter()
+        .map(|&(h, net, _, kind)| h.candidate_count(GemmTypes::Bf16, net.shape(kind), kind.epilogue(), 1))
+        .collect();
+    let rep = coordinate_descent(&counts, 0.005, 2, &mut set, &mut measure)?;
+    println!("\nIn-graph tuning of the forked chains (heuristic picks: {:.3} ms):", rep.baseline_ms);
+    for (row, times) in rep.times_ms.iter().enumerate() {
+        let (_, _, name, kind) = items[row % items.len()];
+        let t: Vec<String> = times.iter().map(|t| format!("{t:.3}")).collect();
+        println!(
+            "  pass {} {name:<6} {:<9} {} candidates: [{}]",
+            row / items.len(),
+            kind.name(),
+            times.len(),
+            t.join(" ")
+        );
     }
-    println!("  alternating (ms, median of 50 replays): heuristic / tuned {choice:?}");
+    println!("  tuned {:.3} ms, picks {:?}", rep.tuned_ms, rep.picks);
+    println!("  alternating (ms, median of 50 replays): heuristic / tuned");
     for _ in 0..3 {
-        pick(&[0; 8]);
-        let h = median(&capture_forked()?)?;
-        pick(&choice);
-        let t = median(&capture_forked()?)?;
+        for i in 0..items.len() {
+            set(i, 0)?;
+        }
+        let h = measure()?;
+        for (i, &r) in rep.picks.iter().enumerate() {
+            set(i, r)?;
+        }
+        let t = measure()?;
         println!("    {h:.3} / {t:.3}");
     }
     Ok(())

@@ -10,6 +10,7 @@
 //! share those checks. `testutil.rs` holds the seeded RNG, `assert_close` and `test_devices`.
 
 pub mod activation;
+pub mod algo_search;
 pub mod attention;
 pub mod checks;
 pub mod copy;

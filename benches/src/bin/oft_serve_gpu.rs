@@ -295,8 +295,8 @@ fn vision_ab(
 
 /// `--tune-vision`: the ViT branches' GEMM algorithms chosen by timing the whole embedding stage
 /// (`OftPolicy::tune_vision_gemms`), then the dense serve with the heuristic's picks and the tuned ones
-/// alternating in this process. The service never does this (a benchmark step); the picks are left as the
-/// heuristic's at the end.
+/// alternating in this process (the service does this search only with `CLEANGATE_VISION_TUNE=1`); the picks
+/// are left as the heuristic's at the end.
 fn tune_vision(
     policy: &OftPolicy,
     input: &PolicyInput<'_>,

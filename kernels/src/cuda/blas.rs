@@ -133,6 +133,13 @@ struct PlanKey {
     batch: GemmBatch,
 }
 
+impl PlanKey {
+    /// Whether this plan is one of (types, shape, epilogue, batch count), whatever its alignments and SM target.
+    fn is(&self, types: GemmTypes, shape: GemmShape, epilogue: Epilogue, batch: u32) -> bool {
+        self.types == types && self.shape == shape && self.epilogue == epilogue && self.batch.count == batch
+    }
+}
+
 /// A strided batch of same-shape GEMMs in one cuBLASLt call: problem i reads x + i·x, W + i·w and bias + i·bias
 /// and writes y + i·y (strides in elements). `count` 1 is the plain GEMM (strides ignored). What two models'
 /// same-position layers become once their widths are padded to one shape: the two ViT backbones of the
@@ -447,9 +454,8 @@ impl Blas {
     /// their pointer alignments or SM target (0 where none is cached yet).
     pub fn candidate_count(&self, types: GemmTypes, shape: GemmShape, epilogue: Epilogue, batch: u32) -> usize {
         let inner = self.inner.lock();
-        let same =
-            |k: &PlanKey| k.types == types && k.shape == shape && k.epilogue == epilogue && k.batch.count == batch;
-        inner.plans.iter().filter(|(k, _)| same(k)).map(|(_, p)| p.candidates.len()).max().unwrap_or(0)
+        let plans = inner.plans.iter().filter(|(k, _)| k.is(types, shape, epilogue, batch));
+        plans.map(|(_, p)| p.candidates.len()).max().unwrap_or(0)
     }
 
     /// Makes the heuristic's candidate `rank` (clamped to the last) the algorithm of every cached plan of
@@ -461,7 +467,7 @@ impl Blas {
         let mut inner = self.inner.lock();
         let mut changed = 0;
         for (k, p) in inner.plans.iter_mut() {
-            if k.types == types && k.shape == shape && k.epilogue == epilogue && k.batch.count == batch {
+            if k.is(types, shape, epilogue, batch) {
                 p.algo = p.candidates[rank.min(p.candidates.len() - 1)];
                 p.tuned = true;
                 changed += 1;

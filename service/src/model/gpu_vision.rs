@@ -384,7 +384,7 @@ impl EmbedGraphs {
 
     /// Makes candidate `rank` the algorithm of `g` and drops the captured embedding graphs (they hold the old
     /// algorithm), so that the next serve captures again with it. The vision-stage tuning's step
-    /// (`vision_tune`).
+    /// (`OftPolicy::tune_vision_gemms`).
     pub fn choose(&self, g: &VisionGemm, rank: usize) -> Result<(), KernelError> {
         // SM target 0: the plans `record` makes unless CLEANGATE_VISION_SM_TARGET is set; `choose` covers both.
         self.handle(g)?.choose(GemmTypes::Bf16, g.shape, g.epilogue, 1, rank);
@@ -477,24 +477,29 @@ impl EmbedGraphs {
             projector_out: copy(ws.e.at(h), views * np, h)?,
             proprio_token: copy(ws.e.at(layout.proprio * h), 1, h)?,
         };
-        let kernels = self.backend.kernels()?;
-        let ops = RawOps::new(&kernels, &s, DType::Bf16)?;
+        // The paired layout's features need a strided copy (a kernel); the forked one's are contiguous.
+        let pair = runner.pair.as_ref().filter(|_| paired);
+        let kernels = if pair.is_some() { Some(self.backend.kernels()?) } else { None };
+        let ops = match &kernels {
+            Some(k) => Some(RawOps::new(k, &s, DType::Bf16)?),
+            None => None,
+        };
         for v in 0..views {
             let pd = copy(ws.dino.pix.at(v * px), 3, size * size)?.reshape(&[3, size, size])?;
             let ps = copy(ws.siglip.pix.at(v * px), 3, size * size)?.reshape(&[3, size, size])?;
             out.pixels.push((pd, ps));
-            match runner.pair.as_ref().filter(|_| paired) {
+            match (pair, &ops) {
                 // The pair's x: backbone b's rows `width` apart from b·rows·width on.
-                Some(pair) => {
+                (Some(pair), Some(ops)) => {
                     let w = pair.shape.width;
                     let feat = |b: usize, pre: usize, d: usize| {
                         let n = np + pre;
-                        strided_tensor(&dev, &ops, &s, pair.x_at(b) + (2 * (v * n + pre) * w) as u64, (np, d, w))
+                        strided_tensor(&dev, ops, pair.x_at(b) + (2 * (v * n + pre) * w) as u64, (np, d, w))
                     };
                     out.dino.push(feat(0, dpre, dd)?);
                     out.siglip.push(feat(1, spre, sd)?);
                 }
-                None => {
+                _ => {
                     out.dino.push(copy(ws.dino.x.at((v * (np + dpre) + dpre) * dd), np, dd)?);
                     out.siglip.push(copy(ws.siglip.x.at((v * (np + spre) + spre) * sd), np, sd)?);
                 }

@@ -31,13 +31,13 @@ use cleangate_kernels::cuda::blas::{Blas, Epilogue, GemmBatch, GemmShape, GemmTy
 use cleangate_kernels::cuda::launch::{drv, ptr};
 use cleangate_kernels::cuda::raw::RawOps;
 use cleangate_kernels::{DType, Device, KernelError, StreamRole, Tensor};
-use cudarc::driver::CudaStream;
 
 use super::gpu_graph::Buf;
 use super::vit::Vit;
 use super::weights::Linear;
 
-/// The GEMMs of a block, in order; (k, n) at the padded widths: `Kind::kn`.
+/// The GEMMs of a block, in order (a kind's discriminant is its index in `KINDS` and in `PairBufs::w`); (k, n)
+/// at the padded widths: `PairShape::kn`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Kind {
     Qkv,
@@ -114,7 +114,7 @@ impl PairShape {
         }
     }
 
-    fn blocks(&self) -> usize {
+    fn max_depth(&self) -> usize {
         self.depth[0].max(self.depth[1])
     }
 }
@@ -155,7 +155,7 @@ impl PairBufs {
         let role = StreamRole::Serve;
         let bf = |n: usize| Buf::new(dev, role, DType::Bf16, n);
         let (r, d, m) = (shape.rows, shape.width, shape.mlp_width);
-        let blocks = shape.blocks();
+        let blocks = shape.max_depth();
         let mut w = Vec::new();
         for kind in KINDS {
             let (k, n) = shape.kn(kind);
@@ -274,12 +274,12 @@ impl PairBufs {
         let sh = &self.shape;
         let vits = [dino, siglip];
         let (s, side) = (ops.s, side_ops.s);
-        for l in 0..sh.blocks() {
+        for l in 0..sh.max_depth() {
             let active: Vec<usize> = (0..2).filter(|&b| l < sh.depth[b]).collect();
             let both = active.len() == 2;
             let gemm = |kind: Kind, x: &Buf, y: &Buf, x_cols: usize, y_cols: usize| -> Result<(), KernelError> {
                 let (k, n) = sh.kn(kind);
-                let (wb, bb) = &self.w[KINDS.iter().position(|&q| q == kind).unwrap_or(0)];
+                let (wb, bb) = &self.w[kind as usize];
                 let first = active[0];
                 let epi = if kind == Kind::Fc1 && gelu_epilogue { Epilogue::BiasGeluTanh } else { Epilogue::Bias };
                 let t = sh.rows;
@@ -402,18 +402,17 @@ impl PairBufs {
     }
 }
 
-/// A fresh (rows, cols) tensor from `rows` rows of `cols` elements `ld` apart at `src` (a strided copy on `s`,
-/// the serve stream).
+/// A fresh (rows, cols) tensor from `rows` rows of `cols` elements `ld` apart at `src` (a strided copy on
+/// `ops`' stream, the serve stream).
 pub fn strided_tensor(
     dev: &Device,
     ops: &RawOps<'_>,
-    s: &CudaStream,
     src: u64,
     (rows, cols, ld): (usize, usize, usize),
 ) -> Result<Tensor, KernelError> {
     // SAFETY: every element is written by the copy queued next on the same stream before anything reads it.
     let t = unsafe { Tensor::uninit_on(&[rows, cols], DType::Bf16, dev, StreamRole::Serve)? };
     // SAFETY: t holds rows·cols bf16; src holds rows rows of ld ≥ cols elements.
-    unsafe { ops.copy2d(src, ld, ptr(&t, s)?, cols, rows, cols)? };
+    unsafe { ops.copy2d(src, ld, ptr(&t, ops.s)?, cols, rows, cols)? };
     Ok(t)
 }

@@ -28,7 +28,6 @@ pub mod stage_clock;
 pub mod synthetic;
 pub mod tokenizer;
 pub mod torch_pt;
-pub mod vision_tune;
 pub mod vit;
 pub mod weights;
 

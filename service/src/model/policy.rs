@@ -6,6 +6,7 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
+use cleangate_kernels::algo_search::{coordinate_descent, TuneReport};
 use cleangate_kernels::copy::{cast, copy_block};
 use cleangate_kernels::cuda_backend::StreamMark;
 use cleangate_kernels::{DType, Device, StreamRole, Tensor};
@@ -285,11 +286,8 @@ impl OftPolicy {
     /// lives on the policy's device (except the u8 view images, kept on the host for the pixel gates).
     pub fn embed(&self, input: &PolicyInput<'_>) -> Result<Embeddings, InferError> {
         self.check_input(input)?;
-        if let Some(g) = &self.embed_graphs {
-            let parts = self.embed_parts();
-            if g.supports(&parts) && !super::llama::eager_forced() {
-                return self.embed_graph(g, &parts, input);
-            }
+        if let Some(g) = self.embed_graphs.as_ref().filter(|_| self.has_embed_graph()) {
+            return self.embed_graph(g, &self.embed_parts(), input);
         }
         self.embed_eager(input)
     }
@@ -456,46 +454,34 @@ impl OftPolicy {
     }
 
     /// Chooses the ViT branches' cuBLASLt algorithms by timing the whole embedding stage on `input`
-    /// (`vision_tune`: one GEMM shape at a time, each candidate the median of `runs` synchronised embeds after
-    /// one untimed embed that captures the graph; a pick must beat the current one by 0.5 %). Leaves the picks
-    /// in place. None where this policy has no embedding graph. Seconds of work: a benchmark step.
+    /// (`cleangate_kernels::algo_search`: one GEMM shape at a time, each candidate the median of `runs`
+    /// synchronised embeds after one untimed embed that captures the graph; a pick must beat the current one by
+    /// 0.5 %). Leaves the picks in place. None where this policy has no embedding graph. Seconds of work.
     pub fn tune_vision_gemms(
         &self,
         input: &PolicyInput<'_>,
         runs: usize,
-    ) -> Result<Option<(Vec<super::gpu_vision::VisionGemm>, super::vision_tune::TuneReport)>, InferError> {
+    ) -> Result<Option<(Vec<super::gpu_vision::VisionGemm>, TuneReport)>, InferError> {
         let Some(g) = self.embed_graphs.as_ref().filter(|_| self.has_embed_graph()) else { return Ok(None) };
-        let parts = self.embed_parts();
         self.embed(input)?; // plans every shape
-        let gemms = g.vision_gemms(&parts, input.views.len());
+        let gemms = g.vision_gemms(&self.embed_parts(), input.views.len());
         let counts = gemms.iter().map(|v| g.candidates(v)).collect::<Result<Vec<_>, _>>()?;
-        let mut failed: Option<InferError> = None;
-        let mut measure = || -> Result<f64, cleangate_kernels::KernelError> {
-            let timed = || -> Result<f64, InferError> {
-                self.embed(input)?; // captures with the current picks
-                let mut t = Vec::with_capacity(runs.max(1));
-                for _ in 0..runs.max(1) {
-                    self.device.synchronize()?;
-                    let t0 = std::time::Instant::now();
-                    self.embed(input)?;
-                    self.device.synchronize()?;
-                    t.push(t0.elapsed().as_secs_f64() * 1e3);
-                }
-                t.sort_by(|a, b| a.total_cmp(b));
-                Ok(t[t.len() / 2])
-            };
-            timed().map_err(|e| {
-                let msg = e.to_string();
-                failed = Some(e);
-                cleangate_kernels::KernelError::Invalid { op: "vision tuning", what: msg }
-            })
+        let mut measure = || -> Result<f64, InferError> {
+            self.embed(input)?; // captures with the current picks
+            let mut t = Vec::with_capacity(runs.max(1));
+            for _ in 0..runs.max(1) {
+                self.device.synchronize()?;
+                let t0 = std::time::Instant::now();
+                self.embed(input)?;
+                self.device.synchronize()?;
+                t.push(t0.elapsed().as_secs_f64() * 1e3);
+            }
+            t.sort_by(|a, b| a.total_cmp(b));
+            Ok(t[t.len() / 2])
         };
-        let report =
-            super::vision_tune::coordinate_descent(&counts, 0.005, &mut |i, r| g.choose(&gemms[i], r), &mut measure);
-        if let Some(e) = failed {
-            return Err(e);
-        }
-        Ok(Some((gemms, report?)))
+        let mut set = |i: usize, r: usize| -> Result<(), InferError> { Ok(g.choose(&gemms[i], r)?) };
+        let report = coordinate_descent(&counts, 0.005, 1, &mut set, &mut measure)?;
+        Ok(Some((gemms, report)))
     }
 
     /// Sets the ViT branches' GEMMs of `gemms` to candidate `picks[i]` (0: the heuristic's first), as

@@ -1,63 +1,65 @@
-//! Choosing the embedding graph's GEMM algorithms by timing the whole stage (`OftPolicy::tune_vision_gemms`,
-//! `oft_serve_gpu --tune-vision`; a benchmark step, not part of the service's warm-up).
+//! One candidate per item, chosen by timing the whole sequence the items run in: coordinate descent.
 //!
-//! Why: the vision stage is two forked chains of small GEMMs that share the SMs. Session 9 timed cuBLASLt's
-//! candidates for each GEMM alone (after an L2 flush) and its picks gained on paper but not inside the graph,
-//! where the other branch's kernels run beside each GEMM. Here a candidate is kept only if the whole captured
-//! stage gets shorter.
+//! Why: a GEMM of the vision stage shares the SMs with the other ViT branch, so timing its cuBLASLt candidates
+//! alone (session 9, after an L2 flush) ranked them by the wrong cost, and those picks did not help inside the
+//! graph. Here a candidate is kept only if the whole captured stage gets shorter. Used by
+//! `OftPolicy::tune_vision_gemms` (service; `oft_serve_gpu --tune-vision`, `CLEANGATE_VISION_TUNE=1`) and by
+//! `kernels/examples/vit_gemms.rs --tune` (the GEMM chains alone).
 //!
-//! The search is coordinate descent: one GEMM shape at a time, every candidate of that shape with the others
-//! held at their current picks, the fastest kept if it beats the current time by more than a margin (timing
-//! noise must not flip picks); one pass over the shapes.
+//! The search: one item at a time, every candidate of that item with the others held at their current picks,
+//! the fastest kept if it beats the current time by more than a margin (timing noise must not flip picks);
+//! `passes` passes over the items.
 
-use cleangate_kernels::KernelError;
-
-/// What the search measured: per item (GEMM shape) the stage time with each candidate, and the picks.
+/// What the search measured: per item and pass the sequence's time with each candidate, and the picks.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TuneReport {
-    /// The stage with every item at candidate 0 (the heuristic's first pick).
+    /// With every item at candidate 0 (the heuristic's first pick).
     pub baseline_ms: f64,
-    /// The stage with `picks`, as last measured.
+    /// With `picks`, as last measured.
     pub tuned_ms: f64,
     pub picks: Vec<usize>,
-    /// Per item, the time with each candidate (the current pick's entry is the current time then).
+    /// One row per (pass, item), pass-major: the time with each candidate of the item (the current pick's
+    /// entry is the current time then).
     pub times_ms: Vec<Vec<f64>>,
 }
 
 /// Coordinate descent over items with `counts[i]` candidates each: `set(i, r)` makes candidate r item i's pick,
-/// `measure()` times the stage with the picks as set. Every item starts at candidate 0. A candidate replaces
+/// `measure()` times the sequence with the picks as set. Every item starts at candidate 0. A candidate replaces
 /// the current pick only if its time is below `(1 − margin)` × the current time. Leaves every item set to its
-/// pick.
-pub fn coordinate_descent(
+/// pick; the first error of `set` or `measure` is returned as it is.
+pub fn coordinate_descent<E>(
     counts: &[usize],
     margin: f64,
-    set: &mut dyn FnMut(usize, usize) -> Result<(), KernelError>,
-    measure: &mut dyn FnMut() -> Result<f64, KernelError>,
-) -> Result<TuneReport, KernelError> {
+    passes: usize,
+    set: &mut dyn FnMut(usize, usize) -> Result<(), E>,
+    measure: &mut dyn FnMut() -> Result<f64, E>,
+) -> Result<TuneReport, E> {
     for i in 0..counts.len() {
         set(i, 0)?;
     }
     let baseline = measure()?;
     let mut current = baseline;
     let mut picks = vec![0usize; counts.len()];
-    let mut times = Vec::with_capacity(counts.len());
-    for (i, &count) in counts.iter().enumerate() {
-        let mut row = Vec::with_capacity(count);
-        for r in 0..count {
-            if r == picks[i] {
-                row.push(current);
-                continue;
+    let mut times = Vec::with_capacity(passes * counts.len());
+    for _ in 0..passes {
+        for (i, &count) in counts.iter().enumerate() {
+            let mut row = Vec::with_capacity(count);
+            for r in 0..count {
+                if r == picks[i] {
+                    row.push(current);
+                    continue;
+                }
+                set(i, r)?;
+                let t = measure()?;
+                row.push(t);
+                if t < current * (1.0 - margin) {
+                    current = t;
+                    picks[i] = r;
+                }
             }
-            set(i, r)?;
-            let t = measure()?;
-            row.push(t);
-            if t < current * (1.0 - margin) {
-                current = t;
-                picks[i] = r;
-            }
+            set(i, picks[i])?;
+            times.push(row);
         }
-        set(i, picks[i])?;
-        times.push(row);
     }
     Ok(TuneReport { baseline_ms: baseline, tuned_ms: current, picks, times_ms: times })
 }
@@ -65,15 +67,17 @@ pub fn coordinate_descent(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::error::KernelError;
 
     /// A stage whose time is a sum of per-item costs per candidate, plus a fixed part.
     fn run(costs: &[Vec<f64>], margin: f64, noise: &dyn Fn(usize) -> f64) -> (TuneReport, Vec<usize>) {
         let counts: Vec<usize> = costs.iter().map(|c| c.len()).collect();
         let state = std::cell::RefCell::new(vec![usize::MAX; costs.len()]);
         let calls = std::cell::Cell::new(0usize);
-        let report = coordinate_descent(
+        let report = coordinate_descent::<KernelError>(
             &counts,
             margin,
+            1,
             &mut |i, r| {
                 assert!(r < counts[i], "candidate {r} of item {i} out of range");
                 state.borrow_mut()[i] = r;
@@ -120,6 +124,7 @@ mod tests {
         let e = coordinate_descent(
             &[2],
             0.0,
+            1,
             &mut |_, r| {
                 if r == 1 {
                     Err(KernelError::Invalid { op: "tune", what: "candidate refused".into() })
