@@ -86,6 +86,12 @@ __device__ __forceinline__ void fl_mma(float* c, unsigned a0, unsigned a1, unsig
         : "r"(a0), "r"(a1), "r"(a2), "r"(a3), "r"(b0), "r"(b1));
 }
 
+// Named barrier `id` (1..15; 0 is __syncthreads') over `threads` threads of the block (a multiple of 32): the key
+// groups of attention_flash_k (KG > 1) synchronise their own warps with it.
+__device__ __forceinline__ void fl_bar(int id, int threads) {
+    asm volatile("bar.sync %0, %1;\n" ::"r"(id), "r"(threads) : "memory");
+}
+
 // Two floats to bf16x2 (round to nearest even), lo in the low half.
 __device__ __forceinline__ unsigned fl_pack_bf16(float lo, float hi) {
     unsigned r;
@@ -310,7 +316,7 @@ __device__ __forceinline__ void fl_zero_acc(float* c) {
     c[3] = 0.0f;
 }
 
-template <int DP, int NW, int MT, int LEAN, int WG = 0>
+template <int DP, int NW, int MT, int LEAN, int WG = 0, int KG = 1>
 __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_pos, const bf16* k, const bf16* v,
                                                   const int* kv_pos, const bf16* bk, const bf16* bv,
                                                   const int* b_rows, const int* b_pos, bf16* out, float* stat_m,
@@ -343,10 +349,20 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     // per wgmma, the K/V tiles in the canonical layout (fl_load_tile with CM = 1); WG = 2 swaps V's two descriptor
     // offsets (a diagnostic of the layout reading, never exported).
     static_assert(WG == 0 || (NW % 4 == 0 && MT == 1), "a wgmma kernel is whole warpgroups of one m-tile each");
+    // KG > 1 (the key-group kernels): the block is KG groups of NW warps over the same BM query rows; group kg
+    // walks its own contiguous share of the key tiles with its own buffers (GROUP_BYTES each, in group order) and
+    // barrier (fl_bar id 1 + kg), and after the loop groups 1..KG−1 hand their m, l, visibility and unnormalised
+    // O to group 0 through shared memory (the split-KV combine, without a second launch or global partials).
+    // Why: a ViT or sparse LLM launch has ≤ 1 block an SM, and the block's key tiles run one after another on 2–3
+    // warps a scheduler; KG groups shorten that chain KG-fold for one combine.
+    static_assert(KG == 1 || (WG == 0 && MT == 1 && !PIPE), "key groups: the mma.sync kernel, one m-tile, unpipelined");
+    static_assert(KG >= 1 && KG <= 4, "at most 4 key groups (named barriers 1..4)");
+    constexpr int GROUP_BYTES = 2 * NBUF * TILE * 2 + (QREG ? 0 : BM * SROW * 2) + 2 * NBUF * FL_BN * 4;
+    const int kg = KG > 1 ? (int)threadIdx.x / THREADS : 0;
     extern __shared__ __align__(16) unsigned char fl_smem[];
     // [K0][V0][K1][V1]([K2][V2] with PIPE): buffer b's K at Ks0 + 2b·TILE, V one TILE later. MT = 1: Q aliases
     // the last buffer (first refilled after every warp has its Q fragments); MT > 1: BM×SROW of its own.
-    bf16* Ks0 = (bf16*)fl_smem;
+    bf16* Ks0 = (bf16*)(fl_smem + kg * GROUP_BYTES);
     bf16* Qs = QREG ? Ks0 + 2 * (NBUF - 1) * TILE : Ks0 + 2 * NBUF * TILE;
     int* cpos0 = (int*)(Ks0 + 2 * NBUF * TILE + (QREG ? 0 : BM * SROW));  // [NBUF][FL_BN]
     int* cok0 = cpos0 + NBUF * FL_BN;                                      // [NBUF][FL_BN]
@@ -354,7 +370,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     // Split-KV (splits > 1): block x = query tile · splits + split; split sp walks key tiles
     // [sp·T/splits, (sp+1)·T/splits) and leaves its unnormalised O, m and l in `part` for attn_flash_combine.
     const int h = blockIdx.y, q0 = (blockIdx.x / splits) * BM, sp = blockIdx.x - (blockIdx.x / splits) * splits;
-    const int tid = threadIdx.x, lane = tid & 31, warp = tid >> 5;
+    const int tid = (int)threadIdx.x - kg * THREADS, lane = tid & 31, warp = tid >> 5;  // within the group
     const int g = lane >> 2, t4 = lane & 3;
     const int kh = h / (heads / kv_heads);
     const long long qc = (long long)heads * d, kc = (long long)kv_heads * d;
@@ -362,7 +378,14 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     const int koff = kh * d;
     const int ncols = nf + nb;
     const int ntiles = (ncols + FL_BN - 1) / FL_BN;
-    const int t_begin = (int)((long long)sp * ntiles / splits), t_end = (int)((long long)(sp + 1) * ntiles / splits);
+    const int s_begin = (int)((long long)sp * ntiles / splits), s_end = (int)((long long)(sp + 1) * ntiles / splits);
+    // This group's share of the split's tiles (all of them with KG = 1).
+    const int t_begin = s_begin + kg * (s_end - s_begin) / KG, t_end = s_begin + (kg + 1) * (s_end - s_begin) / KG;
+    // The group's barrier: the whole block with KG = 1 (the kernels as before), its own warps otherwise.
+    auto group_sync = [&]() {
+        if constexpr (KG > 1) fl_bar(1 + kg, THREADS);
+        else __syncthreads();
+    };
     const float NEG_INF = CG_NEG_INF;
 
     // Q tile (rows past nq and dims past d are zeros), in the same cp.async group as the first K/V tile.
@@ -426,12 +449,12 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         const int buf = buf_of(tile);  // this tile's (the lead-in reads none)
         fl_wait0();       // the only outstanding group: the next tile (PIPE) or this one (and Q, on the first pass)
         if constexpr (WG != 0) fl_fence_async();  // this thread's copies and zero stores, to wgmma's proxy
-        __syncthreads();  // ... has landed for every thread; every warp is done with the previous tile
+        group_sync();  // ... has landed for every thread; every warp is done with the previous tile
         if constexpr (QREG) {
             if (tile == (PIPE ? t_begin - 1 : t_begin)) {
 #pragma unroll
                 for (int kk = 0; kk < KS; ++kk) fl_ldm_x4(q_addr(0, kk), qf[kk][0], qf[kk][1], qf[kk][2], qf[kk][3]);
-                __syncthreads();  // Q (the last buffer) is read before a prefetch overwrites it
+                group_sync();  // Q (the last buffer) is read before a prefetch overwrites it
             }
         }
         // Prefetch tile + 1 into the other buffer (PIPE: tile + 2 into the one iteration tile − 1 read last);
@@ -640,6 +663,50 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         s_next();
     }
     fl_wait0();  // no copy may still be in flight at exit (an empty range: the Q tile)
+    if constexpr (KG > 1) {
+        // Groups 1..KG−1 store, lane by lane in the layout they hold them, O's NT·4 accumulators, m (2), this
+        // thread's partial l (2) and the visibility flags (2) into their own K/V buffers, [warp][slot][lane]
+        // (coalesced, conflict-free); group 0 merges each into its registers as attn_flash_combine merges splits:
+        // M = max(m, m'), O = O·ex2(m − M) + O'·ex2(m' − M), l likewise (subtracting 0 when M = −inf, so that
+        // groups with nothing finite add 0); then only group 0 goes on to the epilogue.
+        constexpr int SLOT = NT * 4 + 6;
+        static_assert(NW * 32 * SLOT * 4 <= 2 * NBUF * TILE * 2, "the hand-over fits in a group's K/V buffers");
+        if (kg > 0) {
+            group_sync();  // every warp of this group is done reading its buffers
+            float* x = (float*)Ks0 + warp * SLOT * 32 + lane;
+#pragma unroll
+            for (int j = 0; j < NT; ++j)
+#pragma unroll
+                for (int e = 0; e < 4; ++e) x[(4 * j + e) * 32] = o[0][j][e];
+#pragma unroll
+            for (int hh = 0; hh < 2; ++hh) {
+                x[(NT * 4 + hh) * 32] = m[0][hh];
+                x[(NT * 4 + 2 + hh) * 32] = l[0][hh];
+                x[(NT * 4 + 4 + hh) * 32] = __uint_as_float((unsigned)vis[0][hh]);
+            }
+        }
+        __syncthreads();
+        if (kg > 0) return;
+#pragma unroll 1
+        for (int gsrc = 1; gsrc < KG; ++gsrc) {
+            const float* x = (const float*)(fl_smem + gsrc * GROUP_BYTES) + warp * SLOT * 32 + lane;
+#pragma unroll
+            for (int hh = 0; hh < 2; ++hh) {
+                const float m2 = x[(NT * 4 + hh) * 32], l2 = x[(NT * 4 + 2 + hh) * 32];
+                const float mn = fmaxf(m[0][hh], m2);
+                const float mu = mn == NEG_INF ? 0.0f : mn;
+                const float a1 = fl_ex2(m[0][hh] - mu), a2 = fl_ex2(m2 - mu);
+                l[0][hh] = l[0][hh] * a1 + l2 * a2;
+#pragma unroll
+                for (int j = 0; j < NT; ++j) {
+                    o[0][j][2 * hh] = o[0][j][2 * hh] * a1 + x[(4 * j + 2 * hh) * 32] * a2;
+                    o[0][j][2 * hh + 1] = o[0][j][2 * hh + 1] * a1 + x[(4 * j + 2 * hh + 1) * 32] * a2;
+                }
+                m[0][hh] = mn;
+                vis[0][hh] |= (int)__float_as_uint(x[(NT * 4 + 4 + hh) * 32]);
+            }
+        }
+    }
 
     const float nan = __uint_as_float(0x7fc00000u);
     float* po = nullptr;
@@ -730,8 +797,8 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
 // m-tiles of 16 query rows each (BM = 16·NW·MT rows per block), the lean tile loader LEAN (0..3, | FL_SYNC_POS); MINB =
 // minimum resident blocks per SM asked of the register allocator (__launch_bounds__). ATTN_FLASH_KERNEL_MT(name, DP, NW, MT, MINB): not
 // lean; ATTN_FLASH_KERNEL(name, DP, NW, MINB): not lean, MT = 1.
-#define ATTN_FLASH_KERNEL_XW(NAME, DP, NW, MT, LEAN, WG, MINB)                                             \
-    extern "C" __global__ void __launch_bounds__(32 * (NW), MINB) NAME(                                        \
+#define ATTN_FLASH_KERNEL_XG(NAME, DP, NW, MT, LEAN, WG, KG, MINB)                                         \
+    extern "C" __global__ void __launch_bounds__(32 * (NW) * (KG), MINB) NAME(                                 \
         const bf16* q, const int* q_pos, const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,       \
         const bf16* bv, const int* b_rows, const int* b_pos, bf16* out, float* stat_m, float* stat_l, int nq,  \
         int nf, int nb, int nb_total, int heads, int kv_heads, int d, int causal, float scale_log2,            \
@@ -740,13 +807,17 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         const long long zo = (long long)blockIdx.z * zstride, zi = (long long)blockIdx.z * zstride_in;        \
         const long long zs = (long long)blockIdx.z * nq * heads;                                               \
         const long long zp = (long long)blockIdx.z * splits * nq * heads * (d + 2); /* a sequence's partials */ \
-        attention_flash_k<DP, NW, MT, LEAN, WG>(q + zi, q_pos, k + zi, v + zi, kv_pos, bk, bv, b_rows, b_pos,  \
+        attention_flash_k<DP, NW, MT, LEAN, WG, KG>(q + zi, q_pos, k + zi, v + zi, kv_pos, bk, bv, b_rows, b_pos, \
                                                 out + zo, stat_m != nullptr ? stat_m + zs : nullptr,            \
                                                 stat_l != nullptr ? stat_l + zs : nullptr, nq, nf, nb,          \
                                                 nb_total, heads, kv_heads, d, causal, scale_log2, q_rs, kv_rs,  \
                                                 splits, part != nullptr ? part + zp : nullptr);                 \
     }
+#define ATTN_FLASH_KERNEL_XW(NAME, DP, NW, MT, LEAN, WG, MINB) ATTN_FLASH_KERNEL_XG(NAME, DP, NW, MT, LEAN, WG, 1, MINB)
 #define ATTN_FLASH_KERNEL_X(NAME, DP, NW, MT, LEAN, MINB) ATTN_FLASH_KERNEL_XW(NAME, DP, NW, MT, LEAN, 0, MINB)
+// ATTN_FLASH_KERNEL_KG(name, DP, NW, KG): the key-group kernels (KG groups of NW warps, the lean loader, one
+// block per SM asked: 32·NW·KG threads).
+#define ATTN_FLASH_KERNEL_KG(NAME, DP, NW, KG) ATTN_FLASH_KERNEL_XG(NAME, DP, NW, 1, 2, 0, KG, 1)
 // ATTN_FLASH_KERNEL_WG(name, DP, NW, WG, MINB): the wgmma kernels (attention_flash_hopper.cu, sm_90a only).
 #define ATTN_FLASH_KERNEL_WG(NAME, DP, NW, WG, MINB) ATTN_FLASH_KERNEL_XW(NAME, DP, NW, 1, 0, WG, MINB)
 #define ATTN_FLASH_KERNEL_MT(NAME, DP, NW, MT, MINB) ATTN_FLASH_KERNEL_X(NAME, DP, NW, MT, 0, MINB)
@@ -766,6 +837,19 @@ ATTN_FLASH_KERNEL_X(attention_flash_w5_bf16_d80, 80, 5, 1, 2, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_w5_bf16_d128, 128, 5, 1, 2, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_w8_bf16_d64, 64, 8, 1, 2, 1)
 ATTN_FLASH_KERNEL_X(attention_flash_w8_bf16_d128, 128, 8, 1, 2, 1)
+// Two key groups (attention_flash_k's KG) of 4, 5 or 6 warps: 64, 80 or 96 query rows a block, each group half
+// the key tiles; the launcher takes them where one block per SM holds the whole launch and there are ≥ 4 key
+// tiles (attention_flash.rs: GROUP_CONFIGS). 384 threads (6 warps × 2) leave ≤ 170 registers a thread, the
+// 4-warp kernels' bound; shared memory 2 × flash_smem_bytes (DP 128: 141 312 bytes, so one block an SM).
+ATTN_FLASH_KERNEL_KG(attention_flash_k2_bf16_d64, 64, 4, 2)
+ATTN_FLASH_KERNEL_KG(attention_flash_k2_bf16_d80, 80, 4, 2)
+ATTN_FLASH_KERNEL_KG(attention_flash_k2_bf16_d128, 128, 4, 2)
+ATTN_FLASH_KERNEL_KG(attention_flash_k2w5_bf16_d64, 64, 5, 2)
+ATTN_FLASH_KERNEL_KG(attention_flash_k2w5_bf16_d80, 80, 5, 2)
+ATTN_FLASH_KERNEL_KG(attention_flash_k2w5_bf16_d128, 128, 5, 2)
+ATTN_FLASH_KERNEL_KG(attention_flash_k2w6_bf16_d64, 64, 6, 2)
+ATTN_FLASH_KERNEL_KG(attention_flash_k2w6_bf16_d80, 80, 6, 2)
+ATTN_FLASH_KERNEL_KG(attention_flash_k2w6_bf16_d128, 128, 6, 2)
 
 // attn_flash_combine: merges the splits of a split-KV launch. One warp per (row i, head h), 4 per block; grid y
 // = the sequences (the ViTs' views: partials splits·nq·heads·(d + 2) floats apart, out zstride elements apart,

@@ -808,6 +808,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
     for (label, nq, nb, h, d) in [
         ("llm 605", 605usize, 0usize, 32usize, 128usize),
         ("llm 375+230", 375, 230, 32, 128),
+        ("llm 375", 375, 0, 32, 128),
         ("llm 145+460", 145, 460, 32, 128),
         ("dino 2x261 d64", 261, 0, 32, 64),
         ("siglip 2x256 d72", 256, 0, 32, 72),
@@ -875,7 +876,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
             let regs = f.num_regs().map_err(drv)?;
             let local = f.get_attribute(CUfunction_attribute::CU_FUNC_ATTRIBUTE_LOCAL_SIZE_BYTES).map_err(drv)?;
             let occ = f
-                .occupancy_max_active_blocks_per_multiprocessor(32 * fk.warps as u32, fk.smem_bytes(dp), None)
+                .occupancy_max_active_blocks_per_multiprocessor(fk.threads() as u32, fk.smem_bytes(dp), None)
                 .map_err(drv)?;
             if !same {
                 failures += 1;
@@ -896,7 +897,8 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
         }
         // Split-KV with 2, 3 and 4 splits (flash_splits picks 1 for these shapes), default kernel, raw launch.
         set_flash_variant(None)?;
-        for splits in [2usize, 3, 4] {
+        // Then the key-group kernel the launcher would take for the shape (forced: `FlashRaw::key_groups`).
+        for (splits, key_groups) in [(2usize, None), (3, None), (4, None), (1, Some(true))] {
             let mut out = Tensor::zeros(&[nq, h * d], DType::Bf16, gpu)?;
             let mut part = Tensor::zeros(&[flash_part_len(splits, nq, h, d)], DType::F32, gpu)?;
             let (q_rs, kv_rs) = FlashRaw::dense_strides(h, h, d);
@@ -925,8 +927,9 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                 q_rs,
                 kv_rs,
                 splits,
-                part: ptr_mut(&mut part, s)?,
+                part: if splits > 1 { ptr_mut(&mut part, s)? } else { 0 },
                 pdl: false,
+                key_groups,
             };
             let op = ptr_mut(&mut out, s)?;
             // SAFETY: the tensors above have the sizes FlashRaw documents for these dims.
@@ -946,11 +949,12 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                 failures += 1;
             }
             let row = format!(
-                "flash {:<8} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | + combine | rel L2 {rel:.1e} vs v1 {} | {}",
-                format!("split{splits}"),
+                "flash {:<8} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | {} | rel L2 {rel:.1e} vs v1 {} | {}",
+                if key_groups.is_some() { "groups".to_string() } else { format!("split{splits}") },
                 med,
                 min,
                 flop / (med * 1e-3) / 1e12,
+                if key_groups.is_some() { "combine in shared memory" } else { "+ combine" },
                 if rel < 5e-3 { "ok" } else { "MISMATCH" },
                 flash_kernel_for_launch(&kern, s, &fr)?.name
             );

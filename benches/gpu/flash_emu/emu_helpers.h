@@ -15,6 +15,7 @@ inline void fl_cp4(unsigned dst, const void* src) {
     if (((unsigned long long)src) % 4 || dst % 4) { printf("cp.async (4) misaligned\n"); abort(); }
     if (emu_lazy) emu_pending.push_back({dst, src, 4}); else memcpy(fl_smem + dst, src, 4);
 }
+void fl_bar(int id, int threads);  // a named barrier (emu_main.cpp: one std::barrier per id and launch)
 inline void fl_commit() {}
 inline void fl_wait1() { printf("wait1 unused\n"); abort(); }
 inline void fl_wait0() { for (auto& c : emu_pending) memcpy(fl_smem + c.dst, c.src, c.n); emu_pending.clear(); }

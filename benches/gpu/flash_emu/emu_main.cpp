@@ -11,8 +11,15 @@ thread_local std::vector<EmuCp> emu_pending;
 bool emu_lazy = false;
 dim3 blockIdx, blockDim, gridDim;
 static std::barrier<>* cta_bar;
-static std::barrier<>* warp_bar[8];
-static LaneBox boxes[8][32];
+static std::barrier<>* warp_bar[16];
+static LaneBox boxes[16][32];
+// Named barriers 1..4 (fl_bar): one per id and launch, of the launch's group size.
+static std::barrier<>* group_bar[5];
+static int group_size = 0;
+void fl_bar(int id, int threads) {
+    if (id < 1 || id > 4 || threads != group_size) { printf("fl_bar(%d, %d) with groups of %d\n", id, threads, group_size); abort(); }
+    group_bar[id]->arrive_and_wait();
+}
 LaneBox* warp_box() { return boxes[threadIdx.x >> 5]; }
 void warp_exchange_begin() { warp_bar[threadIdx.x >> 5]->arrive_and_wait(); }
 void warp_exchange_end() { warp_bar[threadIdx.x >> 5]->arrive_and_wait(); }
@@ -31,10 +38,12 @@ unsigned __ballot_sync(unsigned, bool p) {
 }
 unsigned emu_pack(float lo, float hi) { return (unsigned)from_f32<bf16>(lo).bits | ((unsigned)from_f32<bf16>(hi).bits << 16); }
 
-static void launch(int gx, int gy, const std::function<void()>& body, int threads = 128, int gz = 1) {
+static void launch(int gx, int gy, const std::function<void()>& body, int threads = 128, int gz = 1, int groups = 1) {
     blockDim.x = threads;
     gridDim.x = gx; gridDim.y = gy; gridDim.z = gz;
     cta_bar = new std::barrier<>(threads);
+    group_size = threads / groups;
+    for (int i = 1; i <= 4; ++i) group_bar[i] = new std::barrier<>(group_size);
     for (int z = 0; z < gz; ++z)
     for (int y = 0; y < gy; ++y)
         for (int x = 0; x < gx; ++x) {
@@ -45,6 +54,7 @@ static void launch(int gx, int gy, const std::function<void()>& body, int thread
             for (auto& t : th) t.join();
         }
     delete cta_bar;
+    for (int i = 1; i <= 4; ++i) delete group_bar[i];
 }
 static float bfr(float x) { return to_f32(from_f32<bf16>(x)); }
 
@@ -209,6 +219,39 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
             }
         }
     }
+    // Key groups (KG = 2 groups of 4, 5 or 6 warps, one launch, the combine in shared memory): against the
+    // exported kernel as the split-KV launches are (a different summation order: close, not bitwise; NaN and
+    // zero rows and the stats' special values exact).
+    struct Grp { const char* name; FlashFn f; int nw; };
+    std::vector<Grp> groups;
+    if (dp == 64) groups = {{"k2", attention_flash_k2_bf16_d64, 4}, {"k2w5", attention_flash_k2w5_bf16_d64, 5}, {"k2w6", attention_flash_k2w6_bf16_d64, 6}};
+    if (dp == 80) groups = {{"k2", attention_flash_k2_bf16_d80, 4}, {"k2w5", attention_flash_k2w5_bf16_d80, 5}, {"k2w6", attention_flash_k2w6_bf16_d80, 6}};
+    if (dp == 128) groups = {{"k2", attention_flash_k2_bf16_d128, 4}, {"k2w5", attention_flash_k2w5_bf16_d128, 5}, {"k2w6", attention_flash_k2w6_bf16_d128, 6}};
+    for (auto& gk : groups) {
+        std::vector<bf16> o6(nq * qc);
+        std::vector<float> sm6(nq * heads, -555.f), sl6(nq * heads, -555.f);
+        launch((nq + 16 * gk.nw - 1) / (16 * gk.nw), heads, [&] {
+            gk.f(q.data(), qpos.data(), k.data(), v.data(), kvp.data(), bk.data(), bv.data(), brows.data(), bpos.data(),
+                 o6.data(), sm6.data(), sl6.data(), nq, nf, nb, nbt, heads, kvh, d, causal, sc2, 0LL, 0LL, (int)qc, (int)kc, 1,
+                 nullptr);
+        }, 2 * 32 * gk.nw, 1, 2);
+        double n2 = 0, d2 = 0;
+        int gbad = 0;
+        for (size_t x = 0; x < o6.size(); ++x) {
+            float g = to_f32(o6[x]), w = to_f32(out[x]);
+            if (std::isnan(g) != std::isnan(w) || ((g == 0) != (w == 0) && fabs(w) > 0.05)) { if (gbad++ < 3) printf("  %s [%zu] got %g unsplit %g\n", gk.name, x, g, w); continue; }
+            if (std::isnan(g)) continue;
+            n2 += (double)(g - w) * (g - w); d2 += (double)w * w;
+        }
+        for (size_t x = 0; x < sm6.size(); ++x) {
+            bool same_kind = (sl6[x] < 0) == (sl[x] < 0) && std::isnan(sl6[x]) == std::isnan(sl[x]) && (sm6[x] == -INFINITY) == (sm[x] == -INFINITY);
+            bool close = sl[x] < 0 || std::isnan(sl[x]) || sm[x] == -INFINITY ||
+                         fabs(sl6[x] * exp2f(sm6[x] - sm[x]) - sl[x]) <= 1e-3f * fabs(sl[x]) + 1e-6f;
+            if (!same_kind || !close) { if (gbad++ < 3) printf("  %s stat [%zu] m %g l %g vs %g %g\n", gk.name, x, sm6[x], sl6[x], sm[x], sl[x]); }
+        }
+        if (d2 > 0 && sqrt(n2 / d2) > 5e-3) { printf("  %s rel_l2 %.3e vs the exported kernel\n", gk.name, sqrt(n2 / d2)); ++gbad; }
+        sbad += gbad;
+    }
     int vbad = 0;
     for (auto& var : vars) {
         std::vector<bf16> o2(nq * qc);
@@ -332,14 +375,14 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
             }
         }
     }
-    printf("%-28s rel_l2 %.3e bad %d | probe rel_l2 %.3e bad %d | %zu variants, %d differ | split %d bad  %s\n", name,
+    printf("%-28s rel_l2 %.3e bad %d | probe rel_l2 %.3e bad %d | %zu variants, %d differ | split+groups %d bad  %s\n", name,
            l2, bad, pl2, pbad, vars.size(), vbad, sbad,
            (bad == 0 && l2 < 1e-2 && pbad == 0 && pl2 < 1e-2 && vbad == 0 && sbad == 0) ? "ok" : "MISMATCH");
     return bad + pbad + vbad + sbad + (l2 >= 1e-2) + (pl2 >= 1e-2);
 }
 
 int main() {
-    for (int w = 0; w < 8; ++w) warp_bar[w] = new std::barrier<>(32);
+    for (int w = 0; w < 16; ++w) warp_bar[w] = new std::barrier<>(32);
     emu_lazy = getenv("EMU_LAZY") != nullptr;
     int f = 0;
     f += run("L1 d128", 1, 1, 2, 2, 128, false, 0, 0, 1, 5, 1);

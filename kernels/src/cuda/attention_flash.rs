@@ -151,21 +151,27 @@ pub const FLASH_CONFIGS: [(&str, usize, &[usize]); 3] = [
 /// launch that leaves fewer warps per SM costs as much as one that leaves this many.
 const SATURATING_WARPS: usize = 8;
 
-/// One flash kernel: its name, warps per block and m-tiles (16 query rows each) per warp.
+/// One flash kernel: its name, warps per key group and m-tiles (16 query rows each) per warp, and its key
+/// groups (1, or 2 for the `GROUP_CONFIGS` kernels: the block is `groups` × `warps` warps).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct FlashKernel {
     pub name: String,
     pub warps: usize,
     pub m_tiles: usize,
+    pub groups: usize,
 }
 
 impl FlashKernel {
     fn new(name: String, warps: usize, m_tiles: usize) -> FlashKernel {
-        FlashKernel { name, warps, m_tiles }
+        FlashKernel { name, warps, m_tiles, groups: 1 }
     }
     /// Query rows per block.
     pub fn rows(&self) -> usize {
         16 * self.warps * self.m_tiles
+    }
+    /// Threads per block: 32 per warp of every key group.
+    pub fn threads(&self) -> usize {
+        32 * self.warps * self.groups
     }
     /// Whether this is one of the wgmma kernels (`attention_flash_<g…>_bf16_d<DP>`: `is_wgmma_variant`).
     pub fn is_wgmma(&self) -> bool {
@@ -177,8 +183,65 @@ impl FlashKernel {
     }
     /// Dynamic shared memory of one block at padded dim `dp` (`flash_smem_bytes_bufs`).
     pub fn smem_bytes(&self, dp: usize) -> usize {
-        flash_smem_bytes_bufs(dp, self.warps, self.m_tiles, if self.is_pipelined() { 3 } else { 2 })
+        self.groups * flash_smem_bytes_bufs(dp, self.warps, self.m_tiles, if self.is_pipelined() { 3 } else { 2 })
     }
+}
+
+/// The key-group kernels (attention_flash.cu: ATTN_FLASH_KERNEL_KG, two groups of `warps` warps, each walking
+/// half the key tiles, merged in shared memory): (kernel name prefix, warps per group), fewest warps first,
+/// compiled at the padded dims `GROUP_DIMS`.
+pub const GROUP_CONFIGS: [(&str, usize); 3] =
+    [("attention_flash_k2", 4), ("attention_flash_k2w5", 5), ("attention_flash_k2w6", 6)];
+pub const GROUP_DIMS: [usize; 3] = [64, 80, 128];
+/// Key groups per block of the `GROUP_CONFIGS` kernels (attention_flash.cu: KG).
+pub const KEY_GROUPS: usize = 2;
+/// The fewest key tiles a launch needs before `flash_group_kernel_for` takes a group kernel (each group then
+/// walks ≥ 2 of them).
+const GROUP_MIN_TILES: usize = 4;
+
+/// Whether the key-group kernels may be used: `CLEANGATE_FLASH_GROUPS=1` asks for them, `=0` keeps the one-group
+/// kernels; unset, `GROUPS_BY_DEFAULT`. Read once.
+pub fn groups_wanted() -> bool {
+    static WANTED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *WANTED.get_or_init(|| match std::env::var("CLEANGATE_FLASH_GROUPS").as_deref() {
+        Ok("1") => true,
+        Ok("0") => false,
+        Ok(v) => {
+            eprintln!("CLEANGATE_FLASH_GROUPS={v} is not 0 or 1; using the default ({GROUPS_BY_DEFAULT})");
+            GROUPS_BY_DEFAULT
+        }
+        Err(_) => GROUPS_BY_DEFAULT,
+    })
+}
+
+/// Whether the key-group kernels are used where a shape suits them without `CLEANGATE_FLASH_GROUPS` set: off
+/// until they have measured faster on a card (benches/RESULTS.md).
+pub const GROUPS_BY_DEFAULT: bool = false;
+
+/// The key-group kernel for `nq` query rows × `seqs` row-heads over `ncols` key columns at padded dim `dp` on
+/// `sms` SMs, if the shape suits one: ≥ `GROUP_MIN_TILES` key tiles, and the fewest warps per group whose
+/// blocks all fit one to an SM (⌈nq / 16·warps⌉ · seqs ≤ sms: a launch of ≤ 1 block an SM runs its key tiles
+/// one after another on a few warps, which two groups halve). `forced` (a test, a benchmark) skips both
+/// conditions: the first configuration whose blocks fit, else the 4-warp one.
+pub fn flash_group_kernel_for(
+    dp: usize,
+    nq: usize,
+    seqs: usize,
+    ncols: usize,
+    sms: usize,
+    forced: bool,
+) -> Option<FlashKernel> {
+    if !GROUP_DIMS.contains(&dp) || nq == 0 {
+        return None;
+    }
+    let fits = |warps: usize| nq.div_ceil(16 * warps) * seqs <= sms;
+    let pick = GROUP_CONFIGS.iter().find(|(_, w)| fits(*w));
+    let (prefix, warps) = match pick {
+        Some(&c) if forced || ncols.div_ceil(FLASH_COLS) >= GROUP_MIN_TILES => c,
+        None if forced => GROUP_CONFIGS[0],
+        _ => return None,
+    };
+    Some(FlashKernel { name: format!("{prefix}_bf16_d{dp}"), warps, m_tiles: 1, groups: KEY_GROUPS })
 }
 
 /// The kernel for `nq` query rows × `seqs` (heads · batch) row-heads at padded
@@ -396,6 +459,10 @@ pub struct FlashRaw {
     /// Launch the attention kernel (and a split launch's combine after it) as programmatic dependent launches
     /// (`cuda::pdl`): only where the operation queued just before on the stream is a kernel.
     pub pdl: bool,
+    /// Key groups (`GROUP_CONFIGS`; unsplit launches only): None, the launcher's rule (`groups_wanted` and
+    /// `flash_group_kernel_for`); Some(true), a group kernel whatever the shape (tests, benchmarks);
+    /// Some(false), never.
+    pub key_groups: Option<bool>,
 }
 
 impl FlashRaw {
@@ -519,6 +586,7 @@ fn common(a: &AttnArgs<'_>, s: &CudaStream) -> Result<Common> {
         splits: 1,
         part: 0,
         pdl: false,
+        key_groups: None,
     })
 }
 
@@ -569,7 +637,13 @@ pub fn flash_kernel_for_launch(k: &Kernels, s: &CudaStream, c: &FlashRaw) -> Res
             kern
         }
     } else {
-        flash_kernel_for(c.dp, c.nq, c.heads * c.batch, sms, k.wgmma_flash)
+        let seqs = c.heads * c.batch;
+        let want = c.key_groups.unwrap_or_else(|| groups_wanted() && flash_variant().is_none());
+        let forced = c.key_groups == Some(true);
+        match want.then(|| flash_group_kernel_for(c.dp, c.nq, seqs, c.nf + c.nb, sms, forced)).flatten() {
+            Some(g) => g,
+            None => flash_kernel_for(c.dp, c.nq, seqs, sms, k.wgmma_flash),
+        }
     })
 }
 
@@ -598,7 +672,7 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
     }
     let cfg = LaunchConfig {
         grid_dim: ((c.nq.div_ceil(kern.rows()) * c.splits) as u32, c.heads as u32, c.batch as u32),
-        block_dim: (32 * kern.warps as u32, 1, 1),
+        block_dim: (kern.threads() as u32, 1, 1),
         shared_mem_bytes: smem as u32,
     };
     let (nq32, nf32, nb32, nbt32) = (c.nq as i32, c.nf as i32, c.nb as i32, c.nb_total as i32);
@@ -846,8 +920,8 @@ pub unsafe fn launch_flash_probe_raw(
 #[cfg(test)]
 mod tests {
     use super::{
-        flash_kernel_for, flash_smem_bytes, is_pipelined_variant, is_wgmma_variant, FlashKernel, FLASH_COLS,
-        FLASH_CONFIGS, FLASH_VARIANTS, VARIANT_DIMS,
+        flash_group_kernel_for, flash_kernel_for, flash_smem_bytes, is_pipelined_variant, is_wgmma_variant,
+        FlashKernel, FLASH_COLS, FLASH_CONFIGS, FLASH_VARIANTS, GROUP_CONFIGS, GROUP_DIMS, KEY_GROUPS, VARIANT_DIMS,
     };
     use crate::cuda::{FLASH_FUNCTIONS, FLASH_VARIANTS_FAMILY, HOPPER_FLASH_FAMILY};
 
@@ -860,6 +934,7 @@ mod tests {
                 || src.contains(&format!("ATTN_FLASH_KERNEL_MT({name},"))
                 || src.contains(&format!("ATTN_FLASH_KERNEL_X({name},"))
                 || src.contains(&format!("ATTN_FLASH_KERNEL_WG({name},"))
+                || src.contains(&format!("ATTN_FLASH_KERNEL_KG({name},"))
                 || src.contains(&format!("void {name}("))
         };
         let main_src = include_str!("../../cuda/attention_flash.cu");
@@ -879,6 +954,43 @@ mod tests {
                 assert!(defined(fam.src, &name), "{name} is not defined in {}'s source", fam.name);
             }
         }
+        // The key-group kernels, with the warps and groups their definitions give (the launcher sizes the block
+        // and shared memory from GROUP_CONFIGS and KEY_GROUPS).
+        for (prefix, warps) in GROUP_CONFIGS {
+            for dp in GROUP_DIMS {
+                let name = format!("{prefix}_bf16_d{dp}");
+                assert!(FLASH_FUNCTIONS.contains(&name.as_str()), "{name} is not in FLASH_FUNCTIONS");
+                let def = format!("ATTN_FLASH_KERNEL_KG({name}, {dp}, {warps}, {KEY_GROUPS})");
+                assert!(main_src.contains(&def), "{def} is not in attention_flash.cu");
+            }
+        }
+    }
+
+    /// The key-group kernel each OpenVLA-OFT launch would get on a 132-SM card (`flash_group_kernel_for`; used
+    /// only with `CLEANGATE_FLASH_GROUPS=1` until measured): one block an SM, the fewest warps that fit.
+    #[test]
+    fn key_group_choice_for_the_oft_shapes() {
+        let pick =
+            |dp, nq, seqs, ncols| flash_group_kernel_for(dp, nq, seqs, ncols, 132, false).map(|k| (k.name, k.warps));
+        // SigLIP, 2 views × 16 heads × 256 rows: 4 query tiles of 64 → 128 blocks; 4 key tiles, 2 a group.
+        assert_eq!(pick(80, 256, 32, 256), Some(("attention_flash_k2_bf16_d80".into(), 4)));
+        // DINOv2, 261 rows: tiles of 64 would make 160 blocks; of 80, 128.
+        assert_eq!(pick(64, 261, 32, 261), Some(("attention_flash_k2w5_bf16_d64".into(), 5)));
+        // Primary-only r = 0.9: 375 rows need tiles of 96 (128 blocks), with or without the 230 base columns.
+        assert_eq!(pick(128, 375, 32, 375), Some(("attention_flash_k2w6_bf16_d128".into(), 6)));
+        assert_eq!(pick(128, 375, 32, 605), Some(("attention_flash_k2w6_bf16_d128".into(), 6)));
+        // Both views with the base (145 + 460 columns): 3 tiles of 64 → 96 blocks, 10 key tiles.
+        assert_eq!(pick(128, 145, 32, 605), Some(("attention_flash_k2_bf16_d128".into(), 4)));
+        // Deletion of both views (3 key tiles) and the dense 605 rows (no size fits one block an SM): none.
+        assert_eq!(pick(128, 145, 32, 145), None);
+        assert_eq!(pick(128, 605, 32, 605), None);
+        // A dim without group kernels; a forced pick where nothing fits.
+        assert_eq!(pick(32, 256, 32, 256), None);
+        let forced = flash_group_kernel_for(128, 605, 32, 605, 132, true).expect("forced");
+        assert_eq!((forced.warps, forced.groups, forced.threads()), (4, 2, 256));
+        assert_eq!(forced.smem_bytes(128), 2 * flash_smem_bytes(128, 4, 1));
+        // Two d128 groups of 6 warps still fit an sm_90 SM (228 KB, one block).
+        assert!(flash_group_kernel_for(128, 375, 32, 375, 132, false).unwrap().smem_bytes(128) <= 227 * 1024);
     }
 
     /// The pipelined configurations (FL_PIPE) lay out three K/V buffers (attention_flash.cu: NBUF), the others

@@ -4,7 +4,7 @@
 //! statistics describe the same softmax (l·2^m equal). On the CPU there is nothing to run.
 
 use super::*;
-use crate::cuda::attention_flash::{flash_part_len, launch_flash_raw, FlashRaw, MAX_SPLITS};
+use crate::cuda::attention_flash::{flash_kernel_for_launch, flash_part_len, launch_flash_raw, FlashRaw, MAX_SPLITS};
 use crate::cuda::launch::{ptr, ptr_mut};
 use crate::dtype::DType;
 use crate::testutil::Rng;
@@ -25,8 +25,8 @@ fn bf16_on(dims: &[usize], v: Vec<f32>, dev: &Device) -> Tensor {
     Tensor::from_bf16(dims, b).and_then(|t| t.to_device(dev)).expect("test tensor")
 }
 
-/// (out as f32, stat m, stat l) of one launch with `splits`.
-fn run(dev: &Device, c: &Case, splits: usize, seed: u64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+/// (out as f32, stat m, stat l) of one launch with `splits` and `key_groups` (FlashRaw's).
+fn run(dev: &Device, c: &Case, splits: usize, seed: u64, key_groups: Option<bool>) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let Device::Cuda(b) = dev else { unreachable!() };
     let (s, k) = (&b.stream, b.kernels().expect("kernels"));
     let mut r = Rng::new(seed);
@@ -86,7 +86,10 @@ fn run(dev: &Device, c: &Case, splits: usize, seed: u64) -> (Vec<f32>, Vec<f32>,
         splits,
         part: ptr_mut(&mut part, s).expect("ptr"),
         pdl: false,
+        key_groups,
     };
+    let kern = flash_kernel_for_launch(&k, s, &fr).expect("kernel choice");
+    assert_eq!(kern.groups > 1, key_groups == Some(true), "{}: key groups asked {key_groups:?}", kern.name);
     let (op, mp, lp) =
         (ptr_mut(&mut out, s).expect("ptr"), ptr_mut(&mut sm, s).expect("ptr"), ptr_mut(&mut sl, s).expect("ptr"));
     // SAFETY: every address above is a live tensor of the sizes FlashRaw documents for these dims.
@@ -104,9 +107,9 @@ fn split_kv_matches_one_block_per_query_tile() {
     ];
     for dev in test_devices().into_iter().filter(|d| d.is_cuda()) {
         for (ci, c) in cases.iter().enumerate() {
-            let (o1, m1, l1) = run(&dev, c, 1, 40 + ci as u64);
+            let (o1, m1, l1) = run(&dev, c, 1, 40 + ci as u64, Some(false));
             for splits in 2..=MAX_SPLITS {
-                let (o, m, l) = run(&dev, c, splits, 40 + ci as u64);
+                let (o, m, l) = run(&dev, c, splits, 40 + ci as u64, Some(false));
                 let what = format!("case {ci} ({} rows + {} base, d {}), {splits} splits", c.nq, c.nb, c.d);
                 let (mut num, mut den) = (0.0f64, 0.0f64);
                 for (i, (x, y)) in o.iter().zip(&o1).enumerate() {
@@ -152,6 +155,7 @@ fn run_views(
     heads: usize,
     d: usize,
     splits: usize,
+    key_groups: Option<bool>,
 ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let Device::Cuda(b) = dev else { unreachable!() };
     let (s, k) = (&b.stream, b.kernels().expect("kernels"));
@@ -193,7 +197,10 @@ fn run_views(
         splits,
         part: if splits > 1 { ptr_mut(&mut part, s).expect("ptr") } else { 0 },
         pdl: false,
+        key_groups,
     };
+    let kern = flash_kernel_for_launch(&k, s, &fr).expect("kernel choice");
+    assert_eq!(kern.groups > 1, key_groups == Some(true), "{}: key groups asked {key_groups:?}", kern.name);
     let (op, mp, lp) =
         (ptr_mut(&mut out, s).expect("ptr"), ptr_mut(&mut sm, s).expect("ptr"), ptr_mut(&mut sl, s).expect("ptr"));
     // SAFETY: every address above is a live tensor of the sizes FlashRaw documents for these dims (part holds
@@ -207,9 +214,9 @@ fn split_kv_over_several_sequences_matches_one_block_per_query_tile() {
     // The ViTs' launch (both views in grid z, fused qkv strides): each view's partials and combine stay its own.
     for dev in test_devices().into_iter().filter(|d| d.is_cuda()) {
         for (n, heads, d) in [(261usize, 16usize, 64usize), (256, 16, 72)] {
-            let (o1, m1, l1) = run_views(&dev, 2, n, heads, d, 1);
+            let (o1, m1, l1) = run_views(&dev, 2, n, heads, d, 1, Some(false));
             for splits in 2..=MAX_SPLITS {
-                let (o, m, l) = run_views(&dev, 2, n, heads, d, splits);
+                let (o, m, l) = run_views(&dev, 2, n, heads, d, splits, Some(false));
                 let what = format!("2 views × {n} tokens, d {d}, {splits} splits");
                 let (mut num, mut den) = (0.0f64, 0.0f64);
                 for (x, y) in o.iter().zip(&o1) {
@@ -233,6 +240,72 @@ fn split_kv_over_several_sequences_matches_one_block_per_query_tile() {
                     assert!((a - l1[i] as f64).abs() <= 1e-3 * l1[i] as f64, "{what}: l·2^m at {i}: {a} vs {}", l1[i]);
                 }
             }
+        }
+    }
+}
+
+/// `a` against `b` (the one-group launch): NaN where it is NaN, rel L2 < 5e-3, the statistics' special values
+/// (l = −1, NaN, m = −inf) the same and l·2^m equal to 1e-3 elsewhere.
+fn assert_close(what: &str, a: &(Vec<f32>, Vec<f32>, Vec<f32>), b: &(Vec<f32>, Vec<f32>, Vec<f32>)) {
+    let ((o, m, l), (o1, m1, l1)) = (a, b);
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for (i, (x, y)) in o.iter().zip(o1).enumerate() {
+        assert_eq!(x.is_nan(), y.is_nan(), "{what}: out[{i}] {x} vs {y}");
+        if !x.is_nan() {
+            num += ((x - y) as f64).powi(2);
+            den += (*y as f64).powi(2);
+        }
+    }
+    let rel = (num / den.max(1e-30)).sqrt();
+    assert!(rel < 5e-3, "{what}: rel L2 {rel:e} against one key group");
+    for i in 0..m.len() {
+        let kind = |m: f32, l: f32| (l < 0.0, l.is_nan(), m == f32::NEG_INFINITY);
+        assert_eq!(
+            kind(m[i], l[i]),
+            kind(m1[i], l1[i]),
+            "{what}: stats[{i}] ({}, {}) vs ({}, {})",
+            m[i],
+            l[i],
+            m1[i],
+            l1[i]
+        );
+        if l1[i] > 0.0 && m1[i].is_finite() {
+            let x = l[i] as f64 * (m[i] as f64 - m1[i] as f64).exp2();
+            assert!((x - l1[i] as f64).abs() <= 1e-3 * l1[i] as f64, "{what}: l·2^m at {i}: {x} vs {}", l1[i]);
+        }
+    }
+}
+
+/// The key-group kernels (two groups of warps, each half the key tiles, merged in shared memory) against the
+/// one-group launch, at the OpenVLA-OFT decoder's sparse shapes (32 heads, so that the launcher takes the
+/// 6-warp groups at 375 rows and the 4-warp ones at 145) and with the special rows.
+#[test]
+fn key_groups_match_one_group() {
+    let cases = [
+        Case { nq: 375, nb: 0, heads: 32, d: 128, causal: false, special: true },
+        Case { nq: 375, nb: 230, heads: 32, d: 128, causal: false, special: false },
+        Case { nq: 145, nb: 460, heads: 32, d: 128, causal: false, special: true },
+        Case { nq: 200, nb: 0, heads: 3, d: 64, causal: true, special: true },
+        Case { nq: 70, nb: 17, heads: 2, d: 72, causal: true, special: false },
+        Case { nq: 40, nb: 0, heads: 2, d: 128, causal: false, special: false },
+    ];
+    for dev in test_devices().into_iter().filter(|d| d.is_cuda()) {
+        for (ci, c) in cases.iter().enumerate() {
+            let one = run(&dev, c, 1, 60 + ci as u64, Some(false));
+            let two = run(&dev, c, 1, 60 + ci as u64, Some(true));
+            assert_close(&format!("case {ci} ({} rows + {} base, d {}), key groups", c.nq, c.nb, c.d), &two, &one);
+        }
+    }
+}
+
+/// The same for the ViTs' launch: both views in grid z, q, k and v in place in the fused qkv rows.
+#[test]
+fn key_groups_over_several_sequences_match_one_group() {
+    for dev in test_devices().into_iter().filter(|d| d.is_cuda()) {
+        for (n, heads, d) in [(261usize, 16usize, 64usize), (256, 16, 72)] {
+            let one = run_views(&dev, 2, n, heads, d, 1, Some(false));
+            let two = run_views(&dev, 2, n, heads, d, 1, Some(true));
+            assert_close(&format!("2 views × {n} tokens, d {d}, key groups"), &two, &one);
         }
     }
 }

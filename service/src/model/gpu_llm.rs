@@ -617,6 +617,7 @@ impl LlmGraphs {
                 splits,
                 part: ws.part.p,
                 pdl,
+                key_groups: None,
             };
             let n_pr = key.probe.get(l).copied().unwrap_or(0);
             unsafe {

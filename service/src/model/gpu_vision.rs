@@ -763,6 +763,7 @@ impl EmbedGraphs {
                 splits,
                 part: if splits > 1 { vb.part.p } else { 0 },
                 pdl,
+                key_groups: None,
             };
             launch_flash_raw(ops.k, s, &fr, vb.att.p, 0, 0)?;
             gemm(vb.att.p, &b.proj.w, b.proj.b.as_ref(), vb.tmp.p, rows, false)?;

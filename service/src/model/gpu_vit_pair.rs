@@ -369,6 +369,7 @@ impl PairBufs {
             splits: 1,
             part: 0,
             pdl: false,
+            key_groups: None,
         };
         launch_flash_raw(ops.k, ops.s, &fr, self.rd(&self.att, b), 0, 0)
     }

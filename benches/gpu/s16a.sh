@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# Session 16: the key-group flash kernels (attention_flash.cu KG = 2: two groups of 4–6 warps per block, each
+# walking half the key tiles, merged in shared memory; CLEANGATE_FLASH_GROUPS=1, off by default until this run).
+#   1. core CUDA tests (kernels incl. flash_split's two key-group tests at the OFT shapes, parity, cuda_graphs);
+#   2. the flash table's default and key-group rows (cuda_check --flash-variants; every shape, one launch each);
+#   3. issue 6's sweep with the groups off, then on (one process each, 20 runs 20 ms apart);
+#   4. skip_mechanisms and refresh_engine with the groups on.
+# Predicted (from the flash table's per-launch times, session 10, and ≈ 1 block an SM): ViT attention 17 → 11–13 µs
+# (vision −0.1 to −0.2 ms); the 375-row decoder launch 30–35 → 22–27 µs (LLM −0.2 to −0.3 ms at delete primary);
+# 375 + 230 (reuse primary) 46 → 30–35 µs (LLM −0.35 to −0.5); dense unchanged (605 rows take no group kernel).
+#   run(command="CAP=420 bash benches/gpu/s16a.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+set -uo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+source "$here/common.sh"
+gpu_setup s16a
+gpu_tests_core
+gpu_flash_table "default|groups"
+gpu_clock_start
+for g in 0 1; do
+  gpu_mark "sweep groups=$g"
+  CLEANGATE_FLASH_GROUPS=$g timeout 110 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --sweep --gap-ms 20 > "$OUT/sweep_g$g.log" 2>&1
+  rcs="$rcs sweep_g$g=$?"
+  echo "---- dense + sweep, CLEANGATE_FLASH_GROUPS=$g, at $(el) s"
+  grep -E "^  (vision|llm|head|serve) |^  (arm|dense|reuse|delete|vc|vp)" "$OUT/sweep_g$g.log"
+done
+gpu_clock_summary
+if [ "$(cap_left)" -gt 70 ]; then
+  export CLEANGATE_FLASH_GROUPS=1
+  gpu_tests_sparse
+fi
+echo "rc:$rcs total $(el) s"
