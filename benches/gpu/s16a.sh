@@ -14,7 +14,8 @@ here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_setup s16a
 gpu_tests_core
-gpu_flash_table "default|groups"
+gpu_flash_table "default"
+grep -E "^flash groups" "$OUT/flash_variants.log" | sed -E 's/ +min [0-9.]+ ms//; s/combine in shared memory/smem/; s/\(?attention_flash_/(/' | cut -c1-200
 gpu_clock_start
 for g in 0 1; do
   gpu_mark "sweep groups=$g"

@@ -948,15 +948,20 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
             if rel >= 5e-3 {
                 failures += 1;
             }
+            // The launched kernel's registers and local memory (a key-group block of 12 warps has ≤ 168 registers).
+            let fk = flash_kernel_for_launch(&kern, s, &fr)?;
+            let f = kern.func(&fk.name)?;
+            let regs = f.num_regs().map_err(drv)?;
+            let local = f.get_attribute(CUfunction_attribute::CU_FUNC_ATTRIBUTE_LOCAL_SIZE_BYTES).map_err(drv)?;
             let row = format!(
-                "flash {:<8} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | {} | rel L2 {rel:.1e} vs v1 {} | {}",
+                "flash {:<8} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | {} | rel L2 {rel:.1e} vs v1 {} | {} ({regs} regs, {local} B local)",
                 if key_groups.is_some() { "groups".to_string() } else { format!("split{splits}") },
                 med,
                 min,
                 flop / (med * 1e-3) / 1e12,
                 if key_groups.is_some() { "combine in shared memory" } else { "+ combine" },
                 if rel < 5e-3 { "ok" } else { "MISMATCH" },
-                flash_kernel_for_launch(&kern, s, &fr)?.name
+                fk.name
             );
             println!("{row}");
             rows.push(row);
