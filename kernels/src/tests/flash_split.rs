@@ -107,40 +107,14 @@ fn split_kv_matches_one_block_per_query_tile() {
     ];
     for dev in test_devices().into_iter().filter(|d| d.is_cuda()) {
         for (ci, c) in cases.iter().enumerate() {
-            let (o1, m1, l1) = run(&dev, c, 1, 40 + ci as u64, Some(false));
+            let one = run(&dev, c, 1, 40 + ci as u64, Some(false));
             for splits in 2..=MAX_SPLITS {
-                let (o, m, l) = run(&dev, c, splits, 40 + ci as u64, Some(false));
-                let what = format!("case {ci} ({} rows + {} base, d {}), {splits} splits", c.nq, c.nb, c.d);
-                let (mut num, mut den) = (0.0f64, 0.0f64);
-                for (i, (x, y)) in o.iter().zip(&o1).enumerate() {
-                    assert_eq!(x.is_nan(), y.is_nan(), "{what}: out[{i}] {x} vs {y}");
-                    if !x.is_nan() {
-                        num += ((x - y) as f64).powi(2);
-                        den += (*y as f64).powi(2);
-                    }
-                }
-                let rel = (num / den.max(1e-30)).sqrt();
-                assert!(rel < 5e-3, "{what}: rel L2 {rel:e} against one block per tile");
-                for i in 0..m.len() {
-                    let kind = |m: f32, l: f32| (l < 0.0, l.is_nan(), m == f32::NEG_INFINITY);
-                    assert_eq!(
-                        kind(m[i], l[i]),
-                        kind(m1[i], l1[i]),
-                        "{what}: stats[{i}] ({}, {}) vs ({}, {})",
-                        m[i],
-                        l[i],
-                        m1[i],
-                        l1[i]
-                    );
-                    if l1[i] > 0.0 && m1[i].is_finite() {
-                        let a = l[i] as f64 * (m[i] as f64 - m1[i] as f64).exp2();
-                        assert!(
-                            (a - l1[i] as f64).abs() <= 1e-3 * l1[i] as f64,
-                            "{what}: l·2^m at {i}: {a} vs {}",
-                            l1[i]
-                        );
-                    }
-                }
+                let split = run(&dev, c, splits, 40 + ci as u64, Some(false));
+                assert_close(
+                    &format!("case {ci} ({} rows + {} base, d {}), {splits} splits", c.nq, c.nb, c.d),
+                    &split,
+                    &one,
+                );
             }
         }
     }
@@ -244,7 +218,7 @@ fn split_kv_over_several_sequences_matches_one_block_per_query_tile() {
     }
 }
 
-/// `a` against `b` (the one-group launch): NaN where it is NaN, rel L2 < 5e-3, the statistics' special values
+/// `a` against `b` (the launch with one block per query tile and one key group): NaN where it is NaN, rel L2 < 5e-3, the statistics' special values
 /// (l = −1, NaN, m = −inf) the same and l·2^m equal to 1e-3 elsewhere.
 fn assert_close(what: &str, a: &(Vec<f32>, Vec<f32>, Vec<f32>), b: &(Vec<f32>, Vec<f32>, Vec<f32>)) {
     let ((o, m, l), (o1, m1, l1)) = (a, b);
@@ -257,7 +231,7 @@ fn assert_close(what: &str, a: &(Vec<f32>, Vec<f32>, Vec<f32>), b: &(Vec<f32>, V
         }
     }
     let rel = (num / den.max(1e-30)).sqrt();
-    assert!(rel < 5e-3, "{what}: rel L2 {rel:e} against one key group");
+    assert!(rel < 5e-3, "{what}: rel L2 {rel:e} against one block per query tile");
     for i in 0..m.len() {
         let kind = |m: f32, l: f32| (l < 0.0, l.is_nan(), m == f32::NEG_INFINITY);
         assert_eq!(
