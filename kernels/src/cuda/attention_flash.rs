@@ -510,6 +510,7 @@ impl FlashRaw {
         ensure!(self.q_rs <= i32::MAX as usize && self.kv_rs <= i32::MAX as usize, OP, "row strides too large");
         ensure!((1..=MAX_SPLITS).contains(&self.splits), OP, "{} splits (1..={MAX_SPLITS})", self.splits);
         ensure!(self.splits == 1 || self.part != 0, OP, "split-KV needs `part`");
+        ensure!(self.splits == 1 || self.key_groups != Some(true), OP, "key groups run unsplit launches only");
         Ok(())
     }
 }
