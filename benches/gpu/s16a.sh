@@ -7,6 +7,7 @@
 #   4. skip_mechanisms and refresh_engine with the groups on;
 #   5. issue 7's five arms in rollout (W = 400 ms, 150 chunks per controller, two controllers: 300 serves an arm)
 #      with the groups as the sweep preferred (the sum of the six r = 0.9 rows' p50s), if the time left allows.
+# The flash table needs CAP ≥ 380; the rollout 330 s left after the rest.
 # Predicted (from the flash table's per-launch times, session 10, and ≈ 1 block an SM): ViT attention 17 → 11–13 µs
 # (vision −0.1 to −0.2 ms); the 375-row decoder launch 30–35 → 22–27 µs (LLM −0.2 to −0.3 ms at delete primary);
 # 375 + 230 (reuse primary) 46 → 30–35 µs (LLM −0.35 to −0.5); dense unchanged (605 rows take no group kernel).
@@ -16,8 +17,10 @@ here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_setup s16a
 gpu_tests_core
-gpu_flash_table "default"
-grep -E "^flash groups" "$OUT/flash_variants.log" | sed -E 's/ +min [0-9.]+ ms//; s/combine in shared memory/smem/; s/\(?attention_flash_/(/' | cut -c1-200
+if [ "${CAP:-570}" -ge 380 ]; then
+  gpu_flash_table "default"
+  grep -E "^flash groups" "$OUT/flash_variants.log" | sed -E 's/ +min [0-9.]+ ms//; s/combine in shared memory/smem/; s/\(?attention_flash_/(/' | cut -c1-200
+fi
 gpu_clock_start
 for g in 0 1; do
   gpu_mark "sweep groups=$g"
@@ -33,7 +36,7 @@ sum() { grep -E "$rows" "$1" 2>/dev/null | awk '{for(i=1;i<=NF;i++) if($i ~ /^r=
 s0=$(sum "$OUT/sweep_g0.log"); s1=$(sum "$OUT/sweep_g1.log")
 win=$(awk -v a="$s0" -v b="$s1" 'BEGIN {print (b < a) ? 1 : 0}')
 echo "---- r = 0.9 rows' p50 sum: groups off $s0 ms, on $s1 ms -> rollout with CLEANGATE_FLASH_GROUPS=$win"
-if [ "$(cap_left)" -gt 400 ]; then
+if [ "$(cap_left)" -gt 70 ]; then
   CLEANGATE_FLASH_GROUPS=1 gpu_tests_sparse
 fi
 export CLEANGATE_FLASH_GROUPS=$win
