@@ -155,7 +155,7 @@ for line in open(sys.argv[1]):
         rows.append((t, float(p[1]), float(p[2]), p[3] if len(p) > 3 else "?"))
     except (ValueError, IndexError):
         pass
-ph = [(float(a), b) for a, b in (l.split() for l in open(sys.argv[2]))]
+ph = [(float(a), b) for a, b in (l.split(maxsplit=1) for l in open(sys.argv[2]))]
 print("---- SM clock (MHz) and power (W) per phase: mean over the samples above 150 W (the GPU busy)")
 for (t0, name), (t1, _) in zip(ph, ph[1:]):
     busy = [r for r in rows if t0 <= r[0] < t1 and r[2] > 150]

@@ -839,8 +839,9 @@ ATTN_FLASH_KERNEL_X(attention_flash_w8_bf16_d64, 64, 8, 1, 2, 1)
 ATTN_FLASH_KERNEL_X(attention_flash_w8_bf16_d128, 128, 8, 1, 2, 1)
 // Two key groups (attention_flash_k's KG) of 4, 5 or 6 warps: 64, 80 or 96 query rows a block, each group half
 // the key tiles; the launcher takes them where one block per SM holds the whole launch and there are ≥ 4 key
-// tiles (attention_flash.rs: GROUP_CONFIGS). 384 threads (6 warps × 2) leave ≤ 170 registers a thread, the
-// 4-warp kernels' bound; shared memory 2 × flash_smem_bytes (DP 128: 141 312 bytes, so one block an SM).
+// tiles (attention_flash.rs: GROUP_CONFIGS; the decoder's sparse launches since session 16, not the ViTs').
+// 384 threads (6 warps × 2) leave ≤ 170 registers a thread, the 4-warp kernels' bound; shared memory
+// 2 × flash_smem_bytes (DP 128: 141 312 bytes, so one block an SM).
 ATTN_FLASH_KERNEL_KG(attention_flash_k2_bf16_d64, 64, 4, 2)
 ATTN_FLASH_KERNEL_KG(attention_flash_k2_bf16_d80, 80, 4, 2)
 ATTN_FLASH_KERNEL_KG(attention_flash_k2_bf16_d128, 128, 4, 2)

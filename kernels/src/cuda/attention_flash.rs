@@ -214,9 +214,13 @@ pub fn groups_wanted() -> bool {
     })
 }
 
-/// Whether the key-group kernels are used where a shape suits them without `CLEANGATE_FLASH_GROUPS` set: off
-/// until they have measured faster on a card (benches/RESULTS.md).
-pub const GROUPS_BY_DEFAULT: bool = false;
+/// Whether the key-group kernels are used where a shape suits them without `CLEANGATE_FLASH_GROUPS` set. On since
+/// session 16 (H200, issue 6's sweep, one process each way): the decoder stage of every arm that takes them
+/// −0.05 to −0.13 ms at 375 rows (delete / reuse primary, both refresh presets) and −0.39 ms at 145 + 460 (reuse
+/// of both views); unchanged where none qualifies (dense, deletion of both views). The graph-captured ViTs pass
+/// `key_groups: Some(false)`: beside the other backbone's GEMMs their key-group blocks made the vision stage
+/// ≈ 0.05 ms slower.
+pub const GROUPS_BY_DEFAULT: bool = true;
 
 /// The key-group kernel for `nq` query rows × `seqs` row-heads over `ncols` key columns at padded dim `dp` on
 /// `sms` SMs, if the shape suits one: ≥ `GROUP_MIN_TILES` key tiles, and the fewest warps per group whose
@@ -967,8 +971,8 @@ mod tests {
         }
     }
 
-    /// The key-group kernel each OpenVLA-OFT launch would get on a 132-SM card (`flash_group_kernel_for`; used
-    /// only with `CLEANGATE_FLASH_GROUPS=1` until measured): one block an SM, the fewest warps that fit.
+    /// The key-group kernel each OpenVLA-OFT launch would get on a 132-SM card (`flash_group_kernel_for`; the
+    /// decoder's launches take it, the graph-captured ViTs opt out): one block an SM, the fewest warps that fit.
     #[test]
     fn key_group_choice_for_the_oft_shapes() {
         let pick =

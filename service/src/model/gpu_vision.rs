@@ -763,7 +763,9 @@ impl EmbedGraphs {
                 splits,
                 part: if splits > 1 { vb.part.p } else { 0 },
                 pdl,
-                key_groups: None,
+                // One key group: the key-group blocks (twice the shared memory) measured slower here, where the
+                // other backbone's GEMMs share the SMs (vision 2.96 → 3.02 ms on the H200, session 16).
+                key_groups: Some(false),
             };
             launch_flash_raw(ops.k, s, &fr, vb.att.p, 0, 0)?;
             gemm(vb.att.p, &b.proj.w, b.proj.b.as_ref(), vb.tmp.p, rows, false)?;

@@ -369,7 +369,8 @@ impl PairBufs {
             splits: 1,
             part: 0,
             pdl: false,
-            key_groups: None,
+            // One key group, as the forked ViTs (gpu_vision.rs: measured slower beside the other branch).
+            key_groups: Some(false),
         };
         launch_flash_raw(ops.k, ops.s, &fr, self.rd(&self.att, b), 0, 0)
     }
