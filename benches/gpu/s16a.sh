@@ -1,6 +1,9 @@
 #!/usr/bin/env bash
 # Session 16: the key-group flash kernels (attention_flash.cu KG = 2: two groups of 4–6 warps per block, each
-# walking half the key tiles, merged in shared memory; CLEANGATE_FLASH_GROUPS=1, off by default until this run).
+# walking half the key tiles, merged in shared memory). Its H200 run (session 16, binaries of 05521b3) had them
+# off by default, so `=1` put them in the ViTs too; since abac6a9 they are the decoder's default and the
+# graph-captured ViTs never take them, so on newer binaries `=0` / `=1` compares one group everywhere with the
+# default.
 #   1. core CUDA tests (kernels incl. flash_split's two key-group tests at the OFT shapes, parity, cuda_graphs);
 #   2. the flash table's default and key-group rows (cuda_check --flash-variants; every shape, one launch each);
 #   3. issue 6's sweep with the groups off, then on (one process each, 20 runs 20 ms apart);
