@@ -15,7 +15,7 @@
 #   gpu_tests_sparse — the skip_mechanisms and refresh_engine CUDA tests.
 #   gpu_tests_core  — the kernels unit tests and the CUDA parity and cuda_graphs cases only (the ones a kernel
 #                     change touches; 15 s), logs and rcs as gpu_tests.
-#   gpu_flash_table [NAMES] — cuda_check --flash-variants into $OUT/flash_variants.log (cuda_check reads
+#   gpu_flash_table [NAMES] — cuda_check --flash-variants (timeout $FLASH_TIMEOUT, default 120 s) into $OUT/flash_variants.log (cuda_check reads
 #                     CLEANGATE_KERNEL_CACHE as set); prints the rows of the configurations matching the
 #                     regex NAMES (default: all), shortened; appends variants=rc to $rcs.
 #   gpu_dense LABEL BIN [VAR=VALUE...] — BIN/oft_serve_gpu's dense serve, 20 runs, with those variables set;
@@ -123,7 +123,7 @@ gpu_dense() {
 }
 
 gpu_flash_table() {
-  timeout 120 "$BIN/cuda_check" --flash-variants > "$OUT/flash_variants.log" 2>&1
+  timeout "${FLASH_TIMEOUT:-120}" "$BIN/cuda_check" --flash-variants > "$OUT/flash_variants.log" 2>&1
   local rc=$?
   rcs="$rcs variants=$rc"
   echo "---- flash configurations (rc $rc) at $(el) s"

@@ -5,25 +5,23 @@
 # graph-captured ViTs never take them, so on newer binaries `=0` / `=1` compares one group everywhere with the
 # default.
 #   1. core CUDA tests (kernels incl. flash_split's two key-group tests at the OFT shapes, parity, cuda_graphs);
-#   2. the flash table's default and key-group rows (cuda_check --flash-variants; every shape, one launch each);
-#   3. issue 6's sweep with the groups off, then on (one process each, 20 runs 20 ms apart);
-#   4. skip_mechanisms and refresh_engine with the groups on;
-#   5. issue 7's five arms in rollout (W = 400 ms, 150 chunks per controller, two controllers: 300 serves an arm)
-#      with the groups as the sweep preferred (the sum of the six r = 0.9 rows' p50s), if the time left allows.
-# The flash table needs CAP ≥ 380; the rollout 330 s left after the rest.
+#   2. issue 6's sweep with the groups off, then on (one process each, 20 runs 20 ms apart);
+#   3. skip_mechanisms and refresh_engine with the groups on;
+#   4. issue 7's five arms in rollout (W = 400 ms, 150 chunks per controller, two controllers: 300 serves an arm)
+#      with the groups as the sweep preferred (the sum of the six r = 0.9 rows' p50s), if 330 s are left;
+#   5. the flash table's default and key-group rows (cuda_check --flash-variants; every shape, one launch each)
+#      in the time left (≥ 90 s). CAP=570 fits all five (≈ 40 + 55 + 40 + 330 + 100 s).
 # Predicted (from the flash table's per-launch times, session 10, and ≈ 1 block an SM): ViT attention 17 → 11–13 µs
 # (vision −0.1 to −0.2 ms); the 375-row decoder launch 30–35 → 22–27 µs (LLM −0.2 to −0.3 ms at delete primary);
 # 375 + 230 (reuse primary) 46 → 30–35 µs (LLM −0.35 to −0.5); dense unchanged (605 rows take no group kernel).
-#   run(command="CAP=540 bash benches/gpu/s16a.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+# Measured (H200, session 16, steps 1–3 only): decoder −0.05 to −0.13 ms at 375 rows, −0.39 at 145 + 460;
+# vision +0.06 ms (so the ViTs opt out). benches/RESULTS.md, session 16.
+#   run(command="CAP=570 bash benches/gpu/s16a.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_setup s16a
 gpu_tests_core
-if [ "${CAP:-570}" -ge 380 ]; then
-  gpu_flash_table "default"
-  grep -E "^flash groups" "$OUT/flash_variants.log" | sed -E 's/ +min [0-9.]+ ms//; s/combine in shared memory/smem/; s/\(?attention_flash_/(/' | cut -c1-200
-fi
 gpu_clock_start
 for g in 0 1; do
   gpu_mark "sweep groups=$g"
@@ -49,4 +47,9 @@ else
   echo "---- rollout skipped: $(cap_left) s left"
 fi
 gpu_clock_summary
+# The flash table last (per-launch times and the group kernels' registers), in what time is left.
+if [ "$(cap_left)" -gt 90 ]; then
+  FLASH_TIMEOUT=$(( $(cap_left) - 5 )) gpu_flash_table "default"
+  grep -E "^flash groups" "$OUT/flash_variants.log" | sed -E 's/ +min [0-9.]+ ms//; s/combine in shared memory/smem/; s/\(?attention_flash_/(/' | cut -c1-200
+fi
 echo "rc:$rcs total $(el) s"
