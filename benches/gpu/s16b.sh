@@ -15,6 +15,10 @@ timeout 150 "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms 20 --tune-vision 
 rcs="$rcs serve_tune=$?"
 grep -E "^  (vision|llm|head|serve) |tuning in the graph|^    (SigLIP|DINOv2)|^  (arm|heuristic|tuned)|Error|error" "$OUT/serve_tune.log"
 gpu_clock_start
-CHUNKS=${CHUNKS:-150} gpu_rollout_arms
+if [ "$(cap_left)" -gt 330 ]; then
+  CHUNKS=${CHUNKS:-150} gpu_rollout_arms
+else
+  echo "---- rollout skipped: $(cap_left) s left (it needs 330)"
+fi
 gpu_clock_summary
 echo "rc:$rcs total $(el) s"
