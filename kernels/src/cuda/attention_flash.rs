@@ -283,6 +283,13 @@ pub fn flash_kernel_for(dp: usize, nq: usize, seqs: usize, sms: usize, wgmma: bo
     }
 }
 
+/// The most dynamic shared memory one block may opt in to on the stream's device, in bytes.
+fn smem_optin(s: &CudaStream) -> Result<usize> {
+    Ok(s.context()
+        .attribute(CUdevice_attribute::CU_DEVICE_ATTRIBUTE_MAX_SHARED_MEMORY_PER_BLOCK_OPTIN)
+        .map_err(drv("cuDeviceGetAttribute"))? as usize)
+}
+
 /// The SM count of the stream's device.
 fn sm_count(s: &CudaStream) -> Result<usize> {
     Ok(s.context()
@@ -645,7 +652,10 @@ pub fn flash_kernel_for_launch(k: &Kernels, s: &CudaStream, c: &FlashRaw) -> Res
         let seqs = c.heads * c.batch;
         let want = c.key_groups.unwrap_or_else(|| groups_wanted() && flash_variant().is_none());
         let forced = c.key_groups == Some(true);
-        match want.then(|| flash_group_kernel_for(c.dp, c.nq, seqs, c.nf + c.nb, sms, forced)).flatten() {
+        let group = want.then(|| flash_group_kernel_for(c.dp, c.nq, seqs, c.nf + c.nb, sms, forced)).flatten();
+        // By the rule, only where the block's shared memory fits this card (d 128: 141 KB, more than an sm_86 /
+        // sm_89 card's 99 KB opt-in); a forced pick is launched as asked, and the launch reports a misfit.
+        match group.filter(|g| forced || g.smem_bytes(c.dp) <= smem_optin(s).unwrap_or(0)) {
             Some(g) => g,
             None => flash_kernel_for(c.dp, c.nq, seqs, sms, k.wgmma_flash),
         }
@@ -667,10 +677,7 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
     let f = k.func(&kern.name)?;
     let smem = kern.smem_bytes(c.dp);
     if smem > 48 * 1024 {
-        let optin = s
-            .context()
-            .attribute(CUdevice_attribute::CU_DEVICE_ATTRIBUTE_MAX_SHARED_MEMORY_PER_BLOCK_OPTIN)
-            .map_err(drv("cuDeviceGetAttribute"))? as usize;
+        let optin = smem_optin(s)?;
         ensure!(smem <= optin, OP, "the d{} kernel needs {smem} bytes of shared memory; this GPU allows {optin}", c.dp);
         f.set_attribute(CUfunction_attribute::CU_FUNC_ATTRIBUTE_MAX_DYNAMIC_SHARED_SIZE_BYTES, smem as i32)
             .map_err(drv("cuFuncSetAttribute"))?;
