@@ -179,6 +179,21 @@ pub fn vision_paired() -> bool {
     *ON.get_or_init(|| std::env::var("CLEANGATE_VISION_PAIRED").is_ok_and(|v| v == "1"))
 }
 
+/// `CLEANGATE_VISION_GROUPS=1` (an A/B switch, session 16): the ViTs' attention launches follow the key-group
+/// rule (`attention_flash::flash_group_kernel_for`) like the decoder's; otherwise they keep one group. Why off:
+/// with the key-group kernels in them the vision stage measured 2.96 → 3.02 ms on the H200 (session 16, one
+/// process each way; the head stage, which has no attention, was 0.02 ms apart too). A key-group block's 76–92 KB
+/// of shared memory and 8–10 warps run beside the other backbone's GEMM CTAs. Returns `FlashRaw::key_groups`.
+pub fn vision_key_groups() -> Option<bool> {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    let on = *ON.get_or_init(|| std::env::var("CLEANGATE_VISION_GROUPS").is_ok_and(|v| v == "1"));
+    if on {
+        None
+    } else {
+        Some(false)
+    }
+}
+
 /// The splits of a ViT attention launch over `n` tokens: `vision_splits`, with at least 2 key tiles a split.
 fn vit_splits(n: usize) -> usize {
     vision_splits().min(n.div_ceil(FLASH_COLS) / 2).max(1)
@@ -763,9 +778,8 @@ impl EmbedGraphs {
                 splits,
                 part: if splits > 1 { vb.part.p } else { 0 },
                 pdl,
-                // One key group: the key-group blocks (twice the shared memory) measured slower here, where the
-                // other backbone's GEMMs share the SMs (vision 2.96 → 3.02 ms on the H200, session 16).
-                key_groups: Some(false),
+                // One key group unless CLEANGATE_VISION_GROUPS=1 (`vision_key_groups`: measured slower here).
+                key_groups: vision_key_groups(),
             };
             launch_flash_raw(ops.k, s, &fr, vb.att.p, 0, 0)?;
             gemm(vb.att.p, &b.proj.w, b.proj.b.as_ref(), vb.tmp.p, rows, false)?;

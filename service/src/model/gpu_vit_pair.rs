@@ -369,8 +369,8 @@ impl PairBufs {
             splits: 1,
             part: 0,
             pdl: false,
-            // One key group, as the forked ViTs (gpu_vision.rs: measured slower beside the other branch).
-            key_groups: Some(false),
+            // As the forked ViTs (gpu_vision.rs: `vision_key_groups`).
+            key_groups: super::gpu_vision::vision_key_groups(),
         };
         launch_flash_raw(ops.k, ops.s, &fr, self.rd(&self.att, b), 0, 0)
     }
