@@ -217,9 +217,9 @@ pub fn groups_wanted() -> bool {
 /// Whether the key-group kernels are used where a shape suits them without `CLEANGATE_FLASH_GROUPS` set. On since
 /// session 16 (H200, issue 6's sweep, one process each way): the decoder stage of every arm that takes them
 /// −0.05 to −0.13 ms at 375 rows (delete / reuse primary, both refresh presets) and −0.39 ms at 145 + 460 (reuse
-/// of both views); unchanged where none qualifies (dense, deletion of both views). The graph-captured ViTs pass
-/// `key_groups: Some(false)`: beside the other backbone's GEMMs their key-group blocks made the vision stage
-/// ≈ 0.05 ms slower.
+/// of both views); unchanged where none qualifies (dense, deletion of both views). The graph-captured ViTs keep
+/// one group (the service's `gpu_vision::vision_key_groups`, Some(false) unless `CLEANGATE_VISION_GROUPS=1`):
+/// beside the other backbone's GEMMs their key-group blocks made the vision stage ≈ 0.05 ms slower.
 pub const GROUPS_BY_DEFAULT: bool = true;
 
 /// The key-group kernel for `nq` query rows × `seqs` row-heads over `ncols` key columns at padded dim `dp` on
