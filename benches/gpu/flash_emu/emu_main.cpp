@@ -63,7 +63,7 @@ typedef void (*FlashFn)(const bf16*, const int*, const bf16*, const bf16*, const
                         long long, int, int, int, float*);
 
 int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal, int nbt, int nb, int npr, int npc,
-        unsigned seed, bool special = false) {
+        unsigned seed, bool special = false, bool invalid = false) {
     int dp = (d + 15) / 16 * 16;
     FlashFn fn = dp == 16 ? attention_flash_bf16_d16 : dp == 32 ? attention_flash_bf16_d32 : dp == 64 ? attention_flash_bf16_d64
                : dp == 80 ? attention_flash_bf16_d80 : attention_flash_bf16_d128;
@@ -77,6 +77,9 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
     for (int i = nf - 1; i > 0; --i) std::swap(kvp[i], kvp[rng() % (i + 1)]);
     for (int i = 0; i < nq; ++i) qpos[i] = kvp[i % nf];
     for (int i = 0; i < nb; ++i) { brows[i] = rng() % nbt; bpos[i] = 2 * i + 1; }
+    // invalid: some base row indices in the first half out of range (−1, nb_total): never contribute.
+    if (invalid)
+        for (int i = 0; i < nb / 2; i += 7) brows[i] = (i / 7) % 2 ? nbt : -1;
     if (special && nq > 3) {
         // row 0 sees nothing (position below every column), row 1's query has a NaN
         qpos[0] = -100;
@@ -276,6 +279,10 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
             std::vector<double> s(ncols); std::vector<int> vis(ncols);
             double m = -INFINITY; int any = 0;
             for (int c = 0; c < ncols; ++c) {
+                // A base column whose row index is out of range is no column (the launcher's bounds rule).
+                const bool okc = c < nf || (brows[c - nf] >= 0 && brows[c - nf] < nbt);
+                vis[c] = 0;
+                if (!okc) continue;
                 const bf16* kr = c < nf ? &k[c * kc] : &bk[brows[c - nf] * kc];
                 int pos = c < nf ? kvp[c] : bpos[c - nf];
                 vis[c] = !(causal && pos > qpos[i]);
@@ -290,6 +297,7 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
             double z = 0; for (int c = 0; c < ncols; ++c) if (vis[c]) { s[c] = exp(s[c] - m); z += s[c]; } else s[c] = 0;
             for (int c = 0; c < ncols; ++c) {
                 double p = s[c] / z; P[((size_t)i * heads + h) * ncols + c] = p;
+                if (!vis[c]) continue;
                 const bf16* vr = c < nf ? &v[c * kc] : &bv[brows[c - nf] * kc];
                 if (p != 0) for (int e = 0; e < d; ++e) ref[i * qc + h * d + e] += p * to_f32(vr[kh * d + e]);
                 else if (std::isnan(p)) for (int e = 0; e < d; ++e) ref[i * qc + h * d + e] = NAN;
@@ -399,6 +407,14 @@ int main() {
     f += run("d72 causal 140+base", 140, 140, 2, 2, 72, true, 50, 20, 4, 20, 12);
     f += run("probe 3 column blocks d128", 90, 90, 2, 2, 128, false, 40, 30, 9, 150, 13);
     f += run("maps 300 rows 300 probed", 300, 300, 1, 1, 16, false, 0, 0, 300, 40, 14);
+    // Whole base tiles (FL_BASE_TILES: the lean base loader and the voted unmasked softmax), bidirectional as the
+    // OFT decoder: 150 fresh + 200 base columns (tiles 3 and 4 all base, 2 mixed, 5 partial), all valid, then with
+    // invalid rows (a tile with one invalid column keeps the mask), GQA at d 64, and d 80 with every dim real.
+    f += run("d128 150+200 base bidir", 150, 150, 2, 2, 128, false, 260, 200, 6, 40, 15);
+    f += run("d128 150+200 base invalid", 150, 150, 2, 2, 128, false, 260, 200, 6, 40, 16, false, true);
+    f += run("d64 gqa 100+150 base invalid", 100, 100, 4, 2, 64, false, 200, 150, 5, 30, 17, true, true);
+    f += run("d80 90+140 base invalid", 90, 90, 2, 2, 80, false, 150, 140, 5, 30, 18, false, true);
+    f += run("d128 causal 130+200 base", 130, 130, 2, 1, 128, true, 220, 200, 6, 40, 19, false, true);
     printf("%s\n", f ? "FAILURES" : "ALL OK");
     return f != 0;
 }
