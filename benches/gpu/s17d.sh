@@ -2,10 +2,10 @@
 # Session 17, the one call when a machine comes late (what s17a + s17b would do, in order of need, cut by CAP):
 #   1. core CUDA tests on the new binaries (bins.tar.xz: FL_BASE_TILES, f044436);
 #   2. issue 6's sweep with the new binaries, then with the old (old.tar.xz: 194e343), one process each;
-#   3. issue 7's five arms in rollout with the new binaries (300 serves an arm), if 340 s are left;
-#   4. the flash kernels' SASS, one file each (decoder k2w6 / k2 / w8 d 128, ViT w8 d 64, d 80);
-#   5. ncu (full set, clocks left alone) on the decoder's flash launches in flash_split's key-group test, if 70 s
+#   3. the flash kernels' SASS, one file each (decoder k2w6 / k2 / w8 d 128, ViT w8 d 64, d 80);
+#   4. ncu (full set, clocks left alone) on the decoder's flash launches in flash_split's key-group test, if 70 s
 #      are left;
+#   5. issue 7's five arms in rollout with the new binaries (300 serves an arm), if 340 s are left;
 #   6. the in-graph ViT GEMM tuning (--tune-vision 3), if 150 s are left.
 # Predictions: s17b.sh. Logs into $OUT/s17d.tar.xz, the printout into $OUT/stdout.txt.
 #   run(command="CAP=560 bash benches/gpu/s17d.sh", carry=[".gpubin"])
@@ -29,12 +29,6 @@ sweep() {  # LABEL BIN
 }
 sweep new "$BIN"
 [ -d "$BIN/old" ] && sweep old "$BIN/old"
-if [ "$(cap_left)" -gt 340 ]; then
-  CHUNKS=150 gpu_rollout_arms
-else
-  echo "---- rollout skipped: $(cap_left) s left"
-fi
-gpu_clock_summary
 # The flash kernels' SASS, one file per function (the whole cache's disassembly stays on the machine).
 sass_all=/tmp/s17d_sass
 bash "$here/sass_hist.sh" "$CLEANGATE_KERNEL_CACHE" "$sass_all" attention_flash_k2w6_bf16_d128 \
@@ -68,7 +62,8 @@ if [ "$(cap_left)" -gt 70 ]; then
   # four matches are case 0 (375 rows: w8, k2w6) and case 1 (375 + 230 base: w8, k2w6). Full set, the report kept
   # (with the source page: stall samples per SASS instruction), the clocks left alone (METHOD.md).
   NCU="$(command -v ncu || echo /usr/local/cuda/bin/ncu)"
-  CLEANGATE_CUDA_TESTS=1 timeout $(( $(cap_left) - 10 )) "$NCU" -k "regex:attention_flash_(k2w6|w8)_bf16_d128" -c 4 \
+  ncu_limit=$(( $(cap_left) - 10 )); [ "$ncu_limit" -gt 90 ] && ncu_limit=90
+  CLEANGATE_CUDA_TESTS=1 timeout "$ncu_limit" "$NCU" -k "regex:attention_flash_(k2w6|w8)_bf16_d128" -c 4 \
     --set full --clock-control none -o "$OUT/ncu_flash" -f \
     "$BIN/kernels_tests" --test-threads 1 key_groups_match_one_group > "$OUT/ncu_run.txt" 2>&1
   echo "---- ncu (rc $?) at $(el) s"; tail -4 "$OUT/ncu_run.txt"
@@ -78,6 +73,12 @@ if [ "$(cap_left)" -gt 70 ]; then
   "$NCU" --import "$OUT/ncu_flash.ncu-rep" --page source --print-source sass --csv > "$OUT/ncu_source.csv" 2> "$OUT/ncu_source.err"
   echo "source page rc $? ($(wc -l < "$OUT/ncu_source.csv") lines)"; head -c 300 "$OUT/ncu_source.err"
 fi
+if [ "$(cap_left)" -gt 340 ]; then
+  CHUNKS=150 gpu_rollout_arms
+else
+  echo "---- rollout skipped: $(cap_left) s left"
+fi
+gpu_clock_summary
 if [ "$(cap_left)" -gt 150 ]; then
   timeout $(( $(cap_left) - 5 )) "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms 20 --tune-vision 3 > "$OUT/serve_tune.log" 2>&1
   rcs="$rcs serve_tune=$?"
