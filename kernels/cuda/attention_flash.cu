@@ -279,7 +279,7 @@ __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const
             for (int i = 0; i < PASSES; ++i) br[i] = (FL_BN % RSTEP == 0 || r0 + i * RSTEP < FL_BN) ? rows[r0 + i * RSTEP] : -1;
             const unsigned ks0 = fl_smem_addr(Ks), vs0 = fl_smem_addr(Vs);
             const int so = r0 * SROW + ch * 8;  // bf16 elements
-            const long long co = koff + ch * 8;
+            const long long coff = koff + ch * 8;  // this thread's chunk within a row
 #pragma unroll
             for (int i = 0; i < PASSES; ++i) {
                 const int r = r0 + i * RSTEP;
@@ -287,7 +287,7 @@ __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const
                     const int si = so + i * RSTEP * SROW;
                     const bool ok = br[i] >= 0 && br[i] < nb_total;
                     if (ok) {
-                        const long long go = (long long)br[i] * kc + co;
+                        const long long go = (long long)br[i] * kc + coff;
                         fl_cp16(ks0 + (unsigned)si * 2u, bk + go);
                         fl_cp16(vs0 + (unsigned)si * 2u, bv + go);
                     } else {
