@@ -22,7 +22,8 @@
 #                     log in $OUT/serve_LABEL.log, the stage lines printed.
 #   gpu_clock_start / gpu_mark NAME / gpu_clock_summary — the SM clock and power logged by nvidia-smi, summarised
 #                     per marked phase.
-#   cap_left / gpu_dense_gap / gpu_torch_gap / gpu_spaced_serves / gpu_rollout_arms — below, where they are defined.
+#   cap_left / gpu_dense_gap / gpu_torch_gap / gpu_spaced_serves / gpu_rollout_arms / gpu_packed_out / gpu_sweep /
+#   gpu_flash_sass / gpu_flash_ncu / gpu_tune_vision — below, where they are defined.
 gpu_setup() {
   cd "$(dirname "${BASH_SOURCE[0]}")/../.." || return 1
   OUT="${OUT:-/tmp/$1_out}"
@@ -195,4 +196,81 @@ gpu_spaced_serves() {
     gpu_torch_gap $gap $(( left - 8 ))
   done
   gpu_clock_summary
+}
+
+# gpu_packed_out NAME — for a script whose logs outnumber the 8 files a call brings back: the printout is copied
+#                     into $OUT/stdout.txt, $OUT is moved to /tmp/NAME_work (then call gpu_setup NAME), and on exit
+#                     that folder is packed into $OUT/NAME.tar.xz.
+gpu_packed_out() {
+  GPU_BACK="${OUT:-/tmp/$1_back}"
+  mkdir -p "$GPU_BACK"
+  export OUT="/tmp/$1_work"
+  GPU_PACK="$1"
+  exec > >(tee "$GPU_BACK/stdout.txt") 2>&1
+  trap 'tar cJf "$GPU_BACK/$GPU_PACK.tar.xz" -C "$OUT" . 2>/dev/null; echo "packed $(du -h "$GPU_BACK/$GPU_PACK.tar.xz" | cut -f1)"' EXIT
+}
+# gpu_sweep LABEL BIN — BIN/oft_serve_gpu's dense serve and issue 6's sweep (20 runs, 20 ms apart; a phase mark),
+#                     log $OUT/sweep_LABEL.log, the rows printed; appends sweep_LABEL=rc.
+gpu_sweep() {
+  gpu_mark "sweep $1"
+  timeout 110 "$2/oft_serve_gpu" --runs 20 --warmup 3 --sweep --gap-ms 20 > "$OUT/sweep_$1.log" 2>&1
+  rcs="$rcs sweep_$1=$?"
+  echo "---- dense + sweep, $1 binaries, at $(el) s"
+  grep -E "^  (vision|llm|head|serve) |^  (arm|dense|reuse|delete|vc|vp)" "$OUT/sweep_$1.log"
+}
+# gpu_flash_sass — the SASS of the flash kernels a serve launches (decoder k2w6 / k2 / w8 at d 128, ViTs w8 d 64
+#                     and the 4-warp d 80), one file each in $OUT/sass/ (read line by line on the CPU machine), and
+#                     their opcode histograms printed. Needs this run's NVRTC cache filled (after gpu_tests_core).
+gpu_flash_sass() {
+  local all=/tmp/flash_sass_all
+  local names="attention_flash_k2w6_bf16_d128 attention_flash_k2_bf16_d128 attention_flash_w8_bf16_d128 attention_flash_w8_bf16_d64 attention_flash_bf16_d80"
+  # shellcheck disable=SC2086
+  bash benches/gpu/sass_hist.sh "$CLEANGATE_KERNEL_CACHE" "$all" $names 2>&1 | grep -E "^----|^  loop" | cut -c1-220
+  mkdir -p "$OUT/sass"
+  python3 - "$all" "$OUT/sass" $names <<'PY'
+import os, re, sys
+src, dst, want = sys.argv[1], sys.argv[2], set(sys.argv[3:])
+for f in sorted(os.listdir(src)):
+    if not f.endswith(".sass"):
+        continue
+    cur, lines = None, []
+    def flush():
+        if cur in want and lines:
+            open(os.path.join(dst, cur + ".sass"), "w").write("".join(lines))
+    for line in open(os.path.join(src, f)):
+        m = re.match(r"\s*Function : (\S+)", line)
+        if m:
+            flush()
+            cur, lines = m.group(1), []
+        if cur in want and line.strip():
+            lines.append(line)
+    flush()
+print("sass files:", sorted(os.listdir(dst)))
+PY
+}
+# gpu_flash_ncu LIMIT — Nsight Compute (full set, the clocks left alone: METHOD.md) on the decoder's flash launches in
+#                     flash_split's key-group test: per case a one-group launch, then the key-group one, so the first
+#                     four matches are 375 rows (w8, k2w6) and 375 + 230 base columns (w8, k2w6). The report, its
+#                     details page and its source page (stall samples per SASS instruction, CSV) go to $OUT; the
+#                     headline metrics are printed. LIMIT: ncu's timeout in seconds.
+gpu_flash_ncu() {
+  local ncu
+  ncu="$(command -v ncu || echo /usr/local/cuda/bin/ncu)"
+  CLEANGATE_CUDA_TESTS=1 timeout "$1" "$ncu" -k "regex:attention_flash_(k2w6|w8)_bf16_d128" -c 4 \
+    --set full --clock-control none -o "$OUT/ncu_flash" -f \
+    "$BIN/kernels_tests" --test-threads 1 key_groups_match_one_group > "$OUT/ncu_run.txt" 2>&1
+  echo "---- ncu (rc $?) at $(el) s"; tail -4 "$OUT/ncu_run.txt"
+  "$ncu" --import "$OUT/ncu_flash.ncu-rep" --page details > "$OUT/ncu_details.txt" 2>&1
+  grep -E "^  [a-z_]+|Duration|Issue Slots Busy|Issued Ipc|Eligible Warps|Active Warps Per|Warp Cycles Per Issued|No Eligible|Registers Per|Achieved Occupancy|Theoretical Occupancy|L2 Hit|Mem Busy|Executed Instructions  " \
+    "$OUT/ncu_details.txt" | sed -E 's/ {2,}/  /g' | head -80
+  "$ncu" --import "$OUT/ncu_flash.ncu-rep" --page source --print-source sass --csv > "$OUT/ncu_source.csv" 2> "$OUT/ncu_source.err"
+  echo "source page rc $? ($(wc -l < "$OUT/ncu_source.csv") lines)"; head -c 300 "$OUT/ncu_source.err"
+}
+# gpu_tune_vision — oft_serve_gpu --tune-vision 3 (the ViT GEMMs' algorithms chosen in the embedding graph, then
+#                     heuristic and tuned picks in alternating rounds), its timeout the time left under CAP.
+gpu_tune_vision() {
+  gpu_mark "tune vision"
+  timeout $(( $(cap_left) - 5 )) "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms 20 --tune-vision 3 > "$OUT/serve_tune.log" 2>&1
+  rcs="$rcs serve_tune=$?"
+  grep -E "^  (vision|llm|head|serve) |tuning in the graph|^    (SigLIP|DINOv2)|^  (arm|heuristic|tuned)|Error|error" "$OUT/serve_tune.log"
 }
