@@ -203,7 +203,7 @@ gpu_spaced_serves() {
 #                     that folder is packed into $OUT/NAME.tar.xz.
 gpu_packed_out() {
   GPU_BACK="${OUT:-/tmp/$1_back}"
-  mkdir -p "$GPU_BACK"
+  mkdir -p "$GPU_BACK" && GPU_BACK="$(cd "$GPU_BACK" && pwd)"  # absolute: gpu_setup changes directory
   export OUT="/tmp/$1_work"
   GPU_PACK="$1"
   exec > >(tee "$GPU_BACK/stdout.txt") 2>&1
