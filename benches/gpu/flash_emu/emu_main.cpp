@@ -124,6 +124,28 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
     // Split-KV: the exported kernel with 2 and 3 splits + attn_flash_combine, against the unsplit result
     // (a different summation order: close, not bitwise; NaN / zero rows and the stats' special values exact).
     // Since session 11 a split launch takes the launcher's 5- or 8-warp kernel too (flash_kernel_for_launch).
+    // A launch that sums in another order than the exported kernel (split-KV, key groups) against its result:
+    // rel L2 of the outputs ≤ 5e-3, NaN and zero rows and the stats' special values exact, l·2^m close. Returns
+    // the mismatches, the first few printed under `what`.
+    auto vs_unsplit = [&](const char* what, const std::vector<bf16>& o, const std::vector<float>& smx,
+                          const std::vector<float>& slx) {
+        int bad = 0;
+        double n2 = 0, d2 = 0;
+        for (size_t x = 0; x < o.size(); ++x) {
+            float g = to_f32(o[x]), w = to_f32(out[x]);
+            if (std::isnan(g) != std::isnan(w) || ((g == 0) != (w == 0) && fabs(w) > 0.05)) { if (bad++ < 3) printf("  %s [%zu] got %g unsplit %g\n", what, x, g, w); continue; }
+            if (std::isnan(g)) continue;
+            n2 += (double)(g - w) * (g - w); d2 += (double)w * w;
+        }
+        for (size_t x = 0; x < smx.size(); ++x) {
+            bool same_kind = (slx[x] < 0) == (sl[x] < 0) && std::isnan(slx[x]) == std::isnan(sl[x]) && (smx[x] == -INFINITY) == (sm[x] == -INFINITY);
+            bool close = sl[x] < 0 || std::isnan(sl[x]) || sm[x] == -INFINITY ||
+                         fabs(slx[x] * exp2f(smx[x] - sm[x]) - sl[x]) <= 1e-3f * fabs(sl[x]) + 1e-6f;
+            if (!same_kind || !close) { if (bad++ < 3) printf("  %s stat [%zu] m %g l %g vs %g %g\n", what, x, smx[x], slx[x], sm[x], sl[x]); }
+        }
+        if (d2 > 0 && sqrt(n2 / d2) > 5e-3) { printf("  %s rel_l2 %.3e vs the exported kernel\n", what, sqrt(n2 / d2)); ++bad; }
+        return bad;
+    };
     int sbad = 0;
     std::vector<std::pair<FlashFn, int>> split_kernels = {{fn, FL_NW}};
     for (auto& sv : vars)
@@ -142,20 +164,9 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
         launch((nq * heads + 3) / 4, 1, [&] {
             attn_flash_combine(part.data(), splits, o3.data(), sm3.data(), sl3.data(), nq, heads, d, 0LL);
         }, 128);
-        double n2 = 0, d2 = 0;
-        for (size_t x = 0; x < o3.size(); ++x) {
-            float g = to_f32(o3[x]), w = to_f32(out[x]);
-            if (std::isnan(g) != std::isnan(w) || ((g == 0) != (w == 0) && fabs(w) > 0.05)) { if (sbad++ < 3) printf("  split %d (%d warps) [%zu] got %g unsplit %g\n", splits, snw, x, g, w); continue; }
-            if (std::isnan(g)) continue;
-            n2 += (double)(g - w) * (g - w); d2 += (double)w * w;
-        }
-        for (size_t x = 0; x < sm3.size(); ++x) {
-            bool same_kind = (sl3[x] < 0) == (sl[x] < 0) && std::isnan(sl3[x]) == std::isnan(sl[x]) && (sm3[x] == -INFINITY) == (sm[x] == -INFINITY);
-            bool close = sl[x] < 0 || std::isnan(sl[x]) || sm[x] == -INFINITY ||
-                         fabs(sl3[x] * exp2f(sm3[x] - sm[x]) - sl[x]) <= 1e-3f * fabs(sl[x]) + 1e-6f;
-            if (!same_kind || !close) { if (sbad++ < 3) printf("  split %d stat [%zu] m %g l %g vs %g %g\n", splits, x, sm3[x], sl3[x], sm[x], sl[x]); }
-        }
-        if (d2 > 0 && sqrt(n2 / d2) > 5e-3) { printf("  split %d rel_l2 %.3e vs unsplit\n", splits, sqrt(n2 / d2)); ++sbad; }
+        char what[48];
+        snprintf(what, sizeof what, "split %d (%d warps)", splits, snw);
+        sbad += vs_unsplit(what, o3, sm3, sl3);
     }
     // Strided inputs (the ViTs): q, k and v as the column blocks of one (rows, qc + 2kc) buffer, the same
     // sequence twice in grid z (inputs rows·(qc + 2kc) apart, outputs nq·qc apart): bitwise equal to the packed run.
@@ -238,22 +249,7 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
                  o6.data(), sm6.data(), sl6.data(), nq, nf, nb, nbt, heads, kvh, d, causal, sc2, 0LL, 0LL, (int)qc, (int)kc, 1,
                  nullptr);
         }, 2 * 32 * gk.nw, 1, 2);
-        double n2 = 0, d2 = 0;
-        int gbad = 0;
-        for (size_t x = 0; x < o6.size(); ++x) {
-            float g = to_f32(o6[x]), w = to_f32(out[x]);
-            if (std::isnan(g) != std::isnan(w) || ((g == 0) != (w == 0) && fabs(w) > 0.05)) { if (gbad++ < 3) printf("  %s [%zu] got %g unsplit %g\n", gk.name, x, g, w); continue; }
-            if (std::isnan(g)) continue;
-            n2 += (double)(g - w) * (g - w); d2 += (double)w * w;
-        }
-        for (size_t x = 0; x < sm6.size(); ++x) {
-            bool same_kind = (sl6[x] < 0) == (sl[x] < 0) && std::isnan(sl6[x]) == std::isnan(sl[x]) && (sm6[x] == -INFINITY) == (sm[x] == -INFINITY);
-            bool close = sl[x] < 0 || std::isnan(sl[x]) || sm[x] == -INFINITY ||
-                         fabs(sl6[x] * exp2f(sm6[x] - sm[x]) - sl[x]) <= 1e-3f * fabs(sl[x]) + 1e-6f;
-            if (!same_kind || !close) { if (gbad++ < 3) printf("  %s stat [%zu] m %g l %g vs %g %g\n", gk.name, x, sm6[x], sl6[x], sm[x], sl[x]); }
-        }
-        if (d2 > 0 && sqrt(n2 / d2) > 5e-3) { printf("  %s rel_l2 %.3e vs the exported kernel\n", gk.name, sqrt(n2 / d2)); ++gbad; }
-        sbad += gbad;
+        sbad += vs_unsplit(gk.name, o6, sm6, sl6);
     }
     int vbad = 0;
     for (auto& var : vars) {
