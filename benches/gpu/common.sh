@@ -270,7 +270,10 @@ gpu_flash_ncu() {
 #                     heuristic and tuned picks in alternating rounds), its timeout the time left under CAP.
 gpu_tune_vision() {
   gpu_mark "tune vision"
-  timeout $(( $(cap_left) - 5 )) "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms 20 --tune-vision 3 > "$OUT/serve_tune.log" 2>&1
+  local limit=$(( $(cap_left) - 5 ))
+  # TUNE_LIMIT bounds the search and its rounds (a caller that still has other work after it).
+  [ -n "${TUNE_LIMIT:-}" ] && [ "$limit" -gt "$TUNE_LIMIT" ] && limit=$TUNE_LIMIT
+  timeout "$limit" "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms 20 --tune-vision 3 > "$OUT/serve_tune.log" 2>&1
   rcs="$rcs serve_tune=$?"
   grep -E "^  (vision|llm|head|serve) |tuning in the graph|^    (SigLIP|DINOv2)|^  (arm|heuristic|tuned)|Error|error" "$OUT/serve_tune.log"
 }
