@@ -191,6 +191,13 @@ template <int R> __device__ __forceinline__ void fl_reg_fence(float* x) {
 // its copy) and the per-score mask, about twice a fresh tile's instructions (SASS, benches/gpu/CUDA_NOTES.md).
 // Same arithmetic in the same order: bitwise equal to the kernels without the bit (flash emulator).
 #define FL_BASE_TILES 32
+// LEAN | FL_AHEAD2 (benchmark configurations a5, a8: mma.sync, one m-tile, one key group, unpipelined): three K/V
+// buffers and the copies of tile t + 2 issued in iteration t (two tiles in flight, not one), each iteration waiting
+// only for its own tile's group (cp.async.wait_group 1; every iteration commits a group, empty past the end, so
+// "all but the newest" is always "this tile"). The bet: a warp that finishes a tile early no longer waits at the
+// barrier for copies issued only one tile's math ago (session 6's ncu: barrier 12 % and long scoreboard 8.5 % of
+// the stall samples). Same arithmetic in the same order: bitwise equal to the kernel without the bit.
+#define FL_AHEAD2 64
 template <int DP, int THREADS, int LEAN_, int CM = 0>
 __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,
                                              const bf16* bv, const int* b_rows, const int* b_pos, int c0, int nf,
@@ -385,7 +392,9 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     // has one barrier, which also retires the buffer being refilled (read last in iteration t − 1).
     constexpr bool PIPE = (LEAN & FL_PIPE) != 0;
     static_assert(!PIPE || (WG == 0 && MT == 1), "the pipelined loop is the mma.sync kernel's with one m-tile");
-    constexpr int NBUF = PIPE ? 3 : 2;
+    constexpr bool AHEAD2 = (LEAN & FL_AHEAD2) != 0;  // FL_AHEAD2: two tiles' copies in flight
+    static_assert(!AHEAD2 || (WG == 0 && MT == 1 && KG == 1 && !PIPE), "FL_AHEAD2: mma.sync, one m-tile, one group");
+    constexpr int NBUF = PIPE || AHEAD2 ? 3 : 2;
     // MT = 1: the Q fragments stay in registers, loaded once, and the Q tile aliases K1+V1 until then.
     // MT > 1: a warp owns MT m-tiles (each K/V fragment feeds MT mma); holding MT·KS Q fragments as well as
     // MT accumulators would not fit in 255 registers, so the Q tile gets its own region after the K/V buffers
@@ -449,6 +458,11 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     };
     if (t_begin < t_end) load_tile(t_begin * FL_BN, Ks0, Ks0 + TILE, cpos0, cok0);
     fl_commit();
+    if constexpr (AHEAD2) {
+        // The second tile in flight, into buffer 1 (Q is in buffer 2 until the first iteration has read it).
+        if (t_begin + 1 < t_end) load_tile((t_begin + 1) * FL_BN, Ks0 + 2 * TILE, Ks0 + 3 * TILE, cpos0 + FL_BN, cok0 + FL_BN);
+        fl_commit();
+    }
 
     // m-tile mi of this warp: CTA rows (warp·MT + mi)·16 + 0..15; this thread's two rows are g and g + 8 of it
     // (hh = 0, 1), query row q0 + tile_row(mi) + g + 8·hh.
@@ -491,10 +505,13 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     float s[MT][NS][4];   // S of this iteration's tile (PIPE: issued in the iteration before)
     float sn[MT][NS][4];  // PIPE: S of the next tile, issued in this iteration (unused otherwise)
     // The buffer tile t is loaded into: a ring of NBUF from t_begin (t ≥ t_begin − 1, the PIPE lead-in's).
-    auto buf_of = [&](int t) { return PIPE ? (t - t_begin + 3) % 3 : (t - t_begin) & 1; };
+    auto buf_of = [&](int t) { return PIPE ? (t - t_begin + 3) % 3 : AHEAD2 ? (t - t_begin) % 3 : (t - t_begin) & 1; };
     for (int tile = PIPE ? t_begin - 1 : t_begin; tile < t_end; ++tile) {
         const int buf = buf_of(tile);  // this tile's (the lead-in reads none)
-        fl_wait0();       // the only outstanding group: the next tile (PIPE) or this one (and Q, on the first pass)
+        // The only outstanding group: the next tile (PIPE) or this one (and Q, on the first pass); AHEAD2: this
+        // tile's group, the newest (tile + 1's) may stay in flight.
+        if constexpr (AHEAD2) fl_wait1();
+        else fl_wait0();
         if constexpr (WG != 0) fl_fence_async();  // this thread's copies and zero stores, to wgmma's proxy
         group_sync();  // ... has landed for every thread; every warp is done with the previous tile
         if constexpr (QREG) {
@@ -506,13 +523,15 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         }
         // Prefetch tile + 1 into the other buffer (PIPE: tile + 2 into the one iteration tile − 1 read last);
         // its last readers finished before the barrier above; it overlaps this iteration's math.
-        constexpr int AHEAD = PIPE ? 2 : 1;
+        // AHEAD2: tile + 2 into the buffer iteration tile − 1 read (Q's, on the first pass, read above).
+        constexpr int AHEAD = PIPE || AHEAD2 ? 2 : 1;
         if (tile + AHEAD < t_end) {
             const int nb = buf_of(tile + AHEAD);
             load_tile((tile + AHEAD) * FL_BN, Ks0 + nb * 2 * TILE, Ks0 + nb * 2 * TILE + TILE, cpos0 + nb * FL_BN,
                       cok0 + nb * FL_BN);
-            fl_commit();
+            if constexpr (!AHEAD2) fl_commit();
         }
+        if constexpr (AHEAD2) fl_commit();  // empty past the end: keeps "all groups but the newest" = this tile
         // Shared-window byte addresses of this tile's K and V buffers (ldmatrix operands).
         const unsigned kb_s = fl_smem_addr(Ks0) + buf * (2 * TILE * 2);
         const unsigned vb_s = kb_s + TILE * 2;

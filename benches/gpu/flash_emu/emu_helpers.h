@@ -4,20 +4,29 @@ void warp_exchange_end();
 struct LaneBox { unsigned u[12]; float f[12]; };
 LaneBox* warp_box();  // this warp's 32 boxes
 inline unsigned fl_smem_addr(const void* p) { return (unsigned)((const unsigned char*)p - fl_smem); }
-struct EmuCp { unsigned dst; const void* src; unsigned n = 16; };
+struct EmuCp { unsigned dst; const void* src; unsigned n = 16; long grp = 0; };
 extern thread_local std::vector<EmuCp> emu_pending;
 extern bool emu_lazy;
+extern thread_local long emu_groups;  // cp.async groups this thread has committed (lazy mode: a copy's group)
 inline void fl_cp16(unsigned dst, const void* src) {
     if (((unsigned long long)src) % 16 || dst % 16) { printf("cp.async misaligned\n"); abort(); }
-    if (emu_lazy) emu_pending.push_back({dst, src}); else memcpy(fl_smem + dst, src, 16);
+    if (emu_lazy) emu_pending.push_back({dst, src, 16, emu_groups}); else memcpy(fl_smem + dst, src, 16);
 }
 inline void fl_cp4(unsigned dst, const void* src) {
     if (((unsigned long long)src) % 4 || dst % 4) { printf("cp.async (4) misaligned\n"); abort(); }
-    if (emu_lazy) emu_pending.push_back({dst, src, 4}); else memcpy(fl_smem + dst, src, 4);
+    if (emu_lazy) emu_pending.push_back({dst, src, 4, emu_groups}); else memcpy(fl_smem + dst, src, 4);
 }
 void fl_bar(int id, int threads);  // a named barrier (emu_main.cpp: one std::barrier per id and launch)
-inline void fl_commit() {}
-inline void fl_wait1() { printf("wait1 unused\n"); abort(); }
+inline void fl_commit() { ++emu_groups; }
+// wait_group 1: every committed group but the newest lands (its copies, and any not yet committed, stay pending).
+inline void fl_wait1() {
+    std::vector<EmuCp> keep;
+    for (auto& c : emu_pending) {
+        if (c.grp < emu_groups - 1) memcpy(fl_smem + c.dst, c.src, c.n);
+        else keep.push_back(c);
+    }
+    emu_pending.swap(keep);
+}
 inline void fl_wait0() { for (auto& c : emu_pending) memcpy(fl_smem + c.dst, c.src, c.n); emu_pending.clear(); }
 inline unsigned short emu_ld16(unsigned a) { unsigned short v; memcpy(&v, fl_smem + a, 2); return v; }
 inline void emu_ldm(unsigned addr, unsigned* r, bool trans) {
