@@ -23,7 +23,7 @@
 #   gpu_clock_start / gpu_mark NAME / gpu_clock_summary — the SM clock and power logged by nvidia-smi, summarised
 #                     per marked phase.
 #   cap_left / gpu_dense_gap / gpu_torch_gap / gpu_spaced_serves / gpu_rollout_arms / gpu_packed_out / gpu_sweep /
-#   gpu_flash_sass / gpu_flash_ncu / gpu_tune_vision — below, where they are defined.
+#   gpu_flash_sass / gpu_flash_ncu / gpu_tune_vision / gpu_rollout_and_close — below, where they are defined.
 gpu_setup() {
   cd "$(dirname "${BASH_SOURCE[0]}")/../.." || return 1
   OUT="${OUT:-/tmp/$1_out}"
@@ -276,4 +276,16 @@ gpu_tune_vision() {
   timeout "$limit" "$BIN/oft_serve_gpu" --runs 20 --warmup 3 --gap-ms 20 --tune-vision 3 > "$OUT/serve_tune.log" 2>&1
   rcs="$rcs serve_tune=$?"
   grep -E "^  (vision|llm|head|serve) |tuning in the graph|^    (SigLIP|DINOv2)|^  (arm|heuristic|tuned)|Error|error" "$OUT/serve_tune.log"
+}
+
+# The end of a session script: issue 7's five arms in rollout (300 serves an arm) if 340 s of CAP are left, the
+# clock summary, and the rc line.
+gpu_rollout_and_close() {
+  if [ "$(cap_left)" -gt 340 ]; then
+    CHUNKS=150 gpu_rollout_arms
+  else
+    echo "---- rollout skipped: $(cap_left) s left"
+  fi
+  gpu_clock_summary
+  echo "rc:$rcs total $(el) s"
 }

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Session 18's call: s17d.sh (which never found a machine) with the in-graph ViT GEMM tuning moved before the
+# Session 18's call: session 17's s17d.sh (which never found a machine; dropped) with the in-graph ViT GEMM tuning moved before the
 # rollout and bounded, because the tuning can change a default and the rollout, on an H200, repeats session 15's.
 # .gpubin: bins.tar.xz = the binaries of this commit (f044436's FL_BASE_TILES kernels, and the a5 / a8 benchmark
 # configurations, compiled only for the flash table), old.tar.xz = those of 194e343 (session 16's default), for the A/B. In order of need, cut by CAP:
@@ -40,10 +40,4 @@ if [ "$(cap_left)" -gt 120 ]; then
 else
   echo "---- vision tuning skipped: $(cap_left) s left"
 fi
-if [ "$(cap_left)" -gt 340 ]; then
-  CHUNKS=150 gpu_rollout_arms
-else
-  echo "---- rollout skipped: $(cap_left) s left"
-fi
-gpu_clock_summary
-echo "rc:$rcs total $(el) s"
+gpu_rollout_and_close

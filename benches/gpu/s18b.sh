@@ -12,10 +12,4 @@ gpu_setup s18b
 gpu_tests_core
 gpu_clock_start
 gpu_sweep new "$BIN"
-if [ "$(cap_left)" -gt 340 ]; then
-  CHUNKS=150 gpu_rollout_arms
-else
-  echo "---- rollout skipped: $(cap_left) s left"
-fi
-gpu_clock_summary
-echo "rc:$rcs total $(el) s"
+gpu_rollout_and_close
