@@ -456,11 +456,15 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         fl_load_tile<DP, THREADS, LEAN, WG != 0>(k, v, kv_pos, bk, bv, b_rows, b_pos, c0, nf, ncols, nb_total, kfc, kc,
                                                  koff, d, Kb, Vb, cpos, cok, tid);
     };
-    if (t_begin < t_end) load_tile(t_begin * FL_BN, Ks0, Ks0 + TILE, cpos0, cok0);
+    // Key tile t into buffer b: its K at Ks0 + 2b·TILE, V one TILE later, positions and flags at b·FL_BN.
+    auto load_tile_into = [&](int t, int b) {
+        load_tile(t * FL_BN, Ks0 + b * 2 * TILE, Ks0 + b * 2 * TILE + TILE, cpos0 + b * FL_BN, cok0 + b * FL_BN);
+    };
+    if (t_begin < t_end) load_tile_into(t_begin, 0);
     fl_commit();
     if constexpr (AHEAD2) {
         // The second tile in flight, into buffer 1 (Q is in buffer 2 until the first iteration has read it).
-        if (t_begin + 1 < t_end) load_tile((t_begin + 1) * FL_BN, Ks0 + 2 * TILE, Ks0 + 3 * TILE, cpos0 + FL_BN, cok0 + FL_BN);
+        if (t_begin + 1 < t_end) load_tile_into(t_begin + 1, 1);
         fl_commit();
     }
 
@@ -526,9 +530,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         // AHEAD2: tile + 2 into the buffer iteration tile − 1 read (Q's, on the first pass, read above).
         constexpr int AHEAD = PIPE || AHEAD2 ? 2 : 1;
         if (tile + AHEAD < t_end) {
-            const int nb = buf_of(tile + AHEAD);
-            load_tile((tile + AHEAD) * FL_BN, Ks0 + nb * 2 * TILE, Ks0 + nb * 2 * TILE + TILE, cpos0 + nb * FL_BN,
-                      cok0 + nb * FL_BN);
+            load_tile_into(tile + AHEAD, buf_of(tile + AHEAD));
             if constexpr (!AHEAD2) fl_commit();
         }
         if constexpr (AHEAD2) fl_commit();  // empty past the end: keeps "all groups but the newest" = this tile
