@@ -183,30 +183,14 @@ template <int R> __device__ __forceinline__ void fl_reg_fence(float* x) {
 // LEAN | FL_PIPE (attention_flash_k, mma.sync with one m-tile only): three K/V buffers, the next tile's S issued
 // before this tile's softmax (see the main loop). fl_load_tile ignores the bit.
 #define FL_PIPE 16
-// LEAN | FL_BASE_TILES (the exported and key-group kernels since session 17): a tile of base columns only with every
-// dim real takes a lean loader too (each thread's base row indices loaded at once, then its copies; the threads of
-// dim chunk 0 write the positions and valid flags of their rows, so no second index load), and in the main loop a
-// tile whose 64 columns are all valid (a warp vote over the flags) takes the unmasked softmax when there is no
-// causal mask. Before, a base tile went through the general loader (an index load per chunk, each waited for before
-// its copy) and the per-score mask, about twice a fresh tile's instructions (SASS, benches/gpu/CUDA_NOTES.md).
-// Same arithmetic in the same order: bitwise equal to the kernels without the bit (flash emulator).
-#define FL_BASE_TILES 32
-// LEAN | FL_AHEAD2 (benchmark configurations a5, a8: mma.sync, one m-tile, one key group, unpipelined): three K/V
-// buffers and the copies of tile t + 2 issued in iteration t (two tiles in flight, not one), each iteration waiting
-// only for its own tile's group (cp.async.wait_group 1; every iteration commits a group, empty past the end, so
-// "all but the newest" is always "this tile"). The bet: a warp that finishes a tile early no longer waits at the
-// barrier for copies issued only one tile's math ago (session 6's ncu: barrier 12 % and long scoreboard 8.5 % of
-// the stall samples). Same arithmetic in the same order: bitwise equal to the kernel without the bit.
-#define FL_AHEAD2 64
 template <int DP, int THREADS, int LEAN_, int CM = 0>
 __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const int* kv_pos, const bf16* bk,
                                              const bf16* bv, const int* b_rows, const int* b_pos, int c0, int nf,
                                              int ncols, int nb_total, long long kfc, long long kc, int koff, int d, bf16* Ks,
                                              bf16* Vs, int* cpos, int* cok, int tid) {
     constexpr int CH = DP / 8, SROW = DP + 8;
-    constexpr int LEAN = LEAN_ & (FL_SYNC_POS - 1);  // FL_SYNC_POS, FL_PIPE and FL_BASE_TILES masked off
+    constexpr int LEAN = LEAN_ & (FL_SYNC_POS - 1);  // FL_SYNC_POS and FL_PIPE masked off
     constexpr bool SYNC_POS = (LEAN_ & FL_SYNC_POS) != 0;
-    constexpr bool BASE_TILES = (LEAN_ & FL_BASE_TILES) != 0;
     // The lean paths' positions (fresh columns c0..c0+63, all valid).
     auto lean_pos = [&]() {
         if (tid < FL_BN) {
@@ -272,44 +256,6 @@ __device__ __forceinline__ void fl_load_tile(const bf16* k, const bf16* v, const
         }
         lean_pos();
         return;
-    }
-    if constexpr (!CM && BASE_TILES && LEAN >= 2 && THREADS % CH == 0) {
-        if (c0 >= nf && c0 + FL_BN <= ncols && d == DP) {
-            // Base rows only, every dim real: thread t copies chunk t % CH of rows t / CH + i·RSTEP (as the lean
-            // fresh path), from the base row b_rows[c − nf] (zeros and flag 0 where it is out of range). All of
-            // the thread's row indices are loaded before its first copy: one round trip, not one per chunk.
-            constexpr int RSTEP = THREADS / CH, PASSES = (FL_BN + RSTEP - 1) / RSTEP;
-            const int r0 = tid / CH, ch = tid - (tid / CH) * CH;
-            const int* rows = b_rows + (c0 - nf);
-            int br[PASSES];
-#pragma unroll
-            for (int i = 0; i < PASSES; ++i) br[i] = (FL_BN % RSTEP == 0 || r0 + i * RSTEP < FL_BN) ? rows[r0 + i * RSTEP] : -1;
-            const unsigned ks0 = fl_smem_addr(Ks), vs0 = fl_smem_addr(Vs);
-            const int so = r0 * SROW + ch * 8;  // bf16 elements
-            const long long coff = koff + ch * 8;  // this thread's chunk within a row
-#pragma unroll
-            for (int i = 0; i < PASSES; ++i) {
-                const int r = r0 + i * RSTEP;
-                if (FL_BN % RSTEP == 0 || r < FL_BN) {
-                    const int si = so + i * RSTEP * SROW;
-                    const bool ok = br[i] >= 0 && br[i] < nb_total;
-                    if (ok) {
-                        const long long go = (long long)br[i] * kc + coff;
-                        fl_cp16(ks0 + (unsigned)si * 2u, bk + go);
-                        fl_cp16(vs0 + (unsigned)si * 2u, bv + go);
-                    } else {
-                        fl_zero16(Ks + si);
-                        fl_zero16(Vs + si);
-                    }
-                    if (ch == 0) {  // row r's position (copied even where invalid, as the general path does) and flag
-                        if constexpr (SYNC_POS) cpos[r] = b_pos[c0 - nf + r];
-                        else fl_cp4(fl_smem_addr(cpos + r), b_pos + (c0 - nf + r));
-                        cok[r] = ok ? 1 : 0;
-                    }
-                }
-            }
-            return;
-        }
     }
     for (int idx = tid; idx < FL_BN * CH; idx += THREADS) {
         const int r = row_of(idx), ch = chunk_of(idx);
@@ -392,9 +338,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     // has one barrier, which also retires the buffer being refilled (read last in iteration t − 1).
     constexpr bool PIPE = (LEAN & FL_PIPE) != 0;
     static_assert(!PIPE || (WG == 0 && MT == 1), "the pipelined loop is the mma.sync kernel's with one m-tile");
-    constexpr bool AHEAD2 = (LEAN & FL_AHEAD2) != 0;  // FL_AHEAD2: two tiles' copies in flight
-    static_assert(!AHEAD2 || (WG == 0 && MT == 1 && KG == 1 && !PIPE), "FL_AHEAD2: mma.sync, one m-tile, one group");
-    constexpr int NBUF = PIPE || AHEAD2 ? 3 : 2;
+    constexpr int NBUF = PIPE ? 3 : 2;
     // MT = 1: the Q fragments stay in registers, loaded once, and the Q tile aliases K1+V1 until then.
     // MT > 1: a warp owns MT m-tiles (each K/V fragment feeds MT mma); holding MT·KS Q fragments as well as
     // MT accumulators would not fit in 255 registers, so the Q tile gets its own region after the K/V buffers
@@ -456,17 +400,8 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         fl_load_tile<DP, THREADS, LEAN, WG != 0>(k, v, kv_pos, bk, bv, b_rows, b_pos, c0, nf, ncols, nb_total, kfc, kc,
                                                  koff, d, Kb, Vb, cpos, cok, tid);
     };
-    // Key tile t into buffer b: its K at Ks0 + 2b·TILE, V one TILE later, positions and flags at b·FL_BN.
-    auto load_tile_into = [&](int t, int b) {
-        load_tile(t * FL_BN, Ks0 + b * 2 * TILE, Ks0 + b * 2 * TILE + TILE, cpos0 + b * FL_BN, cok0 + b * FL_BN);
-    };
-    if (t_begin < t_end) load_tile_into(t_begin, 0);
+    if (t_begin < t_end) load_tile(t_begin * FL_BN, Ks0, Ks0 + TILE, cpos0, cok0);
     fl_commit();
-    if constexpr (AHEAD2) {
-        // The second tile in flight, into buffer 1 (Q is in buffer 2 until the first iteration has read it).
-        if (t_begin + 1 < t_end) load_tile_into(t_begin + 1, 1);
-        fl_commit();
-    }
 
     // m-tile mi of this warp: CTA rows (warp·MT + mi)·16 + 0..15; this thread's two rows are g and g + 8 of it
     // (hh = 0, 1), query row q0 + tile_row(mi) + g + 8·hh.
@@ -509,13 +444,10 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     float s[MT][NS][4];   // S of this iteration's tile (PIPE: issued in the iteration before)
     float sn[MT][NS][4];  // PIPE: S of the next tile, issued in this iteration (unused otherwise)
     // The buffer tile t is loaded into: a ring of NBUF from t_begin (t ≥ t_begin − 1, the PIPE lead-in's).
-    auto buf_of = [&](int t) { return PIPE ? (t - t_begin + 3) % 3 : AHEAD2 ? (t - t_begin) % 3 : (t - t_begin) & 1; };
+    auto buf_of = [&](int t) { return PIPE ? (t - t_begin + 3) % 3 : (t - t_begin) & 1; };
     for (int tile = PIPE ? t_begin - 1 : t_begin; tile < t_end; ++tile) {
         const int buf = buf_of(tile);  // this tile's (the lead-in reads none)
-        // The only outstanding group: the next tile (PIPE) or this one (and Q, on the first pass); AHEAD2: this
-        // tile's group, the newest (tile + 1's) may stay in flight.
-        if constexpr (AHEAD2) fl_wait1();
-        else fl_wait0();
+        fl_wait0();       // the only outstanding group: the next tile (PIPE) or this one (and Q, on the first pass)
         if constexpr (WG != 0) fl_fence_async();  // this thread's copies and zero stores, to wgmma's proxy
         group_sync();  // ... has landed for every thread; every warp is done with the previous tile
         if constexpr (QREG) {
@@ -527,13 +459,13 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         }
         // Prefetch tile + 1 into the other buffer (PIPE: tile + 2 into the one iteration tile − 1 read last);
         // its last readers finished before the barrier above; it overlaps this iteration's math.
-        // AHEAD2: tile + 2 into the buffer iteration tile − 1 read (Q's, on the first pass, read above).
-        constexpr int AHEAD = PIPE || AHEAD2 ? 2 : 1;
+        constexpr int AHEAD = PIPE ? 2 : 1;
         if (tile + AHEAD < t_end) {
-            load_tile_into(tile + AHEAD, buf_of(tile + AHEAD));
-            if constexpr (!AHEAD2) fl_commit();
+            const int nb = buf_of(tile + AHEAD);
+            load_tile((tile + AHEAD) * FL_BN, Ks0 + nb * 2 * TILE, Ks0 + nb * 2 * TILE + TILE, cpos0 + nb * FL_BN,
+                      cok0 + nb * FL_BN);
+            fl_commit();
         }
-        if constexpr (AHEAD2) fl_commit();  // empty past the end: keeps "all groups but the newest" = this tile
         // Shared-window byte addresses of this tile's K and V buffers (ldmatrix operands).
         const unsigned kb_s = fl_smem_addr(Ks0) + buf * (2 * TILE * 2);
         const unsigned vb_s = kb_s + TILE * 2;
@@ -613,13 +545,7 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
         // Per m-tile: mask, row max over the quad (the 4 lanes sharing a row), online-softmax update in the
         // log2 domain (p = ex2(s·scale_log2 − m), one FFMA and one ex2 per score). fmaxf skips NaN: a NaN
         // score still makes its p (and so l and O) NaN.
-        // all_fresh: 64 columns, all visible (no causal mask). Block-uniform for fresh tiles; with FL_BASE_TILES
-        // also a tile inside the columns whose 64 valid flags a warp vote finds all set (warp-uniform).
-        bool all_fresh = !causal && (tile + 1) * FL_BN <= nf;
-        if constexpr ((LEAN & FL_BASE_TILES) != 0) {
-            if (!all_fresh && !causal && (tile + 1) * FL_BN <= ncols)
-                all_fresh = __ballot_sync(0xffffffffu, (co[lane] & co[lane + 32]) != 0) == 0xffffffffu;
-        }
+        const bool all_fresh = !causal && (tile + 1) * FL_BN <= nf;  // block-uniform: 64 fresh columns, all visible
         unsigned pa[MT][FL_BN / 16][4];
 #pragma unroll
         for (int mi = 0; mi < MT; ++mi) {
@@ -891,12 +817,12 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
 #define ATTN_FLASH_KERNEL_X(NAME, DP, NW, MT, LEAN, MINB) ATTN_FLASH_KERNEL_XW(NAME, DP, NW, MT, LEAN, 0, MINB)
 // ATTN_FLASH_KERNEL_KG(name, DP, NW, KG): the key-group kernels (KG groups of NW warps, the lean loader, one
 // block per SM asked: 32·NW·KG threads).
-#define ATTN_FLASH_KERNEL_KG(NAME, DP, NW, KG) ATTN_FLASH_KERNEL_XG(NAME, DP, NW, 1, 2 | FL_BASE_TILES, 0, KG, 1)
+#define ATTN_FLASH_KERNEL_KG(NAME, DP, NW, KG) ATTN_FLASH_KERNEL_XG(NAME, DP, NW, 1, 2, 0, KG, 1)
 // ATTN_FLASH_KERNEL_WG(name, DP, NW, WG, MINB): the wgmma kernels (attention_flash_hopper.cu, sm_90a only).
 #define ATTN_FLASH_KERNEL_WG(NAME, DP, NW, WG, MINB) ATTN_FLASH_KERNEL_XW(NAME, DP, NW, 1, 0, WG, MINB)
 #define ATTN_FLASH_KERNEL_MT(NAME, DP, NW, MT, MINB) ATTN_FLASH_KERNEL_X(NAME, DP, NW, MT, 0, MINB)
 #define ATTN_FLASH_KERNEL(NAME, DP, NW, MINB) ATTN_FLASH_KERNEL_X(NAME, DP, NW, 1, 0, MINB)
-#define ATTN_FLASH(DP) ATTN_FLASH_KERNEL_X(attention_flash_bf16_d##DP, DP, FL_NW, 1, 2 | FL_BASE_TILES, FL_MINB)
+#define ATTN_FLASH(DP) ATTN_FLASH_KERNEL_X(attention_flash_bf16_d##DP, DP, FL_NW, 1, 2, FL_MINB)
 ATTN_FLASH(16)
 ATTN_FLASH(32)
 ATTN_FLASH(64)
@@ -906,11 +832,11 @@ ATTN_FLASH(128)
 // launcher picks among these and the 4-warp kernels by the warps each SM ends up holding
 // (attention_flash.rs: flash_kernel_for). 605 dense rows: 8 tiles of 80 → 256 blocks, ≤ 2 per SM (10 warps)
 // where tiles of 64 put 3 blocks (12 warps) on some SMs.
-ATTN_FLASH_KERNEL_X(attention_flash_w5_bf16_d64, 64, 5, 1, 2 | FL_BASE_TILES, 2)
-ATTN_FLASH_KERNEL_X(attention_flash_w5_bf16_d80, 80, 5, 1, 2 | FL_BASE_TILES, 2)
-ATTN_FLASH_KERNEL_X(attention_flash_w5_bf16_d128, 128, 5, 1, 2 | FL_BASE_TILES, 2)
-ATTN_FLASH_KERNEL_X(attention_flash_w8_bf16_d64, 64, 8, 1, 2 | FL_BASE_TILES, 1)
-ATTN_FLASH_KERNEL_X(attention_flash_w8_bf16_d128, 128, 8, 1, 2 | FL_BASE_TILES, 1)
+ATTN_FLASH_KERNEL_X(attention_flash_w5_bf16_d64, 64, 5, 1, 2, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_w5_bf16_d80, 80, 5, 1, 2, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_w5_bf16_d128, 128, 5, 1, 2, 2)
+ATTN_FLASH_KERNEL_X(attention_flash_w8_bf16_d64, 64, 8, 1, 2, 1)
+ATTN_FLASH_KERNEL_X(attention_flash_w8_bf16_d128, 128, 8, 1, 2, 1)
 // Two key groups (attention_flash_k's KG) of 4, 5 or 6 warps: 64, 80 or 96 query rows a block, each group half
 // the key tiles; the launcher takes them where one block per SM holds the whole launch and there are ≥ 4 key
 // tiles (attention_flash.rs: GROUP_CONFIGS; the decoder's sparse launches since session 16, not the ViTs').

@@ -19,8 +19,6 @@
 //   p8: v8 with the pipelined key loop (FL_PIPE: S of tile j + 1 issued before tile j's softmax, three K/V
 //       buffers, 106 KB of shared memory at DP 128, so 2 blocks per SM); p4: the same with 4 warps (no
 //       register bound below 255 for the 32 more accumulators)
-//   a5, a8: the exported w5 and w8 (lean loader, FL_BASE_TILES) with FL_AHEAD2: three K/V buffers, two tiles'
-//       copies in flight (106 KB of shared memory at DP 128; two a5 blocks still fit an SM)
 // (Session 4 also measured v0, the session-3 kernel with each fragment loaded just before its mma: no
 // different from v1, so it was dropped.)
 ATTN_FLASH_KERNEL(attention_flash_v1_bf16_d64, 64, 4, 1)
@@ -59,9 +57,3 @@ ATTN_FLASH_KERNEL_X(attention_flash_p4_bf16_d128, 128, 4, 1, 1 | FL_PIPE, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_v9_bf16_d64, 64, 5, 1, 3, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_v9_bf16_d80, 80, 5, 1, 3, 2)
 ATTN_FLASH_KERNEL_X(attention_flash_v9_bf16_d128, 128, 5, 1, 3, 2)
-ATTN_FLASH_KERNEL_X(attention_flash_a5_bf16_d64, 64, 5, 1, 2 | FL_BASE_TILES | FL_AHEAD2, 2)
-ATTN_FLASH_KERNEL_X(attention_flash_a5_bf16_d80, 80, 5, 1, 2 | FL_BASE_TILES | FL_AHEAD2, 2)
-ATTN_FLASH_KERNEL_X(attention_flash_a5_bf16_d128, 128, 5, 1, 2 | FL_BASE_TILES | FL_AHEAD2, 2)
-ATTN_FLASH_KERNEL_X(attention_flash_a8_bf16_d64, 64, 8, 1, 2 | FL_BASE_TILES | FL_AHEAD2, 1)
-ATTN_FLASH_KERNEL_X(attention_flash_a8_bf16_d80, 80, 8, 1, 2 | FL_BASE_TILES | FL_AHEAD2, 1)
-ATTN_FLASH_KERNEL_X(attention_flash_a8_bf16_d128, 128, 8, 1, 2 | FL_BASE_TILES | FL_AHEAD2, 1)

@@ -105,7 +105,7 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
                           {"v7", attention_flash_v7_bf16_d64, 3, 2}, {"v8", attention_flash_v8_bf16_d64, 5}, {"v8s", attention_flash_v8s_bf16_d64, 5}, {"p8", attention_flash_p8_bf16_d64, 5}, {"p4", attention_flash_p4_bf16_d64, 4},
                           {"v9", attention_flash_v9_bf16_d64, 5},
                           {"g4", attention_flash_g4_bf16_d64, 4}, {"g4b", attention_flash_g4b_bf16_d64, 4},
-                          {"g8", attention_flash_g8_bf16_d64, 8}, {"a5", attention_flash_a5_bf16_d64, 5}, {"a8", attention_flash_a8_bf16_d64, 8}, {"g4s", attention_flash_g4s_bf16_d64, 4, 1, true}};
+                          {"g8", attention_flash_g8_bf16_d64, 8}, {"g4s", attention_flash_g4s_bf16_d64, 4, 1, true}};
     if (dp == 80) vars = {{"v1", attention_flash_v1_bf16_d80, 4}, {"v2", attention_flash_v2_bf16_d80, 4},
                           {"v3", attention_flash_v3_bf16_d80, 8},
                           {"v4", attention_flash_v4_bf16_d80, 5}, {"w5", attention_flash_w5_bf16_d80, 5},
@@ -113,7 +113,7 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
                           {"v7", attention_flash_v7_bf16_d80, 3, 2}, {"v8", attention_flash_v8_bf16_d80, 5}, {"v8s", attention_flash_v8s_bf16_d80, 5}, {"p8", attention_flash_p8_bf16_d80, 5}, {"p4", attention_flash_p4_bf16_d80, 4},
                           {"v9", attention_flash_v9_bf16_d80, 5},
                           {"g4", attention_flash_g4_bf16_d80, 4}, {"g4b", attention_flash_g4b_bf16_d80, 4},
-                          {"g8", attention_flash_g8_bf16_d80, 8}, {"a5", attention_flash_a5_bf16_d80, 5}, {"a8", attention_flash_a8_bf16_d80, 8}, {"g4s", attention_flash_g4s_bf16_d80, 4, 1, true}};
+                          {"g8", attention_flash_g8_bf16_d80, 8}, {"g4s", attention_flash_g4s_bf16_d80, 4, 1, true}};
     if (dp == 128) vars = {{"v1", attention_flash_v1_bf16_d128, 4}, {"v2", attention_flash_v2_bf16_d128, 4},
                            {"v3", attention_flash_v3_bf16_d128, 8}, {"w8", attention_flash_w8_bf16_d128, 8},
                            {"v4", attention_flash_v4_bf16_d128, 5}, {"w5", attention_flash_w5_bf16_d128, 5},
@@ -121,7 +121,7 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
                           {"v7", attention_flash_v7_bf16_d128, 3, 2}, {"v8", attention_flash_v8_bf16_d128, 5}, {"v8s", attention_flash_v8s_bf16_d128, 5}, {"p8", attention_flash_p8_bf16_d128, 5}, {"p4", attention_flash_p4_bf16_d128, 4},
                           {"v9", attention_flash_v9_bf16_d128, 5},
                           {"g4", attention_flash_g4_bf16_d128, 4}, {"g4b", attention_flash_g4b_bf16_d128, 4},
-                          {"g8", attention_flash_g8_bf16_d128, 8}, {"a5", attention_flash_a5_bf16_d128, 5}, {"a8", attention_flash_a8_bf16_d128, 8}, {"g4s", attention_flash_g4s_bf16_d128, 4, 1, true}};
+                          {"g8", attention_flash_g8_bf16_d128, 8}, {"g4s", attention_flash_g4s_bf16_d128, 4, 1, true}};
     // Split-KV: the exported kernel with 2 and 3 splits + attn_flash_combine, against the unsplit result
     // (a different summation order: close, not bitwise; NaN / zero rows and the stats' special values exact).
     // Since session 11 a split launch takes the launcher's 5- or 8-warp kernel too (flash_kernel_for_launch).

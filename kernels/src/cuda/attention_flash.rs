@@ -42,7 +42,7 @@ pub const FLASH_COLS: usize = 64;
 /// g4s (V's descriptor offsets swapped) is compiled but left out: it is the flash emulator's check that the
 /// layout reading matters, and on an H100 it reads past the tile (CUDA_ERROR_ILLEGAL_ADDRESS, session 9),
 /// which ends the process's context and with it the rest of the table.
-pub const FLASH_VARIANTS: [(&str, usize, usize); 17] = [
+pub const FLASH_VARIANTS: [(&str, usize, usize); 15] = [
     ("v1", 4, 1),
     ("v2", 4, 1),
     ("v3", 8, 1),
@@ -58,20 +58,12 @@ pub const FLASH_VARIANTS: [(&str, usize, usize); 17] = [
     ("g4", 4, 1),
     ("g4b", 4, 1),
     ("g8", 8, 1),
-    ("a5", 5, 1),
-    ("a8", 8, 1),
 ];
 
 /// Whether a configuration of `FLASH_VARIANTS` is a pipelined kernel (FL_PIPE: three K/V buffers in shared
 /// memory, `flash_smem_bytes_bufs`).
 pub fn is_pipelined_variant(name: &str) -> bool {
     name.starts_with('p')
-}
-
-/// Whether a configuration of `FLASH_VARIANTS` lays out three K/V buffers: the pipelined ones and the `a`
-/// configurations (FL_AHEAD2: two tiles' copies in flight).
-pub fn is_three_buffer_variant(name: &str) -> bool {
-    is_pipelined_variant(name) || name.starts_with('a')
 }
 
 /// Whether a configuration of `FLASH_VARIANTS` is a wgmma kernel (family `attention_flash_hopper`, loaded
@@ -189,13 +181,9 @@ impl FlashKernel {
     pub fn is_pipelined(&self) -> bool {
         self.name.strip_prefix("attention_flash_").is_some_and(is_pipelined_variant)
     }
-    /// Whether this kernel lays out three K/V buffers (`is_three_buffer_variant`).
-    pub fn three_buffers(&self) -> bool {
-        self.name.strip_prefix("attention_flash_").is_some_and(is_three_buffer_variant)
-    }
     /// Dynamic shared memory of one block at padded dim `dp` (`flash_smem_bytes_bufs`).
     pub fn smem_bytes(&self, dp: usize) -> usize {
-        self.groups * flash_smem_bytes_bufs(dp, self.warps, self.m_tiles, if self.three_buffers() { 3 } else { 2 })
+        self.groups * flash_smem_bytes_bufs(dp, self.warps, self.m_tiles, if self.is_pipelined() { 3 } else { 2 })
     }
 }
 
@@ -944,9 +932,8 @@ pub unsafe fn launch_flash_probe_raw(
 #[cfg(test)]
 mod tests {
     use super::{
-        flash_group_kernel_for, flash_kernel_for, flash_smem_bytes, is_pipelined_variant, is_three_buffer_variant,
-        is_wgmma_variant, FlashKernel, FLASH_COLS, FLASH_CONFIGS, FLASH_VARIANTS, GROUP_CONFIGS, GROUP_DIMS,
-        KEY_GROUPS, VARIANT_DIMS,
+        flash_group_kernel_for, flash_kernel_for, flash_smem_bytes, is_pipelined_variant, is_wgmma_variant,
+        FlashKernel, FLASH_COLS, FLASH_CONFIGS, FLASH_VARIANTS, GROUP_CONFIGS, GROUP_DIMS, KEY_GROUPS, VARIANT_DIMS,
     };
     use crate::cuda::{FLASH_FUNCTIONS, FLASH_VARIANTS_FAMILY, HOPPER_FLASH_FAMILY};
 
@@ -1023,10 +1010,8 @@ mod tests {
     #[test]
     fn pipelined_variants_take_three_buffers() {
         let k = |v: &str, w| FlashKernel::new(format!("attention_flash_{v}_bf16_d128"), w, 1);
-        let (p8, v8, a5) = (k("p8", 5), k("v8", 5), k("a5", 5));
-        assert!(p8.is_pipelined() && !v8.is_pipelined() && !k("g4b", 4).is_pipelined() && !a5.is_pipelined());
-        assert!(p8.three_buffers() && a5.three_buffers() && !v8.three_buffers());
-        assert_eq!(a5.smem_bytes(128), p8.smem_bytes(128));
+        let (p8, v8) = (k("p8", 5), k("v8", 5));
+        assert!(p8.is_pipelined() && !v8.is_pipelined() && !k("g4b", 4).is_pipelined());
         let tile = FLASH_COLS * (128 + 8) * 2;
         assert_eq!(v8.smem_bytes(128), 4 * tile + 4 * FLASH_COLS * 4);
         assert_eq!(v8.smem_bytes(128), flash_smem_bytes(128, 5, 1));
@@ -1039,8 +1024,6 @@ mod tests {
                 let fam = if is_wgmma_variant(v) { &HOPPER_FLASH_FAMILY } else { &FLASH_VARIANTS_FAMILY };
                 let line = fam.src.lines().find(|l| l.contains(&name)).unwrap_or_else(|| panic!("{name} undefined"));
                 assert_eq!(is_pipelined_variant(v), line.contains("FL_PIPE"), "{v} d{dp}: {line}");
-                let three = line.contains("FL_PIPE") || line.contains("FL_AHEAD2");
-                assert_eq!(is_three_buffer_variant(v), three, "{v} d{dp}: {line}");
             }
         }
     }

@@ -180,12 +180,6 @@ pub const FLASH_VARIANTS_FAMILY: Family = Family {
         "attention_flash_p4_bf16_d64",
         "attention_flash_p4_bf16_d80",
         "attention_flash_p4_bf16_d128",
-        "attention_flash_a5_bf16_d64",
-        "attention_flash_a5_bf16_d80",
-        "attention_flash_a5_bf16_d128",
-        "attention_flash_a8_bf16_d64",
-        "attention_flash_a8_bf16_d80",
-        "attention_flash_a8_bf16_d128",
     ],
 };
 
