@@ -817,12 +817,49 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
         let (q, k, v, pos, bk, bv, brows, bpos) = (&t.q, &t.k, &t.v, &t.pos, &t.bk, &t.bv, &t.brows, &t.bpos);
         let a = t.args(h);
         let flop = 4.0 * (nq * (nq + nb) * h * d) as f64;
+        // The raw launch of this shape (`splits` > 1: into `part`); also what names the default's kernel.
+        let raw = |splits: usize, part: u64, key_groups: Option<bool>| -> Result<FlashRaw> {
+            let (q_rs, kv_rs) = FlashRaw::dense_strides(h, h, d);
+            Ok(FlashRaw {
+                nq,
+                nf: nq,
+                nb,
+                nb_total: nb,
+                heads: h,
+                kv_heads: h,
+                d,
+                dp: d.div_ceil(16) * 16,
+                causal: false,
+                qp: ptr(q, s)?,
+                qpos: ptr(pos, s)?,
+                kp: ptr(k, s)?,
+                vp: ptr(v, s)?,
+                kvp: ptr(pos, s)?,
+                bk: if nb > 0 { ptr(bk, s)? } else { 0 },
+                bv: if nb > 0 { ptr(bv, s)? } else { 0 },
+                brows: if nb > 0 { ptr(brows, s)? } else { 0 },
+                bpos: if nb > 0 { ptr(bpos, s)? } else { 0 },
+                batch: 1,
+                zstride: 0,
+                zstride_in: 0,
+                q_rs,
+                kv_rs,
+                splits,
+                part,
+                pdl: false,
+                key_groups,
+            })
+        };
         let mut reference: Option<Vec<u32>> = None;
         for &name in &configs {
             set_flash_variant(name)?;
             let dp = d.div_ceil(16) * 16;
-            // What the launches below run (the selected variant, or the default's pick by shape).
-            let fk = flash_kernel_for(dp, nq, h, sms, kern.wgmma_flash);
+            // What the launches below run: the selected variant, or the launcher's pick for the shape (since
+            // session 16 a key-group kernel where one suits it, which sums in another order than v1).
+            let fk = match name {
+                Some(_) => flash_kernel_for(dp, nq, h, sms, kern.wgmma_flash),
+                None => flash_kernel_for_launch(&kern, s, &raw(1, 0, None)?)?,
+            };
             if kern.func(&fk.name).is_err() {
                 let row = format!("flash {:<8} {label:<17} not loaded ({})", name.unwrap_or("default"), fk.name);
                 println!("{row}");
@@ -833,8 +870,9 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
             cuda_attention::launch_attention(&kern, s, &a, &mut out, None, AttnKernel::Flash)?;
             let got = out.to_vec_f32()?;
             let bits: Vec<u32> = got.iter().map(|x| x.to_bits()).collect();
-            // A selected variant or the default (Kernels::wgmma_flash on an sm_90 card) may be a wgmma kernel.
-            let exact = !fk.is_wgmma();
+            // A selected variant or the default (Kernels::wgmma_flash on an sm_90 card) may be a wgmma kernel, and the
+            // default a key-group one: both are held to the tolerance, not to v1's bits.
+            let exact = !fk.is_wgmma() && fk.groups <= 1;
             let (same, verdict) = match &reference {
                 None => {
                     reference = Some(bits);
@@ -901,36 +939,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
         for (splits, key_groups) in [(2usize, None), (3, None), (4, None), (1, Some(true))] {
             let mut out = Tensor::zeros(&[nq, h * d], DType::Bf16, gpu)?;
             let mut part = Tensor::zeros(&[flash_part_len(splits, nq, h, d)], DType::F32, gpu)?;
-            let (q_rs, kv_rs) = FlashRaw::dense_strides(h, h, d);
-            let fr = FlashRaw {
-                nq,
-                nf: nq,
-                nb,
-                nb_total: nb,
-                heads: h,
-                kv_heads: h,
-                d,
-                dp: d.div_ceil(16) * 16,
-                causal: false,
-                qp: ptr(&q, s)?,
-                qpos: ptr(&pos, s)?,
-                kp: ptr(&k, s)?,
-                vp: ptr(&v, s)?,
-                kvp: ptr(&pos, s)?,
-                bk: if nb > 0 { ptr(&bk, s)? } else { 0 },
-                bv: if nb > 0 { ptr(&bv, s)? } else { 0 },
-                brows: if nb > 0 { ptr(&brows, s)? } else { 0 },
-                bpos: if nb > 0 { ptr(&bpos, s)? } else { 0 },
-                batch: 1,
-                zstride: 0,
-                zstride_in: 0,
-                q_rs,
-                kv_rs,
-                splits,
-                part: if splits > 1 { ptr_mut(&mut part, s)? } else { 0 },
-                pdl: false,
-                key_groups,
-            };
+            let fr = raw(splits, if splits > 1 { ptr_mut(&mut part, s)? } else { 0 }, key_groups)?;
             let op = ptr_mut(&mut out, s)?;
             // SAFETY: the tensors above have the sizes FlashRaw documents for these dims.
             let launch = || unsafe { launch_flash_raw(&kern, s, &fr, op, 0, 0) };
