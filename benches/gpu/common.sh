@@ -209,14 +209,16 @@ gpu_packed_out() {
   exec > >(tee "$GPU_BACK/stdout.txt") 2>&1
   trap 'tar cJf "$GPU_BACK/$GPU_PACK.tar.xz" -C "$OUT" . 2>/dev/null; echo "packed $(du -h "$GPU_BACK/$GPU_PACK.tar.xz" | cut -f1)"' EXIT
 }
-# gpu_sweep LABEL BIN — BIN/oft_serve_gpu's dense serve and issue 6's sweep (20 runs, 20 ms apart; a phase mark),
+# gpu_sweep LABEL BIN [ARGS] — BIN/oft_serve_gpu's dense serve and issue 6's sweep (20 runs, 20 ms apart; a phase mark; ARGS passed on),
 #                     log $OUT/sweep_LABEL.log, the rows printed; appends sweep_LABEL=rc.
 gpu_sweep() {
-  gpu_mark "sweep $1"
-  timeout 110 "$2/oft_serve_gpu" --runs 20 --warmup 3 --sweep --gap-ms 20 > "$OUT/sweep_$1.log" 2>&1
-  rcs="$rcs sweep_$1=$?"
-  echo "---- dense + sweep, $1 binaries, at $(el) s"
-  grep -E "^  (vision|llm|head|serve) |^  (arm|dense|reuse|delete|vc|vp)" "$OUT/sweep_$1.log"
+  local label=$1 bin=$2
+  shift 2  # the rest: more oft_serve_gpu arguments
+  gpu_mark "sweep $label"
+  timeout 110 "$bin/oft_serve_gpu" --runs 20 --warmup 3 --sweep --gap-ms 20 "$@" > "$OUT/sweep_$label.log" 2>&1
+  rcs="$rcs sweep_$label=$?"
+  echo "---- dense + sweep, $label ($bin $*), at $(el) s"
+  grep -E "^  (vision|llm|head|serve) |^  (arm|dense|reuse|delete|vc|vp)" "$OUT/sweep_$label.log"
 }
 # gpu_flash_sass — the SASS of the flash kernels a serve launches (decoder k2w6 / k2 / w8 at d 128, ViTs w8 d 64
 #                     and the 4-warp d 80), one file each in $OUT/sass/ (read line by line on the CPU machine), and

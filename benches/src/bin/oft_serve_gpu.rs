@@ -76,6 +76,15 @@ struct Args {
     /// rounds of the dense serve alternating the heuristic's picks and the tuned ones. Seconds of GPU time.
     #[arg(long, value_name = "ROUNDS", default_value_t = 0)]
     tune_vision: usize,
+    /// Skip the service's warm-up (`engine::warm_up`: one forward on black frames with its own instruction,
+    /// the head graph check, the vision GEMM search), which every other run does first so that it times what
+    /// the service serves. An A/B switch for what that history changes.
+    #[arg(long)]
+    no_service_warm_up: bool,
+    /// At the end, print the serve stream's cached GEMM plans (shape, pointer alignments, the algorithm in use),
+    /// one line each, to compare two processes.
+    #[arg(long)]
+    plans: bool,
 }
 
 /// An instruction of exactly `n` prompt tokens (after BOS) for this policy's tokenizer, if one is found.
@@ -144,6 +153,11 @@ fn main() -> anyhow::Result<()> {
     .with_context(|| format!("loading {src} on {}", device.name()))?;
     device.synchronize()?;
     let load = t.elapsed();
+    // What the service does before it reports ready (the ViT GEMMs' in-graph choice among it), so that the
+    // numbers below are the service's.
+    if !a.no_service_warm_up {
+        cleangate_service::engine::warm_up(&policy).context("the service's warm-up")?;
+    }
     let info = policy.info().clone();
     let instruction = instruction_of(&policy, PROMPT_TOKENS)?;
     let (p, wv) = (view(224, 224, 0), view(224, 224, 0x5a));
@@ -246,6 +260,15 @@ fn main() -> anyhow::Result<()> {
         sweep(&policy, &input, a.runs.max(1), a.warmup, gap, arms)?;
         print_tuning(tuned);
     }
+    if a.plans {
+        if let cleangate_kernels::Device::Cuda(b) = policy.device() {
+            let lines = b.blas(cleangate_kernels::cuda_backend::StreamRole::Serve)?.plan_report();
+            println!("  GEMM plans of the serve stream ({}):", lines.len());
+            for l in lines {
+                println!("    plan {l}");
+            }
+        }
+    }
     let a7b = info.hidden == 4096 && info.layers == 32 && layout.len == 605;
     if !a7b {
         println!("  (no TFLOP/s: the {QUERY_TFLOP} TFLOP/query figure is for the OFT-7B shape, L = 605)");
@@ -295,8 +318,8 @@ fn vision_ab(
 
 /// `--tune-vision`: the ViT branches' GEMM algorithms chosen by timing the whole embedding stage
 /// (`OftPolicy::tune_vision_gemms`), then the dense serve with the heuristic's picks and the tuned ones
-/// alternating in this process (the service does this search only with `CLEANGATE_VISION_TUNE=1`); the picks
-/// are left as the heuristic's at the end.
+/// alternating in this process. The picks are left as the service's warm-up leaves them: this search's (the
+/// default), or the heuristic's with `CLEANGATE_VISION_TUNE=0`.
 fn tune_vision(
     policy: &OftPolicy,
     input: &PolicyInput<'_>,
@@ -333,7 +356,8 @@ fn tune_vision(
         policy.set_vision_gemm_picks(&gemms, if tuned { &rep.picks } else { &zeros })?;
         Ok(())
     })?;
-    policy.set_vision_gemm_picks(&gemms, &zeros)?;
+    let keep = if cleangate_service::engine::vision_tune_at_warm_up() { &rep.picks } else { &zeros };
+    policy.set_vision_gemm_picks(&gemms, keep)?;
     Ok(())
 }
 

@@ -106,6 +106,8 @@ fn main() -> anyhow::Result<()> {
         }
     })
     .with_context(|| format!("loading {src}"))?;
+    // The service's warm-up (the ViT GEMMs' in-graph choice among it), so that the arms run what it serves.
+    cleangate_service::engine::warm_up(&policy).context("the service's warm-up")?;
     let policy = std::sync::Arc::new(policy);
     let info = policy.info().clone();
     let frames = FrameSource::synthetic(info.image_size as u32, info.num_views, info.proprio_dim);

@@ -450,6 +450,56 @@ impl Blas {
         self.inner.lock().plans.len()
     }
 
+    /// One line per cached plan, sorted: types, shape, epilogue, batch count, the pointer alignments and SM target
+    /// it was planned for, and the algorithm in use (its rank among the candidates, cuBLASLt's algorithm and tile
+    /// ids). For a benchmark that compares two processes' plans (`oft_serve_gpu --plans`).
+    pub fn plan_report(&self) -> Vec<String> {
+        use sys::cublasLtMatmulAlgoConfigAttributes_t as Cfg;
+        let inner = self.inner.lock();
+        let config = |algo: &sys::cublasLtMatmulAlgo_t, attr: Cfg| -> i64 {
+            let (mut v, mut written) = (0u32, 0usize);
+            // SAFETY: `algo` is a plan's initialised algorithm; the attribute is a u32 (cuBLASLt's documentation).
+            let st = unsafe {
+                sys::cublasLtMatmulAlgoConfigGetAttribute(
+                    algo,
+                    attr,
+                    &mut v as *mut u32 as *mut c_void,
+                    size_of::<u32>(),
+                    &mut written,
+                )
+            };
+            if st == sys::cublasStatus_t::CUBLAS_STATUS_SUCCESS {
+                v as i64
+            } else {
+                -1
+            }
+        };
+        let mut lines: Vec<String> = inner
+            .plans
+            .iter()
+            .map(|(k, p)| {
+                let rank = p.candidates.iter().position(|c| *c == p.algo).map_or(-1, |r| r as i64);
+                format!(
+                    "{:?} {:>4} x {:>5} x {:>5} {:?} batch {} align {:?} sms {} | rank {rank} of {} algo {} tile {} splitk {}",
+                    k.types,
+                    k.shape.t,
+                    k.shape.k,
+                    k.shape.n,
+                    k.epilogue,
+                    k.batch.count,
+                    k.align,
+                    k.sm_target,
+                    p.candidates.len(),
+                    config(&p.algo, Cfg::CUBLASLT_ALGO_CONFIG_ID),
+                    config(&p.algo, Cfg::CUBLASLT_ALGO_CONFIG_TILE_ID),
+                    config(&p.algo, Cfg::CUBLASLT_ALGO_CONFIG_SPLITK_NUM),
+                )
+            })
+            .collect();
+        lines.sort();
+        lines
+    }
+
     /// The heuristic's candidate count for the cached plans of (types, shape, epilogue, batch count), whatever
     /// their pointer alignments or SM target (0 where none is cached yet).
     pub fn candidate_count(&self, types: GemmTypes, shape: GemmShape, epilogue: Epilogue, batch: u32) -> usize {

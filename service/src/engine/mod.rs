@@ -15,7 +15,7 @@ use cleangate_schema::{
     Field, HealthState, Mechanism, Provenance, RequestError, Status, ValidatedRequest, MAX_ACTION_VALUES,
 };
 
-pub use model_slot::ModelSlot;
+pub use model_slot::{vision_tune_at_warm_up, warm_up, ModelSlot};
 pub use refresh::{LateRefresh, RefreshOptions, RefreshStats, RefreshWorker};
 pub use session::{ClientKey, Session, SessionTable};
 pub use worker::{Done, EngineWorker, PayloadRef};

@@ -123,9 +123,11 @@ fn load_and_warm(slot: &ModelSlot, source: &ModelSource, options: &LoadOptions) 
     slot.state.store(HealthState::Ready as u32, Ordering::Release);
 }
 
-/// One forward on black frames and zero proprio: checks the model runs and pages its weights in; then the
-/// head graph's warm-up check (`OftPolicy::check_head_graph`).
-fn warm_up(policy: &OftPolicy) -> Result<(), crate::model::InferError> {
+/// The service's warm-up, also run by the benchmarks so that they time what the service serves. One forward on
+/// black frames and zero proprio: checks the model runs and pages its weights in; then the head graph's warm-up
+/// check (`OftPolicy::check_head_graph`) and, unless `CLEANGATE_VISION_TUNE=0`, the in-graph choice of the ViT
+/// GEMMs' algorithms. Progress and results go to stderr, one line each.
+pub fn warm_up(policy: &OftPolicy) -> Result<(), crate::model::InferError> {
     let info = policy.info();
     let s = info.image_size;
     let black = vec![0u8; s * s * 3];
@@ -138,7 +140,9 @@ fn warm_up(policy: &OftPolicy) -> Result<(), crate::model::InferError> {
         eprintln!("cleangate: warning: {warning}");
     }
     if vision_tune_at_warm_up() && policy.has_embed_graph() {
-        eprintln!("cleangate: CLEANGATE_VISION_TUNE=1: choosing the vision GEMMs' algorithms in the graph (seconds)…");
+        eprintln!(
+            "cleangate: choosing the vision GEMMs' algorithms in the graph (a few seconds; CLEANGATE_VISION_TUNE=0 skips it)…"
+        );
         let t = Instant::now();
         if let Some((gemms, rep)) = policy.tune_vision_gemms(&input, 10)? {
             let changed = rep.picks.iter().filter(|&&r| r != 0).count();
@@ -154,9 +158,18 @@ fn warm_up(policy: &OftPolicy) -> Result<(), crate::model::InferError> {
     Ok(())
 }
 
-/// `CLEANGATE_VISION_TUNE=1` (off by default; not yet measured on a GPU, session 15): the warm-up also picks the
-/// embedding graph's ViT GEMM algorithms by timing the whole stage (`OftPolicy::tune_vision_gemms`: a few
-/// seconds on OFT-7B), instead of taking cuBLASLt's first pick for each.
-fn vision_tune_at_warm_up() -> bool {
-    std::env::var("CLEANGATE_VISION_TUNE").is_ok_and(|v| v == "1")
+/// On by default since session 19; `CLEANGATE_VISION_TUNE=0` turns it off. The warm-up picks the embedding graph's
+/// ViT GEMM algorithms by timing the whole stage (`OftPolicy::tune_vision_gemms`: 4.6 s on OFT-7B on the H100),
+/// instead of taking cuBLASLt's first pick for each. Measured on the H100 (session 19, `oft_serve_gpu
+/// --tune-vision 3`, heuristic and tuned picks alternated three rounds in one process): vision p50 −0.09 to −0.11
+/// ms, serve p50 −0.10 ms every round.
+pub fn vision_tune_at_warm_up() -> bool {
+    match std::env::var("CLEANGATE_VISION_TUNE").as_deref() {
+        Ok("0") => false,
+        Ok("1") | Err(_) => true,
+        Ok(v) => {
+            eprintln!("cleangate: CLEANGATE_VISION_TUNE={v} is not 0 or 1; tuning the vision GEMMs (the default)");
+            true
+        }
+    }
 }
