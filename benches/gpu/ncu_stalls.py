@@ -46,13 +46,15 @@ def main():
         addr = next(i for i, c in enumerate(h) if "address" in c.lower())
         samp = [i for i, c in enumerate(h) if "sampl" in c.lower()]
         allc = next((i for i in samp if "all" in h[i].lower()), samp[0] if samp else None)
-        reasons = [i for i, c in enumerate(h) if "stall" in c.lower() and i not in samp]
+        # The "(Not Issued)" columns split the same samples again (those taken while the warp issued nothing):
+        # summed with the others they would count those samples twice.
+        reasons = [i for i, c in enumerate(h) if "stall" in c.lower() and i not in samp and "not issued" not in c.lower()]
         execd = next((i for i, c in enumerate(h) if c.lower().startswith("instructions executed")), None)
         if allc is None:
             print(f"table {k}: no sampling column in {h}")
             continue
         total = sum(num(r[allc]) for r in rows) or 1.0
-        print(f"== table {k}: {len(rows)} instructions, {total:.0f} samples; columns: {', '.join(h)}")
+        print(f"== table {k}: {len(rows)} instructions, {total:.0f} samples, {len(h)} columns")
         by_op = collections.Counter()
         for r in rows:
             op = r[src].strip().split()

@@ -1,0 +1,69 @@
+#!/usr/bin/env bash
+# Session 19's fourth call (H100): per-kernel GPU time of one "reuse all r=0.7" serve with the old binaries
+# (194e343, LLM 7.51–7.67 ms in s19a/s19b) and this commit's (8.01–8.14 ms; the same CUDA sources and, by s19c's
+# plan dump, GEMM plans, with or without the service's warm-up), to find what takes the extra ≈ 0.45 ms. The new
+# binaries run with --no-service-warm-up (s19c: as slow without it), since under ncu the warm-up's vision search
+# (≈ 100 embeddings of ≈ 200 kernels, each profiled alone) outlasted the 180 s it was given (session 19's run).
+# profile.sh's method (ncu, each graph node alone, gpu__time_duration only, clocks and caches as they are), the
+# arm's last serve summarised per kernel name for both, then the names whose time differs most. Logs packed in
+# $OUT/s19d.tar.xz, printout $OUT/stdout.txt.
+#   run(command="CAP=420 bash benches/gpu/s19d.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+set -uo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+source "$here/common.sh"
+gpu_packed_out s19d
+gpu_setup s19d
+NCU="$(command -v ncu || echo /usr/local/cuda/bin/ncu)"
+for which in new old; do
+  bin="$BIN"; extra=(--no-service-warm-up); [ "$which" = old ] && { bin="$BIN/old"; extra=(); }
+  [ "$which" = new ] && limit=$(( ($(cap_left) - 20) / 2 ))
+  [ "$which" = old ] && limit=$(( $(cap_left) - 20 ))
+  echo "---- ncu, $which binaries, limit $limit s, at $(el) s"
+  timeout "$limit" "$NCU" --graph-profiling node --metrics gpu__time_duration.sum --clock-control none \
+    --cache-control none --csv --print-units base "$bin/oft_serve_gpu" --runs 2 --warmup 1 --sweep \
+    --arm "reuse all r=0.7" "${extra[@]}" > "$OUT/ncu_$which.csv" 2> "$OUT/ncu_$which.log"
+  echo "ncu $which rc=$? at $(el) s"
+done
+python3 - "$OUT/ncu_new.csv" "$OUT/ncu_old.csv" <<'PY'
+import csv, sys, collections
+def last_serve(path):
+    try:
+        rows = [r for r in csv.reader(open(path)) if len(r) > 10]
+    except OSError:
+        return None
+    if not rows:
+        return None
+    head = rows[0]
+    ki, vi = head.index("Kernel Name"), head.index("Metric Value")
+    body = rows[1:]
+    names = [r[ki].split("(")[0] for r in body]
+    starts = [i for i, n in enumerate(names) if n.startswith("crop_normalize2") or n.startswith("normalize2")]
+    if starts:
+        body, names = body[starts[-1]:], names[starts[-1]:]
+    tot = collections.defaultdict(lambda: [0, 0.0])
+    seq = []
+    for r in body:
+        try:
+            t = float(r[vi].replace(",", "")) / 1e6
+        except ValueError:
+            continue
+        n = r[ki].split("(")[0][:56]
+        tot[n][0] += 1
+        tot[n][1] += t
+        seq.append((n, t))
+    return tot, seq
+new, old = last_serve(sys.argv[1]), last_serve(sys.argv[2])
+for label, x in (("new", new), ("old", old)):
+    if x:
+        print(f"{label}: {len(x[1])} launches, {sum(t for _, t in x[1]):.3f} ms of kernel time")
+    else:
+        print(f"{label}: no rows")
+if new and old:
+    names = set(new[0]) | set(old[0])
+    diff = sorted(names, key=lambda n: -abs(new[0].get(n, [0, 0])[1] - old[0].get(n, [0, 0])[1]))
+    print(f"{'kernel':<56} {'new n':>6} {'new ms':>8} {'old n':>6} {'old ms':>8}")
+    for n in diff[:25]:
+        a, b = new[0].get(n, [0, 0.0]), old[0].get(n, [0, 0.0])
+        print(f"{n:<56} {a[0]:>6} {a[1]:>8.3f} {b[0]:>6} {b[1]:>8.3f}")
+PY
+echo "rc: total $(el) s"
