@@ -144,15 +144,23 @@ pub fn warm_up(policy: &OftPolicy) -> Result<(), crate::model::InferError> {
             "cleangate: choosing the vision GEMMs' algorithms in the graph (a few seconds; CLEANGATE_VISION_TUNE=0 skips it)…"
         );
         let t = Instant::now();
-        if let Some((gemms, rep)) = policy.tune_vision_gemms(&input, 10)? {
-            let changed = rep.picks.iter().filter(|&&r| r != 0).count();
-            eprintln!(
-                "cleangate: vision stage {:.3} → {:.3} ms ({changed} of {} GEMM shapes off the heuristic's pick; {:.1} s)",
-                rep.baseline_ms,
-                rep.tuned_ms,
-                gemms.len(),
-                t.elapsed().as_secs_f64()
-            );
+        match policy.tune_vision_gemms(&input, 10) {
+            Ok(Some((gemms, rep))) => {
+                let changed = rep.picks.iter().filter(|&&r| r != 0).count();
+                eprintln!(
+                    "cleangate: vision stage {:.3} → {:.3} ms ({changed} of {} GEMM shapes off the heuristic's pick; {:.1} s)",
+                    rep.baseline_ms,
+                    rep.tuned_ms,
+                    gemms.len(),
+                    t.elapsed().as_secs_f64()
+                );
+            }
+            Ok(None) => {}
+            // A speed-up, not a condition of serving: the model ran above, with the heuristic's picks.
+            Err(e) => eprintln!(
+                "cleangate: warning: the vision GEMM search failed ({e}); serving with cuBLASLt's first picks \
+                 (CLEANGATE_VISION_TUNE=0 skips the search)"
+            ),
         }
     }
     Ok(())

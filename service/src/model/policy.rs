@@ -456,7 +456,8 @@ impl OftPolicy {
     /// Chooses the ViT branches' cuBLASLt algorithms by timing the whole embedding stage on `input`
     /// (`cleangate_kernels::algo_search`: one GEMM shape at a time, each candidate the median of `runs`
     /// synchronised embeds after one untimed embed that captures the graph; a pick must beat the current one by
-    /// 0.5 %). Leaves the picks in place. None where this policy has no embedding graph. Seconds of work.
+    /// 0.5 %). Leaves the picks in place; after an error, the heuristic's. None where this policy has no embedding
+    /// graph. Seconds of work.
     pub fn tune_vision_gemms(
         &self,
         input: &PolicyInput<'_>,
@@ -480,8 +481,16 @@ impl OftPolicy {
             Ok(t[t.len() / 2])
         };
         let mut set = |i: usize, r: usize| -> Result<(), InferError> { Ok(g.choose(&gemms[i], r)?) };
-        let report = coordinate_descent(&counts, 0.005, 1, &mut set, &mut measure)?;
-        Ok(Some((gemms, report)))
+        match coordinate_descent(&counts, 0.005, 1, &mut set, &mut measure) {
+            Ok(report) => Ok(Some((gemms, report))),
+            Err(e) => {
+                // A search cut short leaves no half-chosen set behind: the heuristic's picks again.
+                for v in &gemms {
+                    let _ = g.choose(v, 0);
+                }
+                Err(e)
+            }
+        }
     }
 
     /// Sets the ViT branches' GEMMs of `gemms` to candidate `picks[i]` (0: the heuristic's first), as
