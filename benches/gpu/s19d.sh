@@ -16,8 +16,10 @@ gpu_setup s19d
 NCU="$(command -v ncu || echo /usr/local/cuda/bin/ncu)"
 for which in new old; do
   bin="$BIN"; extra=(--no-service-warm-up); [ "$which" = old ] && { bin="$BIN/old"; extra=(); }
+  # Each ≤ 150 s (the old half took 90 in session 19), the new half leaving the old at least half of the rest.
   [ "$which" = new ] && limit=$(( ($(cap_left) - 20) / 2 ))
   [ "$which" = old ] && limit=$(( $(cap_left) - 20 ))
+  [ "$limit" -gt 150 ] && limit=150
   echo "---- ncu, $which binaries, limit $limit s, at $(el) s"
   timeout "$limit" "$NCU" --graph-profiling node --metrics gpu__time_duration.sum --clock-control none \
     --cache-control none --csv --print-units base "$bin/oft_serve_gpu" --runs 2 --warmup 1 --sweep \
@@ -66,4 +68,15 @@ if new and old:
         a, b = new[0].get(n, [0, 0.0]), old[0].get(n, [0, 0.0])
         print(f"{n:<56} {a[0]:>6} {a[1]:>8.3f} {b[0]:>6} {b[1]:>8.3f}")
 PY
-echo "rc: total $(el) s"
+# Then, if 90 s are left: issue 6's sweep with the new binaries, plain and with CLEANGATE_PDL=1 (programmatic
+# dependent launch in the graphs: −0.06 ms on the H200 in session 14; never run on an H100).
+rcs=""
+if [ "$(cap_left)" -gt 90 ]; then
+  gpu_sweep new "$BIN"
+  export CLEANGATE_PDL=1
+  gpu_sweep pdl "$BIN"
+  unset CLEANGATE_PDL
+else
+  echo "---- PDL sweep skipped: $(cap_left) s left"
+fi
+echo "rc:$rcs total $(el) s"
