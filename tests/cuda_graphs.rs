@@ -239,6 +239,49 @@ fn decoder_graphs_match_the_op_by_op_decoder() {
     compare("dense, both views", &p.llm(&emb, &plan, None).unwrap(), &p.llm_eager(&emb, &plan, None).unwrap());
 }
 
+/// The reuse KV base's staging (`gpu_kv_stage`): a serve whose base did not change copies nothing and gives the
+/// same bits; a prestaged copy (on its own stream, waited for by the replay) gives the same bits as the serve's
+/// own copy; a prestage of another base before a serve of the first is overridden by that serve's copy; and a
+/// base changed in place (`apply`) is copied again: its new rows, spliced by a second kept set, must be what the
+/// decoder reads (the op-by-op decoder reads the base directly).
+#[test]
+fn staged_kv_base_is_the_base_the_serve_names() {
+    use cleangate_kernels::StreamRole;
+    let Some(tp) = cuda() else { return };
+    let p = &*tp.p;
+    let layers = p.info().layers;
+    let (emb, span, _, dense) = primary_dense_setup(p, 7);
+    let mut d = p.llm(&emb, &dense, None).unwrap();
+    let mut a = KvBase::from_rows(span, std::mem::take(&mut d.kv), layers, 7).expect("dense covers S");
+    let (emb8, _, _, dense8) = primary_dense_setup(p, 8);
+    let mut d8 = p.llm(&emb8, &dense8, None).unwrap();
+    let b = KvBase::from_rows(span, std::mem::take(&mut d8.kv), layers, 8).expect("dense covers S");
+    assert_ne!(a.contents_id(), b.contents_id());
+    let kept: Vec<usize> = (0..span.len).filter(|i| i % 9 == 0).take(kept_count(0.9, span.len)).collect();
+    let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Reuse, 0, None, None);
+    let bits = |o: &LlmOutput| o.hidden.to_vec_f32().unwrap().iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
+    let first = bits(&p.llm(&emb, &plan, Some(&a)).unwrap());
+    assert_eq!(bits(&p.llm(&emb, &plan, Some(&a)).unwrap()), first, "the unchanged base, not copied again");
+    compare("after base b", &p.llm(&emb, &plan, Some(&b)).unwrap(), &p.llm_eager(&emb, &plan, Some(&b)).unwrap());
+    let mark = || p.device().mark(StreamRole::Serve).unwrap().expect("a CUDA mark");
+    assert!(p.prestage_kv(&a, &mark()).unwrap(), "the workspace exists and is wide enough");
+    assert_eq!(bits(&p.llm(&emb, &plan, Some(&a)).unwrap()), first, "the prestaged base");
+    assert!(p.prestage_kv(&b, &mark()).unwrap());
+    assert_eq!(bits(&p.llm(&emb, &plan, Some(&a)).unwrap()), first, "a prestage of b, then a serve of a");
+    // `apply` with frame 8's K/V of the first kept set; a second, disjoint kept set then splices those rows.
+    let kept2: Vec<usize> = (0..span.len).filter(|i| i % 9 == 4).take(kept_count(0.9, span.len)).collect();
+    let plan2 = sparse_plan(&emb.layout, span, &kept2, Mechanism::Reuse, 0, None, None);
+    let collect = sparse_plan(&emb8.layout, span, &kept, Mechanism::Reuse, 0, None, Some(span));
+    let rows = p.llm(&emb8, &collect, Some(&a)).unwrap().kv;
+    let stale = bits(&p.llm(&emb, &plan2, Some(&a)).unwrap()); // stages a's contents before the apply
+    let before = a.contents_id();
+    a.apply(&rows).unwrap();
+    assert_ne!(a.contents_id(), before, "new contents, new id");
+    let after = p.llm(&emb, &plan2, Some(&a)).unwrap();
+    assert_ne!(bits(&after), stale, "the decoder read the staged rows from before the apply");
+    compare("after apply", &after, &p.llm_eager(&emb, &plan2, Some(&a)).unwrap());
+}
+
 /// The refresh stream's decoder is captured as layer segments (replayed one after another, each starting from
 /// the workspace state the previous one left): it must equal the op-by-op decoder too, for the dense pass a
 /// refresh runs and for a plan that switches rows inside a segment (delete from 2) or between segments.

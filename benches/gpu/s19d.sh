@@ -13,6 +13,9 @@ here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_packed_out s19d
 gpu_setup s19d
+# The core CUDA tests first (cuda_graphs has staged_kv_base_is_the_base_the_serve_names, written in session 19).
+gpu_tests_core
+gpu_clock_start
 NCU="$(command -v ncu || echo /usr/local/cuda/bin/ncu)"
 for which in new old; do
   bin="$BIN"; extra=(--no-service-warm-up); [ "$which" = old ] && { bin="$BIN/old"; extra=(); }
@@ -68,10 +71,13 @@ if new and old:
         a, b = new[0].get(n, [0, 0.0]), old[0].get(n, [0, 0.0])
         print(f"{n:<56} {a[0]:>6} {a[1]:>8.3f} {b[0]:>6} {b[1]:>8.3f}")
 PY
-# Then, if 90 s are left: issue 6's sweep with the new binaries, plain and with CLEANGATE_PDL=1 (programmatic
-# dependent launch in the graphs: −0.06 ms on the H200 in session 14; never run on an H100).
-rcs=""
-if [ "$(cap_left)" -gt 90 ]; then
+# Then, as time allows: issue 6's sweep with the new binaries, plain, with CLEANGATE_PDL=1 (programmatic dependent
+# launch in the graphs: −0.06 ms on the H200 in session 14; never run on an H100) and with CLEANGATE_PRESTAGE=1
+# (session 19: a reuse serve's KV-base copy, 134 MB primary / 268 MB both views, queued beside the vision stage;
+# the sweep's bases never change, so there the staging buffer's memory already skips the copy and the switch
+# should change nothing); then vc+refresh in rollout (a new base every serve) without and with the switch.
+# Predicted for the switch: vc+refresh serve p50 −0.05 to −0.15 ms.
+if [ "$(cap_left)" -gt 120 ]; then
   gpu_sweep new "$BIN"
   export CLEANGATE_PDL=1
   gpu_sweep pdl "$BIN"
@@ -79,4 +85,20 @@ if [ "$(cap_left)" -gt 90 ]; then
 else
   echo "---- PDL sweep skipped: $(cap_left) s left"
 fi
+if [ "$(cap_left)" -gt 60 ]; then
+  export CLEANGATE_PRESTAGE=1
+  gpu_sweep prestage "$BIN"
+  unset CLEANGATE_PRESTAGE
+fi
+if [ "$(cap_left)" -gt 150 ]; then
+  for v in 0 1; do
+    gpu_mark "rollout prestage=$v"
+    CLEANGATE_PRESTAGE=$v timeout 70 "$BIN/rollout_gpu" --chunks 100 --window-ms 400 --episode 50 \
+      --arms vc+refresh --contention-chunks 0 > "$OUT/rollout_prestage$v.log" 2>&1
+    rcs="$rcs rollout_prestage$v=$?"
+    echo "---- vc+refresh rollout, CLEANGATE_PRESTAGE=$v"
+    grep -E "^  (arm|vc\+refresh)|stage p50" "$OUT/rollout_prestage$v.log"
+  done
+fi
+gpu_clock_summary
 echo "rc:$rcs total $(el) s"

@@ -70,6 +70,12 @@ fn wait_on(s: &CudaStream, mark: &StreamMark) -> Result<()> {
 }
 
 impl StreamMark {
+    /// Makes `s` wait (on the GPU, the host does not block) until this mark has passed: for a stream the
+    /// backend does not own (the decoder's prestage copies).
+    pub fn wait_on(&self, s: &CudaStream) -> Result<()> {
+        wait_on(s, self)
+    }
+
     /// GPU time from `earlier` to this mark in ms (both from `timing_mark`); blocks until both have passed.
     pub fn ms_since(&self, earlier: &StreamMark) -> Result<f32> {
         earlier

@@ -23,7 +23,7 @@
 //!
 //! Inputs written before each replay (so gates and positions change without a capture): pos0/pos1, keep,
 //! base rows/positions, probe rows, K/V destinations, the embeddings E (copied in), and the reuse KV base
-//! (staged: copied layer by layer into a fixed buffer, because the active/shadow bases move).
+//! (staged: copied layer by layer into a fixed buffer, because the active/shadow bases move; `gpu_kv_stage`).
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -38,11 +38,13 @@ use cleangate_kernels::cuda::launch::{drv, ptr};
 use cleangate_kernels::cuda::raw::RawOps;
 use cleangate_kernels::cuda_backend::{CudaBackend, StreamMark};
 use cleangate_kernels::{DType, Device, KernelError, StreamRole, Tensor};
+use cudarc::driver::CudaStream;
 use parking_lot::Mutex;
 
 use super::arch::LlmArch;
 use super::error::InferError;
 use super::gpu_graph::{copy_d2d, tensor_from, Buf, Graph};
+use super::gpu_kv_stage::{copy_base, Staged};
 use super::kv_base::{KvBase, KvRows};
 use super::llama::{indices_of, Layer, LlmOutput, LlmPlan};
 use crate::skip::signals::SignalAccumulator;
@@ -181,6 +183,8 @@ struct Runner {
     /// Per key, the decoder as consecutive layer segments (one on the serve stream; `REFRESH_SEGMENTS` on
     /// the refresh stream).
     graphs: HashMap<Key, Vec<Graph>>,
+    /// The KV base in `ws.stage_k` / `stage_v` (`gpu_kv_stage`).
+    staged: Option<Staged>,
 }
 
 /// The refresh pass is captured as this many graphs of consecutive layers; between two, the refresh worker
@@ -219,6 +223,8 @@ pub struct LlmGraphs {
     serve: Mutex<Option<Runner>>,
     refresh: Mutex<Option<Runner>>,
     captures: AtomicUsize,
+    /// `prestage`'s copy stream.
+    prestage: Mutex<Option<Arc<CudaStream>>>,
 }
 
 impl LlmGraphs {
@@ -229,12 +235,52 @@ impl LlmGraphs {
             serve: Mutex::new(None),
             refresh: Mutex::new(None),
             captures: AtomicUsize::new(0),
+            prestage: Mutex::new(None),
         }
     }
 
     /// Graphs captured so far over both streams (a gate change must never add one: DESIGN §6).
     pub fn captures(&self) -> usize {
         self.captures.load(Ordering::Relaxed)
+    }
+
+    /// Queues the copy of `base` into the serve workspace's staging buffer on the prestage stream
+    /// (`gpu_kv_stage`; `serve_chunk` calls it with `CLEANGATE_PRESTAGE=1`), for a reuse serve whose vision
+    /// stage is queued: the copy runs beside it, after `before` (a serve-stream mark taken before the vision
+    /// stage: the serves that read the buffer, and the dense pass or accumulate scatter that wrote the base), and
+    /// the serve's decoder replay waits for it instead of copying. Whether the buffer now holds (or will hold)
+    /// `base`. False, and nothing queued, before the first serve built the workspace, or where the buffer is
+    /// narrower than the base (the serve rebuilds it and copies).
+    pub fn prestage(&self, base: &KvBase, before: &StreamMark) -> Result<bool, InferError> {
+        let mut slot = self.serve.lock();
+        let Some(runner) = slot.as_mut() else { return Ok(false) };
+        if runner.ws.cap.span < base.span.len {
+            return Ok(false);
+        }
+        if runner.staged.as_ref().is_some_and(|st| st.id == base.contents_id()) {
+            return Ok(true);
+        }
+        let cs = self.prestage_stream()?;
+        // An earlier prestaged copy is before this one on `cs` itself.
+        before.wait_on(&cs)?;
+        runner.staged = None;
+        let kd = self.arch.kv_heads * self.arch.head_dim();
+        let ws = &runner.ws;
+        copy_base(&cs, (&ws.stage_k, &ws.stage_v), ws.cap.span, kd, base)?;
+        let ready = cs.record_event(None).map_err(drv("cuEventRecord"))?;
+        runner.staged = Some(Staged { id: base.contents_id(), ready: Some(ready) });
+        Ok(true)
+    }
+
+    /// The stream `prestage` copies on, created on first use.
+    fn prestage_stream(&self) -> Result<Arc<CudaStream>, InferError> {
+        let mut slot = self.prestage.lock();
+        if let Some(s) = slot.as_ref() {
+            return Ok(s.clone());
+        }
+        let s = self.backend.ctx.new_stream().map_err(drv("cuStreamCreate (prestage)"))?;
+        *slot = Some(s.clone());
+        Ok(s)
     }
 
     /// Whether this runner can compute `plan` (the flash kernel supports the head dim).
@@ -358,10 +404,14 @@ impl LlmGraphs {
         };
         let fits = |r: &Runner| r.ws.cap.rows >= len && r.ws.cap.span >= span_need;
         if !slot.as_ref().is_some_and(fits) {
-            // (Re)build the workspace for the larger shape; graphs bake addresses, so they go with it.
+            // (Re)build the workspace for the larger shape; graphs bake addresses, so they go with it. Its buffers
+            // are freed in the order of this stream, so first after a prestaged copy into them.
+            if let Some(st) = slot.as_ref().and_then(|r| r.staged.as_ref()) {
+                st.settle(&s)?;
+            }
             let old = slot.take().map(|r| r.ws.cap);
             let cap = Cap { rows: len.max(old.map_or(0, |c| c.rows)), span: span_need.max(old.map_or(0, |c| c.span)) };
-            *slot = Some(Runner { ws: Workspace::new(&dev, role, a, cap)?, graphs: HashMap::new() });
+            *slot = Some(Runner { ws: Workspace::new(&dev, role, a, cap)?, graphs: HashMap::new(), staged: None });
         }
         let Some(runner) = slot.as_mut() else {
             return Err(InferError::Plan { message: "llm runner missing".into() });
@@ -386,16 +436,16 @@ impl LlmGraphs {
         unsafe { copy_d2d(&s, ws.e.p, ptr(e, &s)?, eb)? };
         if inp.key.nb > 0 {
             let b = base.ok_or_else(|| InferError::Plan { message: "reuse needs a KV base".into() })?;
-            let lb = b.span.len * kd * 2;
-            for (l, lk) in b.layers.iter().enumerate() {
-                if lk.k.dtype() != DType::Bf16 || lk.k.len() != b.span.len * kd || lk.v.len() != lk.k.len() {
-                    return Err(InferError::Plan { message: format!("KV base layer {l} is not bf16 (|S|, kd)") });
-                }
-                // SAFETY: each base layer holds |S|·kd bf16 (checked); the staging buffer holds layers·cap.span·kd
-                // with cap.span ≥ |S|.
-                unsafe {
-                    copy_d2d(&s, ws.stage_k.at(l * ws.cap.span * kd), ptr(&lk.k, &s)?, lb)?;
-                    copy_d2d(&s, ws.stage_v.at(l * ws.cap.span * kd), ptr(&lk.v, &s)?, lb)?;
+            match &runner.staged {
+                // Already there (an unchanged base, or `prestage`'s copy, which this stream waits for).
+                Some(st) if st.id == b.contents_id() => st.settle(&s)?,
+                other => {
+                    if let Some(st) = other {
+                        st.settle(&s)?; // an unfinished prestaged copy into the same buffer goes first
+                    }
+                    runner.staged = None; // half copied, should the copy below fail
+                    copy_base(&s, (&ws.stage_k, &ws.stage_v), ws.cap.span, kd, b)?;
+                    runner.staged = Some(Staged { id: b.contents_id(), ready: None });
                 }
             }
         }

@@ -29,9 +29,19 @@ pub struct KvRows {
 
 pub struct KvBase {
     pub span: SkipSpan,
+    /// Written only by `from_rows` and `apply`, which give the base a new `contents_id`.
     pub layers: Vec<LayerKv>,
     /// The chunk whose frame produced this base (the version a response reports).
     pub version: u64,
+    /// Unique in the process for these contents (a new base, or `apply`): what the CUDA decoder's staging
+    /// buffer remembers holding (`gpu_llm`), where a version alone repeats across sessions.
+    contents_id: u64,
+}
+
+/// The next `KvBase::contents_id`.
+fn next_contents_id() -> u64 {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+    NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
 }
 
 impl KvBase {
@@ -51,11 +61,18 @@ impl KvBase {
             out[r.layer] = Some(LayerKv { k: r.k, v: r.v });
         }
         let layers: Option<Vec<LayerKv>> = out.into_iter().collect();
-        Some(KvBase { span, layers: layers?, version })
+        Some(KvBase { span, layers: layers?, version, contents_id: next_contents_id() })
+    }
+
+    /// Unique in the process for this base's current contents.
+    pub fn contents_id(&self) -> u64 {
+        self.contents_id
     }
 
     /// Writes computed rows into the base in place (`--kv accumulated`).
     pub fn apply(&mut self, rows: &[KvRows]) -> Result<(), KernelError> {
+        // New contents from the first write on (also when a later row fails: some were written).
+        self.contents_id = next_contents_id();
         for r in rows {
             let Some(l) = self.layers.get_mut(r.layer) else {
                 return Err(KernelError::Invalid {

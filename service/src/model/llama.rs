@@ -219,6 +219,16 @@ impl Llama {
         self.forward_on(e, plan, base, StreamRole::Serve, None)
     }
 
+    /// Starts copying `base` into the CUDA decoder's staging buffer for a reuse serve about to run
+    /// (`LlmGraphs::prestage`, `CLEANGATE_PRESTAGE=1`); false where nothing was queued (the CPU, the op-by-op path,
+    /// the switch off), and the serve then copies it itself.
+    pub fn prestage(&self, base: &KvBase, before: &StreamMark) -> Result<bool, InferError> {
+        match &self.graphs {
+            Some(g) if !eager_forced() => g.prestage(base, before),
+            _ => Ok(false),
+        }
+    }
+
     /// `forward` on the stream of `role`: the captured CUDA graphs for bf16 on a GPU (unless
     /// `CLEANGATE_EAGER=1`), else the op-by-op path (the CPU reference, and f32 on CUDA).
     pub fn forward_on(

@@ -10,6 +10,7 @@ pub mod config;
 pub mod error;
 pub mod gpu_graph;
 pub mod gpu_head;
+pub mod gpu_kv_stage;
 pub mod gpu_llm;
 pub mod gpu_vision;
 pub mod gpu_vit_pair;

@@ -7,6 +7,7 @@
 
 use cleangate_kernels::StreamRole;
 
+use crate::model::gpu_kv_stage::prestage_enabled;
 use crate::model::kv_base::KvBase;
 use crate::model::policy::{Embeddings, OftPolicy};
 use crate::model::preprocess::prepare_image;
@@ -212,14 +213,25 @@ pub fn serve_chunk(
     // refresh runs in the actuation slack, never on the critical path).
     let _serving = policy.device().serve_guard();
     let mut clock = StageClock::start(policy.device());
-    let emb = policy.embed(input)?;
-    clock.embedded();
-    let span = span_for(&emb.layout, cfg.views);
     let index = state.chunk_index;
     let kind = match (cfg.mechanism, &state.active) {
         (Mechanism::Dense, _) | (_, None) => ServeKind::Dense,
         _ => serve_kind(&cfg.provenance, index),
     };
+    // The base a reuse serve splices: its copy into the decoder's staging buffer is queued once the vision
+    // stage is (the copy's 64 calls must not hold that launch back), after what the serve stream held before it.
+    let prestage = match (&state.active, kind, cfg.mechanism) {
+        (Some(a), ServeKind::Sparse, Mechanism::Reuse) if a.kv.is_some() && prestage_enabled() => {
+            policy.device().mark(StreamRole::Serve)? // None on the CPU
+        }
+        _ => None,
+    };
+    let emb = policy.embed(input)?;
+    clock.embedded();
+    if let (Some(before), Some(kv)) = (&prestage, state.active.as_ref().and_then(|a| a.kv.as_ref())) {
+        policy.prestage_kv(kv, before)?;
+    }
+    let span = span_for(&emb.layout, cfg.views);
     let layers = info.layers;
     let patch = (info.image_size as f64 / (info.patches_per_view as f64).sqrt()).round() as usize;
     // The pixel term feeds only the VLA-Cache gate (2 views × 256 patch cosines on the host): its views are
