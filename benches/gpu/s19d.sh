@@ -29,48 +29,7 @@ for which in new old; do
     --arm "reuse all r=0.7" "${extra[@]}" > "$OUT/ncu_$which.csv" 2> "$OUT/ncu_$which.log"
   echo "ncu $which rc=$? at $(el) s"
 done
-python3 - "$OUT/ncu_new.csv" "$OUT/ncu_old.csv" <<'PY'
-import csv, sys, collections
-def last_serve(path):
-    try:
-        rows = [r for r in csv.reader(open(path)) if len(r) > 10]
-    except OSError:
-        return None
-    if not rows:
-        return None
-    head = rows[0]
-    ki, vi = head.index("Kernel Name"), head.index("Metric Value")
-    body = rows[1:]
-    names = [r[ki].split("(")[0] for r in body]
-    starts = [i for i, n in enumerate(names) if n.startswith("crop_normalize2") or n.startswith("normalize2")]
-    if starts:
-        body, names = body[starts[-1]:], names[starts[-1]:]
-    tot = collections.defaultdict(lambda: [0, 0.0])
-    seq = []
-    for r in body:
-        try:
-            t = float(r[vi].replace(",", "")) / 1e6
-        except ValueError:
-            continue
-        n = r[ki].split("(")[0][:56]
-        tot[n][0] += 1
-        tot[n][1] += t
-        seq.append((n, t))
-    return tot, seq
-new, old = last_serve(sys.argv[1]), last_serve(sys.argv[2])
-for label, x in (("new", new), ("old", old)):
-    if x:
-        print(f"{label}: {len(x[1])} launches, {sum(t for _, t in x[1]):.3f} ms of kernel time")
-    else:
-        print(f"{label}: no rows")
-if new and old:
-    names = set(new[0]) | set(old[0])
-    diff = sorted(names, key=lambda n: -abs(new[0].get(n, [0, 0])[1] - old[0].get(n, [0, 0])[1]))
-    print(f"{'kernel':<56} {'new n':>6} {'new ms':>8} {'old n':>6} {'old ms':>8}")
-    for n in diff[:25]:
-        a, b = new[0].get(n, [0, 0.0]), old[0].get(n, [0, 0.0])
-        print(f"{n:<56} {a[0]:>6} {a[1]:>8.3f} {b[0]:>6} {b[1]:>8.3f}")
-PY
+python3 benches/gpu/ncu_serve.py diff "$OUT/ncu_new.csv" "$OUT/ncu_old.csv"
 # Then, as time allows: issue 6's sweep with the new binaries, plain, with CLEANGATE_PDL=1 (programmatic dependent
 # launch in the graphs: −0.06 ms on the H200 in session 14; never run on an H100) and with CLEANGATE_PRESTAGE=1
 # (session 19: a reuse serve's KV-base copy, 134 MB primary / 268 MB both views, queued beside the vision stage;
