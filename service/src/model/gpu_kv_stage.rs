@@ -49,9 +49,31 @@ pub fn prestage_enabled() -> bool {
     *ON.get_or_init(|| std::env::var("CLEANGATE_PRESTAGE").is_ok_and(|v| v == "1"))
 }
 
+/// Queues on `s` the copy of `base` into the staging buffers (`copy_base`) and records it in `staged`: with
+/// the event the serve stream must wait for when `s` is not the serve stream (`on_side`). `staged` says
+/// nothing while the copy is being queued, should a layer's copy fail half way.
+pub(super) fn stage(
+    staged: &mut Option<Staged>,
+    s: &Arc<CudaStream>,
+    bufs: (&Buf, &Buf),
+    span_cap: usize,
+    kd: usize,
+    base: &KvBase,
+    on_side: bool,
+) -> Result<(), InferError> {
+    *staged = None;
+    copy_base(s, bufs, span_cap, kd, base)?;
+    let ready = match on_side {
+        true => Some(s.record_event(None).map_err(drv("cuEventRecord"))?),
+        false => None,
+    };
+    *staged = Some(Staged { id: base.contents_id(), ready });
+    Ok(())
+}
+
 /// Queues on `s` the copy of every layer of `base` into the staging buffers `(stage_k, stage_v)`, whose layer
 /// l starts at l·`span_cap`·`kd` elements. `span_cap` must be ≥ |S|.
-pub(super) fn copy_base(
+fn copy_base(
     s: &Arc<CudaStream>,
     (stage_k, stage_v): (&Buf, &Buf),
     span_cap: usize,

@@ -44,7 +44,7 @@ use parking_lot::Mutex;
 use super::arch::LlmArch;
 use super::error::InferError;
 use super::gpu_graph::{copy_d2d, tensor_from, Buf, Graph};
-use super::gpu_kv_stage::{copy_base, Staged};
+use super::gpu_kv_stage::{stage, Staged};
 use super::kv_base::{KvBase, KvRows};
 use super::llama::{indices_of, Layer, LlmOutput, LlmPlan};
 use crate::skip::signals::SignalAccumulator;
@@ -263,12 +263,9 @@ impl LlmGraphs {
         let cs = self.prestage_stream()?;
         // An earlier prestaged copy is before this one on `cs` itself.
         before.wait_on(&cs)?;
-        runner.staged = None;
         let kd = self.arch.kv_heads * self.arch.head_dim();
         let ws = &runner.ws;
-        copy_base(&cs, (&ws.stage_k, &ws.stage_v), ws.cap.span, kd, base)?;
-        let ready = cs.record_event(None).map_err(drv("cuEventRecord"))?;
-        runner.staged = Some(Staged { id: base.contents_id(), ready: Some(ready) });
+        stage(&mut runner.staged, &cs, (&ws.stage_k, &ws.stage_v), ws.cap.span, kd, base, true)?;
         Ok(true)
     }
 
@@ -436,17 +433,13 @@ impl LlmGraphs {
         unsafe { copy_d2d(&s, ws.e.p, ptr(e, &s)?, eb)? };
         if inp.key.nb > 0 {
             let b = base.ok_or_else(|| InferError::Plan { message: "reuse needs a KV base".into() })?;
-            match &runner.staged {
-                // Already there (an unchanged base, or `prestage`'s copy, which this stream waits for).
-                Some(st) if st.id == b.contents_id() => st.settle(&s)?,
-                other => {
-                    if let Some(st) = other {
-                        st.settle(&s)?; // an unfinished prestaged copy into the same buffer goes first
-                    }
-                    runner.staged = None; // half copied, should the copy below fail
-                    copy_base(&s, (&ws.stage_k, &ws.stage_v), ws.cap.span, kd, b)?;
-                    runner.staged = Some(Staged { id: b.contents_id(), ready: None });
-                }
+            if let Some(st) = &runner.staged {
+                // A prestaged copy goes first: this base's, or an unfinished one into the same buffer.
+                st.settle(&s)?;
+            }
+            // Copied only when the buffer holds other contents (an unchanged base is there already).
+            if runner.staged.as_ref().map(|st| st.id) != Some(b.contents_id()) {
+                stage(&mut runner.staged, &s, (&ws.stage_k, &ws.stage_v), ws.cap.span, kd, b, false)?;
             }
         }
         if !runner.graphs.contains_key(&inp.key) {

@@ -220,15 +220,15 @@ pub fn serve_chunk(
     };
     // The base a reuse serve splices: its copy into the decoder's staging buffer is queued once the vision
     // stage is (the copy's 64 calls must not hold that launch back), after what the serve stream held before it.
-    let prestage = match (&state.active, kind, cfg.mechanism) {
-        (Some(a), ServeKind::Sparse, Mechanism::Reuse) if a.kv.is_some() && prestage_enabled() => {
-            policy.device().mark(StreamRole::Serve)? // None on the CPU
+    let prestage = match (state.active.as_ref().and_then(|a| a.kv.as_ref()), kind, cfg.mechanism) {
+        (Some(kv), ServeKind::Sparse, Mechanism::Reuse) if prestage_enabled() => {
+            policy.device().mark(StreamRole::Serve)?.map(|before| (kv, before)) // no mark on the CPU
         }
         _ => None,
     };
     let emb = policy.embed(input)?;
     clock.embedded();
-    if let (Some(before), Some(kv)) = (&prestage, state.active.as_ref().and_then(|a| a.kv.as_ref())) {
+    if let Some((kv, before)) = &prestage {
         policy.prestage_kv(kv, before)?;
     }
     let span = span_for(&emb.layout, cfg.views);
