@@ -210,11 +210,11 @@ impl CudaBackend {
         format!("cuda:{} ({}, sm_{}{})", self.ordinal, self.name, self.cc.0, self.cc.1)
     }
 
-    /// Whether the graph recorders launch our kernels as programmatic dependent launches (`cuda::pdl`:
-    /// `CLEANGATE_PDL=1` on an sm_90+ card whose kernels were built for sm_90+, where `cg_grid_wait` is compiled
-    /// in; an older target compiles it out, and a PDL launch would then race the kernel before it).
-    pub fn pdl(&self) -> bool {
-        crate::cuda::pdl::pdl_enabled(self.cc)
+    /// Whether the graph recorders of `stage` launch our kernels as programmatic dependent launches (`cuda::pdl`:
+    /// asked for by `CLEANGATE_PDL`, on an sm_90+ card whose kernels were built for sm_90+, where `cg_grid_wait` is
+    /// compiled in; an older target compiles it out, and a PDL launch would then race the kernel before it).
+    pub fn pdl(&self, stage: crate::cuda::pdl::PdlStage) -> bool {
+        crate::cuda::pdl::pdl_enabled(self.cc, stage)
             && self.kernels().is_ok_and(|k| k.compiler.arch_number().is_some_and(|a| a >= 90))
     }
 

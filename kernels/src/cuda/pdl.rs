@@ -11,7 +11,7 @@
 //! Measured (H200, session 14, benches/RESULTS.md): dense serve −0.06 ms, the sparse rows within ±0.07 ms. With
 //! no early trigger (`griddepcontrol.launch_dependents`: cuBLASLt's kernels never call it, ours do not) the next
 //! kernel is let go only once every block of the one before has exited, so only a completion-to-launch step is
-//! hidden, and graph replay already keeps that short. So it stays a switch: off unless `CLEANGATE_PDL=1`.
+//! hidden, and graph replay already keeps that short. So it stays a switch: off unless `CLEANGATE_PDL` asks for it (`1`, or per stage: `PdlStage`).
 //!
 //! Where: a launcher passes `pdl` only when the operation queued just before it on that stream is a kernel (a
 //! programmatic edge joins two kernel nodes; after a copy, an event wait or at the start of a capture the
@@ -22,16 +22,70 @@ use std::sync::OnceLock;
 
 use cudarc::driver::{sys, CudaFunction, CudaStream, DriverError, LaunchConfig};
 
-/// `CLEANGATE_PDL=1` asks for programmatic dependent launch where a launcher allows it.
-pub fn pdl_requested() -> bool {
-    static ON: OnceLock<bool> = OnceLock::new();
-    *ON.get_or_init(|| std::env::var("CLEANGATE_PDL").is_ok_and(|v| v == "1"))
+/// A graph-captured stage whose launches may be programmatic dependent ones, chosen apart because PDL moves them
+/// differently (H100, session 20, s20a.sh: with it on everywhere the vision stage was −0.12 to −0.17 ms and the
+/// sparse decoder up to +0.1 ms).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PdlStage {
+    /// The embedding graph (both ViTs, the projector).
+    Vision,
+    /// The decoder graphs (serve and refresh).
+    Decoder,
+    /// The action head's graph.
+    Head,
 }
 
-/// Whether a card of compute capability `cc` launches with PDL: asked for, and sm_90 or newer (below that the
-/// attribute does nothing and `griddepcontrol` does not exist).
-pub fn pdl_enabled(cc: (i32, i32)) -> bool {
-    cc.0 >= 9 && pdl_requested()
+impl PdlStage {
+    pub const ALL: [PdlStage; 3] = [PdlStage::Vision, PdlStage::Decoder, PdlStage::Head];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            PdlStage::Vision => "vision",
+            PdlStage::Decoder => "decoder",
+            PdlStage::Head => "head",
+        }
+    }
+}
+
+/// The stages with PDL when `CLEANGATE_PDL` is unset.
+pub const DEFAULT_PDL: [bool; 3] = [false, false, false];
+
+/// `CLEANGATE_PDL`'s value → per stage of `PdlStage::ALL`, whether PDL is asked for: unset the default, `0` none,
+/// `1` all, else a comma-separated list of stage names (`vision,head`). An unknown name is an error naming it.
+pub fn parse_pdl(value: Option<&str>) -> Result<[bool; 3], String> {
+    let Some(v) = value.map(str::trim) else { return Ok(DEFAULT_PDL) };
+    match v {
+        "0" | "" => return Ok([false; 3]),
+        "1" => return Ok([true; 3]),
+        _ => {}
+    }
+    let mut on = [false; 3];
+    for name in v.split(',').map(str::trim).filter(|n| !n.is_empty()) {
+        let i = PdlStage::ALL.iter().position(|s| s.name() == name).ok_or_else(|| {
+            format!("CLEANGATE_PDL={v:?}: {name:?} is not a stage (0, 1, or a list of vision, decoder, head)")
+        })?;
+        on[i] = true;
+    }
+    Ok(on)
+}
+
+/// Whether `CLEANGATE_PDL` asks for programmatic dependent launch in `stage` (read once; a bad value warns and
+/// leaves the default).
+pub fn pdl_requested(stage: PdlStage) -> bool {
+    static ON: OnceLock<[bool; 3]> = OnceLock::new();
+    let on = ON.get_or_init(|| {
+        parse_pdl(std::env::var("CLEANGATE_PDL").ok().as_deref()).unwrap_or_else(|e| {
+            eprintln!("cleangate: {e}; using the default");
+            DEFAULT_PDL
+        })
+    });
+    on[PdlStage::ALL.iter().position(|s| *s == stage).unwrap_or(0)]
+}
+
+/// Whether a card of compute capability `cc` launches `stage` with PDL: asked for, and sm_90 or newer (below that
+/// the attribute does nothing and `griddepcontrol` does not exist).
+pub fn pdl_enabled(cc: (i32, i32), stage: PdlStage) -> bool {
+    cc.0 >= 9 && pdl_requested(stage)
 }
 
 /// A kernel argument for `launch`: the address of the value, which must live until `launch` returns.
@@ -87,6 +141,19 @@ pub unsafe fn launch(
 
 #[cfg(test)]
 mod tests {
+    use super::{parse_pdl, DEFAULT_PDL};
+
+    #[test]
+    fn the_switch_names_stages() {
+        assert_eq!(parse_pdl(None), Ok(DEFAULT_PDL));
+        assert_eq!(parse_pdl(Some("0")), Ok([false; 3]));
+        assert_eq!(parse_pdl(Some("1")), Ok([true; 3]));
+        assert_eq!(parse_pdl(Some("vision")), Ok([true, false, false]));
+        assert_eq!(parse_pdl(Some("head, decoder")), Ok([false, true, true]));
+        let e = parse_pdl(Some("vision,llm")).unwrap_err();
+        assert!(e.contains("\"llm\"") && e.contains("vision, decoder, head"), "{e}");
+    }
+
     /// Every kernel in kernels/cuda waits for the grid ahead of it before anything else (a PDL launch of a kernel
     /// that did not would race the kernel it follows): the first statement of each `__global__` body is
     /// `cg_grid_wait();`.

@@ -135,7 +135,7 @@ impl HeadGraphs {
         let blas = self.backend.blas(StreamRole::Serve)?;
         // The first launch opens the capture; every later one of ours follows a kernel (PDL, `cuda::pdl`).
         let first = RawOps::new(&kernels, &s, DType::Bf16)?;
-        let ops = first.with_pdl(self.backend.pdl());
+        let ops = first.with_pdl(self.backend.pdl(cleangate_kernels::cuda::pdl::PdlStage::Head));
         let rows = ws.chunk;
         let wide = head.arch.input_rows * h;
         let hid = head.arch.hidden;

@@ -7,8 +7,9 @@
 //! Two things take it off that path:
 //! - The staging buffer remembers which contents it holds (`KvBase::contents_id`), so a serve whose base did not
 //!   change copies nothing.
-//! - With `CLEANGATE_PRESTAGE=1`, `prestage` issues the copy on a stream of its own when a serve starts, so it
-//!   runs beside the vision stage. The decoder's replay waits for it on the GPU.
+//! - `prestage` issues the copy on a stream of its own when a serve starts, so it runs beside the vision stage
+//!   (the default since session 20; `CLEANGATE_PRESTAGE=0` copies on the serve stream). The decoder's replay waits
+//!   for it on the GPU.
 //!
 //! Ordering. `prestage`'s copy waits for everything queued on the serve stream before it: earlier serves that
 //! read the buffer, and the dense pass or accumulate scatter that wrote the base. A later write into the buffer
@@ -42,11 +43,20 @@ impl Staged {
     }
 }
 
-/// `CLEANGATE_PRESTAGE=1`: serves stage their KV base on a stream of their own while the vision stage runs.
-/// Off by default until a card measures it (written in session 19 without one).
+/// Whether serves stage their KV base on a stream of their own while the vision stage runs (on unless
+/// `CLEANGATE_PRESTAGE=0`). Measured on an H100 (session 20, s20a.sh, vc+refresh in rollout, 150 chunks, off and on
+/// alternated twice): serve p50 12.86 / 12.83 → 12.63 / 12.62 ms, LLM stage 9.66 → 9.35 (the copy no longer sits
+/// between vision and decoder), vision +0.06 (the copy shares the memory pipes with it).
 pub fn prestage_enabled() -> bool {
     static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *ON.get_or_init(|| std::env::var("CLEANGATE_PRESTAGE").is_ok_and(|v| v == "1"))
+    *ON.get_or_init(|| match std::env::var("CLEANGATE_PRESTAGE").as_deref() {
+        Ok("0") => false,
+        Ok("1") | Err(_) => true,
+        Ok(v) => {
+            eprintln!("cleangate: CLEANGATE_PRESTAGE={v} is not 0 or 1; staging KV bases beside the vision stage (the default)");
+            true
+        }
+    })
 }
 
 /// Queues on `s` the copy of `base` into the staging buffers (`copy_base`) and records it in `staged`: with

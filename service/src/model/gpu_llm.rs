@@ -245,7 +245,7 @@ impl LlmGraphs {
     }
 
     /// Queues the copy of `base` into the serve workspace's staging buffer on the prestage stream
-    /// (`gpu_kv_stage`; `serve_chunk` calls it with `CLEANGATE_PRESTAGE=1`), for a reuse serve whose vision
+    /// (`gpu_kv_stage`; `serve_chunk` calls it unless `CLEANGATE_PRESTAGE=0`), for a reuse serve whose vision
     /// stage is queued: the copy runs beside it, after `before` (a serve-stream mark taken before the vision
     /// stage: the serves that read the buffer, and the dense pass or accumulate scatter that wrote the base), and
     /// the serve's decoder replay waits for it instead of copying. Whether the buffer now holds (or will hold)
@@ -573,7 +573,7 @@ impl LlmGraphs {
         let ops = RawOps::new(&kernels, &s, DType::Bf16)?;
         // Programmatic dependent launches (`cuda::pdl`) for every launch of ours that follows a kernel: all but
         // the segment's first, which opens the capture.
-        let pdl = self.backend.pdl();
+        let pdl = self.backend.pdl(cleangate_kernels::cuda::pdl::PdlStage::Decoder);
         let mut opened = false;
         let mut next_ops = || {
             let o = ops.with_pdl(pdl && opened);

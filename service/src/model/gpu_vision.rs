@@ -730,7 +730,7 @@ impl EmbedGraphs {
         let splits = vit_splits(n);
         // Programmatic dependent launches (`cuda::pdl`) for ours after the patch GEMM: each follows a kernel on
         // this branch's stream (the im2cols come first: the branch's opening launch).
-        let pdl = self.backend.pdl();
+        let pdl = self.backend.pdl(cleangate_kernels::cuda::pdl::PdlStage::Vision);
         let pops = ops.with_pdl(pdl);
         self.record_patches(ops, gemm, vit, vb, views)?;
         let prefix = match &vit.prefix {

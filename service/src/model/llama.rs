@@ -220,7 +220,7 @@ impl Llama {
     }
 
     /// Starts copying `base` into the CUDA decoder's staging buffer for a reuse serve about to run
-    /// (`LlmGraphs::prestage`, `CLEANGATE_PRESTAGE=1`); false where nothing was queued (the CPU, the op-by-op path,
+    /// (`LlmGraphs::prestage`, unless `CLEANGATE_PRESTAGE=0`); false where nothing was queued (the CPU, the op-by-op path,
     /// the switch off), and the serve then copies it itself.
     pub fn prestage(&self, base: &KvBase, before: &StreamMark) -> Result<bool, InferError> {
         match &self.graphs {

@@ -403,7 +403,7 @@ impl OftPolicy {
 
     /// For a reuse serve whose vision stage is queued: the copy of its KV base into the decoder's staging
     /// buffer, queued now to run beside it after `before`, a serve-stream mark taken before the vision stage
-    /// (`Llama::prestage`; with `CLEANGATE_PRESTAGE=1` on CUDA). Whether it was queued.
+    /// (`Llama::prestage`; on CUDA unless `CLEANGATE_PRESTAGE=0`). Whether it was queued.
     pub fn prestage_kv(&self, base: &KvBase, before: &StreamMark) -> Result<bool, InferError> {
         self.llm.prestage(base, before)
     }
