@@ -11,7 +11,11 @@
 //! Measured (H200, session 14, benches/RESULTS.md): dense serve −0.06 ms, the sparse rows within ±0.07 ms. With
 //! no early trigger (`griddepcontrol.launch_dependents`: cuBLASLt's kernels never call it, ours do not) the next
 //! kernel is let go only once every block of the one before has exited, so only a completion-to-launch step is
-//! hidden, and graph replay already keeps that short. So it stays a switch: off unless `CLEANGATE_PDL` asks for it (`1`, or per stage: `PdlStage`).
+//! hidden, and graph replay already keeps that short. So it is chosen per stage (`PdlStage`, `CLEANGATE_PDL`):
+//! on by default in the vision and head graphs, off in the decoder's. H100, session 21 (s20b.sh, two alternated
+//! rounds of issue 6's sweep in one call): vision + head against none, serve p50 −0.03 to −0.08 ms on each of the
+//! seven target rows in both rounds; everywhere (the decoder too) no better than none, the sparse decoder's
+//! stage +0.05 ms.
 //!
 //! Where: a launcher passes `pdl` only when the operation queued just before it on that stream is a kernel (a
 //! programmatic edge joins two kernel nodes; after a copy, an event wait or at the start of a capture the
@@ -47,8 +51,8 @@ impl PdlStage {
     }
 }
 
-/// The stages with PDL when `CLEANGATE_PDL` is unset.
-pub const DEFAULT_PDL: [bool; 3] = [false, false, false];
+/// The stages with PDL when `CLEANGATE_PDL` is unset (in `PdlStage::ALL`'s order): vision and head.
+pub const DEFAULT_PDL: [bool; 3] = [true, false, true];
 
 /// `CLEANGATE_PDL`'s value → per stage of `PdlStage::ALL`, whether PDL is asked for: unset the default, `0` none,
 /// `1` all, else a comma-separated list of stage names (`vision,head`). An unknown name is an error naming it.
