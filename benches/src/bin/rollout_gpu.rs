@@ -217,7 +217,7 @@ impl PhaseResult {
     fn columns(&self) -> String {
         let ([a, b], r) = (&self.serves, &self.refresh_q);
         format!(
-            "{:>8.2} {:>8.2} {:>8.2} {:>8.2} | {:>8.2} {:>8.2} {:>8.2} | {:>8.2} {:>8.2} {:>8.2} {:>8.2} | {:>4} {:>4} {:>4}",
+            "{:>8.2} {:>8.2} {:>8.2} {:>8.2} | {:>8.2} {:>8.2} {:>8.2} | {:>8} {:>8} {:>8} {:>8} | {:>4} {:>4} {:>4}",
             pct_ms(a, 0.5),
             pct_ms(a, 0.95),
             pct_ms(a, 0.99),
@@ -225,14 +225,23 @@ impl PhaseResult {
             pct_ms(b, 0.5),
             pct_ms(b, 0.95),
             pct_ms(b, 0.99),
-            r[0],
-            r[1],
-            r[2],
-            r[3],
+            refresh_cell(r[0]),
+            refresh_cell(r[1]),
+            refresh_cell(r[2]),
+            refresh_cell(r[3]),
             self.late,
             self.overruns,
             self.misses + self.overruns
         )
+    }
+}
+
+/// A refresh column's cell: the time in ms, or "–" for an arm that ran no refresh (its quantiles are NaN).
+fn refresh_cell(ms: f64) -> String {
+    if ms.is_nan() {
+        "–".to_string()
+    } else {
+        format!("{ms:.2}")
     }
 }
 
