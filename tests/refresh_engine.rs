@@ -201,3 +201,31 @@ fn reset_clears_the_session() {
         assert_eq!(s.episode_chunk, 0);
     }
 }
+
+#[test]
+fn retired_kv_bases_are_freed_by_the_refresh_worker() {
+    // Under reuse each swapped-in refresh replaces the active KV base; the engine thread hands the old one to the
+    // worker instead of freeing its buffers before the serve's first launch.
+    for tp in common::policies() {
+        let mut e = engine(&tp.p, "reuse+refresh", LateRefresh::Wait, RefreshOptions::default());
+        let chunks = 6u64;
+        for t in 0..chunks {
+            let s = serve(&mut e, 1, &request(12, t, false));
+            if t >= 2 {
+                assert_eq!(s.version, t - 1, "wait mode swaps in the previous chunk's refresh");
+            }
+        }
+        // Boundaries 2..chunks each retired the base they replaced (chunk 0's dense base, then each refresh's).
+        let want = chunks - 2;
+        let t0 = Instant::now();
+        loop {
+            let retired = e.refresh_stats().lock().unwrap().retired;
+            if retired >= want {
+                assert_eq!(retired, want, "more bases retired than boundaries that replaced one");
+                break;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(10), "the worker freed {retired} of {want} retired bases");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+}

@@ -288,7 +288,11 @@ impl Engine {
                 session.pending_refresh = None;
             }
             if let Some(p) = session.shadow.take() {
-                install_refresh(&cfg.skip, &mut session.skip, p);
+                let retired = install_refresh(&cfg.skip, &mut session.skip, p);
+                // Freed on the refresh worker: its buffers' frees would delay this serve's first launch.
+                if let (Some(base), Some(w)) = (retired, &self.refresh) {
+                    w.retire(base);
+                }
             }
         }
 
@@ -309,7 +313,8 @@ impl Engine {
                     let p =
                         refresh_products(&policy, &cfg.skip, &out.embeddings, t, cleangate_kernels::StreamRole::Serve)
                             .map_err(|e| ServeError::Internal(e.to_string()))?;
-                    install_refresh(&cfg.skip, &mut session.skip, p);
+                    // On the serve path by choice (no worker): the retired base is dropped here too.
+                    drop(install_refresh(&cfg.skip, &mut session.skip, p));
                     false
                 }
             };

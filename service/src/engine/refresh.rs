@@ -17,6 +17,7 @@ use std::time::{Duration, Instant};
 
 use hdrhistogram::Histogram;
 
+use crate::model::kv_base::KvBase;
 use crate::model::policy::{Embeddings, OftPolicy};
 use crate::skip::serve::{refresh_products, Products};
 use crate::skip::SkipConfig;
@@ -116,13 +117,31 @@ pub struct RefreshStats {
     /// Jobs skipped because a newer one for the same session was queued, or the session was reset.
     pub superseded: u64,
     pub failed: u64,
+    /// KV bases the engine thread retired at a chunk boundary and the worker released (`RefreshWorker::retire`).
+    pub retired: u64,
 }
 
 impl Default for RefreshStats {
     fn default() -> Self {
         let h = cleangate_client::latency::latency_histogram;
-        RefreshStats { latency: h(), swap_wait: h(), finished: 0, overruns: 0, late: 0, superseded: 0, failed: 0 }
+        RefreshStats {
+            latency: h(),
+            swap_wait: h(),
+            finished: 0,
+            overruns: 0,
+            late: 0,
+            superseded: 0,
+            failed: 0,
+            retired: 0,
+        }
     }
+}
+
+/// What the engine thread sends the worker.
+enum Msg {
+    Refresh(Job),
+    /// A KV base no session holds any more, to free here rather than on the serve path.
+    Retire(KvBase),
 }
 
 struct Job {
@@ -145,14 +164,14 @@ pub struct RefreshOptions {
 }
 
 pub struct RefreshWorker {
-    jobs: Option<Sender<Job>>,
+    jobs: Option<Sender<Msg>>,
     stats: Arc<Mutex<RefreshStats>>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
 impl RefreshWorker {
     pub fn spawn(cfg: SkipConfig, opts: RefreshOptions) -> std::io::Result<RefreshWorker> {
-        let (tx, rx) = channel::<Job>();
+        let (tx, rx) = channel::<Msg>();
         let stats = Arc::new(Mutex::new(RefreshStats::default()));
         let st = Arc::clone(&stats);
         let thread = std::thread::Builder::new()
@@ -176,7 +195,19 @@ impl RefreshWorker {
     ) -> bool {
         let generation = slot.request(version);
         let job = Job { slot: Arc::clone(slot), generation, version, emb, policy, served_at: Instant::now(), window };
-        self.jobs.as_ref().is_some_and(|j| j.send(job).is_ok())
+        self.jobs.as_ref().is_some_and(|j| j.send(Msg::Refresh(job)).is_ok())
+    }
+
+    /// Hands the worker a KV base the engine thread no longer needs, to free there: on CUDA a base is
+    /// 2 × layers device buffers (64 on OFT-7B), each freed with its own driver call, and at a chunk boundary
+    /// that host time would delay the serve's first launch. Any GPU work that read the base was ordered
+    /// before its release on its stream already, as when the engine thread dropped it. With the worker gone
+    /// the base is dropped here.
+    pub fn retire(&self, base: KvBase) {
+        if let Some(j) = &self.jobs {
+            // A worker that has gone hands the base back in the error, which drops it here.
+            let _ = j.send(Msg::Retire(base));
+        }
     }
 
     pub fn count_late(&self) {
@@ -207,10 +238,18 @@ fn next(state: &mut u64) -> u64 {
     z ^ (z >> 31)
 }
 
-fn worker_loop(rx: Receiver<Job>, cfg: SkipConfig, opts: RefreshOptions, stats: &Mutex<RefreshStats>) {
+fn worker_loop(rx: Receiver<Msg>, cfg: SkipConfig, opts: RefreshOptions, stats: &Mutex<RefreshStats>) {
     let mut rng = 0x5eed_u64;
     let bump = |f: &dyn Fn(&mut RefreshStats)| f(&mut stats.lock().unwrap_or_else(|p| p.into_inner()));
-    while let Ok(job) = rx.recv() {
+    while let Ok(msg) = rx.recv() {
+        let job = match msg {
+            Msg::Refresh(job) => job,
+            Msg::Retire(base) => {
+                drop(base);
+                bump(&|s| s.retired += 1);
+                continue;
+            }
+        };
         let current = {
             let s = lock(&job.slot.state);
             s.generation == job.generation && s.requested == Some(job.version)
@@ -228,16 +267,19 @@ fn worker_loop(rx: Receiver<Job>, cfg: SkipConfig, opts: RefreshOptions, stats: 
         match result {
             Ok(products) => {
                 let latency = job.served_at.elapsed();
-                let stored = {
+                let (stored, replaced) = {
                     let mut s = lock(&job.slot.state);
                     if s.generation == job.generation && s.completed.is_none_or(|c| c < job.version) {
-                        s.done = Some(products); // whole products, stored in one step
+                        let replaced = s.done.replace(products); // whole products, stored in one step
                         s.completed = Some(job.version);
-                        true
+                        (true, replaced)
                     } else {
-                        false
+                        (false, Some(products))
                     }
                 };
+                // Products never swapped in (or not stored) are freed here, outside the slot's lock, which
+                // the engine thread takes at the chunk boundary.
+                drop(replaced);
                 job.slot.finished.notify_all();
                 let us = latency.as_micros().clamp(1, u64::MAX as u128) as u64;
                 bump(&|s| {

@@ -374,17 +374,27 @@ pub fn serve_chunk(
 /// Installs refresh products into the session (on the serve path in this form; the refresh engine swaps
 /// them in at the chunk boundary). Under accumulated KV the refresh provides signals only, and the base
 /// keeps accumulating.
-pub fn install_refresh(cfg: &SkipConfig, state: &mut SkipSession, fresh: Products) {
+///
+/// Returns the KV base the session no longer holds (the previous active one, or under accumulated KV the
+/// refresh's own), for the caller to release off the serve path: on CUDA a base is 64 device buffers, and
+/// freeing them costs host time before the next serve's first launch (`Engine::serve` hands it to the
+/// refresh worker).
+#[must_use = "the retired base is freed where it is dropped; drop it off the serve path"]
+pub fn install_refresh(cfg: &SkipConfig, state: &mut SkipSession, fresh: Products) -> Option<KvBase> {
     let keep_base = cfg.mechanism == Mechanism::Reuse && cfg.kv == KvProvenance::Accumulated;
     let keep_gate = matches!(cfg.provenance, Provenance::SelfHarvested);
     let (prev_signals, prev_kv) = match state.active.take() {
         Some(p) => (Some(p.signals), p.kv),
         None => (None, None),
     };
-    let kv = if keep_base { prev_kv.or(fresh.kv) } else { fresh.kv };
+    let (kv, retired) = match (keep_base, prev_kv) {
+        (true, Some(prev)) => (Some(prev), fresh.kv),
+        (_, prev) => (fresh.kv, prev),
+    };
     match (keep_gate, prev_signals) {
         // `self` gate with a fresh base: the refresh contributes the base only.
         (true, Some(signals)) => state.active = Some(Products { signals, kv, version: fresh.version }),
         _ => state.install(Products { signals: fresh.signals, kv, version: fresh.version }),
     }
+    retired
 }
