@@ -15,7 +15,8 @@
 //! on by default in the vision and head graphs, off in the decoder's. H100, session 21 (s20b.sh, two alternated
 //! rounds of issue 6's sweep in one call): vision + head against none, serve p50 −0.03 to −0.08 ms on each of the
 //! seven target rows in both rounds; everywhere (the decoder too) no better than none, the sparse decoder's
-//! stage +0.05 ms.
+//! stage +0.05 ms. On another H100 (s21a, the default against `CLEANGATE_PDL=0` in one call) −0.13 to −0.17 ms,
+//! and in rollout (s21b) −0.05 to −0.07.
 //!
 //! Where: a launcher passes `pdl` only when the operation queued just before it on that stream is a kernel (a
 //! programmatic edge joins two kernel nodes; after a copy, an event wait or at the start of a capture the
