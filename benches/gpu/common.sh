@@ -23,7 +23,8 @@
 #   gpu_clock_start / gpu_mark NAME / gpu_clock_summary — the SM clock and power logged by nvidia-smi, summarised
 #                     per marked phase.
 #   cap_left / gpu_dense_gap / gpu_torch_gap / gpu_spaced_serves / gpu_rollout_arms / gpu_packed_out / gpu_sweep /
-#   gpu_flash_sass / gpu_flash_ncu / gpu_tune_vision / gpu_rollout_and_close — below, where they are defined.
+#   gpu_flash_sass / gpu_flash_ncu / gpu_tune_vision / gpu_rollout_fitting / gpu_rollout_and_close /
+#   gpu_rollout_short — below, where they are defined.
 gpu_setup() {
   cd "$(dirname "${BASH_SOURCE[0]}")/../.." || return 1
   OUT="${OUT:-/tmp/$1_out}"
@@ -280,14 +281,34 @@ gpu_tune_vision() {
   grep -E "^  (vision|llm|head|serve) |tuning in the graph|^    (SigLIP|DINOv2)|^  (arm|heuristic|tuned)|Error|error" "$OUT/serve_tune.log"
 }
 
-# The end of a session script: issue 7's five arms in rollout (300 serves an arm) if 340 s of CAP are left, the
-# clock summary, and the rc line.
-gpu_rollout_and_close() {
-  if [ "$(cap_left)" -gt 340 ]; then
+# gpu_rollout_fitting FULL HALF — issue 7's five arms in rollout with 300 serves an arm if more than FULL s of CAP
+#                     are left, with 150 if more than HALF are, else a line saying it was skipped.
+gpu_rollout_fitting() {
+  if [ "$(cap_left)" -gt "$1" ]; then
+    gpu_rollout_arms
+  elif [ "$(cap_left)" -gt "$2" ]; then
     CHUNKS=150 gpu_rollout_arms
   else
     echo "---- rollout skipped: $(cap_left) s left"
   fi
+}
+# The end of a session script: gpu_rollout_fitting FULL HALF (default: never 300 serves, 150 if 340 s of CAP are
+# left), the clock summary, and the rc line.
+gpu_rollout_and_close() {
+  gpu_rollout_fitting "${1:-999999}" "${2:-340}"
   gpu_clock_summary
   echo "rc:$rcs total $(el) s"
+}
+# gpu_rollout_short LABEL BIN CHUNKS ARMS [VAR=VALUE...] — BIN/rollout_gpu with CHUNKS serves an arm over ARMS,
+#                     W = 400 ms, episodes of 50, no contention phase, those variables set (a phase mark); log
+#                     $OUT/rollout_LABEL.log, the arms' rows and A's stage line printed; appends rollout_LABEL=rc.
+gpu_rollout_short() {
+  local label=$1 bin=$2 chunks=$3 arms=$4
+  shift 4
+  gpu_mark "rollout $label"
+  env "$@" timeout 75 "$bin/rollout_gpu" --chunks "$chunks" --window-ms 400 --episode 50 --arms "$arms" \
+    --contention-chunks 0 > "$OUT/rollout_$label.log" 2>&1
+  rcs="$rcs rollout_$label=$?"
+  echo "---- rollout $label ($arms, $chunks serves${*:+, $*}) at $(el) s"
+  grep -E "^  (arm |vc|vp|dense)|A \(.*stage p50" "$OUT/rollout_$label.log"
 }

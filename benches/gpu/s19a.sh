@@ -26,12 +26,4 @@ if [ "$(cap_left)" -gt 480 ]; then
 else
   echo "---- vision tuning skipped: $(cap_left) s left"
 fi
-if [ "$(cap_left)" -gt 420 ]; then
-  gpu_rollout_arms
-elif [ "$(cap_left)" -gt 220 ]; then
-  CHUNKS=150 gpu_rollout_arms
-else
-  echo "---- rollout skipped: $(cap_left) s left"
-fi
-gpu_clock_summary
-echo "rc:$rcs total $(el) s"
+gpu_rollout_and_close 420 220

@@ -51,12 +51,7 @@ if [ "$(cap_left)" -gt 60 ]; then
 fi
 if [ "$(cap_left)" -gt 150 ]; then
   for v in 0 1; do
-    gpu_mark "rollout prestage=$v"
-    CLEANGATE_PRESTAGE=$v timeout 70 "$BIN/rollout_gpu" --chunks 100 --window-ms 400 --episode 50 \
-      --arms vc+refresh --contention-chunks 0 > "$OUT/rollout_prestage$v.log" 2>&1
-    rcs="$rcs rollout_prestage$v=$?"
-    echo "---- vc+refresh rollout, CLEANGATE_PRESTAGE=$v"
-    grep -E "^  (arm|vc\+refresh)|stage p50" "$OUT/rollout_prestage$v.log"
+    gpu_rollout_short "prestage$v" "$BIN" 100 vc+refresh CLEANGATE_PRESTAGE=$v
   done
 fi
 gpu_clock_summary

@@ -24,12 +24,7 @@ fi
 for round in 1 2; do
   for v in 0 1; do
     [ "$(cap_left)" -gt 60 ] || break 2
-    gpu_mark "rollout prestage=$v #$round"
-    CLEANGATE_PRESTAGE=$v timeout 70 "$BIN/rollout_gpu" --chunks 150 --window-ms 400 --episode 50 \
-      --arms vc+refresh --contention-chunks 0 > "$OUT/rollout_prestage${v}_$round.log" 2>&1
-    rcs="$rcs rollout_prestage${v}_$round=$?"
-    echo "---- vc+refresh rollout, CLEANGATE_PRESTAGE=$v, round $round, at $(el) s"
-    grep -E "^  (arm|vc\+refresh)|stage p50" "$OUT/rollout_prestage${v}_$round.log"
+    gpu_rollout_short "prestage${v}_$round" "$BIN" 150 vc+refresh CLEANGATE_PRESTAGE=$v
   done
 done
 gpu_clock_summary

@@ -19,12 +19,4 @@ gpu_sweep default "$BIN"
 CLEANGATE_PDL=0 gpu_sweep pdl_off "$BIN" > /dev/null
 grep -E "^  (dense|vc\+refresh|vp\+refresh|delete primary r=0.9 |reuse primary r=0.9 |delete all r=0.9 |reuse all r=0.9 )" \
   "$OUT/sweep_pdl_off.log" | sed 's/^/  PDL off: /'
-if [ "$(cap_left)" -gt 400 ]; then
-  gpu_rollout_arms
-elif [ "$(cap_left)" -gt 220 ]; then
-  CHUNKS=150 gpu_rollout_arms
-else
-  echo "---- rollout skipped: $(cap_left) s left"
-fi
-gpu_clock_summary
-echo "rc:$rcs total $(el) s"
+gpu_rollout_and_close 400 220

@@ -12,12 +12,8 @@ gpu_setup s21b
 for r in 1 2; do
   for v in 0 default; do
     [ "$(cap_left)" -gt 75 ] || break 2
-    if [ "$v" = 0 ]; then export CLEANGATE_PDL=0; else unset CLEANGATE_PDL; fi
-    timeout 75 "$BIN/rollout_gpu" --chunks 150 --window-ms 400 --episode 50 --arms vc+refresh,vp+refresh \
-      --contention-chunks 0 > "$OUT/ro_${v}_$r.log" 2>&1
-    rcs="$rcs ro_${v}_$r=$?"
-    echo "== PDL=$v round $r"
-    grep -E "^  (vc|vp)\+refresh|stage p50" "$OUT/ro_${v}_$r.log" | grep -v "B ("
+    if [ "$v" = 0 ]; then set -- CLEANGATE_PDL=0; else set --; fi
+    gpu_rollout_short "pdl_${v}_$r" "$BIN" 150 vc+refresh,vp+refresh "$@"
   done
 done
 echo "rc:$rcs total $(el) s"

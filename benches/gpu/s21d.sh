@@ -21,11 +21,7 @@ for round in 1 2; do
   for b in new old; do
     [ "$(cap_left)" -gt 45 ] || break 2
     bin="$BIN"; [ "$b" = old ] && bin="$BIN/old"
-    timeout 60 "$bin/rollout_gpu" --chunks 150 --window-ms 400 --episode 50 --arms vc+refresh --contention-chunks 0 \
-      > "$OUT/rollout_${b}_$round.log" 2>&1
-    rcs="$rcs rollout_${b}_$round=$?"
-    echo "---- vc+refresh rollout, $b, round $round, at $(el) s"
-    grep -E "^  vc\+refresh|A \(.*stage p50" "$OUT/rollout_${b}_$round.log"
+    gpu_rollout_short "${b}_$round" "$bin" 150 vc+refresh
   done
 done
 echo "rc:$rcs total $(el) s"

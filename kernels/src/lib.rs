@@ -18,6 +18,7 @@ pub mod cuda;
 pub mod cuda_backend;
 pub mod device;
 pub mod dtype;
+pub mod env_switch;
 pub mod error;
 pub mod gather;
 pub mod image;

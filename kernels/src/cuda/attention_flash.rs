@@ -203,15 +203,7 @@ const GROUP_MIN_TILES: usize = 4;
 /// kernels; unset, `GROUPS_BY_DEFAULT`. Read once.
 pub fn groups_wanted() -> bool {
     static WANTED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *WANTED.get_or_init(|| match std::env::var("CLEANGATE_FLASH_GROUPS").as_deref() {
-        Ok("1") => true,
-        Ok("0") => false,
-        Ok(v) => {
-            eprintln!("CLEANGATE_FLASH_GROUPS={v} is not 0 or 1; using the default ({GROUPS_BY_DEFAULT})");
-            GROUPS_BY_DEFAULT
-        }
-        Err(_) => GROUPS_BY_DEFAULT,
-    })
+    *WANTED.get_or_init(|| crate::env_switch::env_switch("CLEANGATE_FLASH_GROUPS", GROUPS_BY_DEFAULT))
 }
 
 /// Whether the key-group kernels are used where a shape suits them without `CLEANGATE_FLASH_GROUPS` set. On since

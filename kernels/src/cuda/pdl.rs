@@ -41,6 +41,7 @@ pub enum PdlStage {
 }
 
 impl PdlStage {
+    /// In declaration order, so that a stage's discriminant is its index in the switch's array.
     pub const ALL: [PdlStage; 3] = [PdlStage::Vision, PdlStage::Decoder, PdlStage::Head];
 
     pub fn name(self) -> &'static str {
@@ -84,7 +85,7 @@ pub fn pdl_requested(stage: PdlStage) -> bool {
             DEFAULT_PDL
         })
     });
-    on[PdlStage::ALL.iter().position(|s| *s == stage).unwrap_or(0)]
+    on[stage as usize]
 }
 
 /// Whether a card of compute capability `cc` launches `stage` with PDL: asked for, and sm_90 or newer (below that
@@ -146,10 +147,13 @@ pub unsafe fn launch(
 
 #[cfg(test)]
 mod tests {
-    use super::{parse_pdl, DEFAULT_PDL};
+    use super::{parse_pdl, PdlStage, DEFAULT_PDL};
 
     #[test]
     fn the_switch_names_stages() {
+        for (i, s) in PdlStage::ALL.iter().enumerate() {
+            assert_eq!(*s as usize, i, "{}: pdl_requested indexes by discriminant", s.name());
+        }
         assert_eq!(parse_pdl(None), Ok(DEFAULT_PDL));
         assert_eq!(parse_pdl(Some("0")), Ok([false; 3]));
         assert_eq!(parse_pdl(Some("1")), Ok([true; 3]));

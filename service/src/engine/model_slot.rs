@@ -172,12 +172,5 @@ pub fn warm_up(policy: &OftPolicy) -> Result<(), crate::model::InferError> {
 /// --tune-vision 3`, heuristic and tuned picks alternated three rounds in one process): vision p50 −0.09 to −0.11
 /// ms, serve p50 −0.10 ms every round.
 pub fn vision_tune_at_warm_up() -> bool {
-    match std::env::var("CLEANGATE_VISION_TUNE").as_deref() {
-        Ok("0") => false,
-        Ok("1") | Err(_) => true,
-        Ok(v) => {
-            eprintln!("cleangate: CLEANGATE_VISION_TUNE={v} is not 0 or 1; tuning the vision GEMMs (the default)");
-            true
-        }
-    }
+    cleangate_kernels::env_switch::env_switch("CLEANGATE_VISION_TUNE", true)
 }

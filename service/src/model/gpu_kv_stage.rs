@@ -49,14 +49,7 @@ impl Staged {
 /// between vision and decoder), vision +0.06 (the copy shares the memory pipes with it).
 pub fn prestage_enabled() -> bool {
     static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *ON.get_or_init(|| match std::env::var("CLEANGATE_PRESTAGE").as_deref() {
-        Ok("0") => false,
-        Ok("1") | Err(_) => true,
-        Ok(v) => {
-            eprintln!("cleangate: CLEANGATE_PRESTAGE={v} is not 0 or 1; staging KV bases beside the vision stage (the default)");
-            true
-        }
-    })
+    *ON.get_or_init(|| cleangate_kernels::env_switch::env_switch("CLEANGATE_PRESTAGE", true))
 }
 
 /// Queues on `s` the copy of `base` into the staging buffers (`copy_base`) and records it in `staged`: with
