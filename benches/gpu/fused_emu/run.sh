@@ -7,7 +7,7 @@ here="$(cd "$(dirname "$0")" && pwd)"
 root="$here/../../.."
 tmp="$(mktemp -d)"
 trap 'rm -rf "$tmp"' EXIT
-cp "$here"/emu_pre.h "$here"/emu_main.cpp "$tmp"/
+cp "$here"/emu_pre.h "$here"/emu_main.cpp "$here"/../vec_emu/prelude.h "$tmp"/
 python3 "$here/prep.py" "$root" "$tmp/fu_host.cpp"
 g++ -std=c++20 -O2 -pthread -w -o "$tmp/emu" "$tmp/emu_main.cpp"
 "$tmp/emu"
