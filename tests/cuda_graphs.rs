@@ -6,14 +6,8 @@
 mod policy_common;
 use policy_common as common;
 
-use cleangate_kernels::DType;
-use cleangate_service::model::arch::manifest;
 use cleangate_service::model::kv_base::KvBase;
-use cleangate_service::model::llama::Llama;
 use cleangate_service::model::policy::Embeddings;
-use cleangate_service::model::synthetic::{preset, SyntheticSource};
-use cleangate_service::model::weights::{LoadProgress, Loader};
-use cleangate_service::model::WeightDType;
 use cleangate_service::model::{LlmOutput, LlmPlan, OftPolicy, PolicyInput, ViewRef};
 use cleangate_service::skip::plan::{dense_plan, signal_spec, span_for, sparse_plan};
 use cleangate_service::skip::signals::{SignalLayers, SignalSpec};
@@ -218,37 +212,6 @@ fn primary_dense_setup(p: &OftPolicy, t: u64) -> (Embeddings, SkipSpan, SignalSp
     let spec = signal_spec(&emb.layout, span, SignalLayers::defaults_for(p.info().layers));
     let dense = dense_plan(&emb.layout, Some(spec.clone()), Some(span));
     (emb, span, spec, dense)
-}
-
-/// The decoder with its RMSNorm weights folded into the QKV and gate/up matrices (`llama::fold_norms`, the default
-/// on CUDA: no norm kernel before those GEMMs; `qkv_rope_inplace` with a row norm and `swiglu_rms_cat` take each
-/// row's factor) against the same weights unfolded (the norm kernels), both through the captured graphs: dense
-/// with signals and the K/V collection, reuse with a spliced base from layer 0, delete from layer 2.
-#[test]
-fn folded_norm_graphs_match_the_unfolded_graphs() {
-    let Some(tp) = cuda() else { return };
-    let p = &*tp.p;
-    let preset = preset("oft-tiny").unwrap();
-    let load = |fold: bool| {
-        let mut src = SyntheticSource { seed: preset.seed };
-        let mut progress = |_: LoadProgress| {};
-        let mut l = Loader::new(&mut src, WeightDType::Bf16, manifest(&preset.arch), &mut progress)
-            .on_device(p.device(), DType::Bf16);
-        Llama::load_folded(&mut l, &preset.arch.llm, fold).unwrap()
-    };
-    let (plain, folded) = (load(false), load(true));
-    assert!(folded.norms_folded() && !plain.norms_folded());
-    let (emb, span, spec, dense) = primary_dense_setup(p, 4);
-    let mut a = plain.forward(&emb.e, &dense, None).unwrap();
-    compare("folded: dense + signals + K/V", &folded.forward(&emb.e, &dense, None).unwrap(), &a);
-    let base = KvBase::from_rows(span, std::mem::take(&mut a.kv), p.info().layers, 0).expect("dense covers S");
-    let kept: Vec<usize> = (0..span.len).filter(|i| i % 5 == 0).take(kept_count(0.9, span.len)).collect();
-    for (m, from) in [(Mechanism::Reuse, 0), (Mechanism::Delete, 2)] {
-        let plan = sparse_plan(&emb.layout, span, &kept, m, from, Some(spec.clone()), Some(span));
-        let (f, u) =
-            (folded.forward(&emb.e, &plan, Some(&base)).unwrap(), plain.forward(&emb.e, &plan, Some(&base)).unwrap());
-        compare(&format!("folded: {m:?} from {from}"), &f, &u);
-    }
 }
 
 #[test]

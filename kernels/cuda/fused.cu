@@ -8,14 +8,8 @@
 //   read the whole row and wrote it again. Each thread reads and writes only its own (i, i + d/2) pairs, so
 //   the update in place is race-free. When `kv_dst` is not null, row r's post-RoPE k and v are also written
 //   to row kv_dst[r] of kc / vc (the per-layer K/V collection of a dense pass; −1 = not collected). One block
-//   per row. When `xs` is not null the row is first scaled by RMSNorm's factor of xs's row r (hidden columns):
-//   inv = 1 / sqrt(mean(xs_r²) + eps), norm.cu's formula, applied in f32 to q, k (before the rotation) and v
-//   (in place; the collected v is the scaled one). That is the decoder with its RMSNorm weights folded into
-//   the next GEMM (service model/llama.rs, `fold_norms`): rmsnorm(x)·w · Wᵀ = inv · (x · (W·diag(w))ᵀ), so
-//   the GEMM reads the residual stream x itself and the norm kernel goes.
+//   per row.
 // swiglu_cat: gu (rows, 2·inter) = [gate | up] → y (rows, inter) = silu(gate)·up (elementwise.cu's formula).
-// swiglu_rms_cat: the same with gate and up first scaled by RMSNorm's factor of xs's row (as above: the
-//   post-attention norm folded into the gate/up GEMM). One block per row (the factor is a row reduction).
 // residual_layernorm: x += (g ? round(r·g) : r) (rounded: layerscale then add), then, when y is not null,
 //   y = layernorm(x)·w + b (norm.cu's two-pass formula). One block per row. x, r and y rows are `ld` ≥ cols
 //   elements apart: ld > cols is a narrower backbone's rows in the zero-padded batch of both ViTs (columns
@@ -38,17 +32,16 @@ template <typename T> struct RopeRow {
         cg_load8(xr + h * d + i0, a);
         cg_load8(xr + h * d + i0 + half, b);
     }
-    // sc: the row's RMSNorm factor (1 without one: x · 1 is x, so the unscaled results are unchanged).
     __device__ __forceinline__ void rotate(int t, const float* a, const float* b, const float* s_sin,
-                                           const float* s_cos, float sc) const {
+                                           const float* s_cos) const {
         const int h = t / chunks, i0 = (t - h * chunks) * 8;
         T* x = xr + h * d;
         float lo[8], hi[8];
 #pragma unroll
         for (int j = 0; j < 8; ++j) {
-            const float sn = s_sin[i0 + j], cs = s_cos[i0 + j], av = a[j] * sc, bv = b[j] * sc;
-            lo[j] = av * cs - bv * sn;
-            hi[j] = bv * cs + av * sn;
+            const float sn = s_sin[i0 + j], cs = s_cos[i0 + j];
+            lo[j] = a[j] * cs - b[j] * sn;
+            hi[j] = b[j] * cs + a[j] * sn;
         }
         cg_store8(x + i0, lo);
         cg_store8(x + i0 + half, hi);
@@ -58,35 +51,18 @@ template <typename T> struct RopeRow {
         }
     }
 };
-// Sum of squares of a row's `cols` elements over this thread's 8-column chunks (c0, c0 + stride, …): the
-// vector path's half of RMSNorm's reduction (norm.cu's order within a thread).
-template <typename T> __device__ __forceinline__ float cg_row_sumsq8(const T* xr, int cols, int c0, int stride) {
-    float ss = 0.0f;
-    for (int c = c0; c < cols; c += stride) {
-        float xv[8];
-        cg_load8(xr + c, xv);
-#pragma unroll
-        for (int k = 0; k < 8; ++k) ss += xv[k] * xv[k];
-    }
-    return ss;
-}
-
 template <typename T>
 __device__ void qkv_rope_inplace_k(T* qkv, const int* pos, const float* inv_freq, int hq, int hkv, int d,
-                                   const int* kv_dst, T* kc, T* vc, const T* xs, int hidden, float eps) {
+                                   const int* kv_dst, T* kc, T* vc) {
     const long long row = blockIdx.x;
     const int qd = hq * d, kd = hkv * d, half = d / 2;
     T* xr = qkv + row * (long long)(qd + 2 * kd);  // hq q heads, then hkv k heads (contiguous), then v
-    T* vr = xr + qd + kd;
-    const T* xsr = xs != nullptr ? xs + row * (long long)hidden : nullptr;
     const int dst = kv_dst != nullptr ? kv_dst[row] : -1;
     T* kcr = dst >= 0 ? kc + (long long)dst * kd : nullptr;
     T* vcr = dst >= 0 ? vc + (long long)dst * kd : nullptr;
     const float p = (float)pos[row];
-    __shared__ float s_red[32];
     // d % 16 == 0 makes every row and head start 16-byte aligned when qkv (and kc, vc) are.
-    const bool vec = (d & 15) == 0 && half <= 128 && cg_al16(qkv) && (kcr == nullptr || (cg_al16(kc) && cg_al16(vc)))
-                     && (xsr == nullptr || ((hidden & 7) == 0 && cg_al16(xs)));
+    const bool vec = (d & 15) == 0 && half <= 128 && cg_al16(qkv) && (kcr == nullptr || (cg_al16(kc) && cg_al16(vc)));
     if (vec) {
         // One sincos per (row, frequency), shared by all q and k heads (the scalar loop recomputes it per head:
         // the same call on the same arguments, so the same values).
@@ -94,64 +70,25 @@ __device__ void qkv_rope_inplace_k(T* qkv, const int* pos, const float* inv_freq
         const int chunks = half / 8, tasks = (hq + hkv) * chunks;
         // A thread's first ROPE_TASKS tasks (the launcher's block: tasks / ROPE_TASKS threads, so all of them)
         // have their loads issued before the sincos and the barrier, so their latency overlaps them; with one
-        // task a thread the OFT rows were 512-thread blocks, 4 an SM, and 605 rows took two waves. With a norm
-        // factor the v chunks and the xs row go out with them, before the reduction that the stores wait for.
+        // task a thread the OFT rows were 512-thread blocks, 4 an SM, and 605 rows took two waves.
         const RopeRow<T> rr{xr, kcr, d, half, chunks, hq};
-        float a[ROPE_TASKS][8], b[ROPE_TASKS][8], vv[ROPE_TASKS][8];
-        const int c0 = threadIdx.x * 8, stride = blockDim.x * 8;
+        float a[ROPE_TASKS][8], b[ROPE_TASKS][8];
 #pragma unroll
         for (int u = 0; u < ROPE_TASKS; ++u)
             if (threadIdx.x + u * blockDim.x < tasks) rr.load(threadIdx.x + u * blockDim.x, a[u], b[u]);
-        float sc = 1.0f;
-        if (xsr != nullptr) {  // uniform: every thread takes the block reduction
-            cg_rc_load(vr, kd, c0, stride, vv);
-            const float ss = cg_row_sumsq8(xsr, hidden, c0, stride);
-            sc = 1.0f / sqrtf(block_sum(ss, s_red) / (float)hidden + eps);
-        }
         for (int i = threadIdx.x; i < half; i += blockDim.x) sincosf(p * inv_freq[i], &s_sin[i], &s_cos[i]);
         __syncthreads();
 #pragma unroll
         for (int u = 0; u < ROPE_TASKS; ++u)
-            if (threadIdx.x + u * blockDim.x < tasks)
-                rr.rotate(threadIdx.x + u * blockDim.x, a[u], b[u], s_sin, s_cos, sc);
+            if (threadIdx.x + u * blockDim.x < tasks) rr.rotate(threadIdx.x + u * blockDim.x, a[u], b[u], s_sin, s_cos);
         for (int t = threadIdx.x + ROPE_TASKS * blockDim.x; t < tasks; t += blockDim.x) {
             float a1[8], b1[8];
             rr.load(t, a1, b1);
-            rr.rotate(t, a1, b1, s_sin, s_cos, sc);
+            rr.rotate(t, a1, b1, s_sin, s_cos);
         }
-        if (xsr != nullptr) {
-            // v scaled in place (the cached chunks, then the rest), and collected scaled.
-#pragma unroll
-            for (int u = 0; u < ROPE_TASKS; ++u) {
-                const int c = c0 + u * stride;
-                if (c < kd) {
-#pragma unroll
-                    for (int k = 0; k < 8; ++k) vv[u][k] *= sc;
-                    cg_store8(vr + c, vv[u]);
-                    if (vcr != nullptr) cg_store8(vcr + c, vv[u]);
-                }
-            }
-            for (int c = c0 + ROPE_TASKS * stride; c < kd; c += stride) {
-                float v1[8];
-                cg_load8(vr + c, v1);
-#pragma unroll
-                for (int k = 0; k < 8; ++k) v1[k] *= sc;
-                cg_store8(vr + c, v1);
-                if (vcr != nullptr) cg_store8(vcr + c, v1);
-            }
-        } else if (vcr != nullptr) {
-            for (int c = c0; c < kd; c += stride) cg_copy8(vcr + c, vr + c);
-        }
+        if (vcr != nullptr)
+            for (int c = threadIdx.x * 8; c < kd; c += blockDim.x * 8) cg_copy8(vcr + c, xr + qd + kd + c);
         return;
-    }
-    float sc = 1.0f;
-    if (xsr != nullptr) {
-        float ss = 0.0f;
-        for (int c = threadIdx.x; c < hidden; c += blockDim.x) {
-            const float v = to_f32(xsr[c]);
-            ss += v * v;
-        }
-        sc = 1.0f / sqrtf(block_sum(ss, s_red) / (float)hidden + eps);
     }
     // q and k heads as one list of (hq + hkv) heads, threads over (head, i < half) pairs.
     for (int t = threadIdx.x; t < (hq + hkv) * half; t += blockDim.x) {
@@ -159,7 +96,7 @@ __device__ void qkv_rope_inplace_k(T* qkv, const int* pos, const float* inv_freq
         float s, c;
         sincosf(p * inv_freq[i], &s, &c);
         T* x = xr + h * d;
-        const float a = to_f32(x[i]) * sc, b = to_f32(x[i + half]) * sc;
+        const float a = to_f32(x[i]), b = to_f32(x[i + half]);
         const T lo = from_f32<T>(a * c - b * s), hi = from_f32<T>(b * c + a * s);
         x[i] = lo;
         x[i + half] = hi;
@@ -168,12 +105,8 @@ __device__ void qkv_rope_inplace_k(T* qkv, const int* pos, const float* inv_freq
             kcr[(h - hq) * d + i + half] = hi;
         }
     }
-    // v: each element scaled (when there is a factor) and collected by the same thread.
-    for (int c = threadIdx.x; c < kd; c += blockDim.x) {
-        const T v = xsr != nullptr ? from_f32<T>(to_f32(vr[c]) * sc) : vr[c];
-        if (xsr != nullptr) vr[c] = v;
-        if (vcr != nullptr) vcr[c] = v;
-    }
+    if (vcr != nullptr)
+        for (int c = threadIdx.x; c < kd; c += blockDim.x) vcr[c] = xr[qd + kd + c];
 }
 
 template <typename T> __device__ void swiglu_cat_k(const T* gu, T* y, long long rows, int inter) {
@@ -201,61 +134,6 @@ template <typename T> __device__ void swiglu_cat_k(const T* gu, T* y, long long 
         const T* row = gu + r * 2 * inter;
         const float g = to_f32(row[c]);
         y[i] = from_f32<T>(g / (1.0f + expf(-g)) * to_f32(row[inter + c]));
-    }
-}
-
-// swiglu_rms_cat's chunks a thread kept in registers (launcher: kernels/src/cuda/launch.rs, swiglu_grid_rows,
-// sizes blocks so that this many cover a row; the loop covers any others).
-#define SWIGLU_RC 4
-template <typename T>
-__device__ void swiglu_rms_cat_k(const T* gu, T* y, int inter, const T* xs, int hidden, float eps) {
-    __shared__ float sh[32];
-    const long long row = blockIdx.x;
-    const T* g = gu + row * 2ll * inter;
-    const T* u = g + inter;
-    T* yr = y + row * (long long)inter;
-    const T* xr = xs + row * (long long)hidden;
-    if ((inter & 7) == 0 && (hidden & 7) == 0 && cg_al16(gu) && cg_al16(y) && cg_al16(xs)) {
-        // The gate and up chunks' loads go out with xs's row, before the reduction the outputs wait for.
-        const int c0 = threadIdx.x * 8, stride = blockDim.x * 8;
-        float gs[SWIGLU_RC][8], us[SWIGLU_RC][8];
-        cg_rc_load(g, inter, c0, stride, gs);
-        cg_rc_load(u, inter, c0, stride, us);
-        const float sc = 1.0f / sqrtf(block_sum(cg_row_sumsq8(xr, hidden, c0, stride), sh) / (float)hidden + eps);
-#pragma unroll
-        for (int q = 0; q < SWIGLU_RC; ++q) {
-            const int c = c0 + q * stride;
-            if (c < inter) {
-#pragma unroll
-                for (int k = 0; k < 8; ++k) {
-                    const float gv = gs[q][k] * sc;
-                    gs[q][k] = gv / (1.0f + expf(-gv)) * (us[q][k] * sc);
-                }
-                cg_store8(yr + c, gs[q]);
-            }
-        }
-        for (int c = c0 + SWIGLU_RC * stride; c < inter; c += stride) {
-            float gv[8], uv[8];
-            cg_load8(g + c, gv);
-            cg_load8(u + c, uv);
-#pragma unroll
-            for (int k = 0; k < 8; ++k) {
-                const float a = gv[k] * sc;
-                gv[k] = a / (1.0f + expf(-a)) * (uv[k] * sc);
-            }
-            cg_store8(yr + c, gv);
-        }
-        return;
-    }
-    float ss = 0.0f;
-    for (int c = threadIdx.x; c < hidden; c += blockDim.x) {
-        const float v = to_f32(xr[c]);
-        ss += v * v;
-    }
-    const float sc = 1.0f / sqrtf(block_sum(ss, sh) / (float)hidden + eps);
-    for (int c = threadIdx.x; c < inter; c += blockDim.x) {
-        const float a = to_f32(g[c]) * sc;
-        yr[c] = from_f32<T>(a / (1.0f + expf(-a)) * (to_f32(u[c]) * sc));
     }
 }
 
@@ -366,15 +244,9 @@ __device__ void vit_assemble_k(const T* patches, const T* pos, const T* prefix, 
 
 #define FUSED(T, W, suffix)                                                                                     \
     extern "C" __global__ void qkv_rope_inplace_##suffix(T* qkv, const int* pos, const float* inv_freq, int hq, \
-                                                         int hkv, int d, const int* kv_dst, T* kc, T* vc,       \
-                                                         const T* xs, int hidden, float eps) {                  \
+                                                         int hkv, int d, const int* kv_dst, T* kc, T* vc) {     \
         cg_grid_wait();                                                                                         \
-        qkv_rope_inplace_k<T>(qkv, pos, inv_freq, hq, hkv, d, kv_dst, kc, vc, xs, hidden, eps);                 \
-    }                                                                                                           \
-    extern "C" __global__ void swiglu_rms_cat_##suffix(const T* gu, T* y, int inter, const T* xs, int hidden,   \
-                                                       float eps) {                                             \
-        cg_grid_wait();                                                                                         \
-        swiglu_rms_cat_k<T>(gu, y, inter, xs, hidden, eps);                                                     \
+        qkv_rope_inplace_k<T>(qkv, pos, inv_freq, hq, hkv, d, kv_dst, kc, vc);                                  \
     }                                                                                                           \
     extern "C" __global__ void swiglu_cat_##suffix(const T* gu, T* y, long long rows, int inter) {             \
         cg_grid_wait();                                                                                         \

@@ -261,7 +261,7 @@ int main() {
             memset(kc.p, 0, 2 * kd * 2);
             memset(vc.p, 0, 2 * kd * 2);
             bf16* p = put(b, qkv);
-            launch(rows, threads, [&] { qkv_rope_inplace_bf16(p, pos.data(), invf.data(), hq, hkv, d, dst.data(), kc.p, vc.p, nullptr, 0, 0.0f); });
+            launch(rows, threads, [&] { qkv_rope_inplace_bf16(p, pos.data(), invf.data(), hq, hkv, d, dst.data(), kc.p, vc.p); });
             oqkv[off] = get(p, qkv.size());
             okc[off] = get(kc.p, 2 * kd);
             ovc[off] = get(vc.p, 2 * kd);

@@ -110,15 +110,6 @@ pub(crate) fn rope_grid_rows(rows: usize, heads_dims: usize) -> LaunchConfig {
     grid_rows(rows, heads_dims.div_ceil(4 * ROPE_TASKS))
 }
 
-/// swiglu_rms_cat's rows: one block per row (the RMSNorm factor is a row reduction), `SWIGLU_RC` = 4
-/// 8-element chunks of gate and up a thread (352 threads for OFT's 11008 columns: ≈ 3 blocks an SM, 605 rows
-/// in one wave). kernels/cuda/fused.cu's `SWIGLU_RC` must match: the kernel keeps that many chunks in
-/// registers and loops over any others, so any block computes the same values.
-pub(crate) const SWIGLU_RC: usize = 4;
-pub(crate) fn swiglu_grid_rows(rows: usize, inter: usize) -> LaunchConfig {
-    grid_rows(rows, inter.div_ceil(2 * SWIGLU_RC))
-}
-
 /// RMSNorm's rows: `rms_chunks()` 8-element chunks per thread, so that a block is 1/c of `vec_grid_rows`'s
 /// and one wave holds the LLM's rows. Why: at 4096 columns one chunk a thread is 512-thread blocks, of which
 /// an H100 holds ≈ 3–4 per SM (threads and registers), so 605 rows took two waves of a latency-bound kernel

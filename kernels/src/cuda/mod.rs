@@ -129,8 +129,6 @@ pub const FAMILIES: &[Family] = &[
             "qkv_rope_inplace_bf16",
             "swiglu_cat_f32",
             "swiglu_cat_bf16",
-            "swiglu_rms_cat_f32",
-            "swiglu_rms_cat_bf16",
             "residual_layernorm_f32",
             "residual_layernorm_bf16",
             "vit_assemble_f32",

@@ -14,9 +14,7 @@
 
 use cudarc::driver::CudaStream;
 
-use crate::cuda::launch::{
-    drv, ensure, grid_1d, grid_rows, rms_grid_rows, rope_grid_rows, swiglu_grid_rows, vec_grid_rows,
-};
+use crate::cuda::launch::{drv, ensure, grid_1d, grid_rows, rms_grid_rows, rope_grid_rows, vec_grid_rows};
 use crate::cuda::pdl::{arg, launch};
 use crate::cuda::Kernels;
 use crate::dtype::DType;
@@ -30,16 +28,6 @@ pub struct RawOps<'a> {
     pub s: &'a CudaStream,
     pub dt: DType,
     pub pdl: bool,
-}
-
-/// An RMSNorm factor taken per row: row r's is 1 / sqrt(mean(x_r²) + eps) over the `cols` elements of row r of
-/// `x` (activation dtype; norm.cu's formula). The fused kernels that take one scale their row by it, for a
-/// decoder whose norm weights are folded into the GEMM that follows the norm.
-#[derive(Clone, Copy, Debug)]
-pub struct RowNorm {
-    pub x: u64,
-    pub cols: usize,
-    pub eps: f32,
 }
 
 impl<'a> RawOps<'a> {
@@ -177,9 +165,8 @@ impl<'a> RawOps<'a> {
 
     /// RoPE on the q and k heads of qkv (rows, (hq + 2·hkv)·d) in place at `pos` (rows i32) with `inv_freq`
     /// (d/2 f32); v stays where it is. `kv_dst` (rows i32, or 0): row r's post-RoPE k and v also go to row
-    /// kv_dst[r] of kc/vc (−1 = not collected). `norm`: q, k and v of row r are first scaled by the RMSNorm
-    /// factor of row r of `norm.x` (the decoder with its norm weights folded into the QKV weights). Afterwards
-    /// q, k and v are the column blocks 0, hq·d and (hq + hkv)·d of qkv, each with row stride (hq + 2·hkv)·d.
+    /// kv_dst[r] of kc/vc (−1 = not collected). Afterwards q, k and v are the column blocks 0, hq·d and
+    /// (hq + hkv)·d of qkv, each with row stride (hq + 2·hkv)·d.
     #[allow(clippy::too_many_arguments)]
     pub unsafe fn qkv_rope_inplace(
         &self,
@@ -189,21 +176,17 @@ impl<'a> RawOps<'a> {
         rows: usize,
         (hq, hkv, d): (usize, usize, usize),
         (kv_dst, kc, vc): (u64, u64, u64),
-        norm: Option<RowNorm>,
     ) -> Result<()> {
         const OP: &str = "qkv_rope_inplace";
         Self::rows_ok(OP, rows, (hq + 2 * hkv) * d)?;
         ensure!(d % 2 == 0 && hq > 0 && hkv > 0, OP, "head_dim {d} must be even, heads non-zero");
         ensure!(pos != 0 && inv_freq != 0, OP, "RoPE needs positions and inv_freq");
         ensure!(kv_dst == 0 || (kc != 0 && vc != 0), OP, "a K/V collection needs kc and vc");
-        let RowNorm { x: xs, cols: hidden, eps } = norm.unwrap_or(RowNorm { x: 0, cols: 0, eps: 0.0 });
-        ensure!(norm.is_none() || (xs != 0 && hidden > 0), OP, "a norm factor needs its rows and their width");
-        Self::rows_ok(OP, rows, hidden)?;
         if rows == 0 {
             return Ok(());
         }
         let f = self.k.func(&format!("qkv_rope_inplace_{}", self.sfx()))?;
-        let (hq32, hkv32, d32, h32) = (hq as i32, hkv as i32, d as i32, hidden as i32);
+        let (hq32, hkv32, d32) = (hq as i32, hkv as i32, d as i32);
         launch(
             self.s,
             f,
@@ -218,9 +201,6 @@ impl<'a> RawOps<'a> {
                 arg(&kv_dst),
                 arg(&kc),
                 arg(&vc),
-                arg(&xs),
-                arg(&h32),
-                arg(&eps),
             ],
             self.pdl,
         )
@@ -240,29 +220,6 @@ impl<'a> RawOps<'a> {
         // the 8-wide path: one chunk per thread (the loop covers the rest)
         launch(self.s, f, grid_1d(n.div_ceil(8)), &mut [arg(&gu), arg(&y), arg(&r64), arg(&i32_)], self.pdl)
             .map_err(drv("launch swiglu_cat"))?;
-        Ok(())
-    }
-
-    /// gu (rows, 2·inter) = [gate | up] → y (rows, inter) = silu(inv·gate)·(inv·up), inv row r's RMSNorm factor
-    /// of `norm.x` (the post-attention norm folded into the gate/up weights).
-    pub unsafe fn swiglu_rms_cat(&self, gu: u64, y: u64, rows: usize, inter: usize, norm: RowNorm) -> Result<()> {
-        const OP: &str = "swiglu_rms_cat";
-        Self::rows_ok(OP, rows, 2 * inter)?;
-        Self::rows_ok(OP, rows, norm.cols)?;
-        ensure!(norm.x != 0 && norm.cols > 0, OP, "the norm factor needs its rows and their width");
-        if rows == 0 || inter == 0 {
-            return Ok(());
-        }
-        let f = self.k.func(&format!("swiglu_rms_cat_{}", self.sfx()))?;
-        let (i32_, h32) = (inter as i32, norm.cols as i32);
-        launch(
-            self.s,
-            f,
-            swiglu_grid_rows(rows, inter),
-            &mut [arg(&gu), arg(&y), arg(&i32_), arg(&norm.x), arg(&h32), arg(&norm.eps)],
-            self.pdl,
-        )
-        .map_err(drv("launch swiglu_rms_cat"))?;
         Ok(())
     }
 

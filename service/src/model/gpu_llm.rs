@@ -10,10 +10,7 @@
 //!   att = flash(q, k, v [+ base columns]) [+ probe rows] → x += att·Woᵀ (in the GEMM) → h = rmsnorm(x)
 //!   gu (n, 2I) = h·Wguᵀ → g = swiglu_cat(gu) → x += g·Wdownᵀ (in the GEMM)
 //! The residual adds are the GEMMs' accumulate epilogue (beta = 1 into x): each norm then reads one tensor
-//! (measured in session 3 as add_rmsnorm: 20 MB of traffic per call, 64 calls per dense pass). With the norm
-//! weights folded into Wqkv and Wgu (`llama::fold_norms`, the default) neither norm is a kernel: the QKV and
-//! gate/up GEMMs read x itself, and qkv_rope_inplace (given x's rows, `RowNorm`) and swiglu_rms_cat scale each
-//! row by its RMSNorm factor 1/sqrt(mean(x²) + eps), which they compute from x's row. At the skip
+//! (measured in session 3 as add_rmsnorm: 20 MB of traffic per call, 64 calls per dense pass). At the skip
 //! layer p the kept rows are gathered (x1 = x0[keep]); from there on the rows, their positions and the K/V
 //! destinations are phase 1's. Semantics are those of `Llama::forward` (the op-by-op path), which the CUDA
 //! tests compare this against; the one difference is rounding: the op path rounds the GEMM output to bf16
@@ -38,7 +35,7 @@ use cleangate_kernels::cuda::attention_flash::{
 use cleangate_kernels::cuda::attention_flash::{FlashProbeRaw, FlashRaw};
 use cleangate_kernels::cuda::blas::{Epilogue, GemmShape, GemmTypes};
 use cleangate_kernels::cuda::launch::{drv, ptr};
-use cleangate_kernels::cuda::raw::{RawOps, RowNorm};
+use cleangate_kernels::cuda::raw::RawOps;
 use cleangate_kernels::cuda_backend::{CudaBackend, StreamMark};
 use cleangate_kernels::{DType, Device, KernelError, StreamRole, Tensor};
 use cudarc::driver::CudaStream;
@@ -226,20 +223,15 @@ pub struct LlmGraphs {
     serve: Mutex<Option<Runner>>,
     refresh: Mutex<Option<Runner>>,
     captures: AtomicUsize,
-    /// The layers' norm weights are folded into the matrices after them: no norm kernel before the QKV and
-    /// gate/up GEMMs, the kernels after them scale each row by its RMSNorm factor.
-    folded: bool,
     /// `prestage`'s copy stream.
     prestage: Mutex<Option<Arc<CudaStream>>>,
 }
 
 impl LlmGraphs {
-    /// `folded`: the layers' norm weights are folded into the QKV and gate/up matrices (`llama::fold_norms`).
-    pub fn new(backend: Arc<CudaBackend>, arch: &LlmArch, folded: bool) -> LlmGraphs {
+    pub fn new(backend: Arc<CudaBackend>, arch: &LlmArch) -> LlmGraphs {
         LlmGraphs {
             backend,
             arch: arch.clone(),
-            folded,
             serve: Mutex::new(None),
             refresh: Mutex::new(None),
             captures: AtomicUsize::new(0),
@@ -622,24 +614,18 @@ impl LlmGraphs {
                     cur = &ws.x1;
                     (n, pos, dst) = (key.n1, ws.pos1.p, ws.kv_dst1.p);
                 }
-                if !self.folded {
-                    next_ops().rmsnorm(cur.p, w_in, ws.h.p, n, hd, eps)?;
-                }
+                next_ops().rmsnorm(cur.p, w_in, ws.h.p, n, hd, eps)?;
             }
             // From here on in this layer every launch of ours follows a kernel.
             let ops = ops.with_pdl(pdl);
-            // Folded norms: the GEMMs read the residual rows x themselves, the kernel after each takes x's
-            // RMSNorm factor per row.
-            let (h_in, norm) =
-                if self.folded { (cur.p, Some(RowNorm { x: cur.p, cols: hd, eps })) } else { (ws.h.p, None) };
-            gemm(h_in, &layer.qkv.w, ws.qkv.p, n, Epilogue::None)?;
+            gemm(ws.h.p, &layer.qkv.w, ws.qkv.p, n, Epilogue::None)?;
             let collect = if key.collect > 0 {
                 let at = l * ws.cap.span * kd;
                 (dst, ws.kv_k.at(at), ws.kv_v.at(at))
             } else {
                 (0, 0, 0)
             };
-            unsafe { ops.qkv_rope_inplace(ws.qkv.p, pos, ws.inv_freq.p, n, (a.heads, a.kv_heads, d), collect, norm)? };
+            unsafe { ops.qkv_rope_inplace(ws.qkv.p, pos, ws.inv_freq.p, n, (a.heads, a.kv_heads, d), collect)? };
             let spliced = key.nb > 0 && l >= key.from;
             let at = l * ws.cap.span * kd;
             // Split-KV when the query rows alone would leave SMs idle (the sparse shapes).
@@ -698,17 +684,9 @@ impl LlmGraphs {
                 }
             }
             gemm(ws.att.p, &layer.o.w, cur.p, n, Epilogue::Accumulate)?;
-            match norm {
-                Some(norm) => {
-                    gemm(cur.p, &layer.gate_up.w, ws.gu.p, n, Epilogue::None)?;
-                    unsafe { ops.swiglu_rms_cat(ws.gu.p, ws.g.p, n, inter, norm)? };
-                }
-                None => {
-                    unsafe { ops.rmsnorm(cur.p, ptr(&layer.post_norm, &s)?, ws.h.p, n, hd, eps)? };
-                    gemm(ws.h.p, &layer.gate_up.w, ws.gu.p, n, Epilogue::None)?;
-                    unsafe { ops.swiglu_cat(ws.gu.p, ws.g.p, n, inter)? };
-                }
-            }
+            unsafe { ops.rmsnorm(cur.p, ptr(&layer.post_norm, &s)?, ws.h.p, n, hd, eps)? };
+            gemm(ws.h.p, &layer.gate_up.w, ws.gu.p, n, Epilogue::None)?;
+            unsafe { ops.swiglu_cat(ws.gu.p, ws.g.p, n, inter)? };
             gemm(ws.g.p, &layer.down.w, cur.p, n, Epilogue::Accumulate)?;
         }
         if range.end == layers.len() {

@@ -41,9 +41,6 @@ pub struct Llama {
     pub(super) embed: Tensor, // (vocab, H) f32|bf16
     pub(super) layers: Vec<Layer>,
     pub(super) norm: Tensor, // (H)
-    /// The layers' two RMSNorm weights are folded into the matrices that read the norms' outputs (`fold_norms`):
-    /// qkv = Wqkv·diag(input_norm), gate_up = Wgu·diag(post_norm), and both norm weights are ones.
-    pub(super) norms_folded: bool,
     /// The graph-captured CUDA forward (one runner per stream), `None` on the CPU.
     pub(super) graphs: Option<super::gpu_llm::LlmGraphs>,
 }
@@ -173,69 +170,32 @@ pub(super) fn indices_of(rows: &[i32], want: &[i32]) -> Vec<i32> {
     want.iter().filter_map(|p| rows.binary_search(p).ok().map(|i| i as i32)).collect()
 }
 
-/// Whether `Llama::load` folds the RMSNorm weights into the matrices after them: where the captured CUDA graphs
-/// run (bf16 on a GPU), unless `CLEANGATE_NORM_FOLD=0`. Why: with the weights folded the graphs need no norm
-/// kernel before the QKV and gate/up GEMMs (each reads the residual stream itself); the row's RMSNorm factor
-/// is taken by the kernel after the GEMM (`qkv_rope_inplace` with a `RowNorm`, `swiglu_rms_cat`), which reads
-/// that row anyway. 64 launches a pass fewer. The op-by-op path computes the same function with norm weights
-/// of one. The CPU reference keeps the checkpoint's weights as they are.
-pub fn fold_norms(device: &cleangate_kernels::Device, act: DType) -> bool {
-    device.is_cuda() && act == DType::Bf16 && cleangate_kernels::env_switch::env_switch("CLEANGATE_NORM_FOLD", true)
-}
-
 impl Llama {
     pub fn load(l: &mut Loader<'_>, arch: &LlmArch) -> Result<Llama, LoadError> {
-        let fold = fold_norms(l.device(), l.act_dtype());
-        Llama::load_folded(l, arch, fold)
-    }
-
-    /// `load`, folding the norm weights (`fold_norms`) or not as `fold` says.
-    pub fn load_folded(l: &mut Loader<'_>, arch: &LlmArch, fold: bool) -> Result<Llama, LoadError> {
         let embed = l.matrix("language_model.model.embed_tokens.weight")?;
         let mut layers = Vec::with_capacity(arch.layers);
         for i in 0..arch.layers {
             let p = format!("language_model.model.layers.{i}");
             let names = |parts: &[&str]| parts.iter().map(|n| format!("{p}.{n}.weight")).collect::<Vec<_>>();
-            let (in_name, post_name) =
-                (format!("{p}.input_layernorm.weight"), format!("{p}.post_attention_layernorm.weight"));
-            // Folded: the norm's weights scale the next matrix's columns (its input features), the norm keeps ones.
-            let (g_in, g_post) = if fold {
-                (Some(l.vector_values(&in_name)?), Some(l.vector_values(&post_name)?))
-            } else {
-                (None, None)
-            };
-            let qkv = l.stacked_matrix_scaled(
-                &names(&["self_attn.q_proj", "self_attn.k_proj", "self_attn.v_proj"]),
-                g_in.as_deref(),
-            )?;
-            let gate_up = l.stacked_matrix_scaled(&names(&["mlp.gate_proj", "mlp.up_proj"]), g_post.as_deref())?;
-            let mut norm_of = |g: Option<Vec<f32>>, name: &str| match g {
-                Some(g) => l.place_vector(vec![1.0; g.len()]),
-                None => l.vector(name),
-            };
-            let (input_norm, post_norm) = (norm_of(g_in, &in_name)?, norm_of(g_post, &post_name)?);
+            let qkv = l.stacked_matrix(&names(&["self_attn.q_proj", "self_attn.k_proj", "self_attn.v_proj"]))?;
+            let gate_up = l.stacked_matrix(&names(&["mlp.gate_proj", "mlp.up_proj"]))?;
             layers.push(Layer {
                 qkv: Linear { w: qkv, b: None },
                 o: l.linear(&format!("{p}.self_attn.o_proj"), false)?,
                 gate_up: Linear { w: gate_up, b: None },
                 down: l.linear(&format!("{p}.mlp.down_proj"), false)?,
-                input_norm,
-                post_norm,
+                input_norm: l.vector(&format!("{p}.input_layernorm.weight"))?,
+                post_norm: l.vector(&format!("{p}.post_attention_layernorm.weight"))?,
             });
         }
         let norm = l.vector("language_model.model.norm.weight")?;
         let graphs = match l.device() {
             cleangate_kernels::Device::Cuda(b) if l.act_dtype() == DType::Bf16 => {
-                Some(super::gpu_llm::LlmGraphs::new(b.clone(), arch, fold))
+                Some(super::gpu_llm::LlmGraphs::new(b.clone(), arch))
             }
             _ => None,
         };
-        Ok(Llama { arch: arch.clone(), embed, layers, norm, norms_folded: fold, graphs })
-    }
-
-    /// Whether the layers' norm weights are folded into the matrices after them (`fold_norms`).
-    pub fn norms_folded(&self) -> bool {
-        self.norms_folded
+        Ok(Llama { arch: arch.clone(), embed, layers, norm, graphs })
     }
 
     /// Token embeddings: ids (n) → (n, H) on the table's device, in the activation dtype `act`.
@@ -504,85 +464,5 @@ mod tests {
         let collect =
             LlmPlan { collect_kv: Some(crate::skip::SkipSpan { first: 1, len: 4 }), ..delete_plan(3, vec![1]) };
         assert!(!deferrable(&collect, 4));
-    }
-
-    /// The synthetic weights with the decoder's RMSNorm weights spread over [0.25, 1.75]: the preset's 1 ± 0.1
-    /// would let a fold along the wrong axis pass a tolerance.
-    struct WideNorms(crate::model::synthetic::SyntheticSource);
-    impl crate::model::weights::WeightSource for WideNorms {
-        fn take(
-            &mut self,
-            file: crate::model::arch::FileKind,
-            name: &str,
-            shape: &[usize],
-        ) -> Result<Vec<half::bf16>, LoadError> {
-            let mut v = self.0.take(file, name, shape)?;
-            if name.starts_with("language_model.model.layers.") && name.ends_with("layernorm.weight") {
-                for (i, w) in v.iter_mut().enumerate() {
-                    *w = half::bf16::from_f32(0.25 + 1.5 * ((i * 37 % 64) as f32 / 63.0));
-                }
-            }
-            Ok(v)
-        }
-    }
-
-    fn tiny_llama(fold: bool) -> Llama {
-        let preset = crate::model::synthetic::preset("oft-tiny").unwrap();
-        let mut src = WideNorms(crate::model::synthetic::SyntheticSource { seed: preset.seed });
-        let mut progress = |_: crate::model::weights::LoadProgress| {};
-        let manifest = crate::model::arch::manifest(&preset.arch);
-        let mut l = Loader::new(&mut src, crate::model::weights::WeightDType::F32, manifest, &mut progress);
-        Llama::load_folded(&mut l, &preset.arch.llm, fold).unwrap()
-    }
-
-    /// Folding (`fold_norms`): each norm's weights scale the columns (input features) of the matrix after it,
-    /// rounded to bf16 once, and the norm keeps ones; the decoder then computes the same function (up to that
-    /// rounding) for a dense pass with the K/V collection and for a deletion.
-    #[test]
-    fn folded_norms_scale_the_next_matrix_and_compute_the_same_decoder() {
-        let (plain, folded) = (tiny_llama(false), tiny_llama(true));
-        assert!(folded.norms_folded() && !plain.norms_folded());
-        for (p, f) in plain.layers.iter().zip(&folded.layers) {
-            for (g, w, wf, nf) in [
-                (&p.input_norm, &p.qkv.w, &f.qkv.w, &f.input_norm),
-                (&p.post_norm, &p.gate_up.w, &f.gate_up.w, &f.post_norm),
-            ] {
-                let (g, nf) = (g.to_vec_f32().unwrap(), nf.to_vec_f32().unwrap());
-                assert!(nf.iter().all(|&x| x == 1.0), "a folded norm keeps ones");
-                let (rows, cols) = w.dims2("test", "w").unwrap();
-                assert_eq!(cols, g.len());
-                let (w, wf) = (w.to_vec_f32().unwrap(), wf.to_vec_f32().unwrap());
-                for r in 0..rows {
-                    for c in 0..cols {
-                        let want = half::bf16::from_f32(w[r * cols + c] * g[c]).to_f32();
-                        assert_eq!(wf[r * cols + c], want, "row {r} column {c}");
-                    }
-                }
-            }
-        }
-        let (len, h) = (24, plain.arch.hidden);
-        let e: Vec<f32> = (0..len * h).map(|i| ((i * 7919 % 1000) as f32 / 500.0 - 1.0) * 0.5).collect();
-        let e = Tensor::from_f32(&[len, h], e).unwrap();
-        let dense = LlmPlan { collect_kv: Some(crate::skip::SkipSpan { first: 1, len: 8 }), ..LlmPlan::dense(len) };
-        let delete = LlmPlan {
-            skip: Some(SkipPlan { mechanism: Mechanism::Delete, from_layer: 1, skipped: vec![2, 3, 5, 8] }),
-            ..LlmPlan::dense(len)
-        };
-        let rel = |a: &Tensor, b: &Tensor| {
-            let (a, b) = (a.to_vec_f32().unwrap(), b.to_vec_f32().unwrap());
-            let num: f32 = a.iter().zip(&b).map(|(x, y)| (x - y) * (x - y)).sum();
-            (num / b.iter().map(|y| y * y).sum::<f32>()).sqrt()
-        };
-        for (what, plan) in [("dense", &dense), ("delete", &delete)] {
-            let (a, b) = (plain.forward(&e, plan, None).unwrap(), folded.forward(&e, plan, None).unwrap());
-            assert_eq!(a.positions, b.positions);
-            let d = rel(&b.hidden, &a.hidden);
-            assert!(d < 1e-2, "{what}: hidden differs by {d:e}");
-            assert_eq!(a.kv.len(), b.kv.len());
-            for (x, y) in a.kv.iter().zip(&b.kv) {
-                let (dk, dv) = (rel(&y.k, &x.k), rel(&y.v, &x.v));
-                assert!(dk < 1e-2 && dv < 1e-2, "{what}: layer {} K/V differ by {dk:e} / {dv:e}", x.layer);
-            }
-        }
     }
 }

@@ -7,7 +7,6 @@ use std::collections::HashMap;
 
 use cleangate_kernels::{matmul::matmul, norm::layernorm, DType, Device, KernelError, Tensor};
 use half::bf16;
-use rayon::prelude::*;
 
 use super::arch::{FileKind, TensorSpec};
 use super::error::LoadError;
@@ -170,19 +169,6 @@ impl<'a> Loader<'a> {
         self.place(t, DType::F32)
     }
 
-    /// A vector's values on the host (f32), counted as read like the others: a norm weight folded into the
-    /// matrix that follows it (`stacked_matrix_scaled`).
-    pub fn vector_values(&mut self, name: &str) -> Result<Vec<f32>, LoadError> {
-        let (v, _) = self.raw(name)?;
-        Ok(v.iter().map(|x| x.to_f32()).collect())
-    }
-
-    /// `values` placed where vectors live (f32, also on CUDA), as `vector` places a tensor it read.
-    pub fn place_vector(&self, values: Vec<f32>) -> Result<Tensor, LoadError> {
-        let t = Tensor::from_f32(&[values.len()], values)?;
-        self.place(t, DType::F32)
-    }
-
     /// A vector that is added to activations (biases, position embeddings, prefix tokens): f32 on the CPU,
     /// the activation dtype on CUDA.
     pub fn act_vector(&mut self, name: &str) -> Result<Tensor, LoadError> {
@@ -205,13 +191,6 @@ impl<'a> Loader<'a> {
     /// host before the one upload: the fused QKV and gate/up projections (one GEMM instead of three or two;
     /// each output column is the same dot product as in the separate GEMMs).
     pub fn stacked_matrix(&mut self, names: &[String]) -> Result<Tensor, LoadError> {
-        self.stacked_matrix_scaled(names, None)
-    }
-
-    /// `stacked_matrix` with column c of every row multiplied by `col_scale[c]` (rounded to bf16 once, like the
-    /// values a source hands out): W·diag(s), an RMSNorm weight folded into the matrix that reads its output.
-    /// A scale of another length than the columns is an `Inconsistent` error.
-    pub fn stacked_matrix_scaled(&mut self, names: &[String], col_scale: Option<&[f32]>) -> Result<Tensor, LoadError> {
         // Each part is read straight into its rows of one buffer sized from the manifest (appending them
         // copied every part once more, and growing the buffer re-copied the parts already there).
         let mut parts = Vec::with_capacity(names.len());
@@ -237,18 +216,7 @@ impl<'a> Loader<'a> {
             at += n;
             rows += r;
         }
-        let cols = cols.unwrap_or(0);
-        if let Some(scale) = col_scale {
-            if scale.len() != cols {
-                return Err(LoadError::Inconsistent {
-                    message: format!("a column scale of {} for `{}`'s {cols} columns", scale.len(), names.join("`, `")),
-                });
-            }
-            // Row by row in parallel: 2.2 G elements for OFT-7B's QKV and gate/up matrices.
-            all.par_chunks_mut(cols.max(1))
-                .for_each(|row| row.iter_mut().zip(scale).for_each(|(w, s)| *w = bf16::from_f32(w.to_f32() * s)));
-        }
-        self.place_matrix(rows, cols, all)
+        self.place_matrix(rows, cols.unwrap_or(0), all)
     }
 
     pub fn linear(&mut self, name: &str, bias: bool) -> Result<Linear, LoadError> {
