@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Session 22, the tables call (H100), this commit's binaries and defaults (the decoder's norm weights folded, s22a):
+# Session 22, the tables call (H100), ad8b1d1's binaries and defaults (the fold of s22a reverted; session 21's retired
+# KV bases freed on the refresh worker, measured in s22a):
 #   1. issue 6's sweep, one process with dense;
 #   2. issue 7's five arms in rollout, 300 serves an arm, and the contention phase of the two refresh arms.
 # Logs packed in $OUT/s22b.tar.xz, printout $OUT/stdout.txt.
