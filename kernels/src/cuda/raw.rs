@@ -82,6 +82,27 @@ impl<'a> RawOps<'a> {
         Ok(())
     }
 
+    /// x += r (stored, rounded), then y (rows, cols) = rmsnorm(x)·w: norm.cu's add_rmsnorm (the tensor API's
+    /// `add_rmsnorm` kernel and grid: the same bits). y must not alias x or r.
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn add_rmsnorm(&self, x: u64, r: u64, w: u64, y: u64, rows: usize, cols: usize, eps: f32) -> Result<()> {
+        Self::rows_ok("add_rmsnorm", rows, cols)?;
+        if rows == 0 {
+            return Ok(());
+        }
+        let f = self.k.func(&format!("add_rmsnorm_{}", self.wf32()))?;
+        let c = cols as i32;
+        launch(
+            self.s,
+            f,
+            rms_grid_rows(rows, cols),
+            &mut [arg(&x), arg(&r), arg(&w), arg(&y), arg(&c), arg(&eps)],
+            self.pdl,
+        )
+        .map_err(drv("launch add_rmsnorm"))?;
+        Ok(())
+    }
+
     /// y = layernorm(x)·w + b; x, y (rows, cols), w, b (cols) f32.
     pub unsafe fn layernorm(&self, x: u64, w: u64, b: u64, y: u64, rows: usize, cols: usize, eps: f32) -> Result<()> {
         self.layernorm_ld(x, w, b, y, (rows, cols, cols), eps)

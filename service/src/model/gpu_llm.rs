@@ -103,6 +103,8 @@ struct Workspace {
     x0: Buf,
     x1: Buf,
     h: Buf,
+    /// With `resid_split`: the o-projection's or down-projection's output before it is added into x.
+    resid: Buf,
     qkv: Buf,
     att: Buf,
     gu: Buf,
@@ -148,6 +150,7 @@ impl Workspace {
             x0: bf(r * hd)?,
             x1: bf(r * hd)?,
             h: bf(r * hd)?,
+            resid: bf(r * hd)?,
             qkv: bf(r * (qd + 2 * kd))?,
             att: bf(r * qd)?,
             gu: bf(r * 2 * a.intermediate)?,
@@ -194,6 +197,15 @@ const REFRESH_SEGMENTS: usize = 4;
 /// Longest a refresh segment is held back for serves (a steady stream of serves delays, never starves, it).
 const REFRESH_YIELD_MAX: std::time::Duration = std::time::Duration::from_millis(25);
 
+/// `CLEANGATE_RESID_SPLIT`: whether the o- and down-projections write their output to a buffer of their own and
+/// the next norm adds it into x (norm.cu's add_rmsnorm, the op-by-op path's rounding), instead of accumulating into
+/// x in the GEMM (`Epilogue::Accumulate`). Why: on the H100 cuBLASLt's accumulating kernels for those two shapes
+/// ran at ≈ 500 TFLOP/s at 375 rows where the QKV and gate/up GEMMs ran at ≈ 735 (s22b's profile: o 24.9 µs,
+/// down 67.2 µs a layer), ≈ 0.9 ms a pass over what the others' rate would give.
+fn resid_split() -> bool {
+    cleangate_kernels::env_switch::env_switch("CLEANGATE_RESID_SPLIT", false)
+}
+
 /// Layer ranges of the `segments` graphs of a decoder of `layers` layers.
 fn segment_ranges(layers: usize, segments: usize) -> Vec<std::ops::Range<usize>> {
     let segs = segments.clamp(1, layers.max(1));
@@ -223,6 +235,9 @@ pub struct LlmGraphs {
     serve: Mutex<Option<Runner>>,
     refresh: Mutex<Option<Runner>>,
     captures: AtomicUsize,
+    /// The o- and down-projections write their own output and the next norm adds it into x (`resid_split`),
+    /// instead of accumulating into x in the GEMM.
+    resid_split: bool,
     /// `prestage`'s copy stream.
     prestage: Mutex<Option<Arc<CudaStream>>>,
 }
@@ -235,6 +250,7 @@ impl LlmGraphs {
             serve: Mutex::new(None),
             refresh: Mutex::new(None),
             captures: AtomicUsize::new(0),
+            resid_split: resid_split(),
             prestage: Mutex::new(None),
         }
     }
@@ -606,6 +622,9 @@ impl LlmGraphs {
         let (mut n, mut pos, mut dst) =
             if phase1 { (key.n1, ws.pos1.p, ws.kv_dst1.p) } else { (key.n0, ws.pos0.p, ws.kv_dst0.p) };
         let mut probe_off: usize = key.probe.iter().take(range.start).sum::<usize>() * key.n_pc;
+        // With `resid_split`: ws.resid holds the last down-projection's output, not yet added into x. Never
+        // across a skip layer's gather or a segment's end (those layers' down-projections accumulate).
+        let mut pending = false;
         for (l, layer) in layers.iter().enumerate().take(range.end).skip(range.start) {
             let w_in = ptr(&layer.input_norm, &s)?;
             unsafe {
@@ -614,7 +633,12 @@ impl LlmGraphs {
                     cur = &ws.x1;
                     (n, pos, dst) = (key.n1, ws.pos1.p, ws.kv_dst1.p);
                 }
-                next_ops().rmsnorm(cur.p, w_in, ws.h.p, n, hd, eps)?;
+                if pending {
+                    next_ops().add_rmsnorm(cur.p, ws.resid.p, w_in, ws.h.p, n, hd, eps)?;
+                    pending = false;
+                } else {
+                    next_ops().rmsnorm(cur.p, w_in, ws.h.p, n, hd, eps)?;
+                }
             }
             // From here on in this layer every launch of ours follows a kernel.
             let ops = ops.with_pdl(pdl);
@@ -683,14 +707,34 @@ impl LlmGraphs {
                     launch_flash_raw(&kernels, &s, &fr, ws.att.p, 0, 0)?;
                 }
             }
-            gemm(ws.att.p, &layer.o.w, cur.p, n, Epilogue::Accumulate)?;
-            unsafe { ops.rmsnorm(cur.p, ptr(&layer.post_norm, &s)?, ws.h.p, n, hd, eps)? };
+            let w_post = ptr(&layer.post_norm, &s)?;
+            if self.resid_split {
+                gemm(ws.att.p, &layer.o.w, ws.resid.p, n, Epilogue::None)?;
+                unsafe { ops.add_rmsnorm(cur.p, ws.resid.p, w_post, ws.h.p, n, hd, eps)? };
+            } else {
+                gemm(ws.att.p, &layer.o.w, cur.p, n, Epilogue::Accumulate)?;
+                unsafe { ops.rmsnorm(cur.p, w_post, ws.h.p, n, hd, eps)? };
+            }
             gemm(ws.h.p, &layer.gate_up.w, ws.gu.p, n, Epilogue::None)?;
             unsafe { ops.swiglu_cat(ws.gu.p, ws.g.p, n, inter)? };
-            gemm(ws.g.p, &layer.down.w, cur.p, n, Epilogue::Accumulate)?;
+            // Deferred to the next norm when that norm is in this capture and no gather comes first.
+            let next_in_capture = (l + 1 < range.end && l + 1 != key.from) || l + 1 == layers.len();
+            if self.resid_split && next_in_capture {
+                gemm(ws.g.p, &layer.down.w, ws.resid.p, n, Epilogue::None)?;
+                pending = true;
+            } else {
+                gemm(ws.g.p, &layer.down.w, cur.p, n, Epilogue::Accumulate)?;
+            }
         }
         if range.end == layers.len() {
-            unsafe { next_ops().rmsnorm(cur.p, ptr(final_norm, &s)?, ws.hidden.p, n, hd, eps)? };
+            let w_final = ptr(final_norm, &s)?;
+            unsafe {
+                if pending {
+                    next_ops().add_rmsnorm(cur.p, ws.resid.p, w_final, ws.hidden.p, n, hd, eps)?;
+                } else {
+                    next_ops().rmsnorm(cur.p, w_final, ws.hidden.p, n, hd, eps)?;
+                }
+            }
         }
         Ok(())
     }
