@@ -29,10 +29,14 @@ for f in split_1 acc_1 split_2 acc_2; do
   grep -E "^  (dense|vc\+refresh|vp\+refresh|delete primary r=0.9 |reuse primary r=0.9 |delete all r=0.9 |reuse all r=0.9 )" \
     "$OUT/sweep_$f.log" | sed "s/^/  $f: /"
 done
+# The plain GEMMs can be tuned (each shape's candidates timed alone at start-up); the accumulating ones never were.
+if [ "$(cap_left)" -gt 120 ]; then
+  CLEANGATE_RESID_SPLIT=1 CLEANGATE_GEMM_TUNE=1 gpu_sweep split_tune "$BIN" > /dev/null
+  grep -E "^  (dense|vc\+refresh|delete primary r=0.9 |delete all r=0.9 )" "$OUT/sweep_split_tune.log" | sed "s/^/  split_tune: /"
+fi
 for round in 1 2; do
-  [ "$(cap_left)" -gt 50 ] || break
+  [ "$(cap_left)" -gt 95 ] || break
   gpu_rollout_short "split_$round" "$BIN" 150 vc+refresh CLEANGATE_RESID_SPLIT=1
-  [ "$(cap_left)" -gt 50 ] || break
   gpu_rollout_short "acc_$round" "$BIN" 150 vc+refresh
 done
 gpu_clock_summary
