@@ -10,7 +10,9 @@
 //!   att = flash(q, k, v [+ base columns]) [+ probe rows] → x += att·Woᵀ (in the GEMM) → h = rmsnorm(x)
 //!   gu (n, 2I) = h·Wguᵀ → g = swiglu_cat(gu) → x += g·Wdownᵀ (in the GEMM)
 //! The residual adds are the GEMMs' accumulate epilogue (beta = 1 into x): each norm then reads one tensor
-//! (measured in session 3 as add_rmsnorm: 20 MB of traffic per call, 64 calls per dense pass). At the skip
+//! (measured in session 3 as add_rmsnorm: 20 MB of traffic per call, 64 calls per dense pass).
+//! `CLEANGATE_RESID_SPLIT=1` (`resid_split`, a benchmark switch) goes back to a separate summand for the o- and
+//! down-projections, added by the next norm (add_rmsnorm). At the skip
 //! layer p the kept rows are gathered (x1 = x0[keep]); from there on the rows, their positions and the K/V
 //! destinations are phase 1's. Semantics are those of `Llama::forward` (the op-by-op path), which the CUDA
 //! tests compare this against; the one difference is rounding: the op path rounds the GEMM output to bf16
@@ -134,7 +136,8 @@ struct Workspace {
 }
 
 impl Workspace {
-    fn new(dev: &Device, role: StreamRole, a: &LlmArch, cap: Cap) -> Result<Workspace, KernelError> {
+    /// `resid_split`: whether `resid` is used (else it is one element).
+    fn new(dev: &Device, role: StreamRole, a: &LlmArch, cap: Cap, resid_split: bool) -> Result<Workspace, KernelError> {
         let (hd, d) = (a.hidden, a.head_dim());
         let (qd, kd) = (a.heads * d, a.kv_heads * d);
         let (r, sp, l) = (cap.rows, cap.span, a.layers);
@@ -150,7 +153,7 @@ impl Workspace {
             x0: bf(r * hd)?,
             x1: bf(r * hd)?,
             h: bf(r * hd)?,
-            resid: bf(r * hd)?,
+            resid: bf(if resid_split { r * hd } else { 1 })?,
             qkv: bf(r * (qd + 2 * kd))?,
             att: bf(r * qd)?,
             gu: bf(r * 2 * a.intermediate)?,
@@ -199,9 +202,11 @@ const REFRESH_YIELD_MAX: std::time::Duration = std::time::Duration::from_millis(
 
 /// `CLEANGATE_RESID_SPLIT`: whether the o- and down-projections write their output to a buffer of their own and
 /// the next norm adds it into x (norm.cu's add_rmsnorm, the op-by-op path's rounding), instead of accumulating into
-/// x in the GEMM (`Epilogue::Accumulate`). Why: on the H100 cuBLASLt's accumulating kernels for those two shapes
-/// ran at ≈ 500 TFLOP/s at 375 rows where the QKV and gate/up GEMMs ran at ≈ 735 (s22b's profile: o 24.9 µs,
-/// down 67.2 µs a layer), ≈ 0.9 ms a pass over what the others' rate would give.
+/// x in the GEMM (`Epilogue::Accumulate`). Why it exists: on the H100 cuBLASLt's accumulating kernels for those two
+/// shapes ran at ≈ 500 TFLOP/s at 375 rows where the QKV and gate/up GEMMs ran at ≈ 735 (session 22's profile: o
+/// 24.9 µs, down 67.2 µs a layer). The plain GEMMs were no faster (s22c: LLM +0.13 to +0.24 ms), so it is off; it
+/// stays as the form in which those two GEMMs' algorithms can be tuned (an accumulating GEMM cannot be timed
+/// without adding into x).
 fn resid_split() -> bool {
     cleangate_kernels::env_switch::env_switch("CLEANGATE_RESID_SPLIT", false)
 }
@@ -424,7 +429,11 @@ impl LlmGraphs {
             }
             let old = slot.take().map(|r| r.ws.cap);
             let cap = Cap { rows: len.max(old.map_or(0, |c| c.rows)), span: span_need.max(old.map_or(0, |c| c.span)) };
-            *slot = Some(Runner { ws: Workspace::new(&dev, role, a, cap)?, graphs: HashMap::new(), staged: None });
+            *slot = Some(Runner {
+                ws: Workspace::new(&dev, role, a, cap, self.resid_split)?,
+                graphs: HashMap::new(),
+                staged: None,
+            });
         }
         let Some(runner) = slot.as_mut() else {
             return Err(InferError::Plan { message: "llm runner missing".into() });
