@@ -1,6 +1,7 @@
 //! On/off switches read from the environment (`CLEANGATE_PRESTAGE`, `CLEANGATE_VISION_TUNE`,
-//! `CLEANGATE_FLASH_GROUPS`, …): `1` on, `0` off, unset the switch's default. Any other value is a mistake the
-//! user should hear about, so it warns once per read and keeps the default rather than guessing.
+//! `CLEANGATE_FLASH_GROUPS`, `CLEANGATE_WGMMA`, `CLEANGATE_RESID_SPLIT`, …): `1` on, `0` off, unset the switch's
+//! default. Any other value is a mistake the user should hear about, so it warns once per read and keeps the
+//! default rather than guessing.
 
 /// The switch `name`: its value in the environment, or `default` when unset or not `0` / `1` (with a warning).
 pub fn env_switch(name: &str, default: bool) -> bool {

@@ -129,13 +129,10 @@ pub const WGMMA_BY_DEFAULT: bool = false;
 
 /// Whether the wgmma flash kernels may be used where the card has them: `CLEANGATE_WGMMA=1` asks for them,
 /// `=0` keeps the mma.sync kernels (an A/B in one build, or a driver that misbehaves with the sm_90a family);
-/// unset, `WGMMA_BY_DEFAULT`.
+/// unset, `WGMMA_BY_DEFAULT`. Any other value warns once and keeps the default (`env_switch`); read once per process.
 pub fn wgmma_wanted() -> bool {
-    match std::env::var("CLEANGATE_WGMMA").as_deref() {
-        Ok("1") => true,
-        Ok("0") => false,
-        _ => WGMMA_BY_DEFAULT,
-    }
+    static W: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *W.get_or_init(|| crate::env_switch::env_switch("CLEANGATE_WGMMA", WGMMA_BY_DEFAULT))
 }
 
 /// The exported configurations: (kernel name prefix, warps per block, padded dims compiled), in the order
