@@ -211,12 +211,13 @@ gpu_packed_out() {
   trap 'tar cJf "$GPU_BACK/$GPU_PACK.tar.xz" -C "$OUT" . 2>/dev/null; echo "packed $(du -h "$GPU_BACK/$GPU_PACK.tar.xz" | cut -f1)"' EXIT
 }
 # gpu_sweep LABEL BIN [ARGS] — BIN/oft_serve_gpu's dense serve and issue 6's sweep (20 runs, 20 ms apart; a phase mark; ARGS passed on),
-#                     log $OUT/sweep_LABEL.log, the rows printed; appends sweep_LABEL=rc.
+#                     log $OUT/sweep_LABEL.log, the rows printed; appends sweep_LABEL=rc. SWEEP_TIMEOUT: its limit in s
+#                     (default 110).
 gpu_sweep() {
   local label=$1 bin=$2
   shift 2  # the rest: more oft_serve_gpu arguments
   gpu_mark "sweep $label"
-  timeout 110 "$bin/oft_serve_gpu" --runs 20 --warmup 3 --sweep --gap-ms 20 "$@" > "$OUT/sweep_$label.log" 2>&1
+  timeout "${SWEEP_TIMEOUT:-110}" "$bin/oft_serve_gpu" --runs 20 --warmup 3 --sweep --gap-ms 20 "$@" > "$OUT/sweep_$label.log" 2>&1
   rcs="$rcs sweep_$label=$?"
   echo "---- dense + sweep, $label ($bin $*), at $(el) s"
   grep -E "^  (vision|llm|head|serve) |^  (arm|dense|reuse|delete|vc|vp)" "$OUT/sweep_$label.log"
