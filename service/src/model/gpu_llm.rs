@@ -12,9 +12,9 @@
 //! The residual adds are the GEMMs' accumulate epilogue (beta = 1 into x): each norm then reads one tensor
 //! (measured in session 3 as add_rmsnorm: 20 MB of traffic per call, 64 calls per dense pass).
 //! `CLEANGATE_RESID_SPLIT=1` (`resid_split`, a benchmark switch) goes back to a separate summand for the o- and
-//! down-projections, added by the next norm (add_rmsnorm). At the skip
-//! layer p the kept rows are gathered (x1 = x0[keep]); from there on the rows, their positions and the K/V
-//! destinations are phase 1's. Semantics are those of `Llama::forward` (the op-by-op path), which the CUDA
+//! down-projections, added by the next norm (add_rmsnorm).
+//! At the skip layer p the kept rows are gathered (x1 = x0[keep]); from there on the rows, their positions and
+//! the K/V destinations are phase 1's. Semantics are those of `Llama::forward` (the op-by-op path), which the CUDA
 //! tests compare this against; the one difference is rounding: the op path rounds the GEMM output to bf16
 //! before the add, the epilogue adds in f32 and rounds once.
 //!
@@ -616,6 +616,25 @@ impl LlmGraphs {
             unsafe { blas.linear_raw(GemmTypes::Bf16, GemmShape { t, k, n }, epi, x, ptr(w, &s)?, 0, y) }
         };
         let eps = a.rms_eps;
+        // x += y·wᵀ for n rows: in the GEMM (accumulate), or, `defer`red (`resid_split`), into ws.resid for the
+        // next norm to add. Whether a summand is now pending.
+        let project = |y: u64, w: &Tensor, x: u64, n: usize, defer: bool| -> Result<bool, KernelError> {
+            match defer {
+                true => gemm(y, w, ws.resid.p, n, Epilogue::None)?,
+                false => gemm(y, w, x, n, Epilogue::Accumulate)?,
+            }
+            Ok(defer)
+        };
+        // out = rmsnorm(x)·w for n rows, the pending summand added into x first when there is one.
+        // SAFETY: as below; ws.resid holds n·hd bf16 whenever a summand is pending (`resid_split`).
+        let norm = |ops: RawOps, pending: bool, x: u64, w: u64, out: u64, n: usize| -> Result<(), KernelError> {
+            unsafe {
+                match pending {
+                    true => ops.add_rmsnorm(x, ws.resid.p, w, out, n, hd, eps),
+                    false => ops.rmsnorm(x, w, out, n, hd, eps),
+                }
+            }
+        };
         // x0 = E's computed rows (dense: all of them, in order).
         // SAFETY (all raw calls below): every address is a workspace buffer sized by `Workspace::new` for
         // cap.rows ≥ len ≥ n0 ≥ n1 rows and cap.span ≥ every span count, or a weight of the shape its Layer
@@ -642,13 +661,8 @@ impl LlmGraphs {
                     cur = &ws.x1;
                     (n, pos, dst) = (key.n1, ws.pos1.p, ws.kv_dst1.p);
                 }
-                if pending {
-                    next_ops().add_rmsnorm(cur.p, ws.resid.p, w_in, ws.h.p, n, hd, eps)?;
-                    pending = false;
-                } else {
-                    next_ops().rmsnorm(cur.p, w_in, ws.h.p, n, hd, eps)?;
-                }
             }
+            norm(next_ops(), pending, cur.p, w_in, ws.h.p, n)?;
             // From here on in this layer every launch of ours follows a kernel.
             let ops = ops.with_pdl(pdl);
             gemm(ws.h.p, &layer.qkv.w, ws.qkv.p, n, Epilogue::None)?;
@@ -716,34 +730,16 @@ impl LlmGraphs {
                     launch_flash_raw(&kernels, &s, &fr, ws.att.p, 0, 0)?;
                 }
             }
-            let w_post = ptr(&layer.post_norm, &s)?;
-            if self.resid_split {
-                gemm(ws.att.p, &layer.o.w, ws.resid.p, n, Epilogue::None)?;
-                unsafe { ops.add_rmsnorm(cur.p, ws.resid.p, w_post, ws.h.p, n, hd, eps)? };
-            } else {
-                gemm(ws.att.p, &layer.o.w, cur.p, n, Epilogue::Accumulate)?;
-                unsafe { ops.rmsnorm(cur.p, w_post, ws.h.p, n, hd, eps)? };
-            }
+            let o_pending = project(ws.att.p, &layer.o.w, cur.p, n, self.resid_split)?;
+            norm(ops, o_pending, cur.p, ptr(&layer.post_norm, &s)?, ws.h.p, n)?;
             gemm(ws.h.p, &layer.gate_up.w, ws.gu.p, n, Epilogue::None)?;
             unsafe { ops.swiglu_cat(ws.gu.p, ws.g.p, n, inter)? };
             // Deferred to the next norm when that norm is in this capture and no gather comes first.
             let next_in_capture = (l + 1 < range.end && l + 1 != key.from) || l + 1 == layers.len();
-            if self.resid_split && next_in_capture {
-                gemm(ws.g.p, &layer.down.w, ws.resid.p, n, Epilogue::None)?;
-                pending = true;
-            } else {
-                gemm(ws.g.p, &layer.down.w, cur.p, n, Epilogue::Accumulate)?;
-            }
+            pending = project(ws.g.p, &layer.down.w, cur.p, n, self.resid_split && next_in_capture)?;
         }
         if range.end == layers.len() {
-            let w_final = ptr(final_norm, &s)?;
-            unsafe {
-                if pending {
-                    next_ops().add_rmsnorm(cur.p, ws.resid.p, w_final, ws.hidden.p, n, hd, eps)?;
-                } else {
-                    next_ops().rmsnorm(cur.p, w_final, ws.hidden.p, n, hd, eps)?;
-                }
-            }
+            norm(next_ops(), pending, cur.p, ptr(final_norm, &s)?, ws.hidden.p, n)?;
         }
         Ok(())
     }
