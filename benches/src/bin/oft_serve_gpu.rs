@@ -421,13 +421,25 @@ fn print_tuning(from: usize) -> usize {
     }
     let (mut first, mut best) = (0.0f32, 0.0f32);
     println!(
-        "  GEMM tuning (L2 flushed, {} shapes): t × k × n, epilogue, candidates, heuristic ms, best ms (rank)",
+        "  GEMM tuning (L2 flushed, {} shapes): t × k × n, epilogue, candidates, heuristic ms, best ms (rank; algo id, \
+         tile id, split-K; product's rel. L2 from the heuristic's)",
         recs.len()
     );
     for r in recs {
         println!(
-            "    {:>4} × {:>5} × {:>5}  {:<8?} {:>3}  {:>9.4}  {:>9.4} ({})",
-            r.shape.t, r.shape.k, r.shape.n, r.epilogue, r.candidates, r.heuristic_ms, r.best_ms, r.best_rank
+            "    {:>4} × {:>5} × {:>5}  {:<10?} {:>3}  {:>9.4}  {:>9.4} ({}; {} {} {}; {:.1e})",
+            r.shape.t,
+            r.shape.k,
+            r.shape.n,
+            r.epilogue,
+            r.candidates,
+            r.heuristic_ms,
+            r.best_ms,
+            r.best_rank,
+            r.best_algo.0,
+            r.best_algo.1,
+            r.best_algo.2,
+            r.pick_diff
         );
         first += r.heuristic_ms;
         best += r.best_ms;

@@ -11,13 +11,16 @@
 //! Per shape (types, t, k, n, epilogue, pointer alignments) the matmul descriptor, the three layouts and the
 //! algorithm are cached, so an eager call costs one attribute write (the bias pointer) and the launch.
 //! Algorithm choice: the heuristic's first pick, unless `CLEANGATE_GEMM_TUNE=1` (or the output is at most
-//! `ALWAYS_TUNE_N` wide): then its top
-//! `TUNE_CANDIDATES` are timed once on the real buffers (on a private tuning stream, after the handle's stream
-//! has drained; each candidate 1 + `TUNE_REPS` runs, each timed alone between CUDA events after an L2 flush)
-//! and the fastest is kept. Never during a stream capture (the captured forwards run one eager pass before
-//! capturing, which tunes every shape). Off by default: on the H100 (session 2) tuning with back-to-back
-//! runs (weights hot in L2, which the real forward never has) made the dense serve 0.3 ms slower than the
-//! heuristic's picks; the L2 flush is the fix under test (benches/RESULTS.md). The workspace (32 MiB on sm_90+, else 4 MiB) belongs to the handle, which belongs to one stream:
+//! `ALWAYS_TUNE_N` wide): then its top `TUNE_CANDIDATES` are timed once on the call's x and W (on a private
+//! tuning stream, after the handle's stream has drained; each candidate 1 + `TUNE_REPS` runs, each timed alone
+//! between CUDA events after an L2 flush, writing a scratch output), and the fastest is kept if its product
+//! matches the first pick's. With `CLEANGATE_ACC_GEMM_SEARCH=1` the accumulating GEMMs (the decoder's o- and
+//! down-projections) are timed the same way over a wider set (`gemm_candidates`: split-K copies and the
+//! enumerated algorithms). Never during a stream capture (the captured forwards run one eager pass before
+//! capturing, which tunes every shape). Off by default: on the H100 (session 2) tuning with back-to-back runs
+//! (weights hot in L2, which the real forward never has) made the dense serve 0.3 ms slower than the
+//! heuristic's picks; the L2 flush is the fix under test (benches/RESULTS.md). The workspace (32 MiB on
+//! sm_90+, else 4 MiB) belongs to the handle, which belongs to one stream:
 //! cuBLASLt never allocates during a call, so a captured graph stays valid.
 //!
 //! The GELU epilogue is cuBLASLt's GELU, which is the tanh approximation (SigLIP's `gelu_pytorch_tanh`),
@@ -35,6 +38,7 @@ use cudarc::cublaslt::sys;
 use cudarc::driver::{CudaSlice, CudaStream, DevicePtr};
 use parking_lot::Mutex;
 
+use super::gemm_candidates;
 use crate::error::{KernelError, Result};
 
 /// The fused epilogue applied to D.
@@ -43,7 +47,8 @@ pub enum Epilogue {
     None,
     /// `+ y` (beta = 1, C = D = y, in place): the residual add of a decoder layer in the GEMM that produces
     /// its summand, so the next norm reads one tensor instead of two. One rounding (f32 sum → D) instead of
-    /// the two of a separate GEMM and add. Never tuned (tuning would accumulate into y).
+    /// the two of a separate GEMM and add. Tuned like the others (`CLEANGATE_GEMM_TUNE`, or the wide search
+    /// `CLEANGATE_ACC_GEMM_SEARCH`): the timing runs write a scratch output, never y.
     Accumulate,
     /// `+ bias[n]`
     Bias,
@@ -197,6 +202,27 @@ fn blas_err(during: &'static str) -> impl Fn(lt::CublasError) -> KernelError {
     move |e| KernelError::Cuda { during, message: format!("{e:?}") }
 }
 
+/// A D buffer's little-endian bytes (bf16 or f32, as `types` says) as f32.
+fn decode(bytes: &[u8], types: GemmTypes) -> Vec<f32> {
+    match types.sizes().1 {
+        2 => bytes.chunks_exact(2).map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
+        _ => bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+    }
+}
+
+/// ‖got − want‖₂ / ‖want‖₂ (NaN where either holds a NaN; 0 where they are equal).
+fn rel_l2(got: &[f32], want: &[f32]) -> f32 {
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for (&g, &w) in got.iter().zip(want) {
+        num += ((g - w) as f64).powi(2);
+        den += (w as f64).powi(2);
+    }
+    if num == 0.0 {
+        return 0.0;
+    }
+    (num.sqrt() / den.sqrt()) as f32
+}
+
 fn align_of(ptr: u64) -> u32 {
     if ptr == 0 {
         256
@@ -216,9 +242,20 @@ pub struct TuneRecord {
     pub candidates: usize,
     pub heuristic_ms: f32,
     pub best_ms: f32,
-    /// The chosen candidate's rank in the heuristic's list (0: its first pick).
+    /// The chosen candidate's rank in the candidate list (0: the heuristic's first pick; beyond the heuristic's
+    /// own candidates with the wide search, `gemm_candidates::widen`).
     pub best_rank: usize,
+    /// (cuBLASLt algorithm id, tile id, split-K count) of the chosen candidate.
+    pub best_algo: (i64, i64, i64),
+    /// Normwise relative difference of the fastest candidate's product from the heuristic's first pick's, on the
+    /// same inputs (0 where the first pick is the fastest). Above `PICK_TOLERANCE` the first pick is kept.
+    pub pick_diff: f32,
 }
+
+/// A faster candidate replaces the heuristic's first pick only if its product is this close to it (normwise
+/// relative): another summation order (split-K, other tiles) moves a bf16 product by ≈ 1e-3; a candidate that
+/// cuBLASLt accepts but computes wrongly would not be caught by timing.
+const PICK_TOLERANCE: f32 = 1e-2;
 
 /// Every tuning so far, in the order it happened (all handles of the process).
 static TUNE_LOG: Mutex<Vec<TuneRecord>> = Mutex::new(Vec::new());
@@ -233,10 +270,20 @@ pub fn tuning_enabled() -> bool {
     std::env::var("CLEANGATE_GEMM_TUNE").is_ok_and(|v| v == "1")
 }
 
+/// `CLEANGATE_ACC_GEMM_SEARCH=1` (benchmark switch, off; read once): the accumulating GEMMs (`Epilogue::Accumulate`,
+/// the decoder's o- and down-projections) get the wide candidate set (`gemm_candidates::widen`) and are timed like
+/// `CLEANGATE_GEMM_TUNE`'s shapes, each on a scratch output so that nothing is added into the residual stream.
+pub fn wide_search_default() -> bool {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| crate::env_switch::env_switch("CLEANGATE_ACC_GEMM_SEARCH", false))
+}
+
 impl Plan {
     /// # Safety
     /// `handle` must be a live cuBLASLt handle.
-    unsafe fn new(handle: sys::cublasLtHandle_t, key: &PlanKey, workspace_bytes: usize) -> Result<Plan> {
+    /// `wide`: the heuristic's candidates widened by `gemm_candidates::widen` (split-K copies, enumerated
+    /// algorithms).
+    unsafe fn new(handle: sys::cublasLtHandle_t, key: &PlanKey, workspace_bytes: usize, wide: bool) -> Result<Plan> {
         let GemmShape { t, k, n } = key.shape;
         let (t, k, n) = (t as u64, k as u64, n as u64);
         let desc =
@@ -373,6 +420,19 @@ impl Plan {
         })();
         let _ = lt::destroy_matmul_pref(pref);
         plan.candidates = heur?;
+        if wide {
+            let problem = gemm_candidates::Problem {
+                handle,
+                desc: plan.desc,
+                a: plan.a,
+                b: plan.b,
+                d: plan.d,
+                ab: key.types.ab(),
+                cd: key.types.d(),
+                workspace_bytes,
+            };
+            plan.candidates = gemm_candidates::widen(&problem, &plan.candidates);
+        }
         plan.algo = plan.candidates[0];
         plan.tuned = plan.candidates.len() < 2;
         Ok(plan)
@@ -405,6 +465,12 @@ pub struct Blas {
     workspace: CudaSlice<u8>,
     /// Twice the L2 size, zeroed before each timed tuning run (allocated on the first tuning).
     flush: Mutex<Option<CudaSlice<u8>>>,
+    /// Where tuning runs write their product (grown to the largest tuned output): the call's own y is never
+    /// touched, so an accumulating GEMM can be timed too.
+    scratch: Mutex<Option<CudaSlice<u8>>>,
+    /// Whether accumulating GEMMs planned from now on get the wide candidate set and are timed
+    /// (`wide_search_default`, `set_wide_search`).
+    wide: std::sync::atomic::AtomicBool,
     inner: Mutex<Inner>,
 }
 
@@ -437,12 +503,20 @@ impl Blas {
             tune_stream,
             workspace,
             flush: Mutex::new(None),
+            scratch: Mutex::new(None),
+            wide: std::sync::atomic::AtomicBool::new(wide_search_default()),
             inner: Mutex::new(Inner { handle, plans: HashMap::new() }),
         })
     }
 
     pub fn stream(&self) -> &Arc<CudaStream> {
         &self.stream
+    }
+
+    /// Turns the wide search of accumulating GEMMs on or off for shapes planned from now on (the environment's
+    /// `CLEANGATE_ACC_GEMM_SEARCH` sets the start value); plans already cached keep their candidates.
+    pub fn set_wide_search(&self, on: bool) {
+        self.wide.store(on, std::sync::atomic::Ordering::Relaxed);
     }
 
     /// Number of cached plans (shapes seen so far).
@@ -454,26 +528,9 @@ impl Blas {
     /// it was planned for, and the algorithm in use (its rank among the candidates, cuBLASLt's algorithm and tile
     /// ids). For a benchmark that compares two processes' plans (`oft_serve_gpu --plans`).
     pub fn plan_report(&self) -> Vec<String> {
+        use gemm_candidates::config;
         use sys::cublasLtMatmulAlgoConfigAttributes_t as Cfg;
         let inner = self.inner.lock();
-        let config = |algo: &sys::cublasLtMatmulAlgo_t, attr: Cfg| -> i64 {
-            let (mut v, mut written) = (0u32, 0usize);
-            // SAFETY: `algo` is a plan's initialised algorithm; the attribute is a u32 (cuBLASLt's documentation).
-            let st = unsafe {
-                sys::cublasLtMatmulAlgoConfigGetAttribute(
-                    algo,
-                    attr,
-                    &mut v as *mut u32 as *mut c_void,
-                    size_of::<u32>(),
-                    &mut written,
-                )
-            };
-            if st == sys::cublasStatus_t::CUBLAS_STATUS_SUCCESS {
-                v as i64
-            } else {
-                -1
-            }
-        };
         let mut lines: Vec<String> = inner
             .plans
             .iter()
@@ -506,6 +563,20 @@ impl Blas {
         let inner = self.inner.lock();
         let plans = inner.plans.iter().filter(|(k, _)| k.is(types, shape, epilogue, batch));
         plans.map(|(_, p)| p.candidates.len()).max().unwrap_or(0)
+    }
+
+    /// (cuBLASLt algorithm id, tile id, split-K count) of each candidate of the first cached plan of (types,
+    /// shape, epilogue, batch count), in rank order (empty where none is cached).
+    pub fn candidate_algos(
+        &self,
+        types: GemmTypes,
+        shape: GemmShape,
+        epilogue: Epilogue,
+        batch: u32,
+    ) -> Vec<(i64, i64, i64)> {
+        let inner = self.inner.lock();
+        let plan = inner.plans.iter().find(|(k, _)| k.is(types, shape, epilogue, batch));
+        plan.map(|(_, p)| p.candidates.iter().map(gemm_candidates::describe).collect()).unwrap_or_default()
     }
 
     /// Makes the heuristic's candidate `rank` (clamped to the last) the algorithm of every cached plan of
@@ -567,12 +638,13 @@ impl Blas {
         )
     }
 
-    /// Times every candidate of `plan` on the tuning stream with the call's own buffers (y is overwritten;
-    /// the real GEMM that follows rewrites it) and returns the fastest. Drains the handle's stream first, so
-    /// nothing queued there reads or writes y while the candidates run. Before every timed run the L2 is
-    /// flushed (a memset of twice its size): in a forward each layer's weights arrive from HBM, never from L2,
-    /// and back-to-back timing of one weight matrix (which fits the 50 MB L2 of an H100) ranks algorithms by
-    /// the wrong cost.
+    /// Times every candidate of `plan` on the tuning stream with the call's x and W, writing a scratch output
+    /// (zeroed first, so an accumulating GEMM adds into zeros, never into the caller's y), and returns the fastest.
+    /// Drains the handle's stream first, so x and W are complete. Before every timed run the L2 is flushed (a
+    /// memset of twice its size): in a forward each layer's weights arrive from HBM, never from L2, and
+    /// back-to-back timing of one weight matrix (which fits the 50 MB L2 of an H100) ranks algorithms by the wrong
+    /// cost. A fastest candidate other than the first pick must reproduce the first pick's product within
+    /// `PICK_TOLERANCE`, else the first pick is kept.
     ///
     /// # Safety
     /// As `linear_raw`; the stream must not be capturing.
@@ -583,7 +655,6 @@ impl Blas {
         plan: &Plan,
         x: u64,
         w: u64,
-        y: u64,
         ws: u64,
     ) -> Result<sys::cublasLtMatmulAlgo_t> {
         use cudarc::driver::sys::CUevent_flags;
@@ -602,6 +673,22 @@ impl Blas {
         }
         let Some(flush) = flush.as_mut() else {
             return Err(KernelError::Cuda { during: "GEMM tuning", message: "no L2 flush buffer".into() });
+        };
+        // The output's extent: the last problem of a batch starts (count − 1) strides in.
+        let GemmShape { t, n, .. } = key.shape;
+        let d_bytes = key.types.sizes().1;
+        let out_bytes = ((key.batch.count.max(1) as usize - 1) * key.batch.y as usize + t * n) * d_bytes;
+        let mut scratch = self.scratch.lock();
+        if scratch.as_ref().is_none_or(|s| s.len() < out_bytes) {
+            *scratch = None; // free the smaller one first
+            *scratch = Some(self.tune_stream.alloc_zeros::<u8>(out_bytes).map_err(drv("GEMM tuning output alloc"))?);
+        }
+        let Some(scratch) = scratch.as_mut() else {
+            return Err(KernelError::Cuda { during: "GEMM tuning", message: "no scratch output".into() });
+        };
+        let y = {
+            let (p, _guard) = scratch.device_ptr(&self.tune_stream);
+            p as u64
         };
         let start = ctx.new_event(Some(CUevent_flags::CU_EVENT_DEFAULT)).map_err(drv("cuEventCreate"))?;
         let stop = ctx.new_event(Some(CUevent_flags::CU_EVENT_DEFAULT)).map_err(drv("cuEventCreate"))?;
@@ -630,6 +717,22 @@ impl Blas {
                 best = (total, *algo, rank);
             }
         }
+        let mut pick_diff = 0.0f32;
+        // (Where the first pick failed to run there is nothing to compare with: the fastest stands, as before.)
+        if best.2 != 0 && first.is_finite() {
+            // Each product from zeros, so an accumulating GEMM's two runs are comparable.
+            let mut product = |algo: &sys::cublasLtMatmulAlgo_t| -> Result<Vec<f32>> {
+                self.tune_stream.memset_zeros(scratch).map_err(drv("cuMemsetD8Async (GEMM tuning output)"))?;
+                run(algo).map_err(blas_err("cublasLtMatmul (GEMM tuning check)"))?;
+                let bytes = self.tune_stream.clone_dtoh(scratch).map_err(drv("cuMemcpyDtoH (GEMM tuning check)"))?;
+                Ok(decode(&bytes[..out_bytes], key.types))
+            };
+            let (want, got) = (product(&plan.candidates[0])?, product(&best.1)?);
+            pick_diff = rel_l2(&got, &want);
+            if !(pick_diff <= PICK_TOLERANCE) {
+                best = (first * TUNE_REPS as f32, plan.candidates[0], 0);
+            }
+        }
         self.tune_stream.synchronize().map_err(drv("stream synchronize (GEMM tuning)"))?;
         TUNE_LOG.lock().push(TuneRecord {
             types: key.types,
@@ -639,6 +742,8 @@ impl Blas {
             heuristic_ms: first,
             best_ms: best.0 / TUNE_REPS as f32,
             best_rank: best.2,
+            best_algo: gemm_candidates::describe(&best.1),
+            pick_diff,
         });
         Ok(best.1)
     }
@@ -722,7 +827,8 @@ impl Blas {
         let mut inner = self.inner.lock();
         let handle = inner.handle;
         if !inner.plans.contains_key(&key) {
-            let plan = Plan::new(handle, &key, self.workspace.len())?;
+            let wide = epilogue == Epilogue::Accumulate && self.wide.load(std::sync::atomic::Ordering::Relaxed);
+            let plan = Plan::new(handle, &key, self.workspace.len(), wide)?;
             inner.plans.insert(key, plan);
         }
         let plan = inner
@@ -739,9 +845,10 @@ impl Blas {
             .map_err(blas_err("cublasLtMatmulDescSetAttribute(bias)"))?;
         }
         let (ws, _ws_guard) = self.workspace.device_ptr(&self.stream);
-        let want = tuning_enabled() || shape.n <= ALWAYS_TUNE_N;
-        if !plan.tuned && want && !self.capturing() && epilogue != Epilogue::Accumulate {
-            let best = self.tune(handle, &key, plan, x, w, y, ws as u64)?;
+        let wide = epilogue == Epilogue::Accumulate && self.wide.load(std::sync::atomic::Ordering::Relaxed);
+        let want = tuning_enabled() || shape.n <= ALWAYS_TUNE_N || wide;
+        if !plan.tuned && want && !self.capturing() {
+            let best = self.tune(handle, &key, plan, x, w, ws as u64)?;
             if let Some(p) = inner.plans.get_mut(&key) {
                 p.algo = best;
                 p.tuned = true;
@@ -752,5 +859,22 @@ impl Blas {
         };
         self.enqueue(handle, plan, epilogue, &plan.algo, (x, w, y, ws as u64), &self.stream)
             .map_err(blas_err("cublasLtMatmul"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{decode, rel_l2, GemmTypes};
+
+    #[test]
+    fn a_pick_is_compared_normwise_and_a_nan_never_passes() {
+        assert_eq!(rel_l2(&[1.0, 2.0], &[1.0, 2.0]), 0.0);
+        assert!((rel_l2(&[3.0, 4.5], &[3.0, 4.0]) - 0.1).abs() < 1e-7);
+        assert!(rel_l2(&[f32::NAN, 1.0], &[1.0, 1.0]).is_nan());
+        assert!(!(rel_l2(&[1.0], &[f32::NAN]) <= super::PICK_TOLERANCE));
+        let b: Vec<u8> =
+            [half::bf16::from_f32(1.5), half::bf16::from_f32(-2.0)].iter().flat_map(|v| v.to_le_bytes()).collect();
+        assert_eq!(decode(&b, GemmTypes::Bf16), vec![1.5, -2.0]);
+        assert_eq!(decode(&0.25f32.to_le_bytes(), GemmTypes::F32), vec![0.25]);
     }
 }

@@ -16,6 +16,7 @@ pub mod attention;
 pub mod attention_flash;
 pub mod blas;
 pub mod fused;
+pub mod gemm_candidates;
 pub mod launch;
 pub mod nvrtc_cache;
 pub mod ops;

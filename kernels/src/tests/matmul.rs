@@ -208,3 +208,69 @@ fn every_heuristic_candidate_chosen_computes_the_same_product() {
         blas.choose(GemmTypes::Bf16, shape, Epilogue::None, 1, 0);
     }
 }
+
+#[test]
+fn the_wide_search_of_an_accumulating_gemm_never_touches_y_and_every_candidate_adds_the_product() {
+    // `CLEANGATE_ACC_GEMM_SEARCH` (here `set_wide_search`): an accumulating GEMM is timed over the heuristic's
+    // candidates, split-K copies and the enumerated algorithms, on a scratch output. y must come out as
+    // y0 + x·Wᵀ exactly once, and every candidate, chosen, must compute that sum.
+    use crate::cuda::blas::{tune_records, Epilogue, GemmShape, GemmTypes};
+    use crate::cuda::launch::ptr;
+    use crate::testutil::Rng;
+    for dev in test_devices() {
+        let Device::Cuda(b) = &dev else { continue };
+        let blas = b.blas(crate::StreamRole::Serve).expect("blas");
+        // Deep enough that splitting K is worth offering (16 k-steps of 64 and more).
+        let (t, k, n) = (37usize, 1536usize, 192usize);
+        let mut r = Rng::new(11);
+        let rb = |v: Vec<f32>| v.into_iter().map(|x| bf16::from_f32(x).to_f32()).collect::<Vec<_>>();
+        let (xv, wv, y0) = (rb(r.vec_normal(t * k, 1.0)), rb(r.vec_normal(n * k, 0.05)), rb(r.vec_normal(t * n, 1.0)));
+        let on = |dims: &[usize], v: &[f32]| {
+            Tensor::from_f32(dims, v.to_vec())
+                .and_then(|h| h.to_dtype(crate::DType::Bf16))
+                .and_then(|h| h.to_device(&dev))
+                .expect("tensor")
+        };
+        let (x, w) = (on(&[t, k], &xv), on(&[n, k], &wv));
+        let product = host(
+            &matmul(
+                &Tensor::from_f32(&[t, k], xv.clone()).unwrap(),
+                &Tensor::from_f32(&[n, k], wv.clone()).unwrap(),
+                None,
+            )
+            .unwrap(),
+        );
+        let want: Vec<f32> = product.iter().zip(&y0).map(|(p, y)| p + y).collect();
+        let s = &b.stream;
+        let shape = GemmShape { t, k, n };
+        let records_before = tune_records().len();
+        blas.set_wide_search(true);
+        let y = on(&[t, n], &y0);
+        // SAFETY: x (t·k), w (n·k), y (t·n) bf16, separate allocations; y is read and written in place.
+        let run = |y: &Tensor| unsafe {
+            blas.linear_raw(GemmTypes::Bf16, shape, Epilogue::Accumulate, ptr(&x, s)?, ptr(&w, s)?, 0, ptr(y, s)?)
+        };
+        run(&y).expect("accumulating gemm (tuned)");
+        blas.set_wide_search(false);
+        assert_close(&host(&y), &want, 2e-2, 2e-2);
+        let record = tune_records()[records_before..]
+            .iter()
+            .find(|r| r.shape == shape && r.epilogue == Epilogue::Accumulate)
+            .copied()
+            .expect("the wide search timed the accumulating shape");
+        assert!(record.pick_diff <= 1e-2, "{record:?}");
+        let algos = blas.candidate_algos(GemmTypes::Bf16, shape, Epilogue::Accumulate, 1);
+        assert_eq!(algos.len(), record.candidates);
+        assert!(algos.iter().any(|a| a.2 > 1), "no split-K candidate was accepted: {algos:?}");
+        eprintln!("wide search: {} candidates, pick {:?} (rank {})", algos.len(), record.best_algo, record.best_rank);
+        for rank in 0..algos.len() {
+            assert!(blas.choose(GemmTypes::Bf16, shape, Epilogue::Accumulate, 1, rank) >= 1);
+            let y = on(&[t, n], &y0);
+            run(&y).expect("accumulating gemm");
+            let got = host(&y);
+            let bad = got.iter().zip(&want).filter(|(g, w)| (*g - *w).abs() > 2e-2 + 2e-2 * w.abs()).count();
+            assert_eq!(bad, 0, "candidate {rank} {:?}: {bad} of {} elements off", algos[rank], got.len());
+        }
+        blas.choose(GemmTypes::Bf16, shape, Epilogue::Accumulate, 1, record.best_rank);
+    }
+}
