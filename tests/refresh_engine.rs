@@ -110,10 +110,42 @@ fn no_serve_reads_a_half_written_shadow_under_random_timing() {
             }
             std::thread::sleep(Duration::from_millis(rand(&mut rng) % 60));
         }
-        assert!(seen_swap.iter().all(|&s| s), "no refresh was ever swapped in");
+        // The spacing above is shorter than most refreshes (jitter up to 120 ms), so most serves find theirs
+        // unfinished and a session may see no swap at all (s23a: one did, over 23 chunks). A pause longer than
+        // the worker needs for the two sessions' newest jobs (each a dense pass plus ≤ 120 ms of jitter; the
+        // CPU's slowest refresh above took ≈ 0.4 s including its wait in the queue), then one more chunk each:
+        // it must swap in the newest finished products, untorn.
+        std::thread::sleep(Duration::from_millis(1500));
+        for c in 0..2u128 {
+            let s = serve(&mut e, c, &request(10 + c as u64, 24, false));
+            assert_eq!(
+                s.kv_version,
+                Some(s.version),
+                "after the pause: gate v{} with base {:?}",
+                s.version,
+                s.kv_version
+            );
+            assert!(s.version > last[c as usize] && s.version < 24, "session {c}: v{} after the pause", s.version);
+            seen_swap[c as usize] = true;
+        }
         let st = e.refresh_stats();
         let st = st.lock().unwrap();
-        assert!(st.finished > 0 && st.failed == 0);
+        // What the worker did, for a failure to explain itself (slow refreshes show as superseded jobs).
+        let what = format!(
+            "{}: swaps seen {seen_swap:?}, refreshes finished {}, superseded {}, failed {}, late {}, latency p50 {} µs \
+             max {} µs, GEMM shapes tuned {}",
+            tp.name,
+            st.finished,
+            st.superseded,
+            st.failed,
+            st.late,
+            st.latency.value_at_quantile(0.5),
+            st.latency.max(),
+            cleangate_kernels::cuda::blas::tune_records().len()
+        );
+        assert!(seen_swap.iter().all(|&s| s), "no refresh was ever swapped in ({what})");
+        assert!(st.finished > 0 && st.failed == 0, "{what}");
+        eprintln!("{what}");
     }
 }
 

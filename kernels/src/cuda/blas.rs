@@ -13,14 +13,15 @@
 //! Algorithm choice: the heuristic's first pick, unless `CLEANGATE_GEMM_TUNE=1` (or the output is at most
 //! `ALWAYS_TUNE_N` wide): then its top `TUNE_CANDIDATES` are timed once on the call's x and W (on a private
 //! tuning stream, after the handle's stream has drained; each candidate 1 + `TUNE_REPS` runs, each timed alone
-//! between CUDA events after an L2 flush, writing a scratch output), and the fastest is kept if its product
-//! matches the first pick's. With `CLEANGATE_ACC_GEMM_SEARCH=1` the accumulating GEMMs (the decoder's o- and
-//! down-projections) are timed the same way over a wider set (`gemm_candidates`: split-K copies and the
-//! enumerated algorithms). Never during a stream capture (the captured forwards run one eager pass before
-//! capturing, which tunes every shape). Off by default: on the H100 (session 2) tuning with back-to-back runs
-//! (weights hot in L2, which the real forward never has) made the dense serve 0.3 ms slower than the
-//! heuristic's picks; the L2 flush is the fix under test (benches/RESULTS.md). The workspace (32 MiB on
-//! sm_90+, else 4 MiB) belongs to the handle, which belongs to one stream:
+//! between CUDA events after an L2 flush, writing a scratch output), and the fastest is kept if it beats the
+//! first pick by `TUNE_MARGIN` and its product matches the first pick's. The accumulating GEMMs (the decoder's o-
+//! and down-projections) are always timed that way, over a wider set (`gemm_candidates`: split-K copies and the
+//! enumerated algorithms), unless `CLEANGATE_ACC_GEMM_SEARCH=0` (`wide_search_default`). Never during a stream
+//! capture (the captured forwards run one eager pass before capturing, which tunes every shape).
+//! `CLEANGATE_GEMM_TUNE` is off by default: on the H100 (session 2) tuning with back-to-back runs (weights hot in
+//! L2, which the real forward never has) made the dense serve 0.3 ms slower than the heuristic's picks; the L2
+//! flush fixed the ranking, but the other GEMMs' picks still gained nothing (session 22). The workspace (32 MiB
+//! on sm_90+, else 4 MiB) belongs to the handle, which belongs to one stream:
 //! cuBLASLt never allocates during a call, so a captured graph stays valid.
 //!
 //! The GELU epilogue is cuBLASLt's GELU, which is the tanh approximation (SigLIP's `gelu_pytorch_tanh`),
@@ -257,6 +258,12 @@ pub struct TuneRecord {
 /// cuBLASLt accepts but computes wrongly would not be caught by timing.
 const PICK_TOLERANCE: f32 = 1e-2;
 
+/// A candidate replaces the heuristic's first pick only if it is this much faster (fraction of the first pick's
+/// time). Timing one GEMM alone has ≈ 1 % noise, and a pick that wins by less alone did not win in the graph: at
+/// 145 rows the wide search's split-K down-projection won by 0.4 % alone, and both views' decoder stage came out
+/// 0.0–0.1 ms slower (s23a / s23b).
+const TUNE_MARGIN: f32 = 0.02;
+
 /// Every tuning so far, in the order it happened (all handles of the process).
 static TUNE_LOG: Mutex<Vec<TuneRecord>> = Mutex::new(Vec::new());
 
@@ -270,12 +277,16 @@ pub fn tuning_enabled() -> bool {
     std::env::var("CLEANGATE_GEMM_TUNE").is_ok_and(|v| v == "1")
 }
 
-/// `CLEANGATE_ACC_GEMM_SEARCH=1` (benchmark switch, off; read once): the accumulating GEMMs (`Epilogue::Accumulate`,
-/// the decoder's o- and down-projections) get the wide candidate set (`gemm_candidates::widen`) and are timed like
-/// `CLEANGATE_GEMM_TUNE`'s shapes, each on a scratch output so that nothing is added into the residual stream.
+/// The wide search of the accumulating GEMMs (`Epilogue::Accumulate`: the decoder's o- and down-projections),
+/// on by default; `CLEANGATE_ACC_GEMM_SEARCH=0` turns it off (read once). Each such shape gets the wide candidate
+/// set (`gemm_candidates::widen`) and is timed like `CLEANGATE_GEMM_TUNE`'s shapes, on a scratch output so that
+/// nothing is added into the residual stream; ≈ 0.15 s a shape on the H100, at the shape's first eager pass.
+/// Measured on the H100 (session 23, s23a / s23b, search on / off in one call): the down-projection at 375 rows
+/// 74.6 → 61.7 µs alone (split 2 ways), decoder stage −0.17 to −0.23 ms on the primary-only sparse serves, vc+refresh
+/// in rollout −0.24 / −0.26 ms; dense and both views unchanged within noise.
 pub fn wide_search_default() -> bool {
     static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *ON.get_or_init(|| crate::env_switch::env_switch("CLEANGATE_ACC_GEMM_SEARCH", false))
+    *ON.get_or_init(|| crate::env_switch::env_switch("CLEANGATE_ACC_GEMM_SEARCH", true))
 }
 
 impl Plan {
@@ -717,6 +728,9 @@ impl Blas {
                 best = (total, *algo, rank);
             }
         }
+        if best.2 != 0 && first.is_finite() && best.0 / TUNE_REPS as f32 >= first * (1.0 - TUNE_MARGIN) {
+            best = (first * TUNE_REPS as f32, plan.candidates[0], 0);
+        }
         let mut pick_diff = 0.0f32;
         // (Where the first pick failed to run there is nothing to compare with: the fastest stands, as before.)
         if best.2 != 0 && first.is_finite() {
@@ -824,10 +838,10 @@ impl Blas {
         };
         let align = [at(x, batch.x, ab), at(w, batch.w, ab), at(y, batch.y, db), at(bias, batch.bias, db)];
         let key = PlanKey { types, shape, epilogue, align, sm_target, batch };
+        let wide = epilogue == Epilogue::Accumulate && self.wide.load(std::sync::atomic::Ordering::Relaxed);
         let mut inner = self.inner.lock();
         let handle = inner.handle;
         if !inner.plans.contains_key(&key) {
-            let wide = epilogue == Epilogue::Accumulate && self.wide.load(std::sync::atomic::Ordering::Relaxed);
             let plan = Plan::new(handle, &key, self.workspace.len(), wide)?;
             inner.plans.insert(key, plan);
         }
@@ -845,7 +859,6 @@ impl Blas {
             .map_err(blas_err("cublasLtMatmulDescSetAttribute(bias)"))?;
         }
         let (ws, _ws_guard) = self.workspace.device_ptr(&self.stream);
-        let wide = epilogue == Epilogue::Accumulate && self.wide.load(std::sync::atomic::Ordering::Relaxed);
         let want = tuning_enabled() || shape.n <= ALWAYS_TUNE_N || wide;
         if !plan.tuned && want && !self.capturing() {
             let best = self.tune(handle, &key, plan, x, w, ws as u64)?;

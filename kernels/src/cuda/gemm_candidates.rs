@@ -5,8 +5,10 @@
 //! Why: the decoder's o- and down-projections (N = 4096, K = 4096 / 11008, 145–605 rows) ran at ≈ 505 TFLOP/s on
 //! the H100 where QKV and gate/up ran at ≈ 735 (session 22's profile), and none of the heuristic's own candidates
 //! was faster timed alone. At 375 rows its 96 × 128 tile makes 128 CTAs, one wave, each walking all of K; at 145
-//! rows 64 CTAs, half the SMs. Splitting K, or another tile, changes that count. Used by `Blas` when the wide
-//! search is on (`CLEANGATE_ACC_GEMM_SEARCH=1`); which candidate wins is measured, never assumed.
+//! rows 64 CTAs, half the SMs. Splitting K, or another tile, changes that count. Used by `Blas` for the
+//! accumulating GEMMs (on unless `CLEANGATE_ACC_GEMM_SEARCH=0`); which candidate wins is measured, never assumed.
+//! Found on the H100 (session 23): the down-projection at 349–426 rows split 2 ways (≈ 10–17 % faster alone);
+//! no enumerated algorithm won anywhere, and the same search over QKV and gate/up found nothing at ≥ 349 rows.
 
 use std::ffi::c_void;
 use std::mem::size_of;

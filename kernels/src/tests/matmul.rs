@@ -211,7 +211,7 @@ fn every_heuristic_candidate_chosen_computes_the_same_product() {
 
 #[test]
 fn the_wide_search_of_an_accumulating_gemm_never_touches_y_and_every_candidate_adds_the_product() {
-    // `CLEANGATE_ACC_GEMM_SEARCH` (here `set_wide_search`): an accumulating GEMM is timed over the heuristic's
+    // The wide search (`CLEANGATE_ACC_GEMM_SEARCH`, here `set_wide_search`): an accumulating GEMM is timed over the heuristic's
     // candidates, split-K copies and the enumerated algorithms, on a scratch output. y must come out as
     // y0 + x·Wᵀ exactly once, and every candidate, chosen, must compute that sum.
     use crate::cuda::blas::{tune_records, Epilogue, GemmShape, GemmTypes};
@@ -251,7 +251,7 @@ fn the_wide_search_of_an_accumulating_gemm_never_touches_y_and_every_candidate_a
             blas.linear_raw(GemmTypes::Bf16, shape, Epilogue::Accumulate, ptr(&x, s)?, ptr(&w, s)?, 0, ptr(y, s)?)
         };
         run(&y).expect("accumulating gemm (tuned)");
-        blas.set_wide_search(false);
+        blas.set_wide_search(crate::cuda::blas::wide_search_default());
         assert_close(&host(&y), &want, 2e-2, 2e-2);
         let record = tune_records()[records_before..]
             .iter()

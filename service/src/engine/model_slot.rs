@@ -134,7 +134,10 @@ pub fn warm_up(policy: &OftPolicy) -> Result<(), crate::model::InferError> {
     let views: Vec<ViewRef<'_>> = (0..info.num_views).map(|_| ViewRef { height: s, width: s, data: &black }).collect();
     let proprio = vec![0.0f32; info.proprio_dim];
     let input = PolicyInput { views: &views, proprio: &proprio, instruction: "warm up" };
+    let tuned_before = cleangate_kernels::cuda::blas::tune_records().len();
+    let t = Instant::now();
     policy.infer(&input)?;
+    report_decoder_gemm_search(tuned_before, t.elapsed());
     // The captured head against the op-by-op head on this input (CUDA only; a second forward, ≈ 15 ms).
     if let Some(warning) = policy.check_head_graph(&input)? {
         eprintln!("cleangate: warning: {warning}");
@@ -164,6 +167,26 @@ pub fn warm_up(policy: &OftPolicy) -> Result<(), crate::model::InferError> {
         }
     }
     Ok(())
+}
+
+/// One line on what the first forward's GEMM timing chose (CUDA only: nothing is timed on the CPU): the wide search
+/// of the decoder's accumulating o- and down-projections (`cleangate_kernels::cuda::blas::wide_search_default`).
+/// A sparse serve's shapes are timed at their own first forward, which this line does not cover.
+fn report_decoder_gemm_search(from: usize, took: std::time::Duration) {
+    use cleangate_kernels::cuda::blas::{tune_records, Epilogue};
+    let all = tune_records();
+    let recs: Vec<_> = all.get(from..).unwrap_or(&[]).iter().filter(|r| r.epilogue == Epilogue::Accumulate).collect();
+    if recs.is_empty() {
+        return;
+    }
+    let moved = recs.iter().filter(|r| r.best_rank != 0).count();
+    let (first, best): (f32, f32) = recs.iter().fold((0.0, 0.0), |(a, b), r| (a + r.heuristic_ms, b + r.best_ms));
+    eprintln!(
+        "cleangate: decoder o/down GEMMs: {} shapes timed over the wide search, {moved} off cuBLASLt's first pick \
+         (one run of each timed alone: {first:.3} → {best:.3} ms; first forward {:.1} s; CLEANGATE_ACC_GEMM_SEARCH=0 skips it)",
+        recs.len(),
+        took.as_secs_f64()
+    );
 }
 
 /// On by default since session 19; `CLEANGATE_VISION_TUNE=0` turns it off. The warm-up picks the embedding graph's
