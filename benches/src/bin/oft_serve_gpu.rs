@@ -421,18 +421,19 @@ fn print_tuning(from: usize) -> usize {
     }
     let (mut first, mut best) = (0.0f32, 0.0f32);
     println!(
-        "  GEMM tuning (L2 flushed, {} shapes): t × k × n, epilogue, candidates, heuristic ms, best ms (rank; algo id, \
-         tile id, split-K; product's rel. L2 from the heuristic's)",
+        "  GEMM tuning (L2 flushed, {} shapes): t × k × n, epilogue, candidates (the heuristic's own), heuristic ms, \
+         best ms (rank; algo id, tile id, split-K; product's rel. L2 from the heuristic's)",
         recs.len()
     );
     for r in recs {
         println!(
-            "    {:>4} × {:>5} × {:>5}  {:<10?} {:>3}  {:>9.4}  {:>9.4} ({}; {} {} {}; {:.1e})",
+            "    {:>4} × {:>5} × {:>5}  {:<10?} {:>3} ({:>2})  {:>9.4}  {:>9.4} ({}; {} {} {}; {:.1e})",
             r.shape.t,
             r.shape.k,
             r.shape.n,
             r.epilogue,
             r.candidates,
+            r.heuristic_candidates,
             r.heuristic_ms,
             r.best_ms,
             r.best_rank,

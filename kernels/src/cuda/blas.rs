@@ -183,6 +183,8 @@ struct Plan {
     algo: sys::cublasLtMatmulAlgo_t,
     /// The heuristic's candidates (best first); `algo` is one of them.
     candidates: Vec<sys::cublasLtMatmulAlgo_t>,
+    /// How many of `candidates` (the first ones) are the heuristic's own; the rest `gemm_candidates::widen` added.
+    heuristic_count: usize,
     /// Whether the candidates were timed (or there was nothing to choose).
     tuned: bool,
 }
@@ -241,6 +243,9 @@ pub struct TuneRecord {
     pub epilogue: Epilogue,
     /// Candidates timed (the heuristic's, up to `TUNE_CANDIDATES`).
     pub candidates: usize,
+    /// How many of them are the heuristic's own (the first ones; the rest the wide search added). A `best_rank`
+    /// below this is one of the heuristic's own candidates.
+    pub heuristic_candidates: usize,
     pub heuristic_ms: f32,
     pub best_ms: f32,
     /// The chosen candidate's rank in the candidate list (0: the heuristic's first pick; beyond the heuristic's
@@ -308,6 +313,7 @@ impl Plan {
             d: std::ptr::null_mut(),
             algo: sys::cublasLtMatmulAlgo_t { data: [0; 8] },
             candidates: Vec::new(),
+            heuristic_count: 0,
             tuned: false,
         };
         let set = |attr: sys::cublasLtMatmulDescAttributes_t, v: *const c_void, sz: usize| {
@@ -431,6 +437,7 @@ impl Plan {
         })();
         let _ = lt::destroy_matmul_pref(pref);
         plan.candidates = heur?;
+        plan.heuristic_count = plan.candidates.len();
         if wide {
             let problem = gemm_candidates::Problem {
                 handle,
@@ -699,7 +706,7 @@ impl Blas {
         };
         let y = {
             let (p, _guard) = scratch.device_ptr(&self.tune_stream);
-            p as u64
+            p
         };
         let start = ctx.new_event(Some(CUevent_flags::CU_EVENT_DEFAULT)).map_err(drv("cuEventCreate"))?;
         let stop = ctx.new_event(Some(CUevent_flags::CU_EVENT_DEFAULT)).map_err(drv("cuEventCreate"))?;
@@ -743,7 +750,7 @@ impl Blas {
             };
             let (want, got) = (product(&plan.candidates[0])?, product(&best.1)?);
             pick_diff = rel_l2(&got, &want);
-            if !(pick_diff <= PICK_TOLERANCE) {
+            if pick_diff.is_nan() || pick_diff > PICK_TOLERANCE {
                 best = (first * TUNE_REPS as f32, plan.candidates[0], 0);
             }
         }
@@ -753,6 +760,7 @@ impl Blas {
             shape: key.shape,
             epilogue: key.epilogue,
             candidates: plan.candidates.len(),
+            heuristic_candidates: plan.heuristic_count,
             heuristic_ms: first,
             best_ms: best.0 / TUNE_REPS as f32,
             best_rank: best.2,

@@ -8,6 +8,19 @@ use crate::error::KernelError;
 use crate::matmul::{matmul, matmul_into};
 use crate::testutil::assert_close;
 
+/// `v` rounded to bf16 and back: the values a bf16 tensor of them holds, for the CPU reference.
+fn bf16_rounded(v: Vec<f32>) -> Vec<f32> {
+    v.into_iter().map(|x| bf16::from_f32(x).to_f32()).collect()
+}
+
+/// A bf16 tensor of `v` (dims) on `dev`.
+fn bf16_on(dims: &[usize], v: &[f32], dev: &Device) -> Tensor {
+    Tensor::from_f32(dims, v.to_vec())
+        .and_then(|h| h.to_dtype(crate::DType::Bf16))
+        .and_then(|h| h.to_device(dev))
+        .expect("tensor")
+}
+
 #[test]
 fn matmul_by_hand_with_and_without_bias() {
     // x (2, 2), W (3, 2): y = x·Wᵀ = [[1, 2, 3], [3, 4, 7]]; + bias [10, 20, 30].
@@ -108,15 +121,12 @@ fn a_strided_batch_of_gemms_is_each_problem_alone() {
         let blas = b.blas(crate::StreamRole::Serve).expect("blas");
         let (t, k, n) = (37usize, 72usize, 40usize);
         let mut r = Rng::new(11);
-        let rb = |v: Vec<f32>| v.into_iter().map(|x| bf16::from_f32(x).to_f32()).collect::<Vec<_>>();
-        let (xv, wv, bv) =
-            (rb(r.vec_normal(2 * t * k, 1.0)), rb(r.vec_normal(2 * n * k, 0.1)), rb(r.vec_normal(2 * n, 0.5)));
-        let on = |dims: &[usize], v: &[f32]| {
-            Tensor::from_f32(dims, v.to_vec())
-                .and_then(|h| h.to_dtype(crate::DType::Bf16))
-                .and_then(|h| h.to_device(&dev))
-                .expect("tensor")
-        };
+        let (xv, wv, bv) = (
+            bf16_rounded(r.vec_normal(2 * t * k, 1.0)),
+            bf16_rounded(r.vec_normal(2 * n * k, 0.1)),
+            bf16_rounded(r.vec_normal(2 * n, 0.5)),
+        );
+        let on = |dims: &[usize], v: &[f32]| bf16_on(dims, v, &dev);
         let (x, w, bias) = (on(&[2 * t, k], &xv), on(&[2 * n, k], &wv), on(&[2 * n], &bv));
         let y = Tensor::zeros(&[2 * t, n], crate::DType::Bf16, &dev).expect("y");
         let s = &b.stream;
@@ -171,14 +181,8 @@ fn every_heuristic_candidate_chosen_computes_the_same_product() {
         let blas = b.blas(crate::StreamRole::Serve).expect("blas");
         let (t, k, n) = (45usize, 96usize, 72usize);
         let mut r = Rng::new(5);
-        let rb = |v: Vec<f32>| v.into_iter().map(|x| bf16::from_f32(x).to_f32()).collect::<Vec<_>>();
-        let (xv, wv) = (rb(r.vec_normal(t * k, 1.0)), rb(r.vec_normal(n * k, 0.1)));
-        let on = |dims: &[usize], v: &[f32]| {
-            Tensor::from_f32(dims, v.to_vec())
-                .and_then(|h| h.to_dtype(crate::DType::Bf16))
-                .and_then(|h| h.to_device(&dev))
-                .expect("tensor")
-        };
+        let (xv, wv) = (bf16_rounded(r.vec_normal(t * k, 1.0)), bf16_rounded(r.vec_normal(n * k, 0.1)));
+        let on = |dims: &[usize], v: &[f32]| bf16_on(dims, v, &dev);
         let (x, w) = (on(&[t, k], &xv), on(&[n, k], &wv));
         let y = Tensor::zeros(&[t, n], crate::DType::Bf16, &dev).expect("y");
         let s = &b.stream;
@@ -223,14 +227,12 @@ fn the_wide_search_of_an_accumulating_gemm_never_touches_y_and_every_candidate_a
         // Deep enough that splitting K is worth offering (16 k-steps of 64 and more).
         let (t, k, n) = (37usize, 1536usize, 192usize);
         let mut r = Rng::new(11);
-        let rb = |v: Vec<f32>| v.into_iter().map(|x| bf16::from_f32(x).to_f32()).collect::<Vec<_>>();
-        let (xv, wv, y0) = (rb(r.vec_normal(t * k, 1.0)), rb(r.vec_normal(n * k, 0.05)), rb(r.vec_normal(t * n, 1.0)));
-        let on = |dims: &[usize], v: &[f32]| {
-            Tensor::from_f32(dims, v.to_vec())
-                .and_then(|h| h.to_dtype(crate::DType::Bf16))
-                .and_then(|h| h.to_device(&dev))
-                .expect("tensor")
-        };
+        let (xv, wv, y0) = (
+            bf16_rounded(r.vec_normal(t * k, 1.0)),
+            bf16_rounded(r.vec_normal(n * k, 0.05)),
+            bf16_rounded(r.vec_normal(t * n, 1.0)),
+        );
+        let on = |dims: &[usize], v: &[f32]| bf16_on(dims, v, &dev);
         let (x, w) = (on(&[t, k], &xv), on(&[n, k], &wv));
         let product = host(
             &matmul(
