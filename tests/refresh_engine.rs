@@ -261,3 +261,33 @@ fn retired_kv_bases_are_freed_by_the_refresh_worker() {
         }
     }
 }
+
+#[test]
+fn the_skip_warm_up_captures_what_a_sessions_first_sparse_serves_need_and_leaves_them_nothing_else() {
+    // The service's warm-up runs a private session of its skip mode (`warm_up_skip`) so that the first real sparse
+    // serve captures no graph and times no GEMM on the serve path. At r = 0.75, a kept count no other test of this
+    // binary uses, so the shapes are new here: on CUDA the session that follows must add no capture. On both
+    // devices it must see only its own products: chunk 0 dense, then in wait mode each chunk the refresh of the one
+    // before, never a version of the warm-up's session.
+    use cleangate_service::engine::{warm_up_skip, SkipWarmUp};
+    for tp in common::policies() {
+        for name in ["vc+refresh", "vp+refresh"] {
+            let mut skip = preset(name).unwrap();
+            skip.skip_ratio = 0.75;
+            let sparse = warm_up_skip(&tp.p, &SkipWarmUp { skip: skip.clone(), refresh_off_path: true }).unwrap();
+            assert!(sparse >= 1, "{} {name}: the warm-up served no sparse chunk", tp.name);
+            let captures = tp.p.graph_captures();
+            let cfg = EngineConfig { skip: skip.clone(), late: LateRefresh::Wait, ..EngineConfig::default() };
+            let mut e = Engine::with_config(ModelSlot::ready(Arc::clone(&tp.p)), cfg);
+            let kept = skip.kept(256) as u32;
+            for t in 0..4u64 {
+                let s = serve(&mut e, 7, &request(21, t, false));
+                let want = if t == 0 { (0, 256) } else { (t - 1, kept) };
+                assert_eq!((s.version, s.kept_tokens), want, "{} {name}: chunk {t}", tp.name);
+            }
+            if tp.cuda {
+                assert_eq!(tp.p.graph_captures(), captures, "{name}: a serve after the warm-up captured a graph");
+            }
+        }
+    }
+}

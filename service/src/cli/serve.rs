@@ -10,7 +10,7 @@ use std::time::Duration;
 use anyhow::Context;
 use cleangate_kernels::{Device, DeviceRequest};
 use cleangate_schema::service_name;
-use cleangate_service::engine::{Engine, ModelSlot};
+use cleangate_service::engine::{Engine, ModelSlot, RefreshMode, SkipWarmUp};
 use cleangate_service::ipc::{self, ServerConfig, ServerReport, WaitMode};
 use cleangate_service::metrics::{Metrics, RunInfo};
 use cleangate_service::model::{LoadOptions, ModelSource, WeightDType};
@@ -87,9 +87,11 @@ pub fn run_server(opts: &ServeOpts, stop: &AtomicBool) -> anyhow::Result<(Metric
         device: dev,
         ..LoadOptions::default()
     };
-    let slot = ModelSlot::spawn_load(source, load, Duration::from_millis(opts.load_delay_ms));
     let engine_cfg = opts.skip.engine_config(opts.actuation_ms).map_err(anyhow::Error::msg)?;
     let skip = engine_cfg.skip.clone();
+    // The warm-up runs a few chunks of this mode on the streams the engine will use (GPU only).
+    let warm = SkipWarmUp { skip: skip.clone(), refresh_off_path: engine_cfg.refresh == RefreshMode::OffPath };
+    let slot = ModelSlot::spawn_load(source, load, Some(warm), Duration::from_millis(opts.load_delay_ms));
     eprintln!("cleangate: mode {}", skip.describe());
     let engine = Engine::with_config(Arc::clone(&slot), engine_cfg);
     let mut metrics = Metrics::with_refresh(engine.refresh_stats());

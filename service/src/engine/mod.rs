@@ -6,6 +6,7 @@
 mod model_slot;
 pub mod refresh;
 mod session;
+mod warm_skip;
 mod worker;
 
 use std::sync::{Arc, Mutex};
@@ -18,6 +19,7 @@ use cleangate_schema::{
 pub use model_slot::{vision_tune_at_warm_up, warm_up, ModelSlot};
 pub use refresh::{LateRefresh, RefreshOptions, RefreshStats, RefreshWorker};
 pub use session::{ClientKey, Session, SessionTable};
+pub use warm_skip::{warm_up_skip, SkipWarmUp};
 pub use worker::{Done, EngineWorker, PayloadRef};
 
 use crate::model::{PolicyInput, ViewRef};

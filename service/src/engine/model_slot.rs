@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 
 use cleangate_schema::HealthState;
 
+use super::warm_skip::{warm_up_skip_logged, SkipWarmUp};
 use crate::model::{LoadOptions, LoadPhase, ModelSource, OftPolicy, PolicyInput, ViewRef};
 
 pub struct ModelSlot {
@@ -64,14 +65,20 @@ impl ModelSlot {
         Arc::new(slot)
     }
 
-    /// Starts loading `source` on a new thread (progress on stderr), then one warm-up forward on black
-    /// frames; returns at once. `delay` postpones the load (a test hook for the Loading state).
-    pub fn spawn_load(source: ModelSource, options: LoadOptions, delay: Duration) -> Arc<ModelSlot> {
+    /// Starts loading `source` on a new thread (progress on stderr), then the warm-up on black frames: one dense
+    /// forward, and on a GPU a few chunks of `skip`'s mode (`warm_skip`); returns at once. `delay` postpones the
+    /// load (a test hook for the Loading state).
+    pub fn spawn_load(
+        source: ModelSource,
+        options: LoadOptions,
+        skip: Option<SkipWarmUp>,
+        delay: Duration,
+    ) -> Arc<ModelSlot> {
         let slot = Arc::new(ModelSlot::new());
         let worker = Arc::clone(&slot);
         let spawned = std::thread::Builder::new().name("cleangate-load".into()).spawn(move || {
             std::thread::sleep(delay);
-            load_and_warm(&worker, &source, &options);
+            load_and_warm(&worker, &source, &options, skip.as_ref());
         });
         if let Err(e) = spawned {
             slot.fail(format!("cannot start the loader thread: {e}"));
@@ -80,7 +87,7 @@ impl ModelSlot {
     }
 }
 
-fn load_and_warm(slot: &ModelSlot, source: &ModelSource, options: &LoadOptions) {
+fn load_and_warm(slot: &ModelSlot, source: &ModelSource, options: &LoadOptions, skip: Option<&SkipWarmUp>) {
     let start = Instant::now();
     let mut last_tenth = u64::MAX;
     let mut progress = |p: crate::model::LoadProgress| {
@@ -111,6 +118,9 @@ fn load_and_warm(slot: &ModelSlot, source: &ModelSource, options: &LoadOptions) 
         eprintln!("cleangate: warm-up forward failed: {e}");
         slot.fail(format!("warm-up forward failed: {e}"));
         return;
+    }
+    if let Some(w) = skip {
+        warm_up_skip_logged(&policy, w);
     }
     eprintln!(
         "cleangate: {} ready on {} (load {:.1} s, warm-up {:.0} ms)",
