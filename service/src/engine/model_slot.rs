@@ -138,18 +138,26 @@ fn load_and_warm(slot: &ModelSlot, source: &ModelSource, options: &LoadOptions, 
 /// check (`OftPolicy::check_head_graph`) and, unless `CLEANGATE_VISION_TUNE=0`, the in-graph choice of the ViT
 /// GEMMs' algorithms. Progress and results go to stderr, one line each.
 pub fn warm_up(policy: &OftPolicy) -> Result<(), crate::model::InferError> {
+    with_black_input(policy, |input| warm_up_on(policy, input))
+}
+
+/// `f` on the warm-up's input: every view a black frame at the model's image size, zero proprio.
+pub(super) fn with_black_input<R>(policy: &OftPolicy, f: impl FnOnce(&PolicyInput<'_>) -> R) -> R {
     let info = policy.info();
     let s = info.image_size;
     let black = vec![0u8; s * s * 3];
     let views: Vec<ViewRef<'_>> = (0..info.num_views).map(|_| ViewRef { height: s, width: s, data: &black }).collect();
     let proprio = vec![0.0f32; info.proprio_dim];
-    let input = PolicyInput { views: &views, proprio: &proprio, instruction: "warm up" };
+    f(&PolicyInput { views: &views, proprio: &proprio, instruction: "warm up" })
+}
+
+fn warm_up_on(policy: &OftPolicy, input: &PolicyInput<'_>) -> Result<(), crate::model::InferError> {
     let tuned_before = cleangate_kernels::cuda::blas::tune_records().len();
     let t = Instant::now();
-    policy.infer(&input)?;
+    policy.infer(input)?;
     report_decoder_gemm_search(tuned_before, t.elapsed());
     // The captured head against the op-by-op head on this input (CUDA only; a second forward, ≈ 15 ms).
-    if let Some(warning) = policy.check_head_graph(&input)? {
+    if let Some(warning) = policy.check_head_graph(input)? {
         eprintln!("cleangate: warning: {warning}");
     }
     if vision_tune_at_warm_up() && policy.has_embed_graph() {
@@ -157,7 +165,7 @@ pub fn warm_up(policy: &OftPolicy) -> Result<(), crate::model::InferError> {
             "cleangate: choosing the vision GEMMs' algorithms in the graph (a few seconds; CLEANGATE_VISION_TUNE=0 skips it)…"
         );
         let t = Instant::now();
-        match policy.tune_vision_gemms(&input, 10) {
+        match policy.tune_vision_gemms(input, 10) {
             Ok(Some((gemms, rep))) => {
                 let changed = rep.picks.iter().filter(|&&r| r != 0).count();
                 eprintln!(

@@ -15,7 +15,8 @@ use std::time::Instant;
 
 use cleangate_kernels::StreamRole;
 
-use crate::model::{InferError, OftPolicy, PolicyInput, ViewRef};
+use super::model_slot::with_black_input;
+use crate::model::{InferError, OftPolicy, PolicyInput};
 use crate::skip::serve::{install_refresh, refresh_products, serve_chunk, SkipSession};
 use crate::skip::{Mechanism, SkipConfig};
 
@@ -37,18 +38,16 @@ pub fn warm_up_skip(policy: &OftPolicy, w: &SkipWarmUp) -> Result<usize, InferEr
     if w.skip.mechanism == Mechanism::Dense {
         return Ok(0);
     }
-    let info = policy.info();
-    let s = info.image_size;
-    let black = vec![0u8; s * s * 3];
-    let views: Vec<ViewRef<'_>> = (0..info.num_views).map(|_| ViewRef { height: s, width: s, data: &black }).collect();
-    let proprio = vec![0.0f32; info.proprio_dim];
-    let input = PolicyInput { views: &views, proprio: &proprio, instruction: "warm up" };
+    with_black_input(policy, |input| run_private_session(policy, w, input))
+}
+
+fn run_private_session(policy: &OftPolicy, w: &SkipWarmUp, input: &PolicyInput<'_>) -> Result<usize, InferError> {
     let role = if w.refresh_off_path { StreamRole::Refresh } else { StreamRole::Serve };
     let mut state = SkipSession::default();
     let mut sparse = 0;
     for _ in 0..CHUNKS {
         let t = state.chunk_index;
-        let out = serve_chunk(policy, &w.skip, &mut state, &input)?;
+        let out = serve_chunk(policy, &w.skip, &mut state, input)?;
         sparse += usize::from(out.kept_tokens < out.span_len);
         if out.wants_refresh {
             let fresh = refresh_products(policy, &w.skip, &out.embeddings, t, role)?;
