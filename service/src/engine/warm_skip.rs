@@ -57,10 +57,16 @@ fn run_private_session(policy: &OftPolicy, w: &SkipWarmUp, input: &PolicyInput<'
     Ok(sparse)
 }
 
-/// `warm_up_skip` on a GPU, with one line before and one after on stderr. A failure is a warning: the model
+/// `warm_up_skip` on a GPU unless `CLEANGATE_WARM_SKIP=0`, with one line before and one after on stderr. A failure is a warning: the model
 /// served the dense warm-up, and a real sparse serve does the same work again (and reports its own error).
 pub fn warm_up_skip_logged(policy: &OftPolicy, w: &SkipWarmUp) {
     if w.skip.mechanism == Mechanism::Dense || !policy.device().is_cuda() {
+        return;
+    }
+    if !cleangate_kernels::env_switch::env_switch("CLEANGATE_WARM_SKIP", true) {
+        eprintln!(
+            "cleangate: CLEANGATE_WARM_SKIP=0: the skip mode is not warmed; its first sparse serve captures and times"
+        );
         return;
     }
     eprintln!("cleangate: warming the {} serve path (captures its graphs, times its GEMMs)…", w.skip.describe());
