@@ -63,6 +63,10 @@ pub fn warm_up_skip_logged(policy: &OftPolicy, w: &SkipWarmUp) {
     if w.skip.mechanism == Mechanism::Dense || !policy.device().is_cuda() {
         return;
     }
+    // A configuration that does not fit the model is reported by the engine, at every request; nothing to warm.
+    if w.skip.validate(policy.info().layers).is_err() {
+        return;
+    }
     if !cleangate_kernels::env_switch::env_switch("CLEANGATE_WARM_SKIP", true) {
         eprintln!(
             "cleangate: CLEANGATE_WARM_SKIP=0: the skip mode is not warmed; its first sparse serve captures and times"
