@@ -57,8 +57,9 @@ fn run_private_session(policy: &OftPolicy, w: &SkipWarmUp, input: &PolicyInput<'
     Ok(sparse)
 }
 
-/// `warm_up_skip` on a GPU unless `CLEANGATE_WARM_SKIP=0`, with one line before and one after on stderr. A failure is a warning: the model
-/// served the dense warm-up, and a real sparse serve does the same work again (and reports its own error).
+/// `warm_up_skip` on a GPU unless `CLEANGATE_WARM_SKIP=0`, with one line before and one after on stderr. A
+/// failure is a warning: the model served the dense warm-up, and a real sparse serve does the same work again (and
+/// reports its own error).
 pub fn warm_up_skip_logged(policy: &OftPolicy, w: &SkipWarmUp) {
     if w.skip.mechanism == Mechanism::Dense || !policy.device().is_cuda() {
         return;
