@@ -277,9 +277,10 @@ pub fn tune_records() -> Vec<TuneRecord> {
     TUNE_LOG.lock().clone()
 }
 
-/// `CLEANGATE_GEMM_TUNE=1` turns the per-shape algorithm timing on.
+/// `CLEANGATE_GEMM_TUNE=1` turns the per-shape algorithm timing on (read once).
 pub fn tuning_enabled() -> bool {
-    std::env::var("CLEANGATE_GEMM_TUNE").is_ok_and(|v| v == "1")
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| crate::env_switch::env_switch("CLEANGATE_GEMM_TUNE", false))
 }
 
 /// The wide search of the accumulating GEMMs (`Epilogue::Accumulate`: the decoder's o- and down-projections),
@@ -649,6 +650,25 @@ impl Blas {
         )
     }
 
+    /// The buffer in `slot`, (re)allocated zeroed on the tuning stream when missing or shorter than `bytes` (the
+    /// shorter one freed first).
+    fn at_least<'s>(
+        &self,
+        slot: &'s mut Option<CudaSlice<u8>>,
+        bytes: usize,
+        during: &'static str,
+    ) -> Result<&'s mut CudaSlice<u8>> {
+        if slot.as_ref().is_none_or(|b| b.len() < bytes) {
+            *slot = None;
+            let buf = self
+                .tune_stream
+                .alloc_zeros::<u8>(bytes)
+                .map_err(|e| KernelError::Cuda { during, message: e.to_string() })?;
+            *slot = Some(buf);
+        }
+        slot.as_mut().ok_or_else(|| KernelError::Cuda { during, message: "no buffer".into() })
+    }
+
     fn capturing(&self) -> bool {
         !matches!(
             self.stream.capture_status(),
@@ -681,29 +701,17 @@ impl Blas {
         };
         self.stream.synchronize().map_err(drv("stream synchronize (GEMM tuning)"))?;
         let ctx = self.stream.context();
+        let l2 = ctx
+            .attribute(cudarc::driver::sys::CUdevice_attribute::CU_DEVICE_ATTRIBUTE_L2_CACHE_SIZE)
+            .map_err(drv("cuDeviceGetAttribute (L2 size)"))?;
         let mut flush = self.flush.lock();
-        if flush.is_none() {
-            let l2 = ctx
-                .attribute(cudarc::driver::sys::CUdevice_attribute::CU_DEVICE_ATTRIBUTE_L2_CACHE_SIZE)
-                .map_err(drv("cuDeviceGetAttribute (L2 size)"))?;
-            let bytes = 2 * (l2.max(1 << 20) as usize);
-            *flush = Some(self.tune_stream.alloc_zeros::<u8>(bytes).map_err(drv("L2 flush buffer alloc"))?);
-        }
-        let Some(flush) = flush.as_mut() else {
-            return Err(KernelError::Cuda { during: "GEMM tuning", message: "no L2 flush buffer".into() });
-        };
+        let flush = self.at_least(&mut flush, 2 * (l2.max(1 << 20) as usize), "L2 flush buffer alloc")?;
         // The output's extent: the last problem of a batch starts (count − 1) strides in.
         let GemmShape { t, n, .. } = key.shape;
         let d_bytes = key.types.sizes().1;
         let out_bytes = ((key.batch.count.max(1) as usize - 1) * key.batch.y as usize + t * n) * d_bytes;
         let mut scratch = self.scratch.lock();
-        if scratch.as_ref().is_none_or(|s| s.len() < out_bytes) {
-            *scratch = None; // free the smaller one first
-            *scratch = Some(self.tune_stream.alloc_zeros::<u8>(out_bytes).map_err(drv("GEMM tuning output alloc"))?);
-        }
-        let Some(scratch) = scratch.as_mut() else {
-            return Err(KernelError::Cuda { during: "GEMM tuning", message: "no scratch output".into() });
-        };
+        let scratch = self.at_least(&mut scratch, out_bytes, "GEMM tuning output alloc")?;
         let y = {
             let (p, _guard) = scratch.device_ptr(&self.tune_stream);
             p
@@ -735,22 +743,24 @@ impl Blas {
                 best = (total, *algo, rank);
             }
         }
-        if best.2 != 0 && first.is_finite() && best.0 / TUNE_REPS as f32 >= first * (1.0 - TUNE_MARGIN) {
-            best = (first * TUNE_REPS as f32, plan.candidates[0], 0);
-        }
         let mut pick_diff = 0.0f32;
-        // (Where the first pick failed to run there is nothing to compare with: the fastest stands, as before.)
+        // A pick other than the first must be `TUNE_MARGIN` faster and compute the first's product. (Where the
+        // first pick failed to run there is nothing to compare with: the fastest stands, as before.)
         if best.2 != 0 && first.is_finite() {
-            // Each product from zeros, so an accumulating GEMM's two runs are comparable.
-            let mut product = |algo: &sys::cublasLtMatmulAlgo_t| -> Result<Vec<f32>> {
-                self.tune_stream.memset_zeros(scratch).map_err(drv("cuMemsetD8Async (GEMM tuning output)"))?;
-                run(algo).map_err(blas_err("cublasLtMatmul (GEMM tuning check)"))?;
-                let bytes = self.tune_stream.clone_dtoh(scratch).map_err(drv("cuMemcpyDtoH (GEMM tuning check)"))?;
-                Ok(decode(&bytes[..out_bytes], key.types))
-            };
-            let (want, got) = (product(&plan.candidates[0])?, product(&best.1)?);
-            pick_diff = rel_l2(&got, &want);
-            if pick_diff.is_nan() || pick_diff > PICK_TOLERANCE {
+            let faster = best.0 / (TUNE_REPS as f32) < first * (1.0 - TUNE_MARGIN);
+            if faster {
+                // Each product from zeros, so an accumulating GEMM's two runs are comparable.
+                let mut product = |algo: &sys::cublasLtMatmulAlgo_t| -> Result<Vec<f32>> {
+                    self.tune_stream.memset_zeros(scratch).map_err(drv("cuMemsetD8Async (GEMM tuning output)"))?;
+                    run(algo).map_err(blas_err("cublasLtMatmul (GEMM tuning check)"))?;
+                    let bytes =
+                        self.tune_stream.clone_dtoh(scratch).map_err(drv("cuMemcpyDtoH (GEMM tuning check)"))?;
+                    Ok(decode(&bytes[..out_bytes], key.types))
+                };
+                let (want, got) = (product(&plan.candidates[0])?, product(&best.1)?);
+                pick_diff = rel_l2(&got, &want);
+            }
+            if !faster || pick_diff.is_nan() || pick_diff > PICK_TOLERANCE {
                 best = (first * TUNE_REPS as f32, plan.candidates[0], 0);
             }
         }
@@ -867,8 +877,7 @@ impl Blas {
             .map_err(blas_err("cublasLtMatmulDescSetAttribute(bias)"))?;
         }
         let (ws, _ws_guard) = self.workspace.device_ptr(&self.stream);
-        let want = tuning_enabled() || shape.n <= ALWAYS_TUNE_N || wide;
-        if !plan.tuned && want && !self.capturing() {
+        if !plan.tuned && (wide || shape.n <= ALWAYS_TUNE_N || tuning_enabled()) && !self.capturing() {
             let best = self.tune(handle, &key, plan, x, w, ws as u64)?;
             if let Some(p) = inner.plans.get_mut(&key) {
                 p.algo = best;

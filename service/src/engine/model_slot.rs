@@ -200,7 +200,7 @@ fn report_decoder_gemm_search(from: usize, took: std::time::Duration) {
     let moved = recs.iter().filter(|r| r.best_rank != 0).count();
     let (first, best): (f32, f32) = recs.iter().fold((0.0, 0.0), |(a, b), r| (a + r.heuristic_ms, b + r.best_ms));
     eprintln!(
-        "cleangate: decoder o/down GEMMs: {} shapes timed over the wide search, {moved} off cuBLASLt's first pick \
+        "cleangate: decoder o/down GEMMs: {} shapes timed, {moved} off cuBLASLt's first pick \
          (one run of each timed alone: {first:.3} → {best:.3} ms; first forward {:.1} s; CLEANGATE_ACC_GEMM_SEARCH=0 skips it)",
         recs.len(),
         took.as_secs_f64()
