@@ -32,7 +32,7 @@ fn input_embed(p: &OftPolicy, t: u64, eager: bool) -> Embeddings {
     if eager {
         p.embed_eager(&input).unwrap()
     } else {
-        p.embed(&input).unwrap()
+        p.embed_with_taps(&input).unwrap()
     }
 }
 
@@ -90,6 +90,15 @@ fn embedding_graph_matches_the_op_by_op_embedding() {
         assert!(d < TOL, "{what} differs by {d:e}");
     }
     assert!(p.graph_captures() > 0);
+    // The serve path's embedding (`embed`: no per-view taps copied out) is the same replay: the same E, bit for
+    // bit, and none of the taps.
+    let (views, proprio) = common::frame(2, 1);
+    let refs: Vec<ViewRef<'_>> =
+        views.iter().map(|(h, w, d)| ViewRef { height: *h as usize, width: *w as usize, data: d }).collect();
+    let lean = p.embed(&PolicyInput { views: &refs, proprio: &proprio, instruction: common::INSTRUCTION }).unwrap();
+    assert_eq!(lean.e.to_vec_f32().unwrap(), g.e.to_vec_f32().unwrap(), "E without the taps");
+    assert_eq!(lean.projector_out.to_vec_f32().unwrap(), g.projector_out.to_vec_f32().unwrap());
+    assert!(lean.views.is_empty() && lean.dino_features.is_empty() && lean.siglip_features.is_empty());
 }
 
 /// The two ViTs as one zero-padded pair (`gpu_vit_pair`: batched GEMMs over both backbones, the narrower one's
@@ -145,7 +154,7 @@ fn vision_gemm_picks_keep_the_embedding() {
     let last: Vec<usize> = rep.times_ms.iter().map(|t| t.len() - 1).collect();
     let captures = p.graph_captures();
     p.set_vision_gemm_picks(&gemms, &last).unwrap();
-    let got = p.embed(&input).unwrap();
+    let got = p.embed_with_taps(&input).unwrap();
     assert!(p.graph_captures() > captures, "a choice captures the embedding graph again");
     for (what, a, b) in [("E", &got.e, &want.e), ("siglip view 1", &got.siglip_features[1], &want.siglip_features[1])] {
         let d = rel_l2(&a.to_vec_f32().unwrap(), &b.to_vec_f32().unwrap());

@@ -154,7 +154,7 @@ fn check_all_taps(label: &str, tol: f64, load: &dyn Fn(&Case) -> OftPolicy) {
         assert_eq!(proprio, c.proprio, "case{i}: proprio in JSON and safetensors");
         let input = PolicyInput { views: &refs, proprio: &proprio, instruction: &c.instruction };
 
-        let emb = policy.embed(&input).expect("embed");
+        let emb = policy.embed_with_taps(&input).expect("embed");
         assert_eq!(emb.input_ids, c.input_ids, "case{i}: input_ids");
         assert_eq!(emb.layout.prompt_tokens(), c.prompt_tokens, "case{i}: N");
 

@@ -325,7 +325,7 @@ fn vla_caches_host_crop_equals_the_embedding_stages_crop() {
             let refs: Vec<ViewRef<'_>> =
                 views.iter().map(|(h, w, d)| ViewRef { height: *h as usize, width: *w as usize, data: d }).collect();
             let input = PolicyInput { views: &refs, proprio: &proprio, instruction: common::INSTRUCTION };
-            let emb = p.embed(&input).expect("embed");
+            let emb = p.embed_with_taps(&input).expect("embed");
             let host = host_cropped_views(p, &input).unwrap();
             let used = pixel_views(p, &emb, &input).unwrap();
             assert_eq!(host.len(), emb.views.len(), "{}", tp.name);

@@ -6,7 +6,8 @@
 #   run(command="bash benches/gpu/graphs.sh", carry=[".gpubin"])
 # .gpubin/: cuda_check, vit_gemms (the batched ViT GEMM benchmark), kernels_tests (kernels unit tests), <name>_tests for the service test targets below
 # (parity, cuda_graphs, skip_mechanisms, refresh_engine: their CUDA bodies run with CLEANGATE_CUDA_TESTS=1),
-# oft_serve_gpu (the OFT serve benchmark and skip sweep), rollout_gpu (the in-rollout refresh benchmark).
+# oft_serve_gpu (the OFT serve benchmark and skip sweep), rollout_gpu (the in-rollout refresh benchmark), cleangate
+# (the service binary: its start-up on the card).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$PWD/target-e}"
@@ -14,6 +15,7 @@ cargo build --release -p cleangate-kernels --examples --tests
 test_bin=$(cargo test --release -p cleangate-kernels --no-run 2>&1 | sed -n 's/.*Executable unittests src\/lib.rs (\(.*\))/\1/p' | head -1)
 [ -n "$test_bin" ] || { echo "could not find the kernels unit-test binary" >&2; exit 1; }
 cargo build --release -p cleangate-benches --bin oft_serve_gpu --bin rollout_gpu
+cargo build --release -p cleangate-service --bin cleangate
 grep -qxF '/.gpubin/' .git/info/exclude 2>/dev/null || echo '/.gpubin/' >> .git/info/exclude
 mkdir -p .gpubin
 # Staged outside .gpubin and moved in as one archive at the end, so a device call that carries .gpubin while
@@ -31,8 +33,9 @@ objcopy --strip-all "$CARGO_TARGET_DIR/release/examples/vit_gemms" "$stage/vit_g
 objcopy --strip-all "$test_bin" "$stage/kernels_tests"
 objcopy --strip-all "$CARGO_TARGET_DIR/release/oft_serve_gpu" "$stage/oft_serve_gpu"
 objcopy --strip-all "$CARGO_TARGET_DIR/release/rollout_gpu" "$stage/rollout_gpu"
+objcopy --strip-all "$CARGO_TARGET_DIR/release/cleangate" "$stage/cleangate"
 # One xz archive (the loose binaries are ~45 MB; the device tool carries 64 MiB with the tree).
-(cd "$stage" && tar cJf "../${PREP_NAME:-bins}.tar.xz" cuda_check vit_gemms oft_serve_gpu rollout_gpu *_tests)
+(cd "$stage" && tar cJf "../${PREP_NAME:-bins}.tar.xz" cuda_check vit_gemms oft_serve_gpu rollout_gpu cleangate *_tests)
 mv "$CARGO_TARGET_DIR/${PREP_NAME:-bins}.tar.xz" ".gpubin/${PREP_NAME:-bins}.tar.xz"
 rm -rf "$stage"
 ls -la .gpubin

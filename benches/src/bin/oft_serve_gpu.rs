@@ -498,8 +498,8 @@ fn sweep(
          stage p50s by the engine's clock; gate = host time of the gate selection):"
     );
     println!(
-        "  {:<24} {:>6} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8} {:>8}",
-        "arm", "kept", "p50 ms", "p95 ms", "p99 ms", "vision", "llm", "head", "gate"
+        "  {:<24} {:>6} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "arm", "kept", "p50 ms", "p95 ms", "p99 ms", "upload", "vision", "llm", "head", "gate"
     );
     for (name, cfg) in arms {
         let mut st = SkipSession::default();
@@ -518,7 +518,7 @@ fn sweep(
         }
         let mut v = Vec::with_capacity(runs);
         // Per stage, so that a sparse row's gap to its FLOP floor can be placed (vision, decoder or head).
-        let (mut vis, mut llm, mut head, mut gate) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut up, mut vis, mut llm, mut head, mut gate) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for _ in 0..runs {
             std::thread::sleep(gap);
             let t = Instant::now();
@@ -526,19 +526,21 @@ fn sweep(
             v.push(t.elapsed());
             kept = out.kept_tokens;
             let tm = &out.output.timings;
+            up.push(tm.upload);
             vis.push(tm.vision);
             llm.push(tm.llm);
             head.push(tm.head);
             gate.push(out.gate_time);
         }
-        for s in [&mut v, &mut vis, &mut llm, &mut head, &mut gate] {
+        for s in [&mut v, &mut up, &mut vis, &mut llm, &mut head, &mut gate] {
             s.sort();
         }
         println!(
-            "  {name:<24} {kept:>6} {:>9.3} {:>9.3} {:>9.3} {:>8.3} {:>8.3} {:>8.3} {:>8.3}",
+            "  {name:<24} {kept:>6} {:>9.3} {:>9.3} {:>9.3} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>8.3}",
             pct_ms(&v, 0.5),
             pct_ms(&v, 0.95),
             pct_ms(&v, 0.99),
+            pct_ms(&up, 0.5),
             pct_ms(&vis, 0.5),
             pct_ms(&llm, 0.5),
             pct_ms(&head, 0.5),

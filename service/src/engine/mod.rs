@@ -249,7 +249,9 @@ impl Engine {
         if n != req.views.len() {
             return Err(ServeError::Internal("payload shorter than validated".into()));
         }
-        let upload_us = us(upload_start.elapsed()); // CPU: no device copy; the views are read in place
+        // Splitting the payload into views; the device copy is the policy's upload stage (0 on the CPU, where
+        // the views are read in place), added below.
+        let split = upload_start.elapsed();
 
         if self.checked.is_none() {
             self.checked = Some(self.cfg.skip.validate(info.layers));
@@ -334,7 +336,7 @@ impl Engine {
             mechanism: wire_mechanism(cfg.skip.mechanism),
             provenance: wire_provenance(&cfg.skip),
             chunk_index,
-            upload_us,
+            upload_us: us(split + timings.upload),
             vision_us: us(timings.vision),
             llm_us: us(timings.llm),
             head_us: us(timings.head),

@@ -5,8 +5,12 @@
 //! - `queue`: controller `send_time_ns` → the engine starts the serve; `CLOCK_MONOTONIC` on both sides
 //!   (one host, one clock). Time in the shared-memory queue plus waiting behind other serves.
 //! - `serve`: the engine takes the request → the response is handed to iceoryx2 (server, `Instant`).
-//! - `upload`, `vision`, `llm`, `head`: the policy's stages inside the serve (`Instant`). `upload` is 0
-//!   on the CPU: the model reads the views in place from the shared-memory sample.
+//! - `upload`, `vision`, `llm`, `head`: the policy's stages inside the serve. On a GPU they are the serve
+//!   stream's GPU time between timing events (`model::stage_clock`): `upload` from the serve's start until the
+//!   views' copy to the device is queued (the time the GPU waits for the host), `vision` until the embeddings
+//!   are done, `llm` until the decoder's rows are; `head` is the rest of the serve's `Instant` time. On the CPU
+//!   they are `Instant` intervals, and `upload` is ≈ 0: the model reads the views in place from the
+//!   shared-memory sample.
 //! - `round_trip`: the controller's `send()` → response in hand, reported by the controller in its next
 //!   request (`prev_round_trip_us`), so the last request of each controller is not counted.
 //! - `refresh`: served(t) → refreshed(t): from the moment the refresh of chunk t is queued (right after

@@ -98,6 +98,79 @@ impl Buf {
     }
 }
 
+/// Page-locked host memory that the frames pass through on their way to the GPU (`Buf::write_staged`).
+///
+/// Why: a copy from pageable memory (a `Vec`, a shared-memory sample) makes the driver stage it through its own
+/// pinned buffers before `cuMemcpyHtoDAsync` returns, chunk by chunk, while the serve stream has nothing else
+/// to do: the GPU waits for the host at the start of every serve. From page-locked memory the copy is one DMA
+/// the call only queues; the host's part is one `memcpy` into this buffer.
+pub struct PinnedStage {
+    ptr: *mut u8,
+    len: usize,
+    /// Recorded after the last DMA that read the buffer: the next write waits for it (normally long passed).
+    read: cudarc::driver::CudaEvent,
+}
+
+// SAFETY: the buffer is owned (freed once, in Drop) and only written through `&mut self`; the DMA that reads it
+// is ordered by `read`.
+unsafe impl Send for PinnedStage {}
+
+impl PinnedStage {
+    /// `len` bytes of page-locked memory in `s`'s context.
+    pub fn new(s: &CudaStream, len: usize) -> Result<PinnedStage, KernelError> {
+        let ctx = s.context();
+        ctx.bind_to_thread().map_err(drv("cuCtxSetCurrent"))?;
+        let read = ctx.new_event(None).map_err(drv("cuEventCreate"))?;
+        // SAFETY: a fresh allocation of len.max(1) bytes; freed in Drop.
+        let ptr = unsafe { result::malloc_host(len.max(1), 0) }.map_err(drv("cuMemHostAlloc"))? as *mut u8;
+        Ok(PinnedStage { ptr, len, read })
+    }
+
+    /// The buffer's capacity in bytes.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+}
+
+impl Drop for PinnedStage {
+    fn drop(&mut self) {
+        // The last DMA out of the buffer must have finished before the memory goes back.
+        let _ = self.read.synchronize();
+        // SAFETY: allocated by cuMemHostAlloc in `new`, freed only here.
+        let _ = unsafe { result::free_host(self.ptr as _) };
+    }
+}
+
+impl Buf {
+    /// Copies `parts` back to back (bytes) to the start of this buffer through `stage`: one host `memcpy` each
+    /// into the page-locked buffer, then one DMA queued on `s`. Waits first for the DMA of the previous call
+    /// (already done unless two writes come within one transfer).
+    pub fn write_staged(&self, s: &CudaStream, stage: &mut PinnedStage, parts: &[&[u8]]) -> Result<(), KernelError> {
+        let total: usize = parts.iter().map(|p| p.len()).sum();
+        if total > stage.len || total > self.elems * self.dtype.size_bytes() {
+            return Err(KernelError::Invalid {
+                op: "workspace",
+                what: format!("{total} staged bytes into {} (stage {})", self.elems * self.dtype.size_bytes(), stage.len),
+            });
+        }
+        if total == 0 {
+            return Ok(());
+        }
+        stage.read.synchronize().map_err(drv("cuEventSynchronize"))?;
+        let mut at = 0;
+        for p in parts {
+            // SAFETY: at + p.len() ≤ total ≤ stage.len (checked); the previous DMA out of the stage is done.
+            unsafe { std::ptr::copy_nonoverlapping(p.as_ptr(), stage.ptr.add(at), p.len()) };
+            at += p.len();
+        }
+        // SAFETY: the stage holds `total` initialised bytes and stays alive (and unwritten) until `read` passes;
+        // the buffer holds ≥ total bytes (checked).
+        let src = unsafe { std::slice::from_raw_parts(stage.ptr, total) };
+        unsafe { result::memcpy_htod_async(self.p, src, s.cu_stream()) }.map_err(drv("cuMemcpyHtoDAsync"))?;
+        stage.read.record(s).map_err(drv("cuEventRecord"))
+    }
+}
+
 /// Device-to-device copy of `bytes` bytes, queued on `s`.
 ///
 /// # Safety

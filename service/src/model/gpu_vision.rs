@@ -30,13 +30,14 @@ use cleangate_kernels::cuda::raw::RawOps;
 use cleangate_kernels::cuda::Blas;
 use cleangate_kernels::cuda_backend::CudaBackend;
 use cleangate_kernels::{DType, Device, KernelError, StreamRole, Tensor};
+use cudarc::driver::CudaStream;
 use half::bf16;
 use parking_lot::Mutex;
 use std::collections::HashMap;
 
 use super::config::ImageNorm;
 use super::error::InferError;
-use super::gpu_graph::{tensor_from, Buf, Graph};
+use super::gpu_graph::{tensor_from, Buf, Graph, PinnedStage};
 use super::gpu_vit_pair::{strided_tensor, PairBufs, PairShape};
 use super::layout::TokenLayout;
 use super::projector::{ProprioProjector, VisionProjector};
@@ -203,6 +204,9 @@ struct Workspace {
     views: usize,
     len_cap: usize,
     img: Buf,  // views × S·S·3 u8: the views as written by the host
+    /// Page-locked staging for `img` (None: `CLEANGATE_PINNED_UPLOAD=0`, or the allocation failed and the views
+    /// go from pageable memory as before).
+    stage: Option<PinnedStage>,
     crop: Buf, // views × S·S·3 u8: after the centre crop
     /// The crop's taps (image::center_crop_taps): 2S + 2S i32 and S + S f32; None without a crop.
     taps: Option<(Buf, Buf)>,
@@ -217,6 +221,25 @@ struct Workspace {
     ids: Buf,
     stop: Buf,
     e: Buf,
+}
+
+/// The views' page-locked staging buffer, unless `CLEANGATE_PINNED_UPLOAD=0` (the A/B switch) or the driver
+/// refuses the allocation (then the views are copied from pageable memory, and stderr says so once).
+fn pinned_stage(s: &CudaStream, bytes: usize) -> Option<PinnedStage> {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    if !*ON.get_or_init(|| cleangate_kernels::env_switch::env_switch("CLEANGATE_PINNED_UPLOAD", true)) {
+        return None;
+    }
+    match PinnedStage::new(s, bytes) {
+        Ok(st) => Some(st),
+        Err(e) => {
+            static SAID: AtomicBool = AtomicBool::new(false);
+            if !SAID.swap(true, Ordering::Relaxed) {
+                eprintln!("cleangate: no page-locked staging for the camera views ({e}); copying them from pageable memory");
+            }
+            None
+        }
+    }
 }
 
 fn vit_dims(v: &Vit) -> (usize, usize, usize, usize) {
@@ -289,6 +312,7 @@ impl Workspace {
             views,
             len_cap,
             img: Buf::new(dev, role, DType::U8, views * px)?,
+            stage: pinned_stage(s, views * px),
             crop: Buf::new(dev, role, DType::U8, views * px)?,
             taps,
             dino: vit(dd, dpre, dmlp, 0)?,
@@ -433,6 +457,8 @@ impl EmbedGraphs {
         ids: &[i32],
         stop: i32,
         layout: &TokenLayout,
+        uploaded: &mut dyn FnMut(),
+        taps: bool,
     ) -> Result<GpuEmbed, InferError> {
         let dev = p.table.device().clone();
         let s = self.backend.stream.clone();
@@ -455,7 +481,15 @@ impl EmbedGraphs {
             if img.len() != px {
                 return Err(InferError::View { index: v, message: format!("{} bytes, expected {px}", img.len()) });
             }
-            runner.ws.img.write_bits(&s, v * px, img)?;
+        }
+        let ws = &mut runner.ws;
+        match ws.stage.as_mut() {
+            Some(stage) => ws.img.write_staged(&s, stage, images)?,
+            None => {
+                for (v, img) in images.iter().enumerate() {
+                    ws.img.write_bits(&s, v * px, img)?;
+                }
+            }
         }
         let prop: Vec<bf16> = proprio.iter().map(|&x| bf16::from_f32(x)).collect();
         runner.ws.proprio_in.write_bits(&s, 0, &prop)?;
@@ -473,6 +507,7 @@ impl EmbedGraphs {
             self.captures.fetch_add(1, Ordering::Relaxed);
             runner.graphs.insert(key, g);
         }
+        uploaded(); // the views' copy is queued (the upload stage ends here)
         runner.graphs[&key].launch()?;
         let ws = &runner.ws;
         let h = self.hidden;
@@ -480,7 +515,10 @@ impl EmbedGraphs {
         let copy = |src: u64, rows: usize, cols: usize| tensor_from(&dev, role, DType::Bf16, src, rows, cols);
         let (dd, dpre, np, _) = vit_dims(p.dino);
         let (sd, spre, _, _) = vit_dims(p.siglip);
-        let images = (0..views)
+        // The per-view taps (cropped images, pixels, backbone features) are copies the serve path never reads
+        // (10 copies for 2 views, each a node on the serve stream before the decoder): only when asked.
+        let tap_views = if taps { views } else { 0 };
+        let images = (0..tap_views)
             .map(|v| tensor_from(&dev, role, DType::U8, ws.crop.at(v * px), size * size, 3)?.reshape(&[size, size, 3]))
             .collect::<Result<Vec<_>, _>>()?;
         let mut out = GpuEmbed {
@@ -494,12 +532,12 @@ impl EmbedGraphs {
         };
         // The paired layout's features need a strided copy (a kernel); the forked one's are contiguous.
         let pair = runner.pair.as_ref().filter(|_| paired);
-        let kernels = if pair.is_some() { Some(self.backend.kernels()?) } else { None };
+        let kernels = if pair.is_some() && taps { Some(self.backend.kernels()?) } else { None };
         let ops = match &kernels {
             Some(k) => Some(RawOps::new(k, &s, DType::Bf16)?),
             None => None,
         };
-        for v in 0..views {
+        for v in 0..tap_views {
             let pd = copy(ws.dino.pix.at(v * px), 3, size * size)?.reshape(&[3, size, size])?;
             let ps = copy(ws.siglip.pix.at(v * px), 3, size * size)?.reshape(&[3, size, size])?;
             out.pixels.push((pd, ps));

@@ -122,6 +122,10 @@ pub struct PolicyInput<'a> {
 /// Per-stage wall time of one query.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct StageTimings {
+    /// The camera views' copy to the device: from the serve's start until the vision stage can begin (on a GPU,
+    /// the GPU time the serve stream waits for the host's checks and the copy; 0 where the views are read in
+    /// place).
+    pub upload: Duration,
     /// Preprocessing, vision encoders, projectors, embeddings.
     pub vision: Duration,
     /// The decoder.

@@ -4,7 +4,7 @@
 //! un-normalisation. `infer` = embed → llm(dense) → head rows → head → un-normalise.
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use cleangate_kernels::algo_search::{coordinate_descent, TuneReport};
 use cleangate_kernels::copy::{cast, copy_block};
@@ -284,11 +284,38 @@ impl OftPolicy {
 
     /// Stage 1: everything before the decoder. Vision encoders always run dense. Every tensor of the result
     /// lives on the policy's device (except the u8 view images, kept on the host for the pixel gates).
+    ///
+    /// What a serve needs: E, the projector and proprio rows. Through the CUDA embedding graph the per-view taps
+    /// (`views`, `dino_features`, `siglip_features`) are left empty, since copying them out costs the serve; the
+    /// op-by-op path (the CPU) computes them on the way and keeps them. `embed_with_taps` always has them.
     pub fn embed(&self, input: &PolicyInput<'_>) -> Result<Embeddings, InferError> {
+        self.embed_marked(input, &mut || {})
+    }
+
+    /// `embed`, calling `uploaded` once the views' copy to the device is queued and before the vision stage is
+    /// (the serve's stage clock marks the upload stage there). Where nothing is copied (the CPU, the op-by-op
+    /// path, which reads the views in place) it is called first.
+    pub fn embed_marked(&self, input: &PolicyInput<'_>, uploaded: &mut dyn FnMut()) -> Result<Embeddings, InferError> {
+        self.embed_inner(input, uploaded, false)
+    }
+
+    /// `embed` with every per-view tap on every path: the cropped u8 images, both backbones' pixels and
+    /// features (the tests compare them across paths).
+    pub fn embed_with_taps(&self, input: &PolicyInput<'_>) -> Result<Embeddings, InferError> {
+        self.embed_inner(input, &mut || {}, true)
+    }
+
+    fn embed_inner(
+        &self,
+        input: &PolicyInput<'_>,
+        uploaded: &mut dyn FnMut(),
+        taps: bool,
+    ) -> Result<Embeddings, InferError> {
         self.check_input(input)?;
         if let Some(g) = self.embed_graphs.as_ref().filter(|_| self.has_embed_graph()) {
-            return self.embed_graph(g, &self.embed_parts(), input);
+            return self.embed_graph(g, &self.embed_parts(), input, uploaded, taps);
         }
+        uploaded();
         self.embed_eager(input)
     }
 
@@ -311,6 +338,8 @@ impl OftPolicy {
         g: &EmbedGraphs,
         parts: &EmbedParts<'_>,
         input: &PolicyInput<'_>,
+        uploaded: &mut dyn FnMut(),
+        taps: bool,
     ) -> Result<Embeddings, InferError> {
         let (input_ids, layout) = self.layout_for(input.instruction)?;
         let size = self.info.image_size;
@@ -322,7 +351,7 @@ impl OftPolicy {
             .map(|(v, r)| r.as_ref().map_or(Ok(v.data), |t| t.u8s("embed", "image")))
             .collect::<Result<_, _>>()?;
         let proprio = self.normalizer.proprio(input.proprio);
-        let out = g.embed(parts, &bytes, &proprio, &input_ids, self.tokenizer.eos_id as i32, &layout)?;
+        let out = g.embed(parts, &bytes, &proprio, &input_ids, self.tokenizer.eos_id as i32, &layout, uploaded, taps)?;
         let views = out
             .images
             .into_iter()
@@ -592,7 +621,7 @@ impl OftPolicy {
             normalized_actions,
             prompt_tokens: emb.layout.prompt_tokens(),
             input_ids: emb.input_ids,
-            timings: StageTimings { vision: t1 - t0, llm: t2 - t1, head: t3 - t2 },
+            timings: StageTimings { upload: Duration::ZERO, vision: t1 - t0, llm: t2 - t1, head: t3 - t2 },
         })
     }
 }

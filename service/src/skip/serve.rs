@@ -148,7 +148,8 @@ pub fn host_cropped_views(policy: &OftPolicy, input: &PolicyInput<'_>) -> Result
 /// crop is the same op bit for bit (the CPU and CUDA crops both reproduce TensorFlow's golden hash, kernels'
 /// image tests; tests/skip_mechanisms.rs compares it with the graph's), made while the vision graph runs.
 pub fn pixel_views(policy: &OftPolicy, emb: &Embeddings, input: &PolicyInput<'_>) -> Result<Vec<Vec<u8>>, InferError> {
-    if emb.views.iter().all(|v| v.image.device().is_cpu()) {
+    // The embedding graph leaves its views untapped (`OftPolicy::embed`): then the host crops them.
+    if !emb.views.is_empty() && emb.views.iter().all(|v| v.image.device().is_cpu()) {
         return emb.views.iter().map(|v| Ok(v.image.to_vec_u8()?)).collect();
     }
     host_cropped_views(policy, input)
@@ -226,7 +227,7 @@ pub fn serve_chunk(
         }
         _ => None,
     };
-    let emb = policy.embed(input)?;
+    let emb = policy.embed_marked(input, &mut || clock.uploaded())?;
     clock.embedded();
     if let Some((kv, before)) = &prestage {
         policy.prestage_kv(kv, before)?;
