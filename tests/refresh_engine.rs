@@ -274,7 +274,13 @@ fn the_skip_warm_up_captures_what_a_sessions_first_sparse_serves_need_and_leaves
         for name in ["vc+refresh", "vp+refresh"] {
             let mut skip = preset(name).unwrap();
             skip.skip_ratio = 0.75;
-            let sparse = warm_up_skip(&tp.p, &SkipWarmUp { skip: skip.clone(), refresh_off_path: true }).unwrap();
+            // The prompt the session below sends: each prompt length has graphs of its own.
+            let w = SkipWarmUp {
+                skip: skip.clone(),
+                refresh_off_path: true,
+                instructions: vec![common::INSTRUCTION.into()],
+            };
+            let sparse = warm_up_skip(&tp.p, &w).unwrap();
             assert!(sparse >= 1, "{} {name}: the warm-up served no sparse chunk", tp.name);
             let captures = tp.p.graph_captures();
             let cfg = EngineConfig { skip: skip.clone(), late: LateRefresh::Wait, ..EngineConfig::default() };

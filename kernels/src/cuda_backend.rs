@@ -76,6 +76,15 @@ impl StreamMark {
         wait_on(s, self)
     }
 
+    /// GPU time from `earlier` to this mark in ms (both from `timing_mark`) where both have passed already (the
+    /// caller synchronised with their stream after them): one driver call instead of three. An error (say, a mark
+    /// not passed yet) where they have not.
+    pub fn ms_since_passed(&self, earlier: &StreamMark) -> Result<f32> {
+        // SAFETY: both events are live (owned by the marks) and were recorded in the same context.
+        unsafe { cudarc::driver::result::event::elapsed(earlier.event.cu_event(), self.event.cu_event()) }
+            .map_err(|e| KernelError::Cuda { during: "cuEventElapsedTime", message: e.to_string() })
+    }
+
     /// GPU time from `earlier` to this mark in ms (both from `timing_mark`); blocks until both have passed.
     pub fn ms_since(&self, earlier: &StreamMark) -> Result<f32> {
         earlier

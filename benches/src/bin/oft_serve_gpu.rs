@@ -518,7 +518,8 @@ fn sweep(
         }
         let mut v = Vec::with_capacity(runs);
         // Per stage, so that a sparse row's gap to its FLOP floor can be placed (vision, decoder or head).
-        let (mut up, mut vis, mut llm, mut head, mut gate) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut up, mut vis, mut llm, mut head, mut gate) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for _ in 0..runs {
             std::thread::sleep(gap);
             let t = Instant::now();
@@ -548,5 +549,9 @@ fn sweep(
         );
     }
     println!("  CUDA graphs captured after the sweep: {}", policy.graph_captures());
+    let trace = cleangate_service::model::upload_trace::report();
+    if !trace.is_empty() {
+        println!("  upload trace (CLEANGATE_UPLOAD_TRACE=1; host µs a step, median over the sweep): {trace}");
+    }
     Ok(())
 }

@@ -161,6 +161,10 @@ fn main() -> anyhow::Result<()> {
                 pct_ms(sg, 0.5)
             );
         }
+        let trace = cleangate_service::model::upload_trace::report();
+        if !trace.is_empty() {
+            println!("  {:<11} upload trace (host µs a step, median): {trace}", "");
+        }
         if p.refreshes > 0 && a.contention_chunks > 0 {
             let c = run.run(&mut engine, a.contention_chunks.div_ceil(2) as u64, Duration::ZERO, 1000)?;
             contention_rows.push(format!("  {arm:<11} {}", c.columns()));
@@ -280,15 +284,13 @@ impl Phase<'_> {
                 if t >= self.discard {
                     let c = client as usize;
                     serves[c].push(took);
-                    for (v, us) in
-                        stages[c].iter_mut().zip([
+                    for (v, us) in stages[c].iter_mut().zip([
                         served.upload_us,
                         served.vision_us,
                         served.llm_us,
                         served.head_us,
                         served.gate_us,
-                    ])
-                    {
+                    ]) {
                         v.push(Duration::from_micros(us as u64));
                     }
                     kept = served.kept_tokens;

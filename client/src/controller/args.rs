@@ -45,7 +45,7 @@ pub struct ControllerArgs {
     pub size: u32,
     #[arg(long, default_value_t = 8)]
     pub proprio_dim: usize,
-    #[arg(long, default_value = "put the red cube in the basket")]
+    #[arg(long, default_value = super::DEFAULT_INSTRUCTION)]
     pub instruction: String,
     /// Print the report as JSON instead of the table.
     #[arg(long)]

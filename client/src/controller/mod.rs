@@ -38,6 +38,10 @@ impl std::str::FromStr for Pace {
     }
 }
 
+/// The simulated controller's instruction unless `--instruction` says otherwise (the service warms this prompt's
+/// sequence length when it is given none of its own: `--warm-instruction`).
+pub const DEFAULT_INSTRUCTION: &str = "put the red cube in the basket";
+
 pub struct ControllerConfig {
     pub service: String,
     pub options: ClientOptions,

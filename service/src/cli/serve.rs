@@ -10,7 +10,7 @@ use std::time::Duration;
 use anyhow::Context;
 use cleangate_kernels::{Device, DeviceRequest};
 use cleangate_schema::service_name;
-use cleangate_service::engine::{Engine, ModelSlot, RefreshMode, SkipWarmUp};
+use cleangate_service::engine::{Engine, ModelSlot, RefreshMode, SkipWarmUp, WarmUpPlan};
 use cleangate_service::ipc::{self, ServerConfig, ServerReport, WaitMode};
 use cleangate_service::metrics::{Metrics, RunInfo};
 use cleangate_service::model::{LoadOptions, ModelSource, WeightDType};
@@ -24,7 +24,8 @@ pub struct ServeOpts {
     /// auto | cpu | cuda.
     #[arg(long, default_value = "auto")]
     pub device: DeviceRequest,
-    /// event: sleep in a WaitSet between requests; spin: busy-poll (one core).
+    /// event: sleep in a WaitSet between requests; spin: busy-poll (two cores: the IPC thread and the engine thread,
+    /// so that no sleeping thread has to be woken between a request and its serve).
     #[arg(long, default_value = "event")]
     pub wait: WaitMode,
     /// Write the metrics JSON (DESIGN §7 keys) here at shutdown.
@@ -45,6 +46,12 @@ pub struct ServeOpts {
     /// Queued requests beyond this are answered `Overloaded`.
     #[arg(long, default_value_t = 16)]
     pub max_queue: usize,
+    /// A task prompt to warm the serve path for before "ready" (repeatable). A prompt's token count fixes the
+    /// sequence length, and each length has its own CUDA graphs and GEMM timings: the first serve of a length no
+    /// warm-up covered pays them on the critical path (≈ 0.3–0.7 s on an H100). Default: the simulated
+    /// controller's instruction.
+    #[arg(long, value_name = "TEXT")]
+    pub warm_instruction: Vec<String>,
     #[command(flatten)]
     pub skip: super::skip_args::SkipArgs,
     /// Test hook: wait this long before loading (to observe the Loading state).
@@ -90,8 +97,15 @@ pub fn run_server(opts: &ServeOpts, stop: &AtomicBool) -> anyhow::Result<(Metric
     let engine_cfg = opts.skip.engine_config(opts.actuation_ms).map_err(anyhow::Error::msg)?;
     let skip = engine_cfg.skip.clone();
     // The warm-up runs a few chunks of this mode on the streams the engine will use (GPU only).
-    let warm = SkipWarmUp { skip: skip.clone(), refresh_off_path: engine_cfg.refresh == RefreshMode::OffPath };
-    let slot = ModelSlot::spawn_load(source, load, Some(warm), Duration::from_millis(opts.load_delay_ms));
+    let warm = WarmUpPlan {
+        instructions: opts.warm_instruction.clone(),
+        skip: Some(SkipWarmUp {
+            skip: skip.clone(),
+            refresh_off_path: engine_cfg.refresh == RefreshMode::OffPath,
+            instructions: opts.warm_instruction.clone(),
+        }),
+    };
+    let slot = ModelSlot::spawn_load(source, load, warm, Duration::from_millis(opts.load_delay_ms));
     eprintln!("cleangate: mode {}", skip.describe());
     let engine = Engine::with_config(Arc::clone(&slot), engine_cfg);
     let mut metrics = Metrics::with_refresh(engine.refresh_stats());

@@ -16,7 +16,7 @@ use cleangate_schema::{
     Field, HealthState, Mechanism, Provenance, RequestError, Status, ValidatedRequest, MAX_ACTION_VALUES,
 };
 
-pub use model_slot::{vision_tune_at_warm_up, warm_up, ModelSlot};
+pub use model_slot::{vision_tune_at_warm_up, warm_up, warm_up_for, ModelSlot, WarmUpPlan, DEFAULT_WARM_INSTRUCTION};
 pub use refresh::{LateRefresh, RefreshOptions, RefreshStats, RefreshWorker};
 pub use session::{ClientKey, Session, SessionTable};
 pub use warm_skip::{warm_up_skip, SkipWarmUp};

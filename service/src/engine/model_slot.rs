@@ -17,6 +17,15 @@ pub struct ModelSlot {
     error: Mutex<Option<String>>,
 }
 
+/// What the loader thread warms before the health state says "ready": the dense path for each prompt length of
+/// `instructions` (none: `DEFAULT_WARM_INSTRUCTION`), then the skip mode, if any (`SkipWarmUp`, which carries the
+/// same prompts).
+#[derive(Debug, Clone, Default)]
+pub struct WarmUpPlan {
+    pub instructions: Vec<String>,
+    pub skip: Option<SkipWarmUp>,
+}
+
 impl ModelSlot {
     fn new() -> ModelSlot {
         ModelSlot {
@@ -68,17 +77,12 @@ impl ModelSlot {
     /// Starts loading `source` on a new thread (progress on stderr), then the warm-up on black frames: one dense
     /// forward, and on a GPU a few chunks of `skip`'s mode (`warm_skip`); returns at once. `delay` postpones the
     /// load (a test hook for the Loading state).
-    pub fn spawn_load(
-        source: ModelSource,
-        options: LoadOptions,
-        skip: Option<SkipWarmUp>,
-        delay: Duration,
-    ) -> Arc<ModelSlot> {
+    pub fn spawn_load(source: ModelSource, options: LoadOptions, warm: WarmUpPlan, delay: Duration) -> Arc<ModelSlot> {
         let slot = Arc::new(ModelSlot::new());
         let worker = Arc::clone(&slot);
         let spawned = std::thread::Builder::new().name("cleangate-load".into()).spawn(move || {
             std::thread::sleep(delay);
-            load_and_warm(&worker, &source, &options, skip.as_ref());
+            load_and_warm(&worker, &source, &options, &warm);
         });
         if let Err(e) = spawned {
             slot.fail(format!("cannot start the loader thread: {e}"));
@@ -87,7 +91,7 @@ impl ModelSlot {
     }
 }
 
-fn load_and_warm(slot: &ModelSlot, source: &ModelSource, options: &LoadOptions, skip: Option<&SkipWarmUp>) {
+fn load_and_warm(slot: &ModelSlot, source: &ModelSource, options: &LoadOptions, warm: &WarmUpPlan) {
     let start = Instant::now();
     let mut last_tenth = u64::MAX;
     let mut progress = |p: crate::model::LoadProgress| {
@@ -114,12 +118,12 @@ fn load_and_warm(slot: &ModelSlot, source: &ModelSource, options: &LoadOptions, 
     slot.permille.store(1000, Ordering::Relaxed);
     slot.state.store(HealthState::Warming as u32, Ordering::Release);
     let t = Instant::now();
-    if let Err(e) = warm_up(&policy) {
+    if let Err(e) = warm_up_for(&policy, &warm.instructions) {
         eprintln!("cleangate: warm-up forward failed: {e}");
         slot.fail(format!("warm-up forward failed: {e}"));
         return;
     }
-    if let Some(w) = skip {
+    if let Some(w) = &warm.skip {
         warm_up_skip_logged(&policy, w);
     }
     eprintln!(
@@ -138,17 +142,50 @@ fn load_and_warm(slot: &ModelSlot, source: &ModelSource, options: &LoadOptions, 
 /// check (`OftPolicy::check_head_graph`) and, unless `CLEANGATE_VISION_TUNE=0`, the in-graph choice of the ViT
 /// GEMMs' algorithms. Progress and results go to stderr, one line each.
 pub fn warm_up(policy: &OftPolicy) -> Result<(), crate::model::InferError> {
-    with_black_input(policy, |input| warm_up_on(policy, input))
+    warm_up_for(policy, &[])
 }
 
-/// `f` on the warm-up's input: every view a black frame at the model's image size, zero proprio.
-pub(super) fn with_black_input<R>(policy: &OftPolicy, f: impl FnOnce(&PolicyInput<'_>) -> R) -> R {
+/// `warm_up` for the prompts in `instructions` (none: `DEFAULT_WARM_INSTRUCTION`). A prompt's token count fixes
+/// the sequence length L, and each L has its own captured graphs and GEMM plans, so a serve of an L the warm-up
+/// did not see captures and times them itself. The first prompt gets the whole warm-up, each further one a forward.
+pub fn warm_up_for(policy: &OftPolicy, instructions: &[String]) -> Result<(), crate::model::InferError> {
+    let mut lens = Vec::new();
+    for (i, instruction) in warm_instructions(instructions).iter().enumerate() {
+        let len = policy.layout_for(instruction)?.1.len;
+        if lens.contains(&len) {
+            continue; // the same L: the same graphs and plans
+        }
+        lens.push(len);
+        if i == 0 {
+            with_black_input(policy, instruction, |input| warm_up_on(policy, input))?;
+        } else {
+            with_black_input(policy, instruction, |input| policy.infer(input).map(|_| ()))?;
+        }
+    }
+    Ok(())
+}
+
+/// The prompt the warm-ups use when the service is given none (`--warm-instruction`): the simulated controller's
+/// default instruction, so that `cleangate demo` serves only warmed shapes.
+pub const DEFAULT_WARM_INSTRUCTION: &str = cleangate_client::controller::DEFAULT_INSTRUCTION;
+
+/// `instructions`, or the default prompt when there are none.
+pub(super) fn warm_instructions(instructions: &[String]) -> Vec<String> {
+    if instructions.is_empty() {
+        vec![DEFAULT_WARM_INSTRUCTION.to_string()]
+    } else {
+        instructions.to_vec()
+    }
+}
+
+/// `f` on the warm-up's input for `instruction`: every view a black frame at the model's image size, zero proprio.
+pub(super) fn with_black_input<R>(policy: &OftPolicy, instruction: &str, f: impl FnOnce(&PolicyInput<'_>) -> R) -> R {
     let info = policy.info();
     let s = info.image_size;
     let black = vec![0u8; s * s * 3];
     let views: Vec<ViewRef<'_>> = (0..info.num_views).map(|_| ViewRef { height: s, width: s, data: &black }).collect();
     let proprio = vec![0.0f32; info.proprio_dim];
-    f(&PolicyInput { views: &views, proprio: &proprio, instruction: "warm up" })
+    f(&PolicyInput { views: &views, proprio: &proprio, instruction })
 }
 
 fn warm_up_on(policy: &OftPolicy, input: &PolicyInput<'_>) -> Result<(), crate::model::InferError> {

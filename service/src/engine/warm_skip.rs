@@ -15,7 +15,7 @@ use std::time::Instant;
 
 use cleangate_kernels::StreamRole;
 
-use super::model_slot::with_black_input;
+use super::model_slot::{warm_instructions, with_black_input};
 use crate::model::{InferError, OftPolicy, PolicyInput};
 use crate::skip::serve::{install_refresh, refresh_products, serve_chunk, SkipSession};
 use crate::skip::{Mechanism, SkipConfig};
@@ -26,19 +26,30 @@ use crate::skip::{Mechanism, SkipConfig};
 pub struct SkipWarmUp {
     pub skip: SkipConfig,
     pub refresh_off_path: bool,
+    /// The prompts to warm (each prompt length has its own graphs; none: `DEFAULT_WARM_INSTRUCTION`).
+    pub instructions: Vec<String>,
 }
 
 /// Chunks of the private session: chunk 0 is dense in every mode; 1 is the first sparse one (after the refresh
 /// of 0 where the mode refreshes); 2 reads a base that has been through one sparse chunk (`--kv accumulated`).
 const CHUNKS: u64 = 3;
 
-/// Runs the private session (`CHUNKS` chunks on black frames, each refresh run to completion on its stream) and
-/// returns how many of its chunks were sparse. A dense configuration runs nothing.
+/// Runs the private session (`CHUNKS` chunks on black frames, each refresh run to completion on its stream) once
+/// per prompt length of `w.instructions` and returns how many of its chunks were sparse. A dense configuration runs
+/// nothing.
 pub fn warm_up_skip(policy: &OftPolicy, w: &SkipWarmUp) -> Result<usize, InferError> {
     if w.skip.mechanism == Mechanism::Dense {
         return Ok(0);
     }
-    with_black_input(policy, |input| run_private_session(policy, w, input))
+    let (mut sparse, mut lens) = (0, Vec::new());
+    for instruction in warm_instructions(&w.instructions) {
+        let len = policy.layout_for(&instruction)?.1.len;
+        if !lens.contains(&len) {
+            lens.push(len);
+            sparse += with_black_input(policy, &instruction, |input| run_private_session(policy, w, input))?;
+        }
+    }
+    Ok(sparse)
 }
 
 fn run_private_session(policy: &OftPolicy, w: &SkipWarmUp, input: &PolicyInput<'_>) -> Result<usize, InferError> {
@@ -78,7 +89,7 @@ pub fn warm_up_skip_logged(policy: &OftPolicy, w: &SkipWarmUp) {
     let t = Instant::now();
     match warm_up_skip(policy, w) {
         Ok(sparse) => eprintln!(
-            "cleangate: skip mode warmed: {CHUNKS} chunks ({sparse} sparse) in {:.2} s",
+            "cleangate: skip mode warmed: {CHUNKS} chunks a prompt length ({sparse} sparse in all) in {:.2} s",
             t.elapsed().as_secs_f64()
         ),
         Err(e) => eprintln!(

@@ -59,8 +59,10 @@ pub struct EngineWorker {
 }
 
 impl EngineWorker {
-    /// Starts the engine thread; `wake_service` is the event service it notifies after each result.
-    pub fn spawn(engine: Engine, wake_service: String) -> std::io::Result<EngineWorker> {
+    /// Starts the engine thread; `wake_service` is the event service it notifies after each result. `spin`: the
+    /// thread busy-polls for jobs instead of sleeping on the channel (`--wait spin`: a second core, and no wake-up
+    /// of a sleeping thread between the IPC thread's hand-off and the serve's start).
+    pub fn spawn(engine: Engine, wake_service: String, spin: bool) -> std::io::Result<EngineWorker> {
         let (jobs_tx, jobs_rx) = channel::<Job>();
         let (done_tx, done_rx) = channel::<Done>();
         let sessions = Arc::new(AtomicUsize::new(0));
@@ -69,7 +71,7 @@ impl EngineWorker {
         let (s, r) = (Arc::clone(&sessions), Arc::clone(&reclaimed));
         let thread = std::thread::Builder::new()
             .name("cleangate-engine".into())
-            .spawn(move || engine_loop(engine, jobs_rx, done_tx, &wake_service, &s, &r))?;
+            .spawn(move || engine_loop(engine, jobs_rx, done_tx, &wake_service, &s, &r, spin))?;
         Ok(EngineWorker { jobs: Some(jobs_tx), done: done_rx, sessions, reclaimed, slot, thread: Some(thread) })
     }
 
@@ -123,12 +125,13 @@ fn engine_loop(
     wake_service: &str,
     sessions: &AtomicUsize,
     reclaimed: &AtomicUsize,
+    spin: bool,
 ) {
     let notifier = wake_notifier(wake_service);
     if notifier.is_none() {
         eprintln!("cleangate: engine thread cannot notify `{wake_service}`; the server will poll");
     }
-    while let Ok(job) = jobs.recv() {
+    while let Some(job) = next_job(&jobs, spin) {
         match job {
             Job::Serve { client, header, payload } => {
                 // SAFETY: see `PayloadRef`: the IPC thread keeps the sample alive until it has our `Done`.
@@ -150,6 +153,21 @@ fn engine_loop(
                 reclaimed.fetch_add(n, Ordering::Relaxed);
                 sessions.store(engine.sessions().len(), Ordering::Relaxed);
             }
+        }
+    }
+}
+
+/// The next job, `None` once the IPC side has gone. Spinning, the thread polls the channel (a closed channel
+/// still ends the loop).
+fn next_job(jobs: &Receiver<Job>, spin: bool) -> Option<Job> {
+    if !spin {
+        return jobs.recv().ok();
+    }
+    loop {
+        match jobs.try_recv() {
+            Ok(job) => return Some(job),
+            Err(TryRecvError::Empty) => std::hint::spin_loop(),
+            Err(TryRecvError::Disconnected) => return None,
         }
     }
 }

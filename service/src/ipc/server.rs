@@ -92,7 +92,7 @@ pub fn run(
     stop: &AtomicBool,
 ) -> Result<ServerReport, IpcError> {
     let ports = ServerPorts::create(&cfg.service_name, cfg.wait)?;
-    let worker = EngineWorker::spawn(engine, request_wake_name(&cfg.service_name))
+    let worker = EngineWorker::spawn(engine, request_wake_name(&cfg.service_name), cfg.wait == WaitMode::Spin)
         .map_err(|e| IpcError::Ipc { op: "engine thread", detail: e.to_string() })?;
     let waitset = match cfg.wait {
         WaitMode::Spin => None,

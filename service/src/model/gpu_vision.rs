@@ -30,14 +30,13 @@ use cleangate_kernels::cuda::raw::RawOps;
 use cleangate_kernels::cuda::Blas;
 use cleangate_kernels::cuda_backend::CudaBackend;
 use cleangate_kernels::{DType, Device, KernelError, StreamRole, Tensor};
-use cudarc::driver::CudaStream;
 use half::bf16;
 use parking_lot::Mutex;
 use std::collections::HashMap;
 
 use super::config::ImageNorm;
 use super::error::InferError;
-use super::gpu_graph::{tensor_from, Buf, Graph, PinnedStage};
+use super::gpu_graph::{tensor_from, Buf, Graph};
 use super::gpu_vit_pair::{strided_tensor, PairBufs, PairShape};
 use super::layout::TokenLayout;
 use super::projector::{ProprioProjector, VisionProjector};
@@ -204,9 +203,6 @@ struct Workspace {
     views: usize,
     len_cap: usize,
     img: Buf,  // views × S·S·3 u8: the views as written by the host
-    /// Page-locked staging for `img` (None: `CLEANGATE_PINNED_UPLOAD=0`, or the allocation failed and the views
-    /// go from pageable memory as before).
-    stage: Option<PinnedStage>,
     crop: Buf, // views × S·S·3 u8: after the centre crop
     /// The crop's taps (image::center_crop_taps): 2S + 2S i32 and S + S f32; None without a crop.
     taps: Option<(Buf, Buf)>,
@@ -216,30 +212,19 @@ struct Workspace {
     fused: Buf,     // views·np × (Dd + Ds)
     p1: Buf,        // views·np × mid
     p2: Buf,        // views·np × H
-    proprio_in: Buf,
+    /// The serve's small host inputs in one buffer, so that one copy writes them all (each pageable copy costs
+    /// the host several µs before the vision stage can start): `len_cap` token ids, the stop id at `len_cap`, the
+    /// proprio (bf16 pairs) from `proprio_at` (16-byte aligned for the GEMM that reads it). I32 elements.
+    inputs: Buf,
+    proprio_at: usize,
     proprio_h: Buf,
-    ids: Buf,
-    stop: Buf,
     e: Buf,
 }
 
-/// The views' page-locked staging buffer, unless `CLEANGATE_PINNED_UPLOAD=0` (the A/B switch) or the driver
-/// refuses the allocation (then the views are copied from pageable memory, and stderr says so once).
-fn pinned_stage(s: &CudaStream, bytes: usize) -> Option<PinnedStage> {
-    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    if !*ON.get_or_init(|| cleangate_kernels::env_switch::env_switch("CLEANGATE_PINNED_UPLOAD", true)) {
-        return None;
-    }
-    match PinnedStage::new(s, bytes) {
-        Ok(st) => Some(st),
-        Err(e) => {
-            static SAID: AtomicBool = AtomicBool::new(false);
-            if !SAID.swap(true, Ordering::Relaxed) {
-                eprintln!("cleangate: no page-locked staging for the camera views ({e}); copying them from pageable memory");
-            }
-            None
-        }
-    }
+/// Where the proprio starts in `Workspace::inputs` (I32 elements): at the first 16-byte boundary after the
+/// `len_cap` token ids and the stop id.
+fn proprio_at(len_cap: usize) -> usize {
+    (len_cap + 1).div_ceil(4) * 4
 }
 
 fn vit_dims(v: &Vit) -> (usize, usize, usize, usize) {
@@ -312,7 +297,6 @@ impl Workspace {
             views,
             len_cap,
             img: Buf::new(dev, role, DType::U8, views * px)?,
-            stage: pinned_stage(s, views * px),
             crop: Buf::new(dev, role, DType::U8, views * px)?,
             taps,
             dino: vit(dd, dpre, dmlp, 0)?,
@@ -321,10 +305,9 @@ impl Workspace {
             fused: bf(views * np * (dd + sd))?,
             p1: bf(views * np * mid)?,
             p2: bf(views * np * hidden)?,
-            proprio_in: bf(prop_in)?,
+            inputs: Buf::new(dev, role, DType::I32, proprio_at(len_cap) + prop_in.div_ceil(2))?,
+            proprio_at: proprio_at(len_cap),
             proprio_h: bf(hidden)?,
-            ids: Buf::new(dev, role, DType::I32, len_cap)?,
-            stop: Buf::new(dev, role, DType::I32, 1)?,
             e: bf(len_cap * hidden)?,
         })
     }
@@ -475,26 +458,32 @@ impl EmbedGraphs {
         let Some(runner) = slot.as_mut() else {
             return Err(InferError::Plan { message: "embed runner missing".into() });
         };
+        super::upload_trace::mark("runner");
         let size = p.dino.arch.spec.img_size;
         let px = 3 * size * size;
         for (v, img) in images.iter().enumerate() {
             if img.len() != px {
                 return Err(InferError::View { index: v, message: format!("{} bytes, expected {px}", img.len()) });
             }
+            // From pageable memory: the driver stages it (s24a: a page-locked staging buffer of our own measured
+            // 0.05–0.2 ms slower in the upload stage).
+            runner.ws.img.write_bits(&s, v * px, img)?;
         }
-        let ws = &mut runner.ws;
-        match ws.stage.as_mut() {
-            Some(stage) => ws.img.write_staged(&s, stage, images)?,
-            None => {
-                for (v, img) in images.iter().enumerate() {
-                    ws.img.write_bits(&s, v * px, img)?;
-                }
-            }
+        super::upload_trace::mark("views_htod");
+        let ws = &runner.ws;
+        if ids.len() > ws.len_cap {
+            return Err(InferError::Plan { message: format!("{} token ids for {} rows", ids.len(), ws.len_cap) });
         }
-        let prop: Vec<bf16> = proprio.iter().map(|&x| bf16::from_f32(x)).collect();
-        runner.ws.proprio_in.write_bits(&s, 0, &prop)?;
-        runner.ws.ids.write_i32(&s, ids)?;
-        runner.ws.stop.write_i32(&s, &[stop])?;
+        let mut small = vec![0i32; ws.proprio_at + proprio.len().div_ceil(2)];
+        small[..ids.len()].copy_from_slice(ids);
+        small[ws.len_cap] = stop;
+        for (i, &x) in proprio.iter().enumerate() {
+            // Two bf16 an i32 element, the lower address (low half) first.
+            let w = &mut small[ws.proprio_at + i / 2];
+            *w |= (u32::from(bf16::from_f32(x).to_bits()) << (16 * (i % 2))) as i32;
+        }
+        ws.inputs.write_i32(&s, &small)?;
+        super::upload_trace::mark("small_htod");
         let paired = self.paired() && self.make_pair(p, runner, &dev)?;
         let key = Key { len: layout.len, text: ids.len(), paired };
         if !runner.graphs.contains_key(&key) {
@@ -507,6 +496,7 @@ impl EmbedGraphs {
             self.captures.fetch_add(1, Ordering::Relaxed);
             runner.graphs.insert(key, g);
         }
+        super::upload_trace::mark("graph_key");
         uploaded(); // the views' copy is queued (the upload stage ends here)
         runner.graphs[&key].launch()?;
         let ws = &runner.ws;
@@ -713,14 +703,14 @@ impl EmbedGraphs {
             lin(ws.p1.p, &p.projector.fc2, ws.p2.p, rows, true)?;
             lin(ws.p2.p, &p.projector.fc3, ws.e.at(layout.views[0].start * h), rows, false)?;
             // Proprio: fc1 GELU fc2 → its row.
-            lin(ws.proprio_in.p, &p.proprio.fc1, ws.proprio_h.p, 1, true)?;
+            lin(ws.inputs.at(ws.proprio_at), &p.proprio.fc1, ws.proprio_h.p, 1, true)?;
             lin(ws.proprio_h.p, &p.proprio.fc2, ws.e.at(layout.proprio * h), 1, false)?;
             // Text rows, the stop row and the zero action slots.
             let vocab = p.table.dims()[0];
             let table = ptr(p.table, &s)?;
-            ops.gather_rows(table, ws.ids.p, ws.e.at(layout.bos * h), 1, vocab, h)?;
-            ops.gather_rows(table, ws.ids.at(1), ws.e.at(layout.prompt.start * h), text - 1, vocab, h)?;
-            ops.gather_rows(table, ws.stop.p, ws.e.at(layout.stop * h), 1, vocab, h)?;
+            ops.gather_rows(table, ws.inputs.p, ws.e.at(layout.bos * h), 1, vocab, h)?;
+            ops.gather_rows(table, ws.inputs.at(1), ws.e.at(layout.prompt.start * h), text - 1, vocab, h)?;
+            ops.gather_rows(table, ws.inputs.at(ws.len_cap), ws.e.at(layout.stop * h), 1, vocab, h)?;
             let a = &layout.action_slots;
             ops.zero(ws.e.at(a.start * h), a.len() * h * 2)?;
         }

@@ -29,6 +29,7 @@ pub mod stage_clock;
 pub mod synthetic;
 pub mod tokenizer;
 pub mod torch_pt;
+pub mod upload_trace;
 pub mod vit;
 pub mod weights;
 

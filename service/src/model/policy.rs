@@ -312,6 +312,7 @@ impl OftPolicy {
         taps: bool,
     ) -> Result<Embeddings, InferError> {
         self.check_input(input)?;
+        super::upload_trace::mark("check_input");
         if let Some(g) = self.embed_graphs.as_ref().filter(|_| self.has_embed_graph()) {
             return self.embed_graph(g, &self.embed_parts(), input, uploaded, taps);
         }
@@ -342,6 +343,7 @@ impl OftPolicy {
         taps: bool,
     ) -> Result<Embeddings, InferError> {
         let (input_ids, layout) = self.layout_for(input.instruction)?;
+        super::upload_trace::mark("tokenize");
         let size = self.info.image_size;
         // Views of another size are resized here (check_input has checked them); the rest go as they are.
         let resized: Vec<Option<Tensor>> = (input.views.iter().enumerate())
@@ -351,7 +353,9 @@ impl OftPolicy {
             .map(|(v, r)| r.as_ref().map_or(Ok(v.data), |t| t.u8s("embed", "image")))
             .collect::<Result<_, _>>()?;
         let proprio = self.normalizer.proprio(input.proprio);
-        let out = g.embed(parts, &bytes, &proprio, &input_ids, self.tokenizer.eos_id as i32, &layout, uploaded, taps)?;
+        super::upload_trace::mark("views+proprio");
+        let out =
+            g.embed(parts, &bytes, &proprio, &input_ids, self.tokenizer.eos_id as i32, &layout, uploaded, taps)?;
         let views = out
             .images
             .into_iter()

@@ -30,6 +30,7 @@ impl<'a> StageClock<'a> {
     pub fn start(device: &'a Device) -> StageClock<'a> {
         let mut c = StageClock { device, host: [Instant::now(); 5], marks: [None, None, None, None] };
         c.boundary(0);
+        super::upload_trace::begin();
         c
     }
 
@@ -44,6 +45,8 @@ impl<'a> StageClock<'a> {
     /// The views' copy to the device is queued (boundary 1).
     pub fn uploaded(&mut self) {
         self.boundary(1);
+        super::upload_trace::mark("uploaded_event");
+        super::upload_trace::end();
     }
 
     /// The embeddings are queued (boundary 2).
@@ -64,7 +67,8 @@ impl<'a> StageClock<'a> {
         let [Some(m0), Some(m1), Some(m2), Some(m3)] = &self.marks else {
             return host;
         };
-        let (Ok(u), Ok(v), Ok(l)) = (m1.ms_since(m0), m2.ms_since(m1), m3.ms_since(m2)) else {
+        // The serve's results are on the host, so its stream has passed every mark: one query a stage, no waits.
+        let (Ok(u), Ok(v), Ok(l)) = (m1.ms_since_passed(m0), m2.ms_since_passed(m1), m3.ms_since_passed(m2)) else {
             return host;
         };
         let ms = |x: f32| Duration::from_secs_f64(f64::from(x.max(0.0)) / 1e3);

@@ -17,6 +17,10 @@ pub struct PromptTokenizer {
     pub eos_id: u32,
     /// Id of "▁" (29871 for Llama).
     pub space_id: u32,
+    /// The last instruction encoded and its ids: a controller sends the same prompt every chunk of an episode,
+    /// and encoding it (≈ 15 µs hot on the build machine, more after a serve's idle window) sits before the
+    /// vision stage's launch, with the GPU waiting.
+    last: parking_lot::Mutex<Option<(String, Vec<i32>)>>,
 }
 
 /// Longest instruction accepted (characters); LIBERO instructions are well under 200.
@@ -47,7 +51,7 @@ impl PromptTokenizer {
         })?;
         let bos_id = tok.token_to_id("<s>").unwrap_or(bos_id);
         let eos_id = tok.token_to_id("</s>").unwrap_or(eos_id);
-        Ok(PromptTokenizer { tok, bos_id, eos_id, space_id })
+        Ok(PromptTokenizer { tok, bos_id, eos_id, space_id, last: parking_lot::Mutex::new(None) })
     }
 
     pub fn vocab_size(&self) -> usize {
@@ -56,6 +60,17 @@ impl PromptTokenizer {
 
     /// Token ids of the prompt: BOS first, "▁" last. (1 + N) ids.
     pub fn encode(&self, instruction: &str) -> Result<Vec<i32>, InferError> {
+        if let Some((text, ids)) = self.last.lock().as_ref() {
+            if text == instruction {
+                return Ok(ids.clone());
+            }
+        }
+        let ids = self.encode_uncached(instruction)?;
+        *self.last.lock() = Some((instruction.to_string(), ids.clone()));
+        Ok(ids)
+    }
+
+    fn encode_uncached(&self, instruction: &str) -> Result<Vec<i32>, InferError> {
         if instruction.chars().count() > MAX_INSTRUCTION_CHARS {
             return Err(InferError::Instruction { message: format!("longer than {MAX_INSTRUCTION_CHARS} characters") });
         }
@@ -226,6 +241,24 @@ mod tests {
         assert!((25..=40).contains(&n), "N = {n}");
         // Unknown characters do not fail.
         assert!(t.encode("put the crème brûlée away").is_ok());
+    }
+
+    #[test]
+    fn the_cached_prompt_is_the_encoded_one() {
+        // Alternating prompts: each answer is the uncached encoding of that prompt, never the previous one's.
+        let t = PromptTokenizer::from_json(&synthetic_tokenizer_json(), 1, 2).expect("tokenizer");
+        let (a, b) = ("put the red cube in the basket", "open the top drawer of the cabinet");
+        let (ia, ib) = (t.encode_uncached(a).unwrap(), t.encode_uncached(b).unwrap());
+        assert_ne!(ia, ib);
+        for _ in 0..2 {
+            assert_eq!(t.encode(a).unwrap(), ia);
+            assert_eq!(t.encode(a).unwrap(), ia);
+            assert_eq!(t.encode(b).unwrap(), ib);
+        }
+        // A rejected prompt is rejected every time, and leaves the cache as it was.
+        let long = "x".repeat(MAX_INSTRUCTION_CHARS + 1);
+        assert!(t.encode(&long).is_err() && t.encode(&long).is_err());
+        assert_eq!(t.encode(b).unwrap(), ib);
     }
 
     #[test]

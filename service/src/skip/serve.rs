@@ -179,16 +179,19 @@ fn serve_pruner_deferred(
     let k = k.min(n);
     let cands = pruner_candidates(inputs, n, k).map_err(gate_err)?;
     let plan_for = |kept: &[usize]| sparse_plan(&emb.layout, span, kept, cfg.mechanism, cfg.from_layer(), None, None);
+    let placeholder: Vec<usize> = (0..k).collect();
     if cands.len() <= k {
-        // Nothing to filter: the candidates are the kept set.
-        let out = policy.llm(emb, &plan_for(&cands), None)?;
+        // Nothing to filter: the candidates are the kept set. Still the deferred pair of graphs, so that a serve
+        // with nothing to filter (the skip warm-up's black frames, whose two top-k sets coincide) captures what the
+        // filtering serves replay.
+        let skipped = plan_for(&cands).skip.map(|s| s.skipped).unwrap_or_default();
+        let out = policy.llm_deferred(emb, &plan_for(&placeholder), || Ok(skipped))?;
         return Ok((out, cands, t0.elapsed()));
     }
     // On CUDA (unless `CLEANGATE_PRUNER_SIDE_ROWS=0`) the rows come back on the side stream while the first graph is
     // queued; otherwise they are on the host already.
     let mut pending = Some(start_candidate_rows(emb, span, &cands)?);
     let mut gate_time = t0.elapsed();
-    let placeholder: Vec<usize> = (0..k).collect();
     let mut kept = Vec::new();
     let out = policy.llm_deferred(emb, &plan_for(&placeholder), || {
         let t1 = std::time::Instant::now();
@@ -227,6 +230,7 @@ pub fn serve_chunk(
         }
         _ => None,
     };
+    crate::model::upload_trace::mark("serve_setup");
     let emb = policy.embed_marked(input, &mut || clock.uploaded())?;
     clock.embedded();
     if let Some((kv, before)) = &prestage {
