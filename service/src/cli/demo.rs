@@ -42,6 +42,11 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
         args.serve.service_name = Some(format!("cleangate/{slug}-demo-{}/v{SCHEMA_VERSION}", std::process::id()));
     }
     let service = args.serve.service();
+    // The controller below sends its default prompt: warm that one too, whatever else `--warm-instruction` names.
+    let prompt = cleangate_client::controller::DEFAULT_INSTRUCTION;
+    if !args.serve.warm_instruction.is_empty() && !args.serve.warm_instruction.iter().any(|w| w == prompt) {
+        args.serve.warm_instruction.push(prompt.to_string());
+    }
 
     let server_stop = Arc::new(AtomicBool::new(false));
     let opts = args.serve.clone();

@@ -200,3 +200,33 @@ fn wake_notifier(service: &str) -> Option<WakeNotifier> {
     let notifier = event.notifier_builder().create().ok()?;
     Some(WakeNotifier { notifier, _event: event, _node: node })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::{next_job, Job};
+    use std::collections::HashSet;
+    use std::sync::mpsc::channel;
+
+    /// Sleeping or spinning, the engine thread takes every job in order and stops once the IPC side has gone.
+    #[test]
+    fn the_job_loop_takes_jobs_in_order_and_ends_with_the_channel() {
+        for spin in [false, true] {
+            let (tx, rx) = channel::<Job>();
+            let sender = std::thread::spawn(move || {
+                for n in 1..=3usize {
+                    std::thread::sleep(std::time::Duration::from_millis(5));
+                    tx.send(Job::Reclaim((0..n as u128).collect::<HashSet<_>>())).unwrap();
+                }
+            });
+            let mut sizes = Vec::new();
+            while let Some(job) = next_job(&rx, spin) {
+                match job {
+                    Job::Reclaim(alive) => sizes.push(alive.len()),
+                    Job::Serve { .. } => panic!("no serve was sent"),
+                }
+            }
+            sender.join().unwrap();
+            assert_eq!(sizes, vec![1, 2, 3], "spin {spin}");
+        }
+    }
+}

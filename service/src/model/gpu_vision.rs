@@ -79,6 +79,19 @@ pub struct EmbedParts<'a> {
     pub center_crop: Option<f32>,
 }
 
+/// One serve's host inputs to the embedding graph.
+#[derive(Clone, Copy)]
+pub struct EmbedInput<'a> {
+    /// The preprocessed u8 views (S, S, 3).
+    pub images: &'a [&'a [u8]],
+    /// The normalised proprio.
+    pub proprio: &'a [f32],
+    /// BOS + the N prompt tokens.
+    pub ids: &'a [i32],
+    /// The </s> id.
+    pub stop: i32,
+}
+
 /// What one replay produced (tensors on the GPU, copies of workspace ranges).
 pub struct GpuEmbed {
     pub e: Tensor,
@@ -430,19 +443,17 @@ impl EmbedGraphs {
         self.captures.load(Ordering::Relaxed)
     }
 
-    /// Runs the embedding stage: `images` are the preprocessed u8 views (S, S, 3) on the host, `proprio` the
-    /// normalised proprio, `ids` BOS + the N prompt tokens, `stop` the </s> id.
+    /// Runs the embedding stage on `input`. `uploaded` is called once the host's copies are queued, before the
+    /// graph's launch (the serve's upload stage ends there); `taps`: also copy out the per-view taps.
     pub fn embed(
         &self,
         p: &EmbedParts<'_>,
-        images: &[&[u8]],
-        proprio: &[f32],
-        ids: &[i32],
-        stop: i32,
+        input: &EmbedInput<'_>,
         layout: &TokenLayout,
         uploaded: &mut dyn FnMut(),
         taps: bool,
     ) -> Result<GpuEmbed, InferError> {
+        let EmbedInput { images, proprio, ids, stop } = *input;
         let dev = p.table.device().clone();
         let s = self.backend.stream.clone();
         let views = images.len();

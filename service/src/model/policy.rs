@@ -16,7 +16,7 @@ use super::checkpoint::CheckpointDir;
 use super::config::{choose_unnorm_key, chunk_len_for_key, ImageNorm, StatsFile};
 use super::error::{InferError, LoadError};
 use super::gpu_head::{head_graph_enabled, HeadGraphs};
-use super::gpu_vision::{EmbedGraphs, EmbedParts};
+use super::gpu_vision::{EmbedGraphs, EmbedInput, EmbedParts};
 use super::head::ActionHead;
 use super::kv_base::KvBase;
 use super::layout::TokenLayout;
@@ -354,8 +354,9 @@ impl OftPolicy {
             .collect::<Result<_, _>>()?;
         let proprio = self.normalizer.proprio(input.proprio);
         super::upload_trace::mark("views+proprio");
-        let out =
-            g.embed(parts, &bytes, &proprio, &input_ids, self.tokenizer.eos_id as i32, &layout, uploaded, taps)?;
+        let stop = self.tokenizer.eos_id as i32;
+        let host = EmbedInput { images: &bytes, proprio: &proprio, ids: &input_ids, stop };
+        let out = g.embed(parts, &host, &layout, uploaded, taps)?;
         let views = out
             .images
             .into_iter()
