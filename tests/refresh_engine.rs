@@ -297,3 +297,16 @@ fn the_skip_warm_up_captures_what_a_sessions_first_sparse_serves_need_and_leaves
         }
     }
 }
+
+#[test]
+fn a_warm_up_prompt_the_policy_rejects_is_left_out_not_fatal() {
+    // `--warm-instruction` with a prompt over the length limit: the warm-up leaves it out (with a warning) and warms
+    // the others, or the default prompt when none is left, instead of failing the service's start.
+    use cleangate_service::engine::warm_up_for;
+    let long = "x".repeat(cleangate_service::model::tokenizer::MAX_INSTRUCTION_CHARS + 1);
+    for tp in common::policies() {
+        assert!(tp.p.layout_for(&long).is_err(), "{}: the long prompt is rejected at requests", tp.name);
+        warm_up_for(&tp.p, &[long.clone(), common::INSTRUCTION.to_string()]).expect("the valid prompt is warmed");
+        warm_up_for(&tp.p, &[long.clone()]).expect("the default prompt is warmed");
+    }
+}

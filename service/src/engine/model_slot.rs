@@ -150,16 +150,16 @@ pub fn warm_up(policy: &OftPolicy) -> Result<(), crate::model::InferError> {
 /// did not see captures and times them itself. The first prompt gets the whole warm-up, each further one a forward.
 pub fn warm_up_for(policy: &OftPolicy, instructions: &[String]) -> Result<(), crate::model::InferError> {
     let mut lens = Vec::new();
-    for (i, instruction) in warm_instructions(instructions).iter().enumerate() {
-        let len = policy.layout_for(instruction)?.1.len;
+    for instruction in warm_instructions(policy, instructions, true) {
+        let len = policy.layout_for(&instruction)?.1.len;
         if lens.contains(&len) {
             continue; // the same L: the same graphs and plans
         }
         lens.push(len);
-        if i == 0 {
-            with_black_input(policy, instruction, |input| warm_up_on(policy, input))?;
+        if lens.len() == 1 {
+            with_black_input(policy, &instruction, |input| warm_up_on(policy, input))?;
         } else {
-            with_black_input(policy, instruction, |input| policy.infer(input).map(|_| ()))?;
+            with_black_input(policy, &instruction, |input| policy.infer(input).map(|_| ()))?;
         }
     }
     Ok(())
@@ -169,12 +169,26 @@ pub fn warm_up_for(policy: &OftPolicy, instructions: &[String]) -> Result<(), cr
 /// default instruction, so that `cleangate demo` serves only warmed shapes.
 pub const DEFAULT_WARM_INSTRUCTION: &str = cleangate_client::controller::DEFAULT_INSTRUCTION;
 
-/// `instructions`, or the default prompt when there are none.
-pub(super) fn warm_instructions(instructions: &[String]) -> Vec<String> {
-    if instructions.is_empty() {
+/// The prompts of `instructions` this policy accepts (one it rejects, too long say, is left out, with a warning on
+/// stderr where `warn`: a session sending it gets the typed error at its request), or the default prompt when none
+/// is left.
+pub(super) fn warm_instructions(policy: &OftPolicy, instructions: &[String], warn: bool) -> Vec<String> {
+    let ok: Vec<String> = (instructions.iter())
+        .filter(|w| match policy.layout_for(w) {
+            Ok(_) => true,
+            Err(e) => {
+                if warn {
+                    eprintln!("cleangate: warning: --warm-instruction {w:?} is not warmed: {e}");
+                }
+                false
+            }
+        })
+        .cloned()
+        .collect();
+    if ok.is_empty() {
         vec![DEFAULT_WARM_INSTRUCTION.to_string()]
     } else {
-        instructions.to_vec()
+        ok
     }
 }
 

@@ -42,7 +42,8 @@ pub fn warm_up_skip(policy: &OftPolicy, w: &SkipWarmUp) -> Result<usize, InferEr
         return Ok(0);
     }
     let (mut sparse, mut lens) = (0, Vec::new());
-    for instruction in warm_instructions(&w.instructions) {
+    // Quietly: the dense warm-up before this one has said which prompts it left out.
+    for instruction in warm_instructions(policy, &w.instructions, false) {
         let len = policy.layout_for(&instruction)?.1.len;
         if !lens.contains(&len) {
             lens.push(len);
