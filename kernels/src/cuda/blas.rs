@@ -295,6 +295,15 @@ pub fn wide_search_default() -> bool {
     *ON.get_or_init(|| crate::env_switch::env_switch("CLEANGATE_ACC_GEMM_SEARCH", true))
 }
 
+/// Whether the accumulating GEMMs' timing adds split-K copies and the enumerated algorithms to the heuristic's
+/// candidates (`gemm_candidates::widen`); on unless `CLEANGATE_ACC_GEMM_WIDE=0`, which times the heuristic's own
+/// (8 on the H100) alone. Session 24 (s24a): every one of 21 shapes' winners was among the heuristic's 8, and the
+/// widening costs ≈ 0.15 s a shape against ≈ 0.01. The switch is the A/B that would let the default narrow.
+pub fn widening_default() -> bool {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| crate::env_switch::env_switch("CLEANGATE_ACC_GEMM_WIDE", true))
+}
+
 impl Plan {
     /// # Safety
     /// `handle` must be a live cuBLASLt handle.
@@ -439,7 +448,7 @@ impl Plan {
         let _ = lt::destroy_matmul_pref(pref);
         plan.candidates = heur?;
         plan.heuristic_count = plan.candidates.len();
-        if wide {
+        if wide && widening_default() {
             let problem = gemm_candidates::Problem {
                 handle,
                 desc: plan.desc,
