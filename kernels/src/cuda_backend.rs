@@ -84,14 +84,6 @@ impl StreamMark {
         unsafe { cudarc::driver::result::event::elapsed(earlier.event.cu_event(), self.event.cu_event()) }
             .map_err(|e| KernelError::Cuda { during: "cuEventElapsedTime", message: e.to_string() })
     }
-
-    /// GPU time from `earlier` to this mark in ms (both from `timing_mark`); blocks until both have passed.
-    pub fn ms_since(&self, earlier: &StreamMark) -> Result<f32> {
-        earlier
-            .event
-            .elapsed_ms(&self.event)
-            .map_err(|e| KernelError::Cuda { during: "cuEventElapsedTime", message: e.to_string() })
-    }
 }
 
 /// Keeps freed memory in the device's default pool instead of returning it to the driver at every
@@ -249,7 +241,7 @@ impl CudaBackend {
         self.record(role, None)
     }
 
-    /// A mark that also keeps the GPU time at which it passed (`StreamMark::ms_since`): the stage clocks of a
+    /// A mark that also keeps the GPU time at which it passed (`StreamMark::ms_since_passed`): the stage clocks of a
     /// serve, which the host cannot read without synchronising between stages.
     pub fn timing_mark(&self, role: StreamRole) -> Result<StreamMark> {
         self.record(role, Some(cudarc::driver::sys::CUevent_flags::CU_EVENT_DEFAULT))

@@ -149,17 +149,11 @@ pub fn warm_up(policy: &OftPolicy) -> Result<(), crate::model::InferError> {
 /// the sequence length L, and each L has its own captured graphs and GEMM plans, so a serve of an L the warm-up
 /// did not see captures and times them itself. The first prompt gets the whole warm-up, each further one a forward.
 pub fn warm_up_for(policy: &OftPolicy, instructions: &[String]) -> Result<(), crate::model::InferError> {
-    let mut lens = Vec::new();
-    for instruction in warm_instructions(policy, instructions, true) {
-        let len = policy.layout_for(&instruction)?.1.len;
-        if lens.contains(&len) {
-            continue; // the same L: the same graphs and plans
-        }
-        lens.push(len);
-        if lens.len() == 1 {
-            with_black_input(policy, &instruction, |input| warm_up_on(policy, input))?;
+    for (i, instruction) in warm_instructions(policy, instructions, true).iter().enumerate() {
+        if i == 0 {
+            with_black_input(policy, instruction, |input| warm_up_on(policy, input))?;
         } else {
-            with_black_input(policy, &instruction, |input| policy.infer(input).map(|_| ()))?;
+            with_black_input(policy, instruction, |input| policy.infer(input).map(|_| ()))?;
         }
     }
     Ok(())
@@ -169,27 +163,27 @@ pub fn warm_up_for(policy: &OftPolicy, instructions: &[String]) -> Result<(), cr
 /// default instruction, so that `cleangate demo` serves only warmed shapes.
 pub const DEFAULT_WARM_INSTRUCTION: &str = cleangate_client::controller::DEFAULT_INSTRUCTION;
 
-/// The prompts of `instructions` this policy accepts (one it rejects, too long say, is left out, with a warning on
-/// stderr where `warn`: a session sending it gets the typed error at its request), or the default prompt when none
-/// is left.
+/// The prompts to warm: of `instructions`, the first of each sequence length (the same L has the same graphs and
+/// plans) among those this policy accepts, or the default prompt when none is left. A rejected one (too long, say)
+/// is left out, with a warning on stderr where `warn`: a session sending it gets the typed error at its request.
 pub(super) fn warm_instructions(policy: &OftPolicy, instructions: &[String], warn: bool) -> Vec<String> {
-    let ok: Vec<String> = (instructions.iter())
-        .filter(|w| match policy.layout_for(w) {
-            Ok(_) => true,
-            Err(e) => {
-                if warn {
-                    eprintln!("cleangate: warning: --warm-instruction {w:?} is not warmed: {e}");
-                }
-                false
+    let mut lens = Vec::new();
+    let mut ok = Vec::new();
+    for w in instructions {
+        match policy.layout_for(w) {
+            Ok((_, layout)) if !lens.contains(&layout.len) => {
+                lens.push(layout.len);
+                ok.push(w.clone());
             }
-        })
-        .cloned()
-        .collect();
-    if ok.is_empty() {
-        vec![DEFAULT_WARM_INSTRUCTION.to_string()]
-    } else {
-        ok
+            Ok(_) => {}
+            Err(e) if warn => eprintln!("cleangate: warning: --warm-instruction {w:?} is not warmed: {e}"),
+            Err(_) => {}
+        }
     }
+    if ok.is_empty() {
+        ok.push(DEFAULT_WARM_INSTRUCTION.to_string());
+    }
+    ok
 }
 
 /// `f` on the warm-up's input for `instruction`: every view a black frame at the model's image size, zero proprio.

@@ -41,14 +41,10 @@ pub fn warm_up_skip(policy: &OftPolicy, w: &SkipWarmUp) -> Result<usize, InferEr
     if w.skip.mechanism == Mechanism::Dense {
         return Ok(0);
     }
-    let (mut sparse, mut lens) = (0, Vec::new());
+    let mut sparse = 0;
     // Quietly: the dense warm-up before this one has said which prompts it left out.
     for instruction in warm_instructions(policy, &w.instructions, false) {
-        let len = policy.layout_for(&instruction)?.1.len;
-        if !lens.contains(&len) {
-            lens.push(len);
-            sparse += with_black_input(policy, &instruction, |input| run_private_session(policy, w, input))?;
-        }
+        sparse += with_black_input(policy, &instruction, |input| run_private_session(policy, w, input))?;
     }
     Ok(sparse)
 }

@@ -179,12 +179,13 @@ fn serve_pruner_deferred(
     let k = k.min(n);
     let cands = pruner_candidates(inputs, n, k).map_err(gate_err)?;
     let plan_for = |kept: &[usize]| sparse_plan(&emb.layout, span, kept, cfg.mechanism, cfg.from_layer(), None, None);
+    let skipped_for = |kept: &[usize]| plan_for(kept).skip.map(|s| s.skipped).unwrap_or_default();
     let placeholder: Vec<usize> = (0..k).collect();
     if cands.len() <= k {
         // Nothing to filter: the candidates are the kept set. Still the deferred pair of graphs, so that a serve
         // with nothing to filter (the skip warm-up's black frames, whose two top-k sets coincide) captures what the
         // filtering serves replay.
-        let skipped = plan_for(&cands).skip.map(|s| s.skipped).unwrap_or_default();
+        let skipped = skipped_for(&cands);
         let out = policy.llm_deferred(emb, &plan_for(&placeholder), || Ok(skipped))?;
         return Ok((out, cands, t0.elapsed()));
     }
@@ -199,7 +200,7 @@ fn serve_pruner_deferred(
         let (rows, dim) = rows.wait()?;
         kept = pruner_pick(&cands, &rows, dim, k).map_err(gate_err)?;
         gate_time += t1.elapsed();
-        Ok(plan_for(&kept).skip.map(|s| s.skipped).unwrap_or_default())
+        Ok(skipped_for(&kept))
     })?;
     Ok((out, kept, gate_time))
 }
