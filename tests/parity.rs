@@ -185,7 +185,9 @@ fn check_all_taps(label: &str, tol: f64, load: &dyn Fn(&Case) -> OftPolicy) {
         note("proprio_token", whole("proprio_token", &tv(&emb.proprio_token)));
         note("input_embeddings", whole("input_embeddings", &tv(&emb.e)));
 
-        let out = policy.llm(&emb, &LlmPlan::dense(emb.layout.len), None).expect("llm");
+        // The serve's plan: past the last layer's attention only the head rows (`LlmPlan::outputs`).
+        let plan = LlmPlan::dense(emb.layout.len).with_outputs(emb.layout.head_rows.clone());
+        let out = policy.llm(&emb, &plan, None).expect("llm");
         let rows = out.rows_at(emb.layout.head_rows.clone()).expect("head rows");
         note("final_hidden", whole("final_hidden", &tv(&rows)));
         let na = policy.head(&rows).expect("head");

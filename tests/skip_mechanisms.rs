@@ -25,13 +25,17 @@ use cleangate_service::skip::{kept_count, select_kept, GateFamily, GateInputs, M
 struct Tol {
     /// reuse with a same-input base vs dense, on kept rows.
     same_base: f64,
+    /// A plan's output rows computed alone past the last attention vs the same rows of the whole plan (the CPU's
+    /// GEMM rows are independent of each other: the same bits; cuBLASLt may choose another algorithm for fewer
+    /// rows, which moves the last bf16 bits of the last layer).
+    trimmed: f64,
 }
 
 fn tol(cuda: bool) -> Tol {
     if cuda {
-        Tol { same_base: 2e-2 }
+        Tol { same_base: 2e-2, trimmed: 1e-2 }
     } else {
-        Tol { same_base: 1e-5 }
+        Tol { same_base: 1e-5, trimmed: 0.0 }
     }
 }
 
@@ -379,12 +383,63 @@ fn a_deferred_pruner_gate_serves_what_choosing_first_serves() {
             candidate_rows(&emb, span, c).map_err(|e| GateError::Embeddings { message: e.to_string() })
         })
         .unwrap();
-        let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Delete, 3, None, None);
+        let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Delete, 3, None, None)
+            .with_outputs(emb.layout.head_rows.clone());
         let out = p.llm(&emb, &plan, None).unwrap();
         let want = p.head_of(&out, emb.layout.head_rows.clone()).unwrap();
         // The deferred serve.
         let got = serve_chunk(p, &cfg, &mut st, &input).expect("deferred sparse serve");
         assert_eq!(got.kept_tokens, k, "{}", tp.name);
         assert_eq!(got.output.normalized_actions, want, "{}: deferred vs choosing first", tp.name);
+    }
+}
+
+#[test]
+fn only_the_output_rows_are_computed_past_the_last_attention() {
+    // `LlmPlan::outputs`: a serve reads the head rows only, a refresh no row at all. Up to the last layer's
+    // attention every row is computed (the keys and values, the probes); past it only the output rows. Their
+    // hidden rows must be those of the whole plan, and the signals and the KV rows must not move at all.
+    for tp in common::policies() {
+        let p = &*tp.p;
+        let t = tol(tp.cuda);
+        let emb = embed(p, 2);
+        let layers = p.info().layers;
+        let span = span_for(&emb.layout, SkipViews::Primary);
+        let spec = signal_spec(&emb.layout, span, SignalLayers::defaults_for(layers));
+        let head: Vec<i32> = emb.layout.head_rows.clone().map(|r| r as i32).collect();
+        let whole = p.llm(&emb, &dense_plan(&emb.layout, Some(spec.clone()), Some(span)), None).unwrap();
+        let plan = dense_plan(&emb.layout, Some(spec.clone()), Some(span)).with_outputs(emb.layout.head_rows.clone());
+        let trimmed = p.llm(&emb, &plan, None).unwrap();
+        assert_eq!(trimmed.positions, head, "{}", tp.name);
+        assert_eq!(trimmed.hidden.dims(), &[head.len(), p.info().hidden], "{}", tp.name);
+        let e = rel_l2(&rows(&trimmed, &head), &rows(&whole, &head));
+        assert!(e <= t.trimmed, "{}: dense head rows differ by rel L2 {e:.3e}", tp.name);
+        assert_eq!(trimmed.signals, whole.signals, "{}: the probes must not move", tp.name);
+        let kv = |o: &cleangate_service::model::LlmOutput| -> Vec<Vec<f32>> {
+            o.kv.iter().flat_map(|r| [r.k.to_vec_f32().unwrap(), r.v.to_vec_f32().unwrap()]).collect()
+        };
+        assert_eq!(kv(&trimmed), kv(&whole), "{}: the KV rows must not move", tp.name);
+        // A refresh: no output rows, the same products.
+        let none =
+            p.llm(&emb, &dense_plan(&emb.layout, Some(spec.clone()), Some(span)).with_outputs(0..0), None).unwrap();
+        assert!(none.positions.is_empty() && none.hidden.dims()[0] == 0, "{}", tp.name);
+        assert_eq!(none.signals, whole.signals, "{}", tp.name);
+        assert_eq!(kv(&none), kv(&whole), "{}", tp.name);
+        // Sparse plans, both mechanisms (the rows left at the last layer are phase 1's).
+        let (_, base) = dense_with_products(p, &emb);
+        let kept = attention_kept(&whole, kept_count(0.9, span.len));
+        for (m, from) in [(Mechanism::Delete, 3), (Mechanism::Reuse, 2)] {
+            let plan = sparse_plan(&emb.layout, span, &kept, m, from, None, None);
+            let whole = p.llm(&emb, &plan, Some(&base)).unwrap();
+            let trimmed = p.llm(&emb, &plan.clone().with_outputs(emb.layout.head_rows.clone()), Some(&base)).unwrap();
+            assert_eq!(trimmed.positions, head, "{} {m:?}", tp.name);
+            let e = rel_l2(&rows(&trimmed, &head), &rows(&whole, &head));
+            assert!(e <= t.trimmed, "{} {m:?}: head rows differ by rel L2 {e:.3e}", tp.name);
+            // A skipped position cannot be an output row.
+            let skipped = plan.skip.as_ref().unwrap().skipped[0] as usize;
+            let err = p.llm(&emb, &plan.clone().with_outputs(skipped..skipped + 1), Some(&base)).err();
+            let msg = err.map(|e| e.to_string()).unwrap_or_default();
+            assert!(msg.contains("does not reach the last layer"), "{} {m:?}: {msg}", tp.name);
+        }
     }
 }

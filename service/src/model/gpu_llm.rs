@@ -74,6 +74,8 @@ struct Key {
     /// A deferred gate's serve (`forward_deferred`): the layer the second of two graphs starts at (= `from`;
     /// the first computes every row, so it runs while the host chooses the kept set); 0 otherwise.
     split: usize,
+    /// Output rows past the last layer's attention (`LlmPlan::outputs`); `None`: all n1.
+    out: Option<usize>,
 }
 
 /// Host-side inputs of one run, derived from the plan.
@@ -90,6 +92,9 @@ struct Inputs {
     key_pos: Vec<i32>,
     kv_dst0: Vec<i32>,
     kv_dst1: Vec<i32>,
+    /// Positions of the output rows and their indices into phase 1's rows (empty without `outputs`).
+    out_pos: Vec<i32>,
+    out_idx: Vec<i32>,
 }
 
 /// Workspace sizes: rows, span rows (K/V collection, base staging, probe columns).
@@ -133,6 +138,11 @@ struct Workspace {
     kv_v: Buf,
     stage_k: Buf, // layers × span × kd
     stage_v: Buf,
+    /// The last layer's output rows (`Key::out`): their indices into the layer's rows, their attention rows
+    /// (rows × qd) and their residual stream (rows × hd).
+    out_idx: Buf,
+    out_att: Buf,
+    out_x: Buf,
 }
 
 impl Workspace {
@@ -180,6 +190,9 @@ impl Workspace {
             kv_v: bf(l * sp * kd)?,
             stage_k: bf(l * sp * kd)?,
             stage_v: bf(l * sp * kd)?,
+            out_idx: i32b(r)?,
+            out_att: bf(r * qd)?,
+            out_x: bf(r * hd)?,
         })
     }
 }
@@ -227,6 +240,7 @@ fn write_inputs(ws: &Workspace, s: &cudarc::driver::CudaStream, inp: &Inputs) ->
     ws.kv_dst0.write_i32(s, &inp.kv_dst0)?;
     ws.kv_dst1.write_i32(s, &inp.kv_dst1)?;
     ws.key_pos.write_i32(s, &inp.key_pos)?;
+    ws.out_idx.write_i32(s, &inp.out_idx)?;
     for (l, idx) in inp.probe_idx.iter().enumerate() {
         ws.probe_rows.write_bits(s, l * ws.cap.rows, idx)?;
     }
@@ -345,6 +359,8 @@ impl LlmGraphs {
             }
             None => (0, Vec::new(), Vec::new()),
         };
+        let out_pos: Vec<i32> = plan.outputs.clone().map(|r| r.map(|p| p as i32).collect()).unwrap_or_default();
+        let out_idx = indices_of(&pos1, &out_pos);
         let key = Key {
             len,
             n0: pos0.len(),
@@ -356,8 +372,23 @@ impl LlmGraphs {
             collect,
             base_rows: base_len,
             split: 0,
+            out: plan.outputs.as_ref().map(|_| out_pos.len()),
         };
-        Inputs { key, pos0, pos1, keep, base_rows, base_pos, probe_pos, probe_idx, key_pos, kv_dst0, kv_dst1 }
+        Inputs {
+            key,
+            pos0,
+            pos1,
+            keep,
+            base_rows,
+            base_pos,
+            probe_pos,
+            probe_idx,
+            key_pos,
+            kv_dst0,
+            kv_dst1,
+            out_pos,
+            out_idx,
+        }
     }
 
     /// The decoder over `e` (len, H) bf16 for `plan` (already checked by `Llama::forward`) on `role`'s stream.
@@ -513,8 +544,15 @@ impl LlmGraphs {
         }
 
         // Outputs.
-        let n_out = inp.key.n1;
-        let hidden = tensor_from(&dev, role, DType::Bf16, ws.hidden.p, n_out, a.hidden)?;
+        let (n_out, positions) = match inp.key.out {
+            Some(m) => (m, std::mem::take(&mut inp.out_pos)),
+            None => (inp.key.n1, inp.pos1.clone()),
+        };
+        let hidden = match n_out {
+            // No output rows (a refresh): nothing past the last layer's attention ran.
+            0 => Tensor::zeros(&[0, a.hidden], DType::Bf16, &Device::Cpu)?,
+            _ => tensor_from(&dev, role, DType::Bf16, ws.hidden.p, n_out, a.hidden)?,
+        };
         if let Some(acc) = acc.as_mut() {
             let total: usize = inp.key.probe.iter().sum::<usize>() * inp.key.n_pc;
             let all = ws.probe_out.read_f32(&s, 0, total)?;
@@ -576,7 +614,7 @@ impl LlmGraphs {
             // The refresh caller drops its inputs after this returns: finish on the refresh stream first.
             s.synchronize().map_err(drv("synchronize"))?;
         }
-        Ok(LlmOutput { positions: inp.pos1, hidden, signals: acc.map(|a| a.finish()), kv })
+        Ok(LlmOutput { positions, hidden, signals: acc.map(|a| a.finish()), kv })
     }
 
     /// Queues layers `range` of the decoder for `key` on `role`'s stream (called inside a capture): the
@@ -730,7 +768,20 @@ impl LlmGraphs {
                     launch_flash_raw(&kernels, &s, &fr, ws.att.p, 0, 0)?;
                 }
             }
-            let o_pending = project(ws.att.p, &layer.o.w, cur.p, n, self.resid_split)?;
+            let mut att = ws.att.p;
+            if let Some(m) = key.out.filter(|_| l + 1 == layers.len()) {
+                // Past the last layer's attention only the output rows are read (`LlmPlan::outputs`): gather
+                // their attention rows and residual stream, and go on with m rows. None (a refresh): stop here.
+                if m == 0 {
+                    return Ok(());
+                }
+                unsafe {
+                    ops.gather_rows(ws.att.p, ws.out_idx.p, ws.out_att.p, m, n, qd)?;
+                    ops.gather_rows(cur.p, ws.out_idx.p, ws.out_x.p, m, n, hd)?;
+                }
+                (att, cur, n) = (ws.out_att.p, &ws.out_x, m);
+            }
+            let o_pending = project(att, &layer.o.w, cur.p, n, self.resid_split)?;
             norm(ops, o_pending, cur.p, ptr(&layer.post_norm, &s)?, ws.h.p, n)?;
             gemm(ws.h.p, &layer.gate_up.w, ws.gu.p, n, Epilogue::None)?;
             unsafe { ops.swiglu_cat(ws.gu.p, ws.g.p, n, inter)? };

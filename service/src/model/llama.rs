@@ -53,12 +53,18 @@ pub struct Llama {
 ///   signals    : probe the attention and fold it into gate signals (DESIGN §5).
 ///   collect_kv : record the post-RoPE K/V of every computed position of this span at every layer (a dense
 ///                pass builds the KV base from them; `--kv accumulated` writes a sparse serve's back).
+///   outputs    : the positions whose final hidden state the caller reads (a serve: the head rows; a refresh,
+///                whose actions are discarded: none). `None`: every row that reaches the last layer. Only the
+///                last layer can be trimmed: every row's keys and values feed the layers after it, so up to the
+///                last layer's attention (its K/V, its probes) every row is computed; from there only these
+///                rows go through the o-projection, the MLP and the final norm. Nothing else reads the others.
 #[derive(Debug, Clone)]
 pub struct LlmPlan {
     pub rows: Vec<i32>,
     pub skip: Option<SkipPlan>,
     pub signals: Option<SignalSpec>,
     pub collect_kv: Option<SkipSpan>,
+    pub outputs: Option<Range<usize>>,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -97,7 +103,20 @@ fn with_skipped(plan: &LlmPlan, skipped: Vec<i32>) -> Result<LlmPlan, InferError
 impl LlmPlan {
     /// Every row of an L-token sequence.
     pub fn dense(len: usize) -> LlmPlan {
-        LlmPlan { rows: (0..len as i32).collect(), skip: None, signals: None, collect_kv: None }
+        LlmPlan { rows: (0..len as i32).collect(), skip: None, signals: None, collect_kv: None, outputs: None }
+    }
+
+    /// This plan with only the final hidden rows at `positions` computed past the last layer's attention.
+    pub fn with_outputs(self, positions: Range<usize>) -> LlmPlan {
+        LlmPlan { outputs: Some(positions), ..self }
+    }
+
+    /// The positions of the rows that reach the last layer (ascending).
+    fn last_rows(&self) -> Vec<i32> {
+        match &self.skip {
+            Some(s) => self.rows.iter().copied().filter(|p| s.skipped.binary_search(p).is_err()).collect(),
+            None => self.rows.clone(),
+        }
     }
 
     fn check(&self, len: usize, layers: usize) -> Result<(), InferError> {
@@ -126,15 +145,24 @@ impl LlmPlan {
                 return Err(InferError::Plan { message: format!("skipped position {p} is not a computed row") });
             }
         }
+        if let Some(out) = &self.outputs {
+            let last = self.last_rows();
+            if let Some(p) = out.clone().find(|&p| last.binary_search(&(p as i32)).is_err()) {
+                return Err(InferError::Plan {
+                    message: format!("output position {p} does not reach the last layer (not computed, or skipped)"),
+                });
+            }
+        }
         Ok(())
     }
 }
 
 /// The decoder's result.
 pub struct LlmOutput {
-    /// Positions of the rows that reached the last layer (n), ascending.
+    /// Positions of the output rows (n), ascending: the plan's `outputs`, else every row that reached the last
+    /// layer.
     pub positions: Vec<i32>,
-    /// Their final-RMSNorm hidden state (n, H).
+    /// Their final-RMSNorm hidden state (n, H) (with no output rows: (0, H) on the host).
     pub hidden: Tensor,
     /// Gate signals, when the plan asked for them.
     pub signals: Option<GateSignals>,
@@ -408,7 +436,20 @@ impl Llama {
                     v: gather_rows(&v, &idx)?,
                 });
             }
-            add_inplace(&mut x, &layer.o.forward(&att.out)?)?;
+            let mut att_out = att.out;
+            if let Some(out) = plan.outputs.as_ref().filter(|_| l + 1 == self.layers.len()) {
+                // The last layer past its attention: only the output rows (`LlmPlan::outputs`).
+                let want: Vec<i32> = out.clone().map(|p| p as i32).collect();
+                if want.is_empty() {
+                    let hidden = Tensor::zeros(&[0, a.hidden], e.dtype(), &cleangate_kernels::Device::Cpu)?;
+                    return Ok(LlmOutput { positions: want, hidden, signals: acc.map(|a| a.finish()), kv: kv_rows });
+                }
+                let idx = i32_on(indices_of(&rows, &want), dev)?;
+                att_out = gather_rows(&att_out, &idx)?;
+                x = gather_rows(&x, &idx)?;
+                rows = want;
+            }
+            add_inplace(&mut x, &layer.o.forward(&att_out)?)?;
             let h = rmsnorm(&x, &layer.post_norm, a.rms_eps)?;
             let gu = split_cols(&layer.gate_up.forward(&h)?, &[a.intermediate, a.intermediate])?;
             let g = swiglu(&gu[0], &gu[1])?;

@@ -615,7 +615,7 @@ impl OftPolicy {
         let emb = self.embed(input)?;
         self.device.synchronize()?; // the stage clocks read finished work (no-op on the CPU)
         let t1 = Instant::now();
-        let out = self.llm(&emb, &LlmPlan::dense(emb.layout.len), None)?;
+        let out = self.llm(&emb, &LlmPlan::dense(emb.layout.len).with_outputs(emb.layout.head_rows.clone()), None)?;
         self.device.synchronize()?;
         let t2 = Instant::now();
         let normalized_actions = self.head_of(&out, emb.layout.head_rows.clone())?;

@@ -102,7 +102,9 @@ pub fn refresh_products(
     let span = span_for(&emb.layout, cfg.views);
     let spec = signal_spec(&emb.layout, span, cfg.signal_layers(layers));
     let collect = (cfg.mechanism == Mechanism::Reuse).then_some(span);
-    let out = policy.llm_on(emb, &dense_plan(&emb.layout, Some(spec), collect), None, role)?;
+    // Its actions are discarded: nothing past the last layer's attention is computed (`LlmPlan::outputs`).
+    let plan = dense_plan(&emb.layout, Some(spec), collect).with_outputs(0..0);
+    let out = policy.llm_on(emb, &plan, None, role)?;
     let signals = out.signals.unwrap_or_else(|| GateSignals::zeros(span.len, true));
     let kv = match collect {
         Some(span) => Some(
@@ -178,7 +180,10 @@ fn serve_pruner_deferred(
     let n = inputs.signals.action_attn.len();
     let k = k.min(n);
     let cands = pruner_candidates(inputs, n, k).map_err(gate_err)?;
-    let plan_for = |kept: &[usize]| sparse_plan(&emb.layout, span, kept, cfg.mechanism, cfg.from_layer(), None, None);
+    let plan_for = |kept: &[usize]| {
+        sparse_plan(&emb.layout, span, kept, cfg.mechanism, cfg.from_layer(), None, None)
+            .with_outputs(emb.layout.head_rows.clone())
+    };
     let skipped_for = |kept: &[usize]| plan_for(kept).skip.map(|s| s.skipped).unwrap_or_default();
     let placeholder: Vec<usize> = (0..k).collect();
     if cands.len() <= k {
@@ -254,16 +259,20 @@ pub fn serve_chunk(
     };
     let mut kv_version = None;
     let mut gate_time = std::time::Duration::ZERO;
+    // The head reads only these rows of the decoder's output: the last layer computes no others past its
+    // attention (`LlmPlan::outputs`; ≈ 0.1 ms of a sparse serve on the H100, ≈ 0.2 of a dense one).
+    let head_rows = emb.layout.head_rows.clone();
     let (out, kept_tokens, version, consistency_score) = match kind {
         ServeKind::Dense if cfg.mechanism == Mechanism::Dense => {
-            let out = policy.llm(&emb, &dense_plan(&emb.layout, None, None), None)?;
+            let out = policy.llm(&emb, &dense_plan(&emb.layout, None, None).with_outputs(head_rows), None)?;
             (out, span.len, index, None)
         }
         ServeKind::Dense => {
             // Seeds (or, for anchors, re-seeds) the signals and the base on the critical path.
             let spec = signal_spec(&emb.layout, span, cfg.signal_layers(layers));
             let collect = (cfg.mechanism == Mechanism::Reuse).then_some(span);
-            let mut out = policy.llm(&emb, &dense_plan(&emb.layout, Some(spec), collect), None)?;
+            let plan = dense_plan(&emb.layout, Some(spec), collect).with_outputs(head_rows);
+            let mut out = policy.llm(&emb, &plan, None)?;
             let signals = out.signals.take().unwrap_or_else(|| GateSignals::zeros(span.len, true));
             let kv = match collect {
                 Some(s) => KvBase::from_rows(s, std::mem::take(&mut out.kv), layers, index),
@@ -320,7 +329,8 @@ pub fn serve_chunk(
                     cfg.from_layer(),
                     spec,
                     accumulate.then_some(span),
-                );
+                )
+                .with_outputs(head_rows);
                 if cfg.mechanism == Mechanism::Reuse {
                     kv_version = active.kv.as_ref().map(|b| b.version);
                 }
