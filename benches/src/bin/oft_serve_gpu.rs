@@ -171,7 +171,7 @@ fn main() -> anyhow::Result<()> {
         let emb = policy.embed(&input)?;
         device.synchronize()?;
         let t1 = Instant::now();
-        let out = policy.llm(&emb, &LlmPlan::dense(emb.layout.len), None)?;
+        let out = policy.llm(&emb, &LlmPlan::dense(emb.layout.len).with_outputs(emb.layout.head_rows.clone()), None)?;
         device.synchronize()?;
         let t2 = Instant::now();
         // The head rows' gather, the head, the actions' copy back (synchronises).
@@ -220,7 +220,7 @@ fn main() -> anyhow::Result<()> {
         std::thread::sleep(gap);
         let t0 = Instant::now();
         let emb = policy.embed(&input)?;
-        let out = policy.llm(&emb, &LlmPlan::dense(emb.layout.len), None)?;
+        let out = policy.llm(&emb, &LlmPlan::dense(emb.layout.len).with_outputs(emb.layout.head_rows.clone()), None)?;
         let na = policy.head_of(&out, emb.layout.head_rows.clone())?;
         let _ = policy.unnormalize(&na);
         serve.push(t0.elapsed());
@@ -390,7 +390,11 @@ fn ab_rounds(
                 let emb = policy.embed(input)?;
                 device.synchronize()?;
                 vis.push(t0.elapsed());
-                let out = policy.llm(&emb, &LlmPlan::dense(emb.layout.len), None)?;
+                let out = policy.llm(
+                    &emb,
+                    &LlmPlan::dense(emb.layout.len).with_outputs(emb.layout.head_rows.clone()),
+                    None,
+                )?;
                 let na = policy.head_of(&out, emb.layout.head_rows.clone())?;
                 let _ = policy.unnormalize(&na);
                 serve.push(t0.elapsed());
@@ -422,12 +426,12 @@ fn print_tuning(from: usize) -> usize {
     let (mut first, mut best) = (0.0f32, 0.0f32);
     println!(
         "  GEMM tuning (L2 flushed, {} shapes): t × k × n, epilogue, candidates (the heuristic's own), heuristic ms, \
-         best ms (rank; algo id, tile id, split-K; product's rel. L2 from the heuristic's)",
+         best ms (rank; algo id, tile id, split-K, cluster id; product's rel. L2 from the heuristic's)",
         recs.len()
     );
     for r in recs {
         println!(
-            "    {:>4} × {:>5} × {:>5}  {:<10?} {:>3} ({:>2})  {:>9.4}  {:>9.4} ({}; {} {} {}; {:.1e})",
+            "    {:>4} × {:>5} × {:>5}  {:<10?} {:>3} ({:>2})  {:>9.4}  {:>9.4} ({}; {} {} {} {}; {:.1e})",
             r.shape.t,
             r.shape.k,
             r.shape.n,
@@ -440,6 +444,7 @@ fn print_tuning(from: usize) -> usize {
             r.best_algo.0,
             r.best_algo.1,
             r.best_algo.2,
+            r.best_algo.3,
             r.pick_diff
         );
         first += r.heuristic_ms;

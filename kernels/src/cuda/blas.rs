@@ -251,8 +251,8 @@ pub struct TuneRecord {
     /// The chosen candidate's rank in the candidate list (0: the heuristic's first pick; beyond the heuristic's
     /// own candidates with the wide search, `gemm_candidates::widen`).
     pub best_rank: usize,
-    /// (cuBLASLt algorithm id, tile id, split-K count) of the chosen candidate.
-    pub best_algo: (i64, i64, i64),
+    /// (cuBLASLt algorithm id, tile id, split-K count, cluster shape id) of the chosen candidate.
+    pub best_algo: (i64, i64, i64, i64),
     /// Normwise relative difference of the fastest candidate's product from the heuristic's first pick's, on the
     /// same inputs (0 where the first pick is the fastest). Above `PICK_TOLERANCE` the first pick is kept.
     pub pick_diff: f32,
@@ -295,13 +295,20 @@ pub fn wide_search_default() -> bool {
     *ON.get_or_init(|| crate::env_switch::env_switch("CLEANGATE_ACC_GEMM_SEARCH", true))
 }
 
-/// Whether the accumulating GEMMs' timing adds split-K copies and the enumerated algorithms to the heuristic's
-/// candidates (`gemm_candidates::widen`); on unless `CLEANGATE_ACC_GEMM_WIDE=0`, which times the heuristic's own
-/// (8 on the H100) alone. Session 24 (s24a): every one of 21 shapes' winners was among the heuristic's 8, and the
-/// widening costs ≈ 0.15 s a shape against ≈ 0.01. The switch is the A/B that would let the default narrow.
-pub fn widening_default() -> bool {
-    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *ON.get_or_init(|| crate::env_switch::env_switch("CLEANGATE_ACC_GEMM_WIDE", true))
+/// How far the accumulating GEMMs' timing widens the heuristic's candidates (`gemm_candidates::Widening`):
+/// `CLEANGATE_ACC_GEMM_WIDE` = `0` the heuristic's own (8 on the H100), `cluster` (the default) with their other
+/// cluster shapes, `1` / `all` with split-K copies and the enumerated algorithms too (read once; a bad value is
+/// reported on stderr and the default kept). Session 24 (s24a): every one of 21 shapes' winners under `all` was
+/// among the heuristic's 8, and `all` costs ≈ 0.15 s a shape against ≈ 0.01.
+pub fn widening_default() -> gemm_candidates::Widening {
+    static HOW: std::sync::OnceLock<gemm_candidates::Widening> = std::sync::OnceLock::new();
+    *HOW.get_or_init(|| {
+        let v = std::env::var("CLEANGATE_ACC_GEMM_WIDE").ok();
+        gemm_candidates::Widening::parse(v.as_deref()).unwrap_or_else(|e| {
+            eprintln!("cleangate: {e}; using the default (cluster)");
+            gemm_candidates::Widening::Clusters
+        })
+    })
 }
 
 impl Plan {
@@ -448,7 +455,7 @@ impl Plan {
         let _ = lt::destroy_matmul_pref(pref);
         plan.candidates = heur?;
         plan.heuristic_count = plan.candidates.len();
-        if wide && widening_default() {
+        if wide && widening_default() != gemm_candidates::Widening::None {
             let problem = gemm_candidates::Problem {
                 handle,
                 desc: plan.desc,
@@ -459,7 +466,7 @@ impl Plan {
                 cd: key.types.d(),
                 workspace_bytes,
             };
-            plan.candidates = gemm_candidates::widen(&problem, &plan.candidates);
+            plan.candidates = gemm_candidates::widen(&problem, &plan.candidates, widening_default());
         }
         plan.algo = plan.candidates[0];
         plan.tuned = plan.candidates.len() < 2;
@@ -593,15 +600,15 @@ impl Blas {
         plans.map(|(_, p)| p.candidates.len()).max().unwrap_or(0)
     }
 
-    /// (cuBLASLt algorithm id, tile id, split-K count) of each candidate of the first cached plan of (types,
-    /// shape, epilogue, batch count), in rank order (empty where none is cached).
+    /// (cuBLASLt algorithm id, tile id, split-K count, cluster shape id) of each candidate of the first cached plan
+    /// of (types, shape, epilogue, batch count), in rank order (empty where none is cached).
     pub fn candidate_algos(
         &self,
         types: GemmTypes,
         shape: GemmShape,
         epilogue: Epilogue,
         batch: u32,
-    ) -> Vec<(i64, i64, i64)> {
+    ) -> Vec<(i64, i64, i64, i64)> {
         let inner = self.inner.lock();
         let plan = inner.plans.iter().find(|(k, _)| k.is(types, shape, epilogue, batch));
         plan.map(|(_, p)| p.candidates.iter().map(gemm_candidates::describe).collect()).unwrap_or_default()

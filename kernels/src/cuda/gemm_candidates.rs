@@ -9,6 +9,9 @@
 //! accumulating GEMMs (on unless `CLEANGATE_ACC_GEMM_SEARCH=0`); which candidate wins is measured, never assumed.
 //! Found on the H100 (session 23): the down-projection at 349–426 rows split 2 ways (≈ 10–17 % faster alone);
 //! no enumerated algorithm won anywhere, and the same search over QKV and gate/up found nothing at ≥ 349 rows.
+//! Session 24 (s24a): every winner of 21 shapes was one of the heuristic's own 8 (its list holds split-K
+//! candidates too). So by default only cluster-shape copies of the heuristic's candidates are added
+//! (`Widening::Clusters`), which the earlier search never varied.
 
 use std::ffi::c_void;
 use std::mem::size_of;
@@ -38,32 +41,39 @@ pub struct Problem {
     pub workspace_bytes: usize,
 }
 
-/// A u32 configuration attribute of `algo` (-1 where cuBLASLt does not say).
+/// A configuration attribute of `algo` (-1 where cuBLASLt does not say). The attributes are u32 or u16
+/// (the cluster and inner shape ids); the size the library reports decides which.
 pub fn config(algo: &sys::cublasLtMatmulAlgo_t, attr: Cfg) -> i64 {
-    let (mut v, mut written) = (0u32, 0usize);
-    // SAFETY: `algo` is an initialised algorithm; the attributes read here are u32 (cuBLASLt's documentation).
-    let st = unsafe {
-        sys::cublasLtMatmulAlgoConfigGetAttribute(
+    let (mut v, mut written) = (0u64, 0usize);
+    // SAFETY: `algo` is an initialised algorithm; the size query writes only `written`, and the read writes at
+    // most the 8 bytes of `v` (little-endian: a u16 or u32 lands in its low bytes).
+    unsafe {
+        sys::cublasLtMatmulAlgoConfigGetAttribute(algo, attr, std::ptr::null_mut(), 0, &mut written);
+        if written == 0 || written > size_of::<u64>() {
+            return -1;
+        }
+        let st = sys::cublasLtMatmulAlgoConfigGetAttribute(
             algo,
             attr,
-            &mut v as *mut u32 as *mut c_void,
-            size_of::<u32>(),
+            &mut v as *mut u64 as *mut c_void,
+            written,
             &mut written,
-        )
-    };
-    if st == sys::cublasStatus_t::CUBLAS_STATUS_SUCCESS {
-        v as i64
-    } else {
-        -1
+        );
+        if st == sys::cublasStatus_t::CUBLAS_STATUS_SUCCESS {
+            v as i64
+        } else {
+            -1
+        }
     }
 }
 
-/// (algorithm id, tile id, split count) of `algo`, for reports.
-pub fn describe(algo: &sys::cublasLtMatmulAlgo_t) -> (i64, i64, i64) {
+/// (algorithm id, tile id, split count, cluster shape id) of `algo`, for reports.
+pub fn describe(algo: &sys::cublasLtMatmulAlgo_t) -> (i64, i64, i64, i64) {
     (
         config(algo, Cfg::CUBLASLT_ALGO_CONFIG_ID),
         config(algo, Cfg::CUBLASLT_ALGO_CONFIG_TILE_ID),
         config(algo, Cfg::CUBLASLT_ALGO_CONFIG_SPLITK_NUM),
+        config(algo, Cfg::CUBLASLT_ALGO_CONFIG_CLUSTER_SHAPE_ID),
     )
 }
 
@@ -73,6 +83,16 @@ fn set_u32(algo: &mut sys::cublasLtMatmulAlgo_t, attr: Cfg, v: u32) -> bool {
         sys::cublasLtMatmulAlgoConfigSetAttribute(algo, attr, &v as *const u32 as *const c_void, size_of::<u32>())
             == sys::cublasStatus_t::CUBLAS_STATUS_SUCCESS
     }
+}
+
+/// Sets a u16 attribute (the cluster shape id), or a u32 one where the library takes that size instead.
+fn set_small(algo: &mut sys::cublasLtMatmulAlgo_t, attr: Cfg, v: u16) -> bool {
+    // SAFETY: as `set_u32`; the library checks the size against the attribute's type and refuses a wrong one.
+    let as_u16 = unsafe {
+        sys::cublasLtMatmulAlgoConfigSetAttribute(algo, attr, &v as *const u16 as *const c_void, size_of::<u16>())
+            == sys::cublasStatus_t::CUBLAS_STATUS_SUCCESS
+    };
+    as_u16 || set_u32(algo, attr, v as u32)
 }
 
 /// Whether `algo` runs this problem within the workspace (cuBLASLt's own check).
@@ -204,15 +224,71 @@ fn enumerated(p: &Problem, room: usize) -> Vec<sys::cublasLtMatmulAlgo_t> {
     out
 }
 
-/// `heuristic` (its order kept, first) followed by split-K copies of its first picks and then the enumerated
-/// algorithms, each accepted by cuBLASLt for this problem, without repeats, at most `MAX_CANDIDATES` in all.
-pub fn widen(p: &Problem, heuristic: &[sys::cublasLtMatmulAlgo_t]) -> Vec<sys::cublasLtMatmulAlgo_t> {
+/// Cluster shapes tried on each heuristic candidate (`cublasLtClusterShape_t`: 1×1, 2×1, 1×2, 4×1, 1×4, 2×2).
+/// Why: at 145–605 rows the o- and down-projections' 96 × 128 tiles each stream their whole slice of the
+/// weight through L2 on their own; in a cluster the CTAs that share a weight tile can load it once (TMA
+/// multicast), which is the traffic that keeps these two GEMMs at ≈ 505 TFLOP/s where QKV and gate/up reach ≈ 735.
+const CLUSTERS: [u16; 6] = [2, 3, 5, 4, 8, 6];
+
+/// Copies of the heuristic's candidates with each other cluster shape of `CLUSTERS` that cuBLASLt accepts for
+/// this problem (an algorithm whose kernels take no cluster refuses them all).
+fn clustered(p: &Problem, heuristic: &[sys::cublasLtMatmulAlgo_t]) -> Vec<sys::cublasLtMatmulAlgo_t> {
+    let mut out = Vec::new();
+    for base in heuristic {
+        let own = config(base, Cfg::CUBLASLT_ALGO_CONFIG_CLUSTER_SHAPE_ID);
+        for &c in CLUSTERS.iter().filter(|&&c| c as i64 != own) {
+            let mut a = *base;
+            if set_small(&mut a, Cfg::CUBLASLT_ALGO_CONFIG_CLUSTER_SHAPE_ID, c) && accepted(p, &a) {
+                out.push(a);
+            }
+        }
+    }
+    out
+}
+
+/// How far the accumulating GEMMs' candidate list goes past the heuristic's own (`CLEANGATE_ACC_GEMM_WIDE`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Widening {
+    /// The heuristic's candidates alone (`0`).
+    None,
+    /// Plus their other cluster shapes (`cluster`, the default).
+    Clusters,
+    /// Plus split-K copies and the enumerated algorithms as well (`1` or `all`: session 23's wide search, whose
+    /// every winner on the H100 was one of the heuristic's own; s24a).
+    All,
+}
+
+impl Widening {
+    /// The switch's value → the widening; anything else is an error naming the values.
+    pub fn parse(v: Option<&str>) -> Result<Widening, String> {
+        match v.map(str::trim) {
+            None | Some("") | Some("cluster") => Ok(Widening::Clusters),
+            Some("0") | Some("none") => Ok(Widening::None),
+            Some("1") | Some("all") => Ok(Widening::All),
+            Some(o) => Err(format!("CLEANGATE_ACC_GEMM_WIDE={o}: expected 0 (none), cluster (the default) or 1 (all)")),
+        }
+    }
+}
+
+/// `heuristic` (its order kept, first), then with `Clusters` or `All` its cluster-shape copies, and with `All`
+/// split-K copies of its first picks and the enumerated algorithms; each accepted by cuBLASLt for this problem,
+/// without repeats, at most `MAX_CANDIDATES` in all.
+pub fn widen(p: &Problem, heuristic: &[sys::cublasLtMatmulAlgo_t], how: Widening) -> Vec<sys::cublasLtMatmulAlgo_t> {
     let mut out: Vec<sys::cublasLtMatmulAlgo_t> = heuristic.to_vec();
     let push = |out: &mut Vec<sys::cublasLtMatmulAlgo_t>, a: sys::cublasLtMatmulAlgo_t| {
         if out.len() < MAX_CANDIDATES && !out.contains(&a) {
             out.push(a);
         }
     };
+    if how == Widening::None {
+        return out;
+    }
+    for c in clustered(p, heuristic) {
+        push(&mut out, c);
+    }
+    if how == Widening::Clusters {
+        return out;
+    }
     for base in heuristic.iter().take(SPLIT_BASES) {
         for &s in &SPLITS {
             if let Some(c) = split(base, s).filter(|c| accepted(p, c)) {
@@ -225,4 +301,20 @@ pub fn widen(p: &Problem, heuristic: &[sys::cublasLtMatmulAlgo_t]) -> Vec<sys::c
         push(&mut out, c);
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Widening;
+
+    #[test]
+    fn the_widening_switch_takes_its_three_values_and_names_them_otherwise() {
+        assert_eq!(Widening::parse(None), Ok(Widening::Clusters));
+        assert_eq!(Widening::parse(Some("cluster")), Ok(Widening::Clusters));
+        assert_eq!(Widening::parse(Some("0")), Ok(Widening::None));
+        assert_eq!(Widening::parse(Some("all")), Ok(Widening::All));
+        assert_eq!(Widening::parse(Some("1")), Ok(Widening::All));
+        let e = Widening::parse(Some("wide")).unwrap_err();
+        assert!(e.contains("CLEANGATE_ACC_GEMM_WIDE=wide") && e.contains("cluster"), "{e}");
+    }
 }
