@@ -24,8 +24,9 @@ pub struct ServeOpts {
     /// auto | cpu | cuda.
     #[arg(long, default_value = "auto")]
     pub device: DeviceRequest,
-    /// event: sleep in a WaitSet between requests; spin: busy-poll (two cores: the IPC thread and the engine thread,
-    /// so that no sleeping thread has to be woken between a request and its serve).
+    /// event: sleep in a WaitSet between requests (while a serve runs the IPC thread polls for its result, so the
+    /// response is sent without a thread wake-up); spin: busy-poll always (two cores: the IPC thread and the engine
+    /// thread, so that no sleeping thread has to be woken between a request and its serve either).
     #[arg(long, default_value = "event")]
     pub wait: WaitMode,
     /// Write the metrics JSON (DESIGN §7 keys) here at shutdown.

@@ -147,6 +147,11 @@ pub fn run(
             continue;
         }
         match (&waitset, &ports.request_listener) {
+            // A serve in flight: its result comes within milliseconds, so the IPC thread polls for it instead of
+            // sleeping, which saves waking a sleeping thread (≈ 0.15 ms on the H100 hosts, session 24) before every
+            // response. Between requests it sleeps as before. The engine thread's notification of that result stays
+            // pending in the listener, which the next wait below drains.
+            (Some(_), Some(_)) if lp.in_flight.is_some() => std::thread::yield_now(),
             (Some(ws), Some(l)) => {
                 // Level-triggered: drain the listener or the WaitSet returns at once, forever.
                 let _ = ws.wait_and_process_once_with_timeout(

@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# Session 25, second call (H100), this commit's binaries with the defaults s25a settled (a CLEANGATE_* variable
+# given to the call is passed on): issue 6's whole sweep, `cleangate demo` in event mode (old.tar.xz's binaries, then
+# these), then issue 7's five arms in rollout (300 serves an arm)
+# and the refresh arms' contention phase.
+# Logs packed in $OUT/s25b.tar.xz, printout $OUT/stdout.txt.
+#   run(command="CAP=560 bash benches/gpu/s25b.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+set -uo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+source "$here/common.sh"
+gpu_packed_out s25b
+gpu_setup s25b
+gpu_clock_start
+env | grep -E "^CLEANGATE_(ACC|GEMM|PDL|FLASH)" || true
+SWEEP_TIMEOUT=130 gpu_sweep default "$BIN"
+# `cleangate demo` in event mode, old binaries then new (the IPC thread now polls while a serve is in flight).
+for b in old new; do
+  bin="$BIN"; [ "$b" = old ] && bin="$BIN/old"
+  [ -x "$bin/cleangate" ] || continue
+  gpu_mark "demo $b"
+  timeout 100 "$bin/cleangate" demo --model synthetic:oft-7b --device cuda --preset vc+refresh --chunks 60 \
+    --episodes 1 --status-interval-s 0 --wait event --client-wait event --metrics-out "$OUT/demo_$b.json" \
+    > "$OUT/demo_$b.log" 2>&1
+  rcs="$rcs demo_$b=$?"
+  echo "---- demo $b, vc+refresh, --wait event at $(el) s"
+  grep -E "^(round_trip|queue|serve|upload|vision|llm|head|refresh) |^chunks" "$OUT/demo_$b.log" | head -12
+done
+gpu_rollout_and_close 380 220
