@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Session 25, the rest of s25a (H100), this commit's binaries (bins.tar.xz) against 50d5480's (old.tar.xz):
+#   1. `cleangate demo` in event mode, old then new (the IPC thread now polls while a serve is in flight);
+#   2. short rollouts (vc+refresh, vp+refresh, dense; 100 serves an arm), new then old, while time is left.
+# Logs packed in $OUT/s25c.tar.xz, printout $OUT/stdout.txt.
+#   run(command="CAP=260 bash benches/gpu/s25c.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+set -uo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+source "$here/common.sh"
+gpu_packed_out s25c
+gpu_setup s25c
+gpu_clock_start
+for b in old new; do
+  bin="$BIN"; [ "$b" = old ] && bin="$BIN/old"
+  [ "$(cap_left)" -gt 60 ] || break
+  gpu_mark "demo $b"
+  timeout 90 "$bin/cleangate" demo --model synthetic:oft-7b --device cuda --preset vc+refresh --chunks 60 \
+    --episodes 1 --status-interval-s 0 --wait event --client-wait event --metrics-out "$OUT/demo_$b.json" \
+    > "$OUT/demo_$b.log" 2>&1
+  rcs="$rcs demo_$b=$?"
+  echo "---- demo $b, vc+refresh, --wait event at $(el) s"
+  grep -E "^(round_trip|queue|serve|upload|vision|llm|head|refresh) |^chunks" "$OUT/demo_$b.log" | head -12
+done
+[ "$(cap_left)" -gt 85 ] && gpu_rollout_short new "$BIN" 100 vc+refresh,vp+refresh,dense
+[ "$(cap_left)" -gt 80 ] && gpu_rollout_short old "$BIN/old" 100 vc+refresh,vp+refresh,dense
+gpu_clock_summary
+echo "rc:$rcs total $(el) s"
