@@ -24,7 +24,7 @@
 #                     per marked phase.
 #   cap_left / gpu_dense_gap / gpu_torch_gap / gpu_spaced_serves / gpu_rollout_arms / gpu_packed_out / gpu_sweep /
 #   gpu_flash_sass / gpu_flash_ncu / gpu_tune_vision / gpu_rollout_fitting / gpu_rollout_and_close /
-#   gpu_rollout_short — below, where they are defined.
+#   gpu_rollout_short / gpu_demo — below, where they are defined.
 gpu_setup() {
   cd "$(dirname "${BASH_SOURCE[0]}")/../.." || return 1
   OUT="${OUT:-/tmp/$1_out}"
@@ -312,4 +312,18 @@ gpu_rollout_short() {
   rcs="$rcs rollout_$label=$?"
   echo "---- rollout $label ($arms, $chunks serves${*:+, $*}) at $(el) s"
   grep -E "^  (arm |vc|vp|dense)|A \(.*stage p50" "$OUT/rollout_$label.log"
+}
+# gpu_demo LABEL BIN [WAIT] — BIN/cleangate demo (vc+refresh, synthetic:oft-7b, 60 chunks at W = 400 ms, one process with
+#                     the service and the controller through iceoryx2; --wait and --client-wait WAIT, default event; a
+#                     phase mark); log $OUT/demo_LABEL.log and metrics $OUT/demo_LABEL.json, the latency rows printed;
+#                     appends demo_LABEL=rc.
+gpu_demo() {
+  local label=$1 bin=$2 wait=${3:-event}
+  gpu_mark "demo $label"
+  timeout 90 "$bin/cleangate" demo --model synthetic:oft-7b --device cuda --preset vc+refresh --chunks 60 \
+    --episodes 1 --status-interval-s 0 --wait "$wait" --client-wait "$wait" --metrics-out "$OUT/demo_$label.json" \
+    > "$OUT/demo_$label.log" 2>&1
+  rcs="$rcs demo_$label=$?"
+  echo "---- demo $label, vc+refresh, --wait $wait at $(el) s"
+  grep -E "^(round_trip|queue|serve|upload|vision|llm|head|refresh) |^chunks" "$OUT/demo_$label.log" | head -12
 }

@@ -14,15 +14,6 @@ gpu_clock_start
 env | grep -E "^CLEANGATE_(ACC|GEMM|PDL|FLASH)" || true
 SWEEP_TIMEOUT=130 gpu_sweep default "$BIN"
 # `cleangate demo` in event mode, old binaries then new (the IPC thread now polls while a serve is in flight).
-for b in old new; do
-  bin="$BIN"; [ "$b" = old ] && bin="$BIN/old"
-  [ -x "$bin/cleangate" ] || continue
-  gpu_mark "demo $b"
-  timeout 100 "$bin/cleangate" demo --model synthetic:oft-7b --device cuda --preset vc+refresh --chunks 60 \
-    --episodes 1 --status-interval-s 0 --wait event --client-wait event --metrics-out "$OUT/demo_$b.json" \
-    > "$OUT/demo_$b.log" 2>&1
-  rcs="$rcs demo_$b=$?"
-  echo "---- demo $b, vc+refresh, --wait event at $(el) s"
-  grep -E "^(round_trip|queue|serve|upload|vision|llm|head|refresh) |^chunks" "$OUT/demo_$b.log" | head -12
-done
+gpu_demo old "$BIN/old"
+gpu_demo new "$BIN"
 gpu_rollout_and_close 380 220

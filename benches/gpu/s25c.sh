@@ -10,17 +10,8 @@ source "$here/common.sh"
 gpu_packed_out s25c
 gpu_setup s25c
 gpu_clock_start
-for b in old new; do
-  bin="$BIN"; [ "$b" = old ] && bin="$BIN/old"
-  [ "$(cap_left)" -gt 60 ] || break
-  gpu_mark "demo $b"
-  timeout 90 "$bin/cleangate" demo --model synthetic:oft-7b --device cuda --preset vc+refresh --chunks 60 \
-    --episodes 1 --status-interval-s 0 --wait event --client-wait event --metrics-out "$OUT/demo_$b.json" \
-    > "$OUT/demo_$b.log" 2>&1
-  rcs="$rcs demo_$b=$?"
-  echo "---- demo $b, vc+refresh, --wait event at $(el) s"
-  grep -E "^(round_trip|queue|serve|upload|vision|llm|head|refresh) |^chunks" "$OUT/demo_$b.log" | head -12
-done
+[ "$(cap_left)" -gt 60 ] && gpu_demo old "$BIN/old"
+[ "$(cap_left)" -gt 60 ] && gpu_demo new "$BIN"
 [ "$(cap_left)" -gt 85 ] && gpu_rollout_short new "$BIN" 100 vc+refresh,vp+refresh,dense
 [ "$(cap_left)" -gt 80 ] && gpu_rollout_short old "$BIN/old" 100 vc+refresh,vp+refresh,dense
 gpu_clock_summary
