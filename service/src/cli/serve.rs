@@ -24,9 +24,10 @@ pub struct ServeOpts {
     /// auto | cpu | cuda.
     #[arg(long, default_value = "auto")]
     pub device: DeviceRequest,
-    /// event: sleep in a WaitSet between requests (while a serve runs the IPC thread polls for its result, so the
-    /// response is sent without a thread wake-up); spin: busy-poll always (two cores: the IPC thread and the engine
-    /// thread, so that no sleeping thread has to be woken between a request and its serve either).
+    /// event: sleep between requests, except through a few ms around the time a steady controller's next
+    /// request is due and while a serve runs (then the threads poll, so no sleeping thread is woken on the
+    /// request's path; ≈ 1 % of a core at a 400 ms window); spin: busy-poll always (two cores: the IPC thread and
+    /// the engine thread).
     #[arg(long, default_value = "event")]
     pub wait: WaitMode,
     /// Write the metrics JSON (DESIGN §7 keys) here at shutdown.

@@ -3,6 +3,7 @@
 //! controller's session, and serves. Serve scheduling lives here too (one engine thread per device), so
 //! the refresh worker and the active/shadow swap of issue 7 slot in at `serve`.
 
+pub mod arrival;
 mod model_slot;
 pub mod refresh;
 mod session;

@@ -6,13 +6,15 @@
 
 use std::collections::HashSet;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::mpsc::{channel, Receiver, Sender, TryRecvError};
+use std::sync::mpsc::{channel, Receiver, RecvTimeoutError, Sender, TryRecvError};
 use std::sync::Arc;
+use std::time::Instant;
 
 use cleangate_schema::{validate, RequestHeader};
 use iceoryx2::node::NodeBuilder;
 use iceoryx2::prelude::*;
 
+use super::arrival::{ArrivalForecast, Waiting};
 use super::{ClientKey, Engine, ModelSlot, ServeError, Served};
 
 /// A view of a request payload that lives in shared memory owned by the IPC thread.
@@ -131,9 +133,11 @@ fn engine_loop(
     if notifier.is_none() {
         eprintln!("cleangate: engine thread cannot notify `{wake_service}`; the server will poll");
     }
-    while let Some(job) = next_job(&jobs, spin) {
+    let mut forecast = ArrivalForecast::new();
+    while let Some(job) = next_job(&jobs, spin, &forecast) {
         match job {
             Job::Serve { client, header, payload } => {
+                forecast.observe(client, Instant::now());
                 // SAFETY: see `PayloadRef`: the IPC thread keeps the sample alive until it has our `Done`.
                 let bytes = unsafe { std::slice::from_raw_parts(payload.ptr, payload.len) };
                 let result = match validate(&header, bytes.len()) {
@@ -149,6 +153,7 @@ fn engine_loop(
                 }
             }
             Job::Reclaim(alive) => {
+                forecast.retain(|k| alive.contains(&k));
                 let n = engine.reclaim(&|k| alive.contains(&k));
                 reclaimed.fetch_add(n, Ordering::Relaxed);
                 sessions.store(engine.sessions().len(), Ordering::Relaxed);
@@ -158,16 +163,25 @@ fn engine_loop(
 }
 
 /// The next job, `None` once the IPC side has gone. Spinning, the thread polls the channel (a closed channel
-/// still ends the loop).
-fn next_job(jobs: &Receiver<Job>, spin: bool) -> Option<Job> {
-    if !spin {
-        return jobs.recv().ok();
-    }
+/// still ends the loop). Sleeping, it sleeps on the channel, except through the window in which `forecast` expects a
+/// controller's next request: there it polls (yielding the core), so that request's serve starts without waking a
+/// sleeping thread (`arrival`).
+fn next_job(jobs: &Receiver<Job>, spin: bool, forecast: &ArrivalForecast) -> Option<Job> {
     loop {
-        match jobs.try_recv() {
-            Ok(job) => return Some(job),
-            Err(TryRecvError::Empty) => std::hint::spin_loop(),
-            Err(TryRecvError::Disconnected) => return None,
+        let waiting = if spin { Waiting::Poll } else { forecast.waiting(Instant::now()) };
+        match waiting {
+            Waiting::Sleep => return jobs.recv().ok(),
+            Waiting::SleepFor(d) => match jobs.recv_timeout(d) {
+                Ok(job) => return Some(job),
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => return None,
+            },
+            Waiting::Poll => match jobs.try_recv() {
+                Ok(job) => return Some(job),
+                Err(TryRecvError::Empty) if spin => std::hint::spin_loop(),
+                Err(TryRecvError::Empty) => std::thread::yield_now(),
+                Err(TryRecvError::Disconnected) => return None,
+            },
         }
     }
 }
@@ -203,7 +217,7 @@ fn wake_notifier(service: &str) -> Option<WakeNotifier> {
 
 #[cfg(test)]
 mod tests {
-    use super::{next_job, Job};
+    use super::{next_job, ArrivalForecast, Job};
     use std::collections::HashSet;
     use std::sync::mpsc::channel;
 
@@ -219,7 +233,7 @@ mod tests {
                 }
             });
             let mut sizes = Vec::new();
-            while let Some(job) = next_job(&rx, spin) {
+            while let Some(job) = next_job(&rx, spin, &ArrivalForecast::new()) {
                 match job {
                     Job::Reclaim(alive) => sizes.push(alive.len()),
                     Job::Serve { .. } => panic!("no serve was sent"),
@@ -228,5 +242,35 @@ mod tests {
             sender.join().unwrap();
             assert_eq!(sizes, vec![1, 2, 3], "spin {spin}");
         }
+    }
+
+    /// Sleeping with a forecast (a controller at a steady 20 ms): the thread sleeps until each window and polls
+    /// through it; every job still arrives, in order, early or late, and a closed channel still ends the loop.
+    #[test]
+    fn a_forecast_window_takes_every_job_in_order() {
+        let (tx, rx) = channel::<Job>();
+        let sender = std::thread::spawn(move || {
+            for n in 1..=12usize {
+                // Steady for 8 jobs, then one early and one late (outside the windows), then steady again.
+                let gap = match n {
+                    9 => 12,
+                    10 => 35,
+                    _ => 20,
+                };
+                std::thread::sleep(std::time::Duration::from_millis(gap));
+                tx.send(Job::Reclaim((0..n as u128).collect::<HashSet<_>>())).unwrap();
+            }
+        });
+        let mut forecast = ArrivalForecast::new();
+        let mut sizes = Vec::new();
+        while let Some(job) = next_job(&rx, false, &forecast) {
+            forecast.observe(1, std::time::Instant::now());
+            match job {
+                Job::Reclaim(alive) => sizes.push(alive.len()),
+                Job::Serve { .. } => panic!("no serve was sent"),
+            }
+        }
+        sender.join().unwrap();
+        assert_eq!(sizes, (1..=12).collect::<Vec<_>>());
     }
 }

@@ -18,6 +18,7 @@ use iceoryx2::prelude::*;
 use super::ports::{Active, ServerPorts};
 use super::respond::{self, Common};
 use super::{IpcError, WaitMode};
+use crate::engine::arrival::{ArrivalForecast, Waiting};
 use crate::engine::{Engine, EngineWorker, PayloadRef};
 use crate::metrics::Metrics;
 
@@ -81,6 +82,8 @@ struct Loop<'a> {
     in_flight: Option<InFlight>,
     report: ServerReport,
     shutting_down: bool,
+    /// When each controller's next request is due (event mode polls through that window).
+    forecast: ArrivalForecast,
 }
 
 /// Runs the server until `stop` is set. The model may still be loading: Health and `NotReady` are
@@ -123,6 +126,7 @@ pub fn run(
         in_flight: None,
         report: ServerReport::default(),
         shutting_down: false,
+        forecast: ArrivalForecast::new(),
     };
     let mut last_cleanup = Instant::now();
     let mut last_status = Instant::now();
@@ -153,13 +157,23 @@ pub fn run(
             // pending in the listener, which the next wait below drains.
             (Some(_), Some(_)) if lp.in_flight.is_some() => std::thread::yield_now(),
             (Some(ws), Some(l)) => {
+                // Between requests: sleep, except through the window in which a controller's next request is
+                // due (`engine::arrival`), where the thread polls too, so that request is taken without a wake-up.
+                let timeout = match lp.forecast.waiting(Instant::now()) {
+                    Waiting::Poll => {
+                        std::thread::yield_now();
+                        continue;
+                    }
+                    Waiting::SleepFor(d) => d.min(cfg.poll_interval),
+                    Waiting::Sleep => cfg.poll_interval,
+                };
                 // Level-triggered: drain the listener or the WaitSet returns at once, forever.
                 let _ = ws.wait_and_process_once_with_timeout(
                     |_| {
                         let _ = l.try_wait(|_| {});
                         CallbackProgression::Continue
                     },
-                    cfg.poll_interval,
+                    timeout,
                 );
             }
             _ => std::hint::spin_loop(),
@@ -245,6 +259,7 @@ impl Loop<'_> {
                 respond::send(self.ports, &active, r);
             }
             Ok(RequestKind::Infer) => {
+                self.forecast.observe(active.origin().value(), Instant::now());
                 self.metrics.record_round_trip(header.prev_round_trip_us);
                 let state = self.worker.slot().state();
                 if self.shutting_down {
