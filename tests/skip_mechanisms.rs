@@ -394,6 +394,11 @@ fn a_deferred_pruner_gate_serves_what_choosing_first_serves() {
     }
 }
 
+/// `plan` with these output rows, whatever `CLEANGATE_TRIM_OUTPUTS` says (`with_outputs` obeys it).
+fn outputs(plan: LlmPlan, rows: std::ops::Range<usize>) -> LlmPlan {
+    LlmPlan { outputs: Some(rows), ..plan }
+}
+
 #[test]
 fn only_the_output_rows_are_computed_past_the_last_attention() {
     // `LlmPlan::outputs`: a serve reads the head rows only, a refresh no row at all. Up to the last layer's
@@ -408,7 +413,7 @@ fn only_the_output_rows_are_computed_past_the_last_attention() {
         let spec = signal_spec(&emb.layout, span, SignalLayers::defaults_for(layers));
         let head: Vec<i32> = emb.layout.head_rows.clone().map(|r| r as i32).collect();
         let whole = p.llm(&emb, &dense_plan(&emb.layout, Some(spec.clone()), Some(span)), None).unwrap();
-        let plan = dense_plan(&emb.layout, Some(spec.clone()), Some(span)).with_outputs(emb.layout.head_rows.clone());
+        let plan = outputs(dense_plan(&emb.layout, Some(spec.clone()), Some(span)), emb.layout.head_rows.clone());
         let trimmed = p.llm(&emb, &plan, None).unwrap();
         assert_eq!(trimmed.positions, head, "{}", tp.name);
         assert_eq!(trimmed.hidden.dims(), &[head.len(), p.info().hidden], "{}", tp.name);
@@ -420,8 +425,7 @@ fn only_the_output_rows_are_computed_past_the_last_attention() {
         };
         assert_eq!(kv(&trimmed), kv(&whole), "{}: the KV rows must not move", tp.name);
         // A refresh: no output rows, the same products.
-        let none =
-            p.llm(&emb, &dense_plan(&emb.layout, Some(spec.clone()), Some(span)).with_outputs(0..0), None).unwrap();
+        let none = p.llm(&emb, &outputs(dense_plan(&emb.layout, Some(spec.clone()), Some(span)), 0..0), None).unwrap();
         assert!(none.positions.is_empty() && none.hidden.dims()[0] == 0, "{}", tp.name);
         assert_eq!(none.signals, whole.signals, "{}", tp.name);
         assert_eq!(kv(&none), kv(&whole), "{}", tp.name);
@@ -431,13 +435,13 @@ fn only_the_output_rows_are_computed_past_the_last_attention() {
         for (m, from) in [(Mechanism::Delete, 3), (Mechanism::Reuse, 2)] {
             let plan = sparse_plan(&emb.layout, span, &kept, m, from, None, None);
             let whole = p.llm(&emb, &plan, Some(&base)).unwrap();
-            let trimmed = p.llm(&emb, &plan.clone().with_outputs(emb.layout.head_rows.clone()), Some(&base)).unwrap();
+            let trimmed = p.llm(&emb, &outputs(plan.clone(), emb.layout.head_rows.clone()), Some(&base)).unwrap();
             assert_eq!(trimmed.positions, head, "{} {m:?}", tp.name);
             let e = rel_l2(&rows(&trimmed, &head), &rows(&whole, &head));
             assert!(e <= t.trimmed, "{} {m:?}: head rows differ by rel L2 {e:.3e}", tp.name);
             // A skipped position cannot be an output row.
             let skipped = plan.skip.as_ref().unwrap().skipped[0] as usize;
-            let err = p.llm(&emb, &plan.clone().with_outputs(skipped..skipped + 1), Some(&base)).err();
+            let err = p.llm(&emb, &outputs(plan.clone(), skipped..skipped + 1), Some(&base)).err();
             let msg = err.map(|e| e.to_string()).unwrap_or_default();
             assert!(msg.contains("does not reach the last layer"), "{} {m:?}: {msg}", tp.name);
         }

@@ -10,8 +10,9 @@
 //! Found on the H100 (session 23): the down-projection at 349–426 rows split 2 ways (≈ 10–17 % faster alone);
 //! no enumerated algorithm won anywhere, and the same search over QKV and gate/up found nothing at ≥ 349 rows.
 //! Session 24 (s24a): every winner of 21 shapes was one of the heuristic's own 8 (its list holds split-K
-//! candidates too). So by default only cluster-shape copies of the heuristic's candidates are added
-//! (`Widening::Clusters`), which the earlier search never varied.
+//! candidates too). `Widening` chooses the list: the heuristic's alone, with cluster-shape copies (which the wide
+//! search never varied; session 25, not yet run on a card), or the wide search (the default until an A/B on a card
+//! settles it).
 
 use std::ffi::c_void;
 use std::mem::size_of;
@@ -249,12 +250,12 @@ fn clustered(p: &Problem, heuristic: &[sys::cublasLtMatmulAlgo_t]) -> Vec<sys::c
 /// How far the accumulating GEMMs' candidate list goes past the heuristic's own (`CLEANGATE_ACC_GEMM_WIDE`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Widening {
-    /// The heuristic's candidates alone (`0`).
+    /// The heuristic's candidates alone (`0`): session 24 (s24a) found every winner of `All` among them.
     None,
-    /// Plus their other cluster shapes (`cluster`, the default).
+    /// Plus their other cluster shapes (`cluster`; not yet run on a card).
     Clusters,
-    /// Plus split-K copies and the enumerated algorithms as well (`1` or `all`: session 23's wide search, whose
-    /// every winner on the H100 was one of the heuristic's own; s24a).
+    /// Plus split-K copies and the enumerated algorithms (`1` or `all`, the default: session 23's wide search, the
+    /// one measured on the H100).
     All,
 }
 
@@ -262,17 +263,17 @@ impl Widening {
     /// The switch's value → the widening; anything else is an error naming the values.
     pub fn parse(v: Option<&str>) -> Result<Widening, String> {
         match v.map(str::trim) {
-            None | Some("") | Some("cluster") => Ok(Widening::Clusters),
+            None | Some("") | Some("1") | Some("all") => Ok(Widening::All),
             Some("0") | Some("none") => Ok(Widening::None),
-            Some("1") | Some("all") => Ok(Widening::All),
-            Some(o) => Err(format!("CLEANGATE_ACC_GEMM_WIDE={o}: expected 0 (none), cluster (the default) or 1 (all)")),
+            Some("cluster") => Ok(Widening::Clusters),
+            Some(o) => Err(format!("CLEANGATE_ACC_GEMM_WIDE={o}: expected 0 (none), cluster or 1 (all, the default)")),
         }
     }
 }
 
-/// `heuristic` (its order kept, first), then with `Clusters` or `All` its cluster-shape copies, and with `All`
-/// split-K copies of its first picks and the enumerated algorithms; each accepted by cuBLASLt for this problem,
-/// without repeats, at most `MAX_CANDIDATES` in all.
+/// `heuristic` (its order kept, first), then with `Clusters` its cluster-shape copies, with `All` split-K copies
+/// of its first picks and the enumerated algorithms; each accepted by cuBLASLt for this problem, without repeats,
+/// at most `MAX_CANDIDATES` in all.
 pub fn widen(p: &Problem, heuristic: &[sys::cublasLtMatmulAlgo_t], how: Widening) -> Vec<sys::cublasLtMatmulAlgo_t> {
     let mut out: Vec<sys::cublasLtMatmulAlgo_t> = heuristic.to_vec();
     let push = |out: &mut Vec<sys::cublasLtMatmulAlgo_t>, a: sys::cublasLtMatmulAlgo_t| {
@@ -280,25 +281,26 @@ pub fn widen(p: &Problem, heuristic: &[sys::cublasLtMatmulAlgo_t], how: Widening
             out.push(a);
         }
     };
-    if how == Widening::None {
-        return out;
-    }
-    for c in clustered(p, heuristic) {
-        push(&mut out, c);
-    }
-    if how == Widening::Clusters {
-        return out;
-    }
-    for base in heuristic.iter().take(SPLIT_BASES) {
-        for &s in &SPLITS {
-            if let Some(c) = split(base, s).filter(|c| accepted(p, c)) {
+    match how {
+        Widening::None => {}
+        Widening::Clusters => {
+            for c in clustered(p, heuristic) {
                 push(&mut out, c);
             }
         }
-    }
-    let room = MAX_CANDIDATES.saturating_sub(out.len());
-    for c in enumerated(p, room) {
-        push(&mut out, c);
+        Widening::All => {
+            for base in heuristic.iter().take(SPLIT_BASES) {
+                for &s in &SPLITS {
+                    if let Some(c) = split(base, s).filter(|c| accepted(p, c)) {
+                        push(&mut out, c);
+                    }
+                }
+            }
+            let room = MAX_CANDIDATES.saturating_sub(out.len());
+            for c in enumerated(p, room) {
+                push(&mut out, c);
+            }
+        }
     }
     out
 }
@@ -309,7 +311,7 @@ mod tests {
 
     #[test]
     fn the_widening_switch_takes_its_three_values_and_names_them_otherwise() {
-        assert_eq!(Widening::parse(None), Ok(Widening::Clusters));
+        assert_eq!(Widening::parse(None), Ok(Widening::All));
         assert_eq!(Widening::parse(Some("cluster")), Ok(Widening::Clusters));
         assert_eq!(Widening::parse(Some("0")), Ok(Widening::None));
         assert_eq!(Widening::parse(Some("all")), Ok(Widening::All));

@@ -151,15 +151,21 @@ pub fn run(
             continue;
         }
         match (&waitset, &ports.request_listener) {
-            // A serve in flight: its result comes within milliseconds, so the IPC thread polls for it instead of
-            // sleeping, which saves waking a sleeping thread (≈ 0.15 ms on the H100 hosts, session 24) before every
-            // response. Between requests it sleeps as before. The engine thread's notification of that result stays
-            // pending in the listener, which the next wait below drains.
-            (Some(_), Some(_)) if lp.in_flight.is_some() => std::thread::yield_now(),
+            // A serve in flight on a GPU: its result comes within milliseconds while the serving thread mostly waits
+            // on the device, so the IPC thread polls for it instead of sleeping, which saves waking a sleeping thread
+            // (≈ 0.15 ms on the H100 hosts, session 24) before every response. The engine thread's notification of
+            // that result stays pending in the listener, which the next wait below drains.
+            (Some(_), Some(_)) if lp.in_flight.is_some() && lp.serves_on_gpu() => std::thread::yield_now(),
             (Some(ws), Some(l)) => {
                 // Between requests: sleep, except through the window in which a controller's next request is
                 // due (`engine::arrival`), where the thread polls too, so that request is taken without a wake-up.
-                let timeout = match lp.forecast.waiting(Instant::now()) {
+                // Not while a serve runs on the CPU: there a polling thread takes a core from the serve (the tiny
+                // policy's demo on a 2-core machine: serve p50 69 → 110 ms when it did).
+                let waiting = match lp.in_flight {
+                    Some(_) => Waiting::Sleep,
+                    None => lp.forecast.waiting(Instant::now()),
+                };
+                let timeout = match waiting {
                     Waiting::Poll => {
                         std::thread::yield_now();
                         continue;
@@ -207,6 +213,11 @@ fn us(d: Duration) -> u32 {
 }
 
 impl Loop<'_> {
+    /// Whether the loaded policy serves on a GPU (its serves leave the host's cores mostly idle).
+    fn serves_on_gpu(&self) -> bool {
+        self.worker.slot().policy().is_some_and(|p| p.device().is_cuda())
+    }
+
     fn common(&self) -> Common {
         let slot = self.worker.slot();
         Common {

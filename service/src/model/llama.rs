@@ -106,9 +106,13 @@ impl LlmPlan {
         LlmPlan { rows: (0..len as i32).collect(), skip: None, signals: None, collect_kv: None, outputs: None }
     }
 
-    /// This plan with only the final hidden rows at `positions` computed past the last layer's attention.
+    /// This plan with only the final hidden rows at `positions` computed past the last layer's attention (unless
+    /// `trim_outputs` is off: then the plan as it is).
     pub fn with_outputs(self, positions: Range<usize>) -> LlmPlan {
-        LlmPlan { outputs: Some(positions), ..self }
+        match trim_outputs() {
+            true => LlmPlan { outputs: Some(positions), ..self },
+            false => self,
+        }
     }
 
     /// The positions of the rows that reach the last layer (ascending).
@@ -186,6 +190,15 @@ impl LlmOutput {
             })
             .collect()
     }
+}
+
+/// Whether `LlmPlan::with_outputs` trims the last layer to the output rows (session 25); `CLEANGATE_TRIM_OUTPUTS=0`
+/// (an A/B switch, read once) computes every row to the end, as before. Predicted on the H100: −0.08 ms a sparse
+/// primary-only serve (the last layer's o, gate/up and down GEMMs at 56 rows instead of 375 become weight-bound:
+/// ≈ 105 µs against ≈ 185), −0.15 ms a dense one, −0.25 ms a refresh pass (no o-projection or MLP at all).
+pub fn trim_outputs() -> bool {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| cleangate_kernels::env_switch::env_switch("CLEANGATE_TRIM_OUTPUTS", true))
 }
 
 /// `CLEANGATE_EAGER=1` forces the op-by-op forward on CUDA instead of the captured graphs (to compare them).

@@ -590,7 +590,9 @@ impl OftPolicy {
             return Ok(None); // no forward where there is no graph to check (the CPU's warm-up stays one forward)
         }
         let emb = self.embed(input)?;
-        let out = self.llm(&emb, &LlmPlan::dense(emb.layout.len), None)?;
+        // The serve's plan (head rows only past the last attention), so the check captures no graph of its own.
+        let plan = LlmPlan::dense(emb.layout.len).with_outputs(emb.layout.head_rows.clone());
+        let out = self.llm(&emb, &plan, None)?;
         let Some(g) = self.head_graph_for(&out) else { return Ok(None) };
         let range = emb.layout.head_rows.clone();
         let fast = g.forward(&self.action_head, &out.hidden, &out.row_indices(range.clone())?)?;
