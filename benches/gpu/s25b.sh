@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Session 25, second call (H100), this commit's binaries with the defaults s25a settled (a CLEANGATE_* variable
+# Written in session 25 and not run (no machine; see s25a.sh). This commit's binaries with the defaults s25a settles (a CLEANGATE_* variable
 # given to the call is passed on): issue 6's whole sweep, `cleangate demo` in event mode (old.tar.xz's binaries, then
 # these), then issue 7's five arms in rollout (300 serves an arm)
 # and the refresh arms' contention phase.
@@ -13,7 +13,7 @@ gpu_setup s25b
 gpu_clock_start
 env | grep -E "^CLEANGATE_(ACC|GEMM|PDL|FLASH)" || true
 SWEEP_TIMEOUT=130 gpu_sweep default "$BIN"
-# `cleangate demo` in event mode, old binaries then new (the IPC thread now polls while a serve is in flight).
+# `cleangate demo` in event mode, old binaries then new (event mode's polling windows).
 gpu_demo old "$BIN/old"
 gpu_demo new "$BIN"
 gpu_rollout_and_close 380 220

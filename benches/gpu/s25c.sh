@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Session 25, the rest of s25a (H100), this commit's binaries (bins.tar.xz) against 50d5480's (old.tar.xz):
-#   1. `cleangate demo` in event mode, old then new (the IPC thread now polls while a serve is in flight);
+# Written in session 25 and not run (no machine; see s25a.sh). The rest of s25a (H100), this commit's binaries (bins.tar.xz) against 50d5480's (old.tar.xz):
+#   1. `cleangate demo` in event mode, old then new (event mode now polls while a GPU serve is in flight and around
+#      each steady controller's next request, `engine::arrival`);
 #   2. short rollouts (vc+refresh, vp+refresh, dense; 100 serves an arm), new then old, while time is left.
 # Logs packed in $OUT/s25c.tar.xz, printout $OUT/stdout.txt.
 #   run(command="CAP=260 bash benches/gpu/s25c.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
