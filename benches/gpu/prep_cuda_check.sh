@@ -16,7 +16,10 @@ test_bin=$(cargo test --release -p cleangate-kernels --no-run 2>&1 | sed -n 's/.
 [ -n "$test_bin" ] || { echo "could not find the kernels unit-test binary" >&2; exit 1; }
 cargo build --release -p cleangate-benches --bin oft_serve_gpu --bin rollout_gpu
 cargo build --release -p cleangate-service --bin cleangate
-grep -qxF '/.gpubin/' .git/info/exclude 2>/dev/null || echo '/.gpubin/' >> .git/info/exclude
+# (git's own path for it: in a worktree .git is a file, and the exclude file is the main checkout's)
+exclude="$(git rev-parse --git-path info/exclude)"
+mkdir -p "$(dirname "$exclude")"
+grep -qxF '/.gpubin/' "$exclude" 2>/dev/null || echo '/.gpubin/' >> "$exclude"
 mkdir -p .gpubin
 # Staged outside .gpubin and moved in as one archive at the end, so a device call that carries .gpubin while
 # this runs never sees loose binaries or half an archive. PREP_NAME (default bins) names the archive.
