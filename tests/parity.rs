@@ -186,8 +186,7 @@ fn check_all_taps(label: &str, tol: f64, load: &dyn Fn(&Case) -> OftPolicy) {
         note("input_embeddings", whole("input_embeddings", &tv(&emb.e)));
 
         // The serve's plan: past the last layer's attention only the head rows (`LlmPlan::outputs`).
-        let plan = LlmPlan::dense(emb.layout.len).with_outputs(emb.layout.head_rows.clone());
-        let out = policy.llm(&emb, &plan, None).expect("llm");
+        let out = policy.llm(&emb, &LlmPlan::for_head(&emb.layout), None).expect("llm");
         let rows = out.rows_at(emb.layout.head_rows.clone()).expect("head rows");
         note("final_hidden", whole("final_hidden", &tv(&rows)));
         let na = policy.head(&rows).expect("head");

@@ -171,7 +171,7 @@ fn main() -> anyhow::Result<()> {
         let emb = policy.embed(&input)?;
         device.synchronize()?;
         let t1 = Instant::now();
-        let out = policy.llm(&emb, &LlmPlan::dense(emb.layout.len).with_outputs(emb.layout.head_rows.clone()), None)?;
+        let out = policy.llm(&emb, &LlmPlan::for_head(&emb.layout), None)?;
         device.synchronize()?;
         let t2 = Instant::now();
         // The head rows' gather, the head, the actions' copy back (synchronises).
@@ -220,7 +220,7 @@ fn main() -> anyhow::Result<()> {
         std::thread::sleep(gap);
         let t0 = Instant::now();
         let emb = policy.embed(&input)?;
-        let out = policy.llm(&emb, &LlmPlan::dense(emb.layout.len).with_outputs(emb.layout.head_rows.clone()), None)?;
+        let out = policy.llm(&emb, &LlmPlan::for_head(&emb.layout), None)?;
         let na = policy.head_of(&out, emb.layout.head_rows.clone())?;
         let _ = policy.unnormalize(&na);
         serve.push(t0.elapsed());
@@ -390,11 +390,7 @@ fn ab_rounds(
                 let emb = policy.embed(input)?;
                 device.synchronize()?;
                 vis.push(t0.elapsed());
-                let out = policy.llm(
-                    &emb,
-                    &LlmPlan::dense(emb.layout.len).with_outputs(emb.layout.head_rows.clone()),
-                    None,
-                )?;
+                let out = policy.llm(&emb, &LlmPlan::for_head(&emb.layout), None)?;
                 let na = policy.head_of(&out, emb.layout.head_rows.clone())?;
                 let _ = policy.unnormalize(&na);
                 serve.push(t0.elapsed());

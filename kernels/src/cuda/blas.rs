@@ -455,7 +455,8 @@ impl Plan {
         let _ = lt::destroy_matmul_pref(pref);
         plan.candidates = heur?;
         plan.heuristic_count = plan.candidates.len();
-        if wide && widening_default() != gemm_candidates::Widening::None {
+        let how = widening_default();
+        if wide && how != gemm_candidates::Widening::None {
             let problem = gemm_candidates::Problem {
                 handle,
                 desc: plan.desc,
@@ -466,7 +467,7 @@ impl Plan {
                 cd: key.types.d(),
                 workspace_bytes,
             };
-            plan.candidates = gemm_candidates::widen(&problem, &plan.candidates, widening_default());
+            plan.candidates = gemm_candidates::widen(&problem, &plan.candidates, how);
         }
         plan.algo = plan.candidates[0];
         plan.tuned = plan.candidates.len() < 2;

@@ -75,11 +75,6 @@ impl ArrivalForecast {
         t.last = at;
     }
 
-    /// The client has gone (its session was reclaimed): no more windows for it.
-    pub fn forget(&mut self, client: ClientKey) {
-        self.clients.remove(&client);
-    }
-
     /// Keeps only the clients `alive` says are still there.
     pub fn retain(&mut self, alive: impl Fn(ClientKey) -> bool) {
         self.clients.retain(|k, _| alive(*k));
@@ -153,8 +148,8 @@ mod tests {
         assert_eq!(f.waiting(last + ms(10)), Waiting::SleepFor(ms(388)));
         assert_eq!(f.waiting(last + ms(399)), Waiting::Poll);
         assert_eq!(f.waiting(last + ms(403)), Waiting::Sleep, "the window has passed");
-        f.forget(7);
-        assert_eq!(f.window(last), None);
+        f.retain(|c| c != 7);
+        assert_eq!(f.window(last), None, "a client gone has no window");
     }
 
     /// Irregular arrivals, or a period outside the forecast's range, give no window.

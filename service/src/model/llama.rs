@@ -21,6 +21,7 @@ use cleangate_kernels::{DType, KernelError, StreamRole, Tensor};
 use super::arch::LlmArch;
 use super::error::{InferError, LoadError};
 use super::kv_base::{KvBase, KvRows};
+use super::layout::TokenLayout;
 use super::ops::{i32_on, split_cols};
 use super::weights::{Linear, Loader};
 use crate::skip::signals::{SignalAccumulator, SignalSpec};
@@ -104,6 +105,11 @@ impl LlmPlan {
     /// Every row of an L-token sequence.
     pub fn dense(len: usize) -> LlmPlan {
         LlmPlan { rows: (0..len as i32).collect(), skip: None, signals: None, collect_kv: None, outputs: None }
+    }
+
+    /// A dense serve's plan for `layout`: every row, and only the head rows past the last layer's attention.
+    pub fn for_head(layout: &TokenLayout) -> LlmPlan {
+        LlmPlan::dense(layout.len).with_outputs(layout.head_rows.clone())
     }
 
     /// This plan with only the final hidden rows at `positions` computed past the last layer's attention (unless

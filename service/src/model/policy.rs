@@ -591,8 +591,7 @@ impl OftPolicy {
         }
         let emb = self.embed(input)?;
         // The serve's plan (head rows only past the last attention), so the check captures no graph of its own.
-        let plan = LlmPlan::dense(emb.layout.len).with_outputs(emb.layout.head_rows.clone());
-        let out = self.llm(&emb, &plan, None)?;
+        let out = self.llm(&emb, &LlmPlan::for_head(&emb.layout), None)?;
         let Some(g) = self.head_graph_for(&out) else { return Ok(None) };
         let range = emb.layout.head_rows.clone();
         let fast = g.forward(&self.action_head, &out.hidden, &out.row_indices(range.clone())?)?;
@@ -617,7 +616,7 @@ impl OftPolicy {
         let emb = self.embed(input)?;
         self.device.synchronize()?; // the stage clocks read finished work (no-op on the CPU)
         let t1 = Instant::now();
-        let out = self.llm(&emb, &LlmPlan::dense(emb.layout.len).with_outputs(emb.layout.head_rows.clone()), None)?;
+        let out = self.llm(&emb, &LlmPlan::for_head(&emb.layout), None)?;
         self.device.synchronize()?;
         let t2 = Instant::now();
         let normalized_actions = self.head_of(&out, emb.layout.head_rows.clone())?;

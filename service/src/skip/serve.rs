@@ -9,6 +9,7 @@ use cleangate_kernels::StreamRole;
 
 use crate::model::gpu_kv_stage::prestage_enabled;
 use crate::model::kv_base::KvBase;
+use crate::model::llama::LlmPlan;
 use crate::model::policy::{Embeddings, OftPolicy};
 use crate::model::preprocess::prepare_image;
 use crate::model::stage_clock::StageClock;
@@ -264,7 +265,7 @@ pub fn serve_chunk(
     let head_rows = emb.layout.head_rows.clone();
     let (out, kept_tokens, version, consistency_score) = match kind {
         ServeKind::Dense if cfg.mechanism == Mechanism::Dense => {
-            let out = policy.llm(&emb, &dense_plan(&emb.layout, None, None).with_outputs(head_rows), None)?;
+            let out = policy.llm(&emb, &LlmPlan::for_head(&emb.layout), None)?;
             (out, span.len, index, None)
         }
         ServeKind::Dense => {
