@@ -1,4 +1,5 @@
 #!/usr/bin/env bash
+# Ran in session 26 on an H100 (benches/RESULTS.md, session 26; logs in benches/gpu/logs_s26/s25a/).
 # Written in session 25 and not run: no H100 or H200 could be had all session (every start refused or the machine
 # taken back mid-call). The A/B of that session's decoder changes, this commit's binaries (bins.tar.xz) against
 # 50d5480's (old.tar.xz):

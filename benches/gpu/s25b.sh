@@ -1,4 +1,5 @@
 #!/usr/bin/env bash
+# Ran in session 26 on an H100 (benches/RESULTS.md, session 26; logs in benches/gpu/logs_s26/s25b/).
 # Written in session 25 and not run (no machine; see s25a.sh). This commit's binaries with the defaults s25a settles (a CLEANGATE_* variable
 # given to the call is passed on): issue 6's whole sweep, `cleangate demo` in event mode (old.tar.xz's binaries, then
 # these), then issue 7's five arms in rollout (300 serves an arm)

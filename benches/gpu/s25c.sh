@@ -1,4 +1,5 @@
 #!/usr/bin/env bash
+# Ran in session 26 on an H100 (benches/RESULTS.md, session 26; logs in benches/gpu/logs_s26/s25c/).
 # Written in session 25 and not run (no machine; see s25a.sh). The rest of s25a (H100), this commit's binaries (bins.tar.xz) against 50d5480's (old.tar.xz):
 #   1. `cleangate demo` in event mode, old then new (event mode now polls while a GPU serve is in flight and around
 #      each steady controller's next request, `engine::arrival`);
