@@ -296,17 +296,18 @@ pub fn wide_search_default() -> bool {
 }
 
 /// How far the accumulating GEMMs' timing widens the heuristic's candidates (`gemm_candidates::Widening`):
-/// `CLEANGATE_ACC_GEMM_WIDE` = `0` the heuristic's own (8 on the H100), `cluster` with their other cluster shapes,
-/// `1` / `all` (the default) with split-K copies and the enumerated algorithms (read once; a bad value is reported
-/// on stderr and the default kept). Session 24 (s24a): every one of 21 shapes' winners under `all` was among the
-/// heuristic's 8, and `all` costs ≈ 0.15 s a shape against ≈ 0.01; `0` and `cluster` have not run on a card yet.
+/// `CLEANGATE_ACC_GEMM_WIDE` = `0` the heuristic's own (8 on the H100), `cluster` (the default) with their other
+/// cluster shapes, `1` / `all` with split-K copies and the enumerated algorithms (read once; a bad value is reported
+/// on stderr and the default kept). H100 (sessions 24 and 26): every winner under `all` was among the heuristic's 8,
+/// and `0` gave the same LLM stage; `cluster`'s 1×1 copies won at 375 rows (o-projection 31.5 → 29.2 µs), the
+/// primary-only arms' LLM stage −0.06 to −0.10 ms, and the dense warm-up took 0.2 s against `all`'s 0.7.
 pub fn widening_default() -> gemm_candidates::Widening {
     static HOW: std::sync::OnceLock<gemm_candidates::Widening> = std::sync::OnceLock::new();
     *HOW.get_or_init(|| {
         let v = std::env::var("CLEANGATE_ACC_GEMM_WIDE").ok();
         gemm_candidates::Widening::parse(v.as_deref()).unwrap_or_else(|e| {
-            eprintln!("cleangate: {e}; using the default (all)");
-            gemm_candidates::Widening::All
+            eprintln!("cleangate: {e}; using the default (cluster)");
+            gemm_candidates::Widening::Clusters
         })
     })
 }

@@ -11,8 +11,8 @@
 //! no enumerated algorithm won anywhere, and the same search over QKV and gate/up found nothing at ≥ 349 rows.
 //! Session 24 (s24a): every winner of 21 shapes was one of the heuristic's own 8 (its list holds split-K
 //! candidates too). `Widening` chooses the list: the heuristic's alone, with cluster-shape copies (which the wide
-//! search never varied; session 25, not yet run on a card), or the wide search (the default until an A/B on a card
-//! settles it).
+//! search never varied; the default since session 26, where on the H100 the 1×1 copies of the heuristic's 2×1
+//! picks won at 375 rows), or the wide search.
 
 use std::ffi::c_void;
 use std::mem::size_of;
@@ -252,10 +252,10 @@ fn clustered(p: &Problem, heuristic: &[sys::cublasLtMatmulAlgo_t]) -> Vec<sys::c
 pub enum Widening {
     /// The heuristic's candidates alone (`0`): session 24 (s24a) found every winner of `All` among them.
     None,
-    /// Plus their other cluster shapes (`cluster`; not yet run on a card).
+    /// Plus their other cluster shapes (`cluster`, the default since session 26: on the H100 its 1×1 copies won at
+    /// 375 rows, LLM stage −0.06 to −0.10 ms on the primary-only arms, warm-up 0.2 s against `all`'s 0.7).
     Clusters,
-    /// Plus split-K copies and the enumerated algorithms (`1` or `all`, the default: session 23's wide search, the
-    /// one measured on the H100).
+    /// Plus split-K copies and the enumerated algorithms (`1` or `all`: session 23's wide search).
     All,
 }
 
@@ -263,10 +263,10 @@ impl Widening {
     /// The switch's value → the widening; anything else is an error naming the values.
     pub fn parse(v: Option<&str>) -> Result<Widening, String> {
         match v.map(str::trim) {
-            None | Some("") | Some("1") | Some("all") => Ok(Widening::All),
+            None | Some("") | Some("cluster") => Ok(Widening::Clusters),
+            Some("1") | Some("all") => Ok(Widening::All),
             Some("0") | Some("none") => Ok(Widening::None),
-            Some("cluster") => Ok(Widening::Clusters),
-            Some(o) => Err(format!("CLEANGATE_ACC_GEMM_WIDE={o}: expected 0 (none), cluster or 1 (all, the default)")),
+            Some(o) => Err(format!("CLEANGATE_ACC_GEMM_WIDE={o}: expected 0 (none), cluster (the default) or 1 (all)")),
         }
     }
 }
@@ -311,7 +311,7 @@ mod tests {
 
     #[test]
     fn the_widening_switch_takes_its_three_values_and_names_them_otherwise() {
-        assert_eq!(Widening::parse(None), Ok(Widening::All));
+        assert_eq!(Widening::parse(None), Ok(Widening::Clusters));
         assert_eq!(Widening::parse(Some("cluster")), Ok(Widening::Clusters));
         assert_eq!(Widening::parse(Some("0")), Ok(Widening::None));
         assert_eq!(Widening::parse(Some("all")), Ok(Widening::All));

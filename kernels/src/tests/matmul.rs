@@ -263,7 +263,7 @@ fn the_wide_search_of_an_accumulating_gemm_never_touches_y_and_every_candidate_a
         assert!(record.pick_diff <= 1e-2, "{record:?}");
         let algos = blas.candidate_algos(GemmTypes::Bf16, shape, Epilogue::Accumulate, 1);
         assert_eq!(algos.len(), record.candidates);
-        // Under `all` (the default) the split-K copies are there; under `cluster` or `0` not.
+        // Under `all` the split-K copies are there; under `cluster` (the default) or `0` not.
         if crate::cuda::blas::widening_default() == crate::cuda::gemm_candidates::Widening::All {
             assert!(algos.iter().any(|a| a.2 > 1), "no split-K candidate was accepted: {algos:?}");
         }
