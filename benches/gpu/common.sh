@@ -24,7 +24,7 @@
 #                     per marked phase.
 #   cap_left / gpu_dense_gap / gpu_torch_gap / gpu_spaced_serves / gpu_rollout_arms / gpu_packed_out / gpu_sweep /
 #   gpu_flash_sass / gpu_flash_ncu / gpu_tune_vision / gpu_rollout_fitting / gpu_rollout_and_close /
-#   gpu_rollout_short / gpu_demo — below, where they are defined.
+#   gpu_rollout_short / gpu_demo / TARGET_ARMS — below, where they are defined.
 gpu_setup() {
   cd "$(dirname "${BASH_SOURCE[0]}")/../.." || return 1
   OUT="${OUT:-/tmp/$1_out}"
@@ -213,6 +213,10 @@ gpu_packed_out() {
 # gpu_sweep LABEL BIN [ARGS] — BIN/oft_serve_gpu's dense serve and issue 6's sweep (20 runs, 20 ms apart; a phase mark; ARGS passed on),
 #                     log $OUT/sweep_LABEL.log, the rows printed; appends sweep_LABEL=rc. SWEEP_TIMEOUT: its limit in s
 #                     (default 110).
+# TARGET_ARMS — the sweep arms that issues 6 and 7's targets read (dense, the two refresh presets, delete / reuse ×
+#                     primary / all at r = 0.9), as repeatable --arm arguments: gpu_sweep LABEL BIN "${TARGET_ARMS[@]}".
+TARGET_ARMS=(--arm dense --arm "vc+refresh r=0.9" --arm "vp+refresh r=0.9" --arm "delete primary r=0.9"
+  --arm "reuse primary r=0.9" --arm "delete all r=0.9" --arm "reuse all r=0.9")
 gpu_sweep() {
   local label=$1 bin=$2
   shift 2  # the rest: more oft_serve_gpu arguments

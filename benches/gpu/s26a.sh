@@ -8,10 +8,8 @@ here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_packed_out s26a
 gpu_setup s26a
-arms=(--arm dense --arm "vc+refresh r=0.9" --arm "vp+refresh r=0.9" --arm "delete primary r=0.9"
-  --arm "reuse primary r=0.9" --arm "delete all r=0.9" --arm "reuse all r=0.9")
 for round in 1 2; do
-  [ "$(cap_left)" -gt 40 ] && CLEANGATE_ACC_GEMM_WIDE=0 SWEEP_TIMEOUT=45 gpu_sweep "narrow$round" "$BIN" "${arms[@]}"
-  [ "$(cap_left)" -gt 40 ] && CLEANGATE_ACC_GEMM_WIDE=1 SWEEP_TIMEOUT=45 gpu_sweep "all$round" "$BIN" "${arms[@]}"
+  [ "$(cap_left)" -gt 40 ] && CLEANGATE_ACC_GEMM_WIDE=0 SWEEP_TIMEOUT=45 gpu_sweep "narrow$round" "$BIN" "${TARGET_ARMS[@]}"
+  [ "$(cap_left)" -gt 40 ] && CLEANGATE_ACC_GEMM_WIDE=1 SWEEP_TIMEOUT=45 gpu_sweep "all$round" "$BIN" "${TARGET_ARMS[@]}"
 done
 echo "rc:$rcs total $(el) s"
