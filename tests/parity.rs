@@ -317,7 +317,7 @@ fn edit_header(file: &Path, key: &str, edit: impl Fn(&mut serde_json::Value)) {
     let mut header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).expect("header");
     edit(header.get_mut(key).unwrap_or_else(|| panic!("{key} not in {}", file.display())));
     let mut h = serde_json::to_vec(&header).expect("json");
-    while h.len() % 8 != 0 {
+    while !h.len().is_multiple_of(8) {
         h.push(b' ');
     }
     let mut out = (h.len() as u64).to_le_bytes().to_vec();

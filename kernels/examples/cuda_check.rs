@@ -665,7 +665,7 @@ impl BenchAttn {
             k: &self.k,
             v: &self.v,
             kv_pos: &self.pos,
-            base: (self.nb > 0).then(|| KvBase { k: &self.bk, v: &self.bv, rows: &self.brows, pos: &self.bpos }),
+            base: (self.nb > 0).then_some(KvBase { k: &self.bk, v: &self.bv, rows: &self.brows, pos: &self.bpos }),
             heads,
             kv_heads: heads,
             causal: false,

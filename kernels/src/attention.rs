@@ -85,7 +85,7 @@ pub(crate) struct AttnDims {
 pub(crate) fn check_dims(a: &AttnArgs<'_>) -> Result<AttnDims> {
     let (nq, qc) = a.q.dims2(OP, "q")?;
     let (nf, kc) = a.k.dims2(OP, "k")?;
-    if a.heads == 0 || a.kv_heads == 0 || a.heads % a.kv_heads != 0 || qc == 0 || qc % a.heads != 0 {
+    if a.heads == 0 || a.kv_heads == 0 || !a.heads.is_multiple_of(a.kv_heads) || qc == 0 || qc % a.heads != 0 {
         return Err(KernelError::Invalid {
             op: OP,
             what: format!("q has {qc} columns; heads {} and kv_heads {} do not fit", a.heads, a.kv_heads),

@@ -39,7 +39,7 @@ pub fn rope_inplace(x: &mut Tensor, pos: &Tensor, heads: usize, theta: f32) -> R
     }
     const OP: &str = "rope";
     let (rows, cols) = x.dims2(OP, "x")?;
-    if heads == 0 || cols % heads != 0 || cols == 0 || (cols / heads) % 2 != 0 {
+    if heads == 0 || cols % heads != 0 || cols == 0 || !(cols / heads).is_multiple_of(2) {
         return Err(KernelError::Invalid {
             op: OP,
             what: format!("{cols} columns do not split into {heads} heads of even, non-zero size"),

@@ -29,8 +29,7 @@ fn main() -> anyhow::Result<()> {
             let (args, stop) = (cli.args.clone(), Arc::clone(&stop));
             std::thread::spawn(move || -> anyhow::Result<controller::ControllerReport> {
                 let source = args.source()?;
-                Ok(controller::run(&args.config(), &source, &stop)
-                    .map_err(|e| anyhow::anyhow!("controller {i}: {e}"))?)
+                controller::run(&args.config(), &source, &stop).map_err(|e| anyhow::anyhow!("controller {i}: {e}"))
             })
         })
         .collect();

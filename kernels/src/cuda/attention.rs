@@ -64,7 +64,7 @@ impl AttnKernel {
 /// The kernel that actually computes the outputs of `a` when `kernel` is asked for: Flash, Tiled or Simple.
 pub fn resolve_kernel(k: &Kernels, a: &AttnArgs<'_>, s: &CudaStream, kernel: AttnKernel) -> AttnKernel {
     let d = a.q.dims().get(1).copied().unwrap_or(0) / a.heads.max(1);
-    let tiled_ok = d > 0 && d % 32 == 0 && d <= 128;
+    let tiled_ok = d > 0 && d.is_multiple_of(32) && d <= 128;
     match kernel {
         AttnKernel::Flash | AttnKernel::Auto if attention_flash::flash_supported(k, a, s) => AttnKernel::Flash,
         AttnKernel::Flash | AttnKernel::Tiled if tiled_ok => AttnKernel::Tiled,
@@ -105,7 +105,7 @@ pub fn launch_attention(
 ) -> Result<()> {
     let (nq, qc) = a.q.dims2(OP, "q")?;
     let (nf, kc) = a.k.dims2(OP, "k")?;
-    ensure!(a.heads > 0 && a.kv_heads > 0 && a.heads % a.kv_heads == 0 && qc % a.heads == 0, OP, "heads");
+    ensure!(a.heads > 0 && a.kv_heads > 0 && a.heads.is_multiple_of(a.kv_heads) && qc % a.heads == 0, OP, "heads");
     let d = qc / a.heads;
     ensure!(kc == a.kv_heads * d && a.v.dims() == a.k.dims(), OP, "k/v shapes");
     ensure!(out.dims() == [nq, qc] && out.dtype() == a.q.dtype(), OP, "out must be [{nq}, {qc}] {}", a.q.dtype());

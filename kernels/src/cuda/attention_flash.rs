@@ -356,7 +356,7 @@ const PROBE_DMAX: usize = 128;
 
 /// The compiled padded head dim for head_dim `d`, if any.
 pub fn flash_padded_dim(d: usize) -> Option<usize> {
-    if d == 0 || d % 8 != 0 {
+    if d == 0 || !d.is_multiple_of(8) {
         return None;
     }
     let dp = d.div_ceil(16) * 16;
@@ -388,7 +388,7 @@ pub fn flash_supported(k: &Kernels, a: &AttnArgs<'_>, s: &CudaStream) -> bool {
     let (Ok((_, qc)), Ok((_, kc))) = (a.q.dims2(OP, "q"), a.k.dims2(OP, "k")) else {
         return false;
     };
-    if a.heads == 0 || a.kv_heads == 0 || a.heads % a.kv_heads != 0 || qc % a.heads != 0 || a.heads > 65535 {
+    if a.heads == 0 || a.kv_heads == 0 || !a.heads.is_multiple_of(a.kv_heads) || qc % a.heads != 0 || a.heads > 65535 {
         return false;
     }
     let d = qc / a.heads;
@@ -480,20 +480,24 @@ impl FlashRaw {
 
     /// Checks what the kernels assume of the sizes and addresses (d, alignment, grid limits).
     pub fn validate(&self) -> Result<()> {
-        ensure!(self.heads > 0 && self.kv_heads > 0 && self.heads % self.kv_heads == 0, OP, "heads");
+        ensure!(self.heads > 0 && self.kv_heads > 0 && self.heads.is_multiple_of(self.kv_heads), OP, "heads");
         ensure!(self.heads <= 65535, OP, "{} heads exceed the grid limit", self.heads);
         ensure!(flash_padded_dim(self.d) == Some(self.dp), OP, "head_dim {} has no d{} kernel", self.d, self.dp);
         ensure!(self.nq <= i32::MAX as usize && self.nf + self.nb <= i32::MAX as usize, OP, "too many rows");
         ensure!(self.nb_total <= i32::MAX as usize, OP, "base too large");
         ensure!(
-            self.qp % 16 == 0 && self.kp % 16 == 0 && self.vp % 16 == 0 && self.bk % 16 == 0 && self.bv % 16 == 0,
+            self.qp.is_multiple_of(16)
+                && self.kp.is_multiple_of(16)
+                && self.vp.is_multiple_of(16)
+                && self.bk.is_multiple_of(16)
+                && self.bv.is_multiple_of(16),
             OP,
             "q/k/v/base device addresses must be 16-byte aligned"
         );
         ensure!(self.nb == 0 || (self.bk != 0 && self.bv != 0 && self.brows != 0 && self.bpos != 0), OP, "base");
         ensure!(self.batch >= 1 && self.batch <= 65535, OP, "batch {}", self.batch);
         ensure!(
-            self.batch == 1 || ((self.zstride * 2) % 16 == 0 && (self.zstride_in * 2) % 16 == 0),
+            self.batch == 1 || ((self.zstride * 2).is_multiple_of(16) && (self.zstride_in * 2).is_multiple_of(16)),
             OP,
             "batch strides must keep 16-byte alignment"
         );
@@ -506,7 +510,11 @@ impl FlashRaw {
             self.heads * self.d,
             self.kv_heads * self.d
         );
-        ensure!(self.q_rs % 8 == 0 && self.kv_rs % 8 == 0, OP, "row strides must keep 16-byte alignment");
+        ensure!(
+            self.q_rs.is_multiple_of(8) && self.kv_rs.is_multiple_of(8),
+            OP,
+            "row strides must keep 16-byte alignment"
+        );
         ensure!(self.q_rs <= i32::MAX as usize && self.kv_rs <= i32::MAX as usize, OP, "row strides too large");
         ensure!((1..=MAX_SPLITS).contains(&self.splits), OP, "{} splits (1..={MAX_SPLITS})", self.splits);
         ensure!(self.splits == 1 || self.part != 0, OP, "split-KV needs `part`");
@@ -520,7 +528,7 @@ type Common = FlashRaw;
 fn common(a: &AttnArgs<'_>, s: &CudaStream) -> Result<Common> {
     let (nq, qc) = a.q.dims2(OP, "q")?;
     let (nf, kc) = a.k.dims2(OP, "k")?;
-    ensure!(a.heads > 0 && a.kv_heads > 0 && a.heads % a.kv_heads == 0 && qc % a.heads == 0, OP, "heads");
+    ensure!(a.heads > 0 && a.kv_heads > 0 && a.heads.is_multiple_of(a.kv_heads) && qc % a.heads == 0, OP, "heads");
     ensure!(a.heads <= 65535, OP, "{} heads exceed the grid limit", a.heads);
     let d = qc / a.heads;
     let Some(dp) = flash_padded_dim(d) else {

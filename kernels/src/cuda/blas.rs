@@ -877,9 +877,9 @@ impl Blas {
         let wide = epilogue == Epilogue::Accumulate && self.wide.load(std::sync::atomic::Ordering::Relaxed);
         let mut inner = self.inner.lock();
         let handle = inner.handle;
-        if !inner.plans.contains_key(&key) {
+        if let std::collections::hash_map::Entry::Vacant(e) = inner.plans.entry(key) {
             let plan = Plan::new(handle, &key, self.workspace.len(), wide)?;
-            inner.plans.insert(key, plan);
+            e.insert(plan);
         }
         let plan = inner
             .plans
@@ -896,7 +896,7 @@ impl Blas {
         }
         let (ws, _ws_guard) = self.workspace.device_ptr(&self.stream);
         if !plan.tuned && (wide || shape.n <= ALWAYS_TUNE_N || tuning_enabled()) && !self.capturing() {
-            let best = self.tune(handle, &key, plan, x, w, ws as u64)?;
+            let best = self.tune(handle, &key, plan, x, w, ws)?;
             if let Some(p) = inner.plans.get_mut(&key) {
                 p.algo = best;
                 p.tuned = true;
@@ -905,7 +905,7 @@ impl Blas {
         let Some(plan) = inner.plans.get(&key) else {
             return Err(KernelError::Cuda { during: "cuBLASLt plan cache", message: "plan vanished".into() });
         };
-        self.enqueue(handle, plan, epilogue, &plan.algo, (x, w, y, ws as u64), &self.stream)
+        self.enqueue(handle, plan, epilogue, &plan.algo, (x, w, y, ws), &self.stream)
             .map_err(blas_err("cublasLtMatmul"))
     }
 }

@@ -217,7 +217,7 @@ pub fn add_inplace(k: &Kernels, s: &CudaStream, x: &mut Tensor, r: &Tensor) -> R
 pub fn layerscale_inplace(k: &Kernels, s: &CudaStream, x: &mut Tensor, gamma: &Tensor, cols: usize) -> Result<()> {
     const OP: &str = "layerscale";
     ensure!(
-        gamma.len() == cols && (cols == 0 || x.len() % cols == 0),
+        gamma.len() == cols && (cols == 0 || x.len().is_multiple_of(cols)),
         OP,
         "gamma has {} values for {cols} columns",
         gamma.len()
@@ -364,7 +364,7 @@ pub fn rope_inplace(
 ) -> Result<()> {
     const OP: &str = "rope";
     let (rows, cols) = row_dims(OP, x)?;
-    ensure!(heads > 0 && cols % heads == 0 && (cols / heads) % 2 == 0, OP, "{cols} columns, {heads} heads");
+    ensure!(heads > 0 && cols % heads == 0 && (cols / heads).is_multiple_of(2), OP, "{cols} columns, {heads} heads");
     let head_dim = cols / heads;
     ensure!(pos.len() == rows && pos.dtype() == DType::I32, OP, "pos must be {rows} i32");
     ensure!(

@@ -30,6 +30,8 @@ pub struct RawOps<'a> {
     pub pdl: bool,
 }
 
+// The launchers' shared safety contract is the module's `# Safety` section above, not one section a method.
+#[allow(clippy::missing_safety_doc)]
 impl<'a> RawOps<'a> {
     pub fn new(k: &'a Kernels, s: &'a CudaStream, dt: DType) -> Result<RawOps<'a>> {
         match dt {
@@ -331,7 +333,11 @@ impl<'a> RawOps<'a> {
 
     /// im2col: img (c, h, w) → out ((h/p)·(w/p), c·p·p).
     pub unsafe fn im2col(&self, img: u64, out: u64, c: usize, h: usize, w: usize, p: usize) -> Result<()> {
-        ensure!(p > 0 && h % p == 0 && w % p == 0 && c * h * w <= i32::MAX as usize, "im2col", "patch {p}");
+        ensure!(
+            p > 0 && h.is_multiple_of(p) && w.is_multiple_of(p) && c * h * w <= i32::MAX as usize,
+            "im2col",
+            "patch {p}"
+        );
         let n = (h / p) * (w / p) * c * p * p;
         if n == 0 {
             return Ok(());

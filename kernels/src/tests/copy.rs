@@ -69,13 +69,13 @@ fn every_dtype_and_duplicate() {
         let id = duplicate(&i).unwrap();
         assert_eq!(id.to_host_storage().unwrap(), i.to_host_storage().unwrap());
         // cast on the device: f32 → bf16 rounds to nearest even, bf16 → f32 is exact.
-        let f = f32_on(&[3], &[1.0, 1.00390625, f32::NAN], &dev);
+        let f = f32_on(&[3], &[1.0, 1.0 + 1.0 / 256.0, f32::NAN], &dev);
         let fb = cast(&f, DType::Bf16).unwrap();
         assert_eq!(fb.dtype(), DType::Bf16);
         let back = host(&cast(&fb, DType::F32).unwrap());
         assert_eq!(&back[..2], &[1.0, 1.0]);
         assert!(back[2].is_nan());
-        assert_eq!(host(&cast(&f, DType::F32).unwrap())[..2], [1.0, 1.00390625]);
+        assert_eq!(host(&cast(&f, DType::F32).unwrap())[..2], [1.0, 1.0 + 1.0 / 256.0]);
     }
 }
 

@@ -92,7 +92,7 @@ impl ShadowSlot {
         let s = lock(&self.state);
         let (s, _) = self
             .finished
-            .wait_timeout_while(s, timeout, |s| !s.completed.is_some_and(|c| c >= version))
+            .wait_timeout_while(s, timeout, |s| s.completed.is_none_or(|c| c < version))
             .unwrap_or_else(|p| p.into_inner());
         s.completed.is_some_and(|c| c >= version)
     }

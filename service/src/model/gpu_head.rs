@@ -85,7 +85,7 @@ impl HeadGraphs {
     pub fn forward(&self, head: &ActionHead, hidden: &Tensor, idx: &[i32]) -> Result<Vec<f32>, InferError> {
         let (n, h) = hidden.dims2("action_head", "rows")?;
         let a = head.arch.input_rows;
-        if a == 0 || idx.is_empty() || idx.len() % a != 0 {
+        if a == 0 || idx.is_empty() || !idx.len().is_multiple_of(a) {
             return Err(KernelError::Invalid {
                 op: "action_head",
                 what: format!("{} rows do not split into steps of {a}", idx.len()),
@@ -106,7 +106,7 @@ impl HeadGraphs {
         let dev = hidden.device().clone();
         let s = self.backend.stream.clone();
         let mut slot = self.runner.lock();
-        if !slot.as_ref().is_some_and(|r| r.ws.chunk == chunk) {
+        if slot.as_ref().is_none_or(|r| r.ws.chunk != chunk) {
             *slot = Some(Runner { ws: Workspace::new(&dev, head, chunk, h)?, graph: None });
         }
         let Some(runner) = slot.as_mut() else {

@@ -433,7 +433,9 @@ impl EmbedGraphs {
     pub fn supports(&self, p: &EmbedParts<'_>) -> bool {
         let ok = |v: &Vit| {
             let s = &v.arch.spec;
-            s.num_heads > 0 && s.embed_dim % s.num_heads == 0 && flash_padded_dim(s.embed_dim / s.num_heads).is_some()
+            s.num_heads > 0
+                && s.embed_dim.is_multiple_of(s.num_heads)
+                && flash_padded_dim(s.embed_dim / s.num_heads).is_some()
         };
         let loaded = self.backend.kernels().map(|k| k.func("attention_flash_bf16_d128").is_ok()).unwrap_or(false);
         loaded && ok(p.dino) && ok(p.siglip) && p.dino.arch.patches() == p.siglip.arch.patches()

@@ -5,7 +5,12 @@
 /// Per-patch cosine similarity of two (h, w, 3) u8 images; patches in raster order.
 /// Returns `None` if the shapes differ or `patch` does not divide them.
 pub fn patch_cosine(cur: &[u8], prev: &[u8], h: usize, w: usize, patch: usize) -> Option<Vec<f32>> {
-    if cur.len() != h * w * 3 || prev.len() != cur.len() || patch == 0 || h % patch != 0 || w % patch != 0 {
+    if cur.len() != h * w * 3
+        || prev.len() != cur.len()
+        || patch == 0
+        || !h.is_multiple_of(patch)
+        || !w.is_multiple_of(patch)
+    {
         return None;
     }
     let (gh, gw) = (h / patch, w / patch);

@@ -102,7 +102,7 @@ pub enum ServeKind {
 pub fn serve_kind(p: &Provenance, index: u64) -> ServeKind {
     match p {
         _ if index == 0 => ServeKind::Dense,
-        Provenance::Anchor(n) if index % *n as u64 == 0 => ServeKind::Dense,
+        Provenance::Anchor(n) if index.is_multiple_of(*n as u64) => ServeKind::Dense,
         _ => ServeKind::Sparse,
     }
 }
