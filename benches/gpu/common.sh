@@ -307,11 +307,16 @@ gpu_rollout_and_close() {
 # gpu_rollout_short LABEL BIN CHUNKS ARMS [VAR=VALUE...] — BIN/rollout_gpu with CHUNKS serves an arm over ARMS,
 #                     W = 400 ms, episodes of 50, no contention phase, those variables set (a phase mark); log
 #                     $OUT/rollout_LABEL.log, the arms' rows and A's stage line printed; appends rollout_LABEL=rc.
+#                     Timeout $ROLLOUT_SHORT_TIMEOUT, default 30 s (load, warm-up) + 0.3 s a serve (at W = 400 ms
+#                     two controllers make 0.2 s a serve; s25c's fixed 75 s cut a third arm off).
 gpu_rollout_short() {
   local label=$1 bin=$2 chunks=$3 arms=$4
   shift 4
+  local narms limit
+  narms=$(echo "$arms" | tr ',' '\n' | grep -c .)
+  limit=${ROLLOUT_SHORT_TIMEOUT:-$(( 30 + chunks * narms * 3 / 10 ))}
   gpu_mark "rollout $label"
-  env "$@" timeout 75 "$bin/rollout_gpu" --chunks "$chunks" --window-ms 400 --episode 50 --arms "$arms" \
+  env "$@" timeout "$limit" "$bin/rollout_gpu" --chunks "$chunks" --window-ms 400 --episode 50 --arms "$arms" \
     --contention-chunks 0 > "$OUT/rollout_$label.log" 2>&1
   rcs="$rcs rollout_$label=$?"
   echo "---- rollout $label ($arms, $chunks serves${*:+, $*}) at $(el) s"

@@ -7,7 +7,7 @@
 #   3. the self-harvesting baselines vc and vp in short rollouts, new then old (their LLM stage read 0.5 ms slower in
 #      session 26's five-arm rollout than in session 24's, with no old-binary run to compare on the same machine).
 # Logs packed in $OUT/s27a.tar.xz, printout $OUT/stdout.txt.
-#   run(command="CAP=330 bash benches/gpu/s27a.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+#   run(command="CAP=340 bash benches/gpu/s27a.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
@@ -23,7 +23,7 @@ for v in cluster1 narrow1; do
   echo "---- accumulating GEMM tuning, $v (candidates (the heuristic's own), heuristic ms, best ms (rank; id tile split cluster))"
   grep -E "Accumulate" "$OUT/sweep_$v.log" | head -12
 done
-[ "$(cap_left)" -gt 80 ] && gpu_rollout_short new "$BIN" 100 vc,vp
-[ "$(cap_left)" -gt 80 ] && gpu_rollout_short old "$BIN/old" 100 vc,vp
+[ "$(cap_left)" -gt 95 ] && gpu_rollout_short new "$BIN" 100 vc,vp
+[ "$(cap_left)" -gt 95 ] && gpu_rollout_short old "$BIN/old" 100 vc,vp
 gpu_clock_summary
 echo "rc:$rcs total $(el) s"
