@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Written in session 26 for the next lease (H100), f6d3801's binaries (bins.tar.xz: the `cluster` widening default)
+# Written in session 26 for the next lease (H100), this tree's binaries (bins.tar.xz: the `cluster` widening default)
 # against 50d5480's (old.tar.xz, before the output-row trim):
 #   1. the kernels, parity and cuda_graphs CUDA tests (the default's candidate list changed);
 #   2. issue 6/7's target arms: the default (`cluster`) and CLEANGATE_ACC_GEMM_WIDE=0 alternated twice (session 26 ran
