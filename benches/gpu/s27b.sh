@@ -20,8 +20,8 @@ ncu_gemms() {  # $1: label, then extra ncu arguments
   local label=$1
   shift
   CLEANGATE_ACC_GEMM_SEARCH=0 CLEANGATE_VISION_TUNE=0 timeout $(( $(cap_left) - 20 )) "$NCU" --graph-profiling node \
-    -k 'regex:nvjet.*(_badd_|_bz_coop[AB]_T)' --launch-count 2000 --section SpeedOfLight "$@" --clock-control none --cache-control none --csv \
-    --print-units base "$BIN/oft_serve_gpu" --runs 2 --warmup 1 --sweep --arm "delete primary r=0.9" \
+    -k 'regex:nvjet.*(_badd_|_bz_coop[AB]_T)' --launch-count 2000 --section SpeedOfLight "$@" --clock-control none \
+    --cache-control none --csv --print-units base "$BIN/oft_serve_gpu" --runs 2 --warmup 1 --sweep --arm "delete primary r=0.9" \
     > "$OUT/ncu_$label.csv" 2> "$OUT/ncu_$label.log"
   local rc=$?
   rcs="$rcs ncu_$label=$rc"
