@@ -183,6 +183,16 @@ pub fn vision_serial() -> bool {
     *ON.get_or_init(|| std::env::var("CLEANGATE_VISION_SERIAL").is_ok_and(|v| v == "1"))
 }
 
+/// Whether the embedding graph records E's rows that no view feeds (proprio, BOS, prompt, stop, action slots) on the
+/// serve stream before the branches' join (session 26; `EmbedGraphs::record`), where that stream waits for the
+/// longer SigLIP branch, rather than after the projector, on the critical path. `CLEANGATE_EMBED_ROWS_EARLY=0` (an
+/// A/B switch, read once) keeps the old order. Same kernels and the same bits either way. Predicted on the H100: the
+/// vision stage ≈ 0.03–0.04 ms shorter (session 22's profile: ≈ 40 µs of kernels, 6 launches).
+pub fn embed_rows_early() -> bool {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| cleangate_kernels::env_switch::env_switch("CLEANGATE_EMBED_ROWS_EARLY", true))
+}
+
 /// `CLEANGATE_VISION_PAIRED=1` (an A/B switch, session 15; `EmbedGraphs::set_paired` sets it per policy): the
 /// two backbones run as one zero-padded pair, each block's GEMMs one strided-batch call over both
 /// (`gpu_vit_pair`), instead of two forked branches. Same results up to the GEMMs' summation order. Measured
@@ -648,6 +658,28 @@ impl EmbedGraphs {
         let (sd, _, _, _) = vit_dims(p.siglip);
         let fw = dd + sd;
         let h = self.hidden;
+        // E's rows that no view feeds: the proprio token (fc1 GELU fc2 of the uploaded proprio), the BOS, prompt and
+        // stop rows (token embeddings) and the zero action slots. By default (`embed_rows_early`) on the serve stream
+        // after the DINOv2 branch and before the join, where that stream would wait for the longer SigLIP branch
+        // (session 22's profile: ≈ 40 µs of kernels, on the critical path after the projector). Nothing in either
+        // branch touches E. With the paired backbones (one chain after the join) they go after the projector.
+        let early = embed_rows_early() && pair.is_none();
+        let rows_without_views = || -> Result<(), KernelError> {
+            // SAFETY: as the calls below: workspace ranges sized by `Workspace::new`, weights of their documented
+            // shapes.
+            unsafe {
+                lin(ws.inputs.at(ws.proprio_at), &p.proprio.fc1, ws.proprio_h.p, 1, true)?;
+                lin(ws.proprio_h.p, &p.proprio.fc2, ws.e.at(layout.proprio * h), 1, false)?;
+                let vocab = p.table.dims()[0];
+                let table = ptr(p.table, &s)?;
+                ops.gather_rows(table, ws.inputs.p, ws.e.at(layout.bos * h), 1, vocab, h)?;
+                ops.gather_rows(table, ws.inputs.at(1), ws.e.at(layout.prompt.start * h), text - 1, vocab, h)?;
+                ops.gather_rows(table, ws.inputs.at(ws.len_cap), ws.e.at(layout.stop * h), 1, vocab, h)?;
+                let a = &layout.action_slots;
+                ops.zero(ws.e.at(a.start * h), a.len() * h * 2)?;
+            }
+            Ok(())
+        };
         // SAFETY (all raw calls): addresses are workspace ranges sized by `Workspace::new` for these dims
         // (views, patches, widths, len_cap ≥ layout.len) or weights of the shapes their structs document.
         // Both views: crop (or copy) and both backbones' pixels, one kernel. Then fork: SigLIP on the side
@@ -705,27 +737,20 @@ impl EmbedGraphs {
                     }
                 }
             }
+            if early {
+                rows_without_views()?;
+            }
             if !serial {
                 s.join(&side).map_err(drv("cuStreamWaitEvent (join)"))?;
             }
         }
-        unsafe {
-            // Projector: fc1 GELU fc2 GELU fc3 → E rows 1..1+views·np.
-            let rows = views * np;
-            lin(ws.fused.p, &p.projector.fc1, ws.p1.p, rows, true)?;
-            lin(ws.p1.p, &p.projector.fc2, ws.p2.p, rows, true)?;
-            lin(ws.p2.p, &p.projector.fc3, ws.e.at(layout.views[0].start * h), rows, false)?;
-            // Proprio: fc1 GELU fc2 → its row.
-            lin(ws.inputs.at(ws.proprio_at), &p.proprio.fc1, ws.proprio_h.p, 1, true)?;
-            lin(ws.proprio_h.p, &p.proprio.fc2, ws.e.at(layout.proprio * h), 1, false)?;
-            // Text rows, the stop row and the zero action slots.
-            let vocab = p.table.dims()[0];
-            let table = ptr(p.table, &s)?;
-            ops.gather_rows(table, ws.inputs.p, ws.e.at(layout.bos * h), 1, vocab, h)?;
-            ops.gather_rows(table, ws.inputs.at(1), ws.e.at(layout.prompt.start * h), text - 1, vocab, h)?;
-            ops.gather_rows(table, ws.inputs.at(ws.len_cap), ws.e.at(layout.stop * h), 1, vocab, h)?;
-            let a = &layout.action_slots;
-            ops.zero(ws.e.at(a.start * h), a.len() * h * 2)?;
+        // Projector: fc1 GELU fc2 GELU fc3 → E rows 1..1+views·np.
+        let rows = views * np;
+        lin(ws.fused.p, &p.projector.fc1, ws.p1.p, rows, true)?;
+        lin(ws.p1.p, &p.projector.fc2, ws.p2.p, rows, true)?;
+        lin(ws.p2.p, &p.projector.fc3, ws.e.at(layout.views[0].start * h), rows, false)?;
+        if !early {
+            rows_without_views()?;
         }
         Ok(())
     }
