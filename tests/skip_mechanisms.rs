@@ -412,9 +412,9 @@ fn only_the_output_rows_are_computed_past_the_last_attention() {
         let span = span_for(&emb.layout, SkipViews::Primary);
         let spec = signal_spec(&emb.layout, span, SignalLayers::defaults_for(layers));
         let head: Vec<i32> = emb.layout.head_rows.clone().map(|r| r as i32).collect();
-        let whole = p.llm(&emb, &dense_plan(&emb.layout, Some(spec.clone()), Some(span)), None).unwrap();
-        let plan = outputs(dense_plan(&emb.layout, Some(spec.clone()), Some(span)), emb.layout.head_rows.clone());
-        let trimmed = p.llm(&emb, &plan, None).unwrap();
+        let dense = dense_plan(&emb.layout, Some(spec), Some(span));
+        let whole = p.llm(&emb, &dense, None).unwrap();
+        let trimmed = p.llm(&emb, &outputs(dense.clone(), emb.layout.head_rows.clone()), None).unwrap();
         assert_eq!(trimmed.positions, head, "{}", tp.name);
         assert_eq!(trimmed.hidden.dims(), &[head.len(), p.info().hidden], "{}", tp.name);
         let e = rel_l2(&rows(&trimmed, &head), &rows(&whole, &head));
@@ -425,7 +425,7 @@ fn only_the_output_rows_are_computed_past_the_last_attention() {
         };
         assert_eq!(kv(&trimmed), kv(&whole), "{}: the KV rows must not move", tp.name);
         // A refresh: no output rows, the same products.
-        let none = p.llm(&emb, &outputs(dense_plan(&emb.layout, Some(spec.clone()), Some(span)), 0..0), None).unwrap();
+        let none = p.llm(&emb, &outputs(dense, 0..0), None).unwrap();
         assert!(none.positions.is_empty() && none.hidden.dims()[0] == 0, "{}", tp.name);
         assert_eq!(none.signals, whole.signals, "{}", tp.name);
         assert_eq!(kv(&none), kv(&whole), "{}", tp.name);

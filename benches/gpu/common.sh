@@ -324,15 +324,16 @@ gpu_rollout_short() {
 }
 # gpu_demo LABEL BIN [WAIT] — BIN/cleangate demo (vc+refresh, synthetic:oft-7b, 60 chunks at W = 400 ms, one process with
 #                     the service and the controller through iceoryx2; --wait and --client-wait WAIT, default event; a
-#                     phase mark); log $OUT/demo_LABEL.log and metrics $OUT/demo_LABEL.json, the latency rows printed;
-#                     appends demo_LABEL=rc.
+#                     phase mark; timeout $DEMO_TIMEOUT, default 90 s); log $OUT/demo_LABEL.log and metrics
+#                     $OUT/demo_LABEL.json, the start-up's ready lines and the latency rows printed; appends demo_LABEL=rc.
 gpu_demo() {
   local label=$1 bin=$2 wait=${3:-event}
   gpu_mark "demo $label"
-  timeout 90 "$bin/cleangate" demo --model synthetic:oft-7b --device cuda --preset vc+refresh --chunks 60 \
+  timeout "${DEMO_TIMEOUT:-90}" "$bin/cleangate" demo --model synthetic:oft-7b --device cuda --preset vc+refresh --chunks 60 \
     --episodes 1 --status-interval-s 0 --wait "$wait" --client-wait "$wait" --metrics-out "$OUT/demo_$label.json" \
     > "$OUT/demo_$label.log" 2>&1
   rcs="$rcs demo_$label=$?"
   echo "---- demo $label, vc+refresh, --wait $wait at $(el) s"
-  grep -E "^(round_trip|queue|serve|upload|vision|llm|head|refresh) |^chunks" "$OUT/demo_$label.log" | head -12
+  grep -E "ready on|skip mode warmed|^(round_trip|queue|serve|upload|vision|llm|head|refresh) |^chunks" \
+    "$OUT/demo_$label.log" | head -16
 }

@@ -15,13 +15,7 @@ gpu_setup s24c
 gpu_tests
 gpu_clock_start
 for wait in event spin; do
-  gpu_mark "demo $wait"
-  timeout 120 "$BIN/cleangate" demo --model synthetic:oft-7b --device cuda --preset vc+refresh --chunks 60 \
-    --episodes 1 --status-interval-s 0 --wait "$wait" --client-wait "$wait" --metrics-out "$OUT/demo_$wait.json" \
-    > "$OUT/demo_$wait.log" 2>&1
-  rcs="$rcs demo_$wait=$?"
-  echo "---- demo, vc+refresh, --wait $wait (rc ${rcs##*=}) at $(el) s"
-  grep -E "ready on|skip mode warmed|^(round_trip|queue|serve|upload|vision|llm|head|refresh) |^chunks" "$OUT/demo_$wait.log" | head -24
+  DEMO_TIMEOUT=120 gpu_demo "$wait" "$BIN" "$wait"
 done
 CLEANGATE_UPLOAD_TRACE=1 SWEEP_TIMEOUT=120 gpu_sweep default "$BIN"
 grep -E "upload trace" "$OUT/sweep_default.log"

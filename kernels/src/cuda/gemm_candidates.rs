@@ -226,9 +226,9 @@ fn enumerated(p: &Problem, room: usize) -> Vec<sys::cublasLtMatmulAlgo_t> {
 }
 
 /// Cluster shapes tried on each heuristic candidate (`cublasLtClusterShape_t`: 1×1, 2×1, 1×2, 4×1, 1×4, 2×2).
-/// Why: at 145–605 rows the o- and down-projections' 96 × 128 tiles each stream their whole slice of the
-/// weight through L2 on their own; in a cluster the CTAs that share a weight tile can load it once (TMA
-/// multicast), which is the traffic that keeps these two GEMMs at ≈ 505 TFLOP/s where QKV and gate/up reach ≈ 735.
+/// Why (session 25's bet): CTAs of a cluster that share a weight tile could load it once (TMA multicast). What the
+/// H100 showed (session 26): the heuristic's picks are 2×1 / 1×2 clusters, and their 1×1 copies are the winners
+/// (the 375-row o-projection 31.5 → 29.2 µs alone).
 const CLUSTERS: [u16; 6] = [2, 3, 5, 4, 8, 6];
 
 /// Copies of the heuristic's candidates with each other cluster shape of `CLUSTERS` that cuBLASLt accepts for

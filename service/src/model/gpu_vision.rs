@@ -665,13 +665,13 @@ impl EmbedGraphs {
         // branch touches E. With the paired backbones (one chain after the join) they go after the projector.
         let early = embed_rows_early() && pair.is_none();
         let rows_without_views = || -> Result<(), KernelError> {
-            // SAFETY: as the calls below: workspace ranges sized by `Workspace::new`, weights of their documented
-            // shapes.
+            lin(ws.inputs.at(ws.proprio_at), &p.proprio.fc1, ws.proprio_h.p, 1, true)?;
+            lin(ws.proprio_h.p, &p.proprio.fc2, ws.e.at(layout.proprio * h), 1, false)?;
+            let vocab = p.table.dims()[0];
+            let table = ptr(p.table, &s)?;
+            // SAFETY: workspace ranges sized by `Workspace::new` (len_cap ≥ layout.len rows of E, the inputs'
+            // ids), the (vocab, h) table.
             unsafe {
-                lin(ws.inputs.at(ws.proprio_at), &p.proprio.fc1, ws.proprio_h.p, 1, true)?;
-                lin(ws.proprio_h.p, &p.proprio.fc2, ws.e.at(layout.proprio * h), 1, false)?;
-                let vocab = p.table.dims()[0];
-                let table = ptr(p.table, &s)?;
                 ops.gather_rows(table, ws.inputs.p, ws.e.at(layout.bos * h), 1, vocab, h)?;
                 ops.gather_rows(table, ws.inputs.at(1), ws.e.at(layout.prompt.start * h), text - 1, vocab, h)?;
                 ops.gather_rows(table, ws.inputs.at(ws.len_cap), ws.e.at(layout.stop * h), 1, vocab, h)?;

@@ -199,9 +199,9 @@ impl LlmOutput {
 }
 
 /// Whether `LlmPlan::with_outputs` trims the last layer to the output rows (session 25); `CLEANGATE_TRIM_OUTPUTS=0`
-/// (an A/B switch, read once) computes every row to the end, as before. Predicted on the H100: −0.08 ms a sparse
-/// primary-only serve (the last layer's o, gate/up and down GEMMs at 56 rows instead of 375 become weight-bound:
-/// ≈ 105 µs against ≈ 185), −0.15 ms a dense one, −0.25 ms a refresh pass (no o-projection or MLP at all).
+/// (an A/B switch, read once) computes every row to the end, as before. Measured on the H100 (session 26, LLM stage):
+/// dense −0.11 ms, the sparse arms 0 to −0.07 (at 56 rows the last layer's GEMMs still read all their weights), a
+/// refresh pass −0.25 (no o-projection or MLP at all).
 pub fn trim_outputs() -> bool {
     static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *ON.get_or_init(|| cleangate_kernels::env_switch::env_switch("CLEANGATE_TRIM_OUTPUTS", true))

@@ -261,7 +261,7 @@ pub fn serve_chunk(
     let mut kv_version = None;
     let mut gate_time = std::time::Duration::ZERO;
     // The head reads only these rows of the decoder's output: the last layer computes no others past its
-    // attention (`LlmPlan::outputs`; ≈ 0.1 ms of a sparse serve on the H100, ≈ 0.2 of a dense one).
+    // attention (`LlmPlan::outputs`; H100, session 26: the dense decoder −0.11 ms, the sparse ones 0 to −0.07).
     let head_rows = emb.layout.head_rows.clone();
     let (out, kept_tokens, version, consistency_score) = match kind {
         ServeKind::Dense if cfg.mechanism == Mechanism::Dense => {
