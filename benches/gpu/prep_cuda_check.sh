@@ -4,7 +4,7 @@
 #   run(command="bash benches/gpu/cuda_check.sh", carry=[".gpubin"])
 #   run(command="bash benches/gpu/oft_dense.sh", carry=[".gpubin"])
 #   run(command="bash benches/gpu/graphs.sh", carry=[".gpubin"])
-# .gpubin/: cuda_check, vit_gemms (the batched ViT GEMM benchmark), kernels_tests (kernels unit tests), <name>_tests for the service test targets below
+# .gpubin/: cuda_check, vit_gemms (the batched ViT GEMM benchmark), acc_gemm (our accumulating GEMM: check and timing), kernels_tests (kernels unit tests), <name>_tests for the service test targets below
 # (parity, cuda_graphs, skip_mechanisms, refresh_engine: their CUDA bodies run with CLEANGATE_CUDA_TESTS=1),
 # oft_serve_gpu (the OFT serve benchmark and skip sweep), rollout_gpu (the in-rollout refresh benchmark), cleangate
 # (the service binary: its start-up on the card).
@@ -33,12 +33,13 @@ for t in parity cuda_graphs skip_mechanisms refresh_engine; do
 done
 objcopy --strip-all "$CARGO_TARGET_DIR/release/examples/cuda_check" "$stage/cuda_check"
 objcopy --strip-all "$CARGO_TARGET_DIR/release/examples/vit_gemms" "$stage/vit_gemms"
+objcopy --strip-all "$CARGO_TARGET_DIR/release/examples/acc_gemm" "$stage/acc_gemm"
 objcopy --strip-all "$test_bin" "$stage/kernels_tests"
 objcopy --strip-all "$CARGO_TARGET_DIR/release/oft_serve_gpu" "$stage/oft_serve_gpu"
 objcopy --strip-all "$CARGO_TARGET_DIR/release/rollout_gpu" "$stage/rollout_gpu"
 objcopy --strip-all "$CARGO_TARGET_DIR/release/cleangate" "$stage/cleangate"
 # One xz archive (the loose binaries are ~45 MB; the device tool carries 64 MiB with the tree).
-(cd "$stage" && tar cJf "../${PREP_NAME:-bins}.tar.xz" cuda_check vit_gemms oft_serve_gpu rollout_gpu cleangate *_tests)
+(cd "$stage" && tar cJf "../${PREP_NAME:-bins}.tar.xz" cuda_check vit_gemms acc_gemm oft_serve_gpu rollout_gpu cleangate *_tests)
 mv "$CARGO_TARGET_DIR/${PREP_NAME:-bins}.tar.xz" ".gpubin/${PREP_NAME:-bins}.tar.xz"
 rm -rf "$stage"
 ls -la .gpubin

@@ -12,6 +12,7 @@
 //! Top-k stays on the CPU: `ops::topk` copies the scores back, runs `topk::topk_cpu` and uploads the kept
 //! positions (k ≤ 512 of 512 scores; the copy is a few µs and happens once per chunk).
 
+pub mod acc_gemm;
 pub mod attention;
 pub mod attention_flash;
 pub mod blas;
@@ -206,6 +207,14 @@ pub const HOPPER_FLASH_FAMILY: Family = Family {
     ],
 };
 
+/// Our accumulating GEMM (`acc_gemm`: TMA, wgmma, cluster split-K): compiled for sm_90a (`Compiler::hopper`), as an
+/// optional family, on an sm_90 card unless `CLEANGATE_OWN_GEMM=0`.
+pub const HOPPER_GEMM_FAMILY: Family = Family {
+    name: "gemm_hopper",
+    src: include_str!("../../cuda/gemm_hopper.cu"),
+    functions: &["gemm_acc_hopper_n128", "gemm_acc_hopper_n192", "gemm_acc_hopper_n256"],
+};
+
 /// The entry points of attention_flash.cu (one per padded head dim, see `attention_flash::FLASH_HEAD_DIMS`).
 pub(crate) const FLASH_FUNCTIONS: &[&str] = &[
     "attention_flash_bf16_d16",
@@ -247,11 +256,14 @@ pub struct Kernels {
     /// The wgmma flash kernels are loaded and wanted (`attention_flash::wgmma_wanted`): the flash launches
     /// at head dims 64 / 80 / 128 use them.
     pub wgmma_flash: bool,
+    /// Our accumulating GEMM's kernels are loaded (`acc_gemm`; sm_90a, `acc_gemm::wanted`).
+    pub acc_gemm: bool,
 }
 
 /// Families whose build or load failure is not fatal: their functions are missing and their users fall back
 /// to other kernels (the flash attention falls back to the SIMT attention kernels).
-pub const OPTIONAL_FAMILIES: &[&str] = &["attention_flash", "attention_flash_variants", "attention_flash_hopper"];
+pub const OPTIONAL_FAMILIES: &[&str] =
+    &["attention_flash", "attention_flash_variants", "attention_flash_hopper", "gemm_hopper"];
 
 type FamilyImage = Result<(nvrtc_cache::Image, CompileStats)>;
 
@@ -304,6 +316,10 @@ impl Kernels {
         if let Some(h) = &hopper {
             families.push((&HOPPER_FLASH_FAMILY, h));
         }
+        let hopper_gemm = compiler.hopper().filter(|_| acc_gemm::wanted());
+        if let Some(h) = &hopper_gemm {
+            families.push((&HOPPER_GEMM_FAMILY, h));
+        }
         let sources: Vec<String> = families.iter().map(|(f, _)| family_source(f)).collect();
         let images = std::thread::scope(|s| {
             let handles: Vec<_> = families
@@ -337,7 +353,8 @@ impl Kernels {
         }
         let wgmma_flash =
             attention_flash::wgmma_wanted() && HOPPER_FLASH_FAMILY.functions.iter().all(|f| funcs.contains_key(f));
-        Ok(Kernels { funcs, stats, compiler, optional_errors, wgmma_flash })
+        let acc_gemm = HOPPER_GEMM_FAMILY.functions.iter().all(|f| funcs.contains_key(f));
+        Ok(Kernels { funcs, stats, compiler, optional_errors, wgmma_flash, acc_gemm })
     }
 
     /// The loaded function `name` (`<op>_<dtype>`).

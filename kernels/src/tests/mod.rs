@@ -8,6 +8,7 @@ use crate::error::Result;
 use crate::tensor::Tensor;
 use crate::testutil::{on_device, test_devices, Comparison};
 
+mod acc_gemm;
 mod activation;
 mod attention;
 mod copy;

@@ -1,0 +1,310 @@
+//! acc_gemm: does our accumulating GEMM (`cuda::acc_gemm`, gemm_hopper.cu) compute `y += x · Wᵀ` as cuBLASLt
+//! does, and is it faster at the decoder's o- and down-projection shapes? Benchmark and check only; nothing in the
+//! service uses it from this program.
+//!
+//! 1. Check: every configuration worth timing (`acc_gemm::candidates`) and a few more (each width at 1, 2, 3, 4, 6
+//!    and 8 splits where k allows) against cuBLASLt's accumulating GEMM on the same random inputs, over shapes with
+//!    ragged edges (t, n not multiples of the tile; k not a multiple of 64), and against an f64 host reference on
+//!    the small shapes. Relative L2 of the bf16 results; a configuration fails above 5e-3 (a wrong layout or
+//!    split gives O(1)).
+//! 2. Time: the o-projection (n = k = 4096) and the down-projection (n = 4096, k = 11008) at 56, 145, 375 and 605
+//!    rows, with the weights rotated over copies that do not fit the L2 (as in a forward, where every layer's weights
+//!    come from HBM): cuBLASLt's accumulating GEMM as the service picks it (its timed search, `Blas::linear_raw`),
+//!    then each candidate of ours. Each timing is a CUDA graph of 20 launches, replayed 30 times after 3 warm-up
+//!    replays: median and p95 µs a launch.
+//!
+//!   cargo build --release -p cleangate-kernels --example acc_gemm
+//!   target/release/examples/acc_gemm          (GPU machine, sm_90; exits 2 without CUDA, 3 without the kernels)
+
+use std::process::ExitCode;
+use std::sync::Arc;
+
+use cleangate_kernels::cuda::acc_gemm::{self, AccGemm, WIDTHS};
+use cleangate_kernels::cuda::blas::{Blas, Epilogue, GemmShape, GemmTypes};
+use cleangate_kernels::cuda::Kernels;
+use cleangate_kernels::cuda_backend::{CudaBackend, StreamRole};
+use cleangate_kernels::testutil::Rng;
+use cleangate_kernels::{Device, KernelError, Result};
+use cudarc::driver::sys::{CUevent_flags, CUgraphInstantiate_flags, CUstreamCaptureMode};
+use cudarc::driver::{CudaSlice, CudaStream, DevicePtr};
+use half::bf16;
+
+fn drv(during: &'static str) -> impl Fn(cudarc::driver::DriverError) -> KernelError {
+    move |e| KernelError::Cuda { during, message: e.to_string() }
+}
+
+/// A bf16 device buffer and its address.
+struct Buf {
+    mem: CudaSlice<u16>,
+    p: u64,
+}
+
+impl Buf {
+    fn new(s: &Arc<CudaStream>, elems: usize) -> Result<Buf> {
+        let mem = s.alloc_zeros::<u16>(elems.max(1)).map_err(drv("alloc"))?;
+        let p = mem.device_ptr(s).0;
+        Ok(Buf { mem, p })
+    }
+    fn upload(&mut self, s: &Arc<CudaStream>, v: &[f32]) -> Result<()> {
+        let bits: Vec<u16> = v.iter().map(|&x| bf16::from_f32(x).to_bits()).collect();
+        s.memcpy_htod(&bits, &mut self.mem).map_err(drv("upload"))
+    }
+    fn read(&self, s: &Arc<CudaStream>) -> Result<Vec<f32>> {
+        let bits = s.clone_dtoh(&self.mem).map_err(drv("download"))?;
+        Ok(bits.into_iter().map(|b| bf16::from_bits(b).to_f32()).collect())
+    }
+    fn copy_from(&self, s: &Arc<CudaStream>, src: &Buf, elems: usize) -> Result<()> {
+        // SAFETY: both allocations hold at least `elems` bf16 (the caller's sizes).
+        unsafe { cudarc::driver::result::memcpy_dtod_async(self.p, src.p, 2 * elems, s.cu_stream()) }
+            .map_err(drv("memcpy dtod"))
+    }
+}
+
+fn bf16_round(v: &[f32]) -> Vec<f32> {
+    v.iter().map(|&x| bf16::from_f32(x).to_f32()).collect()
+}
+
+fn rel_l2(got: &[f32], want: &[f32]) -> f64 {
+    let (mut num, mut den) = (0f64, 0f64);
+    for (g, w) in got.iter().zip(want) {
+        num += ((g - w) as f64).powi(2);
+        den += (*w as f64).powi(2);
+    }
+    if num.is_nan() {
+        return f64::NAN;
+    }
+    (num / den.max(1e-30)).sqrt()
+}
+
+/// Every configuration the check runs at (t, n, k): the candidates and each width at 1, 2, 3, 4, 6, 8 splits.
+fn check_configs(t: usize, n: usize, k: usize, sms: u32) -> Vec<AccGemm> {
+    let mut v = acc_gemm::candidates(t, n, k, sms);
+    for bn in WIDTHS {
+        for splits in [1, 2, 3, 4, 6, 8] {
+            let g = AccGemm { bn, splits };
+            if splits as usize <= k.div_ceil(64) && !v.contains(&g) {
+                v.push(g);
+            }
+        }
+    }
+    v
+}
+
+/// Part 1; returns the number of failed configurations.
+fn check(b: &CudaBackend, k: &Kernels, blas: &Blas, sms: u32) -> Result<usize> {
+    let s = &b.stream;
+    let mut fails = 0;
+    let mut rng = Rng::new(27);
+    let shapes = [
+        (1, 200, 64),
+        (100, 300, 200),
+        (130, 450, 1000),
+        (56, 4096, 4096),
+        (145, 4096, 11008),
+        (375, 4096, 4096),
+        (605, 4096, 11008),
+    ];
+    println!("---- check against cuBLASLt (rel L2 of y; host f64 reference where t·n·k ≤ 2^27)");
+    for (t, n, kd) in shapes {
+        let x = bf16_round(&rng.vec_normal(t * kd, 1.0));
+        let w = bf16_round(&rng.vec_normal(n * kd, 1.0 / (kd as f32).sqrt()));
+        let y0 = bf16_round(&rng.vec_normal(t * n, 1.0));
+        let (mut xd, mut wd, mut y0d) = (Buf::new(s, x.len())?, Buf::new(s, w.len())?, Buf::new(s, y0.len())?);
+        xd.upload(s, &x)?;
+        wd.upload(s, &w)?;
+        y0d.upload(s, &y0)?;
+        let yref = Buf::new(s, t * n)?;
+        yref.copy_from(s, &y0d, t * n)?;
+        // SAFETY: x (t·k), w (n·k), y (t·n) bf16, separate allocations.
+        unsafe {
+            blas.linear_raw(GemmTypes::Bf16, GemmShape { t, k: kd, n }, Epilogue::Accumulate, xd.p, wd.p, 0, yref.p)?
+        };
+        let want = yref.read(s)?;
+        let host: Option<Vec<f32>> = (t * n * kd <= 1 << 27).then(|| {
+            let mut out = vec![0f32; t * n];
+            for r in 0..t {
+                for c in 0..n {
+                    let mut acc = y0[r * n + c] as f64;
+                    for i in 0..kd {
+                        acc += x[r * kd + i] as f64 * w[c * kd + i] as f64;
+                    }
+                    out[r * n + c] = bf16::from_f64(acc).to_f32();
+                }
+            }
+            out
+        });
+        let mut line = format!("  {t:4} x {n:5} x {kd:5}  cuBLASLt");
+        if let Some(h) = &host {
+            line += &format!(" vs host {:.1e}", rel_l2(&want, h));
+        }
+        println!("{line}");
+        let ydev = Buf::new(s, t * n)?;
+        for g in check_configs(t, n, kd, sms) {
+            ydev.copy_from(s, &y0d, t * n)?;
+            // SAFETY: as above; ydev holds t·n bf16.
+            let r = unsafe { acc_gemm::launch(k, s, g, xd.p, wd.p, ydev.p, t, n, kd) };
+            let r = r.and_then(|_| b.synchronize());
+            let got = match r {
+                Ok(()) => ydev.read(s)?,
+                Err(e) => {
+                    println!("    {:18} FAILED to run: {e}", g.describe());
+                    fails += 1;
+                    continue;
+                }
+            };
+            let e = rel_l2(&got, &want);
+            let eh = host.as_ref().map(|h| rel_l2(&got, h));
+            let ok = e <= 5e-3 && eh.is_none_or(|v| v <= 5e-3);
+            if !ok {
+                fails += 1;
+            }
+            let hs = eh.map(|v| format!(" host {v:.1e}")).unwrap_or_default();
+            println!("    {:18} {e:.1e}{hs}{}", g.describe(), if ok { "" } else { "  FAIL" });
+        }
+    }
+    Ok(fails)
+}
+
+/// (median, p95) µs a launch of `record` (20 launches captured in one graph).
+fn time_graph(b: &CudaBackend, s: &Arc<CudaStream>, record: &mut dyn FnMut(usize) -> Result<()>) -> Result<(f64, f64)> {
+    const PER: usize = 20;
+    for i in 0..PER {
+        record(i)?;
+    }
+    s.synchronize().map_err(drv("synchronize"))?;
+    s.begin_capture(CUstreamCaptureMode::CU_STREAM_CAPTURE_MODE_THREAD_LOCAL).map_err(drv("cuStreamBeginCapture"))?;
+    let mut rec = Ok(());
+    for i in 0..PER {
+        rec = rec.and_then(|_| record(i));
+    }
+    let g = s.end_capture(CUgraphInstantiate_flags(0)).map_err(drv("cuStreamEndCapture"));
+    rec?;
+    let g = g?.ok_or(KernelError::Cuda { during: "cuStreamEndCapture", message: "no graph".into() })?;
+    let ev = || b.ctx.new_event(Some(CUevent_flags::CU_EVENT_DEFAULT)).map_err(drv("cuEventCreate"));
+    let (e0, e1) = (ev()?, ev()?);
+    for _ in 0..3 {
+        g.launch().map_err(drv("cuGraphLaunch"))?;
+    }
+    let mut t = Vec::new();
+    for _ in 0..30 {
+        e0.record(s).map_err(drv("cuEventRecord"))?;
+        g.launch().map_err(drv("cuGraphLaunch"))?;
+        e1.record(s).map_err(drv("cuEventRecord"))?;
+        t.push(e0.elapsed_ms(&e1).map_err(drv("cuEventElapsedTime"))? as f64 * 1000.0 / PER as f64);
+    }
+    t.sort_by(|a, b| a.total_cmp(b));
+    Ok((t[15], t[28]))
+}
+
+/// Part 2.
+fn time(b: &CudaBackend, k: &Kernels, blas: &Blas, sms: u32) -> Result<()> {
+    let s = &b.stream;
+    let mut rng = Rng::new(7);
+    println!("---- time (µs a launch: median / p95; weights rotated over copies larger than the L2)");
+    for (name, n, kd) in [("o", 4096usize, 4096usize), ("down", 4096, 11008)] {
+        let copies = (400usize << 20).div_ceil(2 * n * kd).max(2);
+        let w = Buf::new(s, copies * n * kd)?;
+        {
+            let block = bf16_round(&rng.vec_normal(n * kd, 1.0 / (kd as f32).sqrt()));
+            let mut one = Buf::new(s, n * kd)?;
+            one.upload(s, &block)?;
+            for c in 0..copies {
+                // SAFETY: copy c lies inside w (copies·n·k bf16); one holds n·k.
+                unsafe {
+                    cudarc::driver::result::memcpy_dtod_async(
+                        w.p + (2 * c * n * kd) as u64,
+                        one.p,
+                        2 * n * kd,
+                        s.cu_stream(),
+                    )
+                }
+                .map_err(drv("memcpy dtod"))?;
+            }
+        }
+        for t in [56usize, 145, 375, 605] {
+            let mut xd = Buf::new(s, t * kd)?;
+            xd.upload(s, &bf16_round(&rng.vec_normal(t * kd, 1.0)))?;
+            let y = Buf::new(s, t * n)?;
+            let wp = |i: usize| w.p + (2 * (i % copies) * n * kd) as u64;
+            let flop = 2.0 * (t * n * kd) as f64;
+            let (cm, cp) = time_graph(b, s, &mut |i| {
+                // SAFETY: x (t·k), w copy (n·k), y (t·n) bf16, separate allocations.
+                unsafe {
+                    blas.linear_raw(
+                        GemmTypes::Bf16,
+                        GemmShape { t, k: kd, n },
+                        Epilogue::Accumulate,
+                        xd.p,
+                        wp(i),
+                        0,
+                        y.p,
+                    )
+                }
+            })?;
+            println!("  {name:4} t {t:3}  cuBLASLt          {cm:7.2} / {cp:7.2}  {:5.0} TFLOP/s", flop / cm * 1e-6);
+            let mut best: Option<(f64, AccGemm)> = None;
+            for g in acc_gemm::candidates(t, n, kd, sms) {
+                // SAFETY: as above.
+                let r = time_graph(b, s, &mut |i| unsafe { acc_gemm::launch(k, s, g, xd.p, wp(i), y.p, t, n, kd) });
+                match r {
+                    Ok((m, p)) => {
+                        println!(
+                            "  {name:4} t {t:3}  {:16} {m:7.2} / {p:7.2}  {:5.0} TFLOP/s  ({} CTAs)",
+                            g.describe(),
+                            flop / m * 1e-6,
+                            g.ctas(t, n)
+                        );
+                        if best.is_none_or(|(bm, _)| m < bm) {
+                            best = Some((m, g));
+                        }
+                    }
+                    Err(e) => println!("  {name:4} t {t:3}  {:16} failed: {e}", g.describe()),
+                }
+            }
+            if let Some((m, g)) = best {
+                println!("  {name:4} t {t:3}  best {}: {m:.2} µs against {cm:.2} ({:+.2})", g.describe(), m - cm);
+            }
+        }
+    }
+    Ok(())
+}
+
+fn run(b: &CudaBackend) -> Result<bool> {
+    let k = b.kernels()?;
+    if !k.acc_gemm {
+        println!("acc_gemm: the sm_90a GEMM family is not loaded: {:?}", k.optional_errors);
+        return Ok(false);
+    }
+    let blas = b.blas(StreamRole::Serve)?;
+    let sms = b
+        .ctx
+        .attribute(cudarc::driver::sys::CUdevice_attribute::CU_DEVICE_ATTRIBUTE_MULTIPROCESSOR_COUNT)
+        .map_err(drv("attribute"))? as u32;
+    println!("acc_gemm on {} ({sms} SMs)", b.describe());
+    let fails = check(b, &k, &blas, sms)?;
+    println!("check: {fails} failed configuration(s)");
+    if std::env::args().any(|a| a == "--check-only") {
+        return Ok(fails == 0);
+    }
+    time(b, &k, &blas, sms)?;
+    Ok(fails == 0)
+}
+
+fn main() -> ExitCode {
+    let gpu = match Device::cuda(0) {
+        Ok(d) => d,
+        Err(e) => {
+            eprintln!("acc_gemm: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let Device::Cuda(b) = &gpu else { return ExitCode::from(2) };
+    match run(b) {
+        Ok(true) => ExitCode::SUCCESS,
+        Ok(false) => ExitCode::from(3),
+        Err(e) => {
+            println!("acc_gemm: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

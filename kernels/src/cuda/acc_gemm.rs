@@ -1,0 +1,289 @@
+//! Our own accumulating GEMM, `y (t, n) += x (t, k) · W (n, k)ᵀ` in bf16 with f32 sums (cuda/gemm_hopper.cu,
+//! sm_90a only): TMA loads, wgmma, and the K range split over the CTAs of one cluster, summed through distributed
+//! shared memory. It exists for the decoder's o- and down-projections at 56–375 rows, where cuBLASLt's largest
+//! tile that still fills the card (96 × 128) reads too many operand bytes a FLOP (benches/gpu/CUDA_NOTES.md, "Why
+//! the o and down GEMMs are slow").
+//!
+//! A configuration is a tile width `bn` (features; the tile is always 128 rows of x) and a split count `splits`
+//! (the cluster's size, 1..=8). Grid: (splits, ⌈n / bn⌉, ⌈t / 128⌉). Rows of x past t and rows of W past n are read
+//! as zeros by the TMA and never written, so any t ≥ 1 and n ≥ 1 work; k must be a multiple of 8 (the tensor maps'
+//! row stride is a multiple of 16 bytes) and the pointers 16-byte aligned.
+//!
+//! Rounding: each output element is `bf16(y + Σ_s partial_s)`, the partials f32 sums over their k-ranges in
+//! wgmma's order; cuBLASLt rounds `y + x·Wᵀ` once too, with another summation order, so the two agree to the f32
+//! rounding of the sum, and the bf16 result to one unit in the last place where that crosses a rounding boundary.
+
+use std::ffi::c_void;
+use std::mem::MaybeUninit;
+
+use cudarc::driver::sys;
+use cudarc::driver::CudaStream;
+
+use crate::cuda::Kernels;
+use crate::error::{KernelError, Result};
+
+/// Rows of x per tile (two consumer warpgroups of 64).
+pub const TILE_ROWS: usize = 128;
+/// The tile widths (features) there is a kernel for.
+pub const WIDTHS: [u32; 3] = [128, 192, 256];
+/// The largest cluster every sm_90 card launches (the portable limit).
+pub const MAX_SPLITS: u32 = 8;
+
+/// One configuration of the kernel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct AccGemm {
+    /// Tile width in features: one of `WIDTHS`.
+    pub bn: u32,
+    /// K split: the cluster's CTA count, 1..=`MAX_SPLITS`.
+    pub splits: u32,
+}
+
+impl AccGemm {
+    /// The kernel's entry point in gemm_hopper.cu.
+    pub fn function(self) -> Option<&'static str> {
+        match self.bn {
+            128 => Some("gemm_acc_hopper_n128"),
+            192 => Some("gemm_acc_hopper_n192"),
+            256 => Some("gemm_acc_hopper_n256"),
+            _ => None,
+        }
+    }
+
+    /// Pipeline stages the kernel was built with (its `HG_ACC_KERNEL` line): as many as fit 227 KB.
+    pub fn stages(self) -> u32 {
+        match self.bn {
+            128 => 6,
+            192 => 5,
+            _ => 4,
+        }
+    }
+
+    /// Dynamic shared memory: the stages (x's 128 × 64 and W's bn × 64 bf16 tiles), 1024 bytes to align them for
+    /// the 128-byte swizzle, and two 8-byte barriers a stage.
+    pub fn smem_bytes(self) -> u32 {
+        let st = self.stages();
+        st * (TILE_ROWS as u32 * 64 * 2 + self.bn * 64 * 2) + 1024 + 16 * st
+    }
+
+    /// (splits, feature tiles, row tiles).
+    pub fn grid(self, t: usize, n: usize) -> (u32, u32, u32) {
+        (self.splits, n.div_ceil(self.bn as usize) as u32, t.div_ceil(TILE_ROWS) as u32)
+    }
+
+    /// CTAs of a launch over (t, n).
+    pub fn ctas(self, t: usize, n: usize) -> u32 {
+        let (a, b, c) = self.grid(t, n);
+        a * b * c
+    }
+
+    /// For the tuning lines: "own 128x192 s2".
+    pub fn describe(self) -> String {
+        format!("own {TILE_ROWS}x{} s{}", self.bn, self.splits)
+    }
+
+    /// Whether this configuration can run (t, n, k) on these pointers; the error names what is wrong.
+    pub fn check(self, t: usize, n: usize, k: usize, ptrs: [u64; 3]) -> Result<()> {
+        let bad = |what: String| Err(KernelError::Invalid { op: "acc_gemm", what });
+        if self.function().is_none() {
+            return bad(format!("tile width {} (there are kernels for {WIDTHS:?})", self.bn));
+        }
+        if self.splits == 0 || self.splits > MAX_SPLITS {
+            return bad(format!("{} splits (1..={MAX_SPLITS})", self.splits));
+        }
+        if t == 0 || n == 0 || k == 0 {
+            return bad(format!("empty GEMM t {t} n {n} k {k}"));
+        }
+        if k % 8 != 0 {
+            return bad(format!("k {k} is not a multiple of 8 (the TMA row stride must be 16-byte aligned)"));
+        }
+        if t > i32::MAX as usize
+            || n > i32::MAX as usize
+            || k > i32::MAX as usize
+            || n.div_ceil(self.bn as usize) > 65535
+        {
+            return bad(format!("t {t} n {n} k {k} out of the kernel's range"));
+        }
+        if t.div_ceil(TILE_ROWS) > 65535 {
+            return bad(format!("t {t}: too many row tiles"));
+        }
+        if let Some(p) = ptrs.iter().find(|&&p| p % 16 != 0) {
+            return bad(format!("pointer {p:#x} is not 16-byte aligned"));
+        }
+        Ok(())
+    }
+}
+
+/// The configurations worth timing for (t, n, k) on a card of `sms` SMs: for each width, the split counts whose
+/// CTAs fit one wave and fill at least half of it (more splits than k-tiles are left out). Ordered by width, then
+/// splits.
+pub fn candidates(t: usize, n: usize, k: usize, sms: u32) -> Vec<AccGemm> {
+    let kts = k.div_ceil(64) as u32;
+    let mut out = Vec::new();
+    for bn in WIDTHS {
+        for splits in 1..=MAX_SPLITS.min(kts) {
+            let g = AccGemm { bn, splits };
+            let c = g.ctas(t, n);
+            if c <= sms && 2 * c >= sms {
+                out.push(g);
+            }
+        }
+    }
+    out
+}
+
+fn drv(during: &'static str) -> impl Fn(sys::CUresult) -> KernelError {
+    move |e| KernelError::Cuda { during, message: format!("{e:?}") }
+}
+
+/// A 2-D tensor map over a row-major bf16 matrix of `rows` × `k` at `ptr`: boxes of 64 columns (128 bytes, the
+/// swizzle span) × `box_rows` rows, 128-byte swizzle, zeros outside the matrix.
+fn tensor_map(ptr: u64, rows: usize, k: usize, box_rows: u32) -> Result<sys::CUtensorMap> {
+    let mut m = MaybeUninit::<sys::CUtensorMap>::zeroed();
+    let dims = [k as u64, rows as u64];
+    let strides = [(k * 2) as u64];
+    let boxd = [64u32, box_rows];
+    let elem = [1u32, 1];
+    // SAFETY: every array has the rank's length (2, and 1 stride); the map is written by the call, which reads
+    // nothing through `ptr` (an address the kernel will read, checked 16-byte aligned by `AccGemm::check`).
+    let r = unsafe {
+        sys::cuTensorMapEncodeTiled(
+            m.as_mut_ptr(),
+            sys::CUtensorMapDataType::CU_TENSOR_MAP_DATA_TYPE_BFLOAT16,
+            2,
+            ptr as *mut c_void,
+            dims.as_ptr(),
+            strides.as_ptr(),
+            boxd.as_ptr(),
+            elem.as_ptr(),
+            sys::CUtensorMapInterleave::CU_TENSOR_MAP_INTERLEAVE_NONE,
+            sys::CUtensorMapSwizzle::CU_TENSOR_MAP_SWIZZLE_128B,
+            sys::CUtensorMapL2promotion::CU_TENSOR_MAP_L2_PROMOTION_L2_256B,
+            sys::CUtensorMapFloatOOBfill::CU_TENSOR_MAP_FLOAT_OOB_FILL_NONE,
+        )
+    };
+    if r != sys::CUresult::CUDA_SUCCESS {
+        return Err(drv("cuTensorMapEncodeTiled")(r));
+    }
+    // SAFETY: the call succeeded, so it wrote the whole map (it was zeroed before in any case).
+    Ok(unsafe { m.assume_init() })
+}
+
+/// Queues `y (t, n) += x (t, k) · W (n, k)ᵀ` with configuration `g` on `s`.
+///
+/// # Safety
+/// `x`, `w`, `y` must be device pointers of `s`'s context holding t·k, n·k and t·n bf16 elements, valid until
+/// the kernel has run; `y` must not overlap `x` or `w`. `kernels` must have the sm_90a GEMM family loaded
+/// (`Kernels::acc_gemm`).
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn launch(
+    kernels: &Kernels,
+    s: &CudaStream,
+    g: AccGemm,
+    x: u64,
+    w: u64,
+    y: u64,
+    t: usize,
+    n: usize,
+    k: usize,
+) -> Result<()> {
+    g.check(t, n, k, [x, w, y])?;
+    let name = g.function().unwrap_or("gemm_acc_hopper_n192");
+    let f = kernels.func(name)?;
+    let smem = g.smem_bytes();
+    let cuda = |during: &'static str| {
+        move |e: cudarc::driver::DriverError| KernelError::Cuda { during, message: e.to_string() }
+    };
+    f.set_attribute(sys::CUfunction_attribute::CU_FUNC_ATTRIBUTE_MAX_DYNAMIC_SHARED_SIZE_BYTES, smem as i32)
+        .map_err(cuda("cuFuncSetAttribute(max dynamic shared memory)"))?;
+    let ta = tensor_map(x, t, k, TILE_ROWS as u32)?;
+    let tb = tensor_map(w, n, k, g.bn)?;
+    let (t32, n32, k32, ld32) = (t as i32, n as i32, k as i32, n as i32);
+    let yp = y;
+    let mut args: [*mut c_void; 7] = [
+        &ta as *const _ as *mut c_void,
+        &tb as *const _ as *mut c_void,
+        &yp as *const _ as *mut c_void,
+        &t32 as *const _ as *mut c_void,
+        &n32 as *const _ as *mut c_void,
+        &k32 as *const _ as *mut c_void,
+        &ld32 as *const _ as *mut c_void,
+    ];
+    let (gx, gy, gz) = g.grid(t, n);
+    s.context().bind_to_thread().map_err(cuda("bind context"))?;
+    // SAFETY: a zeroed attribute is a valid value of the C struct (id 0, an all-zero union); both fields are set.
+    let mut attr: sys::CUlaunchAttribute = std::mem::zeroed();
+    attr.id = sys::CUlaunchAttributeID::CU_LAUNCH_ATTRIBUTE_CLUSTER_DIMENSION;
+    attr.value.clusterDim.x = g.splits;
+    attr.value.clusterDim.y = 1;
+    attr.value.clusterDim.z = 1;
+    let c = sys::CUlaunchConfig {
+        gridDimX: gx,
+        gridDimY: gy,
+        gridDimZ: gz,
+        blockDimX: 384,
+        blockDimY: 1,
+        blockDimZ: 1,
+        sharedMemBytes: smem,
+        hStream: s.cu_stream(),
+        attrs: &mut attr,
+        numAttrs: 1,
+    };
+    // SAFETY: the arguments match HG_ACC_KERNEL's parameters (two 128-byte tensor maps by value, y, t, n, k, ldy)
+    // and live until the call returns (the driver copies them); the caller vouches for the pointers.
+    sys::cuLaunchKernelEx(&c, f.cu_function(), args.as_mut_ptr(), std::ptr::null_mut())
+        .result()
+        .map_err(cuda("cuLaunchKernelEx(acc_gemm)"))
+}
+
+/// `CLEANGATE_OWN_GEMM`: `0` leaves the kernel out (its family is not even compiled); anything else, or unset,
+/// builds it on sm_90 cards, where the accumulating GEMMs' tuning may pick it.
+pub fn wanted() -> bool {
+    std::env::var("CLEANGATE_OWN_GEMM").map(|v| v.trim() != "0").unwrap_or(true)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{candidates, AccGemm, MAX_SPLITS};
+
+    #[test]
+    fn the_candidates_fill_one_wave_at_the_decoder_shapes() {
+        // 375 rows, N 4096: 3 row tiles; 128 wide → 32 feature tiles (96 CTAs, split 1 only), 192 → 22 (66, so
+        // split 2 → 132), 256 → 16 (48: split 2 → 96).
+        let c = candidates(375, 4096, 4096, 132);
+        assert!(c.contains(&AccGemm { bn: 192, splits: 2 }), "{c:?}");
+        assert!(c.contains(&AccGemm { bn: 128, splits: 1 }), "{c:?}");
+        assert!(c.iter().all(|g| g.ctas(375, 4096) <= 132 && 2 * g.ctas(375, 4096) >= 132), "{c:?}");
+        // 56 rows: one row tile; 192 wide → 22 CTAs a split, so up to 6 splits.
+        let c = candidates(56, 4096, 11008, 132);
+        assert!(c.contains(&AccGemm { bn: 192, splits: 6 }), "{c:?}");
+        assert!(!c.contains(&AccGemm { bn: 192, splits: 2 }), "{c:?}");
+        // Never more splits than k-tiles or than a portable cluster.
+        let c = candidates(1, 256, 128, 132);
+        assert!(c.iter().all(|g| g.splits <= 2 && g.splits <= MAX_SPLITS), "{c:?}");
+    }
+
+    #[test]
+    fn bad_configurations_and_shapes_are_refused_by_name() {
+        let g = AccGemm { bn: 192, splits: 2 };
+        assert!(g.check(375, 4096, 4096, [0, 256, 512]).is_ok());
+        let e = g.check(375, 4096, 4100, [0, 256, 512]).unwrap_err().to_string();
+        assert!(e.contains("multiple of 8"), "{e}");
+        let e = g.check(375, 4096, 4096, [0, 8, 512]).unwrap_err().to_string();
+        assert!(e.contains("16-byte"), "{e}");
+        let e = AccGemm { bn: 96, splits: 1 }.check(1, 1, 8, [0; 3]).unwrap_err().to_string();
+        assert!(e.contains("tile width 96"), "{e}");
+        let e = AccGemm { bn: 128, splits: 9 }.check(1, 1, 8, [0; 3]).unwrap_err().to_string();
+        assert!(e.contains("9 splits"), "{e}");
+        assert!(g.check(0, 4096, 4096, [0; 3]).is_err());
+    }
+
+    #[test]
+    fn the_shared_memory_fits_an_sm90_block() {
+        for bn in super::WIDTHS {
+            let g = AccGemm { bn, splits: 1 };
+            // 227 KB opt-in per block on sm_90; the split-K partials (128 × bn f32) must fit the stages.
+            assert!(g.smem_bytes() <= 232_448, "{bn}: {}", g.smem_bytes());
+            assert!(128 * bn * 4 <= g.stages() * (128 * 64 * 2 + bn * 64 * 2), "{bn}");
+        }
+    }
+}
