@@ -118,12 +118,14 @@ fn keep_pool_memory(ctx: &CudaContext) -> std::result::Result<(), cudarc::driver
 }
 
 /// The handle in `slot`, created for `stream` on first use.
-fn blas_in(slot: &Mutex<Option<Arc<Blas>>>, stream: &Arc<CudaStream>) -> Result<Arc<Blas>> {
+fn blas_in(slot: &Mutex<Option<Arc<Blas>>>, stream: &Arc<CudaStream>, kernels: Arc<Kernels>) -> Result<Arc<Blas>> {
     let mut slot = slot.lock();
     if let Some(b) = slot.as_ref() {
         return Ok(b.clone());
     }
     let b = Arc::new(Blas::new(stream.clone())?);
+    // Our accumulating GEMM (sm_90a, when its family loaded) is timed against cuBLASLt's for the shapes it runs.
+    b.attach_own_gemm(kernels);
     *slot = Some(b.clone());
     Ok(b)
 }
@@ -283,12 +285,12 @@ impl CudaBackend {
             StreamRole::Serve => &self.serve_blas,
             StreamRole::Refresh => &self.refresh_blas,
         };
-        blas_in(slot, self.stream_of(role))
+        blas_in(slot, self.stream_of(role), self.kernels()?)
     }
 
     /// The cuBLASLt handle bound to `side` (its own workspace: two branches never share one), on first use.
     pub fn side_blas(&self) -> Result<Arc<Blas>> {
-        blas_in(&self.side_blas, &self.side)
+        blas_in(&self.side_blas, &self.side, self.kernels()?)
     }
 
     /// Start-up work done once, off the first request: compile/load the kernels and create both BLAS handles.

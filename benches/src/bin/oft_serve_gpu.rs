@@ -443,8 +443,18 @@ fn print_tuning(from: usize) -> usize {
             r.best_algo.3,
             r.pick_diff
         );
+        // Our accumulating GEMM's fastest configuration where it was timed (`acc_gemm`), and whether it runs.
+        if let Some((ms, g)) = r.own_best {
+            println!(
+                "           own: {} configurations, best {} {:.4} ms{}",
+                r.own_candidates,
+                g.describe(),
+                ms,
+                if r.own_chosen { " (chosen)" } else { "" }
+            );
+        }
         first += r.heuristic_ms;
-        best += r.best_ms;
+        best += if r.own_chosen { r.own_best.map_or(r.best_ms, |(ms, _)| ms) } else { r.best_ms };
     }
     println!("    sum over shapes (once each): heuristic {first:.3} ms, tuned {best:.3} ms");
     all.len()

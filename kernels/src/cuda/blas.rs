@@ -39,7 +39,8 @@ use cudarc::cublaslt::sys;
 use cudarc::driver::{CudaSlice, CudaStream, DevicePtr};
 use parking_lot::Mutex;
 
-use super::gemm_candidates;
+use super::acc_gemm::{self, AccGemm};
+use super::{gemm_candidates, Kernels};
 use crate::error::{KernelError, Result};
 
 /// The fused epilogue applied to D.
@@ -187,6 +188,9 @@ struct Plan {
     heuristic_count: usize,
     /// Whether the candidates were timed (or there was nothing to choose).
     tuned: bool,
+    /// Our own kernel instead of cuBLASLt (`acc_gemm`), where the timing found one of its configurations faster
+    /// than the fastest cuBLASLt candidate by `TUNE_MARGIN`, with the same product within `PICK_TOLERANCE`.
+    own: Option<AccGemm>,
 }
 
 impl Drop for Plan {
@@ -253,6 +257,12 @@ pub struct TuneRecord {
     pub best_rank: usize,
     /// (cuBLASLt algorithm id, tile id, split-K count, cluster shape id) of the chosen candidate.
     pub best_algo: (i64, i64, i64, i64),
+    /// Our kernel's configurations timed for this shape (`acc_gemm::candidates`; accumulating bf16 GEMMs on an
+    /// sm_90 card with the kernel loaded), and the fastest of them (µs) with its configuration.
+    pub own_candidates: usize,
+    pub own_best: Option<(f32, AccGemm)>,
+    /// Whether the shape runs our kernel (`own_best`, faster than `best_ms` by `TUNE_MARGIN`, same product).
+    pub own_chosen: bool,
     /// Normwise relative difference of the fastest candidate's product from the heuristic's first pick's, on the
     /// same inputs (0 where the first pick is the fastest). Above `PICK_TOLERANCE` the first pick is kept.
     pub pick_diff: f32,
@@ -333,6 +343,7 @@ impl Plan {
             candidates: Vec::new(),
             heuristic_count: 0,
             tuned: false,
+            own: None,
         };
         let set = |attr: sys::cublasLtMatmulDescAttributes_t, v: *const c_void, sz: usize| {
             lt::set_matmul_desc_attribute(desc, attr, v, sz).map_err(blas_err("cublasLtMatmulDescSetAttribute"))
@@ -508,6 +519,9 @@ pub struct Blas {
     /// Whether accumulating GEMMs planned from now on get the wide candidate set and are timed
     /// (`wide_search_default`, `set_wide_search`).
     wide: std::sync::atomic::AtomicBool,
+    /// The kernels with our accumulating GEMM (`attach_own_gemm`): its configurations join the accumulating
+    /// GEMMs' timing.
+    own: Mutex<Option<Arc<Kernels>>>,
     inner: Mutex<Inner>,
 }
 
@@ -542,12 +556,22 @@ impl Blas {
             flush: Mutex::new(None),
             scratch: Mutex::new(None),
             wide: std::sync::atomic::AtomicBool::new(wide_search_default()),
+            own: Mutex::new(None),
             inner: Mutex::new(Inner { handle, plans: HashMap::new() }),
         })
     }
 
     pub fn stream(&self) -> &Arc<CudaStream> {
         &self.stream
+    }
+
+    /// Lets the accumulating bf16 GEMMs planned from now on time our kernel (`acc_gemm`) against cuBLASLt's
+    /// candidates and run it where it wins; `kernels` must have it loaded (`Kernels::acc_gemm`), else nothing
+    /// changes.
+    pub fn attach_own_gemm(&self, kernels: Arc<Kernels>) {
+        if kernels.acc_gemm {
+            *self.own.lock() = Some(kernels);
+        }
     }
 
     /// Turns the wide search of accumulating GEMMs on or off for shapes planned from now on (the environment's
@@ -700,10 +724,13 @@ impl Blas {
     /// memset of twice its size): in a forward each layer's weights arrive from HBM, never from L2, and
     /// back-to-back timing of one weight matrix (which fits the 50 MB L2 of an H100) ranks algorithms by the wrong
     /// cost. A fastest candidate other than the first pick must reproduce the first pick's product within
-    /// `PICK_TOLERANCE`, else the first pick is kept.
+    /// `PICK_TOLERANCE`, else the first pick is kept. With `own` (our accumulating GEMM's kernels, for a shape it
+    /// can run) its configurations are timed the same way after cuBLASLt's, and the fastest is returned as well
+    /// if it beats cuBLASLt's pick by `TUNE_MARGIN` and reproduces the first pick's product.
     ///
     /// # Safety
     /// As `linear_raw`; the stream must not be capturing.
+    #[allow(clippy::too_many_arguments)]
     unsafe fn tune(
         &self,
         handle: sys::cublasLtHandle_t,
@@ -712,7 +739,8 @@ impl Blas {
         x: u64,
         w: u64,
         ws: u64,
-    ) -> Result<sys::cublasLtMatmulAlgo_t> {
+        own: Option<&Kernels>,
+    ) -> Result<(sys::cublasLtMatmulAlgo_t, Option<AccGemm>)> {
         use cudarc::driver::sys::CUevent_flags;
         let drv = |during: &'static str| {
             move |e: cudarc::driver::DriverError| KernelError::Cuda { during, message: e.to_string() }
@@ -761,25 +789,78 @@ impl Blas {
                 best = (total, *algo, rank);
             }
         }
+        // Each product from zeros, so an accumulating GEMM's two runs are comparable.
+        let mut product = |launch: &dyn Fn() -> Result<()>| -> Result<Vec<f32>> {
+            self.tune_stream.memset_zeros(&mut *scratch).map_err(drv("cuMemsetD8Async (GEMM tuning output)"))?;
+            launch()?;
+            let bytes = self.tune_stream.clone_dtoh(&*scratch).map_err(drv("cuMemcpyDtoH (GEMM tuning check)"))?;
+            Ok(decode(&bytes[..out_bytes], key.types))
+        };
+        let cublas = |algo: sys::cublasLtMatmulAlgo_t| {
+            move || run(&algo).map_err(blas_err("cublasLtMatmul (GEMM tuning check)"))
+        };
         let mut pick_diff = 0.0f32;
         // A pick other than the first must be `TUNE_MARGIN` faster and compute the first's product. (Where the
         // first pick failed to run there is nothing to compare with: the fastest stands, as before.)
+        let mut first_product: Option<Vec<f32>> = None;
         if best.2 != 0 && first.is_finite() {
             let faster = best.0 / (TUNE_REPS as f32) < first * (1.0 - TUNE_MARGIN);
             if faster {
-                // Each product from zeros, so an accumulating GEMM's two runs are comparable.
-                let mut product = |algo: &sys::cublasLtMatmulAlgo_t| -> Result<Vec<f32>> {
-                    self.tune_stream.memset_zeros(scratch).map_err(drv("cuMemsetD8Async (GEMM tuning output)"))?;
-                    run(algo).map_err(blas_err("cublasLtMatmul (GEMM tuning check)"))?;
-                    let bytes =
-                        self.tune_stream.clone_dtoh(scratch).map_err(drv("cuMemcpyDtoH (GEMM tuning check)"))?;
-                    Ok(decode(&bytes[..out_bytes], key.types))
-                };
-                let (want, got) = (product(&plan.candidates[0])?, product(&best.1)?);
+                let want = product(&cublas(plan.candidates[0]))?;
+                let got = product(&cublas(best.1))?;
                 pick_diff = rel_l2(&got, &want);
+                first_product = Some(want);
             }
             if !faster || pick_diff.is_nan() || pick_diff > PICK_TOLERANCE {
                 best = (first * TUNE_REPS as f32, plan.candidates[0], 0);
+            }
+        }
+        // Our kernel's configurations, timed as the candidates above (an L2 flush before each run).
+        let GemmShape { k, .. } = key.shape;
+        let mut own_best: Option<(f32, AccGemm)> = None;
+        let mut own_count = 0;
+        let mut own_chosen = None;
+        if let Some(kern) = own {
+            let sms = match key.sm_target {
+                0 => ctx
+                    .attribute(cudarc::driver::sys::CUdevice_attribute::CU_DEVICE_ATTRIBUTE_MULTIPROCESSOR_COUNT)
+                    .map_err(drv("cuDeviceGetAttribute (SM count)"))? as u32,
+                n => n,
+            };
+            let configs = acc_gemm::candidates(t, n, k, sms);
+            own_count = configs.len();
+            for g in configs {
+                let launch = || acc_gemm::launch(kern, &self.tune_stream, g, x, w, y, t, n, k);
+                if launch().is_err() {
+                    continue;
+                }
+                let mut total = 0.0f32;
+                let mut ok = true;
+                for _ in 0..TUNE_REPS {
+                    self.tune_stream.memset_zeros(&mut *flush).map_err(drv("cuMemsetD8Async (L2 flush)"))?;
+                    start.record(&self.tune_stream).map_err(drv("cuEventRecord"))?;
+                    ok &= launch().is_ok();
+                    stop.record(&self.tune_stream).map_err(drv("cuEventRecord"))?;
+                    total += start.elapsed_ms(&stop).map_err(drv("cuEventElapsedTime"))?;
+                }
+                let ms = total / TUNE_REPS as f32;
+                if ok && own_best.is_none_or(|(b, _)| ms < b) {
+                    own_best = Some((ms, g));
+                }
+            }
+            if let Some((ms, g)) = own_best {
+                if ms < best.0 / TUNE_REPS as f32 * (1.0 - TUNE_MARGIN) {
+                    let want = match first_product.take() {
+                        Some(v) => v,
+                        None => product(&cublas(plan.candidates[0]))?,
+                    };
+                    let got = product(&|| acc_gemm::launch(kern, &self.tune_stream, g, x, w, y, t, n, k))?;
+                    let diff = rel_l2(&got, &want);
+                    if diff <= PICK_TOLERANCE {
+                        own_chosen = Some(g);
+                        pick_diff = diff;
+                    }
+                }
             }
         }
         self.tune_stream.synchronize().map_err(drv("stream synchronize (GEMM tuning)"))?;
@@ -794,8 +875,11 @@ impl Blas {
             best_rank: best.2,
             best_algo: gemm_candidates::describe(&best.1),
             pick_diff,
+            own_candidates: own_count,
+            own_best,
+            own_chosen: own_chosen.is_some(),
         });
-        Ok(best.1)
+        Ok((best.1, own_chosen))
     }
 
     /// `y (t, n) = x (t, k) · W (n, k)ᵀ (+ bias (n))` (`Epilogue::Accumulate`: `y += x · Wᵀ`), queued on
@@ -875,10 +959,19 @@ impl Blas {
         let align = [at(x, batch.x, ab), at(w, batch.w, ab), at(y, batch.y, db), at(bias, batch.bias, db)];
         let key = PlanKey { types, shape, epilogue, align, sm_target, batch };
         let wide = epilogue == Epilogue::Accumulate && self.wide.load(std::sync::atomic::Ordering::Relaxed);
+        // Our kernel joins the timing of accumulating bf16 GEMMs it can run (one problem, aligned pointers).
+        let own = self.own.lock().clone().filter(|_| {
+            epilogue == Epilogue::Accumulate
+                && types == GemmTypes::Bf16
+                && batch.count == 1
+                && AccGemm { bn: acc_gemm::WIDTHS[0], splits: 1 }.check(shape.t, shape.n, shape.k, [x, w, y]).is_ok()
+        });
         let mut inner = self.inner.lock();
         let handle = inner.handle;
         if let std::collections::hash_map::Entry::Vacant(e) = inner.plans.entry(key) {
-            let plan = Plan::new(handle, &key, self.workspace.len(), wide)?;
+            let mut plan = Plan::new(handle, &key, self.workspace.len(), wide)?;
+            // One cuBLASLt candidate needs no timing, but our kernel still has to be timed against it.
+            plan.tuned &= own.is_none();
             e.insert(plan);
         }
         let plan = inner
@@ -895,16 +988,22 @@ impl Blas {
             .map_err(blas_err("cublasLtMatmulDescSetAttribute(bias)"))?;
         }
         let (ws, _ws_guard) = self.workspace.device_ptr(&self.stream);
-        if !plan.tuned && (wide || shape.n <= ALWAYS_TUNE_N || tuning_enabled()) && !self.capturing() {
-            let best = self.tune(handle, &key, plan, x, w, ws)?;
+        let timed = wide || shape.n <= ALWAYS_TUNE_N || tuning_enabled() || own.is_some();
+        if !plan.tuned && timed && !self.capturing() {
+            let (best, own_pick) = self.tune(handle, &key, plan, x, w, ws, own.as_deref())?;
             if let Some(p) = inner.plans.get_mut(&key) {
                 p.algo = best;
+                p.own = own_pick;
                 p.tuned = true;
             }
         }
         let Some(plan) = inner.plans.get(&key) else {
             return Err(KernelError::Cuda { during: "cuBLASLt plan cache", message: "plan vanished".into() });
         };
+        if let (Some(g), Some(kern)) = (plan.own, own.as_deref()) {
+            let GemmShape { t, n, k } = shape;
+            return acc_gemm::launch(kern, &self.stream, g, x, w, y, t, n, k);
+        }
         self.enqueue(handle, plan, epilogue, &plan.algo, (x, w, y, ws), &self.stream)
             .map_err(blas_err("cublasLtMatmul"))
     }
