@@ -18,7 +18,7 @@
 //   memory (K-major, 128-byte swizzle, as the TMA writes them).
 //   ST stages, each x's 128 × 64 and W's BN × 64 tile (the tensor maps' boxes; rows past T or N read as
 //   zeros, so the edges need no masks). full[s]: the stage's bytes have landed (TMA transaction count);
-//   empty[s]: both consumer warpgroups have finished reading it (256 arrivals).
+//   empty[s]: both consumer warpgroups have finished reading it (8 arrivals: one a consumer warp).
 // The split-K sum: each consumer thread holds BN/2 f32 accumulators, BN/8 slots of 4 (n-tile j's fragment in
 // mma.sync's C layout: rows lane/4 and lane/4 + 8 of its warp's 16, columns 8j + 2·(lane%4) + {0, 1}). Rank r
 // sums the slots j ≡ r (mod S): its own registers plus the other ranks' copies, which each rank writes into its
@@ -161,7 +161,7 @@ __device__ __forceinline__ void gemm_acc_k(const HgTmaMap* ta, const HgTmaMap* t
     if (tid == 0) {
         for (int s = 0; s < ST; ++s) {
             hg_mb_init(bars + 8 * s, 1);
-            hg_mb_init(bars + 8 * (ST + s), 256);
+            hg_mb_init(bars + 8 * (ST + s), 8);
         }
         asm volatile("fence.mbarrier_init.release.cluster;\n" ::: "memory");
     }
@@ -190,9 +190,11 @@ __device__ __forceinline__ void gemm_acc_k(const HgTmaMap* ta, const HgTmaMap* t
             for (int kk = 0; kk < 4; ++kk)
                 hg_wgmma<BN>(acc, hg_desc(sa + s * A_BYTES + arow + 32u * kk), hg_desc(sb + s * B_BYTES + 32u * kk));
             hg_wg_commit();
-            // One group in flight: the previous stage's wgmma have read their operands, so it is free.
+            // One group in flight: the previous stage's wgmma have read their operands, so it is free. One arrival
+            // a warp (the wait is warp-synchronous): 256 arrivals on one barrier word cost ≈ as much as the stage's
+            // wgmma (H100, s27c: the first version, with one a thread, ran at half the tensor cores' rate).
             hg_wg_wait<1>();
-            if (prev >= 0) hg_mb_arrive(bars + 8 * (ST + prev));
+            if (prev >= 0 && (tid & 31) == 0) hg_mb_arrive(bars + 8 * (ST + prev));
             prev = s;
         }
         hg_wg_wait<0>();
@@ -218,13 +220,19 @@ __device__ __forceinline__ void gemm_acc_k(const HgTmaMap* ta, const HgTmaMap* t
         for (int j = 0; j < NJ; ++j) {
             if ((unsigned)j % splits != rank) continue;
             float v0 = acc[4 * j], v1 = acc[4 * j + 1], v2 = acc[4 * j + 2], v3 = acc[4 * j + 3];
-            for (unsigned q = 0; q < splits; ++q) {
-                if (q == rank) continue;
-                const HgF4 p = hg_ld_cluster(base + (unsigned)(j * 256 + ct) * 16u, q);
-                v0 += p.x;
-                v1 += p.y;
-                v2 += p.z;
-                v3 += p.w;
+            // Every remote load issued before the first add, so their DSMEM round trips overlap.
+            HgF4 p[8];
+#pragma unroll
+            for (unsigned q = 0; q < 8; ++q)
+                if (q < splits && q != rank) p[q] = hg_ld_cluster(base + (unsigned)(j * 256 + ct) * 16u, q);
+#pragma unroll
+            for (unsigned q = 0; q < 8; ++q) {
+                if (q < splits && q != rank) {
+                    v0 += p[q].x;
+                    v1 += p[q].y;
+                    v2 += p[q].z;
+                    v3 += p[q].w;
+                }
             }
             const int c = n0 + 8 * j + 2 * (lane & 3);
             if (c < N) {

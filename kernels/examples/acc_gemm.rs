@@ -15,6 +15,8 @@
 //!
 //!   cargo build --release -p cleangate-kernels --example acc_gemm
 //!   target/release/examples/acc_gemm          (GPU machine, sm_90; exits 2 without CUDA, 3 without the kernels)
+//!   target/release/examples/acc_gemm --only 375,4096,4096,128,1   (3 launches of cuBLASLt's pick and of that
+//!                                               configuration, for a profiler)
 
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -269,6 +271,38 @@ fn time(b: &CudaBackend, k: &Kernels, blas: &Blas, sms: u32) -> Result<()> {
     Ok(())
 }
 
+fn only(b: &CudaBackend, k: &Kernels, blas: &Blas, spec: &str) -> Result<bool> {
+    let v: Vec<usize> = spec.split(',').filter_map(|x| x.trim().parse().ok()).collect();
+    let [t, n, kd, bn, splits] = v[..] else {
+        return Err(KernelError::Invalid { op: "acc_gemm --only", what: format!("{spec:?}: want T,N,K,BN,S") });
+    };
+    let s = &b.stream;
+    let mut rng = Rng::new(5);
+    let mut xd = Buf::new(s, t * kd)?;
+    xd.upload(s, &bf16_round(&rng.vec_normal(t * kd, 1.0)))?;
+    let mut wd = Buf::new(s, n * kd)?;
+    wd.upload(s, &bf16_round(&rng.vec_normal(n * kd, 1.0 / (kd as f32).sqrt())))?;
+    let y = Buf::new(s, t * n)?;
+    let g = AccGemm { bn: bn as u32, splits: splits as u32 };
+    // A handle of its own, without our kernel attached, so that (with CLEANGATE_ACC_GEMM_SEARCH=0) no tuning runs
+    // launch anything but the six GEMMs.
+    let _ = blas;
+    let blas = Blas::new(s.clone())?;
+    for _ in 0..3 {
+        // SAFETY: x (t·k), w (n·k), y (t·n) bf16, separate allocations.
+        unsafe {
+            blas.linear_raw(GemmTypes::Bf16, GemmShape { t, k: kd, n }, Epilogue::Accumulate, xd.p, wd.p, 0, y.p)?
+        };
+    }
+    for _ in 0..3 {
+        // SAFETY: as above.
+        unsafe { acc_gemm::launch(k, s, g, xd.p, wd.p, y.p, t, n, kd)? };
+    }
+    b.synchronize()?;
+    println!("ran cuBLASLt and {} at {t} x {n} x {kd}, 3 launches each", g.describe());
+    Ok(true)
+}
+
 fn run(b: &CudaBackend) -> Result<bool> {
     let k = b.kernels()?;
     if !k.acc_gemm {
@@ -281,6 +315,11 @@ fn run(b: &CudaBackend) -> Result<bool> {
         .attribute(cudarc::driver::sys::CUdevice_attribute::CU_DEVICE_ATTRIBUTE_MULTIPROCESSOR_COUNT)
         .map_err(drv("attribute"))? as u32;
     println!("acc_gemm on {} ({sms} SMs)", b.describe());
+    // `--only T,N,K,BN,S`: cuBLASLt's accumulating GEMM and then ours, 3 launches each at that shape and
+    // configuration, and nothing else (for a profiler: ncu -k regex:'gemm_acc_hopper|nvjet').
+    if let Some(spec) = std::env::args().skip_while(|a| a != "--only").nth(1) {
+        return only(b, &k, &blas, &spec);
+    }
     let fails = check(b, &k, &blas, sms)?;
     println!("check: {fails} failed configuration(s)");
     if std::env::args().any(|a| a == "--check-only") {
@@ -291,6 +330,9 @@ fn run(b: &CudaBackend) -> Result<bool> {
 }
 
 fn main() -> ExitCode {
+    // The family is built only when asked for (`acc_gemm::wanted`); this program exists to run it. Set before any
+    // thread starts.
+    std::env::set_var("CLEANGATE_OWN_GEMM", "1");
     let gpu = match Device::cuda(0) {
         Ok(d) => d,
         Err(e) => {

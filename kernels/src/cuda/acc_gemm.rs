@@ -235,10 +235,12 @@ pub unsafe fn launch(
         .map_err(cuda("cuLaunchKernelEx(acc_gemm)"))
 }
 
-/// `CLEANGATE_OWN_GEMM`: `0` leaves the kernel out (its family is not even compiled); anything else, or unset,
-/// builds it on sm_90 cards, where the accumulating GEMMs' tuning may pick it.
+/// `CLEANGATE_OWN_GEMM=1` builds the kernel's family on sm_90 cards and lets the accumulating GEMMs' timing pick it
+/// (`Blas::attach_own_gemm`); unset or anything else leaves it out (not even compiled). Off by default: on the H100
+/// and H200 (session 27, s27c / s27d) every configuration was slower than cuBLASLt's pick at every decoder shape
+/// (375-row o-projection 35.3 against 19.4–21.5 µs), so the tuning never chose it and the serves were unchanged.
 pub fn wanted() -> bool {
-    std::env::var("CLEANGATE_OWN_GEMM").map(|v| v.trim() != "0").unwrap_or(true)
+    std::env::var("CLEANGATE_OWN_GEMM").is_ok_and(|v| v.trim() == "1")
 }
 
 #[cfg(test)]

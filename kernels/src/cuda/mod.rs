@@ -208,7 +208,7 @@ pub const HOPPER_FLASH_FAMILY: Family = Family {
 };
 
 /// Our accumulating GEMM (`acc_gemm`: TMA, wgmma, cluster split-K): compiled for sm_90a (`Compiler::hopper`), as an
-/// optional family, on an sm_90 card unless `CLEANGATE_OWN_GEMM=0`.
+/// optional family, on an sm_90 card with `CLEANGATE_OWN_GEMM=1`.
 pub const HOPPER_GEMM_FAMILY: Family = Family {
     name: "gemm_hopper",
     src: include_str!("../../cuda/gemm_hopper.cu"),

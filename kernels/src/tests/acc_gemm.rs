@@ -1,8 +1,8 @@
 //! Our accumulating GEMM (`cuda::acc_gemm`, sm_90a only): `y += x · Wᵀ` against an f64 host reference, for every
 //! tile width at 1 to 8 splits, on shapes with ragged edges. Rows of x past t and of W past n hold NaN and y has a
 //! canary tail: the TMA must read neither, the epilogue must write nothing past t·n. Runs on a CUDA device of
-//! `test_devices()` whose kernels include the family (an sm_90 card); there is nothing to run on the CPU, whose
-//! accumulating GEMM is the matmul reference.
+//! `test_devices()` whose kernels include the family (an sm_90 card with `CLEANGATE_OWN_GEMM=1`, as the GPU scripts
+//! run the kernels tests); there is nothing to run on the CPU, whose accumulating GEMM is the matmul reference.
 
 use crate::cuda::acc_gemm::{self, AccGemm, WIDTHS};
 use crate::device::Device;
