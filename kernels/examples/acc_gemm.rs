@@ -28,54 +28,15 @@ use cleangate_kernels::cuda_backend::{CudaBackend, StreamRole};
 use cleangate_kernels::testutil::Rng;
 use cleangate_kernels::{Device, KernelError, Result};
 use cudarc::driver::sys::{CUevent_flags, CUgraphInstantiate_flags, CUstreamCaptureMode};
-use cudarc::driver::{CudaSlice, CudaStream, DevicePtr};
+use cudarc::driver::CudaStream;
 use half::bf16;
 
-fn drv(during: &'static str) -> impl Fn(cudarc::driver::DriverError) -> KernelError {
-    move |e| KernelError::Cuda { during, message: e.to_string() }
-}
-
-/// A bf16 device buffer and its address.
-struct Buf {
-    mem: CudaSlice<u16>,
-    p: u64,
-}
-
-impl Buf {
-    fn new(s: &Arc<CudaStream>, elems: usize) -> Result<Buf> {
-        let mem = s.alloc_zeros::<u16>(elems.max(1)).map_err(drv("alloc"))?;
-        let p = mem.device_ptr(s).0;
-        Ok(Buf { mem, p })
-    }
-    fn upload(&mut self, s: &Arc<CudaStream>, v: &[f32]) -> Result<()> {
-        let bits: Vec<u16> = v.iter().map(|&x| bf16::from_f32(x).to_bits()).collect();
-        s.memcpy_htod(&bits, &mut self.mem).map_err(drv("upload"))
-    }
-    fn read(&self, s: &Arc<CudaStream>) -> Result<Vec<f32>> {
-        let bits = s.clone_dtoh(&self.mem).map_err(drv("download"))?;
-        Ok(bits.into_iter().map(|b| bf16::from_bits(b).to_f32()).collect())
-    }
-    fn copy_from(&self, s: &Arc<CudaStream>, src: &Buf, elems: usize) -> Result<()> {
-        // SAFETY: both allocations hold at least `elems` bf16 (the caller's sizes).
-        unsafe { cudarc::driver::result::memcpy_dtod_async(self.p, src.p, 2 * elems, s.cu_stream()) }
-            .map_err(drv("memcpy dtod"))
-    }
-}
+#[path = "support/buf.rs"]
+mod buf;
+use buf::{drv, rel_l2, Buf};
 
 fn bf16_round(v: &[f32]) -> Vec<f32> {
     v.iter().map(|&x| bf16::from_f32(x).to_f32()).collect()
-}
-
-fn rel_l2(got: &[f32], want: &[f32]) -> f64 {
-    let (mut num, mut den) = (0f64, 0f64);
-    for (g, w) in got.iter().zip(want) {
-        num += ((g - w) as f64).powi(2);
-        den += (*w as f64).powi(2);
-    }
-    if num.is_nan() {
-        return f64::NAN;
-    }
-    (num / den.max(1e-30)).sqrt()
 }
 
 /// Every configuration the check runs at (t, n, k): the candidates and each width at 1, 2, 3, 4, 6, 8 splits.
@@ -211,16 +172,7 @@ fn time(b: &CudaBackend, k: &Kernels, blas: &Blas, sms: u32) -> Result<()> {
             let mut one = Buf::new(s, n * kd)?;
             one.upload(s, &block)?;
             for c in 0..copies {
-                // SAFETY: copy c lies inside w (copies·n·k bf16); one holds n·k.
-                unsafe {
-                    cudarc::driver::result::memcpy_dtod_async(
-                        w.p + (2 * c * n * kd) as u64,
-                        one.p,
-                        2 * n * kd,
-                        s.cu_stream(),
-                    )
-                }
-                .map_err(drv("memcpy dtod"))?;
+                w.copy_at(s, c * n * kd, &one, n * kd)?;
             }
         }
         for t in [56usize, 145, 375, 605] {

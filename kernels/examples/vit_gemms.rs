@@ -29,8 +29,11 @@ use cleangate_kernels::cuda::blas::{Blas, Epilogue, GemmBatch, GemmShape, GemmTy
 use cleangate_kernels::cuda_backend::{CudaBackend, StreamRole};
 use cleangate_kernels::{Device, KernelError, Result};
 use cudarc::driver::sys::{CUevent_flags, CUgraphInstantiate_flags, CUstreamCaptureMode};
-use cudarc::driver::{CudaSlice, CudaStream, DevicePtr};
-use half::bf16;
+use cudarc::driver::CudaStream;
+
+#[path = "support/buf.rs"]
+mod buf;
+use buf::{drv, rel_l2, Buf};
 
 /// One backbone's GEMM widths: rows (views · tokens), model width, MLP width, blocks.
 #[derive(Clone, Copy)]
@@ -82,43 +85,12 @@ impl Kind {
     }
 }
 
-fn drv(during: &'static str) -> impl Fn(cudarc::driver::DriverError) -> KernelError {
-    move |e| KernelError::Cuda { during, message: e.to_string() }
-}
-
-/// A bf16 device buffer and its address.
-struct Buf {
-    mem: CudaSlice<u16>,
-    p: u64,
-}
-
-impl Buf {
-    fn new(s: &Arc<CudaStream>, elems: usize) -> Result<Buf> {
-        let mem = s.alloc_zeros::<u16>(elems.max(1)).map_err(drv("alloc"))?;
-        let p = mem.device_ptr(s).0;
-        Ok(Buf { mem, p })
-    }
-    fn at(&self, i: usize) -> u64 {
-        self.p + 2 * i as u64
-    }
-    fn upload(&mut self, s: &Arc<CudaStream>, v: &[f32]) -> Result<()> {
-        let bits: Vec<u16> = v.iter().map(|&x| bf16::from_f32(x).to_bits()).collect();
-        s.memcpy_htod(&bits, &mut self.mem).map_err(drv("upload"))
-    }
-    fn read(&self, s: &Arc<CudaStream>) -> Result<Vec<f32>> {
-        let bits = s.clone_dtoh(&self.mem).map_err(drv("download"))?;
-        Ok(bits.into_iter().map(|b| bf16::from_bits(b).to_f32()).collect())
-    }
-}
-
 /// Fills `dst` with copies of the random block `src` (device to device).
 fn fill(s: &Arc<CudaStream>, dst: &Buf, elems: usize, src: &Buf, block: usize) -> Result<()> {
     let mut at = 0;
     while at < elems {
         let n = block.min(elems - at);
-        // SAFETY: both ranges lie inside their allocations (dst holds `elems`, src `block`).
-        unsafe { cudarc::driver::result::memcpy_dtod_async(dst.at(at), src.p, 2 * n, s.cu_stream()) }
-            .map_err(drv("memcpy dtod"))?;
+        dst.copy_at(s, at, src, n)?;
         at += n;
     }
     Ok(())
@@ -254,15 +226,6 @@ fn capture(
     let g = s.end_capture(flags).map_err(drv("cuStreamEndCapture"));
     rec?;
     g?.ok_or(KernelError::Cuda { during: "cuStreamEndCapture", message: "no graph".into() })
-}
-
-fn rel_l2(got: &[f32], want: &[f32]) -> f64 {
-    let (mut num, mut den) = (0f64, 0f64);
-    for (g, w) in got.iter().zip(want) {
-        num += ((g - w) as f64).powi(2);
-        den += (*w as f64).powi(2);
-    }
-    (num / den.max(1e-30)).sqrt()
 }
 
 /// Layer 0 of `kind`: the padded batch's two problems against SigLIP and DINOv2 alone on the same numbers.

@@ -93,7 +93,7 @@ impl AccGemm {
         if t == 0 || n == 0 || k == 0 {
             return bad(format!("empty GEMM t {t} n {n} k {k}"));
         }
-        if k % 8 != 0 {
+        if !k.is_multiple_of(8) {
             return bad(format!("k {k} is not a multiple of 8 (the TMA row stride must be 16-byte aligned)"));
         }
         if t > i32::MAX as usize
@@ -261,7 +261,8 @@ mod tests {
         assert!(!c.contains(&AccGemm { bn: 192, splits: 2 }), "{c:?}");
         // Never more splits than k-tiles or than a portable cluster.
         let c = candidates(1, 256, 128, 132);
-        assert!(c.iter().all(|g| g.splits <= 2 && g.splits <= MAX_SPLITS), "{c:?}");
+        assert!(c.iter().all(|g| g.splits <= 2), "{c:?}");
+        assert!(candidates(605, 4096, 11008, 132).iter().all(|g| g.splits <= MAX_SPLITS));
     }
 
     #[test]
