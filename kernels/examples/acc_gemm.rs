@@ -24,7 +24,7 @@ use std::sync::Arc;
 use cleangate_kernels::cuda::acc_gemm::{self, AccGemm, WIDTHS};
 use cleangate_kernels::cuda::blas::{Blas, Epilogue, GemmShape, GemmTypes};
 use cleangate_kernels::cuda::Kernels;
-use cleangate_kernels::cuda_backend::{CudaBackend, StreamRole};
+use cleangate_kernels::cuda_backend::CudaBackend;
 use cleangate_kernels::testutil::Rng;
 use cleangate_kernels::{Device, KernelError, Result};
 use cudarc::driver::sys::{CUevent_flags, CUgraphInstantiate_flags, CUstreamCaptureMode};
@@ -236,10 +236,8 @@ fn only(b: &CudaBackend, k: &Kernels, blas: &Blas, spec: &str) -> Result<bool> {
     wd.upload(s, &bf16_round(&rng.vec_normal(n * kd, 1.0 / (kd as f32).sqrt())))?;
     let y = Buf::new(s, t * n)?;
     let g = AccGemm { bn: bn as u32, splits: splits as u32 };
-    // A handle of its own, without our kernel attached, so that (with CLEANGATE_ACC_GEMM_SEARCH=0) no tuning runs
-    // launch anything but the six GEMMs.
-    let _ = blas;
-    let blas = Blas::new(s.clone())?;
+    // `blas` has no kernel of ours attached, so with CLEANGATE_ACC_GEMM_SEARCH=0 no tuning run launches anything
+    // but the six GEMMs.
     for _ in 0..3 {
         // SAFETY: x (t·k), w (n·k), y (t·n) bf16, separate allocations.
         unsafe {
@@ -261,7 +259,9 @@ fn run(b: &CudaBackend) -> Result<bool> {
         println!("acc_gemm: the sm_90a GEMM family is not loaded: {:?}", k.optional_errors);
         return Ok(false);
     }
-    let blas = b.blas(StreamRole::Serve)?;
+    // cuBLASLt alone, as the service runs it without our kernel (its timed search, no `attach_own_gemm`): the
+    // backend's handles would let the tuning pick ours, and the baseline would no longer be cuBLASLt's.
+    let blas = Blas::new(b.stream.clone())?;
     let sms = b
         .ctx
         .attribute(cudarc::driver::sys::CUdevice_attribute::CU_DEVICE_ATTRIBUTE_MULTIPROCESSOR_COUNT)
