@@ -117,15 +117,21 @@ fn keep_pool_memory(ctx: &CudaContext) -> std::result::Result<(), cudarc::driver
     }
 }
 
-/// The handle in `slot`, created for `stream` on first use.
-fn blas_in(slot: &Mutex<Option<Arc<Blas>>>, stream: &Arc<CudaStream>, kernels: Arc<Kernels>) -> Result<Arc<Blas>> {
+/// The handle in `slot`, created for `stream` on first use. With `CLEANGATE_OWN_GEMM=1` a new handle gets our
+/// accumulating GEMM (`kernels`, called then only), which its tuning times against cuBLASLt's candidates.
+fn blas_in(
+    slot: &Mutex<Option<Arc<Blas>>>,
+    stream: &Arc<CudaStream>,
+    kernels: impl FnOnce() -> Result<Arc<Kernels>>,
+) -> Result<Arc<Blas>> {
     let mut slot = slot.lock();
     if let Some(b) = slot.as_ref() {
         return Ok(b.clone());
     }
     let b = Arc::new(Blas::new(stream.clone())?);
-    // Our accumulating GEMM (sm_90a, when its family loaded) is timed against cuBLASLt's for the shapes it runs.
-    b.attach_own_gemm(kernels);
+    if crate::cuda::acc_gemm::wanted() {
+        b.attach_own_gemm(kernels()?);
+    }
     *slot = Some(b.clone());
     Ok(b)
 }
@@ -285,12 +291,12 @@ impl CudaBackend {
             StreamRole::Serve => &self.serve_blas,
             StreamRole::Refresh => &self.refresh_blas,
         };
-        blas_in(slot, self.stream_of(role), self.kernels()?)
+        blas_in(slot, self.stream_of(role), || self.kernels())
     }
 
     /// The cuBLASLt handle bound to `side` (its own workspace: two branches never share one), on first use.
     pub fn side_blas(&self) -> Result<Arc<Blas>> {
-        blas_in(&self.side_blas, &self.side, self.kernels()?)
+        blas_in(&self.side_blas, &self.side, || self.kernels())
     }
 
     /// Start-up work done once, off the first request: compile/load the kernels and create both BLAS handles.

@@ -113,6 +113,12 @@ impl AccGemm {
     }
 }
 
+/// Whether the kernel can run (t, n, k) on these pointers at all (every configuration shares these limits; the
+/// split count only has to stay within the k-tiles, which `candidates` sees to).
+pub fn supports(t: usize, n: usize, k: usize, ptrs: [u64; 3]) -> bool {
+    AccGemm { bn: WIDTHS[0], splits: 1 }.check(t, n, k, ptrs).is_ok()
+}
+
 /// The configurations worth timing for (t, n, k) on a card of `sms` SMs: for each width, the split counts whose
 /// CTAs fit one wave and fill at least half of it (more splits than k-tiles are left out). Ordered by width, then
 /// splits.

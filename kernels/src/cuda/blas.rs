@@ -521,7 +521,7 @@ pub struct Blas {
     wide: std::sync::atomic::AtomicBool,
     /// The kernels with our accumulating GEMM (`attach_own_gemm`): its configurations join the accumulating
     /// GEMMs' timing.
-    own: Mutex<Option<Arc<Kernels>>>,
+    own: std::sync::OnceLock<Arc<Kernels>>,
     inner: Mutex<Inner>,
 }
 
@@ -556,7 +556,7 @@ impl Blas {
             flush: Mutex::new(None),
             scratch: Mutex::new(None),
             wide: std::sync::atomic::AtomicBool::new(wide_search_default()),
-            own: Mutex::new(None),
+            own: std::sync::OnceLock::new(),
             inner: Mutex::new(Inner { handle, plans: HashMap::new() }),
         })
     }
@@ -567,10 +567,10 @@ impl Blas {
 
     /// Lets the accumulating bf16 GEMMs planned from now on time our kernel (`acc_gemm`) against cuBLASLt's
     /// candidates and run it where it wins; `kernels` must have it loaded (`Kernels::acc_gemm`), else nothing
-    /// changes.
+    /// changes. Once per handle: a later call keeps the first kernels.
     pub fn attach_own_gemm(&self, kernels: Arc<Kernels>) {
         if kernels.acc_gemm {
-            *self.own.lock() = Some(kernels);
+            let _ = self.own.set(kernels);
         }
     }
 
@@ -753,7 +753,7 @@ impl Blas {
         let mut flush = self.flush.lock();
         let flush = self.at_least(&mut flush, 2 * (l2.max(1 << 20) as usize), "L2 flush buffer alloc")?;
         // The output's extent: the last problem of a batch starts (count − 1) strides in.
-        let GemmShape { t, n, .. } = key.shape;
+        let GemmShape { t, n, k } = key.shape;
         let d_bytes = key.types.sizes().1;
         let out_bytes = ((key.batch.count.max(1) as usize - 1) * key.batch.y as usize + t * n) * d_bytes;
         let mut scratch = self.scratch.lock();
@@ -767,26 +767,32 @@ impl Blas {
         let run = |algo: &sys::cublasLtMatmulAlgo_t| {
             self.enqueue(handle, plan, key.epilogue, algo, (x, w, y, ws), &self.tune_stream)
         };
+        // The mean ms of `TUNE_REPS` runs of `launch`, each after an L2 flush; None if a run failed.
+        let mut mean_ms = |launch: &dyn Fn() -> bool| -> Result<Option<f32>> {
+            let mut total = 0.0f32;
+            let mut ok = true;
+            for _ in 0..TUNE_REPS {
+                self.tune_stream.memset_zeros(&mut *flush).map_err(drv("cuMemsetD8Async (L2 flush)"))?;
+                start.record(&self.tune_stream).map_err(drv("cuEventRecord"))?;
+                ok &= launch();
+                stop.record(&self.tune_stream).map_err(drv("cuEventRecord"))?;
+                total += start.elapsed_ms(&stop).map_err(drv("cuEventElapsedTime"))?;
+            }
+            Ok(ok.then_some(total / TUNE_REPS as f32))
+        };
+        // (mean ms, algorithm, rank) of the fastest candidate; `first`: the heuristic's first pick's mean ms.
         let mut best = (f32::INFINITY, plan.candidates[0], 0usize);
         let mut first = f32::NAN;
         for (rank, algo) in plan.candidates.iter().enumerate() {
             if run(algo).is_err() {
                 continue; // a candidate the library refuses at run time is simply not chosen
             }
-            let mut total = 0.0f32;
-            let mut ok = true;
-            for _ in 0..TUNE_REPS {
-                self.tune_stream.memset_zeros(flush).map_err(drv("cuMemsetD8Async (L2 flush)"))?;
-                start.record(&self.tune_stream).map_err(drv("cuEventRecord"))?;
-                ok &= run(algo).is_ok();
-                stop.record(&self.tune_stream).map_err(drv("cuEventRecord"))?;
-                total += start.elapsed_ms(&stop).map_err(drv("cuEventElapsedTime"))?;
+            let Some(ms) = mean_ms(&|| run(algo).is_ok())? else { continue };
+            if rank == 0 {
+                first = ms;
             }
-            if rank == 0 && ok {
-                first = total / TUNE_REPS as f32;
-            }
-            if ok && total < best.0 {
-                best = (total, *algo, rank);
+            if ms < best.0 {
+                best = (ms, *algo, rank);
             }
         }
         // Each product from zeros, so an accumulating GEMM's two runs are comparable.
@@ -804,7 +810,7 @@ impl Blas {
         // first pick failed to run there is nothing to compare with: the fastest stands, as before.)
         let mut first_product: Option<Vec<f32>> = None;
         if best.2 != 0 && first.is_finite() {
-            let faster = best.0 / (TUNE_REPS as f32) < first * (1.0 - TUNE_MARGIN);
+            let faster = best.0 < first * (1.0 - TUNE_MARGIN);
             if faster {
                 let want = product(&cublas(plan.candidates[0]))?;
                 let got = product(&cublas(best.1))?;
@@ -812,11 +818,10 @@ impl Blas {
                 first_product = Some(want);
             }
             if !faster || pick_diff.is_nan() || pick_diff > PICK_TOLERANCE {
-                best = (first * TUNE_REPS as f32, plan.candidates[0], 0);
+                best = (first, plan.candidates[0], 0);
             }
         }
         // Our kernel's configurations, timed as the candidates above (an L2 flush before each run).
-        let GemmShape { k, .. } = key.shape;
         let mut own_best: Option<(f32, AccGemm)> = None;
         let mut own_count = 0;
         let mut own_chosen = None;
@@ -834,22 +839,13 @@ impl Blas {
                 if launch().is_err() {
                     continue;
                 }
-                let mut total = 0.0f32;
-                let mut ok = true;
-                for _ in 0..TUNE_REPS {
-                    self.tune_stream.memset_zeros(&mut *flush).map_err(drv("cuMemsetD8Async (L2 flush)"))?;
-                    start.record(&self.tune_stream).map_err(drv("cuEventRecord"))?;
-                    ok &= launch().is_ok();
-                    stop.record(&self.tune_stream).map_err(drv("cuEventRecord"))?;
-                    total += start.elapsed_ms(&stop).map_err(drv("cuEventElapsedTime"))?;
-                }
-                let ms = total / TUNE_REPS as f32;
-                if ok && own_best.is_none_or(|(b, _)| ms < b) {
+                let Some(ms) = mean_ms(&|| launch().is_ok())? else { continue };
+                if own_best.is_none_or(|(b, _)| ms < b) {
                     own_best = Some((ms, g));
                 }
             }
             if let Some((ms, g)) = own_best {
-                if ms < best.0 / TUNE_REPS as f32 * (1.0 - TUNE_MARGIN) {
+                if ms < best.0 * (1.0 - TUNE_MARGIN) {
                     let want = match first_product.take() {
                         Some(v) => v,
                         None => product(&cublas(plan.candidates[0]))?,
@@ -871,7 +867,7 @@ impl Blas {
             candidates: plan.candidates.len(),
             heuristic_candidates: plan.heuristic_count,
             heuristic_ms: first,
-            best_ms: best.0 / TUNE_REPS as f32,
+            best_ms: best.0,
             best_rank: best.2,
             best_algo: gemm_candidates::describe(&best.1),
             pick_diff,
@@ -960,11 +956,11 @@ impl Blas {
         let key = PlanKey { types, shape, epilogue, align, sm_target, batch };
         let wide = epilogue == Epilogue::Accumulate && self.wide.load(std::sync::atomic::Ordering::Relaxed);
         // Our kernel joins the timing of accumulating bf16 GEMMs it can run (one problem, aligned pointers).
-        let own = self.own.lock().clone().filter(|_| {
+        let own = self.own.get().filter(|_| {
             epilogue == Epilogue::Accumulate
                 && types == GemmTypes::Bf16
                 && batch.count == 1
-                && AccGemm { bn: acc_gemm::WIDTHS[0], splits: 1 }.check(shape.t, shape.n, shape.k, [x, w, y]).is_ok()
+                && acc_gemm::supports(shape.t, shape.n, shape.k, [x, w, y])
         });
         let mut inner = self.inner.lock();
         let handle = inner.handle;
@@ -990,7 +986,7 @@ impl Blas {
         let (ws, _ws_guard) = self.workspace.device_ptr(&self.stream);
         let timed = wide || shape.n <= ALWAYS_TUNE_N || tuning_enabled() || own.is_some();
         if !plan.tuned && timed && !self.capturing() {
-            let (best, own_pick) = self.tune(handle, &key, plan, x, w, ws, own.as_deref())?;
+            let (best, own_pick) = self.tune(handle, &key, plan, x, w, ws, own.map(|k| &**k))?;
             if let Some(p) = inner.plans.get_mut(&key) {
                 p.algo = best;
                 p.own = own_pick;
@@ -1000,7 +996,7 @@ impl Blas {
         let Some(plan) = inner.plans.get(&key) else {
             return Err(KernelError::Cuda { during: "cuBLASLt plan cache", message: "plan vanished".into() });
         };
-        if let (Some(g), Some(kern)) = (plan.own, own.as_deref()) {
+        if let (Some(g), Some(kern)) = (plan.own, own) {
             let GemmShape { t, n, k } = shape;
             return acc_gemm::launch(kern, &self.stream, g, x, w, y, t, n, k);
         }

@@ -187,7 +187,8 @@ pub fn vision_serial() -> bool {
 /// serve stream before the branches' join (session 26; `EmbedGraphs::record`), where that stream waits for the
 /// longer SigLIP branch, rather than after the projector, on the critical path. `CLEANGATE_EMBED_ROWS_EARLY=0` (an
 /// A/B switch, read once) keeps the old order. Same kernels and the same bits either way. Predicted on the H100: the
-/// vision stage ≈ 0.03–0.04 ms shorter (session 22's profile: ≈ 40 µs of kernels, 6 launches).
+/// vision stage ≈ 0.03–0.04 ms shorter (session 22's profile: ≈ 40 µs of kernels, 6 launches); measured (session 27,
+/// s27a): −0.007 ms, within run-to-run noise (the kernels take a few µs each in the graph, not their ncu times).
 pub fn embed_rows_early() -> bool {
     static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *ON.get_or_init(|| cleangate_kernels::env_switch::env_switch("CLEANGATE_EMBED_ROWS_EARLY", true))
