@@ -7,7 +7,7 @@
 #   run(command="bash benches/gpu/s27f.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
 set -uo pipefail
 cd "$(dirname "$0")/../.." || exit 1
-OUT_BACK="${OUT:-/tmp/s27f_back}"
+OUT_BACK="${OUT_BACK:-${OUT:-/tmp/s27f_back}}"
 mkdir -p "$OUT_BACK"
 NCU="$(command -v ncu || echo /usr/local/cuda/bin/ncu)"
 tar xJf .gpubin/bins.tar.xz -C .gpubin acc_gemm || exit 1
