@@ -11,18 +11,49 @@
 // kernel, and the sum lands in y once, rounded once (y's old value + Σ partials, in f32).
 //
 // One CTA: a 128 (rows of x) × BN (features) tile over k-tiles [kt0, kt1) of its split (64 columns of K each).
-//   grid (S, ceil(N / BN), ceil(T / 128)), cluster (S, 1, 1): the cluster's CTAs share one output tile and
-//   split its k-tiles as evenly as they divide (rank r: [r·KT/S, (r+1)·KT/S)).
+//   grid (S, CN·ceil(ceil(N / BN) / CN), CT·ceil(ceil(T / 128) / CT)), cluster (S, CN, CT). Along x the cluster's
+//   CTAs share one output tile and split its k-tiles as evenly as they divide (split q: [q·KT/S, (q+1)·KT/S)).
+//   Along y (CN feature tiles, one row tile) they share x's boxes: each CTA loads 128/CN of the rows and the TMA
+//   multicasts them to the CN CTAs (so the L2 serves x once for CN tiles); along z (CT row tiles, one feature
+//   tile) they share W's boxes the same way, BN/CT rows each. Grid tiles past N or T are loaded as zeros and
+//   write nothing (a padded grid lets CN, CT divide it).
 //   384 threads: warpgroup 0's thread 0 issues the TMA loads (the rest of warpgroup 0 waits at the end);
 //   warpgroups 1 and 2 each own 64 rows of the tile and issue m64nBNk16 wgmma over both operands in shared
 //   memory (K-major, 128-byte swizzle, as the TMA writes them).
-//   ST stages, each x's 128 × 64 and W's BN × 64 tile (the tensor maps' boxes; rows past T or N read as
-//   zeros, so the edges need no masks). full[s]: the stage's bytes have landed (TMA transaction count);
-//   empty[s]: both consumer warpgroups have finished reading it (8 arrivals: one a consumer warp).
+//   ST stages, each x's 128 × 64 and W's BN × 64 tile (the tensor maps' boxes are 128/CN × 64 and BN/CT × 64;
+//   rows past T or N read as zeros, so the edges need no masks). full[s]: the stage's bytes have landed (TMA
+//   transaction count: this CTA's own loads and its peers' multicasts). empty[s]: every CTA this one's loads
+//   land in has finished reading the stage: one arrival a consumer warp of each (8 · (CN + CT − 1); a remote
+//   arrive for the peers).
 // The split-K sum: each consumer thread holds BN/2 f32 accumulators, BN/8 slots of 4 (n-tile j's fragment in
 // mma.sync's C layout: rows lane/4 and lane/4 + 8 of its warp's 16, columns 8j + 2·(lane%4) + {0, 1}). Rank r
 // sums the slots j ≡ r (mod S): its own registers plus the other ranks' copies, which each rank writes into its
 // (by then idle) stage memory as 4 f32 at [j][consumer thread], read through DSMEM (ld.shared::cluster).
+
+// Compile-time knobs (kernels/src/cuda/acc_gemm.rs `Knobs`, which writes the #defines before this file):
+//   HG_PF   W's boxes are asked of the L2 (cp.async.bulk.prefetch.tensor) this many k-tiles ahead of their load,
+//           so the load that follows finds them there; 0 = none. W streams from HBM (every layer's weights are
+//           fresh), and with 4–6 stages in shared memory a CTA keeps too few bytes in flight to cover that latency.
+//   HG_PFX  1 = prefetch x's boxes too (x is normally in the L2 already: the kernel before wrote it).
+//   HG_ST96 / HG_ST128 / HG_ST192 / HG_ST256  the stage counts of the four widths.
+#ifndef HG_PF
+#define HG_PF 0
+#endif
+#ifndef HG_PFX
+#define HG_PFX 0
+#endif
+#ifndef HG_ST96
+#define HG_ST96 8
+#endif
+#ifndef HG_ST128
+#define HG_ST128 6
+#endif
+#ifndef HG_ST192
+#define HG_ST192 5
+#endif
+#ifndef HG_ST256
+#define HG_ST256 4
+#endif
 
 struct __align__(64) HgTmaMap {
     unsigned long long v[16];
@@ -31,6 +62,14 @@ struct __align__(64) HgTmaMap {
 // d (64 × N f32 per warpgroup) += A (64 × 16, shared memory, descriptor da) · B (16 × N, shared memory, db), both
 // K-major.
 template <int N> __device__ __forceinline__ void hg_wgmma(float* d, unsigned long long da, unsigned long long db);
+template <> __device__ __forceinline__ void hg_wgmma<96>(float* d, unsigned long long da, unsigned long long db) {
+    asm volatile(
+        "{\n.reg .pred p;\nsetp.ne.b32 p, %50, 0;\n"
+        "wgmma.mma_async.sync.aligned.m64n96k16.f32.bf16.bf16 {%0, %1, %2, %3, %4, %5, %6, %7, %8, %9, %10, %11, %12, %13, %14, %15, %16, %17, %18, %19, %20, %21, %22, %23, %24, %25, %26, %27, %28, %29, %30, %31, %32, %33, %34, %35, %36, %37, %38, %39, %40, %41, %42, %43, %44, %45, %46, %47}, "
+        "%48, %49, p, 1, 1, 0, 0;\n}\n"
+        : "+f"(d[0]), "+f"(d[1]), "+f"(d[2]), "+f"(d[3]), "+f"(d[4]), "+f"(d[5]), "+f"(d[6]), "+f"(d[7]), "+f"(d[8]), "+f"(d[9]), "+f"(d[10]), "+f"(d[11]), "+f"(d[12]), "+f"(d[13]), "+f"(d[14]), "+f"(d[15]), "+f"(d[16]), "+f"(d[17]), "+f"(d[18]), "+f"(d[19]), "+f"(d[20]), "+f"(d[21]), "+f"(d[22]), "+f"(d[23]), "+f"(d[24]), "+f"(d[25]), "+f"(d[26]), "+f"(d[27]), "+f"(d[28]), "+f"(d[29]), "+f"(d[30]), "+f"(d[31]), "+f"(d[32]), "+f"(d[33]), "+f"(d[34]), "+f"(d[35]), "+f"(d[36]), "+f"(d[37]), "+f"(d[38]), "+f"(d[39]), "+f"(d[40]), "+f"(d[41]), "+f"(d[42]), "+f"(d[43]), "+f"(d[44]), "+f"(d[45]), "+f"(d[46]), "+f"(d[47])
+        : "l"(da), "l"(db), "r"(1));
+}
 template <> __device__ __forceinline__ void hg_wgmma<128>(float* d, unsigned long long da, unsigned long long db) {
     asm volatile(
         "{\n.reg .pred p;\nsetp.ne.b32 p, %66, 0;\n"
@@ -109,6 +148,29 @@ __device__ __forceinline__ void hg_tma2d(unsigned dst, const HgTmaMap* map, int 
         "l"((unsigned long long)map), "r"(c0), "r"(c1), "r"(bar)
         : "memory");
 }
+// Asks the L2 for one 2-D box of `map` (no shared memory written, nothing to wait for).
+__device__ __forceinline__ void hg_tma_prefetch2d(const HgTmaMap* map, int c0, int c1) {
+    asm volatile("cp.async.bulk.prefetch.tensor.2d.L2.global.tile [%0, {%1, %2}];\n" ::"l"((unsigned long long)map),
+                 "r"(c0), "r"(c1)
+                 : "memory");
+}
+// The same box multicast to the CTAs of `mask` (cluster ranks), at the same shared-memory offset in each, counted
+// on each one's barrier at `bar`'s offset.
+__device__ __forceinline__ void hg_tma2d_mc(unsigned dst, const HgTmaMap* map, int c0, int c1, unsigned bar,
+                                            unsigned short mask) {
+    asm volatile(
+        "cp.async.bulk.tensor.2d.shared::cluster.global.tile.mbarrier::complete_tx::bytes.multicast::cluster [%0], [%1, {%2, %3}], [%4], %5;\n" ::"r"(dst),
+        "l"((unsigned long long)map), "r"(c0), "r"(c1), "r"(bar), "h"(mask)
+        : "memory");
+}
+// One arrival on the barrier at `bar`'s offset in CTA `rank` of the cluster (this CTA included). The default
+// (CTA-scope) release: what it orders is this warp's wgmma reads of the stage, which `wait_group` has already seen
+// complete. (s28c: `.release.cluster` here made the shared-operand kernels 3.5× slower.)
+__device__ __forceinline__ void hg_mb_arrive_cluster(unsigned bar, unsigned rank) {
+    unsigned ra;
+    asm volatile("mapa.shared::cluster.u32 %0, %1, %2;\n" : "=r"(ra) : "r"(bar), "r"(rank));
+    asm volatile("mbarrier.arrive.shared::cluster.b64 _, [%0];\n" ::"r"(ra) : "memory");
+}
 __device__ __forceinline__ void hg_cluster_sync() {
     asm volatile("barrier.cluster.arrive.release;\nbarrier.cluster.wait.acquire;\n" ::: "memory");
 }
@@ -152,29 +214,69 @@ __device__ __forceinline__ void gemm_acc_k(const HgTmaMap* ta, const HgTmaMap* t
     const unsigned base = (raw + 1023u) & ~1023u;  // the 128-byte swizzle's pattern repeats every 1024 bytes
     const unsigned sa = base, sb = base + ST * A_BYTES, bars = sb + ST * B_BYTES;  // full[ST], then empty[ST]
     const int tid = threadIdx.x, wg = tid >> 7;
-    unsigned rank, splits;
-    asm("mov.u32 %0, %%cluster_ctarank;\n" : "=r"(rank));
-    asm("mov.u32 %0, %%cluster_nctarank;\n" : "=r"(splits));
+    // This CTA's place in its cluster: split `rank` of `splits`, feature tile cy of cn, row tile cz of ct.
+    unsigned rank, splits, cy, cn, cz, ct;
+    asm("mov.u32 %0, %%cluster_ctaid.x;\n" : "=r"(rank));
+    asm("mov.u32 %0, %%cluster_nctaid.x;\n" : "=r"(splits));
+    asm("mov.u32 %0, %%cluster_ctaid.y;\n" : "=r"(cy));
+    asm("mov.u32 %0, %%cluster_nctaid.y;\n" : "=r"(cn));
+    asm("mov.u32 %0, %%cluster_ctaid.z;\n" : "=r"(cz));
+    asm("mov.u32 %0, %%cluster_nctaid.z;\n" : "=r"(ct));
+    // Cluster rank of the CTA at (x, y, z) of this cluster.
+    auto crank = [&](unsigned x, unsigned y, unsigned z) { return x + splits * (y + cn * z); };
+    const bool clustered = splits * cn * ct > 1;
     const int n0 = blockIdx.y * BN, m0 = blockIdx.z * BM;
     const int kts = (K + 63) / 64;
     const int kt0 = (int)(rank * kts / splits), kt1 = (int)((rank + 1) * kts / splits);
     if (tid == 0) {
         for (int s = 0; s < ST; ++s) {
             hg_mb_init(bars + 8 * s, 1);
-            hg_mb_init(bars + 8 * (ST + s), 8);
+            hg_mb_init(bars + 8 * (ST + s), 8 * (cn + ct - 1));
         }
         asm volatile("fence.mbarrier_init.release.cluster;\n" ::: "memory");
     }
-    __syncthreads();
+    // The peers' multicasts and arrivals need this CTA's barriers initialised.
+    if (cn * ct > 1) hg_cluster_sync();
+    else __syncthreads();
+    // The CTAs this one's x boxes land in (same split and row tile, every feature tile of the cluster) and its W
+    // boxes (same split and feature tile, every row tile).
+    unsigned short x_mask = 0, w_mask = 0;
+    for (unsigned q = 0; q < cn; ++q) x_mask |= (unsigned short)(1u << crank(rank, q, cz));
+    for (unsigned q = 0; q < ct; ++q) w_mask |= (unsigned short)(1u << crank(rank, cy, q));
     float acc[BN / 2];
     if (wg == 0) {
         if (tid == 0) {
+            // The first ST loads go out at once; the boxes after them up to HG_PF ahead are asked of the L2 now,
+            // and each load below asks for the box HG_PF after it, so each box in [kt0 + ST, kt1) is asked once.
+            if (HG_PF > ST) {
+                for (int kt = kt0 + ST; kt < kt0 + HG_PF && kt < kt1; ++kt) {
+                    hg_tma_prefetch2d(tb, kt * 64, n0);
+                    if (HG_PFX) hg_tma_prefetch2d(ta, kt * 64, m0);
+                }
+            }
             for (int kt = kt0, i = 0; kt < kt1; ++kt, ++i) {
                 const int s = i % ST;
+                if (HG_PF > ST && kt + HG_PF < kt1) {
+                    hg_tma_prefetch2d(tb, (kt + HG_PF) * 64, n0);
+                    if (HG_PFX) hg_tma_prefetch2d(ta, (kt + HG_PF) * 64, m0);
+                }
                 hg_mb_wait(bars + 8 * (ST + s), ((i / ST) & 1) ^ 1);
                 hg_mb_expect_tx(bars + 8 * s, A_BYTES + B_BYTES);
-                hg_tma2d(sa + s * A_BYTES, ta, kt * 64, m0, bars + 8 * s);
-                hg_tma2d(sb + s * B_BYTES, tb, kt * 64, n0, bars + 8 * s);
+                if (cn == 1) {
+                    hg_tma2d(sa + s * A_BYTES, ta, kt * 64, m0, bars + 8 * s);
+                } else {
+                    // Rows cy·128/cn.. of the row tile, to the cn CTAs of this row tile.
+                    const unsigned rows = BM / cn;
+                    hg_tma2d_mc(sa + s * A_BYTES + cy * rows * 128u, ta, kt * 64, m0 + (int)(cy * rows), bars + 8 * s,
+                                x_mask);
+                }
+                if (ct == 1) {
+                    hg_tma2d(sb + s * B_BYTES, tb, kt * 64, n0, bars + 8 * s);
+                } else {
+                    const unsigned rows = BN / ct;
+                    hg_tma2d_mc(sb + s * B_BYTES + cz * rows * 128u, tb, kt * 64, n0 + (int)(cz * rows), bars + 8 * s,
+                                w_mask);
+                }
             }
         }
     } else {
@@ -194,13 +296,23 @@ __device__ __forceinline__ void gemm_acc_k(const HgTmaMap* ta, const HgTmaMap* t
             // a warp (the wait is warp-synchronous): 256 arrivals on one barrier word cost ≈ as much as the stage's
             // wgmma (H100, s27c: the first version, with one a thread, ran at half the tensor cores' rate).
             hg_wg_wait<1>();
-            if (prev >= 0 && (tid & 31) == 0) hg_mb_arrive(bars + 8 * (ST + prev));
+            if (prev >= 0 && (tid & 31) == 0) {
+                // Free the stage in every CTA whose loads land here: the row tile's x senders (cn) and the
+                // feature tile's W senders (ct); this CTA is both.
+                if (cn * ct == 1) {
+                    hg_mb_arrive(bars + 8 * (ST + prev));
+                } else {
+                    for (unsigned q = 0; q < cn; ++q) hg_mb_arrive_cluster(bars + 8 * (ST + prev), crank(rank, q, cz));
+                    for (unsigned q = 0; q < ct; ++q)
+                        if (q != cz) hg_mb_arrive_cluster(bars + 8 * (ST + prev), crank(rank, cy, q));
+                }
+            }
             prev = s;
         }
         hg_wg_wait<0>();
         hg_reg_fence<BN / 2>(acc);
     }
-    const int ct = tid - 128;  // consumer thread 0..255
+    const int ctid = tid - 128;  // consumer thread 0..255
     if (splits > 1) {
         // Both consumer warpgroups are past their last wgmma before either overwrites the stages.
         if (wg != 0) {
@@ -208,7 +320,7 @@ __device__ __forceinline__ void gemm_acc_k(const HgTmaMap* ta, const HgTmaMap* t
 #pragma unroll
             for (int j = 0; j < NJ; ++j)
                 if ((unsigned)j % splits != rank)
-                    hg_st_shared4(base + (unsigned)(j * 256 + ct) * 16u, acc[4 * j], acc[4 * j + 1], acc[4 * j + 2],
+                    hg_st_shared4(base + (unsigned)(j * 256 + ctid) * 16u, acc[4 * j], acc[4 * j + 1], acc[4 * j + 2],
                                   acc[4 * j + 3]);
         }
         hg_cluster_sync();
@@ -224,7 +336,7 @@ __device__ __forceinline__ void gemm_acc_k(const HgTmaMap* ta, const HgTmaMap* t
             HgF4 p[8];
 #pragma unroll
             for (unsigned q = 0; q < 8; ++q)
-                if (q < splits && q != rank) p[q] = hg_ld_cluster(base + (unsigned)(j * 256 + ct) * 16u, q);
+                if (q < splits && q != rank) p[q] = hg_ld_cluster(base + (unsigned)(j * 256 + ctid) * 16u, crank(q, cy, cz));
 #pragma unroll
             for (unsigned q = 0; q < 8; ++q) {
                 if (q < splits && q != rank) {
@@ -241,8 +353,8 @@ __device__ __forceinline__ void gemm_acc_k(const HgTmaMap* ta, const HgTmaMap* t
             }
         }
     }
-    // No CTA leaves while another still reads its partials.
-    if (splits > 1) hg_cluster_sync();
+    // No CTA leaves while another still reads its partials or arrives on its barriers.
+    if (clustered) hg_cluster_sync();
 }
 
 // HG_ACC_KERNEL(name, BN, ST): one entry point (kernels/src/cuda/acc_gemm.rs: `AccGemm`'s widths).
@@ -254,6 +366,7 @@ __device__ __forceinline__ void gemm_acc_k(const HgTmaMap* ta, const HgTmaMap* t
         gemm_acc_k<BN, ST>(&ta, &tb, y, T, N, K, ldy);                                                               \
     }
 
-HG_ACC_KERNEL(gemm_acc_hopper_n128, 128, 6)
-HG_ACC_KERNEL(gemm_acc_hopper_n192, 192, 5)
-HG_ACC_KERNEL(gemm_acc_hopper_n256, 256, 4)
+HG_ACC_KERNEL(gemm_acc_hopper_n96, 96, HG_ST96)
+HG_ACC_KERNEL(gemm_acc_hopper_n128, 128, HG_ST128)
+HG_ACC_KERNEL(gemm_acc_hopper_n192, 192, HG_ST192)
+HG_ACC_KERNEL(gemm_acc_hopper_n256, 256, HG_ST256)

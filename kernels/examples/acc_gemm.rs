@@ -15,8 +15,10 @@
 //!
 //!   cargo build --release -p cleangate-kernels --example acc_gemm
 //!   target/release/examples/acc_gemm          (GPU machine, sm_90; exits 2 without CUDA, 3 without the kernels)
-//!   target/release/examples/acc_gemm --only 375,4096,4096,128,1   (3 launches of cuBLASLt's pick and of that
-//!                                               configuration, for a profiler)
+//!   target/release/examples/acc_gemm --only 375,4096,4096,128,1[,2,1]   (3 launches of cuBLASLt's pick and of
+//!                                               that configuration, x / W shared by 2 / 1 tiles, for a profiler)
+//!   target/release/examples/acc_gemm --time-only --rows 145,375   (part 2 alone, at those row counts)
+//!   CLEANGATE_ACC_GEMM_KNOBS=pf=24,st128=7 …    (a variant of the kernel: `acc_gemm::Knobs`)
 
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -44,8 +46,14 @@ fn check_configs(t: usize, n: usize, k: usize, sms: u32) -> Vec<AccGemm> {
     let mut v = acc_gemm::candidates(t, n, k, sms);
     for bn in WIDTHS {
         for splits in [1, 2, 3, 4, 6, 8] {
-            let g = AccGemm { bn, splits };
+            let g = AccGemm::split(bn, splits);
             if splits as usize <= k.div_ceil(64) && !v.contains(&g) {
+                v.push(g);
+            }
+        }
+        for (share_x, share_w) in acc_gemm::SHARES {
+            let g = AccGemm { bn, splits: 1, share_x, share_w };
+            if g.check(t, n, k, [0; 3]).is_ok() && !v.contains(&g) {
                 v.push(g);
             }
         }
@@ -160,10 +168,13 @@ fn time_graph(b: &CudaBackend, s: &Arc<CudaStream>, record: &mut dyn FnMut(usize
 }
 
 /// Part 2.
-fn time(b: &CudaBackend, k: &Kernels, blas: &Blas, sms: u32) -> Result<()> {
+fn time(b: &CudaBackend, k: &Kernels, blas: &Blas, sms: u32, rows: &[usize]) -> Result<()> {
     let s = &b.stream;
     let mut rng = Rng::new(7);
-    println!("---- time (µs a launch: median / p95; weights rotated over copies larger than the L2)");
+    println!(
+        "---- time (µs a launch: median / p95; weights rotated over copies larger than the L2; knobs {:?})",
+        acc_gemm::knobs()
+    );
     for (name, n, kd) in [("o", 4096usize, 4096usize), ("down", 4096, 11008)] {
         let copies = (400usize << 20).div_ceil(2 * n * kd).max(2);
         let w = Buf::new(s, copies * n * kd)?;
@@ -175,7 +186,7 @@ fn time(b: &CudaBackend, k: &Kernels, blas: &Blas, sms: u32) -> Result<()> {
                 w.copy_at(s, c * n * kd, &one, n * kd)?;
             }
         }
-        for t in [56usize, 145, 375, 605] {
+        for &t in rows {
             let mut xd = Buf::new(s, t * kd)?;
             xd.upload(s, &bf16_round(&rng.vec_normal(t * kd, 1.0)))?;
             let y = Buf::new(s, t * n)?;
@@ -225,8 +236,15 @@ fn time(b: &CudaBackend, k: &Kernels, blas: &Blas, sms: u32) -> Result<()> {
 
 fn only(b: &CudaBackend, k: &Kernels, blas: &Blas, spec: &str) -> Result<bool> {
     let v: Vec<usize> = spec.split(',').filter_map(|x| x.trim().parse().ok()).collect();
-    let [t, n, kd, bn, splits] = v[..] else {
-        return Err(KernelError::Invalid { op: "acc_gemm --only", what: format!("{spec:?}: want T,N,K,BN,S") });
+    let (t, n, kd, bn, splits, sx, sw) = match v[..] {
+        [t, n, kd, bn, splits] => (t, n, kd, bn, splits, 1, 1),
+        [t, n, kd, bn, splits, sx, sw] => (t, n, kd, bn, splits, sx, sw),
+        _ => {
+            return Err(KernelError::Invalid {
+                op: "acc_gemm --only",
+                what: format!("{spec:?}: want T,N,K,BN,S[,SX,SW]"),
+            })
+        }
     };
     let s = &b.stream;
     let mut rng = Rng::new(5);
@@ -235,7 +253,7 @@ fn only(b: &CudaBackend, k: &Kernels, blas: &Blas, spec: &str) -> Result<bool> {
     let mut wd = Buf::new(s, n * kd)?;
     wd.upload(s, &bf16_round(&rng.vec_normal(n * kd, 1.0 / (kd as f32).sqrt())))?;
     let y = Buf::new(s, t * n)?;
-    let g = AccGemm { bn: bn as u32, splits: splits as u32 };
+    let g = AccGemm { bn: bn as u32, splits: splits as u32, share_x: sx as u32, share_w: sw as u32 };
     // `blas` has no kernel of ours attached, so with CLEANGATE_ACC_GEMM_SEARCH=0 no tuning run launches anything
     // but the six GEMMs.
     for _ in 0..3 {
@@ -272,12 +290,26 @@ fn run(b: &CudaBackend) -> Result<bool> {
     if let Some(spec) = std::env::args().skip_while(|a| a != "--only").nth(1) {
         return only(b, &k, &blas, &spec);
     }
-    let fails = check(b, &k, &blas, sms)?;
-    println!("check: {fails} failed configuration(s)");
+    let arg = |name: &str| std::env::args().skip_while(|a| a != name).nth(1);
+    let rows: Vec<usize> = match arg("--rows") {
+        None => vec![56, 145, 375, 605],
+        Some(list) => {
+            list.split(',').map(|r| r.trim().parse::<usize>()).collect::<std::result::Result<_, _>>().map_err(|_| {
+                KernelError::Invalid { op: "acc_gemm --rows", what: format!("{list:?}: want a list of row counts") }
+            })?
+        }
+    };
+    let fails = if std::env::args().any(|a| a == "--time-only") {
+        0
+    } else {
+        let f = check(b, &k, &blas, sms)?;
+        println!("check: {f} failed configuration(s)");
+        f
+    };
     if std::env::args().any(|a| a == "--check-only") {
         return Ok(fails == 0);
     }
-    time(b, &k, &blas, sms)?;
+    time(b, &k, &blas, sms, &rows)?;
     Ok(fails == 0)
 }
 

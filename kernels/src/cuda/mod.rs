@@ -212,7 +212,7 @@ pub const HOPPER_FLASH_FAMILY: Family = Family {
 pub const HOPPER_GEMM_FAMILY: Family = Family {
     name: "gemm_hopper",
     src: include_str!("../../cuda/gemm_hopper.cu"),
-    functions: &["gemm_acc_hopper_n128", "gemm_acc_hopper_n192", "gemm_acc_hopper_n256"],
+    functions: &["gemm_acc_hopper_n96", "gemm_acc_hopper_n128", "gemm_acc_hopper_n192", "gemm_acc_hopper_n256"],
 };
 
 /// The entry points of attention_flash.cu (one per padded head dim, see `attention_flash::FLASH_HEAD_DIMS`).
@@ -320,7 +320,14 @@ impl Kernels {
         if let Some(h) = &hopper_gemm {
             families.push((&HOPPER_GEMM_FAMILY, h));
         }
-        let sources: Vec<String> = families.iter().map(|(f, _)| family_source(f)).collect();
+        // Our GEMM's compile-time knobs (benchmark variants, `acc_gemm::knobs`) go before its source.
+        let sources: Vec<String> = families
+            .iter()
+            .map(|(f, _)| match f.name {
+                "gemm_hopper" => format!("{}{}", acc_gemm::knobs().defines(), family_source(f)),
+                _ => family_source(f),
+            })
+            .collect();
         let images = std::thread::scope(|s| {
             let handles: Vec<_> = families
                 .iter()

@@ -1,5 +1,5 @@
 //! Our accumulating GEMM (`cuda::acc_gemm`, sm_90a only): `y += x · Wᵀ` against an f64 host reference, for every
-//! tile width at 1 to 8 splits, on shapes with ragged edges. Rows of x past t and of W past n hold NaN and y has a
+//! tile width at 1 to 8 splits and every operand-sharing (multicast) cluster shape, on shapes with ragged edges. Rows of x past t and of W past n hold NaN and y has a
 //! canary tail: the TMA must read neither, the epilogue must write nothing past t·n. Runs on a CUDA device of
 //! `test_devices()` whose kernels include the family (an sm_90 card with `CLEANGATE_OWN_GEMM=1`, as the GPU scripts
 //! run the kernels tests); there is nothing to run on the CPU, whose accumulating GEMM is the matmul reference.
@@ -15,7 +15,7 @@ fn bits(v: &[f32]) -> Vec<u16> {
 }
 
 #[test]
-fn own_gemm_accumulates_like_the_f64_reference_at_every_width_and_split() {
+fn own_gemm_accumulates_like_the_f64_reference_at_every_width_split_and_sharing() {
     for dev in test_devices() {
         let Device::Cuda(b) = &dev else { continue };
         let k = b.kernels().expect("kernels");
@@ -53,12 +53,24 @@ fn own_gemm_accumulates_like_the_f64_reference_at_every_width_and_split() {
                     want[r * n + c] = bf16::from_f64(y0[r * n + c] as f64 + dot).to_f32();
                 }
             }
+            // Every width at 1..=8 splits, and every operand-sharing shape at 1 and 2 splits (where the cluster
+            // fits 8 CTAs), padded grids included.
+            let mut configs = Vec::new();
             for bn in WIDTHS {
-                for splits in 1..=acc_gemm::MAX_SPLITS {
-                    if splits as usize > kd.div_ceil(64) {
+                let shared = acc_gemm::SHARES
+                    .iter()
+                    .flat_map(|&(share_x, share_w)| [1, 2].map(|splits| AccGemm { bn, splits, share_x, share_w }));
+                for g in (1..=acc_gemm::MAX_SPLITS).map(|s| AccGemm::split(bn, s)).chain(shared) {
+                    if !configs.contains(&g) {
+                        configs.push(g);
+                    }
+                }
+            }
+            for g in configs {
+                {
+                    if g.splits as usize > kd.div_ceil(64) || g.check(t, n, kd, [0; 3]).is_err() {
                         continue;
                     }
-                    let g = AccGemm { bn, splits };
                     let mut yb = bits(&y0);
                     yb.extend(std::iter::repeat_n(0x7fc1u16, CANARY));
                     let yd = s.clone_htod(&yb).expect("y");
