@@ -105,7 +105,7 @@ gpu_tests_sparse() {
   grep -hE "^test result|FAILED|panicked at" "$OUT"/skip_mechanisms_tests.log "$OUT"/refresh_engine_tests.log | head
 }
 gpu_tests_core() {
-  CLEANGATE_OWN_GEMM=1 CLEANGATE_CUDA_TESTS=1 timeout 60 "$BIN/kernels_tests" --test-threads 4 > "$OUT/kernels_tests.log" 2>&1
+  CLEANGATE_OWN_GEMM=1 CLEANGATE_CUDA_TESTS=1 timeout 60 "$BIN/kernels_tests" --test-threads 4 --nocapture > "$OUT/kernels_tests.log" 2>&1
   rcs="$rcs kernels=$?"
   local t filter
   for t in parity cuda_graphs; do

@@ -443,6 +443,20 @@ fn print_tuning(from: usize) -> usize {
             r.best_algo.3,
             r.pick_diff
         );
+        // The graph stage (`blas::graph_finalists_default`): the alone pick's and the chosen one's ms a launch.
+        if let Some((alone, chosen)) = r.graph_ms {
+            println!(
+                "           graph: {} finalists, rank {} {:.4} ms a launch{}",
+                r.graph_finalists,
+                r.alone_rank,
+                alone,
+                if r.alone_rank != r.best_rank {
+                    format!(" -> rank {} {chosen:.4} ms (chosen)", r.best_rank)
+                } else {
+                    String::new()
+                }
+            );
+        }
         // Our accumulating GEMM's fastest configuration where it was timed (`acc_gemm`), and whether it runs.
         if let Some((ms, g)) = r.own_best {
             println!(

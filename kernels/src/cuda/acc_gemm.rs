@@ -122,7 +122,11 @@ impl AccGemm {
         if ![1, 2, 4].contains(&self.share_x) {
             return bad(format!("x shared by {} feature tiles (1, 2 or 4)", self.share_x));
         }
-        if self.share_w == 0 || self.share_w > 4 || self.bn % self.share_w != 0 || (self.bn / self.share_w) % 8 != 0 {
+        if self.share_w == 0
+            || self.share_w > 4
+            || !self.bn.is_multiple_of(self.share_w)
+            || !(self.bn / self.share_w).is_multiple_of(8)
+        {
             return bad(format!(
                 "W shared by {} row tiles ({}-wide tiles split into multiples of 8 rows)",
                 self.share_w, self.bn

@@ -266,6 +266,11 @@ pub struct TuneRecord {
     /// Normwise relative difference of the fastest candidate's product from the heuristic's first pick's, on the
     /// same inputs (0 where the first pick is the fastest). Above `PICK_TOLERANCE` the first pick is kept.
     pub pick_diff: f32,
+    /// Finalists timed in a graph (`graph_finalists_default`; 0 where there was no second stage), the alone-timed
+    /// pick's and the chosen one's ms a launch there, and the chosen one's rank before that stage.
+    pub graph_finalists: usize,
+    pub graph_ms: Option<(f32, f32)>,
+    pub alone_rank: usize,
 }
 
 /// A faster candidate replaces the heuristic's first pick only if its product is this close to it (normwise
@@ -304,6 +309,27 @@ pub fn wide_search_default() -> bool {
     static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *ON.get_or_init(|| crate::env_switch::env_switch("CLEANGATE_ACC_GEMM_SEARCH", true))
 }
+
+/// `CLEANGATE_ACC_GEMM_GRAPH=1`: the accumulating GEMMs' finalists are timed again, each as a CUDA graph of
+/// back-to-back launches over rotated copies of W, and the graph-fastest is kept (`Blas::tune`'s second stage; read
+/// once). Off by default: written in session 28 after the device time was spent, not yet run on a card
+/// (benches/gpu/s28d.sh is the A/B). Why (H100, session 28, the sweeps' tuning lines): at 375 rows the
+/// down-projection's unsplit tile-28 candidate and its split-2 tile-32 one time within 1 % alone (0.0601 / 0.0605
+/// ms), so the pick flips between processes; the processes that picked the unsplit one ran delete primary's LLM
+/// stage at 8.49–8.62 ms, the split-2 ones at 8.31–8.42.
+pub fn graph_finalists_default() -> bool {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| crate::env_switch::env_switch("CLEANGATE_ACC_GEMM_GRAPH", false))
+}
+
+/// Finalists: the alone-timed candidates within this fraction of the fastest, at most `GRAPH_FINALISTS` of them.
+const GRAPH_WINDOW: f32 = 0.05;
+const GRAPH_FINALISTS: usize = 4;
+/// Launches a finalist's graph holds (W rotated over copies that overflow the L2), and timed replays of it.
+const GRAPH_LAUNCHES: usize = 8;
+const GRAPH_REPLAYS: usize = 9;
+/// A finalist replaces the alone-timed pick only if its graph runs this much faster (fraction).
+const GRAPH_MARGIN: f32 = 0.01;
 
 /// How far the accumulating GEMMs' timing widens the heuristic's candidates (`gemm_candidates::Widening`):
 /// `CLEANGATE_ACC_GEMM_WIDE` = `0` the heuristic's own (8 on the H100), `cluster` (the default) with their other
@@ -718,6 +744,39 @@ impl Blas {
         )
     }
 
+    /// The median ms a launch of `GRAPH_LAUNCHES` launches of `launch(i)` captured in one graph on the tuning
+    /// stream, over `GRAPH_REPLAYS` replays after one warm-up; None if a launch or the capture failed.
+    fn graph_ms(
+        &self,
+        launch: &dyn Fn(usize) -> std::result::Result<(), lt::CublasError>,
+        start: &cudarc::driver::CudaEvent,
+        stop: &cudarc::driver::CudaEvent,
+    ) -> Result<Option<f32>> {
+        use cudarc::driver::sys::{CUgraphInstantiate_flags, CUstreamCaptureMode};
+        let drv = |during: &'static str| {
+            move |e: cudarc::driver::DriverError| KernelError::Cuda { during, message: e.to_string() }
+        };
+        let s = &self.tune_stream;
+        s.synchronize().map_err(drv("stream synchronize (GEMM graph tuning)"))?;
+        s.begin_capture(CUstreamCaptureMode::CU_STREAM_CAPTURE_MODE_THREAD_LOCAL)
+            .map_err(drv("cuStreamBeginCapture (GEMM graph tuning)"))?;
+        let ok = (0..GRAPH_LAUNCHES).all(|i| launch(i).is_ok());
+        // Always end the capture, so the stream is usable whatever happened inside it.
+        let graph =
+            s.end_capture(CUgraphInstantiate_flags(0)).map_err(drv("cuStreamEndCapture (GEMM graph tuning)"))?;
+        let Some(graph) = graph.filter(|_| ok) else { return Ok(None) };
+        graph.launch().map_err(drv("cuGraphLaunch (GEMM graph tuning)"))?;
+        let mut t = Vec::with_capacity(GRAPH_REPLAYS);
+        for _ in 0..GRAPH_REPLAYS {
+            start.record(s).map_err(drv("cuEventRecord"))?;
+            graph.launch().map_err(drv("cuGraphLaunch (GEMM graph tuning)"))?;
+            stop.record(s).map_err(drv("cuEventRecord"))?;
+            t.push(start.elapsed_ms(stop).map_err(drv("cuEventElapsedTime"))? / GRAPH_LAUNCHES as f32);
+        }
+        t.sort_by(|a, b| a.total_cmp(b));
+        Ok(Some(t[GRAPH_REPLAYS / 2]))
+    }
+
     /// Times every candidate of `plan` on the tuning stream with the call's x and W, writing a scratch output
     /// (zeroed first, so an accumulating GEMM adds into zeros, never into the caller's y), and returns the fastest.
     /// Drains the handle's stream first, so x and W are complete. Before every timed run the L2 is flushed (a
@@ -783,11 +842,14 @@ impl Blas {
         // (mean ms, algorithm, rank) of the fastest candidate; `first`: the heuristic's first pick's mean ms.
         let mut best = (f32::INFINITY, plan.candidates[0], 0usize);
         let mut first = f32::NAN;
+        // (mean ms, rank) of every candidate that ran, for the graph stage.
+        let mut alone: Vec<(f32, usize)> = Vec::new();
         for (rank, algo) in plan.candidates.iter().enumerate() {
             if run(algo).is_err() {
                 continue; // a candidate the library refuses at run time is simply not chosen
             }
             let Some(ms) = mean_ms(&|| run(algo).is_ok())? else { continue };
+            alone.push((ms, rank));
             if rank == 0 {
                 first = ms;
             }
@@ -819,6 +881,83 @@ impl Blas {
             }
             if !faster || pick_diff.is_nan() || pick_diff > PICK_TOLERANCE {
                 best = (first, plan.candidates[0], 0);
+            }
+        }
+        // The graph stage: the finalists (the pick and the candidates within `GRAPH_WINDOW` of the fastest alone)
+        // each as a graph of back-to-back launches over rotated copies of W, the way a forward runs them.
+        let alone_rank = best.2;
+        let mut graph_ms = None;
+        let mut finalists = Vec::new();
+        // Only where W overflows the L2 in a few copies (≥ a quarter of it: the decoder's o and down weights, ≥ 32
+        // MB); smaller weights would need many copies and their GEMMs are short in any case.
+        let big = n * k * key.types.sizes().0 >= (l2.max(1 << 20) as usize) / 4;
+        if key.epilogue == Epilogue::Accumulate && key.batch.count <= 1 && big && graph_finalists_default() {
+            let fastest = alone.iter().map(|a| a.0).fold(f32::INFINITY, f32::min);
+            let mut near: Vec<(f32, usize)> =
+                alone.iter().copied().filter(|&(ms, r)| r != best.2 && ms <= fastest * (1.0 + GRAPH_WINDOW)).collect();
+            near.sort_by(|a, b| a.0.total_cmp(&b.0));
+            finalists.push(best.2);
+            finalists.extend(near.iter().take(GRAPH_FINALISTS - 1).map(|a| a.1));
+        }
+        if finalists.len() > 1 {
+            let w_bytes = n * k * key.types.sizes().0;
+            let copies = (2 * l2.max(1 << 20) as usize).div_ceil(w_bytes).max(2);
+            let wcopies = self
+                .tune_stream
+                .alloc_zeros::<u8>(copies * w_bytes)
+                .map_err(drv("GEMM graph tuning: W copies alloc"))?;
+            let wc = {
+                let (p, _g) = wcopies.device_ptr(&self.tune_stream);
+                p
+            };
+            for c in 0..copies {
+                cudarc::driver::result::memcpy_dtod_async(
+                    wc + (c * w_bytes) as u64,
+                    w,
+                    w_bytes,
+                    self.tune_stream.cu_stream(),
+                )
+                .map_err(drv("GEMM graph tuning: W copy"))?;
+            }
+            let mut times = Vec::new();
+            for &rank in &finalists {
+                let algo = plan.candidates[rank];
+                let launch = |i: usize| {
+                    self.enqueue(
+                        handle,
+                        plan,
+                        key.epilogue,
+                        &algo,
+                        (x, wc + ((i % copies) * w_bytes) as u64, y, ws),
+                        &self.tune_stream,
+                    )
+                };
+                match self.graph_ms(&launch, &start, &stop)? {
+                    Some(ms) => times.push((ms, rank)),
+                    None => continue,
+                }
+            }
+            drop(wcopies);
+            let pick = times.iter().find(|t| t.1 == best.2).map(|t| t.0);
+            let fastest = times.iter().copied().min_by(|a, b| a.0.total_cmp(&b.0));
+            if let (Some(p), Some((fms, frank))) = (pick, fastest) {
+                graph_ms = Some((p, p));
+                if frank != best.2 && fms < p * (1.0 - GRAPH_MARGIN) {
+                    // Its product must match the first pick's as any other pick's must.
+                    let want = match first_product.take() {
+                        Some(v) => v,
+                        None => product(&cublas(plan.candidates[0]))?,
+                    };
+                    let got = product(&cublas(plan.candidates[frank]))?;
+                    let diff = rel_l2(&got, &want);
+                    first_product = Some(want);
+                    if frank == 0 || diff <= PICK_TOLERANCE {
+                        let ms = alone.iter().find(|a| a.1 == frank).map_or(f32::NAN, |a| a.0);
+                        best = (ms, plan.candidates[frank], frank);
+                        pick_diff = if frank == 0 { 0.0 } else { diff };
+                        graph_ms = Some((p, fms));
+                    }
+                }
             }
         }
         // Our kernel's configurations, timed as the candidates above (an L2 flush before each run).
@@ -871,6 +1010,9 @@ impl Blas {
             best_rank: best.2,
             best_algo: gemm_candidates::describe(&best.1),
             pick_diff,
+            graph_finalists: finalists.len(),
+            graph_ms,
+            alone_rank,
             own_candidates: own_count,
             own_best,
             own_chosen: own_chosen.is_some(),

@@ -280,3 +280,68 @@ fn the_wide_search_of_an_accumulating_gemm_never_touches_y_and_every_candidate_a
         blas.choose(GemmTypes::Bf16, shape, Epilogue::Accumulate, 1, record.best_rank);
     }
 }
+
+#[test]
+fn the_graph_stage_of_a_big_accumulating_gemm_adds_the_product_once_and_leaves_the_stream_usable() {
+    // A W past a quarter of the L2 (4096 × 4096 bf16, 32 MB): with `CLEANGATE_ACC_GEMM_GRAPH=1` the accumulating
+    // GEMM's finalists are timed again as graphs over rotated copies of W (`blas::graph_finalists_default`), on the
+    // tuning stream, writing the scratch output; without it, the same sum by the single-run ranking. y must come out as y0 + x·Wᵀ once, the record must say what the stage did, and the handle must run
+    // the same GEMM again (no capture left open on its streams).
+    use crate::cuda::blas::{graph_finalists_default, tune_records, Epilogue, GemmShape, GemmTypes};
+    use crate::cuda::launch::ptr;
+    use crate::testutil::Rng;
+    for dev in test_devices() {
+        let Device::Cuda(b) = &dev else { continue };
+        let blas = b.blas(crate::StreamRole::Serve).expect("blas");
+        let (t, k, n) = (16usize, 4096usize, 4096usize);
+        let mut r = Rng::new(12);
+        let (xv, wv, y0) = (
+            bf16_rounded(r.vec_normal(t * k, 1.0)),
+            bf16_rounded(r.vec_normal(n * k, 1.0 / 64.0)),
+            bf16_rounded(r.vec_normal(t * n, 1.0)),
+        );
+        let on = |dims: &[usize], v: &[f32]| bf16_on(dims, v, &dev);
+        let (x, w) = (on(&[t, k], &xv), on(&[n, k], &wv));
+        let product = host(
+            &matmul(
+                &Tensor::from_f32(&[t, k], xv.clone()).unwrap(),
+                &Tensor::from_f32(&[n, k], wv.clone()).unwrap(),
+                None,
+            )
+            .unwrap(),
+        );
+        let want: Vec<f32> = product.iter().zip(&y0).map(|(p, y)| p + y).collect();
+        let s = &b.stream;
+        let shape = GemmShape { t, k, n };
+        let records_before = tune_records().len();
+        blas.set_wide_search(true);
+        // SAFETY: x (t·k), w (n·k), y (t·n) bf16, separate allocations; y is read and written in place.
+        let run = |y: &Tensor| unsafe {
+            blas.linear_raw(GemmTypes::Bf16, shape, Epilogue::Accumulate, ptr(&x, s)?, ptr(&w, s)?, 0, ptr(y, s)?)
+        };
+        let y = on(&[t, n], &y0);
+        run(&y).expect("accumulating gemm (tuned, graph stage)");
+        assert_close(&host(&y), &want, 2e-2, 2e-2);
+        let again = on(&[t, n], &y0);
+        run(&again).expect("accumulating gemm (cached plan)");
+        assert_close(&host(&again), &want, 2e-2, 2e-2);
+        blas.set_wide_search(crate::cuda::blas::wide_search_default());
+        let record = tune_records()[records_before..]
+            .iter()
+            .find(|r| r.shape == shape && r.epilogue == Epilogue::Accumulate)
+            .copied()
+            .expect("the accumulating shape was timed");
+        assert!(record.pick_diff <= 1e-2, "{record:?}");
+        if graph_finalists_default() {
+            assert!(record.graph_finalists >= 1, "the graph stage never looked at this shape: {record:?}");
+        }
+        if let Some((alone, chosen)) = record.graph_ms {
+            assert!(alone > 0.0 && chosen > 0.0 && chosen <= alone, "{record:?}");
+            assert!(record.graph_finalists >= 2, "{record:?}");
+        }
+        eprintln!(
+            "graph stage: {} finalists, alone rank {}, chosen rank {}, {:?} ms a launch",
+            record.graph_finalists, record.alone_rank, record.best_rank, record.graph_ms
+        );
+    }
+}
