@@ -163,6 +163,13 @@ __device__ __forceinline__ void hg_tma2d_mc(unsigned dst, const HgTmaMap* map, i
         "l"((unsigned long long)map), "r"(c0), "r"(c1), "r"(bar), "h"(mask)
         : "memory");
 }
+// This CTA's share of a stage's box of `map` (rows r0 + at·rows .., `rows` of them, at `dst` + at·rows·128 bytes):
+// all of it with a plain load where the box is not shared (of == 1), else multicast to the CTAs of `mask`.
+__device__ __forceinline__ void hg_load_share(unsigned dst, const HgTmaMap* map, int c0, int r0, unsigned rows,
+                                              unsigned at, unsigned of, unsigned short mask, unsigned bar) {
+    if (of == 1) hg_tma2d(dst, map, c0, r0, bar);
+    else hg_tma2d_mc(dst + at * rows * 128u, map, c0, r0 + (int)(at * rows), bar, mask);
+}
 // One arrival on the barrier at `bar`'s offset in CTA `rank` of the cluster (this CTA included). The default
 // (CTA-scope) release: what it orders is this warp's wgmma reads of the stage, which `wait_group` has already seen
 // complete. (s28c: `.release.cluster` here made the shared-operand kernels 3.5× slower.)
@@ -262,21 +269,10 @@ __device__ __forceinline__ void gemm_acc_k(const HgTmaMap* ta, const HgTmaMap* t
                 }
                 hg_mb_wait(bars + 8 * (ST + s), ((i / ST) & 1) ^ 1);
                 hg_mb_expect_tx(bars + 8 * s, A_BYTES + B_BYTES);
-                if (cn == 1) {
-                    hg_tma2d(sa + s * A_BYTES, ta, kt * 64, m0, bars + 8 * s);
-                } else {
-                    // Rows cy·128/cn.. of the row tile, to the cn CTAs of this row tile.
-                    const unsigned rows = BM / cn;
-                    hg_tma2d_mc(sa + s * A_BYTES + cy * rows * 128u, ta, kt * 64, m0 + (int)(cy * rows), bars + 8 * s,
-                                x_mask);
-                }
-                if (ct == 1) {
-                    hg_tma2d(sb + s * B_BYTES, tb, kt * 64, n0, bars + 8 * s);
-                } else {
-                    const unsigned rows = BN / ct;
-                    hg_tma2d_mc(sb + s * B_BYTES + cz * rows * 128u, tb, kt * 64, n0 + (int)(cz * rows), bars + 8 * s,
-                                w_mask);
-                }
+                // x's rows cy·128/cn.. of the row tile to the cn CTAs of this row tile; W's rows cz·BN/ct.. to the
+                // ct CTAs of this feature tile (a plain load where the operand is not shared).
+                hg_load_share(sa + s * A_BYTES, ta, kt * 64, m0, BM / cn, cy, cn, x_mask, bars + 8 * s);
+                hg_load_share(sb + s * B_BYTES, tb, kt * 64, n0, BN / ct, cz, ct, w_mask, bars + 8 * s);
             }
         }
     } else {

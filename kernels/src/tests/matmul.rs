@@ -213,6 +213,28 @@ fn every_heuristic_candidate_chosen_computes_the_same_product() {
     }
 }
 
+/// An accumulating GEMM's inputs on `dev` and its expected result: bf16-rounded x (t, k) ~ N(0, 1), W (n, k) ~
+/// N(0, w_sd²), y0 (t, n) ~ N(0, 1), and y0 + x·Wᵀ by the CPU matmul. Returns (x, W, y0, want).
+fn accumulate_case(
+    dev: &Device,
+    (t, k, n): (usize, usize, usize),
+    seed: u64,
+    w_sd: f32,
+) -> (Tensor, Tensor, Vec<f32>, Vec<f32>) {
+    let mut r = crate::testutil::Rng::new(seed);
+    let (xv, wv, y0) = (
+        bf16_rounded(r.vec_normal(t * k, 1.0)),
+        bf16_rounded(r.vec_normal(n * k, w_sd)),
+        bf16_rounded(r.vec_normal(t * n, 1.0)),
+    );
+    let product = host(
+        &matmul(&Tensor::from_f32(&[t, k], xv.clone()).unwrap(), &Tensor::from_f32(&[n, k], wv.clone()).unwrap(), None)
+            .unwrap(),
+    );
+    let want: Vec<f32> = product.iter().zip(&y0).map(|(p, y)| p + y).collect();
+    (bf16_on(&[t, k], &xv, dev), bf16_on(&[n, k], &wv, dev), y0, want)
+}
+
 #[test]
 fn the_wide_search_of_an_accumulating_gemm_never_touches_y_and_every_candidate_adds_the_product() {
     // The wide search (`CLEANGATE_ACC_GEMM_SEARCH`, here `set_wide_search`): an accumulating GEMM is timed over the heuristic's
@@ -220,29 +242,13 @@ fn the_wide_search_of_an_accumulating_gemm_never_touches_y_and_every_candidate_a
     // y0 + x·Wᵀ exactly once, and every candidate, chosen, must compute that sum.
     use crate::cuda::blas::{tune_records, Epilogue, GemmShape, GemmTypes};
     use crate::cuda::launch::ptr;
-    use crate::testutil::Rng;
     for dev in test_devices() {
         let Device::Cuda(b) = &dev else { continue };
         let blas = b.blas(crate::StreamRole::Serve).expect("blas");
         // Deep enough that splitting K is worth offering (16 k-steps of 64 and more).
         let (t, k, n) = (37usize, 1536usize, 192usize);
-        let mut r = Rng::new(11);
-        let (xv, wv, y0) = (
-            bf16_rounded(r.vec_normal(t * k, 1.0)),
-            bf16_rounded(r.vec_normal(n * k, 0.05)),
-            bf16_rounded(r.vec_normal(t * n, 1.0)),
-        );
+        let (x, w, y0, want) = accumulate_case(&dev, (t, k, n), 11, 0.05);
         let on = |dims: &[usize], v: &[f32]| bf16_on(dims, v, &dev);
-        let (x, w) = (on(&[t, k], &xv), on(&[n, k], &wv));
-        let product = host(
-            &matmul(
-                &Tensor::from_f32(&[t, k], xv.clone()).unwrap(),
-                &Tensor::from_f32(&[n, k], wv.clone()).unwrap(),
-                None,
-            )
-            .unwrap(),
-        );
-        let want: Vec<f32> = product.iter().zip(&y0).map(|(p, y)| p + y).collect();
         let s = &b.stream;
         let shape = GemmShape { t, k, n };
         let records_before = tune_records().len();
@@ -289,28 +295,12 @@ fn the_graph_stage_of_a_big_accumulating_gemm_adds_the_product_once_and_leaves_t
     // the same GEMM again (no capture left open on its streams).
     use crate::cuda::blas::{graph_finalists_default, tune_records, Epilogue, GemmShape, GemmTypes};
     use crate::cuda::launch::ptr;
-    use crate::testutil::Rng;
     for dev in test_devices() {
         let Device::Cuda(b) = &dev else { continue };
         let blas = b.blas(crate::StreamRole::Serve).expect("blas");
         let (t, k, n) = (16usize, 4096usize, 4096usize);
-        let mut r = Rng::new(12);
-        let (xv, wv, y0) = (
-            bf16_rounded(r.vec_normal(t * k, 1.0)),
-            bf16_rounded(r.vec_normal(n * k, 1.0 / 64.0)),
-            bf16_rounded(r.vec_normal(t * n, 1.0)),
-        );
+        let (x, w, y0, want) = accumulate_case(&dev, (t, k, n), 12, 1.0 / 64.0);
         let on = |dims: &[usize], v: &[f32]| bf16_on(dims, v, &dev);
-        let (x, w) = (on(&[t, k], &xv), on(&[n, k], &wv));
-        let product = host(
-            &matmul(
-                &Tensor::from_f32(&[t, k], xv.clone()).unwrap(),
-                &Tensor::from_f32(&[n, k], wv.clone()).unwrap(),
-                None,
-            )
-            .unwrap(),
-        );
-        let want: Vec<f32> = product.iter().zip(&y0).map(|(p, y)| p + y).collect();
         let s = &b.stream;
         let shape = GemmShape { t, k, n };
         let records_before = tune_records().len();
