@@ -206,7 +206,23 @@ fn time(b: &CudaBackend, k: &Kernels, blas: &Blas, sms: u32, rows: &[usize]) -> 
                     )
                 }
             })?;
-            println!("  {name:4} t {t:3}  cuBLASLt          {cm:7.2} / {cp:7.2}  {:5.0} TFLOP/s", flop / cm * 1e-6);
+            // Which cuBLASLt candidate the timing picked for this shape (its graph time differs by pick: s28b / s28c saw
+            // the 375-row o-projection at ≈ 20.5 or ≈ 26 µs, process by process).
+            let pick = cleangate_kernels::cuda::blas::tune_records()
+                .into_iter()
+                .rev()
+                .find(|r| r.shape == GemmShape { t, k: kd, n } && r.epilogue == Epilogue::Accumulate)
+                .map(|r| {
+                    format!(
+                        "  pick rank {} {:?}, {:.4} ms alone, graph stage {:?}",
+                        r.best_rank, r.best_algo, r.best_ms, r.graph_ms
+                    )
+                })
+                .unwrap_or_default();
+            println!(
+                "  {name:4} t {t:3}  cuBLASLt          {cm:7.2} / {cp:7.2}  {:5.0} TFLOP/s{pick}",
+                flop / cm * 1e-6
+            );
             let mut best: Option<(f64, AccGemm)> = None;
             for g in acc_gemm::candidates(t, n, kd, sms) {
                 // SAFETY: as above.

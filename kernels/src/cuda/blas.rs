@@ -312,7 +312,7 @@ pub fn wide_search_default() -> bool {
 
 /// `CLEANGATE_ACC_GEMM_GRAPH=1`: the accumulating GEMMs' finalists are timed again, each as a CUDA graph of
 /// back-to-back launches over rotated copies of W, and the graph-fastest is kept (`Blas::tune`'s second stage; read
-/// once). Off by default: written in session 28 after the device time was spent, not yet run on a card
+/// once). With `CLEANGATE_GEMM_TUNE=1` as well, every other timed GEMM whose W is that large gets the stage too. Off by default: written in session 28 after the device time was spent, not yet run on a card
 /// (benches/gpu/s28d.sh is the A/B). Why (H100, session 28, the sweeps' tuning lines): at 375 rows the
 /// down-projection's unsplit tile-28 candidate and its split-2 tile-32 one time within 1 % alone (0.0601 / 0.0605
 /// ms), so the pick flips between processes; the processes that picked the unsplit one ran delete primary's LLM
@@ -891,7 +891,9 @@ impl Blas {
         // Only where W overflows the L2 in a few copies (≥ a quarter of it: the decoder's o and down weights, ≥ 32
         // MB); smaller weights would need many copies and their GEMMs are short in any case.
         let big = n * k * key.types.sizes().0 >= (l2.max(1 << 20) as usize) / 4;
-        if key.epilogue == Epilogue::Accumulate && key.batch.count <= 1 && big && graph_finalists_default() {
+        // Any epilogue: the accumulating GEMMs are always timed; the others (QKV, gate/up, the head's fc1) only
+        // with `CLEANGATE_GEMM_TUNE=1`, and then get this stage as well.
+        if key.batch.count <= 1 && big && graph_finalists_default() {
             let fastest = alone.iter().map(|a| a.0).fold(f32::INFINITY, f32::min);
             let mut near: Vec<(f32, usize)> =
                 alone.iter().copied().filter(|&(ms, r)| r != best.2 && ms <= fastest * (1.0 + GRAPH_WINDOW)).collect();
