@@ -934,9 +934,9 @@ impl Blas {
                         &self.tune_stream,
                     )
                 };
-                match self.graph_ms(&launch, &start, &stop)? {
-                    Some(ms) => times.push((ms, rank)),
-                    None => continue,
+                // A finalist that will not run or capture is left out; the stage never fails the GEMM.
+                if let Ok(Some(ms)) = self.graph_ms(&launch, &start, &stop) {
+                    times.push((ms, rank));
                 }
             }
             drop(wcopies);
