@@ -4,10 +4,13 @@
 //! tile that still fills the card (96 × 128) reads too many operand bytes a FLOP (benches/gpu/CUDA_NOTES.md, "Why
 //! the o and down GEMMs are slow").
 //!
-//! A configuration is a tile width `bn` (features; the tile is always 128 rows of x) and a split count `splits`
-//! (the cluster's size, 1..=8). Grid: (splits, ⌈n / bn⌉, ⌈t / 128⌉). Rows of x past t and rows of W past n are read
-//! as zeros by the TMA and never written, so any t ≥ 1 and n ≥ 1 work; k must be a multiple of 8 (the tensor maps'
-//! row stride is a multiple of 16 bytes) and the pointers 16-byte aligned.
+//! A configuration is a tile width `bn` (features; the tile is always 128 rows of x), a split count `splits` and
+//! two operand-sharing extents: `share_x` feature tiles of one cluster get x's boxes by TMA multicast, `share_w` row
+//! tiles W's. Cluster (splits, share_x, share_w), at most 8 CTAs; grid (splits, ⌈n / bn⌉, ⌈t / 128⌉), the last two
+//! padded to whole clusters. Rows of x past t and rows of W past n are read as zeros by the TMA and never written,
+//! so any t ≥ 1 and n ≥ 1 work; k must be a multiple of 8 (the tensor maps' row stride is a multiple of 16 bytes)
+//! and the pointers 16-byte aligned. Measured (sessions 27–28, H100): every configuration is slower than
+//! cuBLASLt's pick at the decoder's shapes (CUDA_NOTES "Our accumulating GEMM").
 //!
 //! Rounding: each output element is `bf16(y + Σ_s partial_s)`, the partials f32 sums over their k-ranges in
 //! wgmma's order; cuBLASLt rounds `y + x·Wᵀ` once too, with another summation order, so the two agree to the f32
