@@ -25,11 +25,11 @@ use std::sync::Arc;
 
 use cleangate_kernels::cuda::acc_gemm::{self, AccGemm, WIDTHS};
 use cleangate_kernels::cuda::blas::{Blas, Epilogue, GemmShape, GemmTypes};
-use cleangate_kernels::cuda::Kernels;
+use cleangate_kernels::cuda::{graph_time, Kernels};
 use cleangate_kernels::cuda_backend::CudaBackend;
 use cleangate_kernels::testutil::Rng;
 use cleangate_kernels::{Device, KernelError, Result};
-use cudarc::driver::sys::{CUevent_flags, CUgraphInstantiate_flags, CUstreamCaptureMode};
+use cudarc::driver::sys::CUevent_flags;
 use cudarc::driver::CudaStream;
 use half::bf16;
 
@@ -136,35 +136,23 @@ fn check(b: &CudaBackend, k: &Kernels, blas: &Blas, sms: u32) -> Result<usize> {
     Ok(fails)
 }
 
-/// (median, p95) µs a launch of `record` (20 launches captured in one graph).
+/// (median, p95) µs a launch of `record` (20 launches captured in one graph, 3 warm-up and 30 timed replays). The launches run once
+/// eagerly first: cuBLASLt's pick is timed at a shape's first call, which must not happen during the capture.
 fn time_graph(b: &CudaBackend, s: &Arc<CudaStream>, record: &mut dyn FnMut(usize) -> Result<()>) -> Result<(f64, f64)> {
     const PER: usize = 20;
     for i in 0..PER {
         record(i)?;
     }
-    s.synchronize().map_err(drv("synchronize"))?;
-    s.begin_capture(CUstreamCaptureMode::CU_STREAM_CAPTURE_MODE_THREAD_LOCAL).map_err(drv("cuStreamBeginCapture"))?;
-    let mut rec = Ok(());
-    for i in 0..PER {
-        rec = rec.and_then(|_| record(i));
-    }
-    let g = s.end_capture(CUgraphInstantiate_flags(0)).map_err(drv("cuStreamEndCapture"));
-    rec?;
-    let g = g?.ok_or(KernelError::Cuda { during: "cuStreamEndCapture", message: "no graph".into() })?;
     let ev = || b.ctx.new_event(Some(CUevent_flags::CU_EVENT_DEFAULT)).map_err(drv("cuEventCreate"));
     let (e0, e1) = (ev()?, ev()?);
-    for _ in 0..3 {
-        g.launch().map_err(drv("cuGraphLaunch"))?;
-    }
-    let mut t = Vec::new();
-    for _ in 0..30 {
-        e0.record(s).map_err(drv("cuEventRecord"))?;
-        g.launch().map_err(drv("cuGraphLaunch"))?;
-        e1.record(s).map_err(drv("cuEventRecord"))?;
-        t.push(e0.elapsed_ms(&e1).map_err(drv("cuEventElapsedTime"))? as f64 * 1000.0 / PER as f64);
-    }
-    t.sort_by(|a, b| a.total_cmp(b));
-    Ok((t[15], t[28]))
+    let mut err = Ok(());
+    let t = graph_time::replay_ms(s, &e0, &e1, PER, 3, 30, &mut |i| {
+        err = record(i);
+        err.is_ok()
+    })?;
+    err?;
+    let t = t.ok_or(KernelError::Cuda { during: "cuStreamEndCapture", message: "no graph".into() })?;
+    Ok((t[15] * 1000.0, t[28] * 1000.0))
 }
 
 /// Part 2.

@@ -744,39 +744,6 @@ impl Blas {
         )
     }
 
-    /// The median ms a launch of `GRAPH_LAUNCHES` launches of `launch(i)` captured in one graph on the tuning
-    /// stream, over `GRAPH_REPLAYS` replays after one warm-up; None if a launch or the capture failed.
-    fn graph_ms(
-        &self,
-        launch: &dyn Fn(usize) -> std::result::Result<(), lt::CublasError>,
-        start: &cudarc::driver::CudaEvent,
-        stop: &cudarc::driver::CudaEvent,
-    ) -> Result<Option<f32>> {
-        use cudarc::driver::sys::{CUgraphInstantiate_flags, CUstreamCaptureMode};
-        let drv = |during: &'static str| {
-            move |e: cudarc::driver::DriverError| KernelError::Cuda { during, message: e.to_string() }
-        };
-        let s = &self.tune_stream;
-        s.synchronize().map_err(drv("stream synchronize (GEMM graph tuning)"))?;
-        s.begin_capture(CUstreamCaptureMode::CU_STREAM_CAPTURE_MODE_THREAD_LOCAL)
-            .map_err(drv("cuStreamBeginCapture (GEMM graph tuning)"))?;
-        let ok = (0..GRAPH_LAUNCHES).all(|i| launch(i).is_ok());
-        // Always end the capture, so the stream is usable whatever happened inside it.
-        let graph =
-            s.end_capture(CUgraphInstantiate_flags(0)).map_err(drv("cuStreamEndCapture (GEMM graph tuning)"))?;
-        let Some(graph) = graph.filter(|_| ok) else { return Ok(None) };
-        graph.launch().map_err(drv("cuGraphLaunch (GEMM graph tuning)"))?;
-        let mut t = Vec::with_capacity(GRAPH_REPLAYS);
-        for _ in 0..GRAPH_REPLAYS {
-            start.record(s).map_err(drv("cuEventRecord"))?;
-            graph.launch().map_err(drv("cuGraphLaunch (GEMM graph tuning)"))?;
-            stop.record(s).map_err(drv("cuEventRecord"))?;
-            t.push(start.elapsed_ms(stop).map_err(drv("cuEventElapsedTime"))? / GRAPH_LAUNCHES as f32);
-        }
-        t.sort_by(|a, b| a.total_cmp(b));
-        Ok(Some(t[GRAPH_REPLAYS / 2]))
-    }
-
     /// Times every candidate of `plan` on the tuning stream with the call's x and W, writing a scratch output
     /// (zeroed first, so an accumulating GEMM adds into zeros, never into the caller's y), and returns the fastest.
     /// Drains the handle's stream first, so x and W are complete. Before every timed run the L2 is flushed (a
@@ -890,7 +857,8 @@ impl Blas {
         let mut finalists = Vec::new();
         // Only where W overflows the L2 in a few copies (≥ a quarter of it: the decoder's o and down weights, ≥ 32
         // MB); smaller weights would need many copies and their GEMMs are short in any case.
-        let big = n * k * key.types.sizes().0 >= (l2.max(1 << 20) as usize) / 4;
+        let w_bytes = n * k * key.types.sizes().0;
+        let big = w_bytes >= (l2.max(1 << 20) as usize) / 4;
         // Any epilogue: the accumulating GEMMs are always timed; the others (QKV, gate/up, the head's fc1) only
         // with `CLEANGATE_GEMM_TUNE=1`, and then get this stage as well.
         if key.batch.count <= 1 && big && graph_finalists_default() {
@@ -902,7 +870,6 @@ impl Blas {
             finalists.extend(near.iter().take(GRAPH_FINALISTS - 1).map(|a| a.1));
         }
         if finalists.len() > 1 {
-            let w_bytes = n * k * key.types.sizes().0;
             let copies = (2 * l2.max(1 << 20) as usize).div_ceil(w_bytes).max(2);
             let wcopies = self
                 .tune_stream
@@ -934,9 +901,19 @@ impl Blas {
                         &self.tune_stream,
                     )
                 };
-                // A finalist that will not run or capture is left out; the stage never fails the GEMM.
-                if let Ok(Some(ms)) = self.graph_ms(&launch, &start, &stop) {
-                    times.push((ms, rank));
+                // The median of the replays. A finalist that will not run or capture is left out; the stage never
+                // fails the GEMM.
+                let timed = super::graph_time::replay_ms(
+                    &self.tune_stream,
+                    &start,
+                    &stop,
+                    GRAPH_LAUNCHES,
+                    1,
+                    GRAPH_REPLAYS,
+                    &mut |i| launch(i).is_ok(),
+                );
+                if let Ok(Some(t)) = timed {
+                    times.push((t[t.len() / 2] as f32, rank));
                 }
             }
             drop(wcopies);

@@ -18,6 +18,7 @@ pub mod attention_flash;
 pub mod blas;
 pub mod fused;
 pub mod gemm_candidates;
+pub mod graph_time;
 pub mod launch;
 pub mod nvrtc_cache;
 pub mod ops;
@@ -324,7 +325,7 @@ impl Kernels {
         let sources: Vec<String> = families
             .iter()
             .map(|(f, _)| match f.name {
-                "gemm_hopper" => format!("{}{}", acc_gemm::knobs().defines(), family_source(f)),
+                n if n == HOPPER_GEMM_FAMILY.name => format!("{}{}", acc_gemm::knobs().defines(), family_source(f)),
                 _ => family_source(f),
             })
             .collect();
