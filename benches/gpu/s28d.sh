@@ -26,4 +26,10 @@ echo "---- GEMM tuning with the graph stage everywhere, tuned1"
 grep -E -A1 "None|Bias|Accumulate" "$OUT/sweep_tuned1.log" | grep -E "graph:|×" | head -40
 echo "---- accumulating GEMM tuning, graph1"
 grep -E -A1 "Accumulate" "$OUT/sweep_graph1.log" | grep -v "^--" | head -30
+# Which of cuBLASLt's 375-row o-projection candidates is the ≈ 20.5 µs one (two processes; the example prints its pick).
+for i in 1 2; do
+  [ "$(cap_left)" -gt 25 ] || break
+  timeout 40 "$BIN/acc_gemm" --time-only --rows 375 > "$OUT/acc375_$i.log" 2>&1
+  echo "---- acc_gemm --time-only --rows 375, process $i (rc $?)"; grep -iE "cublas|pick|375" "$OUT/acc375_$i.log" | head -8
+done
 echo "rc:$rcs total $(el) s"
