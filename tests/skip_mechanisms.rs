@@ -447,3 +447,48 @@ fn only_the_output_rows_are_computed_past_the_last_attention() {
         }
     }
 }
+
+#[test]
+fn choosing_the_decoder_gemms_in_the_graph_keeps_the_serve_and_its_captures() {
+    // engine::decoder_tune: on CUDA every shape ends at one of its finalists, the search measured each finalist
+    // once, the serve's actions stay within a bf16 rounding (another algorithm sums in another order), and the
+    // graphs are captured for the final picks (the next serve captures none). The CPU has nothing to choose.
+    use cleangate_service::engine::decoder_tune::tune_decoder_gemms;
+    use cleangate_service::skip::config::SkipConfig;
+    use cleangate_service::skip::serve::{serve_chunk, SkipSession};
+    for tp in common::policies() {
+        let p = &*tp.p;
+        let dev = tp.name;
+        let (views, proprio) = common::frame(1, 2);
+        let refs: Vec<ViewRef<'_>> =
+            views.iter().map(|(h, w, d)| ViewRef { height: *h as usize, width: *w as usize, data: d }).collect();
+        let input = PolicyInput { views: &refs, proprio: &proprio, instruction: common::INSTRUCTION };
+        let cfg = SkipConfig { mechanism: Mechanism::Delete, ..SkipConfig::default() };
+        let mut st = SkipSession::default();
+        for _ in 0..2 {
+            serve_chunk(p, &cfg, &mut st, &input).expect("serve");
+        }
+        let before = serve_chunk(p, &cfg, &mut st, &input).expect("serve");
+        assert!(before.kept_tokens < before.span_len, "{dev}: the serve before the search was not sparse");
+        let tuned = tune_decoder_gemms(p, &cfg, &mut st, &input).expect("the search runs");
+        if !tp.cuda {
+            assert!(tuned.is_none(), "the CPU reference has no captured decoder to tune");
+            continue;
+        }
+        let t = tuned.expect("a captured decoder");
+        assert!(!t.gemms.is_empty(), "{dev}: no GEMM shape had two finalists");
+        assert_eq!(t.report.times_ms.len(), t.gemms.len());
+        for ((f, &pick), row) in t.finalists.iter().zip(&t.report.picks).zip(&t.report.times_ms) {
+            assert!(f.len() > 1 && pick < f.len(), "{dev}: {f:?} pick {pick}");
+            assert_eq!(row.len(), f.len(), "{dev}: every finalist timed once");
+            assert!(row.iter().all(|ms| ms.is_finite() && *ms > 0.0), "{dev}: {row:?}");
+        }
+        assert!(t.report.tuned_ms <= t.report.baseline_ms, "{dev}: a pick that made the stage slower was kept");
+        let captures = p.graph_captures();
+        let after = serve_chunk(p, &cfg, &mut st, &input).expect("serve");
+        assert_eq!(p.graph_captures(), captures, "{dev}: the serve after the search captured a graph");
+        assert_eq!(after.kept_tokens, before.kept_tokens);
+        let d = rel_l2(&after.output.normalized_actions, &before.output.normalized_actions);
+        assert!(d < 2e-2, "{dev}: actions moved by {d} rel. L2 after the search");
+    }
+}

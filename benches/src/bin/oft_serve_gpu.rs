@@ -541,6 +541,13 @@ fn sweep(
         for _ in 0..warmup {
             kept = serve_chunk(policy, &cfg, &mut st, input)?.kept_tokens;
         }
+        // CLEANGATE_DECODER_TUNE=1: this arm's decoder GEMMs chosen in its own graph first (`engine::decoder_tune`).
+        if cleangate_service::engine::decoder_tune::decoder_tune_default() {
+            if let Some(t) = cleangate_service::engine::decoder_tune::tune_decoder_gemms(policy, &cfg, &mut st, input)?
+            {
+                println!("  {name}: {}", t.summary());
+            }
+        }
         let mut v = Vec::with_capacity(runs);
         // Per stage, so that a sparse row's gap to its FLOP floor can be placed (vision, decoder or head).
         let (mut up, mut vis, mut llm, mut head, mut gate) =

@@ -135,6 +135,16 @@ fn main() -> anyhow::Result<()> {
     let mut contention_rows = Vec::new();
     for arm in a.arms.split(',') {
         let skip = preset(arm).map_err(|e| anyhow::anyhow!("{e}"))?;
+        // CLEANGATE_DECODER_TUNE=1: the service's skip warm-up, whose last step chooses the arm's decoder GEMMs in its
+        // own graph (`engine::decoder_tune`); its line goes to stderr.
+        if cleangate_service::engine::decoder_tune::decoder_tune_default() {
+            let w = cleangate_service::engine::SkipWarmUp {
+                skip: skip.clone(),
+                refresh_off_path: true,
+                instructions: Vec::new(),
+            };
+            cleangate_service::engine::warm_up_skip(&policy, &w).map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
         let cfg = EngineConfig { skip, late, ..EngineConfig::default() };
         let mut engine = Engine::with_config(ModelSlot::ready(policy.clone()), cfg);
         // Warm-up episode on a third session (graph captures, GEMM plans, the refresh stream's first graph).

@@ -188,6 +188,11 @@ struct Plan {
     heuristic_count: usize,
     /// Whether the candidates were timed (or there was nothing to choose).
     tuned: bool,
+    /// The rank of `algo` in `candidates` (0: the heuristic's first pick).
+    pick: usize,
+    /// (mean ms alone, rank) of every candidate the L2-flushed timing ran, fastest first (empty where the shape
+    /// was not timed): where `finalists` starts from.
+    alone: Vec<(f32, usize)>,
     /// Our own kernel instead of cuBLASLt (`acc_gemm`), where the timing found one of its configurations faster
     /// than the fastest cuBLASLt candidate by `TUNE_MARGIN`, with the same product within `PICK_TOLERANCE`.
     own: Option<AccGemm>,
@@ -369,6 +374,8 @@ impl Plan {
             candidates: Vec::new(),
             heuristic_count: 0,
             tuned: false,
+            pick: 0,
+            alone: Vec::new(),
             own: None,
         };
         let set = |attr: sys::cublasLtMatmulDescAttributes_t, v: *const c_void, sz: usize| {
@@ -511,6 +518,29 @@ impl Plan {
         plan.tuned = plan.candidates.len() < 2;
         Ok(plan)
     }
+}
+
+/// What `Blas::tune` chose for a plan: the algorithm and its rank, our kernel's configuration where it won, and
+/// the alone timings (fastest first) `Blas::finalists` reads.
+struct Tuned {
+    algo: sys::cublasLtMatmulAlgo_t,
+    rank: usize,
+    own: Option<AccGemm>,
+    alone: Vec<(f32, usize)>,
+}
+
+/// `Blas::finalists`' choice: `pick`, then the ranks of `alone` ((ms, rank), fastest first) within `window` (a
+/// fraction) of the fastest, or with no timing (`alone` empty) ranks 0..`untimed` in order; `pick` once, at most
+/// `max` ranks in all.
+fn finalist_ranks(pick: usize, alone: &[(f32, usize)], untimed: usize, window: f32, max: usize) -> Vec<usize> {
+    let mut out = vec![pick];
+    let others: Vec<usize> = match alone.first() {
+        Some(&(fastest, _)) => alone.iter().filter(|a| a.0 <= fastest * (1.0 + window)).map(|a| a.1).collect(),
+        None => (0..untimed).collect(),
+    };
+    out.extend(others.into_iter().filter(|&r| r != pick));
+    out.truncate(max.max(1));
+    out
 }
 
 struct Inner {
@@ -676,12 +706,39 @@ impl Blas {
         let mut changed = 0;
         for (k, p) in inner.plans.iter_mut() {
             if k.is(types, shape, epilogue, batch) {
-                p.algo = p.candidates[rank.min(p.candidates.len() - 1)];
+                p.pick = rank.min(p.candidates.len() - 1);
+                p.algo = p.candidates[p.pick];
                 p.tuned = true;
                 changed += 1;
             }
         }
         changed
+    }
+
+    /// The candidates worth timing in the real sequence of GEMMs for (types, shape, epilogue, batch count), as
+    /// ranks for `choose`: the current pick first, then (`finalist_ranks`) the others within `window` of the
+    /// fastest alone-timed candidate, fastest first, or where the shape was never timed the heuristic's own
+    /// candidates in its order; at most `max` in all. Empty where no plan is cached, or where a plan runs our own
+    /// kernel (`acc_gemm`: there is no cuBLASLt pick to move). For the decoder's in-graph choice
+    /// (`service::engine::decoder_tune`), which times each finalist as the whole captured decoder.
+    pub fn finalists(
+        &self,
+        types: GemmTypes,
+        shape: GemmShape,
+        epilogue: Epilogue,
+        batch: u32,
+        window: f32,
+        max: usize,
+    ) -> Vec<usize> {
+        let inner = self.inner.lock();
+        let plans: Vec<&Plan> =
+            inner.plans.iter().filter(|(k, _)| k.is(types, shape, epilogue, batch)).map(|(_, p)| p).collect();
+        match plans.first() {
+            Some(p) if plans.iter().all(|q| q.own.is_none()) => {
+                finalist_ranks(p.pick, &p.alone, p.heuristic_count.min(p.candidates.len()), window, max)
+            }
+            _ => Vec::new(),
+        }
     }
 
     /// One `cublasLtMatmul` of `plan` with `algo` on `stream`: D = y = x·Wᵀ + β·y (C = D; β from `epilogue`).
@@ -766,7 +823,7 @@ impl Blas {
         w: u64,
         ws: u64,
         own: Option<&Kernels>,
-    ) -> Result<(sys::cublasLtMatmulAlgo_t, Option<AccGemm>)> {
+    ) -> Result<Tuned> {
         use cudarc::driver::sys::CUevent_flags;
         let drv = |during: &'static str| {
             move |e: cudarc::driver::DriverError| KernelError::Cuda { during, message: e.to_string() }
@@ -996,7 +1053,8 @@ impl Blas {
             own_best,
             own_chosen: own_chosen.is_some(),
         });
-        Ok((best.1, own_chosen))
+        alone.sort_by(|a, b| a.0.total_cmp(&b.0));
+        Ok(Tuned { algo: best.1, rank: best.2, own: own_chosen, alone })
     }
 
     /// `y (t, n) = x (t, k) · W (n, k)ᵀ (+ bias (n))` (`Epilogue::Accumulate`: `y += x · Wᵀ`), queued on
@@ -1107,10 +1165,12 @@ impl Blas {
         let (ws, _ws_guard) = self.workspace.device_ptr(&self.stream);
         let timed = wide || shape.n <= ALWAYS_TUNE_N || tuning_enabled() || own.is_some();
         if !plan.tuned && timed && !self.capturing() {
-            let (best, own_pick) = self.tune(handle, &key, plan, x, w, ws, own.map(|k| &**k))?;
+            let tuned = self.tune(handle, &key, plan, x, w, ws, own.map(|k| &**k))?;
             if let Some(p) = inner.plans.get_mut(&key) {
-                p.algo = best;
-                p.own = own_pick;
+                p.algo = tuned.algo;
+                p.pick = tuned.rank;
+                p.own = tuned.own;
+                p.alone = tuned.alone;
                 p.tuned = true;
             }
         }
@@ -1128,7 +1188,17 @@ impl Blas {
 
 #[cfg(test)]
 mod tests {
-    use super::{decode, rel_l2, GemmTypes};
+    use super::{decode, finalist_ranks, rel_l2, GemmTypes};
+
+    #[test]
+    fn finalists_start_at_the_pick_and_keep_the_window_fastest_first() {
+        let alone = [(1.00, 5), (1.02, 0), (1.04, 9), (1.20, 3)];
+        assert_eq!(finalist_ranks(0, &alone, 8, 0.05, 6), vec![0, 5, 9], "pick first, once; 3 is outside 5 %");
+        assert_eq!(finalist_ranks(3, &alone, 8, 0.05, 6), vec![3, 5, 0, 9], "a pick outside the window stays first");
+        assert_eq!(finalist_ranks(0, &alone, 8, 0.05, 2), vec![0, 5], "at most max");
+        assert_eq!(finalist_ranks(2, &[], 4, 0.05, 6), vec![2, 0, 1, 3], "untimed: the heuristic's order");
+        assert_eq!(finalist_ranks(0, &[], 1, 0.05, 0), vec![0], "the pick alone is always there");
+    }
 
     #[test]
     fn a_pick_is_compared_normwise_and_a_nan_never_passes() {

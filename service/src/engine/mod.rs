@@ -4,6 +4,7 @@
 //! the refresh worker and the active/shadow swap of issue 7 slot in at `serve`.
 
 pub mod arrival;
+pub mod decoder_tune;
 mod model_slot;
 pub mod refresh;
 mod session;

@@ -15,6 +15,7 @@ use std::time::Instant;
 
 use cleangate_kernels::StreamRole;
 
+use super::decoder_tune::{decoder_tune_default, tune_decoder_gemms};
 use super::model_slot::{warm_instructions, with_black_input};
 use crate::model::{InferError, OftPolicy, PolicyInput};
 use crate::skip::serve::{install_refresh, refresh_products, serve_chunk, SkipSession};
@@ -60,6 +61,17 @@ fn run_private_session(policy: &OftPolicy, w: &SkipWarmUp, input: &PolicyInput<'
         if out.wants_refresh {
             let fresh = refresh_products(policy, &w.skip, &out.embeddings, t, role)?;
             drop(install_refresh(&w.skip, &mut state, fresh));
+        }
+    }
+    // The decoder's GEMM algorithms chosen in the serve's own graph (`CLEANGATE_DECODER_TUNE=1`). A speed-up, not
+    // a condition of serving: a failure leaves the alone-timed picks.
+    if decoder_tune_default() {
+        match tune_decoder_gemms(policy, &w.skip, &mut state, input) {
+            Ok(Some(t)) => eprintln!("cleangate: {}", t.summary()),
+            Ok(None) => {}
+            Err(e) => eprintln!(
+                "cleangate: warning: the decoder GEMM search failed ({e}); serving with the GEMMs' alone-timed picks"
+            ),
         }
     }
     Ok(sparse)

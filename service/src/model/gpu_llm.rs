@@ -31,6 +31,7 @@ use std::collections::HashMap;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 
+use super::gpu_llm_gemms::{decoder_gemms, DecoderGemm, DecoderRows};
 use cleangate_kernels::cuda::attention_flash::{
     flash_padded_dim, flash_part_cap, flash_splits, launch_flash_probe_raw, launch_flash_raw,
 };
@@ -259,6 +260,8 @@ pub struct LlmGraphs {
     resid_split: bool,
     /// `prestage`'s copy stream.
     prestage: Mutex<Option<Arc<CudaStream>>>,
+    /// The row counts of the last forward on the serve stream (`serve_gemms`).
+    last_serve: Mutex<Option<DecoderRows>>,
 }
 
 impl LlmGraphs {
@@ -271,7 +274,40 @@ impl LlmGraphs {
             captures: AtomicUsize::new(0),
             resid_split: resid_split(),
             prestage: Mutex::new(None),
+            last_serve: Mutex::new(None),
         }
+    }
+
+    /// The GEMM shapes of the last serve-stream forward that `min_layers` or more layers run (`gpu_llm_gemms`;
+    /// empty before the first one).
+    pub fn serve_gemms(&self, min_layers: usize) -> Vec<DecoderGemm> {
+        match *self.last_serve.lock() {
+            Some(rows) => decoder_gemms(&self.arch, rows, self.resid_split, min_layers),
+            None => Vec::new(),
+        }
+    }
+
+    /// `Blas::finalists` of `g` on the serve stream's cuBLASLt handle: the current pick first.
+    pub fn finalists(&self, g: &DecoderGemm, window: f32, max: usize) -> Result<Vec<usize>, KernelError> {
+        let blas = self.backend.blas(StreamRole::Serve)?;
+        Ok(blas.finalists(GemmTypes::Bf16, g.shape, g.epilogue, 1, window, max))
+    }
+
+    /// Makes candidate `rank` the algorithm of `g` on the serve stream's handle and, where that changes it, drops
+    /// the serve stream's captured decoder graphs (they hold the old algorithm), so that the next serve captures
+    /// again. The step of the decoder's in-graph choice (`engine::decoder_tune`). The refresh stream has a handle
+    /// and graphs of its own, which this leaves alone.
+    pub fn choose(&self, g: &DecoderGemm, rank: usize) -> Result<(), KernelError> {
+        let blas = self.backend.blas(StreamRole::Serve)?;
+        let current = blas.finalists(GemmTypes::Bf16, g.shape, g.epilogue, 1, 0.0, 1);
+        if current.first() == Some(&rank) {
+            return Ok(());
+        }
+        blas.choose(GemmTypes::Bf16, g.shape, g.epilogue, 1, rank);
+        if let Some(r) = self.serve.lock().as_mut() {
+            r.graphs.clear();
+        }
+        Ok(())
     }
 
     /// Graphs captured so far over both streams (a gate change must never add one: DESIGN §6).
@@ -446,6 +482,10 @@ impl LlmGraphs {
         }
         let dev = e.device().clone();
         let s = self.backend.stream_of(role).clone();
+        if role == StreamRole::Serve {
+            let k = &inp.key;
+            *self.last_serve.lock() = Some(DecoderRows { n0: k.n0, n1: k.n1, from: k.from, out: k.out });
+        }
         let span_need = inp.key.n_pc.max(inp.key.collect).max(inp.key.base_rows);
         let mut slot = match role {
             StreamRole::Serve => self.serve.lock(),

@@ -329,6 +329,11 @@ impl Llama {
         }
     }
 
+    /// The captured CUDA decoder where forwards run on it (bf16 weights on a GPU, not `CLEANGATE_EAGER=1`).
+    pub fn graphs(&self) -> Option<&super::gpu_llm::LlmGraphs> {
+        self.graphs.as_ref().filter(|g| g.supports() && !eager_forced())
+    }
+
     /// Number of CUDA graphs the decoder has captured (0 on the CPU).
     pub fn graph_captures(&self) -> usize {
         self.graphs.as_ref().map_or(0, |g| g.captures())

@@ -549,6 +549,12 @@ impl OftPolicy {
         Ok(())
     }
 
+    /// The captured CUDA decoder the serves run on (bf16 on a GPU), for the in-graph choice of its GEMM algorithms
+    /// (`engine::decoder_tune`); None on the CPU, in f32, or with `CLEANGATE_EAGER=1`.
+    pub fn decoder_graphs(&self) -> Option<&super::gpu_llm::LlmGraphs> {
+        self.llm.graphs().filter(|_| self.act == DType::Bf16)
+    }
+
     /// CUDA graphs captured so far (decoder and embedding stage; 0 on the CPU).
     pub fn graph_captures(&self) -> usize {
         self.llm.graph_captures()
