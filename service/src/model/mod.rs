@@ -12,6 +12,7 @@ pub mod gpu_graph;
 pub mod gpu_head;
 pub mod gpu_kv_stage;
 pub mod gpu_llm;
+pub mod gpu_llm_ablate;
 pub mod gpu_llm_gemms;
 pub mod gpu_vision;
 pub mod gpu_vit_pair;
