@@ -31,7 +31,7 @@ use std::collections::HashMap;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 
-use super::gpu_llm_ablate::Ablation;
+use super::ablate::Ablation;
 use super::gpu_llm_gemms::{decoder_gemms, DecoderGemm, DecoderRows};
 use cleangate_kernels::cuda::attention_flash::{
     flash_padded_dim, flash_part_cap, flash_splits, launch_flash_probe_raw, launch_flash_raw,
@@ -686,8 +686,9 @@ impl LlmGraphs {
         };
         let (hd, d) = (a.hidden, a.head_dim());
         let (kd, inter) = (a.kv_heads * d, a.intermediate);
-        // A timing experiment's left-out launches (`gpu_llm_ablate`), never in a plan that probes rows.
-        let ab = if key.probe.is_empty() { Ablation::from_env() } else { Ablation::default() };
+        // A timing experiment's left-out launches (`ablate`), never in a plan that probes rows.
+        let none = Ablation::default();
+        let ab = if key.probe.is_empty() { Ablation::decoder() } else { &none };
         let dp = flash_padded_dim(d).ok_or(KernelError::Invalid { op: "llm graph", what: format!("head_dim {d}") })?;
         // y (t, n) = x · wᵀ (Epilogue::None) or y += x · wᵀ (Epilogue::Accumulate: the residual add).
         let gemm = |x: u64, w: &Tensor, y: u64, t: usize, epi: Epilogue| -> Result<(), KernelError> {
@@ -743,12 +744,12 @@ impl LlmGraphs {
                     (n, pos, dst) = (key.n1, ws.pos1.p, ws.kv_dst1.p);
                 }
             }
-            if !ab.norm {
+            if !ab.has("norm") {
                 norm(next_ops(), pending, cur.p, w_in, ws.h.p, n)?;
             }
             // From here on in this layer every launch of ours follows a kernel.
             let ops = ops.with_pdl(pdl);
-            if !ab.qkv {
+            if !ab.has("qkv") {
                 gemm(ws.h.p, &layer.qkv.w, ws.qkv.p, n, Epilogue::None)?;
             }
             let collect = if key.collect > 0 {
@@ -757,7 +758,7 @@ impl LlmGraphs {
             } else {
                 (0, 0, 0)
             };
-            if !(ab.rope && key.collect == 0) {
+            if !(ab.has("rope") && key.collect == 0) {
                 unsafe { ops.qkv_rope_inplace(ws.qkv.p, pos, ws.inv_freq.p, n, (a.heads, a.kv_heads, d), collect)? };
             }
             let spliced = key.nb > 0 && l >= key.from;
@@ -813,7 +814,7 @@ impl LlmGraphs {
                     };
                     probe_off += n_pr * key.n_pc;
                     launch_flash_probe_raw(&kernels, &s, &fr, ws.att.p, &pr)?;
-                } else if !ab.flash {
+                } else if !ab.has("flash") {
                     launch_flash_raw(&kernels, &s, &fr, ws.att.p, 0, 0)?;
                 }
             }
@@ -830,19 +831,19 @@ impl LlmGraphs {
                 }
                 (att, cur, n) = (ws.out_att.p, &ws.out_x, m);
             }
-            let o_pending = !ab.o && project(att, &layer.o.w, cur.p, n, self.resid_split)?;
-            if !ab.norm {
+            let o_pending = !ab.has("o") && project(att, &layer.o.w, cur.p, n, self.resid_split)?;
+            if !ab.has("norm") {
                 norm(ops, o_pending, cur.p, ptr(&layer.post_norm, &s)?, ws.h.p, n)?;
             }
-            if !ab.gate_up {
+            if !ab.has("gate_up") {
                 gemm(ws.h.p, &layer.gate_up.w, ws.gu.p, n, Epilogue::None)?;
             }
-            if !ab.swiglu {
+            if !ab.has("swiglu") {
                 unsafe { ops.swiglu_cat(ws.gu.p, ws.g.p, n, inter)? };
             }
             // Deferred to the next norm when that norm is in this capture and no gather comes first.
             let next_in_capture = (l + 1 < range.end && l + 1 != key.from) || l + 1 == layers.len();
-            pending = !ab.down && project(ws.g.p, &layer.down.w, cur.p, n, self.resid_split && next_in_capture)?;
+            pending = !ab.has("down") && project(ws.g.p, &layer.down.w, cur.p, n, self.resid_split && next_in_capture)?;
         }
         if range.end == layers.len() {
             norm(next_ops(), pending, cur.p, ptr(final_norm, &s)?, ws.hidden.p, n)?;

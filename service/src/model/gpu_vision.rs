@@ -813,8 +813,12 @@ impl EmbedGraphs {
                 None => Ok(0),
             }
         };
+        // A timing experiment's left-out launches (`ablate`, `CLEANGATE_VISION_ABLATE`); none by default.
+        let ab = super::ablate::Ablation::vision();
         for (i, b) in vit.blocks.iter().enumerate() {
-            gemm(vb.h.p, &b.qkv.w, b.qkv.b.as_ref(), vb.qkv.p, rows, false)?;
+            if !ab.has("qkv") {
+                gemm(vb.h.p, &b.qkv.w, b.qkv.b.as_ref(), vb.qkv.p, rows, false)?;
+            }
             // Both views in one launch (grid z), each attending within its own n tokens; q, k and v are read
             // in place from the qkv GEMM's output (row stride 3D; no RoPE in a ViT, so no split kernel).
             let (q_rs, kv_rs) = FlashRaw::fused_qkv_strides(spec.num_heads, spec.num_heads, hd);
@@ -848,13 +852,24 @@ impl EmbedGraphs {
                 // One key group unless CLEANGATE_VISION_GROUPS=1 (`vision_key_groups`: measured slower here).
                 key_groups: vision_key_groups(),
             };
-            launch_flash_raw(ops.k, s, &fr, vb.att.p, 0, 0)?;
-            gemm(vb.att.p, &b.proj.w, b.proj.b.as_ref(), vb.tmp.p, rows, false)?;
+            if !ab.has("flash") {
+                launch_flash_raw(ops.k, s, &fr, vb.att.p, 0, 0)?;
+            }
+            if !ab.has("proj") {
+                gemm(vb.att.p, &b.proj.w, b.proj.b.as_ref(), vb.tmp.p, rows, false)?;
+            }
             let (w2, b2) = (ptr(&b.norm2.w, s)?, ptr(&b.norm2.b, s)?);
-            pops.residual_layernorm(vb.x.p, vb.tmp.p, opt(&b.ls1)?, w2, b2, vb.h.p, rows, d, b.norm2.eps)?;
-            gemm(vb.h.p, &b.fc1.w, b.fc1.b.as_ref(), vb.m.p, rows, true)?;
-            gemm(vb.m.p, &b.fc2.w, b.fc2.b.as_ref(), vb.tmp.p, rows, false)?;
+            if !ab.has("norm") {
+                pops.residual_layernorm(vb.x.p, vb.tmp.p, opt(&b.ls1)?, w2, b2, vb.h.p, rows, d, b.norm2.eps)?;
+            }
+            if !ab.has("fc1") {
+                gemm(vb.h.p, &b.fc1.w, b.fc1.b.as_ref(), vb.m.p, rows, true)?;
+            }
+            if !ab.has("fc2") {
+                gemm(vb.m.p, &b.fc2.w, b.fc2.b.as_ref(), vb.tmp.p, rows, false)?;
+            }
             match vit.blocks.get(i + 1) {
+                _ if ab.has("norm") => {}
                 Some(nb) => {
                     let (w1, b1) = (ptr(&nb.norm1.w, s)?, ptr(&nb.norm1.b, s)?);
                     pops.residual_layernorm(vb.x.p, vb.tmp.p, opt(&b.ls2)?, w1, b1, vb.h.p, rows, d, nb.norm1.eps)?

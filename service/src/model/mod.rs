@@ -4,6 +4,7 @@
 //!
 //! The serving API is `OftPolicy::{load, info, infer}` with the types below.
 
+pub mod ablate;
 pub mod arch;
 pub mod checkpoint;
 pub mod config;
@@ -12,7 +13,6 @@ pub mod gpu_graph;
 pub mod gpu_head;
 pub mod gpu_kv_stage;
 pub mod gpu_llm;
-pub mod gpu_llm_ablate;
 pub mod gpu_llm_gemms;
 pub mod gpu_vision;
 pub mod gpu_vit_pair;
