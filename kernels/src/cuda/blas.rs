@@ -317,8 +317,9 @@ pub fn wide_search_default() -> bool {
 
 /// `CLEANGATE_ACC_GEMM_GRAPH=1`: the accumulating GEMMs' finalists are timed again, each as a CUDA graph of
 /// back-to-back launches over rotated copies of W, and the graph-fastest is kept (`Blas::tune`'s second stage; read
-/// once). With `CLEANGATE_GEMM_TUNE=1` as well, every other timed GEMM whose W is that large gets the stage too. Off by default: written in session 28 after the device time was spent, not yet run on a card
-/// (benches/gpu/s28d.sh is the A/B). Why (H100, session 28, the sweeps' tuning lines): at 375 rows the
+/// once). With `CLEANGATE_GEMM_TUNE=1` as well, every other timed GEMM whose W is that large gets the stage too. Off by
+/// default: measured in session 29 (H100, s28d, on / off alternated twice) it moved no arm's LLM stage beyond ±0.05 ms.
+/// Why it was built (H100, session 28, the sweeps' tuning lines): at 375 rows the
 /// down-projection's unsplit tile-28 candidate and its split-2 tile-32 one time within 1 % alone (0.0601 / 0.0605
 /// ms), so the pick flips between processes; the processes that picked the unsplit one ran delete primary's LLM
 /// stage at 8.49–8.62 ms, the split-2 ones at 8.31–8.42.

@@ -7,7 +7,8 @@
 //! processes, and the decoder stage flips with it: H100, session 28, delete primary r = 0.9 at 8.31–8.42 ms with
 //! the 375-row down-projection split 2 ways, 8.49–8.62 with it unsplit. Timing the finalists as graphs of 8
 //! launches (`CLEANGATE_ACC_GEMM_GRAPH=1`) did not separate them (session 29). Here each finalist is timed as
-//! the decoder stage of real sparse serves, with the previous layer's kernels around it.
+//! the decoder stage of real sparse serves, with the previous layer's kernels around it. Measured on the H100
+//! (session 29): no gain either, so it is off (`decoder_tune_default`).
 //!
 //! The finalists of a shape (`Blas::finalists`): the current pick, then the candidates within `WINDOW` of the
 //! alone-fastest (or, for a shape never timed alone, the heuristic's own in order), at most `FINALISTS`. A
@@ -72,7 +73,10 @@ impl DecoderTune {
     }
 }
 
-/// `CLEANGATE_DECODER_TUNE=1` runs the search at the skip mode's warm-up (and in `oft_serve_gpu --sweep`, per arm).
+/// `CLEANGATE_DECODER_TUNE=1` runs the search at the skip mode's warm-up (and per arm in `oft_serve_gpu --sweep` and
+/// `rollout_gpu`). Off: on the H100 (session 29, s29a, on / off alternated twice) no arm's sweep LLM stage moved
+/// beyond ±0.05 ms, and with serves back to back its own stage times vary ≈ 3 % between processes, more than the
+/// margin, so what it moves is noise.
 pub fn decoder_tune_default() -> bool {
     cleangate_kernels::env_switch::env_switch("CLEANGATE_DECODER_TUNE", false)
 }
