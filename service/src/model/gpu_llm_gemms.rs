@@ -74,20 +74,9 @@ pub fn decoder_gemms(arch: &LlmArch, rows: DecoderRows, resid_split: bool, min_l
 mod tests {
     use super::*;
 
+    /// The OpenVLA-OFT decoder (`synthetic:oft-7b`'s, the published shapes).
     fn oft() -> LlmArch {
-        LlmArch {
-            hidden: 4096,
-            layers: 32,
-            heads: 32,
-            kv_heads: 32,
-            intermediate: 11008,
-            vocab: 32064,
-            rms_eps: 1e-6,
-            rope_theta: 10000.0,
-            bos_id: 1,
-            eos_id: 2,
-            has_lm_head: false,
-        }
+        crate::model::synthetic::preset("oft-7b").expect("the oft-7b preset").arch.llm
     }
 
     fn shapes(g: &[DecoderGemm]) -> Vec<(usize, usize, usize, Epilogue, usize)> {
