@@ -34,15 +34,8 @@ pub fn relu_inplace(x: &mut Tensor) -> Result<()> {
     if x.device().is_cuda() {
         return crate::cuda::ops::relu_inplace(x);
     }
-    map_inplace("relu", x, |v| {
-        if v > 0.0 {
-            v
-        } else if v.is_nan() {
-            v
-        } else {
-            0.0
-        }
-    })
+    // NaN passes through (as torch's relu does); everything else not above 0 becomes 0.
+    map_inplace("relu", x, |v| if v > 0.0 || v.is_nan() { v } else { 0.0 })
 }
 
 fn same_shape(op: &'static str, arg: &'static str, a: &Tensor, b: &Tensor) -> Result<()> {

@@ -38,7 +38,7 @@ fn open_devices(request: DeviceRequest) -> anyhow::Result<Vec<Device>> {
 
 fn fmt_err(e: Option<f32>) -> String {
     match e {
-        Some(v) if v == 0.0 => "0".into(),
+        Some(0.0) => "0".into(),
         Some(v) => format!("{v:.2e}"),
         None => "-".into(),
     }

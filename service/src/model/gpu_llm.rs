@@ -249,6 +249,9 @@ fn write_inputs(ws: &Workspace, s: &cudarc::driver::CudaStream, inp: &Inputs) ->
     Ok(())
 }
 
+/// A deferred gate's second step (`forward_deferred`): the placeholder plan in, the real one (same shape) out.
+type FinishPlan<'a> = &'a mut dyn FnMut(&LlmPlan) -> Result<LlmPlan, InferError>;
+
 /// The graph-captured decoder of one loaded `Llama` (bf16 on CUDA).
 pub struct LlmGraphs {
     backend: Arc<CudaBackend>,
@@ -467,7 +470,7 @@ impl LlmGraphs {
         plan: &LlmPlan,
         base: Option<&KvBase>,
         (role, after): (StreamRole, Option<&StreamMark>),
-        mut finish: Option<&mut dyn FnMut(&LlmPlan) -> Result<LlmPlan, InferError>>,
+        mut finish: Option<FinishPlan<'_>>,
     ) -> Result<LlmOutput, InferError> {
         let a = &self.arch;
         let (len, _) = e.dims2("llm", "embeddings")?;
