@@ -337,7 +337,10 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
     // t_begin − 1: Q's fragments and S of t_begin only). Each iteration still waits for all its copies and
     // has one barrier, which also retires the buffer being refilled (read last in iteration t − 1).
     constexpr bool PIPE = (LEAN & FL_PIPE) != 0;
-    static_assert(!PIPE || (WG == 0 && MT == 1), "the pipelined loop is the mma.sync kernel's with one m-tile");
+    // With WG ≠ 0 as well (g4p / g8p, attention_flash_hopper.cu) the next tile's S is an asynchronous wgmma group
+    // left in flight through this tile's softmax: it is waited for with this tile's P·V group (or, in the lead-in,
+    // at once), and sn is read only after that wait.
+    static_assert(!PIPE || MT == 1, "the pipelined loop has one m-tile a warp");
     constexpr int NBUF = PIPE ? 3 : 2;
     // MT = 1: the Q fragments stay in registers, loaded once, and the Q tile aliases K1+V1 until then.
     // MT > 1: a warp owns MT m-tiles (each K/V fragment feeds MT mma); holding MT·KS Q fragments as well as
@@ -490,8 +493,10 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
                 for (int kk = 0; kk < KS; ++kk)
                     fl_wgmma<FL_BN, 0>(sw, qf[kk], fl_desc(kq_s + (unsigned)kk * 256u, 128u, (unsigned)DP * 16u));
                 fl_wg_commit();
-                fl_wg_wait<0>();
-                fl_reg_fence<NS * 4>(sw);
+                if constexpr (!PIPE) {
+                    fl_wg_wait<0>();
+                    fl_reg_fence<NS * 4>(sw);
+                }
             } else {
                 // Step i = (kk, np): b0/b1 of n-tile 2np (key rows 0-7: k 0-7 / 8-15), then of n-tile 2np+1 (key rows
                 // 8-15), for k-step kk.
@@ -538,6 +543,10 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
             }
         };
         if (PIPE && tile < t_begin) {
+            if constexpr (WG != 0) {
+                fl_wg_wait<0>();  // the lead-in's S (of t_begin) before sn is read
+                fl_reg_fence<NS * 4>(&sn[0][0][0]);
+            }
             s_next();
             continue;
         }
@@ -630,8 +639,9 @@ __device__ __forceinline__ void attention_flash_k(const bf16* q, const int* q_po
             for (int kk = 0; kk < FL_BN / 16; ++kk)
                 fl_wgmma<DP, 1>(od, pa[0][kk], fl_desc(vb_s + (unsigned)kk * (unsigned)DP * 32u, VL, VS));
             fl_wg_commit();
-            fl_wg_wait<0>();
+            fl_wg_wait<0>();  // PIPE: the next tile's S group as well
             fl_reg_fence<NT * 4>(od);
+            if constexpr (PIPE) fl_reg_fence<NS * 4>(&sn[0][0][0]);
         } else {
             // O += P·V. Step i = (kk, np), transposed: b0/b1 of dims 16np..+7 (key rows 0-7 / 8-15), then of dims
             // 16np+8..+15.

@@ -11,6 +11,8 @@
 //   g4:  4 warps (64 rows), ≤ 2 blocks per SM asked of the register allocator
 //   g4b: 4 warps, 3 blocks per SM (≤ 170 registers: 605 rows × 32 heads = 320 blocks in one wave of 396)
 //   g8:  8 warps (2 warpgroups, 128 rows share each K/V tile), 1 block per SM
+//   g4p: g4 with the pipelined key loop (FL_PIPE: S of tile j + 1 in flight through tile j's softmax, three K/V
+//        buffers), 2 blocks per SM; g8p: the same with 2 warpgroups, 1 block per SM (session 29; benchmark only)
 //   g4s: g4 with V's two descriptor offsets swapped — the flash emulator's diagnostic of the layout reading
 //        (must differ from v1 there); never launched on a GPU, where it reads past the tile (illegal address)
 ATTN_FLASH_KERNEL_WG(attention_flash_g4_bf16_d64, 64, 4, 1, 2)
@@ -25,3 +27,9 @@ ATTN_FLASH_KERNEL_WG(attention_flash_g8_bf16_d128, 128, 8, 1, 1)
 ATTN_FLASH_KERNEL_WG(attention_flash_g4s_bf16_d64, 64, 4, 2, 2)
 ATTN_FLASH_KERNEL_WG(attention_flash_g4s_bf16_d80, 80, 4, 2, 2)
 ATTN_FLASH_KERNEL_WG(attention_flash_g4s_bf16_d128, 128, 4, 2, 2)
+ATTN_FLASH_KERNEL_XW(attention_flash_g4p_bf16_d64, 64, 4, 1, FL_PIPE, 1, 2)
+ATTN_FLASH_KERNEL_XW(attention_flash_g4p_bf16_d80, 80, 4, 1, FL_PIPE, 1, 2)
+ATTN_FLASH_KERNEL_XW(attention_flash_g4p_bf16_d128, 128, 4, 1, FL_PIPE, 1, 2)
+ATTN_FLASH_KERNEL_XW(attention_flash_g8p_bf16_d64, 64, 8, 1, FL_PIPE, 1, 1)
+ATTN_FLASH_KERNEL_XW(attention_flash_g8p_bf16_d80, 80, 8, 1, FL_PIPE, 1, 1)
+ATTN_FLASH_KERNEL_XW(attention_flash_g8p_bf16_d128, 128, 8, 1, FL_PIPE, 1, 1)

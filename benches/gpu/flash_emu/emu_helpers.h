@@ -104,7 +104,7 @@ inline void fl_zero16(void* dst) { memset(dst, 0, 16); }
 // Each output element sums its 16 products in k order onto d, as fl_mma does: the wgmma kernels must equal the
 // mma.sync ones bitwise here (on a GPU they need not).
 template <int N, int TB>
-inline void fl_wgmma(float* d, const unsigned* a, unsigned long long desc) {
+inline void fl_wgmma_now(float* d, const unsigned* a, unsigned long long desc) {
     int lane = threadIdx.x & 31, g = lane >> 2, t = lane & 3;
     LaneBox* bx = warp_box();
     for (int i = 0; i < 4; ++i) bx[lane].u[i] = a[i];
@@ -130,8 +130,25 @@ inline void fl_wgmma(float* d, const unsigned* a, unsigned long long desc) {
     warp_exchange_end();
     for (int i = 0; i < N / 2; ++i) d[i] = out[i];
 }
+// EMU_LAZY (as for cp.async): a wgmma is applied at the wgmma.wait_group that covers its commit group, with the
+// shared memory and accumulators as they are then, so a read of its accumulators before the wait (or a store into
+// its operand tile) shows as a wrong result; eagerly at issue otherwise.
+struct EmuWg { std::function<void()> run; long group; };
+extern thread_local std::vector<EmuWg> emu_wg_pending;
+extern thread_local long emu_wg_groups;
+template <int N, int TB>
+inline void fl_wgmma(float* d, const unsigned* a, unsigned long long desc) {
+    if (!emu_lazy) { fl_wgmma_now<N, TB>(d, a, desc); return; }
+    unsigned ac[4] = {a[0], a[1], a[2], a[3]};
+    emu_wg_pending.push_back({[d, ac, desc] { fl_wgmma_now<N, TB>(d, ac, desc); }, emu_wg_groups});
+}
 template <int = 0> inline void fl_wg_fence() {}
-template <int = 0> inline void fl_wg_commit() {}
-template <int N> inline void fl_wg_wait() {}
+template <int = 0> inline void fl_wg_commit() { ++emu_wg_groups; }
+// Every op of a group below (committed − N), in issue order; uncommitted ones stay pending.
+template <int N> inline void fl_wg_wait() {
+    size_t done = 0;
+    while (done < emu_wg_pending.size() && emu_wg_pending[done].group < emu_wg_groups - N) emu_wg_pending[done++].run();
+    emu_wg_pending.erase(emu_wg_pending.begin(), emu_wg_pending.begin() + done);
+}
 template <int = 0> inline void fl_fence_async() {}
 template <int R> inline void fl_reg_fence(float*) {}

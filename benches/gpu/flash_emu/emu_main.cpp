@@ -9,6 +9,8 @@ alignas(16) unsigned char fl_smem[200000];
 thread_local dim3 threadIdx;
 thread_local std::vector<EmuCp> emu_pending;
 thread_local long emu_groups = 0;
+thread_local std::vector<EmuWg> emu_wg_pending;
+thread_local long emu_wg_groups = 0;
 bool emu_lazy = false;
 dim3 blockIdx, blockDim, gridDim;
 static std::barrier<>* cta_bar;
@@ -105,7 +107,7 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
                           {"v7", attention_flash_v7_bf16_d64, 3, 2}, {"v8", attention_flash_v8_bf16_d64, 5}, {"v8s", attention_flash_v8s_bf16_d64, 5}, {"p8", attention_flash_p8_bf16_d64, 5}, {"p4", attention_flash_p4_bf16_d64, 4},
                           {"v9", attention_flash_v9_bf16_d64, 5},
                           {"g4", attention_flash_g4_bf16_d64, 4}, {"g4b", attention_flash_g4b_bf16_d64, 4},
-                          {"g8", attention_flash_g8_bf16_d64, 8}, {"g4s", attention_flash_g4s_bf16_d64, 4, 1, true}};
+                          {"g8", attention_flash_g8_bf16_d64, 8}, {"g4p", attention_flash_g4p_bf16_d64, 4}, {"g8p", attention_flash_g8p_bf16_d64, 8}, {"g4s", attention_flash_g4s_bf16_d64, 4, 1, true}};
     if (dp == 80) vars = {{"v1", attention_flash_v1_bf16_d80, 4}, {"v2", attention_flash_v2_bf16_d80, 4},
                           {"v3", attention_flash_v3_bf16_d80, 8},
                           {"v4", attention_flash_v4_bf16_d80, 5}, {"w5", attention_flash_w5_bf16_d80, 5},
@@ -113,7 +115,7 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
                           {"v7", attention_flash_v7_bf16_d80, 3, 2}, {"v8", attention_flash_v8_bf16_d80, 5}, {"v8s", attention_flash_v8s_bf16_d80, 5}, {"p8", attention_flash_p8_bf16_d80, 5}, {"p4", attention_flash_p4_bf16_d80, 4},
                           {"v9", attention_flash_v9_bf16_d80, 5},
                           {"g4", attention_flash_g4_bf16_d80, 4}, {"g4b", attention_flash_g4b_bf16_d80, 4},
-                          {"g8", attention_flash_g8_bf16_d80, 8}, {"g4s", attention_flash_g4s_bf16_d80, 4, 1, true}};
+                          {"g8", attention_flash_g8_bf16_d80, 8}, {"g4p", attention_flash_g4p_bf16_d80, 4}, {"g8p", attention_flash_g8p_bf16_d80, 8}, {"g4s", attention_flash_g4s_bf16_d80, 4, 1, true}};
     if (dp == 128) vars = {{"v1", attention_flash_v1_bf16_d128, 4}, {"v2", attention_flash_v2_bf16_d128, 4},
                            {"v3", attention_flash_v3_bf16_d128, 8}, {"w8", attention_flash_w8_bf16_d128, 8},
                            {"v4", attention_flash_v4_bf16_d128, 5}, {"w5", attention_flash_w5_bf16_d128, 5},
@@ -121,7 +123,7 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
                           {"v7", attention_flash_v7_bf16_d128, 3, 2}, {"v8", attention_flash_v8_bf16_d128, 5}, {"v8s", attention_flash_v8s_bf16_d128, 5}, {"p8", attention_flash_p8_bf16_d128, 5}, {"p4", attention_flash_p4_bf16_d128, 4},
                           {"v9", attention_flash_v9_bf16_d128, 5},
                           {"g4", attention_flash_g4_bf16_d128, 4}, {"g4b", attention_flash_g4b_bf16_d128, 4},
-                          {"g8", attention_flash_g8_bf16_d128, 8}, {"g4s", attention_flash_g4s_bf16_d128, 4, 1, true}};
+                          {"g8", attention_flash_g8_bf16_d128, 8}, {"g4p", attention_flash_g4p_bf16_d128, 4}, {"g8p", attention_flash_g8p_bf16_d128, 8}, {"g4s", attention_flash_g4s_bf16_d128, 4, 1, true}};
     // Split-KV: the exported kernel with 2 and 3 splits + attn_flash_combine, against the unsplit result
     // (a different summation order: close, not bitwise; NaN / zero rows and the stats' special values exact).
     // Since session 11 a split launch takes the launcher's 5- or 8-warp kernel too (flash_kernel_for_launch).
@@ -147,8 +149,19 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
         if (d2 > 0 && sqrt(n2 / d2) > 5e-3) { printf("  %s rel_l2 %.3e vs the exported kernel\n", what, sqrt(n2 / d2)); ++bad; }
         return bad;
     };
+    // EMU_VARS=a,b: only those benchmark configurations, and none of the split, strided and key-group checks (a
+    // quick run for one kernel under work).
+    const char* only = getenv("EMU_VARS");
+    if (only) {
+        const std::string list = std::string(",") + only + ",";
+        std::vector<Var> keep;
+        for (auto& v : vars)
+            if (list.find(std::string(",") + v.name + ",") != std::string::npos) keep.push_back(v);
+        vars = keep;
+    }
     int sbad = 0;
     std::vector<std::pair<FlashFn, int>> split_kernels = {{fn, FL_NW}};
+    if (only) split_kernels.clear();
     for (auto& sv : vars)
         if (!strcmp(sv.name, "w5") || !strcmp(sv.name, "w8")) split_kernels.push_back({sv.f, sv.nw});
     for (auto [sf, snw] : split_kernels)
@@ -171,7 +184,7 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
     }
     // Strided inputs (the ViTs): q, k and v as the column blocks of one (rows, qc + 2kc) buffer, the same
     // sequence twice in grid z (inputs rows·(qc + 2kc) apart, outputs nq·qc apart): bitwise equal to the packed run.
-    if (nq == nf) {
+    if (nq == nf && !only) {
         const long long rs = qc + 2 * kc;
         std::vector<bf16> qkv(2 * nq * rs), o4(2 * nq * qc);
         for (int z = 0; z < 2; ++z)
@@ -242,6 +255,7 @@ int run(const char* name, int nq, int nf, int heads, int kvh, int d, bool causal
     if (dp == 64) groups = {{"k2", attention_flash_k2_bf16_d64, 4}, {"k2w5", attention_flash_k2w5_bf16_d64, 5}, {"k2w6", attention_flash_k2w6_bf16_d64, 6}};
     if (dp == 80) groups = {{"k2", attention_flash_k2_bf16_d80, 4}, {"k2w5", attention_flash_k2w5_bf16_d80, 5}, {"k2w6", attention_flash_k2w6_bf16_d80, 6}};
     if (dp == 128) groups = {{"k2", attention_flash_k2_bf16_d128, 4}, {"k2w5", attention_flash_k2w5_bf16_d128, 5}, {"k2w6", attention_flash_k2w6_bf16_d128, 6}};
+    if (only) groups.clear();
     for (auto& gk : groups) {
         std::vector<bf16> o6(nq * qc);
         std::vector<float> sm6(nq * heads, -555.f), sl6(nq * heads, -555.f);

@@ -5,6 +5,8 @@
 #include <barrier>
 #include <thread>
 #include <vector>
+#include <functional>
+#include <string>
 #define __device__
 #define __global__
 #define __forceinline__ inline

@@ -3,8 +3,10 @@
 # 128 host threads per block and the warp-collective PTX (ldmatrix[.trans], mma.m16n8k16 bf16, shfl) done
 # by exchanging lane values, and compares against a double-precision reference (outputs and probe). It
 # checks the indexing, tiling, masking, online softmax and probe logic under the documented PTX fragment
-# layouts; it cannot check the layouts themselves, timing, or NVRTC. cp.async is run eagerly (copy lands at
-# issue) and, with EMU_LAZY=1, at the wait (catches reads before the wait).
+# layouts; it cannot check the layouts themselves, timing, or NVRTC. cp.async and wgmma are run eagerly (a copy
+# lands, a product accumulates, at issue) and, with EMU_LAZY=1, at the wait that covers them (catches reads before
+# the wait). EMU_VARS=g8p,g4p (passed through) keeps only those benchmark configurations and skips the split,
+# strided and key-group checks: ≈ 1.5 min instead of tens of minutes on 2 cores.
 # Also, when clang-14 is present, compiles the .cu to PTX for sm_80 (a syntax and unrolling check).
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"

@@ -42,7 +42,7 @@ pub const FLASH_COLS: usize = 64;
 /// g4s (V's descriptor offsets swapped) is compiled but left out: it is the flash emulator's check that the
 /// layout reading matters, and on an H100 it reads past the tile (CUDA_ERROR_ILLEGAL_ADDRESS, session 9),
 /// which ends the process's context and with it the rest of the table.
-pub const FLASH_VARIANTS: [(&str, usize, usize); 15] = [
+pub const FLASH_VARIANTS: [(&str, usize, usize); 17] = [
     ("v1", 4, 1),
     ("v2", 4, 1),
     ("v3", 8, 1),
@@ -58,12 +58,16 @@ pub const FLASH_VARIANTS: [(&str, usize, usize); 15] = [
     ("g4", 4, 1),
     ("g4b", 4, 1),
     ("g8", 8, 1),
+    ("g4p", 4, 1),
+    ("g8p", 8, 1),
 ];
 
 /// Whether a configuration of `FLASH_VARIANTS` is a pipelined kernel (FL_PIPE: three K/V buffers in shared
-/// memory, `flash_smem_bytes_bufs`).
+/// memory, `flash_smem_bytes_bufs`): the mma.sync `p…` ones and the wgmma `g…p` ones.
+/// `name` is the configuration's (`g8p`) or a kernel's after `attention_flash_` (`g8p_bf16_d128`).
 pub fn is_pipelined_variant(name: &str) -> bool {
-    name.starts_with('p')
+    let config = name.split('_').next().unwrap_or(name);
+    config.starts_with('p') || (config.starts_with('g') && config.ends_with('p'))
 }
 
 /// Whether a configuration of `FLASH_VARIANTS` is a wgmma kernel (family `attention_flash_hopper`, loaded
@@ -943,6 +947,7 @@ mod tests {
                 || src.contains(&format!("ATTN_FLASH_KERNEL_MT({name},"))
                 || src.contains(&format!("ATTN_FLASH_KERNEL_X({name},"))
                 || src.contains(&format!("ATTN_FLASH_KERNEL_WG({name},"))
+                || src.contains(&format!("ATTN_FLASH_KERNEL_XW({name},"))
                 || src.contains(&format!("ATTN_FLASH_KERNEL_KG({name},"))
                 || src.contains(&format!("void {name}("))
         };
@@ -1009,6 +1014,7 @@ mod tests {
         let k = |v: &str, w| FlashKernel::new(format!("attention_flash_{v}_bf16_d128"), w, 1);
         let (p8, v8) = (k("p8", 5), k("v8", 5));
         assert!(p8.is_pipelined() && !v8.is_pipelined() && !k("g4b", 4).is_pipelined());
+        assert!(k("g8p", 8).is_pipelined() && k("g4p", 4).is_pipelined() && k("g8p", 8).is_wgmma());
         let tile = FLASH_COLS * (128 + 8) * 2;
         assert_eq!(v8.smem_bytes(128), 4 * tile + 4 * FLASH_COLS * 4);
         assert_eq!(v8.smem_bytes(128), flash_smem_bytes(128, 5, 1));

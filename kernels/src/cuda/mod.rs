@@ -186,8 +186,8 @@ pub const FLASH_VARIANTS_FAMILY: Family = Family {
     ],
 };
 
-/// The wgmma flash kernels (`attention_flash::WGMMA_CONFIGS` g4b and g8, the benchmark configurations g4 and
-/// g4s): compiled for sm_90a (`Compiler::hopper`), as an optional family, on an sm_90 card when they are
+/// The wgmma flash kernels (`attention_flash::WGMMA_CONFIGS` g4b and g8, the benchmark configurations g4, g4s and
+/// the pipelined g4p / g8p): compiled for sm_90a (`Compiler::hopper`), as an optional family, on an sm_90 card when they are
 /// wanted (`attention_flash::wgmma_wanted`) or the flash configurations are asked for.
 pub const HOPPER_FLASH_FAMILY: Family = Family {
     name: "attention_flash_hopper",
@@ -205,6 +205,12 @@ pub const HOPPER_FLASH_FAMILY: Family = Family {
         "attention_flash_g4s_bf16_d64",
         "attention_flash_g4s_bf16_d80",
         "attention_flash_g4s_bf16_d128",
+        "attention_flash_g4p_bf16_d64",
+        "attention_flash_g4p_bf16_d80",
+        "attention_flash_g4p_bf16_d128",
+        "attention_flash_g8p_bf16_d64",
+        "attention_flash_g8p_bf16_d80",
+        "attention_flash_g8p_bf16_d128",
     ],
 };
 
