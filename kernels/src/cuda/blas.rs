@@ -716,6 +716,13 @@ impl Blas {
         changed
     }
 
+    /// The current pick's rank (0: the heuristic's first) of the first cached plan of (types, shape, epilogue, batch
+    /// count); None where none is cached.
+    pub fn pick(&self, types: GemmTypes, shape: GemmShape, epilogue: Epilogue, batch: u32) -> Option<usize> {
+        let inner = self.inner.lock();
+        inner.plans.iter().find(|(k, _)| k.is(types, shape, epilogue, batch)).map(|(_, p)| p.pick)
+    }
+
     /// The candidates worth timing in the real sequence of GEMMs for (types, shape, epilogue, batch count), as
     /// ranks for `choose`: the current pick first, then (`finalist_ranks`) the others within `window` of the
     /// fastest alone-timed candidate, fastest first, or where the shape was never timed the heuristic's own
@@ -908,6 +915,8 @@ impl Blas {
                 best = (first, plan.candidates[0], 0);
             }
         }
+        // Fastest first: what the graph stage and `Blas::finalists` read.
+        alone.sort_by(|a, b| a.0.total_cmp(&b.0));
         // The graph stage: the finalists (the pick and the candidates within `GRAPH_WINDOW` of the fastest alone)
         // each as a graph of back-to-back launches over rotated copies of W, the way a forward runs them.
         let alone_rank = best.2;
@@ -920,12 +929,7 @@ impl Blas {
         // Any epilogue: the accumulating GEMMs are always timed; the others (QKV, gate/up, the head's fc1) only
         // with `CLEANGATE_GEMM_TUNE=1`, and then get this stage as well.
         if key.batch.count <= 1 && big && graph_finalists_default() {
-            let fastest = alone.iter().map(|a| a.0).fold(f32::INFINITY, f32::min);
-            let mut near: Vec<(f32, usize)> =
-                alone.iter().copied().filter(|&(ms, r)| r != best.2 && ms <= fastest * (1.0 + GRAPH_WINDOW)).collect();
-            near.sort_by(|a, b| a.0.total_cmp(&b.0));
-            finalists.push(best.2);
-            finalists.extend(near.iter().take(GRAPH_FINALISTS - 1).map(|a| a.1));
+            finalists = finalist_ranks(best.2, &alone, 0, GRAPH_WINDOW, GRAPH_FINALISTS);
         }
         if finalists.len() > 1 {
             let copies = (2 * l2.max(1 << 20) as usize).div_ceil(w_bytes).max(2);
@@ -1054,7 +1058,6 @@ impl Blas {
             own_best,
             own_chosen: own_chosen.is_some(),
         });
-        alone.sort_by(|a, b| a.0.total_cmp(&b.0));
         Ok(Tuned { algo: best.1, rank: best.2, own: own_chosen, alone })
     }
 

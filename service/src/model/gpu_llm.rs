@@ -303,8 +303,7 @@ impl LlmGraphs {
     /// and graphs of its own, which this leaves alone.
     pub fn choose(&self, g: &DecoderGemm, rank: usize) -> Result<(), KernelError> {
         let blas = self.backend.blas(StreamRole::Serve)?;
-        let current = blas.finalists(GemmTypes::Bf16, g.shape, g.epilogue, 1, 0.0, 1);
-        if current.first() == Some(&rank) {
+        if blas.pick(GemmTypes::Bf16, g.shape, g.epilogue, 1) == Some(rank) {
             return Ok(());
         }
         blas.choose(GemmTypes::Bf16, g.shape, g.epilogue, 1, rank);
