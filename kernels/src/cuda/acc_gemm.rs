@@ -279,16 +279,18 @@ fn drv(during: &'static str) -> impl Fn(sys::CUresult) -> KernelError {
     move |e| KernelError::Cuda { during, message: format!("{e:?}") }
 }
 
-/// A 2-D tensor map over a row-major bf16 matrix of `rows` × `k` at `ptr`: boxes of 64 columns (128 bytes, the
-/// swizzle span) × `box_rows` rows, 128-byte swizzle, zeros outside the matrix.
-fn tensor_map(ptr: u64, rows: usize, k: usize, box_rows: u32) -> Result<sys::CUtensorMap> {
+/// A 2-D tensor map over a row-major bf16 matrix of `rows` × `cols` at `ptr` whose rows are `ld` elements apart
+/// (ld ≥ cols, a multiple of 8): boxes of 64 columns (128 bytes, the swizzle span) × `box_rows` rows, 128-byte
+/// swizzle, zeros outside the matrix. Also the TMA flash kernels' maps (`attention_flash_tma`).
+pub(crate) fn tensor_map_2d(ptr: u64, rows: usize, cols: usize, ld: usize, box_rows: u32) -> Result<sys::CUtensorMap> {
     let mut m = MaybeUninit::<sys::CUtensorMap>::zeroed();
-    let dims = [k as u64, rows as u64];
-    let strides = [(k * 2) as u64];
+    let dims = [cols as u64, rows as u64];
+    let strides = [(ld * 2) as u64];
     let boxd = [64u32, box_rows];
     let elem = [1u32, 1];
     // SAFETY: every array has the rank's length (2, and 1 stride); the map is written by the call, which reads
-    // nothing through `ptr` (an address the kernel will read, checked 16-byte aligned by `AccGemm::check`).
+    // nothing through `ptr` (an address the kernel will read, checked 16-byte aligned by the callers: `AccGemm::check`,
+    // `FlashRaw::validate`). A bad size or stride is the call's error, not undefined behaviour.
     let r = unsafe {
         sys::cuTensorMapEncodeTiled(
             m.as_mut_ptr(),
@@ -340,8 +342,8 @@ pub unsafe fn launch(
     f.set_attribute(sys::CUfunction_attribute::CU_FUNC_ATTRIBUTE_MAX_DYNAMIC_SHARED_SIZE_BYTES, smem as i32)
         .map_err(cuda("cuFuncSetAttribute(max dynamic shared memory)"))?;
     // Each CTA loads its share of the boxes its cluster multicasts.
-    let ta = tensor_map(x, t, k, TILE_ROWS as u32 / g.share_x)?;
-    let tb = tensor_map(w, n, k, g.bn / g.share_w)?;
+    let ta = tensor_map_2d(x, t, k, k, TILE_ROWS as u32 / g.share_x)?;
+    let tb = tensor_map_2d(w, n, k, k, g.bn / g.share_w)?;
     let (t32, n32, k32, ld32) = (t as i32, n as i32, k as i32, n as i32);
     let yp = y;
     let mut args: [*mut c_void; 7] = [
