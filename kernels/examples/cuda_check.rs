@@ -782,6 +782,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
         flash_kernel_for, flash_kernel_for_launch, flash_part_len, launch_flash_raw, set_flash_variant, FlashRaw,
         FLASH_VARIANTS,
     };
+    use cleangate_kernels::cuda::attention_flash_tma as tma;
     use cudarc::driver::sys::CUfunction_attribute;
     let Device::Cuda(b) = gpu else { return Ok((vec![], 0)) };
     let s = &b.stream;
@@ -810,6 +811,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
         ("llm 375+230", 375, 230, 32, 128),
         ("llm 375", 375, 0, 32, 128),
         ("llm 145+460", 145, 460, 32, 128),
+        ("llm 145", 145, 0, 32, 128),
         ("dino 2x261 d64", 261, 0, 32, 64),
         ("siglip 2x256 d72", 256, 0, 32, 72),
     ] {
@@ -848,6 +850,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                 part,
                 pdl: false,
                 key_groups,
+                base_distinct: true, // BenchAttn's base rows are 0..nb
             })
         };
         let mut reference: Option<Vec<u32>> = None;
@@ -944,15 +947,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
             // SAFETY: the tensors above have the sizes FlashRaw documents for these dims.
             let launch = || unsafe { launch_flash_raw(&kern, s, &fr, op, 0, 0) };
             launch()?;
-            let got = out.to_vec_f32()?;
-            let want: Vec<f32> =
-                reference.as_ref().map(|b| b.iter().map(|x| f32::from_bits(*x)).collect()).unwrap_or_default();
-            let (mut num, mut den) = (0.0f64, 0.0f64);
-            for (x, y) in got.iter().zip(&want) {
-                num += ((x - y) as f64).powi(2);
-                den += (*y as f64).powi(2);
-            }
-            let rel = (num / den.max(1e-30)).sqrt();
+            let rel = rel_l2_to(&out.to_vec_f32()?, reference.as_deref());
             let (med, min) = event_times(b, &mut || launch())?;
             if rel >= 5e-3 {
                 failures += 1;
@@ -975,9 +970,63 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
             println!("{row}");
             rows.push(row);
         }
+        // The TMA kernels (attention_flash_tma: d 128; the base, whose rows BenchAttn names in full, read as whole
+        // tiles), each warpgroup count whatever the launcher's `choice` would take, raw launch.
+        if d == 128 && tma::loaded(&kern) {
+            for (wg, pipe) in [(2usize, false), (1, false), (2, true), (1, true)] {
+                let mut out = Tensor::zeros(&[nq, h * d], DType::Bf16, gpu)?;
+                let fr = raw(1, 0, None)?;
+                let op = ptr_mut(&mut out, s)?;
+                // SAFETY: the tensors above have the sizes FlashRaw documents; the shape is one `choice` accepts
+                // but for its one-wave rule, which only concerns speed.
+                let launch = || unsafe { tma::launch(&kern, s, &fr, op, wg, pipe) };
+                launch()?;
+                let got = out.to_vec_f32()?;
+                let nan = match &reference {
+                    Some(rf) => got.iter().zip(rf).filter(|(x, y)| x.is_nan() != f32::from_bits(**y).is_nan()).count(),
+                    None => 0,
+                };
+                let rel = rel_l2_to(&got, reference.as_deref());
+                let (med, min) = event_times(b, &mut || launch())?;
+                let ok = rel < 5e-3 && nan == 0;
+                if !ok {
+                    failures += 1;
+                }
+                let f = kern.func(tma::function(wg, pipe))?;
+                let regs = f.num_regs().map_err(drv)?;
+                let local = f.get_attribute(CUfunction_attribute::CU_FUNC_ATTRIBUTE_LOCAL_SIZE_BYTES).map_err(drv)?;
+                let row = format!(
+                    "flash tma{wg}{:<4} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | {} CTAs of {wg} warpgroups | rel L2 {rel:.1e} vs v1{} {} | {} ({regs} regs, {local} B local)",
+                    if pipe { "p" } else { "" },
+                    med,
+                    min,
+                    flop / (med * 1e-3) / 1e12,
+                    nq.div_ceil(64 * wg) * h,
+                    if nan > 0 { format!(", {nan} NaN mismatches") } else { String::new() },
+                    if ok { "ok" } else { "MISMATCH" },
+                    tma::function(wg, pipe)
+                );
+                println!("{row}");
+                rows.push(row);
+            }
+        }
     }
     set_flash_variant(None)?;
     Ok((rows, failures))
+}
+
+/// The relative L2 distance of `got` from the reference bits `want` (f32 bit patterns; none: 0); NaN pairs count
+/// as equal, a NaN against a number as 0 (the callers count those apart).
+fn rel_l2_to(got: &[f32], want: Option<&[u32]>) -> f64 {
+    let Some(want) = want else { return 0.0 };
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for (x, y) in got.iter().zip(want.iter().map(|b| f32::from_bits(*b))) {
+        if !x.is_nan() && !y.is_nan() {
+            num += ((x - y) as f64).powi(2);
+            den += (y as f64).powi(2);
+        }
+    }
+    (num / den.max(1e-30)).sqrt()
 }
 
 fn main() -> ExitCode {

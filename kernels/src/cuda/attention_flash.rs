@@ -467,6 +467,10 @@ pub struct FlashRaw {
     /// `flash_group_kernel_for`); Some(true), a group kernel whatever the shape (tests, benchmarks);
     /// Some(false), never.
     pub key_groups: Option<bool>,
+    /// The caller vouches that the nb base rows `brows` names are distinct (the decoder's skipped rows, sorted).
+    /// Lets the TMA kernels (`attention_flash_tma`) read the whole base and mask the rows not named, which names the
+    /// same set only without repeats; false keeps base launches on the mma.sync kernels, which gather.
+    pub base_distinct: bool,
 }
 
 impl FlashRaw {
@@ -600,6 +604,7 @@ fn common(a: &AttnArgs<'_>, s: &CudaStream) -> Result<Common> {
         part: 0,
         pdl: false,
         key_groups: None,
+        base_distinct: false,
     })
 }
 
@@ -673,6 +678,16 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
     c.validate()?;
     if c.nq == 0 {
         return Ok(());
+    }
+    // The TMA kernels take the launches they accept (fresh rows at d 128, no statistics: the decoder's unprobed
+    // layers) when switched on; a selected benchmark configuration (CLEANGATE_FLASH) keeps its own kernels.
+    if k.tma_flash && flash_variant().is_none() {
+        if let Some(wg) = super::attention_flash_tma::choice(c, sm != 0 || sl != 0, sm_count(s)?) {
+            // SAFETY: the caller's contract is launch_flash_raw's, which is the TMA launcher's; `choice` accepted c.
+            return unsafe {
+                super::attention_flash_tma::launch(k, s, c, op, wg, super::attention_flash_tma::pipelined())
+            };
+        }
     }
     let kern = flash_kernel_for_launch(k, s, c)?;
     let f = k.func(&kern.name)?;

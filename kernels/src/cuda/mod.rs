@@ -15,6 +15,7 @@
 pub mod acc_gemm;
 pub mod attention;
 pub mod attention_flash;
+pub mod attention_flash_tma;
 pub mod blas;
 pub mod fused;
 pub mod gemm_candidates;
@@ -218,8 +219,17 @@ pub const HOPPER_FLASH_FAMILY: Family = Family {
 /// optional family, on an sm_90 card with `CLEANGATE_OWN_GEMM=1`.
 pub const HOPPER_GEMM_FAMILY: Family = Family {
     name: "gemm_hopper",
-    src: include_str!("../../cuda/gemm_hopper.cu"),
+    src: concat!(include_str!("../../cuda/hopper.cuh"), include_str!("../../cuda/gemm_hopper.cu")),
     functions: &["gemm_acc_hopper_n96", "gemm_acc_hopper_n128", "gemm_acc_hopper_n192", "gemm_acc_hopper_n256"],
+};
+
+/// The TMA flash kernels (`attention_flash_tma`: the decoder's fresh-row attention at d 128, TMA loads and wgmma):
+/// compiled for sm_90a (`Compiler::hopper`), as an optional family, on every sm_90 card (the launches use them unless
+/// `CLEANGATE_FLASH_TMA=0`, `Kernels::tma_flash`; the tests and the flash table run them whenever they are there).
+pub const TMA_FLASH_FAMILY: Family = Family {
+    name: "attention_flash_tma",
+    src: concat!(include_str!("../../cuda/hopper.cuh"), include_str!("../../cuda/attention_flash_tma.cu")),
+    functions: attention_flash_tma::TMA_FLASH_FUNCTIONS,
 };
 
 /// The entry points of attention_flash.cu (one per padded head dim, see `attention_flash::FLASH_HEAD_DIMS`).
@@ -265,12 +275,15 @@ pub struct Kernels {
     pub wgmma_flash: bool,
     /// Our accumulating GEMM's kernels are loaded (`acc_gemm`; sm_90a, `acc_gemm::wanted`).
     pub acc_gemm: bool,
+    /// The TMA flash kernels are loaded and wanted (`attention_flash_tma::wanted`): the launches they accept
+    /// (`attention_flash_tma::choice`) use them.
+    pub tma_flash: bool,
 }
 
 /// Families whose build or load failure is not fatal: their functions are missing and their users fall back
 /// to other kernels (the flash attention falls back to the SIMT attention kernels).
 pub const OPTIONAL_FAMILIES: &[&str] =
-    &["attention_flash", "attention_flash_variants", "attention_flash_hopper", "gemm_hopper"];
+    &["attention_flash", "attention_flash_variants", "attention_flash_hopper", "gemm_hopper", "attention_flash_tma"];
 
 type FamilyImage = Result<(nvrtc_cache::Image, CompileStats)>;
 
@@ -323,6 +336,10 @@ impl Kernels {
         if let Some(h) = &hopper {
             families.push((&HOPPER_FLASH_FAMILY, h));
         }
+        let hopper_tma = compiler.hopper();
+        if let Some(h) = &hopper_tma {
+            families.push((&TMA_FLASH_FAMILY, h));
+        }
         let hopper_gemm = compiler.hopper().filter(|_| acc_gemm::wanted());
         if let Some(h) = &hopper_gemm {
             families.push((&HOPPER_GEMM_FAMILY, h));
@@ -368,7 +385,9 @@ impl Kernels {
         let wgmma_flash =
             attention_flash::wgmma_wanted() && HOPPER_FLASH_FAMILY.functions.iter().all(|f| funcs.contains_key(f));
         let acc_gemm = HOPPER_GEMM_FAMILY.functions.iter().all(|f| funcs.contains_key(f));
-        Ok(Kernels { funcs, stats, compiler, optional_errors, wgmma_flash, acc_gemm })
+        let tma_flash =
+            attention_flash_tma::wanted() && TMA_FLASH_FAMILY.functions.iter().all(|f| funcs.contains_key(f));
+        Ok(Kernels { funcs, stats, compiler, optional_errors, wgmma_flash, acc_gemm, tma_flash })
     }
 
     /// The loaded function `name` (`<op>_<dtype>`).

@@ -87,6 +87,7 @@ fn run(dev: &Device, c: &Case, splits: usize, seed: u64, key_groups: Option<bool
         part: ptr_mut(&mut part, s).expect("ptr"),
         pdl: false,
         key_groups,
+        base_distinct: false,
     };
     let kern = flash_kernel_for_launch(&k, s, &fr).expect("kernel choice");
     assert_eq!(kern.groups > 1, key_groups == Some(true), "{}: key groups asked {key_groups:?}", kern.name);
@@ -172,6 +173,7 @@ fn run_views(
         part: if splits > 1 { ptr_mut(&mut part, s).expect("ptr") } else { 0 },
         pdl: false,
         key_groups,
+        base_distinct: false,
     };
     let kern = flash_kernel_for_launch(&k, s, &fr).expect("kernel choice");
     assert_eq!(kern.groups > 1, key_groups == Some(true), "{}: key groups asked {key_groups:?}", kern.name);

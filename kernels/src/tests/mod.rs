@@ -13,6 +13,7 @@ mod activation;
 mod attention;
 mod copy;
 mod flash_split;
+mod flash_tma;
 mod gather;
 mod image;
 mod matmul;

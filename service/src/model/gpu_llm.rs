@@ -237,6 +237,8 @@ fn write_inputs(ws: &Workspace, s: &cudarc::driver::CudaStream, inp: &Inputs) ->
     ws.pos0.write_i32(s, &inp.pos0)?;
     ws.pos1.write_i32(s, &inp.pos1)?;
     ws.keep.write_i32(s, &inp.keep)?;
+    // The flash launches vouch for distinct base rows (FlashRaw::base_distinct): LlmPlan::check's ascending rule.
+    debug_assert!(inp.base_rows.windows(2).all(|w| w[0] < w[1]), "base rows not strictly ascending");
     ws.base_rows.write_i32(s, &inp.base_rows)?;
     ws.base_pos.write_i32(s, &inp.base_pos)?;
     ws.kv_dst0.write_i32(s, &inp.kv_dst0)?;
@@ -798,6 +800,8 @@ impl LlmGraphs {
                 part: ws.part.p,
                 pdl,
                 key_groups: None,
+                // The skipped positions are strictly ascending (`LlmPlan::check`), so the base rows are distinct.
+                base_distinct: true,
             };
             let n_pr = key.probe.get(l).copied().unwrap_or(0);
             unsafe {

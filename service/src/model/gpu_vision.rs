@@ -851,6 +851,7 @@ impl EmbedGraphs {
                 pdl,
                 // One key group unless CLEANGATE_VISION_GROUPS=1 (`vision_key_groups`: measured slower here).
                 key_groups: vision_key_groups(),
+                base_distinct: false,
             };
             if !ab.has("flash") {
                 launch_flash_raw(ops.k, s, &fr, vb.att.p, 0, 0)?;

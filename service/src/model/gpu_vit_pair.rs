@@ -371,6 +371,7 @@ impl PairBufs {
             pdl: false,
             // As the forked ViTs (gpu_vision.rs: `vision_key_groups`).
             key_groups: super::gpu_vision::vision_key_groups(),
+            base_distinct: false,
         };
         launch_flash_raw(ops.k, ops.s, &fr, self.rd(&self.att, b), 0, 0)
     }

@@ -1,0 +1,374 @@
+// attention_flash_tma.cu: the decoder's bidirectional attention over its fresh rows and, under reuse, the KV base's
+// rows (no causal mask, no statistics), head_dim 128, bf16 in / f32 softmax and sums / bf16 out, for sm_90a (H100 / H200): TMA loads into
+// shared memory, wgmma for both products, no per-thread address work. Compiled after hopper.cuh as its own optional
+// family (kernels/src/cuda/mod.rs: TMA_FLASH_FAMILY); launched by kernels/src/cuda/attention_flash_tma.rs, which
+// sends every other launch to attention_flash.cu's kernels.
+//
+// Why (benches/gpu/CUDA_NOTES.md, "A faster decoder attention"): at 375 rows × 375 keys × 32 heads the mma.sync
+// kernels issue ≈ 6400 instructions a warp (ncu, s30a), most of them the cp.async loader's address and bound work and
+// the per-tile barrier, at one instruction every ≈ 8 cycles. Here one thread queues every load as a handful of TMA
+// boxes, each stage has its own mbarrier (no block-wide barrier in the key loop), and a warpgroup's key tile is
+// 8 + 4 wgmma and the softmax.
+//
+// One CTA: 64·NWG query rows of one head, NWG warpgroups of 128 threads, each owning 64 rows (warp w of a group: rows
+// 16w..16w+15, in mma.sync's fragment layout, as wgmma's accumulators land).
+//   grid (⌈nq / (64·NWG)⌉, heads). Shared memory (1024-aligned: the 128-byte swizzle repeats every 1024 bytes):
+//   Q: NWG × [2 boxes of 64 rows × 64 dims] (16 KB a group), loaded once;
+//   ST stages of [K: 2 boxes of 64 keys × 64 dims][V: the same] (32 KB a stage), key tile t in stage t % ST;
+//   mbarriers: Q, full[ST] (the stage's 32 KB have landed), empty[ST] (every consumer warp has finished the tile:
+//   4·NWG arrivals). Thread 0 queues Q and the first ST tiles at once; after its own warpgroup's P·V of tile t it
+//   waits for empty[t % ST] and refills the stage with tile t + ST. With ntiles ≤ ST nothing is refilled.
+//   Keys past nf read as zeros (the TMA's out-of-bounds fill) and are masked to −inf in the last tile; query rows past
+//   nq read as zeros and are not written.
+//   The KV base (nb_total > 0): after the ⌈nf / 64⌉ fresh tiles come ⌈nb_total / 64⌉ tiles of the whole base (its rows
+//   0.., through the maps tbk / tbv), and a base row is a key only if b_rows[0..nb) names it: each CTA sets a bitmap
+//   of the named rows in shared memory (rows outside [0, nb_total) name nothing, as in the mma.sync kernel) while
+//   its first loads are in flight, and masks the others. Attention is bidirectional, so a key's place in the order
+//   does not matter; the launcher sends only launches whose b_rows are distinct (FlashRaw::base_distinct), where
+//   the bitmap names the same set as the gather.
+// Per key tile and warpgroup: S (64 × 64) = Q · Kᵀ as 8 m64n64k16 (both operands K-major in the swizzle the TMA
+// writes; the k16 slice of dims 16kk.. is 32 bytes into its box), the online softmax in the log2 domain (the
+// mma.sync kernel's arithmetic: raw row max, ex2(s·scale − m), O rescaled by ex2(m_old − m)), P rounded to bf16 in
+// registers (the A-fragment layout), O (64 × 128) += P · V as 4 m64n128k16 with V MN-major (the next 64 dims are
+// the next box, 8 KB on; the k16 slice of keys 16kk.. is 2048 bytes on).
+// Semantics (CPU op, kernels/src/attention.rs): a NaN score makes its row-head NaN; a row-head whose scores are all
+// −inf is NaN; no column at all (nf = 0) gives zeros.
+
+#define FT_D 128
+#define FT_BN 64
+#define FT_BOX 8192u                 // one TMA box: 64 rows × 64 bf16 (128 bytes a row, the swizzle span)
+#define FT_Q_BYTES (2u * FT_BOX)     // one warpgroup's Q: 64 rows × 128 dims
+#define FT_KV_BYTES (2u * FT_BOX)    // one K or V tile: 64 keys × 128 dims
+#define FT_STAGE (2u * FT_KV_BYTES)  // K then V
+
+__device__ __forceinline__ float ft_ex2(float x) {
+    float y;
+    asm("ex2.approx.ftz.f32 %0, %1;\n" : "=f"(y) : "f"(x));
+    return y;
+}
+// Two floats to bf16x2 (round to nearest even), lo in the low half.
+__device__ __forceinline__ unsigned ft_pack(float lo, float hi) {
+    unsigned r;
+    asm("cvt.rn.bf16x2.f32 %0, %1, %2;\n" : "=r"(r) : "f"(hi), "f"(lo));
+    return r;
+}
+
+// Key tile c0.. (rows of the maps' matrix) of kv head column kcol into the stage at `st`: K's two boxes, then V's,
+// counted on `bar`.
+__device__ __forceinline__ void ft_load_kv(unsigned st, const HgTmaMap* tk, const HgTmaMap* tv, int kcol, int c0,
+                                           unsigned bar) {
+    hg_mb_expect_tx(bar, FT_STAGE);
+    hg_tma2d(st, tk, kcol, c0, bar);
+    hg_tma2d(st + FT_BOX, tk, kcol + 64, c0, bar);
+    hg_tma2d(st + FT_KV_BYTES, tv, kcol, c0, bar);
+    hg_tma2d(st + FT_KV_BYTES + FT_BOX, tv, kcol + 64, c0, bar);
+}
+
+// A warpgroup thread's two rows (g and g + 8 of its warp's 16): running max (log2 domain), partial sum of this
+// thread's columns, and the last tile's rescale factors ex2(m_old − m).
+struct FtRows {
+    float m0, m1, l0, l1, al0, al1;
+};
+
+// Keys past nf (the last fresh tile's zero fill) and base rows the bitmap `named` does not set never contribute:
+// their scores in tile t's S become −inf.
+__device__ __forceinline__ void ft_mask(float (&sc)[32], int t, int nft, int nf, int t4, const unsigned* named) {
+    const float NEG_INF = CG_NEG_INF;
+    if (t < nft) {
+        const int c0 = t * FT_BN;
+        if (c0 + FT_BN > nf) {
+#pragma unroll
+            for (int n = 0; n < 8; ++n)
+#pragma unroll
+                for (int e = 0; e < 2; ++e) {
+                    const bool ok = c0 + n * 8 + 2 * t4 + e < nf;
+                    sc[4 * n + e] = ok ? sc[4 * n + e] : NEG_INF;
+                    sc[4 * n + 2 + e] = ok ? sc[4 * n + 2 + e] : NEG_INF;
+                }
+        }
+    } else {
+        // The tile's 64 rows are two words of the bitmap (rows past nb_total have no bit set).
+        const unsigned w0 = named[2 * (t - nft)], w1 = named[2 * (t - nft) + 1];
+#pragma unroll
+        for (int n = 0; n < 8; ++n)
+#pragma unroll
+            for (int e = 0; e < 2; ++e) {
+                const int cc = n * 8 + 2 * t4 + e;
+                const bool ok = (((cc < 32 ? w0 : w1) >> (cc & 31)) & 1u) != 0u;
+                sc[4 * n + e] = ok ? sc[4 * n + e] : NEG_INF;
+                sc[4 * n + 2 + e] = ok ? sc[4 * n + 2 + e] : NEG_INF;
+            }
+    }
+}
+
+// The online softmax of one tile's S (the mma.sync kernel's arithmetic: raw row max over the quad, ex2(s·scale − m)):
+// updates st (m, l, and the factors al that O is to be rescaled by) and leaves P in bf16 in the A-fragment layout of
+// the P·V product (keys 16kk.. : n-tiles 2kk, 2kk + 1). fmaxf skips NaN; a NaN score still makes its p, l and O NaN.
+__device__ __forceinline__ void ft_softmax(float (&sc)[32], unsigned (&p)[4][4], FtRows& st, float scale_log2) {
+    const float NEG_INF = CG_NEG_INF;
+    float mx0 = NEG_INF, mx1 = NEG_INF;
+#pragma unroll
+    for (int n = 0; n < 8; ++n) {
+        mx0 = fmaxf(mx0, fmaxf(sc[4 * n], sc[4 * n + 1]));
+        mx1 = fmaxf(mx1, fmaxf(sc[4 * n + 2], sc[4 * n + 3]));
+    }
+    mx0 = fmaxf(mx0, __shfl_xor_sync(0xffffffffu, mx0, 1));
+    mx0 = fmaxf(mx0, __shfl_xor_sync(0xffffffffu, mx0, 2));
+    mx1 = fmaxf(mx1, __shfl_xor_sync(0xffffffffu, mx1, 1));
+    mx1 = fmaxf(mx1, __shfl_xor_sync(0xffffffffu, mx1, 2));
+    const float mn0 = fmaxf(st.m0, mx0 * scale_log2), mn1 = fmaxf(st.m1, mx1 * scale_log2);
+    // Nothing finite seen yet: subtract 0 so that ex2 of the −inf entries is 0, not NaN.
+    const float mu0 = mn0 == NEG_INF ? 0.0f : mn0, mu1 = mn1 == NEG_INF ? 0.0f : mn1;
+    st.al0 = ft_ex2(st.m0 - mu0);
+    st.al1 = ft_ex2(st.m1 - mu1);
+    float rs0 = 0.0f, rs1 = 0.0f;
+#pragma unroll
+    for (int n = 0; n < 8; ++n) {
+        sc[4 * n] = ft_ex2(fmaf(sc[4 * n], scale_log2, -mu0));
+        sc[4 * n + 1] = ft_ex2(fmaf(sc[4 * n + 1], scale_log2, -mu0));
+        sc[4 * n + 2] = ft_ex2(fmaf(sc[4 * n + 2], scale_log2, -mu1));
+        sc[4 * n + 3] = ft_ex2(fmaf(sc[4 * n + 3], scale_log2, -mu1));
+        rs0 += sc[4 * n] + sc[4 * n + 1];
+        rs1 += sc[4 * n + 2] + sc[4 * n + 3];
+    }
+    st.l0 = st.l0 * st.al0 + rs0;
+    st.l1 = st.l1 * st.al1 + rs1;
+    st.m0 = mn0;
+    st.m1 = mn1;
+#pragma unroll
+    for (int kk = 0; kk < 4; ++kk) {
+        p[kk][0] = ft_pack(sc[8 * kk], sc[8 * kk + 1]);
+        p[kk][1] = ft_pack(sc[8 * kk + 2], sc[8 * kk + 3]);
+        p[kk][2] = ft_pack(sc[8 * kk + 4], sc[8 * kk + 5]);
+        p[kk][3] = ft_pack(sc[8 * kk + 6], sc[8 * kk + 7]);
+    }
+}
+
+// Pins a P operand's registers at this point of the program, as hg_reg_fence does an accumulator's.
+__device__ __forceinline__ void ft_reg_fence_u(unsigned (&p)[4][4]) {
+#pragma unroll
+    for (int kk = 0; kk < 4; ++kk)
+#pragma unroll
+        for (int e = 0; e < 4; ++e) asm volatile("" : "+r"(p[kk][e])::"memory");
+}
+
+// O *= the last softmax's factors (row g: al0, row g + 8: al1).
+__device__ __forceinline__ void ft_rescale(float (&o)[64], const FtRows& st) {
+#pragma unroll
+    for (int j = 0; j < 16; ++j) {
+        o[4 * j] *= st.al0;
+        o[4 * j + 1] *= st.al0;
+        o[4 * j + 2] *= st.al1;
+        o[4 * j + 3] *= st.al1;
+    }
+}
+
+// The most base rows the bitmap holds (the launcher's limit: attention_flash_tma.rs MAX_BASE_ROWS).
+#define FT_MAX_BASE 4096
+
+template <int NWG, int ST, bool PIPE>
+__device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const HgTmaMap* tk, const HgTmaMap* tv,
+                                                      const HgTmaMap* tbk, const HgTmaMap* tbv, const int* b_rows,
+                                                      bf16* out, int nq, int nf, int nb, int nb_total, int heads,
+                                                      int kv_heads, float scale_log2) {
+    extern __shared__ unsigned char ft_raw[];
+    __shared__ unsigned ft_named[FT_MAX_BASE / 32];  // bit r: base row r is a key (b_rows names it)
+    const unsigned base = (hg_smem_addr(ft_raw) + 1023u) & ~1023u;
+    const unsigned sq = base, skv = sq + NWG * FT_Q_BYTES, bars = skv + ST * FT_STAGE;
+    auto full = [&](int s) { return bars + 8u * (unsigned)(1 + s); };
+    auto empty = [&](int s) { return bars + 8u * (unsigned)(1 + ST + s); };
+    const int tid = threadIdx.x, wg = tid >> 7, warp = (tid >> 5) & 3, lane = tid & 31, g = lane >> 2, t4 = lane & 3;
+    const int h = blockIdx.y, kcol = (h / (heads / kv_heads)) * FT_D;
+    const int q0 = blockIdx.x * 64 * NWG;
+    const int nft = (nf + FT_BN - 1) / FT_BN;  // fresh tiles, then the base's
+    const int ntiles = nft + (nb_total + FT_BN - 1) / FT_BN;
+    const float NEG_INF = CG_NEG_INF;
+    // Tile t's rows: fresh rows t·64.. or base rows (t − nft)·64.. .
+    auto load = [&](int t, unsigned st, unsigned bar) {
+        if (t < nft) ft_load_kv(st, tk, tv, kcol, t * FT_BN, bar);
+        else ft_load_kv(st, tbk, tbv, kcol, (t - nft) * FT_BN, bar);
+    };
+    if (tid == 0) {
+        hg_mb_init(bars, 1);
+        for (int s = 0; s < ST; ++s) {
+            hg_mb_init(full(s), 1);
+            hg_mb_init(empty(s), 4 * NWG);
+        }
+        asm volatile("fence.mbarrier_init.release.cluster;\n" ::: "memory");
+    }
+    __syncthreads();
+    if (tid == 0) {
+        hg_mb_expect_tx(bars, NWG * FT_Q_BYTES);
+        for (int w = 0; w < NWG; ++w) {
+            hg_tma2d(sq + w * FT_Q_BYTES, tq, h * FT_D, q0 + 64 * w, bars);
+            hg_tma2d(sq + w * FT_Q_BYTES + FT_BOX, tq, h * FT_D + 64, q0 + 64 * w, bars);
+        }
+        for (int t = 0; t < ST && t < ntiles; ++t) load(t, skv + t * FT_STAGE, full(t));
+    }
+    if (nb_total > 0) {
+        // The bitmap of the named base rows, built while the loads above are in flight.
+        const int words = 2 * ((nb_total + FT_BN - 1) / FT_BN);  // whole tiles: a tile reads its two words
+        for (int w = tid; w < words; w += 128 * NWG) ft_named[w] = 0u;
+        __syncthreads();
+        for (int i = tid; i < nb; i += 128 * NWG) {
+            const int r = b_rows[i];
+            if (r >= 0 && r < nb_total) atomicOr(&ft_named[r >> 5], 1u << (r & 31));
+        }
+        __syncthreads();
+    }
+    float o[64];  // O (64 × 128): n-tile j's fragment at o[4j..4j+3] (rows g, g + 8; columns 8j + 2·t4 + {0, 1})
+    float sc[32];  // S (64 × 64), the same layout over 8 n-tiles
+    unsigned pa[4][4], pb[4][4];  // P of a tile in bf16 (PIPE: the tile whose P·V is in flight, and the next one's)
+#pragma unroll
+    for (int i = 0; i < 64; ++i) o[i] = 0.0f;
+#pragma unroll
+    for (int i = 0; i < 32; ++i) sc[i] = 0.0f;
+    FtRows st{NEG_INF, NEG_INF, 0.0f, 0.0f, 1.0f, 1.0f};
+    const unsigned qa = sq + wg * FT_Q_BYTES;
+    auto stage_of = [&](int t) { return skv + (unsigned)(t % ST) * FT_STAGE; };
+    auto wait_full = [&](int t) { hg_mb_wait(full(t % ST), (unsigned)(t / ST) & 1u); };
+    // Tile t's S group (committed, not waited for).
+    auto issue_s = [&](int t) {
+        const unsigned kb = stage_of(t);
+#pragma unroll
+        for (int kk = 0; kk < 8; ++kk) {
+            const unsigned off = (unsigned)(kk >> 2) * FT_BOX + (unsigned)(kk & 3) * 32u;
+            hg_wgmma64(sc, hg_desc(qa + off), hg_desc(kb + off), kk);
+        }
+        hg_wg_commit();
+    };
+    // O += P · V of tile t (committed, not waited for).
+    auto issue_pv = [&](int t, const unsigned (&p)[4][4]) {
+        const unsigned vb = stage_of(t) + FT_KV_BYTES;
+#pragma unroll
+        for (int kk = 0; kk < 4; ++kk) hg_wgmma_rs128_mn(o, p[kk], hg_desc_mn(vb + (unsigned)kk * 2048u, FT_BOX));
+        hg_wg_commit();
+    };
+    // Tile t's stage is free once every warp has waited for both its products; thread 0 refills it with t + ST.
+    auto release = [&](int t) {
+        if (lane == 0) hg_mb_arrive(empty(t % ST));
+        if (tid == 0 && t + ST < ntiles) {
+            hg_mb_wait(empty(t % ST), (unsigned)(t / ST) & 1u);
+            load(t + ST, stage_of(t), full(t % ST));
+        }
+        __syncwarp();  // warp 0 reconverged before its next wgmma (.aligned: the whole warp at once)
+    };
+    auto mask = [&](int t) { ft_mask(sc, t, nft, nf, t4, ft_named); };
+    hg_mb_wait(bars, 0);
+    if constexpr (!PIPE) {
+        for (int t = 0; t < ntiles; ++t) {
+            wait_full(t);
+            hg_reg_fence<32>(sc);
+            hg_wg_fence();
+            issue_s(t);
+            hg_wg_wait<0>();
+            hg_reg_fence<32>(sc);
+            mask(t);
+            ft_softmax(sc, pa, st, scale_log2);
+            ft_rescale(o, st);
+            hg_reg_fence<64>(o);
+            hg_wg_fence();
+            issue_pv(t, pa);
+            hg_wg_wait<0>();
+            hg_reg_fence<64>(o);
+            release(t);
+        }
+    } else if (ntiles > 0) {
+        // Software-pipelined (FlashAttention-3's intra-warpgroup overlap): tile t's S is issued with tile t − 1's P·V
+        // and its softmax runs while that P·V does; O is rescaled by tile t's factor once the P·V has landed, so the
+        // arithmetic and its order are the unpipelined loop's.
+        wait_full(0);
+        hg_wg_fence();
+        issue_s(0);
+        hg_wg_wait<0>();
+        hg_reg_fence<32>(sc);
+        mask(0);
+        ft_softmax(sc, pa, st, scale_log2);
+        ft_rescale(o, st);
+        for (int t = 1; t < ntiles; ++t) {
+            wait_full(t);
+            hg_reg_fence<32>(sc);
+            hg_reg_fence<64>(o);
+            ft_reg_fence_u(pa);
+            hg_wg_fence();
+            issue_s(t);
+            issue_pv(t - 1, pa);
+            hg_wg_wait<1>();  // S of t (committed first): P·V of t − 1 may still run
+            hg_reg_fence<32>(sc);
+            mask(t);
+            ft_softmax(sc, pb, st, scale_log2);
+            hg_wg_wait<0>();
+            hg_reg_fence<64>(o);
+            // P of t − 1 is pinned here, after the wait: the copy below must not be scheduled before it while the
+            // P·V that reads those registers is in flight (ptxas then serialises every wgmma: C7513, s30c).
+            ft_reg_fence_u(pa);
+            release(t - 1);
+            ft_rescale(o, st);
+#pragma unroll
+            for (int kk = 0; kk < 4; ++kk)
+#pragma unroll
+                for (int e = 0; e < 4; ++e) pa[kk][e] = pb[kk][e];
+        }
+        hg_reg_fence<64>(o);
+        hg_wg_fence();
+        issue_pv(ntiles - 1, pa);
+        hg_wg_wait<0>();
+        hg_reg_fence<64>(o);
+        release(ntiles - 1);
+    }
+    float l0 = st.l0, l1 = st.l1;
+    const float m0 = st.m0, m1 = st.m1;
+    l0 += __shfl_xor_sync(0xffffffffu, l0, 1);
+    l0 += __shfl_xor_sync(0xffffffffu, l0, 2);
+    l1 += __shfl_xor_sync(0xffffffffu, l1, 1);
+    l1 += __shfl_xor_sync(0xffffffffu, l1, 2);
+    const float nan = __uint_as_float(0x7fc00000u);
+    const long long qc = (long long)heads * FT_D;
+#pragma unroll
+    for (int hh = 0; hh < 2; ++hh) {
+        const int i = q0 + wg * 64 + warp * 16 + g + 8 * hh;
+        if (i >= nq) continue;
+        const float lt = hh ? l1 : l0, mt = hh ? m1 : m0;
+        const float inv = 1.0f / lt;
+        bf16* orow = out + (long long)i * qc + (long long)h * FT_D;
+#pragma unroll
+        for (int j = 0; j < 16; ++j) {
+            float x0, x1;
+            if (nf == 0) {
+                x0 = 0.0f;
+                x1 = 0.0f;
+            } else if (mt == NEG_INF) {  // every score was −inf
+                x0 = nan;
+                x1 = nan;
+            } else {
+                x0 = o[4 * j + 2 * hh] * inv;
+                x1 = o[4 * j + 2 * hh + 1] * inv;
+            }
+            const bf16 y0 = from_f32<bf16>(x0), y1 = from_f32<bf16>(x1);
+            *(unsigned*)(orow + 8 * j + 2 * t4) = (unsigned)y0.bits | ((unsigned)y1.bits << 16);
+        }
+    }
+}
+
+// FT_KERNEL(name, NWG, ST): one entry point. The tensor maps (attention_flash_tma.rs): tq over q (nq rows, heads·128
+// columns, its row stride), tk / tv over the fresh k / v (nf rows, kv_heads·128 columns), tbk / tbv over the base
+// k / v (nb_total rows, packed; the fresh maps again when there is no base), boxes of 64 columns × 64 rows in the
+// 128-byte swizzle. b_rows: nb base rows (i32; null when nb_total = 0). out: (nq, heads·128) bf16, packed.
+#define FT_KERNEL(NAME, NWG, ST, PIPE)                                                                             \
+    extern "C" __global__ void __launch_bounds__(128 * NWG, 1)                                                     \
+        NAME(const __grid_constant__ HgTmaMap tq, const __grid_constant__ HgTmaMap tk,                             \
+             const __grid_constant__ HgTmaMap tv, const __grid_constant__ HgTmaMap tbk,                            \
+             const __grid_constant__ HgTmaMap tbv, const int* b_rows, bf16* out, int nq, int nf, int nb,           \
+             int nb_total, int heads, int kv_heads, float scale_log2) {                                            \
+        cg_grid_wait();                                                                                            \
+        attention_flash_tma_k<NWG, ST, PIPE>(&tq, &tk, &tv, &tbk, &tbv, b_rows, out, nq, nf, nb, nb_total, heads,  \
+                                             kv_heads, scale_log2);                                                \
+    }
+
+// 2 warpgroups (128 rows) and 6 stages: 32 + 192 KB (+ 1 KB of alignment and the barriers) of the 227 KB a block may
+// have; the 375-key launches keep all their tiles resident. 1 warpgroup: 16 + 192 KB.
+FT_KERNEL(attention_flash_tma2_d128, 2, 6, false)
+FT_KERNEL(attention_flash_tma1_d128, 1, 6, false)
+// The same with the pipelined key loop (S of tile t issued with P·V of t − 1; benchmark configurations until measured).
+FT_KERNEL(attention_flash_tma2p_d128, 2, 6, true)
+FT_KERNEL(attention_flash_tma1p_d128, 1, 6, true)

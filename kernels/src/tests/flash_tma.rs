@@ -1,0 +1,163 @@
+//! The TMA flash kernels (`cuda::attention_flash_tma`; CUDA on an sm_90 card only) against the mma.sync kernel of the
+//! same launch, which attention.rs checks against the CPU op: outputs within bf16 rounding (another summation order)
+//! and the same NaN row-heads, at the decoder's shapes and at the edges (keys past a tile, GQA, q, k and v read in
+//! place from one fused qkv buffer, more key tiles than stages, a KV base of which some rows are named in any order,
+//! some not, with invalid entries that name nothing). Elsewhere there is nothing to run.
+
+use super::*;
+use crate::cuda::attention_flash::{launch_flash_raw, FlashRaw};
+use crate::cuda::attention_flash_tma as tma;
+use crate::cuda::launch::{ptr, ptr_mut};
+use crate::dtype::DType;
+use crate::testutil::Rng;
+use half::bf16;
+
+struct Case {
+    nq: usize,
+    nf: usize,
+    heads: usize,
+    kv_heads: usize,
+    /// Base rows named (distinct; with `bad`, two more entries outside the base, which name nothing) of nb_total.
+    nb: usize,
+    nb_total: usize,
+    bad: bool,
+    /// Query row 1 has a NaN in head 0: that row-head's output must be NaN, the others not.
+    nan_row: bool,
+}
+
+fn bf16_t(dims: &[usize], v: Vec<f32>, dev: &Device) -> Tensor {
+    Tensor::from_bf16(dims, v.into_iter().map(bf16::from_f32).collect()).and_then(|t| t.to_device(dev)).expect("tensor")
+}
+
+/// The output (nq, heads·128) as f32 of one launch: the TMA kernel of (warpgroups, pipelined), or (None) the mma.sync kernel,
+/// which a launch with statistics always gets (`tma::choice` refuses those).
+fn run(dev: &Device, c: &Case, kernel: Option<(usize, bool)>) -> Vec<f32> {
+    let Device::Cuda(b) = dev else { unreachable!() };
+    let (s, k) = (&b.stream, b.kernels().expect("kernels"));
+    let d = 128;
+    let (qc, kc) = (c.heads * d, c.kv_heads * d);
+    let rows = c.nq.max(c.nf);
+    let (q_rs, kv_rs) = FlashRaw::fused_qkv_strides(c.heads, c.kv_heads, d);
+    let mut r = Rng::new(91 + c.nq as u64 * 7 + c.nf as u64);
+    let mut v = r.vec_normal(rows * q_rs, 1.0);
+    if c.nan_row {
+        v[q_rs] = f32::NAN;
+    }
+    let qkv = bf16_t(&[rows, q_rs], v, dev);
+    let pos: Vec<i32> = (0..rows as i32).collect();
+    let pos = i32_on(&pos, dev);
+    // The base: nb_total rows; b_rows names every other one backwards first, then the rest, up to nb.
+    let nbt = c.nb_total.max(1);
+    let bk = bf16_t(&[nbt, kc], r.vec_normal(nbt * kc, 1.0), dev);
+    let bv = bf16_t(&[nbt, kc], r.vec_normal(nbt * kc, 1.0), dev);
+    let mut named: Vec<i32> =
+        (0..c.nb_total as i32).rev().step_by(2).chain((0..c.nb_total as i32).step_by(2)).collect();
+    named.truncate(c.nb);
+    if c.bad {
+        named.insert(1, -1);
+        named.push(c.nb_total as i32 + 3);
+    }
+    let nb = named.len();
+    let brows = i32_on(&if named.is_empty() { vec![0] } else { named }, dev);
+    let bpos: Vec<i32> = (0..nb.max(1) as i32).map(|i| rows as i32 + i).collect();
+    let bpos = i32_on(&bpos, dev);
+    let mut out = Tensor::zeros(&[c.nq, qc], DType::Bf16, dev).expect("out");
+    let mut sm = Tensor::zeros(&[c.nq * c.heads], DType::F32, dev).expect("m");
+    let mut sl = Tensor::zeros(&[c.nq * c.heads], DType::F32, dev).expect("l");
+    let base = ptr(&qkv, s).expect("ptr");
+    let fr = FlashRaw {
+        nq: c.nq,
+        nf: c.nf,
+        nb,
+        nb_total: if nb > 0 { c.nb_total } else { 0 },
+        heads: c.heads,
+        kv_heads: c.kv_heads,
+        d,
+        dp: d,
+        causal: false,
+        qp: base,
+        qpos: ptr(&pos, s).expect("ptr"),
+        kp: base + (qc * 2) as u64,
+        vp: base + ((qc + kc) * 2) as u64,
+        kvp: ptr(&pos, s).expect("ptr"),
+        bk: if nb > 0 { ptr(&bk, s).expect("ptr") } else { 0 },
+        bv: if nb > 0 { ptr(&bv, s).expect("ptr") } else { 0 },
+        brows: if nb > 0 { ptr(&brows, s).expect("ptr") } else { 0 },
+        bpos: if nb > 0 { ptr(&bpos, s).expect("ptr") } else { 0 },
+        batch: 1,
+        zstride: 0,
+        zstride_in: 0,
+        q_rs,
+        kv_rs,
+        splits: 1,
+        part: 0,
+        pdl: false,
+        key_groups: Some(false),
+        base_distinct: true,
+    };
+    let op = ptr_mut(&mut out, s).expect("ptr");
+    match kernel {
+        // SAFETY: every address above is a live tensor of the sizes FlashRaw documents for these dims, and the
+        // shape is one `choice` accepts but for its one-wave rule (speed only).
+        Some((wg, pipe)) => unsafe { tma::launch(&k, s, &fr, op, wg, pipe).expect("tma launch") },
+        None => {
+            let (mp, lp) = (ptr_mut(&mut sm, s).expect("ptr"), ptr_mut(&mut sl, s).expect("ptr"));
+            // SAFETY: as above, with the statistics nq·heads f32 each.
+            unsafe { launch_flash_raw(&k, s, &fr, op, mp, lp).expect("flash launch") }
+        }
+    }
+    out.to_vec_f32().expect("to host")
+}
+
+#[test]
+fn tma_flash_matches_the_mma_sync_kernel() {
+    let fresh =
+        |nq, nf, heads, kv_heads, nan_row| Case { nq, nf, heads, kv_heads, nb: 0, nb_total: 0, bad: false, nan_row };
+    let based =
+        |nq, heads, kv_heads, nb, nb_total, bad| Case { nq, nf: nq, heads, kv_heads, nb, nb_total, bad, nan_row: bad };
+    let cases = [
+        // Delete primary r = 0.9 (every tile resident), the last layer's head rows, both views deleted.
+        fresh(375, 375, 32, 32, true),
+        fresh(56, 375, 32, 32, false),
+        fresh(145, 145, 32, 32, false),
+        // GQA with partial tiles; a tiny launch; 8 and 16 key tiles through 6 stages (one and several refill rounds).
+        fresh(70, 130, 4, 2, true),
+        fresh(3, 5, 2, 2, false),
+        fresh(200, 450, 4, 4, false),
+        fresh(130, 1000, 2, 1, true),
+        // Reuse primary r = 0.9 (230 of 256 base rows) and both views (460 of 512); a partial base tile with GQA and
+        // invalid entries; a base named in full.
+        based(375, 32, 32, 230, 256, false),
+        based(145, 32, 32, 460, 512, false),
+        based(70, 4, 2, 40, 70, true),
+        based(20, 2, 2, 100, 100, true),
+    ];
+    for dev in test_devices().into_iter().filter(|d| d.is_cuda()) {
+        let Device::Cuda(b) = &dev else { unreachable!() };
+        if !tma::loaded(&b.kernels().expect("kernels")) {
+            eprintln!("{}: no TMA flash kernels (an sm_90 card only); nothing to compare", dev.name());
+            continue;
+        }
+        for c in &cases {
+            let want = run(&dev, c, None);
+            for (wg, pipe) in [(2, false), (1, false), (2, true), (1, true)] {
+                let got = run(&dev, c, Some((wg, pipe)));
+                let what = format!(
+                    "{} rows × {} keys + {} of {} base rows, {}/{} heads, {wg} warpgroups, pipelined {pipe}",
+                    c.nq, c.nf, c.nb, c.nb_total, c.heads, c.kv_heads
+                );
+                let nan_mismatch = got.iter().zip(&want).filter(|(x, y)| x.is_nan() != y.is_nan()).count();
+                assert_eq!(nan_mismatch, 0, "{what}: NaN in one output only");
+                let nans = got.iter().filter(|x| x.is_nan()).count();
+                assert_eq!(nans, if c.nan_row { 128 } else { 0 }, "{what}: the NaN query's row-head only");
+                let (mut num, mut den) = (0.0f64, 0.0f64);
+                for (x, y) in got.iter().zip(&want).filter(|(x, _)| !x.is_nan()) {
+                    num += ((x - y) as f64).powi(2);
+                    den += (*y as f64).powi(2);
+                }
+                let rel = (num / den.max(1e-30)).sqrt();
+                assert!(rel < 5e-3, "{what}: rel L2 {rel:.2e} against the mma.sync kernel");
+            }
+        }
+    }
+}
