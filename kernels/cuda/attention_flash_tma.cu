@@ -188,6 +188,7 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
         if (t < nft) ft_load_kv(st, tk, tv, kcol, t * FT_BN, bar);
         else ft_load_kv(st, tbk, tbv, kcol, (t - nft) * FT_BN, bar);
     };
+    // Shared memory only, so before the grid wait: under programmatic dependent launch this overlaps the kernel ahead.
     if (tid == 0) {
         hg_mb_init(bars, 1);
         for (int s = 0; s < ST; ++s) {
@@ -195,8 +196,12 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
             hg_mb_init(empty(s), 4 * NWG);
         }
         asm volatile("fence.mbarrier_init.release.cluster;\n" ::: "memory");
+        asm volatile("prefetch.tensormap [%0];\n" ::"l"((unsigned long long)tq) : "memory");
+        asm volatile("prefetch.tensormap [%0];\n" ::"l"((unsigned long long)tk) : "memory");
+        asm volatile("prefetch.tensormap [%0];\n" ::"l"((unsigned long long)tv) : "memory");
     }
     __syncthreads();
+    cg_grid_wait();  // from here on the previous kernel's writes (q, k, v, the base rows) are visible
     if (tid == 0) {
         hg_mb_expect_tx(bars, NWG * FT_Q_BYTES);
         for (int w = 0; w < NWG; ++w) {
@@ -292,6 +297,10 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
             ft_reg_fence_u(pa);
             hg_wg_fence();
             issue_s(t);
+            // Each product its own fence, as CUTLASS's gemm does: ptxas counts a pipeline stage from a fence, and with
+            // one fence for both it took the softmax's writes of S (after S's wait, during P·V) as writes into the
+            // stage and serialised every wgmma (C7513, s30c / s30d).
+            hg_wg_fence();
             issue_pv(t - 1, pa);
             hg_wg_wait<1>();  // S of t (committed first): P·V of t − 1 may still run
             hg_reg_fence<32>(sc);
@@ -360,7 +369,6 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
              const __grid_constant__ HgTmaMap tv, const __grid_constant__ HgTmaMap tbk,                            \
              const __grid_constant__ HgTmaMap tbv, const int* b_rows, bf16* out, int nq, int nf, int nb,           \
              int nb_total, int heads, int kv_heads, float scale_log2) {                                            \
-        cg_grid_wait();                                                                                            \
         attention_flash_tma_k<NWG, ST, PIPE>(&tq, &tk, &tv, &tbk, &tbv, b_rows, out, nq, nf, nb, nb_total, heads,  \
                                              kv_heads, scale_log2);                                                \
     }

@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# Session 30 (H100): the pipelined TMA flash loop with a fence for each product (s30d: with one fence for both, ptxas
+# serialised every wgmma, C7513), and the mbarrier init before the grid wait. (1) ptxas' report; (2) the kernels unit
+# tests and the service's CUDA suites (default: the TMA kernels on); (3) the flash table's tma rows; (4) the sweep's target arms: default, CLEANGATE_FLASH_TMA=p, =0.
+#   run(command="CAP=300 bash benches/gpu/s30f.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+set -uo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+source "$here/common.sh"
+gpu_packed_out s30f
+gpu_setup s30f
+NVCC="$(command -v nvcc || echo /usr/local/cuda/bin/nvcc)"
+src=/tmp/s30f_tma.cu
+cat kernels/cuda/common.cuh kernels/cuda/hopper.cuh kernels/cuda/attention_flash_tma.cu > "$src"
+timeout 120 "$NVCC" -arch=sm_90a -cubin -std=c++17 -Xptxas -v,-warn-spills -o /tmp/s30f_tma.cubin "$src" > "$OUT/ptxas.txt" 2>&1
+echo "---- nvcc rc $? at $(el) s"
+grep -E "error|warning|C75|registers|spill" "$OUT/ptxas.txt" | head -8
+CLEANGATE_CUDA_TESTS=1 timeout 150 "$BIN/kernels_tests" --test-threads 4 > "$OUT/kernels_tests.log" 2>&1
+rcs="$rcs kernels=$?"
+grep -hE "^test result|FAILED|panicked at" "$OUT/kernels_tests.log" | head -8
+for t in parity cuda_graphs skip_mechanisms refresh_engine; do
+  filter=""
+  [ "$t" = parity ] && filter=parity_cuda
+  CLEANGATE_CUDA_TESTS=1 timeout 120 "$BIN/${t}_tests" --test-threads 1 $filter > "$OUT/${t}_tests.log" 2>&1
+  rcs="$rcs $t=$?"
+done
+grep -hE "^test result|FAILED|panicked at" "$OUT"/{parity,cuda_graphs,skip_mechanisms,refresh_engine}_tests.log | head -12
+FLASH_TIMEOUT=160 gpu_flash_table "default|tma1p?|tma2p?"
+for v in 1 p 0; do
+  [ "$(cap_left)" -gt 70 ] || break
+  CLEANGATE_VISION_TUNE=0 CLEANGATE_FLASH_TMA=$v SWEEP_TIMEOUT=75 gpu_sweep "tma$v" "$BIN" "${TARGET_ARMS[@]}" > /dev/null
+  echo "== tma=$v"; grep -E "^  (llm|serve) |^  (dense|vc|vp|reuse|delete)" "$OUT/sweep_tma$v.log" | cut -c1-110
+done
+echo "rc:$rcs total $(el) s"
