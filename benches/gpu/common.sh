@@ -23,7 +23,7 @@
 #   gpu_clock_start / gpu_mark NAME / gpu_clock_summary — the SM clock and power logged by nvidia-smi, summarised
 #                     per marked phase.
 #   cap_left / gpu_dense_gap / gpu_torch_gap / gpu_spaced_serves / gpu_rollout_arms / gpu_packed_out / gpu_sweep /
-#   gpu_flash_sass / gpu_flash_ncu / gpu_tune_vision / gpu_rollout_fitting / gpu_rollout_and_close /
+#   gpu_flash_sass / gpu_flash_ncu / gpu_ptxas_tma / gpu_tune_vision / gpu_rollout_fitting / gpu_rollout_and_close /
 #   gpu_rollout_short / gpu_demo / TARGET_ARMS — below, where they are defined.
 gpu_setup() {
   cd "$(dirname "${BASH_SOURCE[0]}")/../.." || return 1
@@ -209,6 +209,17 @@ gpu_packed_out() {
   GPU_PACK="$1"
   exec > >(tee "$GPU_BACK/stdout.txt") 2>&1
   trap 'tar cJf "$GPU_BACK/$GPU_PACK.tar.xz" -C "$OUT" . 2>/dev/null; echo "packed $(du -h "$GPU_BACK/$GPU_PACK.tar.xz" | cut -f1)"' EXIT
+}
+# gpu_ptxas_tma — ptxas' own report (registers, spills, C75xx performance notes) on the TMA flash family, compiled
+#                     by nvcc as NVRTC compiles it (common.cuh + hopper.cuh + attention_flash_tma.cu, sm_90a); the whole
+#                     report in $OUT/ptxas.txt, its notes and register lines printed.
+gpu_ptxas_tma() {
+  local nvcc src=/tmp/gpu_ptxas_tma.cu
+  nvcc="$(command -v nvcc || echo /usr/local/cuda/bin/nvcc)"
+  cat kernels/cuda/common.cuh kernels/cuda/hopper.cuh kernels/cuda/attention_flash_tma.cu > "$src"
+  timeout 120 "$nvcc" -arch=sm_90a -cubin -std=c++17 -Xptxas -v,-warn-spills -o /tmp/gpu_ptxas_tma.cubin "$src" > "$OUT/ptxas.txt" 2>&1
+  echo "---- nvcc rc $? at $(el) s"
+  grep -E "error|warning|C75|registers|spill" "$OUT/ptxas.txt" | head -16
 }
 # gpu_sweep LABEL BIN [ARGS] — BIN/oft_serve_gpu's dense serve and issue 6's sweep (20 runs, 20 ms apart; a phase mark; ARGS passed on),
 #                     log $OUT/sweep_LABEL.log, the rows printed; appends sweep_LABEL=rc. SWEEP_TIMEOUT: its limit in s

@@ -10,12 +10,7 @@ here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_packed_out s30b
 gpu_setup s30b
-NVCC="$(command -v nvcc || echo /usr/local/cuda/bin/nvcc)"
-src=/tmp/s30b_tma.cu
-cat kernels/cuda/common.cuh kernels/cuda/hopper.cuh kernels/cuda/attention_flash_tma.cu > "$src"
-timeout 120 "$NVCC" -arch=sm_90a -cubin -std=c++17 -Xptxas -v,-warn-spills -o /tmp/s30b_tma.cubin "$src" > "$OUT/ptxas.txt" 2>&1
-echo "---- nvcc rc $? at $(el) s"
-grep -E "error|warning|C75|registers|spill|entry" "$OUT/ptxas.txt" | head -16
+gpu_ptxas_tma
 CLEANGATE_OWN_GEMM=1 CLEANGATE_CUDA_TESTS=1 timeout 150 "$BIN/kernels_tests" --test-threads 4 > "$OUT/kernels_tests.log" 2>&1
 rcs="$rcs kernels=$?"
 grep -hE "^test result|FAILED|panicked at|tma" "$OUT/kernels_tests.log" | head -12

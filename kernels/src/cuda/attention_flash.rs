@@ -419,7 +419,8 @@ pub struct FlashStats<'a> {
 /// One flash attention call as raw device addresses and sizes (what the kernels take). `common` builds it from
 /// tensors; the graph-captured forwards build it from their workspace (sub-ranges of larger buffers).
 /// Zero base addresses with nb = 0 mean no KV base.
-#[derive(Debug, Clone, Copy)]
+/// `Default`: every count and address 0, no flags (the tests fill in what they use).
+#[derive(Debug, Clone, Copy, Default)]
 pub struct FlashRaw {
     /// Query rows, fresh key rows, spliced base rows, rows of the whole base.
     pub nq: usize,

@@ -202,32 +202,15 @@ mod tests {
         FlashRaw {
             nq,
             nf,
-            nb: 0,
-            nb_total: 0,
             heads: 32,
             kv_heads: 32,
             d: 128,
             dp: 128,
-            causal: false,
-            qp: 0,
-            qpos: 0,
-            kp: 0,
-            vp: 0,
-            kvp: 0,
-            bk: 0,
-            bv: 0,
-            brows: 0,
-            bpos: 0,
             batch: 1,
-            zstride: 0,
-            zstride_in: 0,
             q_rs,
             kv_rs,
             splits: 1,
-            part: 0,
-            pdl: false,
-            key_groups: None,
-            base_distinct: false,
+            ..Default::default()
         }
     }
 
@@ -279,7 +262,7 @@ mod tests {
     fn other_launches_keep_the_mma_sync_kernels() {
         let ok = raw(375, 375);
         assert_eq!(choice(&ok, true, 132), None, "the probe's statistics");
-        let mut c = ok.clone();
+        let mut c = ok;
         c.nb = 230;
         c.nb_total = 256;
         assert_eq!(choice(&c, false, 132), None, "a KV base whose rows may repeat");
@@ -296,20 +279,20 @@ mod tests {
         c.nb_total = MAX_BASE_ROWS + 64;
         c.nb = MAX_BASE_ROWS;
         assert_eq!(choice(&c, false, 132), None, "past the bitmap");
-        let mut c = ok.clone();
+        let mut c = ok;
         c.causal = true;
         assert_eq!(choice(&c, false, 132), None, "causal");
-        let mut c = ok.clone();
+        let mut c = ok;
         c.d = 64;
         c.dp = 64;
         assert_eq!(choice(&c, false, 132), None, "d 64");
-        let mut c = ok.clone();
+        let mut c = ok;
         c.batch = 2;
         assert_eq!(choice(&c, false, 132), None, "two views");
-        let mut c = ok.clone();
+        let mut c = ok;
         c.splits = 2;
         assert_eq!(choice(&c, false, 132), None, "split-KV");
-        let mut c = ok.clone();
+        let mut c = ok;
         c.key_groups = Some(true);
         assert_eq!(choice(&c, false, 132), None, "key groups forced");
         let mut c = ok;

@@ -74,7 +74,6 @@ fn run(dev: &Device, c: &Case, kernel: Option<(usize, bool)>) -> Vec<f32> {
         kv_heads: c.kv_heads,
         d,
         dp: d,
-        causal: false,
         qp: base,
         qpos: ptr(&pos, s).expect("ptr"),
         kp: base + (qc * 2) as u64,
@@ -85,15 +84,12 @@ fn run(dev: &Device, c: &Case, kernel: Option<(usize, bool)>) -> Vec<f32> {
         brows: if nb > 0 { ptr(&brows, s).expect("ptr") } else { 0 },
         bpos: if nb > 0 { ptr(&bpos, s).expect("ptr") } else { 0 },
         batch: 1,
-        zstride: 0,
-        zstride_in: 0,
         q_rs,
         kv_rs,
         splits: 1,
-        part: 0,
-        pdl: false,
         key_groups: Some(false),
         base_distinct: true,
+        ..Default::default()
     };
     let op = ptr_mut(&mut out, s).expect("ptr");
     match kernel {
