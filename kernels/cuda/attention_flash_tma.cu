@@ -101,9 +101,21 @@ __device__ __forceinline__ void ft_mask(float (&sc)[32], int t, int nft, int nf,
     }
 }
 
+// P (f32, in S's registers) to bf16 pairs in the A-fragment layout of the P·V product.
+__device__ __forceinline__ void ft_pack_p(const float (&sc)[32], unsigned (&p)[4][4]) {
+#pragma unroll
+    for (int kk = 0; kk < 4; ++kk) {
+        p[kk][0] = ft_pack(sc[8 * kk], sc[8 * kk + 1]);
+        p[kk][1] = ft_pack(sc[8 * kk + 2], sc[8 * kk + 3]);
+        p[kk][2] = ft_pack(sc[8 * kk + 4], sc[8 * kk + 5]);
+        p[kk][3] = ft_pack(sc[8 * kk + 6], sc[8 * kk + 7]);
+    }
+}
 // The online softmax of one tile's S (the mma.sync kernel's arithmetic: raw row max over the quad, ex2(s·scale − m)):
 // updates st (m, l, and the factors al that O is to be rescaled by) and leaves P in bf16 in the A-fragment layout of
 // the P·V product (keys 16kk.. : n-tiles 2kk, 2kk + 1). fmaxf skips NaN; a NaN score still makes its p, l and O NaN.
+// PACK = false leaves P in f32 in sc (the pipelined loop packs it after the P·V in flight has landed: ft_pack_p).
+template <bool PACK = true>
 __device__ __forceinline__ void ft_softmax(float (&sc)[32], unsigned (&p)[4][4], FtRows& st, float scale_log2) {
     const float NEG_INF = CG_NEG_INF;
     float mx0 = NEG_INF, mx1 = NEG_INF;
@@ -135,13 +147,7 @@ __device__ __forceinline__ void ft_softmax(float (&sc)[32], unsigned (&p)[4][4],
     st.l1 = st.l1 * st.al1 + rs1;
     st.m0 = mn0;
     st.m1 = mn1;
-#pragma unroll
-    for (int kk = 0; kk < 4; ++kk) {
-        p[kk][0] = ft_pack(sc[8 * kk], sc[8 * kk + 1]);
-        p[kk][1] = ft_pack(sc[8 * kk + 2], sc[8 * kk + 3]);
-        p[kk][2] = ft_pack(sc[8 * kk + 4], sc[8 * kk + 5]);
-        p[kk][3] = ft_pack(sc[8 * kk + 6], sc[8 * kk + 7]);
-    }
+    if constexpr (PACK) ft_pack_p(sc, p);
 }
 
 // Pins a P operand's registers at this point of the program, as hg_reg_fence does an accumulator's.
@@ -223,7 +229,7 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
     }
     float o[64];  // O (64 × 128): n-tile j's fragment at o[4j..4j+3] (rows g, g + 8; columns 8j + 2·t4 + {0, 1})
     float sc[32];  // S (64 × 64), the same layout over 8 n-tiles
-    unsigned pa[4][4], pb[4][4];  // P of a tile in bf16 (PIPE: the tile whose P·V is in flight, and the next one's)
+    unsigned pa[4][4];  // P of a tile in bf16, the P·V product's A operand
 #pragma unroll
     for (int i = 0; i < 64; ++i) o[i] = 0.0f;
 #pragma unroll
@@ -280,8 +286,9 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
         }
     } else if (ntiles > 0) {
         // Software-pipelined (FlashAttention-3's intra-warpgroup overlap): tile t's S is issued with tile t − 1's P·V
-        // and its softmax runs while that P·V does; O is rescaled by tile t's factor once the P·V has landed, so the
-        // arithmetic and its order are the unpipelined loop's.
+        // and its softmax runs while that P·V does; O is rescaled by tile t's factor and P packed into the operand
+        // registers once the P·V has landed (as FA3 converts P after its wait: no register an in-flight wgmma reads
+        // is written meanwhile), so the arithmetic and its order are the unpipelined loop's.
         wait_full(0);
         hg_wg_fence();
         issue_s(0);
@@ -305,18 +312,16 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
             hg_wg_wait<1>();  // S of t (committed first): P·V of t − 1 may still run
             hg_reg_fence<32>(sc);
             mask(t);
-            ft_softmax(sc, pb, st, scale_log2);
+            ft_softmax<false>(sc, pa, st, scale_log2);
             hg_wg_wait<0>();
             hg_reg_fence<64>(o);
-            // P of t − 1 is pinned here, after the wait: the copy below must not be scheduled before it while the
+            // P of t − 1 is pinned here, after the wait: the packing below must not be scheduled before it while the
             // P·V that reads those registers is in flight (ptxas then serialises every wgmma: C7513, s30c).
             ft_reg_fence_u(pa);
+            hg_reg_fence<32>(sc);
             release(t - 1);
             ft_rescale(o, st);
-#pragma unroll
-            for (int kk = 0; kk < 4; ++kk)
-#pragma unroll
-                for (int e = 0; e < 4; ++e) pa[kk][e] = pb[kk][e];
+            ft_pack_p(sc, pa);
         }
         hg_reg_fence<64>(o);
         hg_wg_fence();

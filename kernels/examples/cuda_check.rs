@@ -797,8 +797,11 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
         let first = e.lines().take(12).collect::<Vec<_>>().join("\n    ");
         println!("OPTIONAL FAMILY FAILED: {family}: {first}");
     }
-    // v1 first: the reference every other configuration must equal bitwise.
-    let mut configs: Vec<Option<&str>> = FLASH_VARIANTS.iter().map(|&(n, _, _)| Some(n)).collect();
+    // v1 first: the reference every other configuration must equal bitwise. CLEANGATE_FLASH_TABLE=short: v1, the
+    // launcher's default and the TMA rows only (a quick look at the TMA kernels).
+    let short = std::env::var("CLEANGATE_FLASH_TABLE").is_ok_and(|v| v.trim() == "short");
+    let mut configs: Vec<Option<&str>> =
+        FLASH_VARIANTS.iter().map(|&(n, _, _)| Some(n)).filter(|n| !short || *n == Some("v1")).collect();
     configs.push(None);
     let sms = b
         .ctx
@@ -939,7 +942,9 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
         // Split-KV with 2, 3 and 4 splits (flash_splits picks 1 for these shapes), default kernel, raw launch.
         set_flash_variant(None)?;
         // Then the key-group kernel the launcher would take for the shape (forced: `FlashRaw::key_groups`).
-        for (splits, key_groups) in [(2usize, None), (3, None), (4, None), (1, Some(true))] {
+        let split_rows: &[(usize, Option<bool>)] =
+            if short { &[] } else { &[(2, None), (3, None), (4, None), (1, Some(true))] };
+        for &(splits, key_groups) in split_rows {
             let mut out = Tensor::zeros(&[nq, h * d], DType::Bf16, gpu)?;
             let mut part = Tensor::zeros(&[flash_part_len(splits, nq, h, d)], DType::F32, gpu)?;
             let fr = raw(splits, if splits > 1 { ptr_mut(&mut part, s)? } else { 0 }, key_groups)?;
