@@ -194,7 +194,7 @@ pub fn loaded(k: &Kernels) -> bool {
 
 #[cfg(test)]
 mod tests {
-    use super::{choice, parse_mode, smem_bytes, Mode, MAX_BASE_ROWS, STAGES};
+    use super::{choice, function, parse_mode, smem_bytes, Mode, MAX_BASE_ROWS, STAGES, TMA_FLASH_FUNCTIONS};
     use crate::cuda::attention_flash::FlashRaw;
 
     fn raw(nq: usize, nf: usize) -> FlashRaw {
@@ -298,6 +298,19 @@ mod tests {
         let mut c = ok;
         c.nf = 0;
         assert_eq!(choice(&c, false, 132), None, "no keys");
+    }
+
+    /// The constants the launcher sizes launches by are the kernel source's: the bitmap's rows, the stages, and
+    /// every entry point with its warpgroups and loop (a change in one place only fails here, not on a card).
+    #[test]
+    fn the_launcher_agrees_with_the_kernel_source() {
+        let src = include_str!("../../cuda/attention_flash_tma.cu");
+        assert!(src.contains(&format!("#define FT_MAX_BASE {MAX_BASE_ROWS}\n")), "FT_MAX_BASE");
+        for (wg, pipe) in [(2usize, false), (1, false), (2, true), (1, true)] {
+            let line = format!("FT_KERNEL({}, {wg}, {STAGES}, {pipe})", function(wg, pipe));
+            assert!(src.contains(&line), "{line} is not in attention_flash_tma.cu");
+        }
+        assert_eq!(TMA_FLASH_FUNCTIONS.len(), 4);
     }
 
     /// The switch's values, and what an unknown one means.
