@@ -377,7 +377,16 @@ impl Kernels {
                     stats.push(st);
                 }
                 Err(e) if OPTIONAL_FAMILIES.contains(&family.name) => {
-                    optional_errors.push((family.name, e.to_string()))
+                    // Said once, at load: the launches that would use the family fall back to other kernels (slower,
+                    // the same results), which nothing else would show. `optional_errors` keeps the whole message.
+                    let msg = e.to_string();
+                    eprintln!(
+                        "cleangate: warning: the {} kernels did not build or load; their launches fall back to the other \
+                         kernels: {}",
+                        family.name,
+                        msg.lines().next().unwrap_or("")
+                    );
+                    optional_errors.push((family.name, msg))
                 }
                 Err(e) => return Err(e),
             }
