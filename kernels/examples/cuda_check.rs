@@ -889,16 +889,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                     (same, if same { "= v1 bitwise" } else { "DIFFERS from v1" }.to_string())
                 }
                 Some(rf) => {
-                    let (mut num, mut den, mut nan) = (0.0f64, 0.0f64, 0usize);
-                    for (x, y) in got.iter().zip(rf.iter().map(|b| f32::from_bits(*b))) {
-                        if x.is_nan() != y.is_nan() {
-                            nan += 1;
-                        } else if !x.is_nan() {
-                            num += ((x - y) as f64).powi(2);
-                            den += (y as f64).powi(2);
-                        }
-                    }
-                    let rel = (num / den.max(1e-30)).sqrt();
+                    let (rel, nan) = rel_l2_to(&got, Some(rf));
                     let ok = nan == 0 && rel < 5e-3;
                     let bitwise = *rf == bits;
                     (
@@ -952,7 +943,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
             // SAFETY: the tensors above have the sizes FlashRaw documents for these dims.
             let launch = || unsafe { launch_flash_raw(&kern, s, &fr, op, 0, 0) };
             launch()?;
-            let rel = rel_l2_to(&out.to_vec_f32()?, reference.as_deref());
+            let (rel, _) = rel_l2_to(&out.to_vec_f32()?, reference.as_deref());
             let (med, min) = event_times(b, &mut || launch())?;
             if rel >= 5e-3 {
                 failures += 1;
@@ -986,12 +977,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                 // but for its one-wave rule, which only concerns speed.
                 let launch = || unsafe { tma::launch(&kern, s, &fr, op, wg, pipe) };
                 launch()?;
-                let got = out.to_vec_f32()?;
-                let nan = match &reference {
-                    Some(rf) => got.iter().zip(rf).filter(|(x, y)| x.is_nan() != f32::from_bits(**y).is_nan()).count(),
-                    None => 0,
-                };
-                let rel = rel_l2_to(&got, reference.as_deref());
+                let (rel, nan) = rel_l2_to(&out.to_vec_f32()?, reference.as_deref());
                 let (med, min) = event_times(b, &mut || launch())?;
                 let ok = rel < 5e-3 && nan == 0;
                 if !ok {
@@ -1020,18 +1006,20 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
     Ok((rows, failures))
 }
 
-/// The relative L2 distance of `got` from the reference bits `want` (f32 bit patterns; none: 0); NaN pairs count
-/// as equal, a NaN against a number as 0 (the callers count those apart).
-fn rel_l2_to(got: &[f32], want: Option<&[u32]>) -> f64 {
-    let Some(want) = want else { return 0.0 };
-    let (mut num, mut den) = (0.0f64, 0.0f64);
+/// The relative L2 distance of `got` from the reference bits `want` (f32 bit patterns) over the elements where neither
+/// is NaN, and how many elements are NaN in one only; no reference: (0, 0).
+fn rel_l2_to(got: &[f32], want: Option<&[u32]>) -> (f64, usize) {
+    let Some(want) = want else { return (0.0, 0) };
+    let (mut num, mut den, mut nan) = (0.0f64, 0.0f64, 0usize);
     for (x, y) in got.iter().zip(want.iter().map(|b| f32::from_bits(*b))) {
-        if !x.is_nan() && !y.is_nan() {
+        if x.is_nan() != y.is_nan() {
+            nan += 1;
+        } else if !x.is_nan() {
             num += ((x - y) as f64).powi(2);
             den += (y as f64).powi(2);
         }
     }
-    (num / den.max(1e-30)).sqrt()
+    ((num / den.max(1e-30)).sqrt(), nan)
 }
 
 fn main() -> ExitCode {

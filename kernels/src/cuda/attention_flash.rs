@@ -609,8 +609,8 @@ fn common(a: &AttnArgs<'_>, s: &CudaStream) -> Result<Common> {
     })
 }
 
-/// log2(e) / √d: the kernels score in the log2 domain.
-fn scale_log2(d: usize) -> f32 {
+/// log2(e) / √d: the kernels score in the log2 domain (the TMA kernels too).
+pub(crate) fn scale_log2(d: usize) -> f32 {
     std::f32::consts::LOG2_E / (d as f32).sqrt()
 }
 

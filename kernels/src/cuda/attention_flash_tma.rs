@@ -24,7 +24,7 @@ use cudarc::driver::sys::CUfunction_attribute;
 use cudarc::driver::{CudaStream, LaunchConfig};
 
 use super::acc_gemm::tensor_map_2d;
-use super::attention_flash::FlashRaw;
+use super::attention_flash::{scale_log2, FlashRaw};
 use super::pdl::{arg, launch as pdl_launch};
 use super::Kernels;
 use crate::cuda::launch::drv;
@@ -158,7 +158,7 @@ pub unsafe fn launch(
     };
     let (nq32, nf32, h32, kvh32) = (c.nq as i32, c.nf as i32, c.heads as i32, c.kv_heads as i32);
     let (nb32, nbt32) = (c.nb as i32, nb_total as i32);
-    let sc = std::f32::consts::LOG2_E / (HEAD_DIM as f32).sqrt();
+    let sc = scale_log2(HEAD_DIM);
     let cfg = LaunchConfig {
         grid_dim: (c.nq.div_ceil(WG_ROWS * warpgroups) as u32, c.heads as u32, 1),
         block_dim: (128 * warpgroups as u32, 1, 1),
