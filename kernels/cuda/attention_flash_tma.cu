@@ -10,14 +10,17 @@
 // boxes, each stage has its own mbarrier (no block-wide barrier in the key loop), and a warpgroup's key tile is
 // 8 + 4 wgmma and the softmax.
 //
-// One CTA: 64·NWG query rows of one head, NWG warpgroups of 128 threads, each owning 64 rows (warp w of a group: rows
-// 16w..16w+15, in mma.sync's fragment layout, as wgmma's accumulators land).
-//   grid (⌈nq / (64·NWG)⌉, heads). Shared memory (1024-aligned: the 128-byte swizzle repeats every 1024 bytes):
-//   Q: NWG × [2 boxes of 64 rows × 64 dims] (16 KB a group), loaded once;
-//   ST stages of [K: 2 boxes of 64 keys × 64 dims][V: the same] (32 KB a stage), key tile t in stage t % ST;
-//   mbarriers: Q, full[ST] (the stage's 32 KB have landed), empty[ST] (every consumer warp has finished the tile:
-//   4·NWG arrivals). Thread 0 queues Q and the first ST tiles at once; after its own warpgroup's P·V of tile t it
-//   waits for empty[t % ST] and refills the stage with tile t + ST. With ntiles ≤ ST nothing is refilled.
+// One CTA: 64·NQ query rows of one head, NQ warpgroups of 128 threads, each owning 64 rows (warp w of a group: rows
+// 16w..16w+15, in mma.sync's fragment layout, as wgmma's accumulators land); with the key split (KS = 2) twice that
+// many warpgroups, the second NQ walking the second half of the key tiles (merged at the end, below).
+//   grid (⌈nq / (64·NQ)⌉, heads). Shared memory (1024-aligned: the 128-byte swizzle repeats every 1024 bytes):
+//   Q: NQ × [2 boxes of 64 rows × 64 dims] (16 KB a group), loaded once;
+//   ST stages of [K: 2 boxes of 64 keys × 64 dims][V: the same] (32 KB a stage), ST / KS of them a part, a part's
+//   j-th key tile in its stage j % (ST / KS);
+//   mbarriers: Q, full[ST] (the stage's 32 KB have landed), empty[ST] (every consumer warp of the part has finished
+//   the tile: 4·NQ arrivals). Each part's first thread queues its first ST / KS tiles at once (thread 0 Q as well);
+//   after its own warpgroup's P·V of a tile it waits for that stage's empty barrier and refills it with the part's
+//   tile ST / KS on. With every tile resident nothing is refilled.
 //   Keys past nf read as zeros (the TMA's out-of-bounds fill) and are masked to −inf in the last tile; query rows past
 //   nq read as zeros and are not written.
 //   The KV base (nb_total > 0): after the ⌈nf / 64⌉ fresh tiles come ⌈nb_total / 64⌉ tiles of the whole base (its rows
@@ -172,22 +175,32 @@ __device__ __forceinline__ void ft_rescale(float (&o)[64], const FtRows& st) {
 // The most base rows the bitmap holds (the launcher's limit: attention_flash_tma.rs MAX_BASE_ROWS).
 #define FT_MAX_BASE 4096
 
-template <int NWG, int ST, bool PIPE>
+template <int NQ, int KS, int ST, bool PIPE>
 __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const HgTmaMap* tk, const HgTmaMap* tv,
                                                       const HgTmaMap* tbk, const HgTmaMap* tbv, const int* b_rows,
                                                       bf16* out, int nq, int nf, int nb, int nb_total, int heads,
                                                       int kv_heads, float scale_log2) {
+    // NQ warpgroups of query rows, each group of them KS times over: part p (warpgroups p·NQ..) walks the p-th KS-th of
+    // the key tiles through stages p·ST/KS.. of its own, and the parts' O, m and l are merged in shared memory at the
+    // end (KS = 2: each warpgroup's chain of S, softmax and P·V is half as long, with twice the warpgroups an SM).
+    constexpr int NWG = NQ * KS, SP = ST / KS;
+    static_assert(ST % KS == 0 && (KS == 1 || KS == 2) && (KS == 1 || !PIPE), "the key split: 2 parts, plain loop");
     extern __shared__ unsigned char ft_raw[];
     __shared__ unsigned ft_named[FT_MAX_BASE / 32];  // bit r: base row r is a key (b_rows names it)
     const unsigned base = (hg_smem_addr(ft_raw) + 1023u) & ~1023u;
-    const unsigned sq = base, skv = sq + NWG * FT_Q_BYTES, bars = skv + ST * FT_STAGE;
+    const unsigned sq = base, skv = sq + NQ * FT_Q_BYTES, bars = skv + ST * FT_STAGE;
     auto full = [&](int s) { return bars + 8u * (unsigned)(1 + s); };
     auto empty = [&](int s) { return bars + 8u * (unsigned)(1 + ST + s); };
     const int tid = threadIdx.x, wg = tid >> 7, warp = (tid >> 5) & 3, lane = tid & 31, g = lane >> 2, t4 = lane & 3;
+    const int qg = wg % NQ, part = wg / NQ;  // this warpgroup's 64 query rows and its share of the key tiles
     const int h = blockIdx.y, kcol = (h / (heads / kv_heads)) * FT_D;
-    const int q0 = blockIdx.x * 64 * NWG;
+    const int q0 = blockIdx.x * 64 * NQ;
     const int nft = (nf + FT_BN - 1) / FT_BN;  // fresh tiles, then the base's
     const int ntiles = nft + (nb_total + FT_BN - 1) / FT_BN;
+    // The part's tiles t0 .. t1 (part 0 takes the odd one); the part's first thread queues and refills them.
+    const int per = (ntiles + KS - 1) / KS;
+    const int t0 = min(ntiles, part * per), t1 = min(ntiles, t0 + per);
+    const bool producer = tid == part * NQ * 128;
     const float NEG_INF = CG_NEG_INF;
     // Tile t's rows: fresh rows t·64.. or base rows (t − nft)·64.. .
     auto load = [&](int t, unsigned st, unsigned bar) {
@@ -199,7 +212,7 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
         hg_mb_init(bars, 1);
         for (int s = 0; s < ST; ++s) {
             hg_mb_init(full(s), 1);
-            hg_mb_init(empty(s), 4 * NWG);
+            hg_mb_init(empty(s), 4 * NQ);  // the warps of the part that owns the stage
         }
         asm volatile("fence.mbarrier_init.release.cluster;\n" ::: "memory");
         asm volatile("prefetch.tensormap [%0];\n" ::"l"((unsigned long long)tq) : "memory");
@@ -209,13 +222,14 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
     __syncthreads();
     cg_grid_wait();  // from here on the previous kernel's writes (q, k, v, the base rows) are visible
     if (tid == 0) {
-        hg_mb_expect_tx(bars, NWG * FT_Q_BYTES);
-        for (int w = 0; w < NWG; ++w) {
+        hg_mb_expect_tx(bars, NQ * FT_Q_BYTES);
+        for (int w = 0; w < NQ; ++w) {
             hg_tma2d(sq + w * FT_Q_BYTES, tq, h * FT_D, q0 + 64 * w, bars);
             hg_tma2d(sq + w * FT_Q_BYTES + FT_BOX, tq, h * FT_D + 64, q0 + 64 * w, bars);
         }
-        for (int t = 0; t < ST && t < ntiles; ++t) load(t, skv + t * FT_STAGE, full(t));
     }
+    if (producer)
+        for (int t = t0; t < t0 + SP && t < t1; ++t) load(t, skv + (unsigned)(part * SP + t - t0) * FT_STAGE, full(part * SP + t - t0));
     if (nb_total > 0) {
         // The bitmap of the named base rows, built while the loads above are in flight.
         const int words = 2 * ((nb_total + FT_BN - 1) / FT_BN);  // whole tiles: a tile reads its two words
@@ -235,9 +249,11 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
 #pragma unroll
     for (int i = 0; i < 32; ++i) sc[i] = 0.0f;
     FtRows st{NEG_INF, NEG_INF, 0.0f, 0.0f, 1.0f, 1.0f};
-    const unsigned qa = sq + wg * FT_Q_BYTES;
-    auto stage_of = [&](int t) { return skv + (unsigned)(t % ST) * FT_STAGE; };
-    auto wait_full = [&](int t) { hg_mb_wait(full(t % ST), (unsigned)(t / ST) & 1u); };
+    const unsigned qa = sq + qg * FT_Q_BYTES;
+    // Tile t (of this part: t0 <= t < t1) sits in the part's stage (t − t0) % SP, its round (t − t0) / SP.
+    auto slot = [&](int t) { return part * SP + (t - t0) % SP; };
+    auto stage_of = [&](int t) { return skv + (unsigned)slot(t) * FT_STAGE; };
+    auto wait_full = [&](int t) { hg_mb_wait(full(slot(t)), (unsigned)((t - t0) / SP) & 1u); };
     // Tile t's S group (committed, not waited for).
     auto issue_s = [&](int t) {
         const unsigned kb = stage_of(t);
@@ -255,19 +271,20 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
         for (int kk = 0; kk < 4; ++kk) hg_wgmma_rs128_mn(o, p[kk], hg_desc_mn(vb + (unsigned)kk * 2048u, FT_BOX));
         hg_wg_commit();
     };
-    // Tile t's stage is free once every warp has waited for both its products; thread 0 refills it with t + ST.
+    // Tile t's stage is free once every warp of the part has waited for both its products; the part's producer
+    // refills it with t + SP.
     auto release = [&](int t) {
-        if (lane == 0) hg_mb_arrive(empty(t % ST));
-        if (tid == 0 && t + ST < ntiles) {
-            hg_mb_wait(empty(t % ST), (unsigned)(t / ST) & 1u);
-            load(t + ST, stage_of(t), full(t % ST));
+        if (lane == 0) hg_mb_arrive(empty(slot(t)));
+        if (producer && t + SP < t1) {
+            hg_mb_wait(empty(slot(t)), (unsigned)((t - t0) / SP) & 1u);
+            load(t + SP, stage_of(t), full(slot(t)));
         }
         __syncwarp();  // warp 0 reconverged before its next wgmma (.aligned: the whole warp at once)
     };
     auto mask = [&](int t) { ft_mask(sc, t, nft, nf, t4, ft_named); };
     hg_mb_wait(bars, 0);
     if constexpr (!PIPE) {
-        for (int t = 0; t < ntiles; ++t) {
+        for (int t = t0; t < t1; ++t) {
             wait_full(t);
             hg_reg_fence<32>(sc);
             hg_wg_fence();
@@ -330,6 +347,42 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
         hg_reg_fence<64>(o);
         release(ntiles - 1);
     }
+    if constexpr (KS == 2) {
+        // Every warpgroup has waited for its last products and every stage's loads have landed, so the stages are
+        // free: part 1 leaves its O, m and l there (element e of thread j at e·128·NQ + j: consecutive threads,
+        // consecutive words) and part 0 merges them into its own, FlashAttention's combine of two key ranges
+        // (a part that saw no finite score has m = −inf and weighs 0).
+        __syncthreads();
+        float* mb = reinterpret_cast<float*>(ft_raw + (skv - hg_smem_addr(ft_raw)));
+        constexpr int P = 128 * NQ;
+        const int j = tid - part * P;
+        if (part == 1) {
+#pragma unroll
+            for (int e = 0; e < 64; ++e) mb[e * P + j] = o[e];
+            mb[64 * P + j] = st.m0;
+            mb[65 * P + j] = st.m1;
+            mb[66 * P + j] = st.l0;
+            mb[67 * P + j] = st.l1;
+        }
+        __syncthreads();
+        if (part == 1) return;
+        const float mb0 = mb[64 * P + j], mb1 = mb[65 * P + j];
+        const float mn0 = fmaxf(st.m0, mb0), mn1 = fmaxf(st.m1, mb1);
+        const float mu0 = mn0 == NEG_INF ? 0.0f : mn0, mu1 = mn1 == NEG_INF ? 0.0f : mn1;
+        const float fa0 = ft_ex2(st.m0 - mu0), fa1 = ft_ex2(st.m1 - mu1);
+        const float fb0 = ft_ex2(mb0 - mu0), fb1 = ft_ex2(mb1 - mu1);
+        st.l0 = st.l0 * fa0 + mb[66 * P + j] * fb0;
+        st.l1 = st.l1 * fa1 + mb[67 * P + j] * fb1;
+        st.m0 = mn0;
+        st.m1 = mn1;
+#pragma unroll
+        for (int q = 0; q < 16; ++q) {
+            o[4 * q] = o[4 * q] * fa0 + mb[(4 * q) * P + j] * fb0;
+            o[4 * q + 1] = o[4 * q + 1] * fa0 + mb[(4 * q + 1) * P + j] * fb0;
+            o[4 * q + 2] = o[4 * q + 2] * fa1 + mb[(4 * q + 2) * P + j] * fb1;
+            o[4 * q + 3] = o[4 * q + 3] * fa1 + mb[(4 * q + 3) * P + j] * fb1;
+        }
+    }
     float l0 = st.l0, l1 = st.l1;
     const float m0 = st.m0, m1 = st.m1;
     l0 += __shfl_xor_sync(0xffffffffu, l0, 1);
@@ -340,7 +393,7 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
     const long long qc = (long long)heads * FT_D;
 #pragma unroll
     for (int hh = 0; hh < 2; ++hh) {
-        const int i = q0 + wg * 64 + warp * 16 + g + 8 * hh;
+        const int i = q0 + qg * 64 + warp * 16 + g + 8 * hh;
         if (i >= nq) continue;
         const float lt = hh ? l1 : l0, mt = hh ? m1 : m0;
         const float inv = 1.0f / lt;
@@ -364,24 +417,28 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
     }
 }
 
-// FT_KERNEL(name, NWG, ST): one entry point. The tensor maps (attention_flash_tma.rs): tq over q (nq rows, heads·128
+// FT_KERNEL(name, NQ, KS, ST, PIPE): one entry point. The tensor maps (attention_flash_tma.rs): tq over q (nq rows, heads·128
 // columns, its row stride), tk / tv over the fresh k / v (nf rows, kv_heads·128 columns), tbk / tbv over the base
 // k / v (nb_total rows, packed; the fresh maps again when there is no base), boxes of 64 columns × 64 rows in the
 // 128-byte swizzle. b_rows: nb base rows (i32; null when nb_total = 0). out: (nq, heads·128) bf16, packed.
-#define FT_KERNEL(NAME, NWG, ST, PIPE)                                                                             \
-    extern "C" __global__ void __launch_bounds__(128 * NWG, 1)                                                     \
+#define FT_KERNEL(NAME, NQ, KS, ST, PIPE)                                                                          \
+    extern "C" __global__ void __launch_bounds__(128 * NQ * KS, 1)                                                 \
         NAME(const __grid_constant__ HgTmaMap tq, const __grid_constant__ HgTmaMap tk,                             \
              const __grid_constant__ HgTmaMap tv, const __grid_constant__ HgTmaMap tbk,                            \
              const __grid_constant__ HgTmaMap tbv, const int* b_rows, bf16* out, int nq, int nf, int nb,           \
              int nb_total, int heads, int kv_heads, float scale_log2) {                                            \
-        attention_flash_tma_k<NWG, ST, PIPE>(&tq, &tk, &tv, &tbk, &tbv, b_rows, out, nq, nf, nb, nb_total, heads,  \
-                                             kv_heads, scale_log2);                                                \
+        attention_flash_tma_k<NQ, KS, ST, PIPE>(&tq, &tk, &tv, &tbk, &tbv, b_rows, out, nq, nf, nb, nb_total,      \
+                                                heads, kv_heads, scale_log2);                                      \
     }
 
 // 2 warpgroups (128 rows) and 6 stages: 32 + 192 KB (+ 1 KB of alignment and the barriers) of the 227 KB a block may
 // have; the 375-key launches keep all their tiles resident. 1 warpgroup: 16 + 192 KB.
-FT_KERNEL(attention_flash_tma2_d128, 2, 6, false)
-FT_KERNEL(attention_flash_tma1_d128, 1, 6, false)
+FT_KERNEL(attention_flash_tma2_d128, 2, 1, 6, false)
+FT_KERNEL(attention_flash_tma1_d128, 1, 1, 6, false)
 // The same with the pipelined key loop (S of tile t issued with P·V of t − 1; benchmark configurations until measured).
-FT_KERNEL(attention_flash_tma2p_d128, 2, 6, true)
-FT_KERNEL(attention_flash_tma1p_d128, 1, 6, true)
+FT_KERNEL(attention_flash_tma2p_d128, 2, 1, 6, true)
+FT_KERNEL(attention_flash_tma1p_d128, 1, 1, 6, true)
+// The key split: the same query rows with twice the warpgroups, each half of the key tiles through 3 stages of its own
+// (512 threads for 128 rows: at most 128 registers a thread; 256 for 64 rows).
+FT_KERNEL(attention_flash_tma2s_d128, 2, 2, 6, false)
+FT_KERNEL(attention_flash_tma1s_d128, 1, 2, 6, false)

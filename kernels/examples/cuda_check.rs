@@ -969,13 +969,13 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
         // The TMA kernels (attention_flash_tma: d 128; the base, whose rows BenchAttn names in full, read as whole
         // tiles), each warpgroup count whatever the launcher's `choice` would take, raw launch.
         if d == 128 && tma::loaded(&kern) {
-            for (wg, pipe) in [(2usize, false), (1, false), (2, true), (1, true)] {
+            for (wg, lp) in tma::VARIANTS {
                 let mut out = Tensor::zeros(&[nq, h * d], DType::Bf16, gpu)?;
                 let fr = raw(1, 0, None)?;
                 let op = ptr_mut(&mut out, s)?;
                 // SAFETY: the tensors above have the sizes FlashRaw documents; the shape is one `choice` accepts
                 // but for its one-wave rule, which only concerns speed.
-                let launch = || unsafe { tma::launch(&kern, s, &fr, op, wg, pipe) };
+                let launch = || unsafe { tma::launch(&kern, s, &fr, op, wg, lp) };
                 launch()?;
                 let (rel, nan) = rel_l2_to(&out.to_vec_f32()?, reference.as_deref());
                 let (med, min) = event_times(b, &mut || launch())?;
@@ -983,19 +983,24 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                 if !ok {
                     failures += 1;
                 }
-                let f = kern.func(tma::function(wg, pipe))?;
+                let f = kern.func(tma::function(wg, lp))?;
                 let regs = f.num_regs().map_err(drv)?;
                 let local = f.get_attribute(CUfunction_attribute::CU_FUNC_ATTRIBUTE_LOCAL_SIZE_BYTES).map_err(drv)?;
                 let row = format!(
-                    "flash tma{wg}{:<4} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | {} CTAs of {wg} warpgroups | rel L2 {rel:.1e} vs v1{} {} | {} ({regs} regs, {local} B local)",
-                    if pipe { "p" } else { "" },
+                    "flash tma{wg}{:<4} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | {} CTAs of {} threads | rel L2 {rel:.1e} vs v1{} {} | {} ({regs} regs, {local} B local)",
+                    match lp {
+                        tma::KeyLoop::Plain => "",
+                        tma::KeyLoop::Pipelined => "p",
+                        tma::KeyLoop::Split => "s",
+                    },
                     med,
                     min,
                     flop / (med * 1e-3) / 1e12,
                     nq.div_ceil(64 * wg) * h,
+                    tma::threads(wg, lp),
                     if nan > 0 { format!(", {nan} NaN mismatches") } else { String::new() },
                     if ok { "ok" } else { "MISMATCH" },
-                    tma::function(wg, pipe)
+                    tma::function(wg, lp)
                 );
                 println!("{row}");
                 rows.push(row);

@@ -683,11 +683,10 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
     // The TMA kernels take the launches they accept (fresh rows at d 128, no statistics: the decoder's unprobed
     // layers) when switched on; a selected benchmark configuration (CLEANGATE_FLASH) keeps its own kernels.
     if k.tma_flash && flash_variant().is_none() {
-        if let Some(wg) = super::attention_flash_tma::choice(c, sm != 0 || sl != 0, sm_count(s)?) {
+        let forced = super::attention_flash_tma::forced_loop();
+        if let Some((wg, lp)) = super::attention_flash_tma::choice(c, sm != 0 || sl != 0, sm_count(s)?, forced) {
             // SAFETY: the caller's contract is launch_flash_raw's, which is the TMA launcher's; `choice` accepted c.
-            return unsafe {
-                super::attention_flash_tma::launch(k, s, c, op, wg, super::attention_flash_tma::pipelined())
-            };
+            return unsafe { super::attention_flash_tma::launch(k, s, c, op, wg, lp) };
         }
     }
     let kern = flash_kernel_for_launch(k, s, c)?;

@@ -30,15 +30,38 @@ use super::Kernels;
 use crate::cuda::launch::drv;
 use crate::error::Result;
 
-/// The entry points (attention_flash_tma.cu's FT_KERNEL lines): 2 and 1 warpgroups, d 128, then the same with the
-/// pipelined key loop (`function`).
+/// The entry points (attention_flash_tma.cu's FT_KERNEL lines), in `VARIANTS`' order.
 pub const TMA_FLASH_FUNCTIONS: &[&str] = &[
     "attention_flash_tma2_d128",
     "attention_flash_tma1_d128",
     "attention_flash_tma2p_d128",
     "attention_flash_tma1p_d128",
+    "attention_flash_tma2s_d128",
+    "attention_flash_tma1s_d128",
 ];
-/// K/V stages in shared memory (FT_KERNEL's ST): a launch of at most 6 key tiles (384 keys) loads them all at once.
+/// How a CTA's warpgroups walk the key tiles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum KeyLoop {
+    /// Each warpgroup every tile: S, its softmax, then P·V, one after another.
+    Plain,
+    /// FlashAttention-3's overlap inside a warpgroup: tile t's S issued with t − 1's P·V (a benchmark configuration:
+    /// ptxas serialised its wgmma through session 30).
+    Pipelined,
+    /// Twice the warpgroups for the same query rows, each half walking half of the tiles through 3 stages of its own,
+    /// their results merged in shared memory at the end: half the chain a warpgroup, twice the warpgroups an SM.
+    Split,
+}
+/// Every (query warpgroups, key loop) the family has, in `TMA_FLASH_FUNCTIONS`' order.
+pub const VARIANTS: [(usize, KeyLoop); 6] = [
+    (2, KeyLoop::Plain),
+    (1, KeyLoop::Plain),
+    (2, KeyLoop::Pipelined),
+    (1, KeyLoop::Pipelined),
+    (2, KeyLoop::Split),
+    (1, KeyLoop::Split),
+];
+/// K/V stages in shared memory (FT_KERNEL's ST): a launch of at most 6 key tiles (384 keys) loads them all at once
+/// (the split: 3 a half, 2 × 192 keys).
 pub const STAGES: usize = 6;
 /// The most base rows a launch may have (the kernel's bitmap, FT_MAX_BASE).
 pub const MAX_BASE_ROWS: usize = 4096;
@@ -53,19 +76,28 @@ pub fn wanted() -> bool {
     mode() != Mode::Off
 }
 
-/// Whether they take the pipelined key loop (`CLEANGATE_FLASH_TMA=p`; a benchmark configuration).
-pub fn pipelined() -> bool {
-    mode() == Mode::Pipelined
+/// The key loop `CLEANGATE_FLASH_TMA` forces on every launch: `plain` (session 30's kernels: no split), `p` the
+/// pipelined loop, `s` the split (benchmark configurations); None (unset, `1`): `choice` picks by its cost model.
+pub fn forced_loop() -> Option<KeyLoop> {
+    match mode() {
+        Mode::Plain => Some(KeyLoop::Plain),
+        Mode::Pipelined => Some(KeyLoop::Pipelined),
+        Mode::Split => Some(KeyLoop::Split),
+        Mode::Auto | Mode::Off => None,
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Mode {
     Off,
-    On,
+    Auto,
+    Plain,
     Pipelined,
+    Split,
 }
 
-/// `CLEANGATE_FLASH_TMA`, read once: unset or `1` on, `0` off, `p` pipelined; anything else warns and means on.
+/// `CLEANGATE_FLASH_TMA`, read once: unset or `1` on (`choice` picks), `0` off, `plain`, `p`, `s` one key loop for
+/// every launch; anything else warns and means on.
 fn mode() -> Mode {
     static MODE: std::sync::OnceLock<Mode> = std::sync::OnceLock::new();
     *MODE.get_or_init(|| parse_mode(std::env::var("CLEANGATE_FLASH_TMA").ok().as_deref()))
@@ -73,35 +105,80 @@ fn mode() -> Mode {
 
 fn parse_mode(v: Option<&str>) -> Mode {
     match v.map(str::trim) {
-        None | Some("") | Some("1") => Mode::On,
+        None | Some("") | Some("1") => Mode::Auto,
         Some("0") => Mode::Off,
+        Some("plain") => Mode::Plain,
         Some("p") => Mode::Pipelined,
+        Some("s") => Mode::Split,
         Some(other) => {
-            eprintln!("cleangate: CLEANGATE_FLASH_TMA={other} is not 0, 1 or p; the TMA flash kernels stay on");
-            Mode::On
+            eprintln!(
+                "cleangate: CLEANGATE_FLASH_TMA={other} is not 0, 1, plain, p or s; the TMA flash kernels stay on"
+            );
+            Mode::Auto
         }
     }
 }
 
-/// Dynamic shared memory of the `warpgroups` kernel: 1024 bytes of alignment slack, each warpgroup's Q (64 × 128
-/// bf16), the stages (K and V tiles of 64 × 128) and 1 + 2·STAGES mbarriers.
+/// Dynamic shared memory of the kernels with `warpgroups` of query rows (either key loop): 1024 bytes of alignment
+/// slack, each query warpgroup's Q (64 × 128 bf16), the stages (K and V tiles of 64 × 128) and 1 + 2·STAGES mbarriers.
+/// The split's merge reuses the stages (68 floats a thread of its second half: 34 KB a query warpgroup).
 pub fn smem_bytes(warpgroups: usize) -> usize {
     1024 + warpgroups * WG_ROWS * HEAD_DIM * 2 + STAGES * 2 * TILE_KEYS * HEAD_DIM * 2 + 8 * (1 + 2 * STAGES)
 }
 
-/// The kernel's entry point for `warpgroups` (1 or 2), with the pipelined key loop or without.
-pub fn function(warpgroups: usize, pipelined: bool) -> &'static str {
-    TMA_FLASH_FUNCTIONS[usize::from(warpgroups != 2) + 2 * usize::from(pipelined)]
+/// The kernel's entry point for `warpgroups` (1 or 2) of query rows and the key loop `lp`.
+pub fn function(warpgroups: usize, lp: KeyLoop) -> &'static str {
+    let i = VARIANTS.iter().position(|&v| v == (warpgroups, lp)).unwrap_or(usize::from(warpgroups != 2));
+    TMA_FLASH_FUNCTIONS[i]
 }
 
-/// How many warpgroups a CTA of the launch `c` gets, or None when these kernels do not apply to it: head_dim 128,
-/// bidirectional, one sequence, unsplit, no statistics wanted (`stats`), no key groups forced, at least one fresh
-/// key, and a base (if any) of distinct rows, at most `MAX_BASE_ROWS`, whose unnamed rows add at most one key tile.
-/// Either kernel's shared memory allows one CTA an SM: of the sizes that make one wave on `sms` SMs, the one that
-/// pads the fewest query rows (145 rows: three 64-row CTAs a head, not two of 128), ties to the 128-row CTAs (two
-/// warpgroups share each K/V tile); where neither makes one wave, the 128-row CTAs (605 rows: 160 CTAs, measured
-/// faster than the mma.sync kernel there all the same, s30b).
-pub fn choice(c: &FlashRaw, stats: bool, sms: usize) -> Option<usize> {
+/// Threads of a CTA: 128 a warpgroup, twice the query warpgroups with the split.
+pub fn threads(warpgroups: usize, lp: KeyLoop) -> usize {
+    128 * warpgroups * if lp == KeyLoop::Split { 2 } else { 1 }
+}
+
+/// Key tiles of the launch `c`: its fresh keys', then (with a base) the whole base's.
+fn tiles(c: &FlashRaw) -> usize {
+    c.nf.div_ceil(TILE_KEYS) + if c.nb > 0 { c.nb_total.div_ceil(TILE_KEYS) } else { 0 }
+}
+
+/// The cost model `choice` ranks the kernels by, in key tiles one after another on the busiest SM: waves of CTAs
+/// (every kernel holds one CTA an SM) times the tiles a warpgroup walks, which the split halves for one more tile's
+/// worth of merge. Fitted to the flash table on the H100 (s31a, median ms):
+///
+/// | shape | tma2 | tma1 | tma1s | model (tma2 / tma1 / tma1s) |
+/// |---|---|---|---|---|
+/// | 605 | 0.0368 | 0.0423 | **0.0332** | 20 / 30 / 18 |
+/// | 375 + 230 base | **0.0231** | 0.0330 | 0.0271 | 10 / 20 / 12 |
+/// | 375 | **0.0169** | 0.0215 | 0.0203 | 6 / 12 / 8 |
+/// | 145 + 460 base | 0.0236 | 0.0203 | **0.0173** | 11 / 11 / 7 |
+/// | 145 | 0.0141 | **0.0116** | 0.0121 | 3 / 3 / 3 (ties: fewer padded rows, then this order) |
+fn cost(c: &FlashRaw, warpgroups: usize, lp: KeyLoop, sms: usize) -> usize {
+    let ctas = c.nq.div_ceil(WG_ROWS * warpgroups) * c.heads;
+    let chain = match lp {
+        KeyLoop::Split => tiles(c).div_ceil(2) + 1,
+        KeyLoop::Plain | KeyLoop::Pipelined => tiles(c),
+    };
+    ctas.div_ceil(sms.max(1)) * chain
+}
+
+/// The split needs a tile for each half: with fewer, `lp` Split becomes Plain.
+pub fn loop_for(c: &FlashRaw, lp: KeyLoop) -> KeyLoop {
+    if lp == KeyLoop::Split && tiles(c) < 2 {
+        KeyLoop::Plain
+    } else {
+        lp
+    }
+}
+
+/// The kernel of the launch `c` (query warpgroups of a CTA, key loop), or None when these kernels do not apply to it:
+/// head_dim 128, bidirectional, one sequence, unsplit, no statistics wanted (`stats`), no key groups forced, at least
+/// one fresh key, and a base (if any) of distinct rows, at most `MAX_BASE_ROWS`, whose unnamed rows add at most one
+/// key tile. `forced`: the key loop every launch takes (`forced_loop`), with session 30's warpgroup rule (of the sizes
+/// that make one wave on `sms` SMs, the one that pads the fewest query rows, ties to 128-row CTAs; else 128 rows).
+/// Otherwise the lowest `cost` of tma2, tma1 and tma1s, ties to fewer padded query rows and then that order (tma2s,
+/// at 128 registers a thread, spills and lost at every shape in s31a; the pipelined loop lost at 375 rows).
+pub fn choice(c: &FlashRaw, stats: bool, sms: usize, forced: Option<KeyLoop>) -> Option<(usize, KeyLoop)> {
     let base_ok = c.nb == 0
         || (c.base_distinct
             && c.nb_total <= MAX_BASE_ROWS
@@ -119,28 +196,30 @@ pub fn choice(c: &FlashRaw, stats: bool, sms: usize) -> Option<usize> {
     if !applies {
         return None;
     }
-    let one_wave = [2, 1]
+    let padded = |w: usize| c.nq.div_ceil(WG_ROWS * w) * WG_ROWS * w;
+    if let Some(lp) = forced {
+        let one_wave = [2, 1]
+            .into_iter()
+            .filter(|&w| c.nq.div_ceil(WG_ROWS * w) * c.heads <= sms)
+            .min_by_key(|&w| (padded(w), std::cmp::Reverse(w)));
+        return Some((one_wave.unwrap_or(2), loop_for(c, lp)));
+    }
+    [(2, KeyLoop::Plain), (1, KeyLoop::Plain), (1, KeyLoop::Split)]
         .into_iter()
-        .filter(|&w| c.nq.div_ceil(WG_ROWS * w) * c.heads <= sms)
-        .min_by_key(|&w| (c.nq.div_ceil(WG_ROWS * w) * WG_ROWS * w, std::cmp::Reverse(w)));
-    Some(one_wave.unwrap_or(2))
+        .filter(|&(_, lp)| loop_for(c, lp) == lp)
+        .enumerate()
+        .min_by_key(|&(i, (w, lp))| (cost(c, w, lp, sms), padded(w), i))
+        .map(|(_, v)| v)
 }
 
-/// Queues the `warpgroups` kernel (`pipelined` or not) for `c` into `out` (nq, heads·128) bf16.
+/// Queues the kernel of `warpgroups` and key loop `lp` for `c` into `out` (nq, heads·128) bf16.
 ///
 /// # Safety
 /// As `launch_flash_raw`: every address in `c` and `op` must be a live device buffer of this context holding the
 /// sizes `FlashRaw`'s fields give, valid until the kernel has run on `s`; `choice(c, false, _)` must have accepted
 /// `c`, and `kernels` must hold the family (`TMA_FLASH_FUNCTIONS`).
-pub unsafe fn launch(
-    k: &Kernels,
-    s: &CudaStream,
-    c: &FlashRaw,
-    op: u64,
-    warpgroups: usize,
-    pipelined: bool,
-) -> Result<()> {
-    let f = k.func(function(warpgroups, pipelined))?;
+pub unsafe fn launch(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u64, warpgroups: usize, lp: KeyLoop) -> Result<()> {
+    let f = k.func(function(warpgroups, lp))?;
     let smem = smem_bytes(warpgroups);
     f.set_attribute(CUfunction_attribute::CU_FUNC_ATTRIBUTE_MAX_DYNAMIC_SHARED_SIZE_BYTES, smem as i32)
         .map_err(drv("cuFuncSetAttribute"))?;
@@ -161,7 +240,7 @@ pub unsafe fn launch(
     let sc = scale_log2(HEAD_DIM);
     let cfg = LaunchConfig {
         grid_dim: (c.nq.div_ceil(WG_ROWS * warpgroups) as u32, c.heads as u32, 1),
-        block_dim: (128 * warpgroups as u32, 1, 1),
+        block_dim: (threads(warpgroups, lp) as u32, 1, 1),
         shared_mem_bytes: smem as u32,
     };
     let mut args: [*mut c_void; 14] = [
@@ -194,8 +273,10 @@ pub fn loaded(k: &Kernels) -> bool {
 
 #[cfg(test)]
 mod tests {
-    use super::{choice, function, parse_mode, smem_bytes, Mode, MAX_BASE_ROWS, STAGES, TMA_FLASH_FUNCTIONS};
-    use crate::cuda::attention_flash::FlashRaw;
+    use super::{
+        choice, function, loop_for, parse_mode, smem_bytes, threads, FlashRaw, KeyLoop, Mode, MAX_BASE_ROWS, STAGES,
+        TMA_FLASH_FUNCTIONS, VARIANTS,
+    };
 
     fn raw(nq: usize, nf: usize) -> FlashRaw {
         let (q_rs, kv_rs) = FlashRaw::fused_qkv_strides(32, 32, 128);
@@ -214,90 +295,127 @@ mod tests {
         }
     }
 
-    /// The decoder's unprobed launches on a 132-SM card: 375 rows in 128-row CTAs (96; 64-row ones would be 192),
-    /// 145 rows in 64-row ones (96 CTAs, 192 rows against 256), the last layer's 56 head rows likewise, the dense 605
-    /// rows in 128-row ones (160 CTAs: neither size makes one wave).
+    /// Session 30's warpgroup rule (every forced key loop): `choice`'s warpgroups with the plain loop forced.
+    fn wg(c: &FlashRaw) -> Option<usize> {
+        choice(c, false, 132, Some(KeyLoop::Plain)).map(|(w, _)| w)
+    }
+    fn auto(c: &FlashRaw) -> Option<(usize, KeyLoop)> {
+        choice(c, false, 132, None)
+    }
+
+    /// The decoder's unprobed launches on a 132-SM card, by the cost model: 375 rows in 128-row CTAs (96), the reuse
+    /// base's 375 + 230 too; 145 rows in 64-row ones (96 CTAs, 192 rows against 256); the split where the chain is
+    /// long: the dense 605 rows (320 CTAs of 5 + 1 tiles against 160 of 10), both views' reuse (145 + 460: 11
+    /// tiles), the last layer's 56 head rows (32 CTAs), 256 rows of 605 keys (128 CTAs, one wave).
+    #[test]
+    fn the_cost_model_picks_for_the_oft_shapes() {
+        use KeyLoop::{Plain, Split};
+        assert_eq!(auto(&raw(375, 375)), Some((2, Plain)));
+        assert_eq!(auto(&raw(145, 145)), Some((1, Plain)));
+        assert_eq!(auto(&raw(605, 605)), Some((1, Split)));
+        assert_eq!(auto(&raw(56, 375)), Some((1, Split)));
+        assert_eq!(auto(&raw(256, 605)), Some((1, Split)));
+        assert_eq!(auto(&raw(56, 60)), Some((1, Plain)), "one tile: nothing to split");
+        let mut c = raw(375, 375);
+        c.nb = 230;
+        c.nb_total = 256;
+        c.base_distinct = true;
+        assert_eq!(auto(&c), Some((2, Plain)), "reuse primary");
+        c.nq = 145;
+        c.nf = 145;
+        c.nb = 460;
+        c.nb_total = 512;
+        assert_eq!(auto(&c), Some((1, Split)), "reuse all");
+        // Every forced loop keeps session 30's warpgroups, the split only where there are two tiles.
+        assert_eq!(choice(&raw(605, 605), false, 132, Some(KeyLoop::Split)), Some((2, Split)));
+        assert_eq!(choice(&raw(375, 375), false, 132, Some(KeyLoop::Pipelined)), Some((2, KeyLoop::Pipelined)));
+        assert_eq!(choice(&raw(56, 60), false, 132, Some(KeyLoop::Split)), Some((1, Plain)));
+    }
+
+    /// Session 30's rule (the forced loops): 375 rows in 128-row CTAs (96; 64-row ones would be 192), 145 rows in
+    /// 64-row ones (96 CTAs, 192 rows against 256), the last layer's 56 head rows likewise, the dense 605 rows in
+    /// 128-row ones (160 CTAs: neither size makes one wave).
     #[test]
     fn warpgroups_for_the_oft_shapes() {
-        assert_eq!(choice(&raw(375, 375), false, 132), Some(2));
-        assert_eq!(choice(&raw(145, 145), false, 132), Some(1));
-        assert_eq!(choice(&raw(56, 375), false, 132), Some(1));
-        assert_eq!(choice(&raw(256, 605), false, 132), Some(2));
-        assert_eq!(choice(&raw(605, 605), false, 132), Some(2), "two waves: still faster than w5 (s30b)");
+        assert_eq!(wg(&raw(375, 375)), Some(2));
+        assert_eq!(wg(&raw(145, 145)), Some(1));
+        assert_eq!(wg(&raw(56, 375)), Some(1));
+        assert_eq!(wg(&raw(256, 605)), Some(2));
+        assert_eq!(wg(&raw(605, 605)), Some(2), "two waves: still faster than w5 (s30b)");
         // 64 heads: 150 rows are 2 × 64 = 128 CTAs of 128 rows; 300 rows 192 of 128 or 320 of 64, neither one wave;
         // 16 heads at 600 rows: 80 of 128 rows.
         let mut r = raw(150, 150);
         r.heads = 64;
         r.kv_heads = 64;
-        assert_eq!(choice(&r, false, 132), Some(2));
+        assert_eq!(wg(&r), Some(2));
         r.nq = 300;
-        assert_eq!(choice(&r, false, 132), Some(2));
+        assert_eq!(wg(&r), Some(2));
         let mut r = raw(600, 600);
         r.heads = 16;
         r.kv_heads = 16;
-        assert_eq!(choice(&r, false, 132), Some(2));
-        // 4 heads of 2000 rows: 64 CTAs of 128; 20 heads of 400 rows: 80 of 128.
+        assert_eq!(wg(&r), Some(2));
+        // 40 heads at 200 rows: 80 CTAs of 128.
         r.heads = 40;
         r.kv_heads = 40;
         r.nq = 200;
-        assert_eq!(choice(&r, false, 132), Some(2));
+        assert_eq!(wg(&r), Some(2));
         // 70 heads at 130 rows: 140 CTAs of 128, 210 of 64 — neither one wave, so 128.
         r.heads = 70;
         r.kv_heads = 70;
         r.nq = 130;
-        assert_eq!(choice(&r, false, 132), Some(2));
+        assert_eq!(wg(&r), Some(2));
         // 100 heads at 64 rows: 100 CTAs either way, the 64-row ones pad nothing; at 128 rows the tie goes to 128.
         r.heads = 100;
         r.kv_heads = 100;
         r.nq = 64;
-        assert_eq!(choice(&r, false, 132), Some(1));
+        assert_eq!(wg(&r), Some(1));
         r.nq = 128;
         r.heads = 60;
         r.kv_heads = 60;
-        assert_eq!(choice(&r, false, 132), Some(2));
+        assert_eq!(wg(&r), Some(2));
     }
 
     /// What the kernels leave to the mma.sync ones.
     #[test]
     fn other_launches_keep_the_mma_sync_kernels() {
         let ok = raw(375, 375);
-        assert_eq!(choice(&ok, true, 132), None, "the probe's statistics");
+        assert_eq!(choice(&ok, true, 132, None), None, "the probe's statistics");
         let mut c = ok;
         c.nb = 230;
         c.nb_total = 256;
-        assert_eq!(choice(&c, false, 132), None, "a KV base whose rows may repeat");
+        assert_eq!(auto(&c), None, "a KV base whose rows may repeat");
         c.base_distinct = true;
-        assert_eq!(choice(&c, false, 132), Some(2), "230 distinct rows of 256: 4 tiles either way");
+        assert_eq!(wg(&c), Some(2), "230 distinct rows of 256: 4 tiles either way");
         c.nb = 128;
-        assert_eq!(choice(&c, false, 132), None, "128 of 256: 4 tiles where the gather has 2");
+        assert_eq!(auto(&c), None, "128 of 256: 4 tiles where the gather has 2");
         c.nb = 160;
-        assert_eq!(choice(&c, false, 132), Some(2), "160 of 256: one tile more");
+        assert_eq!(wg(&c), Some(2), "160 of 256: one tile more");
         c.nb = 460;
         c.nb_total = 512;
         c.nq = 145;
-        assert_eq!(choice(&c, false, 132), Some(1), "both views' reuse");
+        assert_eq!(wg(&c), Some(1), "both views' reuse");
         c.nb_total = MAX_BASE_ROWS + 64;
         c.nb = MAX_BASE_ROWS;
-        assert_eq!(choice(&c, false, 132), None, "past the bitmap");
+        assert_eq!(auto(&c), None, "past the bitmap");
         let mut c = ok;
         c.causal = true;
-        assert_eq!(choice(&c, false, 132), None, "causal");
+        assert_eq!(auto(&c), None, "causal");
         let mut c = ok;
         c.d = 64;
         c.dp = 64;
-        assert_eq!(choice(&c, false, 132), None, "d 64");
+        assert_eq!(auto(&c), None, "d 64");
         let mut c = ok;
         c.batch = 2;
-        assert_eq!(choice(&c, false, 132), None, "two views");
+        assert_eq!(auto(&c), None, "two views");
         let mut c = ok;
         c.splits = 2;
-        assert_eq!(choice(&c, false, 132), None, "split-KV");
+        assert_eq!(auto(&c), None, "split-KV");
         let mut c = ok;
         c.key_groups = Some(true);
-        assert_eq!(choice(&c, false, 132), None, "key groups forced");
+        assert_eq!(auto(&c), None, "key groups forced");
         let mut c = ok;
         c.nf = 0;
-        assert_eq!(choice(&c, false, 132), None, "no keys");
+        assert_eq!(auto(&c), None, "no keys");
     }
 
     /// The constants the launcher sizes launches by are the kernel source's: the bitmap's rows, the stages, and
@@ -306,21 +424,41 @@ mod tests {
     fn the_launcher_agrees_with_the_kernel_source() {
         let src = include_str!("../../cuda/attention_flash_tma.cu");
         assert!(src.contains(&format!("#define FT_MAX_BASE {MAX_BASE_ROWS}\n")), "FT_MAX_BASE");
-        for (wg, pipe) in [(2usize, false), (1, false), (2, true), (1, true)] {
-            let line = format!("FT_KERNEL({}, {wg}, {STAGES}, {pipe})", function(wg, pipe));
+        for (wg, lp) in VARIANTS {
+            let ks = if lp == KeyLoop::Split { 2 } else { 1 };
+            let line = format!("FT_KERNEL({}, {wg}, {ks}, {STAGES}, {})", function(wg, lp), lp == KeyLoop::Pipelined);
             assert!(src.contains(&line), "{line} is not in attention_flash_tma.cu");
+            assert_eq!(threads(wg, lp), 128 * wg * ks);
         }
-        assert_eq!(TMA_FLASH_FUNCTIONS.len(), 4);
+        assert_eq!(TMA_FLASH_FUNCTIONS.len(), VARIANTS.len());
+        let mut names: Vec<_> = VARIANTS.iter().map(|&(wg, lp)| function(wg, lp)).collect();
+        names.dedup();
+        assert_eq!(names.len(), VARIANTS.len(), "one entry point a variant");
     }
 
     /// The switch's values, and what an unknown one means.
     #[test]
-    fn the_switch_reads_off_on_and_pipelined() {
-        assert_eq!(parse_mode(None), Mode::On);
-        assert_eq!(parse_mode(Some("1")), Mode::On);
+    fn the_switch_reads_off_on_and_the_forced_loops() {
+        assert_eq!(parse_mode(None), Mode::Auto);
+        assert_eq!(parse_mode(Some("1")), Mode::Auto);
+        assert_eq!(parse_mode(Some("plain")), Mode::Plain);
         assert_eq!(parse_mode(Some(" 0 ")), Mode::Off);
         assert_eq!(parse_mode(Some("p")), Mode::Pipelined);
-        assert_eq!(parse_mode(Some("yes")), Mode::On);
+        assert_eq!(parse_mode(Some("s")), Mode::Split);
+        assert_eq!(parse_mode(Some("yes")), Mode::Auto);
+    }
+
+    /// The split needs a tile for each half; the other loops take any launch.
+    #[test]
+    fn the_split_wants_two_tiles() {
+        assert_eq!(loop_for(&raw(375, 375), KeyLoop::Split), KeyLoop::Split);
+        assert_eq!(loop_for(&raw(56, 64), KeyLoop::Split), KeyLoop::Plain);
+        assert_eq!(loop_for(&raw(56, 65), KeyLoop::Split), KeyLoop::Split);
+        let mut c = raw(20, 20);
+        c.nb = 30;
+        c.nb_total = 40;
+        assert_eq!(loop_for(&c, KeyLoop::Split), KeyLoop::Split, "a fresh tile and a base tile");
+        assert_eq!(loop_for(&raw(56, 30), KeyLoop::Pipelined), KeyLoop::Pipelined);
     }
 
     /// Both kernels fit an sm_90 block's 227 KB opt-in, with every stage of a 384-key launch resident.

@@ -29,9 +29,9 @@ fn bf16_t(dims: &[usize], v: Vec<f32>, dev: &Device) -> Tensor {
     Tensor::from_bf16(dims, v.into_iter().map(bf16::from_f32).collect()).and_then(|t| t.to_device(dev)).expect("tensor")
 }
 
-/// The output (nq, heads·128) as f32 of one launch: the TMA kernel of (warpgroups, pipelined), or (None) the mma.sync kernel,
+/// The output (nq, heads·128) as f32 of one launch: the TMA kernel of (warpgroups, key loop), or (None) the mma.sync kernel,
 /// which a launch with statistics always gets (`tma::choice` refuses those).
-fn run(dev: &Device, c: &Case, kernel: Option<(usize, bool)>) -> Vec<f32> {
+fn run(dev: &Device, c: &Case, kernel: Option<(usize, tma::KeyLoop)>) -> Vec<f32> {
     let Device::Cuda(b) = dev else { unreachable!() };
     let (s, k) = (&b.stream, b.kernels().expect("kernels"));
     let d = 128;
@@ -95,7 +95,7 @@ fn run(dev: &Device, c: &Case, kernel: Option<(usize, bool)>) -> Vec<f32> {
     match kernel {
         // SAFETY: every address above is a live tensor of the sizes FlashRaw documents for these dims, and the
         // shape is one `choice` accepts but for its one-wave rule (speed only).
-        Some((wg, pipe)) => unsafe { tma::launch(&k, s, &fr, op, wg, pipe).expect("tma launch") },
+        Some((wg, lp)) => unsafe { tma::launch(&k, s, &fr, op, wg, lp).expect("tma launch") },
         None => {
             let (mp, lp) = (ptr_mut(&mut sm, s).expect("ptr"), ptr_mut(&mut sl, s).expect("ptr"));
             // SAFETY: as above, with the statistics nq·heads f32 each.
@@ -116,17 +116,19 @@ fn tma_flash_matches_the_mma_sync_kernel() {
         fresh(375, 375, 32, 32, true),
         fresh(56, 375, 32, 32, false),
         fresh(145, 145, 32, 32, false),
-        // GQA with partial tiles; a tiny launch; 8 and 16 key tiles through 6 stages (one and several refill rounds).
+        // GQA with partial tiles; a tiny launch (one tile: the split's second half has none); 8 and 16 key tiles through
+        // 6 stages (one and several refill rounds; the split: 3 stages a half, so 4 and 8 tiles a half).
         fresh(70, 130, 4, 2, true),
         fresh(3, 5, 2, 2, false),
         fresh(200, 450, 4, 4, false),
         fresh(130, 1000, 2, 1, true),
         // Reuse primary r = 0.9 (230 of 256 base rows) and both views (460 of 512); a partial base tile with GQA and
-        // invalid entries; a base named in full.
+        // invalid entries; a base named in full; the dense 605 rows (10 tiles: 5 a half through 3 stages).
         based(375, 32, 32, 230, 256, false),
         based(145, 32, 32, 460, 512, false),
         based(70, 4, 2, 40, 70, true),
         based(20, 2, 2, 100, 100, true),
+        fresh(605, 605, 32, 32, true),
     ];
     for dev in test_devices().into_iter().filter(|d| d.is_cuda()) {
         let Device::Cuda(b) = &dev else { unreachable!() };
@@ -136,10 +138,10 @@ fn tma_flash_matches_the_mma_sync_kernel() {
         }
         for c in &cases {
             let want = run(&dev, c, None);
-            for (wg, pipe) in [(2, false), (1, false), (2, true), (1, true)] {
-                let got = run(&dev, c, Some((wg, pipe)));
+            for (wg, lp) in tma::VARIANTS {
+                let got = run(&dev, c, Some((wg, lp)));
                 let what = format!(
-                    "{} rows × {} keys + {} of {} base rows, {}/{} heads, {wg} warpgroups, pipelined {pipe}",
+                    "{} rows × {} keys + {} of {} base rows, {}/{} heads, {wg} warpgroups, {lp:?} key loop",
                     c.nq, c.nf, c.nb, c.nb_total, c.heads, c.kv_heads
                 );
                 let nan_mismatch = got.iter().zip(&want).filter(|(x, y)| x.is_nan() != y.is_nan()).count();
