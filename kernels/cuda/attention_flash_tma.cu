@@ -286,10 +286,6 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
     if constexpr (!PIPE) {
         for (int t = t0; t < t1; ++t) {
             wait_full(t);
-            // S's first wgmma overwrites sc (scale-d 0), but its asm reads sc too: without these stores the last
-            // tile's P stayed live in sc through the P·V, 32 registers more there (tma2s, capped at 128, spilled).
-#pragma unroll
-            for (int i = 0; i < 32; ++i) sc[i] = 0.0f;
             hg_reg_fence<32>(sc);
             hg_wg_fence();
             issue_s(t);

@@ -877,8 +877,13 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
             let got = out.to_vec_f32()?;
             let bits: Vec<u32> = got.iter().map(|x| x.to_bits()).collect();
             // A selected variant or the default (Kernels::wgmma_flash on an sm_90 card) may be a wgmma kernel, and the
-            // default a key-group one: both are held to the tolerance, not to v1's bits.
-            let exact = !fk.is_wgmma() && fk.groups <= 1;
+            // default a key-group one: both are held to the tolerance, not to v1's bits. So is a default launch the
+            // TMA kernels take (attention_flash_tma::choice; the split sums in another order, and so does the base).
+            let tma_pick = match name {
+                None if kern.tma_flash => tma::choice(&raw(1, 0, None)?, false, sms, tma::forced_loop()),
+                _ => None,
+            };
+            let exact = tma_pick.is_none() && !fk.is_wgmma() && fk.groups <= 1;
             let (same, verdict) = match &reference {
                 None => {
                     reference = Some(bits);
@@ -917,14 +922,19 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                 failures += 1;
             }
             let row = format!(
-                "flash {:<8} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | {regs} regs, {local} B local, {occ} blocks/SM of {} warps × {} m-tiles ({}) | {}",
+                "flash {:<8} {label:<17} median {:.4} ms  min {:.4} ms  {:6.1} TFLOP/s | {} | {}",
                 name.unwrap_or("default"),
                 med,
                 min,
                 flop / (med * 1e-3) / 1e12,
-                fk.warps,
-                fk.m_tiles,
-                fk.name,
+                match tma_pick {
+                    // The mma.sync kernel's attributes say nothing about what ran.
+                    Some((wg, lp)) => format!("TMA: {}", tma::function(wg, lp)),
+                    None => format!(
+                        "{regs} regs, {local} B local, {occ} blocks/SM of {} warps × {} m-tiles ({})",
+                        fk.warps, fk.m_tiles, fk.name
+                    ),
+                },
                 verdict
             );
             println!("{row}");
