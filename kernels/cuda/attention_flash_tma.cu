@@ -179,7 +179,8 @@ template <int NQ, int KS, int ST, bool PIPE>
 __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const HgTmaMap* tk, const HgTmaMap* tv,
                                                       const HgTmaMap* tbk, const HgTmaMap* tbv, const int* b_rows,
                                                       bf16* out, int nq, int nf, int nb, int nb_total, int heads,
-                                                      int kv_heads, float scale_log2) {
+                                                      int kv_heads, float scale_log2, const int* rpos,
+                                                      const float2* rtab, int rtab_rows, const float* inv_freq) {
     // NQ warpgroups of query rows, each group of them KS times over: part p (warpgroups p·NQ..) walks the p-th KS-th of
     // the key tiles through stages p·ST/KS.. of its own, and the parts' O, m and l are merged in shared memory at the
     // end (KS = 2: each warpgroup's chain of S, softmax and P·V is half as long, with twice the warpgroups an SM).
@@ -283,6 +284,63 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
     };
     auto mask = [&](int t) { ft_mask(sc, t, nft, nf, t4, ft_named); };
     hg_mb_wait(bars, 0);
+    if (rtab != nullptr) {
+        // RoPE (rotate-half, rope.cu's formula) in shared memory on this CTA's Q rows and every fresh key tile: the
+        // launches whose q and k columns the decoder left unrotated (`FlashRaw::rope`: its unprobed, uncollected
+        // layers, which then skip qkv_rope_inplace). Dims i and i + 64 of a row sit at the same offset of its two
+        // boxes (16-byte chunk c of row r at r·128 + ((c ^ r % 8) << 4) in the 128-byte swizzle), so a task is one
+        // chunk: 8 pairs of one row. (cos, sin) of (position, frequency) come from rtab (rtab_rows positions × 64,
+        // made by rope_table with the rope kernels' sincosf: the same bits), or from sincosf past its rows. Every
+        // fresh tile is in its part's first round of stages (the launcher's condition), so its full barrier's phase
+        // 0 is the one to wait for. The block barrier after the stores orders them before any wgmma (async proxy).
+        const int qtasks = NQ * 64 * 8, tasks = qtasks + nft * 64 * 8;
+        for (int t = 0; t < nft; ++t) {
+            const int pt = t / per;
+            hg_mb_wait(full(pt * SP + t - pt * per), 0u);
+        }
+        for (int k = tid; k < tasks; k += 128 * NWG) {
+            int r, gi;
+            unsigned box;
+            if (k < qtasks) {
+                const int qr = k >> 3;
+                r = qr & 63;
+                gi = q0 + qr;
+                box = sq + (unsigned)(qr >> 6) * FT_Q_BYTES;
+                if (gi >= nq) continue;
+            } else {
+                const int kr = (k - qtasks) >> 3, kt = kr >> 6, pt = kt / per;
+                r = kr & 63;
+                gi = kr;
+                box = skv + (unsigned)(pt * SP + kt - pt * per) * FT_STAGE;
+                if (gi >= nf) continue;
+            }
+            const int c = k & 7;
+            const unsigned off = (unsigned)r * 128u + ((unsigned)(c ^ (r & 7)) << 4);
+            bf16* lo_p = reinterpret_cast<bf16*>(ft_raw + (box + off - hg_smem_addr(ft_raw)));
+            bf16* hi_p = lo_p + FT_BOX / 2;  // the row's second box (dims 64..), FT_BOX bytes on
+            float a[8], b[8], lo[8], hi[8];
+            cg_load8(lo_p, a);
+            cg_load8(hi_p, b);
+            const int p = rpos[gi];
+#pragma unroll
+            for (int j = 0; j < 8; ++j) {
+                float sn, cs;
+                if (p >= 0 && p < rtab_rows) {
+                    const float2 v = rtab[(long long)p * 64 + c * 8 + j];
+                    cs = v.x;
+                    sn = v.y;
+                } else {
+                    sincosf((float)p * inv_freq[c * 8 + j], &sn, &cs);
+                }
+                lo[j] = a[j] * cs - b[j] * sn;
+                hi[j] = b[j] * cs + a[j] * sn;
+            }
+            cg_store8(lo_p, lo);
+            cg_store8(hi_p, hi);
+        }
+        asm volatile("fence.proxy.async.shared::cta;\n" ::: "memory");
+        __syncthreads();
+    }
     if constexpr (!PIPE) {
         for (int t = t0; t < t1; ++t) {
             wait_full(t);
@@ -417,7 +475,8 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
     }
 }
 
-// FT_KERNEL(name, NQ, KS, ST, PIPE): one entry point. The tensor maps (attention_flash_tma.rs): tq over q (nq rows, heads·128
+// FT_KERNEL(name, NQ, KS, ST, PIPE): one entry point. rpos / rtab / rtab_rows / inv_freq: the RoPE of q and k done
+// here (above; rtab null: q and k come rotated). The tensor maps (attention_flash_tma.rs): tq over q (nq rows, heads·128
 // columns, its row stride), tk / tv over the fresh k / v (nf rows, kv_heads·128 columns), tbk / tbv over the base
 // k / v (nb_total rows, packed; the fresh maps again when there is no base), boxes of 64 columns × 64 rows in the
 // 128-byte swizzle. b_rows: nb base rows (i32; null when nb_total = 0). out: (nq, heads·128) bf16, packed.
@@ -426,9 +485,10 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
         NAME(const __grid_constant__ HgTmaMap tq, const __grid_constant__ HgTmaMap tk,                             \
              const __grid_constant__ HgTmaMap tv, const __grid_constant__ HgTmaMap tbk,                            \
              const __grid_constant__ HgTmaMap tbv, const int* b_rows, bf16* out, int nq, int nf, int nb,           \
-             int nb_total, int heads, int kv_heads, float scale_log2) {                                            \
+             int nb_total, int heads, int kv_heads, float scale_log2, const int* rpos, const float2* rtab,          \
+             int rtab_rows, const float* inv_freq) {                                                               \
         attention_flash_tma_k<NQ, KS, ST, PIPE>(&tq, &tk, &tv, &tbk, &tbv, b_rows, out, nq, nf, nb, nb_total,      \
-                                                heads, kv_heads, scale_log2);                                      \
+                                                heads, kv_heads, scale_log2, rpos, rtab, rtab_rows, inv_freq);     \
     }
 
 // 2 warpgroups (128 rows) and 6 stages: 32 + 192 KB (+ 1 KB of alignment and the barriers) of the 227 KB a block may

@@ -28,3 +28,17 @@ extern "C" __global__ void rope_bf16(bf16* x, const int* pos, const float* inv_f
     cg_grid_wait();
     rope_k<bf16>(x, pos, inv_freq, heads, head_dim);
 }
+
+// rope_table: tab[p·half + i] = (cos, sin)(p · inv_freq[i]) for positions p < rows, the angle and sincosf exactly as
+// the kernels above and fused.cu's qkv_rope_inplace compute them (so the same bits): the table the TMA flash kernels
+// rotate q and k with in shared memory (attention_flash_tma.cu). A grid-stride loop over the entries.
+extern "C" __global__ void rope_table_f32(float2* tab, const float* inv_freq, int rows, int half) {
+    cg_grid_wait();
+    const long long n = (long long)rows * half;
+    for (long long e = (long long)blockIdx.x * blockDim.x + threadIdx.x; e < n; e += (long long)gridDim.x * blockDim.x) {
+        const int p = (int)(e / half), i = (int)(e % half);
+        float s, c;
+        sincosf((float)p * inv_freq[i], &s, &c);
+        tab[e] = make_float2(c, s);
+    }
+}

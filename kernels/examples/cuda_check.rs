@@ -854,6 +854,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                 pdl: false,
                 key_groups,
                 base_distinct: true, // BenchAttn's base rows are 0..nb
+                ..Default::default()
             })
         };
         let mut reference: Option<Vec<u32>> = None;

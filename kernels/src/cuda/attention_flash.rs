@@ -472,6 +472,34 @@ pub struct FlashRaw {
     /// Lets the TMA kernels (`attention_flash_tma`) read the whole base and mask the rows not named, which names the
     /// same set only without repeats; false keeps base launches on the mma.sync kernels, which gather.
     pub base_distinct: bool,
+    /// Nonzero: q and k come unrotated, and the kernel applies RoPE to them itself, at the positions `qpos` (which must
+    /// be `kvp`: the same fresh rows, nq = nf) from this table of (cos, sin) f32 pairs, `rope_rows` positions ×
+    /// head_dim / 2 (`RawOps::rope_table`), or from `inv_freq` (head_dim / 2 f32) past its rows. Only the TMA kernels
+    /// can (`takes_rope`); `launch_flash_raw` refuses a launch with it that they do not take.
+    pub rope: u64,
+    pub rope_rows: usize,
+    pub inv_freq: u64,
+}
+
+/// `CLEANGATE_ROPE_FUSE=1`: the decoder's unprobed, uncollected layers leave RoPE to the TMA flash kernels where they
+/// take the launch (`takes_rope`) instead of running qkv_rope_inplace (read once). A benchmark configuration, off:
+/// measured slower (H100, session 31: the sparse decoder stage +0.40 to +0.51 ms, ≈ 16 µs a layer more than
+/// qkv_rope_inplace + the kernel; its rotation before the key loop is ≈ 16 tasks a thread, each a position load and then
+/// 8 table loads, one task after another).
+pub fn rope_fuse_wanted() -> bool {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| std::env::var("CLEANGATE_ROPE_FUSE").is_ok_and(|v| v.trim() == "1"))
+}
+
+/// Whether `launch_flash_raw` would run `c` with `c.rope` set, i.e. on a TMA kernel that rotates q and k itself (the
+/// kernels on, no benchmark variant selected, `attention_flash_tma::choice` accepting the launch with its fresh tiles
+/// resident). The decoder asks before it decides to skip qkv_rope_inplace.
+pub fn takes_rope(k: &Kernels, s: &CudaStream, c: &FlashRaw) -> Result<bool> {
+    if !k.tma_flash || flash_variant().is_some() || c.rope == 0 {
+        return Ok(false);
+    }
+    let forced = super::attention_flash_tma::forced_loop();
+    Ok(super::attention_flash_tma::choice(c, false, sm_count(s)?, forced).is_some())
 }
 
 impl FlashRaw {
@@ -606,6 +634,9 @@ fn common(a: &AttnArgs<'_>, s: &CudaStream) -> Result<Common> {
         pdl: false,
         key_groups: None,
         base_distinct: false,
+        rope: 0,
+        rope_rows: 0,
+        inv_freq: 0,
     })
 }
 
@@ -689,6 +720,7 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
             return unsafe { super::attention_flash_tma::launch(k, s, c, op, wg, lp) };
         }
     }
+    ensure!(c.rope == 0, OP, "RoPE in the kernel (FlashRaw::rope) needs a launch the TMA kernels take (takes_rope)");
     let kern = flash_kernel_for_launch(k, s, c)?;
     let f = k.func(&kern.name)?;
     let smem = kern.smem_bytes(c.dp);

@@ -193,7 +193,8 @@ pub fn choice(c: &FlashRaw, stats: bool, sms: usize, forced: Option<KeyLoop>) ->
         && c.key_groups != Some(true)
         && c.nf > 0
         && c.nq > 0;
-    if !applies {
+    let rope_ok = c.rope == 0 || (c.nq == c.nf && c.qpos != 0 && c.qpos == c.kvp && c.inv_freq != 0);
+    if !applies || !rope_ok {
         return None;
     }
     let padded = |w: usize| c.nq.div_ceil(WG_ROWS * w) * WG_ROWS * w;
@@ -202,14 +203,29 @@ pub fn choice(c: &FlashRaw, stats: bool, sms: usize, forced: Option<KeyLoop>) ->
             .into_iter()
             .filter(|&w| c.nq.div_ceil(WG_ROWS * w) * c.heads <= sms)
             .min_by_key(|&w| (padded(w), std::cmp::Reverse(w)));
-        return Some((one_wave.unwrap_or(2), loop_for(c, lp)));
+        let lp = loop_for(c, lp);
+        return (c.rope == 0 || fresh_resident(c, lp)).then_some((one_wave.unwrap_or(2), lp));
     }
     [(2, KeyLoop::Plain), (1, KeyLoop::Plain), (1, KeyLoop::Split)]
         .into_iter()
-        .filter(|&(_, lp)| loop_for(c, lp) == lp)
+        .filter(|&(_, lp)| loop_for(c, lp) == lp && (c.rope == 0 || fresh_resident(c, lp)))
         .enumerate()
         .min_by_key(|&(i, (w, lp))| (cost(c, w, lp, sms), padded(w), i))
         .map(|(_, v)| v)
+}
+
+/// Whether every fresh key tile of `c` is in its part's first round of stages under `lp` (the kernel rotates them
+/// all before its key loop, so none may wait for a refill): at most `STAGES` fresh tiles, the split at most
+/// `STAGES / 2` in each half (part 0 takes the first ⌈tiles / 2⌉ tiles).
+pub fn fresh_resident(c: &FlashRaw, lp: KeyLoop) -> bool {
+    let fresh = c.nf.div_ceil(TILE_KEYS);
+    match lp {
+        KeyLoop::Split => {
+            let per = tiles(c).div_ceil(2);
+            fresh.min(per) <= STAGES / 2 && fresh.saturating_sub(per) <= STAGES / 2
+        }
+        KeyLoop::Plain | KeyLoop::Pipelined => fresh <= STAGES,
+    }
 }
 
 /// Queues the kernel of `warpgroups` and key loop `lp` for `c` into `out` (nq, heads·128) bf16.
@@ -243,7 +259,10 @@ pub unsafe fn launch(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u64, warpgro
         block_dim: (threads(warpgroups, lp) as u32, 1, 1),
         shared_mem_bytes: smem as u32,
     };
-    let mut args: [*mut c_void; 14] = [
+    // RoPE in the kernel (`FlashRaw::rope`): the fresh rows' positions, the table and its rows, inv_freq.
+    let (rpos, rtab, inv) = if c.rope != 0 { (c.qpos, c.rope, c.inv_freq) } else { (0u64, 0u64, 0u64) };
+    let rrows = if c.rope != 0 { c.rope_rows as i32 } else { 0 };
+    let mut args: [*mut c_void; 18] = [
         arg(&tq),
         arg(&tk),
         arg(&tv),
@@ -258,9 +277,14 @@ pub unsafe fn launch(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u64, warpgro
         arg(&h32),
         arg(&kvh32),
         arg(&sc),
+        arg(&rpos),
+        arg(&rtab),
+        arg(&rrows),
+        arg(&inv),
     ];
     // SAFETY: the arguments match FT_KERNEL's parameters (five 128-byte tensor maps by value, b_rows, out, nq, nf, nb,
-    // nb_total, heads, kv_heads, scale) and live until the call returns; the maps cover exactly the rows and columns
+    // nb_total, heads, kv_heads, scale, rpos, rtab, rtab_rows, inv_freq) and live until the call returns; with RoPE,
+    // rpos holds nf i32, rtab rope_rows × 64 (cos, sin) pairs and inv_freq 64 f32 (FlashRaw::rope's contract); the maps cover exactly the rows and columns
     // the caller vouches for, b_rows holds nb i32 when nb_total > 0 (each bounds-checked), and the kernel writes only
     // out's rows < nq; its dynamic shared memory is the limit set above.
     unsafe { pdl_launch(s, f, cfg, &mut args, c.pdl) }.map_err(drv("launch attention_flash_tma"))
@@ -274,8 +298,8 @@ pub fn loaded(k: &Kernels) -> bool {
 #[cfg(test)]
 mod tests {
     use super::{
-        choice, function, loop_for, parse_mode, smem_bytes, threads, FlashRaw, KeyLoop, Mode, MAX_BASE_ROWS, STAGES,
-        TMA_FLASH_FUNCTIONS, VARIANTS,
+        choice, fresh_resident, function, loop_for, parse_mode, smem_bytes, threads, FlashRaw, KeyLoop, Mode,
+        MAX_BASE_ROWS, STAGES, TMA_FLASH_FUNCTIONS, VARIANTS,
     };
 
     fn raw(nq: usize, nf: usize) -> FlashRaw {
@@ -446,6 +470,34 @@ mod tests {
         assert_eq!(parse_mode(Some("p")), Mode::Pipelined);
         assert_eq!(parse_mode(Some("s")), Mode::Split);
         assert_eq!(parse_mode(Some("yes")), Mode::Auto);
+    }
+
+    /// RoPE in the kernel: only where q and k are the same fresh rows at the same positions, and every fresh tile is
+    /// resident in the chosen kernel (the dense 605 rows: 10 tiles, none).
+    #[test]
+    fn rope_in_the_kernel_wants_resident_fresh_tiles() {
+        let roped =
+            |nq: usize, nf: usize| FlashRaw { rope: 1, rope_rows: 605, inv_freq: 1, qpos: 8, kvp: 8, ..raw(nq, nf) };
+        assert_eq!(auto(&roped(375, 375)), Some((2, KeyLoop::Plain)));
+        assert_eq!(auto(&roped(145, 145)), Some((1, KeyLoop::Plain)));
+        assert_eq!(auto(&roped(605, 605)), None, "10 fresh tiles");
+        assert_eq!(auto(&roped(56, 375)), None, "q rows are not the key rows");
+        let mut c = roped(375, 375);
+        c.kvp = 16;
+        assert_eq!(auto(&c), None, "other key positions");
+        c.kvp = 8;
+        c.inv_freq = 0;
+        assert_eq!(auto(&c), None, "no inv_freq");
+        // Both views' reuse: 3 fresh tiles + 8 base tiles; the split's first half holds the 3 fresh ones in its stages.
+        let mut c = roped(145, 145);
+        c.nb = 460;
+        c.nb_total = 512;
+        c.base_distinct = true;
+        assert_eq!(auto(&c), Some((1, KeyLoop::Split)));
+        assert!(fresh_resident(&raw(384, 384), KeyLoop::Plain) && !fresh_resident(&raw(385, 385), KeyLoop::Plain));
+        assert!(fresh_resident(&raw(384, 384), KeyLoop::Split), "3 + 3");
+        assert!(!fresh_resident(&raw(448, 448), KeyLoop::Split), "4 + 3");
+        assert_eq!(choice(&roped(605, 605), false, 132, Some(KeyLoop::Split)), None);
     }
 
     /// The split needs a tile for each half; the other loops take any launch.

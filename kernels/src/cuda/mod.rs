@@ -83,7 +83,11 @@ pub const FAMILIES: &[Family] = &[
             "layernorm_bf16_wf32",
         ],
     },
-    Family { name: "rope", src: include_str!("../../cuda/rope.cu"), functions: &["rope_f32", "rope_bf16"] },
+    Family {
+        name: "rope",
+        src: include_str!("../../cuda/rope.cu"),
+        functions: &["rope_f32", "rope_bf16", "rope_table_f32"],
+    },
     Family {
         name: "gather",
         src: include_str!("../../cuda/gather.cu"),

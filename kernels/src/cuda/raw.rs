@@ -231,6 +231,23 @@ impl<'a> RawOps<'a> {
         Ok(())
     }
 
+    /// tab (rows × half (cos, sin) f32 pairs) = the RoPE angles p · inv_freq[i] of positions p < rows, with the rope
+    /// kernels' sincosf (the same bits): what the TMA flash kernels rotate q and k with (`FlashRaw::rope`).
+    pub unsafe fn rope_table(&self, tab: u64, inv_freq: u64, rows: usize, half: usize) -> Result<()> {
+        const OP: &str = "rope_table";
+        ensure!(tab != 0 && inv_freq != 0, OP, "needs the table and inv_freq");
+        ensure!(rows <= i32::MAX as usize && half <= i32::MAX as usize, OP, "{rows} × {half} entries");
+        let n = rows * half;
+        if n == 0 {
+            return Ok(());
+        }
+        let f = self.k.func("rope_table_f32")?;
+        let (r32, h32) = (rows as i32, half as i32);
+        launch(self.s, f, grid_1d(n), &mut [arg(&tab), arg(&inv_freq), arg(&r32), arg(&h32)], self.pdl)
+            .map_err(drv("launch rope_table_f32"))?;
+        Ok(())
+    }
+
     /// gu (rows, 2·inter) = [gate | up] → y (rows, inter) = silu(gate)·up.
     pub unsafe fn swiglu_cat(&self, gu: u64, y: u64, rows: usize, inter: usize) -> Result<()> {
         Self::rows_ok("swiglu_cat", rows, 2 * inter)?;

@@ -88,6 +88,7 @@ fn run(dev: &Device, c: &Case, splits: usize, seed: u64, key_groups: Option<bool
         pdl: false,
         key_groups,
         base_distinct: false,
+        ..Default::default()
     };
     let kern = flash_kernel_for_launch(&k, s, &fr).expect("kernel choice");
     assert_eq!(kern.groups > 1, key_groups == Some(true), "{}: key groups asked {key_groups:?}", kern.name);
@@ -174,6 +175,7 @@ fn run_views(
         pdl: false,
         key_groups,
         base_distinct: false,
+        ..Default::default()
     };
     let kern = flash_kernel_for_launch(&k, s, &fr).expect("kernel choice");
     assert_eq!(kern.groups > 1, key_groups == Some(true), "{}: key groups asked {key_groups:?}", kern.name);

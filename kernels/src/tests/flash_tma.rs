@@ -8,6 +8,7 @@ use super::*;
 use crate::cuda::attention_flash::{launch_flash_raw, FlashRaw};
 use crate::cuda::attention_flash_tma as tma;
 use crate::cuda::launch::{ptr, ptr_mut};
+use crate::cuda::raw::RawOps;
 use crate::dtype::DType;
 use crate::testutil::Rng;
 use half::bf16;
@@ -23,6 +24,9 @@ struct Case {
     bad: bool,
     /// Query row 1 has a NaN in head 0: that row-head's output must be NaN, the others not.
     nan_row: bool,
+    /// q and k unrotated, RoPE in the TMA kernel (`FlashRaw::rope`) from a table of this many positions (fewer than
+    /// the rows: the rest through sincosf); the reference rotates them first with qkv_rope_inplace. None: no RoPE.
+    rope: Option<usize>,
 }
 
 fn bf16_t(dims: &[usize], v: Vec<f32>, dev: &Device) -> Tensor {
@@ -91,6 +95,28 @@ fn run(dev: &Device, c: &Case, kernel: Option<(usize, tma::KeyLoop)>) -> Vec<f32
         base_distinct: true,
         ..Default::default()
     };
+    // RoPE: the reference rotates q and k in place first; the TMA kernel rotates them itself from the table.
+    let inv =
+        Tensor::from_f32(&[d / 2], crate::rope::inv_freq(d, 10000.0)).and_then(|t| t.to_device(dev)).expect("inv");
+    let tab = Tensor::zeros(&[c.rope.unwrap_or(1).max(1) * d], DType::F32, dev).expect("table");
+    let (invp, tabp) = (ptr(&inv, s).expect("ptr"), ptr(&tab, s).expect("ptr"));
+    let fr = match (c.rope, kernel) {
+        (None, _) => fr,
+        (Some(_), None) => {
+            let ops = RawOps::new(&k, s, DType::Bf16).expect("ops");
+            // SAFETY: qkv holds `rows` rows of (heads + 2·kv_heads)·d bf16, pos `rows` i32, inv d/2 f32.
+            unsafe {
+                ops.qkv_rope_inplace(base, fr.qpos, invp, rows, (c.heads, c.kv_heads, d), (0, 0, 0)).expect("rope")
+            };
+            fr
+        }
+        (Some(trows), Some(_)) => {
+            let ops = RawOps::new(&k, s, DType::F32).expect("ops");
+            // SAFETY: tab holds trows · d/2 pairs, inv d/2 f32.
+            unsafe { ops.rope_table(tabp, invp, trows, d / 2).expect("table") };
+            FlashRaw { rope: tabp, rope_rows: trows, inv_freq: invp, ..fr }
+        }
+    };
     let op = ptr_mut(&mut out, s).expect("ptr");
     match kernel {
         // SAFETY: every address above is a live tensor of the sizes FlashRaw documents for these dims, and the
@@ -107,10 +133,29 @@ fn run(dev: &Device, c: &Case, kernel: Option<(usize, tma::KeyLoop)>) -> Vec<f32
 
 #[test]
 fn tma_flash_matches_the_mma_sync_kernel() {
-    let fresh =
-        |nq, nf, heads, kv_heads, nan_row| Case { nq, nf, heads, kv_heads, nb: 0, nb_total: 0, bad: false, nan_row };
-    let based =
-        |nq, heads, kv_heads, nb, nb_total, bad| Case { nq, nf: nq, heads, kv_heads, nb, nb_total, bad, nan_row: bad };
+    let fresh = |nq, nf, heads, kv_heads, nan_row| Case {
+        nq,
+        nf,
+        heads,
+        kv_heads,
+        nb: 0,
+        nb_total: 0,
+        bad: false,
+        nan_row,
+        rope: None,
+    };
+    let based = |nq, heads, kv_heads, nb, nb_total, bad| Case {
+        nq,
+        nf: nq,
+        heads,
+        kv_heads,
+        nb,
+        nb_total,
+        bad,
+        nan_row: bad,
+        rope: None,
+    };
+    let roped = |c: Case, rows| Case { rope: Some(rows), ..c };
     let cases = [
         // Delete primary r = 0.9 (every tile resident), the last layer's head rows, both views deleted.
         fresh(375, 375, 32, 32, true),
@@ -129,6 +174,12 @@ fn tma_flash_matches_the_mma_sync_kernel() {
         based(70, 4, 2, 40, 70, true),
         based(20, 2, 2, 100, 100, true),
         fresh(605, 605, 32, 32, true),
+        // RoPE in the kernel: delete primary (the table covers every position), both views, GQA with partial tiles
+        // and half the positions past the table (sincosf), reuse primary (the base is not rotated).
+        roped(fresh(375, 375, 32, 32, true), 605),
+        roped(fresh(145, 145, 32, 32, false), 605),
+        roped(fresh(130, 130, 4, 2, true), 65),
+        roped(based(375, 32, 32, 230, 256, false), 605),
     ];
     for dev in test_devices().into_iter().filter(|d| d.is_cuda()) {
         let Device::Cuda(b) = &dev else { unreachable!() };
@@ -139,10 +190,14 @@ fn tma_flash_matches_the_mma_sync_kernel() {
         for c in &cases {
             let want = run(&dev, c, None);
             for (wg, lp) in tma::VARIANTS {
+                let probe = FlashRaw { nq: c.nq, nf: c.nf, nb: c.nb, nb_total: c.nb_total, ..Default::default() };
+                if c.rope.is_some() && !tma::fresh_resident(&probe, lp) {
+                    continue; // the kernel rotates every fresh tile before its loop: not this variant's launch
+                }
                 let got = run(&dev, c, Some((wg, lp)));
                 let what = format!(
-                    "{} rows × {} keys + {} of {} base rows, {}/{} heads, {wg} warpgroups, {lp:?} key loop",
-                    c.nq, c.nf, c.nb, c.nb_total, c.heads, c.kv_heads
+                    "{} rows × {} keys + {} of {} base rows, {}/{} heads, {wg} warpgroups, {lp:?} key loop, RoPE {:?}",
+                    c.nq, c.nf, c.nb, c.nb_total, c.heads, c.kv_heads, c.rope
                 );
                 let nan_mismatch = got.iter().zip(&want).filter(|(x, y)| x.is_nan() != y.is_nan()).count();
                 assert_eq!(nan_mismatch, 0, "{what}: NaN in one output only");

@@ -36,7 +36,7 @@ use super::gpu_llm_gemms::{decoder_gemms, DecoderGemm, DecoderRows};
 use cleangate_kernels::cuda::attention_flash::{
     flash_padded_dim, flash_part_cap, flash_splits, launch_flash_probe_raw, launch_flash_raw,
 };
-use cleangate_kernels::cuda::attention_flash::{FlashProbeRaw, FlashRaw};
+use cleangate_kernels::cuda::attention_flash::{rope_fuse_wanted, takes_rope, FlashProbeRaw, FlashRaw};
 use cleangate_kernels::cuda::blas::{Epilogue, GemmShape, GemmTypes};
 use cleangate_kernels::cuda::launch::{drv, ptr};
 use cleangate_kernels::cuda::raw::RawOps;
@@ -120,6 +120,9 @@ struct Workspace {
     g: Buf,
     hidden: Buf,
     inv_freq: Buf,
+    /// (cos, sin) f32 pairs of positions 0..cap.rows × head_dim / 2 (`RawOps::rope_table`): the RoPE the TMA flash
+    /// kernels apply themselves under `CLEANGATE_ROPE_FUSE=1` (`FlashRaw::rope`; measured slower, session 31).
+    rope_tab: Buf,
     pos0: Buf,
     pos1: Buf,
     keep: Buf,
@@ -159,6 +162,14 @@ impl Workspace {
         let inv_freq = f32b(d / 2)?;
         let b = dev.cuda_backend("llm workspace")?;
         inv_freq.write_bits(b.stream_of(role), 0, &cleangate_kernels::rope::inv_freq(d, a.rope_theta))?;
+        // One element when the switch is off: nothing reads it then.
+        let rope_tab = f32b(if rope_fuse_wanted() { r * d } else { 1 })?;
+        if rope_fuse_wanted() {
+            let kernels = b.kernels()?;
+            let ops = RawOps::new(&kernels, b.stream_of(role), DType::F32)?;
+            // SAFETY: rope_tab holds r · d/2 (cos, sin) pairs and inv_freq d/2 f32, both just allocated here.
+            unsafe { ops.rope_table(rope_tab.p, inv_freq.p, r, d / 2)? };
+        }
         Ok(Workspace {
             cap,
             e: bf(r * hd)?,
@@ -172,6 +183,7 @@ impl Workspace {
             g: bf(r * a.intermediate)?,
             hidden: bf(r * hd)?,
             inv_freq,
+            rope_tab,
             pos0: i32b(r)?,
             pos1: i32b(r)?,
             keep: i32b(r)?,
@@ -762,9 +774,7 @@ impl LlmGraphs {
             } else {
                 (0, 0, 0)
             };
-            if !(ab.has("rope") && key.collect == 0) {
-                unsafe { ops.qkv_rope_inplace(ws.qkv.p, pos, ws.inv_freq.p, n, (a.heads, a.kv_heads, d), collect)? };
-            }
+            let n_pr = key.probe.get(l).copied().unwrap_or(0);
             let spliced = key.nb > 0 && l >= key.from;
             let at = l * ws.cap.span * kd;
             // Split-KV when the query rows alone would leave SMs idle (the sparse shapes).
@@ -802,8 +812,24 @@ impl LlmGraphs {
                 key_groups: None,
                 // The skipped positions are strictly ascending (`LlmPlan::check`), so the base rows are distinct.
                 base_distinct: true,
+                rope: 0,
+                rope_rows: 0,
+                inv_freq: 0,
             };
-            let n_pr = key.probe.get(l).copied().unwrap_or(0);
+            // RoPE inside the attention kernel (`CLEANGATE_ROPE_FUSE=1`) where nothing else reads the rotated q and k
+            // (no probe, no K/V collection) and a TMA kernel takes the launch; else qkv_rope_inplace rotates them here.
+            let fused = {
+                let f = FlashRaw { rope: ws.rope_tab.p, rope_rows: ws.cap.rows, inv_freq: ws.inv_freq.p, ..fr };
+                rope_fuse_wanted() && key.collect == 0 && n_pr == 0 && !ab.has("flash") && takes_rope(&kernels, &s, &f)?
+            };
+            let fr = if fused {
+                FlashRaw { rope: ws.rope_tab.p, rope_rows: ws.cap.rows, inv_freq: ws.inv_freq.p, ..fr }
+            } else {
+                fr
+            };
+            if !fused && !(ab.has("rope") && key.collect == 0) {
+                unsafe { ops.qkv_rope_inplace(ws.qkv.p, pos, ws.inv_freq.p, n, (a.heads, a.kv_heads, d), collect)? };
+            }
             unsafe {
                 if n_pr > 0 {
                     let pr = FlashProbeRaw {

@@ -852,6 +852,9 @@ impl EmbedGraphs {
                 // One key group unless CLEANGATE_VISION_GROUPS=1 (`vision_key_groups`: measured slower here).
                 key_groups: vision_key_groups(),
                 base_distinct: false,
+                rope: 0,
+                rope_rows: 0,
+                inv_freq: 0,
             };
             if !ab.has("flash") {
                 launch_flash_raw(ops.k, s, &fr, vb.att.p, 0, 0)?;

@@ -372,6 +372,9 @@ impl PairBufs {
             // As the forked ViTs (gpu_vision.rs: `vision_key_groups`).
             key_groups: super::gpu_vision::vision_key_groups(),
             base_distinct: false,
+            rope: 0,
+            rope_rows: 0,
+            inv_freq: 0,
         };
         launch_flash_raw(ops.k, ops.s, &fr, self.rd(&self.att, b), 0, 0)
     }
