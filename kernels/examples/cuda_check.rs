@@ -880,8 +880,12 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
             // A selected variant or the default (Kernels::wgmma_flash on an sm_90 card) may be a wgmma kernel, and the
             // default a key-group one: both are held to the tolerance, not to v1's bits. So is a default launch the
             // TMA kernels take (attention_flash_tma::choice; the split sums in another order, and so does the base).
+            // launch_attention's own FlashRaw does not vouch for distinct base rows, so a base launch stays off them.
             let tma_pick = match name {
-                None if kern.tma_flash => tma::choice(&raw(1, 0, None)?, false, sms, tma::forced_loop()),
+                None if kern.tma_flash => {
+                    let c = FlashRaw { base_distinct: false, ..raw(1, 0, None)? };
+                    tma::choice(&c, false, sms, tma::forced_loop())
+                }
                 _ => None,
             };
             let exact = tma_pick.is_none() && !fk.is_wgmma() && fk.groups <= 1;
