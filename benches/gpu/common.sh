@@ -210,6 +210,18 @@ gpu_packed_out() {
   exec > >(tee "$GPU_BACK/stdout.txt") 2>&1
   trap 'tar cJf "$GPU_BACK/$GPU_PACK.tar.xz" -C "$OUT" . 2>/dev/null; echo "packed $(du -h "$GPU_BACK/$GPU_PACK.tar.xz" | cut -f1)"' EXIT
 }
+# gpu_service_suites — the service's CUDA suites (parity's CUDA cases, cuda_graphs, skip_mechanisms, refresh_engine)
+#                     with CLEANGATE_CUDA_TESTS=1 and the caller's environment; logs in $OUT/<name>_tests.log, rcs
+#                     appended (the result lines are the caller's to print).
+gpu_service_suites() {
+  local t filter
+  for t in parity cuda_graphs skip_mechanisms refresh_engine; do
+    filter=""
+    [ "$t" = parity ] && filter=parity_cuda
+    CLEANGATE_CUDA_TESTS=1 timeout 120 "$BIN/${t}_tests" --test-threads 1 $filter > "$OUT/${t}_tests.log" 2>&1
+    rcs="$rcs $t=$?"
+  done
+}
 # gpu_ptxas_tma — ptxas' own report (registers, spills, C75xx performance notes) on the TMA flash family, compiled
 #                     by nvcc as NVRTC compiles it (common.cuh + hopper.cuh + attention_flash_tma.cu, sm_90a); the whole
 #                     report in $OUT/ptxas.txt, its notes and register lines printed.

@@ -12,12 +12,7 @@ gpu_packed_out s31e
 gpu_setup s31e
 CLEANGATE_CUDA_TESTS=1 timeout 100 "$BIN/kernels_tests" --test-threads 4 tma > "$OUT/kernels_tests.log" 2>&1
 rcs="$rcs kernels_tma=$?"
-for t in parity cuda_graphs skip_mechanisms refresh_engine; do
-  filter=""
-  [ "$t" = parity ] && filter=parity_cuda
-  CLEANGATE_ROPE_FUSE=1 CLEANGATE_CUDA_TESTS=1 timeout 120 "$BIN/${t}_tests" --test-threads 1 $filter > "$OUT/${t}_tests.log" 2>&1
-  rcs="$rcs $t=$?"
-done
+CLEANGATE_ROPE_FUSE=1 gpu_service_suites
 grep -hE "^test result|FAILED|panicked at" "$OUT"/{kernels,parity,cuda_graphs,skip_mechanisms,refresh_engine}_tests.log | head -14
 echo "tests done at $(el) s"
 for v in 0 1 0b 1b; do
