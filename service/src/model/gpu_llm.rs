@@ -818,16 +818,15 @@ impl LlmGraphs {
             };
             // RoPE inside the attention kernel (`CLEANGATE_ROPE_FUSE=1`) where nothing else reads the rotated q and k
             // (no probe, no K/V collection) and a TMA kernel takes the launch; else qkv_rope_inplace rotates them here.
-            let fused = {
-                let f = FlashRaw { rope: ws.rope_tab.p, rope_rows: ws.cap.rows, inv_freq: ws.inv_freq.p, ..fr };
-                rope_fuse_wanted() && key.collect == 0 && n_pr == 0 && !ab.has("flash") && takes_rope(&kernels, &s, &f)?
-            };
-            let fr = if fused {
-                FlashRaw { rope: ws.rope_tab.p, rope_rows: ws.cap.rows, inv_freq: ws.inv_freq.p, ..fr }
-            } else {
-                fr
-            };
-            if !fused && !(ab.has("rope") && key.collect == 0) {
+            let roped = FlashRaw { rope: ws.rope_tab.p, rope_rows: ws.cap.rows, inv_freq: ws.inv_freq.p, ..fr };
+            let fused = rope_fuse_wanted()
+                && key.collect == 0
+                && n_pr == 0
+                && !ab.has("flash")
+                && takes_rope(&kernels, &s, &roped)?;
+            let fr = if fused { roped } else { fr };
+            let rope_left_out = ab.has("rope") && key.collect == 0;
+            if !(fused || rope_left_out) {
                 unsafe { ops.qkv_rope_inplace(ws.qkv.p, pos, ws.inv_freq.p, n, (a.heads, a.kv_heads, d), collect)? };
             }
             unsafe {
