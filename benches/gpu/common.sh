@@ -45,14 +45,7 @@ gpu_setup() {
 gpu_tests() {
   CLEANGATE_OWN_GEMM=1 CLEANGATE_CUDA_TESTS=1 timeout 120 "$BIN/kernels_tests" --test-threads 4 > "$OUT/kernels_tests.log" 2>&1
   rcs="$rcs kernels=$?"
-  local t
-  for t in parity cuda_graphs skip_mechanisms refresh_engine; do
-    # parity: the CUDA cases only (the CLI case needs the cleangate binary, which the scripts do not carry).
-    local filter=""
-    [ "$t" = parity ] && filter=parity_cuda
-    CLEANGATE_CUDA_TESTS=1 timeout 90 "$BIN/${t}_tests" --test-threads 1 $filter > "$OUT/${t}_tests.log" 2>&1
-    rcs="$rcs $t=$?"
-  done
+  SUITE_TIMEOUT=90 gpu_service_suites
   grep -hE "^test result|FAILED|panicked at" "$OUT"/*_tests.log | head -20
 }
 
@@ -211,14 +204,16 @@ gpu_packed_out() {
   trap 'tar cJf "$GPU_BACK/$GPU_PACK.tar.xz" -C "$OUT" . 2>/dev/null; echo "packed $(du -h "$GPU_BACK/$GPU_PACK.tar.xz" | cut -f1)"' EXIT
 }
 # gpu_service_suites — the service's CUDA suites (parity's CUDA cases, cuda_graphs, skip_mechanisms, refresh_engine)
-#                     with CLEANGATE_CUDA_TESTS=1 and the caller's environment; logs in $OUT/<name>_tests.log, rcs
-#                     appended (the result lines are the caller's to print).
+#                     with CLEANGATE_CUDA_TESTS=1 and the caller's environment, each limited to $SUITE_TIMEOUT s
+#                     (default 120); logs in $OUT/<name>_tests.log, rcs appended (the result lines are the caller's to
+#                     print).
 gpu_service_suites() {
   local t filter
   for t in parity cuda_graphs skip_mechanisms refresh_engine; do
+    # parity: the CUDA cases only (the CLI case needs the cleangate binary, which the scripts do not carry).
     filter=""
     [ "$t" = parity ] && filter=parity_cuda
-    CLEANGATE_CUDA_TESTS=1 timeout 120 "$BIN/${t}_tests" --test-threads 1 $filter > "$OUT/${t}_tests.log" 2>&1
+    CLEANGATE_CUDA_TESTS=1 timeout "${SUITE_TIMEOUT:-120}" "$BIN/${t}_tests" --test-threads 1 $filter > "$OUT/${t}_tests.log" 2>&1
     rcs="$rcs $t=$?"
   done
 }

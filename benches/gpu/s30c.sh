@@ -14,12 +14,7 @@ CLEANGATE_OWN_GEMM=1 CLEANGATE_CUDA_TESTS=1 timeout 150 "$BIN/kernels_tests" --t
 rcs="$rcs kernels=$?"
 grep -hE "^test result|FAILED|panicked at" "$OUT/kernels_tests.log" | head -8
 FLASH_TIMEOUT=160 gpu_flash_table "default|tma1p?|tma2p?"
-for t in parity cuda_graphs skip_mechanisms refresh_engine; do
-  filter=""
-  [ "$t" = parity ] && filter=parity_cuda
-  CLEANGATE_FLASH_TMA=1 CLEANGATE_CUDA_TESTS=1 timeout 120 "$BIN/${t}_tests" --test-threads 1 $filter > "$OUT/${t}_tests.log" 2>&1
-  rcs="$rcs $t=$?"
-done
+CLEANGATE_FLASH_TMA=1 gpu_service_suites
 grep -hE "^test result|FAILED|panicked at" "$OUT"/{parity,cuda_graphs,skip_mechanisms,refresh_engine}_tests.log | head -12
 echo "---- at $(el) s"
 for v in 1 p 0; do

@@ -12,12 +12,7 @@ gpu_ptxas_tma
 CLEANGATE_CUDA_TESTS=1 timeout 150 "$BIN/kernels_tests" --test-threads 4 > "$OUT/kernels_tests.log" 2>&1
 rcs="$rcs kernels=$?"
 grep -hE "^test result|FAILED|panicked at" "$OUT/kernels_tests.log" | head -8
-for t in parity cuda_graphs skip_mechanisms refresh_engine; do
-  filter=""
-  [ "$t" = parity ] && filter=parity_cuda
-  CLEANGATE_CUDA_TESTS=1 timeout 120 "$BIN/${t}_tests" --test-threads 1 $filter > "$OUT/${t}_tests.log" 2>&1
-  rcs="$rcs $t=$?"
-done
+gpu_service_suites
 grep -hE "^test result|FAILED|panicked at" "$OUT"/{parity,cuda_graphs,skip_mechanisms,refresh_engine}_tests.log | head -12
 FLASH_TIMEOUT=160 gpu_flash_table "default|tma1p?|tma2p?"
 for v in 1 p 0; do

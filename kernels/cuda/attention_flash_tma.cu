@@ -294,10 +294,9 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
         // fresh tile is in its part's first round of stages (the launcher's condition), so its full barrier's phase
         // 0 is the one to wait for. The block barrier after the stores orders them before any wgmma (async proxy).
         const int qtasks = NQ * 64 * 8, tasks = qtasks + nft * 64 * 8;
-        for (int t = 0; t < nft; ++t) {
-            const int pt = t / per;
-            hg_mb_wait(full(pt * SP + t - pt * per), 0u);
-        }
+        // Fresh tile t's stage in its part's first round (whichever part walks it).
+        auto first_slot = [&](int t) { return (t / per) * SP + t % per; };
+        for (int t = 0; t < nft; ++t) hg_mb_wait(full(first_slot(t)), 0u);
         for (int k = tid; k < tasks; k += 128 * NWG) {
             int r, gi;
             unsigned box;
@@ -308,10 +307,10 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
                 box = sq + (unsigned)(qr >> 6) * FT_Q_BYTES;
                 if (gi >= nq) continue;
             } else {
-                const int kr = (k - qtasks) >> 3, kt = kr >> 6, pt = kt / per;
+                const int kr = (k - qtasks) >> 3;
                 r = kr & 63;
                 gi = kr;
-                box = skv + (unsigned)(pt * SP + kt - pt * per) * FT_STAGE;
+                box = skv + (unsigned)first_slot(kr >> 6) * FT_STAGE;
                 if (gi >= nf) continue;
             }
             const int c = k & 7;

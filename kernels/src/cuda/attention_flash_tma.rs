@@ -260,8 +260,8 @@ pub unsafe fn launch(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u64, warpgro
         shared_mem_bytes: smem as u32,
     };
     // RoPE in the kernel (`FlashRaw::rope`): the fresh rows' positions, the table and its rows, inv_freq.
-    let (rpos, rtab, inv) = if c.rope != 0 { (c.qpos, c.rope, c.inv_freq) } else { (0u64, 0u64, 0u64) };
-    let rrows = if c.rope != 0 { c.rope_rows as i32 } else { 0 };
+    let (rpos, rtab, rrows, inv) =
+        if c.rope != 0 { (c.qpos, c.rope, c.rope_rows as i32, c.inv_freq) } else { (0u64, 0u64, 0i32, 0u64) };
     let mut args: [*mut c_void; 18] = [
         arg(&tq),
         arg(&tk),
@@ -366,37 +366,20 @@ mod tests {
         assert_eq!(wg(&raw(56, 375)), Some(1));
         assert_eq!(wg(&raw(256, 605)), Some(2));
         assert_eq!(wg(&raw(605, 605)), Some(2), "two waves: still faster than w5 (s30b)");
+        // `heads` heads of `nq` query rows against `nf` keys.
+        let at = |heads: usize, nq: usize, nf: usize| FlashRaw { heads, kv_heads: heads, ..raw(nq, nf) };
         // 64 heads: 150 rows are 2 × 64 = 128 CTAs of 128 rows; 300 rows 192 of 128 or 320 of 64, neither one wave;
         // 16 heads at 600 rows: 80 of 128 rows.
-        let mut r = raw(150, 150);
-        r.heads = 64;
-        r.kv_heads = 64;
-        assert_eq!(wg(&r), Some(2));
-        r.nq = 300;
-        assert_eq!(wg(&r), Some(2));
-        let mut r = raw(600, 600);
-        r.heads = 16;
-        r.kv_heads = 16;
-        assert_eq!(wg(&r), Some(2));
+        assert_eq!(wg(&at(64, 150, 150)), Some(2));
+        assert_eq!(wg(&at(64, 300, 150)), Some(2));
+        assert_eq!(wg(&at(16, 600, 600)), Some(2));
         // 40 heads at 200 rows: 80 CTAs of 128.
-        r.heads = 40;
-        r.kv_heads = 40;
-        r.nq = 200;
-        assert_eq!(wg(&r), Some(2));
+        assert_eq!(wg(&at(40, 200, 600)), Some(2));
         // 70 heads at 130 rows: 140 CTAs of 128, 210 of 64 — neither one wave, so 128.
-        r.heads = 70;
-        r.kv_heads = 70;
-        r.nq = 130;
-        assert_eq!(wg(&r), Some(2));
+        assert_eq!(wg(&at(70, 130, 600)), Some(2));
         // 100 heads at 64 rows: 100 CTAs either way, the 64-row ones pad nothing; at 128 rows the tie goes to 128.
-        r.heads = 100;
-        r.kv_heads = 100;
-        r.nq = 64;
-        assert_eq!(wg(&r), Some(1));
-        r.nq = 128;
-        r.heads = 60;
-        r.kv_heads = 60;
-        assert_eq!(wg(&r), Some(2));
+        assert_eq!(wg(&at(100, 64, 600)), Some(1));
+        assert_eq!(wg(&at(60, 128, 600)), Some(2));
     }
 
     /// What the kernels leave to the mma.sync ones.

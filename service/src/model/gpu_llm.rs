@@ -163,8 +163,9 @@ impl Workspace {
         let b = dev.cuda_backend("llm workspace")?;
         inv_freq.write_bits(b.stream_of(role), 0, &cleangate_kernels::rope::inv_freq(d, a.rope_theta))?;
         // One element when the switch is off: nothing reads it then.
-        let rope_tab = f32b(if rope_fuse_wanted() { r * d } else { 1 })?;
-        if rope_fuse_wanted() {
+        let fuse = rope_fuse_wanted();
+        let rope_tab = f32b(if fuse { r * d } else { 1 })?;
+        if fuse {
             let kernels = b.kernels()?;
             let ops = RawOps::new(&kernels, b.stream_of(role), DType::F32)?;
             // SAFETY: rope_tab holds r · d/2 (cos, sin) pairs and inv_freq d/2 f32, both just allocated here.
