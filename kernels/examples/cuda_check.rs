@@ -779,8 +779,8 @@ fn attn_bench(gpu: &Device) -> Result<Vec<String>> {
 /// A configuration whose family did not load (the wgmma kernels off sm_90) is listed as not loaded.
 fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
     use cleangate_kernels::cuda::attention_flash::{
-        flash_kernel_for, flash_kernel_for_launch, flash_part_len, launch_flash_raw, set_flash_variant, FlashRaw,
-        FLASH_VARIANTS,
+        flash_kernel_for, flash_kernel_for_launch, flash_part_len, launch_flash_raw, set_flash_variant, tma_kernel_for,
+        FlashRaw, FLASH_VARIANTS,
     };
     use cleangate_kernels::cuda::attention_flash_tma as tma;
     use cudarc::driver::sys::CUfunction_attribute;
@@ -881,13 +881,7 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
             // default a key-group one: both are held to the tolerance, not to v1's bits. So is a default launch the
             // TMA kernels take (attention_flash_tma::choice; the split sums in another order, and so does the base).
             // launch_attention's own FlashRaw does not vouch for distinct base rows, so a base launch stays off them.
-            let tma_pick = match name {
-                None if kern.tma_flash => {
-                    let c = FlashRaw { base_distinct: false, ..raw(1, 0, None)? };
-                    tma::choice(&c, false, sms, tma::forced_loop())
-                }
-                _ => None,
-            };
+            let tma_pick = tma_kernel_for(&kern, s, &FlashRaw { base_distinct: false, ..raw(1, 0, None)? }, false)?;
             let exact = tma_pick.is_none() && !fk.is_wgmma() && fk.groups <= 1;
             let (same, verdict) = match &reference {
                 None => {

@@ -495,11 +495,22 @@ pub fn rope_fuse_wanted() -> bool {
 /// kernels on, no benchmark variant selected, `attention_flash_tma::choice` accepting the launch with its fresh tiles
 /// resident). The decoder asks before it decides to skip qkv_rope_inplace.
 pub fn takes_rope(k: &Kernels, s: &CudaStream, c: &FlashRaw) -> Result<bool> {
-    if !k.tma_flash || flash_variant().is_some() || c.rope == 0 {
-        return Ok(false);
+    Ok(c.rope != 0 && tma_kernel_for(k, s, c, false)?.is_some())
+}
+
+/// The TMA kernel `launch_flash_raw` runs `c` on (query warpgroups, key loop; `stats`: the launch wants the
+/// statistics), or None: the kernels off or not loaded, a benchmark variant selected, or `choice` refusing the launch.
+pub fn tma_kernel_for(
+    k: &Kernels,
+    s: &CudaStream,
+    c: &FlashRaw,
+    stats: bool,
+) -> Result<Option<(usize, super::attention_flash_tma::KeyLoop)>> {
+    if !k.tma_flash || flash_variant().is_some() {
+        return Ok(None);
     }
     let forced = super::attention_flash_tma::forced_loop();
-    Ok(super::attention_flash_tma::choice(c, false, sm_count(s)?, forced).is_some())
+    Ok(super::attention_flash_tma::choice(c, stats, sm_count(s)?, forced))
 }
 
 impl FlashRaw {
@@ -713,12 +724,9 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
     }
     // The TMA kernels take the launches they accept (fresh rows at d 128, no statistics: the decoder's unprobed
     // layers) when switched on; a selected benchmark configuration (CLEANGATE_FLASH) keeps its own kernels.
-    if k.tma_flash && flash_variant().is_none() {
-        let forced = super::attention_flash_tma::forced_loop();
-        if let Some((wg, lp)) = super::attention_flash_tma::choice(c, sm != 0 || sl != 0, sm_count(s)?, forced) {
-            // SAFETY: the caller's contract is launch_flash_raw's, which is the TMA launcher's; `choice` accepted c.
-            return unsafe { super::attention_flash_tma::launch(k, s, c, op, wg, lp) };
-        }
+    if let Some((wg, lp)) = tma_kernel_for(k, s, c, sm != 0 || sl != 0)? {
+        // SAFETY: the caller's contract is launch_flash_raw's, which is the TMA launcher's; `choice` accepted c.
+        return unsafe { super::attention_flash_tma::launch(k, s, c, op, wg, lp) };
     }
     ensure!(c.rope == 0, OP, "RoPE in the kernel (FlashRaw::rope) needs a launch the TMA kernels take (takes_rope)");
     let kern = flash_kernel_for_launch(k, s, c)?;
