@@ -447,14 +447,17 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
     l1 += __shfl_xor_sync(0xffffffffu, l1, 1);
     l1 += __shfl_xor_sync(0xffffffffu, l1, 2);
     const float nan = __uint_as_float(0x7fc00000u);
-    const long long qc = (long long)heads * FT_D;
+    // The store goes through this warpgroup's Q buffer, free now (its last S has landed; with the key split the other
+    // part's O went to the stages): each thread's bf16 pairs into the rows' swizzled 16-byte chunks (Q's layout, so a
+    // warp's 32 words fall in 32 banks), then the warpgroup's 64 rows leave as 16-byte stores, 16 threads a row's
+    // 256 bytes. The 4-byte stores from the fragments straight to global memory were ≈ 12 % of tma2's stall samples at
+    // 375 rows (ncu, s30d).
+    const unsigned ob = qa;  // 2 boxes: dims 0..63, 64..127; row r's chunk c at r·128 + ((c ^ r % 8) << 4)
 #pragma unroll
     for (int hh = 0; hh < 2; ++hh) {
-        const int i = q0 + qg * 64 + warp * 16 + g + 8 * hh;
-        if (i >= nq) continue;
+        const int r = warp * 16 + g + 8 * hh;
         const float lt = hh ? l1 : l0, mt = hh ? m1 : m0;
         const float inv = 1.0f / lt;
-        bf16* orow = out + (long long)i * qc + (long long)h * FT_D;
 #pragma unroll
         for (int j = 0; j < 16; ++j) {
             float x0, x1;
@@ -469,8 +472,33 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
                 x1 = o[4 * j + 2 * hh + 1] * inv;
             }
             const bf16 y0 = from_f32<bf16>(x0), y1 = from_f32<bf16>(x1);
-            *(unsigned*)(orow + 8 * j + 2 * t4) = (unsigned)y0.bits | ((unsigned)y1.bits << 16);
+            const unsigned a = ob + (unsigned)(j >> 3) * FT_BOX + (unsigned)r * 128u +
+                               ((unsigned)((j & 7) ^ (r & 7)) << 4) + 4u * (unsigned)t4;
+            asm volatile("st.shared.b32 [%0], %1;\n" ::"r"(a), "r"((unsigned)y0.bits | ((unsigned)y1.bits << 16))
+                         : "memory");
         }
+    }
+    // The warpgroup's own 128 threads (named barrier 1 + qg; 0 is __syncthreads').
+    asm volatile("bar.sync %0, 128;\n" ::"r"(1 + qg) : "memory");
+    const long long qc = (long long)heads * FT_D;
+    const int wt = tid & 127;
+#pragma unroll
+    for (int it = 0; it < 8; ++it) {
+        const int idx = it * 128 + wt, r = idx >> 4, cc = idx & 15;  // row r, 16-byte chunk cc of its 256 bytes
+        const int i = q0 + qg * 64 + r;
+        if (i >= nq) continue;
+        const unsigned a = ob + (unsigned)(cc >> 3) * FT_BOX + (unsigned)r * 128u + ((unsigned)((cc & 7) ^ (r & 7)) << 4);
+        unsigned v0, v1, v2, v3;
+        asm volatile("ld.shared.v4.b32 {%0, %1, %2, %3}, [%4];\n"
+                     : "=r"(v0), "=r"(v1), "=r"(v2), "=r"(v3)
+                     : "r"(a)
+                     : "memory");
+        cg_v16 v;
+        v.a = v0;
+        v.b = v1;
+        v.c = v2;
+        v.d = v3;
+        *(cg_v16*)(out + (long long)i * qc + (long long)h * FT_D + cc * 8) = v;
     }
 }
 

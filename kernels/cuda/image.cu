@@ -1,15 +1,21 @@
 // image.cu: im2col for the 14×14 patch embedding, and u8 HWC → CHW per-channel normalisation.
 // Spec: kernels/src/patch.rs (im2col) and kernels/src/image.rs (normalisation).
 
-// img (C, H, W) → cols (np, C·p·p), np = (H/p)·(W/p) in raster order; each row ordered (c, ky, kx).
+// img (C, H, W) → cols (np, C·p·p), np = (H/p)·(W/p) in raster order; each row ordered (c, ky, kx) and `ld` ≥ C·p·p
+// elements long, the columns past C·p·p zero (the embedding graph pads OFT's 588 to 592: rows a multiple of 16 bytes,
+// which cuBLASLt's sm_90 kernels need; at 1176-byte rows it took an sm_80 kernel, ≈ 16 µs a backbone on the H100).
 template <typename T>
-__device__ void im2col_k(const T* img, T* out, int C, int H, int W, int p) {
+__device__ void im2col_k(const T* img, T* out, int C, int H, int W, int p, int ld) {
     const int gw = W / p;
     const long long rowlen = (long long)C * p * p;
-    const long long n = (long long)(H / p) * gw * rowlen;
+    const long long n = (long long)(H / p) * gw * ld;
     CG_GRID_STRIDE(idx, n) {
-        const long long row = idx / rowlen;
-        const int j = (int)(idx % rowlen);
+        const long long row = idx / ld;
+        const int j = (int)(idx % ld);
+        if (j >= rowlen) {
+            out[idx] = from_f32<T>(0.0f);
+            continue;
+        }
         const int ch = j / (p * p), ky = (j / p) % p, kx = j % p;
         const int py = (int)(row / gw), px = (int)(row % gw);
         out[idx] = img[(long long)ch * H * W + (long long)(py * p + ky) * W + px * p + kx];
@@ -28,8 +34,8 @@ __device__ void normalize_hwc_u8_k(const unsigned char* img, const float* mean, 
     }
 }
 
-extern "C" __global__ void im2col_f32(const float* img, float* out, int C, int H, int W, int p) { cg_grid_wait(); im2col_k<float>(img, out, C, H, W, p); }
-extern "C" __global__ void im2col_bf16(const bf16* img, bf16* out, int C, int H, int W, int p) { cg_grid_wait(); im2col_k<bf16>(img, out, C, H, W, p); }
+extern "C" __global__ void im2col_f32(const float* img, float* out, int C, int H, int W, int p, int ld) { cg_grid_wait(); im2col_k<float>(img, out, C, H, W, p, ld); }
+extern "C" __global__ void im2col_bf16(const bf16* img, bf16* out, int C, int H, int W, int p, int ld) { cg_grid_wait(); im2col_k<bf16>(img, out, C, H, W, p, ld); }
 extern "C" __global__ void normalize_hwc_u8_f32(const unsigned char* img, const float* mean, const float* stdv, float* out, int C, int H, int W) {
     cg_grid_wait();
     normalize_hwc_u8_k<float>(img, mean, stdv, out, C, H, W);

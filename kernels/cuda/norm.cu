@@ -104,13 +104,83 @@ __device__ void add_rmsnorm_k(T* x, const T* r, const W* w, T* y, int cols, floa
     for (int c = threadIdx.x; c < cols; c += blockDim.x) yr[c] = from_f32<T>(to_f32(w[c]) * (to_f32(xr[c]) * inv));
 }
 
-// y = (x - mean) / sqrt(var + eps) * w + b, biased variance, two passes (as the CPU reference).
+// LayerNorm's vector path: the chunks a thread keeps in registers (cg_rc_load). The launcher's blocks (grid_rows:
+// ≈ cols / 4 threads, at most 1024) give a thread at most 4 chunks up to 32768 columns, so the action head's
+// 8 × 28672 LayerNorm reads its rows once; more chunks a thread are re-read.
+#define LN_RC 4
+
+// y = (x - mean) / sqrt(var + eps) * w + b, biased variance, two passes (as the CPU reference). The 8-wide path
+// (cols and ld multiples of 8, every pointer 16-byte aligned) keeps a thread's chunks in registers through both
+// reductions: the scalar loop read each row three times with 2-byte loads, one element a thread at a time, which
+// at the head's 8 rows of 28672 (8 blocks) took ≈ 23 µs (H100, session 22's profile). Same formulas; the sums'
+// order differs from the scalar loop's (the same kernel on both of a serve's paths, so they agree).
 template <typename T, typename W>
 __device__ void layernorm_k(const T* x, const W* w, const W* b, T* y, int cols, int ld, float eps) {
     __shared__ float sh[32];
     const long long row = blockIdx.x;
     const T* xr = x + row * ld;
     T* yr = y + row * ld;
+    if ((cols & 7) == 0 && (ld & 7) == 0 && cg_al16(x) && cg_al16(y) && cg_al16(w) && cg_al16(b)) {
+        // y may be x: a thread reads each of its chunks (passes 1 and 2) before it writes it (pass 3).
+        const int c0 = threadIdx.x * 8, stride = blockDim.x * 8;
+        float xs[LN_RC][8];
+        cg_rc_load(xr, cols, c0, stride, xs);
+        float s = 0.0f;
+#pragma unroll
+        for (int u = 0; u < LN_RC; ++u)
+            if (c0 + u * stride < cols)
+#pragma unroll
+                for (int k = 0; k < 8; ++k) s += xs[u][k];
+        for (int c = c0 + LN_RC * stride; c < cols; c += stride) {
+            float xv[8];
+            cg_load8(xr + c, xv);
+#pragma unroll
+            for (int k = 0; k < 8; ++k) s += xv[k];
+        }
+        const float mean = block_sum(s, sh) / (float)cols;
+        float v2 = 0.0f;
+#pragma unroll
+        for (int u = 0; u < LN_RC; ++u)
+            if (c0 + u * stride < cols)
+#pragma unroll
+                for (int k = 0; k < 8; ++k) {
+                    const float d = xs[u][k] - mean;
+                    v2 += d * d;
+                }
+        for (int c = c0 + LN_RC * stride; c < cols; c += stride) {
+            float xv[8];
+            cg_load8(xr + c, xv);
+#pragma unroll
+            for (int k = 0; k < 8; ++k) {
+                const float d = xv[k] - mean;
+                v2 += d * d;
+            }
+        }
+        const float var = block_sum(v2, sh) / (float)cols;
+        const float inv = 1.0f / sqrtf(var + eps);
+#pragma unroll
+        for (int u = 0; u < LN_RC; ++u) {
+            const int c = c0 + u * stride;
+            if (c < cols) {
+                float wv[8], bv[8], yv[8];
+                cg_load8(w + c, wv);
+                cg_load8(b + c, bv);
+#pragma unroll
+                for (int k = 0; k < 8; ++k) yv[k] = (xs[u][k] - mean) * inv * wv[k] + bv[k];
+                cg_store8(yr + c, yv);
+            }
+        }
+        for (int c = c0 + LN_RC * stride; c < cols; c += stride) {
+            float xv[8], wv[8], bv[8];
+            cg_load8(xr + c, xv);
+            cg_load8(w + c, wv);
+            cg_load8(b + c, bv);
+#pragma unroll
+            for (int k = 0; k < 8; ++k) xv[k] = (xv[k] - mean) * inv * wv[k] + bv[k];
+            cg_store8(yr + c, xv);
+        }
+        return;
+    }
     float s = 0.0f;
     for (int c = threadIdx.x; c < cols; c += blockDim.x) s += to_f32(xr[c]);
     const float mean = block_sum(s, sh) / (float)cols;

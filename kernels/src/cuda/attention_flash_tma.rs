@@ -27,8 +27,8 @@ use super::acc_gemm::tensor_map_2d;
 use super::attention_flash::{scale_log2, FlashRaw};
 use super::pdl::{arg, launch as pdl_launch};
 use super::Kernels;
-use crate::cuda::launch::drv;
-use crate::error::Result;
+use crate::cuda::launch::{drv, ensure};
+use crate::error::{KernelError, Result};
 
 /// The entry points (attention_flash_tma.cu's FT_KERNEL lines), in `VARIANTS`' order.
 pub const TMA_FLASH_FUNCTIONS: &[&str] = &[
@@ -235,6 +235,8 @@ pub fn fresh_resident(c: &FlashRaw, lp: KeyLoop) -> bool {
 /// sizes `FlashRaw`'s fields give, valid until the kernel has run on `s`; `choice(c, false, _)` must have accepted
 /// `c`, and `kernels` must hold the family (`TMA_FLASH_FUNCTIONS`).
 pub unsafe fn launch(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u64, warpgroups: usize, lp: KeyLoop) -> Result<()> {
+    // O leaves as 16-byte chunks of its rows (the epilogue through shared memory).
+    ensure!(op % 16 == 0, "attention_flash_tma", "out must be 16-byte aligned (got {op:#x})");
     let f = k.func(function(warpgroups, lp))?;
     let smem = smem_bytes(warpgroups);
     f.set_attribute(CUfunction_attribute::CU_FUNC_ATTRIBUTE_MAX_DYNAMIC_SHARED_SIZE_BYTES, smem as i32)

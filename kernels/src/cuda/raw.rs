@@ -348,24 +348,37 @@ impl<'a> RawOps<'a> {
         Ok(())
     }
 
-    /// im2col: img (c, h, w) → out ((h/p)·(w/p), c·p·p).
-    pub unsafe fn im2col(&self, img: u64, out: u64, c: usize, h: usize, w: usize, p: usize) -> Result<()> {
+    /// im2col: img (c, h, w) → out ((h/p)·(w/p) rows of `ld` ≥ c·p·p elements: the c·p·p patch values, then zeros).
+    pub unsafe fn im2col(
+        &self,
+        img: u64,
+        out: u64,
+        (c, h, w): (usize, usize, usize),
+        p: usize,
+        ld: usize,
+    ) -> Result<()> {
         ensure!(
             p > 0 && h.is_multiple_of(p) && w.is_multiple_of(p) && c * h * w <= i32::MAX as usize,
             "im2col",
             "patch {p}"
         );
-        let n = (h / p) * (w / p) * c * p * p;
+        ensure!(
+            ld >= c * p * p && ld <= i32::MAX as usize,
+            "im2col",
+            "row stride {ld} below the {} columns",
+            c * p * p
+        );
+        let n = (h / p) * (w / p) * ld;
         if n == 0 {
             return Ok(());
         }
         let f = self.k.func(&format!("im2col_{}", self.sfx()))?;
-        let (c32, h32, w32, p32) = (c as i32, h as i32, w as i32, p as i32);
+        let (c32, h32, w32, p32, ld32) = (c as i32, h as i32, w as i32, p as i32, ld as i32);
         launch(
             self.s,
             f,
             grid_1d(n),
-            &mut [arg(&img), arg(&out), arg(&c32), arg(&h32), arg(&w32), arg(&p32)],
+            &mut [arg(&img), arg(&out), arg(&c32), arg(&h32), arg(&w32), arg(&p32), arg(&ld32)],
             self.pdl,
         )
         .map_err(drv("launch im2col"))?;

@@ -120,10 +120,12 @@ struct VitBufs {
     x: Buf,       // views·n × D
     mean: Buf,    // 3 f32
     std: Buf,
-    cols: Buf, // views·np × 3·p·p
-    h: Buf,    // views·n × D
-    qkv: Buf,  // views·n × 3D: q | k | v column blocks, read in place by the flash kernel
-    att: Buf,  // views·n × D (and tmp)
+    cols: Buf, // views·np × patch_ld(3·p·p): the im2col rows, zero-padded
+    /// The patch embedding's weight (D, patch_ld(3·p·p)) bf16: the checkpoint's (D, 3·p·p) with zero columns after.
+    patch_w: Tensor,
+    h: Buf,   // views·n × D
+    qkv: Buf, // views·n × 3D: q | k | v column blocks, read in place by the flash kernel
+    att: Buf, // views·n × D (and tmp)
     tmp: Buf,
     m: Buf, // views·n × mlp
     /// views · flash_part_len(splits, n, heads, d) f32: the split-KV partials when `vision_splits` > 1.
@@ -256,6 +258,13 @@ fn vit_dims(v: &Vit) -> (usize, usize, usize, usize) {
     (s.embed_dim, s.num_prefix_tokens, v.arch.patches(), s.mlp_hidden)
 }
 
+/// The row length of the patch GEMM's operands: 3·p·p (588 for p = 14) rounded up to 8 elements, so that a row is a
+/// multiple of 16 bytes. cuBLASLt's sm_90 kernels need that; at 1176-byte rows it ran an sm_80 CUTLASS kernel,
+/// 16.4 µs a backbone at the start of each branch (H100, session 22's profile). The padding is zeros in both operands.
+fn patch_ld(cpp: usize) -> usize {
+    cpp.next_multiple_of(8)
+}
+
 impl Workspace {
     fn new(
         dev: &Device,
@@ -274,7 +283,22 @@ impl Workspace {
         let (sd, spre, _, smlp) = vit_dims(p.siglip);
         let nmax = np + dpre.max(spre);
         let patch = p.dino.arch.spec.patch_size;
+        let kernels = b.kernels()?;
+        let ops = RawOps::new(&kernels, s, DType::Bf16)?;
+        let cpp = 3 * patch * patch;
+        let kp = patch_ld(cpp);
         let vit = |d: usize, pre: usize, mlp: usize, which: usize| -> Result<VitBufs, KernelError> {
+            let w = if which == 0 { &p.dino.patch_w } else { &p.siglip.patch_w };
+            if w.dims() != [d, cpp] || w.dtype() != DType::Bf16 {
+                return Err(KernelError::Invalid {
+                    op: "embed workspace",
+                    what: format!("patch weight {:?} {} (expected [{d}, {cpp}] bf16)", w.dims(), w.dtype()),
+                });
+            }
+            let patch_w = Tensor::zeros_on(&[d, kp], DType::Bf16, dev, role)?;
+            // SAFETY: w is (d, cpp) bf16 and patch_w (d, kp ≥ cpp), both on this device; the copy is queued on the
+            // serve stream after patch_w's zero fill.
+            unsafe { ops.copy2d(ptr(w, s)?, cpp, ptr(&patch_w, s)?, kp, d, cpp)? };
             let mean = Buf::new(dev, role, DType::F32, 3)?;
             let std = Buf::new(dev, role, DType::F32, 3)?;
             mean.write_bits(s, 0, &p.image_norm.mean[which])?;
@@ -293,7 +317,8 @@ impl Workspace {
                 x: bf(rows * d)?,
                 mean,
                 std,
-                cols: bf(views * np * 3 * patch * patch)?,
+                cols: bf(views * np * kp)?,
+                patch_w,
                 h: bf(rows * d)?,
                 qkv: bf(rows * 3 * d)?,
                 att: bf(rows * d)?,
@@ -391,8 +416,7 @@ impl EmbedGraphs {
         for (side, vit) in [(false, p.dino), (true, p.siglip)] {
             let (_, pre, np, _) = vit_dims(vit);
             let rows = views * (np + pre);
-            let mut add = |w: &Tensor, bias: bool, t: usize, gelu: bool| {
-                let (n, k) = (w.dims()[0], w.dims().get(1).copied().unwrap_or(0));
+            let mut add_nk = |(n, k): (usize, usize), bias: bool, t: usize, gelu: bool| {
                 let epilogue = match (bias, gelu && fuse) {
                     (true, false) => Epilogue::Bias,
                     (true, true) => Epilogue::BiasGeluTanh,
@@ -404,12 +428,15 @@ impl EmbedGraphs {
                     out.push(g);
                 }
             };
-            add(&vit.patch_w, true, views * np, false);
+            let dims = |w: &Tensor| (w.dims()[0], w.dims().get(1).copied().unwrap_or(0));
+            // The patch GEMM runs on the padded rows (`patch_ld`).
+            let (pn, pk) = dims(&vit.patch_w);
+            add_nk((pn, patch_ld(pk)), true, views * np, false);
             for b in &vit.blocks {
-                add(&b.qkv.w, b.qkv.b.is_some(), rows, false);
-                add(&b.proj.w, b.proj.b.is_some(), rows, false);
-                add(&b.fc1.w, b.fc1.b.is_some(), rows, true);
-                add(&b.fc2.w, b.fc2.b.is_some(), rows, false);
+                add_nk(dims(&b.qkv.w), b.qkv.b.is_some(), rows, false);
+                add_nk(dims(&b.proj.w), b.proj.b.is_some(), rows, false);
+                add_nk(dims(&b.fc1.w), b.fc1.b.is_some(), rows, true);
+                add_nk(dims(&b.fc2.w), b.fc2.b.is_some(), rows, false);
             }
         }
         out
@@ -769,11 +796,11 @@ impl EmbedGraphs {
         let spec = &vit.arch.spec;
         let (size, patch) = (spec.img_size, spec.patch_size);
         let np = vit.arch.patches();
-        let cpp = 3 * patch * patch;
+        let kp = patch_ld(3 * patch * patch);
         for v in 0..views {
-            ops.im2col(vb.pix.at(v * 3 * size * size), vb.cols.at(v * np * cpp), 3, size, size, patch)?;
+            ops.im2col(vb.pix.at(v * 3 * size * size), vb.cols.at(v * np * kp), (3, size, size), patch, kp)?;
         }
-        gemm(vb.cols.p, &vit.patch_w, Some(&vit.patch_b), vb.patches.p, views * np, false)
+        gemm(vb.cols.p, &vb.patch_w, Some(&vit.patch_b), vb.patches.p, views * np, false)
     }
 
     /// One backbone over all views on `ops`' stream: pixels vb.pix → tokens vb.x after block depth−2.
