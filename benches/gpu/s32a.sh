@@ -5,9 +5,12 @@
 #   - The patch GEMM's rows padded from 588 to 592 elements (16-byte rows: cuBLASLt's sm_90 kernels instead of an
 #     sm_80 one, ≈ 16 µs a backbone).
 # (1) ptxas' report on the TMA family; (2) the kernels' CUDA tests and the four service suites (new binaries);
-# (3) the sweep's target arms, old / new / old / new, one process each; (4) the short flash table, new then old.
+# (3) the sweep's target arms, old / new / old / new, one process each (the vision search off, as in session 31's
+# A/Bs); (4) the ViT GEMMs with their 1×1-cluster copies as candidates of the in-graph vision search
+# (CLEANGATE_VISION_GEMM_WIDE=1) against the search over the heuristic's own, twice; (5) the short flash table, new
+# then old.
 #   CARGO_TARGET_DIR=target-g bash benches/gpu/prep_cuda_check.sh   # new: bins.tar.xz; old.tar.xz = session 31's
-#   run(command="CAP=540 bash benches/gpu/s32a.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+#   run(command="CAP=570 bash benches/gpu/s32a.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
@@ -24,6 +27,14 @@ for v in old new old2 new2; do
   bin="$BIN"; [ "${v#old}" != "$v" ] && bin="$BIN/old"
   CLEANGATE_VISION_TUNE=0 SWEEP_TIMEOUT=75 gpu_sweep "$v" "$bin" "${TARGET_ARMS[@]}" > /dev/null
   echo "== $v"; grep -E "^  (vision|llm|head|serve) |^  (dense|vc|vp|reuse|delete)" "$OUT/sweep_$v.log" | cut -c1-110
+done
+# The ViT GEMMs' 1×1-cluster candidates (CLEANGATE_VISION_GEMM_WIDE=1) need the in-graph vision search (on by default).
+for v in tuned wide tuned2 wide2; do
+  [ "$(cap_left)" -gt 75 ] || break
+  w=0; [ "${v#wide}" != "$v" ] && w=1
+  CLEANGATE_VISION_GEMM_WIDE=$w SWEEP_TIMEOUT=90 gpu_sweep "$v" "$BIN" "${TARGET_ARMS[@]}" > /dev/null
+  echo "== $v (vision search on, CLEANGATE_VISION_GEMM_WIDE=$w)"
+  grep -E "cleangate: vision stage|^  (vision|llm|head|serve) |^  (dense|vc|vp|reuse|delete)" "$OUT/sweep_$v.log" | cut -c1-110
 done
 if [ "$(cap_left)" -gt 70 ]; then
   CLEANGATE_FLASH_TABLE=short FLASH_TIMEOUT=60 gpu_flash_table "v1|default|tma[12]s?"

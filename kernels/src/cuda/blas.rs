@@ -328,6 +328,22 @@ pub fn graph_finalists_default() -> bool {
     *ON.get_or_init(|| crate::env_switch::env_switch("CLEANGATE_ACC_GEMM_GRAPH", false))
 }
 
+/// `CLEANGATE_VISION_GEMM_WIDE=1` (an A/B switch, session 32; read once): the untimed GEMMs of at least
+/// `VISION_WIDE_ROWS` rows with a bias or GELU epilogue (the ViT branches' and the projector's) get the 1×1-cluster
+/// copies of the heuristic's candidates as well (`gemm_candidates::Widening::Unclustered`). Their pick stays the
+/// heuristic's first; the in-graph vision search (`OftPolicy::tune_vision_gemms`, on by default) times the others.
+/// Why: the heuristic's ViT picks are 2×1 to 2×4 clusters (session 22's profile), and a cluster's CTAs must be
+/// co-scheduled in one GPC while the other backbone's kernels hold SMs; the decoder's 1×1 copies won alone
+/// (session 26).
+pub fn vision_widening(epilogue: Epilogue, shape: GemmShape) -> bool {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    let on = *ON.get_or_init(|| crate::env_switch::env_switch("CLEANGATE_VISION_GEMM_WIDE", false));
+    on && shape.t >= VISION_WIDE_ROWS
+        && matches!(epilogue, Epilogue::Bias | Epilogue::BiasGeluTanh | Epilogue::GeluTanh)
+}
+/// The ViTs' GEMMs have 2 views × 256–261 rows; the head's (8 rows) and the proprio MLP's (1) stay as they are.
+const VISION_WIDE_ROWS: usize = 256;
+
 /// Finalists: the alone-timed candidates within this fraction of the fastest, at most `GRAPH_FINALISTS` of them.
 const GRAPH_WINDOW: f32 = 0.05;
 const GRAPH_FINALISTS: usize = 4;
@@ -359,7 +375,12 @@ impl Plan {
     /// `handle` must be a live cuBLASLt handle.
     /// `wide`: the heuristic's candidates widened by `gemm_candidates::widen` (split-K copies, enumerated
     /// algorithms).
-    unsafe fn new(handle: sys::cublasLtHandle_t, key: &PlanKey, workspace_bytes: usize, wide: bool) -> Result<Plan> {
+    unsafe fn new(
+        handle: sys::cublasLtHandle_t,
+        key: &PlanKey,
+        workspace_bytes: usize,
+        widening: Option<gemm_candidates::Widening>,
+    ) -> Result<Plan> {
         let GemmShape { t, k, n } = key.shape;
         let (t, k, n) = (t as u64, k as u64, n as u64);
         let desc =
@@ -501,8 +522,7 @@ impl Plan {
         let _ = lt::destroy_matmul_pref(pref);
         plan.candidates = heur?;
         plan.heuristic_count = plan.candidates.len();
-        let how = widening_default();
-        if wide && how != gemm_candidates::Widening::None {
+        if let Some(how) = widening.filter(|&h| h != gemm_candidates::Widening::None) {
             let problem = gemm_candidates::Problem {
                 handle,
                 desc: plan.desc,
@@ -1148,7 +1168,14 @@ impl Blas {
         let mut inner = self.inner.lock();
         let handle = inner.handle;
         if let std::collections::hash_map::Entry::Vacant(e) = inner.plans.entry(key) {
-            let mut plan = Plan::new(handle, &key, self.workspace.len(), wide)?;
+            let widening = if wide {
+                Some(widening_default())
+            } else if vision_widening(epilogue, shape) {
+                Some(gemm_candidates::Widening::Unclustered)
+            } else {
+                None
+            };
+            let mut plan = Plan::new(handle, &key, self.workspace.len(), widening)?;
             // One cuBLASLt candidate needs no timing, but our kernel still has to be timed against it.
             plan.tuned &= own.is_none();
             e.insert(plan);

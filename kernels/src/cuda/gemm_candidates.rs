@@ -230,6 +230,8 @@ fn enumerated(p: &Problem, room: usize) -> Vec<sys::cublasLtMatmulAlgo_t> {
 /// H100 showed (session 26): the heuristic's picks are 2×1 / 1×2 clusters, and their 1×1 copies are the winners
 /// (the 375-row o-projection 31.5 → 29.2 µs alone).
 const CLUSTERS: [u16; 6] = [2, 3, 5, 4, 8, 6];
+/// cuBLASLt's cluster shape id of a 1 × 1 cluster (`CUBLASLT_CLUSTER_SHAPE_1x1x1`).
+const ONE_BY_ONE: u16 = 2;
 
 /// Copies of the heuristic's candidates with each other cluster shape of `CLUSTERS` that cuBLASLt accepts for
 /// this problem (an algorithm whose kernels take no cluster refuses them all).
@@ -257,6 +259,9 @@ pub enum Widening {
     Clusters,
     /// Plus split-K copies and the enumerated algorithms (`1` or `all`: session 23's wide search).
     All,
+    /// Plus their 1×1-cluster copies only (cluster shape id 2): the ViT branches' candidates under
+    /// `CLEANGATE_VISION_GEMM_WIDE=1` (`blas::vision_widening`), for the in-graph vision search.
+    Unclustered,
 }
 
 impl Widening {
@@ -286,6 +291,13 @@ pub fn widen(p: &Problem, heuristic: &[sys::cublasLtMatmulAlgo_t], how: Widening
         Widening::Clusters => {
             for c in clustered(p, heuristic) {
                 push(&mut out, c);
+            }
+        }
+        Widening::Unclustered => {
+            for c in clustered(p, heuristic) {
+                if config(&c, Cfg::CUBLASLT_ALGO_CONFIG_CLUSTER_SHAPE_ID) == ONE_BY_ONE as i64 {
+                    push(&mut out, c);
+                }
             }
         }
         Widening::All => {
