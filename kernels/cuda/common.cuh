@@ -29,6 +29,14 @@ template <> __device__ __forceinline__ bf16 from_f32<bf16>(float v) {
 
 #define CG_NEG_INF __uint_as_float(0xff800000u)
 
+// silu(g) = g / (1 + exp(-g)), SwiGLU's gate (the CPU reference's formula), for activations of type T. f32 keeps
+// the exact expf and the IEEE division. bf16 takes the fast exponential and division (ex2.approx, rcp.approx: a few
+// f32 ulp, far under the store's bf16 rounding): with the exact ones, eight expf and divisions a chunk made
+// swiglu_cat issue-bound, 10.4 µs a layer at 375 rows × 11008 (H100, session 22's profile) where its 25 MB of L2
+// traffic take ≈ 4. NaN stays NaN; g below ≈ −87 gives −0 instead of a value under 1e-36.
+template <typename T> __device__ __forceinline__ float cg_silu(float g) { return g / (1.0f + expf(-g)); }
+template <> __device__ __forceinline__ float cg_silu<bf16>(float g) { return __fdividef(g, 1.0f + __expf(-g)); }
+
 // Programmatic dependent launch (sm_90+; kernels/src/cuda/pdl.rs): a kernel launched with the programmatic
 // stream-serialization attribute may be scheduled before the kernel ahead of it on its stream has finished.
 // Every kernel calls this before it touches global memory: it waits until the previous grid has completed

@@ -27,11 +27,11 @@ template <typename T> __device__ void relu_k(const T* x, T* y, long long n) {
     }
 }
 
-// silu(gate) * up, silu(g) = g / (1 + exp(-g)).
+// silu(gate) * up, silu(g) = g / (1 + exp(-g)) (cg_silu: fast for bf16).
 template <typename T> __device__ void swiglu_k(const T* gate, const T* up, T* y, long long n) {
     CG_GRID_STRIDE(i, n) {
         float g = to_f32(gate[i]);
-        y[i] = from_f32<T>(g / (1.0f + expf(-g)) * to_f32(up[i]));
+        y[i] = from_f32<T>(cg_silu<T>(g) * to_f32(up[i]));
     }
 }
 

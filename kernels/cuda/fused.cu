@@ -9,7 +9,7 @@
 //   the update in place is race-free. When `kv_dst` is not null, row r's post-RoPE k and v are also written
 //   to row kv_dst[r] of kc / vc (the per-layer K/V collection of a dense pass; −1 = not collected). One block
 //   per row.
-// swiglu_cat: gu (rows, 2·inter) = [gate | up] → y (rows, inter) = silu(gate)·up (elementwise.cu's formula).
+// swiglu_cat: gu (rows, 2·inter) = [gate | up] → y (rows, inter) = silu(gate)·up (common.cuh's cg_silu, as elementwise.cu's).
 // residual_layernorm: x += (g ? round(r·g) : r) (rounded: layerscale then add), then, when y is not null,
 //   y = layernorm(x)·w + b (norm.cu's two-pass formula). One block per row. x, r and y rows are `ld` ≥ cols
 //   elements apart: ld > cols is a narrower backbone's rows in the zero-padded batch of both ViTs (columns
@@ -123,7 +123,7 @@ template <typename T> __device__ void swiglu_cat_k(const T* gu, T* y, long long 
             cg_load8(row + c, g);
             cg_load8(row + inter + c, u);
 #pragma unroll
-            for (int k = 0; k < 8; ++k) g[k] = g[k] / (1.0f + expf(-g[k])) * u[k];
+            for (int k = 0; k < 8; ++k) g[k] = cg_silu<T>(g[k]) * u[k];
             cg_store8(y + r * inter + c, g);
         }
         return;
@@ -133,7 +133,7 @@ template <typename T> __device__ void swiglu_cat_k(const T* gu, T* y, long long 
         const int c = (int)(i - r * inter);
         const T* row = gu + r * 2 * inter;
         const float g = to_f32(row[c]);
-        y[i] = from_f32<T>(g / (1.0f + expf(-g)) * to_f32(row[inter + c]));
+        y[i] = from_f32<T>(cg_silu<T>(g) * to_f32(row[inter + c]));
     }
 }
 
