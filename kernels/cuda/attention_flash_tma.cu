@@ -493,12 +493,9 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
                      : "=r"(v0), "=r"(v1), "=r"(v2), "=r"(v3)
                      : "r"(a)
                      : "memory");
-        cg_v16 v;
-        v.a = v0;
-        v.b = v1;
-        v.c = v2;
-        v.d = v3;
-        *(cg_v16*)(out + (long long)i * qc + (long long)h * FT_D + cc * 8) = v;
+        const bf16* dst = out + (long long)i * qc + (long long)h * FT_D + cc * 8;
+        asm volatile("st.global.v4.b32 [%0], {%1, %2, %3, %4};\n" ::"l"(dst), "r"(v0), "r"(v1), "r"(v2), "r"(v3)
+                     : "memory");
     }
 }
 
