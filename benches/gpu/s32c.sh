@@ -2,9 +2,9 @@
 # Session 32 (H100): SwiGLU's gate with the fast exponential and division for bf16 (common.cuh cg_silu), on top of
 # s32a's three changes. (1) the kernels' CUDA tests and the four service suites; (2) the target arms, s32a's new
 # binaries ("old" here) then these, one process each, the vision search on; (3) issue 6's full sweep (one process);
-# (4) issue 7's rollout, the two refresh arms and dense (W = 400 ms, 300 serves an arm), with the time left.
+# (4) issue 7's rollout, the two refresh arms (W = 400 ms, 300 serves an arm), with the time left.
 #   mv .gpubin/bins.tar.xz .gpubin/old.tar.xz; CARGO_TARGET_DIR=target-g bash benches/gpu/prep_cuda_check.sh
-#   run(command="CAP=450 bash benches/gpu/s32c.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+#   run(command="CAP=400 bash benches/gpu/s32c.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
@@ -24,6 +24,6 @@ for v in old new; do
 done
 [ "$(cap_left)" -gt 280 ] && SWEEP_TIMEOUT=80 gpu_sweep full "$BIN" | grep -vE "^  (vision|llm|head|serve) "
 gpu_clock_start
-ARMS="vc+refresh,vp+refresh,dense" gpu_rollout_arms
+ARMS="vc+refresh,vp+refresh" gpu_rollout_arms
 gpu_clock_summary
 echo "rc:$rcs total $(el) s"
