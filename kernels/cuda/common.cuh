@@ -194,6 +194,14 @@ __device__ __forceinline__ void cg_rms_out8(const T* xr, const W* w, T* yr, int 
         cg_store8(yr + c, xv);
     }
 }
+// LayerNorm's second pass over one 8-element chunk: v2 += (x − mean)² element by element, in order.
+__device__ __forceinline__ void cg_add_sq_dev8(float& v2, const float* xv, float mean) {
+#pragma unroll
+    for (int k = 0; k < 8; ++k) {
+        const float d = xv[k] - mean;
+        v2 += d * d;
+    }
+}
 // Copies 8 elements of T unchanged (16 or 32 bytes).
 template <typename T> __device__ __forceinline__ void cg_copy8(T* dst, const T* src) {
 #pragma unroll

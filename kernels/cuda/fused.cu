@@ -184,11 +184,7 @@ __device__ void residual_layernorm_k(T* x, const T* r, const W* g, const W* w, c
         for (int c = c0; c < cols; c += blockDim.x * 8) {
             float xv[8];
             cg_chunk8(xr, c, c0, x0, xv);
-#pragma unroll
-            for (int k = 0; k < 8; ++k) {
-                const float d = xv[k] - mean;
-                v2 += d * d;
-            }
+            cg_add_sq_dev8(v2, xv, mean);
         }
         const float var = block_sum(v2, sh) / (float)cols;
         const float inv = 1.0f / sqrtf(var + eps);

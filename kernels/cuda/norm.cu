@@ -141,20 +141,11 @@ __device__ void layernorm_k(const T* x, const W* w, const W* b, T* y, int cols, 
         float v2 = 0.0f;
 #pragma unroll
         for (int u = 0; u < LN_RC; ++u)
-            if (c0 + u * stride < cols)
-#pragma unroll
-                for (int k = 0; k < 8; ++k) {
-                    const float d = xs[u][k] - mean;
-                    v2 += d * d;
-                }
+            if (c0 + u * stride < cols) cg_add_sq_dev8(v2, xs[u], mean);
         for (int c = c0 + LN_RC * stride; c < cols; c += stride) {
             float xv[8];
             cg_load8(xr + c, xv);
-#pragma unroll
-            for (int k = 0; k < 8; ++k) {
-                const float d = xv[k] - mean;
-                v2 += d * d;
-            }
+            cg_add_sq_dev8(v2, xv, mean);
         }
         const float var = block_sum(v2, sh) / (float)cols;
         const float inv = 1.0f / sqrtf(var + eps);
