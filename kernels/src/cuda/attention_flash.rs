@@ -726,7 +726,7 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
     // layers) when switched on; a selected benchmark configuration (CLEANGATE_FLASH) keeps its own kernels. They
     // store O in 16-byte chunks, so out must be 16-byte aligned (every workspace buffer is; another address goes to
     // the mma.sync kernels).
-    let tma = if op % 16 == 0 { tma_kernel_for(k, s, c, sm != 0 || sl != 0)? } else { None };
+    let tma = if op.is_multiple_of(16) { tma_kernel_for(k, s, c, sm != 0 || sl != 0)? } else { None };
     if let Some((wg, lp)) = tma {
         // SAFETY: the caller's contract is launch_flash_raw's, which is the TMA launcher's; `choice` accepted c.
         return unsafe { super::attention_flash_tma::launch(k, s, c, op, wg, lp) };

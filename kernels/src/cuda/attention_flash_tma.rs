@@ -236,7 +236,7 @@ pub fn fresh_resident(c: &FlashRaw, lp: KeyLoop) -> bool {
 /// `c`, and `kernels` must hold the family (`TMA_FLASH_FUNCTIONS`).
 pub unsafe fn launch(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u64, warpgroups: usize, lp: KeyLoop) -> Result<()> {
     // O leaves as 16-byte chunks of its rows (the epilogue through shared memory).
-    ensure!(op % 16 == 0, "attention_flash_tma", "out must be 16-byte aligned (got {op:#x})");
+    ensure!(op.is_multiple_of(16), "attention_flash_tma", "out must be 16-byte aligned (got {op:#x})");
     let f = k.func(function(warpgroups, lp))?;
     let smem = smem_bytes(warpgroups);
     f.set_attribute(CUfunction_attribute::CU_FUNC_ATTRIBUTE_MAX_DYNAMIC_SHARED_SIZE_BYTES, smem as i32)
