@@ -56,6 +56,9 @@ __device__ __forceinline__ unsigned ft_pack(float lo, float hi) {
     return r;
 }
 
+// Byte offset of 16-byte chunk c (0..7) of row r in a box of 64 rows × 128 bytes in the 128-byte swizzle the TMA writes.
+__device__ __forceinline__ unsigned ft_swz(int r, int c) { return (unsigned)r * 128u + ((unsigned)(c ^ (r & 7)) << 4); }
+
 // Key tile c0.. (rows of the maps' matrix) of kv head column kcol into the stage at `st`: K's two boxes, then V's,
 // counted on `bar`.
 __device__ __forceinline__ void ft_load_kv(unsigned st, const HgTmaMap* tk, const HgTmaMap* tv, int kcol, int c0,
@@ -314,7 +317,7 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
                 if (gi >= nf) continue;
             }
             const int c = k & 7;
-            const unsigned off = (unsigned)r * 128u + ((unsigned)(c ^ (r & 7)) << 4);
+            const unsigned off = ft_swz(r, c);
             bf16* lo_p = reinterpret_cast<bf16*>(ft_raw + (box + off - hg_smem_addr(ft_raw)));
             bf16* hi_p = lo_p + FT_BOX / 2;  // the row's second box (dims 64..), FT_BOX bytes on
             float a[8], b[8], lo[8], hi[8];
@@ -452,7 +455,7 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
     // warp's 32 words fall in 32 banks), then the warpgroup's 64 rows leave as 16-byte stores, 16 threads a row's
     // 256 bytes. The 4-byte stores from the fragments straight to global memory were ≈ 12 % of tma2's stall samples at
     // 375 rows (ncu, s30d).
-    const unsigned ob = qa;  // 2 boxes: dims 0..63, 64..127; row r's chunk c at r·128 + ((c ^ r % 8) << 4)
+    const unsigned ob = qa;  // 2 boxes: dims 0..63, 64..127 (ft_swz within each)
 #pragma unroll
     for (int hh = 0; hh < 2; ++hh) {
         const int r = warp * 16 + g + 8 * hh;
@@ -472,8 +475,7 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
                 x1 = o[4 * j + 2 * hh + 1] * inv;
             }
             const bf16 y0 = from_f32<bf16>(x0), y1 = from_f32<bf16>(x1);
-            const unsigned a = ob + (unsigned)(j >> 3) * FT_BOX + (unsigned)r * 128u +
-                               ((unsigned)((j & 7) ^ (r & 7)) << 4) + 4u * (unsigned)t4;
+            const unsigned a = ob + (unsigned)(j >> 3) * FT_BOX + ft_swz(r, j & 7) + 4u * (unsigned)t4;
             asm volatile("st.shared.b32 [%0], %1;\n" ::"r"(a), "r"((unsigned)y0.bits | ((unsigned)y1.bits << 16))
                          : "memory");
         }
@@ -487,7 +489,7 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
         const int idx = it * 128 + wt, r = idx >> 4, cc = idx & 15;  // row r, 16-byte chunk cc of its 256 bytes
         const int i = q0 + qg * 64 + r;
         if (i >= nq) continue;
-        const unsigned a = ob + (unsigned)(cc >> 3) * FT_BOX + (unsigned)r * 128u + ((unsigned)((cc & 7) ^ (r & 7)) << 4);
+        const unsigned a = ob + (unsigned)(cc >> 3) * FT_BOX + ft_swz(r, cc & 7);
         unsigned v0, v1, v2, v3;
         asm volatile("ld.shared.v4.b32 {%0, %1, %2, %3}, [%4];\n"
                      : "=r"(v0), "=r"(v1), "=r"(v2), "=r"(v3)

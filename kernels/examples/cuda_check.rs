@@ -881,7 +881,8 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
             // default a key-group one: both are held to the tolerance, not to v1's bits. So is a default launch the
             // TMA kernels take (attention_flash_tma::choice; the split sums in another order, and so does the base).
             // launch_attention's own FlashRaw does not vouch for distinct base rows, so a base launch stays off them.
-            let tma_pick = tma_kernel_for(&kern, s, &FlashRaw { base_distinct: false, ..raw(1, 0, None)? }, false)?;
+            let fr = FlashRaw { base_distinct: false, ..raw(1, 0, None)? };
+            let tma_pick = tma_kernel_for(&kern, s, &fr, ptr(&out, s)?, false)?;
             let exact = tma_pick.is_none() && !fk.is_wgmma() && fk.groups <= 1;
             let (same, verdict) = match &reference {
                 None => {

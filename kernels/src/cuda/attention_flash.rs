@@ -493,20 +493,22 @@ pub fn rope_fuse_wanted() -> bool {
 
 /// Whether `launch_flash_raw` would run `c` with `c.rope` set, i.e. on a TMA kernel that rotates q and k itself (the
 /// kernels on, no benchmark variant selected, `attention_flash_tma::choice` accepting the launch with its fresh tiles
-/// resident). The decoder asks before it decides to skip qkv_rope_inplace.
-pub fn takes_rope(k: &Kernels, s: &CudaStream, c: &FlashRaw) -> Result<bool> {
-    Ok(c.rope != 0 && tma_kernel_for(k, s, c, false)?.is_some())
+/// resident, `op` 16-byte aligned). The decoder asks before it decides to skip qkv_rope_inplace.
+pub fn takes_rope(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u64) -> Result<bool> {
+    Ok(c.rope != 0 && tma_kernel_for(k, s, c, op, false)?.is_some())
 }
 
-/// The TMA kernel `launch_flash_raw` runs `c` on (query warpgroups, key loop; `stats`: the launch wants the
-/// statistics), or None: the kernels off or not loaded, a benchmark variant selected, or `choice` refusing the launch.
+/// The TMA kernel `launch_flash_raw` runs `c` on with its output at `op` (query warpgroups, key loop; `stats`: the
+/// launch wants the statistics), or None: the kernels off or not loaded, a benchmark variant selected, `op` not
+/// 16-byte aligned (they store O in 16-byte chunks; every workspace buffer is aligned), or `choice` refusing the launch.
 pub fn tma_kernel_for(
     k: &Kernels,
     s: &CudaStream,
     c: &FlashRaw,
+    op: u64,
     stats: bool,
 ) -> Result<Option<(usize, super::attention_flash_tma::KeyLoop)>> {
-    if !k.tma_flash || flash_variant().is_some() {
+    if !k.tma_flash || flash_variant().is_some() || !op.is_multiple_of(16) {
         return Ok(None);
     }
     let forced = super::attention_flash_tma::forced_loop();
@@ -723,11 +725,8 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
         return Ok(());
     }
     // The TMA kernels take the launches they accept (fresh rows at d 128, no statistics: the decoder's unprobed
-    // layers) when switched on; a selected benchmark configuration (CLEANGATE_FLASH) keeps its own kernels. They
-    // store O in 16-byte chunks, so out must be 16-byte aligned (every workspace buffer is; another address goes to
-    // the mma.sync kernels).
-    let tma = if op.is_multiple_of(16) { tma_kernel_for(k, s, c, sm != 0 || sl != 0)? } else { None };
-    if let Some((wg, lp)) = tma {
+    // layers) when switched on; a selected benchmark configuration (CLEANGATE_FLASH) keeps its own kernels.
+    if let Some((wg, lp)) = tma_kernel_for(k, s, c, op, sm != 0 || sl != 0)? {
         // SAFETY: the caller's contract is launch_flash_raw's, which is the TMA launcher's; `choice` accepted c.
         return unsafe { super::attention_flash_tma::launch(k, s, c, op, wg, lp) };
     }

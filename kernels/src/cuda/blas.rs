@@ -373,8 +373,7 @@ pub fn widening_default() -> gemm_candidates::Widening {
 impl Plan {
     /// # Safety
     /// `handle` must be a live cuBLASLt handle.
-    /// `wide`: the heuristic's candidates widened by `gemm_candidates::widen` (split-K copies, enumerated
-    /// algorithms).
+    /// `widening`: how far `gemm_candidates::widen` widens the heuristic's candidates (None: the heuristic's own).
     unsafe fn new(
         handle: sys::cublasLtHandle_t,
         key: &PlanKey,

@@ -233,13 +233,13 @@ const CLUSTERS: [u16; 6] = [2, 3, 5, 4, 8, 6];
 /// cuBLASLt's cluster shape id of a 1 × 1 cluster (`CUBLASLT_CLUSTER_SHAPE_1x1x1`).
 const ONE_BY_ONE: u16 = 2;
 
-/// Copies of the heuristic's candidates with each other cluster shape of `CLUSTERS` that cuBLASLt accepts for
+/// Copies of the heuristic's candidates with each other cluster shape of `shapes` (ids) that cuBLASLt accepts for
 /// this problem (an algorithm whose kernels take no cluster refuses them all).
-fn clustered(p: &Problem, heuristic: &[sys::cublasLtMatmulAlgo_t]) -> Vec<sys::cublasLtMatmulAlgo_t> {
+fn clustered(p: &Problem, heuristic: &[sys::cublasLtMatmulAlgo_t], shapes: &[u16]) -> Vec<sys::cublasLtMatmulAlgo_t> {
     let mut out = Vec::new();
     for base in heuristic {
         let own = config(base, Cfg::CUBLASLT_ALGO_CONFIG_CLUSTER_SHAPE_ID);
-        for &c in CLUSTERS.iter().filter(|&&c| c as i64 != own) {
+        for &c in shapes.iter().filter(|&&c| c as i64 != own) {
             let mut a = *base;
             if set_small(&mut a, Cfg::CUBLASLT_ALGO_CONFIG_CLUSTER_SHAPE_ID, c) && accepted(p, &a) {
                 out.push(a);
@@ -288,16 +288,10 @@ pub fn widen(p: &Problem, heuristic: &[sys::cublasLtMatmulAlgo_t], how: Widening
     };
     match how {
         Widening::None => {}
-        Widening::Clusters => {
-            for c in clustered(p, heuristic) {
+        Widening::Clusters | Widening::Unclustered => {
+            let shapes: &[u16] = if how == Widening::Clusters { &CLUSTERS } else { &[ONE_BY_ONE] };
+            for c in clustered(p, heuristic, shapes) {
                 push(&mut out, c);
-            }
-        }
-        Widening::Unclustered => {
-            for c in clustered(p, heuristic) {
-                if config(&c, Cfg::CUBLASLT_ALGO_CONFIG_CLUSTER_SHAPE_ID) == ONE_BY_ONE as i64 {
-                    push(&mut out, c);
-                }
             }
         }
         Widening::All => {

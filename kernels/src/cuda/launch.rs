@@ -449,8 +449,9 @@ pub fn im2col(k: &Kernels, s: &CudaStream, img: &Tensor, patch: usize, out: &mut
     }
     let (ip, op) = (ptr(img, s)?, ptr_mut(out, s)?);
     let (c32, h32, w32, p32) = (c as i32, h as i32, w as i32, patch as i32);
-    let ld32 = (c * patch * patch) as i32; // packed rows
-                                           // SAFETY: img is C×H×W, out is np×(C·p·p); every index the kernel forms is within both.
+    // Packed rows: the row stride is the row length.
+    let ld32 = (c * patch * patch) as i32;
+    // SAFETY: img is C×H×W, out is np×(C·p·p); every index the kernel forms is within both.
     unsafe {
         s.launch_builder(f).arg(&ip).arg(&op).arg(&c32).arg(&h32).arg(&w32).arg(&p32).arg(&ld32).launch(grid_1d(n))
     }

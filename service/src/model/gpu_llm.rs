@@ -824,7 +824,7 @@ impl LlmGraphs {
                 && key.collect == 0
                 && n_pr == 0
                 && !ab.has("flash")
-                && takes_rope(&kernels, &s, &roped)?;
+                && takes_rope(&kernels, &s, &roped, ws.att.p)?;
             let fr = if fused { roped } else { fr };
             let rope_left_out = ab.has("rope") && key.collect == 0;
             if !(fused || rope_left_out) {
