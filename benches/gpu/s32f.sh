@@ -2,7 +2,7 @@
 # Session 32 (H100): the key split's merge by columns (each part merges and stores half of O; part 0 no longer holds
 # both O's: tma2s spilled at its 128 registers). (1) ptxas' report; (2) the kernels' flash_tma CUDA test (all six TMA
 # kernels against the mma.sync kernel); (3) the short flash table, new then old (37c5038's bins: the merge before).
-# The change is branch s32-split-merge (161f2d6), not main; on main apply it first:
+# The change is branch s32-split-merge (s32f ran 161f2d6; rebased as e8d98e1), not main; on main apply it first:
 #   git apply benches/gpu/logs_s32/s32f/split_merge.patch && CARGO_TARGET_DIR=target-g bash benches/gpu/prep_cuda_check.sh
 #   run(command="CAP=150 bash benches/gpu/s32f.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
 # s32f's flash table timed out (60 s) on a cold NVRTC cache: give it 120 s (CAP ≥ 250).
