@@ -528,3 +528,238 @@ FT_KERNEL(attention_flash_tma1p_d128, 1, 1, 6, true)
 // (512 threads for 128 rows: at most 128 registers a thread; 256 for 64 rows).
 FT_KERNEL(attention_flash_tma2s_d128, 2, 2, 6, false)
 FT_KERNEL(attention_flash_tma1s_d128, 1, 2, 6, false)
+
+// ---- The ViTs' attention (kernels/src/cuda/attention_flash_tmav.rs): head_dim 64 (DINOv2-L) or 72 (SigLIP-SO400M) ----
+// Bidirectional, no base, no RoPE, no statistics; the views are independent sequences in grid z. Why: the mma.sync
+// kernels ran these launches (2 views × 16 heads × 256–261 rows) at ≈ 33 TFLOP/s, 13–17 µs a layer, and leaving them
+// out of the embedding graph shortened the vision stage by 0.39 ms (H100, session 29's ablation): the same
+// per-thread loader and per-tile barrier cost as the decoder's before session 30.
+// One CTA: 64·NQ query rows of one (head, view), NQ warpgroups (warpgroup qg: rows 64·qg..), KS times over with the
+// key split (part p: warpgroups p·NQ.., the p-th KS-th of the key tiles through stages p·ST/KS.. of its own, merged at
+// the end as in the decoder kernel); grid (⌈nq / (64·NQ)⌉, heads, views). q, k and v are read through 4-D tensor maps
+// (head dim, head, row, view): boxes of 64 dims × 1 head × 64 rows × 1 view in the 128-byte swizzle, zeros past the
+// head dim (SigLIP's dims 72..127: the second box) and past the view's rows, so keys past nf are zeros (masked to
+// −inf) and query rows past nq zeros (not written).
+//   Shared memory: NQ × Q (DB boxes), ST stages of [K: DB boxes][V: DB boxes], mbarriers Q, full[ST], empty[ST] (the
+//   part's 4·NQ warp arrivals). Thread 0 queues Q; each part's first thread its first ST / KS tiles, and it refills a
+//   stage after its own warp has released it.
+// Per key tile and warpgroup: S (64 × 64) = Q · Kᵀ over KSL k16 slices (the zero dims past d add nothing: SigLIP stops
+// at dims 0..79), the decoder kernel's online softmax, O (64 × 64·DB) += P · V as 4 m64n{64·DB}k16 (SigLIP's O
+// columns 72.. stay zero and are not stored). O leaves through the warpgroup's Q buffer as 16-byte chunks, DO / 8 a row.
+// out: (nq, heads·DO) bf16 a view, view z at z·out_zstride elements.
+template <int DB, int KSL, int DO, int ST, int NQ, int KS>
+__device__ __forceinline__ void attention_flash_tmav_k(const HgTmaMap* tq, const HgTmaMap* tk, const HgTmaMap* tv,
+                                                       bf16* out, int nq, int nf, int heads, int kv_heads,
+                                                       long long out_zstride, float scale_log2) {
+    constexpr int NO = 32 * DB;  // O (64 × 64·DB f32) over a warpgroup's 128 threads
+    constexpr int SP = ST / KS;
+    constexpr unsigned QB = DB * FT_BOX, STG = 2u * DB * FT_BOX;
+    constexpr int CH = DO / 8;  // 16-byte chunks of an output row
+    static_assert(DO % 8 == 0 && DO <= 64 * DB && KSL * 16 >= DO && KSL <= 4 * DB, "head dim against the boxes");
+    static_assert(ST % KS == 0 && (KS == 1 || KS == 2) && NQ >= 1 && NQ <= 2, "the key split: 2 parts");
+    extern __shared__ unsigned char ft_raw[];
+    const unsigned base = (hg_smem_addr(ft_raw) + 1023u) & ~1023u;
+    const unsigned sq = base, skv = sq + NQ * QB, bars = skv + ST * STG;
+    auto full = [&](int s) { return bars + 8u * (unsigned)(1 + s); };
+    auto empty = [&](int s) { return bars + 8u * (unsigned)(1 + ST + s); };
+    const int tid = threadIdx.x, wg = tid >> 7, warp = (tid >> 5) & 3, lane = tid & 31, g = lane >> 2, t4 = lane & 3;
+    const int qg = wg % NQ, part = wg / NQ;
+    const int h = blockIdx.y, z = blockIdx.z, kh = h / (heads / kv_heads);
+    const int q0 = blockIdx.x * 64 * NQ;
+    const int ntiles = (nf + FT_BN - 1) / FT_BN;
+    // The part's tiles t0 .. t1 (part 0 takes the odd one).
+    const int per = (ntiles + KS - 1) / KS;
+    const int t0 = min(ntiles, part * per), t1 = min(ntiles, t0 + per);
+    const bool producer = tid == part * NQ * 128;
+    const float NEG_INF = CG_NEG_INF;
+    // Tile t (t0 <= t < t1) sits in the part's stage (t − t0) % SP, its round (t − t0) / SP.
+    auto slot = [&](int t) { return part * SP + (t - t0) % SP; };
+    auto stage_of = [&](int t) { return skv + (unsigned)slot(t) * STG; };
+    auto load = [&](int t) {
+        const unsigned st = stage_of(t), bar = full(slot(t));
+        hg_mb_expect_tx(bar, STG);
+#pragma unroll
+        for (int b = 0; b < DB; ++b) hg_tma4d(st + b * FT_BOX, tk, 64 * b, kh, t * FT_BN, z, bar);
+#pragma unroll
+        for (int b = 0; b < DB; ++b) hg_tma4d(st + (DB + b) * FT_BOX, tv, 64 * b, kh, t * FT_BN, z, bar);
+    };
+    // Shared memory only, so before the grid wait (programmatic dependent launch overlaps the kernel ahead).
+    if (tid == 0) {
+        hg_mb_init(bars, 1);
+        for (int s = 0; s < ST; ++s) {
+            hg_mb_init(full(s), 1);
+            hg_mb_init(empty(s), 4 * NQ);  // the warps of the part that owns the stage
+        }
+        asm volatile("fence.mbarrier_init.release.cluster;\n" ::: "memory");
+        asm volatile("prefetch.tensormap [%0];\n" ::"l"((unsigned long long)tq) : "memory");
+        asm volatile("prefetch.tensormap [%0];\n" ::"l"((unsigned long long)tk) : "memory");
+        asm volatile("prefetch.tensormap [%0];\n" ::"l"((unsigned long long)tv) : "memory");
+    }
+    __syncthreads();
+    cg_grid_wait();  // the qkv GEMM's output is visible from here on
+    if (tid == 0) {
+        hg_mb_expect_tx(bars, NQ * QB);
+#pragma unroll
+        for (int w = 0; w < NQ; ++w)
+#pragma unroll
+            for (int b = 0; b < DB; ++b) hg_tma4d(sq + w * QB + b * FT_BOX, tq, 64 * b, h, q0 + 64 * w, z, bars);
+    }
+    if (producer)
+        for (int t = t0; t < t0 + SP && t < t1; ++t) load(t);
+    float o[NO];
+    float sc[32];
+    unsigned pa[4][4];
+#pragma unroll
+    for (int i = 0; i < NO; ++i) o[i] = 0.0f;
+#pragma unroll
+    for (int i = 0; i < 32; ++i) sc[i] = 0.0f;
+    FtRows st{NEG_INF, NEG_INF, 0.0f, 0.0f, 1.0f, 1.0f};
+    const unsigned qa = sq + qg * QB;
+    hg_mb_wait(bars, 0);
+    for (int t = t0; t < t1; ++t) {
+        hg_mb_wait(full(slot(t)), (unsigned)((t - t0) / SP) & 1u);
+        const unsigned kb = stage_of(t);
+        hg_reg_fence<32>(sc);
+        hg_wg_fence();
+#pragma unroll
+        for (int kk = 0; kk < KSL; ++kk) {
+            const unsigned off = (unsigned)(kk >> 2) * FT_BOX + (unsigned)(kk & 3) * 32u;
+            hg_wgmma64(sc, hg_desc(qa + off), hg_desc(kb + off), kk);
+        }
+        hg_wg_commit();
+        hg_wg_wait<0>();
+        hg_reg_fence<32>(sc);
+        ft_mask(sc, t, ntiles, nf, t4, nullptr);
+        ft_softmax(sc, pa, st, scale_log2);
+#pragma unroll
+        for (int j = 0; j < NO / 4; ++j) {
+            o[4 * j] *= st.al0;
+            o[4 * j + 1] *= st.al0;
+            o[4 * j + 2] *= st.al1;
+            o[4 * j + 3] *= st.al1;
+        }
+        hg_reg_fence<NO>(o);
+        hg_wg_fence();
+        const unsigned vb = kb + DB * FT_BOX;
+#pragma unroll
+        for (int kk = 0; kk < 4; ++kk) {
+            if constexpr (DB == 2) hg_wgmma_rs128_mn(o, pa[kk], hg_desc_mn(vb + (unsigned)kk * 2048u, FT_BOX));
+            else hg_wgmma_rs64_mn(o, pa[kk], hg_desc_mn(vb + (unsigned)kk * 2048u, FT_BOX));
+        }
+        hg_wg_commit();
+        hg_wg_wait<0>();
+        hg_reg_fence<NO>(o);
+        // The stage is free once every warp of the part has both products; the part's producer refills it.
+        if (lane == 0) hg_mb_arrive(empty(slot(t)));
+        if (producer && t + SP < t1) {
+            hg_mb_wait(empty(slot(t)), (unsigned)((t - t0) / SP) & 1u);
+            load(t + SP);
+        }
+        __syncwarp();  // warp 0 reconverged before its next wgmma (.aligned)
+    }
+    if constexpr (KS == 2) {
+        // Every warpgroup has waited for its last products, so the stages are free: part 1 leaves its O, m and l
+        // there and part 0 merges them into its own (as the decoder kernel; a part with no finite score weighs 0).
+        __syncthreads();
+        float* mb = reinterpret_cast<float*>(ft_raw + (skv - hg_smem_addr(ft_raw)));
+        constexpr int P = 128 * NQ;
+        const int j = tid - part * P;
+        if (part == 1) {
+#pragma unroll
+            for (int e = 0; e < NO; ++e) mb[e * P + j] = o[e];
+            mb[NO * P + j] = st.m0;
+            mb[(NO + 1) * P + j] = st.m1;
+            mb[(NO + 2) * P + j] = st.l0;
+            mb[(NO + 3) * P + j] = st.l1;
+        }
+        __syncthreads();
+        if (part == 1) return;
+        const float mb0 = mb[NO * P + j], mb1 = mb[(NO + 1) * P + j];
+        const float mn0 = fmaxf(st.m0, mb0), mn1 = fmaxf(st.m1, mb1);
+        const float mu0 = mn0 == NEG_INF ? 0.0f : mn0, mu1 = mn1 == NEG_INF ? 0.0f : mn1;
+        const float fa0 = ft_ex2(st.m0 - mu0), fa1 = ft_ex2(st.m1 - mu1);
+        const float fb0 = ft_ex2(mb0 - mu0), fb1 = ft_ex2(mb1 - mu1);
+        st.l0 = st.l0 * fa0 + mb[(NO + 2) * P + j] * fb0;
+        st.l1 = st.l1 * fa1 + mb[(NO + 3) * P + j] * fb1;
+        st.m0 = mn0;
+        st.m1 = mn1;
+#pragma unroll
+        for (int q = 0; q < NO / 4; ++q) {
+            o[4 * q] = o[4 * q] * fa0 + mb[(4 * q) * P + j] * fb0;
+            o[4 * q + 1] = o[4 * q + 1] * fa0 + mb[(4 * q + 1) * P + j] * fb0;
+            o[4 * q + 2] = o[4 * q + 2] * fa1 + mb[(4 * q + 2) * P + j] * fb1;
+            o[4 * q + 3] = o[4 * q + 3] * fa1 + mb[(4 * q + 3) * P + j] * fb1;
+        }
+    }
+    float l0 = st.l0, l1 = st.l1;
+    const float m0 = st.m0, m1 = st.m1;
+    l0 += __shfl_xor_sync(0xffffffffu, l0, 1);
+    l0 += __shfl_xor_sync(0xffffffffu, l0, 2);
+    l1 += __shfl_xor_sync(0xffffffffu, l1, 1);
+    l1 += __shfl_xor_sync(0xffffffffu, l1, 2);
+    const float nan = __uint_as_float(0x7fc00000u);
+    // O's first DO columns (n-tiles j < CH) into the warpgroup's Q buffer, free since its last S landed, in Q's layout.
+#pragma unroll
+    for (int hh = 0; hh < 2; ++hh) {
+        const int r = warp * 16 + g + 8 * hh;
+        const float lt = hh ? l1 : l0, mt = hh ? m1 : m0;
+        const float inv = 1.0f / lt;
+#pragma unroll
+        for (int j = 0; j < CH; ++j) {
+            float x0, x1;
+            if (nf == 0) {
+                x0 = 0.0f;
+                x1 = 0.0f;
+            } else if (mt == NEG_INF) {  // every score was −inf
+                x0 = nan;
+                x1 = nan;
+            } else {
+                x0 = o[4 * j + 2 * hh] * inv;
+                x1 = o[4 * j + 2 * hh + 1] * inv;
+            }
+            const bf16 y0 = from_f32<bf16>(x0), y1 = from_f32<bf16>(x1);
+            const unsigned a = qa + (unsigned)(j >> 3) * FT_BOX + ft_swz(r, j & 7) + 4u * (unsigned)t4;
+            asm volatile("st.shared.b32 [%0], %1;\n" ::"r"(a), "r"((unsigned)y0.bits | ((unsigned)y1.bits << 16))
+                         : "memory");
+        }
+    }
+    // The warpgroup's own 128 threads (named barrier 1 + qg; 0 is __syncthreads', which part 1 has left).
+    asm volatile("bar.sync %0, 128;\n" ::"r"(1 + qg) : "memory");
+    const long long rs = (long long)heads * DO;
+    const int wt = tid & 127;
+    for (int idx = wt; idx < 64 * CH; idx += 128) {
+        const int r = idx / CH, cc = idx - r * CH;
+        const int i = q0 + qg * 64 + r;
+        if (i >= nq) continue;
+        const unsigned a = qa + (unsigned)(cc >> 3) * FT_BOX + ft_swz(r, cc & 7);
+        unsigned v0, v1, v2, v3;
+        asm volatile("ld.shared.v4.b32 {%0, %1, %2, %3}, [%4];\n"
+                     : "=r"(v0), "=r"(v1), "=r"(v2), "=r"(v3)
+                     : "r"(a)
+                     : "memory");
+        const bf16* dst = out + (long long)z * out_zstride + (long long)i * rs + (long long)h * DO + cc * 8;
+        asm volatile("st.global.v4.b32 [%0], {%1, %2, %3, %4};\n" ::"l"(dst), "r"(v0), "r"(v1), "r"(v2), "r"(v3)
+                     : "memory");
+    }
+}
+
+// FTV_KERNEL(name, DB, KSL, DO, ST, NQ, KS): tq over q, tk / tv over k / v (attention_flash_tmav.rs: dims d, heads,
+// rows, views).
+#define FTV_KERNEL(NAME, DB, KSL, DO, ST, NQ, KS)                                                                  \
+    extern "C" __global__ void __launch_bounds__(128 * NQ * KS, 1)                                                 \
+        NAME(const __grid_constant__ HgTmaMap tq, const __grid_constant__ HgTmaMap tk,                             \
+             const __grid_constant__ HgTmaMap tv, bf16* out, int nq, int nf, int heads, int kv_heads,              \
+             long long out_zstride, float scale_log2) {                                                            \
+        attention_flash_tmav_k<DB, KSL, DO, ST, NQ, KS>(&tq, &tk, &tv, out, nq, nf, heads, kv_heads, out_zstride,  \
+                                                        scale_log2);                                               \
+    }
+
+// DINOv2 (one box a row): 64-row CTAs with the 5 key tiles of 261 tokens resident (8 + 80 KB); 128-row CTAs sharing
+// them (16 + 80 KB); the key split, 3 + 2 tiles through 3 stages a part (8 + 96 KB). SigLIP (two boxes a row, dims
+// 72.. zero): the same three over its 4 tiles (16 + 128, 32 + 128, 16 + 128 KB: 2 + 2 tiles).
+FTV_KERNEL(attention_flash_tmav_d64, 1, 4, 64, 5, 1, 1)
+FTV_KERNEL(attention_flash_tmav2_d64, 1, 4, 64, 5, 2, 1)
+FTV_KERNEL(attention_flash_tmavs_d64, 1, 4, 64, 6, 1, 2)
+FTV_KERNEL(attention_flash_tmav_d72, 2, 5, 72, 4, 1, 1)
+FTV_KERNEL(attention_flash_tmav2_d72, 2, 5, 72, 4, 2, 1)
+FTV_KERNEL(attention_flash_tmavs_d72, 2, 5, 72, 4, 1, 2)

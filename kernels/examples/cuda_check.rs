@@ -780,7 +780,7 @@ fn attn_bench(gpu: &Device) -> Result<Vec<String>> {
 fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
     use cleangate_kernels::cuda::attention_flash::{
         flash_kernel_for, flash_kernel_for_launch, flash_part_len, launch_flash_raw, set_flash_variant, tma_kernel_for,
-        FlashRaw, FLASH_VARIANTS,
+        tma_vision_kernel_for, FlashRaw, FLASH_VARIANTS,
     };
     use cleangate_kernels::cuda::attention_flash_tma as tma;
     use cudarc::driver::sys::CUfunction_attribute;
@@ -883,7 +883,9 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
             // launch_attention's own FlashRaw does not vouch for distinct base rows, so a base launch stays off them.
             let fr = FlashRaw { base_distinct: false, ..raw(1, 0, None)? };
             let tma_pick = tma_kernel_for(&kern, s, &fr, ptr(&out, s)?, false)?;
-            let exact = tma_pick.is_none() && !fk.is_wgmma() && fk.groups <= 1;
+            // The ViTs' shapes on the vision TMA kernels (attention_flash_tmav), likewise held to the tolerance.
+            let vis_pick = tma_vision_kernel_for(&kern, &fr, ptr(&out, s)?, false);
+            let exact = tma_pick.is_none() && vis_pick.is_none() && !fk.is_wgmma() && fk.groups <= 1;
             let (same, verdict) = match &reference {
                 None => {
                     reference = Some(bits);
@@ -927,10 +929,11 @@ fn flash_variant_bench(gpu: &Device) -> Result<(Vec<String>, usize)> {
                 med,
                 min,
                 flop / (med * 1e-3) / 1e12,
-                match tma_pick {
+                match (tma_pick, vis_pick) {
                     // The mma.sync kernel's attributes say nothing about what ran.
-                    Some((wg, lp)) => format!("TMA: {}", tma::function(wg, lp)),
-                    None => format!(
+                    (Some((wg, lp)), _) => format!("TMA: {}", tma::function(wg, lp)),
+                    (None, Some(vk)) => format!("TMA: {}", vk.name),
+                    (None, None) => format!(
                         "{regs} regs, {local} B local, {occ} blocks/SM of {} warps × {} m-tiles ({})",
                         fk.warps, fk.m_tiles, fk.name
                     ),

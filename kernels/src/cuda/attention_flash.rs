@@ -515,6 +515,21 @@ pub fn tma_kernel_for(
     Ok(super::attention_flash_tma::choice(c, stats, sm_count(s)?, forced))
 }
 
+/// The ViTs' TMA kernel `launch_flash_raw` runs `c` on with its output at `op` (`stats`: the launch wants the
+/// statistics), or None: the kernels off or not loaded, a benchmark variant selected, `op` not 16-byte aligned, or
+/// `attention_flash_tmav::kernel_for` refusing the launch.
+pub fn tma_vision_kernel_for(
+    k: &Kernels,
+    c: &FlashRaw,
+    op: u64,
+    stats: bool,
+) -> Option<super::attention_flash_tmav::VisionKernel> {
+    if !k.tma_vision || flash_variant().is_some() || !op.is_multiple_of(16) {
+        return None;
+    }
+    super::attention_flash_tmav::kernel_for(c, stats, super::attention_flash_tmav::shape()?)
+}
+
 impl FlashRaw {
     /// The packed row strides (heads·d, kv_heads·d) of separate q and k/v tensors.
     pub fn dense_strides(heads: usize, kv_heads: usize, d: usize) -> (usize, usize) {
@@ -729,6 +744,11 @@ pub unsafe fn launch_flash_raw(k: &Kernels, s: &CudaStream, c: &FlashRaw, op: u6
     if let Some((wg, lp)) = tma_kernel_for(k, s, c, op, sm != 0 || sl != 0)? {
         // SAFETY: the caller's contract is launch_flash_raw's, which is the TMA launcher's; `choice` accepted c.
         return unsafe { super::attention_flash_tma::launch(k, s, c, op, wg, lp) };
+    }
+    // The ViTs' launches (head dims 64 and 72, the views in grid z) likewise.
+    if let Some(kern) = tma_vision_kernel_for(k, c, op, sm != 0 || sl != 0) {
+        // SAFETY: as above; `kernel_for` accepted c.
+        return unsafe { super::attention_flash_tmav::launch(k, s, c, op, kern) };
     }
     ensure!(c.rope == 0, OP, "RoPE in the kernel (FlashRaw::rope) needs a launch the TMA kernels take (takes_rope)");
     let kern = flash_kernel_for_launch(k, s, c)?;

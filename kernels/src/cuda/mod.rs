@@ -16,6 +16,7 @@ pub mod acc_gemm;
 pub mod attention;
 pub mod attention_flash;
 pub mod attention_flash_tma;
+pub mod attention_flash_tmav;
 pub mod blas;
 pub mod fused;
 pub mod gemm_candidates;
@@ -233,7 +234,23 @@ pub const HOPPER_GEMM_FAMILY: Family = Family {
 pub const TMA_FLASH_FAMILY: Family = Family {
     name: "attention_flash_tma",
     src: concat!(include_str!("../../cuda/hopper.cuh"), include_str!("../../cuda/attention_flash_tma.cu")),
-    functions: attention_flash_tma::TMA_FLASH_FUNCTIONS,
+    functions: &TMA_FAMILY_FUNCTIONS,
+};
+
+/// The TMA flash family's entry points: the decoder's (`attention_flash_tma`), then the ViTs' (`attention_flash_tmav`).
+const TMA_FAMILY_FUNCTIONS: [&str; 12] = {
+    let (d, v) = (attention_flash_tma::TMA_FLASH_FUNCTIONS, attention_flash_tmav::FUNCTIONS);
+    let mut all = [""; 12];
+    let mut i = 0;
+    while i < d.len() {
+        all[i] = d[i];
+        i += 1;
+    }
+    while i < d.len() + v.len() {
+        all[i] = v[i - d.len()];
+        i += 1;
+    }
+    all
 };
 
 /// The entry points of attention_flash.cu (one per padded head dim, see `attention_flash::FLASH_HEAD_DIMS`).
@@ -282,6 +299,9 @@ pub struct Kernels {
     /// The TMA flash kernels are loaded and wanted (`attention_flash_tma::wanted`): the launches they accept
     /// (`attention_flash_tma::choice`) use them.
     pub tma_flash: bool,
+    /// The ViTs' TMA flash kernels are loaded and wanted (both switches: `attention_flash_tma::wanted`,
+    /// `attention_flash_tmav::wanted`): the launches `attention_flash_tmav::kernel_for` accepts use them.
+    pub tma_vision: bool,
 }
 
 /// Families whose build or load failure is not fatal: their functions are missing and their users fall back
@@ -398,9 +418,12 @@ impl Kernels {
         let wgmma_flash =
             attention_flash::wgmma_wanted() && HOPPER_FLASH_FAMILY.functions.iter().all(|f| funcs.contains_key(f));
         let acc_gemm = HOPPER_GEMM_FAMILY.functions.iter().all(|f| funcs.contains_key(f));
-        let tma_flash =
-            attention_flash_tma::wanted() && TMA_FLASH_FAMILY.functions.iter().all(|f| funcs.contains_key(f));
-        Ok(Kernels { funcs, stats, compiler, optional_errors, wgmma_flash, acc_gemm, tma_flash })
+        let tma_flash = attention_flash_tma::wanted()
+            && attention_flash_tma::TMA_FLASH_FUNCTIONS.iter().all(|f| funcs.contains_key(f));
+        let tma_vision = attention_flash_tma::wanted()
+            && attention_flash_tmav::wanted()
+            && attention_flash_tmav::FUNCTIONS.iter().all(|f| funcs.contains_key(f));
+        Ok(Kernels { funcs, stats, compiler, optional_errors, wgmma_flash, acc_gemm, tma_flash, tma_vision })
     }
 
     /// The loaded function `name` (`<op>_<dtype>`).

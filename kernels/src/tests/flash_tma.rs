@@ -214,3 +214,120 @@ fn tma_flash_matches_the_mma_sync_kernel() {
         }
     }
 }
+
+/// A ViT launch: `batch` sequences of nq query rows and nf keys, q, k and v read in place from one fused qkv buffer
+/// (max(nq, nf) rows a sequence), `heads` / `kv_heads` heads of `d`; `nan`: query row 1 of the last sequence has a NaN
+/// in head 0.
+struct VitCase {
+    batch: usize,
+    nq: usize,
+    nf: usize,
+    heads: usize,
+    kv_heads: usize,
+    d: usize,
+    nan: bool,
+}
+
+/// The output (batch · nq, heads·d) as f32 of `c` on the ViTs' TMA kernel of that shape, or (None) on the mma.sync
+/// kernel, which a launch with statistics always gets (`attention_flash_tmav::kernel_for` refuses those).
+fn run_vit(dev: &Device, c: &VitCase, tma: Option<crate::cuda::attention_flash_tmav::Shape>) -> Vec<f32> {
+    use crate::cuda::attention_flash::flash_padded_dim;
+    use crate::cuda::attention_flash_tmav as tmav;
+    let Device::Cuda(b) = dev else { unreachable!() };
+    let (s, k) = (&b.stream, b.kernels().expect("kernels"));
+    let (qc, kc) = (c.heads * c.d, c.kv_heads * c.d);
+    let rows = c.nq.max(c.nf);
+    let (q_rs, kv_rs) = FlashRaw::fused_qkv_strides(c.heads, c.kv_heads, c.d);
+    let mut r = Rng::new(17 + c.nq as u64 * 5 + c.nf as u64 + c.d as u64);
+    let mut v = r.vec_normal(c.batch * rows * q_rs, 1.0);
+    if c.nan {
+        v[((c.batch - 1) * rows + 1) * q_rs] = f32::NAN;
+    }
+    let qkv = bf16_t(&[c.batch * rows, q_rs], v, dev);
+    let pos: Vec<i32> = (0..rows as i32).collect();
+    let pos = i32_on(&pos, dev);
+    let mut out = Tensor::zeros(&[c.batch * c.nq, qc], DType::Bf16, dev).expect("out");
+    let mut sm = Tensor::zeros(&[c.batch * c.nq * c.heads], DType::F32, dev).expect("m");
+    let mut sl = Tensor::zeros(&[c.batch * c.nq * c.heads], DType::F32, dev).expect("l");
+    let base = ptr(&qkv, s).expect("ptr");
+    let fr = FlashRaw {
+        nq: c.nq,
+        nf: c.nf,
+        heads: c.heads,
+        kv_heads: c.kv_heads,
+        d: c.d,
+        dp: flash_padded_dim(c.d).expect("a flash dim"),
+        qp: base,
+        qpos: ptr(&pos, s).expect("ptr"),
+        kp: base + (qc * 2) as u64,
+        vp: base + ((qc + kc) * 2) as u64,
+        kvp: ptr(&pos, s).expect("ptr"),
+        batch: c.batch,
+        zstride: c.nq * qc,
+        zstride_in: rows * q_rs,
+        q_rs,
+        kv_rs,
+        splits: 1,
+        key_groups: Some(false),
+        ..Default::default()
+    };
+    let op = ptr_mut(&mut out, s).expect("ptr");
+    if let Some(shape) = tma {
+        let kern = tmav::kernel_for(&fr, false, shape).expect("a ViT launch");
+        // SAFETY: every address above is a live tensor of the sizes FlashRaw documents for these dims (q, k, v: batch ·
+        // rows rows of q_rs; out: batch · nq rows of heads·d), and kernel_for accepted the launch.
+        unsafe { tmav::launch(&k, s, &fr, op, kern).expect("tmav launch") }
+    } else {
+        let (mp, lp) = (ptr_mut(&mut sm, s).expect("ptr"), ptr_mut(&mut sl, s).expect("ptr"));
+        // SAFETY: as above, with the statistics batch·nq·heads f32 each.
+        unsafe { launch_flash_raw(&k, s, &fr, op, mp, lp).expect("flash launch") }
+    }
+    out.to_vec_f32().expect("to host")
+}
+
+/// The ViTs' TMA kernels, every shape (64- and 128-row CTAs, the key split), against the mma.sync kernel: DINOv2's and
+/// SigLIP's launches (2 views × 16 heads), one sequence, GQA with query and key counts apart, more key tiles than
+/// stages (refills), a tiny launch (the split's second part without a tile), and a NaN query whose row-head alone is
+/// NaN.
+#[test]
+fn tma_vision_flash_matches_the_mma_sync_kernel() {
+    use crate::cuda::attention_flash_tmav::{self as tmav, Shape};
+    const SHAPES: [Shape; 3] = [Shape::Rows64, Shape::Rows128, Shape::Split];
+    let case = |batch, nq, nf, heads, kv_heads, d, nan| VitCase { batch, nq, nf, heads, kv_heads, d, nan };
+    let cases = [
+        case(2, 261, 261, 16, 16, 64, true),
+        case(2, 256, 256, 16, 16, 72, true),
+        case(1, 261, 261, 16, 16, 64, false),
+        case(2, 70, 130, 4, 2, 72, false),
+        case(2, 130, 700, 2, 2, 64, true),
+        case(2, 100, 600, 4, 2, 72, true),
+        case(1, 3, 5, 2, 2, 72, false),
+        case(3, 64, 64, 2, 1, 64, false),
+    ];
+    for dev in test_devices().into_iter().filter(|d| d.is_cuda()) {
+        let Device::Cuda(b) = &dev else { unreachable!() };
+        if !tmav::loaded(&b.kernels().expect("kernels")) {
+            eprintln!("{}: no TMA flash kernels (an sm_90 card only); nothing to compare", dev.name());
+            continue;
+        }
+        for (c, shape) in cases.iter().flat_map(|c| SHAPES.map(|sh| (c, sh))) {
+            let want = run_vit(&dev, c, None);
+            let got = run_vit(&dev, c, Some(shape));
+            let what = format!(
+                "{} × {} rows × {} keys, {}/{} heads, d {}, {shape:?}",
+                c.batch, c.nq, c.nf, c.heads, c.kv_heads, c.d
+            );
+            let nan_mismatch = got.iter().zip(&want).filter(|(x, y)| x.is_nan() != y.is_nan()).count();
+            assert_eq!(nan_mismatch, 0, "{what}: NaN in one output only");
+            let nans = got.iter().filter(|x| x.is_nan()).count();
+            assert_eq!(nans, if c.nan { c.d } else { 0 }, "{what}: the NaN query's row-head only");
+            let (mut num, mut den) = (0.0f64, 0.0f64);
+            for (x, y) in got.iter().zip(&want).filter(|(x, _)| !x.is_nan()) {
+                num += ((x - y) as f64).powi(2);
+                den += (*y as f64).powi(2);
+            }
+            let rel = (num / den.max(1e-30)).sqrt();
+            assert!(rel < 5e-3, "{what}: rel L2 {rel:.2e} against the mma.sync kernel");
+        }
+    }
+}
