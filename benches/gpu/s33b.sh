@@ -12,7 +12,7 @@ source "$here/common.sh"
 gpu_packed_out s33b
 gpu_setup s33b
 gpu_ptxas_tma
-grep -E "Compiling entry|Used|spill" "$OUT/ptxas.txt" | grep -B1 -A1 tmav | head -24
+grep -A3 "Compiling entry function 'attention_flash_tmav" "$OUT/ptxas.txt" | grep -E "entry|Used|spill" | head -24
 CLEANGATE_CUDA_TESTS=1 timeout 100 "$BIN/kernels_tests" --test-threads 4 tma > "$OUT/kernels_tests.log" 2>&1
 rcs="$rcs kernels_tma=$?"
 grep -hE "^test result|FAILED|panicked at" "$OUT/kernels_tests.log" | head -6
