@@ -495,9 +495,9 @@ impl OftPolicy {
     }
 
     /// Chooses the ViT branches' cuBLASLt algorithms by timing the whole embedding stage on `input`
-    /// (`cleangate_kernels::algo_search`: one GEMM shape at a time, each candidate the median of `runs`
-    /// synchronised embeds after one untimed embed that captures the graph; a pick must beat the current one by
-    /// 0.5 %). Leaves the picks in place; after an error, the heuristic's. None where this policy has no embedding
+    /// (`cleangate_kernels::algo_search`: one GEMM shape at a time, each candidate the median vision stage of `runs`
+    /// synchronised embeds, by the serve's stage clock, after one untimed embed that captures the graph; a pick must
+    /// beat the current one by 0.5 %). Leaves the picks in place; after an error, the heuristic's. None where this policy has no embedding
     /// graph. Seconds of work.
     pub fn tune_vision_gemms(
         &self,
@@ -513,10 +513,16 @@ impl OftPolicy {
             let mut t = Vec::with_capacity(runs.max(1));
             for _ in 0..runs.max(1) {
                 self.device.synchronize()?;
-                let t0 = std::time::Instant::now();
-                self.embed(input)?;
+                // The serve's own vision stage (GPU time from the views' copy queued to the embeddings done), not the
+                // host's wall time around `embed`: that also held the host's checks and the pageable copy of the
+                // views (0.05–0.2 ms that vary from run to run on these hosts, against the 0.5 % margin's ≈ 12 µs),
+                // and in session 33 two processes of one binary left with vision stages 0.1 ms apart (s33c).
+                let mut clock = super::stage_clock::StageClock::start(&self.device);
+                self.embed_marked(input, &mut || clock.uploaded())?;
+                clock.embedded();
+                clock.decoded();
                 self.device.synchronize()?;
-                t.push(t0.elapsed().as_secs_f64() * 1e3);
+                t.push(clock.finish().vision.as_secs_f64() * 1e3);
             }
             t.sort_by(|a, b| a.total_cmp(b));
             Ok(t[t.len() / 2])
