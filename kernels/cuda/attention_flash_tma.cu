@@ -175,6 +175,114 @@ __device__ __forceinline__ void ft_rescale(float (&o)[64], const FtRows& st) {
     }
 }
 
+// Thread 0's set-up of a CTA (shared memory and the maps only, so before the grid wait: under programmatic dependent
+// launch it overlaps the kernel ahead): the Q barrier at bars, then full[st] (one arrival: the producer's expect_tx)
+// and empty[st] (`warps` arrivals: the warps of the part that owns the stage), and the three maps' prefetch.
+__device__ __forceinline__ void ft_init_barriers(unsigned bars, int st, unsigned warps, const HgTmaMap* tq,
+                                                 const HgTmaMap* tk, const HgTmaMap* tv) {
+    hg_mb_init(bars, 1);
+    for (int s = 0; s < st; ++s) {
+        hg_mb_init(bars + 8u * (unsigned)(1 + s), 1);
+        hg_mb_init(bars + 8u * (unsigned)(1 + st + s), warps);
+    }
+    asm volatile("fence.mbarrier_init.release.cluster;\n" ::: "memory");
+    asm volatile("prefetch.tensormap [%0];\n" ::"l"((unsigned long long)tq) : "memory");
+    asm volatile("prefetch.tensormap [%0];\n" ::"l"((unsigned long long)tk) : "memory");
+    asm volatile("prefetch.tensormap [%0];\n" ::"l"((unsigned long long)tv) : "memory");
+}
+
+// The key split's merge (KS = 2), after every warpgroup has waited for its last products (so the stages are free):
+// part 1's thread j leaves its O (NO floats), m and l in the stages at mb (element e at e·P + j: consecutive threads,
+// consecutive words), and part 0's thread j merges them into its own, FlashAttention's combine of two key ranges (a
+// part that saw no finite score has m = −inf and weighs 0). P: the threads of a part.
+template <int NO, int P> __device__ __forceinline__ void ft_park(const float (&o)[NO], const FtRows& st, float* mb, int j) {
+#pragma unroll
+    for (int e = 0; e < NO; ++e) mb[e * P + j] = o[e];
+    mb[NO * P + j] = st.m0;
+    mb[(NO + 1) * P + j] = st.m1;
+    mb[(NO + 2) * P + j] = st.l0;
+    mb[(NO + 3) * P + j] = st.l1;
+}
+template <int NO, int P> __device__ __forceinline__ void ft_merge(float (&o)[NO], FtRows& st, const float* mb, int j) {
+    const float NEG_INF = CG_NEG_INF;
+    const float mb0 = mb[NO * P + j], mb1 = mb[(NO + 1) * P + j];
+    const float mn0 = fmaxf(st.m0, mb0), mn1 = fmaxf(st.m1, mb1);
+    const float mu0 = mn0 == NEG_INF ? 0.0f : mn0, mu1 = mn1 == NEG_INF ? 0.0f : mn1;
+    const float fa0 = ft_ex2(st.m0 - mu0), fa1 = ft_ex2(st.m1 - mu1);
+    const float fb0 = ft_ex2(mb0 - mu0), fb1 = ft_ex2(mb1 - mu1);
+    st.l0 = st.l0 * fa0 + mb[(NO + 2) * P + j] * fb0;
+    st.l1 = st.l1 * fa1 + mb[(NO + 3) * P + j] * fb1;
+    st.m0 = mn0;
+    st.m1 = mn1;
+#pragma unroll
+    for (int q = 0; q < NO / 4; ++q) {
+        o[4 * q] = o[4 * q] * fa0 + mb[(4 * q) * P + j] * fb0;
+        o[4 * q + 1] = o[4 * q + 1] * fa0 + mb[(4 * q + 1) * P + j] * fb0;
+        o[4 * q + 2] = o[4 * q + 2] * fa1 + mb[(4 * q + 2) * P + j] * fb1;
+        o[4 * q + 3] = o[4 * q + 3] * fa1 + mb[(4 * q + 3) * P + j] * fb1;
+    }
+}
+
+// The epilogue of a warpgroup's 64 rows: O's first CH n-tiles (8 columns each), normalised and rounded, into the
+// warpgroup's Q buffer at qa (free once its last S has landed) in Q's swizzled layout (a warp's 32 words in 32 banks;
+// n-tile j is 16-byte chunk j % 8 of box j / 8), then, after the warpgroup's named barrier (1 + qg; 0 is
+// __syncthreads'), the rows leave as 16-byte stores: row r (query row0 + r, skipped from nq on) to out_rows + (row0 +
+// r)·rs, CH chunks. The 4-byte stores from the fragments straight to global memory were ≈ 12 % of tma2's stall
+// samples at 375 rows (ncu, s30d). Semantics: nf = 0 gives zeros, a row-head whose scores were all −inf NaN.
+template <int CH>
+__device__ __forceinline__ void ft_store_o(const float* o, const FtRows& st, int nf, unsigned qa, int qg, bf16* out_rows,
+                                           long long rs, int row0, int nq) {
+    const int tid = threadIdx.x, warp = (tid >> 5) & 3, lane = tid & 31, g = lane >> 2, t4 = lane & 3;
+    const float NEG_INF = CG_NEG_INF;
+    float l0 = st.l0, l1 = st.l1;
+    const float m0 = st.m0, m1 = st.m1;
+    l0 += __shfl_xor_sync(0xffffffffu, l0, 1);
+    l0 += __shfl_xor_sync(0xffffffffu, l0, 2);
+    l1 += __shfl_xor_sync(0xffffffffu, l1, 1);
+    l1 += __shfl_xor_sync(0xffffffffu, l1, 2);
+    const float nan = __uint_as_float(0x7fc00000u);
+#pragma unroll
+    for (int hh = 0; hh < 2; ++hh) {
+        const int r = warp * 16 + g + 8 * hh;
+        const float lt = hh ? l1 : l0, mt = hh ? m1 : m0;
+        const float inv = 1.0f / lt;
+#pragma unroll
+        for (int j = 0; j < CH; ++j) {
+            float x0, x1;
+            if (nf == 0) {
+                x0 = 0.0f;
+                x1 = 0.0f;
+            } else if (mt == NEG_INF) {  // every score was −inf
+                x0 = nan;
+                x1 = nan;
+            } else {
+                x0 = o[4 * j + 2 * hh] * inv;
+                x1 = o[4 * j + 2 * hh + 1] * inv;
+            }
+            const bf16 y0 = from_f32<bf16>(x0), y1 = from_f32<bf16>(x1);
+            const unsigned a = qa + (unsigned)(j >> 3) * FT_BOX + ft_swz(r, j & 7) + 4u * (unsigned)t4;
+            asm volatile("st.shared.b32 [%0], %1;\n" ::"r"(a), "r"((unsigned)y0.bits | ((unsigned)y1.bits << 16))
+                         : "memory");
+        }
+    }
+    asm volatile("bar.sync %0, 128;\n" ::"r"(1 + qg) : "memory");
+    const int wt = tid & 127;
+#pragma unroll
+    for (int it = 0; it < (64 * CH + 127) / 128; ++it) {
+        const int idx = it * 128 + wt, r = idx / CH, cc = idx - r * CH;  // row r, 16-byte chunk cc
+        if (idx >= 64 * CH || row0 + r >= nq) continue;
+        const unsigned a = qa + (unsigned)(cc >> 3) * FT_BOX + ft_swz(r, cc & 7);
+        unsigned v0, v1, v2, v3;
+        asm volatile("ld.shared.v4.b32 {%0, %1, %2, %3}, [%4];\n"
+                     : "=r"(v0), "=r"(v1), "=r"(v2), "=r"(v3)
+                     : "r"(a)
+                     : "memory");
+        const bf16* dst = out_rows + (long long)(row0 + r) * rs + cc * 8;
+        asm volatile("st.global.v4.b32 [%0], {%1, %2, %3, %4};\n" ::"l"(dst), "r"(v0), "r"(v1), "r"(v2), "r"(v3)
+                     : "memory");
+    }
+}
+
 // The most base rows the bitmap holds (the launcher's limit: attention_flash_tma.rs MAX_BASE_ROWS).
 #define FT_MAX_BASE 4096
 
@@ -195,7 +303,7 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
     const unsigned sq = base, skv = sq + NQ * FT_Q_BYTES, bars = skv + ST * FT_STAGE;
     auto full = [&](int s) { return bars + 8u * (unsigned)(1 + s); };
     auto empty = [&](int s) { return bars + 8u * (unsigned)(1 + ST + s); };
-    const int tid = threadIdx.x, wg = tid >> 7, warp = (tid >> 5) & 3, lane = tid & 31, g = lane >> 2, t4 = lane & 3;
+    const int tid = threadIdx.x, wg = tid >> 7, lane = tid & 31, t4 = lane & 3;
     const int qg = wg % NQ, part = wg / NQ;  // this warpgroup's 64 query rows and its share of the key tiles
     const int h = blockIdx.y, kcol = (h / (heads / kv_heads)) * FT_D;
     const int q0 = blockIdx.x * 64 * NQ;
@@ -212,17 +320,7 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
         else ft_load_kv(st, tbk, tbv, kcol, (t - nft) * FT_BN, bar);
     };
     // Shared memory only, so before the grid wait: under programmatic dependent launch this overlaps the kernel ahead.
-    if (tid == 0) {
-        hg_mb_init(bars, 1);
-        for (int s = 0; s < ST; ++s) {
-            hg_mb_init(full(s), 1);
-            hg_mb_init(empty(s), 4 * NQ);  // the warps of the part that owns the stage
-        }
-        asm volatile("fence.mbarrier_init.release.cluster;\n" ::: "memory");
-        asm volatile("prefetch.tensormap [%0];\n" ::"l"((unsigned long long)tq) : "memory");
-        asm volatile("prefetch.tensormap [%0];\n" ::"l"((unsigned long long)tk) : "memory");
-        asm volatile("prefetch.tensormap [%0];\n" ::"l"((unsigned long long)tv) : "memory");
-    }
+    if (tid == 0) ft_init_barriers(bars, ST, 4 * NQ, tq, tk, tv);
     __syncthreads();
     cg_grid_wait();  // from here on the previous kernel's writes (q, k, v, the base rows) are visible
     if (tid == 0) {
@@ -408,97 +506,18 @@ __device__ __forceinline__ void attention_flash_tma_k(const HgTmaMap* tq, const 
         release(ntiles - 1);
     }
     if constexpr (KS == 2) {
-        // Every warpgroup has waited for its last products and every stage's loads have landed, so the stages are
-        // free: part 1 leaves its O, m and l there (element e of thread j at e·128·NQ + j: consecutive threads,
-        // consecutive words) and part 0 merges them into its own, FlashAttention's combine of two key ranges
-        // (a part that saw no finite score has m = −inf and weighs 0).
+        // Part 1's O, m and l go through the stages to part 0 (ft_park / ft_merge).
         __syncthreads();
         float* mb = reinterpret_cast<float*>(ft_raw + (skv - hg_smem_addr(ft_raw)));
-        constexpr int P = 128 * NQ;
-        const int j = tid - part * P;
-        if (part == 1) {
-#pragma unroll
-            for (int e = 0; e < 64; ++e) mb[e * P + j] = o[e];
-            mb[64 * P + j] = st.m0;
-            mb[65 * P + j] = st.m1;
-            mb[66 * P + j] = st.l0;
-            mb[67 * P + j] = st.l1;
-        }
+        const int j = tid - part * 128 * NQ;
+        if (part == 1) ft_park<64, 128 * NQ>(o, st, mb, j);
         __syncthreads();
         if (part == 1) return;
-        const float mb0 = mb[64 * P + j], mb1 = mb[65 * P + j];
-        const float mn0 = fmaxf(st.m0, mb0), mn1 = fmaxf(st.m1, mb1);
-        const float mu0 = mn0 == NEG_INF ? 0.0f : mn0, mu1 = mn1 == NEG_INF ? 0.0f : mn1;
-        const float fa0 = ft_ex2(st.m0 - mu0), fa1 = ft_ex2(st.m1 - mu1);
-        const float fb0 = ft_ex2(mb0 - mu0), fb1 = ft_ex2(mb1 - mu1);
-        st.l0 = st.l0 * fa0 + mb[66 * P + j] * fb0;
-        st.l1 = st.l1 * fa1 + mb[67 * P + j] * fb1;
-        st.m0 = mn0;
-        st.m1 = mn1;
-#pragma unroll
-        for (int q = 0; q < 16; ++q) {
-            o[4 * q] = o[4 * q] * fa0 + mb[(4 * q) * P + j] * fb0;
-            o[4 * q + 1] = o[4 * q + 1] * fa0 + mb[(4 * q + 1) * P + j] * fb0;
-            o[4 * q + 2] = o[4 * q + 2] * fa1 + mb[(4 * q + 2) * P + j] * fb1;
-            o[4 * q + 3] = o[4 * q + 3] * fa1 + mb[(4 * q + 3) * P + j] * fb1;
-        }
+        ft_merge<64, 128 * NQ>(o, st, mb, j);
     }
-    float l0 = st.l0, l1 = st.l1;
-    const float m0 = st.m0, m1 = st.m1;
-    l0 += __shfl_xor_sync(0xffffffffu, l0, 1);
-    l0 += __shfl_xor_sync(0xffffffffu, l0, 2);
-    l1 += __shfl_xor_sync(0xffffffffu, l1, 1);
-    l1 += __shfl_xor_sync(0xffffffffu, l1, 2);
-    const float nan = __uint_as_float(0x7fc00000u);
-    // The store goes through this warpgroup's Q buffer, free now (its last S has landed; with the key split the other
-    // part's O went to the stages): each thread's bf16 pairs into the rows' swizzled 16-byte chunks (Q's layout, so a
-    // warp's 32 words fall in 32 banks), then the warpgroup's 64 rows leave as 16-byte stores, 16 threads a row's
-    // 256 bytes. The 4-byte stores from the fragments straight to global memory were ≈ 12 % of tma2's stall samples at
-    // 375 rows (ncu, s30d).
-    const unsigned ob = qa;  // 2 boxes: dims 0..63, 64..127 (ft_swz within each)
-#pragma unroll
-    for (int hh = 0; hh < 2; ++hh) {
-        const int r = warp * 16 + g + 8 * hh;
-        const float lt = hh ? l1 : l0, mt = hh ? m1 : m0;
-        const float inv = 1.0f / lt;
-#pragma unroll
-        for (int j = 0; j < 16; ++j) {
-            float x0, x1;
-            if (nf == 0) {
-                x0 = 0.0f;
-                x1 = 0.0f;
-            } else if (mt == NEG_INF) {  // every score was −inf
-                x0 = nan;
-                x1 = nan;
-            } else {
-                x0 = o[4 * j + 2 * hh] * inv;
-                x1 = o[4 * j + 2 * hh + 1] * inv;
-            }
-            const bf16 y0 = from_f32<bf16>(x0), y1 = from_f32<bf16>(x1);
-            const unsigned a = ob + (unsigned)(j >> 3) * FT_BOX + ft_swz(r, j & 7) + 4u * (unsigned)t4;
-            asm volatile("st.shared.b32 [%0], %1;\n" ::"r"(a), "r"((unsigned)y0.bits | ((unsigned)y1.bits << 16))
-                         : "memory");
-        }
-    }
-    // The warpgroup's own 128 threads (named barrier 1 + qg; 0 is __syncthreads').
-    asm volatile("bar.sync %0, 128;\n" ::"r"(1 + qg) : "memory");
+    // Through this warpgroup's Q buffer (2 boxes: dims 0..63, 64..127), 16 chunks a row of 256 bytes.
     const long long qc = (long long)heads * FT_D;
-    const int wt = tid & 127;
-#pragma unroll
-    for (int it = 0; it < 8; ++it) {
-        const int idx = it * 128 + wt, r = idx >> 4, cc = idx & 15;  // row r, 16-byte chunk cc of its 256 bytes
-        const int i = q0 + qg * 64 + r;
-        if (i >= nq) continue;
-        const unsigned a = ob + (unsigned)(cc >> 3) * FT_BOX + ft_swz(r, cc & 7);
-        unsigned v0, v1, v2, v3;
-        asm volatile("ld.shared.v4.b32 {%0, %1, %2, %3}, [%4];\n"
-                     : "=r"(v0), "=r"(v1), "=r"(v2), "=r"(v3)
-                     : "r"(a)
-                     : "memory");
-        const bf16* dst = out + (long long)i * qc + (long long)h * FT_D + cc * 8;
-        asm volatile("st.global.v4.b32 [%0], {%1, %2, %3, %4};\n" ::"l"(dst), "r"(v0), "r"(v1), "r"(v2), "r"(v3)
-                     : "memory");
-    }
+    ft_store_o<16>(o, st, nf, qa, qg, out + (long long)h * FT_D, qc, q0 + qg * 64, nq);
 }
 
 // FT_KERNEL(name, NQ, KS, ST, PIPE): one entry point. rpos / rtab / rtab_rows / inv_freq: the RoPE of q and k done
@@ -562,7 +581,7 @@ __device__ __forceinline__ void attention_flash_tmav_k(const HgTmaMap* tq, const
     const unsigned sq = base, skv = sq + NQ * QB, bars = skv + ST * STG;
     auto full = [&](int s) { return bars + 8u * (unsigned)(1 + s); };
     auto empty = [&](int s) { return bars + 8u * (unsigned)(1 + ST + s); };
-    const int tid = threadIdx.x, wg = tid >> 7, warp = (tid >> 5) & 3, lane = tid & 31, g = lane >> 2, t4 = lane & 3;
+    const int tid = threadIdx.x, wg = tid >> 7, lane = tid & 31, t4 = lane & 3;
     const int qg = wg % NQ, part = wg / NQ;
     const int h = blockIdx.y, z = blockIdx.z, kh = h / (heads / kv_heads);
     const int q0 = blockIdx.x * 64 * NQ;
@@ -584,17 +603,7 @@ __device__ __forceinline__ void attention_flash_tmav_k(const HgTmaMap* tq, const
         for (int b = 0; b < DB; ++b) hg_tma4d(st + (DB + b) * FT_BOX, tv, 64 * b, kh, t * FT_BN, z, bar);
     };
     // Shared memory only, so before the grid wait (programmatic dependent launch overlaps the kernel ahead).
-    if (tid == 0) {
-        hg_mb_init(bars, 1);
-        for (int s = 0; s < ST; ++s) {
-            hg_mb_init(full(s), 1);
-            hg_mb_init(empty(s), 4 * NQ);  // the warps of the part that owns the stage
-        }
-        asm volatile("fence.mbarrier_init.release.cluster;\n" ::: "memory");
-        asm volatile("prefetch.tensormap [%0];\n" ::"l"((unsigned long long)tq) : "memory");
-        asm volatile("prefetch.tensormap [%0];\n" ::"l"((unsigned long long)tk) : "memory");
-        asm volatile("prefetch.tensormap [%0];\n" ::"l"((unsigned long long)tv) : "memory");
-    }
+    if (tid == 0) ft_init_barriers(bars, ST, 4 * NQ, tq, tk, tv);
     __syncthreads();
     cg_grid_wait();  // the qkv GEMM's output is visible from here on
     if (tid == 0) {
@@ -658,89 +667,18 @@ __device__ __forceinline__ void attention_flash_tmav_k(const HgTmaMap* tq, const
         __syncwarp();  // warp 0 reconverged before its next wgmma (.aligned)
     }
     if constexpr (KS == 2) {
-        // Every warpgroup has waited for its last products, so the stages are free: part 1 leaves its O, m and l
-        // there and part 0 merges them into its own (as the decoder kernel; a part with no finite score weighs 0).
+        // Part 1's O, m and l go through the stages to part 0 (ft_park / ft_merge).
         __syncthreads();
         float* mb = reinterpret_cast<float*>(ft_raw + (skv - hg_smem_addr(ft_raw)));
-        constexpr int P = 128 * NQ;
-        const int j = tid - part * P;
-        if (part == 1) {
-#pragma unroll
-            for (int e = 0; e < NO; ++e) mb[e * P + j] = o[e];
-            mb[NO * P + j] = st.m0;
-            mb[(NO + 1) * P + j] = st.m1;
-            mb[(NO + 2) * P + j] = st.l0;
-            mb[(NO + 3) * P + j] = st.l1;
-        }
+        const int j = tid - part * 128 * NQ;
+        if (part == 1) ft_park<NO, 128 * NQ>(o, st, mb, j);
         __syncthreads();
         if (part == 1) return;
-        const float mb0 = mb[NO * P + j], mb1 = mb[(NO + 1) * P + j];
-        const float mn0 = fmaxf(st.m0, mb0), mn1 = fmaxf(st.m1, mb1);
-        const float mu0 = mn0 == NEG_INF ? 0.0f : mn0, mu1 = mn1 == NEG_INF ? 0.0f : mn1;
-        const float fa0 = ft_ex2(st.m0 - mu0), fa1 = ft_ex2(st.m1 - mu1);
-        const float fb0 = ft_ex2(mb0 - mu0), fb1 = ft_ex2(mb1 - mu1);
-        st.l0 = st.l0 * fa0 + mb[(NO + 2) * P + j] * fb0;
-        st.l1 = st.l1 * fa1 + mb[(NO + 3) * P + j] * fb1;
-        st.m0 = mn0;
-        st.m1 = mn1;
-#pragma unroll
-        for (int q = 0; q < NO / 4; ++q) {
-            o[4 * q] = o[4 * q] * fa0 + mb[(4 * q) * P + j] * fb0;
-            o[4 * q + 1] = o[4 * q + 1] * fa0 + mb[(4 * q + 1) * P + j] * fb0;
-            o[4 * q + 2] = o[4 * q + 2] * fa1 + mb[(4 * q + 2) * P + j] * fb1;
-            o[4 * q + 3] = o[4 * q + 3] * fa1 + mb[(4 * q + 3) * P + j] * fb1;
-        }
+        ft_merge<NO, 128 * NQ>(o, st, mb, j);
     }
-    float l0 = st.l0, l1 = st.l1;
-    const float m0 = st.m0, m1 = st.m1;
-    l0 += __shfl_xor_sync(0xffffffffu, l0, 1);
-    l0 += __shfl_xor_sync(0xffffffffu, l0, 2);
-    l1 += __shfl_xor_sync(0xffffffffu, l1, 1);
-    l1 += __shfl_xor_sync(0xffffffffu, l1, 2);
-    const float nan = __uint_as_float(0x7fc00000u);
-    // O's first DO columns (n-tiles j < CH) into the warpgroup's Q buffer, free since its last S landed, in Q's layout.
-#pragma unroll
-    for (int hh = 0; hh < 2; ++hh) {
-        const int r = warp * 16 + g + 8 * hh;
-        const float lt = hh ? l1 : l0, mt = hh ? m1 : m0;
-        const float inv = 1.0f / lt;
-#pragma unroll
-        for (int j = 0; j < CH; ++j) {
-            float x0, x1;
-            if (nf == 0) {
-                x0 = 0.0f;
-                x1 = 0.0f;
-            } else if (mt == NEG_INF) {  // every score was −inf
-                x0 = nan;
-                x1 = nan;
-            } else {
-                x0 = o[4 * j + 2 * hh] * inv;
-                x1 = o[4 * j + 2 * hh + 1] * inv;
-            }
-            const bf16 y0 = from_f32<bf16>(x0), y1 = from_f32<bf16>(x1);
-            const unsigned a = qa + (unsigned)(j >> 3) * FT_BOX + ft_swz(r, j & 7) + 4u * (unsigned)t4;
-            asm volatile("st.shared.b32 [%0], %1;\n" ::"r"(a), "r"((unsigned)y0.bits | ((unsigned)y1.bits << 16))
-                         : "memory");
-        }
-    }
-    // The warpgroup's own 128 threads (named barrier 1 + qg; 0 is __syncthreads', which part 1 has left).
-    asm volatile("bar.sync %0, 128;\n" ::"r"(1 + qg) : "memory");
-    const long long rs = (long long)heads * DO;
-    const int wt = tid & 127;
-    for (int idx = wt; idx < 64 * CH; idx += 128) {
-        const int r = idx / CH, cc = idx - r * CH;
-        const int i = q0 + qg * 64 + r;
-        if (i >= nq) continue;
-        const unsigned a = qa + (unsigned)(cc >> 3) * FT_BOX + ft_swz(r, cc & 7);
-        unsigned v0, v1, v2, v3;
-        asm volatile("ld.shared.v4.b32 {%0, %1, %2, %3}, [%4];\n"
-                     : "=r"(v0), "=r"(v1), "=r"(v2), "=r"(v3)
-                     : "r"(a)
-                     : "memory");
-        const bf16* dst = out + (long long)z * out_zstride + (long long)i * rs + (long long)h * DO + cc * 8;
-        asm volatile("st.global.v4.b32 [%0], {%1, %2, %3, %4};\n" ::"l"(dst), "r"(v0), "r"(v1), "r"(v2), "r"(v3)
-                     : "memory");
-    }
+    // O's first DO columns through the warpgroup's Q buffer, DO / 8 chunks a row.
+    ft_store_o<CH>(o, st, nf, qa, qg, out + (long long)z * out_zstride + (long long)h * DO, (long long)heads * DO,
+                   q0 + qg * 64, nq);
 }
 
 // FTV_KERNEL(name, DB, KSL, DO, ST, NQ, KS): tq over q, tk / tv over k / v (attention_flash_tmav.rs: dims d, heads,

@@ -17,11 +17,11 @@
 //! rounding of the sum, and the bf16 result to one unit in the last place where that crosses a rounding boundary.
 
 use std::ffi::c_void;
-use std::mem::MaybeUninit;
 
 use cudarc::driver::sys;
 use cudarc::driver::CudaStream;
 
+use crate::cuda::tensor_map::tensor_map_2d;
 use crate::cuda::Kernels;
 use crate::error::{KernelError, Result};
 
@@ -273,45 +273,6 @@ pub fn knobs() -> Knobs {
             Knobs::default()
         }),
     })
-}
-
-fn drv(during: &'static str) -> impl Fn(sys::CUresult) -> KernelError {
-    move |e| KernelError::Cuda { during, message: format!("{e:?}") }
-}
-
-/// A 2-D tensor map over a row-major bf16 matrix of `rows` × `cols` at `ptr` whose rows are `ld` elements apart
-/// (ld ≥ cols, a multiple of 8): boxes of 64 columns (128 bytes, the swizzle span) × `box_rows` rows, 128-byte
-/// swizzle, zeros outside the matrix. Also the TMA flash kernels' maps (`attention_flash_tma`).
-pub(crate) fn tensor_map_2d(ptr: u64, rows: usize, cols: usize, ld: usize, box_rows: u32) -> Result<sys::CUtensorMap> {
-    let mut m = MaybeUninit::<sys::CUtensorMap>::zeroed();
-    let dims = [cols as u64, rows as u64];
-    let strides = [(ld * 2) as u64];
-    let boxd = [64u32, box_rows];
-    let elem = [1u32, 1];
-    // SAFETY: every array has the rank's length (2, and 1 stride); the map is written by the call, which reads
-    // nothing through `ptr` (an address the kernel will read, checked 16-byte aligned by the callers: `AccGemm::check`,
-    // `FlashRaw::validate`). A bad size or stride is the call's error, not undefined behaviour.
-    let r = unsafe {
-        sys::cuTensorMapEncodeTiled(
-            m.as_mut_ptr(),
-            sys::CUtensorMapDataType::CU_TENSOR_MAP_DATA_TYPE_BFLOAT16,
-            2,
-            ptr as *mut c_void,
-            dims.as_ptr(),
-            strides.as_ptr(),
-            boxd.as_ptr(),
-            elem.as_ptr(),
-            sys::CUtensorMapInterleave::CU_TENSOR_MAP_INTERLEAVE_NONE,
-            sys::CUtensorMapSwizzle::CU_TENSOR_MAP_SWIZZLE_128B,
-            sys::CUtensorMapL2promotion::CU_TENSOR_MAP_L2_PROMOTION_L2_256B,
-            sys::CUtensorMapFloatOOBfill::CU_TENSOR_MAP_FLOAT_OOB_FILL_NONE,
-        )
-    };
-    if r != sys::CUresult::CUDA_SUCCESS {
-        return Err(drv("cuTensorMapEncodeTiled")(r));
-    }
-    // SAFETY: the call succeeded, so it wrote the whole map (it was zeroed before in any case).
-    Ok(unsafe { m.assume_init() })
 }
 
 /// Queues `y (t, n) += x (t, k) · W (n, k)ᵀ` with configuration `g` on `s`.

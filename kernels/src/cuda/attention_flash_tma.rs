@@ -23,9 +23,9 @@ use std::ffi::c_void;
 use cudarc::driver::sys::CUfunction_attribute;
 use cudarc::driver::{CudaStream, LaunchConfig};
 
-use super::acc_gemm::tensor_map_2d;
 use super::attention_flash::{scale_log2, FlashRaw};
 use super::pdl::{arg, launch as pdl_launch};
+use super::tensor_map::tensor_map_2d;
 use super::Kernels;
 use crate::cuda::launch::{drv, ensure};
 use crate::error::{KernelError, Result};

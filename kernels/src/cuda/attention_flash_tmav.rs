@@ -15,7 +15,6 @@
 //! shared memory.
 
 use std::ffi::c_void;
-use std::mem::MaybeUninit;
 
 use cudarc::driver::sys;
 use cudarc::driver::sys::CUfunction_attribute;
@@ -23,6 +22,7 @@ use cudarc::driver::{CudaStream, LaunchConfig};
 
 use super::attention_flash::{scale_log2, FlashRaw};
 use super::pdl::{arg, launch as pdl_launch};
+use super::tensor_map::encode_bf16;
 use super::Kernels;
 use crate::cuda::launch::{drv, ensure};
 use crate::error::{KernelError, Result};
@@ -156,7 +156,7 @@ pub fn kernel_for(c: &FlashRaw, stats: bool, shape: Shape) -> Option<VisionKerne
 }
 
 /// A 4-D tensor map over `heads` heads of `d` bf16 at `ptr`: row r of sequence z at (z·zstride + r·rs) elements,
-/// head h at h·d on; boxes of 64 dims × 1 head × 64 rows × 1 sequence, 128-byte swizzle, zeros outside.
+/// head h at h·d on; boxes of 64 dims × 1 head × 64 rows × 1 sequence, zeros outside (past d, past a sequence's rows).
 fn heads_map(
     ptr: u64,
     d: usize,
@@ -166,38 +166,15 @@ fn heads_map(
     batch: usize,
     zstride: usize,
 ) -> Result<sys::CUtensorMap> {
-    let mut m = MaybeUninit::<sys::CUtensorMap>::zeroed();
-    let dims = [d as u64, heads as u64, rows as u64, batch as u64];
     // One sequence: its stride is never stepped, but must be a valid one (a multiple of 16 bytes).
     let zs = if batch > 1 { zstride } else { rows * rs };
-    let strides = [(d * 2) as u64, (rs * 2) as u64, (zs * 2) as u64];
-    let boxd = [64u32, 1, BOX_ROWS as u32, 1];
-    let elem = [1u32; 4];
-    // SAFETY: every array has the rank's length (4, and 3 strides); the call writes the map and reads nothing through
-    // `ptr` (an address the kernel will read, 16-byte aligned: `FlashRaw::validate`). A bad size or stride (d·2 and
-    // the row strides are multiples of 16 bytes for the dims `kernel_for` takes) is the call's error, not undefined
-    // behaviour.
-    let r = unsafe {
-        sys::cuTensorMapEncodeTiled(
-            m.as_mut_ptr(),
-            sys::CUtensorMapDataType::CU_TENSOR_MAP_DATA_TYPE_BFLOAT16,
-            4,
-            ptr as *mut c_void,
-            dims.as_ptr(),
-            strides.as_ptr(),
-            boxd.as_ptr(),
-            elem.as_ptr(),
-            sys::CUtensorMapInterleave::CU_TENSOR_MAP_INTERLEAVE_NONE,
-            sys::CUtensorMapSwizzle::CU_TENSOR_MAP_SWIZZLE_128B,
-            sys::CUtensorMapL2promotion::CU_TENSOR_MAP_L2_PROMOTION_L2_256B,
-            sys::CUtensorMapFloatOOBfill::CU_TENSOR_MAP_FLOAT_OOB_FILL_NONE,
-        )
-    };
-    if r != sys::CUresult::CUDA_SUCCESS {
-        return Err(KernelError::Cuda { during: "cuTensorMapEncodeTiled (4-D)", message: format!("{r:?}") });
-    }
-    // SAFETY: the call succeeded, so it wrote the whole map (zeroed before in any case).
-    Ok(unsafe { m.assume_init() })
+    encode_bf16(
+        ptr,
+        [d as u64, heads as u64, rows as u64, batch as u64],
+        &[(d * 2) as u64, (rs * 2) as u64, (zs * 2) as u64],
+        [64, 1, BOX_ROWS as u32, 1],
+        "cuTensorMapEncodeTiled (4-D)",
+    )
 }
 
 /// Queues `kern` for `c` into `op` ((nq, heads·d) bf16 a sequence, `zstride` elements apart).

@@ -26,6 +26,7 @@ pub mod nvrtc_cache;
 pub mod ops;
 pub mod pdl;
 pub mod raw;
+pub mod tensor_map;
 
 use std::collections::HashMap;
 use std::sync::Arc;

@@ -131,6 +131,21 @@ fn run(dev: &Device, c: &Case, kernel: Option<(usize, tma::KeyLoop)>) -> Vec<f32
     out.to_vec_f32().expect("to host")
 }
 
+/// `got` against the mma.sync kernel's `want`: NaN in the same places, `nans` of them (the NaN query's row-head only),
+/// the rest within 5e-3 relative L2 (bf16 rounding, another summation order).
+fn assert_matches_reference(got: &[f32], want: &[f32], nans: usize, what: &str) {
+    let nan_mismatch = got.iter().zip(want).filter(|(x, y)| x.is_nan() != y.is_nan()).count();
+    assert_eq!(nan_mismatch, 0, "{what}: NaN in one output only");
+    assert_eq!(got.iter().filter(|x| x.is_nan()).count(), nans, "{what}: the NaN query's row-head only");
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for (x, y) in got.iter().zip(want).filter(|(x, _)| !x.is_nan()) {
+        num += ((x - y) as f64).powi(2);
+        den += (*y as f64).powi(2);
+    }
+    let rel = (num / den.max(1e-30)).sqrt();
+    assert!(rel < 5e-3, "{what}: rel L2 {rel:.2e} against the mma.sync kernel");
+}
+
 #[test]
 fn tma_flash_matches_the_mma_sync_kernel() {
     let fresh = |nq, nf, heads, kv_heads, nan_row| Case {
@@ -199,17 +214,7 @@ fn tma_flash_matches_the_mma_sync_kernel() {
                     "{} rows × {} keys + {} of {} base rows, {}/{} heads, {wg} warpgroups, {lp:?} key loop, RoPE {:?}",
                     c.nq, c.nf, c.nb, c.nb_total, c.heads, c.kv_heads, c.rope
                 );
-                let nan_mismatch = got.iter().zip(&want).filter(|(x, y)| x.is_nan() != y.is_nan()).count();
-                assert_eq!(nan_mismatch, 0, "{what}: NaN in one output only");
-                let nans = got.iter().filter(|x| x.is_nan()).count();
-                assert_eq!(nans, if c.nan_row { 128 } else { 0 }, "{what}: the NaN query's row-head only");
-                let (mut num, mut den) = (0.0f64, 0.0f64);
-                for (x, y) in got.iter().zip(&want).filter(|(x, _)| !x.is_nan()) {
-                    num += ((x - y) as f64).powi(2);
-                    den += (*y as f64).powi(2);
-                }
-                let rel = (num / den.max(1e-30)).sqrt();
-                assert!(rel < 5e-3, "{what}: rel L2 {rel:.2e} against the mma.sync kernel");
+                assert_matches_reference(&got, &want, if c.nan_row { 128 } else { 0 }, &what);
             }
         }
     }
@@ -317,17 +322,7 @@ fn tma_vision_flash_matches_the_mma_sync_kernel() {
                 "{} × {} rows × {} keys, {}/{} heads, d {}, {shape:?}",
                 c.batch, c.nq, c.nf, c.heads, c.kv_heads, c.d
             );
-            let nan_mismatch = got.iter().zip(&want).filter(|(x, y)| x.is_nan() != y.is_nan()).count();
-            assert_eq!(nan_mismatch, 0, "{what}: NaN in one output only");
-            let nans = got.iter().filter(|x| x.is_nan()).count();
-            assert_eq!(nans, if c.nan { c.d } else { 0 }, "{what}: the NaN query's row-head only");
-            let (mut num, mut den) = (0.0f64, 0.0f64);
-            for (x, y) in got.iter().zip(&want).filter(|(x, _)| !x.is_nan()) {
-                num += ((x - y) as f64).powi(2);
-                den += (*y as f64).powi(2);
-            }
-            let rel = (num / den.max(1e-30)).sqrt();
-            assert!(rel < 5e-3, "{what}: rel L2 {rel:.2e} against the mma.sync kernel");
+            assert_matches_reference(&got, &want, if c.nan { c.d } else { 0 }, &what);
         }
     }
 }
