@@ -7,6 +7,7 @@
 # new binaries (five arms, 300 serves each over two sessions, episodes of 50, then contention) with the time left.
 #   mv .gpubin/bins.tar.xz .gpubin/old.tar.xz (1d5410a's); CARGO_TARGET_DIR=target-g bash benches/gpu/prep_cuda_check.sh
 #   run(command="CAP=470 bash benches/gpu/s33e.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+# Not run in session 33 (no H100 could be had, then the budget was spent): s33f and s33d ran its parts.
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
