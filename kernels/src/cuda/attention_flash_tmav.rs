@@ -82,8 +82,15 @@ pub const KERNELS: [VisionKernel; 6] = [
     vk("attention_flash_tmavs_d72", 72, 2, 4, Shape::Split),
 ];
 /// Their names (part of the TMA flash family's functions).
-pub const FUNCTIONS: [&str; 6] =
-    [KERNELS[0].name, KERNELS[1].name, KERNELS[2].name, KERNELS[3].name, KERNELS[4].name, KERNELS[5].name];
+pub const FUNCTIONS: [&str; KERNELS.len()] = {
+    let mut names = [""; KERNELS.len()];
+    let mut i = 0;
+    while i < KERNELS.len() {
+        names[i] = KERNELS[i].name;
+        i += 1;
+    }
+    names
+};
 /// Rows of a TMA box (a warpgroup's query rows, a key tile) and bytes of one box (64 rows × 64 bf16).
 const BOX_ROWS: usize = 64;
 const BOX_BYTES: usize = 64 * 64 * 2;

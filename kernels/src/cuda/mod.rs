@@ -238,10 +238,11 @@ pub const TMA_FLASH_FAMILY: Family = Family {
     functions: &TMA_FAMILY_FUNCTIONS,
 };
 
+const TMA_FAMILY_LEN: usize = attention_flash_tma::TMA_FLASH_FUNCTIONS.len() + attention_flash_tmav::FUNCTIONS.len();
 /// The TMA flash family's entry points: the decoder's (`attention_flash_tma`), then the ViTs' (`attention_flash_tmav`).
-const TMA_FAMILY_FUNCTIONS: [&str; 12] = {
+const TMA_FAMILY_FUNCTIONS: [&str; TMA_FAMILY_LEN] = {
     let (d, v) = (attention_flash_tma::TMA_FLASH_FUNCTIONS, attention_flash_tmav::FUNCTIONS);
-    let mut all = [""; 12];
+    let mut all = [""; TMA_FAMILY_LEN];
     let mut i = 0;
     while i < d.len() {
         all[i] = d[i];

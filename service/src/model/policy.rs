@@ -520,7 +520,7 @@ impl OftPolicy {
                 let mut clock = super::stage_clock::StageClock::start(&self.device);
                 self.embed_marked(input, &mut || clock.uploaded())?;
                 clock.embedded();
-                clock.decoded();
+                clock.decoded(); // no decoder here: the last two marks only close the clock, which reads all four
                 self.device.synchronize()?;
                 t.push(clock.finish().vision.as_secs_f64() * 1e3);
             }
