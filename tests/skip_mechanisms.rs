@@ -330,9 +330,13 @@ fn vla_caches_host_crop_equals_the_embedding_stages_crop() {
                 views.iter().map(|(h, w, d)| ViewRef { height: *h as usize, width: *w as usize, data: d }).collect();
             let input = PolicyInput { views: &refs, proprio: &proprio, instruction: common::INSTRUCTION };
             let emb = p.embed_with_taps(&input).expect("embed");
-            let host = host_cropped_views(p, &input).unwrap();
-            let used = pixel_views(p, &emb, &input).unwrap();
+            let host = host_cropped_views(p, &input, refs.len()).unwrap();
+            let used = pixel_views(p, &emb, &input, refs.len()).unwrap();
             assert_eq!(host.len(), emb.views.len(), "{}", tp.name);
+            // The primary view alone (`--skip-views primary`): the first view's crop, nothing else.
+            let primary = pixel_views(p, &emb, &input, 1).unwrap();
+            assert_eq!(primary.len(), 1, "{}", tp.name);
+            assert_eq!(primary[0], host[0], "{}", tp.name);
             for (i, (h, v)) in host.iter().zip(&emb.views).enumerate() {
                 let graph = v.image.to_vec_u8().unwrap();
                 let bad = h.iter().zip(&graph).filter(|(a, b)| a != b).count();

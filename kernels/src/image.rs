@@ -282,24 +282,57 @@ pub fn center_crop_tf(img: &Tensor, area: f32) -> Result<Tensor> {
     }
     let [y1, x1, y2, x2] = tf_center_box(area);
     let (ys, xs) = (tf_axis(y1, y2, h, h), tf_axis(x1, x2, w, w));
+    Tensor::from_u8(&[h, w, 3], crop_rows(src, w, &ys, &xs))
+}
+
+/// The CPU crop's arithmetic, one thread and separable: each source row a sample reads is lerped along x once
+/// (`top` and `bottom` of the formula above are those rows' lerps), then each output row lerps two of them
+/// along y. The same f32 operations in the same order as the per-pixel formula, so the same bits. It runs on
+/// the serve path (VLA-Cache's pixel term crops the views while the vision graph runs), where a thread pool's
+/// wake-up after the robot's idle window cost more than the work (2-core host: 0.86 ms a 224 view hot against
+/// 1.53 ms after 200 ms idle; this form ≈ 0.1 ms).
+fn crop_rows(src: &[u8], w: usize, ys: &[Option<(usize, usize, f32)>], xs: &[Option<(usize, usize, f32)>]) -> Vec<u8> {
     let inv255 = (1.0f64 / 255.0) as f32;
-    let f = |y: usize, x: usize, c: usize| src[(y * w + x) * 3 + c] as f32 * inv255;
-    let mut out = vec![0u8; h * w * 3];
-    out.par_chunks_mut(w * 3).zip(ys.par_iter()).for_each(|(orow, sy)| {
-        for (x, sx) in xs.iter().enumerate() {
-            for c in 0..3 {
-                let v = match (sy, sx) {
-                    (Some((t, b, ly)), Some((l, r, lx))) => {
-                        let top = f(*t, *l, c) + (f(*t, *r, c) - f(*t, *l, c)) * lx;
-                        let bottom = f(*b, *l, c) + (f(*b, *r, c) - f(*b, *l, c)) * lx;
-                        top + (bottom - top) * ly
+    let lut: Vec<f32> = (0..=255u8).map(|v| v as f32 * inv255).collect();
+    let h = ys.len();
+    // Per output column: the two source offsets (pixel · 3) and the weight; None columns stay 0.
+    let cols: Vec<Option<(usize, usize, f32)>> = xs.iter().map(|t| t.map(|(l, r, lx)| (l * 3, r * 3, lx))).collect();
+    let lerp_x = |y: usize, row: &mut [f32]| {
+        let s = &src[y * w * 3..(y + 1) * w * 3];
+        for (x, c) in cols.iter().enumerate() {
+            let o = &mut row[x * 3..x * 3 + 3];
+            match c {
+                Some((l, r, lx)) => {
+                    for k in 0..3 {
+                        let (a, b) = (lut[s[l + k] as usize], lut[s[r + k] as usize]);
+                        o[k] = a + (b - a) * lx;
                     }
-                    _ => 0.0,
-                };
-                let v = v.clamp(0.0, 1.0);
-                orow[x * 3 + c] = (v * 255.5).clamp(0.0, 255.0) as u8;
+                }
+                None => o.fill(0.0),
             }
         }
-    });
-    Tensor::from_u8(&[h, w, 3], out)
+    };
+    // Two cached lerped rows (t and b of the current output row; consecutive output rows share them).
+    let mut cache: [(usize, Vec<f32>); 2] = [(usize::MAX, vec![0.0; w * 3]), (usize::MAX, vec![0.0; w * 3])];
+    let mut out = vec![0u8; h * w * 3];
+    for (orow, sy) in out.chunks_exact_mut(w * 3).zip(ys) {
+        let Some((t, b, ly)) = *sy else { continue }; // no sample: 0 (TF's extrapolation value)
+        for want in [t, b] {
+            if cache[0].0 != want && cache[1].0 != want {
+                // Replace the row the current output row does not read.
+                let slot = if cache[0].0 == t || cache[0].0 == b { 1 } else { 0 };
+                lerp_x(want, &mut cache[slot].1);
+                cache[slot].0 = want;
+            }
+        }
+        let row = |y: usize| if cache[0].0 == y { &cache[0].1 } else { &cache[1].1 };
+        let (top, bottom) = (row(t), row(b));
+        for ((o, &tv), &bv) in orow.iter_mut().zip(top).zip(bottom) {
+            let v = (tv + (bv - tv) * ly).clamp(0.0, 1.0);
+            // In [0, 255] and finite (the samples are u8 / 255), so truncating through i32 is `as u8`'s
+            // truncation, and it vectorises.
+            *o = (v * 255.5).clamp(0.0, 255.0) as i32 as u8;
+        }
+    }
+    out
 }

@@ -75,37 +75,87 @@ impl ActionPrior {
 }
 
 /// Cosine distances 1 − cos(a, b) between the rows `rows` of `emb` (n × n, symmetric, 0 on the diagonal).
-/// Norms once per row (f64), dot products in f32 with 8 partial sums (vectorised): ~n²/2 · dim FMAs. Rows
-/// of the upper triangle are spread over the rayon pool: the serve waits for this between the vision stage
-/// and the decoder with the GPU idle, and on one core it took 0.65 ms for 52 candidates × 4096 and 2.1 ms for
-/// 104 (both views; SSE2 build, session 12's build machine). Each entry is one `dot_f32` call however the rows
-/// are split, so the result does not depend on the thread count.
+/// Norms once per row (f64); each dot product is `matmul::dot_f32`'s arithmetic (8 lane sums in f32, then their
+/// sum and the tail in order), so the result is the same on every host. One thread, four rows b against row a at
+/// a time (a's chunk loaded once for four products), with AVX where the host has it (no FMA: the same roundings):
+/// the serve waits for this between the vision stage and the decoder's next launch. The rayon pool it used to
+/// run on cost more than the work once its threads had slept through the robot's idle window (2-core host, 52
+/// candidates × 4096: 0.53 ms back to back, 0.98 ms after 200 ms idle).
 fn cos_distances(emb: &[f32], dim: usize, rows: &[usize]) -> Vec<Vec<f32>> {
-    use rayon::prelude::*;
     let row = |i: usize| &emb[i * dim..(i + 1) * dim];
     let norms: Vec<f64> =
-        rows.par_iter().map(|&i| row(i).iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>().sqrt()).collect();
+        rows.iter().map(|&i| row(i).iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>().sqrt()).collect();
     let n = rows.len();
-    // upper[a] = distances from row a to rows a + 1 .. n.
-    let upper: Vec<Vec<f32>> = (0..n)
-        .into_par_iter()
-        .map(|a| {
-            (a + 1..n)
-                .map(|b| {
-                    let ab = cleangate_kernels::matmul::dot_f32(row(rows[a]), row(rows[b])) as f64;
-                    (1.0 - ab / (norms[a] * norms[b] + 1e-12)) as f32
-                })
-                .collect()
-        })
-        .collect();
     let mut d = vec![vec![0.0f32; n]; n];
-    for (a, ua) in upper.iter().enumerate() {
-        for (j, &v) in ua.iter().enumerate() {
-            d[a][a + 1 + j] = v;
-            d[a + 1 + j][a] = v;
+    let mut put = |a: usize, b: usize, ab: f32| {
+        let v = (1.0 - ab as f64 / (norms[a] * norms[b] + 1e-12)) as f32;
+        d[a][b] = v;
+        d[b][a] = v;
+    };
+    for a in 0..n {
+        let x = row(rows[a]);
+        let mut b = a + 1;
+        while b + 4 <= n {
+            let ys = [row(rows[b]), row(rows[b + 1]), row(rows[b + 2]), row(rows[b + 3])];
+            let dots = dot4(x, ys);
+            for (j, v) in dots.into_iter().enumerate() {
+                put(a, b + j, v);
+            }
+            b += 4;
+        }
+        for b in b..n {
+            put(a, b, cleangate_kernels::matmul::dot_f32(x, row(rows[b])));
         }
     }
     d
+}
+
+/// `dot_f32(x, y)` for four y at once: the same lane sums, so the same bits.
+fn dot4(x: &[f32], ys: [&[f32]; 4]) -> [f32; 4] {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") && ys.iter().all(|y| y.len() == x.len()) {
+        // SAFETY: the host has AVX (checked), and every y is as long as x (checked).
+        return unsafe { dot4_avx(x, ys) };
+    }
+    ys.map(|y| cleangate_kernels::matmul::dot_f32(x, y))
+}
+
+/// Lane l of accumulator j holds Σ x[c + l]·y_j[c + l] over the 8-column chunks c in order (one multiply, one
+/// add: no FMA), as `dot_f32`'s `acc[l]`; then its lanes are summed in order and the tail added, as there. x's
+/// chunk is loaded once for the four products (2-core host, 52 × 4096: 0.22 ms against 0.23–0.43 for the pairs
+/// one at a time; the plain loop does not keep four 8-lane sums in registers).
+///
+/// # Safety
+/// The host must have AVX, and every `ys[j]` must hold `x.len()` values.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn dot4_avx(x: &[f32], ys: [&[f32]; 4]) -> [f32; 4] {
+    use std::arch::x86_64::{_mm256_add_ps, _mm256_loadu_ps, _mm256_mul_ps, _mm256_setzero_ps, _mm256_storeu_ps};
+    let m = x.len() / 8 * 8;
+    let z = _mm256_setzero_ps();
+    let mut acc = [z; 4];
+    let (px, py) = (x.as_ptr(), ys.map(|y| y.as_ptr()));
+    for c in (0..m).step_by(8) {
+        // SAFETY: c + 8 ≤ m ≤ len of x and of every y.
+        unsafe {
+            let xv = _mm256_loadu_ps(px.add(c));
+            for j in 0..4 {
+                acc[j] = _mm256_add_ps(acc[j], _mm256_mul_ps(xv, _mm256_loadu_ps(py[j].add(c))));
+            }
+        }
+    }
+    let mut out = [0.0f32; 4];
+    for j in 0..4 {
+        let mut lanes = [0.0f32; 8];
+        // SAFETY: lanes holds 8 f32.
+        unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), acc[j]) };
+        let mut s = lanes.iter().sum::<f32>();
+        for (a, b) in x[m..].iter().zip(&ys[j][m..]) {
+            s += a * b;
+        }
+        out[j] = s;
+    }
+    out
 }
 
 /// Greedy max–min diversity: from `candidates` (indices into `emb` rows), pick `k`.
@@ -181,8 +231,9 @@ mod tests {
     }
 
     #[test]
-    fn distances_spread_over_threads_equal_the_pairwise_formula() {
-        // Every entry, from the parallel upper triangle, mirrored, against the formula for that pair alone.
+    fn blocked_distances_equal_the_pairwise_formula() {
+        // Every entry, from the blocked upper triangle (37 rows: a tail of 1 to 3 after the blocks of four; 300
+        // columns: a tail after the 8-lane chunks), mirrored, against the formula for that pair alone.
         let (n, dim) = (37usize, 300usize);
         let emb: Vec<f32> = (0..(n + 3) * dim).map(|i| (((i * 2654435761) % 2003) as f32 / 1001.0) - 1.0).collect();
         let rows: Vec<usize> = (0..n).map(|i| (i * 7 + 2) % (n + 3)).collect();

@@ -136,26 +136,38 @@ fn pixel_signal(
     Some(out)
 }
 
-/// The views after preprocessing, u8 S×S×3 each, cropped on the host (`prepare_image`): resize and TF centre
-/// crop as the embedding stage does them.
-pub fn host_cropped_views(policy: &OftPolicy, input: &PolicyInput<'_>) -> Result<Vec<Vec<u8>>, InferError> {
+/// The first `views` views after preprocessing, u8 S×S×3 each, cropped on the host (`prepare_image`): resize and
+/// TF centre crop as the embedding stage does them.
+pub fn host_cropped_views(
+    policy: &OftPolicy,
+    input: &PolicyInput<'_>,
+    views: usize,
+) -> Result<Vec<Vec<u8>>, InferError> {
     let info = policy.info();
-    (input.views.iter().enumerate())
+    (input.views.iter().take(views).enumerate())
         .map(|(i, v)| Ok(prepare_image(i, v, info.image_size, info.center_crop)?.to_vec_u8()?))
         .collect()
 }
 
-/// The cropped u8 views VLA-Cache's pixel term compares (S×S×3 each). On the CPU, the embeddings' own. On a GPU
-/// the crop runs inside the embedding graph, and copying it back waits for the whole vision stage (≈ 3 ms for
-/// OFT-7B), so the pixel term, the gate and the decoder's launch would follow it with the GPU idle; the host
-/// crop is the same op bit for bit (the CPU and CUDA crops both reproduce TensorFlow's golden hash, kernels'
-/// image tests; tests/skip_mechanisms.rs compares it with the graph's), made while the vision graph runs.
-pub fn pixel_views(policy: &OftPolicy, emb: &Embeddings, input: &PolicyInput<'_>) -> Result<Vec<Vec<u8>>, InferError> {
+/// The cropped u8 views VLA-Cache's pixel term compares (S×S×3 each): the first `views`, those S covers (the
+/// primary view alone under `--skip-views primary`; the other one's crop would be host time for nothing). On the
+/// CPU, the embeddings' own. On a GPU the crop runs inside the embedding graph, and copying it back waits for the
+/// whole vision stage (≈ 2.5 ms for OFT-7B), so the pixel term, the gate and the decoder's launch would follow it
+/// with the GPU idle; the host crop is the same op bit for bit (the CPU and CUDA crops both reproduce
+/// TensorFlow's golden hash, kernels' image tests; tests/skip_mechanisms.rs compares it with the graph's), made
+/// while the vision graph runs. That host work must end before the vision stage does, or the decoder's launch
+/// waits for it: one thread, no pool to wake after the robot's idle window.
+pub fn pixel_views(
+    policy: &OftPolicy,
+    emb: &Embeddings,
+    input: &PolicyInput<'_>,
+    views: usize,
+) -> Result<Vec<Vec<u8>>, InferError> {
     // The embedding graph leaves its views untapped (`OftPolicy::embed`): then the host crops them.
     if !emb.views.is_empty() && emb.views.iter().all(|v| v.image.device().is_cpu()) {
-        return emb.views.iter().map(|v| Ok(v.image.to_vec_u8()?)).collect();
+        return emb.views.iter().take(views).map(|v| Ok(v.image.to_vec_u8()?)).collect();
     }
-    host_cropped_views(policy, input)
+    host_cropped_views(policy, input, views)
 }
 
 fn gate_err(e: GateError) -> InferError {
@@ -246,10 +258,11 @@ pub fn serve_chunk(
     let span = span_for(&emb.layout, cfg.views);
     let layers = info.layers;
     let patch = (info.image_size as f64 / (info.patches_per_view as f64).sqrt()).round() as usize;
-    // The pixel term feeds only the VLA-Cache gate (2 views × 256 patch cosines on the host): its views are
+    // The pixel term feeds only the VLA-Cache gate (256 patch cosines a view of S, on the host): its views are
     // made once per serve, for this serve and the next one's, while the GPU runs the vision stage.
+    let span_views = span.len / info.patches_per_view.max(1);
     let cur_views = match cfg.gate {
-        GateFamily::VlaCache(_) => Some(pixel_views(policy, &emb, input)?),
+        GateFamily::VlaCache(_) => Some(pixel_views(policy, &emb, input, span_views)?),
         _ => None,
     };
     let pixel = match (kind, &cur_views) {
