@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# Session 34 (H100): the serve path's host work without the rayon pool (15fd200: VLA-Cache's pixel term crops the
+# primary view alone, serially; integer patch cosines; VLA-Pruner's distances serial with AVX) against 1d2f0ca. The
+# bet: in rollout (a serve every 200 ms) the pool's threads and the host itself are cold, and the host work that must
+# end before the decoder's launch (vc+refresh: the crop and cosines, during the vision stage; vp+refresh: the
+# diversity filter, during layers 0–2) ran past the GPU's, which the LLM stage then counts (s33d: rollout LLM 8.92 /
+# 8.98 ms against the sweep's 8.57 / 8.56 on one machine; vp+refresh's gate host time 3.60 against 3.27).
+# (1) CUDA tests: the kernels' image tests (the card's crop against the CPU's), skip_mechanisms (the host crop
+# against the graph's; the deferred pruner serve), refresh_engine; (2) the two refresh arms in rollout (100 serves an
+# arm over two sessions, W = 400 ms, no contention phase), old / new / old / new, one process each; (3) the target
+# arms' sweep, new then old.
+#   (1d2f0ca's bins as .gpubin/old.tar.xz) CARGO_TARGET_DIR=target-g bash benches/gpu/prep_cuda_check.sh
+#   run(command="CAP=420 bash benches/gpu/s34a.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+set -uo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+source "$here/common.sh"
+gpu_packed_out s34a
+gpu_setup s34a
+CLEANGATE_CUDA_TESTS=1 timeout 60 "$BIN/kernels_tests" --test-threads 4 image > "$OUT/kernels_tests.log" 2>&1
+rcs="$rcs kernels_image=$?"
+grep -hE "^test result|FAILED|panicked at" "$OUT/kernels_tests.log" | head -4
+gpu_tests_sparse
+case "$rcs" in *=[1-9]*) echo "a test failed: no timing"; echo "rc:$rcs total $(el) s"; exit 1 ;; esac
+gpu_clock_start
+for round in 1 2; do
+  for v in old new; do
+    bin="$BIN"; [ "$v" = old ] && bin="$BIN/old"
+    gpu_mark "rollout_$v$round"
+    timeout 110 "$bin/rollout_gpu" --chunks 100 --contention-chunks 0 --window-ms 400 --episode 50 \
+      --arms vc+refresh,vp+refresh > "$OUT/rollout_$v$round.log" 2>&1
+    rcs="$rcs rollout_$v$round=$?"
+    echo "== rollout $v$round at $(el) s"
+    grep -E "^  (vc|vp)|stage p50" "$OUT/rollout_$v$round.log" | cut -c1-150
+  done
+done
+for v in new old; do
+  bin="$BIN"; [ "$v" = old ] && bin="$BIN/old"
+  [ "$(cap_left)" -gt 70 ] || break
+  SWEEP_TIMEOUT=65 gpu_sweep "$v" "$bin" "${TARGET_ARMS[@]}" > /dev/null
+  echo "== sweep $v at $(el) s"
+  grep -E "^  (dense|vc|vp|reuse|delete)" "$OUT/sweep_$v.log" | cut -c1-110
+done
+gpu_clock_summary
+echo "rc:$rcs total $(el) s"
