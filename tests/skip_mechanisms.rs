@@ -395,6 +395,13 @@ fn a_deferred_pruner_gate_serves_what_choosing_first_serves() {
         let got = serve_chunk(p, &cfg, &mut st, &input).expect("deferred sparse serve");
         assert_eq!(got.kept_tokens, k, "{}", tp.name);
         assert_eq!(got.output.normalized_actions, want, "{}: deferred vs choosing first", tp.name);
+        // The decoder's wait for the host (the pick between its two graphs included) is part of the LLM stage;
+        // measured only where graphs run, on the GPU's clock.
+        match (tp.cuda, got.decoder_wait) {
+            (false, w) => assert!(w.is_none(), "{}: a CPU serve has no GPU wait ({w:?})", tp.name),
+            (true, Some(w)) => assert!(w <= got.output.timings.llm, "{}: wait {w:?} > llm stage", tp.name),
+            (true, None) => assert!(!p.has_embed_graph(), "{}: graphs ran, but no decoder wait was measured", tp.name),
+        }
     }
 }
 

@@ -520,11 +520,12 @@ fn sweep(
     use cleangate_service::skip::serve::{serve_chunk, SkipSession};
     println!(
         "  sparse serves (serve_chunk, clean products, the attention gate unless the arm names a preset; {runs} runs each; \
-         stage p50s by the engine's clock; gate = host time of the gate selection):"
+         stage p50s by the engine's clock; gate = host time of the gate selection; wait = GPU time the decoder waited \
+         for the host, within llm):"
     );
     println!(
-        "  {:<24} {:>6} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8} {:>8} {:>8}",
-        "arm", "kept", "p50 ms", "p95 ms", "p99 ms", "upload", "vision", "llm", "head", "gate"
+        "  {:<24} {:>6} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "arm", "kept", "p50 ms", "p95 ms", "p99 ms", "upload", "vision", "llm", "head", "gate", "wait"
     );
     for (name, cfg) in arms {
         let mut st = SkipSession::default();
@@ -550,8 +551,8 @@ fn sweep(
         }
         let mut v = Vec::with_capacity(runs);
         // Per stage, so that a sparse row's gap to its FLOP floor can be placed (vision, decoder or head).
-        let (mut up, mut vis, mut llm, mut head, mut gate) =
-            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut up, mut vis, mut llm, mut head, mut gate, mut wait) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for _ in 0..runs {
             std::thread::sleep(gap);
             let t = Instant::now();
@@ -564,12 +565,13 @@ fn sweep(
             llm.push(tm.llm);
             head.push(tm.head);
             gate.push(out.gate_time);
+            wait.push(out.decoder_wait.unwrap_or_default());
         }
-        for s in [&mut v, &mut up, &mut vis, &mut llm, &mut head, &mut gate] {
+        for s in [&mut v, &mut up, &mut vis, &mut llm, &mut head, &mut gate, &mut wait] {
             s.sort();
         }
         println!(
-            "  {name:<24} {kept:>6} {:>9.3} {:>9.3} {:>9.3} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>8.3}",
+            "  {name:<24} {kept:>6} {:>9.3} {:>9.3} {:>9.3} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>8.3}",
             pct_ms(&v, 0.5),
             pct_ms(&v, 0.95),
             pct_ms(&v, 0.99),
@@ -577,7 +579,8 @@ fn sweep(
             pct_ms(&vis, 0.5),
             pct_ms(&llm, 0.5),
             pct_ms(&head, 0.5),
-            pct_ms(&gate, 0.5)
+            pct_ms(&gate, 0.5),
+            pct_ms(&wait, 0.5)
         );
     }
     println!("  CUDA graphs captured after the sweep: {}", policy.graph_captures());

@@ -159,14 +159,15 @@ fn main() -> anyhow::Result<()> {
         let run = Phase { frames: &frames, window, episode: a.episode, discard: a.discard };
         let p = run.run(&mut engine, a.chunks.div_ceil(2) as u64, offset, 100)?;
         println!("  {arm:<11} {:>5} {} {:>5}", p.kept, p.columns(), policy.graph_captures() - captures_before);
-        for (name, [su, sv, sl, sh, sg]) in ["A", "B"].iter().zip(&p.stages) {
+        for (name, [su, sv, sl, sh, sg, sw]) in ["A", "B"].iter().zip(&p.stages) {
             println!(
-                "  {:<11} {name} ({} serves) stage p50: upload {:.3}, vision {:.2}, llm {:.2}, head {:.2} (engine clocks), gate host {:.3}",
+                "  {:<11} {name} ({} serves) stage p50: upload {:.3}, vision {:.2}, llm {:.2} (decoder wait {:.3}), head {:.2} (engine clocks), gate host {:.3}",
                 "",
                 sv.len(),
                 pct_ms(su, 0.5),
                 pct_ms(sv, 0.5),
                 pct_ms(sl, 0.5),
+                pct_ms(sw, 0.5),
                 pct_ms(sh, 0.5),
                 pct_ms(sg, 0.5)
             );
@@ -209,7 +210,7 @@ struct PhaseResult {
     /// Per session (A = 0, B = 1): serve times, and the upload / vision / LLM / head stages and the gate's host
     /// time.
     serves: [Vec<Duration>; 2],
-    stages: [[Vec<Duration>; 5]; 2],
+    stages: [[Vec<Duration>; 6]; 2],
     kept: u32,
     /// Serves longer than W.
     misses: u64,
@@ -270,7 +271,7 @@ impl Phase<'_> {
             *st = RefreshStats::default();
         }
         let mut serves: [Vec<Duration>; 2] = [Vec::new(), Vec::new()];
-        let mut stages: [[Vec<Duration>; 5]; 2] = Default::default();
+        let mut stages: [[Vec<Duration>; 6]; 2] = Default::default();
         let (mut kept, mut misses) = (0, 0u64);
         let wus = self.window.as_micros() as u32;
         for i in 0..windows {
@@ -300,6 +301,7 @@ impl Phase<'_> {
                         served.llm_us,
                         served.head_us,
                         served.gate_us,
+                        served.decoder_wait_us,
                     ]) {
                         v.push(Duration::from_micros(us as u64));
                     }

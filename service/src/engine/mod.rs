@@ -93,6 +93,8 @@ pub struct Served {
     /// Host time of the gate selection (inside the vision / LLM stages; 0 when dense): what a gate family costs
     /// on the critical path when it waits for this frame's embeddings (VLA-Pruner).
     pub gate_us: u32,
+    /// GPU time the decoder waited for the host, within `llm_us` (0 where not measured: the CPU, op by op).
+    pub decoder_wait_us: u32,
     /// Time this serve waited for the previous chunk's refresh (`--late-refresh wait`).
     pub swap_wait_us: u32,
     /// The previous chunk's refresh had not finished at this chunk boundary.
@@ -312,6 +314,7 @@ impl Engine {
             (out.kept_tokens as u32, out.span_len as u32, out.version, out.kv_version);
         let timings = out.output.timings;
         let gate_time = out.gate_time;
+        let decoder_wait = out.decoder_wait.unwrap_or_default();
         if out.wants_refresh {
             let queued = match &self.refresh {
                 Some(w) => w.enqueue(&session.shadow, t, out.embeddings, Arc::clone(&policy), window),
@@ -343,6 +346,7 @@ impl Engine {
             llm_us: us(timings.llm),
             head_us: us(timings.head),
             gate_us: us(gate_time),
+            decoder_wait_us: us(decoder_wait),
             swap_wait_us: us(swap_wait),
             late_refresh: late,
             kv_version,

@@ -281,6 +281,17 @@ pub struct LlmGraphs {
     prestage: Mutex<Option<Arc<CudaStream>>>,
     /// The row counts of the last forward on the serve stream (`serve_gemms`).
     last_serve: Mutex<Option<DecoderRows>>,
+    /// The last serve-stream forward's launch marks (`take_launch_waits`).
+    launch_waits: Mutex<Vec<LaunchWait>>,
+}
+
+/// Where the serve stream may have idled for the host before one of a decoder's graphs: `ready` passed when the
+/// stream had run out of earlier work (None: the caller's mark before the decoder, the vision stage's end), `queued`
+/// right before the graph's launch (after its input copies). `queued − ready` is the GPU time the decoder's start
+/// waited for the host (the gate selection, a deferred pick, the launch's own host work), plus those copies.
+pub struct LaunchWait {
+    pub ready: Option<StreamMark>,
+    pub queued: StreamMark,
 }
 
 impl LlmGraphs {
@@ -294,7 +305,13 @@ impl LlmGraphs {
             resid_split: resid_split(),
             prestage: Mutex::new(None),
             last_serve: Mutex::new(None),
+            launch_waits: Mutex::new(Vec::new()),
         }
+    }
+
+    /// The launch marks of the last serve-stream forward (then cleared).
+    pub fn take_launch_waits(&self) -> Vec<LaunchWait> {
+        std::mem::take(&mut *self.launch_waits.lock())
     }
 
     /// The GEMM shapes of the last serve-stream forward that `min_layers` or more layers run (`gpu_llm_gemms`;
@@ -574,6 +591,11 @@ impl LlmGraphs {
         }
         let ws = &runner.ws;
         let key = inp.key.clone();
+        // Two timing marks a graph of a serve (a few µs of host time): where the decoder waited for the host.
+        let timed = role == StreamRole::Serve;
+        let mut waits = Vec::new();
+        let mut ready = None;
+        let n_graphs = runner.graphs[&key].len();
         for (i, g) in runner.graphs[&key].iter().enumerate() {
             if i == 1 {
                 if let Some(finish) = finish.as_mut() {
@@ -598,7 +620,18 @@ impl LlmGraphs {
                 }
                 self.backend.serving.yield_to_serves(REFRESH_YIELD_MAX);
             }
+            if timed {
+                if let Ok(queued) = self.backend.timing_mark(role) {
+                    waits.push(LaunchWait { ready: ready.take(), queued });
+                }
+            }
             g.launch()?;
+            if timed && i + 1 < n_graphs {
+                ready = self.backend.timing_mark(role).ok();
+            }
+        }
+        if timed {
+            *self.launch_waits.lock() = waits;
         }
 
         // Outputs.

@@ -442,6 +442,11 @@ impl OftPolicy {
         self.llm.prestage(base, before)
     }
 
+    /// The last serve's decoder launch marks (`LlmGraphs::take_launch_waits`): for `StageClock::decoder_wait`.
+    pub fn take_decoder_launch_waits(&self) -> Vec<super::gpu_llm::LaunchWait> {
+        self.llm.take_launch_waits()
+    }
+
     /// Stage 2: the decoder over the rows of `plan` (dense = `LlmPlan::dense(L)`).
     pub fn llm(&self, emb: &Embeddings, plan: &LlmPlan, base: Option<&KvBase>) -> Result<LlmOutput, InferError> {
         self.llm.forward(&emb.e, plan, base)

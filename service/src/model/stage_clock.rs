@@ -59,6 +59,24 @@ impl<'a> StageClock<'a> {
         self.boundary(3);
     }
 
+    /// Once the serve's results are on the host: the GPU time its decoder's graphs waited for the host, summed
+    /// over `waits` (`OftPolicy::take_decoder_launch_waits`; a first graph's wait counts from the embeddings'
+    /// mark, the vision stage's end). Part of the LLM stage: ≈ the decoder's input copies (tens of µs) when the
+    /// host is ahead, more when the gate selection or the launch's host work ends after the GPU's work before it.
+    /// None on the CPU, op by op, or if an event failed.
+    pub fn decoder_wait(&self, waits: &[super::gpu_llm::LaunchWait]) -> Option<Duration> {
+        let embedded = self.marks[2].as_ref()?;
+        if waits.is_empty() {
+            return None;
+        }
+        let mut ms = 0.0f64;
+        for w in waits {
+            let from = w.ready.as_ref().unwrap_or(embedded);
+            ms += f64::from(w.queued.ms_since_passed(from).ok()?.max(0.0));
+        }
+        Some(Duration::from_secs_f64(ms / 1e3))
+    }
+
     /// The serve is done (boundary 4; its results are on the host): the stage times.
     pub fn finish(mut self) -> StageTimings {
         self.boundary(4);

@@ -81,6 +81,8 @@ pub struct ChunkOutput {
     /// Host time of the gate selection (zero when dense): on a GPU the part of it that waits for the vision
     /// stage (the VLA-Pruner's candidate rows) leaves the GPU idle until the decoder's launch.
     pub gate_time: std::time::Duration,
+    /// GPU time the decoder's graphs waited for the host (`StageClock::decoder_wait`; part of the LLM stage).
+    pub decoder_wait: Option<std::time::Duration>,
     /// This chunk's embeddings (the refresh pass reuses them: the vision encoders always run dense).
     pub embeddings: Embeddings,
 }
@@ -372,6 +374,7 @@ pub fn serve_chunk(
     clock.decoded();
     let normalized_actions = policy.head_of(&out, emb.layout.head_rows.clone())?;
     let actions = policy.unnormalize(&normalized_actions);
+    let decoder_wait = clock.decoder_wait(&policy.take_decoder_launch_waits());
     let timings = clock.finish();
     let wants = cfg.mechanism != Mechanism::Dense
         && wants_refresh(&cfg.provenance, cfg.kv, cfg.mechanism == Mechanism::Reuse, kind, consistency_score);
@@ -397,6 +400,7 @@ pub fn serve_chunk(
         consistency: consistency_score,
         kv_version,
         gate_time,
+        decoder_wait,
         embeddings: emb,
     })
 }
