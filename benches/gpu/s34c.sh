@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Session 34 (H100): s34a's A/B again, on the binaries it meant to compare (s34a's "new" archive was 1d2f0ca's: the
+# build reused the old worktree's artifacts, see RESULTS). old = 1d2f0ca + the decoder-wait diagnostic (eecce48
+# cherry-picked), new = main (15fd200's serial host work + the diagnostic). (1) CUDA tests: the kernels' image tests
+# (the card's crop against the CPU's serial one), skip_mechanisms (the host crop against the graph's, primary view
+# alone too; the deferred pruner serve and its decoder wait), refresh_engine; (2) the two refresh arms in rollout
+# (100 serves an arm over two sessions, W = 400 ms, no contention phase), old / new / old / new, one process each,
+# with the decoder's wait for the host in the stage lines; (3) the target arms' sweep, new then old.
+#   (worktree of 1d2f0ca + eecce48, its own build) PREP_NAME=old bash benches/gpu/prep_cuda_check.sh → .gpubin/old.tar.xz
+#   CARGO_TARGET_DIR=target-g bash benches/gpu/prep_cuda_check.sh  (check that it compiled /work/main's crates)
+#   run(command="CAP=380 bash benches/gpu/s34c.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+set -uo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+source "$here/common.sh"
+gpu_packed_out s34c
+gpu_setup s34c
+CLEANGATE_CUDA_TESTS=1 timeout 60 "$BIN/kernels_tests" --test-threads 4 image > "$OUT/kernels_tests.log" 2>&1
+rcs="$rcs kernels_image=$?"
+grep -hE "^test result|FAILED|panicked at" "$OUT/kernels_tests.log" | head -4
+gpu_tests_sparse
+case "$rcs" in *=[1-9]*) echo "a test failed: no timing"; echo "rc:$rcs total $(el) s"; exit 1 ;; esac
+gpu_clock_start
+for round in 1 2; do
+  for v in old new; do
+    bin="$BIN"; [ "$v" = old ] && bin="$BIN/old"
+    [ "$(cap_left)" -gt 75 ] || break 2
+    gpu_mark "rollout_$v$round"
+    timeout 75 "$bin/rollout_gpu" --chunks 100 --contention-chunks 0 --window-ms 400 --episode 50 \
+      --arms vc+refresh,vp+refresh > "$OUT/rollout_$v$round.log" 2>&1
+    rcs="$rcs rollout_$v$round=$?"
+    echo "== rollout $v$round at $(el) s"
+    grep -E "^  (vc|vp)|stage p50" "$OUT/rollout_$v$round.log" | cut -c1-170
+  done
+done
+for v in new old; do
+  bin="$BIN"; [ "$v" = old ] && bin="$BIN/old"
+  [ "$(cap_left)" -gt 35 ] || break
+  SWEEP_TIMEOUT=32 gpu_sweep "$v" "$bin" "${TARGET_ARMS[@]}" > /dev/null
+  echo "== sweep $v at $(el) s"
+  grep -E "^  (arm|dense|vc|vp|reuse|delete)" "$OUT/sweep_$v.log" | cut -c1-120
+done
+gpu_clock_summary
+echo "rc:$rcs total $(el) s"
