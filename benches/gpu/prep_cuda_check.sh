@@ -11,6 +11,17 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$PWD/target-e}"
+# Cargo hashes workspace crates by their path inside the workspace, not the checkout's, and judges them fresh by the
+# sources' times: a target directory last built from another checkout (a worktree of the baseline) hands its
+# artifacts to this one unless this checkout's sources are newer (session 34's s34a compared the baseline with
+# itself that way). So a directory changing checkouts rebuilds the workspace's crates.
+mkdir -p "$CARGO_TARGET_DIR"
+owner="$CARGO_TARGET_DIR/.cleangate-checkout"
+if [ -f "$owner" ] && [ "$(cat "$owner")" != "$PWD" ]; then
+  echo "prep: $CARGO_TARGET_DIR was last built from $(cat "$owner"): rebuilding this checkout's crates" >&2
+  find kernels service benches client shm-schema tests -name '*.rs' -exec touch {} +
+fi
+echo "$PWD" > "$owner"
 cargo build --release -p cleangate-kernels --examples --tests
 test_bin=$(cargo test --release -p cleangate-kernels --no-run 2>&1 | sed -n 's/.*Executable unittests src\/lib.rs (\(.*\))/\1/p' | head -1)
 [ -n "$test_bin" ] || { echo "could not find the kernels unit-test binary" >&2; exit 1; }
