@@ -24,7 +24,7 @@
 #                     per marked phase.
 #   cap_left / gpu_dense_gap / gpu_torch_gap / gpu_spaced_serves / gpu_rollout_arms / gpu_packed_out / gpu_sweep /
 #   gpu_flash_sass / gpu_flash_ncu / gpu_ptxas_tma / gpu_tune_vision / gpu_rollout_fitting / gpu_rollout_and_close /
-#   gpu_rollout_short / gpu_demo / TARGET_ARMS — below, where they are defined.
+#   gpu_rollout_short / gpu_demo / gpu_rollout_ab / gpu_sweep_ab / TARGET_ARMS — below, where they are defined.
 gpu_setup() {
   cd "$(dirname "${BASH_SOURCE[0]}")/../.." || return 1
   OUT="${OUT:-/tmp/$1_out}"
@@ -354,4 +354,34 @@ gpu_demo() {
   echo "---- demo $label, vc+refresh, --wait $wait at $(el) s"
   grep -E "ready on|skip mode warmed|^(round_trip|queue|serve|upload|vision|llm|head|refresh) |^chunks" \
     "$OUT/demo_$label.log" | head -16
+}
+
+# gpu_rollout_ab ROUNDS LIMIT — the two refresh arms in rollout (100 serves an arm, no contention phase), old ($BIN/old)
+#                     then new ($BIN) per round, one process each, each limited to LIMIT s and skipped with less than
+#                     that left under CAP; logs $OUT/rollout_<old|new><round>.log, the arm and stage lines printed.
+gpu_rollout_ab() {
+  local round v bin
+  for round in $(seq 1 "$1"); do
+    for v in old new; do
+      bin="$BIN"; [ "$v" = old ] && bin="$BIN/old"
+      [ "$(cap_left)" -gt "$2" ] || return 0
+      gpu_mark "rollout_$v$round"
+      timeout "$2" "$bin/rollout_gpu" --chunks 100 --contention-chunks 0 --window-ms 400 --episode 50 \
+        --arms vc+refresh,vp+refresh > "$OUT/rollout_$v$round.log" 2>&1
+      rcs="$rcs rollout_$v$round=$?"
+      echo "== rollout $v$round at $(el) s"
+      grep -E "^  (vc|vp)|stage p50" "$OUT/rollout_$v$round.log" | cut -c1-170
+    done
+  done
+}
+# gpu_sweep_ab LIMIT — the target arms' sweep, new then old, each limited to LIMIT s and skipped with less left.
+gpu_sweep_ab() {
+  local v bin
+  for v in new old; do
+    bin="$BIN"; [ "$v" = old ] && bin="$BIN/old"
+    [ "$(cap_left)" -gt "$1" ] || return 0
+    SWEEP_TIMEOUT=$1 gpu_sweep "$v" "$bin" "${TARGET_ARMS[@]}" > /dev/null
+    echo "== sweep $v at $(el) s"
+    grep -E "^  (arm|dense|vc|vp|reuse|delete)" "$OUT/sweep_$v.log" | cut -c1-120
+  done
 }

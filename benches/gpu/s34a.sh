@@ -11,6 +11,8 @@
 # arms' sweep, new then old.
 #   (1d2f0ca's bins as .gpubin/old.tar.xz) CARGO_TARGET_DIR=target-g bash benches/gpu/prep_cuda_check.sh
 #   run(command="CAP=420 bash benches/gpu/s34a.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+# Ran once (09:21 UTC) with both archives 1d2f0ca's (the "new" build reused the worktree's artifacts; RESULTS session 34):
+# its rows are four processes of one binary. s34c.sh is the A/B it meant to be.
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"

@@ -20,24 +20,7 @@ grep -hE "^test result|FAILED|panicked at" "$OUT/kernels_tests.log" | head -4
 gpu_tests_sparse
 case "$rcs" in *=[1-9]*) echo "a test failed: no timing"; echo "rc:$rcs total $(el) s"; exit 1 ;; esac
 gpu_clock_start
-for round in 1 2; do
-  for v in old new; do
-    bin="$BIN"; [ "$v" = old ] && bin="$BIN/old"
-    [ "$(cap_left)" -gt 75 ] || break 2
-    gpu_mark "rollout_$v$round"
-    timeout 75 "$bin/rollout_gpu" --chunks 100 --contention-chunks 0 --window-ms 400 --episode 50 \
-      --arms vc+refresh,vp+refresh > "$OUT/rollout_$v$round.log" 2>&1
-    rcs="$rcs rollout_$v$round=$?"
-    echo "== rollout $v$round at $(el) s"
-    grep -E "^  (vc|vp)|stage p50" "$OUT/rollout_$v$round.log" | cut -c1-170
-  done
-done
-for v in new old; do
-  bin="$BIN"; [ "$v" = old ] && bin="$BIN/old"
-  [ "$(cap_left)" -gt 35 ] || break
-  SWEEP_TIMEOUT=32 gpu_sweep "$v" "$bin" "${TARGET_ARMS[@]}" > /dev/null
-  echo "== sweep $v at $(el) s"
-  grep -E "^  (arm|dense|vc|vp|reuse|delete)" "$OUT/sweep_$v.log" | cut -c1-120
-done
+gpu_rollout_ab 2 75
+gpu_sweep_ab 32
 gpu_clock_summary
 echo "rc:$rcs total $(el) s"

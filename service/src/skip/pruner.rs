@@ -103,8 +103,8 @@ fn cos_distances(emb: &[f32], dim: usize, rows: &[usize]) -> Vec<Vec<f32>> {
             }
             b += 4;
         }
-        for b in b..n {
-            put(a, b, cleangate_kernels::matmul::dot_f32(x, row(rows[b])));
+        for (b, &rb) in rows.iter().enumerate().skip(b) {
+            put(a, b, cleangate_kernels::matmul::dot_f32(x, row(rb)));
         }
     }
     d
