@@ -266,14 +266,14 @@ impl Llama {
         self.forward_on(e, plan, base, StreamRole::Serve, None)
     }
 
-    /// Starts copying `base` into the CUDA decoder's staging buffer for a reuse serve about to run
-    /// (`LlmGraphs::prestage`, unless `CLEANGATE_PRESTAGE=0`); false where nothing was queued (the CPU, the op-by-op path,
-    /// the switch off), and the serve then copies it itself.
     /// The last serve's decoder launch marks (`LlmGraphs::take_launch_waits`; none op by op or on the CPU).
     pub fn take_launch_waits(&self) -> Vec<super::gpu_llm::LaunchWait> {
         self.graphs.as_ref().map(|g| g.take_launch_waits()).unwrap_or_default()
     }
 
+    /// Starts copying `base` into the CUDA decoder's staging buffer for a reuse serve about to run
+    /// (`LlmGraphs::prestage`, unless `CLEANGATE_PRESTAGE=0`); false where nothing was queued (the CPU, the op-by-op path,
+    /// the switch off), and the serve then copies it itself.
     pub fn prestage(&self, base: &KvBase, before: &StreamMark) -> Result<bool, InferError> {
         match &self.graphs {
             Some(g) if !eager_forced() => g.prestage(base, before),
