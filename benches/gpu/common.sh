@@ -24,7 +24,7 @@
 #                     per marked phase.
 #   cap_left / gpu_dense_gap / gpu_torch_gap / gpu_spaced_serves / gpu_rollout_arms / gpu_packed_out / gpu_sweep /
 #   gpu_flash_sass / gpu_flash_ncu / gpu_ptxas_tma / gpu_tune_vision / gpu_rollout_fitting / gpu_rollout_and_close /
-#   gpu_rollout_short / gpu_demo / gpu_rollout_ab / gpu_sweep_ab / TARGET_ARMS — below, where they are defined.
+#   gpu_rollout_short / gpu_demo / gpu_tests_serve_host / gpu_rollout_ab / gpu_sweep_ab / TARGET_ARMS — below, where they are defined.
 gpu_setup() {
   cd "$(dirname "${BASH_SOURCE[0]}")/../.." || return 1
   OUT="${OUT:-/tmp/$1_out}"
@@ -356,6 +356,16 @@ gpu_demo() {
     "$OUT/demo_$label.log" | head -16
 }
 
+# gpu_tests_serve_host — the CUDA tests of the serve path's host work (the kernels' image tests: the card's crop
+#                     against the CPU's; skip_mechanisms; refresh_engine), result lines printed, rcs appended; a failed
+#                     test ends the script (no timing on binaries that fail).
+gpu_tests_serve_host() {
+  CLEANGATE_CUDA_TESTS=1 timeout 60 "$BIN/kernels_tests" --test-threads 4 image > "$OUT/kernels_tests.log" 2>&1
+  rcs="$rcs kernels_image=$?"
+  grep -hE "^test result|FAILED|panicked at" "$OUT/kernels_tests.log" | head -4
+  gpu_tests_sparse
+  case "$rcs" in *=[1-9]*) echo "a test failed: no timing"; echo "rc:$rcs total $(el) s"; exit 1 ;; esac
+}
 # gpu_rollout_ab ROUNDS LIMIT — the two refresh arms in rollout (100 serves an arm, no contention phase), old ($BIN/old)
 #                     then new ($BIN) per round, one process each, each limited to LIMIT s and skipped with less than
 #                     that left under CAP; logs $OUT/rollout_<old|new><round>.log, the arm and stage lines printed.

@@ -12,35 +12,16 @@
 #   (1d2f0ca's bins as .gpubin/old.tar.xz) CARGO_TARGET_DIR=target-g bash benches/gpu/prep_cuda_check.sh
 #   run(command="CAP=420 bash benches/gpu/s34a.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
 # Ran once (09:21 UTC) with both archives 1d2f0ca's (the "new" build reused the worktree's artifacts; RESULTS session 34):
-# its rows are four processes of one binary. s34c.sh is the A/B it meant to be.
+# its rows are four processes of one binary. s34c.sh is the A/B it meant to be. Its loops are common.sh's functions
+# since (the same runs; as run, neither skip threshold was reached).
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_packed_out s34a
 gpu_setup s34a
-CLEANGATE_CUDA_TESTS=1 timeout 60 "$BIN/kernels_tests" --test-threads 4 image > "$OUT/kernels_tests.log" 2>&1
-rcs="$rcs kernels_image=$?"
-grep -hE "^test result|FAILED|panicked at" "$OUT/kernels_tests.log" | head -4
-gpu_tests_sparse
-case "$rcs" in *=[1-9]*) echo "a test failed: no timing"; echo "rc:$rcs total $(el) s"; exit 1 ;; esac
+gpu_tests_serve_host
 gpu_clock_start
-for round in 1 2; do
-  for v in old new; do
-    bin="$BIN"; [ "$v" = old ] && bin="$BIN/old"
-    gpu_mark "rollout_$v$round"
-    timeout 110 "$bin/rollout_gpu" --chunks 100 --contention-chunks 0 --window-ms 400 --episode 50 \
-      --arms vc+refresh,vp+refresh > "$OUT/rollout_$v$round.log" 2>&1
-    rcs="$rcs rollout_$v$round=$?"
-    echo "== rollout $v$round at $(el) s"
-    grep -E "^  (vc|vp)|stage p50" "$OUT/rollout_$v$round.log" | cut -c1-150
-  done
-done
-for v in new old; do
-  bin="$BIN"; [ "$v" = old ] && bin="$BIN/old"
-  [ "$(cap_left)" -gt 70 ] || break
-  SWEEP_TIMEOUT=65 gpu_sweep "$v" "$bin" "${TARGET_ARMS[@]}" > /dev/null
-  echo "== sweep $v at $(el) s"
-  grep -E "^  (dense|vc|vp|reuse|delete)" "$OUT/sweep_$v.log" | cut -c1-110
-done
+gpu_rollout_ab 2 110
+gpu_sweep_ab 65
 gpu_clock_summary
 echo "rc:$rcs total $(el) s"

@@ -14,11 +14,7 @@ here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_packed_out s34c
 gpu_setup s34c
-CLEANGATE_CUDA_TESTS=1 timeout 60 "$BIN/kernels_tests" --test-threads 4 image > "$OUT/kernels_tests.log" 2>&1
-rcs="$rcs kernels_image=$?"
-grep -hE "^test result|FAILED|panicked at" "$OUT/kernels_tests.log" | head -4
-gpu_tests_sparse
-case "$rcs" in *=[1-9]*) echo "a test failed: no timing"; echo "rc:$rcs total $(el) s"; exit 1 ;; esac
+gpu_tests_serve_host
 gpu_clock_start
 gpu_rollout_ab 2 75
 gpu_sweep_ab 32

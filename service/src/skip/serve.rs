@@ -119,21 +119,13 @@ pub fn refresh_products(
     Ok(Products { signals, kv, version })
 }
 
-/// The pixel term: per patch of S, the cosine of the current views (`cur`, u8 S×S×3 each) against the
-/// previous chunk's.
-fn pixel_signal(
-    cur: &[Vec<u8>],
-    prev: Option<&Vec<Vec<u8>>>,
-    span: SkipSpan,
-    per_view: usize,
-    size: usize,
-    patch: usize,
-) -> Option<Vec<f32>> {
-    let prev = prev?;
-    let views = span.len / per_view.max(1);
-    let mut out = Vec::with_capacity(span.len);
-    for v in 0..views {
-        out.extend(patch_cosine(cur.get(v)?, prev.get(v)?, size, size, patch)?);
+/// The pixel term: per patch of S, the cosine of the current views (`cur`, u8 S×S×3 each: S's views, as
+/// `pixel_views` makes them) against the previous chunk's.
+fn pixel_signal(cur: &[Vec<u8>], prev: Option<&Vec<Vec<u8>>>, size: usize, patch: usize) -> Option<Vec<f32>> {
+    let prev = prev.filter(|p| p.len() >= cur.len())?;
+    let mut out = Vec::new();
+    for (c, p) in cur.iter().zip(prev) {
+        out.extend(patch_cosine(c, p, size, size, patch)?);
     }
     Some(out)
 }
@@ -268,9 +260,7 @@ pub fn serve_chunk(
         _ => None,
     };
     let pixel = match (kind, &cur_views) {
-        (ServeKind::Sparse, Some(cur)) => {
-            pixel_signal(cur, state.prev_views.as_ref(), span, info.patches_per_view, info.image_size, patch)
-        }
+        (ServeKind::Sparse, Some(cur)) => pixel_signal(cur, state.prev_views.as_ref(), info.image_size, patch),
         _ => None,
     };
     let mut kv_version = None;
