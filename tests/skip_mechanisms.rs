@@ -459,6 +459,70 @@ fn only_the_output_rows_are_computed_past_the_last_attention() {
     }
 }
 
+/// `plan` with its skip plan's `trim_before` set, whatever `CLEANGATE_TRIM_BEFORE_SKIP` says (`sparse_plan` obeys it).
+fn trim_before(mut plan: LlmPlan, on: bool) -> LlmPlan {
+    if let Some(s) = plan.skip.as_mut() {
+        s.trim_before = on;
+    }
+    plan
+}
+
+#[test]
+fn only_the_kept_rows_go_past_the_attention_of_the_layer_before_the_skip_layer() {
+    // `SkipPlan::trim_before`: the skipped rows' keys and values at layer from − 1 feed its attention, and nothing
+    // reads their o-projection, MLP or next hidden state. So a trimmed plan's rows, probes and KV rows must be the
+    // untrimmed plan's: bitwise on the CPU (its GEMM rows are independent), within a bf16 rounding on CUDA (cuBLASLt
+    // may pick another algorithm for fewer rows). Both mechanisms, with and without signals and K/V collection,
+    // and from layer 0 (nothing to trim: the same plan).
+    for tp in common::policies() {
+        let p = &*tp.p;
+        let t = tol(tp.cuda);
+        let emb = embed(p, 4);
+        let layers = p.info().layers;
+        let span = span_for(&emb.layout, SkipViews::Primary);
+        let (dense, base) = dense_with_products(p, &emb);
+        let kept = attention_kept(&dense, kept_count(0.9, span.len));
+        let spec = signal_spec(&emb.layout, span, SignalLayers::defaults_for(layers));
+        let kv = |o: &cleangate_service::model::LlmOutput| -> Vec<f32> {
+            o.kv.iter().flat_map(|r| [r.k.to_vec_f32().unwrap(), r.v.to_vec_f32().unwrap()]).flatten().collect()
+        };
+        for (m, from) in [(Mechanism::Delete, 3), (Mechanism::Reuse, 2), (Mechanism::Delete, 1), (Mechanism::Reuse, 0)]
+        {
+            for (signals, collect) in [(None, None), (Some(spec.clone()), Some(span))] {
+                let plan = sparse_plan(&emb.layout, span, &kept, m, from, signals.clone(), collect);
+                let on = trim_before(plan.clone(), true);
+                assert_eq!(on.skip.as_ref().unwrap().trim_layer(layers), from.checked_sub(1), "{m:?} from {from}");
+                let whole = p.llm(&emb, &trim_before(plan, false), Some(&base)).unwrap();
+                let trimmed = p.llm(&emb, &on, Some(&base)).unwrap();
+                let what = format!("{} {m:?} from {from}, signals {}", tp.name, signals.is_some());
+                assert_eq!(trimmed.positions, whole.positions, "{what}");
+                let e = rel_l2(&rows(&trimmed, &trimmed.positions), &rows(&whole, &whole.positions));
+                assert!(e <= t.trimmed, "{what}: rows differ by rel L2 {e:.3e}");
+                if tp.cuda {
+                    // The probes and K/V of layers ≥ from are computed from the trimmed rows.
+                    if let (Some(a), Some(b)) = (trimmed.signals.as_ref(), whole.signals.as_ref()) {
+                        let e = rel_l2(&a.action_attn, &b.action_attn);
+                        assert!(e <= t.trimmed, "{what}: action attention differs by {e:.3e}");
+                    }
+                    let e = rel_l2(&kv(&trimmed), &kv(&whole));
+                    assert!(e <= t.trimmed, "{what}: K/V rows differ by {e:.3e}");
+                } else {
+                    assert_eq!(trimmed.signals, whole.signals, "{what}: the probes moved");
+                    assert_eq!(kv(&trimmed), kv(&whole), "{what}: the KV rows moved");
+                }
+            }
+        }
+        // A serve's plan trims the head rows too, and the deferred serve of `vp+refresh` cuts the trimmed layer
+        // between its two graphs (a_deferred_pruner_gate_serves_what_choosing_first_serves).
+        let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Delete, 3, None, None);
+        let head: Vec<i32> = emb.layout.head_rows.clone().map(|r| r as i32).collect();
+        let a = p.llm(&emb, &outputs(trim_before(plan.clone(), true), emb.layout.head_rows.clone()), None).unwrap();
+        let b = p.llm(&emb, &outputs(trim_before(plan, false), emb.layout.head_rows.clone()), None).unwrap();
+        let e = rel_l2(&rows(&a, &head), &rows(&b, &head));
+        assert!(e <= t.trimmed, "{}: head rows differ by rel L2 {e:.3e}", tp.name);
+    }
+}
+
 #[test]
 fn choosing_the_decoder_gemms_in_the_graph_keeps_the_serve_and_its_captures() {
     // engine::decoder_tune: on CUDA every shape ends at one of its finalists, the search measured each finalist

@@ -8,7 +8,7 @@
 //! norm, RoPE and attention kernels, and only the whole sequence ranks them by what a serve pays.
 //!
 //! Per layer l of a decoder over (n0 rows before the skip layer, n1 from it; the last layer's post-attention part
-//! at `out` rows where only those are read), H hidden, qd = Hq·d, kd = Hkv·d, I intermediate:
+//! at `out` rows where only those are read, and with `trim` layer from − 1's at n1), H hidden, qd = Hq·d, kd = Hkv·d, I intermediate:
 //!   qkv    (rows(l), H) · ((qd + 2kd), H)ᵀ           Epilogue::None
 //!   o      (post(l), qd) · (H, qd)ᵀ                   Accumulate (None with `resid_split`)
 //!   gate/up (post(l), H) · (2I, H)ᵀ                   None
@@ -34,6 +34,8 @@ pub struct DecoderRows {
     pub n1: usize,
     pub from: usize,
     pub out: Option<usize>,
+    /// Layer from − 1's post-attention part runs at n1 rows (`SkipPlan::trim_before`).
+    pub trim: bool,
 }
 
 /// The distinct GEMM shapes of a decoder of `arch` over `rows`, each with its layer count, in the order a layer
@@ -55,6 +57,7 @@ pub fn decoder_gemms(arch: &LlmArch, rows: DecoderRows, resid_split: bool, min_l
         let n = if l < rows.from { rows.n0 } else { rows.n1 };
         let post = match rows.out {
             Some(m) if l + 1 == arch.layers => m,
+            _ if rows.trim && l + 1 == rows.from => rows.n1,
             _ => n,
         };
         if n > 0 {
@@ -86,7 +89,7 @@ mod tests {
     #[test]
     fn a_deletion_from_layer_0_with_trimmed_outputs_runs_four_shapes_on_its_kept_rows() {
         // Delete primary at r = 0.9: 375 rows in every layer, the last layer's MLP at the 56 head rows.
-        let g = decoder_gemms(&oft(), DecoderRows { n0: 375, n1: 375, from: 0, out: Some(56) }, false, 2);
+        let g = decoder_gemms(&oft(), DecoderRows { n0: 375, n1: 375, from: 0, out: Some(56), trim: false }, false, 2);
         use Epilogue::{Accumulate as A, None as N};
         assert_eq!(
             shapes(&g),
@@ -98,7 +101,8 @@ mod tests {
             ]
         );
         // With one layer allowed the last layer's 56-row shapes come too, after the others.
-        let all = decoder_gemms(&oft(), DecoderRows { n0: 375, n1: 375, from: 0, out: Some(56) }, false, 1);
+        let all =
+            decoder_gemms(&oft(), DecoderRows { n0: 375, n1: 375, from: 0, out: Some(56), trim: false }, false, 1);
         assert_eq!(all.len(), 7);
         assert_eq!(all.iter().map(|g| g.layers).sum::<usize>(), 32 * 4);
         assert_eq!((all[4].shape.t, all[4].layers), (56, 1));
@@ -106,15 +110,22 @@ mod tests {
 
     #[test]
     fn a_deletion_from_an_inner_layer_has_both_row_counts_and_resid_split_drops_the_epilogue() {
-        let g = decoder_gemms(&oft(), DecoderRows { n0: 605, n1: 375, from: 3, out: None }, true, 2);
+        let g = decoder_gemms(&oft(), DecoderRows { n0: 605, n1: 375, from: 3, out: None, trim: false }, true, 2);
         let t: Vec<(usize, usize)> = g.iter().map(|g| (g.shape.t, g.layers)).collect();
         assert_eq!(t, vec![(605, 3), (605, 3), (605, 3), (605, 3), (375, 29), (375, 29), (375, 29), (375, 29)]);
         assert!(g.iter().all(|g| g.epilogue == Epilogue::None), "resid_split: every GEMM writes its own output");
+        // Trimmed: layer 2's o-projection and MLP run at the kept rows (so those shapes come before the 375-row
+        // qkv, which layer 3 runs first), its qkv still at all of them.
+        let g = decoder_gemms(&oft(), DecoderRows { n0: 605, n1: 375, from: 3, out: None, trim: true }, true, 2);
+        let t: Vec<(usize, usize, usize)> = g.iter().map(|g| (g.shape.t, g.shape.n, g.layers)).collect();
+        let want = [(605, 12288, 3), (605, 4096, 2), (605, 22016, 2), (605, 4096, 2)];
+        let want_kept = [(375, 4096, 30), (375, 22016, 30), (375, 4096, 30), (375, 12288, 29)];
+        assert_eq!(t, want.into_iter().chain(want_kept).collect::<Vec<_>>());
     }
 
     #[test]
     fn a_refresh_pass_runs_no_gemm_past_the_last_attention() {
-        let g = decoder_gemms(&oft(), DecoderRows { n0: 605, n1: 605, from: 32, out: Some(0) }, false, 1);
+        let g = decoder_gemms(&oft(), DecoderRows { n0: 605, n1: 605, from: 32, out: Some(0), trim: false }, false, 1);
         assert_eq!(shapes(&g)[0], (605, 4096, 12288, Epilogue::None, 32));
         assert!(g[1..].iter().all(|g| g.layers == 31), "{g:?}");
     }

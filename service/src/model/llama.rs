@@ -68,11 +68,26 @@ pub struct LlmPlan {
     pub outputs: Option<Range<usize>>,
 }
 
+///   trim_before: past the attention of layer `from_layer − 1` (the last one that computes every row) only the
+///                kept rows go on: the skipped rows' keys and values at that layer feed its attention, but their
+///                o-projection, MLP and next hidden state are read by nothing (from `from_layer` on they carry
+///                none). The kept rows' values are the same; false computes every row to the skip layer, as
+///                before (`trim_before_skip`, an A/B switch).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SkipPlan {
     pub mechanism: Mechanism,
     pub from_layer: usize,
     pub skipped: Vec<i32>,
+    pub trim_before: bool,
+}
+
+impl SkipPlan {
+    /// The layer whose post-attention part runs over the kept rows only (`trim_before`), if any: the one
+    /// before the skip layer, when there is one and something is skipped.
+    pub fn trim_layer(&self, layers: usize) -> Option<usize> {
+        (self.trim_before && self.from_layer > 0 && self.from_layer < layers && !self.skipped.is_empty())
+            .then(|| self.from_layer - 1)
+    }
 }
 
 /// Whether `forward_deferred` can run the layers before the skip layer ahead of the gate: deletion from a layer
@@ -205,6 +220,15 @@ impl LlmOutput {
 pub fn trim_outputs() -> bool {
     static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *ON.get_or_init(|| cleangate_kernels::env_switch::env_switch("CLEANGATE_TRIM_OUTPUTS", true))
+}
+
+/// Whether sparse plans trim the layer before their skip layer to the kept rows past its attention
+/// (`SkipPlan::trim_before`, session 35); `CLEANGATE_TRIM_BEFORE_SKIP=0` (an A/B switch, read once) computes every
+/// row up to the skip layer, as before. What it saves: that layer's o-projection, MLP and norms over the skipped
+/// rows (the refresh arms: 230 of 605 rows in layer 1 of `vc+refresh`, layer 2 of `vp+refresh`).
+pub fn trim_before_skip() -> bool {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| cleangate_kernels::env_switch::env_switch("CLEANGATE_TRIM_BEFORE_SKIP", true))
 }
 
 /// `CLEANGATE_EAGER=1` forces the op-by-op forward on CUDA instead of the captured graphs (to compare them).
@@ -406,7 +430,8 @@ impl Llama {
         let mut pos = i32_on(rows.clone(), dev)?;
         let mut kv_rows = Vec::new();
         for (l, layer) in self.layers.iter().enumerate() {
-            if let Some(s) = plan.skip.as_ref().filter(|s| s.from_layer == l && !s.skipped.is_empty()) {
+            let trimmed = plan.skip.as_ref().and_then(|s| s.trim_layer(self.layers.len())).is_some();
+            if let Some(s) = plan.skip.as_ref().filter(|s| s.from_layer == l && !s.skipped.is_empty() && !trimmed) {
                 // From here on the skipped rows carry no hidden state.
                 let keep: Vec<i32> = rows.iter().copied().filter(|p| s.skipped.binary_search(p).is_err()).collect();
                 let idx = indices_of(&rows, &keep);
@@ -466,6 +491,15 @@ impl Llama {
                 });
             }
             let mut att_out = att.out;
+            if let Some(s) = plan.skip.as_ref().filter(|s| s.trim_layer(self.layers.len()) == Some(l)) {
+                // The layer before the skip layer past its attention: only the kept rows (`SkipPlan::trim_before`).
+                let keep: Vec<i32> = rows.iter().copied().filter(|p| s.skipped.binary_search(p).is_err()).collect();
+                let idx = i32_on(indices_of(&rows, &keep), dev)?;
+                att_out = gather_rows(&att_out, &idx)?;
+                x = gather_rows(&x, &idx)?;
+                rows = keep;
+                pos = i32_on(rows.clone(), dev)?;
+            }
             if let Some(out) = plan.outputs.as_ref().filter(|_| l + 1 == self.layers.len()) {
                 // The last layer past its attention: only the output rows (`LlmPlan::outputs`).
                 let want: Vec<i32> = out.clone().map(|p| p as i32).collect();
@@ -494,7 +528,8 @@ mod tests {
     use super::*;
 
     fn delete_plan(from_layer: usize, skipped: Vec<i32>) -> LlmPlan {
-        LlmPlan { skip: Some(SkipPlan { mechanism: Mechanism::Delete, from_layer, skipped }), ..LlmPlan::dense(10) }
+        let skip = SkipPlan { mechanism: Mechanism::Delete, from_layer, skipped, trim_before: true };
+        LlmPlan { skip: Some(skip), ..LlmPlan::dense(10) }
     }
 
     /// The head rows are looked up by position among the rows that reached the last layer (a deletion leaves
@@ -527,7 +562,7 @@ mod tests {
         assert!(!deferrable(&delete_plan(4, vec![1]), 4), "past the last layer");
         assert!(!deferrable(&delete_plan(3, vec![]), 4), "nothing skipped");
         let reuse = LlmPlan {
-            skip: Some(SkipPlan { mechanism: Mechanism::Reuse, from_layer: 2, skipped: vec![1] }),
+            skip: Some(SkipPlan { mechanism: Mechanism::Reuse, from_layer: 2, skipped: vec![1], trim_before: true }),
             ..LlmPlan::dense(10)
         };
         assert!(!deferrable(&reuse, 4));

@@ -2,7 +2,7 @@
 //! the signal probes a forward must carry, and the sparse `LlmPlan`.
 
 use crate::model::layout::TokenLayout;
-use crate::model::llama::{LlmPlan, SkipPlan};
+use crate::model::llama::{trim_before_skip, LlmPlan, SkipPlan};
 
 use super::signals::{SignalLayers, SignalSpec};
 use super::{Mechanism, SkipSpan, SkipViews};
@@ -44,7 +44,7 @@ pub fn sparse_plan(
     }
     let skipped: Vec<i32> = (0..span.len).filter(|&i| !is_kept[i]).map(|i| (span.first + i) as i32).collect();
     LlmPlan {
-        skip: Some(SkipPlan { mechanism, from_layer, skipped }),
+        skip: Some(SkipPlan { mechanism, from_layer, skipped, trim_before: trim_before_skip() }),
         signals,
         collect_kv,
         ..LlmPlan::dense(layout.len)
