@@ -387,9 +387,10 @@ fn a_deferred_pruner_gate_serves_what_choosing_first_serves() {
             candidate_rows(&emb, span, c).map_err(|e| GateError::Embeddings { message: e.to_string() })
         })
         .unwrap();
+        // (Untrimmed, as `Llama::forward_deferred` runs it: its layer 2 computes every row while the host picks.)
         let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Delete, 3, None, None)
             .with_outputs(emb.layout.head_rows.clone());
-        let out = p.llm(&emb, &plan, None).unwrap();
+        let out = p.llm(&emb, &trim_before(plan, false), None).unwrap();
         let want = p.head_of(&out, emb.layout.head_rows.clone()).unwrap();
         // The deferred serve.
         let got = serve_chunk(p, &cfg, &mut st, &input).expect("deferred sparse serve");
@@ -512,8 +513,8 @@ fn only_the_kept_rows_go_past_the_attention_of_the_layer_before_the_skip_layer()
                 }
             }
         }
-        // A serve's plan trims the head rows too, and the deferred serve of `vp+refresh` cuts the trimmed layer
-        // between its two graphs (a_deferred_pruner_gate_serves_what_choosing_first_serves).
+        // A serve's plan trims the head rows too. (The deferred serve of `vp+refresh` runs untrimmed:
+        // a_deferred_pruner_gate_serves_what_choosing_first_serves.)
         let plan = sparse_plan(&emb.layout, span, &kept, Mechanism::Delete, 3, None, None);
         let head: Vec<i32> = emb.layout.head_rows.clone().map(|r| r as i32).collect();
         let a = p.llm(&emb, &outputs(trim_before(plan.clone(), true), emb.layout.head_rows.clone()), None).unwrap();

@@ -79,20 +79,8 @@ struct Key {
     /// Output rows past the last layer's attention (`LlmPlan::outputs`); `None`: all n1.
     out: Option<usize>,
     /// Layer from − 1 goes on with the n1 kept rows past its attention (`SkipPlan::trim_before`): the gather
-    /// of phase 1's rows moves there from the skip layer.
+    /// of phase 1's rows moves there from the skip layer. Never in a deferred serve (`split` > 0).
     trim: bool,
-}
-
-/// Where a segment of the decoder starts and ends inside a layer: a deferred serve with a trimmed layer before
-/// its skip layer (`Key::trim`) cuts that layer after its attention, because what follows reads the kept set.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Cut {
-    /// Whole layers.
-    None,
-    /// The segment's last layer stops after its attention.
-    Before,
-    /// The segment's first layer starts at its trim (its attention ran in the previous segment).
-    After,
 }
 
 /// Host-side inputs of one run, derived from the plan.
@@ -529,6 +517,12 @@ impl LlmGraphs {
                     message: "a deferred gate needs a deletion from an inner layer".into(),
                 });
             }
+            if inp.key.trim {
+                // `Llama::forward_deferred` passes untrimmed plans: layer from − 1 runs before the kept set exists.
+                return Err(InferError::Plan {
+                    message: "a deferred gate's plan cannot trim the layer before it".into(),
+                });
+            }
             inp.key.split = inp.key.from;
         }
         let dev = e.device().clone();
@@ -590,19 +584,16 @@ impl LlmGraphs {
             }
         }
         if !runner.graphs.contains_key(&inp.key) {
-            let whole = |r: Vec<std::ops::Range<usize>>| r.into_iter().map(|r| (r, Cut::None)).collect::<Vec<_>>();
-            let ranges = match (role, inp.key.split, inp.key.trim) {
-                (StreamRole::Refresh, _, _) => whole(segment_ranges(layers.len(), REFRESH_SEGMENTS)),
-                (_, 0, _) => whole(segment_ranges(layers.len(), 1)),
-                (_, split, false) => whole(vec![0..split, split..layers.len()]),
-                // The trimmed layer's post-attention part reads the kept set: it opens the second graph.
-                (_, split, true) => vec![(0..split, Cut::Before), (split - 1..layers.len(), Cut::After)],
+            let ranges = match (role, inp.key.split) {
+                (StreamRole::Refresh, _) => segment_ranges(layers.len(), REFRESH_SEGMENTS),
+                (_, 0) => segment_ranges(layers.len(), 1),
+                (_, split) => vec![0..split, split..layers.len()],
             };
             // (A deferred serve's second segment is captured over the placeholder rows; its replay below runs
             // over the real ones, and every segment recomputes its rows from the state the previous one left.)
             let mut graphs = Vec::with_capacity(ranges.len());
-            for (range, cut) in ranges {
-                let record = || self.record(layers, final_norm, &runner.ws, &inp.key, role, range.clone(), cut);
+            for range in ranges {
+                let record = || self.record(layers, final_norm, &runner.ws, &inp.key, role, range.clone());
                 graphs.push(Graph::capture_after_eager_pass(&s, false, record)?);
             }
             self.captures.fetch_add(1, Ordering::Relaxed);
@@ -728,10 +719,8 @@ impl LlmGraphs {
     }
 
     /// Queues layers `range` of the decoder for `key` on `role`'s stream (called inside a capture): the
-    /// gather of E's rows before layer 0, the final residual and RMSNorm after the last layer; `cut` says where
-    /// a segment starts or ends inside a layer. Segments are replayed in order over the same workspace, so each
-    /// one starts from the state the previous one left.
-    #[allow(clippy::too_many_arguments)]
+    /// gather of E's rows before layer 0, the final residual and RMSNorm after the last layer. Segments are
+    /// replayed in order over the same workspace, so each one starts from the state the previous one left.
     fn record(
         &self,
         layers: &[Layer],
@@ -740,7 +729,6 @@ impl LlmGraphs {
         key: &Key,
         role: StreamRole,
         range: std::ops::Range<usize>,
-        cut: Cut,
     ) -> Result<(), KernelError> {
         let a = &self.arch;
         let s = self.backend.stream_of(role).clone();
@@ -806,132 +794,118 @@ impl LlmGraphs {
         let mut cur = if phase1 { &ws.x1 } else { &ws.x0 };
         let (mut n, mut pos, mut dst) =
             if phase1 { (key.n1, ws.pos1.p, ws.kv_dst1.p) } else { (key.n0, ws.pos0.p, ws.kv_dst0.p) };
-        let done = range.start + usize::from(cut == Cut::After); // layers whose probes ran before this segment
-        let mut probe_off: usize = key.probe.iter().take(done).sum::<usize>() * key.n_pc;
+        let mut probe_off: usize = key.probe.iter().take(range.start).sum::<usize>() * key.n_pc;
         // With `resid_split`: ws.resid holds the last down-projection's output, not yet added into x. Never
         // across a skip layer's gather or a segment's end (those layers' down-projections accumulate).
         let mut pending = false;
         for (l, layer) in layers.iter().enumerate().take(range.end).skip(range.start) {
-            // A cut layer's halves: the second segment's starts at the trim, the first segment's stops before it.
-            let starts_at_trim = cut == Cut::After && l == range.start;
-            if !starts_at_trim {
-                let w_in = ptr(&layer.input_norm, &s)?;
-                unsafe {
-                    if l == key.from && !key.trim {
-                        next_ops().gather_rows(ws.x0.p, ws.keep.p, ws.x1.p, key.n1, key.n0, hd)?;
-                        cur = &ws.x1;
-                        (n, pos, dst) = (key.n1, ws.pos1.p, ws.kv_dst1.p);
-                    }
-                }
-                if !ab.has("norm") {
-                    norm(next_ops(), pending, cur.p, w_in, ws.h.p, n)?;
-                }
-                // From here on in this layer every launch of ours follows a kernel.
-                let ops = ops.with_pdl(pdl);
-                if !ab.has("qkv") {
-                    gemm(ws.h.p, &layer.qkv.w, ws.qkv.p, n, Epilogue::None)?;
-                }
-                let collect = if key.collect > 0 {
-                    let at = l * ws.cap.span * kd;
-                    (dst, ws.kv_k.at(at), ws.kv_v.at(at))
-                } else {
-                    (0, 0, 0)
-                };
-                let n_pr = key.probe.get(l).copied().unwrap_or(0);
-                let spliced = key.nb > 0 && l >= key.from;
-                let at = l * ws.cap.span * kd;
-                // Split-KV when the query rows alone would leave SMs idle (the sparse shapes).
-                let splits = flash_splits(n, a.heads, n + if spliced { key.nb } else { 0 });
-                // q, k and v are the column blocks of the qkv rows (rotated in place above).
-                let (q_rs, kv_rs) = FlashRaw::fused_qkv_strides(a.heads, a.kv_heads, d);
-                let fr = FlashRaw {
-                    nq: n,
-                    nf: n,
-                    nb: if spliced { key.nb } else { 0 },
-                    nb_total: if spliced { key.base_rows } else { 0 },
-                    heads: a.heads,
-                    kv_heads: a.kv_heads,
-                    d,
-                    dp,
-                    causal: false,
-                    qp: ws.qkv.p,
-                    qpos: pos,
-                    kp: ws.qkv.at(qd),
-                    vp: ws.qkv.at(qd + kd),
-                    kvp: pos,
-                    bk: if spliced { ws.stage_k.at(at) } else { 0 },
-                    bv: if spliced { ws.stage_v.at(at) } else { 0 },
-                    brows: if spliced { ws.base_rows.p } else { 0 },
-                    bpos: if spliced { ws.base_pos.p } else { 0 },
-                    batch: 1,
-                    zstride: 0,
-                    zstride_in: 0,
-                    q_rs,
-                    kv_rs,
-                    splits,
-                    part: ws.part.p,
-                    pdl,
-                    key_groups: None,
-                    // The skipped positions are strictly ascending (`LlmPlan::check`), so the base rows are distinct.
-                    base_distinct: true,
-                    rope: 0,
-                    rope_rows: 0,
-                    inv_freq: 0,
-                };
-                // RoPE inside the attention kernel (`CLEANGATE_ROPE_FUSE=1`) where nothing else reads the rotated q and k
-                // (no probe, no K/V collection) and a TMA kernel takes the launch; else qkv_rope_inplace rotates them here.
-                let roped = FlashRaw { rope: ws.rope_tab.p, rope_rows: ws.cap.rows, inv_freq: ws.inv_freq.p, ..fr };
-                let fused = rope_fuse_wanted()
-                    && key.collect == 0
-                    && n_pr == 0
-                    && !ab.has("flash")
-                    && takes_rope(&kernels, &s, &roped, ws.att.p)?;
-                let fr = if fused { roped } else { fr };
-                let rope_left_out = ab.has("rope") && key.collect == 0;
-                if !(fused || rope_left_out) {
-                    unsafe {
-                        ops.qkv_rope_inplace(ws.qkv.p, pos, ws.inv_freq.p, n, (a.heads, a.kv_heads, d), collect)?
-                    };
-                }
-                unsafe {
-                    if n_pr > 0 {
-                        let pr = FlashProbeRaw {
-                            query_rows: ws.probe_rows.at(l * ws.cap.rows),
-                            n_pr,
-                            key_pos: ws.key_pos.p,
-                            n_pc: key.n_pc,
-                            row_of: ws.row_of.p,
-                            cols: ws.cols.p,
-                            stat_m: ws.stat_m.p,
-                            stat_l: ws.stat_l.p,
-                            scratch: ws.scratch.p,
-                            out: ws.probe_out.at(probe_off),
-                        };
-                        probe_off += n_pr * key.n_pc;
-                        launch_flash_probe_raw(&kernels, &s, &fr, ws.att.p, &pr)?;
-                    } else if !ab.has("flash") {
-                        launch_flash_raw(&kernels, &s, &fr, ws.att.p, 0, 0)?;
-                    }
+            let w_in = ptr(&layer.input_norm, &s)?;
+            unsafe {
+                if l == key.from && !key.trim {
+                    next_ops().gather_rows(ws.x0.p, ws.keep.p, ws.x1.p, key.n1, key.n0, hd)?;
+                    cur = &ws.x1;
+                    (n, pos, dst) = (key.n1, ws.pos1.p, ws.kv_dst1.p);
                 }
             }
-            if cut == Cut::Before && l + 1 == range.end {
-                return Ok(());
+            if !ab.has("norm") {
+                norm(next_ops(), pending, cur.p, w_in, ws.h.p, n)?;
+            }
+            // From here on in this layer every launch of ours follows a kernel.
+            let ops = ops.with_pdl(pdl);
+            if !ab.has("qkv") {
+                gemm(ws.h.p, &layer.qkv.w, ws.qkv.p, n, Epilogue::None)?;
+            }
+            let collect = if key.collect > 0 {
+                let at = l * ws.cap.span * kd;
+                (dst, ws.kv_k.at(at), ws.kv_v.at(at))
+            } else {
+                (0, 0, 0)
+            };
+            let n_pr = key.probe.get(l).copied().unwrap_or(0);
+            let spliced = key.nb > 0 && l >= key.from;
+            let at = l * ws.cap.span * kd;
+            // Split-KV when the query rows alone would leave SMs idle (the sparse shapes).
+            let splits = flash_splits(n, a.heads, n + if spliced { key.nb } else { 0 });
+            // q, k and v are the column blocks of the qkv rows (rotated in place above).
+            let (q_rs, kv_rs) = FlashRaw::fused_qkv_strides(a.heads, a.kv_heads, d);
+            let fr = FlashRaw {
+                nq: n,
+                nf: n,
+                nb: if spliced { key.nb } else { 0 },
+                nb_total: if spliced { key.base_rows } else { 0 },
+                heads: a.heads,
+                kv_heads: a.kv_heads,
+                d,
+                dp,
+                causal: false,
+                qp: ws.qkv.p,
+                qpos: pos,
+                kp: ws.qkv.at(qd),
+                vp: ws.qkv.at(qd + kd),
+                kvp: pos,
+                bk: if spliced { ws.stage_k.at(at) } else { 0 },
+                bv: if spliced { ws.stage_v.at(at) } else { 0 },
+                brows: if spliced { ws.base_rows.p } else { 0 },
+                bpos: if spliced { ws.base_pos.p } else { 0 },
+                batch: 1,
+                zstride: 0,
+                zstride_in: 0,
+                q_rs,
+                kv_rs,
+                splits,
+                part: ws.part.p,
+                pdl,
+                key_groups: None,
+                // The skipped positions are strictly ascending (`LlmPlan::check`), so the base rows are distinct.
+                base_distinct: true,
+                rope: 0,
+                rope_rows: 0,
+                inv_freq: 0,
+            };
+            // RoPE inside the attention kernel (`CLEANGATE_ROPE_FUSE=1`) where nothing else reads the rotated q and k
+            // (no probe, no K/V collection) and a TMA kernel takes the launch; else qkv_rope_inplace rotates them here.
+            let roped = FlashRaw { rope: ws.rope_tab.p, rope_rows: ws.cap.rows, inv_freq: ws.inv_freq.p, ..fr };
+            let fused = rope_fuse_wanted()
+                && key.collect == 0
+                && n_pr == 0
+                && !ab.has("flash")
+                && takes_rope(&kernels, &s, &roped, ws.att.p)?;
+            let fr = if fused { roped } else { fr };
+            let rope_left_out = ab.has("rope") && key.collect == 0;
+            if !(fused || rope_left_out) {
+                unsafe { ops.qkv_rope_inplace(ws.qkv.p, pos, ws.inv_freq.p, n, (a.heads, a.kv_heads, d), collect)? };
+            }
+            unsafe {
+                if n_pr > 0 {
+                    let pr = FlashProbeRaw {
+                        query_rows: ws.probe_rows.at(l * ws.cap.rows),
+                        n_pr,
+                        key_pos: ws.key_pos.p,
+                        n_pc: key.n_pc,
+                        row_of: ws.row_of.p,
+                        cols: ws.cols.p,
+                        stat_m: ws.stat_m.p,
+                        stat_l: ws.stat_l.p,
+                        scratch: ws.scratch.p,
+                        out: ws.probe_out.at(probe_off),
+                    };
+                    probe_off += n_pr * key.n_pc;
+                    launch_flash_probe_raw(&kernels, &s, &fr, ws.att.p, &pr)?;
+                } else if !ab.has("flash") {
+                    launch_flash_raw(&kernels, &s, &fr, ws.att.p, 0, 0)?;
+                }
             }
             let mut att = ws.att.p;
             if trim_at == Some(l) {
                 // Past the attention of the layer before the skip layer only the kept rows go on (`Key::trim`):
                 // their attention rows and residual stream gathered into phase 1's buffers (the gather the skip
-                // layer would otherwise make: the keep indices into phase 0's n0 rows). In a cut segment the
-                // first gather opens the capture.
-                let first = if starts_at_trim { next_ops() } else { ops.with_pdl(pdl) };
+                // layer would otherwise make: the keep indices into phase 0's n0 rows).
                 unsafe {
-                    first.gather_rows(ws.att.p, ws.keep.p, ws.out_att.p, key.n1, key.n0, qd)?;
-                    ops.with_pdl(pdl).gather_rows(ws.x0.p, ws.keep.p, ws.x1.p, key.n1, key.n0, hd)?;
+                    ops.gather_rows(ws.att.p, ws.keep.p, ws.out_att.p, key.n1, key.n0, qd)?;
+                    ops.gather_rows(ws.x0.p, ws.keep.p, ws.x1.p, key.n1, key.n0, hd)?;
                 }
                 (att, cur, n, pos, dst) = (ws.out_att.p, &ws.x1, key.n1, ws.pos1.p, ws.kv_dst1.p);
             }
-            // From here on in this layer every launch of ours follows a kernel.
-            let ops = ops.with_pdl(pdl);
             if let Some(m) = key.out.filter(|_| l + 1 == layers.len()) {
                 // Past the last layer's attention only the output rows are read (`LlmPlan::outputs`): gather
                 // their attention rows and residual stream, and go on with m rows. None (a refresh): stop here.

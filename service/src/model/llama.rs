@@ -331,12 +331,21 @@ impl Llama {
     /// launched as their own graph first and `skipped` runs while the GPU executes them (the VLA-Pruner's
     /// diversity filter and the rest of the decoder's launch then leave the critical path). Anywhere else
     /// `skipped` runs first and the plan goes through `forward`. A set of another length is a `Plan` error.
+    /// The plan runs untrimmed (`SkipPlan::trim_before` off, on every device, so that the outputs do not depend on
+    /// where it ran): layer from − 1's MLP over every row is part of what the host's pick hides behind. Cutting
+    /// that layer after its attention instead cost more than it saved (H200, session 35's s35c: the decoder's wait
+    /// for the pick 0.10–0.31 → 0.63–0.74 ms, vp+refresh's serve p50 +0.2–0.6 ms, for ≈ 0.06 ms of GEMMs).
     pub fn forward_deferred(
         &self,
         e: &Tensor,
         plan: &LlmPlan,
         skipped: impl FnOnce() -> Result<Vec<i32>, InferError>,
     ) -> Result<LlmOutput, InferError> {
+        let mut plan = plan.clone();
+        if let Some(s) = plan.skip.as_mut() {
+            s.trim_before = false;
+        }
+        let plan = &plan;
         self.check_inputs(e, plan, None)?;
         match &self.graphs {
             Some(g)
