@@ -109,6 +109,52 @@ struct Cap {
     span: usize,
 }
 
+/// One index input of a run: up to `elems` i32 at element `off` of the workspace's input arena (`Workspace::inputs`),
+/// at address `p`.
+#[derive(Debug, Clone, Copy)]
+struct Slot {
+    p: u64,
+    off: usize,
+    elems: usize,
+}
+
+impl Slot {
+    /// The address of element `i`.
+    fn at(&self, i: usize) -> u64 {
+        debug_assert!(i <= self.elems);
+        self.p + (i * std::mem::size_of::<i32>()) as u64
+    }
+
+    /// Slots of these sizes back to back in an i32 arena at address `base`.
+    fn layout<const N: usize>(base: u64, sizes: [usize; N]) -> [Slot; N] {
+        let mut off = 0;
+        sizes.map(|elems| {
+            let slot = Slot { p: base + (off * std::mem::size_of::<i32>()) as u64, off, elems };
+            off += elems;
+            slot
+        })
+    }
+
+    /// The host image of an arena holding each part's values at the start of its slot, up to the end of the last
+    /// non-empty part (the rest of the arena is left as it is: nothing this run reads lies there). A part longer
+    /// than its slot is a `Plan` error.
+    fn image(parts: &[(&Slot, &[i32])]) -> Result<Vec<i32>, InferError> {
+        let end = parts.iter().filter(|(_, v)| !v.is_empty()).map(|(slot, v)| slot.off + v.len()).max().unwrap_or(0);
+        let mut host = vec![0i32; end];
+        for (slot, v) in parts {
+            if v.len() > slot.elems {
+                return Err(InferError::Plan {
+                    message: format!("{} decoder input indices for a workspace slot of {}", v.len(), slot.elems),
+                });
+            }
+            if !v.is_empty() {
+                host[slot.off..slot.off + v.len()].copy_from_slice(v);
+            }
+        }
+        Ok(host)
+    }
+}
+
 struct Workspace {
     cap: Cap,
     e: Buf,
@@ -126,15 +172,20 @@ struct Workspace {
     /// (cos, sin) f32 pairs of positions 0..cap.rows × head_dim / 2 (`RawOps::rope_table`): the RoPE the TMA flash
     /// kernels apply themselves under `CLEANGATE_ROPE_FUSE=1` (`FlashRaw::rope`; measured slower, session 31).
     rope_tab: Buf,
-    pos0: Buf,
-    pos1: Buf,
-    keep: Buf,
-    kv_dst0: Buf,
-    kv_dst1: Buf,
-    base_rows: Buf,
-    base_pos: Buf,
-    probe_rows: Buf, // layers × cap.rows
-    key_pos: Buf,
+    /// The run's index inputs below, one i32 buffer, so that `write_inputs` makes one copy a run: each further
+    /// driver call costs several µs of host time on these hosts (session 24), and ten of them (42 with a probe a
+    /// layer) came between the vision stage's end and the decoder's launch.
+    inputs: Buf,
+    pos0: Slot,
+    pos1: Slot,
+    keep: Slot,
+    out_idx: Slot,
+    base_rows: Slot,
+    base_pos: Slot,
+    kv_dst0: Slot,
+    kv_dst1: Slot,
+    key_pos: Slot,
+    probe_rows: Slot, // Σ_l n_pr(l) ≤ layers × cap.rows: the probed rows' indices, layer after layer
     row_of: Buf,
     cols: Buf,
     stat_m: Buf,
@@ -146,9 +197,8 @@ struct Workspace {
     kv_v: Buf,
     stage_k: Buf, // layers × span × kd
     stage_v: Buf,
-    /// The last layer's output rows (`Key::out`): their indices into the layer's rows, their attention rows
-    /// (rows × qd) and their residual stream (rows × hd).
-    out_idx: Buf,
+    /// The last layer's output rows (`Key::out`): their indices into the layer's rows (`out_idx` above), their
+    /// attention rows (rows × qd) and their residual stream (rows × hd).
     out_att: Buf,
     out_x: Buf,
 }
@@ -174,6 +224,12 @@ impl Workspace {
             // SAFETY: rope_tab holds r · d/2 (cos, sin) pairs and inv_freq d/2 f32, both just allocated here.
             unsafe { ops.rope_table(rope_tab.p, inv_freq.p, r, d / 2)? };
         }
+        // The input arena's slots, in the order of how often a run fills them (its one copy ends after the last
+        // one filled): pos0, pos1, keep, out_idx, base_rows, base_pos, kv_dst0, kv_dst1, key_pos, probe_rows.
+        let sizes = [r, r, r, r, sp, sp, r, r, sp, l * r];
+        let inputs = i32b(sizes.iter().sum())?;
+        let [pos0, pos1, keep, out_idx, base_rows, base_pos, kv_dst0, kv_dst1, key_pos, probe_rows] =
+            Slot::layout(inputs.p, sizes);
         Ok(Workspace {
             cap,
             e: bf(r * hd)?,
@@ -188,15 +244,17 @@ impl Workspace {
             hidden: bf(r * hd)?,
             inv_freq,
             rope_tab,
-            pos0: i32b(r)?,
-            pos1: i32b(r)?,
-            keep: i32b(r)?,
-            kv_dst0: i32b(r)?,
-            kv_dst1: i32b(r)?,
-            base_rows: i32b(sp)?,
-            base_pos: i32b(sp)?,
-            probe_rows: i32b(l * r)?,
-            key_pos: i32b(sp)?,
+            inputs,
+            pos0,
+            pos1,
+            keep,
+            out_idx,
+            base_rows,
+            base_pos,
+            kv_dst0,
+            kv_dst1,
+            key_pos,
+            probe_rows,
             row_of: i32b(r)?,
             cols: i32b(sp)?,
             stat_m: f32b(r * a.heads)?,
@@ -208,7 +266,6 @@ impl Workspace {
             kv_v: bf(l * sp * kd)?,
             stage_k: bf(l * sp * kd)?,
             stage_v: bf(l * sp * kd)?,
-            out_idx: i32b(r)?,
             out_att: bf(r * qd)?,
             out_x: bf(r * hd)?,
         })
@@ -248,22 +305,28 @@ fn segment_ranges(layers: usize, segments: usize) -> Vec<std::ops::Range<usize>>
     (0..segs).map(|i| i * layers / segs..(i + 1) * layers / segs).collect()
 }
 
-/// Writes a run's host-side inputs into the workspace (stream-ordered before the replays that read them).
+/// Writes a run's host-side inputs into the workspace (stream-ordered before the replays that read them): one
+/// host buffer laid out as the input arena, up to the end of the last slot this run fills, in one copy. The
+/// probing layers' row indices go layer after layer (`record` finds layer l's after the counts of the layers
+/// before it).
 fn write_inputs(ws: &Workspace, s: &cudarc::driver::CudaStream, inp: &Inputs) -> Result<(), InferError> {
-    ws.pos0.write_i32(s, &inp.pos0)?;
-    ws.pos1.write_i32(s, &inp.pos1)?;
-    ws.keep.write_i32(s, &inp.keep)?;
     // The flash launches vouch for distinct base rows (FlashRaw::base_distinct): LlmPlan::check's ascending rule.
     debug_assert!(inp.base_rows.windows(2).all(|w| w[0] < w[1]), "base rows not strictly ascending");
-    ws.base_rows.write_i32(s, &inp.base_rows)?;
-    ws.base_pos.write_i32(s, &inp.base_pos)?;
-    ws.kv_dst0.write_i32(s, &inp.kv_dst0)?;
-    ws.kv_dst1.write_i32(s, &inp.kv_dst1)?;
-    ws.key_pos.write_i32(s, &inp.key_pos)?;
-    ws.out_idx.write_i32(s, &inp.out_idx)?;
-    for (l, idx) in inp.probe_idx.iter().enumerate() {
-        ws.probe_rows.write_bits(s, l * ws.cap.rows, idx)?;
-    }
+    let probe = inp.probe_idx.concat();
+    debug_assert_eq!(probe.len(), inp.key.probe.iter().sum::<usize>(), "probe rows against the key's counts");
+    let parts: [(&Slot, &[i32]); 10] = [
+        (&ws.pos0, &inp.pos0),
+        (&ws.pos1, &inp.pos1),
+        (&ws.keep, &inp.keep),
+        (&ws.out_idx, &inp.out_idx),
+        (&ws.base_rows, &inp.base_rows),
+        (&ws.base_pos, &inp.base_pos),
+        (&ws.kv_dst0, &inp.kv_dst0),
+        (&ws.kv_dst1, &inp.kv_dst1),
+        (&ws.key_pos, &inp.key_pos),
+        (&ws.probe_rows, &probe),
+    ];
+    ws.inputs.write_i32(s, &Slot::image(&parts)?)?;
     Ok(())
 }
 
@@ -794,7 +857,9 @@ impl LlmGraphs {
         let mut cur = if phase1 { &ws.x1 } else { &ws.x0 };
         let (mut n, mut pos, mut dst) =
             if phase1 { (key.n1, ws.pos1.p, ws.kv_dst1.p) } else { (key.n0, ws.pos0.p, ws.kv_dst0.p) };
-        let mut probe_off: usize = key.probe.iter().take(range.start).sum::<usize>() * key.n_pc;
+        // Rows probed before this segment's first layer: where its first probe's row indices (in ws.probe_rows) and
+        // its output (n_pc columns a row, in ws.probe_out) start.
+        let mut probed: usize = key.probe.iter().take(range.start).sum::<usize>();
         // With `resid_split`: ws.resid holds the last down-projection's output, not yet added into x. Never
         // across a skip layer's gather or a segment's end (those layers' down-projections accumulate).
         let mut pending = false;
@@ -878,7 +943,7 @@ impl LlmGraphs {
             unsafe {
                 if n_pr > 0 {
                     let pr = FlashProbeRaw {
-                        query_rows: ws.probe_rows.at(l * ws.cap.rows),
+                        query_rows: ws.probe_rows.at(probed),
                         n_pr,
                         key_pos: ws.key_pos.p,
                         n_pc: key.n_pc,
@@ -887,9 +952,9 @@ impl LlmGraphs {
                         stat_m: ws.stat_m.p,
                         stat_l: ws.stat_l.p,
                         scratch: ws.scratch.p,
-                        out: ws.probe_out.at(probe_off),
+                        out: ws.probe_out.at(probed * key.n_pc),
                     };
-                    probe_off += n_pr * key.n_pc;
+                    probed += n_pr;
                     launch_flash_probe_raw(&kernels, &s, &fr, ws.att.p, &pr)?;
                 } else if !ab.has("flash") {
                     launch_flash_raw(&kernels, &s, &fr, ws.att.p, 0, 0)?;
@@ -941,7 +1006,20 @@ impl LlmGraphs {
 
 #[cfg(test)]
 mod tests {
-    use super::segment_ranges;
+    use super::{segment_ranges, Slot};
+
+    #[test]
+    fn the_input_arena_holds_each_part_in_its_own_slot_and_is_copied_up_to_the_last_one_filled() {
+        let [a, b, c, d] = Slot::layout(1000, [3, 2, 4, 5]);
+        assert_eq!([a.off, b.off, c.off, d.off], [0, 3, 5, 9]);
+        assert_eq!((c.p, c.at(1)), (1000 + 5 * 4, 1000 + 6 * 4), "i32 addresses");
+        // b left empty, d not filled: the image ends after c's values; a's tail and b are zeros.
+        let img = Slot::image(&[(&a, &[7, 8]), (&b, &[]), (&c, &[1, 2, 3]), (&d, &[])]).unwrap();
+        assert_eq!(img, vec![7, 8, 0, 0, 0, 1, 2, 3]);
+        assert!(Slot::image(&[(&a, &[]), (&b, &[])]).unwrap().is_empty(), "nothing to copy");
+        let e = Slot::image(&[(&b, &[1, 2, 3])]).unwrap_err().to_string();
+        assert!(e.contains("3 decoder input indices for a workspace slot of 2"), "{e}");
+    }
 
     #[test]
     fn segments_cover_every_layer_once_in_order() {
