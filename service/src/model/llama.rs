@@ -68,16 +68,16 @@ pub struct LlmPlan {
     pub outputs: Option<Range<usize>>,
 }
 
-///   trim_before: past the attention of layer `from_layer − 1` (the last one that computes every row) only the
-///                kept rows go on: the skipped rows' keys and values at that layer feed its attention, but their
-///                o-projection, MLP and next hidden state are read by nothing (from `from_layer` on they carry
-///                none). The kept rows' values are the same; false computes every row to the skip layer, as
-///                before (`trim_before_skip`, an A/B switch).
+/// The skip part of an `LlmPlan`: from `from_layer` on, the `skipped` positions carry no hidden state.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SkipPlan {
     pub mechanism: Mechanism,
     pub from_layer: usize,
     pub skipped: Vec<i32>,
+    /// Past the attention of layer `from_layer − 1` (the last one that computes every row) only the kept rows go
+    /// on: the skipped rows' keys and values at that layer feed its attention, but their o-projection, MLP and
+    /// next hidden state are read by nothing. The kept rows' values are the same; false computes every row to the
+    /// skip layer (`trim_before_skip`, an A/B switch; `Llama::forward_deferred` always runs untrimmed).
     pub trim_before: bool,
 }
 
@@ -225,7 +225,7 @@ pub fn trim_outputs() -> bool {
 /// Whether sparse plans trim the layer before their skip layer to the kept rows past its attention
 /// (`SkipPlan::trim_before`, session 35); `CLEANGATE_TRIM_BEFORE_SKIP=0` (an A/B switch, read once) computes every
 /// row up to the skip layer, as before. What it saves: that layer's o-projection, MLP and norms over the skipped
-/// rows (the refresh arms: 230 of 605 rows in layer 1 of `vc+refresh`, layer 2 of `vp+refresh`).
+/// rows (`vc+refresh`: 230 of 605 rows in layer 1; not `vp+refresh`, whose deferred serve runs untrimmed).
 pub fn trim_before_skip() -> bool {
     static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *ON.get_or_init(|| cleangate_kernels::env_switch::env_switch("CLEANGATE_TRIM_BEFORE_SKIP", true))
