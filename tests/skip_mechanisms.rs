@@ -406,6 +406,11 @@ fn a_deferred_pruner_gate_serves_what_choosing_first_serves() {
     }
 }
 
+/// A forward's collected K/V rows, layer by layer (k then v).
+fn kv(o: &cleangate_service::model::LlmOutput) -> Vec<Vec<f32>> {
+    o.kv.iter().flat_map(|r| [r.k.to_vec_f32().unwrap(), r.v.to_vec_f32().unwrap()]).collect()
+}
+
 /// `plan` with these output rows, whatever `CLEANGATE_TRIM_OUTPUTS` says (`with_outputs` obeys it).
 fn outputs(plan: LlmPlan, rows: std::ops::Range<usize>) -> LlmPlan {
     LlmPlan { outputs: Some(rows), ..plan }
@@ -432,9 +437,6 @@ fn only_the_output_rows_are_computed_past_the_last_attention() {
         let e = rel_l2(&rows(&trimmed, &head), &rows(&whole, &head));
         assert!(e <= t.trimmed, "{}: dense head rows differ by rel L2 {e:.3e}", tp.name);
         assert_eq!(trimmed.signals, whole.signals, "{}: the probes must not move", tp.name);
-        let kv = |o: &cleangate_service::model::LlmOutput| -> Vec<Vec<f32>> {
-            o.kv.iter().flat_map(|r| [r.k.to_vec_f32().unwrap(), r.v.to_vec_f32().unwrap()]).collect()
-        };
         assert_eq!(kv(&trimmed), kv(&whole), "{}: the KV rows must not move", tp.name);
         // A refresh: no output rows, the same products.
         let none = p.llm(&emb, &outputs(dense, 0..0), None).unwrap();
@@ -484,9 +486,6 @@ fn only_the_kept_rows_go_past_the_attention_of_the_layer_before_the_skip_layer()
         let (dense, base) = dense_with_products(p, &emb);
         let kept = attention_kept(&dense, kept_count(0.9, span.len));
         let spec = signal_spec(&emb.layout, span, SignalLayers::defaults_for(layers));
-        let kv = |o: &cleangate_service::model::LlmOutput| -> Vec<f32> {
-            o.kv.iter().flat_map(|r| [r.k.to_vec_f32().unwrap(), r.v.to_vec_f32().unwrap()]).flatten().collect()
-        };
         for (m, from) in [(Mechanism::Delete, 3), (Mechanism::Reuse, 2), (Mechanism::Delete, 1), (Mechanism::Reuse, 0)]
         {
             for (signals, collect) in [(None, None), (Some(spec.clone()), Some(span))] {
@@ -505,7 +504,7 @@ fn only_the_kept_rows_go_past_the_attention_of_the_layer_before_the_skip_layer()
                         let e = rel_l2(&a.action_attn, &b.action_attn);
                         assert!(e <= t.trimmed, "{what}: action attention differs by {e:.3e}");
                     }
-                    let e = rel_l2(&kv(&trimmed), &kv(&whole));
+                    let e = rel_l2(&kv(&trimmed).concat(), &kv(&whole).concat());
                     assert!(e <= t.trimmed, "{what}: K/V rows differ by {e:.3e}");
                 } else {
                     assert_eq!(trimmed.signals, whole.signals, "{what}: the probes moved");

@@ -24,7 +24,8 @@
 #                     per marked phase.
 #   cap_left / gpu_dense_gap / gpu_torch_gap / gpu_spaced_serves / gpu_rollout_arms / gpu_packed_out / gpu_sweep /
 #   gpu_flash_sass / gpu_flash_ncu / gpu_ptxas_tma / gpu_tune_vision / gpu_rollout_fitting / gpu_rollout_and_close /
-#   gpu_rollout_short / gpu_demo / gpu_tests_serve_host / gpu_rollout_ab / gpu_sweep_ab / TARGET_ARMS — below, where they are defined.
+#   gpu_rollout_short / gpu_demo / gpu_tests_serve_host / gpu_stop_if_failed / gpu_rollout_ab / gpu_sweep_ab / TARGET_ARMS —
+#   below, where they are defined.
 gpu_setup() {
   cd "$(dirname "${BASH_SOURCE[0]}")/../.." || return 1
   OUT="${OUT:-/tmp/$1_out}"
@@ -364,6 +365,10 @@ gpu_tests_serve_host() {
   rcs="$rcs kernels_image=$?"
   grep -hE "^test result|FAILED|panicked at" "$OUT/kernels_tests.log" | head -4
   gpu_tests_sparse
+  gpu_stop_if_failed
+}
+# gpu_stop_if_failed — ends the script when a test recorded in $rcs failed (no timing on binaries that fail).
+gpu_stop_if_failed() {
   case "$rcs" in *=[1-9]*) echo "a test failed: no timing"; echo "rc:$rcs total $(el) s"; exit 1 ;; esac
 }
 # gpu_rollout_ab ROUNDS LIMIT — the two refresh arms in rollout (100 serves an arm, no contention phase), old ($BIN/old)

@@ -12,12 +12,11 @@ here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_packed_out s35c
 gpu_setup s35c
-for t in skip_mechanisms refresh_engine cuda_graphs; do
-  CLEANGATE_CUDA_TESTS=1 timeout 120 "$BIN/${t}_tests" --test-threads 1 > "$OUT/${t}_tests.log" 2>&1
-  rcs="$rcs $t=$?"
-done
-grep -hE "^test result|FAILED|panicked at" "$OUT"/*_tests.log | head
-case "$rcs" in *=[1-9]*) echo "a test failed: no timing"; echo "rc:$rcs total $(el) s"; exit 1 ;; esac
+gpu_tests_sparse
+CLEANGATE_CUDA_TESTS=1 timeout 90 "$BIN/cuda_graphs_tests" --test-threads 1 > "$OUT/cuda_graphs_tests.log" 2>&1
+rcs="$rcs cuda_graphs=$?"
+grep -hE "^test result|FAILED|panicked at" "$OUT/cuda_graphs_tests.log" | head -4
+gpu_stop_if_failed
 gpu_clock_start
 CAP=$(( ${CAP:-580} - 95 )) gpu_rollout_arms
 [ "$(cap_left)" -gt 45 ] && SWEEP_TIMEOUT=45 gpu_sweep full "$BIN" | grep -vE "^  (vision|llm|head|serve) "

@@ -438,11 +438,17 @@ impl Llama {
         let mut x = gather_rows(e, &i32_on(rows.clone(), dev)?)?; // (n, H): computed rows only
         let mut pos = i32_on(rows.clone(), dev)?;
         let mut kv_rows = Vec::new();
+        // The kept ones of `rows` (the skip plan's non-skipped positions), and the layer that gathers them past its
+        // attention (`SkipPlan::trim_before`) instead of the skip layer before its norm.
+        let kept_of = |rows: &[i32], s: &SkipPlan| -> Vec<i32> {
+            rows.iter().copied().filter(|p| s.skipped.binary_search(p).is_err()).collect()
+        };
+        let trim_at = plan.skip.as_ref().and_then(|s| s.trim_layer(self.layers.len()));
         for (l, layer) in self.layers.iter().enumerate() {
-            let trimmed = plan.skip.as_ref().and_then(|s| s.trim_layer(self.layers.len())).is_some();
-            if let Some(s) = plan.skip.as_ref().filter(|s| s.from_layer == l && !s.skipped.is_empty() && !trimmed) {
+            let gather_at_skip = |s: &&SkipPlan| s.from_layer == l && !s.skipped.is_empty() && trim_at.is_none();
+            if let Some(s) = plan.skip.as_ref().filter(gather_at_skip) {
                 // From here on the skipped rows carry no hidden state.
-                let keep: Vec<i32> = rows.iter().copied().filter(|p| s.skipped.binary_search(p).is_err()).collect();
+                let keep = kept_of(&rows, s);
                 let idx = indices_of(&rows, &keep);
                 x = gather_rows(&x, &i32_on(idx, dev)?)?;
                 rows = keep;
@@ -500,9 +506,9 @@ impl Llama {
                 });
             }
             let mut att_out = att.out;
-            if let Some(s) = plan.skip.as_ref().filter(|s| s.trim_layer(self.layers.len()) == Some(l)) {
+            if let Some(s) = plan.skip.as_ref().filter(|_| trim_at == Some(l)) {
                 // The layer before the skip layer past its attention: only the kept rows (`SkipPlan::trim_before`).
-                let keep: Vec<i32> = rows.iter().copied().filter(|p| s.skipped.binary_search(p).is_err()).collect();
+                let keep = kept_of(&rows, s);
                 let idx = i32_on(indices_of(&rows, &keep), dev)?;
                 att_out = gather_rows(&att_out, &idx)?;
                 x = gather_rows(&x, &idx)?;
