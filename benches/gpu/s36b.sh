@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Session 36, the second call (on s36a's warm H100): does the serves' spacing alone lift the refresh arms' LLM stage
+# in rollout above the sweep's? (s34a / s35c: 0.12–0.36 ms above with a serve every 200 ms, the decoder's wait for
+# the host 0.01–0.06.) The two refresh arms in rollout (100 serves an arm, no contention phase), new binaries, one
+# process each, alternating W = 400 ms (two controllers 200 ms apart: the GPU idles ≈ 170 ms between a refresh and
+# the next serve) and W = 60 (30 ms apart: ≈ 3 ms idle, about the sweep's spacing), two rounds; then old (6558575) /
+# new at W = 400 with the time left (the one-copy inputs' A/B in rollout). Predicted, if spacing is the cause: W = 60
+# LLM ≈ the sweep's (s36a), W = 400 0.1–0.4 ms above; if not, the two equal.
+#   run(command="CAP=560 bash benches/gpu/s36b.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+set -uo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+source "$here/common.sh"
+gpu_packed_out s36b
+gpu_setup s36b
+gpu_clock_start
+spaced() {  # spaced LABEL BIN W
+  [ "$(cap_left)" -gt 75 ] || return 0
+  gpu_mark "rollout_$1"
+  timeout 75 "$2/rollout_gpu" --chunks 100 --contention-chunks 0 --window-ms "$3" --episode 50 \
+    --arms vc+refresh,vp+refresh > "$OUT/rollout_$1.log" 2>&1
+  rcs="$rcs rollout_$1=$?"
+  echo "== rollout $1 (W = $3 ms) at $(el) s"
+  grep -E "^  (vc|vp)|stage p50|decoder wait" "$OUT/rollout_$1.log" | cut -c1-170
+}
+for round in 1 2; do
+  spaced "w400_$round" "$BIN" 400
+  spaced "w60_$round" "$BIN" 60
+done
+for round in 1 2; do
+  spaced "old_$round" "$BIN/old" 400
+  spaced "new_$round" "$BIN" 400
+done
+gpu_clock_summary
+echo "rc:$rcs total $(el) s"
