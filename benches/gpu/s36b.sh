@@ -6,13 +6,28 @@
 # the next serve) and W = 60 (30 ms apart: ≈ 3 ms idle, about the sweep's spacing), two rounds; then old (6558575) /
 # new at W = 400 with the time left (the one-copy inputs' A/B in rollout). Predicted, if spacing is the cause: W = 60
 # LLM ≈ the sweep's (s36a), W = 400 0.1–0.4 ms above; if not, the two equal.
+# TESTS=1 first runs the CUDA tests of the one-copy inputs (skip_mechanisms, refresh_engine, cuda_graphs; no timing if
+# one fails), for a call on a fresh machine; SWEEP=1 then the target arms' sweep (the sweep's LLM stage to set the
+# rollout's against).
 #   run(command="CAP=560 bash benches/gpu/s36b.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
+#   run(command="TESTS=1 SWEEP=1 CAP=420 bash benches/gpu/s36b.sh", carry=[".gpubin"], kind="nvidia-h200")
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_packed_out s36b
 gpu_setup s36b
+if [ "${TESTS:-0}" = 1 ]; then
+  gpu_tests_sparse
+  CLEANGATE_CUDA_TESTS=1 timeout 90 "$BIN/cuda_graphs_tests" --test-threads 1 > "$OUT/cuda_graphs_tests.log" 2>&1
+  rcs="$rcs cuda_graphs=$?"
+  grep -hE "^test result|FAILED|panicked at" "$OUT/cuda_graphs_tests.log" | head -4
+  gpu_stop_if_failed
+fi
 gpu_clock_start
+if [ "${SWEEP:-0}" = 1 ]; then
+  SWEEP_TIMEOUT=30 gpu_sweep ref "$BIN" "${TARGET_ARMS[@]}" > /dev/null
+  grep -E "^  (arm|dense|vc|vp|reuse|delete)" "$OUT/sweep_ref.log" | cut -c1-130
+fi
 spaced() {  # spaced LABEL BIN W
   [ "$(cap_left)" -gt 75 ] || return 0
   gpu_mark "rollout_$1"
