@@ -4,7 +4,7 @@
 # the host 0.01–0.06.) The two refresh arms in rollout (100 serves an arm, no contention phase), new binaries, one
 # process each, alternating W = 400 ms (two controllers 200 ms apart: the GPU idles ≈ 170 ms between a refresh and
 # the next serve) and W = 60 (30 ms apart: ≈ 3 ms idle, about the sweep's spacing), two rounds; then old (6558575) /
-# new at W = 400 with the time left (the one-copy inputs' A/B in rollout). Predicted, if spacing is the cause: W = 60
+# new at W = 400 with the time left, vc too (the one-copy inputs' A/B in rollout: vc's decoder wait is the largest). Predicted, if spacing is the cause: W = 60
 # LLM ≈ the sweep's (s36a), W = 400 0.1–0.4 ms above; if not, the two equal.
 # TESTS=1 first runs the CUDA tests of the one-copy inputs (skip_mechanisms, refresh_engine, cuda_graphs; no timing if
 # one fails), for a call on a fresh machine; SWEEP=1 then the target arms' sweep (the sweep's LLM stage to set the
@@ -28,11 +28,11 @@ if [ "${SWEEP:-0}" = 1 ]; then
   SWEEP_TIMEOUT=30 gpu_sweep ref "$BIN" "${TARGET_ARMS[@]}" > /dev/null
   grep -E "^  (arm|dense|vc|vp|reuse|delete)" "$OUT/sweep_ref.log" | cut -c1-130
 fi
-spaced() {  # spaced LABEL BIN W
-  [ "$(cap_left)" -gt 75 ] || return 0
+spaced() {  # spaced LABEL BIN W [ARMS]
+  [ "$(cap_left)" -gt 80 ] || return 0
   gpu_mark "rollout_$1"
-  timeout 75 "$2/rollout_gpu" --chunks 100 --contention-chunks 0 --window-ms "$3" --episode 50 \
-    --arms vc+refresh,vp+refresh > "$OUT/rollout_$1.log" 2>&1
+  timeout 80 "$2/rollout_gpu" --chunks 100 --contention-chunks 0 --window-ms "$3" --episode 50 \
+    --arms "${4:-vc+refresh,vp+refresh}" > "$OUT/rollout_$1.log" 2>&1
   rcs="$rcs rollout_$1=$?"
   echo "== rollout $1 (W = $3 ms) at $(el) s"
   grep -E "^  (vc|vp)|stage p50|decoder wait" "$OUT/rollout_$1.log" | cut -c1-170
@@ -42,8 +42,8 @@ for round in 1 2; do
   spaced "w60_$round" "$BIN" 60
 done
 for round in 1 2; do
-  spaced "old_$round" "$BIN/old" 400
-  spaced "new_$round" "$BIN" 400
+  spaced "old_$round" "$BIN/old" 400 vc+refresh,vp+refresh,vc
+  spaced "new_$round" "$BIN" 400 vc+refresh,vp+refresh,vc
 done
 gpu_clock_summary
 echo "rc:$rcs total $(el) s"
