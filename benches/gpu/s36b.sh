@@ -3,8 +3,8 @@
 # in rollout above the sweep's? (s34a / s35c: 0.12–0.36 ms above with a serve every 200 ms, the decoder's wait for
 # the host 0.01–0.06.) The two refresh arms in rollout (100 serves an arm, no contention phase), new binaries, one
 # process each, alternating W = 400 ms (two controllers 200 ms apart: the GPU idles ≈ 170 ms between a refresh and
-# the next serve) and W = 60 (30 ms apart: ≈ 3 ms idle, about the sweep's spacing), two rounds; then old (6558575) /
-# new at W = 400 with the time left, vc too (the one-copy inputs' A/B in rollout: vc's decoder wait is the largest). Predicted, if spacing is the cause: W = 60
+# the next serve) and W = 60 (30 ms apart: ≈ 3 ms idle, about the sweep's spacing), then old (6558575) /
+# new at W = 400, two rounds with the time left, vc too (the one-copy inputs' A/B in rollout: vc's decoder wait is the largest). Predicted, if spacing is the cause: W = 60
 # LLM ≈ the sweep's (s36a), W = 400 0.1–0.4 ms above; if not, the two equal.
 # TESTS=1 first runs the CUDA tests of the one-copy inputs (skip_mechanisms, refresh_engine, cuda_graphs; no timing if
 # one fails), for a call on a fresh machine; SWEEP=1 then the target arms' sweep (the sweep's LLM stage to set the
@@ -37,11 +37,9 @@ spaced() {  # spaced LABEL BIN W [ARMS]
   echo "== rollout $1 (W = $3 ms) at $(el) s"
   grep -E "^  (vc|vp)|stage p50|decoder wait" "$OUT/rollout_$1.log" | cut -c1-170
 }
-for round in 1 2; do
+for round in 1 2; do  # each round: the spacing pair, then the old / new pair
   spaced "w400_$round" "$BIN" 400
   spaced "w60_$round" "$BIN" 60
-done
-for round in 1 2; do
   spaced "old_$round" "$BIN/old" 400 vc+refresh,vp+refresh,vc
   spaced "new_$round" "$BIN" 400 vc+refresh,vp+refresh,vc
 done
