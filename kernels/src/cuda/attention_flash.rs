@@ -307,7 +307,8 @@ const SPLIT_TARGET_BLOCKS: usize = 264;
 /// than half the SMs; then enough splits for ≈ 2 blocks per SM, at most `MAX_SPLITS`, ≥ 2 key tiles each.
 /// Measured (H200, session 4): splitting the OFT sparse shapes costs more than it gains — 375 rows + 230
 /// base (192 blocks) 0.046 → 0.068 ms with 2 splits, 145 + 460 (96 blocks) 0.045 → 0.049 ms with 3 (the
-/// f32 partials and the combine) — so every OFT shape (≥ 96 blocks) runs unsplit.
+/// f32 partials and the combine) — so the OFT shapes of ≥ 96 blocks run unsplit. Below that (≤ 128 rows at
+/// 32 heads: both views at r ≥ 0.94) this rule splits; the decoder asks `splits_unless_tma` instead.
 ///
 /// `CLEANGATE_FLASH_SPLITS=N` (a benchmark switch, session 11) splits every launch of the decoder N ways
 /// (at most `MAX_SPLITS`, ≥ 2 key tiles a split), to measure split-KV in whole serves.
@@ -321,6 +322,21 @@ pub fn flash_splits(nq: usize, heads: usize, ncols: usize) -> usize {
         return 1;
     }
     SPLIT_TARGET_BLOCKS.div_ceil(blocks).min(MAX_SPLITS).min(tiles / 2).max(1)
+}
+
+/// The key splits of a decoder launch whose unsplit form the TMA kernels take (`tma_unsplit`) or not: none where
+/// they do, else `flash_splits`. The TMA kernels split a launch's key tiles inside one CTA (tma1s) with no partials
+/// in global memory and no combine launch, and `flash_splits` does not know them: reuse of both views at r = 0.97
+/// (109 query rows, 4 splits over 109 + 496 keys) ran the mma.sync split-KV kernel, and its LLM stage was 0.25–0.36
+/// ms above r = 0.9's (145 rows, unsplit on the TMA kernels) on the H100 and the H200 (sessions 33–35), where
+/// delete at r = 0.97 is 0.2–0.3 ms below r = 0.9. A forced count (`CLEANGATE_FLASH_SPLITS`, the mma.sync kernels'
+/// benchmark switch) still splits.
+pub fn splits_unless_tma(tma_unsplit: bool, nq: usize, heads: usize, ncols: usize) -> usize {
+    if tma_unsplit && forced_splits().is_none() {
+        1
+    } else {
+        flash_splits(nq, heads, ncols)
+    }
 }
 
 /// f32 elements a workspace needs for the split-KV partials of any launch with at most `rows` query rows:
@@ -1010,10 +1026,25 @@ pub unsafe fn launch_flash_probe_raw(
 #[cfg(test)]
 mod tests {
     use super::{
-        flash_group_kernel_for, flash_kernel_for, flash_smem_bytes, is_pipelined_variant, is_wgmma_variant,
-        FlashKernel, FLASH_COLS, FLASH_CONFIGS, FLASH_VARIANTS, GROUP_CONFIGS, GROUP_DIMS, KEY_GROUPS, VARIANT_DIMS,
+        flash_group_kernel_for, flash_kernel_for, flash_smem_bytes, flash_splits, is_pipelined_variant,
+        is_wgmma_variant, splits_unless_tma, FlashKernel, FLASH_COLS, FLASH_CONFIGS, FLASH_VARIANTS, GROUP_CONFIGS,
+        GROUP_DIMS, KEY_GROUPS, VARIANT_DIMS,
     };
     use crate::cuda::{FLASH_FUNCTIONS, FLASH_VARIANTS_FAMILY, HOPPER_FLASH_FAMILY};
+
+    /// The decoder's launches at 32 heads: ≥ 96 blocks (145 rows and up) never split; 109 rows over 605 keys (reuse
+    /// of both views at r = 0.97) split 4 ways by the mma.sync rule, not at all where the TMA kernels take them.
+    #[test]
+    fn the_decoder_splits_only_what_the_tma_kernels_do_not_take() {
+        assert_eq!(flash_splits(145, 32, 605), 1);
+        assert_eq!(flash_splits(375, 32, 605), 1);
+        assert_eq!(flash_splits(109, 32, 605), 4);
+        assert_eq!(flash_splits(109, 32, 109), 1, "two key tiles: nothing to split");
+        assert_eq!(splits_unless_tma(false, 109, 32, 605), 4);
+        assert_eq!(splits_unless_tma(true, 109, 32, 605), 1);
+        assert_eq!(splits_unless_tma(true, 375, 32, 605), 1);
+        assert_eq!(splits_unless_tma(false, 145, 32, 605), 1);
+    }
 
     /// Every kernel the launcher can name is in its family's function list (what NVRTC looks up) and is
     /// defined in that family's source: a configuration added in one place only fails here, not on a GPU.

@@ -352,6 +352,11 @@ mod tests {
         c.nb = 460;
         c.nb_total = 512;
         assert_eq!(auto(&c), Some((1, Split)), "reuse all");
+        // r = 0.97: 16 kept patches + 93 other rows over 496 of the base's 512 (what `flash_splits` would split 4 ways).
+        c.nq = 109;
+        c.nf = 109;
+        c.nb = 496;
+        assert_eq!(auto(&c), Some((1, Split)), "reuse all r = 0.97");
         // Every forced loop keeps session 30's warpgroups, the split only where there are two tiles.
         assert_eq!(choice(&raw(605, 605), false, 132, Some(KeyLoop::Split)), Some((2, Split)));
         assert_eq!(choice(&raw(375, 375), false, 132, Some(KeyLoop::Pipelined)), Some((2, KeyLoop::Pipelined)));

@@ -34,7 +34,7 @@ use std::sync::Arc;
 use super::ablate::Ablation;
 use super::gpu_llm_gemms::{decoder_gemms, DecoderGemm, DecoderRows};
 use cleangate_kernels::cuda::attention_flash::{
-    flash_padded_dim, flash_part_cap, flash_splits, launch_flash_probe_raw, launch_flash_raw,
+    flash_padded_dim, flash_part_cap, launch_flash_probe_raw, launch_flash_raw, splits_unless_tma, tma_kernel_for,
 };
 use cleangate_kernels::cuda::attention_flash::{rope_fuse_wanted, takes_rope, FlashProbeRaw, FlashRaw};
 use cleangate_kernels::cuda::blas::{Epilogue, GemmShape, GemmTypes};
@@ -889,11 +889,9 @@ impl LlmGraphs {
             let n_pr = key.probe.get(l).copied().unwrap_or(0);
             let spliced = key.nb > 0 && l >= key.from;
             let at = l * ws.cap.span * kd;
-            // Split-KV when the query rows alone would leave SMs idle (the sparse shapes).
-            let splits = flash_splits(n, a.heads, n + if spliced { key.nb } else { 0 });
             // q, k and v are the column blocks of the qkv rows (rotated in place above).
             let (q_rs, kv_rs) = FlashRaw::fused_qkv_strides(a.heads, a.kv_heads, d);
-            let fr = FlashRaw {
+            let unsplit = FlashRaw {
                 nq: n,
                 nf: n,
                 nb: if spliced { key.nb } else { 0 },
@@ -917,7 +915,7 @@ impl LlmGraphs {
                 zstride_in: 0,
                 q_rs,
                 kv_rs,
-                splits,
+                splits: 1,
                 part: ws.part.p,
                 pdl,
                 key_groups: None,
@@ -927,6 +925,10 @@ impl LlmGraphs {
                 rope_rows: 0,
                 inv_freq: 0,
             };
+            // Split-KV when the query rows alone would leave SMs idle, unless the TMA kernels take the launch unsplit
+            // (`splits_unless_tma`; a probed layer's launch keeps the rule: its kernel is the mma.sync probe).
+            let tma = n_pr == 0 && tma_kernel_for(&kernels, &s, &unsplit, ws.att.p, false)?.is_some();
+            let fr = FlashRaw { splits: splits_unless_tma(tma, n, a.heads, n + unsplit.nb), ..unsplit };
             // RoPE inside the attention kernel (`CLEANGATE_ROPE_FUSE=1`) where nothing else reads the rotated q and k
             // (no probe, no K/V collection) and a TMA kernel takes the launch; else qkv_rope_inplace rotates them here.
             let roped = FlashRaw { rope: ws.rope_tab.p, rope_rows: ws.cap.rows, inv_freq: ws.inv_freq.p, ..fr };
