@@ -5,6 +5,8 @@
 # contention phase); (3) issue 6's full sweep; (4) the target arms' sweep new / old / new (old = 6558575, the commit
 # before the one-copy inputs; one process each) with the time left. Predicted: the decoder wait of vc and vp in
 # rollout 0.1–0.3 ms lower than s35c's (0.49 / 1.8 on an H200), vc+refresh's 0.02–0.05 ms lower on slow hosts.
+# The binaries are ee4b749's or later: the full sweep's reuse all r = 0.97 runs unsplit on the TMA kernels
+# (splits_unless_tma); predicted LLM −0.35 to −0.5 ms (H100 s34b 6.82, H200 s35c 5.18), below r = 0.9's.
 #   CARGO_TARGET_DIR=target-g bash benches/gpu/prep_cuda_check.sh   # new, into .gpubin/bins.tar.xz
 #   (worktree of 6558575) CARGO_TARGET_DIR=<its own> PREP_NAME=old bash benches/gpu/prep_cuda_check.sh; cp it to .gpubin/old.tar.xz
 #   run(command="CAP=575 bash benches/gpu/s36a.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
