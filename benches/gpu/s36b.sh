@@ -8,7 +8,8 @@
 # LLM ≈ the sweep's (s36a), W = 400 0.1–0.4 ms above; if not, the two equal.
 # TESTS=1 first runs the CUDA tests of the one-copy inputs (skip_mechanisms, refresh_engine, cuda_graphs; no timing if
 # one fails), for a call on a fresh machine; SWEEP=1 then the target arms' sweep (the sweep's LLM stage to set the
-# rollout's against).
+# rollout's against) with both views' r = 0.97 rows (ee4b749: reuse unsplit on the TMA kernels, predicted LLM −0.35
+# to −0.5 ms, below r = 0.9's).
 #   run(command="CAP=560 bash benches/gpu/s36b.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
 #   run(command="TESTS=1 SWEEP=1 CAP=420 bash benches/gpu/s36b.sh", carry=[".gpubin"], kind="nvidia-h200")
 set -uo pipefail
@@ -25,7 +26,7 @@ if [ "${TESTS:-0}" = 1 ]; then
 fi
 gpu_clock_start
 if [ "${SWEEP:-0}" = 1 ]; then
-  SWEEP_TIMEOUT=30 gpu_sweep ref "$BIN" "${TARGET_ARMS[@]}" > /dev/null
+  SWEEP_TIMEOUT=36 gpu_sweep ref "$BIN" "${TARGET_ARMS[@]}" --arm "reuse all r=0.97" --arm "delete all r=0.97" > /dev/null
   grep -E "^  (arm|dense|vc|vp|reuse|delete)" "$OUT/sweep_ref.log" | cut -c1-130
 fi
 spaced() {  # spaced LABEL BIN W [ARMS]
