@@ -24,7 +24,7 @@
 #                     per marked phase.
 #   cap_left / gpu_dense_gap / gpu_torch_gap / gpu_spaced_serves / gpu_rollout_arms / gpu_packed_out / gpu_sweep /
 #   gpu_flash_sass / gpu_flash_ncu / gpu_ptxas_tma / gpu_tune_vision / gpu_rollout_fitting / gpu_rollout_and_close /
-#   gpu_rollout_short / gpu_demo / gpu_tests_serve_host / gpu_stop_if_failed / gpu_rollout_ab / gpu_sweep_ab / TARGET_ARMS —
+#   gpu_rollout_short / gpu_demo / gpu_tests_serve_host / gpu_tests_decoder / gpu_stop_if_failed / gpu_rollout_ab / gpu_sweep_ab / TARGET_ARMS —
 #   below, where they are defined.
 gpu_setup() {
   cd "$(dirname "${BASH_SOURCE[0]}")/../.." || return 1
@@ -365,6 +365,15 @@ gpu_tests_serve_host() {
   rcs="$rcs kernels_image=$?"
   grep -hE "^test result|FAILED|panicked at" "$OUT/kernels_tests.log" | head -4
   gpu_tests_sparse
+  gpu_stop_if_failed
+}
+# gpu_tests_decoder — the CUDA tests a decoder change touches: skip_mechanisms and refresh_engine (gpu_tests_sparse), then
+#                     cuda_graphs (one thread, 90 s), result lines printed, rcs appended; a failed test ends the script.
+gpu_tests_decoder() {
+  gpu_tests_sparse
+  CLEANGATE_CUDA_TESTS=1 timeout 90 "$BIN/cuda_graphs_tests" --test-threads 1 > "$OUT/cuda_graphs_tests.log" 2>&1
+  rcs="$rcs cuda_graphs=$?"
+  grep -hE "^test result|FAILED|panicked at" "$OUT/cuda_graphs_tests.log" | head -4
   gpu_stop_if_failed
 }
 # gpu_stop_if_failed — ends the script when a test recorded in $rcs failed (no timing on binaries that fail).

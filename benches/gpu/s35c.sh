@@ -12,11 +12,7 @@ here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_packed_out s35c
 gpu_setup s35c
-gpu_tests_sparse
-CLEANGATE_CUDA_TESTS=1 timeout 90 "$BIN/cuda_graphs_tests" --test-threads 1 > "$OUT/cuda_graphs_tests.log" 2>&1
-rcs="$rcs cuda_graphs=$?"
-grep -hE "^test result|FAILED|panicked at" "$OUT/cuda_graphs_tests.log" | head -4
-gpu_stop_if_failed
+gpu_tests_decoder
 gpu_clock_start
 CAP=$(( ${CAP:-580} - 95 )) gpu_rollout_arms
 [ "$(cap_left)" -gt 45 ] && SWEEP_TIMEOUT=45 gpu_sweep full "$BIN" | grep -vE "^  (vision|llm|head|serve) "

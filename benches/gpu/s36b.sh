@@ -17,22 +17,18 @@ here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_packed_out s36b
 gpu_setup s36b
-if [ "${TESTS:-0}" = 1 ]; then
-  gpu_tests_sparse
-  CLEANGATE_CUDA_TESTS=1 timeout 90 "$BIN/cuda_graphs_tests" --test-threads 1 > "$OUT/cuda_graphs_tests.log" 2>&1
-  rcs="$rcs cuda_graphs=$?"
-  grep -hE "^test result|FAILED|panicked at" "$OUT/cuda_graphs_tests.log" | head -4
-  gpu_stop_if_failed
-fi
+[ "${TESTS:-0}" = 1 ] && gpu_tests_decoder
 gpu_clock_start
 if [ "${SWEEP:-0}" = 1 ]; then
   SWEEP_TIMEOUT=36 gpu_sweep ref "$BIN" "${TARGET_ARMS[@]}" --arm "reuse all r=0.97" --arm "delete all r=0.97" > /dev/null
   grep -E "^  (arm|dense|vc|vp|reuse|delete)" "$OUT/sweep_ref.log" | cut -c1-130
 fi
-spaced() {  # spaced LABEL BIN W [ARMS]
-  [ "$(cap_left)" -gt 80 ] || return 0
+spaced() {  # spaced LABEL BIN W [ARMS]: ≈ 57 s for the two refresh arms at W = 400 (s34a), ≈ 25 s more with vc
+  local limit=80
+  [ -n "${4:-}" ] && limit=110
+  [ "$(cap_left)" -gt "$limit" ] || return 0
   gpu_mark "rollout_$1"
-  timeout 80 "$2/rollout_gpu" --chunks 100 --contention-chunks 0 --window-ms "$3" --episode 50 \
+  timeout "$limit" "$2/rollout_gpu" --chunks 100 --contention-chunks 0 --window-ms "$3" --episode 50 \
     --arms "${4:-vc+refresh,vp+refresh}" > "$OUT/rollout_$1.log" 2>&1
   rcs="$rcs rollout_$1=$?"
   echo "== rollout $1 (W = $3 ms) at $(el) s"
