@@ -9,7 +9,9 @@
 # TESTS=1 first runs the CUDA tests of the one-copy inputs (skip_mechanisms, refresh_engine, cuda_graphs; no timing if
 # one fails), for a call on a fresh machine; SWEEP=1 then the target arms' sweep (the sweep's LLM stage to set the
 # rollout's against) with both views' r = 0.97 rows (ee4b749: reuse unsplit on the TMA kernels, predicted LLM −0.35
-# to −0.5 ms, below r = 0.9's).
+# to −0.5 ms, below r = 0.9's), then vc+refresh and reuse primary with `--restage` (their KV base staged every serve,
+# as in rollout; session 20 measured the copy at vision +0.06 ms): predicted vision +0.04–0.06 ms, as rollout against
+# sweep in s34b / s35c, and LLM unchanged.
 #   run(command="CAP=560 bash benches/gpu/s36b.sh", carry=[".gpubin"], kind="nvidia-h100-x1")
 #   run(command="TESTS=1 SWEEP=1 CAP=420 bash benches/gpu/s36b.sh", carry=[".gpubin"], kind="nvidia-h200")
 set -uo pipefail
@@ -22,6 +24,9 @@ gpu_clock_start
 if [ "${SWEEP:-0}" = 1 ]; then
   SWEEP_TIMEOUT=36 gpu_sweep ref "$BIN" "${TARGET_ARMS[@]}" --arm "reuse all r=0.97" --arm "delete all r=0.97" > /dev/null
   grep -E "^  (arm|dense|vc|vp|reuse|delete)" "$OUT/sweep_ref.log" | cut -c1-130
+  # The same two reuse arms with their base restaged every serve, as a refresh's swap-in makes a rollout do.
+  SWEEP_TIMEOUT=25 gpu_sweep restage "$BIN" --restage --arm "vc+refresh r=0.9" --arm "reuse primary r=0.9" > /dev/null
+  grep -E "^  (arm|vc|reuse)" "$OUT/sweep_restage.log" | cut -c1-130
 fi
 spaced() {  # spaced LABEL BIN W [ARMS]: ≈ 57 s for the two refresh arms at W = 400 (s34a), ≈ 25 s more with vc
   local limit=80

@@ -62,6 +62,12 @@ struct Args {
     /// The idle time is not part of any timing.
     #[arg(long, default_value_t = 0)]
     gap_ms: u64,
+    /// With --sweep: before every timed serve of a reuse arm, give its KV base new contents (`KvBase::renew`), as
+    /// a refresh's swap-in does at each chunk boundary of a rollout, so the decoder restages it every serve (its
+    /// 64 copies, 134 MB for the primary view, beside the vision stage: `gpu_kv_stage`). Without it the base seeded
+    /// once stays in the staging buffer and no serve copies it.
+    #[arg(long)]
+    restage: bool,
     /// With --sweep: only the arms named (repeatable; the names the table prints, e.g. "delete primary
     /// r=0.9" or "dense"), e.g. to profile one sparse serve (benches/gpu/profile.sh, PROFILE_ARGS).
     #[arg(long = "arm", value_name = "NAME")]
@@ -257,7 +263,7 @@ fn main() -> anyhow::Result<()> {
     }
     let tuned = print_tuning(0);
     if a.sweep {
-        sweep(&policy, &input, a.runs.max(1), a.warmup, gap, arms)?;
+        sweep(&policy, &input, a.runs.max(1), a.warmup, gap, a.restage, arms)?;
         print_tuning(tuned);
     }
     if a.plans {
@@ -515,13 +521,15 @@ fn sweep(
     runs: usize,
     warmup: usize,
     gap: Duration,
+    restage: bool,
     arms: Vec<(String, cleangate_service::skip::config::SkipConfig)>,
 ) -> anyhow::Result<()> {
     use cleangate_service::skip::serve::{serve_chunk, SkipSession};
     println!(
         "  sparse serves (serve_chunk, clean products, the attention gate unless the arm names a preset; {runs} runs each; \
          stage p50s by the engine's clock; gate = host time of the gate selection; wait = GPU time the decoder waited \
-         for the host, within llm):"
+         for the host, within llm; {}):",
+        if restage { "reuse bases restaged every serve (--restage)" } else { "each reuse base staged once" }
     );
     println!(
         "  {:<24} {:>6} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
@@ -555,6 +563,11 @@ fn sweep(
             (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for _ in 0..runs {
             std::thread::sleep(gap);
+            if restage {
+                if let Some(base) = st.active.as_mut().and_then(|a| a.kv.as_mut()) {
+                    base.renew();
+                }
+            }
             let t = Instant::now();
             let out = serve_chunk(policy, &cfg, &mut st, input)?;
             v.push(t.elapsed());

@@ -69,6 +69,13 @@ impl KvBase {
         self.contents_id
     }
 
+    /// Gives the base new contents as far as the CUDA decoder's staging buffer can tell (a new `contents_id`, the
+    /// same values), so the next reuse serve copies it in again. What a refresh's swap-in costs a serve, for a
+    /// benchmark whose products never change (`oft_serve_gpu --sweep --restage`).
+    pub fn renew(&mut self) {
+        self.contents_id = next_contents_id();
+    }
+
     /// Writes computed rows into the base in place (`--kv accumulated`).
     pub fn apply(&mut self, rows: &[KvRows]) -> Result<(), KernelError> {
         // New contents from the first write on (also when a later row fails: some were written).
@@ -90,5 +97,42 @@ impl KvBase {
     /// Bytes held (K and V of every layer).
     pub fn bytes(&self) -> usize {
         self.layers.iter().map(|l| (l.k.len() + l.v.len()) * l.k.dtype().size_bytes()).sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{KvBase, KvRows};
+    use crate::skip::SkipSpan;
+    use cleangate_kernels::Tensor;
+
+    fn base() -> KvBase {
+        let span = SkipSpan { first: 1, len: 2 };
+        let rows = (0..2)
+            .map(|layer| KvRows {
+                layer,
+                s_idx: Tensor::from_i32(&[2], vec![0, 1]).unwrap(),
+                k: Tensor::from_f32(&[2, 4], vec![layer as f32; 8]).unwrap(),
+                v: Tensor::from_f32(&[2, 4], vec![-(layer as f32); 8]).unwrap(),
+            })
+            .collect();
+        KvBase::from_rows(span, rows, 2, 7).expect("every layer covers S")
+    }
+
+    /// `renew` says "new contents" to the staging buffer (a new id, unique against other bases) and changes
+    /// nothing else: the values, the version and the span stay.
+    #[test]
+    fn renew_gives_new_contents_and_keeps_the_values() {
+        let (mut a, b) = (base(), base());
+        let before = a.contents_id();
+        assert_ne!(before, b.contents_id());
+        a.renew();
+        assert_ne!(a.contents_id(), before);
+        assert_ne!(a.contents_id(), b.contents_id());
+        assert_eq!((a.version, a.span.first, a.span.len, a.bytes()), (7, 1, 2, b.bytes()));
+        for (l, lk) in a.layers.iter().enumerate() {
+            assert_eq!(lk.k.to_vec_f32().unwrap(), vec![l as f32; 8]);
+            assert_eq!(lk.v.to_vec_f32().unwrap(), vec![-(l as f32); 8]);
+        }
     }
 }
