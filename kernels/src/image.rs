@@ -46,10 +46,20 @@ fn hwc3<'a>(op: &'static str, img: &'a Tensor) -> Result<(usize, usize, &'a [u8]
 /// Fixed-point bits of Pillow's 8-bit resampler (`PRECISION_BITS = 32 − 8 − 2`).
 const PRECISION_BITS: u32 = 22;
 
-/// Taps of one output sample along one axis: first input index and the fixed-point weights.
-struct Taps {
-    start: usize,
-    k: Vec<i64>,
+/// The taps of every output sample along one axis, flat: sample i reads inputs `start[i]..start[i] + len(i)`
+/// with the fixed-point weights `k[at[i]..at[i + 1]]`.
+struct AxisTaps {
+    start: Vec<usize>,
+    at: Vec<usize>,
+    k: Vec<i32>,
+}
+
+impl AxisTaps {
+    /// Sample i's first input index and weights.
+    #[inline]
+    fn of(&self, i: usize) -> (usize, &[i32]) {
+        (self.start[i], &self.k[self.at[i]..self.at[i + 1]])
+    }
 }
 
 /// Pillow's `precompute_coeffs` + `normalize_coeffs_8bpc` for the triangle filter (support 1):
@@ -57,99 +67,106 @@ struct Taps {
 ///   taps x ∈ [trunc(center − support + 0.5), trunc(center + support + 0.5)) ∩ [0, in),
 ///   w(x) = max(0, 1 − |(x − center + 0.5)/fs|), normalised to sum 1 (f64), then round(w·2²²) to integers.
 /// When downscaling (scale > 1) the triangle is stretched by the scale factor: that is the antialiasing.
-fn precompute_taps(in_size: usize, out_size: usize) -> Vec<Taps> {
+/// The weights are ≥ 0 and sum to 2²² ± taps/2, so an accumulator of 2²¹ + 255 · Σk stays below 2³¹: Pillow's
+/// own `int` accumulators, and ours, are exact.
+fn precompute_taps(in_size: usize, out_size: usize) -> AxisTaps {
     let scale = in_size as f64 / out_size as f64;
     let fs = scale.max(1.0);
     let support = fs;
-    (0..out_size)
-        .map(|i| {
-            let center = (i as f64 + 0.5) * scale;
-            // `as i64` truncates toward zero like C's (int) cast.
-            let xmin = ((center - support + 0.5) as i64).max(0) as usize;
-            let xmax = ((center + support + 0.5) as i64).min(in_size as i64).max(xmin as i64) as usize;
-            let w: Vec<f64> = (xmin..xmax)
-                .map(|x| {
-                    let t = ((x as f64 - center + 0.5) / fs).abs();
-                    if t < 1.0 {
-                        1.0 - t
-                    } else {
-                        0.0
-                    }
-                })
-                .collect();
-            let ww: f64 = w.iter().sum();
-            let one = (1u64 << PRECISION_BITS) as f64;
-            let k = w
-                .iter()
-                .map(|&v| {
-                    let v = if ww != 0.0 { v / ww } else { v };
-                    if v < 0.0 {
-                        (-0.5 + v * one) as i64
-                    } else {
-                        (0.5 + v * one) as i64
-                    }
-                })
-                .collect();
-            Taps { start: xmin, k }
-        })
-        .collect()
+    let one = (1u64 << PRECISION_BITS) as f64;
+    let mut taps = AxisTaps { start: Vec::with_capacity(out_size), at: vec![0], k: Vec::new() };
+    let mut w = Vec::new();
+    for i in 0..out_size {
+        let center = (i as f64 + 0.5) * scale;
+        // `as i64` truncates toward zero like C's (int) cast.
+        let xmin = ((center - support + 0.5) as i64).max(0) as usize;
+        let xmax = ((center + support + 0.5) as i64).min(in_size as i64).max(xmin as i64) as usize;
+        w.clear();
+        w.extend((xmin..xmax).map(|x| {
+            let t = ((x as f64 - center + 0.5) / fs).abs();
+            if t < 1.0 {
+                1.0 - t
+            } else {
+                0.0
+            }
+        }));
+        let ww: f64 = w.iter().sum();
+        taps.k.extend(w.iter().map(|&v| {
+            let v = if ww != 0.0 { v / ww } else { v };
+            if v < 0.0 {
+                (-0.5 + v * one) as i32
+            } else {
+                (0.5 + v * one) as i32
+            }
+        }));
+        taps.start.push(xmin);
+        taps.at.push(taps.k.len());
+    }
+    taps
 }
 
-/// Pillow's `clip8`: fixed-point accumulator → u8.
+/// Pillow's `clip8`: fixed-point accumulator → u8 (255 from 2³⁰ up, 0 at or below 0, else acc >> 22), written
+/// as a clamp so that the passes' loops have no branch.
 #[inline]
-fn clip8(acc: i64) -> u8 {
-    if acc >= (1i64 << PRECISION_BITS << 8) {
-        255
-    } else if acc <= 0 {
-        0
-    } else {
-        (acc >> PRECISION_BITS) as u8
-    }
+fn clip8(acc: i32) -> u8 {
+    (acc.clamp(0, (1i32 << PRECISION_BITS << 8) - 1) >> PRECISION_BITS) as u8
 }
 
 /// Resizes a u8 (H, W, 3) RGB image to (out_h, out_w, 3): bilinear, antialiased when downscaling, exactly
 /// as Pillow's `Image.resize((out_w, out_h), Image.BILINEAR)` on an RGB image (horizontal pass first into
 /// a u8 intermediate, then vertical; integer accumulation with 22 fractional bits, round half up). A pass
 /// whose size does not change is skipped, so the same size is an exact copy.
+///
+/// Rows in parallel (rayon). The vertical pass adds whole input rows into a row of i32 accumulators, so it reads
+/// memory in order and the compiler can vectorise it; the taps are flat tables.
 pub fn resize_u8(img: &Tensor, out_h: usize, out_w: usize) -> Result<Tensor> {
     const OP: &str = "resize_u8";
     let (h, w, src) = hwc3(OP, img)?;
     if h == 0 || w == 0 || out_h == 0 || out_w == 0 {
         return Err(KernelError::Invalid { op: OP, what: format!("cannot resize a {h}x{w} image to {out_h}x{out_w}") });
     }
+    let half = 1i32 << (PRECISION_BITS - 1);
     // Horizontal pass: (h, w, 3) -> (h, out_w, 3).
     let horiz: Vec<u8> = if out_w == w {
         src.to_vec()
     } else {
         let taps = precompute_taps(w, out_w);
         let mut tmp = vec![0u8; h * out_w * 3];
-        tmp.par_chunks_mut(out_w * 3).zip(src.par_chunks(w * 3)).for_each(|(orow, irow)| {
-            for (ox, t) in taps.iter().enumerate() {
-                for c in 0..3 {
-                    let mut acc = 1i64 << (PRECISION_BITS - 1);
-                    for (j, &k) in t.k.iter().enumerate() {
-                        acc += irow[(t.start + j) * 3 + c] as i64 * k;
-                    }
-                    orow[ox * 3 + c] = clip8(acc);
+        tmp.par_chunks_exact_mut(out_w * 3).zip(src.par_chunks_exact(w * 3)).for_each(|(orow, irow)| {
+            for (ox, o) in orow.chunks_exact_mut(3).enumerate() {
+                let (start, k) = taps.of(ox);
+                let px = &irow[start * 3..(start + k.len()) * 3];
+                let (mut r, mut g, mut b) = (half, half, half);
+                for (p, &kj) in px.chunks_exact(3).zip(k) {
+                    r += p[0] as i32 * kj;
+                    g += p[1] as i32 * kj;
+                    b += p[2] as i32 * kj;
                 }
+                o[0] = clip8(r);
+                o[1] = clip8(g);
+                o[2] = clip8(b);
             }
         });
         tmp
     };
-    // Vertical pass: (h, out_w, 3) -> (out_h, out_w, 3).
+    // Vertical pass: (h, out_w, 3) -> (out_h, out_w, 3), a row of accumulators per output row.
     let out: Vec<u8> = if out_h == h {
         horiz
     } else {
         let taps = precompute_taps(h, out_h);
         let row = out_w * 3;
         let mut out = vec![0u8; out_h * row];
-        out.par_chunks_mut(row).zip(taps.par_iter()).for_each(|(orow, t)| {
-            for (i, o) in orow.iter_mut().enumerate() {
-                let mut acc = 1i64 << (PRECISION_BITS - 1);
-                for (j, &k) in t.k.iter().enumerate() {
-                    acc += horiz[(t.start + j) * row + i] as i64 * k;
+        out.par_chunks_exact_mut(row).enumerate().for_each_init(|| vec![0i32; row], |acc, (y, orow)| {
+            let (start, k) = taps.of(y);
+            acc.fill(half);
+            for (j, &kj) in k.iter().enumerate() {
+                let irow = &horiz[(start + j) * row..][..row];
+                for (a, &p) in acc.iter_mut().zip(irow) {
+                    *a += p as i32 * kj;
                 }
-                *o = clip8(acc);
+            }
+            for (o, &a) in orow.iter_mut().zip(acc.iter()) {
+                *o = clip8(a);
             }
         });
         out
