@@ -318,6 +318,47 @@ fn the_pruners_candidate_rows_are_the_spans_projector_rows() {
 }
 
 #[test]
+fn vla_caches_pixel_views_of_another_size_crop_the_embedding_stages_resize() {
+    // A robot sending 256 × 256 frames (LIBERO's): the embedding graph resizes each view on the host before the
+    // upload (`Embeddings::host_resized`), and the pixel term crops that copy instead of resizing again. Its bytes
+    // must be those of resizing and cropping the view afresh, and the embedding stage's own crop. On the CPU the
+    // op-by-op path keeps its crops in `views`, so the graph's case is built from them: no views, the resizes.
+    use cleangate_kernels::image::resize_u8;
+    use cleangate_kernels::Tensor;
+    for tp in common::policies() {
+        let p = &*tp.p;
+        let size = p.info().image_size;
+        let s = cleangate_client::controller::FrameSource::synthetic(size as u32 + 32, 2, 8).snapshot(1, 3);
+        let refs: Vec<ViewRef<'_>> =
+            s.views.iter().map(|(h, w, d)| ViewRef { height: *h as usize, width: *w as usize, data: d }).collect();
+        let input = PolicyInput { views: &refs, proprio: &s.proprio, instruction: common::INSTRUCTION };
+        let fresh = host_cropped_views(p, &input, refs.len()).unwrap();
+        let emb = p.embed_with_taps(&input).expect("embed");
+        for (i, v) in emb.views.iter().enumerate() {
+            assert_eq!(v.image.to_vec_u8().unwrap(), fresh[i], "{} view {i}: the embedding stage's crop", tp.name);
+        }
+        let graphed = if tp.cuda {
+            let emb = p.embed(&input).expect("embed");
+            assert_eq!(emb.host_resized.len(), refs.len(), "{}", tp.name);
+            assert!(emb.host_resized.iter().all(Option::is_some), "{}: both views were resized", tp.name);
+            emb
+        } else {
+            let resized = (refs.iter())
+                .map(|v| {
+                    let t = Tensor::from_u8(&[v.height, v.width, 3], v.data.to_vec()).unwrap();
+                    Some(resize_u8(&t, size, size).unwrap())
+                })
+                .collect();
+            Embeddings { views: Vec::new(), host_resized: resized, ..emb }
+        };
+        for views in [1, refs.len()] {
+            let used = pixel_views(p, &graphed, &input, views).unwrap();
+            assert_eq!(used, fresh[..views], "{} views {views}", tp.name);
+        }
+    }
+}
+
+#[test]
 fn vla_caches_host_crop_equals_the_embedding_stages_crop() {
     // serve_chunk's VLA-Cache pixel term crops the views on the host while the GPU runs the vision stage
     // (instead of copying the graph's crop back after it): the two must be the same bytes. On the CPU both are

@@ -73,6 +73,11 @@ pub struct Embeddings {
     pub siglip_features: Vec<Tensor>, // per view (256, Ds)
     pub projector_out: Tensor,        // (views·256, H)
     pub proprio_token: Tensor,        // (1, H)
+    /// Per view, through the CUDA embedding graph: the host's resize to the model's size (u8 (S, S, 3)) of a
+    /// view that came in another size (LIBERO's 256 × 256 frames, say), None for a view sent at the model's size
+    /// (it went as it was). Empty on the op-by-op path, whose `views` hold the cropped images. VLA-Cache's pixel
+    /// term crops these instead of resizing the view again (`skip::serve::pixel_views`).
+    pub host_resized: Vec<Option<Tensor>>,
     /// `served(t)` (DESIGN §6): set by the serve that produced these embeddings once its work is queued
     /// (`None` on the CPU and before that). A refresh pass over them waits on this mark, not on the serve
     /// stream's tail, so it never waits for another session's serve queued after it.
@@ -372,6 +377,7 @@ impl OftPolicy {
             siglip_features: out.siglip,
             projector_out: out.projector_out,
             proprio_token: out.proprio_token,
+            host_resized: resized,
             served: None,
         })
     }
@@ -431,6 +437,7 @@ impl OftPolicy {
             siglip_features,
             projector_out,
             proprio_token,
+            host_resized: Vec::new(),
             served: None,
         })
     }

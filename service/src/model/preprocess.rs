@@ -58,7 +58,18 @@ pub fn prepare_image(index: usize, v: &ViewRef<'_>, size: usize, center_crop: bo
     let view_err = |e: cleangate_kernels::KernelError| InferError::View { index, message: e.to_string() };
     let img = Tensor::from_u8(&[v.height, v.width, 3], v.data.to_vec())?;
     let img = if v.height == size && v.width == size { img } else { resize_u8(&img, size, size).map_err(view_err)? };
-    Ok(if center_crop { center_crop_tf(&img, CENTER_CROP_AREA).map_err(view_err)? } else { img })
+    if center_crop {
+        center_crop_view(index, &img)
+    } else {
+        Ok(img)
+    }
+}
+
+/// The TF centre crop step of `prepare_image` on a view already at the model's size (u8 (S, S, 3) on the host):
+/// for a view the embedding stage resized already (`Embeddings::host_resized`), so that the pixel term does not
+/// resize it a second time.
+pub fn center_crop_view(index: usize, img: &Tensor) -> Result<Tensor, InferError> {
+    center_crop_tf(img, CENTER_CROP_AREA).map_err(|e| InferError::View { index, message: e.to_string() })
 }
 
 /// Preprocesses one view: resize and crop of the u8 image on the host (the u8 view is the one upload),

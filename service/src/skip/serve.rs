@@ -11,7 +11,7 @@ use crate::model::gpu_kv_stage::prestage_enabled;
 use crate::model::kv_base::KvBase;
 use crate::model::llama::LlmPlan;
 use crate::model::policy::{Embeddings, OftPolicy};
-use crate::model::preprocess::prepare_image;
+use crate::model::preprocess::{center_crop_view, prepare_image};
 use crate::model::stage_clock::StageClock;
 use crate::model::{InferError, PolicyInput, PolicyOutput};
 
@@ -161,7 +161,21 @@ pub fn pixel_views(
     if !emb.views.is_empty() && emb.views.iter().all(|v| v.image.device().is_cpu()) {
         return emb.views.iter().take(views).map(|v| Ok(v.image.to_vec_u8()?)).collect();
     }
-    host_cropped_views(policy, input, views)
+    if emb.host_resized.iter().all(Option::is_none) {
+        return host_cropped_views(policy, input, views);
+    }
+    // A view of another size was resized on the host before the upload: crop that copy, not a second resize
+    // (the same bytes: `prepare_image` is this resize and this crop).
+    let info = policy.info();
+    (input.views.iter().take(views).enumerate())
+        .map(|(i, v)| {
+            Ok(match emb.host_resized.get(i) {
+                Some(Some(r)) if info.center_crop => center_crop_view(i, r)?.to_vec_u8()?,
+                Some(Some(r)) => r.to_vec_u8()?,
+                _ => prepare_image(i, v, info.image_size, info.center_crop)?.to_vec_u8()?,
+            })
+        })
+        .collect()
 }
 
 fn gate_err(e: GateError) -> InferError {
