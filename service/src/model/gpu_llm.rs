@@ -125,14 +125,24 @@ impl Slot {
         self.p + (i * std::mem::size_of::<i32>()) as u64
     }
 
-    /// Slots of these sizes back to back in an i32 arena at address `base`.
+    /// Elements a slot starts on a multiple of: 16 bytes, as separate allocations were (a kernel that loads its
+    /// indices four at a time needs no more than that).
+    const ALIGN: usize = 4;
+
+    /// Slots of these sizes in an i32 arena at address `base` (itself 16-byte aligned, as device allocations
+    /// are), in order, each at the next multiple of `ALIGN` elements.
     fn layout<const N: usize>(base: u64, sizes: [usize; N]) -> [Slot; N] {
         let mut off = 0;
         sizes.map(|elems| {
             let slot = Slot { p: base + (off * std::mem::size_of::<i32>()) as u64, off, elems };
-            off += elems;
+            off = (off + elems).next_multiple_of(Self::ALIGN);
             slot
         })
+    }
+
+    /// The elements an arena of these slots needs (`layout`'s padding included).
+    fn arena_len<const N: usize>(sizes: [usize; N]) -> usize {
+        Self::layout(0, sizes).last().map_or(0, |s| s.off + s.elems)
     }
 
     /// The host image of an arena holding each part's values at the start of its slot, up to the end of the last
@@ -227,7 +237,7 @@ impl Workspace {
         // The input arena's slots, in the order of how often a run fills them (its one copy ends after the last
         // one filled): pos0, pos1, keep, out_idx, base_rows, base_pos, kv_dst0, kv_dst1, key_pos, probe_rows.
         let sizes = [r, r, r, r, sp, sp, r, r, sp, l * r];
-        let inputs = i32b(sizes.iter().sum())?;
+        let inputs = i32b(Slot::arena_len(sizes))?;
         let [pos0, pos1, keep, out_idx, base_rows, base_pos, kv_dst0, kv_dst1, key_pos, probe_rows] =
             Slot::layout(inputs.p, sizes);
         Ok(Workspace {
@@ -1012,12 +1022,14 @@ mod tests {
 
     #[test]
     fn the_input_arena_holds_each_part_in_its_own_slot_and_is_copied_up_to_the_last_one_filled() {
-        let [a, b, c, d] = Slot::layout(1000, [3, 2, 4, 5]);
-        assert_eq!([a.off, b.off, c.off, d.off], [0, 3, 5, 9]);
-        assert_eq!((c.p, c.at(1)), (1000 + 5 * 4, 1000 + 6 * 4), "i32 addresses");
-        // b left empty, d not filled: the image ends after c's values; a's tail and b are zeros.
+        let [a, b, c, d] = Slot::layout(1024, [3, 2, 4, 5]);
+        assert_eq!([a.off, b.off, c.off, d.off], [0, 4, 8, 12], "each slot 16-byte aligned");
+        assert_eq!(Slot::arena_len([3, 2, 4, 5]), 17);
+        assert_eq!((c.p, c.at(1)), (1024 + 8 * 4, 1024 + 9 * 4), "i32 addresses");
+        assert!([&a, &b, &c, &d].iter().all(|s| s.p % 16 == 0));
+        // b left empty, d not filled: the image ends after c's values; a's tail, b and the padding are zeros.
         let img = Slot::image(&[(&a, &[7, 8]), (&b, &[]), (&c, &[1, 2, 3]), (&d, &[])]).unwrap();
-        assert_eq!(img, vec![7, 8, 0, 0, 0, 1, 2, 3]);
+        assert_eq!(img, vec![7, 8, 0, 0, 0, 0, 0, 0, 1, 2, 3]);
         assert!(Slot::image(&[(&a, &[]), (&b, &[])]).unwrap().is_empty(), "nothing to copy");
         let e = Slot::image(&[(&b, &[1, 2, 3])]).unwrap_err().to_string();
         assert!(e.contains("3 decoder input indices for a workspace slot of 2"), "{e}");
