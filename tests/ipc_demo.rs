@@ -45,6 +45,31 @@ fn demo_runs_the_chunks_prints_the_table_and_exits_zero() {
 }
 
 #[test]
+fn demo_serves_frames_of_another_size_through_the_vla_cache_gate() {
+    // A robot whose cameras are not 224 × 224 (LIBERO renders 256): the service resizes the views, and the
+    // VLA-Cache gate's pixel term compares the resized, cropped views; every chunk is served, none rejected.
+    watchdog(900);
+    let metrics = std::env::temp_dir().join(format!("cleangate-demo-256-{}.json", std::process::id()));
+    let out = Command::new(BIN)
+        .args(["demo", "--chunks", "6", "--episodes", "1", "--pace", "asap", "--status-interval-s", "0"])
+        .args(["--device", "cpu", "--preset", "vc+refresh", "--frame-size", "256"])
+        .arg("--metrics-out")
+        .arg(&metrics)
+        .env("IOX2_LOG_LEVEL", "Error")
+        .output()
+        .expect("run demo");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "demo failed: {stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("kept 26/256"), "no kept count in:\n{stdout}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&metrics).expect("metrics")).expect("json");
+    assert_eq!(json["chunks"], 6);
+    assert_eq!(json["serve_us"]["count"], 6);
+    assert_eq!(json["mechanism"], "reuse");
+    let _ = std::fs::remove_file(&metrics);
+}
+
+#[test]
 fn schema_json_describes_the_wire_types() {
     let out = Command::new(BIN).args(["schema", "--json"]).output().expect("schema");
     assert!(out.status.success());

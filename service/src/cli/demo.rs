@@ -28,6 +28,15 @@ pub struct Args {
     /// How the controller waits for responses: event | spin.
     #[arg(long, default_value = "event")]
     pub client_wait: String,
+    /// Height and width of the simulated controller's camera views. The policy takes 224 × 224; the service
+    /// resizes views of any other size on the host first (LIBERO renders 256 × 256): its cost shows in the upload
+    /// stage on CUDA, in the vision stage on the CPU.
+    #[arg(long, default_value_t = 224)]
+    pub frame_size: u32,
+    /// A folder of PNG frames (`DIR/*.png`, or `DIR/<view>/*.png`) for the controller to send instead of its
+    /// synthetic scene.
+    #[arg(long, value_name = "DIR")]
+    pub frames: Option<std::path::PathBuf>,
 }
 
 pub fn run(mut args: Args) -> anyhow::Result<()> {
@@ -63,6 +72,8 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
         .args(["--chunks", &args.chunks.to_string(), "--episodes", &args.episodes.to_string()])
         .args(["--actuation-ms", &args.serve.actuation_ms.to_string(), "--pace", &args.pace])
         .args(["--wait", &args.client_wait])
+        .args(["--size", &args.frame_size.to_string()])
+        .args(args.frames.iter().flat_map(|d| [std::ffi::OsStr::new("--frames"), d.as_os_str()]))
         .arg("--json-out")
         .arg(&report_path)
         .spawn()
