@@ -108,3 +108,25 @@ __device__ void crop_normalize2_k(const unsigned char* img, unsigned char* crop,
     }
 CROP_NORMALIZE2(f32, float)
 CROP_NORMALIZE2(bf16, bf16)
+
+// One pass of Pillow's 8-bit resample (kernels/src/image.rs resize_u8) along the middle axis of a u8 image viewed as
+// (outer, n_in, inner): out (outer, n_out, inner)[o, x, i] = clip8(2²¹ + Σ_j in[o, start[x] + j, i] · k[at[x] + j]),
+// j < at[x + 1] − at[x]; clip8(a) = clamp(a, 0, 2³⁰ − 1) >> 22. The taps are image::resize_taps' (weights ≥ 0 with 22
+// fractional bits, so the i32 sums are exact and equal the CPU's bit for bit). Horizontal: (h, w → ow, 3); vertical:
+// (1, h → oh, ow·3). One thread an output byte.
+extern "C" __global__ void resize_axis_u8(const unsigned char* in, unsigned char* out, const int* start,
+                                          const int* at, const int* k, int outer, int n_in, int n_out, int inner) {
+    cg_grid_wait();
+    const long long n = (long long)outer * n_out * inner;
+    CG_GRID_STRIDE(idx, n) {
+        const int i = (int)(idx % inner);
+        const long long ox = idx / inner;
+        const int x = (int)(ox % n_out);
+        const long long o = ox / n_out;
+        const unsigned char* src = in + (o * n_in + start[x]) * inner + i;
+        const int a = at[x], b = at[x + 1];
+        int acc = 1 << 21;
+        for (int j = a; j < b; ++j) acc += (int)src[(long long)(j - a) * inner] * k[j];
+        out[idx] = (unsigned char)(min(max(acc, 0), (1 << 30) - 1) >> 22);
+    }
+}

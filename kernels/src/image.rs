@@ -2,7 +2,7 @@
 //! per-channel normalisation into the CHW f32 layout the patch embedding reads, and TensorFlow's
 //! `crop_and_resize` centre crop used by the OpenVLA-OFT LIBERO eval (reference/openvla_oft.md §1.1).
 //!
-//!   resize_u8(img u8 (H, W, 3), out_h, out_w)            -> u8 (out_h, out_w, 3)
+//!   resize_u8(img u8 (H, W, 3), out_h, out_w)            -> u8 (out_h, out_w, 3)   (CPU and CUDA, the same bits)
 //!   normalize_u8(img u8 (H, W, 3), mean [3], std [3])     -> f32 (3, H, W)
 //!   center_crop_tf(img u8 (H, W, 3), area)                -> u8 (H, W, 3)
 //!
@@ -105,6 +105,24 @@ fn precompute_taps(in_size: usize, out_size: usize) -> AxisTaps {
     taps
 }
 
+/// The taps of one resize axis as flat i32 tables for the CUDA pass (cuda/image.cu resize_axis_u8): output
+/// sample i reads inputs `start[i]..` with the weights `k[at[i]..at[i + 1]]` (`at` has n_out + 1 entries).
+pub struct ResizeTaps {
+    pub start: Vec<i32>,
+    pub at: Vec<i32>,
+    pub k: Vec<i32>,
+}
+
+/// `ResizeTaps` of the axis `n_in` → `n_out` (both ≥ 1): the CPU resize's own weights.
+pub fn resize_taps(n_in: usize, n_out: usize) -> ResizeTaps {
+    let t = precompute_taps(n_in, n_out);
+    ResizeTaps {
+        start: t.start.iter().map(|&v| v as i32).collect(),
+        at: t.at.iter().map(|&v| v as i32).collect(),
+        k: t.k,
+    }
+}
+
 /// Pillow's `clip8`: fixed-point accumulator → u8 (255 from 2³⁰ up, 0 at or below 0, else acc >> 22), written
 /// as a clamp so that the passes' loops have no branch.
 #[inline]
@@ -121,10 +139,14 @@ fn clip8(acc: i32) -> u8 {
 /// memory in order and the compiler can vectorise it; the taps are flat tables.
 pub fn resize_u8(img: &Tensor, out_h: usize, out_w: usize) -> Result<Tensor> {
     const OP: &str = "resize_u8";
-    let (h, w, src) = hwc3(OP, img)?;
+    let (h, w) = hwc3_dims(OP, img)?;
     if h == 0 || w == 0 || out_h == 0 || out_w == 0 {
         return Err(KernelError::Invalid { op: OP, what: format!("cannot resize a {h}x{w} image to {out_h}x{out_w}") });
     }
+    if img.device().is_cuda() {
+        return crate::cuda::ops::resize_u8(img, (h, w), (out_h, out_w));
+    }
+    let (_, _, src) = hwc3(OP, img)?;
     let half = 1i32 << (PRECISION_BITS - 1);
     // Horizontal pass: (h, w, 3) -> (h, out_w, 3).
     let horiz: Vec<u8> = if out_w == w {

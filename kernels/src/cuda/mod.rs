@@ -112,6 +112,7 @@ pub const FAMILIES: &[Family] = &[
             "normalize_hwc_u8_bf16",
             "crop_normalize2_u8_f32",
             "crop_normalize2_u8_bf16",
+            "resize_axis_u8",
         ],
     },
     Family {

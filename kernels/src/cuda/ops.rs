@@ -418,6 +418,59 @@ pub fn center_crop_tf(img: &Tensor, h: usize, w: usize, area: f32) -> Result<Ten
     Ok(out)
 }
 
+/// `image::resize_u8` on CUDA (the caller checked the image and the sizes): a horizontal and a vertical pass of the
+/// resize_axis_u8 kernel over the CPU's tap tables, each skipped where its size does not change; equal to the CPU op
+/// bit for bit. The tables go up with the image (a few KB).
+pub fn resize_u8(img: &Tensor, (h, w): (usize, usize), (oh, ow): (usize, usize)) -> Result<Tensor> {
+    const OP: &str = "resize_u8";
+    let be = backend_of(OP, img)?;
+    let dev = img.device();
+    if (h, w) == (oh, ow) {
+        return img.to_device(dev); // an exact copy, as on the CPU
+    }
+    let s = &be.stream;
+    let kernels = be.kernels()?;
+    let ops = crate::cuda::raw::RawOps::new(&kernels, s, DType::F32)?;
+    let tables = |n_in: usize, n_out: usize| -> Result<[Tensor; 3]> {
+        let t = crate::image::resize_taps(n_in, n_out);
+        let up = |v: Vec<i32>| Tensor::from_i32(&[v.len()], v)?.to_device(dev);
+        Ok([up(t.start)?, up(t.at)?, up(t.k)?])
+    };
+    let ptrs = |t: &[Tensor; 3]| -> Result<(u64, u64, u64)> { Ok((ptr(&t[0], s)?, ptr(&t[1], s)?, ptr(&t[2], s)?)) };
+    let mut out = Tensor::zeros(&[oh, ow, 3], DType::U8, dev)?;
+    // Horizontal pass (h, w, 3) → (h, ow, 3), into `out` when the height stays.
+    let mut mid = None;
+    let horiz = if w != ow {
+        let tabs = tables(w, ow)?;
+        let dst = if h == oh {
+            ptr_mut(&mut out, s)?
+        } else {
+            let t = mid.insert(Tensor::zeros(&[h, ow, 3], DType::U8, dev)?);
+            ptr_mut(t, s)?
+        };
+        // SAFETY: img holds h·w·3 u8 (checked by the caller), dst h·ow·3 u8, the tables resize_taps(w, ow)'s
+        // (ow, ow + 1 and at[ow] i32), all on this stream.
+        unsafe { ops.resize_axis_u8(ptr(img, s)?, dst, ptrs(&tabs)?, h, w, ow, 3)? };
+        Some((tabs, dst))
+    } else {
+        None
+    };
+    if h != oh {
+        let src = match &horiz {
+            Some((_, dst)) => *dst,
+            None => ptr(img, s)?,
+        };
+        let tabs = tables(h, oh)?;
+        let dst = ptr_mut(&mut out, s)?;
+        // SAFETY: src holds h·ow·3 u8 (the horizontal pass's output, or img when the width stays), out oh·ow·3 u8,
+        // the tables resize_taps(h, oh)'s.
+        unsafe { ops.resize_axis_u8(src, dst, ptrs(&tabs)?, 1, h, oh, ow * 3)? };
+    }
+    // The tables and `mid` drop here, as center_crop_tf's tables do after its launch.
+    drop((horiz, mid));
+    Ok(out)
+}
+
 /// The CPU contract of `image::normalize_u8`: u8 (H, W, 3) → f32 (3, H, W), same checks and errors.
 pub fn normalize_u8(img: &Tensor, mean: [f32; 3], std: [f32; 3]) -> Result<Tensor> {
     const OP: &str = "normalize_u8";

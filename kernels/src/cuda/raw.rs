@@ -465,6 +465,51 @@ impl<'a> RawOps<'a> {
         Ok(())
     }
 
+    /// One pass of `image::resize_u8` on u8 `img` viewed as (outer, n_in, inner) → `out` (outer, n_out, inner),
+    /// through the taps (start n_out, at n_out + 1, k at[n_out]) i32 of `image::resize_taps(n_in, n_out)`.
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn resize_axis_u8(
+        &self,
+        img: u64,
+        out: u64,
+        taps: (u64, u64, u64),
+        outer: usize,
+        n_in: usize,
+        n_out: usize,
+        inner: usize,
+    ) -> Result<()> {
+        ensure!(
+            outer * n_in.max(n_out) * inner <= i32::MAX as usize,
+            "resize_axis_u8",
+            "image too large"
+        );
+        let n = outer * n_out * inner;
+        if n == 0 {
+            return Ok(());
+        }
+        let f = self.k.func("resize_axis_u8")?;
+        let (o32, i32_, n32, in32) = (outer as i32, n_in as i32, n_out as i32, inner as i32);
+        launch(
+            self.s,
+            f,
+            grid_1d(n),
+            &mut [
+                arg(&img),
+                arg(&out),
+                arg(&taps.0),
+                arg(&taps.1),
+                arg(&taps.2),
+                arg(&o32),
+                arg(&i32_),
+                arg(&n32),
+                arg(&in32),
+            ],
+            self.pdl,
+        )
+        .map_err(drv("launch resize_axis_u8"))?;
+        Ok(())
+    }
+
     /// dst[r·dst_stride + c] = src[r·src_stride + c] for r < rows, c < cols (elements of the activation dtype).
     pub unsafe fn copy2d(
         &self,
