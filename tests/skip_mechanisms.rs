@@ -321,8 +321,9 @@ fn the_pruners_candidate_rows_are_the_spans_projector_rows() {
 fn vla_caches_pixel_views_of_another_size_crop_the_embedding_stages_resize() {
     // A robot sending 256 × 256 frames (LIBERO's): the embedding graph resizes each view on the host before the
     // upload (`Embeddings::host_resized`), and the pixel term crops that copy instead of resizing again. Its bytes
-    // must be those of resizing and cropping the view afresh, and the embedding stage's own crop. On the CPU the
-    // op-by-op path keeps its crops in `views`, so the graph's case is built from them: no views, the resizes.
+    // must be those of resizing and cropping the view afresh, and the embedding stage's own crop (on CUDA with
+    // CLEANGATE_GPU_RESIZE=1: of the GPU's resize). On the CPU the op-by-op path keeps its crops in `views`, so the
+    // graph's case is built from them: no views, the resizes.
     use cleangate_kernels::image::resize_u8;
     use cleangate_kernels::Tensor;
     for tp in common::policies() {
@@ -338,9 +339,12 @@ fn vla_caches_pixel_views_of_another_size_crop_the_embedding_stages_resize() {
             assert_eq!(v.image.to_vec_u8().unwrap(), fresh[i], "{} view {i}: the embedding stage's crop", tp.name);
         }
         let graphed = if tp.cuda {
+            // The host's resizes, kept; with CLEANGATE_GPU_RESIZE=1 the views were resized on the GPU (the graph's
+            // crop of them is the check above), and the pixel term resizes on the host.
             let emb = p.embed(&input).expect("embed");
+            let on_gpu = cleangate_service::model::gpu_vision::gpu_resize();
             assert_eq!(emb.host_resized.len(), refs.len(), "{}", tp.name);
-            assert!(emb.host_resized.iter().all(Option::is_some), "{}: both views were resized", tp.name);
+            assert!(emb.host_resized.iter().all(|r| r.is_some() != on_gpu), "{}: GPU resize {on_gpu}", tp.name);
             emb
         } else {
             let resized = (refs.iter())

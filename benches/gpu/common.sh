@@ -24,7 +24,7 @@
 #                     per marked phase.
 #   cap_left / gpu_dense_gap / gpu_torch_gap / gpu_spaced_serves / gpu_rollout_arms / gpu_packed_out / gpu_sweep /
 #   gpu_flash_sass / gpu_flash_ncu / gpu_ptxas_tma / gpu_tune_vision / gpu_rollout_fitting / gpu_rollout_and_close /
-#   gpu_rollout_short / gpu_demo / gpu_tests_serve_host / gpu_tests_decoder / gpu_stop_if_failed / gpu_rollout_ab / gpu_sweep_ab / TARGET_ARMS —
+#   gpu_rollout_short / gpu_demo / gpu_tests_serve_host / gpu_tests_gpu_resize / gpu_tests_decoder / gpu_stop_if_failed / gpu_rollout_ab / gpu_sweep_ab / TARGET_ARMS —
 #   below, where they are defined.
 gpu_setup() {
   cd "$(dirname "${BASH_SOURCE[0]}")/../.." || return 1
@@ -366,6 +366,19 @@ gpu_tests_serve_host() {
   grep -hE "^test result|FAILED|panicked at" "$OUT/kernels_tests.log" | head -4
   gpu_tests_sparse
   gpu_stop_if_failed
+}
+# gpu_tests_gpu_resize — the CUDA tests of the GPU resize (session 37, off by default: CLEANGATE_GPU_RESIZE=1): the
+#                     kernels' image tests (the card's resize_u8 against Pillow's goldens and the direct 2-D filter)
+#                     and skip_mechanisms' 256-frame pixel test with the switch on (the graph's crop of the GPU's resize
+#                     against the host's). Result lines printed; not in $rcs, so a failure stops no timing (the
+#                     benchmarks send 224 frames and never take this path).
+gpu_tests_gpu_resize() {
+  CLEANGATE_CUDA_TESTS=1 timeout 60 "$BIN/kernels_tests" --test-threads 4 image > "$OUT/kernels_image_tests.log" 2>&1
+  local k=$?
+  CLEANGATE_GPU_RESIZE=1 CLEANGATE_CUDA_TESTS=1 timeout 60 "$BIN/skip_mechanisms_tests" --test-threads 1 \
+    another_size > "$OUT/gpu_resize_tests.log" 2>&1
+  echo "gpu resize tests: kernels image rc $k, skip_mechanisms another_size (CLEANGATE_GPU_RESIZE=1) rc $?"
+  grep -hE "^test result|FAILED|panicked at" "$OUT/kernels_image_tests.log" "$OUT/gpu_resize_tests.log" | head -6
 }
 # gpu_tests_decoder — the CUDA tests a decoder change touches: skip_mechanisms and refresh_engine (gpu_tests_sparse), then
 #                     cuda_graphs (one thread, 90 s), result lines printed, rcs appended; a failed test ends the script.

@@ -16,6 +16,7 @@ source "$here/common.sh"
 gpu_packed_out s36a
 gpu_setup s36a
 gpu_tests_decoder
+gpu_tests_gpu_resize  # session 37's GPU resize (off by default): its tests, ≈ 10 s; a failure stops nothing
 gpu_clock_start
 CAP=$(( ${CAP:-575} - 110 )) gpu_rollout_arms
 [ "$(cap_left)" -gt 45 ] && SWEEP_TIMEOUT=45 gpu_sweep full "$BIN" | grep -vE "^  (vision|llm|head|serve) "

@@ -19,7 +19,7 @@ here="$(cd "$(dirname "$0")" && pwd)"
 source "$here/common.sh"
 gpu_packed_out s36b
 gpu_setup s36b
-[ "${TESTS:-0}" = 1 ] && gpu_tests_decoder
+[ "${TESTS:-0}" = 1 ] && gpu_tests_decoder && gpu_tests_gpu_resize
 gpu_clock_start
 if [ "${SWEEP:-0}" = 1 ]; then
   SWEEP_TIMEOUT=36 gpu_sweep ref "$BIN" "${TARGET_ARMS[@]}" --arm "reuse all r=0.97" --arm "delete all r=0.97" > /dev/null

@@ -36,7 +36,7 @@ use std::collections::HashMap;
 
 use super::config::ImageNorm;
 use super::error::InferError;
-use super::gpu_graph::{tensor_from, Buf, Graph};
+use super::gpu_graph::{copy_d2d, tensor_from, Buf, Graph};
 use super::gpu_vit_pair::{strided_tensor, PairBufs, PairShape};
 use super::layout::TokenLayout;
 use super::projector::{ProprioProjector, VisionProjector};
@@ -79,11 +79,30 @@ pub struct EmbedParts<'a> {
     pub center_crop: Option<f32>,
 }
 
+/// Where one view's u8 (S, S, 3) bytes are.
+#[derive(Clone, Copy)]
+pub enum ViewBytes<'a> {
+    /// On the host: copied into the workspace with the upload.
+    Host(&'a [u8]),
+    /// On the GPU (resized there from a view of another size: `gpu_resize`), on the serve stream: copied device to
+    /// device.
+    Device(&'a Tensor),
+}
+
+/// `CLEANGATE_GPU_RESIZE=1`: a view of another size than the model's goes up as it came and is resized on the GPU
+/// (`image::resize_u8` on CUDA, the CPU's bits) before the embedding graph, instead of on the host before the upload
+/// (DESIGN §1 step 4). Off by default until a card has run its tests (session 37 wrote it without one); the benchmarks
+/// send 224 frames, so it changes none of their numbers.
+pub fn gpu_resize() -> bool {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| cleangate_kernels::env_switch::env_switch("CLEANGATE_GPU_RESIZE", false))
+}
+
 /// One serve's host inputs to the embedding graph.
 #[derive(Clone, Copy)]
 pub struct EmbedInput<'a> {
     /// The preprocessed u8 views (S, S, 3).
-    pub images: &'a [&'a [u8]],
+    pub images: &'a [ViewBytes<'a>],
     /// The normalised proprio.
     pub proprio: &'a [f32],
     /// BOS + the N prompt tokens.
@@ -513,12 +532,24 @@ impl EmbedGraphs {
         let size = p.dino.arch.spec.img_size;
         let px = 3 * size * size;
         for (v, img) in images.iter().enumerate() {
-            if img.len() != px {
-                return Err(InferError::View { index: v, message: format!("{} bytes, expected {px}", img.len()) });
+            let len = match img {
+                ViewBytes::Host(b) => b.len(),
+                ViewBytes::Device(t) if t.dtype() == DType::U8 && t.device().is_cuda() => t.len(),
+                ViewBytes::Device(t) => {
+                    return Err(InferError::View { index: v, message: format!("a {} view tensor on {}", t.dtype(), t.device().name()) })
+                }
+            };
+            if len != px {
+                return Err(InferError::View { index: v, message: format!("{len} bytes, expected {px}") });
             }
-            // From pageable memory: the driver stages it (s24a: a page-locked staging buffer of our own measured
-            // 0.05–0.2 ms slower in the upload stage).
-            runner.ws.img.write_bits(&s, v * px, img)?;
+            match img {
+                // From pageable memory: the driver stages it (s24a: a page-locked staging buffer of our own measured
+                // 0.05–0.2 ms slower in the upload stage).
+                ViewBytes::Host(b) => runner.ws.img.write_bits(&s, v * px, b)?,
+                // SAFETY: t holds px u8 on this device (checked above), the workspace's img views · px; t was written
+                // on the serve stream, this copy is queued after it, and the caller keeps t until this returns.
+                ViewBytes::Device(t) => unsafe { copy_d2d(&s, runner.ws.img.at(v * px), ptr(t, &s)?, px)? },
+            }
         }
         super::upload_trace::mark("views_htod");
         let ws = &runner.ws;

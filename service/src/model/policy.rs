@@ -16,14 +16,14 @@ use super::checkpoint::CheckpointDir;
 use super::config::{choose_unnorm_key, chunk_len_for_key, ImageNorm, StatsFile};
 use super::error::{InferError, LoadError};
 use super::gpu_head::{head_graph_enabled, HeadGraphs};
-use super::gpu_vision::{EmbedGraphs, EmbedInput, EmbedParts};
+use super::gpu_vision::{gpu_resize, EmbedGraphs, EmbedInput, EmbedParts, ViewBytes};
 use super::head::ActionHead;
 use super::kv_base::KvBase;
 use super::layout::TokenLayout;
 use super::llama::{Llama, LlmOutput, LlmPlan};
 use super::normalize::Normalizer;
 use super::ops::{concat_cols, concat_rows};
-use super::preprocess::{check_view, prepare_image, prepare_view_on, PreparedView};
+use super::preprocess::{check_view, prepare_image, prepare_view_on, resize_on, PreparedView};
 use super::projector::{ProprioProjector, VisionProjector};
 use super::synthetic::{preset, SyntheticSource};
 use super::tokenizer::{synthetic_tokenizer_json, PromptTokenizer};
@@ -350,12 +350,25 @@ impl OftPolicy {
         let (input_ids, layout) = self.layout_for(input.instruction)?;
         super::upload_trace::mark("tokenize");
         let size = self.info.image_size;
-        // Views of another size are resized here (check_input has checked them); the rest go as they are.
+        // Views of another size are resized here (check_input has checked them), on the host or with
+        // CLEANGATE_GPU_RESIZE=1 on the GPU (uploaded as they came); the rest go as they are.
+        let on_gpu = gpu_resize();
         let resized: Vec<Option<Tensor>> = (input.views.iter().enumerate())
-            .map(|(i, v)| (v.height != size || v.width != size).then(|| prepare_image(i, v, size, false)).transpose())
+            .map(|(i, v)| {
+                (v.height != size || v.width != size)
+                    .then(|| match on_gpu {
+                        true => resize_on(i, v, size, &self.device),
+                        false => prepare_image(i, v, size, false),
+                    })
+                    .transpose()
+            })
             .collect::<Result<_, _>>()?;
-        let bytes: Vec<&[u8]> = (input.views.iter().zip(&resized))
-            .map(|(v, r)| r.as_ref().map_or(Ok(v.data), |t| t.u8s("embed", "image")))
+        let bytes: Vec<ViewBytes<'_>> = (input.views.iter().zip(&resized))
+            .map(|(v, r)| match r {
+                None => Ok(ViewBytes::Host(v.data)),
+                Some(t) if t.device().is_cuda() => Ok(ViewBytes::Device(t)),
+                Some(t) => t.u8s("embed", "image").map(ViewBytes::Host),
+            })
             .collect::<Result<_, _>>()?;
         let proprio = self.normalizer.proprio(input.proprio);
         super::upload_trace::mark("views+proprio");
@@ -377,7 +390,8 @@ impl OftPolicy {
             siglip_features: out.siglip,
             projector_out: out.projector_out,
             proprio_token: out.proprio_token,
-            host_resized: resized,
+            // Kept for the pixel term where the resize ran on the host; a GPU resize stays on the GPU.
+            host_resized: resized.into_iter().map(|r| r.filter(|t| t.device().is_cpu())).collect(),
             served: None,
         })
     }

@@ -65,6 +65,14 @@ pub fn prepare_image(index: usize, v: &ViewRef<'_>, size: usize, center_crop: bo
     }
 }
 
+/// The resize step of `prepare_image` on `device`: the (checked) view uploaded as it came and resized there to
+/// `size`×`size` (`image::resize_u8`, the same bits on every device); u8 (size, size, 3) on `device`.
+pub fn resize_on(index: usize, v: &ViewRef<'_>, size: usize, device: &Device) -> Result<Tensor, InferError> {
+    check_view(index, v)?;
+    let img = Tensor::from_u8(&[v.height, v.width, 3], v.data.to_vec())?.to_device(device)?;
+    resize_u8(&img, size, size).map_err(|e| InferError::View { index, message: e.to_string() })
+}
+
 /// The TF centre crop step of `prepare_image` on a view already at the model's size (u8 (S, S, 3) on the host):
 /// for a view the embedding stage resized already (`Embeddings::host_resized`), so that the pixel term does not
 /// resize it a second time.
