@@ -45,5 +45,16 @@ for round in 1 2; do  # each round: the spacing pair, then the old / new pair
   spaced "old_$round" "$BIN/old" 400 vc+refresh,vp+refresh,vc
   spaced "new_$round" "$BIN" 400 vc+refresh,vp+refresh,vc
 done
+# Session 37: 256 × 256 frames (LIBERO's), the views resized on the host against CLEANGATE_GPU_RESIZE=1 (vc+refresh,
+# W = 400, 60 serves, with the time left). Predicted: the upload stage ≈ 0.3–1 ms lower with the GPU resize, the
+# vision and LLM stages unchanged.
+for gr in 0 1; do
+  [ "$(cap_left)" -gt 60 ] || break
+  CLEANGATE_GPU_RESIZE=$gr timeout 60 "$BIN/rollout_gpu" --chunks 60 --contention-chunks 0 --window-ms 400 --episode 30 \
+    --arms vc+refresh --frame-size 256 > "$OUT/rollout_f256_gr$gr.log" 2>&1
+  rcs="$rcs f256_gr$gr=$?"
+  echo "== 256 frames, CLEANGATE_GPU_RESIZE=$gr at $(el) s"
+  grep -E "^  vc|stage p50" "$OUT/rollout_f256_gr$gr.log" | cut -c1-170
+done
 gpu_clock_summary
 echo "rc:$rcs total $(el) s"

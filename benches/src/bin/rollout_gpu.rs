@@ -18,7 +18,7 @@
 //!
 //!   rollout_gpu [--model synthetic:oft-7b] [--chunks 300] [--contention-chunks 100] [--window-ms 400]
 //!               [--offset-ms W/2] [--episode 50] [--discard 1] [--arms dense,vc,vp,vc+refresh,vp+refresh]
-//!               [--device cuda]
+//!               [--device cuda] [--frame-size 224]
 
 use std::time::{Duration, Instant};
 
@@ -68,6 +68,10 @@ struct Args {
     /// cuda, cpu or auto (cuda when there is a GPU).
     #[arg(long, default_value = "cuda")]
     device: DeviceRequest,
+    /// Height and width of the controllers' views (default: the model's, 224). Another size is resized by the
+    /// service: on the host, or on the GPU with CLEANGATE_GPU_RESIZE=1; the upload stage shows the difference.
+    #[arg(long)]
+    frame_size: Option<u32>,
 }
 
 const INSTRUCTION: &str = "pick up the black bowl next to the plate and place it on the cookie box";
@@ -110,7 +114,8 @@ fn main() -> anyhow::Result<()> {
     cleangate_service::engine::warm_up(&policy).context("the service's warm-up")?;
     let policy = std::sync::Arc::new(policy);
     let info = policy.info().clone();
-    let frames = FrameSource::synthetic(info.image_size as u32, info.num_views, info.proprio_dim);
+    let size = a.frame_size.unwrap_or(info.image_size as u32);
+    let frames = FrameSource::synthetic(size, info.num_views, info.proprio_dim);
     let window = Duration::from_millis(a.window_ms);
     let late = match a.late.as_str() {
         "stale" => LateRefresh::Stale,
