@@ -8,6 +8,9 @@ import ctypes
 import sys
 from pathlib import Path
 
+# NVRTC opens libnvrtc-builtins by its soname at the first compile: load the wheel's copy beside it first.
+for b in sorted(Path(sys.argv[1]).parent.glob("libnvrtc-builtins.so*")):
+    ctypes.CDLL(str(b), mode=ctypes.RTLD_GLOBAL)
 lib = ctypes.CDLL(sys.argv[1])
 root = Path(sys.argv[2] if len(sys.argv) > 2 else ".") / "kernels" / "cuda"
 # (family, arch, files in order): mod.rs prepends common.cuh to every family's source.
