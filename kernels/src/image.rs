@@ -178,19 +178,22 @@ pub fn resize_u8(img: &Tensor, out_h: usize, out_w: usize) -> Result<Tensor> {
         let taps = precompute_taps(h, out_h);
         let row = out_w * 3;
         let mut out = vec![0u8; out_h * row];
-        out.par_chunks_exact_mut(row).enumerate().for_each_init(|| vec![0i32; row], |acc, (y, orow)| {
-            let (start, k) = taps.of(y);
-            acc.fill(half);
-            for (j, &kj) in k.iter().enumerate() {
-                let irow = &horiz[(start + j) * row..][..row];
-                for (a, &p) in acc.iter_mut().zip(irow) {
-                    *a += p as i32 * kj;
+        out.par_chunks_exact_mut(row).enumerate().for_each_init(
+            || vec![0i32; row],
+            |acc, (y, orow)| {
+                let (start, k) = taps.of(y);
+                acc.fill(half);
+                for (j, &kj) in k.iter().enumerate() {
+                    let irow = &horiz[(start + j) * row..][..row];
+                    for (a, &p) in acc.iter_mut().zip(irow) {
+                        *a += p as i32 * kj;
+                    }
                 }
-            }
-            for (o, &a) in orow.iter_mut().zip(acc.iter()) {
-                *o = clip8(a);
-            }
-        });
+                for (o, &a) in orow.iter_mut().zip(acc.iter()) {
+                    *o = clip8(a);
+                }
+            },
+        );
         out
     };
     Tensor::from_u8(&[out_h, out_w, 3], out)

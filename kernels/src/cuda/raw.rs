@@ -478,11 +478,7 @@ impl<'a> RawOps<'a> {
         n_out: usize,
         inner: usize,
     ) -> Result<()> {
-        ensure!(
-            outer * n_in.max(n_out) * inner <= i32::MAX as usize,
-            "resize_axis_u8",
-            "image too large"
-        );
+        ensure!(outer * n_in.max(n_out) * inner <= i32::MAX as usize, "resize_axis_u8", "image too large");
         let n = outer * n_out * inner;
         if n == 0 {
             return Ok(());

@@ -536,7 +536,10 @@ impl EmbedGraphs {
                 ViewBytes::Host(b) => b.len(),
                 ViewBytes::Device(t) if t.dtype() == DType::U8 && t.device().is_cuda() => t.len(),
                 ViewBytes::Device(t) => {
-                    return Err(InferError::View { index: v, message: format!("a {} view tensor on {}", t.dtype(), t.device().name()) })
+                    return Err(InferError::View {
+                        index: v,
+                        message: format!("a {} view tensor on {}", t.dtype(), t.device().name()),
+                    })
                 }
             };
             if len != px {
