@@ -438,36 +438,27 @@ pub fn resize_u8(img: &Tensor, (h, w): (usize, usize), (oh, ow): (usize, usize))
     };
     let ptrs = |t: &[Tensor; 3]| -> Result<(u64, u64, u64)> { Ok((ptr(&t[0], s)?, ptr(&t[1], s)?, ptr(&t[2], s)?)) };
     let mut out = Tensor::zeros(&[oh, ow, 3], DType::U8, dev)?;
-    // Horizontal pass (h, w, 3) → (h, ow, 3), into `out` when the height stays.
-    let mut mid = None;
-    let horiz = if w != ow {
-        let tabs = tables(w, ow)?;
-        let dst = if h == oh {
-            ptr_mut(&mut out, s)?
-        } else {
-            let t = mid.insert(Tensor::zeros(&[h, ow, 3], DType::U8, dev)?);
-            ptr_mut(t, s)?
+    // Horizontal pass (h, w, 3) → (h, ow, 3), into `out` when the height stays; its tables and `mid` live until the
+    // vertical pass is queued, as center_crop_tf's tables do until its launch.
+    let (mut src, mut mid, mut h_tabs) = (ptr(img, s)?, None, None);
+    if w != ow {
+        let tabs = h_tabs.insert(tables(w, ow)?);
+        let dst = match h == oh {
+            true => ptr_mut(&mut out, s)?,
+            false => ptr_mut(mid.insert(Tensor::zeros(&[h, ow, 3], DType::U8, dev)?), s)?,
         };
         // SAFETY: img holds h·w·3 u8 (checked by the caller), dst h·ow·3 u8, the tables resize_taps(w, ow)'s
         // (ow, ow + 1 and at[ow] i32), all on this stream.
-        unsafe { ops.resize_axis_u8(ptr(img, s)?, dst, ptrs(&tabs)?, h, w, ow, 3)? };
-        Some((tabs, dst))
-    } else {
-        None
-    };
+        unsafe { ops.resize_axis_u8(src, dst, ptrs(tabs)?, h, w, ow, 3)? };
+        src = dst;
+    }
     if h != oh {
-        let src = match &horiz {
-            Some((_, dst)) => *dst,
-            None => ptr(img, s)?,
-        };
         let tabs = tables(h, oh)?;
-        let dst = ptr_mut(&mut out, s)?;
         // SAFETY: src holds h·ow·3 u8 (the horizontal pass's output, or img when the width stays), out oh·ow·3 u8,
         // the tables resize_taps(h, oh)'s.
-        unsafe { ops.resize_axis_u8(src, dst, ptrs(&tabs)?, 1, h, oh, ow * 3)? };
+        unsafe { ops.resize_axis_u8(src, ptr_mut(&mut out, s)?, ptrs(&tabs)?, 1, h, oh, ow * 3)? };
     }
-    // The tables and `mid` drop here, as center_crop_tf's tables do after its launch.
-    drop((horiz, mid));
+    drop((mid, h_tabs));
     Ok(out)
 }
 

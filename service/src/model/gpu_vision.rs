@@ -532,23 +532,20 @@ impl EmbedGraphs {
         let size = p.dino.arch.spec.img_size;
         let px = 3 * size * size;
         for (v, img) in images.iter().enumerate() {
-            let len = match img {
-                ViewBytes::Host(b) => b.len(),
-                ViewBytes::Device(t) if t.dtype() == DType::U8 && t.device().is_cuda() => t.len(),
-                ViewBytes::Device(t) => {
-                    return Err(InferError::View {
-                        index: v,
-                        message: format!("a {} view tensor on {}", t.dtype(), t.device().name()),
-                    })
-                }
-            };
-            if len != px {
-                return Err(InferError::View { index: v, message: format!("{len} bytes, expected {px}") });
-            }
+            let wrong = |what: String| Err(InferError::View { index: v, message: what });
             match img {
+                ViewBytes::Host(b) if b.len() != px => return wrong(format!("{} bytes, expected {px}", b.len())),
                 // From pageable memory: the driver stages it (s24a: a page-locked staging buffer of our own measured
                 // 0.05–0.2 ms slower in the upload stage).
                 ViewBytes::Host(b) => runner.ws.img.write_bits(&s, v * px, b)?,
+                ViewBytes::Device(t) if t.dtype() != DType::U8 || !t.device().is_cuda() || t.len() != px => {
+                    return wrong(format!(
+                        "a {} view tensor of {} on {}, expected {px} u8",
+                        t.dtype(),
+                        t.len(),
+                        t.device().name()
+                    ))
+                }
                 // SAFETY: t holds px u8 on this device (checked above), the workspace's img views · px; t was written
                 // on the serve stream, this copy is queued after it, and the caller keeps t until this returns.
                 ViewBytes::Device(t) => unsafe { copy_d2d(&s, runner.ws.img.at(v * px), ptr(t, &s)?, px)? },

@@ -356,10 +356,9 @@ impl OftPolicy {
         let resized: Vec<Option<Tensor>> = (input.views.iter().enumerate())
             .map(|(i, v)| {
                 (v.height != size || v.width != size)
-                    .then(|| match on_gpu {
-                        true => resize_on(i, v, size, &self.device),
-                        false => prepare_image(i, v, size, false),
-                    })
+                    .then(
+                        || if on_gpu { resize_on(i, v, size, &self.device) } else { prepare_image(i, v, size, false) },
+                    )
                     .transpose()
             })
             .collect::<Result<_, _>>()?;

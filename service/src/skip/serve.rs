@@ -161,11 +161,8 @@ pub fn pixel_views(
     if !emb.views.is_empty() && emb.views.iter().all(|v| v.image.device().is_cpu()) {
         return emb.views.iter().take(views).map(|v| Ok(v.image.to_vec_u8()?)).collect();
     }
-    if emb.host_resized.iter().all(Option::is_none) {
-        return host_cropped_views(policy, input, views);
-    }
-    // A view of another size was resized on the host before the upload: crop that copy, not a second resize
-    // (the same bytes: `prepare_image` is this resize and this crop).
+    // A view of another size resized on the host before the upload: crop that copy, not a second resize (the same
+    // bytes: `prepare_image` is this resize and this crop); any other view as `host_cropped_views` makes it.
     let info = policy.info();
     (input.views.iter().take(views).enumerate())
         .map(|(i, v)| {
